@@ -6,3 +6,16 @@ add_library(lithoscan_processing INTERFACE)
 add_library(lithoscan::processing ALIAS lithoscan_processing)
 target_include_directories(lithoscan_processing INTERFACE "${CMAKE_CURRENT_SOURCE_DIR}/include")
 target_link_libraries(lithoscan_processing INTERFACE lithoscan::core nlohmann_json::nlohmann_json)
+
+# Third-party packages of the back ends, found once here (GLOBAL: their imported targets are used by the
+# subfolders and by the tests and benchmarks).
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc GLOBAL)
+
+add_subdirectory(image)
+add_subdirectory(mesh)
+add_subdirectory(metrics)
+# PCL and CGAL code (lithoscan::mesh_cgal, lithoscan::confocal) is used by the CLI and the integration
+# tests only; the sanitizer job builds the unit-tests target, which needs none of it.
+find_package(PCL 1.13 REQUIRED COMPONENTS common kdtree search surface GLOBAL)
+find_package(CGAL 5.5 REQUIRED GLOBAL)
+add_subdirectory(confocal)

@@ -11,3 +11,6 @@ lithoscan_test(formats_unit_tests LABEL unit
 lithoscan_test(acquisition_unit_tests LABEL unit
   SOURCES test_plan.cpp test_validation.cpp test_phantom.cpp
   DEPS lithoscan::acquisition lithoscan::backends lithoscan::sim_confocal)
+lithoscan_test(processing_unit_tests LABEL unit
+  SOURCES test_image.cpp test_marching_cubes.cpp test_metrics.cpp
+  DEPS lithoscan::image lithoscan::mesh lithoscan::metrics)

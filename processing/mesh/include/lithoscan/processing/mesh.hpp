@@ -1,0 +1,111 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Mesh operations shared by the reconstruction back ends (confocal pores, tunnel linings): adjacency,
+// quality figures, clean-up, normals, Loop subdivision of a region (paper 000 eq. 7) and the
+// energy-minimisation optimisation of eq. (8). Plain C++ (no CGAL/PCL); the CGAL operations (hole filling,
+// whole-mesh subdivision, isotropic remeshing) are in cgal.hpp. Functions are reentrant; those that take
+// a mesh by reference change only that mesh. Heavy loops use lithoscan::parallel_for.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <span>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "lithoscan/core/geometry.hpp"
+
+namespace lithoscan::mesh {
+
+// Vertex -> incident faces, compressed (faces of vertex v are faces[offsets[v] .. offsets[v + 1])).
+struct VertexFaces {
+  std::vector<std::uint32_t> offsets;
+  std::vector<std::uint32_t> faces;
+  explicit VertexFaces(const TriangleMesh& m);
+  [[nodiscard]] std::span<const std::uint32_t> of(std::size_t v) const {
+    return {faces.data() + offsets[v], offsets[v + 1] - offsets[v]};
+  }
+};
+
+struct EdgeCounts {
+  std::uint64_t edges = 0;
+  std::uint64_t boundary = 0;       // edges of one face
+  std::uint64_t non_manifold = 0;   // edges of three faces or more
+  std::uint64_t inconsistent = 0;   // two faces that walk the edge the same way (orientation flips)
+};
+EdgeCounts count_edges(const TriangleMesh& m, const VertexFaces& vf);
+
+struct Quality {
+  std::uint64_t vertices = 0, faces = 0;
+  double min_angle_deg = 0.0;         // smallest angle of any triangle
+  double mean_min_angle_deg = 0.0;    // mean over triangles of their smallest angle
+  double share_min_angle_below_10 = 0.0;  // of triangles
+  double share_min_angle_below_20 = 0.0;
+  double max_aspect_ratio = 0.0;      // longest edge / (2 sqrt(3) inradius): 1 for equilateral
+  double mean_aspect_ratio = 0.0;
+  double p99_aspect_ratio = 0.0;
+  std::uint64_t degenerate_faces = 0; // zero area
+  EdgeCounts edges;
+  std::uint64_t boundary_loops = 0;
+  double area = 0.0;                  // unit^2
+  double mean_edge_length = 0.0;
+  [[nodiscard]] nlohmann::json to_json() const;
+};
+Quality measure_quality(const TriangleMesh& m);
+
+// Closed loops of boundary edges (edges of one face), each as vertex indices in the order the faces walk
+// them (so a hole in an outward-oriented mesh runs clockwise seen from outside).
+std::vector<std::vector<std::uint32_t>> boundary_loops(const TriangleMesh& m, const VertexFaces& vf);
+
+// Drops faces with a repeated vertex or (near) zero area (less than `min_area` unit^2); returns how many.
+std::size_t remove_degenerate_faces(TriangleMesh& m, double min_area = 0.0);
+// Drops vertices no face uses, keeping normals, colours and scalars aligned; returns the old -> new map
+// (UINT32_MAX for dropped vertices).
+std::vector<std::uint32_t> remove_unreferenced_vertices(TriangleMesh& m);
+// Keeps connected components (through shared vertices) of at least `min_faces` faces; returns faces dropped.
+std::size_t remove_small_components(TriangleMesh& m, std::size_t min_faces);
+
+// Area-weighted vertex normals (unit; zero for isolated vertices).
+void compute_vertex_normals(TriangleMesh& m);
+
+// Loop subdivision (paper eq. 7: beta(n) = (5/8 - (3/8 + cos(2 pi / n) / 4)^2) / n) of the selected faces,
+// `iterations` times. Selected faces split 1:4; unselected neighbours split 1:2 or 1:3 so the mesh stays
+// conforming ("red-green"); vertices and edges on the border of the region or on a mesh boundary keep their
+// place (edge points at the midpoint), so the rest of the mesh does not move. Colours and scalars of new
+// vertices are the average of the edge's ends. `selected` is per face and updated to the new faces.
+struct SubdivideReport {
+  std::uint64_t faces_before = 0, faces_after = 0, vertices_added = 0;
+};
+SubdivideReport loop_subdivide(TriangleMesh& m, std::vector<std::uint8_t>& selected, int iterations);
+
+// Energy minimisation of paper eq. (8): E = alpha E_area + beta E_edge + gamma E_angle + delta E_shape,
+//   E_area  = sum_f (A_f / mean A - 1)^2             (area uniformity)
+//   E_edge  = sum_e (l_e / mean l - 1)^2             (edge-length uniformity)
+//   E_angle = sum_f sum_corners (theta - pi/3)^2     (angles toward 60 degrees, so the smallest grows)
+//   E_shape = sum_v (((x - x0) . n0)^2 + eps |x - x0|^2) / mean l^2   (stay on the original surface;
+//             the normal part is also enforced: steps are projected into the tangent plane at x0)
+// minimised over vertex positions by preconditioned gradient descent with a backtracking step; stops when
+// the relative decrease of E in an iteration is below `tolerance` or after `max_iterations`. Boundary
+// vertices (and those flagged in `fixed`) do not move. `scope_bad_only` restricts the moving vertices to
+// those of triangles whose smallest angle is below `bad_angle_deg` and their neighbours (much cheaper on
+// marching-cubes meshes, where most triangles are fine).
+struct OptimizeParams {
+  double alpha = 0.2, beta = 0.5, gamma = 1.0, delta = 4.0;
+  double tangential_eps = 0.05;
+  int max_iterations = 20;
+  double tolerance = 1e-3;
+  bool scope_bad_only = true;
+  double bad_angle_deg = 25.0;
+  [[nodiscard]] nlohmann::json to_json() const;
+};
+struct OptimizeReport {
+  int iterations = 0;
+  double energy_before = 0.0, energy_after = 0.0;
+  std::array<double, 4> terms_before{}, terms_after{};  // area, edge, angle, shape (unweighted)
+  std::uint64_t moving_vertices = 0;
+  double max_displacement = 0.0;  // unit
+  [[nodiscard]] nlohmann::json to_json() const;
+};
+OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& params, std::span<const std::uint8_t> fixed = {});
+
+}  // namespace lithoscan::mesh

@@ -1,0 +1,230 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Streaming marching cubes and the plain mesh operations (processing/mesh), against analytic shapes and
+// direct evaluation.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+
+#include <Eigen/Geometry>
+
+#include "lithoscan/processing/marching_cubes.hpp"
+#include "lithoscan/processing/mesh.hpp"
+
+using namespace lithoscan;
+
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+
+struct Volume {
+  std::uint32_t w, h, d;
+  std::vector<float> v;
+};
+
+// Field R - |p - c| on a grid with voxel size `vox` (inside the sphere positive).
+Volume sphere_volume(std::uint32_t n, double radius, VoxelSize vox, Eigen::Vector3d c) {
+  Volume vol{n, n, n, std::vector<float>(std::size_t{n} * n * n)};
+  for (std::uint32_t z = 0; z < n; ++z)
+    for (std::uint32_t y = 0; y < n; ++y)
+      for (std::uint32_t x = 0; x < n; ++x) {
+        const Eigen::Vector3d p(x * vox.x_um, y * vox.y_um, z * vox.z_um);
+        vol.v[(std::size_t{z} * n + y) * n + x] = static_cast<float>(radius - (p - c).norm());
+      }
+  return vol;
+}
+
+double signed_volume(const TriangleMesh& m) {
+  double v = 0;
+  for (const auto& f : m.faces) v += m.vertices[f[0]].dot(m.vertices[f[1]].cross(m.vertices[f[2]])) / 6.0;
+  return v;
+}
+
+}  // namespace
+
+TEST(MarchingCubes, ASphereComesOutClosedManifoldOutwardAndOnItsSurface) {
+  const VoxelSize vox{1.0, 1.0, 1.0};
+  const Eigen::Vector3d c(15.3, 14.8, 15.1);
+  const auto vol = sphere_volume(32, 10.0, vox, c);
+  const auto m = mesh::marching_cubes(vol.v, vol.w, vol.h, vol.d, vox, 0.0f);
+  ASSERT_GT(m.faces.size(), 1000u);
+  const auto q = mesh::measure_quality(m);
+  EXPECT_EQ(q.edges.boundary, 0u);
+  EXPECT_EQ(q.edges.non_manifold, 0u);
+  EXPECT_EQ(q.edges.inconsistent, 0u);
+  // Euler characteristic of a sphere.
+  EXPECT_EQ(static_cast<long>(q.vertices) - static_cast<long>(q.edges.edges) + static_cast<long>(q.faces), 2);
+  EXPECT_NEAR(q.area, 4.0 * kPi * 100.0, 0.02 * 4.0 * kPi * 100.0);
+  EXPECT_GT(signed_volume(m), 0.0);  // normals point out of the inside
+  EXPECT_NEAR(signed_volume(m), 4.0 / 3.0 * kPi * 1000.0, 0.02 * 4.0 / 3.0 * kPi * 1000.0);
+  for (const auto& p : m.vertices) EXPECT_NEAR((p - c).norm(), 10.0, 0.05);
+}
+
+TEST(MarchingCubes, VerticesLieOnGridEdgesAtTheInterpolatedCrossingInMicrometres) {
+  const VoxelSize vox{0.5, 0.7, 2.0};
+  std::mt19937 rng(4);
+  Volume vol{9, 7, 6, {}};
+  vol.v.resize(std::size_t{9} * 7 * 6);
+  for (auto& x : vol.v) x = std::uniform_real_distribution<float>(0.0f, 1.0f)(rng);
+  const float iso = 0.6f;
+  const auto m = mesh::marching_cubes(vol.v, vol.w, vol.h, vol.d, vox, iso);
+  ASSERT_FALSE(m.vertices.empty());
+  auto value = [&](int x, int y, int z) { return vol.v[(static_cast<std::size_t>(z) * 7 + static_cast<std::size_t>(y)) * 9 + static_cast<std::size_t>(x)]; };
+  std::size_t centroids = 0;
+  for (const auto& p : m.vertices) {
+    const double g[3] = {p.x() / vox.x_um, p.y() / vox.y_um, p.z() / vox.z_um};
+    int base[3], off = 0, axis = 0;
+    double t = 0;
+    for (int i = 0; i < 3; ++i) {
+      const double r = std::round(g[i]);
+      if (std::fabs(g[i] - r) < 1e-9) {
+        base[i] = static_cast<int>(r);
+      } else {
+        base[i] = static_cast<int>(std::floor(g[i]));
+        t = g[i] - base[i];
+        axis = i;
+        ++off;
+      }
+    }
+    // Vertices on grid edges have exactly one coordinate off the grid; the others are the centroids that
+    // some loops are fanned around.
+    if (off != 1) {
+      ++centroids;
+      continue;
+    }
+    const float a = value(base[0], base[1], base[2]);
+    const float b = value(base[0] + (axis == 0), base[1] + (axis == 1), base[2] + (axis == 2));
+    EXPECT_NEAR(static_cast<double>(a) + t * static_cast<double>(b - a), static_cast<double>(iso), 1e-4);
+    EXPECT_NE(a > iso, b > iso);
+  }
+  EXPECT_LT(centroids, m.vertices.size() / 10);
+}
+
+TEST(MarchingCubes, RandomFieldsGiveClosedConsistentSurfacesWithoutCracks) {
+  // Noise inside a frame of outside values: every ambiguous face and cube configuration occurs; the surface
+  // must be closed, edge-manifold and consistently oriented everywhere.
+  for (std::uint64_t seed = 1; seed <= 5; ++seed) {
+    std::mt19937_64 rng(seed);
+    const std::uint32_t n = 18;
+    std::vector<float> v(std::size_t{n} * n * n, -1.0f);
+    for (std::uint32_t z = 1; z + 1 < n; ++z)
+      for (std::uint32_t y = 1; y + 1 < n; ++y)
+        for (std::uint32_t x = 1; x + 1 < n; ++x) v[(std::size_t{z} * n + y) * n + x] = std::uniform_real_distribution<float>(-1, 1)(rng);
+    const auto m = mesh::marching_cubes(v, n, n, n, {1, 1, 1}, 0.0f);
+    const auto q = mesh::measure_quality(m);
+    EXPECT_EQ(q.edges.boundary, 0u) << seed;
+    EXPECT_EQ(q.edges.non_manifold, 0u) << seed;
+    EXPECT_EQ(q.edges.inconsistent, 0u) << seed;
+    EXPECT_GT(signed_volume(m), 0.0);
+  }
+}
+
+TEST(MarchingCubes, StreamingCountsTheInsideVoxelsAndLeavesTheVolumeBoundaryOpen) {
+  // A slab of "pore" through the whole volume: its surface is cut by the volume's sides.
+  const std::uint32_t n = 10;
+  mesh::StreamingMarchingCubes mc(n, n, {1, 1, 1}, 0.5f);
+  std::vector<float> slice(n * n);
+  for (std::uint32_t z = 0; z < n; ++z) {
+    for (std::uint32_t i = 0; i < n * n; ++i) slice[i] = (z >= 3 && z <= 5) ? 1.0f : 0.0f;
+    mc.add_slice(slice);
+  }
+  EXPECT_EQ(mc.inside_voxels(), 300u);
+  const auto m = mc.take_mesh();
+  mesh::VertexFaces vf(m);
+  const auto loops = mesh::boundary_loops(m, vf);
+  EXPECT_EQ(loops.size(), 2u);  // the top and bottom sheets, each open along the four sides
+  for (const auto& p : m.vertices) EXPECT_TRUE(std::fabs(p.z() - 2.5) < 1e-9 || std::fabs(p.z() - 5.5) < 1e-9);
+}
+
+TEST(MeshOps, QualityOfAnEquilateralTriangleIsPerfect) {
+  TriangleMesh m;
+  m.vertices = {{0, 0, 0}, {1, 0, 0}, {0.5, std::sqrt(3.0) / 2.0, 0}};
+  m.faces = {{0, 1, 2}};
+  const auto q = mesh::measure_quality(m);
+  EXPECT_NEAR(q.min_angle_deg, 60.0, 1e-9);
+  EXPECT_NEAR(q.max_aspect_ratio, 1.0, 1e-9);
+  EXPECT_EQ(q.edges.boundary, 3u);
+  EXPECT_EQ(q.boundary_loops, 1u);
+}
+
+TEST(MeshOps, LoopSubdivisionFollowsEquationSevenOnAnOctahedron) {
+  TriangleMesh m;
+  m.vertices = {{1, 0, 0}, {-1, 0, 0}, {0, 1, 0}, {0, -1, 0}, {0, 0, 1}, {0, 0, -1}};
+  m.faces = {{0, 2, 4}, {2, 1, 4}, {1, 3, 4}, {3, 0, 4}, {2, 0, 5}, {1, 2, 5}, {3, 1, 5}, {0, 3, 5}};
+  std::vector<std::uint8_t> sel(m.faces.size(), 1);
+  const auto rep = mesh::loop_subdivide(m, sel, 1);
+  EXPECT_EQ(rep.faces_after, 32u);
+  EXPECT_EQ(m.vertices.size(), 18u);
+  // Valence 4: beta = (5/8 - (3/8 + cos(pi/2)/4)^2) / 4; the neighbours of (1,0,0) sum to 0.
+  const double beta = (5.0 / 8.0 - std::pow(3.0 / 8.0, 2)) / 4.0;
+  EXPECT_NEAR(m.vertices[0].x(), 1.0 - 4.0 * beta, 1e-12);
+  EXPECT_NEAR(m.vertices[0].y(), 0.0, 1e-12);
+  // Edge (1,0,0)-(0,1,0): 3/8 of the ends + 1/8 of the opposite vertices (0,0,1) and (0,0,-1).
+  bool found = false;
+  for (std::size_t v = 6; v < m.vertices.size(); ++v) {
+    if ((m.vertices[v] - Eigen::Vector3d(3.0 / 8.0, 3.0 / 8.0, 0.0)).norm() < 1e-12) found = true;
+  }
+  EXPECT_TRUE(found);
+  const auto q = mesh::measure_quality(m);
+  EXPECT_EQ(q.edges.boundary, 0u);
+  EXPECT_EQ(q.edges.inconsistent, 0u);
+}
+
+TEST(MeshOps, SubdividingARegionKeepsTheMeshConformingAndTheRestInPlace) {
+  const auto vol = sphere_volume(24, 8.0, {1, 1, 1}, {11.5, 11.7, 11.2});
+  auto m = mesh::marching_cubes(vol.v, 24, 24, 24, {1, 1, 1}, 0.0f);
+  const auto before = m.vertices;
+  std::vector<std::uint8_t> sel(m.faces.size(), 0);
+  for (std::size_t f = 0; f < m.faces.size(); ++f) sel[f] = m.vertices[m.faces[f][0]].z() > 15.0;
+  mesh::VertexFaces vf0(m);
+  std::vector<std::uint8_t> touches(m.vertices.size(), 0);
+  for (std::size_t f = 0; f < m.faces.size(); ++f) {
+    if (sel[f]) {
+      for (auto v : m.faces[f]) touches[v] = 1;
+    }
+  }
+  mesh::loop_subdivide(m, sel, 2);
+  const auto q = mesh::measure_quality(m);
+  EXPECT_EQ(q.edges.boundary, 0u);
+  EXPECT_EQ(q.edges.non_manifold, 0u);
+  EXPECT_EQ(q.edges.inconsistent, 0u);
+  for (std::size_t v = 0; v < before.size(); ++v) {
+    if (!touches[v]) {
+      EXPECT_EQ(m.vertices[v], before[v]);
+    }
+  }
+}
+
+TEST(MeshOps, EnergyOptimisationRaisesTheSmallestAnglesAndStaysOnTheSurface) {
+  const Eigen::Vector3d c(12.3, 11.6, 12.2);
+  const auto vol = sphere_volume(26, 9.0, {1, 1, 1}, c);
+  auto m = mesh::marching_cubes(vol.v, 26, 26, 26, {1, 1, 1}, 0.0f);
+  const auto q0 = mesh::measure_quality(m);
+  mesh::OptimizeParams p;
+  p.scope_bad_only = false;
+  const auto rep = mesh::optimize_energy(m, p);
+  const auto q1 = mesh::measure_quality(m);
+  EXPECT_GT(rep.iterations, 0);
+  EXPECT_LT(rep.energy_after, rep.energy_before);
+  EXPECT_GT(q1.mean_min_angle_deg, q0.mean_min_angle_deg + 3.0);
+  EXPECT_LT(q1.share_min_angle_below_10, q0.share_min_angle_below_10);
+  EXPECT_EQ(q1.edges.inconsistent, 0u);
+  double worst = 0;
+  for (const auto& v : m.vertices) worst = std::max(worst, std::fabs((v - c).norm() - 9.0));
+  EXPECT_LT(worst, 0.15);
+}
+
+TEST(MeshOps, CleanUpDropsDegenerateFacesSmallPiecesAndUnusedVertices) {
+  TriangleMesh m;
+  m.vertices = {{0, 0, 0}, {1, 0, 0}, {0, 1, 0}, {5, 5, 5}, {2, 0, 0}};
+  m.faces = {{0, 1, 2}, {0, 1, 1}, {0, 1, 4}};
+  m.colors = {{1, 1, 1}, {2, 2, 2}, {3, 3, 3}, {4, 4, 4}, {5, 5, 5}};
+  EXPECT_EQ(mesh::remove_degenerate_faces(m), 2u);  // a repeated vertex and a collinear triangle
+  const auto map = mesh::remove_unreferenced_vertices(m);
+  EXPECT_EQ(m.vertices.size(), 3u);
+  EXPECT_EQ(m.colors.size(), 3u);
+  EXPECT_EQ(m.colors[2][0], 3);
+  EXPECT_EQ(map[3], UINT32_MAX);
+  EXPECT_EQ(mesh::remove_small_components(m, 2), 1u);
+  EXPECT_TRUE(m.faces.empty());
+}
