@@ -211,6 +211,16 @@ Result<std::uint32_t> find_channel(const TiffStackInfo& info, std::string_view n
 Result<ImageStack> read_tiff_channel(const std::filesystem::path& file, std::uint32_t channel, bool rgb_to_grey) {
   auto info = probe_tiff(file);
   if (!info) return fail(info.error());
+  const std::string name = channel < info->channel_names.size() ? info->channel_names[channel] : "channel";
+  ImageStack stack(info->voxel, name);
+  LITHOSCAN_TRY(for_each_tiff_slice(file, channel, rgb_to_grey, [&](Frame f) { return stack.append(std::move(f)); }));
+  return stack;
+}
+
+Result<void> for_each_tiff_slice(const std::filesystem::path& file, std::uint32_t channel, bool rgb_to_grey,
+                                 const std::function<Result<void>(Frame)>& on_slice) {
+  auto info = probe_tiff(file);
+  if (!info) return fail(info.error());
   if (channel >= info->channels) {
     return fail(Errc::invalid_argument, "{}: channel {} does not exist (the stack has {})", file.string(), channel, info->channels);
   }
@@ -221,7 +231,6 @@ Result<ImageStack> read_tiff_channel(const std::filesystem::path& file, std::uin
   if (!tif) return fail(tif.error());
   TIFF* t = tif->get();
   const std::string name = channel < info->channel_names.size() ? info->channel_names[channel] : "channel";
-  ImageStack stack(info->voxel, name);
   const std::size_t bpp = bytes_per_pixel(info->pixel_type);
   const tmsize_t line_bytes = TIFFScanlineSize(t);
   std::vector<std::uint8_t> line(static_cast<std::size_t>(std::max<tmsize_t>(line_bytes, 1)));
@@ -281,9 +290,9 @@ Result<ImageStack> read_tiff_channel(const std::filesystem::path& file, std::uin
         }
       }
     }
-    LITHOSCAN_TRY(stack.append(std::move(f)));
+    LITHOSCAN_TRY(on_slice(std::move(f)));
   }
-  return stack;
+  return {};
 }
 
 }  // namespace lithoscan::formats

@@ -105,6 +105,44 @@ FloatImage mean_filter(const FloatImage& in, int size) {
   return out;
 }
 
+FloatImage ZMean::average(std::size_t e, std::size_t known) const {
+  FloatImage out(window_.front().width, window_.front().height, 0.0f);
+  const auto n = static_cast<std::ptrdiff_t>(known);
+  const float w = 1.0f / static_cast<float>(2 * r_ + 1);
+  for (std::ptrdiff_t k = -static_cast<std::ptrdiff_t>(r_); k <= static_cast<std::ptrdiff_t>(r_); ++k) {
+    const auto z = std::clamp<std::ptrdiff_t>(static_cast<std::ptrdiff_t>(e) + k, 0, n - 1);
+    const auto& src = window_[static_cast<std::size_t>(z) - base_].pixels;
+    for (std::size_t i = 0; i < out.size(); ++i) out.pixels[i] += w * src[i];
+  }
+  return out;
+}
+
+std::vector<FloatImage> ZMean::push(FloatImage slice) {
+  std::vector<FloatImage> out;
+  if (r_ == 0) {
+    out.push_back(std::move(slice));
+    return out;
+  }
+  window_.push_back(std::move(slice));
+  ++pushed_;
+  while (pushed_ >= emitted_ + r_ + 1) {
+    out.push_back(average(emitted_, pushed_));
+    ++emitted_;
+    // Keep slices from emitted_ - r_ on (and slice 0 while the start is replicated).
+    while (emitted_ > r_ && base_ < emitted_ - r_) {
+      window_.erase(window_.begin());
+      ++base_;
+    }
+  }
+  return out;
+}
+
+std::vector<FloatImage> ZMean::flush() {
+  std::vector<FloatImage> out;
+  while (r_ > 0 && emitted_ < pushed_) out.push_back(average(emitted_++, pushed_));
+  return out;
+}
+
 Result<FloatImage> preprocess(const Frame& in, const PreprocessParams& params, PreprocessTimes* times) {
   LITHOSCAN_TRY(in.validate());
   Frame current = in;

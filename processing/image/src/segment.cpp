@@ -8,6 +8,8 @@
 
 #include <Eigen/Dense>
 
+#include "lithoscan/core/parallel.hpp"
+
 namespace lithoscan::image {
 namespace {
 
@@ -62,107 +64,9 @@ Quadratic fit_quadratic(const std::vector<TileSample>& samples, std::uint32_t wi
   return q;
 }
 
-// Median of the masked values in each tile of a `tiles` x `tiles` grid, as fit samples.
-std::vector<TileSample> tile_medians(const FloatImage& f, const std::vector<std::uint8_t>& mask, int tiles,
-                                     std::size_t min_count) {
-  const std::uint32_t tw = (f.width + static_cast<std::uint32_t>(tiles) - 1) / static_cast<std::uint32_t>(tiles);
-  const std::uint32_t th = (f.height + static_cast<std::uint32_t>(tiles) - 1) / static_cast<std::uint32_t>(tiles);
-  std::vector<std::vector<float>> buckets(static_cast<std::size_t>(tiles) * static_cast<std::size_t>(tiles));
-  for (std::uint32_t y = 0; y < f.height; ++y) {
-    const std::size_t ty = y / th;
-    for (std::uint32_t x = 0; x < f.width; ++x) {
-      const std::size_t i = std::size_t{y} * f.width + x;
-      if (mask[i]) buckets[ty * static_cast<std::size_t>(tiles) + x / tw].push_back(f.pixels[i]);
-    }
-  }
-  std::vector<TileSample> out;
-  const double cap = 0.25 * tw * th;  // a tile full of pore counts as much as one a quarter full
-  for (std::size_t k = 0; k < buckets.size(); ++k) {
-    auto& b = buckets[k];
-    if (b.size() < min_count) continue;
-    auto mid = b.begin() + static_cast<std::ptrdiff_t>(b.size() / 2);
-    std::nth_element(b.begin(), mid, b.end());
-    const double cx = (static_cast<double>(k % static_cast<std::size_t>(tiles)) + 0.5) * tw - 0.5;
-    const double cy = (static_cast<double>(k / static_cast<std::size_t>(tiles)) + 0.5) * th - 0.5;
-    out.push_back({std::min(cx, f.width - 1.0), std::min(cy, f.height - 1.0), static_cast<double>(*mid),
-                   std::min(cap, static_cast<double>(b.size()))});
-  }
-  return out;
-}
 
-// Erodes a mask by its 4-neighbourhood (pixels at the slice border keep their own value).
-std::vector<std::uint8_t> erode4(const std::vector<std::uint8_t>& m, std::uint32_t w, std::uint32_t h) {
-  std::vector<std::uint8_t> out(m.size(), 0);
-  for (std::uint32_t y = 0; y < h; ++y) {
-    for (std::uint32_t x = 0; x < w; ++x) {
-      const std::size_t i = std::size_t{y} * w + x;
-      if (!m[i]) continue;
-      const bool l = x == 0 || m[i - 1], r = x + 1 == w || m[i + 1];
-      const bool u = y == 0 || m[i - w], d = y + 1 == h || m[i + w];
-      out[i] = static_cast<std::uint8_t>(l && r && u && d);
-    }
-  }
-  return out;
-}
 
-// Sum of `values * mask` and of `mask` over a (2r+1)^2 window clipped to the image, for every pixel.
-void masked_box_sums(const FloatImage& f, const std::vector<std::uint8_t>& mask, int r, std::vector<double>& sum,
-                     std::vector<double>& count) {
-  const std::size_t w = f.width, h = f.height;
-  std::vector<double> row_sum(w * h), row_cnt(w * h);
-  for (std::size_t y = 0; y < h; ++y) {
-    double s = 0.0, c = 0.0;
-    const std::size_t base = y * w;
-    // Prefix over the row, then window differences.
-    std::vector<double> ps(w + 1, 0.0), pc(w + 1, 0.0);
-    for (std::size_t x = 0; x < w; ++x) {
-      const bool in = mask[base + x] != 0;
-      s += in ? static_cast<double>(f.pixels[base + x]) : 0.0;
-      c += in ? 1.0 : 0.0;
-      ps[x + 1] = s;
-      pc[x + 1] = c;
-    }
-    for (std::size_t x = 0; x < w; ++x) {
-      const std::size_t lo = x >= static_cast<std::size_t>(r) ? x - static_cast<std::size_t>(r) : 0;
-      const std::size_t hi = std::min(w, x + static_cast<std::size_t>(r) + 1);
-      row_sum[base + x] = ps[hi] - ps[lo];
-      row_cnt[base + x] = pc[hi] - pc[lo];
-    }
-  }
-  sum.assign(w * h, 0.0);
-  count.assign(w * h, 0.0);
-  std::vector<double> ps(h + 1), pc(h + 1);
-  for (std::size_t x = 0; x < w; ++x) {
-    ps[0] = pc[0] = 0.0;
-    for (std::size_t y = 0; y < h; ++y) {
-      ps[y + 1] = ps[y] + row_sum[y * w + x];
-      pc[y + 1] = pc[y] + row_cnt[y * w + x];
-    }
-    for (std::size_t y = 0; y < h; ++y) {
-      const std::size_t lo = y >= static_cast<std::size_t>(r) ? y - static_cast<std::size_t>(r) : 0;
-      const std::size_t hi = std::min(h, y + static_cast<std::size_t>(r) + 1);
-      sum[y * w + x] = ps[hi] - ps[lo];
-      count[y * w + x] = pc[hi] - pc[lo];
-    }
-  }
-}
 
-// Robust spread (1.4826 x median absolute deviation) of the masked residuals f - model.
-double robust_sigma(const FloatImage& f, const std::vector<std::uint8_t>& mask, const Quadratic& model) {
-  std::vector<float> r;
-  r.reserve(f.size() / 4);
-  // Every 3rd pixel is plenty for a spread.
-  for (std::uint32_t y = 0; y < f.height; y += 3) {
-    for (std::uint32_t x = 0; x < f.width; x += 3) {
-      const std::size_t i = std::size_t{y} * f.width + x;
-      if (mask[i]) r.push_back(static_cast<float>(std::fabs(static_cast<double>(f.pixels[i]) - model.at(x, y))));
-    }
-  }
-  if (r.empty()) return 0.0;
-  auto mid = r.begin() + static_cast<std::ptrdiff_t>(r.size() / 2);
-  std::nth_element(r.begin(), mid, r.end());
-  return 1.4826 * static_cast<double>(*mid);
-}
 
 }  // namespace
 
@@ -218,86 +122,446 @@ double Segmenter::global_threshold() const {
   return otsu_threshold(hist_, 0.0, params_.full_scale);
 }
 
+namespace {
+
+// Per block of b x b pixels: sums and counts of the pixels taken as pore interior and as clear matrix.
+struct BlockSums {
+  std::uint32_t bw = 0, bh = 0, b = 1;
+  std::vector<double> pore_sum, matrix_sum;
+  std::vector<std::uint32_t> pore_n, matrix_n;
+  void reset(std::uint32_t w, std::uint32_t h, std::uint32_t block) {
+    b = block;
+    bw = (w + b - 1) / b;
+    bh = (h + b - 1) / b;
+    pore_sum.assign(std::size_t{bw} * bh, 0.0);
+    matrix_sum.assign(std::size_t{bw} * bh, 0.0);
+    pore_n.assign(std::size_t{bw} * bh, 0);
+    matrix_n.assign(std::size_t{bw} * bh, 0);
+  }
+};
+
+// Bilinear interpolation of a block-centre grid to pixels, row by row.
+struct BlockInterp {
+  std::vector<std::uint32_t> x0, x1;
+  std::vector<float> fx;
+  std::uint32_t b = 1, bw = 1, bh = 1;
+  void setup(std::uint32_t w, std::uint32_t block, std::uint32_t blocks_w, std::uint32_t blocks_h) {
+    b = block;
+    bw = blocks_w;
+    bh = blocks_h;
+    x0.resize(w);
+    x1.resize(w);
+    fx.resize(w);
+    for (std::uint32_t x = 0; x < w; ++x) {
+      const double u = (x + 0.5) / b - 0.5;
+      const auto i0 = static_cast<std::uint32_t>(std::clamp(std::floor(u), 0.0, static_cast<double>(bw - 1)));
+      x0[x] = i0;
+      x1[x] = std::min(i0 + 1, bw - 1);
+      fx[x] = static_cast<float>(std::clamp(u - i0, 0.0, 1.0));
+    }
+  }
+  // Values of `grid` (bw x bh) along row y into `out` (width entries).
+  void row(const std::vector<float>& grid, std::uint32_t y, std::vector<float>& tmp, float* out, std::uint32_t w) const {
+    const double v = (y + 0.5) / b - 0.5;
+    const auto j0 = static_cast<std::uint32_t>(std::clamp(std::floor(v), 0.0, static_cast<double>(bh - 1)));
+    const std::uint32_t j1 = std::min(j0 + 1, bh - 1);
+    const auto fy = static_cast<float>(std::clamp(v - j0, 0.0, 1.0));
+    tmp.resize(bw);
+    const float* r0 = grid.data() + std::size_t{j0} * bw;
+    const float* r1 = grid.data() + std::size_t{j1} * bw;
+    for (std::uint32_t i = 0; i < bw; ++i) tmp[i] = r0[i] + fy * (r1[i] - r0[i]);
+    for (std::uint32_t x = 0; x < w; ++x) out[x] = tmp[x0[x]] + fx[x] * (tmp[x1[x]] - tmp[x0[x]]);
+  }
+};
+
+}  // namespace
+
 SegmentedSlice Segmenter::adaptive(const FloatImage& f) {
   const std::uint32_t w = f.width, h = f.height;
-  const std::size_t n = f.size();
   SegmentedSlice out;
   out.iso = static_cast<float>(params_.level);
-  const int tiles = std::clamp(params_.tiles, 1, static_cast<int>(std::min(w, h)));
-  const int window = params_.matrix_window > 0 ? params_.matrix_window : 2 * static_cast<int>(std::max(1u, w / 32)) + 1;
-  const int radius = std::max(1, window / 2);
-  const std::size_t min_tile = std::max<std::size_t>(8, (std::size_t{w} / static_cast<std::size_t>(tiles)) *
-                                                            (std::size_t{h} / static_cast<std::size_t>(tiles)) / 200);
+  auto record = [&](double pore, double matrix, bool found) {
+    out.pores_found = found;
+    out.pore_level = pore;
+    out.matrix_level = matrix;
+    if (!found) ++no_pore_slices_;
+    pore_levels_.push_back(pore);
+    matrix_levels_.push_back(matrix);
+  };
 
-  // Pass 0: the slice's Otsu threshold splits pores from matrix well enough to find their interiors.
-  const auto [mn, mx] = std::minmax_element(f.pixels.begin(), f.pixels.end());
-  if (!(*mx > *mn)) {  // a flat slice: nothing to see
+  // The slice's histogram (every other pixel of every other row is plenty): Otsu's threshold, the
+  // medians of both classes and the spread of the lower one.
+  float mn = std::numeric_limits<float>::infinity(), mx = -mn;
+  for (std::uint32_t y = 0; y < h; y += 2) {
+    const float* row = f.pixels.data() + std::size_t{y} * w;
+    for (std::uint32_t x = 0; x < w; x += 2) {
+      mn = std::min(mn, row[x]);
+      mx = std::max(mx, row[x]);
+    }
+  }
+  if (!(mx > mn)) {
     out.field = FloatImage(w, h, 0.0f);
-    out.pores_found = false;
-    ++no_pore_slices_;
-    pore_levels_.push_back(0.0);
-    matrix_levels_.push_back(*mn);
+    record(0.0, static_cast<double>(mn), false);
     return out;
   }
-  const auto t0 = static_cast<float>(otsu_threshold(f.pixels, *mn, *mx, 512));
-  std::vector<std::uint8_t> pore(n), matrix(n);
-  for (std::size_t i = 0; i < n; ++i) {
-    pore[i] = f.pixels[i] > t0;
-    matrix[i] = !pore[i];
-  }
-
-  FloatImage g(w, h);
-  std::vector<double> bsum, bcnt;
-  Quadratic pore_q, matrix_q;
-  bool valid = false;
-  for (int pass = 0; pass < 2; ++pass) {
-    const auto interior = erode4(pore, w, h);
-    const auto clear = erode4(matrix, w, h);
-    pore_q = fit_quadratic(tile_medians(f, interior, tiles, min_tile), w, h);
-    matrix_q = fit_quadratic(tile_medians(f, clear, tiles, min_tile), w, h);
-    const double sigma = std::max(robust_sigma(f, clear, matrix_q), 1e-6);
-    const double separation = pore_q.mean() - matrix_q.mean();
-    const bool has_interior = std::any_of(interior.begin(), interior.end(), [](std::uint8_t v) { return v != 0; });
-    valid = has_interior && separation >= params_.min_separation * sigma;
-    if (!valid && pass == 0) {
-      if (!pore_fit_) break;  // nothing seen yet: the slice is all matrix
-      pore_q.c = *pore_fit_;  // carry the previous slice's pore level
-    } else if (valid && pore_fit_ && params_.carry > 0.0) {
-      for (std::size_t k = 0; k < 6; ++k) pore_q.c[k] = (1.0 - params_.carry) * pore_q.c[k] + params_.carry * (*pore_fit_)[k];
+  constexpr int kBins = 1024;
+  std::vector<double> hist(kBins, 0.0);
+  const double lo = mn, width = (static_cast<double>(mx) - lo) / kBins;
+  for (std::uint32_t y = 0; y < h; y += 2) {
+    const float* row = f.pixels.data() + std::size_t{y} * w;
+    for (std::uint32_t x = 0; x < w; x += 2) {
+      hist[static_cast<std::size_t>(std::min(kBins - 1, static_cast<int>((static_cast<double>(row[x]) - lo) / width)))] += 1.0;
     }
-    // The matrix level near each pixel, shrunk toward the slice-wide fit where few matrix pixels are near.
-    masked_box_sums(f, clear, radius, bsum, bcnt);
-    const double prior = 0.05 * window * window;
-    for (std::uint32_t y = 0; y < h; ++y) {
-      for (std::uint32_t x = 0; x < w; ++x) {
-        const std::size_t i = std::size_t{y} * w + x;
-        const double bf = matrix_q.at(x, y);
-        const double b = (bsum[i] + prior * bf) / (bcnt[i] + prior);
-        const double fl = pore_q.at(x, y);
-        const double span = std::max(fl - b, 2.0 * sigma);
-        g.pixels[i] = static_cast<float>((static_cast<double>(f.pixels[i]) - b) / span);
+  }
+  const double t0 = otsu_threshold(hist, lo, static_cast<double>(mx));
+  const auto split = static_cast<std::size_t>(std::clamp((t0 - lo) / width, 0.0, static_cast<double>(kBins)));
+  auto median_of = [&](std::size_t b0, std::size_t b1) {
+    double total = 0;
+    for (std::size_t i = b0; i < b1; ++i) total += hist[i];
+    double acc = 0;
+    for (std::size_t i = b0; i < b1; ++i) {
+      acc += hist[i];
+      if (acc >= 0.5 * total) return lo + (static_cast<double>(i) + 0.5) * width;
+    }
+    return lo + (static_cast<double>(b1) - 0.5) * width;
+  };
+  const double b0 = median_of(0, split), f0 = median_of(split, kBins);
+  double sigma = 0.0;
+  {
+    std::vector<double> dev(kBins, 0.0);
+    double total = 0;
+    for (std::size_t i = 0; i < split; ++i) {
+      const double d = std::fabs(lo + (static_cast<double>(i) + 0.5) * width - b0);
+      dev[std::min<std::size_t>(kBins - 1, static_cast<std::size_t>(d / width))] += hist[i];
+      total += hist[i];
+    }
+    double acc = 0;
+    for (std::size_t i = 0; i < static_cast<std::size_t>(kBins); ++i) {
+      acc += dev[i];
+      if (acc >= 0.5 * total) {
+        sigma = 1.4826 * (static_cast<double>(i) + 0.5) * width;
+        break;
       }
     }
-    if (!valid) break;
-    // Pass 1 refines the masks with the occupancy: rims (partial occupancy) are neither pore nor matrix.
-    for (std::size_t i = 0; i < n; ++i) {
-      pore[i] = g.pixels[i] > 0.75f;
-      matrix[i] = g.pixels[i] < 0.25f;
-    }
+    sigma = std::max(sigma, width);
   }
+
+  const std::uint32_t block = std::max<std::uint32_t>(4, w / 64);
+  BlockSums sums;
+  BlockInterp interp;
+  sums.reset(w, h, block);
+  interp.setup(w, block, sums.bw, sums.bh);
+  const std::uint32_t bw = sums.bw, bh = sums.bh;
+  const int window = params_.matrix_window > 0 ? params_.matrix_window : 2 * static_cast<int>(std::max(1u, w / 32)) + 1;
+  const int rb = std::max(1, static_cast<int>(std::lround(0.5 * window / block)));  // window radius in blocks
+  const double prior = 0.05 * window * window;
+  std::vector<float> pore_grid(std::size_t{bw} * bh), matrix_grid(std::size_t{bw} * bh);
+
+  // Accumulates the block sums; `classify(x, y, value)` returns +1 pore interior, -1 clear matrix, 0 neither.
+  auto accumulate = [&](auto&& classify) {
+    std::fill(sums.pore_sum.begin(), sums.pore_sum.end(), 0.0);
+    std::fill(sums.matrix_sum.begin(), sums.matrix_sum.end(), 0.0);
+    std::fill(sums.pore_n.begin(), sums.pore_n.end(), 0u);
+    std::fill(sums.matrix_n.begin(), sums.matrix_n.end(), 0u);
+    parallel_for(0, bh, [&](std::size_t by) {
+      std::vector<float> scratch;
+      for (std::uint32_t y = static_cast<std::uint32_t>(by) * block; y < std::min(h, static_cast<std::uint32_t>(by + 1) * block); ++y) {
+        const float* row = f.pixels.data() + std::size_t{y} * w;
+        classify.begin_row(y, scratch);
+        for (std::uint32_t x = 0; x < w; ++x) {
+          const int c = classify(x, row[x]);
+          const std::size_t k = by * bw + x / block;
+          if (c > 0) {
+            sums.pore_sum[k] += static_cast<double>(row[x]);
+            ++sums.pore_n[k];
+          } else if (c < 0) {
+            sums.matrix_sum[k] += static_cast<double>(row[x]);
+            ++sums.matrix_n[k];
+          }
+        }
+      }
+    });
+  };
+  // Fits the pore level (quadratic over the blocks' pore means) and the matrix level (local masked mean over
+  // the window of blocks, shrunk toward its own quadratic fit where few matrix pixels are near).
+  Quadratic pore_q, matrix_q;
+  auto fit = [&]() {
+    std::vector<TileSample> ps, ms;
+    const double cap = 0.25 * block * block;
+    const std::uint32_t min_count = std::max<std::uint32_t>(4, block * block / 16);
+    for (std::uint32_t by = 0; by < bh; ++by) {
+      for (std::uint32_t bx = 0; bx < bw; ++bx) {
+        const std::size_t k = std::size_t{by} * bw + bx;
+        const double cx = (bx + 0.5) * block - 0.5, cy = (by + 0.5) * block - 0.5;
+        if (sums.pore_n[k] >= min_count) ps.push_back({cx, cy, sums.pore_sum[k] / sums.pore_n[k], std::min(cap, static_cast<double>(sums.pore_n[k]))});
+        if (sums.matrix_n[k] >= min_count) ms.push_back({cx, cy, sums.matrix_sum[k] / sums.matrix_n[k], std::min(cap, static_cast<double>(sums.matrix_n[k]))});
+      }
+    }
+    pore_q = fit_quadratic(ps, w, h);
+    matrix_q = fit_quadratic(ms, w, h);
+    return !ps.empty();
+  };
+  auto matrix_local = [&]() {
+    for (std::uint32_t by = 0; by < bh; ++by) {
+      for (std::uint32_t bx = 0; bx < bw; ++bx) {
+        double s = 0, c = 0;
+        for (int j = -rb; j <= rb; ++j) {
+          const int yy = static_cast<int>(by) + j;
+          if (yy < 0 || yy >= static_cast<int>(bh)) continue;
+          for (int i = -rb; i <= rb; ++i) {
+            const int xx = static_cast<int>(bx) + i;
+            if (xx < 0 || xx >= static_cast<int>(bw)) continue;
+            const std::size_t k = static_cast<std::size_t>(yy) * bw + static_cast<std::size_t>(xx);
+            s += sums.matrix_sum[k];
+            c += sums.matrix_n[k];
+          }
+        }
+        const double cx = (bx + 0.5) * block - 0.5, cy = (by + 0.5) * block - 0.5;
+        const std::size_t k = std::size_t{by} * bw + bx;
+        matrix_grid[k] = static_cast<float>((s + prior * matrix_q.at(cx, cy)) / (c + prior));
+        pore_grid[k] = static_cast<float>(pore_q.at(cx, cy));
+      }
+    }
+  };
+
+  // Pass 0: classes by value around the slice's Otsu threshold.
+  struct ByValue {
+    double hi, lo;
+    void begin_row(std::uint32_t, std::vector<float>&) {}
+    int operator()(std::uint32_t, float v) const {
+      const auto d = static_cast<double>(v);
+      return d > hi ? 1 : d < lo ? -1 : 0;
+    }
+  };
+  accumulate(ByValue{0.5 * (t0 + f0), 0.5 * (b0 + t0)});
+  bool valid = fit() && (pore_q.mean() - matrix_q.mean()) >= params_.min_separation * sigma;
   if (!valid && !pore_fit_) {
     out.field = FloatImage(w, h, 0.0f);
-    out.pores_found = false;
-  } else {
-    out.field = std::move(g);
-    out.pores_found = valid;
+    record(pore_q.mean(), matrix_q.mean(), false);
+    return out;
   }
+  auto blend_carry = [&]() {
+    if (!valid) {
+      pore_q.c = *pore_fit_;  // no pores here: carry the previous slice's pore level
+    } else if (pore_fit_ && params_.carry > 0.0) {
+      for (std::size_t k = 0; k < 6; ++k) pore_q.c[k] = (1.0 - params_.carry) * pore_q.c[k] + params_.carry * (*pore_fit_)[k];
+    }
+  };
+  blend_carry();
+  matrix_local();
+  const double min_span = 2.0 * sigma;
+  if (valid) {
+    // Pass 1: classes by occupancy (rims, with partial occupancy, are neither pore nor matrix).
+    struct ByOccupancy {
+      const BlockInterp* interp;
+      const std::vector<float>* pore_grid;
+      const std::vector<float>* matrix_grid;
+      std::uint32_t w;
+      double min_span;
+      std::vector<float> fl, bl;
+      void begin_row(std::uint32_t y, std::vector<float>& scratch) {
+        fl.resize(w);
+        bl.resize(w);
+        interp->row(*pore_grid, y, scratch, fl.data(), w);
+        interp->row(*matrix_grid, y, scratch, bl.data(), w);
+      }
+      int operator()(std::uint32_t x, float v) const {
+        const double b = bl[x], span = std::max(static_cast<double>(fl[x]) - b, min_span);
+        const double g = (static_cast<double>(v) - b) / span;
+        return g > 0.75 ? 1 : g < 0.25 ? -1 : 0;
+      }
+    };
+    // accumulate() shares one classifier across threads; give each block row its own copy instead.
+    std::fill(sums.pore_sum.begin(), sums.pore_sum.end(), 0.0);
+    std::fill(sums.matrix_sum.begin(), sums.matrix_sum.end(), 0.0);
+    std::fill(sums.pore_n.begin(), sums.pore_n.end(), 0u);
+    std::fill(sums.matrix_n.begin(), sums.matrix_n.end(), 0u);
+    parallel_for(0, bh, [&](std::size_t by) {
+      ByOccupancy c{&interp, &pore_grid, &matrix_grid, w, min_span, {}, {}};
+      std::vector<float> scratch;
+      for (std::uint32_t y = static_cast<std::uint32_t>(by) * block; y < std::min(h, static_cast<std::uint32_t>(by + 1) * block); ++y) {
+        const float* row = f.pixels.data() + std::size_t{y} * w;
+        c.begin_row(y, scratch);
+        for (std::uint32_t x = 0; x < w; ++x) {
+          const int k = c(x, row[x]);
+          const std::size_t i = by * bw + x / block;
+          if (k > 0) {
+            sums.pore_sum[i] += static_cast<double>(row[x]);
+            ++sums.pore_n[i];
+          } else if (k < 0) {
+            sums.matrix_sum[i] += static_cast<double>(row[x]);
+            ++sums.matrix_n[i];
+          }
+        }
+      }
+    });
+    valid = fit();
+    blend_carry();
+    matrix_local();
+  }
+  // The occupancy field.
+  FloatImage g(w, h);
+  parallel_for(0, h, [&](std::size_t y) {
+    std::vector<float> scratch, fl(w), bl(w);
+    interp.row(pore_grid, static_cast<std::uint32_t>(y), scratch, fl.data(), w);
+    interp.row(matrix_grid, static_cast<std::uint32_t>(y), scratch, bl.data(), w);
+    const float* src = f.pixels.data() + y * w;
+    float* dst = g.pixels.data() + y * w;
+    const auto ms = static_cast<float>(min_span);
+    for (std::uint32_t x = 0; x < w; ++x) dst[x] = (src[x] - bl[x]) / std::max(fl[x] - bl[x], ms);
+  });
+  // Noise of the occupancy in the matrix (robust, every other pixel), and the smoothing that tames it.
+  double noise = 0.0;
+  {
+    std::vector<float> v;
+    v.reserve(g.size() / 4);
+    for (std::uint32_t y = 0; y < h; y += 2) {
+      const float* row = g.pixels.data() + std::size_t{y} * w;
+      for (std::uint32_t x = 0; x < w; x += 2) {
+        if (row[x] < 0.25f) v.push_back(row[x]);
+      }
+    }
+    if (!v.empty()) {
+      auto mid = v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2);
+      std::nth_element(v.begin(), mid, v.end());
+      const float med = *mid;
+      for (auto& x : v) x = std::fabs(x - med);
+      std::nth_element(v.begin(), mid, v.end());
+      noise = 1.4826 * static_cast<double>(*mid);
+    }
+  }
+  int k = 1;
+  if (params_.max_noise > 0 && noise > params_.max_noise) {
+    k = static_cast<int>(std::ceil(noise / params_.max_noise));
+    if (k % 2 == 0) ++k;
+    k = std::min(k, std::max(1, params_.max_smoothing | 1));
+    if (k > 1) g = mean_filter(g, k);
+  }
+  noise_levels_.push_back(noise);
+  smoothing_.push_back(k);
+  out.field = std::move(g);
   if (valid) pore_fit_ = pore_q.c;
-  if (!out.pores_found) ++no_pore_slices_;
-  out.pore_level = pore_q.mean();
-  out.matrix_level = matrix_q.mean();
-  pore_levels_.push_back(out.pore_level);
-  matrix_levels_.push_back(out.matrix_level);
+  record(pore_q.mean(), matrix_q.mean(), valid);
+  return out;
+}
+
+double ThinStructureBoost::scale_of(double peak, const BoostParams& p) {
+  if (peak >= p.full_peak) return 1.0;
+  if (peak >= p.thin_peak) return p.thin_peak + (1.0 - p.thin_peak) * (peak - p.thin_peak) / (p.full_peak - p.thin_peak);
+  if (peak >= p.min_peak) return peak;
+  if (peak <= 0.0) return 1.0;
+  return 1.0 - (1.0 - p.min_peak) * peak / p.min_peak;
+}
+
+namespace {
+
+// Separable running maximum over a (2r+1)^2 window, clipped at the borders.
+FloatImage max_filter(const FloatImage& in, int r) {
+  const std::size_t w = in.width, h = in.height;
+  FloatImage tmp(in.width, in.height), out(in.width, in.height);
+  const auto ru = static_cast<std::size_t>(std::max(0, r));
+  for (std::size_t y = 0; y < h; ++y) {
+    const float* row = in.pixels.data() + y * w;
+    float* dst = tmp.pixels.data() + y * w;
+    for (std::size_t x = 0; x < w; ++x) {
+      const std::size_t lo = x >= ru ? x - ru : 0, hi = std::min(w - 1, x + ru);
+      float m = row[lo];
+      for (std::size_t k = lo + 1; k <= hi; ++k) m = std::max(m, row[k]);
+      dst[x] = m;
+    }
+  }
+  for (std::size_t y = 0; y < h; ++y) {
+    const std::size_t lo = y >= ru ? y - ru : 0, hi = std::min(h - 1, y + ru);
+    float* dst = out.pixels.data() + y * w;
+    std::copy_n(tmp.pixels.data() + lo * w, w, dst);
+    for (std::size_t k = lo + 1; k <= hi; ++k) {
+      const float* src = tmp.pixels.data() + k * w;
+      for (std::size_t x = 0; x < w; ++x) dst[x] = std::max(dst[x], src[x]);
+    }
+  }
+  return out;
+}
+
+// Separable box sum over a (2r+1)^2 window, clipped at the borders (the count is the window's area inside).
+FloatImage box_mean(const FloatImage& in, int r) {
+  const std::size_t w = in.width, h = in.height;
+  const auto ru = static_cast<std::size_t>(std::max(0, r));
+  FloatImage tmp(in.width, in.height), out(in.width, in.height);
+  std::vector<double> prefix(std::max(w, h) + 1);
+  for (std::size_t y = 0; y < h; ++y) {
+    const float* row = in.pixels.data() + y * w;
+    prefix[0] = 0;
+    for (std::size_t x = 0; x < w; ++x) prefix[x + 1] = prefix[x] + static_cast<double>(row[x]);
+    for (std::size_t x = 0; x < w; ++x) {
+      const std::size_t lo = x >= ru ? x - ru : 0, hi = std::min(w, x + ru + 1);
+      tmp.pixels[y * w + x] = static_cast<float>((prefix[hi] - prefix[lo]) / static_cast<double>(hi - lo));
+    }
+  }
+  for (std::size_t x = 0; x < w; ++x) {
+    prefix[0] = 0;
+    for (std::size_t y = 0; y < h; ++y) prefix[y + 1] = prefix[y] + static_cast<double>(tmp.pixels[y * w + x]);
+    for (std::size_t y = 0; y < h; ++y) {
+      const std::size_t lo = y >= ru ? y - ru : 0, hi = std::min(h, y + ru + 1);
+      out.pixels[y * w + x] = static_cast<float>((prefix[hi] - prefix[lo]) / static_cast<double>(hi - lo));
+    }
+  }
+  return out;
+}
+
+}  // namespace
+
+std::vector<FloatImage> ThinStructureBoost::push(FloatImage occupancy) {
+  maxed_.push_back(max_filter(occupancy, p_.radius_xy));
+  summed_.push_back(box_mean(occupancy, p_.radius_xy));
+  fields_.push_back(std::move(occupancy));
+  ++pushed_;
+  std::vector<FloatImage> out;
+  // Slice `emitted_` is complete once radius_z slices after it are in.
+  while (pushed_ >= emitted_ + 1 + static_cast<std::size_t>(std::max(0, p_.radius_z))) out.push_back(finish_front());
+  return out;
+}
+
+std::vector<FloatImage> ThinStructureBoost::flush() {
+  std::vector<FloatImage> out;
+  while (emitted_ < pushed_) out.push_back(finish_front());
+  return out;
+}
+
+FloatImage ThinStructureBoost::finish_front() {
+  // fields_[0] is slice emitted_; the window holds slices from emitted_ - radius_z (those kept) on.
+  const auto rz = static_cast<std::size_t>(std::max(0, p_.radius_z));
+  const std::size_t first = emitted_ >= rz ? emitted_ - rz : 0;  // index of maxed_[0]
+  const std::size_t self = emitted_ - first;
+  const std::size_t last = std::min(maxed_.size() - 1, self + rz);
+  FloatImage out = fields_[self];
+  const std::size_t n = out.size();
+  std::vector<float> peak(maxed_[self].pixels);
+  std::vector<float> mean(n, 0.0f);
+  const std::size_t k0 = self >= rz ? self - rz : 0;
+  for (std::size_t k = k0; k <= last; ++k) {
+    const auto& m = maxed_[k].pixels;
+    const auto& a = summed_[k].pixels;
+    for (std::size_t i = 0; i < n; ++i) {
+      peak[i] = std::max(peak[i], m[i]);
+      mean[i] += a[i];
+    }
+  }
+  const auto slices = static_cast<float>(last - k0 + 1);
+  for (std::size_t i = 0; i < n; ++i) {
+    const double pk = static_cast<double>(peak[i]);
+    const double scale = scale_of(pk, p_);
+    if (scale >= 1.0) continue;
+    const double share = pk > 0 ? static_cast<double>(mean[i] / slices) / pk : 1.0;
+    const double thin = std::clamp((p_.plateau_share - share) / (p_.plateau_share - p_.thin_share), 0.0, 1.0);
+    out.pixels[i] = static_cast<float>(static_cast<double>(out.pixels[i]) / (1.0 - thin * (1.0 - scale)));
+  }
+  ++emitted_;
+  // Drop what no later slice needs: slices before emitted_ - radius_z.
+  const std::size_t new_first = emitted_ >= rz ? emitted_ - rz : 0;
+  const auto drop = static_cast<std::ptrdiff_t>(new_first - first);
+  maxed_.erase(maxed_.begin(), maxed_.begin() + drop);
+  summed_.erase(summed_.begin(), summed_.begin() + drop);
+  fields_.erase(fields_.begin(), fields_.begin() + drop);
   return out;
 }
 
@@ -319,6 +583,9 @@ nlohmann::json Segmenter::summary() const {
       for (double x : v) o.push_back(std::round(x * 100.0) / 100.0);
       return o;
     };
+    j["max_noise"] = params_.max_noise;
+    j["noise_per_slice"] = rounded(noise_levels_);
+    j["smoothing_px_per_slice"] = smoothing_;
     j["pore_level_per_slice"] = rounded(pore_levels_);
     j["matrix_level_per_slice"] = rounded(matrix_levels_);
   } else if (params_.method == SegmentMethod::threshold) {

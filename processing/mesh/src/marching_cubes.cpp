@@ -229,6 +229,9 @@ StreamingMarchingCubes::StreamingMarchingCubes(std::uint32_t width, std::uint32_
   cur_.resize(n);
   prev_in_.resize(n);
   cur_in_.resize(n);
+  words_ = (std::size_t{w_} + 63) / 64;
+  prev_bits_.assign(words_ * h_, 0);
+  cur_bits_.assign(words_ * h_, 0);
   const std::size_t nx = w_ > 0 ? std::size_t{w_ - 1} * h_ : 0;
   const std::size_t ny = h_ > 0 ? std::size_t{w_} * (h_ - 1) : 0;
   prev_x_.assign(nx, -1);
@@ -257,11 +260,18 @@ void StreamingMarchingCubes::add_slice(std::span<const float> values) {
   auto& dst = slices_ == 0 ? prev_ : cur_;
   auto& in = slices_ == 0 ? prev_in_ : cur_in_;
   std::copy(values.begin(), values.begin() + static_cast<std::ptrdiff_t>(n), dst.begin());
+  auto& bits = slices_ == 0 ? prev_bits_ : cur_bits_;
+  std::fill(bits.begin(), bits.end(), 0);
   std::uint64_t inside = 0;
-  for (std::size_t i = 0; i < n; ++i) {
-    // NaN compares false: outside.
-    in[i] = dst[i] > iso_ ? 1 : 0;
-    inside += in[i];
+  for (std::size_t y = 0; y < h_; ++y) {
+    std::uint64_t* row = bits.data() + y * words_;
+    for (std::size_t x = 0; x < w_; ++x) {
+      const std::size_t i = y * w_ + x;
+      // NaN compares false: outside.
+      in[i] = dst[i] > iso_ ? 1 : 0;
+      inside += in[i];
+      row[x >> 6] |= std::uint64_t{in[i]} << (x & 63);
+    }
   }
   inside_voxels_ += inside;
   ++slices_;
@@ -269,6 +279,7 @@ void StreamingMarchingCubes::add_slice(std::span<const float> values) {
   polygonise_slab();
   std::swap(prev_, cur_);
   std::swap(prev_in_, cur_in_);
+  std::swap(prev_bits_, cur_bits_);
   std::swap(prev_x_, cur_x_);
   std::swap(prev_y_, cur_y_);
   std::fill(cur_x_.begin(), cur_x_.end(), -1);
@@ -281,9 +292,31 @@ void StreamingMarchingCubes::polygonise_slab() {
   const Table& tab = table();
   const double z0 = static_cast<double>(slices_ - 2) * voxel_.z_um, z1 = static_cast<double>(slices_ - 1) * voxel_.z_um;
   const std::size_t w = w_;
+  std::vector<std::uint32_t> columns;
+  columns.reserve(w_);
   for (std::uint32_t cy = 0; cy + 1 < h_; ++cy) {
     const std::size_t r0 = std::size_t{cy} * w, r1 = r0 + w;
-    for (std::uint32_t cx = 0; cx + 1 < w_; ++cx) {
+    // The cubes of this row that are neither all inside nor all outside, 64 at a time.
+    columns.clear();
+    const std::uint64_t* p0 = prev_bits_.data() + std::size_t{cy} * words_;
+    const std::uint64_t* p1 = p0 + words_;
+    const std::uint64_t* c0 = cur_bits_.data() + std::size_t{cy} * words_;
+    const std::uint64_t* c1 = c0 + words_;
+    for (std::size_t k = 0; k < words_; ++k) {
+      const std::uint64_t o = p0[k] | p1[k] | c0[k] | c1[k], a = p0[k] & p1[k] & c0[k] & c1[k];
+      const std::uint64_t o_next = k + 1 < words_ ? (p0[k + 1] | p1[k + 1] | c0[k + 1] | c1[k + 1]) : 0;
+      const std::uint64_t a_next = k + 1 < words_ ? (p0[k + 1] & p1[k + 1] & c0[k + 1] & c1[k + 1]) : 0;
+      const std::uint64_t any = o | (o >> 1) | (o_next << 63);
+      const std::uint64_t all = a & ((a >> 1) | (a_next << 63));
+      std::uint64_t mixed = any & ~all;
+      while (mixed) {
+        const auto bit = static_cast<std::uint32_t>(__builtin_ctzll(mixed));
+        mixed &= mixed - 1;
+        const std::uint32_t cx = static_cast<std::uint32_t>(k * 64) + bit;
+        if (cx + 1 < w_) columns.push_back(cx);
+      }
+    }
+    for (const std::uint32_t cx : columns) {
       const std::size_t i00 = r0 + cx, i10 = i00 + 1, i01 = r1 + cx, i11 = i01 + 1;
       const int config = prev_in_[i00] | (prev_in_[i10] << 1) | (prev_in_[i01] << 2) | (prev_in_[i11] << 3) |
                          (cur_in_[i00] << 4) | (cur_in_[i10] << 5) | (cur_in_[i01] << 6) | (cur_in_[i11] << 7);

@@ -222,8 +222,23 @@ TruthDistance::TruthDistance(const PoreModel& truth, const SurfaceSamples& sampl
 TruthDistance::Hit TruthDistance::query(const Eigen::Vector3d& p) const {
   Hit hit{kInf, -1};
   if (samples_.points.empty()) return hit;
+  // Exact distances to the ellipsoids near p (the index is padded, so every ellipsoid within the padding
+  // is a candidate), where the closest point lies on the union's boundary.
+  auto try_ellipsoid = [&](std::int32_t k) {
+    Eigen::Vector3d q;
+    const double d = distance_to_ellipsoid(truth_.ellipsoids[static_cast<std::size_t>(k)], p, &q);
+    if (d >= hit.distance) return;
+    for (auto o : truth_.candidates(q)) {
+      if (o != k && truth_.ellipsoids[static_cast<std::size_t>(o)].implicit(q) < -1e-9) return;
+    }
+    hit.distance = d;
+    hit.ellipsoid = k;
+  };
+  for (auto k : truth_.candidates(p)) try_ellipsoid(k);
+  if (hit.ellipsoid >= 0) return hit;
+  // Farther than the padding, or inside where the nearest boundary point is not on a candidate: the
+  // nearest surface sample, by rings of cells outward until the ring is farther than the best so far.
   const GridBuilder g{origin_, cell_, dims_};
-  // Nearest sample: rings of cells outward until the ring is farther than the best so far.
   const auto c = g.cell_of(p);
   double best2 = kInf;
   std::uint32_t best_i = 0;
@@ -252,19 +267,7 @@ TruthDistance::Hit TruthDistance::query(const Eigen::Vector3d& p) const {
   }
   hit.distance = std::sqrt(best2);
   hit.ellipsoid = samples_.ellipsoid[best_i];
-  // Exact distances to the ellipsoids near p, where the closest point lies on the union's boundary.
-  auto try_ellipsoid = [&](std::int32_t k) {
-    Eigen::Vector3d q;
-    const double d = distance_to_ellipsoid(truth_.ellipsoids[static_cast<std::size_t>(k)], p, &q);
-    if (d >= hit.distance) return;
-    for (auto o : truth_.candidates(q)) {
-      if (o != k && truth_.ellipsoids[static_cast<std::size_t>(o)].implicit(q) < -1e-9) return;
-    }
-    hit.distance = d;
-    hit.ellipsoid = k;
-  };
   try_ellipsoid(hit.ellipsoid);
-  for (auto k : truth_.candidates(p)) try_ellipsoid(k);
   return hit;
 }
 
@@ -329,6 +332,10 @@ nlohmann::json Metrics::to_json() const {
           {"tau_um", tau_um},
           {"model_to_truth_um", {{"mean", mean_abs_um}, {"median", median_abs_um}, {"p95", p95_abs_um}, {"max", max_abs_um}}},
           {"truth_to_model_mean_um", truth_to_model_mean_um},
+          {"recall_pores", recall_pores},
+          {"recall_fractures", recall_fractures},
+          {"truth_area_pores_um2", truth_area_pores_um2},
+          {"truth_area_fractures_um2", truth_area_fractures_um2},
           {"truth_area_um2", truth_area_um2},
           {"model_area_um2", model_area_um2},
           {"samples", {{"model", model_samples}, {"truth", truth_samples}}},
@@ -368,7 +375,8 @@ Metrics evaluate(const TriangleMesh& model, const PoreModel& truth_in, const Met
     model_area += 0.5 * (model.vertices[f[1]] - model.vertices[f[0]]).cross(model.vertices[f[2]] - model.vertices[f[0]]).norm();
   }
   m.model_area_um2 = model_area;
-  const double hm = std::max(h0, std::sqrt(model_area / static_cast<double>(std::max<std::uint64_t>(params.max_samples, 1))));
+  const double hm = std::max(params.spacing_um > 0 ? params.spacing_um : params.tau_um,
+                             std::sqrt(model_area / static_cast<double>(std::max<std::uint64_t>(params.max_samples, 1))));
   m.spacing_model_um = hm;
   const std::size_t stride = std::max<std::size_t>(1, static_cast<std::size_t>(std::ceil(
                                                           static_cast<double>(model.faces.size()) / static_cast<double>(std::max<std::uint64_t>(params.max_samples, 1)))));
@@ -382,7 +390,8 @@ Metrics evaluate(const TriangleMesh& model, const PoreModel& truth_in, const Met
     const double area = 0.5 * (b - a).cross(c - a).norm();
     if (!(area > 0)) continue;
     const double longest = std::max({(b - a).norm(), (c - b).norm(), (a - c).norm()});
-    const int k = std::clamp(static_cast<int>(std::ceil(longest / hm)), 1, 16);
+    // One sample per spacing-sized piece (a marching-cubes triangle is about one).
+    const int k = std::clamp(static_cast<int>(std::ceil(longest / (2.0 * hm))), 1, 16);
     const double w = area / (k * k) * static_cast<double>(stride);
     for (int i = 0; i < k; ++i) {
       for (int j = 0; i + j < k; ++j) {
@@ -416,6 +425,7 @@ Metrics evaluate(const TriangleMesh& model, const PoreModel& truth_in, const Met
     if (!std::isfinite(d)) continue;
     wsum += w;
     within += d <= params.tau_um ? w : 0.0;
+    if (params.keep_errors && d > params.tau_um) m.model_far.push_back(mp[i]);
     double radius = 0.0;
     if (e_model[i] >= 0) {
       auto it = radius_of.find(truth.ellipsoids[static_cast<std::size_t>(e_model[i])].component);
@@ -448,16 +458,28 @@ Metrics evaluate(const TriangleMesh& model, const PoreModel& truth_in, const Met
   const double search = 4.0 * params.tau_um;
   parallel_for(0, d_truth.size(), [&](std::size_t i) { d_truth[i] = to_model.query(truth_samples.points[i], search); });
   double tw = 0, tin = 0, tnear = 0, tnear_w = 0;
+  std::array<double, 2> kind_w{0, 0}, kind_in{0, 0};
   for (std::size_t i = 0; i < d_truth.size(); ++i) {
     const double w = truth_samples.weights[i];
     tw += w;
-    if (d_truth[i] <= params.tau_um) tin += w;
+    const std::size_t kind = truth.ellipsoids[static_cast<std::size_t>(truth_samples.ellipsoid[i])].kind == PoreKind::fracture ? 1 : 0;
+    kind_w[kind] += w;
+    if (d_truth[i] <= params.tau_um) {
+      tin += w;
+      kind_in[kind] += w;
+    } else if (params.keep_errors) {
+      m.truth_missed.push_back(truth_samples.points[i]);
+    }
     if (std::isfinite(d_truth[i])) {
       tnear += w * d_truth[i];
       tnear_w += w;
     }
   }
   m.recall = tw > 0 ? tin / tw : 0.0;
+  m.recall_pores = kind_w[0] > 0 ? kind_in[0] / kind_w[0] : 0.0;
+  m.recall_fractures = kind_w[1] > 0 ? kind_in[1] / kind_w[1] : 0.0;
+  m.truth_area_pores_um2 = kind_w[0];
+  m.truth_area_fractures_um2 = kind_w[1];
   m.mc = m.recall;
   m.truth_to_model_mean_um = tnear_w > 0 ? tnear / tnear_w : 0.0;
   m.f_score = m.precision + m.recall > 0 ? 2.0 * m.precision * m.recall / (m.precision + m.recall) : 0.0;

@@ -6,6 +6,7 @@
 
 #include <cstdint>
 #include <filesystem>
+#include <functional>
 #include <optional>
 #include <string>
 #include <vector>
@@ -40,6 +41,11 @@ Result<TiffStackInfo> probe_tiff(const std::filesystem::path& file);
 // One channel's stack (index into the channel list). RGB pages are converted to grey
 // (0.299 R + 0.587 G + 0.114 B) when `rgb_to_grey`, else refused.
 Result<ImageStack> read_tiff_channel(const std::filesystem::path& file, std::uint32_t channel, bool rgb_to_grey = true);
+
+// The same, one slice at a time in z order: `on_slice` gets each frame as soon as it is decoded (so a
+// consumer can work while the next page is read); an error from it stops the reading and is returned.
+Result<void> for_each_tiff_slice(const std::filesystem::path& file, std::uint32_t channel, bool rgb_to_grey,
+                                 const std::function<Result<void>(Frame)>& on_slice);
 
 // Resolves a channel given by name (case-insensitive, with the aliases light/heavy) or by index.
 Result<std::uint32_t> find_channel(const TiffStackInfo& info, std::string_view name_or_index);

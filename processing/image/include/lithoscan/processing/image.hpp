@@ -49,6 +49,23 @@ FloatImage to_float(const Frame& in);
 // size x size box mean, borders replicated (cv::blur). size 1 copies.
 FloatImage mean_filter(const FloatImage& in, int size);
 
+// A box mean across `size` consecutive slices (odd; 1 = off), centred, the first and last slice replicated
+// beyond the stack. The axial PSF spans several z steps (FWHM 3.2 um at 20x / 0.5 and 488 nm, z step 1 um),
+// so this lowers the noise while barely widening it, where an in-plane mean blurs the undersampled lateral
+// detail. Streaming with a delay of size / 2 slices: push() returns the slices that are complete.
+class ZMean {
+ public:
+  explicit ZMean(int size) : r_(std::max(0, size / 2)) {}
+  std::vector<FloatImage> push(FloatImage slice);
+  std::vector<FloatImage> flush();
+
+ private:
+  FloatImage average(std::size_t e, std::size_t known) const;
+  std::size_t r_;
+  std::vector<FloatImage> window_;  // slices base_ .. base_ + window_.size() - 1
+  std::size_t base_ = 0, pushed_ = 0, emitted_ = 0;
+};
+
 struct PreprocessParams {
   bool equalize = false;  // eq. (1); off by default: measured worse on the phantom (docs/processing-confocal.md)
   bool clahe = false;     // off by default for the same reason

@@ -42,6 +42,11 @@ struct SegmentParams {
   double min_separation = 4.0;  // adaptive: (F - B) / sigma(matrix) below this = no pores in the slice
   double carry = 0.5;        // adaptive: weight of the previous slice's pore-level fit (0 = none)
   double full_scale = 255.0; // largest preprocessed value (255 for 8-bit data or after equalization)
+  // adaptive: deep slices are dim and noisy; where the occupancy's noise in the matrix (robust sigma) is above
+  // max_noise, the field is smoothed in-plane by a box of the smallest odd size that brings it down (up to
+  // max_smoothing px), so that noise does not turn into surfaces.
+  double max_noise = 0.08;
+  int max_smoothing = 9;
 };
 
 // The output of one slice: values and the iso level of the pore surface (inside = value > iso).
@@ -72,10 +77,41 @@ class Segmenter {
 
   SegmentParams params_;
   std::optional<std::array<double, 6>> pore_fit_;   // previous slice's F(x, y) coefficients
-  std::vector<double> pore_levels_, matrix_levels_;
+  std::vector<double> pore_levels_, matrix_levels_, noise_levels_;
+  std::vector<int> smoothing_;
   std::uint32_t slices_ = 0, no_pore_slices_ = 0;
   // global_otsu: histogram of every value over [0, full_scale] (sign-adjusted).
   std::vector<double> hist_;
+};
+
+// Thin bright structures (micro-fractures a few micrometres wide, blurred by the PSF) never reach the pore
+// level: their blurred occupancy peaks below 1, and below 0.5 the half-way surface vanishes. The boost
+// rescales the occupancy by its local peak P (the maximum within `radius_xy` px and `radius_z` slices):
+// g' = g / s(P), s = 1 where P >= full_peak (pores keep the half-way level), s = P where
+// min_peak <= P <= thin_peak (the surface of a thin structure sits at half its maximum), blended in
+// between, and back to 1 as P falls to 0 (noise in the matrix is not amplified). Only thin structures are
+// boosted: with M the mean occupancy over the same window, the boost fades out as M / P rises from
+// thin_share to plateau_share (a bright mineral grain is a plateau, a fracture is not).
+// Streaming with a delay of radius_z slices: push() returns the slices that are complete, flush() the rest.
+struct BoostParams {
+  int radius_xy = 2;   // px
+  int radius_z = 2;    // slices
+  double min_peak = 0.3, thin_peak = 0.6, full_peak = 0.85;
+  double thin_share = 0.35, plateau_share = 0.6;
+};
+
+class ThinStructureBoost {
+ public:
+  explicit ThinStructureBoost(BoostParams p) : p_(p) {}
+  std::vector<FloatImage> push(FloatImage occupancy);
+  std::vector<FloatImage> flush();
+  [[nodiscard]] static double scale_of(double peak, const BoostParams& p);
+
+ private:
+  FloatImage finish_front();
+  BoostParams p_;
+  std::vector<FloatImage> fields_, maxed_, summed_;  // the window of slices, their in-plane maxima and sums
+  std::size_t emitted_ = 0, pushed_ = 0;
 };
 
 }  // namespace lithoscan::image

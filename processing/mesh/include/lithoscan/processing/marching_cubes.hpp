@@ -47,6 +47,8 @@ class StreamingMarchingCubes {
   std::uint32_t slices_ = 0;
   std::vector<float> prev_, cur_;
   std::vector<std::uint8_t> prev_in_, cur_in_;
+  std::vector<std::uint64_t> prev_bits_, cur_bits_;  // the same as bit rows, to skip cubes all in or all out
+  std::size_t words_ = 0;
   std::vector<std::int32_t> prev_x_, prev_y_, cur_x_, cur_y_, z_;  // vertex index per grid edge, -1 = none
   std::uint64_t inside_voxels_ = 0;
   TriangleMesh mesh_;

@@ -69,8 +69,10 @@ class MeshDistance {
 
 struct MetricsParams {
   double tau_um = 1.0;                 // tolerance of MC, precision, recall, F
-  double spacing_um = 0.0;             // sampling of both surfaces (0: tau / 2, widened to max_samples)
-  std::uint64_t max_samples = 3'000'000;  // per surface
+  double spacing_um = 0.0;             // sampling of both surfaces (0: tau / 2 for the truth, tau for the model,
+                                       // widened to keep within max_samples)
+  std::uint64_t max_samples = 2'000'000;  // per surface
+  bool keep_errors = false;            // fill Metrics::model_far / truth_missed
 };
 
 struct Metrics {
@@ -84,9 +86,14 @@ struct Metrics {
   double spacing_model_um = 0.0, spacing_truth_um = 0.0;
   double mean_abs_um = 0.0, median_abs_um = 0.0, p95_abs_um = 0.0, max_abs_um = 0.0;  // model -> truth
   double truth_to_model_mean_um = 0.0;  // over true samples within 4 tau of the model
+  double recall_pores = 0.0, recall_fractures = 0.0;  // recall over the surfaces of pores / of fractures
+  double truth_area_pores_um2 = 0.0, truth_area_fractures_um2 = 0.0;
   double truth_area_um2 = 0.0, model_area_um2 = 0.0;
   std::uint64_t model_samples = 0, truth_samples = 0;
   double seconds = 0.0;
+  // With keep_errors: the model samples farther than tau from the truth, the true samples farther than tau
+  // from the model (where the model is wrong, and what it misses).
+  std::vector<Eigen::Vector3d> model_far, truth_missed;
   [[nodiscard]] nlohmann::json to_json() const;
 };
 

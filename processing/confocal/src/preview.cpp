@@ -1,0 +1,122 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// preview.png: a small z-buffer rasteriser (plain C++), four views of the pore surface, flat shaded.
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+#include <Eigen/Geometry>
+
+#include "lithoscan/core/parallel.hpp"
+#include "lithoscan/processing/confocal.hpp"
+
+namespace lithoscan::confocal {
+namespace {
+
+// Rows of the rotation: screen right, screen down, away from the viewer.
+Eigen::Matrix3d view_rotation(int view) {
+  Eigen::Matrix3d r;
+  switch (view) {
+    case 0:  // top: looking into the sample along +z (x right, y down)
+      r << 1, 0, 0, 0, 1, 0, 0, 0, 1;
+      break;
+    case 1:  // front: looking along +y (x right, depth down)
+      r << 1, 0, 0, 0, 0, 1, 0, -1, 0;
+      break;
+    case 2:  // side: looking along -x (y right, depth down)
+      r << 0, 1, 0, 0, 0, 1, 1, 0, 0;
+      break;
+    default: {  // oblique: azimuth 35 degrees, elevation 30 degrees above the polished surface
+      const Eigen::Matrix3d az = Eigen::AngleAxisd(35.0 * 3.14159265358979 / 180.0, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+      const Eigen::Matrix3d el = Eigen::AngleAxisd(-60.0 * 3.14159265358979 / 180.0, Eigen::Vector3d::UnitX()).toRotationMatrix();
+      r = el * az;
+      break;
+    }
+  }
+  return r;
+}
+
+void render_view(const TriangleMesh& m, int view, std::uint32_t n, std::vector<std::uint8_t>& rgb) {
+  rgb.assign(std::size_t{n} * n * 3, 30);
+  if (m.faces.empty()) return;
+  const Eigen::Matrix3d r = view_rotation(view);
+  std::vector<Eigen::Vector3d> p(m.vertices.size());
+  Eigen::Vector3d lo = Eigen::Vector3d::Constant(std::numeric_limits<double>::infinity()), hi = -lo;
+  for (std::size_t i = 0; i < p.size(); ++i) {
+    p[i] = r * m.vertices[i];
+    lo = lo.cwiseMin(p[i]);
+    hi = hi.cwiseMax(p[i]);
+  }
+  const double span = std::max({hi.x() - lo.x(), hi.y() - lo.y(), 1e-9});
+  const double scale = 0.94 * n / span;
+  const double ox = 0.5 * (n - scale * (hi.x() - lo.x())), oy = 0.5 * (n - scale * (hi.y() - lo.y()));
+  for (auto& q : p) {
+    q.x() = ox + (q.x() - lo.x()) * scale;
+    q.y() = oy + (q.y() - lo.y()) * scale;
+  }
+  std::vector<float> depth(std::size_t{n} * n, std::numeric_limits<float>::infinity());
+  const Eigen::Vector3d light = Eigen::Vector3d(-0.3, -0.4, -1.0).normalized();  // from the viewer, upper left
+  const bool colours = m.colors.size() == m.vertices.size();
+  auto shade = [&](std::size_t f, std::array<std::uint8_t, 3>& out) {
+    const auto& t = m.faces[f];
+    const Eigen::Vector3d nrm = (p[t[1]] - p[t[0]]).cross(p[t[2]] - p[t[0]]).normalized();
+    const double lambert = 0.25 + 0.75 * std::fabs(nrm.dot(light));
+    double tex = 1.0;
+    if (colours) tex = 0.45 + 0.55 * (m.colors[t[0]][0] + m.colors[t[1]][0] + m.colors[t[2]][0]) / (3.0 * 255.0);
+    const double base[3] = {0.95, 0.62, 0.30};
+    for (int k = 0; k < 3; ++k) out[static_cast<std::size_t>(k)] = static_cast<std::uint8_t>(std::clamp(255.0 * base[k] * lambert * tex, 0.0, 255.0));
+  };
+  auto plot = [&](int x, int y, double z, const std::array<std::uint8_t, 3>& c) {
+    if (x < 0 || y < 0 || x >= static_cast<int>(n) || y >= static_cast<int>(n)) return;
+    const std::size_t i = static_cast<std::size_t>(y) * n + static_cast<std::size_t>(x);
+    if (static_cast<float>(z) >= depth[i]) return;
+    depth[i] = static_cast<float>(z);
+    std::copy(c.begin(), c.end(), rgb.begin() + static_cast<std::ptrdiff_t>(3 * i));
+  };
+  std::array<std::uint8_t, 3> c{};
+  for (std::size_t f = 0; f < m.faces.size(); ++f) {
+    const auto& t = m.faces[f];
+    const Eigen::Vector3d &a = p[t[0]], &b = p[t[1]], &d = p[t[2]];
+    const double x0 = std::min({a.x(), b.x(), d.x()}), x1 = std::max({a.x(), b.x(), d.x()});
+    const double y0 = std::min({a.y(), b.y(), d.y()}), y1 = std::max({a.y(), b.y(), d.y()});
+    if (x1 < 0 || y1 < 0 || x0 >= n || y0 >= n) continue;
+    shade(f, c);
+    if (x1 - x0 < 1.5 && y1 - y0 < 1.5) {  // smaller than a pixel: a splat
+      const Eigen::Vector3d g = (a + b + d) / 3.0;
+      plot(static_cast<int>(g.x()), static_cast<int>(g.y()), g.z(), c);
+      continue;
+    }
+    const double area = (b.x() - a.x()) * (d.y() - a.y()) - (b.y() - a.y()) * (d.x() - a.x());
+    if (std::fabs(area) < 1e-12) continue;
+    for (int y = std::max(0, static_cast<int>(y0)); y <= std::min(static_cast<int>(n) - 1, static_cast<int>(y1)); ++y) {
+      for (int x = std::max(0, static_cast<int>(x0)); x <= std::min(static_cast<int>(n) - 1, static_cast<int>(x1)); ++x) {
+        const double px = x + 0.5, py = y + 0.5;
+        const double w0 = ((b.x() - px) * (d.y() - py) - (b.y() - py) * (d.x() - px)) / area;
+        const double w1 = ((d.x() - px) * (a.y() - py) - (d.y() - py) * (a.x() - px)) / area;
+        const double w2 = 1.0 - w0 - w1;
+        if (w0 < 0 || w1 < 0 || w2 < 0) continue;
+        plot(x, y, w0 * a.z() + w1 * b.z() + w2 * d.z(), c);
+      }
+    }
+  }
+}
+
+}  // namespace
+
+Picture render_preview(const TriangleMesh& mesh, std::uint32_t panel) {
+  Picture pic;
+  const std::uint32_t gap = 4;
+  pic.width = pic.height = 2 * panel + 3 * gap;
+  pic.rgb.assign(std::size_t{pic.width} * pic.height * 3, 12);
+  std::array<std::vector<std::uint8_t>, 4> views;
+  parallel_for(0, 4, [&](std::size_t v) { render_view(mesh, static_cast<int>(v), panel, views[v]); });
+  for (std::size_t v = 0; v < 4; ++v) {
+    const std::uint32_t px = gap + static_cast<std::uint32_t>(v % 2) * (panel + gap), py = gap + static_cast<std::uint32_t>(v / 2) * (panel + gap);
+    for (std::uint32_t y = 0; y < panel; ++y) {
+      std::copy_n(views[v].begin() + static_cast<std::ptrdiff_t>(std::size_t{y} * panel * 3), std::size_t{panel} * 3,
+                  pic.rgb.begin() + static_cast<std::ptrdiff_t>((std::size_t{py + y} * pic.width + px) * 3));
+    }
+  }
+  return pic;
+}
+
+}  // namespace lithoscan::confocal

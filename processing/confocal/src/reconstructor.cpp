@@ -1,0 +1,517 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+
+#include <fmt/format.h>
+
+#include "lithoscan/core/files.hpp"
+#include "lithoscan/core/log.hpp"
+#include "lithoscan/core/parallel.hpp"
+#include "lithoscan/core/pore_model.hpp"
+#include "lithoscan/formats/ply.hpp"
+#include "lithoscan/formats/png.hpp"
+#include "lithoscan/processing/confocal.hpp"
+#include "lithoscan/processing/marching_cubes.hpp"
+
+namespace lithoscan::confocal {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+
+constexpr std::size_t kHistBins = 4096;
+constexpr const char* kFrame =
+    "stack: x = column * PhysicalSizeX, y = row * PhysicalSizeY, z = slice * PhysicalSizeZ, origin at the centre of voxel (0,0,0)";
+
+std::string_view optimizer_name(Optimizer o) { return o == Optimizer::energy ? "energy" : "remesh"; }
+
+}  // namespace
+
+std::string_view surface_method_name(SurfaceMethod m) noexcept { return m == SurfaceMethod::mc ? "mc" : "gp3"; }
+
+Result<SurfaceMethod> parse_surface_method(std::string_view name) {
+  if (name == "mc") return SurfaceMethod::mc;
+  if (name == "gp3") return SurfaceMethod::gp3;
+  return fail(Errc::invalid_argument, "--method {}: unknown (allowed: gp3, mc)", name);
+}
+
+nlohmann::json ReconstructParams::to_json() const {
+  nlohmann::json j;
+  if (voxel) j["voxel_size_um"] = {voxel->x_um, voxel->y_um, voxel->z_um};
+  j["preprocess"] = {{"grayscale", "ITU-R BT.601 luma for RGB input (the reader); grey input unchanged"},
+                     {"equalize_eq1", preprocess.equalize},
+                     {"clahe", preprocess.clahe},
+                     {"clahe_clip_limit", preprocess.clahe_params.clip_limit},
+                     {"clahe_tiles", preprocess.clahe_params.tiles},
+                     {"mean_filter_size", preprocess.mean_size},
+                     {"z_mean_slices", z_mean}};
+  j["segmentation"] = {{"method", image::segment_method_name(segment.method)},
+                       {"pores", segment.pores_bright ? "bright" : "dark"},
+                       {"threshold", segment.threshold},
+                       {"level", segment.level},
+                       {"tiles", segment.tiles},
+                       {"matrix_window_px", segment.matrix_window},
+                       {"min_separation", segment.min_separation},
+                       {"carry", segment.carry}};
+  j["thin_structure_boost"] = boost && segment.method == image::SegmentMethod::adaptive;
+  if (boost) {
+    j["boost"] = {{"radius_um", boost_radius_um}, {"radius_z_um", boost_radius_z_um}, {"min_peak", boost_params.min_peak},
+                  {"thin_peak", boost_params.thin_peak}, {"full_peak", boost_params.full_peak}};
+  }
+  j["method"] = surface_method_name(method);
+  if (method == SurfaceMethod::gp3) j["gp3"] = gp3.to_json();
+  j["min_component_faces"] = min_component_faces;
+  j["hole_fill"] = hole_fill;
+  if (hole_fill) {
+    j["holes"] = holes.to_json();
+    j["holes"]["max_diameter_voxels"] = hole_max_diameter_voxels;
+  }
+  j["subdivide"] = subdivide;
+  if (subdivide) j["subdivision"] = {{"iterations", subdivide_iterations}, {"scope", subdivide_scope == SubdivideScope::patches ? "patches" : "whole"}};
+  j["optimize"] = optimize;
+  if (optimize) {
+    j["optimizer"] = optimizer_name(optimizer);
+    if (optimizer == Optimizer::energy) {
+      j["optimization"] = optimize_params.to_json();
+    } else {
+      j["optimization"] = {{"target_edge_um", remesh_edge_um}, {"iterations", remesh_iterations}};
+    }
+  }
+  j["texture"] = texture;
+  j["texture_offset_voxels"] = texture_offset_voxels;
+  if (truth) j["truth"] = truth->string();
+  j["tau_um"] = metrics.tau_um;
+  return j;
+}
+
+struct StackReconstructor::State {
+  std::uint32_t width = 0, height = 0, slices = 0;
+  PixelType type = PixelType::u8;
+  double full_scale = 255.0;
+  VoxelSize voxel{};
+  bool voxel_known = false;
+  double first_z = 0.0;
+  std::unique_ptr<image::Segmenter> segmenter;
+  std::unique_ptr<image::ThinStructureBoost> boost;
+  std::unique_ptr<image::ZMean> zmean;
+  std::unique_ptr<mesh::StreamingMarchingCubes> mc;
+  std::vector<image::FloatImage> waiting;   // fields not yet polygonised (global Otsu, or the voxel not yet known)
+  float iso = 0.5f;
+  std::vector<Frame> raw;                   // for the texture
+  std::vector<std::uint64_t> hist = std::vector<std::uint64_t>(kHistBins, 0);
+  std::uint64_t voxels = 0, zeros = 0, saturated = 0;
+  double vmin = std::numeric_limits<double>::infinity(), vmax = -std::numeric_limits<double>::infinity();
+  image::PreprocessTimes pre;
+  double segment_s = 0.0, mc_s = 0.0, consume_s = 0.0, consume_max_s = 0.0;
+};
+
+StackReconstructor::StackReconstructor(ReconstructParams params) : params_(std::move(params)), state_(std::make_unique<State>()) {}
+StackReconstructor::~StackReconstructor() = default;
+
+std::uint32_t StackReconstructor::slices() const noexcept { return state_->slices; }
+
+void StackReconstructor::segment_and_feed(image::FloatImage filtered) {
+  State& s = *state_;
+  const auto t_seg = Clock::now();
+  image::SegmentedSlice seg = s.segmenter->next(filtered);
+  s.segment_s += since(t_seg);
+  const auto t_mc = Clock::now();
+  s.iso = seg.iso;
+  if (s.boost) {
+    for (auto& ready : s.boost->push(std::move(seg.field))) feed(std::move(ready));
+  } else {
+    feed(std::move(seg.field));
+  }
+  s.mc_s += since(t_mc);
+}
+
+void StackReconstructor::feed(image::FloatImage field) {
+  State& s = *state_;
+  if (params_.segment.method == image::SegmentMethod::global_otsu || !s.voxel_known) {
+    s.waiting.push_back(std::move(field));
+    return;
+  }
+  if (!s.mc) {
+    s.mc = std::make_unique<mesh::StreamingMarchingCubes>(s.width, s.height, s.voxel, s.iso);
+    for (const auto& w : s.waiting) s.mc->add_slice(w.pixels);
+    s.waiting.clear();
+  }
+  s.mc->add_slice(field.pixels);
+}
+
+Result<void> StackReconstructor::consume(const Frame& slice, std::uint32_t index) {
+  const auto t0 = Clock::now();
+  if (index == 0 && state_->slices > 0) state_ = std::make_unique<State>();  // resumed from the start
+  State& s = *state_;
+  if (index != s.slices) {
+    return fail(Errc::invalid_argument, "slice {} arrived after {} slices: slices must come in order from 0", index, s.slices);
+  }
+  if (auto v = slice.validate(); !v) return fail(v.error().with_context(fmt::format("slice {}", index)));
+  if (s.slices == 0) {
+    s.width = slice.width();
+    s.height = slice.height();
+    s.type = slice.pixel_type();
+    const int bits = std::clamp<int>(slice.significant_bits, 1, s.type == PixelType::u8 ? 8 : 16);
+    s.full_scale = std::pow(2.0, bits) - 1.0;
+    if (s.width < 2 || s.height < 2) return fail(Errc::invalid_argument, "slices of {}x{} pixels are too small for a 3D model", s.width, s.height);
+    if (params_.voxel) {
+      s.voxel = *params_.voxel;
+      s.voxel_known = true;
+    } else {
+      s.voxel = {slice.pixel_size_x_um, slice.pixel_size_y_um, std::numeric_limits<double>::quiet_NaN()};
+      if (!(std::isfinite(s.voxel.x_um) && s.voxel.x_um > 0 && std::isfinite(s.voxel.y_um) && s.voxel.y_um > 0)) {
+        return fail(Errc::invalid_argument, "slice 0 has no pixel size ({} x {} um): give the voxel size", s.voxel.x_um, s.voxel.y_um);
+      }
+      s.first_z = slice.z_um;
+    }
+    if (s.voxel_known && !(s.voxel.x_um > 0 && s.voxel.y_um > 0 && s.voxel.z_um > 0 && std::isfinite(s.voxel.x_um + s.voxel.y_um + s.voxel.z_um))) {
+      return fail(Errc::invalid_argument, "voxel size {} x {} x {} um is not a positive number on every axis", s.voxel.x_um, s.voxel.y_um, s.voxel.z_um);
+    }
+    auto seg = params_.segment;
+    seg.full_scale = params_.preprocess.equalize ? 255.0 : s.full_scale;
+    s.segmenter = std::make_unique<image::Segmenter>(seg);
+    s.zmean = std::make_unique<image::ZMean>(params_.z_mean);
+    if (params_.boost && seg.method == image::SegmentMethod::adaptive) {
+      auto bp = params_.boost_params;
+      bp.radius_xy = std::max(1, static_cast<int>(std::lround(params_.boost_radius_um / std::min(s.voxel.x_um, s.voxel.y_um))));
+      // The z step may not be known yet (frames without a given voxel size): assume 1 um then.
+      const double dz = s.voxel_known ? s.voxel.z_um : 1.0;
+      bp.radius_z = std::max(1, static_cast<int>(std::lround(params_.boost_radius_z_um / dz)));
+      s.boost = std::make_unique<image::ThinStructureBoost>(bp);
+    }
+  } else {
+    if (slice.width() != s.width || slice.height() != s.height || slice.pixel_type() != s.type) {
+      return fail(Errc::invalid_argument, "slice {} is {}x{} {}, slice 0 was {}x{} {}", index, slice.width(), slice.height(),
+                  pixel_type_name(slice.pixel_type()), s.width, s.height, pixel_type_name(s.type));
+    }
+    if (!s.voxel_known && s.slices == 1) {
+      const double dz = slice.z_um - s.first_z;
+      if (!(std::isfinite(dz) && dz > 0)) {
+        return fail(Errc::invalid_argument, "slices 0 and 1 are at z = {} and {} um: the z step is unknown, give the voxel size", s.first_z, slice.z_um);
+      }
+      s.voxel.z_um = dz;
+      s.voxel_known = true;
+    }
+  }
+  // Statistics of the raw values (black, saturated, contrast, texture range).
+  {
+    const double scale = static_cast<double>(kHistBins) / (s.full_scale + 1.0);
+    std::uint64_t zeros = 0, sat = 0;
+    double mn = s.vmin, mx = s.vmax;
+    auto scan = [&](auto px) {
+      for (auto v : px) {
+        const auto d = static_cast<double>(v);
+        zeros += v == 0;
+        sat += d >= s.full_scale;
+        mn = std::min(mn, d);
+        mx = std::max(mx, d);
+        ++s.hist[std::min(kHistBins - 1, static_cast<std::size_t>(d * scale))];
+      }
+    };
+    if (s.type == PixelType::u8) {
+      scan(slice.pixels8());
+    } else {
+      scan(slice.pixels16());
+    }
+    s.zeros += zeros;
+    s.saturated += sat;
+    s.vmin = mn;
+    s.vmax = mx;
+    s.voxels += slice.pixel_count();
+  }
+  if (params_.texture) s.raw.push_back(slice);
+
+  auto pre = image::preprocess(slice, params_.preprocess, &s.pre);
+  if (!pre) return fail(pre.error().with_context(fmt::format("slice {}", index)));
+  for (auto& ready : s.zmean->push(std::move(*pre))) segment_and_feed(std::move(ready));
+  ++s.slices;
+  const double dt = since(t0);
+  s.consume_s += dt;
+  s.consume_max_s = std::max(s.consume_max_s, dt);
+  return {};
+}
+
+Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::path& out_dir, const processing::ProgressCallback& progress) {
+  const auto t_finish = Clock::now();
+  auto logger = log::get("confocal");
+  State& s = *state_;
+  auto report_progress = [&](const char* stage, double fraction, std::string detail = {}) {
+    if (progress) progress({stage, fraction, std::move(detail)});
+  };
+  // Bad input: nothing to reconstruct.
+  if (s.slices == 0) return fail(Errc::invalid_argument, "no slices were given");
+  if (s.slices == 1) return fail(Errc::invalid_argument, "the stack has one slice: a 3D model needs at least two");
+  if (!(s.vmax > s.vmin)) {
+    if (s.vmax <= 0) return fail(Errc::invalid_argument, "every voxel is 0: the stack is black");
+    if (s.vmax >= s.full_scale) return fail(Errc::invalid_argument, "every voxel is at full scale ({}): the stack is saturated", s.full_scale);
+    return fail(Errc::invalid_argument, "every voxel has the value {}: the stack has no contrast", s.vmax);
+  }
+  const double nvox = static_cast<double>(s.voxels);
+  if (static_cast<double>(s.zeros) >= 0.999 * nvox) {
+    return fail(Errc::invalid_argument, "{:.2f} % of the voxels are 0: the stack is black", 100.0 * static_cast<double>(s.zeros) / nvox);
+  }
+  if (static_cast<double>(s.saturated) >= 0.5 * nvox) {
+    return fail(Errc::invalid_argument, "{:.1f} % of the voxels are at full scale ({}): the stack is saturated",
+                100.0 * static_cast<double>(s.saturated) / nvox, s.full_scale);
+  }
+  // Truth first: a bad file should fail before minutes of work.
+  std::optional<PoreModel> truth;
+  if (params_.truth) {
+    auto t = PoreModel::load_json(*params_.truth);
+    if (!t) return fail(t.error());
+    truth = std::move(*t);
+  }
+
+  nlohmann::json stages = nlohmann::json::array();
+  nlohmann::json warnings = nlohmann::json::array();
+  auto stage = [&](const std::string& name, double seconds, nlohmann::json extra = nlohmann::json::object()) {
+    extra["name"] = name;
+    extra["seconds"] = seconds;
+    stages.push_back(std::move(extra));
+  };
+  stage("preprocessing", s.pre.equalize_s + s.pre.clahe_s + s.pre.mean_s,
+        {{"equalize_s", s.pre.equalize_s}, {"clahe_s", s.pre.clahe_s}, {"mean_filter_s", s.pre.mean_s}});
+  stage("segmentation", s.segment_s);
+
+  // The isosurface (its vertices are the point cloud of the boundaries).
+  report_progress("surface", 0.0);
+  auto t = Clock::now();
+  for (auto& ready : s.zmean->flush()) segment_and_feed(std::move(ready));
+  if (s.boost) {
+    for (auto& ready : s.boost->flush()) feed(std::move(ready));
+  }
+  if (params_.segment.method == image::SegmentMethod::global_otsu) {
+    const double thr = s.segmenter->global_threshold();
+    s.iso = static_cast<float>(thr);
+    s.mc = std::make_unique<mesh::StreamingMarchingCubes>(s.width, s.height, s.voxel, s.iso);
+    for (const auto& w : s.waiting) s.mc->add_slice(w.pixels);
+    s.waiting.clear();
+  }
+  if (!s.mc) return fail(Errc::internal, "no isosurface was built");
+  const double porosity = static_cast<double>(s.mc->inside_voxels()) / nvox;
+  TriangleMesh mesh = s.mc->take_mesh();
+  s.mc.reset();
+  const std::size_t mc_faces = mesh.faces.size();
+  const std::size_t degenerate = mesh::remove_degenerate_faces(mesh);
+  const std::size_t specks = mesh::remove_small_components(mesh, params_.min_component_faces);
+  mesh::remove_unreferenced_vertices(mesh);
+  const std::size_t points = mesh.vertices.size();
+  stage(params_.method == SurfaceMethod::mc ? "marching_cubes" : "point_cloud", s.mc_s + since(t),
+        {{"iso_level", s.iso}, {"faces", mc_faces}, {"degenerate_faces_removed", degenerate}, {"speck_faces_removed", specks}, {"points", points}});
+
+  if (params_.method == SurfaceMethod::gp3) {
+    report_progress("triangulation", 0.0, "greedy projection");
+    t = Clock::now();
+    mesh::compute_vertex_normals(mesh);
+    PointCloud cloud;
+    cloud.unit = "um";
+    cloud.points = mesh.vertices;
+    cloud.normals = mesh.normals;
+    auto g = params_.gp3;
+    if (!(g.search_radius_um > 0)) g.search_radius_um = 3.0 * std::max({s.voxel.x_um, s.voxel.y_um, s.voxel.z_um});
+    auto tri = greedy_projection(cloud, g);
+    if (!tri) return fail(tri.error());
+    mesh = std::move(*tri);
+    mesh::remove_degenerate_faces(mesh);
+    stage("triangulation", since(t), {{"method", "pcl::GreedyProjectionTriangulation"}, {"parameters", g.to_json()}, {"faces", mesh.faces.size()}});
+  }
+
+  const double lateral = std::max(s.voxel.x_um, s.voxel.y_um);
+  nlohmann::json holes_json = nullptr;
+  std::vector<std::uint8_t> patch;
+  if (params_.hole_fill) {
+    report_progress("hole filling", 0.0);
+    t = Clock::now();
+    auto hp = params_.holes;
+    hp.volume = Eigen::AlignedBox3d(Eigen::Vector3d::Zero(), Eigen::Vector3d((s.width - 1) * s.voxel.x_um, (s.height - 1) * s.voxel.y_um,
+                                                                            (s.slices - 1) * s.voxel.z_um));
+    // Marching cubes puts the cut exactly on the volume's faces; greedy projection leaves a ragged edge there.
+    hp.cut_distance = params_.method == SurfaceMethod::mc ? 1e-6 * lateral : 1.5 * lateral;
+    if (params_.hole_max_diameter_voxels > 0 && hp.max_diameter <= 0) hp.max_diameter = params_.hole_max_diameter_voxels * lateral;
+    auto filled = mesh::fill_holes(mesh, hp);
+    if (!filled) return fail(filled.error());
+    patch = std::move(filled->patch_faces);
+    holes_json = filled->to_json();
+    stage("hole_filling", since(t), {{"method", "CGAL triangulate_refine_and_fair_hole"}, {"parameters", hp.to_json()}, {"result", holes_json}});
+  }
+  if (params_.subdivide && params_.subdivide_iterations > 0) {
+    report_progress("subdivision", 0.0);
+    t = Clock::now();
+    nlohmann::json sub;
+    if (params_.subdivide_scope == SubdivideScope::whole) {
+      LITHOSCAN_TRY(mesh::loop_subdivide_all(mesh, params_.subdivide_iterations));
+      sub = {{"scope", "whole"}, {"method", "CGAL Subdivision_method_3::Loop_subdivision"}, {"faces_after", mesh.faces.size()}};
+    } else {
+      if (patch.size() != mesh.faces.size()) patch.assign(mesh.faces.size(), 0);
+      const auto rep = mesh::loop_subdivide(mesh, patch, params_.subdivide_iterations);
+      sub = {{"scope", "patches"}, {"method", "Loop (eq. 7) on the hole-filling patches"}, {"faces_before", rep.faces_before},
+             {"faces_after", rep.faces_after}, {"vertices_added", rep.vertices_added}};
+    }
+    stage("subdivision", since(t), sub);
+  }
+  if (params_.optimize) {
+    report_progress("optimization", 0.0);
+    t = Clock::now();
+    if (params_.optimizer == Optimizer::energy) {
+      const auto rep = mesh::optimize_energy(mesh, params_.optimize_params);
+      stage("optimization", since(t), {{"method", "energy minimisation (eq. 8)"}, {"parameters", params_.optimize_params.to_json()}, {"result", rep.to_json()}});
+    } else {
+      mesh::RemeshParams rp;
+      rp.iterations = params_.remesh_iterations;
+      rp.target_edge = params_.remesh_edge_um > 0 ? params_.remesh_edge_um : mesh::measure_quality(mesh).mean_edge_length;
+      LITHOSCAN_TRY(mesh::isotropic_remesh(mesh, rp));
+      stage("optimization", since(t), {{"method", "CGAL isotropic_remeshing"}, {"target_edge_um", rp.target_edge}, {"iterations", rp.iterations}});
+    }
+  }
+
+  report_progress("normals", 0.0);
+  t = Clock::now();
+  mesh.unit = "um";
+  mesh::compute_vertex_normals(mesh);
+  stage("normals", since(t));
+
+  if (params_.texture && !s.raw.empty()) {
+    report_progress("texture", 0.0);
+    t = Clock::now();
+    // Contrast range of the raw data: 0.5 and 99.5 percentiles.
+    std::uint64_t total = 0;
+    for (auto c : s.hist) total += c;
+    auto percentile = [&](double q) {
+      std::uint64_t acc = 0;
+      for (std::size_t i = 0; i < kHistBins; ++i) {
+        acc += s.hist[i];
+        if (static_cast<double>(acc) >= q * static_cast<double>(total)) return (static_cast<double>(i) + 0.5) * (s.full_scale + 1.0) / kHistBins;
+      }
+      return s.full_scale;
+    };
+    const double lo = percentile(0.005), hi = std::max(percentile(0.995), lo + 1.0);
+    const double off = params_.texture_offset_voxels * lateral;
+    mesh.colors.assign(mesh.vertices.size(), Rgb{0, 0, 0});
+    const std::size_t w = s.width, h = s.height, d = s.raw.size();
+    parallel_for(0, mesh.vertices.size(), [&](std::size_t i) {
+      const Eigen::Vector3d q = mesh.vertices[i] + off * mesh.normals[i].cast<double>();
+      const double gx = std::clamp(q.x() / s.voxel.x_um, 0.0, static_cast<double>(w - 1));
+      const double gy = std::clamp(q.y() / s.voxel.y_um, 0.0, static_cast<double>(h - 1));
+      const double gz = std::clamp(q.z() / s.voxel.z_um, 0.0, static_cast<double>(d - 1));
+      const auto x0 = std::min(static_cast<std::size_t>(gx), w - 2), y0 = std::min(static_cast<std::size_t>(gy), h - 2);
+      const auto z0 = std::min(static_cast<std::size_t>(gz), d > 1 ? d - 2 : 0);
+      const double fx = gx - x0, fy = gy - y0, fz = d > 1 ? gz - z0 : 0.0;
+      double v = 0;
+      for (int k = 0; k < 2; ++k) {
+        const Frame& f = s.raw[std::min(d - 1, z0 + static_cast<std::size_t>(k))];
+        const double wz = k ? fz : 1.0 - fz;
+        const double a = f.at(static_cast<std::uint32_t>(x0), static_cast<std::uint32_t>(y0)), b = f.at(static_cast<std::uint32_t>(x0 + 1), static_cast<std::uint32_t>(y0));
+        const double c = f.at(static_cast<std::uint32_t>(x0), static_cast<std::uint32_t>(y0 + 1)), e = f.at(static_cast<std::uint32_t>(x0 + 1), static_cast<std::uint32_t>(y0 + 1));
+        v += wz * ((1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * e));
+      }
+      const auto g = static_cast<std::uint8_t>(std::clamp((v - lo) / (hi - lo) * 255.0, 0.0, 255.0));
+      mesh.colors[i] = {g, g, g};
+    });
+    stage("texture", since(t), {{"method", "per-vertex grey, trilinear in the source slices"}, {"offset_um", off}, {"range", {lo, hi}}});
+    s.raw.clear();
+  }
+
+  report_progress("quality", 0.0);
+  t = Clock::now();
+  const auto quality = mesh::measure_quality(mesh);
+  stage("quality", since(t));
+  if (mesh.faces.empty()) warnings.push_back("no pore surface was found: the mesh is empty");
+  if (holes_json.is_object() && holes_json.value("left_open_too_large", 0) > 0) {
+    warnings.push_back(fmt::format("{} holes were larger than the bound and are left open", holes_json["left_open_too_large"].get<int>()));
+  }
+
+  // Outputs, each under a temporary name renamed into place; report.json last.
+  report_progress("writing", 0.0);
+  t = Clock::now();
+  std::error_code ec;
+  std::filesystem::create_directories(out_dir, ec);
+  if (ec) return fail(Errc::io_error, "{}: cannot create the output folder: {}", out_dir.string(), ec.message());
+  processing::Outputs out;
+  formats::PlyWriteOptions po;
+  po.comments = {std::string("frame: ") + kFrame, "pore surface from lithoscan reconstruct (" + std::string(surface_method_name(params_.method)) + ")"};
+  LITHOSCAN_TRY(formats::write_ply(out_dir / "mesh.ply", mesh, po));
+  out.files.push_back(out_dir / "mesh.ply");
+  if (params_.preview) {
+    const Picture pic = render_preview(mesh);
+    LITHOSCAN_TRY(formats::write_png(out_dir / "preview.png", pic.rgb, pic.width, pic.height, 3));
+    out.files.push_back(out_dir / "preview.png");
+  }
+  stage("writing", since(t));
+  const double finish_s = since(t_finish);
+
+  nlohmann::json metrics_json = nullptr;
+  double metrics_s = 0.0;
+  if (truth) {
+    report_progress("metrics", 0.0);
+    t = Clock::now();
+    auto mp = params_.metrics;
+    mp.keep_errors = params_.error_clouds;
+    const auto m = metrics::evaluate(mesh, *truth, mp);
+    metrics_json = m.to_json();
+    if (params_.error_clouds) {
+      PointCloud errors;
+      errors.unit = "um";
+      for (const auto& q : m.model_far) {
+        errors.points.push_back(q);
+        errors.colors.push_back({230, 40, 30});
+      }
+      for (const auto& q : m.truth_missed) {
+        errors.points.push_back(q);
+        errors.colors.push_back({40, 90, 230});
+      }
+      formats::PlyWriteOptions eo;
+      eo.comments = {"red: model samples farther than tau from the true surface; blue: true surface farther than tau from the model"};
+      LITHOSCAN_TRY(formats::write_ply(out_dir / "errors.ply", errors, eo));
+      out.files.push_back(out_dir / "errors.ply");
+    }
+    metrics_s = since(t);
+  }
+
+  double pt = input_seconds_;
+  for (const auto& st : stages) pt += st["seconds"].get<double>();
+  nlohmann::json& r = out.report;
+  r["format"] = "lithoscan-reconstruction";
+  r["version"] = 1;
+  r["source"] = params_.source;
+  r["channel"] = params_.channel;
+  r["unit"] = "um";
+  r["frame"] = kFrame;
+  r["stack"] = {{"width", s.width},
+                {"height", s.height},
+                {"slices", s.slices},
+                {"pixel_type", pixel_type_name(s.type)},
+                {"full_scale", s.full_scale},
+                {"voxel_size_um", {s.voxel.x_um, s.voxel.y_um, s.voxel.z_um}},
+                {"extent_um", {(s.width - 1) * s.voxel.x_um, (s.height - 1) * s.voxel.y_um, (s.slices - 1) * s.voxel.z_um}}};
+  r["method"] = surface_method_name(params_.method);
+  r["parameters"] = params_.to_json();
+  r["stages"] = stages;
+  r["PT_s"] = pt;
+  r["PT_definition"] = "eq. 14: input (acquisition or reading) + every stage above (metrics not included)";
+  r["input_s"] = input_seconds_;
+  r["streaming"] = {{"consume_s", s.consume_s},
+                    {"consume_ms_per_slice", 1e3 * s.consume_s / s.slices},
+                    {"consume_ms_max", 1e3 * s.consume_max_s},
+                    {"finish_s", finish_s}};
+  r["counts"] = {{"points", points}, {"vertices", mesh.vertices.size()}, {"faces", mesh.faces.size()}};
+  r["holes"] = holes_json;
+  r["quality"] = quality.to_json();
+  r["segmentation"] = s.segmenter->summary();
+  r["segmentation"]["porosity"] = porosity;
+  r["metrics"] = metrics_json;
+  r["metrics_s"] = metrics_s;
+  r["warnings"] = warnings;
+  nlohmann::json files = nlohmann::json::array();
+  for (const auto& f : out.files) files.push_back(f.filename().string());
+  files.push_back("report.json");
+  r["files"] = files;
+  LITHOSCAN_TRY(write_file_atomic(out_dir / "report.json", r.dump(2) + "\n"));
+  out.files.push_back(out_dir / "report.json");
+  logger->info("model: {} vertices, {} faces in {:.2f} s after the last slice", mesh.vertices.size(), mesh.faces.size(), finish_s);
+  state_ = std::make_unique<State>();
+  return out;
+}
+
+}  // namespace lithoscan::confocal
