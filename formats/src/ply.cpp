@@ -350,7 +350,10 @@ void vertex_rows(Writer& w, const std::vector<Eigen::Vector3d>& pts, bool dbl, c
 
 Result<void> finish(const std::filesystem::path& file, Writer& w) {
   w.header += "end_header\n";
-  return write_file_atomic(file, w.header + w.body);
+  w.header.reserve(w.header.size() + w.body.size());
+  w.header.append(w.body);
+  w.body = std::string();  // the body's memory goes before the file is written
+  return write_file_atomic(file, w.header);
 }
 
 }  // namespace
@@ -374,6 +377,10 @@ Result<void> write_ply(const std::filesystem::path& file, const TriangleMesh& me
   const bool colors = mesh.colors.size() == n && n > 0;
   vertex_header(w, n, dbl, normals, colors, false, mesh.scalars);
   w.header += fmt::format("element face {}\nproperty list uchar int vertex_indices\n", mesh.faces.size());
+  if (!options.ascii) {
+    const std::size_t per_vertex = (dbl ? 24 : 12) + (normals ? 12 : 0) + (colors ? 3 : 0) + 4 * mesh.scalars.size();
+    w.body.reserve(n * per_vertex + mesh.faces.size() * 13);
+  }
   vertex_rows(w, mesh.vertices, dbl, normals ? &mesh.normals : nullptr, colors ? &mesh.colors : nullptr, nullptr, mesh.scalars);
   for (const auto& f : mesh.faces) {
     w.put(std::uint8_t{3});

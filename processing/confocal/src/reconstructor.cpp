@@ -115,7 +115,7 @@ std::uint32_t StackReconstructor::slices() const noexcept { return state_->slice
 void StackReconstructor::segment_and_feed(image::FloatImage filtered) {
   State& s = *state_;
   const auto t_seg = Clock::now();
-  image::SegmentedSlice seg = s.segmenter->next(filtered);
+  image::SegmentedSlice seg = s.segmenter->next(std::move(filtered));
   s.segment_s += since(t_seg);
   const auto t_mc = Clock::now();
   s.iso = seg.iso;
@@ -138,7 +138,7 @@ void StackReconstructor::feed(image::FloatImage field) {
     for (const auto& w : s.waiting) s.mc->add_slice(w.pixels);
     s.waiting.clear();
   }
-  s.mc->add_slice(field.pixels);
+  s.mc->add_slice(std::move(field.pixels));
 }
 
 Result<void> StackReconstructor::consume(const Frame& slice, std::uint32_t index) {
@@ -321,6 +321,10 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   const double lateral = std::max(s.voxel.x_um, s.voxel.y_um);
   nlohmann::json holes_json = nullptr;
   std::vector<std::uint8_t> patch;
+  // The connectivity, found once and renewed only when a stage changes the faces.
+  t = Clock::now();
+  auto topology = std::make_unique<mesh::Topology>(mesh);
+  stage("topology", since(t));
   if (params_.hole_fill) {
     report_progress("hole filling", 0.0);
     t = Clock::now();
@@ -330,8 +334,9 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     // Marching cubes puts the cut exactly on the volume's faces; greedy projection leaves a ragged edge there.
     hp.cut_distance = params_.method == SurfaceMethod::mc ? 1e-6 * lateral : 1.5 * lateral;
     if (params_.hole_max_diameter_voxels > 0 && hp.max_diameter <= 0) hp.max_diameter = params_.hole_max_diameter_voxels * lateral;
-    auto filled = mesh::fill_holes(mesh, hp);
+    auto filled = mesh::fill_holes(mesh, hp, topology.get());
     if (!filled) return fail(filled.error());
+    if (filled->faces_added > 0) topology = std::make_unique<mesh::Topology>(mesh);
     patch = std::move(filled->patch_faces);
     holes_json = filled->to_json();
     stage("hole_filling", since(t), {{"method", "CGAL triangulate_refine_and_fair_hole"}, {"parameters", hp.to_json()}, {"result", holes_json}});
@@ -342,10 +347,12 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     nlohmann::json sub;
     if (params_.subdivide_scope == SubdivideScope::whole) {
       LITHOSCAN_TRY(mesh::loop_subdivide_all(mesh, params_.subdivide_iterations));
+      topology = std::make_unique<mesh::Topology>(mesh);
       sub = {{"scope", "whole"}, {"method", "CGAL Subdivision_method_3::Loop_subdivision"}, {"faces_after", mesh.faces.size()}};
     } else {
       if (patch.size() != mesh.faces.size()) patch.assign(mesh.faces.size(), 0);
       const auto rep = mesh::loop_subdivide(mesh, patch, params_.subdivide_iterations);
+      if (rep.vertices_added > 0) topology = std::make_unique<mesh::Topology>(mesh);
       sub = {{"scope", "patches"}, {"method", "Loop (eq. 7) on the hole-filling patches"}, {"faces_before", rep.faces_before},
              {"faces_after", rep.faces_after}, {"vertices_added", rep.vertices_added}};
     }
@@ -355,13 +362,14 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     report_progress("optimization", 0.0);
     t = Clock::now();
     if (params_.optimizer == Optimizer::energy) {
-      const auto rep = mesh::optimize_energy(mesh, params_.optimize_params);
+      const auto rep = mesh::optimize_energy(mesh, params_.optimize_params, {}, topology.get());
       stage("optimization", since(t), {{"method", "energy minimisation (eq. 8)"}, {"parameters", params_.optimize_params.to_json()}, {"result", rep.to_json()}});
     } else {
       mesh::RemeshParams rp;
       rp.iterations = params_.remesh_iterations;
       rp.target_edge = params_.remesh_edge_um > 0 ? params_.remesh_edge_um : mesh::measure_quality(mesh).mean_edge_length;
       LITHOSCAN_TRY(mesh::isotropic_remesh(mesh, rp));
+      topology = std::make_unique<mesh::Topology>(mesh);
       stage("optimization", since(t), {{"method", "CGAL isotropic_remeshing"}, {"target_edge_um", rp.target_edge}, {"iterations", rp.iterations}});
     }
   }
@@ -415,7 +423,8 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
 
   report_progress("quality", 0.0);
   t = Clock::now();
-  const auto quality = mesh::measure_quality(mesh);
+  const auto quality = mesh::measure_quality(mesh, topology.get());
+  topology.reset();
   stage("quality", since(t));
   if (mesh.faces.empty()) warnings.push_back("no pore surface was found: the mesh is empty");
   if (holes_json.is_object() && holes_json.value("left_open_too_large", 0) > 0) {

@@ -86,9 +86,8 @@ Result<SegmentMethod> parse_segment_method(std::string_view name) {
   return fail(Errc::invalid_argument, "segmentation method '{}' is unknown (allowed: adaptive, threshold, global-otsu)", name);
 }
 
-SegmentedSlice Segmenter::next(const FloatImage& in) {
+SegmentedSlice Segmenter::next(FloatImage f) {
   ++slices_;
-  FloatImage f = in;
   const auto fs = static_cast<float>(params_.full_scale);
   if (!params_.pores_bright) {
     for (auto& v : f.pixels) v = fs - v;
@@ -160,7 +159,8 @@ struct BlockInterp {
       fx[x] = static_cast<float>(std::clamp(u - i0, 0.0, 1.0));
     }
   }
-  // Values of `grid` (bw x bh) along row y into `out` (width entries).
+  // Values of `grid` (bw x bh) along row y into `out` (width entries): linear between block centres,
+  // constant beyond the first and last, filled run by run.
   void row(const std::vector<float>& grid, std::uint32_t y, std::vector<float>& tmp, float* out, std::uint32_t w) const {
     const double v = (y + 0.5) / b - 0.5;
     const auto j0 = static_cast<std::uint32_t>(std::clamp(std::floor(v), 0.0, static_cast<double>(bh - 1)));
@@ -170,7 +170,19 @@ struct BlockInterp {
     const float* r0 = grid.data() + std::size_t{j0} * bw;
     const float* r1 = grid.data() + std::size_t{j1} * bw;
     for (std::uint32_t i = 0; i < bw; ++i) tmp[i] = r0[i] + fy * (r1[i] - r0[i]);
-    for (std::uint32_t x = 0; x < w; ++x) out[x] = tmp[x0[x]] + fx[x] * (tmp[x1[x]] - tmp[x0[x]]);
+    // Block centre i sits at pixel (i + 0.5) b - 0.5.
+    const double half = 0.5 * b - 0.5;
+    std::uint32_t x = 0;
+    const auto first = static_cast<std::uint32_t>(std::min<double>(w, std::ceil(half)));
+    for (; x < first; ++x) out[x] = tmp[0];
+    for (std::uint32_t i = 0; i + 1 < bw && x < w; ++i) {
+      const double c1 = (i + 1.5) * b - 0.5;
+      const auto end = static_cast<std::uint32_t>(std::min<double>(w, std::ceil(c1)));
+      const float step = (tmp[i + 1] - tmp[i]) / static_cast<float>(b);
+      float val = tmp[i] + step * static_cast<float>(static_cast<double>(x) - ((i + 0.5) * b - 0.5));
+      for (; x < end; ++x, val += step) out[x] = val;
+    }
+    for (; x < w; ++x) out[x] = tmp[bw - 1];
   }
 };
 
@@ -410,14 +422,14 @@ SegmentedSlice Segmenter::adaptive(const FloatImage& f) {
     const auto ms = static_cast<float>(min_span);
     for (std::uint32_t x = 0; x < w; ++x) dst[x] = (src[x] - bl[x]) / std::max(fl[x] - bl[x], ms);
   });
-  // Noise of the occupancy in the matrix (robust, every other pixel), and the smoothing that tames it.
+  // Noise of the occupancy in the matrix (robust, one pixel in 16), and the smoothing that tames it.
   double noise = 0.0;
   {
     std::vector<float> v;
     v.reserve(g.size() / 4);
-    for (std::uint32_t y = 0; y < h; y += 2) {
+    for (std::uint32_t y = 0; y < h; y += 4) {
       const float* row = g.pixels.data() + std::size_t{y} * w;
-      for (std::uint32_t x = 0; x < w; x += 2) {
+      for (std::uint32_t x = (y / 4) % 4; x < w; x += 4) {
         if (row[x] < 0.25f) v.push_back(row[x]);
       }
     }

@@ -4,6 +4,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <optional>
+#include <span>
 #include <unordered_map>
 #include <unordered_set>
 
@@ -130,14 +132,16 @@ nlohmann::json HoleFillReport::to_json() const {
           {"faces_added", faces_added}, {"vertices_added", vertices_added}};
 }
 
-Result<HoleFillReport> fill_holes(TriangleMesh& m, const HoleFillParams& p) {
+Result<HoleFillReport> fill_holes(TriangleMesh& m, const HoleFillParams& p, const Topology* topology) {
   HoleFillReport rep;
   auto logger = log::get("mesh");
   m.normals.clear();
   m.colors.clear();
   m.scalars.clear();
-  const VertexFaces vf(m);
-  const auto loops = boundary_loops(m, vf);
+  std::optional<Topology> own;
+  if (!topology) topology = &own.emplace(m);
+  const VertexFaces& vf = topology->vf;
+  const auto loops = boundary_loops(*topology);
   rep.loops = loops.size();
   const std::size_t faces_before = m.faces.size();
   std::vector<std::array<std::uint32_t, 3>> added;

@@ -255,22 +255,30 @@ std::int32_t StreamingMarchingCubes::vertex_on(std::size_t slot, std::vector<std
 }
 
 void StreamingMarchingCubes::add_slice(std::span<const float> values) {
+  assert(values.size() >= std::size_t{w_} * h_);
+  std::vector<float> copy(values.begin(), values.begin() + static_cast<std::ptrdiff_t>(std::size_t{w_} * h_));
+  add_slice(std::move(copy));
+}
+
+void StreamingMarchingCubes::add_slice(std::vector<float>&& values) {
   const std::size_t n = std::size_t{w_} * h_;
   assert(values.size() >= n);
   auto& dst = slices_ == 0 ? prev_ : cur_;
   auto& in = slices_ == 0 ? prev_in_ : cur_in_;
-  std::copy(values.begin(), values.begin() + static_cast<std::ptrdiff_t>(n), dst.begin());
+  dst = std::move(values);
   auto& bits = slices_ == 0 ? prev_bits_ : cur_bits_;
-  std::fill(bits.begin(), bits.end(), 0);
   std::uint64_t inside = 0;
+  // NaN compares false: outside.
+  for (std::size_t i = 0; i < n; ++i) in[i] = dst[i] > iso_ ? 1 : 0;
   for (std::size_t y = 0; y < h_; ++y) {
+    const std::uint8_t* src = in.data() + y * w_;
     std::uint64_t* row = bits.data() + y * words_;
-    for (std::size_t x = 0; x < w_; ++x) {
-      const std::size_t i = y * w_ + x;
-      // NaN compares false: outside.
-      in[i] = dst[i] > iso_ ? 1 : 0;
-      inside += in[i];
-      row[x >> 6] |= std::uint64_t{in[i]} << (x & 63);
+    for (std::size_t k = 0; k < words_; ++k) {
+      const std::size_t x0 = k * 64, x1 = std::min<std::size_t>(w_, x0 + 64);
+      std::uint64_t word = 0;
+      for (std::size_t x = x0; x < x1; ++x) word |= std::uint64_t{src[x]} << (x - x0);
+      row[k] = word;
+      inside += static_cast<std::uint64_t>(__builtin_popcountll(word));
     }
   }
   inside_voxels_ += inside;

@@ -6,6 +6,7 @@
 #include <limits>
 #include <mutex>
 #include <numeric>
+#include <optional>
 #include <unordered_map>
 
 #include <Eigen/Geometry>
@@ -66,14 +67,15 @@ void edges_around(const TriangleMesh& m, const VertexFaces& vf, std::uint32_t v,
   }
 }
 
-double triangle_area(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) {
-  return 0.5 * (b - a).cross(c - a).norm();
-}
-
 std::array<double, 3> triangle_angles(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) {
   auto angle = [](const Eigen::Vector3d& u, const Eigen::Vector3d& v) { return std::atan2(u.cross(v).norm(), u.dot(v)); };
   return {angle(b - a, c - a), angle(c - b, a - b), angle(a - c, b - c)};
 }
+
+double triangle_area(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) {
+  return 0.5 * (b - a).cross(c - a).norm();
+}
+
 
 }  // namespace
 
@@ -119,22 +121,55 @@ EdgeCounts count_edges(const TriangleMesh& m, const VertexFaces& vf) {
   return total;
 }
 
-std::vector<std::vector<std::uint32_t>> boundary_loops(const TriangleMesh& m, const VertexFaces& vf) {
-  // Directed boundary edges a -> b (as the one face walks them).
-  std::unordered_multimap<std::uint32_t, std::uint32_t> out_edges;
-  std::vector<Neighbour> scratch;
-  std::vector<EdgeAround> around;
-  for (std::uint32_t v = 0; v < m.vertices.size(); ++v) {
-    edges_around(m, vf, v, scratch, around);
-    for (const auto& e : around) {
-      if (e.faces != 1) continue;
-      if (e.dir_sum > 0) out_edges.emplace(v, e.w);  // v -> w is walked by the face
+Topology::Topology(const TriangleMesh& m) : vf(m) {
+  const std::size_t n = m.vertices.size();
+  on_boundary.assign(n, 0);
+  const std::size_t nb = block_count(n);
+  std::vector<EdgeCounts> partial(nb);
+  std::vector<std::vector<std::array<std::uint32_t, 2>>> edges(nb);
+  for_blocks(n, [&](std::size_t lo, std::size_t hi, std::size_t b) {
+    std::vector<Neighbour> scratch;
+    std::vector<EdgeAround> around;
+    EdgeCounts c;
+    for (std::size_t v = lo; v < hi; ++v) {
+      edges_around(m, vf, static_cast<std::uint32_t>(v), scratch, around);
+      for (const auto& e : around) {
+        if (e.faces != 2) on_boundary[v] = 1;
+        if (e.w <= v) continue;
+        ++c.edges;
+        if (e.faces == 1) {
+          ++c.boundary;
+          edges[b].push_back(e.dir_sum > 0 ? std::array<std::uint32_t, 2>{static_cast<std::uint32_t>(v), e.w}
+                                           : std::array<std::uint32_t, 2>{e.w, static_cast<std::uint32_t>(v)});
+        }
+        if (e.faces > 2) ++c.non_manifold;
+        if (e.faces == 2 && e.dir_sum != 0) ++c.inconsistent;
+      }
     }
+    partial[b] = c;
+  });
+  for (std::size_t b = 0; b < nb; ++b) {
+    counts.edges += partial[b].edges;
+    counts.boundary += partial[b].boundary;
+    counts.non_manifold += partial[b].non_manifold;
+    counts.inconsistent += partial[b].inconsistent;
+    boundary_edges.insert(boundary_edges.end(), edges[b].begin(), edges[b].end());
   }
+}
+
+std::vector<std::vector<std::uint32_t>> boundary_loops(const Topology& t) {
+  std::unordered_multimap<std::uint32_t, std::uint32_t> out_edges;
+  out_edges.reserve(t.boundary_edges.size());
+  for (const auto& e : t.boundary_edges) out_edges.emplace(e[0], e[1]);
   std::vector<std::vector<std::uint32_t>> loops;
-  while (!out_edges.empty()) {
-    auto it = out_edges.begin();
-    const std::uint32_t start = it->first;
+  // Start from the edges in their listed order, so the result does not depend on hashing.
+  for (const auto& first : t.boundary_edges) {
+    auto range = out_edges.equal_range(first[0]);
+    auto it = range.first;
+    for (; it != range.second && it->second != first[1]; ++it) {
+    }
+    if (it == range.second) continue;  // already walked
+    const std::uint32_t start = first[0];
     std::vector<std::uint32_t> loop{start};
     std::uint32_t cur = it->second;
     out_edges.erase(it);
@@ -150,7 +185,11 @@ std::vector<std::vector<std::uint32_t>> boundary_loops(const TriangleMesh& m, co
   return loops;
 }
 
-Quality measure_quality(const TriangleMesh& m) {
+std::vector<std::vector<std::uint32_t>> boundary_loops(const TriangleMesh& m, const VertexFaces&) {
+  return boundary_loops(Topology(m));
+}
+
+Quality measure_quality(const TriangleMesh& m, const Topology* topology) {
   Quality q;
   q.vertices = m.vertices.size();
   q.faces = m.faces.size();
@@ -177,8 +216,9 @@ Quality measure_quality(const TriangleMesh& m) {
         a.min_angle = 0.0;
         continue;
       }
-      const auto ang = triangle_angles(p0, p1, p2);
-      const double mn = std::min({ang[0], ang[1], ang[2]}) * 180.0 / kPi;
+      // The smallest angle is opposite the shortest edge (law of cosines).
+      const double la = std::min({l0, l1, l2}), lc = std::max({l0, l1, l2}), lb = l0 + l1 + l2 - la - lc;
+      const double mn = std::acos(std::clamp((lb * lb + lc * lc - la * la) / (2.0 * lb * lc), -1.0, 1.0)) * 180.0 / kPi;
       const double inradius = 2.0 * area / (l0 + l1 + l2);
       const double ar = std::max({l0, l1, l2}) / (2.0 * std::sqrt(3.0) * inradius);
       a.min_angle = std::min(a.min_angle, mn);
@@ -227,9 +267,10 @@ Quality measure_quality(const TriangleMesh& m) {
   q.degenerate_faces = t.degenerate;
   q.area = t.area;
   q.mean_edge_length = t.edge_len / (3.0 * nf);
-  VertexFaces vf(m);
-  q.edges = count_edges(m, vf);
-  q.boundary_loops = q.edges.boundary ? boundary_loops(m, vf).size() : 0;
+  std::optional<Topology> own;
+  if (!topology) topology = &own.emplace(m);
+  q.edges = topology->counts;
+  q.boundary_loops = q.edges.boundary ? boundary_loops(*topology).size() : 0;
   return q;
 }
 
@@ -315,16 +356,17 @@ std::size_t remove_small_components(TriangleMesh& m, std::size_t min_faces) {
 }
 
 void compute_vertex_normals(TriangleMesh& m) {
-  const VertexFaces vf(m);
-  m.normals.assign(m.vertices.size(), Eigen::Vector3f::Zero());
+  std::vector<Eigen::Vector3d> acc(m.vertices.size(), Eigen::Vector3d::Zero());
+  for (const auto& f : m.faces) {
+    const Eigen::Vector3d n = (m.vertices[f[1]] - m.vertices[f[0]]).cross(m.vertices[f[2]] - m.vertices[f[0]]);
+    acc[f[0]] += n;
+    acc[f[1]] += n;
+    acc[f[2]] += n;
+  }
+  m.normals.resize(m.vertices.size());
   parallel_for(0, m.vertices.size(), [&](std::size_t v) {
-    Eigen::Vector3d n = Eigen::Vector3d::Zero();
-    for (auto fi : vf.of(v)) {
-      const auto& f = m.faces[fi];
-      n += (m.vertices[f[1]] - m.vertices[f[0]]).cross(m.vertices[f[2]] - m.vertices[f[0]]);
-    }
-    const double len = n.norm();
-    m.normals[v] = len > 0 ? Eigen::Vector3f((n / len).cast<float>()) : Eigen::Vector3f::Zero();
+    const double len = acc[v].norm();
+    m.normals[v] = len > 0 ? Eigen::Vector3f((acc[v] / len).cast<float>()) : Eigen::Vector3f::Zero();
   });
 }
 
@@ -490,6 +532,13 @@ struct EnergyScale {
   double mean_area = 1.0, mean_edge = 1.0;
 };
 
+// Cosine of the corner at p between the edges to q and r.
+double corner_cos(const Eigen::Vector3d& p, const Eigen::Vector3d& q, const Eigen::Vector3d& r) {
+  const Eigen::Vector3d u = q - p, w = r - p;
+  const double d = u.norm() * w.norm();
+  return d > 0 ? u.dot(w) / d : 1.0;
+}
+
 FaceTerms face_terms(const Eigen::Vector3d& p0, const Eigen::Vector3d& p1, const Eigen::Vector3d& p2,
                      const Eigen::Vector3d& n0, const EnergyScale& s) {
   FaceTerms t;
@@ -499,8 +548,7 @@ FaceTerms face_terms(const Eigen::Vector3d& p0, const Eigen::Vector3d& p1, const
   t.area = std::pow(a / s.mean_area - 1.0, 2);
   const double l0 = (p1 - p0).norm(), l1 = (p2 - p1).norm(), l2 = (p0 - p2).norm();
   t.edge = 0.5 * (std::pow(l0 / s.mean_edge - 1.0, 2) + std::pow(l1 / s.mean_edge - 1.0, 2) + std::pow(l2 / s.mean_edge - 1.0, 2));
-  const auto ang = triangle_angles(p0, p1, p2);
-  for (double th : ang) t.angle += std::pow(th - kPi / 3.0, 2);
+  for (double th : triangle_angles(p0, p1, p2)) t.angle += std::pow(th - kPi / 3.0, 2);
   return t;
 }
 
@@ -552,10 +600,12 @@ nlohmann::json OptimizeReport::to_json() const {
           {"max_displacement", max_displacement}};
 }
 
-OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& p, std::span<const std::uint8_t> fixed) {
+OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& p, std::span<const std::uint8_t> fixed, const Topology* topology) {
   OptimizeReport rep;
   if (m.faces.empty()) return rep;
-  const VertexFaces vf(m);
+  std::optional<Topology> own;
+  if (!topology) topology = &own.emplace(m);
+  const VertexFaces& vf = topology->vf;
   const std::size_t nv = m.vertices.size();
   // Scale: mean area and edge length over the whole mesh.
   EnergyScale s;
@@ -574,11 +624,16 @@ OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& p, std::sp
   if (p.scope_bad_only) {
     const double bad = p.bad_angle_deg * kPi / 180.0;
     std::vector<std::uint8_t> bad_face(m.faces.size(), 0);
+    const double cos_bad = std::cos(bad);
     parallel_for(0, m.faces.size(), [&](std::size_t f) {
       const auto& t = m.faces[f];
-      const auto ang = triangle_angles(m.vertices[t[0]], m.vertices[t[1]], m.vertices[t[2]]);
-      bad_face[f] = std::min({ang[0], ang[1], ang[2]}) < bad;
+      const auto& a = m.vertices[t[0]];
+      const auto& b = m.vertices[t[1]];
+      const auto& c = m.vertices[t[2]];
+      bad_face[f] = std::max({corner_cos(a, b, c), corner_cos(b, c, a), corner_cos(c, a, b)}) > cos_bad;
     });
+    // The vertices of bad triangles and their neighbours (a sliver is often mended by moving the vertices
+    // around it).
     for (std::size_t f = 0; f < m.faces.size(); ++f) {
       if (!bad_face[f]) continue;
       for (auto v : m.faces[f]) {
@@ -592,14 +647,7 @@ OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& p, std::sp
   }
   parallel_for(0, nv, [&](std::size_t v) {
     if (!moving[v]) return;
-    if (!fixed.empty() && v < fixed.size() && fixed[v]) {
-      moving[v] = 0;
-      return;
-    }
-    std::vector<Neighbour> scratch;
-    std::vector<EdgeAround> around;
-    edges_around(m, vf, static_cast<std::uint32_t>(v), scratch, around);
-    if (around.empty() || !std::all_of(around.begin(), around.end(), [](const EdgeAround& e) { return e.faces == 2; })) moving[v] = 0;
+    if ((!fixed.empty() && v < fixed.size() && fixed[v]) || topology->on_boundary[v] || vf.of(v).empty()) moving[v] = 0;
   });
   std::vector<std::uint32_t> movers;
   for (std::uint32_t v = 0; v < nv; ++v) {

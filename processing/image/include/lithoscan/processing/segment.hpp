@@ -64,7 +64,7 @@ class Segmenter {
 
   // The field of the next slice. global_otsu cannot decide per slice: it returns the (sign-adjusted)
   // intensity with iso NaN; call set_global_threshold() once every slice is known.
-  SegmentedSlice next(const FloatImage& slice);
+  SegmentedSlice next(FloatImage slice);
 
   // global_otsu: the stack's threshold from the histogram accumulated by next() (sign-adjusted units).
   [[nodiscard]] double global_threshold() const;

@@ -14,6 +14,7 @@
 
 #include "lithoscan/core/error.hpp"
 #include "lithoscan/core/geometry.hpp"
+#include "lithoscan/processing/mesh.hpp"
 
 namespace lithoscan::mesh {
 
@@ -50,8 +51,8 @@ struct HoleFillReport {
 };
 
 // Fills the holes of `mesh` in place (vertices and faces; other attributes are dropped, as they are
-// recomputed afterwards).
-Result<HoleFillReport> fill_holes(TriangleMesh& mesh, const HoleFillParams& params);
+// recomputed afterwards). `topology`, when given, must describe `mesh` as it is passed in.
+Result<HoleFillReport> fill_holes(TriangleMesh& mesh, const HoleFillParams& params, const Topology* topology = nullptr);
 
 // CGAL Loop subdivision of the whole mesh (eq. 7's weights), `iterations` times.
 Result<void> loop_subdivide_all(TriangleMesh& mesh, int iterations);

@@ -28,6 +28,8 @@ class StreamingMarchingCubes {
 
   // Adds the next slice (width x height values, row-major). From the second slice on, polygonises the slab.
   void add_slice(std::span<const float> values);
+  // The same, taking the values over (no copy).
+  void add_slice(std::vector<float>&& values);
 
   [[nodiscard]] std::uint32_t slices() const noexcept { return slices_; }
   [[nodiscard]] const TriangleMesh& mesh() const noexcept { return mesh_; }

@@ -35,6 +35,17 @@ struct EdgeCounts {
 };
 EdgeCounts count_edges(const TriangleMesh& m, const VertexFaces& vf);
 
+// Everything the later stages ask about the connectivity, found in one parallel pass: incident faces, edge
+// counts, the boundary edges (directed as their one face walks them) and the vertices that touch a
+// boundary or non-manifold edge. Valid until the faces change.
+struct Topology {
+  VertexFaces vf;
+  EdgeCounts counts;
+  std::vector<std::array<std::uint32_t, 2>> boundary_edges;
+  std::vector<std::uint8_t> on_boundary;  // per vertex
+  explicit Topology(const TriangleMesh& m);
+};
+
 struct Quality {
   std::uint64_t vertices = 0, faces = 0;
   double min_angle_deg = 0.0;         // smallest angle of any triangle
@@ -51,11 +62,13 @@ struct Quality {
   double mean_edge_length = 0.0;
   [[nodiscard]] nlohmann::json to_json() const;
 };
-Quality measure_quality(const TriangleMesh& m);
+// `topology`, when given, must describe `m` (it saves recomputing it).
+Quality measure_quality(const TriangleMesh& m, const Topology* topology = nullptr);
 
 // Closed loops of boundary edges (edges of one face), each as vertex indices in the order the faces walk
 // them (so a hole in an outward-oriented mesh runs clockwise seen from outside).
 std::vector<std::vector<std::uint32_t>> boundary_loops(const TriangleMesh& m, const VertexFaces& vf);
+std::vector<std::vector<std::uint32_t>> boundary_loops(const Topology& topology);
 
 // Drops faces with a repeated vertex or (near) zero area (less than `min_area` unit^2); returns how many.
 std::size_t remove_degenerate_faces(TriangleMesh& m, double min_area = 0.0);
@@ -87,12 +100,11 @@ SubdivideReport loop_subdivide(TriangleMesh& m, std::vector<std::uint8_t>& selec
 // minimised over vertex positions by preconditioned gradient descent with a backtracking step; stops when
 // the relative decrease of E in an iteration is below `tolerance` or after `max_iterations`. Boundary
 // vertices (and those flagged in `fixed`) do not move. `scope_bad_only` restricts the moving vertices to
-// those of triangles whose smallest angle is below `bad_angle_deg` and their neighbours (much cheaper on
-// marching-cubes meshes, where most triangles are fine).
+// those of triangles whose smallest angle is below `bad_angle_deg` and their neighbours.
 struct OptimizeParams {
   double alpha = 0.2, beta = 0.5, gamma = 1.0, delta = 4.0;
   double tangential_eps = 0.05;
-  int max_iterations = 20;
+  int max_iterations = 8;
   double tolerance = 1e-3;
   bool scope_bad_only = true;
   double bad_angle_deg = 25.0;
@@ -106,6 +118,7 @@ struct OptimizeReport {
   double max_displacement = 0.0;  // unit
   [[nodiscard]] nlohmann::json to_json() const;
 };
-OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& params, std::span<const std::uint8_t> fixed = {});
+OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& params, std::span<const std::uint8_t> fixed = {},
+                               const Topology* topology = nullptr);
 
 }  // namespace lithoscan::mesh
