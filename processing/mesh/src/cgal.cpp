@@ -212,8 +212,21 @@ Result<HoleFillReport> fill_holes(TriangleMesh& m, const HoleFillParams& p, cons
     if (local.count(loop[0]) && local.count(loop[1])) {
       const auto h = sm.halfedge(local[loop[1]], local[loop[0]]);
       if (h.is_valid() && sm.is_border(h)) {
-        border = h;
-        found = true;
+        // The local border must be this hole exactly: faces skipped as non-manifold would widen it, and a
+        // patch over a wider border would overlap the mesh.
+        std::size_t length = 0;
+        bool same = true;
+        std::unordered_set<std::uint32_t> members(loop.begin(), loop.end());
+        HalfedgeIndex e = h;
+        do {
+          ++length;
+          if (!members.count(global_of[sm.target(e).idx()])) same = false;
+          e = sm.next(e);
+        } while (e != h && length <= loop.size());
+        if (same && length == loop.size()) {
+          border = h;
+          found = true;
+        }
       }
     }
     std::vector<FaceIndex> new_faces;
@@ -250,6 +263,7 @@ Result<HoleFillReport> fill_holes(TriangleMesh& m, const HoleFillParams& p, cons
       return g;
     };
     std::size_t before = added.size();
+    const std::size_t vertices_before = m.vertices.size();
     for (auto f : new_faces) {
       std::array<std::uint32_t, 3> t{};
       std::size_t k = 0;
@@ -258,6 +272,44 @@ Result<HoleFillReport> fill_holes(TriangleMesh& m, const HoleFillParams& p, cons
         ++k;
       }
       if (k == 3) added.push_back(t);
+    }
+    // A patch must not repeat an edge the mesh already has between two of its old vertices (outside the
+    // neighbourhood CGAL saw): that edge would get a third face. Such a hole stays open.
+    std::unordered_set<std::uint64_t> boundary;
+    for (std::size_t i = 0; i < loop.size(); ++i) {
+      const auto a = loop[i], b = loop[(i + 1) % loop.size()];
+      boundary.insert(a < b ? (std::uint64_t{a} << 32) | b : (std::uint64_t{b} << 32) | a);
+    }
+    bool clash = false;
+    for (std::size_t i = before; i < added.size() && !clash; ++i) {
+      // The same triangle as an existing face (a three-edge "hole" that is the other side of a face).
+      const auto& t = added[i];
+      if (t[0] < vf.offsets.size() - 1 && t[1] < vf.offsets.size() - 1 && t[2] < vf.offsets.size() - 1) {
+        for (auto g : vf.of(t[0])) {
+          const auto& u = m.faces[g];
+          const bool has1 = u[0] == t[1] || u[1] == t[1] || u[2] == t[1];
+          const bool has2 = u[0] == t[2] || u[1] == t[2] || u[2] == t[2];
+          if (has1 && has2) clash = true;
+        }
+      }
+      for (int e = 0; e < 3 && !clash; ++e) {
+        const auto a = added[i][static_cast<std::size_t>(e)], b = added[i][static_cast<std::size_t>((e + 1) % 3)];
+        if (a >= vertices_before || b >= vertices_before || a >= vf.offsets.size() - 1 || b >= vf.offsets.size() - 1) continue;
+        if (boundary.count(a < b ? (std::uint64_t{a} << 32) | b : (std::uint64_t{b} << 32) | a)) continue;
+        for (auto g : vf.of(a)) {
+          const auto& u = m.faces[g];
+          if (u[0] == b || u[1] == b || u[2] == b) {
+            clash = true;
+            break;
+          }
+        }
+      }
+    }
+    if (clash) {
+      added.resize(before);
+      m.vertices.resize(vertices_before);
+      ++rep.failed;
+      continue;
     }
     if (p.weights == HoleWeights::paper && !created.empty()) {
       std::vector<Eigen::Vector3d> normals(loop.size());
