@@ -34,7 +34,7 @@ struct Options {
   int clahe_tiles = 8, mean = 1, z_mean = 3;
   // segmentation
   std::string segment = "adaptive", pores = "bright";
-  double threshold = 0.0, level = 0.5, min_separation = 4.0, carry = 0.5;
+  double threshold = 0.0, level = 0.5, min_separation = 4.0, min_coherence = 0.4, carry = 0.5;
   int tiles = 16, matrix_window = 0;
   bool boost = false;
   double boost_radius = 2.0, boost_radius_z = 2.0, boost_min_peak = 0.3;
@@ -108,6 +108,7 @@ Result<confocal::ReconstructParams> build_params(const Options& o) {
   p.segment.tiles = o.tiles;
   p.segment.matrix_window = o.matrix_window;
   p.segment.min_separation = o.min_separation;
+  p.segment.min_coherence = o.min_coherence;
   p.segment.carry = std::clamp(o.carry, 0.0, 0.95);
   p.boost = o.boost;
   p.boost_radius_um = o.boost_radius;
@@ -209,6 +210,11 @@ Result<Input> open_input(const Options& o) {
       auto e = info.error();
       if (e.code != Errc::not_found) e.code = Errc::parse_error;  // any unreadable input is bad input
       return fail(e);
+    }
+    if (info->ome && info->ome->slices > info->slices) {
+      // The OME-XML promises more planes than the file holds: cut short (or still being written).
+      return fail(Errc::parse_error, "{}: truncated: the OME-XML declares {} slices, the file holds {} complete ones", o.stack,
+                  info->ome->slices, info->slices);
     }
     in.width = info->width;
     in.height = info->height;
@@ -437,6 +443,7 @@ const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   cmd->add_option("--tiles", o->tiles, "Adaptive: tiles per side for the pore-level fit")->capture_default_str()->group(sg);
   cmd->add_option("--matrix-window", o->matrix_window, "Adaptive: matrix window in px (0 = width/16)")->capture_default_str()->group(sg);
   cmd->add_option("--min-separation", o->min_separation, "Adaptive: pore contrast in matrix sigmas below which a slice has no pores")->capture_default_str()->group(sg);
+  cmd->add_option("--min-coherence", o->min_coherence, "Adaptive: share of bright pixels with a bright neighbour below which a slice is noise")->capture_default_str()->group(sg);
   cmd->add_option("--carry", o->carry, "Adaptive: weight of the previous slice's pore level")->capture_default_str()->group(sg);
   cmd->add_flag("--boost,!--no-boost", o->boost, "Adaptive: thin-structure boost (fractures keep a surface at half their peak)")->group(sg);
   cmd->add_option("--boost-radius", o->boost_radius, "Adaptive: in-plane radius of the local peak (um)")->capture_default_str()->group(sg);

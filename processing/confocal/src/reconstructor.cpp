@@ -362,7 +362,10 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     report_progress("optimization", 0.0);
     t = Clock::now();
     if (params_.optimizer == Optimizer::energy) {
-      const auto rep = mesh::optimize_energy(mesh, params_.optimize_params, {}, topology.get());
+      auto op = params_.optimize_params;
+      op.bounds = Eigen::AlignedBox3d(Eigen::Vector3d::Zero(), Eigen::Vector3d((s.width - 1) * s.voxel.x_um, (s.height - 1) * s.voxel.y_um,
+                                                                              (s.slices - 1) * s.voxel.z_um));
+      const auto rep = mesh::optimize_energy(mesh, op, {}, topology.get());
       stage("optimization", since(t), {{"method", "energy minimisation (eq. 8)"}, {"parameters", params_.optimize_params.to_json()}, {"result", rep.to_json()}});
     } else {
       mesh::RemeshParams rp;

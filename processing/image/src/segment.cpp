@@ -346,7 +346,25 @@ SegmentedSlice Segmenter::adaptive(const FloatImage& f) {
     }
   };
   accumulate(ByValue{0.5 * (t0 + f0), 0.5 * (b0 + t0)});
-  bool valid = fit() && (pore_q.mean() - matrix_q.mean()) >= params_.min_separation * sigma;
+  // Pores are blobs: most bright pixels have a bright neighbour. Noise above a threshold is scattered
+  // (its share of bright right-hand neighbours is the bright fraction itself).
+  double coherence = 0.0;
+  {
+    const auto hi = static_cast<float>(0.5 * (t0 + f0));
+    std::uint64_t above = 0, pairs = 0;
+    for (std::uint32_t y = 0; y < h; y += 2) {
+      const float* row = f.pixels.data() + std::size_t{y} * w;
+      for (std::uint32_t x = 0; x + 1 < w; ++x) {
+        if (row[x] > hi) {
+          ++above;
+          pairs += row[x + 1] > hi;
+        }
+      }
+    }
+    coherence = above ? static_cast<double>(pairs) / static_cast<double>(above) : 0.0;
+  }
+  coherence_.push_back(coherence);
+  bool valid = fit() && (pore_q.mean() - matrix_q.mean()) >= params_.min_separation * sigma && coherence >= params_.min_coherence;
   if (!valid && !pore_fit_) {
     out.field = FloatImage(w, h, 0.0f);
     record(pore_q.mean(), matrix_q.mean(), false);
@@ -596,6 +614,8 @@ nlohmann::json Segmenter::summary() const {
       return o;
     };
     j["max_noise"] = params_.max_noise;
+    j["min_coherence"] = params_.min_coherence;
+    j["coherence_per_slice"] = rounded(coherence_);
     j["noise_per_slice"] = rounded(noise_levels_);
     j["smoothing_px_per_slice"] = smoothing_;
     j["pore_level_per_slice"] = rounded(pore_levels_);

@@ -778,6 +778,7 @@ OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& p, std::sp
         const double dn = d.norm();
         if (dn > cap[i]) d *= cap[i] / dn;
         trial[v] = x[v] + d;
+        if (!p.bounds.isEmpty()) trial[v] = trial[v].cwiseMax(p.bounds.min()).cwiseMin(p.bounds.max());
       });
       e_new = energy(trial, nullptr);
       if (e_new < e) {

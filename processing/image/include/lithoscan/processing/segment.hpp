@@ -40,6 +40,7 @@ struct SegmentParams {
   int tiles = 16;            // adaptive: tiles per side for the pore-level fit
   int matrix_window = 0;     // adaptive: side of the local matrix window in px (0: 2 * (width / 32) + 1)
   double min_separation = 4.0;  // adaptive: (F - B) / sigma(matrix) below this = no pores in the slice
+  double min_coherence = 0.4;   // adaptive: share of bright pixels with a bright neighbour below this = noise
   double carry = 0.5;        // adaptive: weight of the previous slice's pore-level fit (0 = none)
   double full_scale = 255.0; // largest preprocessed value (255 for 8-bit data or after equalization)
   // adaptive: deep slices are dim and noisy; where the occupancy's noise in the matrix (robust sigma) is above
@@ -77,7 +78,7 @@ class Segmenter {
 
   SegmentParams params_;
   std::optional<std::array<double, 6>> pore_fit_;   // previous slice's F(x, y) coefficients
-  std::vector<double> pore_levels_, matrix_levels_, noise_levels_;
+  std::vector<double> pore_levels_, matrix_levels_, noise_levels_, coherence_;
   std::vector<int> smoothing_;
   std::uint32_t slices_ = 0, no_pore_slices_ = 0;
   // global_otsu: histogram of every value over [0, full_scale] (sign-adjusted).

@@ -11,6 +11,7 @@
 #include <span>
 #include <vector>
 
+#include <Eigen/Geometry>
 #include <nlohmann/json.hpp>
 
 #include "lithoscan/core/geometry.hpp"
@@ -108,6 +109,7 @@ struct OptimizeParams {
   double tolerance = 1e-3;
   bool scope_bad_only = true;
   double bad_angle_deg = 25.0;
+  Eigen::AlignedBox3d bounds;  // when set, vertices stay inside (the imaged volume)
   [[nodiscard]] nlohmann::json to_json() const;
 };
 struct OptimizeReport {

@@ -1,0 +1,269 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The confocal reconstruction as the daemon drives it (StackReconstructor fed slice by slice from the
+// simulated microscope's imaging model) and the CGAL mesh operations it relies on, checked against the
+// simulator's analytic ground truth.
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include <nlohmann/json.hpp>
+
+#include "lithoscan/core/files.hpp"
+#include "lithoscan/formats/ply.hpp"
+#include "lithoscan/hal/optics.hpp"
+#include "lithoscan/processing/cgal.hpp"
+#include "lithoscan/processing/confocal.hpp"
+#include "lithoscan/processing/marching_cubes.hpp"
+#include "lithoscan/simulators/confocal/imaging.hpp"
+#include "lithoscan/simulators/confocal/phantom.hpp"
+#include "test_support.hpp"
+
+using namespace lithoscan;
+
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+
+// A small stack of the simulated confocal (20x / 0.5, 488 nm, the default photon levels) and its truth.
+struct SimStack {
+  std::vector<Frame> frames;
+  PoreModel truth;
+  VoxelSize voxel;
+};
+
+SimStack simulate(std::uint32_t side, std::uint32_t slices, double pixel_um, double z_step_um = 1.0, std::uint64_t seed = 11) {
+  sim::PhantomParams pp;
+  pp.seed = seed;
+  pp.size_um = {700.0, 700.0, 150.0};
+  sim::RockPhantom phantom(pp);
+  phantom.index_for_imaging(sim::kImagingPadding);
+  SimStack s;
+  s.voxel = {pixel_um, pixel_um, z_step_um};
+  const Eigen::Vector3d origin(150.0, 150.0, 0.0);
+  for (std::uint32_t z = 0; z < slices; ++z) {
+    sim::ImagingParams ip;
+    ip.width = ip.height = side;
+    ip.pixel_x_um = ip.pixel_y_um = pixel_um;
+    ip.origin_um = origin;
+    ip.z_um = z * z_step_um;
+    ip.slice_index = static_cast<std::int32_t>(z);
+    ip.lateral_sigma_um = hal::fwhm_to_sigma(hal::lateral_fwhm_um(488.0, 0.5));
+    ip.axial_sigma_um = hal::fwhm_to_sigma(hal::axial_fwhm_um(488.0, 0.5, 1.0));
+    ip.seed = seed;
+    Frame f = sim::render_slice(phantom, ip, {{sim::ChannelKind::fluorescence, "fluorescence", 0, 1.0, 0}}).front();
+    s.frames.push_back(std::move(f));
+  }
+  const Eigen::Vector3d extent((side - 1) * pixel_um, (side - 1) * pixel_um, (slices - 1) * z_step_um);
+  s.truth = phantom.truth_in_box(origin, origin + extent, origin, 1.0);
+  return s;
+}
+
+const SimStack& stack20x() {
+  static const SimStack s = simulate(200, 40, 777.8174593052022 / 512.0);
+  return s;
+}
+
+Result<processing::Outputs> reconstruct(const SimStack& s, confocal::ReconstructParams p, const std::filesystem::path& out) {
+  p.voxel = s.voxel;
+  confocal::StackReconstructor rec(p);
+  for (std::uint32_t i = 0; i < s.frames.size(); ++i) {
+    auto r = rec.consume(s.frames[i], i);
+    if (!r) return fail(r.error());
+  }
+  return rec.finish(out, {});
+}
+
+TriangleMesh sphere_mesh(const Eigen::Vector3d& c, double r, std::uint32_t n) {
+  std::vector<float> v(std::size_t{n} * n * n);
+  for (std::uint32_t z = 0; z < n; ++z)
+    for (std::uint32_t y = 0; y < n; ++y)
+      for (std::uint32_t x = 0; x < n; ++x) v[(std::size_t{z} * n + y) * n + x] = static_cast<float>(r - (Eigen::Vector3d(x, y, z) - c).norm());
+  return mesh::marching_cubes(v, n, n, n, {1, 1, 1}, 0.0f);
+}
+
+}  // namespace
+
+TEST(Reconstruct, ASimulatedStackComesOutWithinTheAccuracyTargets) {
+  test::TempDir dir;
+  const auto& s = stack20x();
+  const auto truth_file = dir / "truth.json";
+  ASSERT_TRUE(s.truth.save_json(truth_file));
+  confocal::ReconstructParams p;
+  p.truth = truth_file;
+  auto out = reconstruct(s, p, dir / "model");
+  ASSERT_TRUE(out) << out.error().message;
+  const auto& r = out->report;
+  const auto& m = r["metrics"];
+  // The targets at 20x / 0.5 and the default photon levels (tau = 1 um, GE <= half a lateral voxel).
+  EXPECT_GE(m["RA"].get<double>(), 0.97);
+  EXPECT_GE(m["MC"].get<double>(), 0.97);
+  EXPECT_GE(m["f_score"].get<double>(), 0.97);
+  EXPECT_LE(m["GE_um"].get<double>(), 0.5 * s.voxel.x_um);
+  // Inside the volume the marching-cubes surface is closed: its only boundaries are cuts by the volume.
+  EXPECT_EQ(r["quality"]["non_manifold_edges"].get<int>(), 0);
+  EXPECT_EQ(r["holes"]["holes_before"].get<int>(), 0);
+  EXPECT_GT(r["holes"]["volume_cuts"].get<int>(), 0);
+  // The porosity of the segmentation is near the truth's.
+  EXPECT_NEAR(r["segmentation"]["porosity"].get<double>(), s.truth.porosity(2.0), 0.03);
+  // Every stage is timed and PT adds them up.
+  double sum = 0;
+  for (const auto& st : r["stages"]) sum += st["seconds"].get<double>();
+  EXPECT_NEAR(r["PT_s"].get<double>(), sum, 1e-9);
+  // The files: a binary PLY in micrometres with normals and colours, a preview, the report.
+  auto ply = formats::read_ply(dir / "model/mesh.ply");
+  ASSERT_TRUE(ply) << ply.error().message;
+  EXPECT_EQ(ply->vertices.unit, "um");
+  EXPECT_TRUE(ply->vertices.has_normals());
+  EXPECT_TRUE(ply->vertices.has_colors());
+  EXPECT_EQ(ply->faces.size(), r["counts"]["faces"].get<std::size_t>());
+  EXPECT_TRUE(std::filesystem::exists(dir / "model/preview.png"));
+  auto rep = nlohmann::json::parse(read_file(dir / "model/report.json").value());
+  EXPECT_EQ(rep["unit"], "um");
+}
+
+TEST(Reconstruct, OnePlainOtsuThresholdForTheStackIsWorseThanTheAdaptiveDefault) {
+  test::TempDir dir;
+  const auto& s = stack20x();
+  const auto truth_file = dir / "truth.json";
+  ASSERT_TRUE(s.truth.save_json(truth_file));
+  confocal::ReconstructParams base;
+  base.truth = truth_file;
+  base.optimize = false;
+  base.texture = false;
+  base.preview = false;
+  auto adaptive = reconstruct(s, base, dir / "a");
+  auto otsu_params = base;
+  otsu_params.segment.method = image::SegmentMethod::global_otsu;
+  otsu_params.z_mean = 1;
+  auto otsu = reconstruct(s, otsu_params, dir / "o");
+  ASSERT_TRUE(adaptive && otsu);
+  EXPECT_GT(adaptive->report["metrics"]["f_score"].get<double>(), otsu->report["metrics"]["f_score"].get<double>());
+  EXPECT_LT(adaptive->report["metrics"]["GE_um"].get<double>(), otsu->report["metrics"]["GE_um"].get<double>());
+}
+
+TEST(Reconstruct, GreedyProjectionGivesAPlausibleSurfaceOfTheSamePores) {
+  test::TempDir dir;
+  const auto& s = stack20x();
+  const auto truth_file = dir / "truth.json";
+  ASSERT_TRUE(s.truth.save_json(truth_file));
+  confocal::ReconstructParams p;
+  p.truth = truth_file;
+  p.method = confocal::SurfaceMethod::gp3;
+  p.holes.weights = mesh::HoleWeights::paper;
+  auto out = reconstruct(s, p, dir / "g");
+  ASSERT_TRUE(out) << out.error().message;
+  const auto& m = out->report["metrics"];
+  EXPECT_GT(m["precision"].get<double>(), 0.9);
+  EXPECT_GT(m["recall"].get<double>(), 0.7);
+  EXPECT_GT(out->report["holes"]["filled"].get<int>(), 0);
+  EXPECT_EQ(out->report["method"], "gp3");
+}
+
+TEST(Reconstruct, SlicesOutOfOrderOrOfAnotherSizeAreRefused) {
+  const auto& s = stack20x();
+  confocal::ReconstructParams p;
+  p.voxel = s.voxel;
+  confocal::StackReconstructor rec(p);
+  ASSERT_TRUE(rec.consume(s.frames[0], 0));
+  auto gap = rec.consume(s.frames[2], 2);
+  ASSERT_FALSE(gap);
+  EXPECT_NE(gap.error().message.find("in order"), std::string::npos);
+  auto other = rec.consume(Frame::allocate(50, 50, PixelType::u8), 1);
+  ASSERT_FALSE(other);
+  EXPECT_EQ(other.error().code, Errc::invalid_argument);
+  Frame truncated = s.frames[1];
+  truncated.truncate(100);
+  EXPECT_FALSE(rec.consume(truncated, 1));
+  // Starting again from slice 0 is a resumption, not an error.
+  EXPECT_TRUE(rec.consume(s.frames[0], 0));
+  EXPECT_EQ(rec.slices(), 1u);
+}
+
+TEST(Reconstruct, BadStacksFailWithoutWritingAnything) {
+  test::TempDir dir;
+  struct Case {
+    const char* what;
+    std::vector<Frame> frames;
+    const char* words;
+  };
+  auto flat = [](std::uint8_t v, int n) {
+    std::vector<Frame> out;
+    for (int i = 0; i < n; ++i) {
+      Frame f = Frame::allocate(32, 32, PixelType::u8);
+      std::fill(f.mutable_pixels8().begin(), f.mutable_pixels8().end(), v);
+      out.push_back(f);
+    }
+    return out;
+  };
+  std::vector<Case> cases;
+  cases.push_back({"one slice", {stack20x().frames[0]}, "one slice"});
+  cases.push_back({"black", flat(0, 4), "black"});
+  cases.push_back({"saturated", flat(255, 4), "saturated"});
+  cases.push_back({"flat", flat(40, 4), "no contrast"});
+  for (const auto& c : cases) {
+    confocal::ReconstructParams p;
+    p.voxel = VoxelSize{1, 1, 1};
+    confocal::StackReconstructor rec(p);
+    for (std::uint32_t i = 0; i < c.frames.size(); ++i) ASSERT_TRUE(rec.consume(c.frames[i], i)) << c.what;
+    auto r = rec.finish(dir / c.what, {});
+    ASSERT_FALSE(r) << c.what;
+    EXPECT_EQ(exit_code(r.error().code), 2) << c.what;
+    EXPECT_NE(r.error().message.find(c.words), std::string::npos) << c.what << ": " << r.error().message;
+    EXPECT_FALSE(std::filesystem::exists(dir / c.what)) << c.what;
+  }
+}
+
+TEST(MeshCgal, HoleFillingClosesAPunchedSphereAndLeavesVolumeCutsAndLargeHolesOpen) {
+  const Eigen::Vector3d c(15.2, 15.1, 14.9);
+  for (auto weights : {mesh::HoleWeights::cgal, mesh::HoleWeights::paper}) {
+    auto m = sphere_mesh(c, 10.0, 32);
+    // Punch a small hole at the top and a large one at the bottom.
+    std::erase_if(m.faces, [&](const std::array<std::uint32_t, 3>& f) {
+      const Eigen::Vector3d g = (m.vertices[f[0]] + m.vertices[f[1]] + m.vertices[f[2]]) / 3.0;
+      const Eigen::Vector3d d = (g - c).normalized();
+      return d.z() > 0.97 || d.z() < -0.7;
+    });
+    mesh::HoleFillParams p;
+    p.max_boundary_edges = 60;
+    p.weights = weights;
+    auto rep = mesh::fill_holes(m, p);
+    ASSERT_TRUE(rep) << rep.error().message;
+    EXPECT_EQ(rep->holes, 2u);
+    EXPECT_EQ(rep->filled, 1u);
+    EXPECT_EQ(rep->left_open, 1u);
+    const auto q = mesh::measure_quality(m);
+    EXPECT_EQ(q.boundary_loops, 1u);
+    EXPECT_EQ(q.edges.non_manifold, 0u);
+    // The patch follows the sphere (fairing or the weighted tangent planes), not a flat lid far inside.
+    double worst = 0;
+    for (std::size_t f = 0; f < m.faces.size(); ++f) {
+      if (!rep->patch_faces[f]) continue;
+      for (auto v : m.faces[f]) worst = std::max(worst, std::fabs((m.vertices[v] - c).norm() - 10.0));
+    }
+    EXPECT_LT(worst, 0.5) << (weights == mesh::HoleWeights::paper ? "paper" : "cgal");
+  }
+  // The same holes on the faces of the volume are cuts, not holes.
+  auto m = sphere_mesh(c, 10.0, 32);
+  std::erase_if(m.faces, [&](const std::array<std::uint32_t, 3>& f) { return m.vertices[f[0]].z() > c.z() + 9.5; });
+  mesh::HoleFillParams p;
+  p.volume = Eigen::AlignedBox3d(Eigen::Vector3d::Constant(-100), Eigen::Vector3d(100, 100, c.z() + 9.5));
+  p.cut_distance = 1.0;
+  auto rep = mesh::fill_holes(m, p);
+  ASSERT_TRUE(rep);
+  EXPECT_EQ(rep->volume_cuts, 1u);
+  EXPECT_EQ(rep->filled, 0u);
+}
+
+TEST(MeshCgal, WholeMeshLoopSubdivisionQuadruplesTheFacesAndRemeshingRaisesTheAngles) {
+  auto m = sphere_mesh({10.3, 10.1, 9.8}, 7.0, 22);
+  const auto faces = m.faces.size();
+  auto sub = m;
+  ASSERT_TRUE(mesh::loop_subdivide_all(sub, 1));
+  EXPECT_EQ(sub.faces.size(), 4 * faces);
+  const auto before = mesh::measure_quality(m);
+  ASSERT_TRUE(mesh::isotropic_remesh(m, {before.mean_edge_length, 3, true}));
+  const auto after = mesh::measure_quality(m);
+  EXPECT_GT(after.mean_min_angle_deg, before.mean_min_angle_deg + 5.0);
+  EXPECT_EQ(after.edges.boundary, 0u);
+  EXPECT_NEAR(after.area, 4.0 * kPi * 49.0, 0.03 * 4.0 * kPi * 49.0);
+}

@@ -1,0 +1,231 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// `lithoscan reconstruct` as a user runs it: a stack from the simulated microscope with its ground truth,
+// every kind of bad input (exit 2, one message, nothing left behind), and real stacks that no one here made.
+#include <gtest/gtest.h>
+
+#include <tiffio.h>
+
+#include <fstream>
+
+#include <nlohmann/json.hpp>
+
+#include "lithoscan/core/files.hpp"
+#include "lithoscan/formats/ply.hpp"
+#include "test_support.hpp"
+
+using namespace lithoscan;
+
+namespace {
+
+std::string cli() { return test::cli_path().string(); }
+std::filesystem::path data(const std::string& name) { return test::source_dir() / "tests/data" / name; }
+std::filesystem::path shared(const std::string& name) { return test::source_dir() / "../shared/data/real" / name; }
+
+// Pages of w x h 8-bit grey, each filled with `value` (plus a pattern when `pattern`).
+void write_tiff(const std::filesystem::path& file, const std::vector<std::array<int, 3>>& pages, bool pattern = false) {
+  TIFF* t = TIFFOpen(file.c_str(), "w");
+  ASSERT_NE(t, nullptr);
+  for (const auto& [w, h, value] : pages) {
+    TIFFSetField(t, TIFFTAG_IMAGEWIDTH, w);
+    TIFFSetField(t, TIFFTAG_IMAGELENGTH, h);
+    TIFFSetField(t, TIFFTAG_BITSPERSAMPLE, 8);
+    TIFFSetField(t, TIFFTAG_SAMPLESPERPIXEL, 1);
+    TIFFSetField(t, TIFFTAG_PHOTOMETRIC, PHOTOMETRIC_MINISBLACK);
+    TIFFSetField(t, TIFFTAG_PLANARCONFIG, PLANARCONFIG_CONTIG);
+    TIFFSetField(t, TIFFTAG_SUBFILETYPE, FILETYPE_PAGE);
+    std::vector<std::uint8_t> row(static_cast<std::size_t>(w));
+    for (int y = 0; y < h; ++y) {
+      for (int x = 0; x < w; ++x) {
+        const bool disk = (x - w / 2) * (x - w / 2) + (y - h / 2) * (y - h / 2) < (w / 4) * (w / 4);
+        row[static_cast<std::size_t>(x)] = static_cast<std::uint8_t>(pattern ? (disk ? 200 : 20) : value);
+      }
+      TIFFWriteScanline(t, row.data(), static_cast<std::uint32_t>(y), 0);
+    }
+    TIFFWriteDirectory(t);
+  }
+  TIFFClose(t);
+}
+
+// A small acquisition of the simulated microscope, made once.
+const std::filesystem::path& sim_run() {
+  static test::TempDir dir;
+  static const std::filesystem::path run = [] {
+    const auto out = dir / "run";
+    auto r = test::run(cli() + " acquire --sim --time-scale 0 --objective 20x --laser 488 --format 160 --zoom 3.2 --slices 24 --out " + out.string());
+    EXPECT_EQ(r.exit_code, 0) << r.err;
+    return out;
+  }();
+  return run;
+}
+
+void expect_bad_input(const std::string& args, const std::string& words, const std::filesystem::path& out) {
+  auto r = test::run(cli() + " reconstruct " + args + " --quiet --out " + out.string());
+  EXPECT_EQ(r.exit_code, 2) << args << "\n" << r.err;
+  EXPECT_NE(r.err.find(words), std::string::npos) << args << "\n" << r.err;
+  EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
+  EXPECT_FALSE(std::filesystem::exists(out)) << args;
+  // No partial model next to it either.
+  for (const auto& e : std::filesystem::directory_iterator(out.parent_path())) {
+    EXPECT_EQ(e.path().filename().string().find(out.filename().string() + ".partial"), std::string::npos) << e.path();
+  }
+}
+
+}  // namespace
+
+TEST(ReconstructCli, AStackWithItsTruthGivesTheModelTheReportAndTheMetrics) {
+  test::TempDir dir;
+  const auto out = dir / "model";
+  auto r = test::run(cli() + " reconstruct " + (sim_run() / "stack.ome.tif").string() + " --truth " + (sim_run() / "truth.json").string() +
+                     " --out " + out.string());
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  for (const char* s : {"Reconstructed 24 slices of 160 x 160 (OME-TIFF)", "method mc", "metrics against", "RA ", "MC ", "GE ", "F-score",
+                        "holes:", "mesh.ply", "report.json", "preview.png"}) {
+    EXPECT_NE(r.out.find(s), std::string::npos) << s << "\n" << r.out;
+  }
+  EXPECT_NE(r.err.find("reconstruct 24/24"), std::string::npos) << r.err;  // progress
+  auto ply = formats::read_ply(out / "mesh.ply");
+  ASSERT_TRUE(ply) << ply.error().message;
+  EXPECT_EQ(ply->vertices.unit, "um");
+  EXPECT_GT(ply->faces.size(), 1000u);
+  EXPECT_TRUE(ply->vertices.has_normals() && ply->vertices.has_colors());
+  const auto report = nlohmann::json::parse(read_file(out / "report.json").value());
+  EXPECT_EQ(report["channel"], "fluorescence");
+  EXPECT_GT(report["metrics"]["f_score"].get<double>(), 0.9);
+  EXPECT_EQ(report["counts"]["faces"].get<std::size_t>(), ply->faces.size());
+  // Vertices lie in the stack frame: inside [0, extent].
+  const auto ext = report["stack"]["extent_um"];
+  for (const auto& p : ply->vertices.points) {
+    for (int i = 0; i < 3; ++i) {
+      EXPECT_GE(p[i], -1e-3);
+      EXPECT_LE(p[i], ext[static_cast<std::size_t>(i)].get<double>() + 1e-3);
+    }
+  }
+  // Running again into the same folder replaces the model.
+  r = test::run(cli() + " reconstruct " + (sim_run() / "stack.ome.tif").string() + " --method mc --no-optimize --quiet --out " + out.string());
+  EXPECT_EQ(r.exit_code, 0) << r.err;
+}
+
+TEST(ReconstructCli, TheOtherMethodAndTheStageSwitchesAreHonoured) {
+  test::TempDir dir;
+  auto r = test::run(cli() + " reconstruct " + (sim_run() / "stack.ome.tif").string() +
+                     " --method gp3 --channel 0 --no-holefill --no-subdivide --no-optimize --no-texture --no-preview --quiet --json --out " +
+                     (dir / "g").string());
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["method"], "gp3");
+  std::vector<std::string> names;
+  for (const auto& s : j["stages"]) names.push_back(s["name"]);
+  EXPECT_NE(std::find(names.begin(), names.end(), "triangulation"), names.end());
+  for (const char* skipped : {"hole_filling", "subdivision", "optimization", "texture"}) {
+    EXPECT_EQ(std::find(names.begin(), names.end(), skipped), names.end()) << skipped;
+  }
+  EXPECT_FALSE(std::filesystem::exists(dir / "g/preview.png"));
+}
+
+TEST(ReconstructCli, EveryBadInputExitsTwoWithOneMessageAndLeavesNothing) {
+  test::TempDir dir;
+  const auto out = dir / "never";
+  // Unreadable and truncated TIFFs.
+  test::write_text(dir / "not.tif", "this is not a TIFF");
+  expect_bad_input((dir / "not.tif").string(), "not a readable TIFF", out);
+  {
+    const auto full = read_file(sim_run() / "stack.ome.tif").value();
+    test::write_text(dir / "cut.tif", full.substr(0, full.size() / 2));
+    auto r = test::run(cli() + " reconstruct " + (dir / "cut.tif").string() + " --quiet --out " + out.string());
+    EXPECT_EQ(r.exit_code, 2) << r.err;
+    EXPECT_FALSE(std::filesystem::exists(out));
+  }
+  expect_bad_input((dir / "missing.tif").string(), "no such file", out);
+  // Mismatched page sizes.
+  write_tiff(dir / "sizes.tif", {{32, 32, 10}, {16, 16, 10}, {32, 32, 10}});
+  expect_bad_input((dir / "sizes.tif").string() + " --voxel-size 1,1,1", "page 1 is 16x16", out);
+  // A stack of one slice.
+  write_tiff(dir / "one.tif", {{32, 32, 0}}, true);
+  expect_bad_input((dir / "one.tif").string() + " --voxel-size 1,1,1", "needs at least two", out);
+  // All black and saturated stacks.
+  write_tiff(dir / "black.tif", {{32, 32, 0}, {32, 32, 0}, {32, 32, 0}});
+  expect_bad_input((dir / "black.tif").string() + " --voxel-size 1,1,1", "black", out);
+  write_tiff(dir / "white.tif", {{32, 32, 255}, {32, 32, 255}, {32, 32, 255}});
+  expect_bad_input((dir / "white.tif").string() + " --voxel-size 1,1,1", "saturated", out);
+  // A plain TIFF without a voxel size, and voxel sizes that are not numbers.
+  write_tiff(dir / "plain.tif", {{32, 32, 0}, {32, 32, 0}, {32, 32, 0}}, true);
+  expect_bad_input((dir / "plain.tif").string(), "pass --voxel-size X,Y,Z", out);
+  expect_bad_input((dir / "plain.tif").string() + " --voxel-size nan,1,1", "not a positive number", out);
+  expect_bad_input((dir / "plain.tif").string() + " --voxel-size 1,1", "expected 3 values", out);
+  // Raw volumes of the wrong size, or without a voxel size.
+  expect_bad_input(data("drptemplate_data_raw_uint16_50cube.raw").string() + " --raw 50x50x40 --dtype uint16 --voxel-size 1,1,1", "needs 200000 bytes", out);
+  expect_bad_input(data("drptemplate_data_raw_uint16_50cube.raw").string() + " --raw 50x50x50 --dtype uint16", "no voxel size", out);
+  // Options out of their sets.
+  expect_bad_input((dir / "plain.tif").string() + " --voxel-size 1,1,1 --method poisson", "allowed: gp3, mc", out);
+  expect_bad_input((sim_run() / "stack.ome.tif").string() + " --channel 7", "out of range", out);
+  test::write_text(dir / "truth.json", "{}");
+  expect_bad_input((sim_run() / "stack.ome.tif").string() + " --truth " + (dir / "truth.json").string(), "ground-truth", out);
+  // An output folder that holds other files is not touched.
+  std::filesystem::create_directories(dir / "busy");
+  test::write_text(dir / "busy/notes.txt", "mine");
+  auto r = test::run(cli() + " reconstruct " + (dir / "plain.tif").string() + " --voxel-size 1,1,1 --quiet --out " + (dir / "busy").string());
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.err.find("holds other files"), std::string::npos) << r.err;
+  EXPECT_TRUE(std::filesystem::exists(dir / "busy/notes.txt"));
+}
+
+TEST(ReconstructCli, APlainTiffWithAGivenVoxelSizeIsReconstructed) {
+  test::TempDir dir;
+  write_tiff(dir / "disk.tif", {{48, 48, 0}, {48, 48, 0}, {48, 48, 0}, {48, 48, 0}}, true);
+  auto r = test::run(cli() + " reconstruct " + (dir / "disk.tif").string() + " --voxel-size 0.5,0.5,2 --quiet --json --out " + (dir / "m").string());
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["stack"]["voxel_size_um"][2].get<double>(), 2.0);
+  // A cylinder of radius 12 px through the whole stack: porosity pi r^2 / area.
+  EXPECT_NEAR(j["segmentation"]["porosity"].get<double>(), 3.14159 * 144.0 / (48.0 * 48.0), 0.03);
+}
+
+TEST(ReconstructCli, RealConfocalStacksGivePlausibleSurfaces) {
+  test::TempDir dir;
+  // Sub-resolution beads (CC-BY-4.0): blobs elongated along z by the axial PSF.
+  auto r = test::run(cli() + " reconstruct " + data("Bead_Image1_crop.tif").string() + " --quiet --json --out " + (dir / "beads").string());
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  auto j = nlohmann::json::parse(r.out);
+  EXPECT_GT(j["counts"]["faces"].get<int>(), 1000);
+  EXPECT_GT(j["segmentation"]["porosity"].get<double>(), 0.005);
+  EXPECT_LT(j["segmentation"]["porosity"].get<double>(), 0.2);
+  EXPECT_NEAR(j["stack"]["voxel_size_um"][2].get<double>(), 0.125, 1e-9);  // from the ImageJ metadata
+  // A line grid (CC-BY-4.0).
+  r = test::run(cli() + " reconstruct " + data("DeconvolutionSampleVerticalGrid1AU-crop.tif").string() + " --quiet --json --out " + (dir / "grid").string());
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  j = nlohmann::json::parse(r.out);
+  EXPECT_GT(j["counts"]["faces"].get<int>(), 1000);
+  EXPECT_EQ(j["quality"]["non_manifold_edges"].get<int>(), 0);
+  // A plant embryo without a voxel size in the file (CC-BY-4.0; read from ../shared when it is there).
+  if (std::filesystem::exists(shared("microscopy/arabidopsis-embryo.tif"))) {
+    r = test::run(cli() + " reconstruct " + shared("microscopy/arabidopsis-embryo.tif").string() + " --voxel-size 1,1,1 --quiet --json --out " +
+                  (dir / "embryo").string());
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    EXPECT_GT(nlohmann::json::parse(r.out)["counts"]["faces"].get<int>(), 1000);
+  }
+}
+
+TEST(ReconstructCli, RealMicroCtCubesRunAndSayWhenThereIsNoContrast) {
+  test::TempDir dir;
+  // The 50^3 cube (GPL-3.0) has one unimodal grey level (its published segmentation is not separable by
+  // intensity): no pore contrast, so no surface, and a warning rather than noise turned into pores.
+  auto r = test::run(cli() + " reconstruct " + data("drptemplate_data_raw_uint16_50cube.raw").string() +
+                     " --raw 50x50x50 --dtype uint16 --voxel-size 1,1,1 --pores dark --out " + (dir / "c50").string());
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.err.find("no pore surface was found"), std::string::npos) << r.err;
+  const auto p8 = shared("microct/drptemplate_data_100cube.raw");
+  if (!std::filesystem::exists(p8)) GTEST_SKIP() << "../shared/data/real is absent";
+  // The 100^3 8-bit cube: dark pores, a few per cent of the volume.
+  r = test::run(cli() + " reconstruct " + p8.string() + " --raw 100x100x100 --dtype uint8 --voxel-size 1,1,1 --pores dark --quiet --json --out " +
+                (dir / "c100").string());
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  auto j = nlohmann::json::parse(r.out);
+  EXPECT_GT(j["segmentation"]["porosity"].get<double>(), 0.01);
+  EXPECT_LT(j["segmentation"]["porosity"].get<double>(), 0.15);
+  EXPECT_EQ(j["quality"]["non_manifold_edges"].get<int>(), 0);
+  // A binary CT volume (LGPL-3.0) given without a voxel size in the file.
+  const auto cochlea = shared("microct/morpholibj_bat-cochlea-volume.tif");
+  r = test::run(cli() + " reconstruct " + cochlea.string() + " --voxel-size 1,1,1 --quiet --json --out " + (dir / "cochlea").string());
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_GT(nlohmann::json::parse(r.out)["counts"]["faces"].get<int>(), 1000);
+}
