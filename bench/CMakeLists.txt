@@ -24,4 +24,7 @@ if(TARGET lithoscan_test_support)
   lithoscan_target_warnings(bench_daemon)
 endif()
 
+lithoscan_benchmark(bench_confocal SOURCES bench_confocal.cpp
+  DEPS lithoscan::confocal lithoscan::sim_confocal)
+
 add_subdirectory(drivers)  # driver benchmarks and their peers (bench/drivers/run.sh)

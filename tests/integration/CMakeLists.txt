@@ -17,3 +17,11 @@ add_test(NAME OmeTiff.AnIndependentReaderOpensCompleteAndCutShortStacks
   COMMAND /usr/bin/python3 "${CMAKE_CURRENT_SOURCE_DIR}/ome_interop.py" "$<TARGET_FILE:lithoscan>")
 set_tests_properties(OmeTiff.AnIndependentReaderOpensCompleteAndCutShortStacks PROPERTIES
   LABELS integration SKIP_RETURN_CODE 77 TIMEOUT 300)
+
+lithoscan_test(reconstruct_integration_tests LABEL integration TIMEOUT 900
+  SOURCES test_reconstruct.cpp
+  DEPS lithoscan::confocal lithoscan::sim_confocal lithoscan::hal)
+lithoscan_test(reconstruct_cli_tests LABEL integration TIMEOUT 900
+  SOURCES test_reconstruct_cli.cpp
+  DEPS lithoscan::formats TIFF::TIFF nlohmann_json::nlohmann_json)
+add_dependencies(reconstruct_cli_tests lithoscan)

@@ -12,8 +12,9 @@ lithoscan_test(acquisition_unit_tests LABEL unit
   SOURCES test_plan.cpp test_validation.cpp test_phantom.cpp
   DEPS lithoscan::acquisition lithoscan::backends lithoscan::sim_confocal)
 lithoscan_test(processing_unit_tests LABEL unit
-  SOURCES test_summary.cpp
-  DEPS lithoscan::processing_summary lithoscan::formats nlohmann_json::nlohmann_json)
+  SOURCES test_summary.cpp test_image.cpp test_marching_cubes.cpp test_metrics.cpp
+  DEPS lithoscan::processing_summary lithoscan::formats lithoscan::image lithoscan::mesh lithoscan::metrics
+    nlohmann_json::nlohmann_json)
 lithoscan_test(daemon_unit_tests LABEL unit
   SOURCES test_daemon_parts.cpp
   DEPS lithoscan::daemon nlohmann_json::nlohmann_json)
