@@ -1,0 +1,17 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Memory budget checks of the trace pipeline (memory.cpp).
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+#include "lithoscan/core/error.hpp"
+
+namespace lithoscan::processing::traces {
+
+// Bytes the system can still give us (MemAvailable), 0 when unknown.
+std::uint64_t available_memory_bytes();
+// Fails with invalid_argument when `bytes` exceed `limit` (0: three quarters of the available memory).
+Result<void> check_memory(std::uint64_t bytes, std::uint64_t limit, const std::string& what);
+
+}  // namespace lithoscan::processing::traces
