@@ -11,3 +11,6 @@ lithoscan_module(processing_traces
           src/pipeline.cpp src/outputs.cpp src/memory.cpp
   PUBLIC_DEPS lithoscan::processing lithoscan::core Eigen3::Eigen nlohmann_json::nlohmann_json
   PRIVATE_DEPS lithoscan::formats CGAL::CGAL CGAL::Eigen3_support opencv_core opencv_imgproc fmt::fmt)
+# The filter's inner loops vectorise only when GCC may treat their float compares as non-trapping and
+# their values as finite (they are: images in [0, 1], weights in (0, 1]).
+set_source_files_properties(src/rgf.cpp PROPERTIES COMPILE_OPTIONS "-fno-trapping-math;-ffinite-math-only;-fno-signed-zeros;-fno-math-errno")

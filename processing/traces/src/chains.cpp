@@ -1,12 +1,19 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // Stage 6 in pixels: skeleton -> chains, and the fusion rule of the paper.
 #include <algorithm>
+#include <cmath>
+#include <numbers>
+#include <unordered_map>
+
+#include <Eigen/Core>
 
 #include "lithoscan/processing/traces/stages.hpp"
 
 namespace lithoscan::processing::traces {
 
-std::vector<Chain> link_chains(const Mask& skeleton) {
+namespace {
+
+std::vector<Chain> split_chains(const Mask& skeleton) {
   const int W = skeleton.width, H = skeleton.height;
   auto on = [&](int x, int y) { return x >= 0 && y >= 0 && x < W && y < H && skeleton.at(x, y) != 0; };
   static constexpr int dx[8] = {1, 1, 0, -1, -1, -1, 0, 1};
@@ -91,6 +98,101 @@ std::vector<Chain> link_chains(const Mask& skeleton) {
     }
   }
   return chains;
+}
+
+std::uint64_t key_of(const Pixel& p) { return (static_cast<std::uint64_t>(static_cast<std::uint32_t>(p[1])) << 32) | static_cast<std::uint32_t>(p[0]); }
+
+// Unit direction of a chain leaving its end `front` (true) or back, over up to `span` pixels.
+Eigen::Vector2d leaving(const Chain& c, bool front, std::size_t span = 8) {
+  const std::size_t n = c.size();
+  const std::size_t k = std::min(span, n - 1);
+  const Pixel& e = front ? c.front() : c.back();
+  const Pixel& q = front ? c[k] : c[n - 1 - k];
+  Eigen::Vector2d d(q[0] - e[0], q[1] - e[1]);
+  const double l = d.norm();
+  return l > 0 ? Eigen::Vector2d(d / l) : Eigen::Vector2d::Zero();
+}
+
+}  // namespace
+
+std::vector<Chain> link_chains(const Mask& skeleton, const LinkParams& params) {
+  std::vector<Chain> chains = split_chains(skeleton);
+  std::vector<char> alive(chains.size(), 1);
+  struct End {
+    std::size_t chain;
+    bool front;
+  };
+  std::unordered_map<std::uint64_t, std::vector<End>> ends;
+  for (std::size_t i = 0; i < chains.size(); ++i) {
+    if (chains[i].size() < 2) continue;
+    ends[key_of(chains[i].front())].push_back({i, true});
+    ends[key_of(chains[i].back())].push_back({i, false});
+  }
+  auto erase_end = [&](std::uint64_t key, std::size_t chain, bool front) {
+    auto& v = ends[key];
+    v.erase(std::remove_if(v.begin(), v.end(), [&](const End& e) { return e.chain == chain && e.front == front; }), v.end());
+  };
+  // Spurs: a short chain from a junction to a free end.
+  for (auto& [key, list] : ends) {
+    if (list.size() < 3) continue;
+    for (const End e : std::vector<End>(list)) {
+      const Chain& c = chains[e.chain];
+      if (!alive[e.chain] || c.front() == c.back()) continue;
+      const std::uint64_t other = key_of(e.front ? c.back() : c.front());
+      if (ends[other].size() != 1 || c.size() >= static_cast<std::size_t>(params.spur_px) || ends[key].size() < 3) continue;
+      alive[e.chain] = 0;
+      erase_end(key, e.chain, e.front);
+      erase_end(other, e.chain, !e.front);
+    }
+  }
+  // Joins at junctions (and at pass-through points left by the pruning).
+  const double cos_limit = std::cos(params.merge_angle_deg * std::numbers::pi / 180.0);
+  std::vector<std::uint64_t> keys;
+  keys.reserve(ends.size());
+  for (const auto& [key, list] : ends) keys.push_back(key);
+  for (std::uint64_t key : keys) {
+    for (;;) {
+      auto& list = ends[key];
+      if (list.size() < 2) break;
+      double best = -2;
+      std::size_t bi = 0, bj = 0;
+      for (std::size_t i = 0; i < list.size(); ++i) {
+        for (std::size_t j = i + 1; j < list.size(); ++j) {
+          if (list[i].chain == list[j].chain) continue;
+          // Straight through: the two leave in opposite directions.
+          const double c = -leaving(chains[list[i].chain], list[i].front).dot(leaving(chains[list[j].chain], list[j].front));
+          if (c > best) {
+            best = c;
+            bi = i;
+            bj = j;
+          }
+        }
+      }
+      if (best < -1.5 || (list.size() > 2 && best < cos_limit)) break;
+      const End a = list[bi], b = list[bj];
+      Chain ca = chains[a.chain], cb = chains[b.chain];
+      if (a.front) std::reverse(ca.begin(), ca.end());  // ca now ends at the junction
+      if (!b.front) std::reverse(cb.begin(), cb.end());  // cb now starts there
+      ca.insert(ca.end(), cb.begin() + 1, cb.end());
+      const std::uint64_t a_other = key_of(chains[a.chain][a.front ? chains[a.chain].size() - 1 : 0]);
+      const std::uint64_t b_other = key_of(chains[b.chain][b.front ? chains[b.chain].size() - 1 : 0]);
+      erase_end(key, a.chain, a.front);
+      erase_end(key, b.chain, b.front);
+      erase_end(a_other, a.chain, !a.front);
+      erase_end(b_other, b.chain, !b.front);
+      alive[a.chain] = alive[b.chain] = 0;
+      const std::size_t id = chains.size();
+      chains.push_back(std::move(ca));
+      alive.push_back(1);
+      ends[a_other].push_back({id, true});
+      ends[b_other].push_back({id, false});
+    }
+  }
+  std::vector<Chain> out;
+  for (std::size_t i = 0; i < chains.size(); ++i) {
+    if (alive[i]) out.push_back(std::move(chains[i]));
+  }
+  return out;
 }
 
 FusionResult fuse(std::vector<Chain> normal, std::vector<Chain> texture, int width, int height, double overlap, int radius_px) {

@@ -186,6 +186,32 @@ Result<MsEdgeResult> msedge(const ImageF& image, const Mask& valid, EdgeSource s
       }
     });
   }
+  if (params.close_px > 0) {
+    cv::Mat fused(H, W, CV_8UC1, r.fused.data.data());
+    const int d = 2 * params.close_px + 1;
+    cv::morphologyEx(fused, fused, cv::MORPH_CLOSE, cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(d, d)));
+    // Small enclosed holes (what closing leaves inside a band) are filled too, so that thinning does
+    // not turn them into loops.
+    cv::Mat background, labels, stats, centroids;
+    cv::compare(fused, 0, background, cv::CMP_EQ);
+    const int n = cv::connectedComponentsWithStats(background, labels, stats, centroids, 4, CV_32S);
+    const int max_hole = 4 * d * d;
+    std::vector<std::uint8_t> fill(static_cast<std::size_t>(n), 0);
+    for (int l = 1; l < n; ++l) {
+      const int x = stats.at<int>(l, cv::CC_STAT_LEFT), y = stats.at<int>(l, cv::CC_STAT_TOP);
+      const int w = stats.at<int>(l, cv::CC_STAT_WIDTH), h = stats.at<int>(l, cv::CC_STAT_HEIGHT);
+      const bool touches_border = x == 0 || y == 0 || x + w == W || y + h == H;
+      fill[static_cast<std::size_t>(l)] = !touches_border && stats.at<int>(l, cv::CC_STAT_AREA) <= max_hole;
+    }
+    for (int y = 0; y < H; ++y) {
+      const int* lab = labels.ptr<int>(y);
+      for (int x = 0; x < W; ++x) {
+        const std::size_t p = static_cast<std::size_t>(y) * static_cast<std::size_t>(W) + static_cast<std::size_t>(x);
+        if (fill[static_cast<std::size_t>(lab[x])]) r.fused.data[p] = 255;
+        if (valid.data[p] == 0) r.fused.data[p] = 0;
+      }
+    }
+  }
   r.thinned = guo_hall_thinning(r.fused);
   return r;
 }

@@ -9,6 +9,7 @@
 #include <sstream>
 #include <unordered_map>
 
+#include <Eigen/Geometry>
 #include <fmt/format.h>
 
 #include "lithoscan/core/files.hpp"
@@ -438,6 +439,8 @@ Result<TraceResult> run(WorkMesh mesh, std::size_t input_points, const std::stri
                            {"rms_m", mapped ? std::sqrt(sum2e / static_cast<double>(mapped)) : 0.0},
                            {"worst_eq8_m", worst}};
   }
+  res.texture_msedge = std::move(tex_edges);
+  res.normal_msedge = std::move(nrm_edges);
   res.mesh = std::move(mesh);
   res.uv = std::move(*uv);
   res.raster = std::move(*raster);

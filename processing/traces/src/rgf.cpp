@@ -25,13 +25,13 @@ namespace lithoscan::processing::traces {
 namespace {
 
 // exp(-a) for a >= 0: 2^(-a log2 e) split into an integer power (built in the exponent bits) and a
-// polynomial for the fraction. Branch-free, so that the loops below vectorise.
+// polynomial for the fraction in [-0.5, 0.5] (rounding by the 1.5 x 2^23 trick). Branch-free, so that
+// the loops below vectorise.
 [[gnu::always_inline]] inline float exp_neg(float a) {
-  float x = -a * 1.44269504f;
-  x = x < -125.0f ? -125.0f : x;
-  int i = static_cast<int>(x);  // truncates towards zero; x <= 0, so step down when not exact
-  i -= static_cast<float>(i) > x ? 1 : 0;
-  const float f = x - static_cast<float>(i);
+  const float x = std::max(-a * 1.44269504f, -125.0f);
+  const float r = (x + 12582912.0f) - 12582912.0f;
+  const float f = x - r;
+  const int i = static_cast<int>(r);
   const float p = 1.0f + f * (0.69314718f + f * (0.24022651f + f * (0.05550411f + f * (0.00961813f + f * 0.00133336f))));
   return p * std::bit_cast<float>((i + 127) << 23);
 }

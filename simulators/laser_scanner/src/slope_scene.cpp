@@ -420,6 +420,11 @@ SlopeScene::SurfacePoint SlopeScene::surface_at(double u, double v) const {
   return sp;
 }
 
+Eigen::Vector2d SlopeScene::face_coordinates(const Eigen::Vector3d& p) const {
+  const Eigen::Vector3d d = p - params_.centre;
+  return {d.dot(axis_u_), d.dot(axis_v_)};
+}
+
 std::optional<RayHit> SlopeScene::cast(const Eigen::Vector3d& origin, const Eigen::Vector3d& direction, double max_range_m) const {
   const Eigen::Vector3d o0 = origin - params_.centre;
   const Eigen::Vector3d o(o0.dot(axis_u_), o0.dot(axis_v_), o0.dot(axis_w_));
@@ -537,10 +542,14 @@ void SlopeScene::find_creases() {
       s1 = std::min(s1, tb);
     }
     if (s0 >= s1) continue;
+    // On the crease: both planes are the surface there, one on each side (a plane that merely crosses
+    // the other under the surface also meets it on the line, but is not visible on either side).
     auto valid = [&](double s) {
       const Eigen::Vector2d x = x0 + s * e;
       const double h = height(x).h;
-      return std::abs(h - plane_value(a, x)) < tol && std::abs(h - plane_value(b, x)) < tol;
+      if (std::abs(h - plane_value(a, x)) >= tol || std::abs(h - plane_value(b, x)) >= tol) return false;
+      const int l = height(x + 1e-4 * nrm).facet, r = height(x - 1e-4 * nrm).facet;
+      return l != r && (l == a || l == b) && (r == a || r == b);
     };
     auto refine = [&](double in, double out) {  // valid at `in`, not at `out`
       for (int k = 0; k < 40; ++k) {
@@ -563,6 +572,7 @@ void SlopeScene::find_creases() {
       TruthTrace tr;
       tr.kind = hm > side ? TruthTrace::Kind::ridge : TruthTrace::Kind::valley;
       tr.facets = {a, b};
+      tr.dihedral_deg = std::acos(std::clamp(facets_[static_cast<std::size_t>(a)].normal.dot(facets_[static_cast<std::size_t>(b)].normal), -1.0, 1.0)) / kDeg;
       const Eigen::Vector2d xa = x0 + sa * e, xb = x0 + sb * e;
       tr.points = {to_world(xa, plane_value(a, xa)), to_world(xb, plane_value(a, xb))};
       traces_.push_back(std::move(tr));
@@ -688,6 +698,12 @@ Result<std::vector<std::filesystem::path>> SlopeScene::export_truth(const std::f
   for (const auto& t : traces_) {
     for (int f : t.facets)
       if (f >= 0) visible.insert(f);
+  }
+  auto& detail = j["trace_list"] = nlohmann::json::array();
+  for (std::size_t i = 0; i < traces_.size(); ++i) {
+    const auto& t = traces_[i];
+    detail.push_back({{"trace_id", i}, {"kind", kind_name(t.kind)}, {"facets", {t.facets[0], t.facets[1]}}, {"dihedral_deg", t.dihedral_deg},
+                      {"length_m", t.length()}});
   }
   auto& facets = j["facets"] = nlohmann::json::array();
   for (int f : visible) {

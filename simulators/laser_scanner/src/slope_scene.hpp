@@ -70,6 +70,7 @@ struct TruthTrace {
   Kind kind = Kind::ridge;
   std::vector<Eigen::Vector3d> points;  // project frame, metres
   std::array<int, 2> facets{-1, -1};    // the facets on either side (colour: the facet it crosses, -1)
+  double dihedral_deg = 0.0;            // angle between the two facets' normals (0 for colour traces)
   [[nodiscard]] double length() const;
 };
 std::string_view kind_name(TruthTrace::Kind kind) noexcept;
@@ -121,6 +122,8 @@ class SlopeScene final : public ScanScene {
   };
   // The surface above face coordinates (u, v) (metres from the centre; inside the face rectangle).
   [[nodiscard]] SurfacePoint surface_at(double u, double v) const;
+  // Face coordinates (u, v) of a point (its projection on the mean face plane).
+  [[nodiscard]] Eigen::Vector2d face_coordinates(const Eigen::Vector3d& p) const;
   [[nodiscard]] PointCloud sweep(const SweepParams& sweep) const;
 
  private:

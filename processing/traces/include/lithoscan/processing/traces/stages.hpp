@@ -185,6 +185,9 @@ struct MsEdgeParams {
   std::vector<double> scales{1.0, 0.5, 0.25};  // pyramid levels as factors of the full size
   double low = 50.0;    // Canny thresholds on the gradient magnitude (grey levels x Sobel gain, or degrees)
   double high = 100.0;  // the paper's default: 2 x low
+  // The fused edges are closed (dilate + erode with a disk of this radius) before thinning, so that the
+  // two parallel edges of a thin line (a trace a few pixels wide) become one band and thin to one chain.
+  int close_px = 2;
 };
 
 struct MsEdgeResult {
@@ -193,8 +196,8 @@ struct MsEdgeResult {
   std::vector<std::size_t> edge_pixels;  // per scale, at that scale
 };
 // Multi-scale Canny edge chains: an area-averaged pyramid, Canny per level on the level's gradients,
-// the levels' edges scaled back (nearest) and ORed at full size, Guo-Hall thinning. `gradient_of`
-// computes a level's gradients from the level's image.
+// the levels' edges scaled back (nearest) and ORed at full size, closed (close_px), Guo-Hall thinning.
+// Texture: `image` is the eq. 1 grey (0..255); normal: unit normals, 3 channels.
 enum class EdgeSource { texture, normal };
 Result<MsEdgeResult> msedge(const ImageF& image, const Mask& valid, EdgeSource source, const MsEdgeParams& params);
 // Canny on given gradients (OpenCV, L2 magnitude), 0/255.
@@ -212,10 +215,16 @@ Mask guo_hall_thinning(const Mask& binary);
 using Pixel = std::array<int, 2>;  // x, y
 using Chain = std::vector<Pixel>;
 
-// Links a one-pixel-wide skeleton into chains that end at end points and junctions (pixels with three
-// or more branches); closed loops become chains whose first and last pixels are neighbours. Diagonal
-// links that shortcut two 4-connected steps are ignored, so staircase corners are not junctions.
-std::vector<Chain> link_chains(const Mask& skeleton);
+struct LinkParams {
+  int spur_px = 8;               // end branches shorter than this at a junction are dropped
+  double merge_angle_deg = 40.0; // chains meeting at a junction are joined when they continue within this
+};
+// Links a one-pixel-wide skeleton into chains. First split at end points and junctions (pixels with three
+// or more branches; diagonal links that shortcut two 4-connected steps are ignored, so staircase corners
+// are not junctions), then short spurs are pruned and the chains at each junction joined pairwise where
+// one continues the other (two left at a junction always join). Closed loops come out as chains whose
+// first and last pixels coincide.
+std::vector<Chain> link_chains(const Mask& skeleton, const LinkParams& params = {});
 
 struct FusionResult {
   std::vector<Chain> normal;           // all normal-map chains

@@ -80,6 +80,7 @@ struct TraceResult {
   Raster raster;
   Mask texture_edges;  // the texture chains (thinned, long enough), 0/255; empty in geometry-only mode
   Mask normal_edges;
+  MsEdgeResult texture_msedge, normal_msedge;  // MSEdge before chain linking (fused and thinned)
   FusionResult fusion;
   std::size_t texture_chains_short = 0, normal_chains_short = 0;  // below --min-trace-length
   AreaDensity density;
