@@ -212,6 +212,17 @@ Result<MsEdgeResult> msedge(const ImageF& image, const Mask& valid, EdgeSource s
       }
     }
   }
+  if (params.border_px > 0) {
+    cv::Mat inside(H, W, CV_8UC1, const_cast<std::uint8_t*>(valid.data.data()));
+    cv::Mat eroded;
+    const int d = 2 * params.border_px + 1;
+    cv::erode(inside, eroded, cv::getStructuringElement(cv::MORPH_RECT, cv::Size(d, d)), cv::Point(-1, -1), 1, cv::BORDER_CONSTANT, 0);
+    for (int y = 0; y < H; ++y) {
+      const auto* e = eroded.ptr<std::uint8_t>(y);
+      for (int x = 0; x < W; ++x)
+        if (e[x] == 0) r.fused.at(x, y) = 0;
+    }
+  }
   r.thinned = guo_hall_thinning(r.fused);
   return r;
 }

@@ -3,20 +3,22 @@
 // comes from three choices, each documented in docs/processing-traces.md and measured in bench/:
 //  - the joint bilateral step runs separably (a horizontal then a vertical pass with the same guide),
 //    O(r) instead of O(r^2) per pixel;
-//  - the inner loops run over contiguous rows of planar images and are compiled twice (AVX2 and the
-//    baseline, chosen at load time by the CPU), with exp() replaced by a 5th-order 2^x polynomial
-//    (relative error < 2e-4, far below what a filter weight needs);
+//  - each block of 16 pixels keeps its sums in registers over all taps (GCC vector extensions), the
+//    kernels are compiled for AVX-512, AVX2 and the baseline (chosen at load time), exp() is a
+//    5th-order 2^x polynomial (relative error < 3e-6); the vertical pass runs in strips of columns so
+//    that the rows it reads stay in cache;
 //  - rows are split over the cores.
 #include <algorithm>
 #include <bit>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 
 #include "lithoscan/core/parallel.hpp"
 #include "lithoscan/processing/traces/stages.hpp"
 
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
-#define LITHOSCAN_SIMD_CLONES __attribute__((target_clones("avx2", "default")))
+#define LITHOSCAN_SIMD_CLONES __attribute__((target_clones("avx512f", "avx2", "default")))
 #else
 #define LITHOSCAN_SIMD_CLONES
 #endif
@@ -25,67 +27,170 @@ namespace lithoscan::processing::traces {
 namespace {
 
 // exp(-a) for a >= 0: 2^(-a log2 e) split into an integer power (built in the exponent bits) and a
-// polynomial for the fraction in [-0.5, 0.5] (rounding by the 1.5 x 2^23 trick). Branch-free, so that
-// the loops below vectorise.
-[[gnu::always_inline]] inline float exp_neg(float a) {
-  const float x = std::max(-a * 1.44269504f, -125.0f);
-  const float r = (x + 12582912.0f) - 12582912.0f;
-  const float f = x - r;
-  const int i = static_cast<int>(r);
-  const float p = 1.0f + f * (0.69314718f + f * (0.24022651f + f * (0.05550411f + f * (0.00961813f + f * 0.00133336f))));
-  return p * std::bit_cast<float>((i + 127) << 23);
+// polynomial for the fraction in [-0.5, 0.5] (rounding by the 1.5 x 2^23 trick): branch-free, in vectors.
+// 16 floats: one zmm register with AVX-512, two ymm with AVX2, four xmm in the baseline build.
+using vf = float __attribute__((vector_size(64)));
+using vi = std::int32_t __attribute__((vector_size(64)));
+constexpr int kLanes = 16;
+
+[[gnu::always_inline]] inline vf load(const float* p) {
+  vf v;
+  std::memcpy(&v, p, sizeof(v));
+  return v;
+}
+[[gnu::always_inline]] inline void store(float* p, vf v) { std::memcpy(p, &v, sizeof(v)); }
+[[gnu::always_inline]] inline vf splat(float x) { return vf{} + x; }
+
+[[gnu::always_inline]] inline vf exp_neg(vf a) {
+  vf x = -a * 1.44269504f;
+  x = x < splat(-125.0f) ? splat(-125.0f) : x;
+  const vf r = (x + 12582912.0f) - 12582912.0f;
+  const vf f = x - r;
+  const vi i = __builtin_convertvector(r, vi);
+  const vf p = 1.0f + f * (0.69314718f + f * (0.24022651f + f * (0.05550411f + f * (0.00961813f + f * 0.00133336f))));
+  const vi bits = (i + 127) << 23;
+  vf scale;
+  std::memcpy(&scale, &bits, sizeof(scale));
+  return p * scale;
 }
 
-// acc[c * stride + x] += w(x) * in_c(x), wsum(x) += w(x), w = wk * mask * exp(-|gc - go|^2 * inv).
+// Rows handed to a kernel: C guide planes, C input planes and the mask, each a pointer to the pixel the
+// kernel computes (horizontal: into a padded row copy; vertical: into the image).
+struct Taps {
+  const float* g[3];
+  const float* in[3];
+  const float* m;
+  std::ptrdiff_t step;  // between taps: 1 (horizontal) or the row stride (vertical)
+};
+
+// One output block of kLanes pixels: sum over taps k in [-r, r] of w_k * mask * exp(-|g0 - g_k|^2 inv),
+// accumulated in registers. `first`/`last` clip the taps (image edges in the vertical pass).
 template <int C>
-[[gnu::always_inline]] inline void accumulate(float* __restrict acc, std::size_t stride, const float* const* gc, const float* const* go,
-                                              const float* const* in, const float* __restrict mask, float wk, float inv, int n) {
-  float* __restrict wsum = acc + C * stride;
-  const float* __restrict g0 = gc[0];
-  const float* __restrict o0 = go[0];
-  const float* __restrict i0 = in[0];
-  float* __restrict a0 = acc;
-  if constexpr (C == 1) {
-    for (int x = 0; x < n; ++x) {
-      const float d = g0[x] - o0[x];
-      const float w = wk * mask[x] * exp_neg(d * d * inv);
-      a0[x] += w * i0[x];
-      wsum[x] += w;
+[[gnu::always_inline]] inline void block(const Taps& t, const float* ws, int first, int last, float inv, vf* out, vf& wsum) {
+  vf g0[C], acc[C];
+  for (int c = 0; c < C; ++c) {
+    g0[c] = load(t.g[c]);
+    acc[c] = vf{};
+  }
+  vf wsv = vf{};
+  for (int k = first; k <= last; ++k) {
+    const std::ptrdiff_t o = k * t.step;
+    vf d2 = vf{};
+    for (int c = 0; c < C; ++c) {
+      const vf d = g0[c] - load(t.g[c] + o);
+      d2 += d * d;
     }
-  } else {
-    const float* __restrict g1 = gc[1];
-    const float* __restrict g2 = gc[2];
-    const float* __restrict o1 = go[1];
-    const float* __restrict o2 = go[2];
-    const float* __restrict i1 = in[1];
-    const float* __restrict i2 = in[2];
-    float* __restrict a1 = acc + stride;
-    float* __restrict a2 = acc + 2 * stride;
-    for (int x = 0; x < n; ++x) {
-      const float d0 = g0[x] - o0[x], d1 = g1[x] - o1[x], d2 = g2[x] - o2[x];
-      const float w = wk * mask[x] * exp_neg((d0 * d0 + d1 * d1 + d2 * d2) * inv);
-      a0[x] += w * i0[x];
-      a1[x] += w * i1[x];
-      a2[x] += w * i2[x];
-      wsum[x] += w;
+    const vf w = ws[k < 0 ? -k : k] * load(t.m + o) * exp_neg(d2 * inv);
+    for (int c = 0; c < C; ++c) acc[c] += w * load(t.in[c] + o);
+    wsv += w;
+  }
+  for (int c = 0; c < C; ++c) out[c] = acc[c];
+  wsum = wsv;
+}
+
+// The same for one pixel (the columns left over at the right edge in the vertical pass).
+template <int C>
+float pixel(const Taps& t, const float* ws, int first, int last, float inv, float* out) {
+  float acc[3] = {0, 0, 0}, wsum = 0;
+  for (int k = first; k <= last; ++k) {
+    const std::ptrdiff_t o = k * t.step;
+    float d2 = 0;
+    for (int c = 0; c < C; ++c) {
+      const float d = t.g[c][0] - t.g[c][o];
+      d2 += d * d;
+    }
+    const vf e = exp_neg(splat(d2 * inv));
+    const float w = ws[k < 0 ? -k : k] * t.m[o] * e[0];
+    for (int c = 0; c < C; ++c) acc[c] += w * t.in[c][o];
+    wsum += w;
+  }
+  for (int c = 0; c < C; ++c) out[c] = acc[c];
+  return wsum;
+}
+
+struct PassArgs {
+  const ImageF* input;
+  const ImageF* guide;
+  const float* mask;
+  ImageF* out;
+  const float* ws;
+  int radius;
+  float inv;
+};
+
+// Horizontal: one row, from zero-padded copies so that no tap leaves the buffer.
+template <int C>
+[[gnu::always_inline]] inline void hrow(const PassArgs& a, int y, std::vector<float>& pad) {
+  const int W = a.input->width, r = a.radius;
+  const std::size_t plen = static_cast<std::size_t>(W + 2 * r + kLanes);
+  pad.assign(plen * static_cast<std::size_t>(2 * C + 1), 0.0f);
+  const std::size_t row = static_cast<std::size_t>(y) * static_cast<std::size_t>(W);
+  for (int c = 0; c < C; ++c) {
+    std::memcpy(pad.data() + static_cast<std::size_t>(c) * plen + static_cast<std::size_t>(r), a.guide->plane(c) + row, sizeof(float) * static_cast<std::size_t>(W));
+    std::memcpy(pad.data() + static_cast<std::size_t>(C + c) * plen + static_cast<std::size_t>(r), a.input->plane(c) + row, sizeof(float) * static_cast<std::size_t>(W));
+  }
+  std::memcpy(pad.data() + static_cast<std::size_t>(2 * C) * plen + static_cast<std::size_t>(r), a.mask + row, sizeof(float) * static_cast<std::size_t>(W));
+  for (int x = 0; x < W; x += kLanes) {
+    Taps t{};
+    for (int c = 0; c < C; ++c) {
+      t.g[c] = pad.data() + static_cast<std::size_t>(c) * plen + static_cast<std::size_t>(r + x);
+      t.in[c] = pad.data() + static_cast<std::size_t>(C + c) * plen + static_cast<std::size_t>(r + x);
+    }
+    t.m = pad.data() + static_cast<std::size_t>(2 * C) * plen + static_cast<std::size_t>(r + x);
+    t.step = 1;
+    vf acc[C], wsum;
+    block<C>(t, a.ws, -r, r, a.inv, acc, wsum);
+    const vf m0 = load(t.m);
+    const int n = std::min(kLanes, W - x);
+    for (int c = 0; c < C; ++c) {
+      const vf v = (m0 > 0.0f && wsum > 0.0f) ? acc[c] / wsum : vf{};
+      float tmp[kLanes];
+      store(tmp, v);
+      std::memcpy(a.out->plane(c) + row + static_cast<std::size_t>(x), tmp, sizeof(float) * static_cast<std::size_t>(n));
     }
   }
 }
 
-LITHOSCAN_SIMD_CLONES void accumulate1(float* acc, std::size_t stride, const float* const* gc, const float* const* go, const float* const* in,
-                                       const float* mask, float wk, float inv, int n) {
-  accumulate<1>(acc, stride, gc, go, in, mask, wk, inv, n);
-}
-LITHOSCAN_SIMD_CLONES void accumulate3(float* acc, std::size_t stride, const float* const* gc, const float* const* go, const float* const* in,
-                                       const float* mask, float wk, float inv, int n) {
-  accumulate<3>(acc, stride, gc, go, in, mask, wk, inv, n);
+// Vertical: a strip of columns [x0, x1), every row, so that the 2r + 1 rows a block reads stay in cache.
+template <int C>
+[[gnu::always_inline]] inline void vstrip(const PassArgs& a, int x0, int x1) {
+  const int W = a.input->width, H = a.input->height, r = a.radius;
+  for (int y = 0; y < H; ++y) {
+    const int first = std::max(-r, -y), last = std::min(r, H - 1 - y);
+    const std::size_t row = static_cast<std::size_t>(y) * static_cast<std::size_t>(W);
+    int x = x0;
+    for (; x + kLanes <= x1; x += kLanes) {
+      Taps t{};
+      for (int c = 0; c < C; ++c) {
+        t.g[c] = a.guide->plane(c) + row + static_cast<std::size_t>(x);
+        t.in[c] = a.input->plane(c) + row + static_cast<std::size_t>(x);
+      }
+      t.m = a.mask + row + static_cast<std::size_t>(x);
+      t.step = W;
+      vf acc[C], wsum;
+      block<C>(t, a.ws, first, last, a.inv, acc, wsum);
+      const vf m0 = load(t.m);
+      for (int c = 0; c < C; ++c) store(a.out->plane(c) + row + static_cast<std::size_t>(x), (m0 > 0.0f && wsum > 0.0f) ? acc[c] / wsum : vf{});
+    }
+    for (; x < x1; ++x) {
+      Taps t{};
+      for (int c = 0; c < C; ++c) {
+        t.g[c] = a.guide->plane(c) + row + static_cast<std::size_t>(x);
+        t.in[c] = a.input->plane(c) + row + static_cast<std::size_t>(x);
+      }
+      t.m = a.mask + row + static_cast<std::size_t>(x);
+      t.step = W;
+      float acc[3];
+      const float wsum = pixel<C>(t, a.ws, first, last, a.inv, acc);
+      for (int c = 0; c < C; ++c) a.out->plane(c)[row + static_cast<std::size_t>(x)] = (t.m[0] > 0 && wsum > 0) ? acc[c] / wsum : 0.0f;
+    }
+  }
 }
 
-void accumulate_any(int channels, float* acc, std::size_t stride, const float* const* gc, const float* const* go, const float* const* in,
-                    const float* mask, float wk, float inv, int n) {
-  if (channels == 1) accumulate1(acc, stride, gc, go, in, mask, wk, inv, n);
-  else accumulate3(acc, stride, gc, go, in, mask, wk, inv, n);
-}
+LITHOSCAN_SIMD_CLONES void hrow1(const PassArgs& a, int y, std::vector<float>& pad) { hrow<1>(a, y, pad); }
+LITHOSCAN_SIMD_CLONES void hrow3(const PassArgs& a, int y, std::vector<float>& pad) { hrow<3>(a, y, pad); }
+LITHOSCAN_SIMD_CLONES void vstrip1(const PassArgs& a, int x0, int x1) { vstrip<1>(a, x0, x1); }
+LITHOSCAN_SIMD_CLONES void vstrip3(const PassArgs& a, int x0, int x1) { vstrip<3>(a, x0, x1); }
 
 std::vector<float> spatial_weights(double sigma_s, int radius) {
   std::vector<float> w(static_cast<std::size_t>(radius) + 1);
@@ -103,49 +208,23 @@ bool shapes_ok(const ImageF& input, const ImageF& guide, const Mask& mask) {
 // (0 makes it a plain normalised Gaussian).
 void pass(const ImageF& input, const ImageF& guide, const std::vector<float>& maskf, ImageF& out, const std::vector<float>& ws, int radius,
           float inv, bool horizontal) {
-  const int W = input.width, H = input.height, C = input.channels;
-  const auto stride = static_cast<std::size_t>(W);
-  const std::size_t plane = input.pixels();
-  parallel_for(0, static_cast<std::size_t>(H), [&](std::size_t yy) {
-    const int y = static_cast<int>(yy);
-    std::vector<float> acc(static_cast<std::size_t>(C + 1) * stride, 0.0f);
-    const float* gc[3];
-    const float* go[3];
-    const float* in[3];
-    const std::size_t row = static_cast<std::size_t>(y) * stride;
-    if (horizontal) {
-      for (int k = -radius; k <= radius; ++k) {
-        const int x0 = std::max(0, -k), x1 = std::min(W, W - k);
-        if (x1 <= x0) continue;
-        for (int c = 0; c < C; ++c) {
-          gc[c] = guide.data.data() + static_cast<std::size_t>(c) * plane + row + static_cast<std::size_t>(x0);
-          go[c] = gc[c] + k;
-          in[c] = input.data.data() + static_cast<std::size_t>(c) * plane + row + static_cast<std::size_t>(x0 + k);
-        }
-        accumulate_any(C, acc.data() + x0, stride, gc, go, in, maskf.data() + row + static_cast<std::size_t>(x0 + k),
-                       ws[static_cast<std::size_t>(std::abs(k))], inv, x1 - x0);
-      }
-    } else {
-      for (int j = -radius; j <= radius; ++j) {
-        const int yo = y + j;
-        if (yo < 0 || yo >= H) continue;
-        const std::size_t orow = static_cast<std::size_t>(yo) * stride;
-        for (int c = 0; c < C; ++c) {
-          gc[c] = guide.data.data() + static_cast<std::size_t>(c) * plane + row;
-          go[c] = guide.data.data() + static_cast<std::size_t>(c) * plane + orow;
-          in[c] = input.data.data() + static_cast<std::size_t>(c) * plane + orow;
-        }
-        accumulate_any(C, acc.data(), stride, gc, go, in, maskf.data() + orow, ws[static_cast<std::size_t>(std::abs(j))], inv, W);
-      }
-    }
-    const float* wsum = acc.data() + static_cast<std::size_t>(C) * stride;
-    for (int c = 0; c < C; ++c) {
-      float* o = out.data.data() + static_cast<std::size_t>(c) * plane + row;
-      const float* a = acc.data() + static_cast<std::size_t>(c) * stride;
-      const float* m = maskf.data() + row;
-      for (int x = 0; x < W; ++x) o[x] = (m[x] > 0 && wsum[x] > 0) ? a[x] / wsum[x] : 0.0f;
-    }
-  });
+  const PassArgs a{&input, &guide, maskf.data(), &out, ws.data(), radius, inv};
+  const bool three = input.channels == 3;
+  if (horizontal) {
+    parallel_for(0, static_cast<std::size_t>(input.height), [&](std::size_t y) {
+      thread_local std::vector<float> pad;
+      if (three) hrow3(a, static_cast<int>(y), pad);
+      else hrow1(a, static_cast<int>(y), pad);
+    });
+  } else {
+    constexpr int kStrip = 256;
+    const int strips = (input.width + kStrip - 1) / kStrip;
+    parallel_for(0, static_cast<std::size_t>(strips), [&](std::size_t s) {
+      const int x0 = static_cast<int>(s) * kStrip, x1 = std::min(input.width, x0 + kStrip);
+      if (three) vstrip3(a, x0, x1);
+      else vstrip1(a, x0, x1);
+    });
+  }
 }
 
 std::vector<float> mask_as_float(const Mask& mask) {

@@ -188,6 +188,9 @@ struct MsEdgeParams {
   // The fused edges are closed (dilate + erode with a disk of this radius) before thinning, so that the
   // two parallel edges of a thin line (a trace a few pixels wide) become one band and thin to one chain.
   int close_px = 2;
+  // Edges closer than this to the edge of the map are dropped: the outline of a scan is not a trace, and
+  // the triangles along it (long, thin, tilted) give false normal changes.
+  int border_px = 10;
 };
 
 struct MsEdgeResult {
