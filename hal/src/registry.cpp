@@ -79,7 +79,8 @@ void DeviceSet::shutdown_all() {
 
 Result<DeviceSet> build_devices(const Registry& registry, const ConfigNode& profile) {
   DeviceSet set;
-  LITHOSCAN_TRY(profile.check_keys({"name", "description", "kind", "devices", "backends"}));
+  // `scan`: the default laser-scan plan of a scanner profile (read by acquisition, not here).
+  LITHOSCAN_TRY(profile.check_keys({"name", "description", "kind", "devices", "backends", "scan"}));
   set.profile_name_ = profile.get_or<std::string>("name", "instrument").value_or("instrument");
   auto devices = profile.child("devices");
   if (!devices) return fail(devices.error());

@@ -1,6 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 lithoscan_test(core_unit_tests LABEL unit
-  SOURCES test_config.cpp test_bounded_queue.cpp test_frame.cpp test_pore_model.cpp
+  SOURCES test_config.cpp test_bounded_queue.cpp test_frame.cpp test_pore_model.cpp test_tunnel_design.cpp
   DEPS lithoscan::core)
 lithoscan_test(hal_unit_tests LABEL unit
   SOURCES test_property.cpp test_device.cpp test_optics.cpp
@@ -11,3 +11,6 @@ lithoscan_test(formats_unit_tests LABEL unit
 lithoscan_test(acquisition_unit_tests LABEL unit
   SOURCES test_plan.cpp test_validation.cpp test_phantom.cpp
   DEPS lithoscan::acquisition lithoscan::backends lithoscan::sim_confocal)
+lithoscan_test(laser_scanner_unit_tests LABEL unit
+  SOURCES test_laser_scanner_sim.cpp
+  DEPS lithoscan::backends lithoscan::sim_laser_scanner lithoscan::formats)

@@ -1,10 +1,14 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // GroundTruthSource: implemented by simulated back ends that know what they imaged. The acquisition
 // engine asks the scan head (or scanner) for it through dynamic_cast, so it never names a simulator.
+// ScanTruthSource is the laser-scanner counterpart: per-point truth travels with the sectors as
+// PointCloud scalars named "truth_*" (the scan engine stores them apart from the scan), and the scene's
+// own truth (its design, its objects) is exported once per run.
 #pragma once
 
 #include <cstdint>
 #include <filesystem>
+#include <string>
 #include <vector>
 
 #include "lithoscan/core/error.hpp"
@@ -29,6 +33,21 @@ class GroundTruthSource {
   // Writes the ground truth of the imaged volume into `dir`; returns the files written.
   virtual Result<std::vector<std::filesystem::path>> export_ground_truth(const StackGeometry& geometry,
                                                                          const std::filesystem::path& dir) const = 0;
+};
+
+// Per-point truth scalars a simulated scanner attaches to its sectors' points:
+//   truth_label      scene label (index into truth_labels())
+//   truth_deviation  scene-defined truth value (the tunnel scene: true deviation from the design, m)
+//   truth_dx, truth_dy, truth_dz   noise-free point minus measured point (m)
+inline constexpr const char* kTruthScalarPrefix = "truth_";
+
+class ScanTruthSource {
+ public:
+  virtual ~ScanTruthSource() = default;
+  // Names of the values of the per-point truth_label scalar.
+  [[nodiscard]] virtual std::vector<std::string> truth_labels() const = 0;
+  // Writes the scene's ground truth (e.g. design.yaml, scene.json) into `dir`; returns the files.
+  virtual Result<std::vector<std::filesystem::path>> export_scan_truth(const std::filesystem::path& dir) const = 0;
 };
 
 }  // namespace lithoscan::hal
