@@ -4,7 +4,6 @@
 #include <algorithm>
 #include <cmath>
 #include <fstream>
-#include <random>
 #include <thread>
 
 #include <fmt/format.h>
@@ -14,6 +13,7 @@
 #include "lithoscan/core/version.hpp"
 #include "lithoscan/formats/ome_tiff_writer.hpp"
 #include "lithoscan/hal/ground_truth.hpp"
+#include "run_support.hpp"
 
 namespace lithoscan::acquisition {
 namespace {
@@ -21,33 +21,14 @@ namespace {
 using Clock = std::chrono::steady_clock;
 namespace fs = std::filesystem;
 
-double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+using detail::new_run_id;
+using detail::seconds_since;
 
-std::string new_run_id() {
-  std::random_device rd;
-  const std::uint64_t a = (static_cast<std::uint64_t>(rd()) << 32) ^ rd();
-  return fmt::format("{:012x}", a & 0xFFFFFFFFFFFFULL);
-}
-
-nlohmann::json stats(std::vector<double> v) {
-  if (v.empty()) return nlohmann::json{{"count", 0}};
-  std::sort(v.begin(), v.end());
-  auto q = [&](double p) { return v[static_cast<std::size_t>(std::lround(p * static_cast<double>(v.size() - 1)))]; };
-  double sum = 0;
-  for (double x : v) sum += x;
-  return nlohmann::json{{"count", v.size()}, {"median_s", q(0.5)}, {"p99_s", q(0.99)}, {"max_s", v.back()},
-                        {"mean_s", sum / static_cast<double>(v.size())}};
-}
+nlohmann::json stats(std::vector<double> v) { return detail::timing_stats(std::move(v)); }
 
 nlohmann::json device_snapshot(const hal::ConfocalMicroscope& m) {
   nlohmann::json list = nlohmann::json::array();
-  for (auto* d : m.all_devices()) {
-    nlohmann::json props = nlohmann::json::object();
-    for (const auto& p : d->properties()) {
-      std::visit([&](const auto& v) { props[p.spec.name] = v; }, p.value);
-    }
-    list.push_back({{"name", d->name()}, {"role", hal::role_name(d->role())}, {"backend", d->backend()}, {"properties", props}});
-  }
+  for (auto* d : m.all_devices()) list.push_back(detail::device_json(*d));
   return list;
 }
 

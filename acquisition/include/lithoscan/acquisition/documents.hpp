@@ -14,6 +14,7 @@
 #include <nlohmann/json.hpp>
 
 #include "lithoscan/core/frame.hpp"
+#include "lithoscan/core/geometry.hpp"
 
 namespace lithoscan::acquisition {
 
@@ -26,6 +27,8 @@ struct RunDocument {
   nlohmann::json body;            // the serialisable document
   // For in-process consumers of `event` documents: the slice's frames (not serialised).
   std::shared_ptr<const FrameSet> frames;
+  // For in-process consumers of a laser scan's `event` documents: the stored sector (not serialised).
+  std::shared_ptr<const PointSector> sector;
 
   [[nodiscard]] nlohmann::json to_json() const;  // {"kind": ..., "seq": ..., "doc": body}
 };

@@ -1,0 +1,129 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Laser scans: LaserScanPlan (stations and scanner settings, from YAML: a plan file or the `scan:` map of
+// a scanner profile) and LaserScanEngine, which runs a plan on a hal::LaserScanner into a run folder in
+// the style of the z-stack AcquisitionEngine (engine.hpp): validate everything first, one writer thread,
+// every sector durable before it is announced, the same document stream.
+//
+//   kind: laser_scan
+//   name: heading 3, round 12
+//   settings: {h_step_deg: 0.2, v_step_deg: 0.2, range_noise_m: 0.003}   # any scanner property
+//   stations:
+//     - {x: 19.29, y: -4.16, z: 54.95, heading_deg: 67.5}
+//   time_scale: 0                                                        # simulators only
+//
+// Threads: run() scans on the caller's thread (next_sector) and starts one writer thread; sectors pass
+// between them through a BoundedQueue (back-pressure; a wait longer than queue_timeout fails the run,
+// nothing is dropped). `event` documents come from the writer thread; abort() and progress() from any.
+//
+// Stop sequence (finishing): stop the sweep; close the queue; let the writer store every sector already
+// acquired; write scan.ply and truth.ply (every stored sector, in order); unlock the scanner; write
+// run.json; publish `stop`.
+//
+// Run folder: sectors/sSS_kKKKK.ply (each sector as stored, metres), truth/sSS_kKKKK.ply (simulators),
+// scan.ply (all stored sectors), truth.ply (per point of scan.ply: label, true_deviation, noise-free
+// position), the scene's truth files (design.yaml, scene.json), run.json, events.jsonl.
+#pragma once
+
+#include <atomic>
+#include <chrono>
+#include <filesystem>
+#include <map>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+#include <nlohmann/json.hpp>
+
+#include "lithoscan/acquisition/documents.hpp"
+#include "lithoscan/acquisition/engine.hpp"
+#include "lithoscan/core/bounded_queue.hpp"
+#include "lithoscan/core/config.hpp"
+#include "lithoscan/hal/laser_scanner.hpp"
+
+namespace lithoscan::acquisition {
+
+struct ScanStation {
+  Eigen::Vector3d position = Eigen::Vector3d::Zero();  // project frame, metres
+  double heading_deg = 0.0;
+  std::string location;  // "plan.yaml:7" for messages
+};
+
+struct LaserScanPlan {
+  std::string name;
+  // Scanner property -> value (as text; validated against the scanner's property specs).
+  std::vector<std::pair<std::string, std::string>> settings;
+  std::vector<ScanStation> stations;
+  std::optional<double> time_scale;
+  std::map<std::string, std::string> locations;  // settings key -> "plan.yaml:4"
+  std::string source;                            // file or "profile scan:"
+};
+
+Result<LaserScanPlan> parse_laser_scan_plan(const ConfigNode& doc);
+Result<LaserScanPlan> load_laser_scan_plan(const std::filesystem::path& file);
+nlohmann::json to_json(const LaserScanPlan& plan);
+
+struct ScanEngineOptions {
+  std::size_t queue_capacity = 8;                  // sectors between the scanner and storage
+  std::chrono::milliseconds queue_timeout{60000};  // longest wait for storage before failing
+  std::chrono::milliseconds sector_timeout{0};     // 0: the scanner's timeout_ms plus the sector's own time
+  std::string profile_name;
+  std::string run_id;                              // generated when empty
+  bool merge = true;                               // write scan.ply / truth.ply at the end
+};
+
+struct ScanProgress {
+  std::uint32_t stations_planned = 0, station = 0;
+  std::uint32_t sectors_acquired = 0, sectors_stored = 0;
+  std::uint64_t points_stored = 0;
+  RunState state = RunState::idle;
+};
+
+struct ScanSummary {
+  std::string run_id;
+  RunState state = RunState::idle;
+  std::optional<Error> error;
+  std::uint32_t stations_planned = 0, stations_done = 0;
+  std::uint32_t sectors_stored = 0;
+  std::uint64_t points_stored = 0, dropped_returns = 0;
+  std::filesystem::path folder;
+  std::vector<std::filesystem::path> files;
+  std::vector<std::string> warnings;
+  double wall_s = 0.0;
+  QueueCounters queue;
+  nlohmann::json report;  // run.json
+};
+
+class LaserScanEngine {
+ public:
+  LaserScanEngine(hal::LaserScanner& scanner, ScanEngineOptions options = {});
+  LaserScanEngine(const LaserScanEngine&) = delete;
+  LaserScanEngine& operator=(const LaserScanEngine&) = delete;
+
+  // Checks the plan against the scanner; touches nothing. Errors point at the plan's keys.
+  [[nodiscard]] Result<void> validate(const LaserScanPlan& plan) const;
+  // Validates and runs; an invalid plan or an unusable folder return an error and leave nothing behind.
+  Result<ScanSummary> run(const LaserScanPlan& plan, const std::filesystem::path& folder, const DocumentCallback& on_document);
+
+  void abort();
+  [[nodiscard]] RunState state() const noexcept { return state_.load(); }
+  [[nodiscard]] ScanProgress progress() const;
+
+ private:
+  hal::LaserScanner& scanner_;
+  ScanEngineOptions options_;
+  std::atomic<RunState> state_{RunState::idle};
+  std::atomic<bool> abort_{false};
+  std::atomic<std::uint32_t> stations_{0}, station_{0}, acquired_{0}, stored_{0};
+  std::atomic<std::uint64_t> points_{0};
+};
+
+// Splits a sector's points into the data (written to the scan) and the simulator's truth scalars
+// (hal::kTruthScalarPrefix), which are returned as a cloud whose points are the noise-free positions.
+struct SplitSector {
+  PointCloud data;
+  std::optional<PointCloud> truth;  // scalars: label, true_deviation; points: noise-free positions
+};
+SplitSector split_truth(const PointCloud& points);
+
+}  // namespace lithoscan::acquisition
