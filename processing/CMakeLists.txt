@@ -6,3 +6,5 @@ add_library(lithoscan_processing INTERFACE)
 add_library(lithoscan::processing ALIAS lithoscan_processing)
 target_include_directories(lithoscan_processing INTERFACE "${CMAKE_CURRENT_SOURCE_DIR}/include")
 target_link_libraries(lithoscan_processing INTERFACE lithoscan::core nlohmann_json::nlohmann_json)
+
+add_subdirectory(tunnel)

@@ -12,6 +12,7 @@
 #include "common.hpp"
 #include "lithoscan/acquisition/laser_scan.hpp"
 #include "lithoscan/backends/register_all.hpp"
+#include "scan_processing.hpp"
 
 namespace lithoscan::cli {
 namespace {
@@ -108,6 +109,14 @@ int run_scan(const ScanOptions& o) {
   acquisition::LaserScanEngine engine(*scanner, eo);
   if (auto v = engine.validate(plan); !v) return report(v.error());
 
+  // Live processing: every stored sector goes to the tunnel consumer on its own thread.
+  std::unique_ptr<LiveTunnel> live;
+  if (!o.tunnel_design.empty()) {
+    auto l = LiveTunnel::open(o.tunnel_design, std::filesystem::path(o.out) / "tunnel", !o.quiet && !o.json);
+    if (!l) return report(l.error());
+    live = std::move(*l);
+  }
+
   ProgressBar bar("scan", 1, !o.quiet && !o.json);
   g_interrupted = 0;
   auto previous = std::signal(SIGINT, on_scan_interrupt);
@@ -131,6 +140,7 @@ int run_scan(const ScanOptions& o) {
       sized = true;
     }
     sized_bar.update(d.body.value("sectors_stored", 0u), fmt::format("{} points", d.body.value("points_stored", 0ull)));
+    if (live && d.sector) live->push(d.sector);
   });
   watcher.request_stop();
   watcher.join();
@@ -139,8 +149,17 @@ int run_scan(const ScanOptions& o) {
   if (!summary) return report(summary.error());
   if (sized) sized_bar.finish();
   (void)bar;
+  std::optional<Error> live_error;
+  nlohmann::json live_report;
+  if (live) {
+    auto r = live->finish();
+    if (!r) live_error = r.error();
+    else live_report = *r;
+  }
   if (o.json) {
-    fmt::print("{}\n", summary->report.dump(2));
+    nlohmann::json j = summary->report;
+    if (live && !live_error) j["tunnel"] = live_report;
+    fmt::print("{}\n", j.dump(2));
   } else {
     for (const auto& w : summary->warnings) fmt::print(stderr, "lithoscan: warning: {}\n", w);
     fmt::print("Scan {} {}: {} stations, {} sectors, {} points ({} returns dropped) in {:.1f} s\n", summary->run_id,
@@ -153,7 +172,9 @@ int run_scan(const ScanOptions& o) {
       fmt::print("  {} ({:.1f} MB)\n", f.string(), ec ? 0.0 : static_cast<double>(size) / 1e6);
     }
     fmt::print("  {}/sectors/ ({} files)\n", o.out, summary->sectors_stored);
+    if (live && !live_error) fmt::print("  {}/tunnel/ (deviation map, mesh, sections, report)\n", o.out);
   }
+  if (live_error) return report(live_error->with_context("tunnel processing"));
   if (summary->error) {
     fmt::print(stderr, "lithoscan: scan {}: {}\n", acquisition::run_state_name(summary->state), summary->error->message);
     if (summary->sectors_stored > 0) {
@@ -178,6 +199,7 @@ const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   cmd->add_option("--v-step", o->v_step, "Vertical angular step (deg)");
   cmd->add_option("--noise", o->noise, "Range noise, 1 sigma (m)");
   cmd->add_option("--time-scale", o->time_scale, "Simulators: 1 = real timing, 0 = as fast as possible");
+  cmd->add_option("--tunnel", o->tunnel_design, "Process the sectors live against this tunnel design; outputs in OUT/tunnel");
   cmd->add_flag("--quiet", o->quiet, "No progress bar");
   cmd->add_flag("--json", o->json, "Print run.json to stdout at the end");
   cmd->callback([o, &exit_code] { exit_code = run_scan(*o); });

@@ -144,6 +144,12 @@ void ProfileCurve::build_grid() {
       }
       cell.count = static_cast<std::uint32_t>(candidates_.size()) - cell.first;
       cell.lower_bound = static_cast<float>(std::max(0.0, dmin - half_diagonal));
+      if (cell.lower_bound > 0.0f) {
+        ProfileHit hit;
+        double best = std::numeric_limits<double>::max();
+        for (std::uint32_t k = 0; k < cell.count; ++k) nearest_on(candidates_[cell.first + k], c, hit, best);
+        cell.side = hit.distance > 0 ? 1 : -1;
+      }
     }
   }
 }
@@ -224,6 +230,20 @@ double ProfileCurve::distance_lower_bound(const Eigen::Vector2d& q) const noexce
   // Outside the grid: the distance to the bounding box is a lower bound.
   const Eigen::Vector2d outside = (min_ - q).cwiseMax(q - max_).cwiseMax(Eigen::Vector2d::Zero());
   return outside.norm();
+}
+
+ProfileCurve::Bound ProfileCurve::signed_lower_bound(const Eigen::Vector2d& q) const noexcept {
+  if (cells_.empty()) {
+    const double d = nearest(q).distance;
+    return {std::fabs(d), d > 0 ? 1 : -1};
+  }
+  const int gx = static_cast<int>(std::floor((q.x() - grid_origin_.x()) / cell_size_));
+  const int gy = static_cast<int>(std::floor((q.y() - grid_origin_.y()) / cell_size_));
+  if (gx >= 0 && gy >= 0 && gx < grid_w_ && gy < grid_h_) {
+    const Cell& c = cells_[static_cast<std::size_t>(gy) * static_cast<std::size_t>(grid_w_) + static_cast<std::size_t>(gx)];
+    return {c.lower_bound, c.side};
+  }
+  return {distance_lower_bound(q), 1};  // outside the grid is outside the curve's bounding box
 }
 
 std::pair<Eigen::Vector2d, Eigen::Vector2d> ProfileCurve::at(double u) const noexcept {

@@ -62,6 +62,13 @@ class ProfileCurve {
   [[nodiscard]] ProfileHit nearest(const Eigen::Vector2d& q) const noexcept;
   // A lower bound of |distance| (cheap; for ray marching far from the curve).
   [[nodiscard]] double distance_lower_bound(const Eigen::Vector2d& q) const noexcept;
+  // The lower bound with the side it is on (+1 outside, -1 inside), or side 0 when q's grid cell
+  // touches the curve (then call nearest()). Exact for curves without a grid.
+  struct Bound {
+    double distance = 0.0;
+    int side = 0;
+  };
+  [[nodiscard]] Bound signed_lower_bound(const Eigen::Vector2d& q) const noexcept;
   // The point and outward normal at developed length u (clamped to [0, length]).
   [[nodiscard]] std::pair<Eigen::Vector2d, Eigen::Vector2d> at(double u) const noexcept;
 
@@ -76,6 +83,7 @@ class ProfileCurve {
   struct Cell {
     std::uint32_t first = 0, count = 0;
     float lower_bound = 0.0f;
+    std::int8_t side = 0;  // side of the whole cell when it does not touch the curve
   };
   void nearest_on(std::size_t segment, const Eigen::Vector2d& q, ProfileHit& best, double& best_d2) const noexcept;
   void build_grid();

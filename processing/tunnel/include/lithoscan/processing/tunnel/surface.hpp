@@ -1,0 +1,109 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Alpha-shape reconstruction of the tunnel surface and its optimisation (paper 001, sections 2.2-2.2.6).
+//
+// The surface is a sheet around the design, so it has a natural parameter domain: chainage s and the
+// developed length u along the profile. The reconstruction triangulates the points in that domain (2D
+// Delaunay, below) and keeps the triangles whose smallest circumscribed ball in 3D has radius <= alpha:
+// the surface triangles of the 3D alpha complex that a ball of radius alpha can touch at their three
+// corners, for a sheet sampled densely relative to alpha. By construction the mesh is a manifold with
+// boundary, single-sided and consistently oriented (normals towards the tunnel axis), which
+// pcl::ConcaveHull's boundary of alpha tetrahedra is not. The optimisation fills the holes the data
+// supports (no points were seen beyond the design there: scan shadows behind clutter), refines them
+// with points interpolated on the surface, leaves real openings (points seen beyond the design: niches,
+// cross passages) open, and splits bow-tie vertices.
+//
+// Pure functions; delaunay() and reconstruct_surface() are re-entrant.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <span>
+#include <vector>
+
+#include <Eigen/Core>
+#include <nlohmann/json.hpp>
+
+#include "lithoscan/core/geometry.hpp"
+#include "lithoscan/core/tunnel_design.hpp"
+
+namespace lithoscan::processing::tunnel {
+
+// Delaunay triangulation of points in the plane: sweep-hull insertion in order of distance from a seed
+// circumcentre, Lawson flips to restore the empty-circle property. Duplicate points are skipped.
+struct Delaunay2D {
+  std::vector<std::uint32_t> triangles;  // 3 vertex indices per triangle, counter-clockwise
+  std::vector<std::int32_t> halfedges;   // per half-edge 3t+k (from triangles[3t+k] to the next corner): the twin, or -1 on the hull
+  std::vector<std::uint32_t> hull;       // hull vertices, counter-clockwise
+  std::size_t skipped = 0;               // points not inserted (duplicates)
+  [[nodiscard]] std::size_t size() const noexcept { return triangles.size() / 3; }
+};
+Delaunay2D delaunay(std::span<const Eigen::Vector2d> points);
+
+// Per parameter cell: were points seen beyond the filter band outside the design (an opening)?
+struct EvidenceGrid {
+  double s0 = 0, u0 = 0, cell = 0.25;
+  int ns = 0, nu = 0;
+  std::vector<std::uint8_t> outside;  // 1 where a point lay too far outside
+  [[nodiscard]] bool at(double s, double u) const noexcept;
+  void mark(double s, double u) noexcept;
+};
+
+struct SurfaceParams {
+  double alpha_m = 0.2;            // ball radius (the paper: 0.12 - 0.3 m)
+  bool optimize = true;            // hole filling, refinement, bow-tie splitting
+  double hole_max_m = 3.0;         // largest hole (extent along s or u) that is filled
+  double opening_evidence = 0.15;  // holes with this fraction of samples seeing points beyond the design stay open
+  double refine_spacing_m = 0.0;   // spacing of the points added in filled holes (0: alpha / 2)
+};
+
+struct SurfaceInput {
+  std::span<const Eigen::Vector3d> points;
+  std::span<const float> s, u, deviation;  // per point: chainage, developed length, deviation
+  const TunnelDesign* design = nullptr;
+  const EvidenceGrid* evidence = nullptr;  // may be null: every hole counts as a scan shadow
+};
+
+struct SurfaceResult {
+  TriangleMesh mesh;                     // metres; scalars["deviation"] per vertex
+  std::vector<std::int64_t> source;      // per mesh vertex: the input point, or -1 for an inserted point
+  std::uint64_t delaunay_triangles = 0;
+  std::uint64_t alpha_faces = 0;         // before the optimisation
+  std::uint64_t holes = 0, holes_filled = 0, holes_open_openings = 0, holes_open_too_large = 0;
+  std::uint64_t inserted_points = 0, bowties_split = 0;
+  double triangulate_s = 0, alpha_s = 0, optimize_s = 0;
+  [[nodiscard]] nlohmann::json to_json() const;
+};
+
+SurfaceResult reconstruct_surface(const SurfaceInput& input, const SurfaceParams& params);
+
+// Mesh checks, used for our meshes and the peers' alike.
+struct ManifoldReport {
+  std::uint64_t faces = 0, vertices_used = 0;
+  std::uint64_t boundary_edges = 0, interior_edges = 0;
+  std::uint64_t non_manifold_edges = 0;        // shared by more than two faces
+  std::uint64_t inconsistent_edges = 0;        // two faces that traverse the edge in the same direction
+  std::uint64_t non_manifold_vertices = 0;     // more than one fan of faces around the vertex
+  std::uint64_t duplicate_faces = 0, degenerate_faces = 0;
+  [[nodiscard]] bool manifold() const noexcept {
+    return non_manifold_edges == 0 && inconsistent_edges == 0 && non_manifold_vertices == 0 && duplicate_faces == 0;
+  }
+  [[nodiscard]] nlohmann::json to_json() const;
+};
+ManifoldReport check_manifold(const TriangleMesh& mesh);
+
+struct FaceQuality {
+  std::uint64_t faces = 0;
+  double radius_ratio_mean = 0;       // 2 r_in / r_circ: 1 equilateral, 0 degenerate
+  double radius_ratio_p05 = 0;
+  double min_angle_median_deg = 0;
+  double below_20deg_pct = 0;         // faces with a corner under 20 degrees
+  double below_10deg_pct = 0;
+  double area_m2 = 0;
+  [[nodiscard]] nlohmann::json to_json() const;
+};
+FaceQuality face_quality(const TriangleMesh& mesh);
+
+// Smallest circumscribed sphere radius of a 3D triangle (its circumradius).
+double circumradius(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) noexcept;
+
+}  // namespace lithoscan::processing::tunnel

@@ -1,0 +1,330 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "lithoscan/processing/tunnel/sections.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+
+#include <fmt/format.h>
+
+#include "lithoscan/core/files.hpp"
+#include "lithoscan/formats/png.hpp"
+
+namespace lithoscan::processing::tunnel {
+
+// ---------------------------------------------------------------------------------------------------
+// Sections
+
+SectionGrid::SectionGrid(const TunnelDesign& design, double step_m, double cell_m)
+    : design_(&design), step_(step_m > 0 ? step_m : 1.0), cell_(cell_m > 0 ? cell_m : 0.1) {
+  const double length = design.length();
+  ns_ = std::max(1, static_cast<int>(std::ceil(length / cell_)));
+  nu_ = std::max(1, static_cast<int>(std::ceil(design.profile.surface_length() / cell_)));
+  steps_ = std::max(1, static_cast<int>(std::ceil(length / step_ - 1e-9)));
+  sum_.assign(static_cast<std::size_t>(ns_) * static_cast<std::size_t>(nu_), 0.0);
+  count_.assign(sum_.size(), 0);
+  step_stats_.assign(static_cast<std::size_t>(steps_), Step{});
+}
+
+void SectionGrid::add(const LocatedPoint& p) noexcept {
+  const double s = static_cast<double>(p.s), u = static_cast<double>(p.u), d = static_cast<double>(p.deviation);
+  const int k = std::clamp(static_cast<int>(std::floor(s / step_)), 0, steps_ - 1);
+  auto& st = step_stats_[static_cast<std::size_t>(k)];
+  ++st.points;
+  st.sum += d;
+  st.max = std::max(st.max, d);
+  st.min = std::min(st.min, d);
+  const int i = static_cast<int>(std::floor(s / cell_)), j = static_cast<int>(std::floor(u / cell_));
+  if (i < 0 || j < 0 || i >= ns_ || j >= nu_) return;
+  const std::size_t c = static_cast<std::size_t>(i) * static_cast<std::size_t>(nu_) + static_cast<std::size_t>(j);
+  sum_[c] += d;
+  ++count_[c];
+}
+
+std::vector<SectionRow> SectionGrid::rows(double gap_fill_m) const {
+  const auto& curve = design_->profile.design();
+  const double length = design_->length();
+  // Curvature of the profile at each u cell (1/R on arcs: area between curves is d (1 + d / 2R) per unit length).
+  std::vector<double> kappa(static_cast<std::size_t>(nu_));
+  for (int j = 0; j < nu_; ++j) kappa[static_cast<std::size_t>(j)] = curve.nearest(curve.at((j + 0.5) * cell_).first).curvature;
+  const int max_gap = static_cast<int>(std::floor(gap_fill_m / cell_));
+  std::vector<SectionRow> rows(static_cast<std::size_t>(steps_));
+  std::vector<double> mean(static_cast<std::size_t>(nu_));
+  std::vector<std::uint8_t> have(static_cast<std::size_t>(nu_));
+  std::vector<std::uint64_t> covered(static_cast<std::size_t>(steps_), 0), cells(static_cast<std::size_t>(steps_), 0);
+  for (int i = 0; i < ns_; ++i) {
+    const double sc = (i + 0.5) * cell_;
+    const int k = std::clamp(static_cast<int>(std::floor(sc / step_)), 0, steps_ - 1);
+    const double row_len = std::min((i + 1) * cell_, length) - i * cell_;
+    for (int j = 0; j < nu_; ++j) {
+      const std::size_t c = static_cast<std::size_t>(i) * static_cast<std::size_t>(nu_) + static_cast<std::size_t>(j);
+      have[static_cast<std::size_t>(j)] = count_[c] > 0;
+      mean[static_cast<std::size_t>(j)] = count_[c] > 0 ? sum_[c] / count_[c] : 0.0;
+      covered[static_cast<std::size_t>(k)] += have[static_cast<std::size_t>(j)];
+    }
+    cells[static_cast<std::size_t>(k)] += static_cast<std::uint64_t>(nu_);
+    // Interpolate short gaps along the profile between two measured cells.
+    int last = -1;
+    for (int j = 0; j < nu_; ++j) {
+      if (!have[static_cast<std::size_t>(j)]) continue;
+      if (last >= 0 && j - last > 1 && j - last - 1 <= max_gap) {
+        for (int g = last + 1; g < j; ++g) {
+          const double t = static_cast<double>(g - last) / (j - last);
+          mean[static_cast<std::size_t>(g)] = (1 - t) * mean[static_cast<std::size_t>(last)] + t * mean[static_cast<std::size_t>(j)];
+          have[static_cast<std::size_t>(g)] = 1;
+        }
+      }
+      last = j;
+    }
+    double over = 0, under = 0;
+    for (int j = 0; j < nu_; ++j) {
+      if (!have[static_cast<std::size_t>(j)]) continue;
+      const double m = mean[static_cast<std::size_t>(j)];
+      const double a = m * cell_ * (1.0 + kappa[static_cast<std::size_t>(j)] * m / 2.0);
+      if (m > 0) over += a;
+      else under -= a;
+    }
+    rows[static_cast<std::size_t>(k)].overbreak_volume_m3 += over * row_len;
+    rows[static_cast<std::size_t>(k)].underbreak_volume_m3 += under * row_len;
+  }
+  for (int k = 0; k < steps_; ++k) {
+    auto& r = rows[static_cast<std::size_t>(k)];
+    const auto& st = step_stats_[static_cast<std::size_t>(k)];
+    const double s0 = k * step_, s1 = std::min((k + 1) * step_, length);
+    r.chainage_start_m = s0 + design_->chainage_offset_m;
+    r.chainage_end_m = s1 + design_->chainage_offset_m;
+    r.points = st.points;
+    r.coverage_pct = cells[static_cast<std::size_t>(k)] ? 100.0 * static_cast<double>(covered[static_cast<std::size_t>(k)]) /
+                                                              static_cast<double>(cells[static_cast<std::size_t>(k)])
+                                                        : 0.0;
+    if (st.points > 0) {
+      r.max_overbreak_m = std::max(0.0, st.max);
+      r.max_underbreak_m = std::max(0.0, -st.min);
+      r.mean_deviation_m = st.sum / static_cast<double>(st.points);
+    }
+    const double len = s1 - s0;
+    r.overbreak_area_m2 = len > 0 ? r.overbreak_volume_m3 / len : 0.0;
+    r.underbreak_area_m2 = len > 0 ? r.underbreak_volume_m3 / len : 0.0;
+  }
+  return rows;
+}
+
+Result<void> write_sections_csv(const std::filesystem::path& file, const std::vector<SectionRow>& rows) {
+  std::string csv =
+      "# lithoscan tunnel sections; unit: m (areas m2, volumes m3); deviation positive = over-excavation (outside the design)\n"
+      "chainage_start_m,chainage_end_m,points,coverage_pct,max_overbreak_m,max_underbreak_m,mean_deviation_m,"
+      "overbreak_area_m2,underbreak_area_m2,overbreak_volume_m3,underbreak_volume_m3\n";
+  for (const auto& r : rows) {
+    csv += fmt::format("{:.3f},{:.3f},{},{:.1f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f},{:.4f}\n", r.chainage_start_m, r.chainage_end_m,
+                       r.points, r.coverage_pct, r.max_overbreak_m, r.max_underbreak_m, r.mean_deviation_m, r.overbreak_area_m2,
+                       r.underbreak_area_m2, r.overbreak_volume_m3, r.underbreak_volume_m3);
+  }
+  return write_file_atomic(file, csv);
+}
+
+// ---------------------------------------------------------------------------------------------------
+// The map
+
+namespace {
+
+// A 5 x 7 bitmap font (rows top to bottom, bit 4 = leftmost column) for labels.
+struct Glyph {
+  char c;
+  std::uint8_t rows[7];
+};
+constexpr Glyph kFont[] = {
+    {'0', {0x0E, 0x11, 0x13, 0x15, 0x19, 0x11, 0x0E}}, {'1', {0x04, 0x0C, 0x04, 0x04, 0x04, 0x04, 0x0E}},
+    {'2', {0x0E, 0x11, 0x01, 0x02, 0x04, 0x08, 0x1F}}, {'3', {0x1F, 0x02, 0x04, 0x02, 0x01, 0x11, 0x0E}},
+    {'4', {0x02, 0x06, 0x0A, 0x12, 0x1F, 0x02, 0x02}}, {'5', {0x1F, 0x10, 0x1E, 0x01, 0x01, 0x11, 0x0E}},
+    {'6', {0x06, 0x08, 0x10, 0x1E, 0x11, 0x11, 0x0E}}, {'7', {0x1F, 0x01, 0x02, 0x04, 0x08, 0x08, 0x08}},
+    {'8', {0x0E, 0x11, 0x11, 0x0E, 0x11, 0x11, 0x0E}}, {'9', {0x0E, 0x11, 0x11, 0x0F, 0x01, 0x02, 0x0C}},
+    {'A', {0x0E, 0x11, 0x11, 0x11, 0x1F, 0x11, 0x11}}, {'B', {0x1E, 0x11, 0x11, 0x1E, 0x11, 0x11, 0x1E}},
+    {'C', {0x0E, 0x11, 0x10, 0x10, 0x10, 0x11, 0x0E}}, {'D', {0x1C, 0x12, 0x11, 0x11, 0x11, 0x12, 0x1C}},
+    {'E', {0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x1F}}, {'F', {0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x10}},
+    {'G', {0x0E, 0x11, 0x10, 0x17, 0x11, 0x11, 0x0F}}, {'H', {0x11, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11}},
+    {'I', {0x0E, 0x04, 0x04, 0x04, 0x04, 0x04, 0x0E}}, {'J', {0x07, 0x02, 0x02, 0x02, 0x02, 0x12, 0x0C}},
+    {'K', {0x11, 0x12, 0x14, 0x18, 0x14, 0x12, 0x11}}, {'L', {0x10, 0x10, 0x10, 0x10, 0x10, 0x10, 0x1F}},
+    {'M', {0x11, 0x1B, 0x15, 0x15, 0x11, 0x11, 0x11}}, {'N', {0x11, 0x11, 0x19, 0x15, 0x13, 0x11, 0x11}},
+    {'O', {0x0E, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E}}, {'P', {0x1E, 0x11, 0x11, 0x1E, 0x10, 0x10, 0x10}},
+    {'Q', {0x0E, 0x11, 0x11, 0x11, 0x15, 0x12, 0x0D}}, {'R', {0x1E, 0x11, 0x11, 0x1E, 0x14, 0x12, 0x11}},
+    {'S', {0x0F, 0x10, 0x10, 0x0E, 0x01, 0x01, 0x1E}}, {'T', {0x1F, 0x04, 0x04, 0x04, 0x04, 0x04, 0x04}},
+    {'U', {0x11, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E}}, {'V', {0x11, 0x11, 0x11, 0x11, 0x11, 0x0A, 0x04}},
+    {'W', {0x11, 0x11, 0x11, 0x15, 0x15, 0x15, 0x0A}}, {'X', {0x11, 0x11, 0x0A, 0x04, 0x0A, 0x11, 0x11}},
+    {'Y', {0x11, 0x11, 0x11, 0x0A, 0x04, 0x04, 0x04}}, {'Z', {0x1F, 0x01, 0x02, 0x04, 0x08, 0x10, 0x1F}},
+    {'.', {0x00, 0x00, 0x00, 0x00, 0x00, 0x0C, 0x0C}}, {'-', {0x00, 0x00, 0x00, 0x1F, 0x00, 0x00, 0x00}},
+    {'+', {0x00, 0x04, 0x04, 0x1F, 0x04, 0x04, 0x00}}, {'(', {0x02, 0x04, 0x08, 0x08, 0x08, 0x04, 0x02}},
+    {')', {0x08, 0x04, 0x02, 0x02, 0x02, 0x04, 0x08}}, {'/', {0x00, 0x01, 0x02, 0x04, 0x08, 0x10, 0x00}},
+    {'%', {0x18, 0x19, 0x02, 0x04, 0x08, 0x13, 0x03}}, {':', {0x00, 0x0C, 0x0C, 0x00, 0x0C, 0x0C, 0x00}},
+    {',', {0x00, 0x00, 0x00, 0x00, 0x0C, 0x04, 0x08}}, {'=', {0x00, 0x00, 0x1F, 0x00, 0x1F, 0x00, 0x00}},
+};
+
+struct Canvas {
+  int w, h;
+  std::vector<std::uint8_t> px;
+  Canvas(int width, int height) : w(width), h(height), px(static_cast<std::size_t>(width) * static_cast<std::size_t>(height) * 3, 255) {}
+  void set(int x, int y, Rgb c) {
+    if (x < 0 || y < 0 || x >= w || y >= h) return;
+    const std::size_t o = (static_cast<std::size_t>(y) * static_cast<std::size_t>(w) + static_cast<std::size_t>(x)) * 3;
+    px[o] = c[0], px[o + 1] = c[1], px[o + 2] = c[2];
+  }
+  void rect(int x0, int y0, int x1, int y1, Rgb c) {
+    for (int y = y0; y < y1; ++y) {
+      for (int x = x0; x < x1; ++x) set(x, y, c);
+    }
+  }
+  // Text with its top-left corner at (x, y); scale 1 or 2; returns the width drawn.
+  int text(int x, int y, const std::string& s, int scale = 2, Rgb c = {20, 20, 20}) {
+    int cx = x;
+    for (char ch : s) {
+      const char up = static_cast<char>(std::toupper(static_cast<unsigned char>(ch)));
+      for (const auto& g : kFont) {
+        if (g.c != up) continue;
+        for (int r = 0; r < 7; ++r) {
+          for (int col = 0; col < 5; ++col) {
+            if (g.rows[r] & (0x10 >> col)) rect(cx + col * scale, y + r * scale, cx + (col + 1) * scale, y + (r + 1) * scale, c);
+          }
+        }
+      }
+      cx += 6 * scale;
+    }
+    return cx - x;
+  }
+};
+
+int text_width(const std::string& s, int scale) { return static_cast<int>(s.size()) * 6 * scale; }
+
+double nice_step(double range, int target) {
+  const double raw = range / std::max(1, target);
+  const double mag = std::pow(10.0, std::floor(std::log10(raw)));
+  for (double m : {1.0, 2.0, 5.0, 10.0}) {
+    if (m * mag >= raw) return m * mag;
+  }
+  return 10.0 * mag;
+}
+
+}  // namespace
+
+DeviationMap::DeviationMap(const TunnelDesign& design, double pixel_m, double pixel_deg) : design_(&design) {
+  const double length = design.length();
+  ds_ = pixel_m > 0 ? pixel_m : std::max(0.05, length / 3000.0);
+  da_ = pixel_deg > 0 ? pixel_deg : 0.25;
+  const auto& curve = design.profile.design();
+  a0_ = 1e300, a1_ = -1e300;
+  const double surface = design.profile.surface_length();
+  for (int i = 0; i <= 2000; ++i) {
+    const double a = profile_angle_deg(curve.at(surface * i / 2000.0).first);
+    a0_ = std::min(a0_, a);
+    a1_ = std::max(a1_, a);
+  }
+  nx_ = std::max(1, static_cast<int>(std::ceil(length / ds_)));
+  na_ = std::max(1, static_cast<int>(std::ceil((a1_ - a0_) / da_)));
+  sum_.assign(static_cast<std::size_t>(nx_) * static_cast<std::size_t>(na_), 0.0f);
+  count_.assign(sum_.size(), 0);
+}
+
+void DeviationMap::add(const LocatedPoint& p) noexcept {
+  const int x = static_cast<int>(std::floor(static_cast<double>(p.s) / ds_));
+  const int r = static_cast<int>(std::floor((a1_ - static_cast<double>(p.angle_deg)) / da_));
+  if (x < 0 || r < 0 || x >= nx_ || r >= na_) return;
+  const std::size_t c = static_cast<std::size_t>(r) * static_cast<std::size_t>(nx_) + static_cast<std::size_t>(x);
+  sum_[c] += p.deviation;
+  ++count_[c];
+}
+
+std::uint64_t DeviationMap::covered() const noexcept {
+  return static_cast<std::uint64_t>(std::count_if(count_.begin(), count_.end(), [](std::uint32_t c) { return c > 0; }));
+}
+
+Result<std::string> DeviationMap::render_png(const ColourRamp& ramp, const std::string& title) const {
+  // Mean per pixel; lone empty pixels take the mean of their measured neighbours.
+  std::vector<float> mean(sum_.size(), std::numeric_limits<float>::quiet_NaN());
+  for (std::size_t c = 0; c < sum_.size(); ++c) {
+    if (count_[c]) mean[c] = sum_[c] / static_cast<float>(count_[c]);
+  }
+  std::vector<float> filled = mean;
+  for (int r = 0; r < na_; ++r) {
+    for (int x = 0; x < nx_; ++x) {
+      const std::size_t c = static_cast<std::size_t>(r) * static_cast<std::size_t>(nx_) + static_cast<std::size_t>(x);
+      if (!std::isnan(mean[c])) continue;
+      float sum = 0;
+      int k = 0;
+      for (int dr = -1; dr <= 1; ++dr) {
+        for (int dx = -1; dx <= 1; ++dx) {
+          const int rr = r + dr, xx = x + dx;
+          if (rr < 0 || xx < 0 || rr >= na_ || xx >= nx_) continue;
+          const float v = mean[static_cast<std::size_t>(rr) * static_cast<std::size_t>(nx_) + static_cast<std::size_t>(xx)];
+          if (!std::isnan(v)) {
+            sum += v;
+            ++k;
+          }
+        }
+      }
+      if (k >= 4) filled[c] = sum / static_cast<float>(k);
+    }
+  }
+  const int left = 90, right = 190, top = 44, bottom = 60;
+  Canvas cv(left + nx_ + right, top + na_ + bottom);
+  cv.text(left, 12, title, 2);
+  for (int r = 0; r < na_; ++r) {
+    for (int x = 0; x < nx_; ++x) {
+      const float v = filled[static_cast<std::size_t>(r) * static_cast<std::size_t>(nx_) + static_cast<std::size_t>(x)];
+      cv.set(left + x, top + r, std::isnan(v) ? Rgb{222, 222, 222} : ramp(static_cast<double>(v)));
+    }
+  }
+  const Rgb ink{20, 20, 20};
+  cv.rect(left - 1, top - 1, left + nx_ + 1, top, ink);
+  cv.rect(left - 1, top + na_, left + nx_ + 1, top + na_ + 1, ink);
+  cv.rect(left - 1, top, left, top + na_, ink);
+  cv.rect(left + nx_, top, left + nx_ + 1, top + na_, ink);
+  // Chainage axis.
+  const double length = design_->length();
+  const double off = design_->chainage_offset_m;
+  const double step = nice_step(length, std::max(2, nx_ / 90));
+  for (double c = std::ceil(off / step) * step; c <= off + length + 1e-9; c += step) {
+    const int x = left + static_cast<int>(std::lround((c - off) / ds_));
+    cv.rect(x, top + na_, x + 1, top + na_ + 6, ink);
+    const std::string label = fmt::format("{:g}", c);
+    cv.text(x - text_width(label, 1) / 2, top + na_ + 9, label, 1);
+  }
+  cv.text(left + nx_ / 2 - text_width("CHAINAGE (M)", 2) / 2, top + na_ + 26, "CHAINAGE (M)", 2);
+  // Angle axis (90 = crown).
+  for (double a = std::ceil(a0_ / 45.0) * 45.0; a <= a1_ + 1e-9; a += 45.0) {
+    const int y = top + static_cast<int>(std::lround((a1_ - a) / da_));
+    cv.rect(left - 6, y, left, y + 1, ink);
+    const std::string label = fmt::format("{:g}", a);
+    cv.text(left - 9 - text_width(label, 1), y - 3, label, 1);
+  }
+  cv.text(6, top + na_ / 2 - 24, "ANGLE", 1);
+  cv.text(6, top + na_ / 2 - 12, "(DEG)", 1);
+  cv.text(6, top + na_ / 2 + 2, "90 =", 1);
+  cv.text(6, top + na_ / 2 + 12, "CROWN", 1);
+  // Scale bar: the ramp from its minimum (bottom) to its maximum (top).
+  const int bx = left + nx_ + 30, bw = 22;
+  const int bh = std::max(120, std::min(na_, 400)), by = top + (na_ - bh) / 2;
+  const double lo = std::min(ramp.min, 0.0), hi = std::max(ramp.max, 0.0);
+  const double span = hi - lo > 0 ? hi - lo : 1.0;
+  for (int y = 0; y < bh; ++y) {
+    const double v = hi - span * (y + 0.5) / bh;
+    cv.rect(bx, by + y, bx + bw, by + y + 1, ramp(v));
+  }
+  cv.rect(bx - 1, by - 1, bx + bw + 1, by, ink);
+  cv.rect(bx - 1, by + bh, bx + bw + 1, by + bh + 1, ink);
+  auto tick = [&](double v) {
+    const int y = by + static_cast<int>(std::lround((hi - v) / span * bh));
+    cv.rect(bx + bw, y, bx + bw + 5, y + 1, ink);
+    cv.text(bx + bw + 8, y - 3, fmt::format("{:+.3f}", v), 1);
+  };
+  tick(hi);
+  tick(lo);
+  if (lo < 0 && hi > 0) tick(0.0);
+  if (hi > 0) tick(hi / 2);
+  if (lo < 0) tick(lo / 2);
+  cv.text(bx - 6, by - 30, "DEVIATION", 1);
+  cv.text(bx - 6, by - 18, "(M)", 1);
+  cv.text(bx - 6, by + bh + 10, "+ OVER", 1);
+  cv.text(bx - 6, by + bh + 20, "- UNDER", 1);
+  return formats::encode_png(cv.px, static_cast<std::uint32_t>(cv.w), static_cast<std::uint32_t>(cv.h), 3,
+                             static_cast<std::size_t>(cv.w) * 3);
+}
+
+}  // namespace lithoscan::processing::tunnel
