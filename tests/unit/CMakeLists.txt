@@ -15,5 +15,5 @@ lithoscan_test(laser_scanner_unit_tests LABEL unit
   SOURCES test_laser_scanner_sim.cpp
   DEPS lithoscan::backends lithoscan::sim_laser_scanner lithoscan::formats)
 lithoscan_test(tunnel_unit_tests LABEL unit
-  SOURCES test_tunnel_delaunay.cpp
-  DEPS lithoscan::tunnel)
+  SOURCES test_tunnel_delaunay.cpp test_tunnel_stages.cpp
+  DEPS lithoscan::tunnel lithoscan::formats PNG::PNG)

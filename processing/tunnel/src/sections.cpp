@@ -241,26 +241,32 @@ Result<std::string> DeviationMap::render_png(const ColourRamp& ramp, const std::
   for (std::size_t c = 0; c < sum_.size(); ++c) {
     if (count_[c]) mean[c] = sum_[c] / static_cast<float>(count_[c]);
   }
+  // Scan lines far from the station are sparser than the pixels: close gaps of up to three pixels by
+  // repeated averaging of measured neighbours (cells with fewer than three never get filled).
   std::vector<float> filled = mean;
-  for (int r = 0; r < na_; ++r) {
-    for (int x = 0; x < nx_; ++x) {
-      const std::size_t c = static_cast<std::size_t>(r) * static_cast<std::size_t>(nx_) + static_cast<std::size_t>(x);
-      if (!std::isnan(mean[c])) continue;
-      float sum = 0;
-      int k = 0;
-      for (int dr = -1; dr <= 1; ++dr) {
-        for (int dx = -1; dx <= 1; ++dx) {
-          const int rr = r + dr, xx = x + dx;
-          if (rr < 0 || xx < 0 || rr >= na_ || xx >= nx_) continue;
-          const float v = mean[static_cast<std::size_t>(rr) * static_cast<std::size_t>(nx_) + static_cast<std::size_t>(xx)];
-          if (!std::isnan(v)) {
-            sum += v;
-            ++k;
+  for (int pass = 0; pass < 3; ++pass) {
+    std::vector<float> next = filled;
+    for (int r = 0; r < na_; ++r) {
+      for (int x = 0; x < nx_; ++x) {
+        const std::size_t c = static_cast<std::size_t>(r) * static_cast<std::size_t>(nx_) + static_cast<std::size_t>(x);
+        if (!std::isnan(filled[c])) continue;
+        float sum = 0;
+        int k = 0;
+        for (int dr = -1; dr <= 1; ++dr) {
+          for (int dx = -1; dx <= 1; ++dx) {
+            const int rr = r + dr, xx = x + dx;
+            if (rr < 0 || xx < 0 || rr >= na_ || xx >= nx_) continue;
+            const float v = filled[static_cast<std::size_t>(rr) * static_cast<std::size_t>(nx_) + static_cast<std::size_t>(xx)];
+            if (!std::isnan(v)) {
+              sum += v;
+              ++k;
+            }
           }
         }
+        if (k >= 3) next[c] = sum / static_cast<float>(k);
       }
-      if (k >= 4) filled[c] = sum / static_cast<float>(k);
     }
+    filled.swap(next);
   }
   const int left = 90, right = 190, top = 44, bottom = 60;
   Canvas cv(left + nx_ + right, top + na_ + bottom);
@@ -283,7 +289,7 @@ Result<std::string> DeviationMap::render_png(const ColourRamp& ramp, const std::
   for (double c = std::ceil(off / step) * step; c <= off + length + 1e-9; c += step) {
     const int x = left + static_cast<int>(std::lround((c - off) / ds_));
     cv.rect(x, top + na_, x + 1, top + na_ + 6, ink);
-    const std::string label = fmt::format("{:g}", c);
+    const std::string label = fmt::format("{:g}", c + 0.0);
     cv.text(x - text_width(label, 1) / 2, top + na_ + 9, label, 1);
   }
   cv.text(left + nx_ / 2 - text_width("CHAINAGE (M)", 2) / 2, top + na_ + 26, "CHAINAGE (M)", 2);
@@ -291,7 +297,7 @@ Result<std::string> DeviationMap::render_png(const ColourRamp& ramp, const std::
   for (double a = std::ceil(a0_ / 45.0) * 45.0; a <= a1_ + 1e-9; a += 45.0) {
     const int y = top + static_cast<int>(std::lround((a1_ - a) / da_));
     cv.rect(left - 6, y, left, y + 1, ink);
-    const std::string label = fmt::format("{:g}", a);
+    const std::string label = fmt::format("{:g}", a + 0.0);  // no "-0"
     cv.text(left - 9 - text_width(label, 1), y - 3, label, 1);
   }
   cv.text(6, top + na_ / 2 - 24, "ANGLE", 1);

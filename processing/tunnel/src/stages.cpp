@@ -126,7 +126,7 @@ VoxelResult improved_voxel_filter(std::span<const Eigen::Vector3d> points, doubl
   const Eigen::Vector3d first_cell = (lo * inv).array().floor().matrix();
   auto cell_of = [&](const Eigen::Vector3d& p, int a) {
     // Anchored at the origin, index as pcl::VoxelGrid does: floor(p / r) - floor(min / r).
-    const double f = anchor == VoxelAnchor::origin ? std::floor(p[a] * inv) - first_cell[a] : std::floor((p[a] - origin[a]) * inv);
+    const double f = anchor == VoxelAnchor::origin ? std::floor(p[a] * inv) - first_cell[a] : std::floor((p[a] - origin[a]) / leaf);
     const auto c = static_cast<std::uint64_t>(std::max(0.0, f));
     return std::min(c, dims[static_cast<std::size_t>(a)] - 1);
   };
