@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-add_executable(lithoscan src/main.cpp src/common.cpp src/cmd_devices.cpp src/cmd_acquire.cpp src/cmd_inspect.cpp src/cmd_scan.cpp src/cmd_tunnel.cpp src/scan_processing.cpp)
-target_link_libraries(lithoscan PRIVATE lithoscan::acquisition lithoscan::backends lithoscan::tunnel CLI11::CLI11)
+add_executable(lithoscan src/main.cpp src/common.cpp src/cmd_devices.cpp src/cmd_acquire.cpp src/cmd_inspect.cpp src/cmd_scan.cpp src/cmd_tunnel.cpp src/cmd_traces.cpp src/scan_processing.cpp)
+target_link_libraries(lithoscan PRIVATE lithoscan::acquisition lithoscan::backends lithoscan::tunnel lithoscan::processing_traces CLI11::CLI11)
 lithoscan_target_warnings(lithoscan)
 install(TARGETS lithoscan RUNTIME DESTINATION bin)

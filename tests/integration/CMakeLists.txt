@@ -6,3 +6,6 @@ lithoscan_test(cli_integration_tests LABEL integration TIMEOUT 600
   SOURCES test_cli.cpp
   DEPS lithoscan::formats nlohmann_json::nlohmann_json)
 add_dependencies(cli_integration_tests lithoscan)
+lithoscan_test(traces_integration_tests LABEL integration TIMEOUT 900
+  SOURCES test_traces.cpp
+  DEPS lithoscan::processing_traces lithoscan::sim_slope lithoscan::formats nlohmann_json::nlohmann_json)

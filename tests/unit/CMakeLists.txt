@@ -17,3 +17,8 @@ lithoscan_test(laser_scanner_unit_tests LABEL unit
 lithoscan_test(tunnel_unit_tests LABEL unit
   SOURCES test_tunnel_delaunay.cpp test_tunnel_stages.cpp
   DEPS lithoscan::tunnel lithoscan::formats PNG::PNG)
+# Trace extraction's image stages (no CGAL) against references and OpenCV ximgproc; the slope scene.
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc ximgproc)
+lithoscan_test(traces_unit_tests LABEL unit
+  SOURCES test_traces_stages.cpp test_slope_scene.cpp
+  DEPS lithoscan::traces_image lithoscan::sim_slope lithoscan::formats nlohmann_json::nlohmann_json opencv_core opencv_imgproc opencv_ximgproc)
