@@ -140,6 +140,8 @@ int main(int argc, char** argv) {
   app.add_option("--normal-low", params.normal_edges.low)->capture_default_str();
   app.add_option("--min-trace-length", params.min_trace_length_m)->capture_default_str();
   app.add_option("--rgf-iterations", params.rgf.iterations)->capture_default_str();
+  app.add_option("--border", params.texture_edges.border_px)->capture_default_str();
+  app.add_option("--close", params.texture_edges.close_px)->capture_default_str();
   app.add_option("--out", out_dir, "write the outputs of the first seed here");
   app.add_option("--json", json_file, "write the scores as JSON");
   app.add_flag("--no-geometry-only", no_geometry_only, "skip the geometry-only variant");
@@ -148,6 +150,8 @@ int main(int argc, char** argv) {
   params.texture_edges.high = 2 * params.texture_edges.low;
   params.normal_edges.high = 2 * params.normal_edges.low;
   params.raster.image_size = image_size;
+  params.normal_edges.border_px = params.texture_edges.border_px;
+  params.normal_edges.close_px = params.texture_edges.close_px;
 
   std::vector<std::uint64_t> seeds;
   {

@@ -28,7 +28,7 @@ struct TracesOptions {
   double canny_low = 50.0, canny_high = 0.0, normal_low = 50.0, normal_high = 0.0;
   std::vector<double> scales{1.0, 0.5, 0.25};
   double min_length = 0.1, overlap = 0.5, max_edge = 0.0;
-  int fusion_radius = 2, border = 10;
+  int fusion_radius = 2, border = 6;
   bool geometry_only = false, quiet = false, json = false;
   CLI::App* cmd = nullptr;
 };

@@ -146,8 +146,14 @@ TEST(Triangulation, UsesEveryPointOnceAndDoesNotBridgeAGap) {
     }
   }
   EXPECT_NEAR(m->median_edge_m, 0.01, 0.002);
-  // Two grids of 30 x 60 and 40 x 60 points: 2 (n - 1)(m - 1) triangles each, nothing across the gap.
-  EXPECT_EQ(m->faces.size(), 2u * 29 * 59 + 2u * 39 * 59);
+  // Two grids of 30 x 60 and 40 x 60 points: at least 2 (n - 1)(m - 1) triangles each (slivers along
+  // the straight outlines come on top), and none across the gap.
+  EXPECT_GE(m->faces.size(), 2u * 29 * 59 + 2u * 39 * 59);
+  for (const auto& f : m->faces) {
+    int left = 0;
+    for (auto v : f) left += (m->vertices[v] + m->frame.origin).x() < 1000.0 + 0.295;
+    ASSERT_TRUE(left == 0 || left == 3);
+  }
   EXPECT_GT(m->dropped_faces, 0u);
 }
 
@@ -256,7 +262,9 @@ TEST(Traces, TextureAndNormalMapsFindTheCreasesAndTheColourOnlyTraces) {
       L += (d - d.dot(n) * n).norm();
     }
   EXPECT_NEAR(r->density.projected_length_m, L, 1e-9);
-  EXPECT_NEAR(r->density.projected_area_m2, 7.0 * 4.5, 0.8);
+  // The face is 7 x 4.5 m; the scan misses the outline's fringe and what steep facets hide.
+  EXPECT_GT(r->density.projected_area_m2, 0.9 * 7.0 * 4.5);
+  EXPECT_LT(r->density.projected_area_m2, 1.02 * 7.0 * 4.5);
   EXPECT_NEAR(r->density.f_per_m, L / r->density.projected_area_m2, 1e-12);
 }
 
@@ -386,10 +394,12 @@ TEST(Traces, TheRealPhotogrammetricRockPatchRuns) {
   EXPECT_FALSE(r->geometry_only);
   EXPECT_EQ(r->mesh.frame.origin.x() > 662000.0, true);  // the origin was subtracted, not lost
   EXPECT_GT(r->mesh.faces.size(), 1500u);
-  // A cloud point is a mesh vertex: eq. 8 error is the pixel quantisation only.
+  // A cloud point is a mesh vertex: the error is the pixel grid's alone (a point on the outline goes to
+  // the nearest covered pixel, up to two pixels away, stretched where the face is steep).
+  ASSERT_EQ(r->control.size(), 6u);
   for (const auto& c : r->control) {
     EXPECT_LT(c.surface_distance_m, 1e-6);
-    EXPECT_LT(c.error_m, r->raster.pixel_m);
+    EXPECT_LT(c.error_m, 3 * r->raster.pixel_m);
   }
   for (const auto& t : r->traces) {
     EXPECT_GE(t.length_m, 0.5);

@@ -401,9 +401,10 @@ std::vector<std::uint64_t> shortest_path(const WorkMesh& mesh, const std::vector
   return path;
 }
 
-// Cuts the mesh open along `seams`: every vertex on a seam gets one copy per fan of faces between seam
-// (or border) edges around it.
-void cut_along(WorkMesh& mesh, const std::vector<std::uint64_t>& seams) {
+// Cuts the mesh open along `seams`: every vertex on a seam (and every vertex in `also`) gets one copy
+// per fan of faces between seam (or border) edges around it. With no seams this splits "bow-tie"
+// vertices, where two fans of faces touch in a vertex only, into one vertex per fan.
+void cut_along(WorkMesh& mesh, const std::vector<std::uint64_t>& seams, const std::vector<std::uint32_t>& also = {}) {
   std::unordered_map<std::uint64_t, bool> is_seam;
   for (auto e : seams) is_seam[e] = true;
   std::unordered_map<std::uint32_t, std::vector<std::size_t>> fans;  // seam vertex -> its faces
@@ -411,6 +412,7 @@ void cut_along(WorkMesh& mesh, const std::vector<std::uint64_t>& seams) {
     fans.try_emplace(static_cast<std::uint32_t>(e >> 32));
     fans.try_emplace(static_cast<std::uint32_t>(e & 0xffffffffu));
   }
+  for (auto v : also) fans.try_emplace(v);
   for (std::size_t f = 0; f < mesh.faces.size(); ++f) {
     for (auto v : mesh.faces[f]) {
       auto it = fans.find(v);
@@ -487,6 +489,23 @@ Result<UvMap> unwrap(WorkMesh& mesh, const UnwrapParams& params) {
   }
   out.dropped_faces = keep_largest_component(mesh, edges);
   edges = build_edges(mesh);
+  {
+    // Vertices with more than two border edges join fans that touch in the vertex only (gaps in a
+    // triangulated scan leave them): give each fan its own vertex so that the mesh is a manifold.
+    std::unordered_map<std::uint32_t, int> border_degree;
+    for (const auto& [k, e] : edges) {
+      if (e.count != 1) continue;
+      ++border_degree[static_cast<std::uint32_t>(k >> 32)];
+      ++border_degree[static_cast<std::uint32_t>(k & 0xffffffffu)];
+    }
+    std::vector<std::uint32_t> pinched;
+    for (const auto& [v, d] : border_degree)
+      if (d > 2) pinched.push_back(v);
+    if (!pinched.empty()) {
+      cut_along(mesh, {}, pinched);
+      edges = build_edges(mesh);
+    }
+  }
   // Topology of the component: chi = V - E + F = 2 - 2g - b.
   std::vector<std::vector<std::uint32_t>> adjacency(mesh.vertices.size());
   std::vector<char> used(mesh.vertices.size(), 0);

@@ -164,10 +164,28 @@ std::vector<ControlResult> control_accuracy(const WorkMesh& m, const UvMap& uv, 
     const auto& f = m.faces[best_f];
     const Eigen::Vector2d u = best_b[0] * uv.uv[f[0]] + best_b[1] * uv.uv[f[1]] + best_b[2] * uv.uv[f[2]];
     const Eigen::Vector2d px = uv_to_pixel(r, u);
-    const int x = std::clamp(static_cast<int>(std::floor(px.x())), 0, r.width - 1);
-    const int y = std::clamp(static_cast<int>(std::floor(px.y())), 0, r.height - 1);
+    const int x0 = std::clamp(static_cast<int>(std::floor(px.x())), 0, r.width - 1);
+    const int y0 = std::clamp(static_cast<int>(std::floor(px.y())), 0, r.height - 1);
+    // A point on the mesh's outline can fall in a pixel whose centre no triangle covers: then the
+    // nearest covered pixel within 2 pixels stands for it (as a trace pixel would).
     bool ok = false;
-    const Eigen::Vector3d back = back_project(r, m, x, y, &ok);
+    Eigen::Vector3d back = back_project(r, m, x0, y0, &ok);
+    for (int rad = 1; rad <= 2 && !ok; ++rad) {
+      double nearest = std::numeric_limits<double>::infinity();
+      for (int j = -rad; j <= rad; ++j)
+        for (int i = -rad; i <= rad; ++i) {
+          const int x = x0 + i, y = y0 + j;
+          if (x < 0 || y < 0 || x >= r.width || y >= r.height) continue;
+          const double d = std::hypot(x + 0.5 - px.x(), y + 0.5 - px.y());
+          if (d >= nearest) continue;
+          bool hit = false;
+          const Eigen::Vector3d there = back_project(r, m, x, y, &hit);
+          if (!hit) continue;
+          nearest = d;
+          back = there;
+          ok = true;
+        }
+    }
     if (!ok) {
       res.transformed = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
       res.error_m = res.error_eq8_m = std::numeric_limits<double>::quiet_NaN();

@@ -721,19 +721,28 @@ PointCloud SlopeScene::sweep(const SweepParams& sw) const {
   const double hu = params_.width_m / 2.0, hv = params_.height_m / 2.0;
   const Eigen::Vector3d to_centre = params_.centre - sw.station;
   const double az_c = std::atan2(to_centre.x(), to_centre.y());
+  // The angular box of the face's outline (elevation is not extreme at the corners: the middle of the
+  // near edge is the lowest), sampled along the four edges at both height limits.
   double az_lo = 1e9, az_hi = -1e9, el_lo = 1e9, el_hi = -1e9;
-  for (double u : {-hu, hu})
-    for (double v : {-hv, hv})
-      for (double w : {w_min_, w_max_}) {
-        const Eigen::Vector3d r = to_world(Eigen::Vector2d(u, v), w) - sw.station;
-        double az = std::atan2(r.x(), r.y()) - az_c;
-        az = std::remainder(az, 2.0 * std::numbers::pi);
-        const double el = std::atan2(r.z(), std::hypot(r.x(), r.y()));
-        az_lo = std::min(az_lo, az);
-        az_hi = std::max(az_hi, az);
-        el_lo = std::min(el_lo, el);
-        el_hi = std::max(el_hi, el);
-      }
+  std::vector<Eigen::Vector2d> outline;
+  for (int k = 0; k <= 200; ++k) {
+    const double f = -1.0 + 2.0 * k / 200.0;
+    outline.emplace_back(f * hu, -hv);
+    outline.emplace_back(f * hu, hv);
+    outline.emplace_back(-hu, f * hv);
+    outline.emplace_back(hu, f * hv);
+  }
+  for (const auto& uv : outline)
+    for (double w : {w_min_, w_max_}) {
+      const Eigen::Vector3d r = to_world(uv, w) - sw.station;
+      double az = std::atan2(r.x(), r.y()) - az_c;
+      az = std::remainder(az, 2.0 * std::numbers::pi);
+      const double el = std::atan2(r.z(), std::hypot(r.x(), r.y()));
+      az_lo = std::min(az_lo, az);
+      az_hi = std::max(az_hi, az);
+      el_lo = std::min(el_lo, el);
+      el_hi = std::max(el_hi, el);
+    }
   const double step = sw.step_deg * kDeg;
   const auto cols = static_cast<std::size_t>(std::ceil((az_hi - az_lo) / step)) + 1;
   const auto rows = static_cast<std::size_t>(std::ceil((el_hi - el_lo) / step)) + 1;

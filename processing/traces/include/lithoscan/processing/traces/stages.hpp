@@ -187,10 +187,10 @@ struct MsEdgeParams {
   double high = 100.0;  // the paper's default: 2 x low
   // The fused edges are closed (dilate + erode with a disk of this radius) before thinning, so that the
   // two parallel edges of a thin line (a trace a few pixels wide) become one band and thin to one chain.
-  int close_px = 2;
+  int close_px = 4;
   // Edges closer than this to the edge of the map are dropped: the outline of a scan is not a trace, and
   // the triangles along it (long, thin, tilted) give false normal changes.
-  int border_px = 10;
+  int border_px = 6;
 };
 
 struct MsEdgeResult {
