@@ -141,6 +141,8 @@ int main(int argc, char** argv) {
   app.add_option("--min-trace-length", params.min_trace_length_m)->capture_default_str();
   app.add_option("--rgf-iterations", params.rgf.iterations)->capture_default_str();
   app.add_option("--border", params.texture_edges.border_px)->capture_default_str();
+  bool smooth = false;
+  app.add_flag("--smooth-normals", smooth);
   app.add_option("--close", params.texture_edges.close_px)->capture_default_str();
   app.add_option("--out", out_dir, "write the outputs of the first seed here");
   app.add_option("--json", json_file, "write the scores as JSON");
@@ -150,6 +152,7 @@ int main(int argc, char** argv) {
   params.texture_edges.high = 2 * params.texture_edges.low;
   params.normal_edges.high = 2 * params.normal_edges.low;
   params.raster.image_size = image_size;
+  params.raster.flat_normals = !smooth;
   params.normal_edges.border_px = params.texture_edges.border_px;
   params.normal_edges.close_px = params.texture_edges.close_px;
 

@@ -21,15 +21,16 @@ namespace {
 namespace tr = lithoscan::processing::traces;
 
 struct TracesOptions {
-  std::string input, out, control, unwrap = "auto";
+  std::string input, out, control, truth, unwrap = "auto";
+  double truth_tolerance = 0.03;
   int image_size = 4096;
   double sigma_s = 5.0, sigma_r = 0.05;
   int iterations = 10;
   double canny_low = 50.0, canny_high = 0.0, normal_low = 50.0, normal_high = 0.0;
   std::vector<double> scales{1.0, 0.5, 0.25};
-  double min_length = 0.1, overlap = 0.5, max_edge = 0.0;
+  double min_length = 0.2, overlap = 0.5, max_edge = 0.0;
   int fusion_radius = 2, border = 6;
-  bool geometry_only = false, quiet = false, json = false;
+  bool geometry_only = false, smooth_normals = false, quiet = false, json = false;
   CLI::App* cmd = nullptr;
 };
 
@@ -81,6 +82,7 @@ Result<tr::TraceParams> params_from(const TracesOptions& o) {
   p.overlap = o.overlap;
   p.fusion_radius_px = o.fusion_radius;
   p.geometry_only = o.geometry_only;
+  p.raster.flat_normals = !o.smooth_normals;
   p.triangulation.max_edge_m = o.max_edge;
   return p;
 }
@@ -98,6 +100,13 @@ int run_traces(const TracesOptions& o) {
     auto cps = tr::read_control_points(o.control);
     if (!cps) return report(cps.error());
     params->control_points = std::move(*cps);
+  }
+  std::optional<Polylines> truth;
+  if (!o.truth.empty()) {
+    if (!(o.truth_tolerance > 0)) return report(Error{Errc::invalid_argument, fmt::format("--truth-tolerance {} must be positive", o.truth_tolerance)});
+    auto t = tr::read_trace_csv(o.truth);
+    if (!t) return report(t.error());
+    truth = std::move(*t);
   }
   if (!std::filesystem::exists(o.input, ec)) return report(Error{Errc::not_found, fmt::format("{}: no such file", o.input)});
   const bool verbose = !o.quiet && !o.json;
@@ -153,6 +162,10 @@ int run_traces(const TracesOptions& o) {
   if (!result) return report(result.error().with_context(o.input));
   result->report["input"]["file"] = o.input;
   result->report["input"]["format"] = format;
+  if (truth) {
+    result->report["truth"] = tr::score_against(result->traces, *truth, o.truth_tolerance);
+    result->report["truth"]["file"] = o.truth;
+  }
   auto files = tr::write_trace_outputs(*result, cloud, o.out);
   if (!files) return report(files.error());
   bar.finish();
@@ -175,6 +188,12 @@ int run_traces(const TracesOptions& o) {
   if (!result->control.empty()) {
     fmt::print("  control points: RMS error {:.4f} m (eq. 8), worst {:.4f} m\n", r["control_points"]["rms_eq8_m"].get<double>(),
                r["control_points"]["worst_eq8_m"].get<double>());
+  }
+  if (truth) {
+    const auto& t = r["truth"];
+    fmt::print("  against {}: recall", o.truth);
+    for (const auto& [kind, v] : t["recall"].items()) fmt::print(" {} {:.1f} %", kind, 100 * v["recall"].get<double>());
+    fmt::print(", precision {:.1f} % (within {:.3f} m)\n", 100 * t["precision"].get<double>(), o.truth_tolerance);
   }
   fmt::print("Wrote:\n");
   for (const auto& f : *files) fmt::print("  {}\n", f.string());
@@ -201,9 +220,12 @@ const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   cmd->add_option("--fusion-radius", o->fusion_radius, "What 'next to' means in the fusion (pixels)")->capture_default_str();
   cmd->add_option("--border", o->border, "Ignore edges this close to the edge of the map (pixels)")->capture_default_str();
   cmd->add_option("--control", o->control, "Control points (x y z or name x y z per line): eq. 8 accuracy in report.json");
+  cmd->add_option("--truth", o->truth, "Reference traces (a simulator's truth-traces.csv, or traces.csv): recall and precision in report.json");
+  cmd->add_option("--truth-tolerance", o->truth_tolerance, "Distance within which a trace matches the reference (m)")->capture_default_str();
   cmd->add_option("--unwrap", o->unwrap, "auto (planar when near-planar, else LSCM), planar or lscm")->capture_default_str();
   cmd->add_option("--max-edge", o->max_edge, "Longest triangle edge of the cloud triangulation (m; 0 = 6 x the median edge)")->capture_default_str();
   cmd->add_flag("--geometry-only", o->geometry_only, "Use the normal map only, even when the input has colour");
+  cmd->add_flag("--smooth-normals", o->smooth_normals, "Normal map from interpolated vertex normals instead of each face's normal");
   cmd->add_flag("--quiet", o->quiet, "No progress output");
   cmd->add_flag("--json", o->json, "Print report.json to stdout");
   cmd->callback([o, &exit_code] { exit_code = run_traces(*o); });

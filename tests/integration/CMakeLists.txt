@@ -9,3 +9,7 @@ add_dependencies(cli_integration_tests lithoscan)
 lithoscan_test(traces_integration_tests LABEL integration TIMEOUT 900
   SOURCES test_traces.cpp
   DEPS lithoscan::processing_traces lithoscan::sim_slope lithoscan::formats nlohmann_json::nlohmann_json)
+lithoscan_test(traces_cli_tests LABEL integration TIMEOUT 900
+  SOURCES test_traces_cli.cpp
+  DEPS lithoscan::sim_slope lithoscan::formats nlohmann_json::nlohmann_json)
+add_dependencies(traces_cli_tests lithoscan)

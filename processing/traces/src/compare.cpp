@@ -3,6 +3,7 @@
 #include <charconv>
 #include <cmath>
 #include <sstream>
+#include <map>
 #include <unordered_map>
 
 #include <fmt/format.h>
@@ -106,6 +107,67 @@ TraceAgreement compare_traces(const std::vector<std::vector<Eigen::Vector3d>>& d
   a.reference_matched_m = matched(ref, det);
   a.detected_matched_m = matched(det, ref);
   return a;
+}
+
+Result<Polylines> read_trace_csv(const std::filesystem::path& file) {
+  auto text = read_file(file);
+  if (!text) return fail(text.error());
+  std::istringstream in(*text);
+  std::string line;
+  int number = 0;
+  Polylines out;
+  out.unit = "m";
+  std::map<long long, std::size_t> index;  // trace_id -> line
+  while (std::getline(in, line)) {
+    ++number;
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    if (line.empty()) continue;
+    if (number == 1) {
+      if (line.rfind("trace_id,seq,x,y,z,", 0) != 0) return fail(Errc::parse_error, "{}:1: expected the header trace_id,seq,x,y,z,<kind>", file.string());
+      continue;
+    }
+    std::istringstream ls(line);
+    std::vector<std::string> f;
+    for (std::string c; std::getline(ls, c, ',');) f.push_back(c);
+    if (f.size() != 6) return fail(Errc::parse_error, "{}:{}: expected 6 fields, got {}", file.string(), number, f.size());
+    long long id = 0, seq = 0;
+    double v[3];
+    bool ok = std::from_chars(f[0].data(), f[0].data() + f[0].size(), id).ec == std::errc() &&
+              std::from_chars(f[1].data(), f[1].data() + f[1].size(), seq).ec == std::errc();
+    for (int k = 0; k < 3; ++k) ok = ok && std::from_chars(f[2 + static_cast<std::size_t>(k)].data(), f[2 + static_cast<std::size_t>(k)].data() + f[2 + static_cast<std::size_t>(k)].size(), v[k]).ec == std::errc();
+    if (!ok) return fail(Errc::parse_error, "{}:{}: '{}' is not trace_id,seq,x,y,z,kind", file.string(), number, line);
+    auto [it, fresh] = index.try_emplace(id, out.lines.size());
+    if (fresh) {
+      out.lines.emplace_back();
+      out.labels.push_back(f[5]);
+    }
+    out.lines[it->second].emplace_back(v[0], v[1], v[2]);
+  }
+  if (out.lines.empty()) return fail(Errc::parse_error, "{}: no traces", file.string());
+  return out;
+}
+
+nlohmann::json score_against(const std::vector<Trace>& traces, const Polylines& reference, double tolerance_m) {
+  std::vector<std::vector<Eigen::Vector3d>> detected;
+  for (const auto& t : traces) detected.push_back(t.points);
+  std::map<std::string, std::vector<std::vector<Eigen::Vector3d>>> by_kind;
+  for (std::size_t i = 0; i < reference.lines.size(); ++i) {
+    const std::string kind = i < reference.labels.size() ? reference.labels[i] : "trace";
+    by_kind[kind].push_back(reference.lines[i]);
+    if (kind == "ridge" || kind == "valley") by_kind["crease"].push_back(reference.lines[i]);
+  }
+  nlohmann::json j;
+  j["tolerance_m"] = tolerance_m;
+  auto& kinds = j["recall"] = nlohmann::json::object();
+  for (const auto& [kind, lines] : by_kind) {
+    const auto a = compare_traces(detected, lines, tolerance_m);
+    kinds[kind] = {{"recall", a.recall()}, {"reference_length_m", a.reference_length_m}};
+  }
+  const auto all = compare_traces(detected, reference.lines, tolerance_m);
+  j["recall_all"] = all.recall();
+  j["precision"] = all.precision();
+  j["detected_length_m"] = all.detected_length_m;
+  return j;
 }
 
 }  // namespace lithoscan::processing::traces

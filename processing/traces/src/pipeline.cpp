@@ -368,6 +368,7 @@ Result<TraceResult> run(WorkMesh mesh, std::size_t input_points, const std::stri
   if (res.geometry_only) j["geometry_only_reason"] = res.geometry_only_reason;
   j["parameters"] = {
       {"image_size", p.raster.image_size},
+      {"normal_map", p.raster.flat_normals ? "face normals" : "interpolated vertex normals"},
       {"rgf_sigma_s", p.rgf.sigma_s},
       {"rgf_sigma_r", p.rgf.sigma_r},
       {"rgf_iterations", p.rgf.iterations},

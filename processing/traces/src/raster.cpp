@@ -5,6 +5,7 @@
 #include <cmath>
 #include <limits>
 
+#include <Eigen/Geometry>
 #include <fmt/format.h>
 
 #include "lithoscan/core/parallel.hpp"
@@ -128,7 +129,13 @@ Result<Raster> rasterize(const WorkMesh& mesh, const UvMap& uvmap, const RasterP
       ++covered[y];
       const auto& f = mesh.faces[static_cast<std::size_t>(t)];
       const float b1 = r.bary1[p], b2 = r.bary2[p], b0 = 1.0f - b1 - b2;
-      Eigen::Vector3f nv = b0 * mesh.normals[f[0]] + b1 * mesh.normals[f[1]] + b2 * mesh.normals[f[2]];
+      Eigen::Vector3f nv;
+      if (params.flat_normals) {
+        nv = (mesh.vertices[f[1]] - mesh.vertices[f[0]]).cross(mesh.vertices[f[2]] - mesh.vertices[f[0]]).cast<float>();
+        if (nv.dot(mesh.frame.normal.cast<float>()) < 0) nv = -nv;
+      } else {
+        nv = b0 * mesh.normals[f[0]] + b1 * mesh.normals[f[1]] + b2 * mesh.normals[f[2]];
+      }
       const float len = nv.norm();
       if (len > 0) nv /= len;
       for (int c = 0; c < 3; ++c) r.normal.plane(c)[p] = nv[c];

@@ -110,6 +110,9 @@ Result<std::vector<Eigen::Vector2d>> lscm(const WorkMesh& mesh);
 struct RasterParams {
   int image_size = 4096;  // pixels along the longer side of the UV box (the paper's 4096 x 4096)
   int margin_px = 4;
+  // Normal map from the faces' own normals (flat: a crease stays sharp however coarse the mesh) or from
+  // interpolated vertex normals (smooth: a crease spreads over the triangles next to it).
+  bool flat_normals = true;
 };
 
 // The unwrapped maps and the way back to 3D. Pixel (x, y) has its centre at uv_origin +

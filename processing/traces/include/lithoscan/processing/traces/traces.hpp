@@ -39,7 +39,7 @@ struct TraceParams {
   MsEdgeParams normal_edges;   // low / high in degrees (eqs. 4-6)
   double overlap = 0.5;        // fusion: drop a texture chain above this share next to normal chains
   int fusion_radius_px = 2;
-  double min_trace_length_m = 0.1;
+  double min_trace_length_m = 0.2;
   bool geometry_only = false;  // use the normal map only (also the automatic mode for clouds without colour)
   // Refuse images whose maps and filter buffers need more than this (0: the available memory, from
   // /proc/meminfo, less a quarter).
@@ -124,6 +124,14 @@ struct TraceAgreement {
 TraceAgreement compare_traces(const std::vector<std::vector<Eigen::Vector3d>>& detected,
                               const std::vector<std::vector<Eigen::Vector3d>>& reference, double tolerance_m,
                               double sample_m = 0.005);
+
+// Polylines from a trace CSV (traces.csv, or a simulator's truth-traces.csv): `trace_id,seq,x,y,z,KIND`
+// with any name for the sixth column; rows of one trace in seq order. Labels are the sixth column.
+Result<Polylines> read_trace_csv(const std::filesystem::path& file);
+
+// The agreement of `traces` with a reference file, per reference kind and overall, as report.json
+// holds it ("truth": ...). Kinds ridge and valley are also summed as "crease".
+nlohmann::json score_against(const std::vector<Trace>& traces, const Polylines& reference, double tolerance_m);
 
 // A SectorConsumer for live scans: collects the sectors, runs extract_traces() in finish() and writes
 // the outputs into the run's folder.
