@@ -315,10 +315,11 @@ Result<TraceResult> run(WorkMesh mesh, std::size_t input_points, const std::stri
     }
     return pts;
   };
+  const double tol = 0.5 * raster->pixel_m;  // simplification: half a pixel
   auto long_enough = [&](std::vector<Chain> chains, std::size_t& short_count) {
     std::vector<Chain> kept;
     for (auto& c : chains) {
-      if (polyline_length(to_3d(c)) >= p.min_trace_length_m) kept.push_back(std::move(c));
+      if (polyline_length(simplify(to_3d(c), tol)) >= p.min_trace_length_m) kept.push_back(std::move(c));
       else ++short_count;
     }
     return kept;
@@ -341,7 +342,6 @@ Result<TraceResult> run(WorkMesh mesh, std::size_t input_points, const std::stri
   timer.end();
 
   timer.begin("back_projection");
-  const double tol = 0.5 * raster->pixel_m;
   auto add = [&](const std::vector<Chain>& chains, const char* source) {
     for (const auto& c : chains) {
       Trace t;
