@@ -82,10 +82,17 @@ int run_tunnel(const TunnelOptions& o) {
                    {"points_in_file", loaded->points_in_file},
                    {"dropped_non_finite", loaded->dropped_non_finite},
                    {"unit", loaded->cloud.unit}};
-  if (!o.truth.empty() && loaded->dropped_non_finite > 0) {
-    return report(Error{Errc::invalid_argument, fmt::format("--truth needs the cloud's points one for one, but {} points were dropped as NaN",
-                                                            loaded->dropped_non_finite)});
+  // Refuse what can be refused before the work starts: a truth file that does not belong to this
+  // cloud, a cloud away from the design.
+  if (!o.truth.empty()) {
+    auto truth = tun::read_truth(o.truth);
+    if (!truth) return report(truth.error());
+    if (truth->label.size() != loaded->points_in_file || loaded->dropped_non_finite > 0) {
+      return report(Error{Errc::invalid_argument, fmt::format("{}: the truth has {} points, the cloud {}: --truth must be the truth.ply of the "
+                                                              "same scan", o.truth, truth->label.size(), loaded->points_in_file)});
+    }
   }
+  if (auto r = tun::check_on_design(*design, *params, loaded->cloud.points); !r) return report(r.error());
   const auto t0 = std::chrono::steady_clock::now();
   tun::TunnelConsumer consumer(std::move(*design), *params);
   // Feed the cloud in chunks, as sectors.

@@ -6,3 +6,10 @@ lithoscan_test(cli_integration_tests LABEL integration TIMEOUT 600
   SOURCES test_cli.cpp
   DEPS lithoscan::formats nlohmann_json::nlohmann_json)
 add_dependencies(cli_integration_tests lithoscan)
+lithoscan_test(laser_scan_integration_tests LABEL integration TIMEOUT 600
+  SOURCES test_laser_scan.cpp
+  DEPS lithoscan::acquisition lithoscan::backends nlohmann_json::nlohmann_json)
+lithoscan_test(tunnel_cli_integration_tests LABEL integration TIMEOUT 900
+  SOURCES test_tunnel_cli.cpp
+  DEPS lithoscan::formats nlohmann_json::nlohmann_json)
+add_dependencies(tunnel_cli_integration_tests lithoscan)

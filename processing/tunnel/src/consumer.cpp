@@ -48,6 +48,34 @@ Result<void> validate(const TunnelParams& p) {
   return {};
 }
 
+namespace {
+
+Error not_on_design(const ModelFilterCounts& c, double threshold, double length) {
+  const double pct = c.input ? 100.0 * static_cast<double>(c.kept) / static_cast<double>(c.input) : 0.0;
+  return Error{Errc::invalid_argument,
+               fmt::format("the cloud does not lie along the design's axis: only {} of {} points ({:.2f} %) are within {:.3f} m of the "
+                           "design surface between chainage 0 and {:.2f} m ({} outside that span, {} farther than the threshold, {} "
+                           "nearest the open bottom); check the design's axis and the cloud's coordinate frame",
+                           c.kept, c.input, pct, threshold, length, c.outside_span, c.too_far_inside + c.too_far_outside, c.open_bottom)};
+}
+
+}  // namespace
+
+Result<void> check_on_design(const TunnelDesign& design, const TunnelParams& params, std::span<const Eigen::Vector3d> points,
+                             std::size_t max_samples) {
+  if (!params.model_filter || points.empty()) return {};
+  const std::size_t stride = std::max<std::size_t>(1, points.size() / std::max<std::size_t>(1, max_samples));
+  std::vector<Eigen::Vector3d> sample;
+  for (std::size_t i = 0; i < points.size(); i += stride) sample.push_back(points[i]);
+  std::vector<LocatedPoint> loc;
+  std::vector<FilterReason> why;
+  const auto c = model_filter(design, sample, params.threshold(design), loc, why, params.workers);
+  if (static_cast<double>(c.kept) < params.min_on_design_fraction * static_cast<double>(c.input)) {
+    return fail(not_on_design(c, params.threshold(design), design.length()));
+  }
+  return {};
+}
+
 struct TunnelConsumer::State {
   TunnelDesign design;
   TunnelParams params;
@@ -141,14 +169,7 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
   };
   if (st.consumed == 0) return fail(Errc::invalid_argument, "the cloud has no points");
   const double on_design = static_cast<double>(st.counts.kept) / static_cast<double>(st.consumed);
-  if (prm.model_filter && on_design < prm.min_on_design_fraction) {
-    return fail(Errc::invalid_argument,
-                "the cloud does not lie along the design's axis: only {} of its {} points ({:.2f} %) are within {:.3f} m of the design "
-                "surface between chainage 0 and {:.2f} m ({} outside that span, {} farther than the threshold, {} nearest the open bottom); "
-                "check the design's axis and the cloud's coordinate frame",
-                st.counts.kept, st.consumed, 100 * on_design, st.threshold, st.design.length(), st.counts.outside_span,
-                st.counts.too_far_inside + st.counts.too_far_outside, st.counts.open_bottom);
-  }
+  if (prm.model_filter && on_design < prm.min_on_design_fraction) return fail(not_on_design(st.counts, st.threshold, st.design.length()));
   std::error_code ec;
   std::filesystem::create_directories(out, ec);
   if (ec) return fail(Errc::io_error, "{}: cannot create the folder: {}", out.string(), ec.message());

@@ -58,6 +58,12 @@ struct TunnelParams {
 // Checks the parameters; errors name the option ("--voxel must be positive ...").
 Result<void> validate(const TunnelParams& params);
 
+// Fails (Errc::invalid_argument) when too few of `points` lie on the design (params.min_on_design_fraction):
+// the cloud does not lie along the design's axis. Looks at up to `max_samples` evenly spread points, so
+// callers can refuse a wrong design or coordinate frame before processing anything.
+Result<void> check_on_design(const TunnelDesign& design, const TunnelParams& params, std::span<const Eigen::Vector3d> points,
+                             std::size_t max_samples = 20000);
+
 class TunnelConsumer final : public SectorConsumer {
  public:
   TunnelConsumer(TunnelDesign design, TunnelParams params);
