@@ -152,6 +152,44 @@ void ProfileCurve::build_grid() {
       }
     }
   }
+  // The fine grid: 8 x 8 fine cells per coarse cell; every segment listed in the cells its bounding box,
+  // grown by the reach, overlaps. The reach covers the band where measured points lie (over/under-break).
+  fine_size_ = cell_size_ / 8.0;
+  fine_reach_ = std::max(fine_size_, 0.3);
+  fine_w_ = grid_w_ * 8;
+  fine_h_ = grid_h_ * 8;
+  const std::size_t nf = static_cast<std::size_t>(fine_w_) * static_cast<std::size_t>(fine_h_);
+  std::vector<std::uint32_t> count(nf + 1, 0);
+  auto box_cells = [&](const ProfileSegment& sg, auto&& visit) {
+    Eigen::Vector2d lo = sg.a.cwiseMin(sg.b), hi = sg.a.cwiseMax(sg.b);
+    if (sg.kind == ProfileSegment::Kind::arc) {
+      for (int k = 0; k <= 16; ++k) {
+        const double t = sg.angle0 + (sg.angle1 - sg.angle0) * k / 16.0;
+        const Eigen::Vector2d q = sg.center + sg.radius * Eigen::Vector2d(std::cos(t), std::sin(t));
+        lo = lo.cwiseMin(q);
+        hi = hi.cwiseMax(q);
+      }
+      lo.array() -= sg.radius * 0.02;
+      hi.array() += sg.radius * 0.02;
+    }
+    lo.array() -= fine_reach_;
+    hi.array() += fine_reach_;
+    const int x0 = std::max(0, static_cast<int>(std::floor((lo.x() - grid_origin_.x()) / fine_size_)));
+    const int y0 = std::max(0, static_cast<int>(std::floor((lo.y() - grid_origin_.y()) / fine_size_)));
+    const int x1 = std::min(fine_w_ - 1, static_cast<int>(std::floor((hi.x() - grid_origin_.x()) / fine_size_)));
+    const int y1 = std::min(fine_h_ - 1, static_cast<int>(std::floor((hi.y() - grid_origin_.y()) / fine_size_)));
+    for (int y = y0; y <= y1; ++y) {
+      for (int x = x0; x <= x1; ++x) visit(static_cast<std::size_t>(y) * static_cast<std::size_t>(fine_w_) + static_cast<std::size_t>(x));
+    }
+  };
+  for (const auto& sg : segments_) box_cells(sg, [&](std::size_t c) { ++count[c + 1]; });
+  for (std::size_t c = 0; c < nf; ++c) count[c + 1] += count[c];
+  fine_first_ = count;
+  fine_items_.resize(count[nf]);
+  std::vector<std::uint32_t> fill(count.begin(), count.end() - 1);
+  for (std::size_t i = 0; i < segments_.size(); ++i) {
+    box_cells(segments_[i], [&](std::size_t c) { fine_items_[fill[c]++] = static_cast<std::uint32_t>(i); });
+  }
 }
 
 void ProfileCurve::nearest_on(std::size_t index, const Eigen::Vector2d& q, ProfileHit& best, double& best_d2) const noexcept {
@@ -208,6 +246,15 @@ ProfileHit ProfileCurve::nearest(const Eigen::Vector2d& q) const noexcept {
   ProfileHit best;
   double best_d2 = std::numeric_limits<double>::max();
   if (!cells_.empty()) {
+    // Near the curve: the fine cell's few segments give the answer when it lies within their reach.
+    const int fx = static_cast<int>(std::floor((q.x() - grid_origin_.x()) / fine_size_));
+    const int fy = static_cast<int>(std::floor((q.y() - grid_origin_.y()) / fine_size_));
+    if (fx >= 0 && fy >= 0 && fx < fine_w_ && fy < fine_h_) {
+      const std::size_t c = static_cast<std::size_t>(fy) * static_cast<std::size_t>(fine_w_) + static_cast<std::size_t>(fx);
+      for (std::uint32_t k = fine_first_[c]; k < fine_first_[c + 1]; ++k) nearest_on(fine_items_[k], q, best, best_d2);
+      // Every segment not listed lies farther than the reach from the whole cell.
+      if (best_d2 <= fine_reach_ * fine_reach_) return best;
+    }
     const int gx = static_cast<int>(std::floor((q.x() - grid_origin_.x()) / cell_size_));
     const int gy = static_cast<int>(std::floor((q.y() - grid_origin_.y()) / cell_size_));
     if (gx >= 0 && gy >= 0 && gx < grid_w_ && gy < grid_h_) {
@@ -302,14 +349,17 @@ Result<TunnelProfile> TunnelProfile::horseshoe(double arch_radius_m, double wall
   p.radius_m = r;
   p.wall_height_m = h;
   p.open_bottom_ = open_bottom;
-  const Eigen::Vector2d br(r, -h), bl(-r, -h), sr(r, 0.0), sl(-r, 0.0);
+  // The closed shape behind an open bottom continues the side walls well below the cut (the simulator
+  // offsets it to build the excavated walls, which must not end in a ledge at the floor).
+  const double foot = (bottom_y_m && open_bottom) ? std::min(-h, *bottom_y_m) - std::max(2.0, 0.5 * r) : -h;
+  const Eigen::Vector2d br(r, foot), bl(-r, foot), sr(r, 0.0), sl(-r, 0.0);
   std::vector<ProfileSegment> closed;
-  if (h > 0) closed.push_back(make_line(br, sr));
+  if (foot < 0) closed.push_back(make_line(br, sr));
   closed.push_back(make_arc(Eigen::Vector2d::Zero(), r, 0.0, kPi));
-  if (h > 0) closed.push_back(make_line(sl, bl));
-  closed.push_back(make_line(h > 0 ? bl : sl, h > 0 ? br : sr));
+  if (foot < 0) closed.push_back(make_line(sl, bl));
+  closed.push_back(make_line(foot < 0 ? bl : sl, foot < 0 ? br : sr));
   // Start the closed loop at the bottom (the middle of the invert), like the circle.
-  {
+  if (!closed.empty()) {
     ProfileSegment inv = closed.back();
     closed.pop_back();
     const Eigen::Vector2d mid = 0.5 * (inv.a + inv.b);
@@ -526,31 +576,34 @@ TunnelAxis::Local TunnelAxis::local(const Eigen::Vector3d& p) const noexcept {
     const Eigen::Vector3d d = p - start;
     return {d.dot(frame0_.t), d.dot(frame0_.l), d.dot(frame0_.v)};
   }
+  // The foot of P on the helix solves (P - C(h)).C'(h) = 0. With r and psi the horizontal distance and
+  // angle of P about the circle's centre (psi from rho0, positive about up) and z its height, this is the
+  // scalar equation sigma r sin(psi - sigma h / R) + g (z - g h) = 0: exact for g = 0 at h = sigma psi R,
+  // a couple of Newton steps otherwise.
   const Eigen::Vector3d w = p - center_;
-  const Eigen::Vector3d wh = w - w.dot(up_unit_) * up_unit_;
+  const double z = w.dot(up_unit_);
+  const Eigen::Vector3d wh = w - z * up_unit_;
+  const double r = wh.norm();
   double psi = std::atan2(rho0_.cross(wh).dot(up_unit_), rho0_.dot(wh));
   // Unwrap around the middle of the arc so that the whole span is continuous.
   const double mid = sigma_ * 0.5 * horizontal_length_ / abs_radius_;
   psi = mid + std::remainder(psi - mid, kTwoPi);
   double h = sigma_ * psi * abs_radius_;
-  for (int it = 0; it < 4; ++it) {
-    const double theta = sigma_ * h / abs_radius_;
-    const Eigen::Vector3d rho = rotate_about(up_unit_, rho0_, theta);
-    const Eigen::Vector3d c = center_ + rho + up_unit_ * (grade * h);
-    const Eigen::Vector3d d1 = (sigma_ / abs_radius_) * up_unit_.cross(rho) + grade * up_unit_;
-    const Eigen::Vector3d d2 = -rho / (abs_radius_ * abs_radius_);
-    const Eigen::Vector3d r = p - c;
-    const double f = r.dot(d1);
-    const double df = -d1.squaredNorm() + r.dot(d2);
-    if (std::fabs(df) < 1e-12) break;
-    const double step = f / df;
-    h -= step;
-    if (std::fabs(step) < 1e-10) break;
+  if (grade != 0.0) {
+    for (int it = 0; it < 6; ++it) {
+      const double a = psi - sigma_ * h / abs_radius_;
+      const double f = sigma_ * r * std::sin(a) + grade * (z - grade * h);
+      const double df = -(r / abs_radius_) * std::cos(a) - grade * grade;
+      if (std::fabs(df) < 1e-15) break;
+      const double step = f / df;
+      h -= step;
+      if (std::fabs(step) < 1e-11) break;
+    }
   }
   const double s = h * stretch_;
   const Frame f = frame(s);
-  const Eigen::Vector3d r = p - f.origin;
-  return {s, r.dot(f.l), r.dot(f.v)};
+  const Eigen::Vector3d d = p - f.origin;
+  return {s, d.dot(f.l), d.dot(f.v)};
 }
 
 Eigen::Vector3d TunnelAxis::point(double s, double x, double y) const noexcept {

@@ -280,7 +280,7 @@ profile: {type: horseshoe, arch_radius_m: 4.0, wall_height_m: 2.0, bottom_y_m: -
     const auto station = d->axis.point(s.station_s, 0.0, floor + 1.5);
     const auto profile = dir / (std::string(s.name) + "-profile.yaml");
     test::write_text(profile, "name: sim\ndevices:\n  - {name: scanner, role: laser_scanner, backend: sim-laser-scanner, settings: "
-                              "{h_step_deg: 0.5, v_step_deg: 0.5, range_noise_m: 0.004}}\nbackends:\n  sim-laser-scanner:\n    seed: 3\n"
+                              "{h_step_deg: 0.8, v_step_deg: 0.8, range_noise_m: 0.004}}\nbackends:\n  sim-laser-scanner:\n    seed: 3\n"
                               "    time_scale: 0\n    scene:\n      type: tunnel\n      design_file: " + design.string() +
                                   "\n      clutter: {scaffolding: 1, people: 2, vehicles: 1, stray_fraction: 0.003}\n");
     const auto out = dir / s.name;

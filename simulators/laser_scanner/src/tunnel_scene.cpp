@@ -279,18 +279,45 @@ void TunnelScene::bake_field() {
     bound = std::max(bound, std::fabs(v));
   }
   field_bound_ = bound;
-  // Slope bound of the baked field (per metre) for the marching step.
+  // Slope bounds of the baked field (per metre) for the marching step: global and per 1 m tile.
+  tiles_s_ = static_cast<int>(std::ceil((s1 - s0) / 1.0)) + 1;
+  tiles_u_ = std::max(1, static_cast<int>(std::ceil(shape_length_ / 1.0)));
+  std::vector<float> tiles(static_cast<std::size_t>(tiles_s_) * static_cast<std::size_t>(tiles_u_), 0.0f);
+  auto tile_of = [&](std::size_t i, std::size_t j) {
+    const int ts = std::min(tiles_s_ - 1, static_cast<int>(static_cast<double>(i) * field_ds_));
+    const int tu = std::min(tiles_u_ - 1, static_cast<int>(static_cast<double>(j) * field_du_ * tiles_u_ / shape_length_));
+    return static_cast<std::size_t>(ts) * static_cast<std::size_t>(tiles_u_) + static_cast<std::size_t>(tu);
+  };
   double slope = 0.0;
   for (std::size_t i = 0; i + 1 < ns; ++i) {
     for (std::size_t j = 0; j < nu; ++j) {
       const double f = static_cast<double>(field_[i * nu + j]);
-      slope = std::max(slope, std::fabs(static_cast<double>(field_[(i + 1) * nu + j]) - f) / field_ds_);
-      slope = std::max(slope, std::fabs(static_cast<double>(field_[i * nu + (j + 1) % nu]) - f) / field_du_);
+      const double g = std::max(std::fabs(static_cast<double>(field_[(i + 1) * nu + j]) - f) / field_ds_,
+                                std::fabs(static_cast<double>(field_[i * nu + (j + 1) % nu]) - f) / field_du_);
+      slope = std::max(slope, g);
+      auto& t = tiles[tile_of(i, j)];
+      t = std::max(t, static_cast<float>(g));
+    }
+  }
+  tile_slope_.assign(tiles.size(), 0.0f);
+  for (int a = 0; a < tiles_s_; ++a) {
+    for (int b = 0; b < tiles_u_; ++b) {
+      float m = 0.0f;
+      for (int da = -1; da <= 1; ++da) {
+        const int aa = a + da;
+        if (aa < 0 || aa >= tiles_s_) continue;
+        for (int db = -1; db <= 1; ++db) {
+          const int bb = ((b + db) % tiles_u_ + tiles_u_) % tiles_u_;
+          m = std::max(m, tiles[static_cast<std::size_t>(aa) * static_cast<std::size_t>(tiles_u_) + static_cast<std::size_t>(bb)]);
+        }
+      }
+      tile_slope_[static_cast<std::size_t>(a) * static_cast<std::size_t>(tiles_u_) + static_cast<std::size_t>(b)] = m;
     }
   }
   const double reach = std::max({std::fabs(shape_->min_x()), std::fabs(shape_->max_x()), std::fabs(shape_->min_y()),
                                  std::fabs(shape_->max_y())});
-  lipschitz_ = 1.1 * (1.0 + slope) * params_.design.axis.lipschitz(reach + 1.0);
+  axis_lipschitz_ = params_.design.axis.lipschitz(reach + 1.0);
+  lipschitz_ = 1.1 * (1.0 + slope) * axis_lipschitz_;
 
   // Floor roughness on an (s, x) grid.
   if (has_floor_) {
@@ -353,9 +380,17 @@ double TunnelScene::opening_function(double s, double u, double sdf, double leng
   return best;
 }
 
-double TunnelScene::cavity_function(const Eigen::Vector3d& p, std::int32_t* label) const noexcept {
+double TunnelScene::cavity_function(const Eigen::Vector3d& p, std::int32_t* label, double* lipschitz) const noexcept {
   const auto loc = params_.design.axis.local(p);
   const ProfileHit hit = shape_->nearest({loc.x, loc.y});
+  if (lipschitz) {
+    // The other terms (floor, face, openings) have slopes under 1.5.
+    const int ts = std::clamp(static_cast<int>(std::floor(loc.s - field_s0_)), 0, tiles_s_ - 1);
+    double uu = hit.u - shape_length_ * std::floor(hit.u / shape_length_);
+    const int tu = std::clamp(static_cast<int>(uu * tiles_u_ / shape_length_), 0, tiles_u_ - 1);
+    const double g = static_cast<double>(tile_slope_[static_cast<std::size_t>(ts) * static_cast<std::size_t>(tiles_u_) + static_cast<std::size_t>(tu)]);
+    *lipschitz = 1.1 * std::max(1.5, 1.0 + g) * axis_lipschitz_;
+  }
   double f = hit.distance - excavation(loc.s, hit.u);
   std::int32_t lab = kWall;
   if (has_floor_) {
@@ -438,14 +473,15 @@ std::optional<RayHit> TunnelScene::cast(const Eigen::Vector3d& origin, const Eig
       else near = true;
     }
     if (near) {
-      const double f = cavity_function(p, &label);
+      double lip = lipschitz_;
+      const double f = cavity_function(p, &label, &lip);
       if (f >= 0.0) {
         found = true;
         break;
       }
       t_prev = t;
       f_prev = f;
-      step = std::max(-f / lipschitz_, 0.002 + 0.0005 * t);
+      step = std::clamp(-f / lip, 0.002 + 0.0005 * t, 0.9);
     }
     t += step;
   }

@@ -98,6 +98,12 @@ class ProfileCurve {
   Eigen::Vector2d grid_origin_ = Eigen::Vector2d::Zero();
   double cell_size_ = 0.0;
   int grid_w_ = 0, grid_h_ = 0;
+  // A finer grid near the curve: each cell lists the segments within `fine_reach_` of it, so a query
+  // whose best candidate lies within that reach has its exact answer from a handful of segments.
+  std::vector<std::uint32_t> fine_first_;  // CSR offsets, (fine_w_ * fine_h_ + 1)
+  std::vector<std::uint32_t> fine_items_;
+  double fine_size_ = 0.0, fine_reach_ = 0.0;
+  int fine_w_ = 0, fine_h_ = 0;
 };
 
 // The cross-section: a closed shape (circle, horseshoe, polygon) cut at bottom_y. The design surface is
@@ -119,7 +125,8 @@ class TunnelProfile {
   // The design curve: the cut shape, closed by the chord when it was cut (u from 0 at the right end of
   // the chord, counter-clockwise over the crown; the chord, if any, comes last).
   [[nodiscard]] const ProfileCurve& design() const noexcept { return design_; }
-  // The uncut closed shape (the simulator extends walls below bottom_y with it).
+  // The uncut closed shape (the simulator builds the walls from it, also below bottom_y; behind an open
+  // bottom a horseshoe's side walls continue 2 m or half the radius below the cut).
   [[nodiscard]] const ProfileCurve& closed() const noexcept { return closed_; }
   // Developed length of the design surface (excluding the chord when open_bottom).
   [[nodiscard]] double surface_length() const noexcept { return surface_length_; }

@@ -117,8 +117,9 @@ class TunnelScene final : public ScanScene {
   [[nodiscard]] const std::vector<SceneObject>& objects() const noexcept { return objects_; }
   // The over/under-break field at chainage s and developed length u along the closed profile.
   [[nodiscard]] double excavation(double s, double u) const noexcept;
-  // Negative inside the excavated cavity, positive in rock (a distance bound, not exact).
-  [[nodiscard]] double cavity_function(const Eigen::Vector3d& p, std::int32_t* label) const noexcept;
+  // Negative inside the excavated cavity, positive in rock (a distance bound, not exact). `lipschitz`,
+  // when given, receives a bound of the function's slope within 0.9 m of p (for marching steps).
+  [[nodiscard]] double cavity_function(const Eigen::Vector3d& p, std::int32_t* label, double* lipschitz = nullptr) const noexcept;
   // A point inside the cavity at chainage s, `height_m` above the floor on the axis (stations).
   [[nodiscard]] Eigen::Vector3d station_at(double s, double height_m) const noexcept;
 
@@ -135,6 +136,11 @@ class TunnelScene final : public ScanScene {
   double s_min_ = 0.0, s_face_ = 0.0;
   double field_bound_ = 0.0;              // max |excavation|
   double lipschitz_ = 2.0;                // of cavity_function, for marching
+  double axis_lipschitz_ = 1.0;
+  // Largest slope of the field per 1 m x 1 m tile of (s, u), dilated by one tile: steps up to 0.9 m may
+  // use the local bound instead of the global one (block edges are steep, most of the wall is not).
+  std::vector<float> tile_slope_;
+  int tiles_s_ = 0, tiles_u_ = 0;
   // Baked field on a (s, u) grid, u periodic.
   std::vector<float> field_;
   double field_s0_ = 0.0, field_ds_ = 0.02, field_du_ = 0.02;
