@@ -331,8 +331,9 @@ SurfaceResult reconstruct_surface(const SurfaceInput& in, const SurfaceParams& p
     }
     mesh.faces.push_back({f[0], f[2], f[1]});
   }
-  if (prm.optimize) {
-    // Bow-tie vertices (two fans of faces meeting at one vertex) become one vertex per fan.
+  {
+    // Bow-tie vertices (two fans of faces meeting at one vertex: where two alpha-rejected triangles touch
+    // at a corner) become one vertex per fan, so that even the plain alpha surface is a 2-manifold.
     const std::size_t nv = mesh.vertices.size();
     std::vector<std::vector<std::uint32_t>> incident(nv);
     for (std::size_t f = 0; f < mesh.faces.size(); ++f) {

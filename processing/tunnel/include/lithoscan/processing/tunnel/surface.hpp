@@ -10,7 +10,7 @@
 // pcl::ConcaveHull's boundary of alpha tetrahedra is not. The optimisation fills the holes the data
 // supports (no points were seen beyond the design there: scan shadows behind clutter), refines them
 // with points interpolated on the surface, leaves real openings (points seen beyond the design: niches,
-// cross passages) open, and splits bow-tie vertices.
+// cross passages) open. Bow-tie vertices are split in both cases.
 //
 // Pure functions; delaunay() and reconstruct_surface() are re-entrant.
 #pragma once
@@ -50,7 +50,7 @@ struct EvidenceGrid {
 
 struct SurfaceParams {
   double alpha_m = 0.2;            // ball radius (the paper: 0.12 - 0.3 m)
-  bool optimize = true;            // hole filling, refinement, bow-tie splitting
+  bool optimize = true;            // hole filling and refinement
   double hole_max_m = 3.0;         // largest hole (extent along s or u) that is filled
   double opening_evidence = 0.15;  // holes with this fraction of samples seeing points beyond the design stay open
   double refine_spacing_m = 0.0;   // spacing of the points added in filled holes (0: alpha / 2)
