@@ -28,7 +28,7 @@ start=$(date +%s.%N)
 QT_QPA_PLATFORM=offscreen CloudCompare -SILENT -AUTO_SAVE OFF -C_EXPORT_FMT ASC -PREC 6 -ADD_HEADER \
   -O "$out/c2m/deviation.ply" -O "$out/c2m/design-mesh.ply" -C2M_DIST -SAVE_CLOUDS FILE "$out/c2m/c2m.asc" > "$out/c2m/cloudcompare.log" 2>&1
 end=$(date +%s.%N)
-echo "CloudCompare -C2M_DIST wall time: $(echo "$end - $start" | bc) s (log: $out/c2m/cloudcompare.log)" | tee "$out/c2m.md"
+echo "CloudCompare -C2M_DIST wall time: $(awk "BEGIN {printf \"%.1f\", $end - $start}") s (log: $out/c2m/cloudcompare.log)" | tee "$out/c2m.md"
 grep -E "ComputeDistances\] Time" "$out/c2m/cloudcompare.log" | tee -a "$out/c2m.md"
 python3 bench/tunnel/c2m_compare.py "$out/c2m/deviation.ply" "$out/c2m/c2m.asc" | tee -a "$out/c2m.md"
 python3 -c "import json; r=json.load(open('$out/c2m/report.json')); print('our model filter + deviation: %.3f s' % r['timings_s']['model_filter_s'])" | tee -a "$out/c2m.md"
