@@ -3,6 +3,7 @@
 // mesh (paper 002): texture and normal maps, rolling guidance filter, multi-scale Canny edge chains,
 // fusion, back-projection to 3D, area density and control-point accuracy. The same TraceExtractor stages
 // a live scan uses. Outputs, options and what bad input gets: docs/processing-traces.md.
+#include <algorithm>
 #include <chrono>
 #include <sstream>
 
@@ -147,6 +148,13 @@ int run_traces(const TracesOptions& o) {
     cloud.colors = mesh->colors;
   } else if (cloud.empty()) {
     return report(Error{Errc::invalid_argument, fmt::format("{}: the cloud has no points", o.input)});
+  }
+  if (!mesh) {
+    const auto usable = std::count_if(cloud.points.begin(), cloud.points.end(), [](const Eigen::Vector3d& q) { return q.allFinite(); });
+    if (usable < 3) {
+      return report(Error{Errc::invalid_argument,
+                          fmt::format("{}: the cloud has {} usable points (at least 3 are needed to triangulate)", o.input, usable)});
+    }
   }
   if (cloud.unit != "m" && verbose) fmt::print(stderr, "lithoscan: {} says its unit is '{}'; traces are computed as if it were metres\n", o.input, cloud.unit);
   if (!cloud.has_colors() && !o.geometry_only && verbose) {
