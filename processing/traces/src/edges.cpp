@@ -189,7 +189,7 @@ Result<MsEdgeResult> msedge(const ImageF& image, const Mask& valid, EdgeSource s
   if (params.close_px > 0) {
     cv::Mat fused(H, W, CV_8UC1, r.fused.data.data());
     const int d = 2 * params.close_px + 1;
-    cv::morphologyEx(fused, fused, cv::MORPH_CLOSE, cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(d, d)));
+    cv::morphologyEx(fused, fused, cv::MORPH_CLOSE, cv::getStructuringElement(cv::MORPH_RECT, cv::Size(d, d)));
     // Small enclosed holes (what closing leaves inside a band) are filled too, so that thinning does
     // not turn them into loops.
     cv::Mat background, labels, stats, centroids;

@@ -9,6 +9,7 @@
 
 #include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
+#include <Eigen/LU>
 #include <Eigen/SVD>
 
 #include "cgal_bridge.hpp"
@@ -226,9 +227,12 @@ Distortion measure_distortion(const WorkMesh& mesh, const std::vector<Eigen::Vec
     const Eigen::Vector2d q1 = uv[f[1]] - uv[f[0]], q2 = uv[f[2]] - uv[f[0]];
     Q << q1.x(), q2.x(), q1.y(), q2.y();
     const Eigen::Matrix2d J = Q * P.inverse();
-    const Eigen::JacobiSVD<Eigen::Matrix2d> svd(J);
-    const double smin = std::max(svd.singularValues()(1), 1e-300);
-    const double conf = svd.singularValues()(0) / smin;
+    // Singular values of a 2 x 2 matrix in closed form: s1,2 = (sqrt(a) +- sqrt(b)) / 2 with
+    // a = |J|_F^2 + 2 |det J|, b = |J|_F^2 - 2 |det J|.
+    const double fro2 = J.squaredNorm(), det = std::abs(J.determinant());
+    const double ra = std::sqrt(fro2 + 2 * det), rb = std::sqrt(std::max(0.0, fro2 - 2 * det));
+    const double smax = 0.5 * (ra + rb), smin = std::max(0.5 * (ra - rb), 1e-300);
+    const double conf = smax / smin;
     const double ratio = A2 > 0 ? A / A2 : 1e9;
     area_ratio.emplace_back(ratio, A);
     conformal.emplace_back(conf, A);

@@ -61,13 +61,23 @@ Result<Raster> rasterize(const WorkMesh& mesh, const UvMap& uvmap, const RasterP
   std::vector<Eigen::Vector2d> px(mesh.vertices.size());
   for (std::size_t i = 0; i < uv.size(); ++i) px[i] = uv_to_pixel(r, uv[i]);
 
-  // Rows are split into bands, one per worker; each worker draws every triangle clipped to its band.
+  // Rows are split into bands, one per worker; the triangles are binned by the bands their rows touch
+  // (in face order, so that overlaps resolve the same way whatever the number of workers).
   const unsigned workers = default_worker_count();
   std::vector<std::size_t> overlaps(workers, 0);
   const int band = (r.height + static_cast<int>(workers) - 1) / static_cast<int>(workers);
+  std::vector<std::vector<std::uint32_t>> bins(workers);
+  for (std::size_t fi = 0; fi < mesh.faces.size(); ++fi) {
+    const auto& f = mesh.faces[fi];
+    const double ylo = std::min({px[f[0]].y(), px[f[1]].y(), px[f[2]].y()}) - 0.5;
+    const double yhi = std::max({px[f[0]].y(), px[f[1]].y(), px[f[2]].y()}) + 0.5;
+    const int b0 = std::clamp(static_cast<int>(std::floor(ylo)) / band, 0, static_cast<int>(workers) - 1);
+    const int b1 = std::clamp(static_cast<int>(std::ceil(yhi)) / band, 0, static_cast<int>(workers) - 1);
+    for (int b = b0; b <= b1; ++b) bins[static_cast<std::size_t>(b)].push_back(static_cast<std::uint32_t>(fi));
+  }
   parallel_for(0, workers, [&](std::size_t w) {
     const int y_lo = static_cast<int>(w) * band, y_hi = std::min(r.height, y_lo + band);
-    for (std::size_t fi = 0; fi < mesh.faces.size(); ++fi) {
+    for (const std::uint32_t fi : bins[w]) {
       const auto& f = mesh.faces[fi];
       std::array<int, 3> idx{0, 1, 2};
       Eigen::Vector2d a = px[f[0]], b = px[f[1]], c = px[f[2]];

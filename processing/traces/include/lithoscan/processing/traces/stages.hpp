@@ -188,7 +188,7 @@ struct MsEdgeParams {
   std::vector<double> scales{1.0, 0.5, 0.25};  // pyramid levels as factors of the full size
   double low = 50.0;    // Canny thresholds on the gradient magnitude (grey levels x Sobel gain, or degrees)
   double high = 100.0;  // the paper's default: 2 x low
-  // The fused edges are closed (dilate + erode with a disk of this radius) before thinning, so that the
+  // The fused edges are closed (dilate + erode with a square of side 2 close_px + 1) before thinning, so that the
   // two parallel edges of a thin line (a trace a few pixels wide) become one band and thin to one chain.
   int close_px = 4;
   // Edges closer than this to the edge of the map are dropped: the outline of a scan is not a trace, and
