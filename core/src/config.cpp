@@ -211,4 +211,16 @@ Result<ConfigNode> load_config_file(const std::filesystem::path& file) {
   return parse_config(text.str(), file.string());
 }
 
+Result<void> read_ranged(const ConfigNode& node, std::initializer_list<RangedKey> keys) {
+  for (const auto& k : keys) {
+    auto c = node.optional_child(k.name);
+    if (!c) continue;
+    auto v = c->as<double>();
+    if (!v) return fail(v.error());
+    if (*v < k.lo || *v > k.hi) return fail(c->error(Errc::invalid_argument, fmt::format("{} is out of range ({} to {})", *v, k.lo, k.hi)));
+    *k.target = *v;
+  }
+  return {};
+}
+
 }  // namespace lithoscan

@@ -59,10 +59,13 @@ Result<std::vector<std::filesystem::path>> write_trace_outputs(const TraceResult
     paint(r.fusion.normal, kNormalColour);
     images.emplace_back("edges-fused.png", std::move(fused));
   }
-  auto image_job = std::async(std::launch::async, [&]() -> Result<void> {
-    for (const auto& [name, img] : images) LITHOSCAN_TRY(png(dir / name, img));
+  // Two encoders, each taking every other image (PNG's deflate is the slow part).
+  auto encode = [&](std::size_t first) -> Result<void> {
+    for (std::size_t i = first; i < images.size(); i += 2) LITHOSCAN_TRY(png(dir / images[i].first, images[i].second));
     return {};
-  });
+  };
+  auto image_job = std::async(std::launch::async, encode, std::size_t{0});
+  auto image_job2 = std::async(std::launch::async, encode, std::size_t{1});
 
   std::string csv = "trace_id,seq,x,y,z,source\n";
   Polylines lines;
@@ -114,10 +117,12 @@ Result<std::vector<std::filesystem::path>> write_trace_outputs(const TraceResult
   auto cloud_ok = formats::write_ply(dir / "traces-on-cloud.ply", marked, copt);
 
   auto images_ok = image_job.get();
+  auto images_ok2 = image_job2.get();
   LITHOSCAN_TRY(csv_ok);
   LITHOSCAN_TRY(ply_ok);
   LITHOSCAN_TRY(cloud_ok);
   LITHOSCAN_TRY(images_ok);
+  LITHOSCAN_TRY(images_ok2);
   files.push_back(dir / "traces.csv");
   files.push_back(dir / "traces.ply");
   files.push_back(dir / "traces-on-cloud.ply");

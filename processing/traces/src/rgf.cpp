@@ -158,8 +158,7 @@ template <int C>
   for (int y = 0; y < H; ++y) {
     const int first = std::max(-r, -y), last = std::min(r, H - 1 - y);
     const std::size_t row = static_cast<std::size_t>(y) * static_cast<std::size_t>(W);
-    int x = x0;
-    for (; x + kLanes <= x1; x += kLanes) {
+    auto taps_at = [&](int x) {
       Taps t{};
       for (int c = 0; c < C; ++c) {
         t.g[c] = a.guide->plane(c) + row + static_cast<std::size_t>(x);
@@ -167,19 +166,18 @@ template <int C>
       }
       t.m = a.mask + row + static_cast<std::size_t>(x);
       t.step = W;
+      return t;
+    };
+    int x = x0;
+    for (; x + kLanes <= x1; x += kLanes) {
+      const Taps t = taps_at(x);
       vf acc[C], wsum;
       block<C>(t, a.ws, first, last, a.inv, acc, wsum);
       const vf m0 = load(t.m);
       for (int c = 0; c < C; ++c) store(a.out->plane(c) + row + static_cast<std::size_t>(x), (m0 > 0.0f && wsum > 0.0f) ? acc[c] / wsum : vf{});
     }
     for (; x < x1; ++x) {
-      Taps t{};
-      for (int c = 0; c < C; ++c) {
-        t.g[c] = a.guide->plane(c) + row + static_cast<std::size_t>(x);
-        t.in[c] = a.input->plane(c) + row + static_cast<std::size_t>(x);
-      }
-      t.m = a.mask + row + static_cast<std::size_t>(x);
-      t.step = W;
+      const Taps t = taps_at(x);
       float acc[3];
       const float wsum = pixel<C>(t, a.ws, first, last, a.inv, acc);
       for (int c = 0; c < C; ++c) a.out->plane(c)[row + static_cast<std::size_t>(x)] = (t.m[0] > 0 && wsum > 0) ? acc[c] / wsum : 0.0f;

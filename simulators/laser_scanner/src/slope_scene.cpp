@@ -148,39 +148,24 @@ Result<SlopeParams> SlopeParams::from_config(const ConfigNode& node, std::uint64
       p.sets.push_back(s);
     }
   }
-  struct Key {
-    const char* name;
-    double* target;
-    double lo, hi;
-  };
   double traces = p.colour_traces;
-  const Key keys[] = {
-      {"width_m", &p.width_m, 0.5, 500.0},
-      {"height_m", &p.height_m, 0.5, 500.0},
-      {"facing_deg", &p.facing_deg, 0.0, 360.0},
-      {"block_size_m", &p.block_size_m, 0.2, 100.0},
-      {"relief_m", &p.relief_m, 0.0, 20.0},
-      {"mottle", &p.mottle, 0.0, 0.8},
-      {"facet_tint", &p.facet_tint, 0.0, 0.5},
-      {"sun_azimuth_deg", &p.sun_azimuth_deg, 0.0, 360.0},
-      {"sun_elevation_deg", &p.sun_elevation_deg, 0.0, 90.0},
-      {"ambient", &p.ambient, 0.0, 1.0},
-      {"colour_traces", &traces, 0.0, 500.0},
-      {"trace_width_m", &p.trace_width_m, 0.001, 0.5},
-      {"trace_min_length_m", &p.trace_min_length_m, 0.05, 100.0},
-      {"trace_max_length_m", &p.trace_max_length_m, 0.05, 100.0},
-      {"trace_darkness", &p.trace_darkness, 0.0, 1.0},
-  };
-  for (const auto& k : keys) {
-    auto c = node.optional_child(k.name);
-    if (!c) continue;
-    auto v = c->as<double>();
-    if (!v) return fail(v.error());
-    if (*v < k.lo || *v > k.hi) {
-      return fail(c->error(Errc::invalid_argument, fmt::format("{} is out of range ({} to {})", *v, k.lo, k.hi)));
-    }
-    *k.target = *v;
-  }
+  LITHOSCAN_TRY(read_ranged(node, {
+                                      {"width_m", &p.width_m, 0.5, 500.0},
+                                      {"height_m", &p.height_m, 0.5, 500.0},
+                                      {"facing_deg", &p.facing_deg, 0.0, 360.0},
+                                      {"block_size_m", &p.block_size_m, 0.2, 100.0},
+                                      {"relief_m", &p.relief_m, 0.0, 20.0},
+                                      {"mottle", &p.mottle, 0.0, 0.8},
+                                      {"facet_tint", &p.facet_tint, 0.0, 0.5},
+                                      {"sun_azimuth_deg", &p.sun_azimuth_deg, 0.0, 360.0},
+                                      {"sun_elevation_deg", &p.sun_elevation_deg, 0.0, 90.0},
+                                      {"ambient", &p.ambient, 0.0, 1.0},
+                                      {"colour_traces", &traces, 0.0, 500.0},
+                                      {"trace_width_m", &p.trace_width_m, 0.001, 0.5},
+                                      {"trace_min_length_m", &p.trace_min_length_m, 0.05, 100.0},
+                                      {"trace_max_length_m", &p.trace_max_length_m, 0.05, 100.0},
+                                      {"trace_darkness", &p.trace_darkness, 0.0, 1.0},
+                                  }));
   p.colour_traces = static_cast<int>(traces);
   if (p.trace_min_length_m > p.trace_max_length_m) {
     return fail(node.error(Errc::invalid_argument, "trace_min_length_m is larger than trace_max_length_m"));

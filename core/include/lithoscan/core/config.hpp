@@ -91,6 +91,15 @@ extern template Result<std::vector<double>> ConfigNode::as_list<double>() const;
 extern template Result<std::vector<int>> ConfigNode::as_list<int>() const;
 extern template Result<std::vector<std::int64_t>> ConfigNode::as_list<std::int64_t>() const;
 
+// Optional numeric keys with limits, read in one go: each key present is read into its target and must
+// lie in [lo, hi] ("slope.yaml:4: width_m: 900 is out of range (0.5 to 500)"); absent keys keep the target.
+struct RangedKey {
+  std::string_view name;
+  double* target;
+  double lo, hi;
+};
+Result<void> read_ranged(const ConfigNode& node, std::initializer_list<RangedKey> keys);
+
 // Parses a YAML (or JSON) file; a syntax error names the file, line and column.
 Result<ConfigNode> load_config_file(const std::filesystem::path& file);
 // Parses text; `source_name` appears in messages in place of a file name.
