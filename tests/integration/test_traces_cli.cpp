@@ -185,6 +185,19 @@ TEST(TracesCli, BadInputExitsTwoWithOneClearMessageAndWritesNothing) {
       torus += fmt::format("f {} {} {} {}\n", id(i, k), id(i + 1, k), id(i + 1, k + 1), id(i, k + 1));
     }
   test::write_text(dir / "torus.obj", torus);
+  // Two sheets one above the other (a surface that overlaps itself in every projection and is not one
+  // piece to unwrap): the planar map would draw both into the same pixels.
+  std::string stacked;
+  for (int layer = 0; layer < 2; ++layer)
+    for (int j = 0; j <= 10; ++j)
+      for (int i = 0; i <= 10; ++i) stacked += fmt::format("v {} {} {}\n", 0.1 * i, 0.1 * j, 0.3 * layer + 0.01 * ((i * j) % 3));
+  for (int layer = 0; layer < 2; ++layer)
+    for (int j = 0; j < 10; ++j)
+      for (int i = 0; i < 10; ++i) {
+        const int a = layer * 121 + j * 11 + i + 1;
+        stacked += fmt::format("f {} {} {}\nf {} {} {}\n", a, a + 1, a + 12, a, a + 12, a + 11);
+      }
+  test::write_text(dir / "stacked.obj", stacked);
   const auto real = (test::source_dir() / "tests/data/jfm_test_rockmass_xyzrgb.txt").string();
   struct Case {
     std::string args;
@@ -197,6 +210,7 @@ TEST(TracesCli, BadInputExitsTwoWithOneClearMessageAndWritesNothing) {
       {(dir / "scan.las").string(), ".las"},
       {(dir / "bad.obj").string(), "bad.obj:4"},
       {(dir / "torus.obj").string() + " --unwrap lscm", "genus 1"},
+      {(dir / "stacked.obj").string(), "overlaps itself when unwrapped"},
       {real + " --image-size 100000", "--image-size 100000 is too large"},
       {real + " --image-size 30000", "choose a smaller --image-size"},
       {real + " --image-size 8", "too small"},
