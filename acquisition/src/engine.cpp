@@ -235,20 +235,9 @@ Result<RunSummary> AcquisitionEngine::run(const ZStackPlan& plan_in, const fs::p
     std::string line;
     while (std::getline(in, line)) ++seq_start;
   }
-  std::ofstream events(events_path, std::ios::app);
-  std::mutex publish_mutex;
-  std::atomic<std::uint64_t> seq{seq_start};
+  detail::DocumentPublisher publisher(events_path, summary.run_id, on_document, seq_start);
   auto publish = [&](DocumentKind kind, nlohmann::json body, std::shared_ptr<const FrameSet> frames = nullptr) {
-    std::lock_guard lock(publish_mutex);
-    RunDocument d;
-    d.kind = kind;
-    d.seq = ++seq;
-    body["run_id"] = summary.run_id;
-    d.body = std::move(body);
-    d.frames = std::move(frames);
-    events << d.to_json().dump() << '\n';
-    events.flush();
-    if (on_document) on_document(d);
+    publisher.publish(kind, std::move(body), std::move(frames));
   };
 
   // Ground truth, when the source knows it.
@@ -433,7 +422,7 @@ Result<RunSummary> AcquisitionEngine::run(const ZStackPlan& plan_in, const fs::p
 
   const auto& wc = writer.counters();
   report["state"] = run_state_name(summary.state);
-  report["exit_status"] = summary.state == RunState::done ? "success" : summary.state == RunState::aborted ? "abort" : "fail";
+  report["exit_status"] = detail::exit_status(summary.state);
   if (summary.error) report["reason"] = {{"code", errc_name(summary.error->code)}, {"message", summary.error->message}};
   report["ended"] = utc_timestamp(std::chrono::system_clock::now());
   report["wall_s"] = summary.wall_s;
@@ -468,7 +457,7 @@ Result<RunSummary> AcquisitionEngine::run(const ZStackPlan& plan_in, const fs::p
                       {"time", utc_timestamp(std::chrono::system_clock::now())}};
   if (summary.error) stop["reason"] = summary.error->message;
   publish(DocumentKind::stop, stop);
-  events.close();
+  publisher.close();
   state_ = summary.state;
   if (summary.error) log->log(summary.state == RunState::aborted ? spdlog::level::warn : spdlog::level::err, "run {}: {}", summary.run_id,
                               summary.error->describe());

@@ -257,20 +257,9 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
   summary.stations_planned = static_cast<std::uint32_t>(plan.stations.size());
 
   const fs::path events_path = folder / "events.jsonl";
-  std::ofstream events(events_path, std::ios::app);
-  std::mutex publish_mutex;
-  std::uint64_t seq = 0;
+  detail::DocumentPublisher publisher(events_path, summary.run_id, on_document);
   auto publish = [&](DocumentKind kind, nlohmann::json body, std::shared_ptr<const PointSector> sector = nullptr) {
-    std::lock_guard lock(publish_mutex);
-    RunDocument d;
-    d.kind = kind;
-    d.seq = ++seq;
-    body["run_id"] = summary.run_id;
-    d.body = std::move(body);
-    d.sector = std::move(sector);
-    events << d.to_json().dump() << '\n';
-    events.flush();
-    if (on_document) on_document(d);
+    publisher.publish(kind, std::move(body), nullptr, std::move(sector));
   };
 
   // Ground truth of the scene, when the scanner is simulated.
@@ -483,7 +472,7 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
     summary.state = RunState::done;
   }
   report["state"] = run_state_name(summary.state);
-  report["exit_status"] = summary.state == RunState::done ? "success" : summary.state == RunState::aborted ? "abort" : "fail";
+  report["exit_status"] = detail::exit_status(summary.state);
   if (summary.error) report["reason"] = {{"code", errc_name(summary.error->code)}, {"message", summary.error->message}};
   report["ended"] = utc_timestamp(std::chrono::system_clock::now());
   report["wall_s"] = summary.wall_s;
@@ -511,7 +500,7 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
                       {"time", utc_timestamp(std::chrono::system_clock::now())}};
   if (summary.error) stop["reason"] = summary.error->message;
   publish(DocumentKind::stop, stop);
-  events.close();
+  publisher.close();
   state_ = summary.state;
   if (summary.error) {
     log->log(summary.state == RunState::aborted ? spdlog::level::warn : spdlog::level::err, "scan {}: {}", summary.run_id, summary.error->describe());

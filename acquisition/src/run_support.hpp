@@ -6,6 +6,10 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <mutex>
 #include <random>
 #include <string>
 #include <variant>
@@ -14,6 +18,8 @@
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
+#include "lithoscan/acquisition/documents.hpp"
+#include "lithoscan/acquisition/engine.hpp"
 #include "lithoscan/hal/device.hpp"
 
 namespace lithoscan::acquisition::detail {
@@ -47,5 +53,46 @@ inline nlohmann::json device_json(const hal::Device& d) {
   }
   return {{"name", d.name()}, {"role", hal::role_name(d.role())}, {"backend", d.backend()}, {"properties", props}};
 }
+
+// run.json's exit_status for a final state.
+inline const char* exit_status(RunState s) {
+  return s == RunState::done ? "success" : s == RunState::aborted ? "abort" : "fail";
+}
+
+// The run's document stream: numbers each document, appends it to events.jsonl (flushed) and hands it
+// to the callback, one at a time (any thread may publish). Numbering continues after `seq_start`
+// documents (a resumed run).
+class DocumentPublisher {
+ public:
+  DocumentPublisher(const std::filesystem::path& events_file, std::string run_id, const DocumentCallback& callback,
+                    std::uint64_t seq_start = 0)
+      : events_(events_file, std::ios::app), run_id_(std::move(run_id)), callback_(callback), seq_(seq_start) {}
+
+  void publish(DocumentKind kind, nlohmann::json body, std::shared_ptr<const FrameSet> frames = nullptr,
+               std::shared_ptr<const PointSector> sector = nullptr) {
+    std::lock_guard lock(mutex_);
+    RunDocument d;
+    d.kind = kind;
+    d.seq = ++seq_;
+    body["run_id"] = run_id_;
+    d.body = std::move(body);
+    d.frames = std::move(frames);
+    d.sector = std::move(sector);
+    events_ << d.to_json().dump() << '\n';
+    events_.flush();
+    if (callback_) callback_(d);
+  }
+  void close() {
+    std::lock_guard lock(mutex_);
+    events_.close();
+  }
+
+ private:
+  std::ofstream events_;
+  std::string run_id_;
+  const DocumentCallback& callback_;
+  std::mutex mutex_;
+  std::uint64_t seq_ = 0;
+};
 
 }  // namespace lithoscan::acquisition::detail

@@ -15,9 +15,6 @@
 namespace lithoscan::cli {
 namespace {
 
-volatile std::sig_atomic_t g_interrupted = 0;
-extern "C" void on_interrupt(int) { g_interrupted = 1; }
-
 struct AcquireOptions {
   InstrumentOptions instrument;
   std::string plan_file;
@@ -113,27 +110,13 @@ int run_acquire(const AcquireOptions& o) {
   if (!valid) return report(valid.error());
 
   ProgressBar bar("acquire", plan->slices, !o.quiet && !o.json);
-  g_interrupted = 0;
-  auto previous = std::signal(SIGINT, on_interrupt);
-  std::signal(SIGTERM, on_interrupt);
-  std::jthread watcher([&engine](std::stop_token stop) {
-    while (!stop.stop_requested()) {
-      if (g_interrupted) {
-        engine.abort();
-        return;
-      }
-      std::this_thread::sleep_for(std::chrono::milliseconds(50));
-    }
-  });
+  std::optional<InterruptWatcher> interrupt(std::in_place, [&engine] { engine.abort(); });
   auto summary = engine.run(*plan, o.out, [&](const acquisition::RunDocument& d) {
     if (d.kind == acquisition::DocumentKind::event) {
       bar.update(d.body.value("slices_stored", 0u), fmt::format("z = {:.2f} um", d.body.value("z_um", 0.0)));
     }
   });
-  watcher.request_stop();
-  watcher.join();
-  std::signal(SIGINT, previous);
-  std::signal(SIGTERM, SIG_DFL);
+  interrupt.reset();
   if (!summary) return report(summary.error());
   bar.finish();
   if (o.json) {
@@ -148,12 +131,7 @@ int run_acquire(const AcquireOptions& o) {
                plan->settings.channels.size(), fmt::join(summary->report["settings"]["channels"].get<std::vector<std::string>>(), ", "),
                plan->settings.format_x, plan->settings.format_y,
                summary->report["settings"]["bit_depth"].get<int>() > 8 ? "uint16" : "uint8");
-    fmt::print("Wrote:\n");
-    for (const auto& f : summary->files) {
-      std::error_code ec;
-      const auto size = std::filesystem::file_size(f, ec);
-      fmt::print("  {} ({:.1f} MB)\n", f.string(), ec ? 0.0 : static_cast<double>(size) / 1e6);
-    }
+    print_files(summary->files);
   }
   if (summary->error) {
     fmt::print(stderr, "lithoscan: run {}: {}\n", acquisition::run_state_name(summary->state), summary->error->message);

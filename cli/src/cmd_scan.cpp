@@ -17,9 +17,6 @@
 namespace lithoscan::cli {
 namespace {
 
-volatile std::sig_atomic_t g_interrupted = 0;
-extern "C" void on_scan_interrupt(int) { g_interrupted = 1; }
-
 struct ScanOptions {
   std::string profile;
   std::string plan_file;
@@ -117,19 +114,7 @@ int run_scan(const ScanOptions& o) {
     live = std::move(*l);
   }
 
-  ProgressBar bar("scan", 1, !o.quiet && !o.json);
-  g_interrupted = 0;
-  auto previous = std::signal(SIGINT, on_scan_interrupt);
-  std::signal(SIGTERM, on_scan_interrupt);
-  std::jthread watcher([&engine](std::stop_token stop) {
-    while (!stop.stop_requested()) {
-      if (g_interrupted) {
-        engine.abort();
-        return;
-      }
-      std::this_thread::sleep_for(std::chrono::milliseconds(50));
-    }
-  });
+  std::optional<InterruptWatcher> interrupt(std::in_place, [&engine] { engine.abort(); });
   const auto stations = plan.stations.size();
   bool sized = false;
   ProgressBar sized_bar("scan", 1, false);
@@ -142,13 +127,9 @@ int run_scan(const ScanOptions& o) {
     sized_bar.update(d.body.value("sectors_stored", 0u), fmt::format("{} points", d.body.value("points_stored", 0ull)));
     if (live && d.sector) live->push(d.sector);
   });
-  watcher.request_stop();
-  watcher.join();
-  std::signal(SIGINT, previous);
-  std::signal(SIGTERM, SIG_DFL);
+  interrupt.reset();
   if (!summary) return report(summary.error());
   if (sized) sized_bar.finish();
-  (void)bar;
   std::optional<Error> live_error;
   nlohmann::json live_report;
   if (live) {
@@ -165,12 +146,7 @@ int run_scan(const ScanOptions& o) {
     fmt::print("Scan {} {}: {} stations, {} sectors, {} points ({} returns dropped) in {:.1f} s\n", summary->run_id,
                acquisition::run_state_name(summary->state), summary->stations_done, summary->sectors_stored, summary->points_stored,
                summary->dropped_returns, summary->wall_s);
-    fmt::print("Wrote:\n");
-    for (const auto& f : summary->files) {
-      std::error_code ec;
-      const auto size = std::filesystem::file_size(f, ec);
-      fmt::print("  {} ({:.1f} MB)\n", f.string(), ec ? 0.0 : static_cast<double>(size) / 1e6);
-    }
+    print_files(summary->files);
     fmt::print("  {}/sectors/ ({} files)\n", o.out, summary->sectors_stored);
     if (live && !live_error) fmt::print("  {}/tunnel/ (deviation map, mesh, sections, report)\n", o.out);
   }

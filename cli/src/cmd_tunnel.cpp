@@ -137,8 +137,7 @@ int run_tunnel(const TunnelOptions& o) {
     fmt::print("  truth: clutter removed {:.2f} %, wall kept {:.2f} %, deviation error RMS {:.4f} m\n", t["clutter_recall_pct"].get<double>(),
                t["wall_retention_pct"].get<double>(), t["deviation_error"]["rms_m"].get<double>());
   }
-  fmt::print("Wrote:\n");
-  for (const auto& f : outputs->files) fmt::print("  {}\n", f.string());
+  print_files(outputs->files);
   return kExitOk;
 }
 

@@ -35,6 +35,42 @@ Result<acquisition::Instrument> open_instrument(const InstrumentOptions& options
   return acquisition::open_instrument(*profile, backends::builtin_registry(), initialize);
 }
 
+namespace {
+volatile std::sig_atomic_t g_interrupted = 0;
+extern "C" void on_interrupt_signal(int) { g_interrupted = 1; }
+}  // namespace
+
+InterruptWatcher::InterruptWatcher(std::function<void()> on_interrupt) {
+  g_interrupted = 0;
+  previous_int_ = std::signal(SIGINT, on_interrupt_signal);
+  previous_term_ = std::signal(SIGTERM, on_interrupt_signal);
+  watcher_ = std::jthread([fn = std::move(on_interrupt)](std::stop_token stop) {
+    while (!stop.stop_requested()) {
+      if (g_interrupted) {
+        fn();
+        return;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
+  });
+}
+
+InterruptWatcher::~InterruptWatcher() {
+  watcher_.request_stop();
+  if (watcher_.joinable()) watcher_.join();
+  std::signal(SIGINT, previous_int_);
+  std::signal(SIGTERM, previous_term_);
+}
+
+void print_files(const std::vector<std::filesystem::path>& files) {
+  fmt::print("Wrote:\n");
+  for (const auto& f : files) {
+    std::error_code ec;
+    const auto size = std::filesystem::file_size(f, ec);
+    fmt::print("  {} ({:.1f} MB)\n", f.string(), ec ? 0.0 : static_cast<double>(size) / 1e6);
+  }
+}
+
 ProgressBar::ProgressBar(std::string label, std::uint64_t total, bool enabled)
     : label_(std::move(label)), total_(total == 0 ? 1 : total), enabled_(enabled), tty_(::isatty(STDERR_FILENO) == 1) {}
 

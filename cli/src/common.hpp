@@ -4,8 +4,11 @@
 #pragma once
 
 #include <chrono>
+#include <csignal>
+#include <filesystem>
 #include <functional>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include <CLI/CLI.hpp>
@@ -37,6 +40,24 @@ struct InstrumentOptions {
   void add_to(CLI::App& cmd);
 };
 Result<acquisition::Instrument> open_instrument(const InstrumentOptions& options, bool initialize = true);
+
+// While alive, SIGINT and SIGTERM call `on_interrupt` once (from a watcher thread, so it may lock and
+// log); the previous handlers are restored on destruction. For commands that stop a run cleanly.
+class InterruptWatcher {
+ public:
+  explicit InterruptWatcher(std::function<void()> on_interrupt);
+  ~InterruptWatcher();
+  InterruptWatcher(const InterruptWatcher&) = delete;
+  InterruptWatcher& operator=(const InterruptWatcher&) = delete;
+
+ private:
+  using Handler = void (*)(int);
+  Handler previous_int_ = SIG_DFL, previous_term_ = SIG_DFL;
+  std::jthread watcher_;
+};
+
+// "  path (1.2 MB)" per file, after a "Wrote:" line.
+void print_files(const std::vector<std::filesystem::path>& files);
 
 class ProgressBar {
  public:

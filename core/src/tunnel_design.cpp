@@ -311,6 +311,13 @@ std::pair<Eigen::Vector2d, Eigen::Vector2d> ProfileCurve::at(double u) const noe
 // ---------------------------------------------------------------------------------------------------
 // TunnelProfile
 
+void TunnelProfile::close_without_cut() {
+  design_ = closed_;
+  periodic_ = true;
+  open_bottom_ = false;
+  surface_length_ = design_.length();
+}
+
 Result<TunnelProfile> TunnelProfile::circular(double radius_m, std::optional<double> bottom_y_m, bool open_bottom) {
   if (!(radius_m > 0.0)) return fail(Errc::invalid_argument, "radius_m must be positive (got {})", radius_m);
   TunnelProfile p;
@@ -319,10 +326,7 @@ Result<TunnelProfile> TunnelProfile::circular(double radius_m, std::optional<dou
   p.open_bottom_ = open_bottom;
   p.closed_ = ProfileCurve({make_arc(Eigen::Vector2d::Zero(), radius_m, -kPi / 2, 1.5 * kPi)});
   if (!bottom_y_m || *bottom_y_m <= -radius_m) {
-    p.design_ = p.closed_;
-    p.periodic_ = true;
-    p.open_bottom_ = false;
-    p.surface_length_ = p.design_.length();
+    p.close_without_cut();
     return p;
   }
   const double b = *bottom_y_m;
@@ -369,10 +373,7 @@ Result<TunnelProfile> TunnelProfile::horseshoe(double arch_radius_m, double wall
     p.closed_ = ProfileCurve(std::move(loop));
   }
   if (!bottom_y_m) {
-    p.design_ = p.closed_;
-    p.periodic_ = true;
-    p.open_bottom_ = false;
-    p.surface_length_ = p.design_.length();
+    p.close_without_cut();
     return p;
   }
   const double b = *bottom_y_m;
@@ -436,10 +437,7 @@ Result<TunnelProfile> TunnelProfile::polyline(std::vector<Eigen::Vector2d> poly,
   }
   p.closed_ = ProfileCurve(closed);
   if (!bottom_y_m || *bottom_y_m <= p.closed_.min_y()) {
-    p.design_ = p.closed_;
-    p.periodic_ = true;
-    p.open_bottom_ = false;
-    p.surface_length_ = p.design_.length();
+    p.close_without_cut();
     return p;
   }
   const double b = *bottom_y_m;

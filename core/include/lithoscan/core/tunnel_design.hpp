@@ -139,6 +139,8 @@ class TunnelProfile {
   std::vector<Eigen::Vector2d> polygon;  // polyline, in profile coordinates, counter-clockwise
 
  private:
+  void close_without_cut();  // no bottom_y_m: the whole closed shape is the design, u periodic
+
   Type type_ = Type::circular;
   bool open_bottom_ = true;
   std::optional<double> bottom_y_;
