@@ -225,6 +225,7 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
 
   // Reconstruction, optimisation, colours.
   nlohmann::json mesh_json;
+  std::uint64_t report_map_from_mesh = 0;
   if (prm.mesh && sample.size() >= 3) {
     t0 = Clock::now();
     std::vector<Eigen::Vector3d> sp(sample.size());
@@ -278,6 +279,7 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
     LITHOSCAN_TRY(formats::write_ply(out / "mesh.ply", surface.mesh, o));
     result.files.push_back(out / "mesh.ply");
     timings["write_mesh_s"] = since(t0);
+    report_map_from_mesh = st.map.fill_from_mesh(surface.mesh, surface.mesh.scalars.at("deviation"));
     mesh_json = surface.to_json();
     mesh_json["manifold"] = check_manifold(surface.mesh).to_json();
     mesh_json["quality"] = face_quality(surface.mesh).to_json();
@@ -374,7 +376,8 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
   report["colour_limits_m"] = {{"min", ramp.min}, {"max", ramp.max}};
   report["deviation"] = stats;
   report["volumes_m3"] = {{"overbreak", vol_over}, {"underbreak", vol_under}, {"net", vol_over - vol_under}};
-  report["map"] = {{"width_px", st.map.width()}, {"height_px", st.map.height()}, {"covered_px", st.map.covered()}};
+  report["map"] = {{"width_px", st.map.width()}, {"height_px", st.map.height()}, {"covered_px", st.map.covered()},
+                   {"interpolated_from_mesh_px", report_map_from_mesh}};
   if (!mesh_json.is_null()) report["mesh"] = mesh_json;
   if (!prm.truth_file.empty()) {
     t0 = Clock::now();

@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <limits>
 
 #include <fmt/format.h>
 
@@ -231,6 +232,42 @@ void DeviationMap::add(const LocatedPoint& p) noexcept {
   ++count_[c];
 }
 
+std::uint64_t DeviationMap::fill_from_mesh(const TriangleMesh& mesh, std::span<const float> vdev) {
+  from_mesh_.assign(sum_.size(), std::numeric_limits<float>::quiet_NaN());
+  if (vdev.size() != mesh.vertices.size()) return 0;
+  // Map coordinates of every vertex: column (chainage) and row (angle).
+  std::vector<Eigen::Vector2d> px(mesh.vertices.size());
+  for (std::size_t v = 0; v < mesh.vertices.size(); ++v) {
+    const auto d = design_->locate(mesh.vertices[v]);
+    px[v] = Eigen::Vector2d(d.s / ds_, (a1_ - d.angle_deg) / da_);
+  }
+  std::uint64_t set = 0;
+  for (const auto& f : mesh.faces) {
+    const Eigen::Vector2d& a = px[f[0]];
+    const Eigen::Vector2d& b = px[f[1]];
+    const Eigen::Vector2d& c = px[f[2]];
+    const Eigen::Vector2d lo = a.cwiseMin(b).cwiseMin(c), hi = a.cwiseMax(b).cwiseMax(c);
+    if ((hi - lo).maxCoeff() > 90.0 / da_) continue;  // across the seam of a closed profile
+    const double det = (b - a).x() * (c - a).y() - (b - a).y() * (c - a).x();
+    if (std::fabs(det) < 1e-12) continue;
+    for (int r = std::max(0, static_cast<int>(std::floor(lo.y()))); r <= std::min(na_ - 1, static_cast<int>(std::floor(hi.y()))); ++r) {
+      for (int x = std::max(0, static_cast<int>(std::floor(lo.x()))); x <= std::min(nx_ - 1, static_cast<int>(std::floor(hi.x()))); ++x) {
+        const std::size_t cell = static_cast<std::size_t>(r) * static_cast<std::size_t>(nx_) + static_cast<std::size_t>(x);
+        if (count_[cell] > 0 || !std::isnan(from_mesh_[cell])) continue;
+        const Eigen::Vector2d p(x + 0.5, r + 0.5);
+        const double w1 = ((p - a).x() * (c - a).y() - (p - a).y() * (c - a).x()) / det;
+        const double w2 = ((b - a).x() * (p - a).y() - (b - a).y() * (p - a).x()) / det;
+        const double w0 = 1.0 - w1 - w2;
+        if (w0 < -1e-9 || w1 < -1e-9 || w2 < -1e-9) continue;
+        from_mesh_[cell] = static_cast<float>(w0 * static_cast<double>(vdev[f[0]]) + w1 * static_cast<double>(vdev[f[1]]) +
+                                              w2 * static_cast<double>(vdev[f[2]]));
+        ++set;
+      }
+    }
+  }
+  return set;
+}
+
 std::uint64_t DeviationMap::covered() const noexcept {
   return static_cast<std::uint64_t>(std::count_if(count_.begin(), count_.end(), [](std::uint32_t c) { return c > 0; }));
 }
@@ -240,6 +277,7 @@ Result<std::string> DeviationMap::render_png(const ColourRamp& ramp, const std::
   std::vector<float> mean(sum_.size(), std::numeric_limits<float>::quiet_NaN());
   for (std::size_t c = 0; c < sum_.size(); ++c) {
     if (count_[c]) mean[c] = sum_[c] / static_cast<float>(count_[c]);
+    else if (!from_mesh_.empty()) mean[c] = from_mesh_[c];
   }
   // Scan lines far from the station are sparser than the pixels: close gaps of up to three pixels by
   // repeated averaging of measured neighbours (cells with fewer than three never get filled).

@@ -8,10 +8,12 @@
 
 #include <cstdint>
 #include <filesystem>
+#include <span>
 #include <string>
 #include <vector>
 
 #include "lithoscan/core/error.hpp"
+#include "lithoscan/core/geometry.hpp"
 #include "lithoscan/core/tunnel_design.hpp"
 #include "lithoscan/processing/tunnel/stages.hpp"
 
@@ -59,6 +61,9 @@ class DeviationMap {
   explicit DeviationMap(const TunnelDesign& design, double pixel_m = 0.0, double pixel_deg = 0.25);
   void add(const LocatedPoint& p) noexcept;
   [[nodiscard]] std::uint64_t covered() const noexcept;
+  // Pixels without points inside a mesh face take the face's interpolated deviation (far from the
+  // stations the scan lines are sparser than the pixels; filled holes appear too). Returns the pixels set.
+  std::uint64_t fill_from_mesh(const TriangleMesh& mesh, std::span<const float> vertex_deviation);
   // The map as an RGB PNG with axes, labels and a scale bar for `ramp`.
   [[nodiscard]] Result<std::string> render_png(const ColourRamp& ramp, const std::string& title) const;
   [[nodiscard]] int width() const noexcept { return nx_; }
@@ -70,6 +75,7 @@ class DeviationMap {
   int nx_ = 0, na_ = 0;
   std::vector<float> sum_;
   std::vector<std::uint32_t> count_;
+  std::vector<float> from_mesh_;  // NaN, or the mesh's deviation where no point fell
 };
 
 }  // namespace lithoscan::processing::tunnel
