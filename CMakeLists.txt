@@ -30,6 +30,13 @@ find_package(nlohmann_json 3.10 REQUIRED)
 find_package(TIFF REQUIRED)
 find_package(PNG REQUIRED)
 find_package(CLI11 CONFIG REQUIRED)
+# The processing back ends' packages, found here once with every component any folder uses: PCL's
+# config file skips components already found in the calling scope and then leaves PCL_INCLUDE_DIRS and
+# PCL_LIBRARIES empty, so a find in one subfolder (processing/) would starve a later one (bench/). Found
+# at the top, their variables and imported targets are visible everywhere and later finds are no-ops.
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc ximgproc)
+find_package(PCL 1.13 REQUIRED COMPONENTS common kdtree search surface filters features io)
+find_package(CGAL 5.5 REQUIRED)
 
 add_subdirectory(core)
 add_subdirectory(formats)

@@ -28,3 +28,5 @@ lithoscan_benchmark(bench_confocal SOURCES bench_confocal.cpp
   DEPS lithoscan::confocal lithoscan::sim_confocal)
 
 add_subdirectory(drivers)  # driver benchmarks and their peers (bench/drivers/run.sh)
+add_subdirectory(tunnel)
+add_subdirectory(traces)

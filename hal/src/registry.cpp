@@ -79,7 +79,9 @@ void DeviceSet::shutdown_all() {
 
 Result<DeviceSet> build_devices(const Registry& registry, const ConfigNode& profile) {
   DeviceSet set;
-  LITHOSCAN_TRY(profile.check_keys({"name", "description", "kind", "devices", "backends", "runs"}));
+  // `scan`: the default laser-scan plan of a scanner profile (read by acquisition, not here);
+  // `runs`: the run policy (retries, resume) read by acquisition.
+  LITHOSCAN_TRY(profile.check_keys({"name", "description", "kind", "devices", "backends", "runs", "scan"}));
   set.profile_name_ = profile.get_or<std::string>("name", "instrument").value_or("instrument");
   auto devices = profile.child("devices");
   if (!devices) return fail(devices.error());

@@ -25,3 +25,18 @@ lithoscan_test(reconstruct_cli_tests LABEL integration TIMEOUT 900
   SOURCES test_reconstruct_cli.cpp
   DEPS lithoscan::formats TIFF::TIFF nlohmann_json::nlohmann_json)
 add_dependencies(reconstruct_cli_tests lithoscan)
+
+lithoscan_test(laser_scan_integration_tests LABEL integration TIMEOUT 600
+  SOURCES test_laser_scan.cpp
+  DEPS lithoscan::acquisition lithoscan::backends nlohmann_json::nlohmann_json)
+lithoscan_test(tunnel_cli_integration_tests LABEL integration TIMEOUT 900
+  SOURCES test_tunnel_cli.cpp
+  DEPS lithoscan::formats nlohmann_json::nlohmann_json)
+add_dependencies(tunnel_cli_integration_tests lithoscan)
+lithoscan_test(traces_integration_tests LABEL integration TIMEOUT 900
+  SOURCES test_traces.cpp
+  DEPS lithoscan::processing_traces lithoscan::sim_slope lithoscan::formats nlohmann_json::nlohmann_json)
+lithoscan_test(traces_cli_tests LABEL integration TIMEOUT 900
+  SOURCES test_traces_cli.cpp
+  DEPS lithoscan::sim_slope lithoscan::formats nlohmann_json::nlohmann_json)
+add_dependencies(traces_cli_tests lithoscan)

@@ -1,0 +1,100 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Pieces both engines (z-stack and laser scan) use for run folders: run ids, timing statistics and the
+// device snapshot of run.json. Internal to the acquisition module.
+#pragma once
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <mutex>
+#include <random>
+#include <string>
+#include <variant>
+#include <vector>
+
+#include <fmt/format.h>
+#include <nlohmann/json.hpp>
+
+#include "lithoscan/acquisition/documents.hpp"
+#include "lithoscan/acquisition/engine.hpp"
+#include "lithoscan/hal/device.hpp"
+
+namespace lithoscan::acquisition::detail {
+
+inline double seconds_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+inline std::string new_run_id() {
+  std::random_device rd;
+  const std::uint64_t a = (static_cast<std::uint64_t>(rd()) << 32) ^ rd();
+  return fmt::format("{:012x}", a & 0xFFFFFFFFFFFFULL);
+}
+
+// count, median, p99, max and mean of durations in seconds.
+inline nlohmann::json timing_stats(std::vector<double> v) {
+  if (v.empty()) return nlohmann::json{{"count", 0}};
+  std::sort(v.begin(), v.end());
+  auto q = [&](double p) { return v[static_cast<std::size_t>(std::lround(p * static_cast<double>(v.size() - 1)))]; };
+  double sum = 0;
+  for (double x : v) sum += x;
+  return nlohmann::json{{"count", v.size()}, {"median_s", q(0.5)}, {"p99_s", q(0.99)}, {"max_s", v.back()},
+                        {"mean_s", sum / static_cast<double>(v.size())}};
+}
+
+// {name, role, backend, properties: {name: value}}
+inline nlohmann::json device_json(const hal::Device& d) {
+  nlohmann::json props = nlohmann::json::object();
+  for (const auto& p : d.properties()) {
+    std::visit([&](const auto& v) { props[p.spec.name] = v; }, p.value);
+  }
+  return {{"name", d.name()}, {"role", hal::role_name(d.role())}, {"backend", d.backend()}, {"properties", props}};
+}
+
+// run.json's exit_status for a final state.
+inline const char* exit_status(RunState s) {
+  return s == RunState::done                                      ? "success"
+         : s == RunState::aborted || s == RunState::interrupted ? "abort"
+                                                                : "fail";
+}
+
+// The run's document stream: numbers each document, appends it to events.jsonl (flushed) and hands it
+// to the callback, one at a time (any thread may publish). Numbering continues after `seq_start`
+// documents (a resumed run).
+class DocumentPublisher {
+ public:
+  DocumentPublisher(const std::filesystem::path& events_file, std::string run_id, const DocumentCallback& callback,
+                    std::uint64_t seq_start = 0)
+      : events_(events_file, std::ios::app), run_id_(std::move(run_id)), callback_(callback), seq_(seq_start) {}
+
+  void publish(DocumentKind kind, nlohmann::json body, std::shared_ptr<const FrameSet> frames = nullptr,
+               std::shared_ptr<const PointSector> sector = nullptr) {
+    std::lock_guard lock(mutex_);
+    RunDocument d;
+    d.kind = kind;
+    d.seq = ++seq_;
+    body["run_id"] = run_id_;
+    d.body = std::move(body);
+    d.frames = std::move(frames);
+    d.sector = std::move(sector);
+    events_ << d.to_json().dump() << '\n';
+    events_.flush();
+    if (callback_) callback_(d);
+  }
+  void close() {
+    std::lock_guard lock(mutex_);
+    events_.close();
+  }
+
+ private:
+  std::ofstream events_;
+  std::string run_id_;
+  const DocumentCallback& callback_;
+  std::mutex mutex_;
+  std::uint64_t seq_ = 0;
+};
+
+}  // namespace lithoscan::acquisition::detail
