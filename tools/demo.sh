@@ -1,7 +1,8 @@
 #!/bin/sh
 # SPDX-License-Identifier: GPL-3.0-or-later
 # make demo: starts lithoscand with the simulated confocal microscope on a free loopback port, submits
-# the demo plan, watches it to the end, shows where the stack and the results are, stops the daemon.
+# the demo plan (acquisition + summary + reconstruct, processed while the slices are stored), watches it
+# to the end, shows where the stack, the model and its accuracy report are, stops the daemon.
 # Everything goes to ./demo-out (replaced on every run).
 set -eu
 cd "$(dirname "$0")/.."
@@ -36,8 +37,23 @@ echo "The run folder is $OUT/runs/$RUN:"
 "$BIN/lithoscan" fetch --server "$SERVER" "$RUN" --list
 echo
 echo "  stack:   $OUT/runs/$RUN/stack.ome.tif   (lithoscan inspect $OUT/runs/$RUN/stack.ome.tif)"
-echo "  results: $OUT/runs/$RUN/results/        (a model and report appear here once 'reconstruct' is in the plan)"
-echo "  report:  $OUT/runs/$RUN/run.json"
+echo "  model:   $OUT/runs/$RUN/results/reconstruct/mesh.ply   (preview.png beside it)"
+echo "  report:  $OUT/runs/$RUN/results/reconstruct/report.json   (run: $OUT/runs/$RUN/run.json)"
+REPORT="$OUT/runs/$RUN/results/reconstruct/report.json"
+if [ -s "$REPORT" ]; then
+  /usr/bin/python3 - "$REPORT" <<'PY'
+import json, sys
+r = json.load(open(sys.argv[1]))
+c, q, s = r["counts"], r["quality"], r["streaming"]
+print(f"\nPore model: {c['vertices']} vertices, {c['faces']} faces, method {r['method']}, ready {s['finish_s']:.2f} s after the last slice")
+print(f"  mesh quality: min angle {q['min_angle_deg']:.2f} deg (mean {q['mean_min_angle_deg']:.1f}), "
+      f"p99 aspect ratio {q['p99_aspect_ratio']:.2f}, non-manifold edges {q['non_manifold_edges']}")
+m = r.get("metrics")
+if m:
+    print(f"  against the simulator's ground truth (tau {m['tau_um']:g} um): RA {100 * m['RA']:.1f} %, "
+          f"MC {100 * m['MC']:.1f} %, GE {m['GE_um']:.3f} um, precision {100 * m['precision']:.1f} %, F {100 * m['f_score']:.1f} %")
+PY
+fi
 
 kill -TERM "$PID"
 wait "$PID" || true

@@ -5,5 +5,5 @@ name: demo
 settings: {objective: 20x, laser_nm: 488, format: 512, scan_hz: 400,
            channels: [fluorescence, reflection, transmission]}
 zstack: {start_um: 0.0, step_um: 1.0, slices: 40}
-processing: [summary]         # per-slice statistics and projections; the lead adds reconstruct
+processing: [summary, reconstruct]   # statistics and projections; the pore-surface model with its accuracy
 time_scale: 0.2

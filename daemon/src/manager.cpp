@@ -261,7 +261,7 @@ ApiResult<json> RunManager::submit(std::string_view body, bool is_json) {
     acquisition::AcquisitionEngine check(*instrument_->microscope);
     auto v = check.validate(*plan);
     if (!v) return api_fail(v.error());
-    StepContext ctx{v->settings.settings.channels, {v->settings.pixel_size_um, v->settings.pixel_size_y_um, plan->step_um}, plan->slices};
+    StepContext ctx{v->settings.settings.channels, {v->settings.pixel_size_um, v->settings.pixel_size_y_um, plan->step_um}, plan->slices, {}};
     for (const auto& step : plan->processing) {
       auto b = steps_.bind(step, ctx);
       if (!b) return api_fail(b.error());
@@ -675,7 +675,7 @@ void RunManager::execute(const std::string& id) {
   auto valid = engine.validate(*plan);
   if (!valid) return fail_run(valid.error());
   const auto& vs = valid->settings;
-  StepContext ctx{vs.settings.channels, {vs.pixel_size_um, vs.pixel_size_y_um, plan->step_um}, plan->slices};
+  StepContext ctx{vs.settings.channels, {vs.pixel_size_um, vs.pixel_size_y_um, plan->step_um}, plan->slices, folder};
   std::vector<StepBinding> bindings;
   for (const auto& step : plan->processing) {
     auto b = steps_.bind(step, ctx);

@@ -9,6 +9,7 @@
 
 #include "daemon_support.hpp"
 #include "lithoscan/daemon/api.hpp"
+#include "lithoscan/formats/ply.hpp"
 #include "lithoscan/formats/png.hpp"
 #include "lithoscan/formats/tiff_reader.hpp"
 
@@ -152,6 +153,49 @@ TEST(DaemonApi, RunsASubmittedPlanToDoneWithEveryFieldAndCheckedSummaryResults) 
   for (const char* n : {"stack.ome.tif", "run.json", "events.jsonl", "truth.json", "results/summary/summary-reflection.json"}) {
     EXPECT_TRUE(names.count(n)) << n;
   }
+}
+
+TEST(DaemonApi, ReconstructsThePoreModelAsTheSlicesArriveAndScoresItAgainstTheTruth) {
+  Fixture f;
+  ASSERT_TRUE(f.daemon.start()) << f.daemon.log();
+  auto c = f.daemon.client();
+  json answer;
+  const std::string id = test::submit(c, test::plan_json(24, 128, {"fluorescence"}, {"reconstruct"}), &answer);
+  ASSERT_FALSE(id.empty()) << answer;
+  auto events = test::read_stream(c, id);
+  auto run = test::get_json(c, "/api/v1/runs/" + id);
+  ASSERT_EQ(run["state"], "done") << run << f.daemon.log();
+  int results = 0;
+  for (const auto& e : events) {
+    if (e.event == "result" && e.data.dump().find("reconstruct") != std::string::npos) ++results;
+  }
+  EXPECT_EQ(results, 1);
+
+  const auto folder = f.dir / "storage/runs" / id / "results/reconstruct";
+  auto mesh = formats::read_ply(folder / "mesh.ply");
+  ASSERT_TRUE(mesh) << mesh.error().message;
+  EXPECT_GT(mesh->faces.size(), 100u);
+  auto report = json::parse(test::slurp_file(folder / "report.json"));
+  EXPECT_EQ(report["stack"]["slices"], 24);
+  // The simulator's truth.json in the run folder was found and the model measured against it.
+  ASSERT_TRUE(report.contains("metrics")) << report.dump().substr(0, 400);
+  EXPECT_GT(report["metrics"]["RA"].get<double>(), 0.8);
+  EXPECT_GT(report["metrics"]["MC"].get<double>(), 0.6);  // 24 slices of 128 px: pores cut by the stack's faces
+
+  // Live and offline share one code path: the stored stack reconstructed by the CLI gives the same model.
+  const auto run_dir = f.dir / "storage/runs" / id;
+  const auto offline = f.dir / "offline";
+  auto r = test::run(test::cli_path().string() + " reconstruct " + (run_dir / "stack.ome.tif").string() + " --truth " +
+                     (run_dir / "truth.json").string() + " --quiet --out " + offline.string());
+  ASSERT_EQ(r.exit_code, 0) << r.out << r.err;
+  auto again = json::parse(test::slurp_file(offline / "report.json"));
+  EXPECT_EQ(again["counts"]["faces"], report["counts"]["faces"]);
+  EXPECT_EQ(again["counts"]["vertices"], report["counts"]["vertices"]);
+  EXPECT_NEAR(again["metrics"]["RA"].get<double>(), report["metrics"]["RA"].get<double>(), 1e-9);
+  EXPECT_NEAR(again["metrics"]["MC"].get<double>(), report["metrics"]["MC"].get<double>(), 1e-9);
+  auto png = c.Get(("/api/v1/runs/" + id + "/files/results/reconstruct/preview.png").c_str());
+  ASSERT_TRUE(png);
+  EXPECT_EQ(png->status, 200);
 }
 
 TEST(DaemonApi, TheEventStreamResumesAfterTheLastEventIdItWasGiven) {

@@ -185,7 +185,7 @@ TEST(ProcessingPipeline, FeedsEveryStepItsChannelAndReportsTheResults) {
   test::TempDir dir;
   StepRegistry registry;
   register_builtin_steps(registry);
-  auto bindings = registry.bind("summary", StepContext{{"fluorescence", "reflection"}, {1, 1, 1}, 3});
+  auto bindings = registry.bind("summary", StepContext{{"fluorescence", "reflection"}, {1, 1, 1}, 3, {}});
   ASSERT_TRUE(bindings);
   ASSERT_EQ(bindings->size(), 2u);
   std::vector<StepResult> reported;

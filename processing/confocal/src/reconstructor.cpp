@@ -258,7 +258,8 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   }
   // Truth first: a bad file should fail before minutes of work.
   std::optional<PoreModel> truth;
-  if (params_.truth) {
+  std::error_code exists_ec;
+  if (params_.truth && (!params_.truth_if_present || std::filesystem::exists(*params_.truth, exists_ec))) {
     auto t = PoreModel::load_json(*params_.truth);
     if (!t) return fail(t.error());
     truth = std::move(*t);

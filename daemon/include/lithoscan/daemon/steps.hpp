@@ -23,6 +23,7 @@ struct StepContext {
   std::vector<std::string> channels;  // the plan's channels, in stack order
   VoxelSize voxel;                    // um
   std::uint32_t slices_planned = 0;
+  std::filesystem::path run_dir;      // the run folder (empty while a plan is only checked)
 };
 
 // One consumer fed with one channel of every slice.

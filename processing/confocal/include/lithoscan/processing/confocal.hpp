@@ -84,6 +84,9 @@ struct ReconstructParams {
   double texture_offset_voxels = 1.0;    // colour sampled this far out of the pore, along the normal
   bool preview = true;
   std::optional<std::filesystem::path> truth;  // simulator ground truth (truth.json) for the metrics
+  // With `truth`: a missing file at finish() means "no truth" instead of an error (the daemon names the
+  // run folder's truth.json before the run starts; only a simulated source writes one).
+  bool truth_if_present = false;
   metrics::MetricsParams metrics{};
   bool error_clouds = false;             // with a truth: errors.ply (model far from the truth red, missed truth blue)
   std::string source;                    // what the slices come from, for the report
