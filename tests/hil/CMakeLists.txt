@@ -47,6 +47,12 @@ if(LITHOSCAN_WITH_UDP_LIDAR)
   lithoscan_test(udp_lidar_hil_tests LABEL hil TIMEOUT 300
     SOURCES test_udp_lidar.cpp
     DEPS lithoscan::drv_udp_lidar lithoscan::sim_vlp16 lithoscan::formats)
+  # The lidar into live tunnel processing through the CLI (lithoscan scan --tunnel).
+  lithoscan_test(lidar_tunnel_tests LABEL hil integration TIMEOUT 300
+    SOURCES test_lidar_tunnel.cpp
+    DEPS lithoscan::formats nlohmann_json::nlohmann_json)
+  target_compile_definitions(lidar_tunnel_tests PRIVATE LITHOSCAN_VLP16_SIM="$<TARGET_FILE:lithoscan-vlp16-sim>")
+  add_dependencies(lidar_tunnel_tests lithoscan lithoscan-vlp16-sim)
 endif()
 
 if(LITHOSCAN_WITH_USB)

@@ -31,12 +31,7 @@ namespace lithoscan::test {
 
 inline std::filesystem::path lithoscand_path() { return LITHOSCAND; }
 
-inline std::string slurp_file(const std::filesystem::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
+inline std::string slurp_file(const std::filesystem::path& p) { return read_text(p); }
 
 // A profile file for the daemon: the small test phantom, faults, and the profile's runs section.
 inline std::filesystem::path write_profile(const std::filesystem::path& dir, const std::string& faults = "",

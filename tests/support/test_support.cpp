@@ -54,4 +54,11 @@ void write_text(const std::filesystem::path& file, const std::string& text) {
   o << text;
 }
 
+std::string read_text(const std::filesystem::path& file) {
+  std::ifstream in(file, std::ios::binary);
+  std::ostringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
 }  // namespace lithoscan::test

@@ -33,5 +33,7 @@ struct CommandResult {
 CommandResult run(const std::string& command);
 
 void write_text(const std::filesystem::path& file, const std::string& text);
+// The whole file as bytes (empty when it cannot be read).
+std::string read_text(const std::filesystem::path& file);
 
 }  // namespace lithoscan::test
