@@ -602,6 +602,16 @@ std::string RunManager::metrics() const {
       out += fmt::format("lithoscan_device_errors_total{{device=\"{}\",role=\"{}\"}} {}\n", prom_escape(d->name()),
                          hal::role_name(d->role()), d->error_count());
     }
+    // The back ends' own counters (camera stream: completed, failures, underruns, timeouts, missing
+    // packets; lidar: packets lost, reordered, late; ...), cumulative since the device was opened.
+    out += "# HELP lithoscan_device_counter A back end's own counter (hal::Device::counters()), since the device was opened.\n"
+           "# TYPE lithoscan_device_counter counter\n";
+    for (const auto& d : instrument_->devices->devices()) {
+      for (const auto& c : d->counters()) {
+        out += fmt::format("lithoscan_device_counter{{device=\"{}\",counter=\"{}\"}} {}\n", prom_escape(d->name()), prom_escape(c.name),
+                           c.value);
+      }
+    }
   }
   return out;
 }

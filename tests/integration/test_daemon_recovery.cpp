@@ -170,6 +170,9 @@ TEST(DaemonFaults, ATransientScanTimeoutIsRetriedAndTheRunCompletes) {
   EXPECT_NE(metrics->body.find("lithoscan_slice_retries_total 1"), std::string::npos);
   EXPECT_NE(metrics->body.find("lithoscan_device_errors_total{device=\"scanner\",role=\"scan_head\"} 1"), std::string::npos)
       << metrics->body;
+  // The back end's own counters are there too.
+  EXPECT_NE(metrics->body.find("lithoscan_device_counter{device=\"scanner\",counter=\"errors\"} 1"), std::string::npos)
+      << metrics->body;
 }
 
 TEST(DaemonFaults, AStuckFocusFailsTheRunWithATimeoutNamingTheFocusAfterTheRetries) {
