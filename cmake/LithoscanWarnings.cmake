@@ -10,7 +10,9 @@ function(lithoscan_target_warnings target)
   if(LITHOSCAN_SANITIZE)
     # GCC 12's flow analysis reports std::variant/std::string members as maybe-uninitialized once the
     # sanitizers instrument them (false positives); the sanitizers themselves check the real thing.
-    target_compile_options(${target} PRIVATE -Wno-maybe-uninitialized)
+    # -Wrestrict: GCC 12 reports std::string's inlined memcpy as overlapping by ~2^63 bytes under
+    # -fsanitize (GCC bug 105329, a false positive), e.g. in formats/src/obj.cpp.
+    target_compile_options(${target} PRIVATE -Wno-maybe-uninitialized -Wno-restrict)
   endif()
 endfunction()
 
