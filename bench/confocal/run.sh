@@ -1,0 +1,168 @@
+#!/bin/sh
+# SPDX-License-Identifier: GPL-3.0-or-later
+# Benchmarks of the confocal reconstruction (issue 3, paper 000) for BENCHMARKS.md: accuracy against the
+# simulator's ground truth, end-to-end speed and memory of a 397 x 753 x 753 stack, streaming through
+# lithoscand, scaling with slices and format, the eq. 8 optimiser vs CGAL isotropic remeshing, Open3D as
+# the peer of the surface stage, and the per-slice micro-benchmarks (bench_confocal).
+#
+# Usage (from the repository root, after `make build`; the peers need `tools/install-deps.sh --bench`):
+#   bench/confocal/run.sh [accuracy] [speed] [gp3speed] [daemon] [scaling] [optimizer] [peers] [micro]
+# (no section: all of them; about 60 min on 2 shared cores). Everything goes to $OUT (default
+# bench-out/confocal); every reconstruction folder DIR has its /usr/bin/time -v log in DIR.time, and each
+# section prints a TSV table (bench/confocal/summarize.py) to $OUT/<section>.tsv.
+set -eu
+cd "$(dirname "$0")/../.."
+LITHOSCAN_BIN=${LITHOSCAN_BIN:-build/release/bin/lithoscan}
+LITHOSCAND_BIN=${LITHOSCAND_BIN:-build/release/bin/lithoscand}
+BENCH_CONFOCAL_BIN=${BENCH_CONFOCAL_BIN:-build/release/bench/bench_confocal}
+OUT=${OUT:-bench-out/confocal}
+REPS=${REPS:-3}
+PY=/usr/bin/python3
+SUM="$PY bench/confocal/summarize.py"
+mkdir -p "$OUT"
+
+# acquire NAME ARGS...: a simulated stack (time scale 0) into $OUT/NAME, kept once complete.
+acquire() {
+  acq_name=$1
+  shift
+  if ! grep -q "Exit status: 0" "$OUT/$acq_name.acquire.time" 2>/dev/null; then
+    rm -rf "${OUT:?}/$acq_name"
+    /usr/bin/time -v "$LITHOSCAN_BIN" acquire --sim --time-scale 0 --quiet --out "$OUT/$acq_name" "$@" >/dev/null 2>"$OUT/$acq_name.acquire.time"
+  fi
+}
+
+# rec NAME STACK ARGS...: lithoscan reconstruct into $OUT/NAME (log in $OUT/NAME.time).
+rec() {
+  rec_name=$1
+  rec_stack=$2
+  shift 2
+  rm -rf "${OUT:?}/$rec_name"
+  /usr/bin/time -v "$LITHOSCAN_BIN" reconstruct "$OUT/$rec_stack/stack.ome.tif" --out "$OUT/$rec_name" --quiet "$@" \
+    >"$OUT/$rec_name.out" 2>"$OUT/$rec_name.time"
+}
+
+# reps NAME STACK ARGS...: $REPS repetitions NAME.1 .. NAME.N; prints the comma-separated folders.
+reps() {
+  reps_name=$1
+  shift
+  reps_dirs=""
+  reps_i=1
+  while [ "$reps_i" -le "$REPS" ]; do
+    rec "$reps_name.$reps_i" "$@"
+    reps_dirs="$reps_dirs${reps_dirs:+,}$OUT/$reps_name.$reps_i"
+    reps_i=$((reps_i + 1))
+  done
+  echo "$reps_dirs"
+}
+
+accuracy() {
+  # Moderate stacks: 512 x 512 x 80 slices, z step 1 um, 20x/0.5 (and 10x/0.3, 40x/0.85), 488 nm, the
+  # built-in profile's photon levels (30 in pores, 4 in the matrix, attenuation length 150 um).
+  set --
+  for obj in 10x 20x 40x; do
+    acquire "acc-$obj" --objective "$obj" --format 512 --slices 80
+    rec "acc-$obj-mc" "acc-$obj" --truth "$OUT/acc-$obj/truth.json"
+    rec "acc-$obj-gp3" "acc-$obj" --truth "$OUT/acc-$obj/truth.json" --method gp3
+    rec "acc-$obj-otsu" "acc-$obj" --truth "$OUT/acc-$obj/truth.json" --segment global-otsu
+    set -- "$@" "$obj-mc=$OUT/acc-$obj-mc" "$obj-gp3=$OUT/acc-$obj-gp3" "$obj-otsu-mc=$OUT/acc-$obj-otsu"
+  done
+  t="--truth $OUT/acc-20x/truth.json"
+  rec acc-20x-paper acc-20x $t --paper
+  rec acc-20x-paper-mean3 acc-20x $t --paper --mean 3
+  rec acc-20x-mc-he-clahe acc-20x $t --equalize --clahe
+  rec acc-20x-mc-mean3 acc-20x $t --mean 3
+  rec acc-20x-mc-boost acc-20x $t --boost
+  rec acc-20x-otsu-he-clahe acc-20x $t --segment global-otsu --equalize --clahe
+  $SUM "$@" "20x-paper=$OUT/acc-20x-paper" "20x-paper-mean3=$OUT/acc-20x-paper-mean3" "20x-mc-he-clahe=$OUT/acc-20x-mc-he-clahe" \
+    "20x-mc-mean3=$OUT/acc-20x-mc-mean3" "20x-mc-boost=$OUT/acc-20x-mc-boost" "20x-otsu-he-clahe=$OUT/acc-20x-otsu-he-clahe" | tee "$OUT/accuracy.tsv"
+}
+
+speed() {
+  # The paper's stack size: 397 slices of 753 x 753 (20x, zoom 1: 1.033 um pixels), z step 1 um.
+  acquire big753 --objective 20x --format 753x753 --slices 397
+  mc=$(reps speed-mc big753)
+  noopt=$(reps speed-mc-no-optimize big753 --no-optimize)
+  rec speed-mc-truth big753 --truth "$OUT/big753/truth.json"
+  $SUM --median "mc-default=$mc" "mc-no-optimize=$noopt" | tee "$OUT/speed.tsv"
+  $SUM "mc-with-truth=$OUT/speed-mc-truth" | tee -a "$OUT/speed.tsv"
+}
+
+gp3speed() {
+  acquire big753 --objective 20x --format 753x753 --slices 397
+  rec speed-gp3 big753 --method gp3 --truth "$OUT/big753/truth.json"
+  $SUM "gp3=$OUT/speed-gp3" | tee "$OUT/gp3speed.tsv"
+}
+
+daemon() {
+  # The live path: lithoscand acquires 397 x 753 x 753 (time scale 0: the simulator as fast as it renders,
+  # i.e. faster than the instrument) and runs `reconstruct` on every stored slice; finish_s is the time
+  # from the last slice to the finished model.
+  d="$OUT/daemon"
+  rm -rf "$d"
+  mkdir -p "$d"
+  cat >"$d/plan.yaml" <<'PLAN'
+kind: zstack
+name: bench-confocal
+settings: {objective: 20x, laser_nm: 488, format: 753x753, scan_hz: 400, channels: [fluorescence]}
+zstack: {start_um: 0.0, step_um: 1.0, slices: 397}
+processing: [reconstruct]
+time_scale: 0
+PLAN
+  "$LITHOSCAND_BIN" --config config/lithoscand.yaml --listen 127.0.0.1:0 --storage "$d/storage" --port-file "$d/port" >"$d/out" 2>"$d/log" &
+  pid=$!
+  i=0
+  while [ ! -s "$d/port" ]; do
+    i=$((i + 1))
+    [ "$i" -le 300 ] || { kill "$pid"; echo "lithoscand did not start" >&2; return 1; }
+    sleep 0.1
+  done
+  server="http://127.0.0.1:$(cat "$d/port")"
+  run=$("$LITHOSCAN_BIN" submit --server "$server" "$d/plan.yaml")
+  "$LITHOSCAN_BIN" watch --server "$server" "$run" --quiet >"$d/watch.out" 2>&1 || true
+  kill -TERM "$pid"
+  wait "$pid" || true
+  res="$d/storage/runs/$run/results/reconstruct"
+  $SUM "daemon-mc=$res" | tee "$OUT/daemon.tsv"
+  $PY bench/confocal/events.py "$d/storage/runs/$run/events.jsonl" | tee -a "$OUT/daemon.tsv"
+}
+
+scaling() {
+  # Time and memory against slices and format (default method, no truth); the fluorescence channel only.
+  set --
+  for f in ${SCALE_FORMATS:-512 753 1024}; do
+    for n in ${SCALE_SLICES:-100 200 397}; do
+      acquire "scale-$f-$n" --objective 20x --format "${f}x${f}" --slices "$n" --channels fluorescence
+      rec "scale-$f-$n" "scale-$f-$n"
+      set -- "$@" "${f}x${n}=$OUT/scale-$f-$n"
+    done
+  done
+  $SUM "$@" | tee "$OUT/scaling.tsv"
+}
+
+optimizer() {
+  # eq. 8 (default, near triangles under 25 deg) vs CGAL isotropic remeshing vs no optimisation.
+  acquire acc-20x --objective 20x --format 512 --slices 80
+  t="--truth $OUT/acc-20x/truth.json"
+  e=$(reps opt-energy acc-20x $t)
+  a=$(reps opt-energy-all acc-20x $t --opt-scope all)
+  r=$(reps opt-remesh acc-20x $t --optimizer remesh)
+  n=$(reps opt-none acc-20x $t --no-optimize)
+  $SUM --median "energy-bad=$e" "energy-all=$a" "remesh=$r" "none=$n" | tee "$OUT/optimizer.tsv"
+}
+
+peers() {
+  # Open3D (python3-open3d) on the same oriented points (the marching-cubes vertices with their normals).
+  acquire acc-20x --objective 20x --format 512 --slices 80
+  [ -s "$OUT/acc-20x-mc/mesh.ply" ] || rec acc-20x-mc acc-20x --truth "$OUT/acc-20x/truth.json"
+  $PY bench/confocal/peers.py "$OUT/acc-20x-mc" "$REPS" | tee "$OUT/peers.tsv"
+}
+
+micro() {
+  "$BENCH_CONFOCAL_BIN" --benchmark_repetitions=5 --benchmark_report_aggregates_only=true | tee "$OUT/micro.txt"
+}
+
+[ $# -gt 0 ] || set -- accuracy speed gp3speed daemon scaling optimizer peers micro
+for section in "$@"; do
+  echo "== $section" >&2
+  "$section"
+done
