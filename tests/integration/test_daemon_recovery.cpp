@@ -62,7 +62,7 @@ TEST(DaemonRecovery, KillMinus9MidRunThenRestartResumesFromTheNextSliceAndBuilds
     ASSERT_TRUE(daemon.start()) << daemon.log();
     auto c = daemon.client();
     // 64 lines at 400 Hz x time_scale 0.25 = 40 ms a slice: the kill lands mid-run.
-    id = test::submit(c, test::plan_json(slices, 64, {"fluorescence", "reflection"}, {"summary"}, 0.25));
+    id = test::submit(c, test::plan_json(slices, 64, {"fluorescence", "reflection"}, {"summary", "reconstruct"}, 0.25));
     ASSERT_FALSE(id.empty());
     auto r = test::wait_run(c, id, [](const json& x) { return x["slices_stored"].get<int>() >= 10; });
     ASSERT_LT(r["slices_stored"].get<int>(), slices);
@@ -79,6 +79,18 @@ TEST(DaemonRecovery, KillMinus9MidRunThenRestartResumesFromTheNextSliceAndBuilds
   expect_complete_stack(c, again.storage(), id, slices);
   expect_summary_matches_stack(again.storage() / "runs" / id, slices);
   EXPECT_NE(again.log().find("processing re-fed"), std::string::npos);
+  // The model was built from every slice, the ones stored before the crash included: it is the model
+  // that the offline command makes of the whole stored stack.
+  const auto run_dir = again.storage() / "runs" / id;
+  auto live = json::parse(test::slurp_file(run_dir / "results/reconstruct/report.json"));
+  EXPECT_EQ(live["stack"]["slices"], slices);
+  EXPECT_GT(live["counts"]["faces"].get<int>(), 0);
+  auto r = test::run(test::cli_path().string() + " reconstruct " + (run_dir / "stack.ome.tif").string() + " --quiet --out " +
+                     (dir / "offline").string());
+  ASSERT_EQ(r.exit_code, 0) << r.out << r.err;
+  auto offline = json::parse(test::slurp_file(dir / "offline/report.json"));
+  EXPECT_EQ(live["counts"]["faces"], offline["counts"]["faces"]);
+  EXPECT_EQ(live["counts"]["vertices"], offline["counts"]["vertices"]);
   // The event stream holds every slice event exactly once across both daemon lives.
   auto events = test::read_stream(c, id);
   std::multiset<int> slice_events;
