@@ -3,7 +3,9 @@
 # Peers of the surface stage, in the same run: Open3D's screened Poisson reconstruction and ball pivoting on
 # the oriented points of a lithoscan model (the marching-cubes vertices with their normals, mesh.ply of
 # DIR), timed over REPS repetitions (median). Also the distance of each peer surface to ours (Open3D
-# RaycastingScene), a plausibility check rather than accuracy (our metrics need the analytic truth).
+# RaycastingScene, from 200,000 points sampled uniformly on the peer's surface), a plausibility check
+# rather than accuracy (our metrics need the analytic truth). Poisson at depth 10 takes minutes: REPS 1
+# is the default.
 # Usage: peers.py DIR [REPS]
 import json
 import statistics
@@ -15,7 +17,7 @@ import numpy as np
 import open3d as o3d
 
 d = Path(sys.argv[1])
-reps = int(sys.argv[2]) if len(sys.argv) > 2 else 3
+reps = int(sys.argv[2]) if len(sys.argv) > 2 else 1
 report = json.loads((d / "report.json").read_text())
 voxel = report["stack"]["voxel_size_um"][0]
 stages = {s["name"]: s["seconds"] for s in report["stages"]}
@@ -29,9 +31,9 @@ scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(ours))
 
 
 def to_ours(mesh):
-    v = np.asarray(mesh.vertices, dtype=np.float32)
-    if len(v) == 0:
+    if len(mesh.triangles) == 0:
         return float("nan"), float("nan")
+    v = np.asarray(mesh.sample_points_uniformly(200_000).points, dtype=np.float32)
     dist = scene.compute_distance(o3d.core.Tensor(v)).numpy()
     return float(np.median(dist)), float(np.percentile(dist, 95))
 
@@ -46,7 +48,7 @@ def timed(fn):
 
 
 peers = {
-    "open3d-poisson-depth10": lambda: o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=10)[0],
+    "open3d-poisson-depth9": lambda: o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=9)[0],
     "open3d-ball-pivoting-r1.5-3vox": lambda: o3d.geometry.TriangleMesh.create_from_point_cloud_ball_pivoting(
         pcd, o3d.utility.DoubleVector([1.5 * voxel, 3.0 * voxel])),
 }

@@ -6,7 +6,8 @@
 # the peer of the surface stage, and the per-slice micro-benchmarks (bench_confocal).
 #
 # Usage (from the repository root, after `make build`; the peers need `tools/install-deps.sh --bench`):
-#   bench/confocal/run.sh [accuracy] [speed] [gp3speed] [daemon] [scaling] [optimizer] [peers] [micro]
+#   bench/confocal/run.sh [accuracy] [tauvoxel] [depth] [speed] [gp3speed] [daemon] [scaling] [optimizer]
+#                         [peers] [micro]
 # (no section: all of them; about 60 min on 2 shared cores). Everything goes to $OUT (default
 # bench-out/confocal); every reconstruction folder DIR has its /usr/bin/time -v log in DIR.time, and each
 # section prints a TSV table (bench/confocal/summarize.py) to $OUT/<section>.tsv.
@@ -36,6 +37,8 @@ rec() {
   rec_name=$1
   rec_stack=$2
   shift 2
+  # KEEP=1: a run whose report.json exists is kept (to resume an interrupted benchmark).
+  if [ "${KEEP:-0}" = 1 ] && [ -s "$OUT/$rec_name/report.json" ]; then return 0; fi
   rm -rf "${OUT:?}/$rec_name"
   /usr/bin/time -v "$LITHOSCAN_BIN" reconstruct "$OUT/$rec_stack/stack.ome.tif" --out "$OUT/$rec_name" --quiet "$@" \
     >"$OUT/$rec_name.out" 2>"$OUT/$rec_name.time"
@@ -77,6 +80,25 @@ accuracy() {
     "20x-mc-mean3=$OUT/acc-20x-mc-mean3" "20x-mc-boost=$OUT/acc-20x-mc-boost" "20x-otsu-he-clahe=$OUT/acc-20x-otsu-he-clahe" | tee "$OUT/accuracy.tsv"
 }
 
+tauvoxel() {
+  # 10x: tau = 1 um is a third of its 3.04 um pixel; the same runs at tau = one lateral voxel.
+  acquire acc-10x --objective 10x --format 512 --slices 80
+  rec acc-10x-mc-tau3 acc-10x --truth "$OUT/acc-10x/truth.json" --tau 3.038
+  rec acc-10x-otsu-tau3 acc-10x --truth "$OUT/acc-10x/truth.json" --tau 3.038 --segment global-otsu
+  $SUM "10x-mc-tau3=$OUT/acc-10x-mc-tau3" "10x-otsu-tau3=$OUT/acc-10x-otsu-tau3" | tee "$OUT/tauvoxel.tsv"
+}
+
+depth() {
+  # Accuracy against depth: the scaling stacks of 512 x 512 (20x) with 100, 200 and 397 slices.
+  set --
+  for n in 100 200 397; do
+    acquire "scale-512-$n" --objective 20x --format 512x512 --slices "$n" --channels fluorescence
+    rec "depth-512-$n" "scale-512-$n" --truth "$OUT/scale-512-$n/truth.json"
+    set -- "$@" "512x$n=$OUT/depth-512-$n"
+  done
+  $SUM "$@" | tee "$OUT/depth.tsv"
+}
+
 speed() {
   # The paper's stack size: 397 slices of 753 x 753 (20x, zoom 1: 1.033 um pixels), z step 1 um.
   acquire big753 --objective 20x --format 753x753 --slices 397
@@ -88,9 +110,13 @@ speed() {
 }
 
 gp3speed() {
-  acquire big753 --objective 20x --format 753x753 --slices 397
-  rec speed-gp3 big753 --method gp3 --truth "$OUT/big753/truth.json"
-  $SUM "gp3=$OUT/speed-gp3" | tee "$OUT/gp3speed.tsv"
+  # GP3 beside mc on 100 slices of 753 x 753 (GP3 on the 397-slice stack, 6 M points, would run for far
+  # more than 10 minutes on this machine: see BENCHMARKS.md).
+  acquire scale-753-100 --objective 20x --format 753x753 --slices 100 --channels fluorescence
+  t="--truth $OUT/scale-753-100/truth.json"
+  rec gp3speed-gp3 scale-753-100 --method gp3 $t
+  rec gp3speed-mc scale-753-100 $t
+  $SUM "gp3=$OUT/gp3speed-gp3" "mc=$OUT/gp3speed-mc" | tee "$OUT/gp3speed.tsv"
 }
 
 daemon() {
@@ -132,8 +158,8 @@ scaling() {
   for f in ${SCALE_FORMATS:-512 753 1024}; do
     for n in ${SCALE_SLICES:-100 200 397}; do
       acquire "scale-$f-$n" --objective 20x --format "${f}x${f}" --slices "$n" --channels fluorescence
-      rec "scale-$f-$n" "scale-$f-$n"
-      set -- "$@" "${f}x${n}=$OUT/scale-$f-$n"
+      rec "scalerec-$f-$n" "scale-$f-$n"
+      set -- "$@" "${f}x${n}=$OUT/scalerec-$f-$n"
     done
   done
   $SUM "$@" | tee "$OUT/scaling.tsv"
@@ -154,14 +180,14 @@ peers() {
   # Open3D (python3-open3d) on the same oriented points (the marching-cubes vertices with their normals).
   acquire acc-20x --objective 20x --format 512 --slices 80
   [ -s "$OUT/acc-20x-mc/mesh.ply" ] || rec acc-20x-mc acc-20x --truth "$OUT/acc-20x/truth.json"
-  $PY bench/confocal/peers.py "$OUT/acc-20x-mc" "$REPS" | tee "$OUT/peers.tsv"
+  $PY bench/confocal/peers.py "$OUT/acc-20x-mc" 1 | tee "$OUT/peers.tsv"
 }
 
 micro() {
   "$BENCH_CONFOCAL_BIN" --benchmark_repetitions=5 --benchmark_report_aggregates_only=true | tee "$OUT/micro.txt"
 }
 
-[ $# -gt 0 ] || set -- accuracy speed gp3speed daemon scaling optimizer peers micro
+[ $# -gt 0 ] || set -- accuracy tauvoxel depth speed gp3speed daemon scaling optimizer peers micro
 for section in "$@"; do
   echo "== $section" >&2
   "$section"
