@@ -105,9 +105,9 @@ bool reopen_after(Errc code) { return code == Errc::disconnected || code == Errc
 
 }  // namespace
 
-RunManager::RunManager(DaemonConfig config, ConfigNode profile)
+RunManager::RunManager(DaemonConfig config, ConfigNode profile, StepRegistrar register_steps)
     : config_(std::move(config)), profile_(std::move(profile)), live_(std::make_unique<LiveView>()) {
-  register_builtin_steps(steps_);
+  (register_steps ? register_steps : register_builtin_steps)(steps_);
 }
 
 RunManager::~RunManager() {
@@ -115,8 +115,9 @@ RunManager::~RunManager() {
   if (executor_.joinable()) executor_.join();
 }
 
-Result<std::unique_ptr<RunManager>> RunManager::create(const DaemonConfig& config, const ConfigNode& profile) {
-  std::unique_ptr<RunManager> m(new RunManager(config, profile));
+Result<std::unique_ptr<RunManager>> RunManager::create(const DaemonConfig& config, const ConfigNode& profile,
+                                                       StepRegistrar register_steps) {
+  std::unique_ptr<RunManager> m(new RunManager(config, profile, register_steps));
   auto policy = acquisition::parse_run_policy(profile);
   if (!policy) return fail(policy.error());
   m->policy_ = *policy;

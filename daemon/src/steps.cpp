@@ -6,7 +6,6 @@
 #include <fmt/format.h>
 #include <fmt/ranges.h>
 
-#include "lithoscan/processing/confocal.hpp"
 #include "lithoscan/processing/summary.hpp"
 
 namespace lithoscan::daemon {
@@ -68,20 +67,6 @@ void register_builtin_steps(StepRegistry& registry) {
                  }
                  return out;
                });
-  registry.add_slice_step(
-      "reconstruct",
-      "pore-surface mesh (mesh.ply), report.json with stage timings and quality, preview.png; accuracy against truth.json when the source exports one",
-      "fluorescence", [](const StepContext& c) -> Result<std::unique_ptr<processing::SliceConsumer>> {
-        confocal::ReconstructParams p;
-        p.voxel = c.voxel;
-        p.channel = "fluorescence";
-        p.source = c.run_dir.empty() ? std::string("live acquisition") : (c.run_dir / "stack.ome.tif").string();
-        if (!c.run_dir.empty()) {
-          p.truth = c.run_dir / "truth.json";
-          p.truth_if_present = true;
-        }
-        return std::unique_ptr<processing::SliceConsumer>(std::make_unique<confocal::StackReconstructor>(std::move(p)));
-      });
 }
 
 }  // namespace lithoscan::daemon

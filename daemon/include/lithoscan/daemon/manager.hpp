@@ -47,7 +47,9 @@ using ApiResult = std::expected<T, ApiError>;
 class RunManager {
  public:
   // Opens the store in config.storage, the instrument of `profile`, and recovers interrupted runs.
-  static Result<std::unique_ptr<RunManager>> create(const DaemonConfig& config, const ConfigNode& profile);
+  // `register_steps` fills the processing steps plans may name (lithoscand: register_processing_steps).
+  static Result<std::unique_ptr<RunManager>> create(const DaemonConfig& config, const ConfigNode& profile,
+                                                    StepRegistrar register_steps = register_builtin_steps);
   ~RunManager();
   RunManager(const RunManager&) = delete;
   RunManager& operator=(const RunManager&) = delete;
@@ -86,7 +88,7 @@ class RunManager {
   [[nodiscard]] bool has_run(const std::string& id) const;
 
  private:
-  RunManager(DaemonConfig config, ConfigNode profile);
+  RunManager(DaemonConfig config, ConfigNode profile, StepRegistrar register_steps);
   struct Active;
   struct LiveView;
 

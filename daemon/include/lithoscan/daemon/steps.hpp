@@ -1,7 +1,8 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The processing steps a plan may name (`processing: [summary, reconstruct]`), by name -> factory. A
 // factory binds one or more SliceConsumers to channels of the run; the ProcessingPipeline feeds them.
-// register_builtin_steps() lists every step of this build: adding a back end is one line there.
+// register_processing_steps() (daemon/src/processing_steps.cpp) lists every step of this build: adding
+// a back end is one call there.
 //
 // Threads: the registry is filled once at start-up and read-only afterwards.
 #pragma once
@@ -55,8 +56,16 @@ class StepRegistry {
   std::vector<Entry> entries_;
 };
 
-// Every step of this build: "summary" (per-slice statistics and projections of every channel), and the
-// reconstruction back ends as they land.
+// The steps of the daemon library itself: "summary" (per-slice statistics and projections of every
+// channel).
 void register_builtin_steps(StepRegistry& registry);
+
+// Every step of this build: the built-in ones and the processing back ends ("reconstruct": the confocal
+// pore model). In its own library (lithoscan::daemon_steps), so that what links lithoscan::daemon alone
+// (the unit tests, the sanitizer build) does not pull in PCL and CGAL; lithoscand passes it to
+// RunManager::create().
+void register_processing_steps(StepRegistry& registry);
+
+using StepRegistrar = void (*)(StepRegistry&);
 
 }  // namespace lithoscan::daemon
