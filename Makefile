@@ -12,7 +12,7 @@ bench-deps:
 	@./tools/install-deps.sh --bench
 
 build: deps
-	cmake --preset release
+	cmake --preset release -DLITHOSCAN_BUILD_BENCHMARKS=ON
 	cmake --build --preset release
 
 demo: build
@@ -20,8 +20,10 @@ demo: build
 
 test: deps test-release test-asan
 
+# The test build leaves out the benchmarks (their PCL/CGAL peers cost minutes of CI); `make build`,
+# `make demo` and `make bench` build them in the same tree.
 test-release:
-	cmake --preset release
+	cmake --preset release -DLITHOSCAN_BUILD_BENCHMARKS=OFF
 	cmake --build --preset release
 	ctest --preset release
 
