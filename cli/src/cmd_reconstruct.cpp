@@ -47,7 +47,7 @@ struct Options {
   int hole_max_edges = 120, subdivide_iterations = 1, opt_iterations = 8, remesh_iterations = 3;
   double hole_max_diameter = 10.0, opt_tolerance = 1e-3, alpha = 0.2, beta = 0.5, gamma = 1.0, delta = 4.0, remesh_edge = 0.0;
   double bad_angle = 25.0, texture_offset = 1.0;
-  std::string hole_weights = "cgal", subdivide_scope = "patches", optimizer = "energy", opt_scope = "bad";
+  std::string hole_weights = "cgal", subdivide_scope = "patches", optimizer = "energy", opt_scope = "bad-ring";
   double tau = 1.0;
   bool quiet = false, json = false, error_clouds = false;
   CLI::App* cmd = nullptr;
@@ -150,8 +150,15 @@ Result<confocal::ReconstructParams> build_params(const Options& o) {
   p.optimize_params.delta = o.delta;
   p.optimize_params.max_iterations = o.opt_iterations;
   p.optimize_params.tolerance = o.opt_tolerance;
-  if (o.opt_scope != "bad" && o.opt_scope != "all") return fail(bad(fmt::format("--opt-scope {}: allowed: bad, all", o.opt_scope)));
-  p.optimize_params.scope_bad_only = o.opt_scope == "bad";
+  if (o.opt_scope == "bad") {
+    p.optimize_params.scope = mesh::OptimizeScope::bad;
+  } else if (o.opt_scope == "bad-ring") {
+    p.optimize_params.scope = mesh::OptimizeScope::bad_ring;
+  } else if (o.opt_scope == "all") {
+    p.optimize_params.scope = mesh::OptimizeScope::all;
+  } else {
+    return fail(bad(fmt::format("--opt-scope {}: allowed: bad, bad-ring, all", o.opt_scope)));
+  }
   p.optimize_params.bad_angle_deg = o.bad_angle;
   p.remesh_edge_um = o.remesh_edge;
   p.remesh_iterations = o.remesh_iterations;
@@ -471,7 +478,7 @@ const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   cmd->add_option("--opt-delta", o->delta, "eq. 8 shape weight")->capture_default_str()->group(mp);
   cmd->add_option("--opt-iterations", o->opt_iterations, "eq. 8 iteration limit")->capture_default_str()->group(mp);
   cmd->add_option("--opt-tolerance", o->opt_tolerance, "eq. 8 convergence threshold (relative energy decrease)")->capture_default_str()->group(mp);
-  cmd->add_option("--opt-scope", o->opt_scope, "bad (near triangles under --bad-angle) or all")->capture_default_str()->group(mp);
+  cmd->add_option("--opt-scope", o->opt_scope, "bad (vertices of triangles under --bad-angle), bad-ring (and of the triangles around them) or all")->capture_default_str()->group(mp);
   cmd->add_option("--bad-angle", o->bad_angle, "Smallest angle (deg) below which a triangle is optimised")->capture_default_str()->group(mp);
   cmd->add_option("--remesh-edge", o->remesh_edge, "Isotropic remeshing target edge (um; 0 = mean edge)")->capture_default_str()->group(mp);
   cmd->add_option("--remesh-iterations", o->remesh_iterations, "Isotropic remeshing iterations")->capture_default_str()->group(mp);

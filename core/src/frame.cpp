@@ -1,12 +1,34 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "lithoscan/core/frame.hpp"
 
+#include <utility>
+
 #include <cassert>
 #include <cstring>
 
 namespace lithoscan {
 
 std::string_view pixel_type_name(PixelType t) noexcept { return t == PixelType::u8 ? "uint8" : "uint16"; }
+
+Frame& Frame::operator=(Frame&& other) noexcept {
+  if (this == &other) return *this;
+  channel = std::move(other.channel);
+  channel_index = other.channel_index;
+  z_index = other.z_index;
+  z_um = other.z_um;
+  pixel_size_x_um = other.pixel_size_x_um;
+  pixel_size_y_um = other.pixel_size_y_um;
+  significant_bits = other.significant_bits;
+  timestamp = other.timestamp;
+  sequence = other.sequence;
+  width_ = std::exchange(other.width_, 0);
+  height_ = std::exchange(other.height_, 0);
+  type_ = other.type_;
+  data_ = std::exchange(other.data_, nullptr);
+  bytes_ = std::exchange(other.bytes_, 0);
+  owner_ = std::move(other.owner_);
+  return *this;
+}
 
 Frame Frame::allocate(std::uint32_t width, std::uint32_t height, PixelType type) {
   Frame f;

@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <memory>
 #include <numeric>
 #include <thread>
 #include <vector>
@@ -24,6 +25,27 @@ TEST(BoundedQueue, FullQueueMakesTheProducerWaitThenTimeOut) {
   EXPECT_EQ(c.dropped, 0u);
   EXPECT_EQ(c.depth, 2u);
   EXPECT_EQ(c.high_water, 2u);
+}
+
+TEST(BoundedQueue, AProducerThatTimesOutStillHoldsItsItemAndCanRetry) {
+  // A frame read from a file was lost (freed while still queued as a dangling view) when a timed-out
+  // push had already taken it: the retry loop of `lithoscan reconstruct` then queued an empty husk.
+  BoundedQueue<std::unique_ptr<int>> q(1);
+  ASSERT_EQ(q.push(std::make_unique<int>(1), 0ms), QueueStatus::ok);
+  auto item = std::make_unique<int>(2);
+  EXPECT_EQ(q.push(std::move(item), 10ms), QueueStatus::timeout);
+  ASSERT_NE(item, nullptr);
+  EXPECT_EQ(*item, 2);
+  std::unique_ptr<int> out;
+  ASSERT_EQ(q.pop(out, 0ms), QueueStatus::ok);
+  EXPECT_EQ(q.push(std::move(item), 0ms), QueueStatus::ok);
+  EXPECT_EQ(item, nullptr);
+  ASSERT_EQ(q.pop(out, 0ms), QueueStatus::ok);
+  EXPECT_EQ(*out, 2);
+  q.close();
+  auto late = std::make_unique<int>(3);
+  EXPECT_EQ(q.push(std::move(late), 0ms), QueueStatus::closed);
+  EXPECT_NE(late, nullptr);
 }
 
 TEST(BoundedQueue, BlockedProducerResumesWhenAConsumerPops) {

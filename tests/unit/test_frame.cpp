@@ -13,6 +13,23 @@ TEST(Frame, AllocatesZeroedPixelsOfTheRightSize) {
   EXPECT_TRUE(f.validate());
 }
 
+TEST(Frame, AMovedFromFrameIsEmptyNotADanglingView) {
+  auto f = Frame::allocate(4, 3, PixelType::u8);
+  f.mutable_pixels8()[2] = 9;
+  f.z_index = 5;
+  Frame g = std::move(f);
+  EXPECT_EQ(g.at(2, 0), 9.0);
+  EXPECT_EQ(g.z_index, 5);
+  EXPECT_EQ(g.width(), 4u);
+  EXPECT_TRUE(f.empty());  // NOLINT(bugprone-use-after-move): the moved-from state is what is tested
+  EXPECT_EQ(f.width(), 0u);
+  EXPECT_TRUE(f.data().empty());
+  Frame h;
+  h = std::move(g);
+  EXPECT_EQ(h.at(2, 0), 9.0);
+  EXPECT_TRUE(g.empty());
+}
+
 TEST(Frame, CopiesSharePixels) {
   auto f = Frame::allocate(4, 4, PixelType::u8);
   Frame g = f;

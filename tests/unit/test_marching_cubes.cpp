@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <random>
+#include <span>
 
 #include <Eigen/Geometry>
 
@@ -201,7 +202,7 @@ TEST(MeshOps, EnergyOptimisationRaisesTheSmallestAnglesAndStaysOnTheSurface) {
   auto m = mesh::marching_cubes(vol.v, 26, 26, 26, {1, 1, 1}, 0.0f);
   const auto q0 = mesh::measure_quality(m);
   mesh::OptimizeParams p;
-  p.scope_bad_only = false;
+  p.scope = mesh::OptimizeScope::all;
   const auto rep = mesh::optimize_energy(m, p);
   const auto q1 = mesh::measure_quality(m);
   EXPECT_GT(rep.iterations, 0);
@@ -211,6 +212,57 @@ TEST(MeshOps, EnergyOptimisationRaisesTheSmallestAnglesAndStaysOnTheSurface) {
   EXPECT_EQ(q1.edges.inconsistent, 0u);
   double worst = 0;
   for (const auto& v : m.vertices) worst = std::max(worst, std::fabs((v - c).norm() - 9.0));
+  EXPECT_LT(worst, 0.15);
+}
+
+TEST(MeshOps, StreamedOptimisationSlabBySlabMendsTheSliversLikeTheWholeMeshOneAndKeepsTheFaces) {
+  // A sphere cut by the top of the volume (an open boundary there), fed slice by slice; after each slice
+  // the vertices of the slab before last are optimised, as StackReconstructor does.
+  const Eigen::Vector3d c(12.3, 11.6, 14.2);
+  const std::uint32_t n = 26;
+  const auto vol = sphere_volume(n, 9.0, {1, 1, 1}, c);
+  const std::uint32_t depth = 21;  // the sphere reaches z = 23.2: cut at z = 20
+  const auto plain = mesh::marching_cubes(std::span(vol.v).first(std::size_t{n} * n * depth), n, n, depth, {1, 1, 1}, 0.0f);
+  mesh::OptimizeParams p;
+  p.scope = mesh::OptimizeScope::bad_ring;
+  mesh::StreamingOptimizer opt(p, true);
+  mesh::StreamingMarchingCubes mc(n, n, {1, 1, 1}, 0.0f);
+  std::array<std::array<std::size_t, 2>, 3> marks{};
+  for (std::uint32_t z = 0; z < depth; ++z) {
+    mc.add_slice(std::span(vol.v).subspan(std::size_t{z} * n * n, std::size_t{n} * n));
+    auto& m = mc.mesh_for_update();
+    marks = {marks[1], marks[2], {m.vertices.size(), m.faces.size()}};
+    const Eigen::AlignedBox3d box(Eigen::Vector3d::Zero(), Eigen::Vector3d(n - 1, n - 1, z));
+    if (z >= 2) opt.advance(m, marks[1][0], marks[0][1], marks[2][1], box);
+  }
+  auto& m = mc.mesh_for_update();
+  opt.advance(m, m.vertices.size(), marks[0][1], m.faces.size(), Eigen::AlignedBox3d(Eigen::Vector3d::Zero(), Eigen::Vector3d(n - 1, n - 1, depth - 1)));
+  const auto streamed = mc.take_mesh();
+  // Moving vertices never changes the polygonisation.
+  ASSERT_EQ(streamed.faces, plain.faces);
+  ASSERT_EQ(streamed.vertices.size(), plain.vertices.size());
+  EXPECT_EQ(opt.done(), streamed.vertices.size());
+  EXPECT_GT(opt.report().moving_vertices, plain.vertices.size() / 2);
+  EXPECT_LT(opt.report().energy_after, opt.report().energy_before);
+  // The same mend as the whole-mesh optimisation, within a little.
+  auto whole = plain;
+  mesh::optimize_energy(whole, p);
+  const auto q0 = mesh::measure_quality(plain), qs = mesh::measure_quality(streamed), qw = mesh::measure_quality(whole);
+  EXPECT_GT(qs.mean_min_angle_deg, q0.mean_min_angle_deg + 3.0);
+  EXPECT_GT(qs.mean_min_angle_deg, qw.mean_min_angle_deg - 1.0);
+  EXPECT_LT(qs.share_min_angle_below_10, 0.1 * q0.share_min_angle_below_10);
+  EXPECT_LT(qs.share_min_angle_below_10, 1.5 * qw.share_min_angle_below_10 + 1e-9);
+  EXPECT_EQ(qs.edges.inconsistent, 0u);
+  // On the sphere still, and the cut rim (vertices on the top plane) did not move.
+  double worst = 0;
+  for (std::size_t v = 0; v < streamed.vertices.size(); ++v) {
+    const auto& x = streamed.vertices[v];
+    if (std::fabs(plain.vertices[v].z() - (depth - 1)) < 1e-9) {
+      EXPECT_EQ(x, plain.vertices[v]);
+    } else {
+      worst = std::max(worst, std::fabs((x - c).norm() - 9.0));
+    }
+  }
   EXPECT_LT(worst, 0.15);
 }
 

@@ -79,12 +79,16 @@ void render_view(const TriangleMesh& m, int view, std::uint32_t n, std::vector<s
     const double x0 = std::min({a.x(), b.x(), d.x()}), x1 = std::max({a.x(), b.x(), d.x()});
     const double y0 = std::min({a.y(), b.y(), d.y()}), y1 = std::max({a.y(), b.y(), d.y()});
     if (x1 < 0 || y1 < 0 || x0 >= n || y0 >= n) continue;
-    shade(f, c);
-    if (x1 - x0 < 1.5 && y1 - y0 < 1.5) {  // smaller than a pixel: a splat
+    if (x1 - x0 < 1.5 && y1 - y0 < 1.5) {  // smaller than a pixel: a splat, shaded only when in front
       const Eigen::Vector3d g = (a + b + d) / 3.0;
-      plot(static_cast<int>(g.x()), static_cast<int>(g.y()), g.z(), c);
+      const int gx = static_cast<int>(g.x()), gy = static_cast<int>(g.y());
+      if (gx < 0 || gy < 0 || gx >= static_cast<int>(n) || gy >= static_cast<int>(n)) continue;
+      if (static_cast<float>(g.z()) >= depth[static_cast<std::size_t>(gy) * n + static_cast<std::size_t>(gx)]) continue;
+      shade(f, c);
+      plot(gx, gy, g.z(), c);
       continue;
     }
+    shade(f, c);
     const double area = (b.x() - a.x()) * (d.y() - a.y()) - (b.y() - a.y()) * (d.x() - a.x());
     if (std::fabs(area) < 1e-12) continue;
     for (int y = std::max(0, static_cast<int>(y0)); y <= std::min(static_cast<int>(n) - 1, static_cast<int>(y1)); ++y) {

@@ -2,7 +2,9 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <future>
 #include <limits>
+#include <optional>
 
 #include <fmt/format.h>
 
@@ -97,6 +99,9 @@ struct StackReconstructor::State {
   std::unique_ptr<image::ThinStructureBoost> boost;
   std::unique_ptr<image::ZMean> zmean;
   std::unique_ptr<mesh::StreamingMarchingCubes> mc;
+  std::unique_ptr<mesh::StreamingOptimizer> opt;        // eq. 8 slab by slab (mc with the energy optimiser)
+  std::array<std::array<std::size_t, 2>, 3> marks{};    // (vertices, faces) after the last three slices added
+  std::size_t added = 0;                                // slices given to the marching cubes
   std::vector<image::FloatImage> waiting;   // fields not yet polygonised (global Otsu, or the voxel not yet known)
   float iso = 0.5f;
   std::vector<Frame> raw;                   // for the texture
@@ -133,12 +138,42 @@ void StackReconstructor::feed(image::FloatImage field) {
     s.waiting.push_back(std::move(field));
     return;
   }
-  if (!s.mc) {
-    s.mc = std::make_unique<mesh::StreamingMarchingCubes>(s.width, s.height, s.voxel, s.iso);
-    for (const auto& w : s.waiting) s.mc->add_slice(w.pixels);
-    s.waiting.clear();
-  }
+  if (!s.mc) start_surface();
   s.mc->add_slice(std::move(field.pixels));
+  optimize_streamed(false);
+}
+
+void StackReconstructor::start_surface() {
+  State& s = *state_;
+  s.mc = std::make_unique<mesh::StreamingMarchingCubes>(s.width, s.height, s.voxel, s.iso);
+  if (params_.optimize && params_.optimizer == Optimizer::energy && params_.method == SurfaceMethod::mc) {
+    s.opt = std::make_unique<mesh::StreamingOptimizer>(params_.optimize_params, true);
+  }
+  for (const auto& w : s.waiting) {
+    s.mc->add_slice(w.pixels);
+    optimize_streamed(false);
+  }
+  s.waiting.clear();
+}
+
+// After each slice given to the marching cubes: the vertices of slab k (between slices k - 1 and k) have
+// all their faces once slab k + 1 is there, in the faces of slabs k and k + 1. `last`: the stack is
+// complete, so the newest slab's vertices are final too.
+void StackReconstructor::optimize_streamed(bool last) {
+  State& s = *state_;
+  if (!s.opt) return;
+  TriangleMesh& m = s.mc->mesh_for_update();
+  if (!last) {
+    s.marks = {s.marks[1], s.marks[2], {m.vertices.size(), m.faces.size()}};
+    ++s.added;
+  }
+  const Eigen::AlignedBox3d bounds(Eigen::Vector3d::Zero(), Eigen::Vector3d((s.width - 1) * s.voxel.x_um, (s.height - 1) * s.voxel.y_um,
+                                                                            static_cast<double>(s.added - 1) * s.voxel.z_um));
+  if (last) {
+    s.opt->advance(m, m.vertices.size(), s.marks[0][1], m.faces.size(), bounds);
+  } else if (s.added >= 3) {
+    s.opt->advance(m, s.marks[1][0], s.marks[0][1], s.marks[2][1], bounds);
+  }
 }
 
 Result<void> StackReconstructor::consume(const Frame& slice, std::uint32_t index) {
@@ -286,11 +321,11 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   if (params_.segment.method == image::SegmentMethod::global_otsu) {
     const double thr = s.segmenter->global_threshold();
     s.iso = static_cast<float>(thr);
-    s.mc = std::make_unique<mesh::StreamingMarchingCubes>(s.width, s.height, s.voxel, s.iso);
-    for (const auto& w : s.waiting) s.mc->add_slice(w.pixels);
-    s.waiting.clear();
+    start_surface();
   }
   if (!s.mc) return fail(Errc::internal, "no isosurface was built");
+  optimize_streamed(true);
+  const double streamed_opt_s = s.opt ? s.opt->seconds() : 0.0;
   const double porosity = static_cast<double>(s.mc->inside_voxels()) / nvox;
   TriangleMesh mesh = s.mc->take_mesh();
   s.mc.reset();
@@ -299,7 +334,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   const std::size_t specks = mesh::remove_small_components(mesh, params_.min_component_faces);
   mesh::remove_unreferenced_vertices(mesh);
   const std::size_t points = mesh.vertices.size();
-  stage(params_.method == SurfaceMethod::mc ? "marching_cubes" : "point_cloud", s.mc_s + since(t),
+  stage(params_.method == SurfaceMethod::mc ? "marching_cubes" : "point_cloud", s.mc_s + since(t) - streamed_opt_s,
         {{"iso_level", s.iso}, {"faces", mc_faces}, {"degenerate_faces_removed", degenerate}, {"speck_faces_removed", specks}, {"points", points}});
 
   if (params_.method == SurfaceMethod::gp3) {
@@ -366,8 +401,27 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
       auto op = params_.optimize_params;
       op.bounds = Eigen::AlignedBox3d(Eigen::Vector3d::Zero(), Eigen::Vector3d((s.width - 1) * s.voxel.x_um, (s.height - 1) * s.voxel.y_um,
                                                                               (s.slices - 1) * s.voxel.z_um));
-      const auto rep = mesh::optimize_energy(mesh, op, {}, topology.get());
-      stage("optimization", since(t), {{"method", "energy minimisation (eq. 8)"}, {"parameters", params_.optimize_params.to_json()}, {"result", rep.to_json()}});
+      nlohmann::json extra = {{"method", "energy minimisation (eq. 8)"}, {"parameters", params_.optimize_params.to_json()}};
+      if (s.opt) {
+        // The isosurface was optimised slab by slab as the slices came; what is left are the faces the hole
+        // filling and subdivision added (every other vertex stays).
+        extra["streamed"] = s.opt->to_json();
+        extra["streamed"]["note"] = "slab by slab inside consume(), while the slices arrived";
+        if (std::find(patch.begin(), patch.end(), 1) != patch.end()) {
+          std::vector<std::uint8_t> fixed(mesh.vertices.size(), 1);
+          for (std::size_t f = 0; f < patch.size() && f < mesh.faces.size(); ++f) {
+            if (patch[f]) {
+              for (auto v : mesh.faces[f]) fixed[v] = 0;
+            }
+          }
+          extra["patches"] = mesh::optimize_energy(mesh, op, fixed, topology.get()).to_json();
+        }
+        extra["finish_s"] = since(t);
+        stage("optimization", streamed_opt_s + since(t), extra);
+      } else {
+        extra["result"] = mesh::optimize_energy(mesh, op, {}, topology.get()).to_json();
+        stage("optimization", since(t), extra);
+      }
     } else {
       mesh::RemeshParams rp;
       rp.iterations = params_.remesh_iterations;
@@ -444,11 +498,16 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   processing::Outputs out;
   formats::PlyWriteOptions po;
   po.comments = {std::string("frame: ") + kFrame, "pore surface from lithoscan reconstruct (" + std::string(surface_method_name(params_.method)) + ")"};
-  LITHOSCAN_TRY(formats::write_ply(out_dir / "mesh.ply", mesh, po));
+  // The preview renders on a second thread while mesh.ply is written (both only read the mesh).
+  std::future<Picture> picture;
+  if (params_.preview) picture = std::async(std::launch::async, [&mesh] { return render_preview(mesh); });
+  auto written = formats::write_ply(out_dir / "mesh.ply", mesh, po);
+  std::optional<Picture> pic;
+  if (picture.valid()) pic = picture.get();
+  LITHOSCAN_TRY(std::move(written));
   out.files.push_back(out_dir / "mesh.ply");
-  if (params_.preview) {
-    const Picture pic = render_preview(mesh);
-    LITHOSCAN_TRY(formats::write_png(out_dir / "preview.png", pic.rgb, pic.width, pic.height, 3));
+  if (pic) {
+    LITHOSCAN_TRY(formats::write_png(out_dir / "preview.png", pic->rgb, pic->width, pic->height, 3));
     out.files.push_back(out_dir / "preview.png");
   }
   stage("writing", since(t));

@@ -2,6 +2,7 @@
 #include "lithoscan/processing/mesh.hpp"
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <limits>
 #include <mutex>
@@ -65,11 +66,6 @@ void edges_around(const TriangleMesh& m, const VertexFaces& vf, std::uint32_t v,
     out.push_back({scratch[k].w, static_cast<std::uint32_t>(j - k), dir});
     k = j;
   }
-}
-
-std::array<double, 3> triangle_angles(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) {
-  auto angle = [](const Eigen::Vector3d& u, const Eigen::Vector3d& v) { return std::atan2(u.cross(v).norm(), u.dot(v)); };
-  return {angle(b - a, c - a), angle(c - b, a - b), angle(a - c, b - c)};
 }
 
 double triangle_area(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) {
@@ -523,6 +519,34 @@ SubdivideReport loop_subdivide(TriangleMesh& m, std::vector<std::uint8_t>& selec
 
 namespace {
 
+// atan2(y, x) for y >= 0 (a corner angle from |u x v| and u . v), in [0, pi], to 2e-8 rad: the polynomial
+// of Abramowitz and Stegun 4.4.49 for atan on [0, 1]. The optimiser evaluates three angles per face per
+// step; glibc's exact atan2 was a third of its time.
+double corner_atan2(double y, double x) {
+  const double ax = std::fabs(x);
+  const double mx = std::max(ax, y), mn = std::min(ax, y);
+  if (mx <= 0.0) return 0.0;
+  const double a = mn / mx, z = a * a;
+  double r = -0.0040540580;
+  r = r * z + 0.0218612288;
+  r = r * z - 0.0559098861;
+  r = r * z + 0.0964200441;
+  r = r * z - 0.1390853351;
+  r = r * z + 0.1994653599;
+  r = r * z - 0.3332985605;
+  r = r * z + 0.9999993329;
+  r *= a;
+  if (y > ax) r = 0.5 * kPi - r;
+  if (x < 0.0) r = kPi - r;
+  return r;
+}
+
+// The angles of a triangle at a, b, c (atan2 of |u x v| and u . v: accurate for slivers too).
+std::array<double, 3> fast_angles(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) {
+  auto angle = [](const Eigen::Vector3d& u, const Eigen::Vector3d& v) { return corner_atan2(u.cross(v).norm(), u.dot(v)); };
+  return {angle(b - a, c - a), angle(c - b, a - b), angle(a - c, b - c)};
+}
+
 struct FaceTerms {
   double area = 0, edge = 0, angle = 0;
   bool flipped = false;
@@ -548,7 +572,7 @@ FaceTerms face_terms(const Eigen::Vector3d& p0, const Eigen::Vector3d& p1, const
   t.area = std::pow(a / s.mean_area - 1.0, 2);
   const double l0 = (p1 - p0).norm(), l1 = (p2 - p1).norm(), l2 = (p0 - p2).norm();
   t.edge = 0.5 * (std::pow(l0 / s.mean_edge - 1.0, 2) + std::pow(l1 / s.mean_edge - 1.0, 2) + std::pow(l2 / s.mean_edge - 1.0, 2));
-  for (double th : triangle_angles(p0, p1, p2)) t.angle += std::pow(th - kPi / 3.0, 2);
+  for (double th : fast_angles(p0, p1, p2)) t.angle += std::pow(th - kPi / 3.0, 2);
   return t;
 }
 
@@ -560,33 +584,55 @@ Eigen::Vector3d perp_toward(const Eigen::Vector3d& e, const Eigen::Vector3d& q) 
   return rn > 0.0 ? Eigen::Vector3d(r / rn) : Eigen::Vector3d::Zero();
 }
 
-// Gradient of alpha area + beta edge + gamma angle of face (v, a, b) with respect to v.
-Eigen::Vector3d face_gradient(const Eigen::Vector3d& v, const Eigen::Vector3d& a, const Eigen::Vector3d& b, const OptimizeParams& p,
-                              const EnergyScale& s) {
-  Eigen::Vector3d g = Eigen::Vector3d::Zero();
-  const Eigen::Vector3d n = (a - v).cross(b - v);
+// Gradients of alpha area + beta edge + gamma angle of face (p0, p1, p2) with respect to each corner, with
+// the shared parts (normal, lengths, angles) found once.
+std::array<Eigen::Vector3d, 3> face_gradients(const std::array<const Eigen::Vector3d*, 3>& q, const OptimizeParams& p,
+                                              const EnergyScale& s) {
+  std::array<Eigen::Vector3d, 3> g{Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero()};
+  const Eigen::Vector3d& p0 = *q[0];
+  const Eigen::Vector3d& p1 = *q[1];
+  const Eigen::Vector3d& p2 = *q[2];
+  const Eigen::Vector3d n = (p1 - p0).cross(p2 - p0);
   const double nn = n.norm();
   if (nn <= 0.0) return g;
   const Eigen::Vector3d nh = n / nn;
   const double area = 0.5 * nn;
-  g += p.alpha * 2.0 * (area / s.mean_area - 1.0) / s.mean_area * (0.5 * nh.cross(b - a));
-  const double la = (v - a).norm(), lb = (v - b).norm();
-  if (la > 0) g += p.beta * (la / s.mean_edge - 1.0) / s.mean_edge * (v - a) / la;
-  if (lb > 0) g += p.beta * (lb / s.mean_edge - 1.0) / s.mean_edge * (v - b) / lb;
-  const auto ang = triangle_angles(v, a, b);  // at v, a, b
-  Eigen::Vector3d d_a = Eigen::Vector3d::Zero(), d_b = Eigen::Vector3d::Zero();
-  if (la > 0) d_a = -perp_toward(v - a, b - a) / la;  // d theta_a / d v
-  if (lb > 0) d_b = -perp_toward(v - b, a - b) / lb;  // d theta_b / d v
-  const Eigen::Vector3d d_v = -(d_a + d_b);            // the angles sum to pi
-  g += p.gamma * 2.0 * ((ang[0] - kPi / 3.0) * d_v + (ang[1] - kPi / 3.0) * d_a + (ang[2] - kPi / 3.0) * d_b);
+  const double ca = p.alpha * 2.0 * (area / s.mean_area - 1.0) / s.mean_area * 0.5;
+  // Edge k runs from corner k to corner k + 1.
+  std::array<double, 3> len{};
+  std::array<Eigen::Vector3d, 3> e;
+  for (std::size_t k = 0; k < 3; ++k) {
+    e[k] = *q[(k + 1) % 3] - *q[k];
+    len[k] = e[k].norm();
+  }
+  const auto ang = fast_angles(p0, p1, p2);
+  for (std::size_t k = 0; k < 3; ++k) {
+    const Eigen::Vector3d& v = *q[k];
+    const Eigen::Vector3d& a = *q[(k + 1) % 3];
+    const Eigen::Vector3d& b = *q[(k + 2) % 3];
+    Eigen::Vector3d& gk = g[k];
+    gk += ca * nh.cross(b - a);
+    const double la = len[k], lb = len[(k + 2) % 3];  // |a - v|, |v - b|
+    if (la > 0) gk += p.beta * (la / s.mean_edge - 1.0) / s.mean_edge * (v - a) / la;
+    if (lb > 0) gk += p.beta * (lb / s.mean_edge - 1.0) / s.mean_edge * (v - b) / lb;
+    Eigen::Vector3d d_a = Eigen::Vector3d::Zero(), d_b = Eigen::Vector3d::Zero();
+    if (la > 0) d_a = -perp_toward(v - a, b - a) / la;  // d theta_a / d v
+    if (lb > 0) d_b = -perp_toward(v - b, a - b) / lb;  // d theta_b / d v
+    const Eigen::Vector3d d_v = -(d_a + d_b);            // the angles sum to pi
+    gk += p.gamma * 2.0 * ((ang[k] - kPi / 3.0) * d_v + (ang[(k + 1) % 3] - kPi / 3.0) * d_a + (ang[(k + 2) % 3] - kPi / 3.0) * d_b);
+  }
   return g;
 }
 
 }  // namespace
 
+std::string_view optimize_scope_name(OptimizeScope s) noexcept {
+  return s == OptimizeScope::bad ? "bad" : s == OptimizeScope::bad_ring ? "bad-ring" : "all";
+}
+
 nlohmann::json OptimizeParams::to_json() const {
   return {{"alpha", alpha}, {"beta", beta}, {"gamma", gamma}, {"delta", delta}, {"tangential_eps", tangential_eps},
-          {"max_iterations", max_iterations}, {"tolerance", tolerance}, {"scope", scope_bad_only ? "bad" : "all"},
+          {"max_iterations", max_iterations}, {"tolerance", tolerance}, {"scope", optimize_scope_name(scope)},
           {"bad_angle_deg", bad_angle_deg}};
 }
 
@@ -600,9 +646,223 @@ nlohmann::json OptimizeReport::to_json() const {
           {"max_displacement", max_displacement}};
 }
 
-OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& p, std::span<const std::uint8_t> fixed, const Topology* topology) {
+namespace {
+
+// The part of a mesh that one descent changes: the vertices that move (global ids), the faces whose energy
+// can change (global ids), per mover its faces as (local face index * 3 + corner), and per active face the
+// local mover index of each corner (kNone: the vertex stays). Built by optimize_energy for a whole mesh and
+// by StreamingOptimizer for a slab whose vertices have all their faces.
+struct Region {
+  std::vector<std::uint32_t> movers;
+  std::vector<std::uint32_t> active;
+  std::vector<std::uint32_t> offsets;       // movers.size() + 1
+  std::vector<std::uint32_t> corners;       // local face * 3 + corner
+  std::vector<std::array<std::uint32_t, 3>> local;  // per active face
+};
+
+// Fills region.active, offsets, corners and local from region.movers; `faces_of(v)` lists the faces of a
+// mover (complete), `mover_index` maps a global vertex to its local mover index or kNone.
+template <class Index, class FacesOf>
+void link_region(const TriangleMesh& m, Region& r, const Index& mover_index, FacesOf&& faces_of) {
+  std::unordered_map<std::uint32_t, std::uint32_t> face_local;
+  r.offsets.assign(r.movers.size() + 1, 0);
+  r.corners.clear();
+  r.active.clear();
+  for (std::uint32_t i = 0; i < r.movers.size(); ++i) {
+    const auto v = r.movers[i];
+    for (auto f : faces_of(v)) {
+      auto [it, fresh] = face_local.try_emplace(f, static_cast<std::uint32_t>(r.active.size()));
+      if (fresh) r.active.push_back(f);
+      const auto& t = m.faces[f];
+      const std::uint32_t k = t[0] == v ? 0 : t[1] == v ? 1 : 2;
+      r.corners.push_back(it->second * 3 + k);
+    }
+    r.offsets[i + 1] = static_cast<std::uint32_t>(r.corners.size());
+  }
+  r.local.resize(r.active.size());
+  for (std::size_t j = 0; j < r.active.size(); ++j) {
+    const auto& t = m.faces[r.active[j]];
+    for (std::size_t k = 0; k < 3; ++k) r.local[j][k] = mover_index[t[k]];
+  }
+}
+
+// parallel_for, or a plain loop for small regions (a slab of a streamed mesh).
+template <class Fn>
+void region_for(std::size_t n, Fn&& fn) {
+  if (n < 4096) {
+    for (std::size_t i = 0; i < n; ++i) fn(i);
+  } else {
+    parallel_for(0, n, fn);
+  }
+}
+
+// Preconditioned gradient descent of eq. 8 over a region (see optimize_energy in mesh.hpp); moves the
+// movers of `m` in place.
+OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p, const EnergyScale& s) {
   OptimizeReport rep;
-  if (m.faces.empty()) return rep;
+  rep.moving_vertices = r.movers.size();
+  if (r.movers.empty()) return rep;
+  const std::size_t nm = r.movers.size(), na = r.active.size();
+  // Reference normals: area-weighted over a mover's faces (smooth, so a sliver's own unreliable normal does
+  // not matter) and, per face, the sum over its moving corners, against which a face counts as flipped.
+  std::vector<Eigen::Vector3d> x0(nm), n0(nm);
+  region_for(nm, [&](std::size_t i) {
+    x0[i] = m.vertices[r.movers[i]];
+    Eigen::Vector3d n = Eigen::Vector3d::Zero();
+    for (std::uint32_t c = r.offsets[i]; c < r.offsets[i + 1]; ++c) {
+      const auto& u = m.faces[r.active[r.corners[c] / 3]];
+      n += (m.vertices[u[1]] - m.vertices[u[0]]).cross(m.vertices[u[2]] - m.vertices[u[0]]);
+    }
+    n0[i] = n.normalized();
+  });
+  std::vector<Eigen::Vector3d> face_n0(na, Eigen::Vector3d::Zero());
+  for (std::size_t j = 0; j < na; ++j) {
+    for (auto l : r.local[j]) {
+      if (l != kNone) face_n0[j] += n0[l];
+    }
+  }
+  const double l2 = s.mean_edge * s.mean_edge;
+  // Position of corner k of active face j when the movers are at `at`.
+  auto corner = [&](const std::vector<Eigen::Vector3d>& at, std::size_t j, std::size_t k) -> const Eigen::Vector3d& {
+    const auto l = r.local[j][k];
+    return l != kNone ? at[l] : m.vertices[m.faces[r.active[j]][k]];
+  };
+  // Energy of a configuration (weighted total and the four unweighted means). A face turned against its
+  // reference normal adds kFlipPenalty to the angle term, so the descent unfolds such faces and never folds
+  // new ones.
+  constexpr double kFlipPenalty = 10.0;
+  auto energy = [&](const std::vector<Eigen::Vector3d>& at, std::array<double, 4>* terms) {
+    std::array<double, 4> sum{0, 0, 0, 0};
+    auto faces_part = [&](std::size_t lo, std::size_t hi) {
+      std::array<double, 3> acc{0, 0, 0};
+      for (std::size_t j = lo; j < hi; ++j) {
+        const FaceTerms ft = face_terms(corner(at, j, 0), corner(at, j, 1), corner(at, j, 2), face_n0[j], s);
+        acc[0] += ft.area;
+        acc[1] += ft.edge;
+        acc[2] += ft.angle + (ft.flipped ? kFlipPenalty : 0.0);
+      }
+      return acc;
+    };
+    auto shape_part = [&](std::size_t lo, std::size_t hi) {
+      double acc = 0;
+      for (std::size_t i = lo; i < hi; ++i) {
+        const Eigen::Vector3d d = at[i] - x0[i];
+        acc += (std::pow(d.dot(n0[i]), 2) + p.tangential_eps * d.squaredNorm()) / l2;
+      }
+      return acc;
+    };
+    if (na + nm < 8192) {
+      const auto f = faces_part(0, na);
+      sum = {f[0], f[1], f[2], shape_part(0, nm)};
+    } else {
+      std::vector<std::array<double, 3>> part(block_count(na), {0, 0, 0});
+      for_blocks(na, [&](std::size_t lo, std::size_t hi, std::size_t b) { part[b] = faces_part(lo, hi); });
+      std::vector<double> shape(block_count(nm), 0.0);
+      for_blocks(nm, [&](std::size_t lo, std::size_t hi, std::size_t b) { shape[b] = shape_part(lo, hi); });
+      for (const auto& a : part) {
+        for (std::size_t k = 0; k < 3; ++k) sum[k] += a[k];
+      }
+      for (double v : shape) sum[3] += v;
+    }
+    if (terms) {
+      const double nf = static_cast<double>(na);
+      *terms = {sum[0] / nf, sum[1] / (1.5 * nf), sum[2] / (3.0 * nf), sum[3] / static_cast<double>(nm)};
+    }
+    return p.alpha * sum[0] + p.beta * sum[1] + p.gamma * sum[2] + p.delta * sum[3];
+  };
+
+  std::vector<Eigen::Vector3d> x = x0, trial = x0, step(nm);
+  std::vector<std::array<Eigen::Vector3d, 3>> face_grad(na);
+  // A vertex moves at most a quarter of its mean edge length per iteration.
+  std::vector<double> cap(nm);
+  region_for(nm, [&](std::size_t i) {
+    double len = 0;
+    std::size_t n = 0;
+    for (std::uint32_t c = r.offsets[i]; c < r.offsets[i + 1]; ++c) {
+      const std::size_t j = r.corners[c] / 3, k = r.corners[c] % 3;
+      len += (corner(x, j, (k + 1) % 3) - x0[i]).norm() + (corner(x, j, (k + 2) % 3) - x0[i]).norm();
+      n += 2;
+    }
+    cap[i] = 0.25 * (n ? len / static_cast<double>(n) : s.mean_edge);
+  });
+  double e = energy(x, &rep.terms_before);
+  rep.energy_before = e;
+  double eta = 0.2;
+  for (int it = 0; it < p.max_iterations; ++it) {
+    // Each active face's gradient once, for its three corners; then per mover the sum over its faces.
+    region_for(na, [&](std::size_t j) { face_grad[j] = face_gradients({&corner(x, j, 0), &corner(x, j, 1), &corner(x, j, 2)}, p, s); });
+    // Preconditioned gradient: divide by the number of faces around the vertex; in units of mean edge^2.
+    region_for(nm, [&](std::size_t i) {
+      Eigen::Vector3d g = Eigen::Vector3d::Zero();
+      for (std::uint32_t c = r.offsets[i]; c < r.offsets[i + 1]; ++c) g += face_grad[r.corners[c] / 3][r.corners[c] % 3];
+      const Eigen::Vector3d d = x[i] - x0[i];
+      g += p.delta * 2.0 * (d.dot(n0[i]) * n0[i] + p.tangential_eps * d) / l2;
+      // Moves stay in the original tangent plane: the normal part of the shape term is a hard constraint
+      // (its gradient still pulls back whatever curvature adds).
+      const auto faces = std::max<std::uint32_t>(r.offsets[i + 1] - r.offsets[i], 1);
+      const Eigen::Vector3d st = -l2 * g / static_cast<double>(faces);
+      const Eigen::Vector3d back = -(x[i] - x0[i]).dot(n0[i]) * n0[i];
+      step[i] = st - st.dot(n0[i]) * n0[i] + back;
+    });
+    bool accepted = false;
+    double e_new = e;
+    for (int tries = 0; tries < 8 && !accepted; ++tries) {
+      region_for(nm, [&](std::size_t i) {
+        Eigen::Vector3d d = eta * step[i];
+        const double dn = d.norm();
+        if (dn > cap[i]) d *= cap[i] / dn;
+        trial[i] = x[i] + d;
+        if (!p.bounds.isEmpty()) trial[i] = trial[i].cwiseMax(p.bounds.min()).cwiseMin(p.bounds.max());
+      });
+      e_new = energy(trial, nullptr);
+      if (e_new < e) {
+        accepted = true;
+      } else {
+        eta *= 0.3;
+      }
+    }
+    if (!accepted) break;
+    std::swap(x, trial);
+    rep.iterations = it + 1;
+    const double decrease = (e - e_new) / std::max(e, 1e-300);
+    e = e_new;
+    eta = std::min(1.0, eta * 1.5);
+    if (decrease < p.tolerance) break;
+  }
+  rep.energy_after = energy(x, &rep.terms_after);
+  for (std::size_t i = 0; i < nm; ++i) {
+    rep.max_displacement = std::max(rep.max_displacement, (x[i] - x0[i]).norm());
+    m.vertices[r.movers[i]] = x[i];
+  }
+  return rep;
+}
+
+// Whether a triangle's smallest angle is below the bound (cos_bad = cos(bound)).
+bool is_bad(const TriangleMesh& m, const std::array<std::uint32_t, 3>& t, double cos_bad) {
+  const auto& a = m.vertices[t[0]];
+  const auto& b = m.vertices[t[1]];
+  const auto& c = m.vertices[t[2]];
+  return std::max({corner_cos(a, b, c), corner_cos(b, c, a), corner_cos(c, a, b)}) > cos_bad;
+}
+
+void add_up(OptimizeReport& total, const OptimizeReport& part) {
+  const double w0 = static_cast<double>(total.moving_vertices), w1 = static_cast<double>(part.moving_vertices);
+  if (w1 <= 0) return;
+  for (std::size_t k = 0; k < 4; ++k) {
+    total.terms_before[k] = (total.terms_before[k] * w0 + part.terms_before[k] * w1) / (w0 + w1);
+    total.terms_after[k] = (total.terms_after[k] * w0 + part.terms_after[k] * w1) / (w0 + w1);
+  }
+  total.energy_before += part.energy_before;
+  total.energy_after += part.energy_after;
+  total.iterations = std::max(total.iterations, part.iterations);
+  total.moving_vertices += part.moving_vertices;
+  total.max_displacement = std::max(total.max_displacement, part.max_displacement);
+}
+
+}  // namespace
+
+OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& p, std::span<const std::uint8_t> fixed, const Topology* topology) {
+  if (m.faces.empty()) return {};
   std::optional<Topology> own;
   if (!topology) topology = &own.emplace(m);
   const VertexFaces& vf = topology->vf;
@@ -619,24 +879,20 @@ OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& p, std::sp
     s.mean_area = std::max(area / static_cast<double>(m.faces.size()), 1e-30);
     s.mean_edge = std::max(len / (3.0 * static_cast<double>(m.faces.size())), 1e-15);
   }
-  // Which vertices move: not on a boundary or non-manifold edge, not fixed, and (scope bad) near a bad triangle.
+  // Which vertices move: not on a boundary or non-manifold edge, not fixed, and (scope bad) on a bad
+  // triangle (scope bad-ring: or on a triangle next to one).
   std::vector<std::uint8_t> moving(nv, 0);
-  if (p.scope_bad_only) {
-    const double bad = p.bad_angle_deg * kPi / 180.0;
+  if (p.scope != OptimizeScope::all) {
+    const double cos_bad = std::cos(p.bad_angle_deg * kPi / 180.0);
     std::vector<std::uint8_t> bad_face(m.faces.size(), 0);
-    const double cos_bad = std::cos(bad);
-    parallel_for(0, m.faces.size(), [&](std::size_t f) {
-      const auto& t = m.faces[f];
-      const auto& a = m.vertices[t[0]];
-      const auto& b = m.vertices[t[1]];
-      const auto& c = m.vertices[t[2]];
-      bad_face[f] = std::max({corner_cos(a, b, c), corner_cos(b, c, a), corner_cos(c, a, b)}) > cos_bad;
-    });
-    // The vertices of bad triangles and their neighbours (a sliver is often mended by moving the vertices
-    // around it).
+    parallel_for(0, m.faces.size(), [&](std::size_t f) { bad_face[f] = is_bad(m, m.faces[f], cos_bad); });
     for (std::size_t f = 0; f < m.faces.size(); ++f) {
       if (!bad_face[f]) continue;
       for (auto v : m.faces[f]) {
+        if (p.scope == OptimizeScope::bad) {
+          moving[v] = 1;
+          continue;
+        }
         for (auto g : vf.of(v)) {
           for (auto w : m.faces[g]) moving[w] = 1;
         }
@@ -649,158 +905,151 @@ OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& p, std::sp
     if (!moving[v]) return;
     if ((!fixed.empty() && v < fixed.size() && fixed[v]) || topology->on_boundary[v] || vf.of(v).empty()) moving[v] = 0;
   });
-  std::vector<std::uint32_t> movers;
+  Region r;
+  std::vector<std::uint32_t> index(nv, kNone);
   for (std::uint32_t v = 0; v < nv; ++v) {
-    if (moving[v]) movers.push_back(v);
-  }
-  rep.moving_vertices = movers.size();
-  if (movers.empty()) return rep;
-  // Faces whose energy can change.
-  std::vector<std::uint8_t> face_active(m.faces.size(), 0);
-  for (auto v : movers) {
-    for (auto f : vf.of(v)) face_active[f] = 1;
-  }
-  std::vector<std::uint32_t> active;
-  for (std::uint32_t f = 0; f < m.faces.size(); ++f) {
-    if (face_active[f]) active.push_back(f);
-  }
-  // Reference normals: area-weighted vertex normals (smooth, so a sliver's own unreliable normal does not
-  // matter) and, per face, the mean of its vertices' ones, against which a face counts as flipped.
-  const std::vector<Eigen::Vector3d> x0 = m.vertices;
-  std::vector<Eigen::Vector3d> n0(nv, Eigen::Vector3d::Zero());
-  for (auto f : active) {
-    const auto& t = m.faces[f];
-    for (auto v : t) {
-      if (n0[v].squaredNorm() > 0.0) continue;
-      Eigen::Vector3d n = Eigen::Vector3d::Zero();
-      for (auto g : vf.of(v)) {
-        const auto& u = m.faces[g];
-        n += (m.vertices[u[1]] - m.vertices[u[0]]).cross(m.vertices[u[2]] - m.vertices[u[0]]);
-      }
-      n0[v] = n.normalized();
+    if (moving[v]) {
+      index[v] = static_cast<std::uint32_t>(r.movers.size());
+      r.movers.push_back(v);
     }
   }
-  std::vector<Eigen::Vector3d> face_n0(m.faces.size(), Eigen::Vector3d::Zero());
-  for (auto f : active) {
-    const auto& t = m.faces[f];
-    face_n0[f] = n0[t[0]] + n0[t[1]] + n0[t[2]];
-  }
-  const double l2 = s.mean_edge * s.mean_edge;
+  if (r.movers.empty()) return {};
+  link_region(m, r, index, [&](std::uint32_t v) { return vf.of(v); });
+  return descend(m, r, p, s);
+}
 
-  // Energy of a configuration (weighted total and the four unweighted means). A face turned against its
-  // reference normal adds kFlipPenalty to the angle term, so the descent unfolds such faces and never folds
-  // new ones.
-  constexpr double kFlipPenalty = 10.0;
-  auto energy = [&](const std::vector<Eigen::Vector3d>& x, std::array<double, 4>* terms) {
-    const std::size_t nb = block_count(active.size());
-    std::vector<std::array<double, 4>> part(nb, {0, 0, 0, 0});
-    for_blocks(active.size(), [&](std::size_t lo, std::size_t hi, std::size_t b) {
-      std::array<double, 4> acc{0, 0, 0, 0};
-      for (std::size_t i = lo; i < hi; ++i) {
-        const auto f = active[i];
-        const auto& t = m.faces[f];
-        const FaceTerms ft = face_terms(x[t[0]], x[t[1]], x[t[2]], face_n0[f], s);
-        acc[0] += ft.area;
-        acc[1] += ft.edge;
-        acc[2] += ft.angle + (ft.flipped ? kFlipPenalty : 0.0);
-      }
-      part[b] = acc;
-    });
-    const std::size_t nbv = block_count(movers.size());
-    std::vector<double> shape(nbv, 0.0);
-    for_blocks(movers.size(), [&](std::size_t lo, std::size_t hi, std::size_t b) {
-      double acc = 0;
-      for (std::size_t i = lo; i < hi; ++i) {
-        const auto v = movers[i];
-        const Eigen::Vector3d d = x[v] - x0[v];
-        acc += (std::pow(d.dot(n0[v]), 2) + p.tangential_eps * d.squaredNorm()) / l2;
-      }
-      shape[b] = acc;
-    });
-    std::array<double, 4> sum{0, 0, 0, 0};
-    for (const auto& a : part) {
-      for (std::size_t k = 0; k < 3; ++k) sum[k] += a[k];
+nlohmann::json StreamingOptimizer::to_json() const {
+  auto j = report_.to_json();
+  j["slabs"] = slabs_;
+  j["seconds"] = seconds_;
+  return j;
+}
+
+void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::size_t new_face_begin, std::size_t face_end,
+                                 const Eigen::AlignedBox3d& bounds) {
+  const auto t0 = std::chrono::steady_clock::now();
+  vertex_end = std::min(vertex_end, m.vertices.size());
+  face_end = std::min(face_end, m.faces.size());
+  // The running scale: every face counts once, as it was when it first came in.
+  for (std::size_t f = scaled_end_; f < face_end; ++f) {
+    const auto& t = m.faces[f];
+    area_sum_ += triangle_area(m.vertices[t[0]], m.vertices[t[1]], m.vertices[t[2]]);
+    edge_sum_ += (m.vertices[t[1]] - m.vertices[t[0]]).norm() + (m.vertices[t[2]] - m.vertices[t[1]]).norm() +
+                 (m.vertices[t[0]] - m.vertices[t[2]]).norm();
+  }
+  scaled_end_ = std::max(scaled_end_, face_end);
+  if (vertex_end <= done_ || scaled_end_ == 0) {
+    done_ = std::max(done_, vertex_end);
+    prev_done_ = done_;
+    prev_face_begin_ = new_face_begin;
+    return;
+  }
+  EnergyScale s;
+  s.mean_area = std::max(area_sum_ / static_cast<double>(scaled_end_), 1e-30);
+  s.mean_edge = std::max(edge_sum_ / (3.0 * static_cast<double>(scaled_end_)), 1e-15);
+  // With overlap, the previous block moves again beside this one (its faces start at the previous call's
+  // face_begin), so that vertices on both sides of a block border can meet half way.
+  const std::size_t face_begin = overlap_ ? std::min(prev_face_begin_, new_face_begin) : new_face_begin;
+  const std::uint32_t lo = static_cast<std::uint32_t>(overlap_ ? prev_done_ : done_), hi = static_cast<std::uint32_t>(vertex_end);
+  prev_done_ = done_;
+  prev_face_begin_ = new_face_begin;
+  auto block = [&](std::uint32_t v) { return v >= lo && v < hi; };
+  // The faces of the block's vertices (all within [face_begin, face_end) by the caller's promise) and, per
+  // block vertex, its edges: a vertex on an edge without exactly two faces stays.
+  std::vector<std::uint32_t> offsets(hi - lo + 1, 0), faces;
+  for (std::size_t f = face_begin; f < face_end; ++f) {
+    for (auto v : m.faces[f]) {
+      if (block(v)) ++offsets[v - lo + 1];
     }
-    for (double v : shape) sum[3] += v;
-    if (terms) {
-      const double nf = static_cast<double>(active.size());
-      *terms = {sum[0] / nf, sum[1] / (1.5 * nf), sum[2] / (3.0 * nf), sum[3] / static_cast<double>(movers.size())};
+  }
+  std::partial_sum(offsets.begin(), offsets.end(), offsets.begin());
+  faces.resize(offsets.back());
+  {
+    std::vector<std::uint32_t> fill(offsets.begin(), offsets.end() - 1);
+    for (std::size_t f = face_begin; f < face_end; ++f) {
+      for (auto v : m.faces[f]) {
+        if (block(v)) faces[fill[v - lo]++] = static_cast<std::uint32_t>(f);
+      }
     }
-    return p.alpha * sum[0] + p.beta * sum[1] + p.gamma * sum[2] + p.delta * sum[3];
+  }
+  auto faces_of = [&](std::uint32_t v) {
+    return std::span<const std::uint32_t>(faces.data() + offsets[v - lo], offsets[v - lo + 1] - offsets[v - lo]);
   };
-
-  std::vector<Eigen::Vector3d> x = m.vertices, trial = m.vertices;
-  std::vector<Eigen::Vector3d> step(movers.size());
-  // A vertex moves at most a quarter of its mean edge length per iteration.
-  std::vector<double> cap(movers.size());
-  parallel_for(0, movers.size(), [&](std::size_t i) {
-    const auto v = movers[i];
-    double len = 0;
-    std::size_t n = 0;
-    for (auto f : vf.of(v)) {
-      for (auto w : m.faces[f]) {
-        if (w != v) {
-          len += (m.vertices[w] - m.vertices[v]).norm();
-          ++n;
+  const double cos_bad = std::cos(params_.bad_angle_deg * kPi / 180.0);
+  std::vector<std::uint8_t> moving(hi - lo, params_.scope == OptimizeScope::all ? 1 : 0);
+  if (params_.scope != OptimizeScope::all) {
+    for (std::size_t f = face_begin; f < face_end; ++f) {
+      const auto& t = m.faces[f];
+      if (!(block(t[0]) || block(t[1]) || block(t[2])) || !is_bad(m, t, cos_bad)) continue;
+      for (auto v : t) {
+        if (params_.scope == OptimizeScope::bad) {
+          if (block(v)) moving[v - lo] = 1;
+          continue;
+        }
+        // bad-ring: the block's vertices of the faces around the bad triangle's block vertices.
+        if (!block(v)) continue;
+        for (auto g : faces_of(v)) {
+          for (auto w : m.faces[g]) {
+            if (block(w)) moving[w - lo] = 1;
+          }
         }
       }
     }
-    cap[i] = 0.25 * (n ? len / static_cast<double>(n) : s.mean_edge);
-  });
-  double e = energy(x, &rep.terms_before);
-  rep.energy_before = e;
-  double eta = 0.2;
-  for (int it = 0; it < p.max_iterations; ++it) {
-    // Preconditioned gradient: divide by the number of faces around the vertex; in units of mean edge^2.
-    parallel_for(0, movers.size(), [&](std::size_t i) {
-      const auto v = movers[i];
-      Eigen::Vector3d g = Eigen::Vector3d::Zero();
-      const auto fs = vf.of(v);
-      for (auto f : fs) {
-        const auto& t = m.faces[f];
-        const int k = t[0] == v ? 0 : t[1] == v ? 1 : 2;
-        g += face_gradient(x[v], x[t[static_cast<std::size_t>((k + 1) % 3)]], x[t[static_cast<std::size_t>((k + 2) % 3)]], p, s);
-      }
-      const Eigen::Vector3d d = x[v] - x0[v];
-      g += p.delta * 2.0 * (d.dot(n0[v]) * n0[v] + p.tangential_eps * d) / l2;
-      // Moves stay in the original tangent plane: the normal part of the shape term is a hard constraint
-      // (its gradient still pulls back whatever curvature adds).
-      Eigen::Vector3d st = -l2 * g / static_cast<double>(std::max<std::size_t>(fs.size(), 1));
-      const Eigen::Vector3d back = -(x[v] - x0[v]).dot(n0[v]) * n0[v];
-      step[i] = st - st.dot(n0[v]) * n0[v] + back;
-    });
-    bool accepted = false;
-    double e_new = e;
-    for (int tries = 0; tries < 8 && !accepted; ++tries) {
-      parallel_for(0, movers.size(), [&](std::size_t i) {
-        const auto v = movers[i];
-        Eigen::Vector3d d = eta * step[i];
-        const double dn = d.norm();
-        if (dn > cap[i]) d *= cap[i] / dn;
-        trial[v] = x[v] + d;
-        if (!p.bounds.isEmpty()) trial[v] = trial[v].cwiseMax(p.bounds.min()).cwiseMin(p.bounds.max());
-      });
-      e_new = energy(trial, nullptr);
-      if (e_new < e) {
-        accepted = true;
-      } else {
-        eta *= 0.3;
-        for (auto v : movers) trial[v] = x[v];
+  }
+  std::vector<EdgeAround> around;
+  std::vector<Neighbour> scratch;
+  Region r;
+  std::unordered_map<std::uint32_t, std::uint32_t> mover_of;
+  for (std::uint32_t v = lo; v < hi; ++v) {
+    if (!moving[v - lo]) continue;
+    const auto fs = faces_of(v);
+    if (fs.empty()) continue;
+    scratch.clear();
+    around.clear();
+    for (auto f : fs) {
+      const auto& t = m.faces[f];
+      const int i = t[0] == v ? 0 : t[1] == v ? 1 : 2;
+      scratch.push_back({t[static_cast<std::size_t>((i + 1) % 3)], 1});
+      scratch.push_back({t[static_cast<std::size_t>((i + 2) % 3)], -1});
+    }
+    std::sort(scratch.begin(), scratch.end(), [](const Neighbour& a, const Neighbour& b) { return a.w < b.w; });
+    bool interior = true;
+    for (std::size_t k = 0; k < scratch.size() && interior;) {
+      std::size_t j = k;
+      while (j < scratch.size() && scratch[j].w == scratch[k].w) ++j;
+      interior = j - k == 2;
+      k = j;
+    }
+    if (!interior) continue;
+    mover_of.emplace(v, static_cast<std::uint32_t>(r.movers.size()));
+    r.movers.push_back(v);
+  }
+  done_ = vertex_end;
+  ++slabs_;
+  if (!r.movers.empty()) {
+    // link_region wants a dense map; the window's vertices span [min, max] of its faces.
+    std::uint32_t vmin = std::numeric_limits<std::uint32_t>::max(), vmax = 0;
+    for (std::size_t f = face_begin; f < face_end; ++f) {
+      for (auto v : m.faces[f]) {
+        vmin = std::min(vmin, v);
+        vmax = std::max(vmax, v);
       }
     }
-    if (!accepted) break;
-    std::swap(x, trial);
-    for (auto v : movers) trial[v] = x[v];
-    rep.iterations = it + 1;
-    const double decrease = (e - e_new) / std::max(e, 1e-300);
-    e = e_new;
-    eta = std::min(1.0, eta * 1.5);
-    if (decrease < p.tolerance) break;
+    std::vector<std::uint32_t> dense(vmax - vmin + 1, kNone);
+    for (const auto& [v, i] : mover_of) dense[v - vmin] = i;
+    // Shift: link_region indexes mover_index by global id; give it a view that subtracts vmin.
+    struct Shifted {
+      const std::vector<std::uint32_t>& d;
+      std::uint32_t base;
+      std::uint32_t operator[](std::uint32_t v) const { return d[v - base]; }
+    } shifted{dense, vmin};
+    link_region(m, r, shifted, faces_of);
+    auto p = params_;
+    p.bounds = bounds;
+    if (overlap_) p.max_iterations = (p.max_iterations + 1) / 2;  // two passes per vertex
+    add_up(report_, descend(m, r, p, s));
   }
-  rep.energy_after = energy(x, &rep.terms_after);
-  for (auto v : movers) rep.max_displacement = std::max(rep.max_displacement, (x[v] - x0[v]).norm());
-  m.vertices = std::move(x);
-  return rep;
+  seconds_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
 }
 
 }  // namespace lithoscan::mesh

@@ -40,27 +40,15 @@ class BoundedQueue {
   BoundedQueue(const BoundedQueue&) = delete;
   BoundedQueue& operator=(const BoundedQueue&) = delete;
 
-  // Blocks while full (Overflow::block) until `timeout`; with drop_oldest never blocks.
+  // Blocks while full (Overflow::block) until `timeout`; with drop_oldest never blocks. The item is moved
+  // in only when it is accepted: after timeout or closed the caller still holds it and may try again.
   template <class Rep, class Period>
-  QueueStatus push(T item, std::chrono::duration<Rep, Period> timeout) {
-    std::unique_lock lock(mutex_);
-    if (closed_) return QueueStatus::closed;
-    if (items_.size() >= capacity_) {
-      if (overflow_ == Overflow::drop_oldest) {
-        items_.pop_front();
-        ++counters_.dropped;
-      } else if (!not_full_.wait_for(lock, timeout, [&] { return closed_ || items_.size() < capacity_; })) {
-        ++counters_.push_timeouts;
-        return QueueStatus::timeout;
-      }
-      if (closed_) return QueueStatus::closed;
-    }
-    items_.push_back(std::move(item));
-    ++counters_.pushed;
-    if (items_.size() > counters_.high_water) counters_.high_water = items_.size();
-    lock.unlock();
-    not_empty_.notify_one();
-    return QueueStatus::ok;
+  QueueStatus push(T&& item, std::chrono::duration<Rep, Period> timeout) {
+    return push_impl(std::move(item), timeout);
+  }
+  template <class Rep, class Period>
+  QueueStatus push(const T& item, std::chrono::duration<Rep, Period> timeout) {
+    return push_impl(item, timeout);
   }
 
   // Waits up to `timeout` for an item. Returns closed only once the queue is closed and empty.
@@ -113,6 +101,28 @@ class BoundedQueue {
   }
 
  private:
+  template <class U, class Rep, class Period>
+  QueueStatus push_impl(U&& item, std::chrono::duration<Rep, Period> timeout) {
+    std::unique_lock lock(mutex_);
+    if (closed_) return QueueStatus::closed;
+    if (items_.size() >= capacity_) {
+      if (overflow_ == Overflow::drop_oldest) {
+        items_.pop_front();
+        ++counters_.dropped;
+      } else if (!not_full_.wait_for(lock, timeout, [&] { return closed_ || items_.size() < capacity_; })) {
+        ++counters_.push_timeouts;
+        return QueueStatus::timeout;
+      }
+      if (closed_) return QueueStatus::closed;
+    }
+    items_.push_back(std::forward<U>(item));
+    ++counters_.pushed;
+    if (items_.size() > counters_.high_water) counters_.high_water = items_.size();
+    lock.unlock();
+    not_empty_.notify_one();
+    return QueueStatus::ok;
+  }
+
   const std::size_t capacity_;
   const Overflow overflow_;
   mutable std::mutex mutex_;

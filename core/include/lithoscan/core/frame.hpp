@@ -31,6 +31,11 @@ struct VoxelSize {
 class Frame {
  public:
   Frame() = default;
+  // Copies share the pixels; a moved-from frame is empty (no pixels, 0 x 0), never a dangling view.
+  Frame(const Frame&) = default;
+  Frame& operator=(const Frame&) = default;
+  Frame(Frame&& other) noexcept { *this = std::move(other); }
+  Frame& operator=(Frame&& other) noexcept;
 
   // Allocates zeroed pixels.
   static Frame allocate(std::uint32_t width, std::uint32_t height, PixelType type);

@@ -33,6 +33,10 @@ class StreamingMarchingCubes {
 
   [[nodiscard]] std::uint32_t slices() const noexcept { return slices_; }
   [[nodiscard]] const TriangleMesh& mesh() const noexcept { return mesh_; }
+  // The mesh so far, for moving vertices in place (StreamingOptimizer); the faces must not change. A slab
+  // reads only the positions of vertices on its own two planes, which the streaming optimiser has not
+  // reached yet, so the polygonisation does not depend on such moves.
+  [[nodiscard]] TriangleMesh& mesh_for_update() noexcept { return mesh_; }
   // Moves the mesh out (the object is then spent).
   TriangleMesh take_mesh() { return std::move(mesh_); }
   // Voxels with value > iso so far (for the porosity of the segmentation).

@@ -9,6 +9,7 @@
 #include <array>
 #include <cstdint>
 #include <span>
+#include <string_view>
 #include <vector>
 
 #include <Eigen/Geometry>
@@ -100,14 +101,17 @@ SubdivideReport loop_subdivide(TriangleMesh& m, std::vector<std::uint8_t>& selec
 //             the normal part is also enforced: steps are projected into the tangent plane at x0)
 // minimised over vertex positions by preconditioned gradient descent with a backtracking step; stops when
 // the relative decrease of E in an iteration is below `tolerance` or after `max_iterations`. Boundary
-// vertices (and those flagged in `fixed`) do not move. `scope_bad_only` restricts the moving vertices to
-// those of triangles whose smallest angle is below `bad_angle_deg` and their neighbours.
+// vertices (and those flagged in `fixed`) do not move. The scope says which vertices move: `bad`, those of
+// triangles whose smallest angle is below `bad_angle_deg`; `bad_ring`, also the vertices of the triangles
+// around them; `all`, every vertex.
+enum class OptimizeScope { bad, bad_ring, all };
+std::string_view optimize_scope_name(OptimizeScope s) noexcept;
 struct OptimizeParams {
   double alpha = 0.2, beta = 0.5, gamma = 1.0, delta = 4.0;
   double tangential_eps = 0.05;
   int max_iterations = 8;
   double tolerance = 1e-3;
-  bool scope_bad_only = true;
+  OptimizeScope scope = OptimizeScope::bad_ring;
   double bad_angle_deg = 25.0;
   Eigen::AlignedBox3d bounds;  // when set, vertices stay inside (the imaged volume)
   [[nodiscard]] nlohmann::json to_json() const;
@@ -122,5 +126,33 @@ struct OptimizeReport {
 };
 OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& params, std::span<const std::uint8_t> fixed = {},
                                const Topology* topology = nullptr);
+
+// The same minimisation on a mesh that grows slab by slab (StreamingMarchingCubes appends the vertices and
+// faces of each slab), so that the work is done while the slices arrive. Each advance() optimises the
+// vertices [done, vertex_end) not yet optimised; the caller promises that every face of those vertices is
+// in [face_begin, face_end) (for marching cubes: the vertices of slab k, once slab k + 1 is added, and the
+// faces of slabs k and k + 1). The other vertices of those faces stay where they are (block Gauss-Seidel);
+// the scale (mean area and edge) is that of every face seen so far. A vertex on an edge without exactly
+// two faces does not move. Called from one thread (the consumer); uses the worker threads inside.
+class StreamingOptimizer {
+ public:
+  // overlap: each block moves twice, with the block before and with the block after it, each time for half
+  // of max_iterations (the same work; the borders between blocks then come out as well as the rest).
+  explicit StreamingOptimizer(OptimizeParams params, bool overlap = false) : params_(std::move(params)), overlap_(overlap) {}
+  void advance(TriangleMesh& m, std::size_t vertex_end, std::size_t face_begin, std::size_t face_end,
+               const Eigen::AlignedBox3d& bounds);
+  // Summed over the slabs: moving vertices, energies; iterations is the largest of any slab.
+  [[nodiscard]] const OptimizeReport& report() const noexcept { return report_; }
+  [[nodiscard]] double seconds() const noexcept { return seconds_; }
+  [[nodiscard]] std::size_t done() const noexcept { return done_; }
+  [[nodiscard]] nlohmann::json to_json() const;
+
+ private:
+  OptimizeParams params_;
+  OptimizeReport report_;
+  bool overlap_ = false;
+  std::size_t done_ = 0, prev_done_ = 0, prev_face_begin_ = 0, scaled_end_ = 0, slabs_ = 0;
+  double area_sum_ = 0.0, edge_sum_ = 0.0, seconds_ = 0.0;
+};
 
 }  // namespace lithoscan::mesh
