@@ -16,6 +16,7 @@
 
 #include "common.hpp"
 #include "lithoscan/core/bounded_queue.hpp"
+#include "lithoscan/core/log.hpp"
 #include "lithoscan/core/pore_model.hpp"
 #include "lithoscan/formats/tiff_reader.hpp"
 #include "lithoscan/processing/confocal.hpp"
@@ -79,6 +80,7 @@ Result<confocal::ReconstructParams> build_params(const Options& o) {
     // The paper's chain: equalization (eq. 1), CLAHE, mean filter, greedy projection, weighted hole filling.
     p.preprocess.equalize = true;
     p.preprocess.clahe = true;
+    p.preprocess.mean_size = 3;
     p.method = confocal::SurfaceMethod::gp3;
     p.holes.weights = mesh::HoleWeights::paper;
   }
@@ -87,7 +89,7 @@ Result<confocal::ReconstructParams> build_params(const Options& o) {
   p.preprocess.clahe_params = {o.clahe_clip, o.clahe_tiles};
   if (o.clahe_tiles < 1 || o.clahe_tiles > 64) return fail(bad(fmt::format("--clahe-tiles {} is out of range (1 to 64)", o.clahe_tiles)));
   if (o.mean < 1 || o.mean > 31 || o.mean % 2 == 0) return fail(bad(fmt::format("--mean {} must be an odd size from 1 to 31", o.mean)));
-  p.preprocess.mean_size = o.mean;
+  if (o.given("--mean") || !o.paper) p.preprocess.mean_size = o.mean;
   if (o.z_mean < 1 || o.z_mean > 15 || o.z_mean % 2 == 0) return fail(bad(fmt::format("--z-mean {} must be an odd number of slices from 1 to 15", o.z_mean)));
   p.z_mean = o.z_mean;
   auto seg = image::parse_segment_method(o.segment);
@@ -296,6 +298,7 @@ Result<void> check_out(const std::filesystem::path& out) {
 
 int run_reconstruct(const Options& o) {
   const auto started = Clock::now();
+  if (o.quiet || o.json) log::set_level("warn");  // quiet: no progress bars and no info lines either
   auto params = build_params(o);
   if (!params) return report(params.error());
   auto in = open_input(o);
@@ -434,7 +437,7 @@ const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   cmd->add_option("--tau", o->tau, "Tolerance of MC, precision and recall (um)")->capture_default_str();
   cmd->add_option("--raw", o->raw, "Headerless volume: WxHxD (little-endian)");
   cmd->add_option("--dtype", o->dtype, "Raw sample type: uint8 or uint16")->capture_default_str();
-  cmd->add_flag("--paper", o->paper, "The paper's chain: equalization, CLAHE, mean filter, gp3, weighted hole filling");
+  cmd->add_flag("--paper", o->paper, "The paper's chain: equalization, CLAHE, 3 x 3 mean filter, gp3, weighted hole filling");
   auto* pre = "Preprocessing";
   cmd->add_flag("--equalize,!--no-equalize", o->equalize, "Histogram equalization (eq. 1) per slice")->group(pre);
   cmd->add_flag("--clahe,!--no-clahe", o->clahe, "Adaptive histogram equalization (CLAHE) per slice")->group(pre);
@@ -485,7 +488,7 @@ const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   cmd->add_flag("--no-texture", o->no_texture, "No per-vertex colour")->group(mp);
   cmd->add_option("--texture-offset", o->texture_offset, "Colour sampled this many voxels out of the pore")->capture_default_str()->group(mp);
   cmd->add_flag("--no-preview", o->no_preview, "No preview.png")->group(mp);
-  cmd->add_flag("--quiet", o->quiet, "No progress bars");
+  cmd->add_flag("--quiet", o->quiet, "No progress bars and no info log lines (warnings and errors still)");
   cmd->add_flag("--json", o->json, "Print report.json instead of the summary");
   cmd->callback([o, &exit_code] { exit_code = run_reconstruct(*o); });
 });

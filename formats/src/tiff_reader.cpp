@@ -6,8 +6,10 @@
 #include <charconv>
 #include <cmath>
 #include <cstring>
+#include <fstream>
 #include <map>
 #include <memory>
+#include <optional>
 
 #include <fmt/format.h>
 
@@ -45,6 +47,29 @@ Result<TiffPtr> open(const std::filesystem::path& file) {
                 g_last_tiff_error.empty() ? "libtiff refused it" : g_last_tiff_error);
   }
   return TiffPtr(t);
+}
+
+// The "next IFD" offset stored after the current directory, read from the file itself: libtiff stops
+// without a word at an offset past the end of a cut file, so a caller cannot otherwise tell a truncated
+// file from a shorter one.
+std::optional<std::uint64_t> next_directory_offset(TIFF* t, std::uint64_t dir, const std::filesystem::path& file) {
+  const bool big = TIFFIsBigTIFF(t) != 0, swapped = TIFFIsByteSwapped(t) != 0;
+  std::ifstream in(file, std::ios::binary);
+  if (!in) return std::nullopt;
+  auto read_uint = [&](std::uint64_t at, std::size_t bytes) -> std::optional<std::uint64_t> {
+    unsigned char b[8] = {};
+    in.seekg(static_cast<std::streamoff>(at));
+    if (!in.read(reinterpret_cast<char*>(b), static_cast<std::streamsize>(bytes))) return std::nullopt;
+    std::uint64_t v = 0;
+    for (std::size_t i = 0; i < bytes; ++i) {
+      const std::size_t k = swapped ? i : bytes - 1 - i;  // most significant byte first
+      v = (v << 8) | b[k];
+    }
+    return v;
+  };
+  const auto entries = read_uint(dir, big ? 8 : 2);
+  if (!entries) return std::nullopt;
+  return read_uint(dir + (big ? 8 : 2) + *entries * (big ? 20 : 12), big ? 8 : 4);
 }
 
 std::map<std::string, std::string> imagej_fields(const std::string& description) {
@@ -112,9 +137,13 @@ Result<TiffStackInfo> probe_tiff(const std::filesystem::path& file) {
   TIFFGetFieldDefaulted(t, TIFFTAG_RESOLUTIONUNIT, &res_unit);
   const double x_res = static_cast<double>(xres), y_res = static_cast<double>(yres);
 
-  // Count pages and check that they all match the first.
+  // Count pages and check that they all match the first. libtiff reports a page chain that points past
+  // the end (a cut file) as an error while walking it.
+  g_last_tiff_error.clear();
   std::uint32_t pages = 0;
+  std::uint64_t last_dir = 0;
   do {
+    last_dir = TIFFCurrentDirOffset(t);
     std::uint32_t pw = 0, ph = 0;
     std::uint16_t pb = 0, ps = 1;
     TIFFGetField(t, TIFFTAG_IMAGEWIDTH, &pw);
@@ -128,6 +157,20 @@ Result<TiffStackInfo> probe_tiff(const std::filesystem::path& file) {
     ++pages;
   } while (TIFFReadDirectory(t));
   if (!g_last_tiff_error.empty() && pages == 0) return fail(Errc::parse_error, "{}: {}", file.string(), g_last_tiff_error);
+  bool chain_cut = !g_last_tiff_error.empty();
+  std::string chain_error = g_last_tiff_error;
+  if (!chain_cut) {
+    std::error_code size_ec;
+    const auto size = std::filesystem::file_size(file, size_ec);
+    const auto next = next_directory_offset(t, last_dir, file);
+    if (!next) {
+      chain_cut = true;
+      chain_error = fmt::format("the directory of page {} ends past the end of the file", pages);
+    } else if (!size_ec && *next != 0 && *next >= size) {
+      chain_cut = true;
+      chain_error = fmt::format("page {} points to a next page at byte {}, past the end of the file ({} bytes)", pages, *next, size);
+    }
+  }
   info.pages = pages;
   info.slices = pages;
   info.voxel = VoxelSize{std::nan(""), std::nan(""), std::nan("")};
@@ -173,6 +216,11 @@ Result<TiffStackInfo> probe_tiff(const std::filesystem::path& file) {
     for (std::uint32_t c = 0; c < info.channels; ++c) info.channel_names.push_back(fmt::format("channel{}", c));
   } else {
     info.kind = TiffKind::plain;
+    // A plain or ImageJ file has no other record of its length: a cut chain is a truncated file, not a
+    // shorter stack (an OME-TIFF being written is read up to its last complete slice above).
+    if (chain_cut) {
+      return fail(Errc::parse_error, "{}: the file is truncated or corrupt after page {}: {}", file.string(), pages, chain_error);
+    }
     if (has_xres && res_unit == RESUNIT_CENTIMETER) info.voxel.x_um = 1e4 / x_res;
     if (has_yres && res_unit == RESUNIT_CENTIMETER) info.voxel.y_um = 1e4 / y_res;
     info.channel_names.push_back("channel0");
@@ -232,6 +280,10 @@ Result<void> for_each_tiff_slice(const std::filesystem::path& file, std::uint32_
   TIFF* t = tif->get();
   const std::string name = channel < info->channel_names.size() ? info->channel_names[channel] : "channel";
   const std::size_t bpp = bytes_per_pixel(info->pixel_type);
+  // The digitiser depth: OME SignificantBits (a 12-bit detector in 16-bit pixels), else the sample size.
+  const int sample_bits = info->pixel_type == PixelType::u8 ? 8 : 16;
+  const auto significant_bits = static_cast<std::uint8_t>(
+      info->ome && info->ome->significant_bits >= 1 && info->ome->significant_bits <= sample_bits ? info->ome->significant_bits : sample_bits);
   const tmsize_t line_bytes = TIFFScanlineSize(t);
   std::vector<std::uint8_t> line(static_cast<std::size_t>(std::max<tmsize_t>(line_bytes, 1)));
   for (std::uint32_t z = 0; z < info->slices; ++z) {
@@ -246,6 +298,7 @@ Result<void> for_each_tiff_slice(const std::filesystem::path& file, std::uint32_
     f.z_um = std::isfinite(info->voxel.z_um) ? z * info->voxel.z_um : z;
     f.pixel_size_x_um = info->voxel.x_um;
     f.pixel_size_y_um = info->voxel.y_um;
+    f.significant_bits = significant_bits;
     auto out = f.mutable_data();
     const bool tiled = TIFFIsTiled(t) != 0;
     if (tiled) {

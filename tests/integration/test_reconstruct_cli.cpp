@@ -135,6 +135,15 @@ TEST(ReconstructCli, EveryBadInputExitsTwoWithOneMessageAndLeavesNothing) {
     EXPECT_EQ(r.exit_code, 2) << r.err;
     EXPECT_FALSE(std::filesystem::exists(out));
   }
+  {
+    // A plain multi-page TIFF cut in the middle: its page chain breaks, which is a truncated file (it was
+    // read as a one-slice stack before).
+    std::vector<std::array<int, 3>> pages(8, {64, 64, 40});
+    write_tiff(dir / "plain8.tif", pages, true);
+    const auto full = read_file(dir / "plain8.tif").value();
+    test::write_text(dir / "plain-cut.tif", full.substr(0, full.size() / 2));
+    expect_bad_input((dir / "plain-cut.tif").string() + " --voxel-size 1,1,1", "truncated", out);
+  }
   expect_bad_input((dir / "missing.tif").string(), "no such file", out);
   // Mismatched page sizes.
   write_tiff(dir / "sizes.tif", {{32, 32, 10}, {16, 16, 10}, {32, 32, 10}});

@@ -111,6 +111,15 @@ TEST(OmeTiff, WrittenStackReadsBackWithLibtiffPixelForPixel) {
   ASSERT_TRUE(stack);
   EXPECT_EQ(stack->depth(), 6u);
   EXPECT_EQ(stack->at(5, 4, 3), slice(m, 3)[1].at(5, 4));
+  // The 12-bit digitiser depth comes back with each frame, so a stack read from the file is scaled as it
+  // was live (full scale 4095, not 65535).
+  std::uint32_t frames = 0;
+  ASSERT_TRUE(for_each_tiff_slice(dir / "s.ome.tif", 0, true, [&](Frame f) -> Result<void> {
+    EXPECT_EQ(f.significant_bits, 12);
+    ++frames;
+    return {};
+  }));
+  EXPECT_EQ(frames, 6u);
 }
 
 TEST(OmeTiff, BigTiffIsReadableToo) {

@@ -484,7 +484,18 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   const auto quality = mesh::measure_quality(mesh, topology.get());
   topology.reset();
   stage("quality", since(t));
-  if (mesh.faces.empty()) warnings.push_back("no pore surface was found: the mesh is empty");
+  if (mesh.faces.empty()) {
+    std::string why;
+    const auto seg = s.segmenter->summary();
+    if (seg.value("slices_without_pores", 0u) == s.slices) {
+      why = fmt::format(": no slice passed the adaptive segmentation's pore-contrast test (--min-separation {}, --min-coherence {})",
+                        params_.segment.min_separation, params_.segment.min_coherence);
+      if (params_.preprocess.equalize || params_.preprocess.clahe) {
+        why += "; equalization and CLAHE stretch the matrix noise as much as the pores: try without --equalize/--clahe, or a --mean filter";
+      }
+    }
+    warnings.push_back("no pore surface was found: the mesh is empty" + why);
+  }
   if (holes_json.is_object() && holes_json.value("left_open_too_large", 0) > 0) {
     warnings.push_back(fmt::format("{} holes were larger than the bound and are left open", holes_json["left_open_too_large"].get<int>()));
   }

@@ -128,7 +128,7 @@ nlohmann::json HoleFillParams::to_json() const {
 
 nlohmann::json HoleFillReport::to_json() const {
   return {{"boundary_loops", loops}, {"volume_cuts", volume_cuts}, {"holes_before", holes}, {"filled", filled},
-          {"left_open_too_large", left_open}, {"failed", failed}, {"holes_after", holes - filled},
+          {"left_open_too_large", left_open}, {"failed", failed}, {"degenerate_loops", degenerate}, {"holes_after", holes - filled},
           {"faces_added", faces_added}, {"vertices_added", vertices_added}};
 }
 
@@ -155,7 +155,13 @@ Result<HoleFillReport> fill_holes(TriangleMesh& m, const HoleFillParams& p, cons
   };
 
   for (const auto& loop : loops) {
-    if (loop.size() < 3) continue;
+    if (loop.size() < 3) {
+      // Not a polygon (a slit between two faces on one edge pair, or an open chain at a non-manifold
+      // vertex): nothing to triangulate, but a hole in the surface all the same.
+      ++rep.holes;
+      ++rep.degenerate;
+      continue;
+    }
     const auto on_face = static_cast<double>(std::count_if(loop.begin(), loop.end(), [&](std::uint32_t v) { return on_volume_face(m.vertices[v]); }));
     if (on_face >= p.cut_share * static_cast<double>(loop.size())) {
       ++rep.volume_cuts;

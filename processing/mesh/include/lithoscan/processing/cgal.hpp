@@ -45,6 +45,7 @@ struct HoleFillReport {
   std::uint64_t filled = 0;
   std::uint64_t left_open = 0;     // larger than the bound
   std::uint64_t failed = 0;        // CGAL found no triangulation
+  std::uint64_t degenerate = 0;    // loops of fewer than 3 edges (slits, open chains): left open, counted in holes
   std::uint64_t faces_added = 0, vertices_added = 0;
   std::vector<std::uint8_t> patch_faces;  // per face of the mesh after filling: 1 = added by the filler
   [[nodiscard]] nlohmann::json to_json() const;
