@@ -100,8 +100,9 @@ struct StackReconstructor::State {
   std::unique_ptr<image::ZMean> zmean;
   std::unique_ptr<mesh::StreamingMarchingCubes> mc;
   std::unique_ptr<mesh::StreamingOptimizer> opt;        // eq. 8 slab by slab (mc with the energy optimiser)
-  std::array<std::array<std::size_t, 2>, 3> marks{};    // (vertices, faces) after the last three slices added
-  std::size_t added = 0;                                // slices given to the marching cubes
+  std::vector<std::array<std::size_t, 2>> marks;       // (vertices, faces) after each slice given to the marching cubes
+  std::ptrdiff_t block_end = -1;                        // marks index the optimised vertices end at (-1: none yet)
+  std::size_t block_slabs = 2;                          // slabs per optimised block
   std::vector<image::FloatImage> waiting;   // fields not yet polygonised (global Otsu, or the voxel not yet known)
   float iso = 0.5f;
   std::vector<Frame> raw;                   // for the texture
@@ -156,23 +157,34 @@ void StackReconstructor::start_surface() {
   s.waiting.clear();
 }
 
-// After each slice given to the marching cubes: the vertices of slab k (between slices k - 1 and k) have
-// all their faces once slab k + 1 is there, in the faces of slabs k and k + 1. `last`: the stack is
-// complete, so the newest slab's vertices are final too.
+// After each slice given to the marching cubes. The slab made by slice k + 1 (marks index k) has the
+// vertices [marks[k - 1].V, marks[k].V) and the faces [marks[k - 1].F, marks[k].F); a slab's vertices have
+// all their faces once the next slab is there. Every `block_slabs` slabs the finished vertices since the
+// last block are optimised together: a block some lateral voxels thick lets a vertex move with most of its
+// neighbours (with thin slabs, as at 10x where the z step is a third of the pixel, one-slab blocks hardly
+// moved). `last`: the stack is complete, so every vertex left is final.
 void StackReconstructor::optimize_streamed(bool last) {
   State& s = *state_;
   if (!s.opt) return;
   TriangleMesh& m = s.mc->mesh_for_update();
   if (!last) {
-    s.marks = {s.marks[1], s.marks[2], {m.vertices.size(), m.faces.size()}};
-    ++s.added;
+    if (s.marks.empty()) {
+      const double ratio = std::max(s.voxel.x_um, s.voxel.y_um) / s.voxel.z_um;
+      s.block_slabs = static_cast<std::size_t>(std::clamp(std::ceil(3.0 * ratio), 3.0, 16.0));
+    }
+    s.marks.push_back({m.vertices.size(), m.faces.size()});
   }
+  const auto n = static_cast<std::ptrdiff_t>(s.marks.size());
   const Eigen::AlignedBox3d bounds(Eigen::Vector3d::Zero(), Eigen::Vector3d((s.width - 1) * s.voxel.x_um, (s.height - 1) * s.voxel.y_um,
-                                                                            static_cast<double>(s.added - 1) * s.voxel.z_um));
+                                                                            static_cast<double>(n - 1) * s.voxel.z_um));
+  const std::size_t face_begin = s.block_end >= 0 ? s.marks[static_cast<std::size_t>(s.block_end)][1] : 0;
   if (last) {
-    s.opt->advance(m, m.vertices.size(), s.marks[0][1], m.faces.size(), bounds);
-  } else if (s.added >= 3) {
-    s.opt->advance(m, s.marks[1][0], s.marks[0][1], s.marks[2][1], bounds);
+    s.opt->advance(m, m.vertices.size(), face_begin, m.faces.size(), bounds);
+    s.block_end = n - 1;
+  } else if (n - 2 - s.block_end >= static_cast<std::ptrdiff_t>(s.block_slabs)) {
+    const auto e = static_cast<std::size_t>(n - 2);
+    s.opt->advance(m, s.marks[e][0], face_begin, s.marks[e + 1][1], bounds);
+    s.block_end = n - 2;
   }
 }
 
@@ -406,7 +418,8 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
         // The isosurface was optimised slab by slab as the slices came; what is left are the faces the hole
         // filling and subdivision added (every other vertex stays).
         extra["streamed"] = s.opt->to_json();
-        extra["streamed"]["note"] = "slab by slab inside consume(), while the slices arrived";
+        extra["streamed"]["note"] = "inside consume() while the slices arrived, in blocks of slabs, each block twice (with the one before and the one after)";
+        extra["streamed"]["block_slabs"] = s.block_slabs;
         if (std::find(patch.begin(), patch.end(), 1) != patch.end()) {
           std::vector<std::uint8_t> fixed(mesh.vertices.size(), 1);
           for (std::size_t f = 0; f < patch.size() && f < mesh.faces.size(); ++f) {

@@ -787,6 +787,8 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
   });
   double e = energy(x, &rep.terms_before);
   rep.energy_before = e;
+  // The step size: from 0.2 (of the preconditioned gradient), growing by half after each accepted step and
+  // cut to 0.3x when a trial does not lower E.
   double eta = 0.2;
   for (int it = 0; it < p.max_iterations; ++it) {
     // Each active face's gradient once, for its three corners; then per mover the sum over its faces.
