@@ -11,6 +11,7 @@
 #include <fmt/format.h>
 
 #include "lithoscan/core/files.hpp"
+#include "lithoscan/core/parallel.hpp"
 
 namespace lithoscan::formats {
 namespace {
@@ -368,6 +369,50 @@ Result<void> write_ply(const std::filesystem::path& file, const PointCloud& clou
   return finish(file, w);
 }
 
+// Binary little-endian mesh rows straight into one buffer of the exact size, in parallel (a marching-cubes
+// model of 12 M faces is 318 MB: appending field by field took longer than writing and syncing the file).
+Result<void> write_binary_mesh(const std::filesystem::path& file, const TriangleMesh& mesh, std::string header, bool dbl,
+                               bool normals, bool colors) {
+  const std::size_t n = mesh.vertices.size();
+  std::vector<const std::vector<float>*> scalars;
+  for (const auto& [name, values] : mesh.scalars) {
+    if (values.size() == n) scalars.push_back(&values);
+  }
+  const std::size_t per_vertex = (dbl ? 24 : 12) + (normals ? 12 : 0) + (colors ? 3 : 0) + 4 * scalars.size();
+  constexpr std::size_t per_face = 13;
+  const std::size_t body_at = header.size(), faces_at = body_at + n * per_vertex;
+  std::string out = std::move(header);
+  out.resize(faces_at + mesh.faces.size() * per_face);
+  char* base = out.data();
+  parallel_for(0, n, [&](std::size_t i) {
+    char* d = base + body_at + i * per_vertex;
+    auto put = [&d](auto v) {
+      std::memcpy(d, &v, sizeof v);
+      d += sizeof v;
+    };
+    const auto& p = mesh.vertices[i];
+    for (std::size_t k = 0; k < 3; ++k) {
+      if (dbl) {
+        put(p[static_cast<Eigen::Index>(k)]);
+      } else {
+        put(static_cast<float>(p[static_cast<Eigen::Index>(k)]));
+      }
+    }
+    for (std::size_t k = 0; normals && k < 3; ++k) put(mesh.normals[i][static_cast<Eigen::Index>(k)]);
+    for (std::size_t k = 0; colors && k < 3; ++k) put(mesh.colors[i][k]);
+    for (const auto* sc : scalars) put((*sc)[i]);
+  });
+  parallel_for(0, mesh.faces.size(), [&](std::size_t i) {
+    char* d = base + faces_at + i * per_face;
+    d[0] = 3;
+    for (std::size_t k = 0; k < 3; ++k) {
+      const auto v = static_cast<std::int32_t>(mesh.faces[i][k]);
+      std::memcpy(d + 1 + 4 * k, &v, 4);
+    }
+  });
+  return write_file_atomic(file, out);
+}
+
 Result<void> write_ply(const std::filesystem::path& file, const TriangleMesh& mesh, const PlyWriteOptions& options) {
   Writer w;
   begin(w, options, mesh.unit);
@@ -377,6 +422,10 @@ Result<void> write_ply(const std::filesystem::path& file, const TriangleMesh& me
   const bool colors = mesh.colors.size() == n && n > 0;
   vertex_header(w, n, dbl, normals, colors, false, mesh.scalars);
   w.header += fmt::format("element face {}\nproperty list uchar int vertex_indices\n", mesh.faces.size());
+  if (!options.ascii && std::endian::native == std::endian::little) {
+    w.header += "end_header\n";
+    return write_binary_mesh(file, mesh, std::move(w.header), dbl, normals, colors);
+  }
   if (!options.ascii) {
     const std::size_t per_vertex = (dbl ? 24 : 12) + (normals ? 12 : 0) + (colors ? 3 : 0) + 4 * mesh.scalars.size();
     w.body.reserve(n * per_vertex + mesh.faces.size() * 13);
