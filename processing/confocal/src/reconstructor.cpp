@@ -179,7 +179,8 @@ void StackReconstructor::optimize_streamed(bool last) {
                                                                             static_cast<double>(n - 1) * s.voxel.z_um));
   const std::size_t face_begin = s.block_end >= 0 ? s.marks[static_cast<std::size_t>(s.block_end)][1] : 0;
   if (last) {
-    s.opt->advance(m, m.vertices.size(), face_begin, m.faces.size(), bounds);
+    // The last block once only: after the last slice every second counts.
+    s.opt->advance(m, m.vertices.size(), face_begin, m.faces.size(), bounds, false);
     s.block_end = n - 1;
   } else if (n - 2 - s.block_end >= static_cast<std::ptrdiff_t>(s.block_slabs)) {
     const auto e = static_cast<std::size_t>(n - 2);
@@ -492,11 +493,14 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     s.raw.clear();
   }
 
+  // The quality figures go only into report.json: they are measured on a second thread while the files
+  // are written (both only read the mesh).
   report_progress("quality", 0.0);
-  t = Clock::now();
-  const auto quality = mesh::measure_quality(mesh, topology.get());
-  topology.reset();
-  stage("quality", since(t));
+  auto quality_task = std::async(std::launch::async, [&mesh, topo = std::shared_ptr<mesh::Topology>(std::move(topology))] {
+    const auto t0 = Clock::now();
+    auto q = mesh::measure_quality(mesh, topo.get());
+    return std::pair{q, since(t0)};
+  });
   if (mesh.faces.empty()) {
     std::string why;
     const auto seg = s.segmenter->summary();
@@ -534,7 +538,10 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     LITHOSCAN_TRY(formats::write_png(out_dir / "preview.png", pic->rgb, pic->width, pic->height, 3));
     out.files.push_back(out_dir / "preview.png");
   }
-  stage("writing", since(t));
+  const double writing_s = since(t);
+  const auto [quality, quality_s] = quality_task.get();
+  stage("quality", quality_s, {{"beside", "writing"}});
+  stage("writing", writing_s);
   const double finish_s = since(t_finish);
 
   nlohmann::json metrics_json = nullptr;

@@ -928,7 +928,7 @@ nlohmann::json StreamingOptimizer::to_json() const {
 }
 
 void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::size_t new_face_begin, std::size_t face_end,
-                                 const Eigen::AlignedBox3d& bounds) {
+                                 const Eigen::AlignedBox3d& bounds, bool revisit) {
   const auto t0 = std::chrono::steady_clock::now();
   vertex_end = std::min(vertex_end, m.vertices.size());
   face_end = std::min(face_end, m.faces.size());
@@ -951,8 +951,9 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
   s.mean_edge = std::max(edge_sum_ / (3.0 * static_cast<double>(scaled_end_)), 1e-15);
   // With overlap, the previous block moves again beside this one (its faces start at the previous call's
   // face_begin), so that vertices on both sides of a block border can meet half way.
-  const std::size_t face_begin = overlap_ ? std::min(prev_face_begin_, new_face_begin) : new_face_begin;
-  const std::uint32_t lo = static_cast<std::uint32_t>(overlap_ ? prev_done_ : done_), hi = static_cast<std::uint32_t>(vertex_end);
+  const bool again = overlap_ && revisit;
+  const std::size_t face_begin = again ? std::min(prev_face_begin_, new_face_begin) : new_face_begin;
+  const std::uint32_t lo = static_cast<std::uint32_t>(again ? prev_done_ : done_), hi = static_cast<std::uint32_t>(vertex_end);
   prev_done_ = done_;
   prev_face_begin_ = new_face_begin;
   auto block = [&](std::uint32_t v) { return v >= lo && v < hi; };
