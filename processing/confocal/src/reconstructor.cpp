@@ -446,6 +446,14 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     }
   }
 
+  // The quality figures only read the faces and vertices: they are measured on a second thread while the
+  // normals and the texture (other members of the mesh) are computed.
+  report_progress("quality", 0.0);
+  auto quality_task = std::async(std::launch::async, [&mesh, topo = std::shared_ptr<mesh::Topology>(std::move(topology))] {
+    const auto t0 = Clock::now();
+    auto q = mesh::measure_quality(mesh, topo.get());
+    return std::pair{q, since(t0)};
+  });
   report_progress("normals", 0.0);
   t = Clock::now();
   mesh.unit = "um";
@@ -493,14 +501,9 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     s.raw.clear();
   }
 
-  // The quality figures go only into report.json: they are measured on a second thread while the files
-  // are written (both only read the mesh).
-  report_progress("quality", 0.0);
-  auto quality_task = std::async(std::launch::async, [&mesh, topo = std::shared_ptr<mesh::Topology>(std::move(topology))] {
-    const auto t0 = Clock::now();
-    auto q = mesh::measure_quality(mesh, topo.get());
-    return std::pair{q, since(t0)};
-  });
+  // The connectivity (and the memory it holds) is released before the files are written.
+  const auto [quality, quality_s] = quality_task.get();
+  stage("quality", quality_s, {{"beside", "normals and texture"}});
   if (mesh.faces.empty()) {
     std::string why;
     const auto seg = s.segmenter->summary();
@@ -538,10 +541,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     LITHOSCAN_TRY(formats::write_png(out_dir / "preview.png", pic->rgb, pic->width, pic->height, 3));
     out.files.push_back(out_dir / "preview.png");
   }
-  const double writing_s = since(t);
-  const auto [quality, quality_s] = quality_task.get();
-  stage("quality", quality_s, {{"beside", "writing"}});
-  stage("writing", writing_s);
+  stage("writing", since(t));
   const double finish_s = since(t_finish);
 
   nlohmann::json metrics_json = nullptr;
