@@ -14,7 +14,7 @@ lithoscan_module(daemon
 lithoscan_module(daemon_steps
   SOURCES src/processing_steps.cpp
   PUBLIC_DEPS lithoscan::daemon
-  PRIVATE_DEPS lithoscan::confocal)
+  PRIVATE_DEPS lithoscan::confocal lithoscan::tunnel lithoscan::processing_traces)
 
 add_executable(lithoscand src/main.cpp)
 target_link_libraries(lithoscand PRIVATE lithoscan::daemon lithoscan::daemon_steps CLI11::CLI11)

@@ -241,12 +241,7 @@ Result<RunSummary> AcquisitionEngine::run(const ZStackPlan& plan_in, const fs::p
 
   // Documents: sequence numbers continue across a resume (events.jsonl keeps every document).
   const fs::path events_path = folder / "events.jsonl";
-  std::uint64_t seq_start = 0;
-  if (run_options.resume) {
-    std::ifstream in(events_path);
-    std::string line;
-    while (std::getline(in, line)) ++seq_start;
-  }
+  const std::uint64_t seq_start = run_options.resume ? detail::documents_in(events_path) : 0;
   detail::DocumentPublisher publisher(events_path, summary.run_id, on_document, seq_start);
   auto publish = [&](DocumentKind kind, nlohmann::json body, std::shared_ptr<const FrameSet> frames = nullptr) {
     publisher.publish(kind, std::move(body), std::move(frames));

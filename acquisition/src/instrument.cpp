@@ -56,4 +56,14 @@ Result<RunPolicy> parse_run_policy(const ConfigNode& profile) {
   return policy;
 }
 
+Result<hal::LaserScanner*> find_laser_scanner(const Instrument& instrument, std::string_view device) {
+  for (auto* d : instrument.devices->with_role(hal::Role::laser_scanner)) {
+    if (device.empty() || d->name() == device) {
+      if (auto* scanner = dynamic_cast<hal::LaserScanner*>(d)) return scanner;
+    }
+  }
+  if (device.empty()) return fail(Errc::invalid_argument, "{}: the instrument has no laser scanner", instrument.source);
+  return fail(Errc::invalid_argument, "{}: no laser scanner named '{}'", instrument.source, device);
+}
+
 }  // namespace lithoscan::acquisition

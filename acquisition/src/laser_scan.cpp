@@ -78,11 +78,11 @@ SplitSector split_truth(const PointCloud& points) {
   return out;
 }
 
-Result<LaserScanPlan> parse_laser_scan_plan(const ConfigNode& doc) {
+Result<LaserScanPlan> parse_laser_scan_plan(const ConfigNode& doc, const PlanLimits& limits) {
   LaserScanPlan plan;
   plan.source = doc.source();
   if (!doc.is_map()) return fail(doc.error(Errc::parse_error, "a laser-scan plan must be a map (kind, settings, stations)"));
-  LITHOSCAN_TRY(doc.check_keys({"kind", "name", "settings", "stations", "time_scale"}));
+  LITHOSCAN_TRY(doc.check_keys({"kind", "name", "settings", "stations", "time_scale", "processing", "tunnel", "resume"}));
   auto kind = doc.get_or<std::string>("kind", "laser_scan");
   if (!kind) return fail(kind.error());
   if (*kind != "laser_scan") {
@@ -137,13 +137,76 @@ Result<LaserScanPlan> parse_laser_scan_plan(const ConfigNode& doc) {
     plan.time_scale = *v;
     plan.locations["time_scale"] = location_of(*t);
   }
+  auto processing = parse_processing(doc, limits);
+  if (!processing) return fail(processing.error());
+  plan.processing = std::move(*processing);
+  if (auto t = doc.optional_child("tunnel")) {
+    if (!t->is_map()) return fail(t->error(Errc::parse_error, "tunnel must be a map: {design: FILE}"));
+    LITHOSCAN_TRY(t->check_keys({"design"}));
+    auto design = t->get<std::string>("design");
+    if (!design) return fail(design.error());
+    plan.tunnel_design = *design;
+    plan.locations["tunnel.design"] = location_of(*t->child("design"));
+  }
+  const bool wants_tunnel = std::find(plan.processing.begin(), plan.processing.end(), "tunnel") != plan.processing.end();
+  if (wants_tunnel && plan.tunnel_design.empty()) {
+    return fail(doc.error(Errc::invalid_argument, "processing 'tunnel' needs the design: add tunnel: {design: FILE}"));
+  }
+  auto resume = doc.get_or<bool>("resume", true);
+  if (!resume) return fail(resume.error());
+  plan.resume_after_crash = *resume;
   return plan;
 }
 
-Result<LaserScanPlan> load_laser_scan_plan(const fs::path& file) {
+Result<LaserScanPlan> load_laser_scan_plan(const fs::path& file, const PlanLimits& limits) {
   auto doc = load_config_file(file);
   if (!doc) return fail(doc.error());
-  return parse_laser_scan_plan(*doc);
+  return parse_laser_scan_plan(*doc, limits);
+}
+
+std::vector<StoredSector> stored_sectors(const fs::path& folder) {
+  std::vector<StoredSector> out;
+  std::error_code ec;
+  for (fs::directory_iterator it(folder / "sectors", ec), end; !ec && it != end; it.increment(ec)) {
+    const std::string name = it->path().filename().string();
+    unsigned station = 0, index = 0;
+    char tail = 0;
+    // sSS_kKKKK.ply, written atomically (a temporary file is renamed), so a listed file is complete.
+    if (std::sscanf(name.c_str(), "s%u_k%u.ply%c", &station, &index, &tail) != 2 || name.size() < 10 ||
+        name.compare(name.size() - 4, 4, ".ply") != 0) {
+      continue;
+    }
+    StoredSector st{station, index, it->path(), {}};
+    if (fs::exists(folder / "truth" / name, ec)) st.truth = folder / "truth" / name;
+    out.push_back(std::move(st));
+  }
+  std::sort(out.begin(), out.end(), [](const StoredSector& a, const StoredSector& b) {
+    return a.station != b.station ? a.station < b.station : a.index < b.index;
+  });
+  return out;
+}
+
+Result<PointSector> read_stored_sector(const StoredSector& stored) {
+  auto ply = formats::read_ply(stored.file);
+  if (!ply) return fail(ply.error());
+  PointSector s;
+  s.station = stored.station;
+  s.index = stored.index;
+  s.points = std::move(ply->vertices);
+  if (s.points.unit.empty()) s.points.unit = "m";
+  for (const auto& c : ply->comments) {
+    unsigned k = 0, n = 0;
+    double a = 0, b = 0;
+    unsigned long long d = 0;
+    if (std::sscanf(c.c_str(), "sector %u of %u", &k, &n) == 2) s.sectors_total = n;
+    else if (std::sscanf(c.c_str(), "azimuth_deg %lf %lf", &a, &b) == 2) {
+      s.azimuth_start_deg = a;
+      s.azimuth_end_deg = b;
+    } else if (std::sscanf(c.c_str(), "dropped_returns %llu", &d) == 1) {
+      s.dropped_returns = d;
+    }
+  }
+  return s;
 }
 
 nlohmann::json to_json(const LaserScanPlan& plan) {
@@ -201,7 +264,8 @@ Result<void> LaserScanEngine::validate(const LaserScanPlan& plan) const {
   return {};
 }
 
-Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::path& folder, const DocumentCallback& on_document) {
+Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::path& folder, const DocumentCallback& on_document,
+                                         RunOptions run_options) {
   auto log = log::get("acquisition");
   RunState current = state_.load();
   do {
@@ -221,9 +285,10 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
   // 1. Validate everything before anything moves or is written.
   if (auto v = validate(plan); !v) return back_to_idle(v.error());
   std::error_code ec;
+  const std::vector<StoredSector> already = run_options.resume ? stored_sectors(folder) : std::vector<StoredSector>{};
   if (fs::exists(folder, ec)) {
     if (!fs::is_directory(folder, ec)) return back_to_idle(Error{Errc::invalid_argument, fmt::format("{}: exists and is not a folder", folder.string())});
-    if (!fs::is_empty(folder, ec)) {
+    if (!run_options.resume && !fs::is_empty(folder, ec)) {
       return back_to_idle(Error{Errc::invalid_argument,
                                 fmt::format("{}: folder is not empty (choose a new --out folder; runs never overwrite)", folder.string())});
     }
@@ -257,7 +322,8 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
   summary.stations_planned = static_cast<std::uint32_t>(plan.stations.size());
 
   const fs::path events_path = folder / "events.jsonl";
-  detail::DocumentPublisher publisher(events_path, summary.run_id, on_document);
+  detail::DocumentPublisher publisher(events_path, summary.run_id, on_document,
+                                      run_options.resume ? detail::documents_in(events_path) : 0);
   auto publish = [&](DocumentKind kind, nlohmann::json body, std::shared_ptr<const PointSector> sector = nullptr) {
     publisher.publish(kind, std::move(body), nullptr, std::move(sector));
   };
@@ -292,10 +358,42 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
   report["state"] = "running";
   if (auto r = write_file_atomic(folder / "run.json", report.dump(2) + "\n"); !r) log->warn("{}", r.error().describe());
 
+  // A resumed run: the stored sectors stay; scan.ply and truth.ply will hold them again.
+  PointCloud merged, merged_truth;
+  bool any_truth = false;
+  std::uint32_t resume_station = 0, resume_skip = 0;  // the station to sweep again, its sectors already stored
+  for (const auto& st : already) {
+    auto sector = read_stored_sector(st);
+    if (!sector) return back_to_idle(sector.error().with_context("resuming: reading the stored sectors back"));
+    if (options_.merge && !sector->points.empty()) {
+      PointCloud with_station = std::move(sector->points);
+      with_station.scalars["station"].assign(with_station.size(), static_cast<float>(st.station));
+      points_ += with_station.size();
+      merged.append(with_station);
+      if (!st.truth.empty()) {
+        auto t = formats::read_ply(st.truth);
+        if (!t) return back_to_idle(t.error().with_context("resuming: reading the stored truth back"));
+        t->vertices.scalars["station"].assign(t->vertices.size(), static_cast<float>(st.station));
+        merged_truth.append(t->vertices);
+        any_truth = true;
+      }
+    } else {
+      points_ += sector->points.size();
+    }
+    resume_skip = st.station == resume_station ? resume_skip + 1 : 1;
+    resume_station = st.station;
+  }
+  const auto first_sector = static_cast<std::uint32_t>(already.size());
+  stored_ = first_sector;
+  acquired_ = first_sector;
+
   publish(DocumentKind::start, {{"time", utc_timestamp(started_wall)},
                                 {"kind", "laser_scan"},
                                 {"plan", to_json(plan)},
                                 {"stations_planned", plan.stations.size()},
+                                {"first_sector", first_sector},
+                                {"first_station", resume_station},
+                                {"resumed", run_options.resume},
                                 {"folder", folder.string()}});
   publish(DocumentKind::descriptor, {{"stream", "sectors"},
                                      {"unit", "m"},
@@ -309,9 +407,7 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
   std::optional<Error> writer_error;
   std::atomic<bool> writer_failed{false};
   std::vector<double> write_times, latency_times;
-  PointCloud merged, merged_truth;
   std::uint64_t dropped_returns = 0;
-  bool any_truth = false;
   std::jthread writer_thread([&] {
     SectorItem item;
     while (true) {
@@ -370,8 +466,11 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
   std::optional<Error> acquire_error;
   bool aborted = false;
   std::vector<double> sector_times, wait_times;
-  for (std::uint32_t i = 0; i < plan.stations.size() && !acquire_error && !aborted && !writer_failed; ++i) {
+  std::uint64_t discarded = 0;  // sectors swept again on a resume and dropped as already stored
+  summary.stations_done = resume_station;
+  for (std::uint32_t i = resume_station; i < plan.stations.size() && !acquire_error && !aborted && !writer_failed; ++i) {
     const auto& st = plan.stations[i];
+    const std::uint32_t skip = (first_sector > 0 && i == resume_station) ? resume_skip : 0;
     station_ = i;
     scanner_.lock_for_run(false);
     const double pose[] = {st.position.x(), st.position.y(), st.position.z(), st.heading_deg};
@@ -399,6 +498,10 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
         break;
       }
       if (!*next) break;  // the sweep is complete
+      if ((*next)->index < skip) {
+        ++discarded;
+        continue;
+      }
       sector_times.push_back(seconds_since(t0));
       PointSector sector = std::move(**next);
       sector.station = i;
@@ -420,7 +523,7 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
       (void)scanner_.stop_scan();
       break;
     }
-    if (station_points == 0) summary.warnings.push_back(fmt::format("station {} ({}) returned no points: is it inside the scene?", i, st.location));
+    if (station_points == 0 && skip == 0) summary.warnings.push_back(fmt::format("station {} ({}) returned no points: is it inside the scene?", i, st.location));
     summary.stations_done = i + 1;
   }
 
@@ -480,6 +583,7 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
                         {"sectors_acquired", acquired_.load()},     {"sectors_stored", summary.sectors_stored},
                         {"points_stored", summary.points_stored},   {"dropped_returns", summary.dropped_returns},
                         {"sectors_dropped", summary.queue.dropped}, {"queue_capacity", summary.queue.capacity},
+                        {"sectors_resumed_from", first_sector}, {"sectors_swept_again", discarded},
                         {"queue_high_water", summary.queue.high_water}, {"queue_push_timeouts", summary.queue.push_timeouts}};
   report["timings"] = {{"acquire_sector", detail::timing_stats(sector_times)},
                        {"queue_wait", detail::timing_stats(wait_times)},

@@ -57,6 +57,21 @@ Error ZStackPlan::locate(const Error& error) const {
   return error;
 }
 
+Result<std::vector<std::string>> parse_processing(const ConfigNode& doc, const PlanLimits& limits) {
+  auto p = doc.optional_child("processing");
+  if (!p) return std::vector<std::string>{};
+  auto v = p->as_list<std::string>();
+  if (!v) return fail(v.error());
+  for (const auto& step_name : *v) {
+    if (std::find(limits.processing.begin(), limits.processing.end(), step_name) == limits.processing.end()) {
+      return fail(p->error(Errc::invalid_argument,
+                           fmt::format("processing '{}' is not available (available: {})", step_name,
+                                       limits.processing.empty() ? std::string("none") : fmt::format("{}", fmt::join(limits.processing, ", ")))));
+    }
+  }
+  return *v;
+}
+
 Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& limits) {
   ZStackPlan plan;
   if (!doc.is_map()) return fail(doc.error(Errc::parse_error, "a plan must be a map (kind, settings, zstack, ...)"));
@@ -196,18 +211,9 @@ Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& li
     plan.slices = static_cast<std::uint32_t>(count);
   }
 
-  if (auto p = doc.optional_child("processing")) {
-    auto v = p->as_list<std::string>();
-    if (!v) return fail(v.error());
-    for (const auto& step_name : *v) {
-      if (std::find(limits.processing.begin(), limits.processing.end(), step_name) == limits.processing.end()) {
-        return fail(p->error(Errc::invalid_argument,
-                             fmt::format("processing '{}' is not available (available: {})", step_name,
-                                         limits.processing.empty() ? std::string("none") : fmt::format("{}", fmt::join(limits.processing, ", ")))));
-      }
-    }
-    plan.processing = *v;
-  }
+  auto processing = parse_processing(doc, limits);
+  if (!processing) return fail(processing.error());
+  plan.processing = std::move(*processing);
   if (auto t = doc.optional_child("time_scale")) {
     auto v = t->as<double>();
     if (!v) return fail(v.error());

@@ -61,6 +61,15 @@ inline const char* exit_status(RunState s) {
                                                                 : "fail";
 }
 
+// Documents already in a run's events.jsonl (one a line): where a resumed run's numbering continues.
+inline std::uint64_t documents_in(const std::filesystem::path& events_file) {
+  std::ifstream in(events_file);
+  std::uint64_t n = 0;
+  std::string line;
+  while (std::getline(in, line)) ++n;
+  return n;
+}
+
 // The run's document stream: numbers each document, appends it to events.jsonl (flushed) and hands it
 // to the callback, one at a time (any thread may publish). Numbering continues after `seq_start`
 // documents (a resumed run).

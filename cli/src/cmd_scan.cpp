@@ -60,14 +60,20 @@ int run_scan(const ScanOptions& o) {
   auto profile = load_config_file(o.profile);
   if (!profile) return report(profile.error());
   acquisition::LaserScanPlan plan;
+  // The plan may name the processing this command runs live (`processing: [tunnel]` with
+  // `tunnel: {design: FILE}`, relative to the plan's folder); --tunnel overrides it.
+  const acquisition::PlanLimits limits{{"tunnel"}};
+  std::filesystem::path plan_base;
   if (!o.plan_file.empty()) {
-    auto p = acquisition::load_laser_scan_plan(o.plan_file);
+    auto p = acquisition::load_laser_scan_plan(o.plan_file, limits);
     if (!p) return report(p.error());
     plan = *p;
+    plan_base = std::filesystem::path(o.plan_file).parent_path();
   } else if (auto node = profile->optional_child("scan")) {
-    auto p = acquisition::parse_laser_scan_plan(*node);
+    auto p = acquisition::parse_laser_scan_plan(*node, limits);
     if (!p) return report(p.error());
     plan = *p;
+    plan_base = std::filesystem::path(o.profile).parent_path();
   } else if (o.stations.empty()) {
     return report(Error{Errc::invalid_argument, fmt::format("{}: no scan plan: the profile has no 'scan:' map; give --plan FILE or --station x,y,z", o.profile)});
   }
@@ -90,26 +96,23 @@ int run_scan(const ScanOptions& o) {
 
   auto inst = acquisition::open_instrument(*profile, backends::builtin_registry());
   if (!inst) return report(inst.error());
-  hal::LaserScanner* scanner = nullptr;
-  for (auto* d : inst->devices->with_role(hal::Role::laser_scanner)) {
-    if (o.device.empty() || d->name() == o.device) {
-      scanner = dynamic_cast<hal::LaserScanner*>(d);
-      break;
-    }
-  }
-  if (scanner == nullptr) {
-    return report(Error{Errc::invalid_argument, o.device.empty() ? fmt::format("{}: the instrument has no laser scanner", o.profile)
-                                                                 : fmt::format("{}: no laser scanner named '{}'", o.profile, o.device)});
-  }
+  auto found = acquisition::find_laser_scanner(*inst, o.device);
+  if (!found) return report(found.error());
+  hal::LaserScanner* scanner = *found;
   acquisition::ScanEngineOptions eo;
   eo.profile_name = inst->name;
   acquisition::LaserScanEngine engine(*scanner, eo);
   if (auto v = engine.validate(plan); !v) return report(v.error());
 
   // Live processing: every stored sector goes to the tunnel consumer on its own thread.
+  std::string design = o.tunnel_design;
+  if (design.empty() && !plan.tunnel_design.empty()) {
+    const std::filesystem::path d(plan.tunnel_design);
+    design = (d.is_absolute() ? d : plan_base / d).string();
+  }
   std::unique_ptr<LiveTunnel> live;
-  if (!o.tunnel_design.empty()) {
-    auto l = LiveTunnel::open(o.tunnel_design, std::filesystem::path(o.out) / "tunnel", !o.quiet && !o.json);
+  if (!design.empty()) {
+    auto l = LiveTunnel::open(design, std::filesystem::path(o.out) / "tunnel", !o.quiet && !o.json);
     if (!l) return report(l.error());
     live = std::move(*l);
   }

@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // Live tunnel processing during `lithoscan scan --tunnel DESIGN`: stored sectors go through a bounded
-// queue to a TunnelConsumer on its own thread (the engine's writer thread only enqueues), which writes
+// queue to a LiveTunnelConsumer on its own thread (the engine's writer thread only enqueues), which writes
 // deviation-map-live.png as the map fills in and the full outputs when the scan ends.
 #pragma once
 
@@ -29,7 +29,7 @@ class LiveTunnel {
  private:
   LiveTunnel(TunnelDesign design, std::filesystem::path out, bool verbose);
   void run();
-  std::unique_ptr<processing::tunnel::TunnelConsumer> consumer_;
+  std::unique_ptr<processing::tunnel::LiveTunnelConsumer> consumer_;
   std::filesystem::path out_;
   bool verbose_;
   BoundedQueue<std::shared_ptr<const PointSector>> queue_{64};

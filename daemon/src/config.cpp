@@ -135,13 +135,17 @@ Result<DaemonConfig> load_daemon_config(const std::filesystem::path& file) {
     c.fsync = *f;
   }
   if (auto n = doc->optional_child("processing")) {
-    LITHOSCAN_TRY(n->check_keys({"queue_capacity", "queue_timeout_ms"}));
+    LITHOSCAN_TRY(n->check_keys({"queue_capacity", "queue_timeout_ms", "delay_ms"}));
     auto q = positive(*n, "queue_capacity", c.processing_queue, 4096);
     if (!q) return fail(q.error());
     c.processing_queue = *q;
     auto t = positive(*n, "queue_timeout_ms", static_cast<std::size_t>(c.processing_queue_timeout.count()), 3600000);
     if (!t) return fail(t.error());
     c.processing_queue_timeout = std::chrono::milliseconds(*t);
+    auto d = n->get_or<std::int64_t>("delay_ms", 0);
+    if (!d) return fail(d.error());
+    if (*d < 0 || *d > 60000) return fail(n->child("delay_ms")->error(Errc::invalid_argument, fmt::format("{} is out of range (limits: 0 to 60000)", *d)));
+    c.processing_delay = std::chrono::milliseconds(*d);
   }
   return c;
 }

@@ -2,6 +2,8 @@
 #include "lithoscan/daemon/manager.hpp"
 
 #include <algorithm>
+#include <cmath>
+#include <limits>
 #include <random>
 
 #include <fmt/format.h>
@@ -22,6 +24,7 @@ using Clock = std::chrono::steady_clock;
 struct RunManager::Active {
   std::string id;
   acquisition::AcquisitionEngine* engine = nullptr;
+  acquisition::LaserScanEngine* scan_engine = nullptr;
   ProcessingPipeline* pipeline = nullptr;
   Clock::time_point started = Clock::now();
   std::uint32_t first_slice = 0;
@@ -37,6 +40,10 @@ struct RunManager::LiveView {
   std::uint64_t viewed_version = 0;
   std::uint64_t replaced_unviewed = 0;  // slices overwritten before anyone looked (previews only)
   std::map<std::string, std::pair<std::uint64_t, std::string>> png;
+  // Laser scans: the newest sector, and where the tunnel step keeps its live deviation map.
+  bool laser = false;
+  std::shared_ptr<const PointSector> sector;
+  fs::path live_map;
 };
 
 namespace {
@@ -101,6 +108,40 @@ std::string prom_escape(std::string_view s) {
   return out;
 }
 
+// A sector seen from above (x to the right, y up), each pixel the colour (or intensity) of its highest
+// point, at most 512 pixels on the long side: the live view of a laser scan.
+Result<std::string> plan_view_png(const PointCloud& pc) {
+  if (pc.empty()) return fail(Errc::not_found, "the newest sector has no points");
+  Eigen::Vector3d lo = pc.points.front(), hi = lo;
+  for (const auto& p : pc.points) {
+    lo = lo.cwiseMin(p);
+    hi = hi.cwiseMax(p);
+  }
+  const double extent = std::max({hi.x() - lo.x(), hi.y() - lo.y(), 1e-6});
+  const double scale = 511.0 / extent;
+  const auto w = static_cast<std::uint32_t>((hi.x() - lo.x()) * scale) + 1;
+  const auto h = static_cast<std::uint32_t>((hi.y() - lo.y()) * scale) + 1;
+  std::vector<std::uint8_t> rgb(static_cast<std::size_t>(w) * h * 3, 0);
+  std::vector<double> top(static_cast<std::size_t>(w) * h, -std::numeric_limits<double>::infinity());
+  for (std::size_t i = 0; i < pc.size(); ++i) {
+    const auto& p = pc.points[i];
+    if (!p.allFinite()) continue;
+    const auto x = std::min(w - 1, static_cast<std::uint32_t>((p.x() - lo.x()) * scale));
+    const auto y = std::min(h - 1, static_cast<std::uint32_t>((hi.y() - p.y()) * scale));
+    const std::size_t k = static_cast<std::size_t>(y) * w + x;
+    if (p.z() <= top[k]) continue;
+    top[k] = p.z();
+    std::uint8_t c[3] = {200, 200, 200};
+    if (pc.has_colors()) {
+      std::copy(pc.colors[i].begin(), pc.colors[i].end(), c);
+    } else if (pc.has_intensity()) {
+      c[0] = c[1] = c[2] = static_cast<std::uint8_t>(std::clamp(pc.intensity[i], 0.0f, 1.0f) * 255.0f);
+    }
+    std::copy(c, c + 3, rgb.begin() + static_cast<std::ptrdiff_t>(3 * k));
+  }
+  return formats::encode_png(rgb, w, h, 3, static_cast<std::size_t>(w) * 3);
+}
+
 bool reopen_after(Errc code) { return code == Errc::disconnected || code == Errc::hardware_fault || code == Errc::timeout; }
 
 }  // namespace
@@ -140,7 +181,9 @@ Result<void> RunManager::open_instrument_locked() {
   instrument_.reset();  // shuts the old devices down first
   auto inst = acquisition::open_instrument(profile_, backends::builtin_registry());
   if (!inst) return fail(inst.error());
-  if (!inst->microscope) return fail(Errc::invalid_argument, "{}: the instrument is not a confocal microscope (no scan head)", inst->source);
+  if (!inst->microscope && !acquisition::find_laser_scanner(*inst)) {
+    return fail(Errc::invalid_argument, "{}: the instrument is neither a confocal microscope (no scan head) nor a laser scanner", inst->source);
+  }
   instrument_ = std::move(*inst);
   needs_reopen_ = false;
   log::get("daemon")->info("instrument '{}' ready ({} devices)", instrument_->name, instrument_->devices->devices().size());
@@ -166,16 +209,18 @@ void RunManager::recover() {
     runs_[r.id] = r;
     hub_.prime(r.id, seq_[r.id], is_terminal_state(r.state));
     if (!crashed && !stopped) continue;
+    const char* pieces = is_laser_scan(r) ? "sectors" : "slices";
     if (resume_plan) {
       log->warn("run {}: {} when the daemon stopped; queued to resume from slice {}", r.id, r.state, r.slices_stored);
-      set_state(r.id, kQueued, Error{Errc::interrupted, fmt::format("the daemon stopped during the run ({} of {} slices stored); "
-                                                                    "resuming from the next slice",
-                                                                    r.slices_stored, r.slices_planned)});
+      set_state(r.id, kQueued, Error{Errc::interrupted, fmt::format("the daemon stopped during the run ({} of {} {} stored); "
+                                                                    "resuming from the next {}",
+                                                                    r.slices_stored, r.slices_planned, pieces,
+                                                                    is_laser_scan(r) ? "sector" : "slice")});
     } else if (crashed) {
       log->warn("run {}: the daemon stopped during the run; its plan says resume: false, so it stays interrupted", r.id);
-      set_state(r.id, kInterrupted, Error{Errc::interrupted, fmt::format("the daemon stopped during the run ({} of {} slices stored); "
+      set_state(r.id, kInterrupted, Error{Errc::interrupted, fmt::format("the daemon stopped during the run ({} of {} {} stored); "
                                                                          "the plan says resume: false",
-                                                                         r.slices_stored, r.slices_planned)});
+                                                                         r.slices_stored, r.slices_planned, pieces)});
     }
   }
 }
@@ -190,6 +235,7 @@ void RunManager::shutdown() {
     if (active_) {
       active_->interrupting = true;
       if (active_->engine) active_->engine->interrupt();
+      if (active_->scan_engine) active_->scan_engine->abort();  // after the sector in progress is stored
       if (active_->pipeline) active_->pipeline->cancel();
     }
   }
@@ -231,8 +277,9 @@ void RunManager::set_state(const std::string& id, const std::string& state, std:
       rec.reason.clear();
     }
     persist(rec);
-    body = {{"state", state}, {"slices_stored", rec.slices_stored}, {"slices_planned", rec.slices_planned},
-            {"time", now_utc()}};
+    if (is_laser_scan(rec)) body = {{"state", state}, {"sectors_stored", rec.slices_stored}, {"sectors_planned", rec.slices_planned}};
+    else body = {{"state", state}, {"slices_stored", rec.slices_stored}, {"slices_planned", rec.slices_planned}};
+    body["time"] = now_utc();
     if (!rec.reason.empty()) body["reason"] = {{"code", rec.reason_code}, {"message", rec.reason}};
   }
   emit(id, "state", std::move(body), is_terminal_state(state));
@@ -252,29 +299,41 @@ ApiResult<json> RunManager::submit(std::string_view body, bool is_json) {
   }
   auto doc = parse_config(body, "plan");
   if (!doc) return api_fail(doc.error());
+  if (!doc->is_map()) return api_fail(Error{Errc::parse_error, "a plan must be a map (kind: zstack or laser_scan, ...)"});
+  auto kind = doc->get_or<std::string>("kind", "zstack");
+  if (!kind) return api_fail(kind.error());
+  if (*kind == "laser_scan") return submit_laser_scan(*doc);
   acquisition::PlanLimits limits;
   limits.processing = steps_.names();
   auto plan = acquisition::parse_zstack_plan(*doc, limits);
   if (!plan) return api_fail(plan.error());
   {
     std::shared_lock lock(instrument_mutex_);
-    if (!instrument_ || !instrument_->microscope) return api_fail(Error{Errc::not_initialized, "the instrument is not available"});
+    if (!instrument_) return api_fail(Error{Errc::not_initialized, "the instrument is not available"});
+    if (!instrument_->microscope) {
+      return api_fail(Error{Errc::invalid_argument, fmt::format("the instrument '{}' has no confocal microscope: it runs laser-scan plans "
+                                                                "(kind: laser_scan), not z-stacks", instrument_->name)});
+    }
     acquisition::AcquisitionEngine check(*instrument_->microscope);
     auto v = check.validate(*plan);
     if (!v) return api_fail(v.error());
-    StepContext ctx{v->settings.settings.channels, {v->settings.pixel_size_um, v->settings.pixel_size_y_um, plan->step_um}, plan->slices, {}};
+    StepContext ctx{v->settings.settings.channels, {v->settings.pixel_size_um, v->settings.pixel_size_y_um, plan->step_um}, plan->slices, {}, "zstack", {}};
     for (const auto& step : plan->processing) {
       auto b = steps_.bind(step, ctx);
       if (!b) return api_fail(b.error());
     }
   }
   RunRecord rec;
-  rec.id = new_run_id();
   rec.name = plan->name;
   rec.plan_doc = acquisition::to_json(*plan);
+  rec.slices_planned = plan->slices;
+  return enqueue(std::move(rec), plan->processing);
+}
+
+ApiResult<json> RunManager::enqueue(RunRecord rec, const std::vector<std::string>& processing) {
+  rec.id = new_run_id();
   rec.plan = rec.plan_doc.dump();
   rec.created = now_utc();
-  rec.slices_planned = plan->slices;
   {
     std::lock_guard lock(mutex_);
     while (runs_.count(rec.id) > 0) rec.id = new_run_id();
@@ -285,9 +344,11 @@ ApiResult<json> RunManager::submit(std::string_view body, bool is_json) {
     std::lock_guard lock(emit_mutex_);
     seq_[rec.id] = 0;
   }
-  emit(rec.id, "state", {{"state", kQueued}, {"slices_stored", 0}, {"slices_planned", rec.slices_planned}, {"time", rec.created}});
-  log::get("daemon")->info("run {} queued: {} slices{}", rec.id, rec.slices_planned,
-                           plan->processing.empty() ? "" : fmt::format(", processing {}", fmt::join(plan->processing, ", ")));
+  const bool laser = is_laser_scan(rec);
+  emit(rec.id, "state", {{"state", kQueued}, {laser ? "sectors_stored" : "slices_stored", 0},
+                         {laser ? "sectors_planned" : "slices_planned", rec.slices_planned}, {"time", rec.created}});
+  log::get("daemon")->info("run {} queued: {} {}{}", rec.id, rec.slices_planned, laser ? "sectors" : "slices",
+                           processing.empty() ? "" : fmt::format(", processing {}", fmt::join(processing, ", ")));
   cv_.notify_all();
   std::lock_guard lock(mutex_);
   return run_json(runs_.at(rec.id));
@@ -306,8 +367,16 @@ json RunManager::run_json(const RunRecord& rec) const {
   j["created"] = rec.created;
   j["started"] = rec.started.empty() ? json(nullptr) : json(rec.started);
   j["ended"] = rec.ended.empty() ? json(nullptr) : json(rec.ended);
-  j["slices_planned"] = rec.slices_planned;
-  j["slices_stored"] = rec.slices_stored;
+  const bool laser = is_laser_scan(rec);
+  j["kind"] = laser ? "laser_scan" : "zstack";
+  if (laser) {
+    j["sectors_planned"] = rec.slices_planned;
+    j["sectors_stored"] = rec.slices_stored;
+    j["stations_planned"] = rec.plan_doc.is_object() ? rec.plan_doc.value("stations", json::array()).size() : 0;
+  } else {
+    j["slices_planned"] = rec.slices_planned;
+    j["slices_stored"] = rec.slices_stored;
+  }
   j["resumes"] = rec.resumes;
   j["reason"] = rec.reason.empty() ? json(nullptr) : json{{"code", rec.reason_code}, {"message", rec.reason}};
   j["folder"] = (fs::path("runs") / rec.id).generic_string();
@@ -324,6 +393,12 @@ json RunManager::run_json(const RunRecord& rec) const {
       counters["acquisition_queue"] = queue_json(p.queue);
       counters["frames_dropped"] = p.queue.dropped;
     }
+    if (active_->scan_engine) {
+      const auto p = active_->scan_engine->progress();
+      acquired = p.sectors_acquired;
+      counters["station"] = p.station;
+      counters["points_stored"] = p.points_stored;
+    }
     if (active_->pipeline) {
       processing["queue"] = queue_json(active_->pipeline->counters());
       processing["slices_consumed"] = active_->pipeline->consumed();
@@ -331,13 +406,17 @@ json RunManager::run_json(const RunRecord& rec) const {
     const double elapsed = std::chrono::duration<double>(Clock::now() - active_->started).count();
     timings["elapsed_s"] = elapsed;
     const auto done = rec.slices_stored - std::min(rec.slices_stored, active_->first_slice);
-    timings["slices_per_s"] = elapsed > 0 ? static_cast<double>(done) / elapsed : 0.0;
+    timings[laser ? "sectors_per_s" : "slices_per_s"] = elapsed > 0 ? static_cast<double>(done) / elapsed : 0.0;
   }
   if (!counters.contains("frames_dropped")) counters["frames_dropped"] = 0;
-  j["progress"] = {{"fraction", rec.slices_planned ? static_cast<double>(rec.slices_stored) / rec.slices_planned : 0.0},
-                   {"slices_acquired", acquired},
-                   {"slices_stored", rec.slices_stored},
-                   {"slices_planned", rec.slices_planned}};
+  const double fraction = rec.slices_planned ? std::min(1.0, static_cast<double>(rec.slices_stored) / rec.slices_planned) : 0.0;
+  if (laser) {
+    j["progress"] = {{"fraction", fraction}, {"sectors_acquired", acquired}, {"sectors_stored", rec.slices_stored},
+                     {"sectors_planned", rec.slices_planned}};
+  } else {
+    j["progress"] = {{"fraction", fraction}, {"slices_acquired", acquired}, {"slices_stored", rec.slices_stored},
+                     {"slices_planned", rec.slices_planned}};
+  }
   j["counters"] = counters;
   j["timings"] = timings;
   if (!processing.contains("steps") && !j["plan"].is_null()) processing["steps"] = j["plan"].value("processing", json::array());
@@ -357,8 +436,9 @@ json RunManager::list(std::string_view state_filter) const {
   std::sort(recs.begin(), recs.end(), [](auto* a, auto* b) { return a->order < b->order; });
   json out = json::array();
   for (const auto* r : recs) {
-    out.push_back({{"id", r->id}, {"name", r->name}, {"state", r->state}, {"created", r->created},
-                   {"slices_stored", r->slices_stored}, {"slices_planned", r->slices_planned},
+    const bool laser = is_laser_scan(*r);
+    out.push_back({{"id", r->id}, {"name", r->name}, {"kind", laser ? "laser_scan" : "zstack"}, {"state", r->state}, {"created", r->created},
+                   {laser ? "sectors_stored" : "slices_stored", r->slices_stored}, {laser ? "sectors_planned" : "slices_planned", r->slices_planned},
                    {"reason", r->reason.empty() ? json(nullptr) : json{{"code", r->reason_code}, {"message", r->reason}}}});
   }
   return json{{"runs", out}};
@@ -383,6 +463,7 @@ ApiResult<json> RunManager::abort(const std::string& id) {
     }
     if (active_ && active_->id == id) {
       if (active_->engine) active_->engine->abort();  // the executor then cancels the processing
+      if (active_->scan_engine) active_->scan_engine->abort();
       it->second.reason_code = std::string(errc_name(Errc::aborted));
       it->second.reason = "aborted on request";
     }
@@ -403,6 +484,10 @@ ApiResult<json> RunManager::hold(const std::string& id, bool pause) {
     auto it = runs_.find(id);
     if (it == runs_.end()) return api_fail(Error{Errc::not_found, fmt::format("no run '{}'", id)});
     if (it->second.state == to) return run_json(it->second);
+    if (is_laser_scan(it->second)) {
+      return api_fail(Error{Errc::busy, fmt::format("run {} is a laser scan: it cannot {} (a station's sweep runs to its end; abort it instead)",
+                                                    id, pause ? "pause" : "resume")});
+    }
     if (it->second.state != from || !active_ || active_->id != id || !active_->engine) {
       return api_fail(Error{Errc::busy, fmt::format("run {} is {}: only a {} run can {}", id, it->second.state, from,
                                                     pause ? "pause" : "resume")});
@@ -416,6 +501,20 @@ ApiResult<json> RunManager::hold(const std::string& id, bool pause) {
 
 ApiResult<json> RunManager::journal(const std::string& id) const {
   if (!has_run(id)) return api_fail(Error{Errc::not_found, fmt::format("no run '{}'", id)});
+  const bool laser = [&] {
+    std::lock_guard lock(mutex_);
+    return is_laser_scan(runs_.find(id)->second);
+  }();
+  if (laser) {
+    auto rows = store_->sector_journal(id);
+    if (!rows) return api_fail(rows.error());
+    json out = json::array();
+    for (const auto& r : *rows) {
+      out.push_back({{"index", r.index}, {"station", r.station}, {"sector", r.sector}, {"points", r.points}, {"file", r.file},
+                     {"stored_at", r.stored_at}, {"recovered", r.recovered}});
+    }
+    return json{{"run_id", id}, {"sectors", out}};
+  }
   auto rows = store_->journal(id);
   if (!rows) return api_fail(rows.error());
   json out = json::array();
@@ -517,6 +616,37 @@ ApiResult<json> RunManager::set_property(const std::string& device, const std::s
 }
 
 ApiResult<std::string> RunManager::live_png(const std::string& channel) {
+  {
+    std::unique_lock lock(live_->mutex);
+    if (live_->laser) {
+      if (channel == "deviation") {
+        const fs::path map = live_->live_map;
+        lock.unlock();
+        std::error_code ec;
+        if (map.empty() || !fs::exists(map, ec)) {
+          return api_fail(Error{Errc::not_found, "no live deviation map yet (the run has no tunnel step, or no sector has been processed)"});
+        }
+        auto png = read_file(map);
+        if (!png) return api_fail(png.error());
+        return *png;
+      }
+      if (!channel.empty() && channel != "plan") {
+        return api_fail(Error{Errc::invalid_argument, fmt::format("view '{}' is not available during a laser scan (views: plan, deviation)", channel)},
+                        {{"allowed", {"plan", "deviation"}}});
+      }
+      auto sector = live_->sector;
+      const auto version = live_->version;
+      live_->viewed_version = version;
+      if (!sector) return api_fail(Error{Errc::not_found, "no sector has been stored yet"});
+      if (auto it = live_->png.find("plan"); it != live_->png.end() && it->second.first == version) return it->second.second;
+      lock.unlock();
+      auto png = plan_view_png(sector->points);
+      if (!png) return api_fail(png.error());
+      std::lock_guard again(live_->mutex);
+      if (live_->version == version) live_->png["plan"] = {version, *png};
+      return *png;
+    }
+  }
   std::shared_ptr<const FrameSet> frames;
   std::vector<std::string> channels;
   std::uint64_t version = 0;
@@ -656,6 +786,7 @@ void RunManager::execute(const std::string& id) {
   };
   auto doc = parse_config(rec.plan, fmt::format("plan of run {}", id));
   if (!doc) return fail_run(doc.error());
+  if (is_laser_scan(rec)) return execute_laser_scan(id, *doc);
   acquisition::PlanLimits limits;
   limits.processing = steps_.names();
   auto plan = acquisition::parse_zstack_plan(*doc, limits);
@@ -675,6 +806,7 @@ void RunManager::execute(const std::string& id) {
     }
   }
   instrument_lock.lock();
+  if (!instrument_->microscope) return fail_run(Error{Errc::invalid_argument, "the instrument has no confocal microscope for a z-stack"});
   acquisition::EngineOptions eo;
   eo.queue_capacity = config_.engine_queue;
   eo.queue_timeout = config_.engine_queue_timeout;
@@ -686,30 +818,16 @@ void RunManager::execute(const std::string& id) {
   auto valid = engine.validate(*plan);
   if (!valid) return fail_run(valid.error());
   const auto& vs = valid->settings;
-  StepContext ctx{vs.settings.channels, {vs.pixel_size_um, vs.pixel_size_y_um, plan->step_um}, plan->slices, folder};
+  StepContext ctx{vs.settings.channels, {vs.pixel_size_um, vs.pixel_size_y_um, plan->step_um}, plan->slices, folder, "zstack", {}};
   std::vector<StepBinding> bindings;
   for (const auto& step : plan->processing) {
     auto b = steps_.bind(step, ctx);
     if (!b) return fail_run(b.error());
     for (auto& x : *b) bindings.push_back(std::move(x));
   }
-  json results = json::array();
-  std::mutex results_mutex;
-  ProcessingPipeline pipeline(
-      std::move(bindings), folder, config_.processing_queue, config_.processing_queue_timeout,
-      PipelineCallbacks{[&](const std::string& step, const processing::StageProgress& p) {
-                          emit(id, "progress", {{"step", step}, {"stage", p.stage}, {"fraction", p.fraction}, {"detail", p.detail}});
-                        },
-                        [&](const StepResult& r) {
-                          json body{{"step", r.step}, {"channel", r.channel}, {"files", r.files}, {"seconds", r.seconds},
-                                    {"state", r.error ? "failed" : "done"}};
-                          if (r.error) body["reason"] = {{"code", errc_name(r.error->code)}, {"message", r.error->message}};
-                          {
-                            std::lock_guard lock(results_mutex);
-                            results.push_back(body);
-                          }
-                          emit(id, "result", body);
-                        }});
+  RunResults results;
+  auto pipeline_ptr = make_pipeline(id, std::move(bindings), folder, results);
+  ProcessingPipeline& pipeline = *pipeline_ptr;
   // The API reaches the engine and the pipeline through active_ until they go out of scope here.
   struct Detach {
     RunManager& m;
@@ -730,6 +848,8 @@ void RunManager::execute(const std::string& id) {
     {
       std::lock_guard live_lock(live_->mutex);
       live_->channels = vs.settings.channels;
+      live_->laser = false;
+      live_->sector.reset();
     }
   }
   set_state(id, kRunning);
@@ -838,54 +958,8 @@ void RunManager::execute(const std::string& id) {
   };
 
   auto summary = engine.run(*plan, folder, on_document, acquisition::RunOptions{resuming});
-  const bool interrupting = [&] {
-    std::lock_guard lock(mutex_);
-    return active_->interrupting;
-  }();
-  std::optional<Error> reason;
-  std::string final_state;
-  if (!summary) {
-    pipeline.cancel();
-    final_state = kFailed;
-    reason = summary.error();
-  } else {
-    const auto st = summary->state;
-    if (st == acquisition::RunState::done && !processing_error && !interrupting) {
-      pipeline.finish();
-      auto res = pipeline.wait();
-      bool interrupted_processing = false;
-      {
-        std::lock_guard lock(mutex_);
-        interrupted_processing = active_->interrupting;
-      }
-      const auto bad = std::find_if(res.begin(), res.end(), [](const StepResult& r) { return r.error.has_value(); });
-      if (interrupted_processing && res.empty()) {
-        final_state = kInterrupted;
-        reason = Error{Errc::interrupted, "the daemon stopped during processing (resumable)"};
-      } else if (bad != res.end()) {
-        final_state = kFailed;
-        reason = *bad->error;
-      } else {
-        final_state = kDone;
-      }
-    } else {
-      pipeline.cancel();
-      pipeline.wait();
-      if (processing_error) {
-        final_state = kFailed;
-        reason = processing_error;
-      } else if (st == acquisition::RunState::interrupted || interrupting) {
-        final_state = kInterrupted;
-        reason = summary->error ? *summary->error : Error{Errc::interrupted, "the daemon stopped during processing (resumable)"};
-      } else if (st == acquisition::RunState::aborted) {
-        final_state = kAborted;
-        reason = summary->error;
-      } else {
-        final_state = kFailed;
-        reason = summary->error;
-      }
-    }
-  }
+  const auto [final_state, reason] = summary ? conclude(summary->state, summary->error, processing_error, pipeline)
+                                             : conclude(acquisition::RunState::failed, summary.error(), processing_error, pipeline, true);
   {
     std::lock_guard lock(mutex_);
     auto& r = runs_.at(id);
@@ -894,20 +968,361 @@ void RunManager::execute(const std::string& id) {
       r.report["counters"] = summary->report.value("counters", json::object());
       r.report["timings"] = summary->report.value("timings", json::object());
       r.report["timings"]["wall_s"] = summary->wall_s;
-      r.report["counters"]["processing_queue"] = queue_json(pipeline.counters());
       retries_total_ += summary->retries;
       last_acquisition_queue_ = summary->queue;
       last_acquisition_queue_.depth = 0;
     }
-    last_processing_queue_ = pipeline.counters();
-    r.report["processing"] = {{"steps", plan->processing}, {"results", results}, {"slices_consumed", pipeline.consumed()}};
-    if (final_state == kFailed && reason) {
-      if (reopen_after(reason->code)) needs_reopen_ = true;
-      if (policy_.stop_on_failure) {
-        held_ = true;
-        held_reason_ = fmt::format("run {} failed and the profile says stop_on_failure: {}", id, reason->message);
+    record_outcome_locked(r, final_state, reason, plan->processing, results, pipeline);
+  }
+  set_state(id, final_state, reason);
+  log->info("run {} {}{}", id, final_state, reason ? ": " + reason->message : "");
+}
+
+std::unique_ptr<ProcessingPipeline> RunManager::make_pipeline(const std::string& id, std::vector<StepBinding> bindings,
+                                                              const fs::path& folder, RunResults& results) {
+  auto pipeline = std::make_unique<ProcessingPipeline>(
+      std::move(bindings), folder, config_.processing_queue, config_.processing_queue_timeout,
+      PipelineCallbacks{[this, id](const std::string& step, const processing::StageProgress& p) {
+                          emit(id, "progress", {{"step", step}, {"stage", p.stage}, {"fraction", p.fraction}, {"detail", p.detail}});
+                        },
+                        [this, id, &results](const StepResult& r) {
+                          json body{{"step", r.step}, {"channel", r.channel}, {"files", r.files}, {"seconds", r.seconds},
+                                    {"state", r.error ? "failed" : "done"}};
+                          if (r.error) body["reason"] = {{"code", errc_name(r.error->code)}, {"message", r.error->message}};
+                          {
+                            std::lock_guard lock(results.mutex);
+                            results.results.push_back(body);
+                          }
+                          emit(id, "result", body);
+                        }});
+  pipeline->set_item_delay(config_.processing_delay);
+  return pipeline;
+}
+
+std::pair<std::string, std::optional<Error>> RunManager::conclude(acquisition::RunState st, std::optional<Error> engine_error,
+                                                                  const std::optional<Error>& processing_error,
+                                                                  ProcessingPipeline& pipeline, bool engine_failed) {
+  const bool interrupting = [&] {
+    std::lock_guard lock(mutex_);
+    return active_->interrupting;
+  }();
+  if (engine_failed) {
+    pipeline.cancel();
+    return {kFailed, engine_error};
+  }
+  if (st == acquisition::RunState::done && !processing_error && !interrupting) {
+    pipeline.finish();
+    auto res = pipeline.wait();
+    bool interrupted_processing = false;
+    {
+      std::lock_guard lock(mutex_);
+      interrupted_processing = active_->interrupting;
+    }
+    const auto bad = std::find_if(res.begin(), res.end(), [](const StepResult& r) { return r.error.has_value(); });
+    if (interrupted_processing && res.empty()) return {kInterrupted, Error{Errc::interrupted, "the daemon stopped during processing (resumable)"}};
+    if (bad != res.end()) return {kFailed, *bad->error};
+    return {kDone, std::nullopt};
+  }
+  pipeline.cancel();
+  pipeline.wait();
+  if (processing_error) return {kFailed, processing_error};
+  if (st == acquisition::RunState::interrupted || interrupting) {
+    return {kInterrupted, engine_error ? *engine_error : Error{Errc::interrupted, "the daemon stopped during processing (resumable)"}};
+  }
+  if (st == acquisition::RunState::aborted) return {kAborted, engine_error};
+  return {kFailed, engine_error};
+}
+
+void RunManager::record_outcome_locked(RunRecord& r, const std::string& final_state, const std::optional<Error>& reason,
+                                       const std::vector<std::string>& steps, RunResults& results, ProcessingPipeline& pipeline) {
+  last_processing_queue_ = pipeline.counters();
+  r.report["counters"]["processing_queue"] = queue_json(pipeline.counters());
+  json list;
+  {
+    std::lock_guard lock(results.mutex);
+    list = results.results;
+  }
+  r.report["processing"] = {{"steps", steps}, {"results", list}, {"slices_consumed", pipeline.consumed()}};
+  if (is_laser_scan(r)) r.report["processing"]["sectors_consumed"] = pipeline.consumed();
+  if (final_state == kFailed && reason) {
+    if (reopen_after(reason->code)) needs_reopen_ = true;
+    if (policy_.stop_on_failure) {
+      held_ = true;
+      held_reason_ = fmt::format("run {} failed and the profile says stop_on_failure: {}", r.id, reason->message);
+    }
+  }
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Laser scans
+
+bool RunManager::is_laser_scan(const RunRecord& rec) {
+  return rec.plan_doc.is_object() && rec.plan_doc.value("kind", "") == "laser_scan";
+}
+
+hal::LaserScanner* RunManager::scanner_locked() const {
+  if (!instrument_) return nullptr;
+  auto s = acquisition::find_laser_scanner(*instrument_);
+  return s ? *s : nullptr;
+}
+
+StepContext RunManager::laser_context(const acquisition::LaserScanPlan& plan, const fs::path& folder) const {
+  StepContext ctx;
+  ctx.kind = "laser_scan";
+  ctx.run_dir = folder;
+  if (!plan.tunnel_design.empty()) {
+    // A relative design file is relative to the instrument profile's folder (config/ for the
+    // simulated tunnel, whose own design_file is relative to it too).
+    const fs::path d(plan.tunnel_design);
+    ctx.tunnel_design = d.is_absolute() ? d : fs::path(config_.profile).parent_path() / d;
+  }
+  return ctx;
+}
+
+namespace {
+
+// Sectors a station's sweep delivers, from the scanner's properties with the plan's settings on top
+// (0 when the back end does not say; the first stored sector then tells).
+std::uint32_t sectors_per_station(const hal::LaserScanner& scanner, const acquisition::LaserScanPlan& plan) {
+  auto value = [&](const std::string& key) -> double {
+    for (const auto& [k, v] : plan.settings) {
+      if (k == key) return std::strtod(v.c_str(), nullptr);
+    }
+    auto v = scanner.get(key);
+    return v ? hal::as_real(*v) : 0.0;
+  };
+  const double fov = value("h_fov_deg"), sector = value("sector_deg"), step = value("h_step_deg");
+  if (!(fov > 0) || !(sector > 0) || !(step > 0)) return 0;
+  const double columns = std::round(fov / step);
+  const double per_sector = std::max(1.0, std::round(sector / step));
+  return static_cast<std::uint32_t>(std::ceil(columns / per_sector));
+}
+
+}  // namespace
+
+ApiResult<json> RunManager::submit_laser_scan(const ConfigNode& doc) {
+  acquisition::PlanLimits limits;
+  limits.processing = steps_.names();
+  auto plan = acquisition::parse_laser_scan_plan(doc, limits);
+  if (!plan) return api_fail(plan.error());
+  std::uint32_t planned = 0;
+  {
+    std::shared_lock lock(instrument_mutex_);
+    if (!instrument_) return api_fail(Error{Errc::not_initialized, "the instrument is not available"});
+    hal::LaserScanner* scanner = scanner_locked();
+    if (!scanner) {
+      return api_fail(Error{Errc::invalid_argument, fmt::format("the instrument '{}' has no laser scanner: start lithoscand with a laser-scanner "
+                                                                "profile (config/sim-tunnel.yaml, config/tunnel-vlp16.yaml)", instrument_->name)});
+    }
+    acquisition::LaserScanEngine check(*scanner);
+    if (auto v = check.validate(*plan); !v) return api_fail(v.error());
+    planned = static_cast<std::uint32_t>(plan->stations.size()) * sectors_per_station(*scanner, *plan);
+  }
+  const StepContext ctx = laser_context(*plan, {});
+  for (const auto& step : plan->processing) {
+    auto b = steps_.bind(step, ctx);
+    if (!b) {
+      Error e = b.error();
+      if (e.code == Errc::not_found) e.code = Errc::invalid_argument;  // a file the plan names: bad input (400)
+      if (auto it = plan->locations.find("tunnel.design"); it != plan->locations.end() && step == "tunnel") {
+        e = Error{e.code, fmt::format("{}: tunnel.design: {}", it->second, e.message)};
+      }
+      return api_fail(e);
+    }
+  }
+  RunRecord rec;
+  rec.name = plan->name;
+  rec.plan_doc = acquisition::to_json(*plan);
+  rec.plan_doc["processing"] = plan->processing;
+  rec.plan_doc["resume"] = plan->resume_after_crash;
+  if (!plan->tunnel_design.empty()) rec.plan_doc["tunnel"] = {{"design", plan->tunnel_design}};
+  rec.slices_planned = planned;
+  return enqueue(std::move(rec), plan->processing);
+}
+
+void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc) {
+  auto log = log::get("daemon");
+  auto fail_run = [&](const Error& e) {
+    log->error("run {}: {}", id, e.describe());
+    set_state(id, kFailed, e);
+  };
+  acquisition::PlanLimits limits;
+  limits.processing = steps_.names();
+  auto plan = acquisition::parse_laser_scan_plan(doc, limits);
+  if (!plan) return fail_run(plan.error());
+  const fs::path folder = runs_dir_ / id;
+  std::error_code ec;
+  const bool resuming = !acquisition::stored_sectors(folder).empty();
+  if (!resuming && fs::exists(folder, ec)) fs::remove_all(folder, ec);  // nothing was stored: start afresh
+
+  std::shared_lock instrument_lock(instrument_mutex_, std::defer_lock);
+  {
+    std::unique_lock reopen(instrument_mutex_);
+    if (needs_reopen_ || !instrument_) {
+      log->info("reopening the instrument before run {}", id);
+      if (auto r = open_instrument_locked(); !r) return fail_run(r.error().with_context("reopening the instrument"));
+    }
+  }
+  instrument_lock.lock();
+  hal::LaserScanner* scanner = scanner_locked();
+  if (!scanner) return fail_run(Error{Errc::invalid_argument, "the instrument has no laser scanner for a laser scan"});
+  acquisition::ScanEngineOptions eo;
+  eo.queue_capacity = config_.engine_queue;
+  eo.queue_timeout = config_.engine_queue_timeout;
+  eo.profile_name = instrument_->name;
+  eo.run_id = id;
+  acquisition::LaserScanEngine engine(*scanner, eo);
+  if (auto v = engine.validate(*plan); !v) return fail_run(v.error());
+  const StepContext ctx = laser_context(*plan, folder);
+  std::vector<StepBinding> bindings;
+  for (const auto& step : plan->processing) {
+    auto b = steps_.bind(step, ctx);
+    if (!b) return fail_run(b.error());
+    for (auto& x : *b) bindings.push_back(std::move(x));
+  }
+  RunResults results;
+  auto pipeline_ptr = make_pipeline(id, std::move(bindings), folder, results);
+  ProcessingPipeline& pipeline = *pipeline_ptr;
+  struct Detach {
+    RunManager& m;
+    ~Detach() {
+      std::lock_guard lock(m.mutex_);
+      if (m.active_) {
+        m.active_->scan_engine = nullptr;
+        m.active_->pipeline = nullptr;
       }
     }
+  } detach{*this};
+  {
+    std::lock_guard lock(mutex_);
+    active_->scan_engine = &engine;
+    active_->pipeline = &pipeline;
+    active_->started = Clock::now();
+    if (resuming) ++runs_.at(id).resumes;
+    std::lock_guard live_lock(live_->mutex);
+    live_->laser = true;
+    live_->sector.reset();
+    live_->frames.reset();
+    live_->live_map = folder / "results" / "tunnel" / "deviation-map-live.png";
+  }
+  set_state(id, kRunning);
+
+  const auto stations = static_cast<std::uint32_t>(plan->stations.size());
+  std::optional<Error> processing_error;
+  auto on_document = [&](const acquisition::RunDocument& d) {
+    const std::string kind(acquisition::document_kind_name(d.kind));
+    json body = d.body;
+    body["acquisition_seq"] = d.seq;
+    if (d.kind == acquisition::DocumentKind::start) {
+      const std::uint32_t first = body.value("first_sector", 0u);
+      {
+        std::lock_guard lock(mutex_);
+        active_->first_slice = first;
+      }
+      emit(id, kind, body);
+      if (first == 0) return;
+      // Resumed: journal what the folder holds (a crash can fall between a sector's file and its
+      // journal row), then feed processing the stored sectors again, in order.
+      const auto stored = acquisition::stored_sectors(folder);
+      auto rows = store_->sector_journal(id);
+      std::vector<bool> journalled(stored.size(), false);
+      if (rows) {
+        for (const auto& r : *rows) {
+          if (r.index < journalled.size()) journalled[r.index] = true;
+        }
+      }
+      for (std::uint32_t k = 0; k < stored.size() && !processing_error; ++k) {
+        if (journalled[k] && pipeline.empty()) continue;
+        auto sector = acquisition::read_stored_sector(stored[k]);
+        if (!sector) {
+          processing_error = sector.error().with_context("re-reading the stored sectors");
+          engine.abort();
+          return;
+        }
+        if (!journalled[k]) {
+          const std::string file = fs::relative(stored[k].file, folder).generic_string();
+          std::lock_guard lock(emit_mutex_);
+          StoredDocument sd;
+          sd.seq = ++seq_[id];
+          sd.kind = "event";
+          sd.body = json{{"kind", "event"}, {"seq", sd.seq},
+                         {"doc", {{"run_id", id}, {"station", stored[k].station}, {"sector", stored[k].index}, {"sectors_stored", k + 1},
+                                  {"points", sector->points.size()}, {"recovered", true}, {"file", file}}}}
+                        .dump();
+          if (auto r = store_->record_sector(id, {k, stored[k].station, stored[k].index, sector->points.size(), file, now_utc(), true}, sd); !r) {
+            log->error("{}", r.error().describe());
+          }
+          hub_.publish(id, std::move(sd));
+        }
+        if (pipeline.empty()) continue;
+        if (auto r = pipeline.feed_sector(k, std::make_shared<const PointSector>(std::move(*sector))); !r) {
+          if (r.error().code != Errc::aborted) processing_error = r.error();
+          engine.abort();
+          return;
+        }
+      }
+      if (!pipeline.empty()) log->info("run {}: processing re-fed with the {} stored sectors", id, stored.size());
+      return;
+    }
+    if (d.kind == acquisition::DocumentKind::event) {
+      const std::uint32_t stored_count = body.value("sectors_stored", 1u);
+      const std::uint32_t k = stored_count == 0 ? 0 : stored_count - 1;
+      {
+        std::lock_guard lock(emit_mutex_);
+        StoredDocument sd;
+        sd.seq = ++seq_[id];
+        sd.kind = kind;
+        sd.body = json{{"kind", kind}, {"seq", sd.seq}, {"doc", body}}.dump();
+        const SectorRow row{k, body.value("station", 0u), body.value("sector", 0u), body.value("points", std::uint64_t{0}),
+                            body.value("file", std::string()), body.value("time", std::string()), false};
+        if (auto r = store_->record_sector(id, row, sd); !r) log->error("{}", r.error().describe());
+        hub_.publish(id, std::move(sd));
+      }
+      {
+        std::lock_guard lock(mutex_);
+        auto& r = runs_.at(id);
+        r.slices_stored = std::max(r.slices_stored, stored_count);
+        const std::uint32_t total = body.value("sectors_total", 0u);
+        if (total > 0 && r.slices_planned != total * stations) {
+          r.slices_planned = total * stations;  // what the scanner delivers, once it says
+          persist(r);
+        }
+        ++slices_stored_total_;
+      }
+      {
+        std::lock_guard lock(live_->mutex);
+        if (live_->sector && live_->viewed_version != live_->version) ++live_->replaced_unviewed;
+        live_->sector = d.sector;
+        ++live_->version;
+      }
+      if (!processing_error && d.sector) {
+        if (auto r = pipeline.feed_sector(k, d.sector); !r && r.error().code != Errc::aborted) {
+          processing_error = r.error();
+          engine.abort();
+        }
+      }
+      return;
+    }
+    emit(id, kind, body);
+  };
+
+  auto summary = engine.run(*plan, folder, on_document, acquisition::RunOptions{resuming});
+  const auto [final_state, reason] = summary ? conclude(summary->state, summary->error, processing_error, pipeline)
+                                             : conclude(acquisition::RunState::failed, summary.error(), processing_error, pipeline, true);
+  {
+    std::lock_guard lock(mutex_);
+    auto& r = runs_.at(id);
+    if (summary) {
+      r.slices_stored = summary->sectors_stored;
+      r.report["counters"] = summary->report.value("counters", json::object());
+      r.report["counters"]["frames_dropped"] = summary->queue.dropped;
+      r.report["counters"]["acquisition_queue"] = queue_json(summary->queue);
+      r.report["timings"] = summary->report.value("timings", json::object());
+      r.report["timings"]["wall_s"] = summary->wall_s;
+      last_acquisition_queue_ = summary->queue;
+      last_acquisition_queue_.depth = 0;
+    }
+    record_outcome_locked(r, final_state, reason, plan->processing, results, pipeline);
   }
   set_state(id, final_state, reason);
   log->info("run {} {}{}", id, final_state, reason ? ": " + reason->message : "");

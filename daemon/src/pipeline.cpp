@@ -22,13 +22,22 @@ ProcessingPipeline::~ProcessingPipeline() {
 }
 
 Result<void> ProcessingPipeline::feed(std::uint32_t index, std::shared_ptr<const FrameSet> frames) {
+  return push(Item{index, std::move(frames), nullptr}, "slice");
+}
+
+Result<void> ProcessingPipeline::feed_sector(std::uint32_t index, std::shared_ptr<const PointSector> sector) {
+  return push(Item{index, nullptr, std::move(sector)}, "sector");
+}
+
+Result<void> ProcessingPipeline::push(Item item, const char* unit) {
   if (bindings_.empty()) return {};
-  const auto status = queue_.push(Item{index, std::move(frames)}, timeout_);
+  const std::uint32_t index = item.index;
+  const auto status = queue_.push(std::move(item), timeout_);
   if (status == QueueStatus::timeout) {
     const auto c = queue_.counters();
     return fail(Errc::resource_exhausted,
-                "processing did not keep up: the queue of {} slices stayed full for {} ms at slice {} ({} consumed, high water {})",
-                c.capacity, timeout_.count(), index, consumed_.load(), c.high_water);
+                "processing did not keep up: the queue of {} {}s stayed full for {} ms at {} {} ({} consumed, high water {})",
+                c.capacity, unit, timeout_.count(), unit, index, consumed_.load(), c.high_water);
   }
   if (status == QueueStatus::closed) return fail(Errc::aborted, "processing was stopped");
   return {};
@@ -53,10 +62,20 @@ void ProcessingPipeline::loop() {
     const auto status = queue_.pop(item, std::chrono::milliseconds(500));
     if (status == QueueStatus::timeout) continue;
     if (status == QueueStatus::closed || cancelled_) break;
+    if (delay_.count() > 0) std::this_thread::sleep_for(delay_);
     for (std::size_t i = 0; i < bindings_.size(); ++i) {
       if (failed_[i]) continue;
       auto& b = bindings_[i];
-      if (!item.frames || b.channel_index >= item.frames->size()) {
+      if (b.sector_consumer) {
+        if (!item.sector) {
+          failed_[i] = Error{Errc::internal, fmt::format("item {} is not a sector", item.index)};
+        } else if (auto r = b.sector_consumer->consume(*item.sector); !r) {
+          failed_[i] = r.error().with_context(fmt::format("processing {}", b.step));
+          log->error("{}", failed_[i]->describe());
+        }
+        continue;
+      }
+      if (!item.frames || b.channel_index >= item.frames->size() || !b.consumer) {
         failed_[i] = Error{Errc::internal, fmt::format("slice {} lacks channel {}", item.index, b.channel)};
         continue;
       }
@@ -66,6 +85,7 @@ void ProcessingPipeline::loop() {
       }
     }
     item.frames.reset();
+    item.sector.reset();
     ++consumed_;
   }
   if (cancelled_) return;
@@ -74,12 +94,15 @@ void ProcessingPipeline::loop() {
     StepResult r{b.step, b.channel, failed_[i], {}, 0.0};
     if (!r.error) {
       const auto t0 = std::chrono::steady_clock::now();
-      auto out = b.consumer->finish(folder_ / "results" / b.step, [&](const processing::StageProgress& p) {
+      const auto progress = [&](const processing::StageProgress& p) {
         if (callbacks_.on_progress) callbacks_.on_progress(b.step, p);
-      });
+      };
+      auto out = b.sector_consumer ? b.sector_consumer->finish(folder_ / "results" / b.step, progress)
+                                   : b.consumer->finish(folder_ / "results" / b.step, progress);
       r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       if (!out) {
-        r.error = out.error().with_context(fmt::format("processing {} ({})", b.step, b.channel));
+        r.error = out.error().with_context(b.channel.empty() ? fmt::format("processing {}", b.step)
+                                                             : fmt::format("processing {} ({})", b.step, b.channel));
       } else {
         for (const auto& f : out->files) r.files.push_back(std::filesystem::relative(f, folder_).generic_string());
       }

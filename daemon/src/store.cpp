@@ -33,6 +33,17 @@ CREATE TABLE IF NOT EXISTS journal (
   recovered INTEGER NOT NULL DEFAULT 0,
   PRIMARY KEY (run_id, slice)
 );
+CREATE TABLE IF NOT EXISTS sectors (
+  run_id TEXT NOT NULL REFERENCES runs(id),
+  seq_index INTEGER NOT NULL,
+  station INTEGER NOT NULL,
+  sector INTEGER NOT NULL,
+  points INTEGER NOT NULL,
+  file TEXT NOT NULL,
+  stored_at TEXT NOT NULL,
+  recovered INTEGER NOT NULL DEFAULT 0,
+  PRIMARY KEY (run_id, seq_index)
+);
 CREATE TABLE IF NOT EXISTS documents (
   run_id TEXT NOT NULL REFERENCES runs(id),
   seq INTEGER NOT NULL,
@@ -181,7 +192,8 @@ Result<std::vector<RunRecord>> RunStore::load_runs() const {
   return out;
 }
 
-Result<void> RunStore::record_slice(const std::string& run_id, const JournalRow& row, const StoredDocument& doc) {
+Result<void> RunStore::record(const std::string& run_id, std::uint32_t stored_count, const std::function<bool()>& insert_row,
+                              const StoredDocument& doc) {
   std::lock_guard lock(mutex_);
   LITHOSCAN_TRY(exec("BEGIN IMMEDIATE"));
   auto rollback = [&](std::string_view what) {
@@ -189,23 +201,13 @@ Result<void> RunStore::record_slice(const std::string& run_id, const JournalRow&
     (void)exec("ROLLBACK");
     return fail(e);
   };
-  {
-    // INSERT OR IGNORE: a slice is journalled once, whatever a resume replays.
-    Statement s(db_, "INSERT OR IGNORE INTO journal (run_id, slice, z_um, stored_at, recovered) VALUES (?,?,?,?,?)");
-    if (!s.ok()) return rollback("journal");
-    s.bind(1, run_id);
-    s.bind(2, std::int64_t{row.slice});
-    s.bind(3, row.z_um);
-    s.bind(4, row.stored_at);
-    s.bind(5, std::int64_t{row.recovered ? 1 : 0});
-    if (s.step() != SQLITE_DONE) return rollback("journal slice");
-  }
+  if (!insert_row()) return rollback("journal");
   {
     Statement s(db_, "UPDATE runs SET slices_stored = MAX(slices_stored, ?) WHERE id = ?");
-    if (!s.ok()) return rollback("slices stored");
-    s.bind(1, std::int64_t{row.slice} + 1);
+    if (!s.ok()) return rollback("stored count");
+    s.bind(1, std::int64_t{stored_count});
     s.bind(2, run_id);
-    if (s.step() != SQLITE_DONE) return rollback("slices stored");
+    if (s.step() != SQLITE_DONE) return rollback("stored count");
   }
   {
     Statement s(db_, "INSERT INTO documents (run_id, seq, kind, body) VALUES (?,?,?,?)");
@@ -217,6 +219,54 @@ Result<void> RunStore::record_slice(const std::string& run_id, const JournalRow&
     if (s.step() != SQLITE_DONE) return rollback("document");
   }
   return exec("COMMIT");
+}
+
+Result<void> RunStore::record_slice(const std::string& run_id, const JournalRow& row, const StoredDocument& doc) {
+  return record(run_id, row.slice + 1, [&] {
+    // INSERT OR IGNORE: a slice is journalled once, whatever a resume replays.
+    Statement s(db_, "INSERT OR IGNORE INTO journal (run_id, slice, z_um, stored_at, recovered) VALUES (?,?,?,?,?)");
+    if (!s.ok()) return false;
+    s.bind(1, run_id);
+    s.bind(2, std::int64_t{row.slice});
+    s.bind(3, row.z_um);
+    s.bind(4, row.stored_at);
+    s.bind(5, std::int64_t{row.recovered ? 1 : 0});
+    return s.step() == SQLITE_DONE;
+  }, doc);
+}
+
+Result<void> RunStore::record_sector(const std::string& run_id, const SectorRow& row, const StoredDocument& doc) {
+  return record(run_id, row.index + 1, [&] {
+    Statement s(db_,
+                "INSERT OR IGNORE INTO sectors (run_id, seq_index, station, sector, points, file, stored_at, recovered) "
+                "VALUES (?,?,?,?,?,?,?,?)");
+    if (!s.ok()) return false;
+    s.bind(1, run_id);
+    s.bind(2, std::int64_t{row.index});
+    s.bind(3, std::int64_t{row.station});
+    s.bind(4, std::int64_t{row.sector});
+    s.bind(5, static_cast<std::int64_t>(row.points));
+    s.bind(6, row.file);
+    s.bind(7, row.stored_at);
+    s.bind(8, std::int64_t{row.recovered ? 1 : 0});
+    return s.step() == SQLITE_DONE;
+  }, doc);
+}
+
+Result<std::vector<SectorRow>> RunStore::sector_journal(const std::string& run_id) const {
+  std::lock_guard lock(mutex_);
+  Statement s(db_, "SELECT seq_index, station, sector, points, file, stored_at, recovered FROM sectors WHERE run_id = ? ORDER BY seq_index");
+  if (!s.ok()) return fail(db_error(db_, "sector journal"));
+  s.bind(1, run_id);
+  std::vector<SectorRow> out;
+  int rc = 0;
+  while ((rc = s.step()) == SQLITE_ROW) {
+    out.push_back({static_cast<std::uint32_t>(s.integer(0)), static_cast<std::uint32_t>(s.integer(1)),
+                   static_cast<std::uint32_t>(s.integer(2)), static_cast<std::uint64_t>(s.integer(3)), s.text(4), s.text(5),
+                   s.integer(6) != 0});
+  }
+  if (rc != SQLITE_DONE) return fail(db_error(db_, "sector journal"));
+  return out;
 }
 
 Result<void> RunStore::add_document(const std::string& run_id, const StoredDocument& doc) {

@@ -2,6 +2,6 @@
 # lithoscan::tunnel: paper 001 (tunnel over/under-excavation maps and coloured meshes). Our own code end
 # to end (no PCL or CGAL in the product: the peers are measured in bench/).
 lithoscan_module(tunnel
-  SOURCES src/stages.cpp src/delaunay.cpp src/surface.cpp src/kdtree.cpp src/sections.cpp src/consumer.cpp
+  SOURCES src/stages.cpp src/delaunay.cpp src/surface.cpp src/kdtree.cpp src/sections.cpp src/consumer.cpp src/live.cpp
   PUBLIC_DEPS lithoscan::processing lithoscan::core
   PRIVATE_DEPS lithoscan::formats)

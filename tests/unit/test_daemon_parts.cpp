@@ -185,7 +185,7 @@ TEST(ProcessingPipeline, FeedsEveryStepItsChannelAndReportsTheResults) {
   test::TempDir dir;
   StepRegistry registry;
   register_builtin_steps(registry);
-  auto bindings = registry.bind("summary", StepContext{{"fluorescence", "reflection"}, {1, 1, 1}, 3, {}});
+  auto bindings = registry.bind("summary", StepContext{{"fluorescence", "reflection"}, {1, 1, 1}, 3, {}, "zstack", {}});
   ASSERT_TRUE(bindings);
   ASSERT_EQ(bindings->size(), 2u);
   std::vector<StepResult> reported;
@@ -211,7 +211,7 @@ TEST(ProcessingPipeline, FeedsEveryStepItsChannelAndReportsTheResults) {
 TEST(ProcessingPipeline, AConsumerThatFallsBehindBlocksTheFeedAndTimesOutLoudly) {
   test::TempDir dir;
   std::vector<StepBinding> b;
-  b.push_back({"slow", "fluorescence", 0, std::make_unique<SlowConsumer>()});
+  b.push_back({"slow", "fluorescence", 0, std::make_unique<SlowConsumer>(), nullptr});
   ProcessingPipeline p(std::move(b), dir.path(), 1, std::chrono::milliseconds(50), {});
   ASSERT_TRUE(p.feed(0, slice(1, 0)));
   Result<void> r;

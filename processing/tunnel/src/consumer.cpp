@@ -379,7 +379,8 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
   report["map"] = {{"width_px", st.map.width()}, {"height_px", st.map.height()}, {"covered_px", st.map.covered()},
                    {"interpolated_from_mesh_px", report_map_from_mesh}};
   if (!mesh_json.is_null()) report["mesh"] = mesh_json;
-  if (!prm.truth_file.empty()) {
+  std::error_code truth_ec;
+  if (!prm.truth_file.empty() && (!prm.truth_if_present || std::filesystem::exists(prm.truth_file, truth_ec))) {
     t0 = Clock::now();
     auto truth = read_truth(prm.truth_file);
     if (!truth) return fail(truth.error());

@@ -10,6 +10,7 @@
 
 #include "lithoscan/acquisition/engine.hpp"
 #include "lithoscan/core/config.hpp"
+#include "lithoscan/hal/laser_scanner.hpp"
 #include "lithoscan/hal/microscope.hpp"
 #include "lithoscan/hal/registry.hpp"
 
@@ -24,6 +25,10 @@ struct Instrument {
 
 // Builds and initialises every device of `profile`. Profile errors name file, line and key.
 Result<Instrument> open_instrument(const ConfigNode& profile, const hal::Registry& registry, bool initialize = true);
+
+// The instrument's laser scanner: the one named `device`, or (empty) the first device with the
+// laser_scanner role. Errors say what the instrument has. `lithoscan scan` and lithoscand use it.
+Result<hal::LaserScanner*> find_laser_scanner(const Instrument& instrument, std::string_view device = {});
 
 // What the profile's optional `runs` section says about unattended runs:
 //   runs: {retry: {attempts: 3, backoff_ms: 200, backoff_factor: 2, max_backoff_ms: 10000}, stop_on_failure: false}

@@ -10,6 +10,9 @@
 //   stations:
 //     - {x: 19.29, y: -4.16, z: 54.95, heading_deg: 67.5}
 //   time_scale: 0                                                        # simulators only
+//   processing: [tunnel]                 # lithoscand (and `lithoscan scan --plan`): steps on the sectors
+//   tunnel: {design: designs/example-circular.yaml}                      # the `tunnel` step's design
+//   resume: true                         # lithoscand: continue after a crash from the next sector
 //
 // Threads: run() scans on the caller's thread (next_sector) and starts one writer thread; sectors pass
 // between them through a BoundedQueue (back-pressure; a wait longer than queue_timeout fails the run,
@@ -18,6 +21,11 @@
 // Stop sequence (finishing): stop the sweep; close the queue; let the writer store every sector already
 // acquired; write scan.ply and truth.ply (every stored sector, in order); unlock the scanner; write
 // run.json; publish `stop`.
+//
+// Resume (RunOptions::resume, the daemon after a crash or SIGTERM): the sectors already in sectors/ are
+// kept; the station they stop in sweeps again and its sectors already stored are discarded as they
+// arrive (a scanner cannot start mid-sweep; the simulator's sectors are deterministic); scan.ply and
+// truth.ply are rebuilt from every stored sector.
 //
 // Run folder: sectors/sSS_kKKKK.ply (each sector as stored, metres), truth/sSS_kKKKK.ply (simulators),
 // scan.ply (all stored sectors), truth.ply (per point of scan.ply: label, true_deviation, noise-free
@@ -37,6 +45,7 @@
 
 #include "lithoscan/acquisition/documents.hpp"
 #include "lithoscan/acquisition/engine.hpp"
+#include "lithoscan/acquisition/plan.hpp"
 #include "lithoscan/core/bounded_queue.hpp"
 #include "lithoscan/core/config.hpp"
 #include "lithoscan/hal/laser_scanner.hpp"
@@ -57,10 +66,14 @@ struct LaserScanPlan {
   std::optional<double> time_scale;
   std::map<std::string, std::string> locations;  // settings key -> "plan.yaml:4"
   std::string source;                            // file or "profile scan:"
+  std::vector<std::string> processing;           // steps on the sectors (lithoscand, `lithoscan scan`)
+  std::string tunnel_design;                     // `tunnel: {design: FILE}` as written (relative: to the plan's base)
+  bool resume_after_crash = true;                // daemon: continue an interrupted run from its next sector
 };
 
-Result<LaserScanPlan> parse_laser_scan_plan(const ConfigNode& doc);
-Result<LaserScanPlan> load_laser_scan_plan(const std::filesystem::path& file);
+// `limits.processing` lists the step names the caller runs (checked when the plan names any).
+Result<LaserScanPlan> parse_laser_scan_plan(const ConfigNode& doc, const PlanLimits& limits = {});
+Result<LaserScanPlan> load_laser_scan_plan(const std::filesystem::path& file, const PlanLimits& limits = {});
 nlohmann::json to_json(const LaserScanPlan& plan);
 
 struct ScanEngineOptions {
@@ -103,7 +116,9 @@ class LaserScanEngine {
   // Checks the plan against the scanner; touches nothing. Errors point at the plan's keys.
   [[nodiscard]] Result<void> validate(const LaserScanPlan& plan) const;
   // Validates and runs; an invalid plan or an unusable folder return an error and leave nothing behind.
-  Result<ScanSummary> run(const LaserScanPlan& plan, const std::filesystem::path& folder, const DocumentCallback& on_document);
+  // With run_options.resume the folder may hold the sectors of an earlier, stopped run of this plan.
+  Result<ScanSummary> run(const LaserScanPlan& plan, const std::filesystem::path& folder, const DocumentCallback& on_document,
+                          RunOptions run_options = {});
 
   void abort();
   [[nodiscard]] RunState state() const noexcept { return state_.load(); }
@@ -125,5 +140,16 @@ struct SplitSector {
   std::optional<PointCloud> truth;  // scalars: label, true_deviation; points: noise-free positions
 };
 SplitSector split_truth(const PointCloud& points);
+
+// A sector stored in a run folder: sectors/sSS_kKKKK.ply (and truth/sSS_kKKKK.ply from a simulator).
+struct StoredSector {
+  std::uint32_t station = 0, index = 0;
+  std::filesystem::path file, truth;  // truth: empty when there is none
+};
+// The stored sectors of a run folder in scan order (station, then sector); none when there are none.
+std::vector<StoredSector> stored_sectors(const std::filesystem::path& folder);
+// Reads a stored sector back: points (metres) and, from the file's comments, station, index,
+// sectors_total, azimuths and dropped returns.
+Result<PointSector> read_stored_sector(const StoredSector& stored);
 
 }  // namespace lithoscan::acquisition

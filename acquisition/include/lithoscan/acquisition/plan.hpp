@@ -50,6 +50,8 @@ struct PlanLimits {
 };
 
 Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& limits = {});
+// The plan's `processing:` list (absent: empty), every name checked against limits.processing.
+Result<std::vector<std::string>> parse_processing(const ConfigNode& doc, const PlanLimits& limits);
 Result<ZStackPlan> load_zstack_plan(const std::filesystem::path& file, const PlanLimits& limits = {});
 
 // "512" -> 512x512, "1024x768" -> 1024 x 768.

@@ -8,7 +8,7 @@
 //   token: ""                      # bearer token for every request but /healthz (or token_file)
 //   limits: {max_body_bytes: 1048576, threads: 96, max_streams: 64}
 //   engine: {queue_capacity: 8, queue_timeout_ms: 60000, fsync: true}
-//   processing: {queue_capacity: 16, queue_timeout_ms: 60000}
+//   processing: {queue_capacity: 16, queue_timeout_ms: 60000, delay_ms: 0}   # delay_ms: rehearsal only
 #pragma once
 
 #include <chrono>
@@ -37,6 +37,9 @@ struct DaemonConfig {
   bool fsync = true;
   std::size_t processing_queue = 16;
   std::chrono::milliseconds processing_queue_timeout{60000};
+  // A pause before each slice or sector reaches the processing steps: rehearses processing that cannot
+  // keep up (back-pressure, the loud failure). 0 in production.
+  std::chrono::milliseconds processing_delay{0};
 };
 
 // Reads the file (errors name file, line and key). Unknown keys are refused.

@@ -1,14 +1,14 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // RunManager: the daemon's centre. It owns the instrument, the run store, the event hub and the run
 // executor: submitted plans are validated and queued in SQLite; one executor thread runs them one at a
-// time, in order, each through an AcquisitionEngine into <storage>/runs/<id>/, with its processing on a
-// ProcessingPipeline. Every document of a run (the engine's, the processing's and the daemon's state
+// time, in order, each through an AcquisitionEngine (z-stacks) or a LaserScanEngine (laser scans) into
+// <storage>/runs/<id>/, with its processing on a ProcessingPipeline. Every document of a run (the engine's, the processing's and the daemon's state
 // changes) gets a stream sequence number, is stored, then published to the event streams.
 //
 // After a crash the store still says "running": at start-up such a run is queued again and resumed
-// from its next slice (its processing re-fed from the stored slices), or marked interrupted when its
-// plan says `resume: false`. shutdown() (SIGTERM) finishes and stores the slice in progress and marks
-// the run interrupted, which start-up resumes the same way.
+// from its next slice or sector (its processing re-fed from the stored ones), or marked interrupted
+// when its plan says `resume: false`. shutdown() (SIGTERM) finishes and stores the slice or sector in
+// progress and marks the run interrupted, which start-up resumes the same way.
 //
 // Threads: the API methods may be called from any thread; the executor thread runs the runs; the
 // engine's writer thread and the pipeline's thread call back into it.
@@ -28,6 +28,7 @@
 
 #include "lithoscan/acquisition/engine.hpp"
 #include "lithoscan/acquisition/instrument.hpp"
+#include "lithoscan/acquisition/laser_scan.hpp"
 #include "lithoscan/daemon/config.hpp"
 #include "lithoscan/daemon/hub.hpp"
 #include "lithoscan/daemon/pipeline.hpp"
@@ -77,6 +78,8 @@ class RunManager {
   ApiResult<nlohmann::json> set_property(const std::string& device, const std::string& property, const nlohmann::json& value);
 
   // The newest slice of `channel` (empty: the first) as PNG, or not_found before the first slice.
+  // During a laser scan: the newest sector seen from above (`channel` empty or "plan"), or the tunnel
+  // step's live deviation map ("deviation").
   ApiResult<std::string> live_png(const std::string& channel);
 
   nlohmann::json health() const;
@@ -91,12 +94,30 @@ class RunManager {
   RunManager(DaemonConfig config, ConfigNode profile, StepRegistrar register_steps);
   struct Active;
   struct LiveView;
+  struct RunResults {
+    std::mutex mutex;
+    nlohmann::json results = nlohmann::json::array();
+  };
 
   Result<void> open_instrument_locked();
   void recover();
   ApiResult<nlohmann::json> hold(const std::string& id, bool pause);  // pause or resume
   void executor_loop();
   void execute(const std::string& id);
+  void execute_laser_scan(const std::string& id, const ConfigNode& doc);
+  ApiResult<nlohmann::json> enqueue(RunRecord rec, const std::vector<std::string>& processing);
+  ApiResult<nlohmann::json> submit_laser_scan(const ConfigNode& doc);
+  hal::LaserScanner* scanner_locked() const;  // instrument_mutex_ held
+  StepContext laser_context(const acquisition::LaserScanPlan& plan, const std::filesystem::path& folder) const;
+  std::unique_ptr<ProcessingPipeline> make_pipeline(const std::string& id, std::vector<StepBinding> bindings,
+                                                    const std::filesystem::path& folder, RunResults& results);
+  // The final state of a run from its engine's end and its processing (finishing or cancelling it).
+  std::pair<std::string, std::optional<Error>> conclude(acquisition::RunState st, std::optional<Error> engine_error,
+                                                        const std::optional<Error>& processing_error, ProcessingPipeline& pipeline,
+                                                        bool engine_failed = false);
+  void record_outcome_locked(RunRecord& r, const std::string& final_state, const std::optional<Error>& reason,
+                             const std::vector<std::string>& steps, RunResults& results, ProcessingPipeline& pipeline);
+  static bool is_laser_scan(const RunRecord& rec);
   void set_state(const std::string& id, const std::string& state, std::optional<Error> reason = {});
   void emit(const std::string& id, std::string_view kind, nlohmann::json body, bool terminal = false);
   void persist(const RunRecord& rec);

@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // ProcessingPipeline: runs a run's processing steps on their own thread while the scan goes on. The
-// executor feeds each stored slice (from the engine's `event` document, or re-read from the stack
-// after a restart) through a bounded queue: when processing falls behind, feed() blocks, which holds
+// executor feeds each stored slice or sector (from the engine's `event` document, or re-read from the
+// run folder after a restart) through a bounded queue: when processing falls behind, feed() blocks, which holds
 // the engine's writer and so the scan (back-pressure); a wait past the deadline is an error that fails
 // the run loudly, with the counters. Nothing is dropped.
 //
@@ -51,6 +51,12 @@ class ProcessingPipeline {
   [[nodiscard]] bool empty() const noexcept { return bindings_.empty(); }
   // Slice `index` (0, 1, 2, ... without gaps). Blocks while the queue is full, up to the timeout.
   Result<void> feed(std::uint32_t index, std::shared_ptr<const FrameSet> frames);
+  // Sector `index` of a laser scan (counted over all stations, without gaps); as feed().
+  Result<void> feed_sector(std::uint32_t index, std::shared_ptr<const PointSector> sector);
+  // A pause before each item (daemon configuration processing.delay_ms): rehearses a back end that
+  // cannot keep up, so that back-pressure and the loud failure can be tried end to end. Call before
+  // the first feed.
+  void set_item_delay(std::chrono::milliseconds delay) noexcept { delay_ = delay; }
   void finish();
   void cancel();
   // Joins the thread; the results of the steps that finished (after finish()).
@@ -64,13 +70,16 @@ class ProcessingPipeline {
   struct Item {
     std::uint32_t index = 0;
     std::shared_ptr<const FrameSet> frames;
+    std::shared_ptr<const PointSector> sector;
   };
+  Result<void> push(Item item, const char* unit);
   void loop();
 
   std::vector<StepBinding> bindings_;
   std::vector<std::optional<Error>> failed_;
   std::filesystem::path folder_;
   std::chrono::milliseconds timeout_;
+  std::chrono::milliseconds delay_{0};
   PipelineCallbacks callbacks_;
   BoundedQueue<Item> queue_;
   std::atomic<bool> cancelled_{false};

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // RunStore: the daemon's persistent queue in SQLite (WAL): every run with its plan and state, the
-// per-slice journal (a row per slice once it is durable in the stack) and every document of a run's
+// per-slice journal (a row per slice once it is durable in the stack), the per-sector journal of laser
+// scans (a row per sector once its PLY file is durable) and every document of a run's
 // stream (for Server-Sent Events replay from any Last-Event-ID). The run folders hold the data; the
 // store says what exists and in which order runs execute.
 //
@@ -9,6 +10,7 @@
 
 #include <cstdint>
 #include <filesystem>
+#include <functional>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -62,6 +64,15 @@ struct JournalRow {
   bool recovered = false;   // found in the stack after a crash, before its journal row was written
 };
 
+// A laser-scan sector in the journal. `index` counts the run's sectors over all stations from 0.
+struct SectorRow {
+  std::uint32_t index = 0, station = 0, sector = 0;
+  std::uint64_t points = 0;
+  std::string file;        // relative to the run folder: sectors/sSS_kKKKK.ply
+  std::string stored_at;
+  bool recovered = false;  // found in the run folder after a crash, before its journal row was written
+};
+
 class RunStore {
  public:
   static Result<std::unique_ptr<RunStore>> open(const std::filesystem::path& file);
@@ -75,15 +86,22 @@ class RunStore {
 
   // The slice's journal row and its `event` document, in one transaction.
   Result<void> record_slice(const std::string& run_id, const JournalRow& row, const StoredDocument& doc);
+  // The sector's journal row and its `event` document, in one transaction (runs.slices_stored counts
+  // a laser scan's sectors).
+  Result<void> record_sector(const std::string& run_id, const SectorRow& row, const StoredDocument& doc);
   Result<void> add_document(const std::string& run_id, const StoredDocument& doc);
   // Documents with seq >= from, at most `limit`, in order.
   Result<std::vector<StoredDocument>> documents(const std::string& run_id, std::uint64_t from, std::size_t limit) const;
   Result<std::uint64_t> last_seq(const std::string& run_id) const;
   Result<std::vector<JournalRow>> journal(const std::string& run_id) const;
+  Result<std::vector<SectorRow>> sector_journal(const std::string& run_id) const;
 
  private:
   explicit RunStore(sqlite3* db) : db_(db) {}
   Result<void> exec(const char* sql) const;
+  // One transaction: insert_row() (false: failed), the run's stored count, the document.
+  Result<void> record(const std::string& run_id, std::uint32_t stored_count, const std::function<bool()>& insert_row,
+                      const StoredDocument& doc);
   sqlite3* db_ = nullptr;
   mutable std::mutex mutex_;
 };

@@ -16,6 +16,7 @@
 // from that thread too. The per-point loops use up to `workers` threads internally.
 #pragma once
 
+#include <chrono>
 #include <filesystem>
 #include <memory>
 #include <optional>
@@ -48,6 +49,7 @@ struct TunnelParams {
   // Below this fraction of points on the design the cloud is taken not to lie along the design's axis.
   double min_on_design_fraction = 0.02;
   std::filesystem::path truth_file;         // truth.ply of a simulated scan: adds accuracy metrics
+  bool truth_if_present = false;            // skip the metrics when truth_file does not exist (a real scanner)
   nlohmann::json input;                     // what the caller knows about the input (file, format, NaNs): report.json
   unsigned workers = 0;                     // 0: every core (at most 8)
   [[nodiscard]] double threshold(const TunnelDesign& d) const {
@@ -80,6 +82,26 @@ class TunnelConsumer final : public SectorConsumer {
  private:
   struct State;
   std::unique_ptr<State> state_;
+};
+
+// A TunnelConsumer that keeps `live_png` (deviation-map-live.png) current while sectors arrive: after
+// the first sector, then at most every `interval`, and once more before finish(). `lithoscan scan
+// --tunnel` and lithoscand's `tunnel` step both feed one. Threads: as TunnelConsumer.
+class LiveTunnelConsumer final : public SectorConsumer {
+ public:
+  LiveTunnelConsumer(TunnelDesign design, TunnelParams params, std::filesystem::path live_png,
+                     std::chrono::milliseconds interval = std::chrono::milliseconds(500));
+  Result<void> consume(const PointSector& sector) override;
+  Result<Outputs> finish(const std::filesystem::path& out_dir, const ProgressCallback& progress) override;
+  [[nodiscard]] std::uint64_t sectors() const noexcept { return sectors_; }
+
+ private:
+  void write_live();
+  TunnelConsumer consumer_;
+  std::filesystem::path live_png_;
+  std::chrono::milliseconds interval_;
+  std::chrono::steady_clock::time_point last_{};
+  std::uint64_t sectors_ = 0;
 };
 
 // Accuracy against a simulated scan's truth.ply (same points, same order as the consumed cloud):
