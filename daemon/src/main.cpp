@@ -2,7 +2,7 @@
 // lithoscand: the acquisition daemon. Operates one instrument, queues and runs plans unattended, stores
 // every slice durably, processes slices as they are stored, and serves the HTTP/JSON API.
 //   lithoscand --config config/lithoscand.yaml [--listen 127.0.0.1:PORT] [--storage DIR]
-// SIGTERM or SIGINT: the slice in progress is finished and stored, the run is marked interrupted (and
+// SIGTERM or SIGINT: the slice (or laser-scan sector) in progress is finished and stored, the run is marked interrupted (and
 // resumed at the next start), then the daemon exits 0.
 #include <signal.h>
 
@@ -98,7 +98,7 @@ int main(int argc, char** argv) {
 
   int sig = 0;
   sigwait(&signals, &sig);
-  log->info("{} received: finishing the slice in progress and stopping", sig == SIGTERM ? "SIGTERM" : "SIGINT");
+  log->info("{} received: finishing the slice or sector in progress and stopping", sig == SIGTERM ? "SIGTERM" : "SIGINT");
   (*manager)->shutdown();
   api.stop();
   server.join();

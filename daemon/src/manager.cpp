@@ -1027,7 +1027,10 @@ std::pair<std::string, std::optional<Error>> RunManager::conclude(acquisition::R
   pipeline.wait();
   if (processing_error) return {kFailed, processing_error};
   if (st == acquisition::RunState::interrupted || interrupting) {
-    return {kInterrupted, engine_error ? *engine_error : Error{Errc::interrupted, "the daemon stopped during processing (resumable)"}};
+    // (The laser-scan engine has no interrupt of its own: the daemon stopped it with abort().)
+    if (engine_error && engine_error->code == Errc::interrupted) return {kInterrupted, engine_error};
+    return {kInterrupted, Error{Errc::interrupted, engine_error ? "the daemon was stopped; what was acquired is stored (resumable)"
+                                                                : "the daemon stopped during processing (resumable)"}};
   }
   if (st == acquisition::RunState::aborted) return {kAborted, engine_error};
   return {kFailed, engine_error};
@@ -1133,9 +1136,6 @@ ApiResult<json> RunManager::submit_laser_scan(const ConfigNode& doc) {
   RunRecord rec;
   rec.name = plan->name;
   rec.plan_doc = acquisition::to_json(*plan);
-  rec.plan_doc["processing"] = plan->processing;
-  rec.plan_doc["resume"] = plan->resume_after_crash;
-  if (!plan->tunnel_design.empty()) rec.plan_doc["tunnel"] = {{"design", plan->tunnel_design}};
   rec.slices_planned = planned;
   return enqueue(std::move(rec), plan->processing);
 }

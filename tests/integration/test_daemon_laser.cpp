@@ -1,0 +1,333 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// lithoscand running laser scans: a real daemon on an ephemeral loopback port with the simulated tunnel
+// scanner (config/sim-tunnel.yaml at coarse angular steps), driven over HTTP. Covers a run with live
+// tunnel processing checked against the simulator's truth, kill -9 and SIGTERM mid-scan with resume
+// from the next sector, a run whose processing cannot keep up (back-pressure, then a loud failure with
+// the counters), and bad laser-scan plans.
+#include <algorithm>
+#include <map>
+#include <numeric>
+#include <set>
+
+#include "daemon_support.hpp"
+#include "lithoscan/formats/ply.hpp"
+
+using namespace lithoscan;
+using nlohmann::json;
+
+namespace {
+
+const std::filesystem::path kDesign = test::source_dir() / "config/designs/example-circular.yaml";
+
+// The shipped tunnel profile with its design file made absolute and, when given, simulator faults.
+std::filesystem::path tunnel_profile(const std::filesystem::path& dir, const std::string& faults = "") {
+  std::string text = test::slurp_file(test::source_dir() / "config/sim-tunnel.yaml");
+  const std::string key = "design_file: designs/example-circular.yaml";
+  text.replace(text.find(key), key.size(), "design_file: " + kDesign.string());
+  if (!faults.empty()) {
+    const std::string at = "    scene:\n";
+    text.insert(text.find(at), "    faults: " + faults + "\n");
+  }
+  const auto file = dir / "tunnel-profile.yaml";
+  test::write_text(file, text);
+  return file;
+}
+
+// Two stations of the shipped plan at 1 degree steps: 2 x 36 sectors of about 1500 points.
+json laser_plan(std::vector<std::string> processing = {"tunnel"}) {
+  json p{{"kind", "laser_scan"},
+         {"name", "tunnel test"},
+         {"settings", {{"h_step_deg", 1.0}, {"v_step_deg", 1.0}}},
+         {"stations", json::array({{{"x", 19.2874}, {"y", -4.1597}, {"z", 54.9512}, {"heading_deg", 67.5}},
+                                   {{"x", 28.4621}, {"y", 18.0153}, {"z", 54.6419}, {"heading_deg", 67.5}}})},
+         {"processing", processing}};
+  if (std::find(processing.begin(), processing.end(), "tunnel") != processing.end()) p["tunnel"] = {{"design", kDesign.string()}};
+  return p;
+}
+
+constexpr int kSectors = 72;
+
+std::size_t sector_files(const std::filesystem::path& run_dir) {
+  std::size_t n = 0;
+  for (const auto& e : std::filesystem::directory_iterator(run_dir / "sectors")) n += e.path().extension() == ".ply" ? 1 : 0;
+  return n;
+}
+
+std::string download(httplib::Client& c, const std::string& id, const std::string& file, int* status = nullptr) {
+  auto r = c.Get(("/api/v1/runs/" + id + "/files/" + file).c_str());
+  if (status) *status = r ? r->status : 0;
+  return r ? r->body : std::string();
+}
+
+// Every sector of the plan is in the journal and in the event stream exactly once, and on disk.
+void expect_every_sector_once(httplib::Client& c, const std::filesystem::path& run_dir, const std::string& id) {
+  auto journal = test::get_json(c, "/api/v1/runs/" + id + "/journal");
+  ASSERT_TRUE(journal.contains("sectors")) << journal;
+  std::set<std::pair<int, int>> seen;
+  std::uint64_t points = 0;
+  int index = 0;
+  for (const auto& row : journal["sectors"]) {
+    EXPECT_EQ(row["index"], index++);
+    EXPECT_TRUE(seen.insert({row["station"].get<int>(), row["sector"].get<int>()}).second) << row;
+    EXPECT_TRUE(std::filesystem::exists(run_dir / row["file"].get<std::string>())) << row;
+    points += row["points"].get<std::uint64_t>();
+  }
+  EXPECT_EQ(static_cast<int>(seen.size()), kSectors);
+  std::map<std::pair<int, int>, int> events;
+  for (const auto& e : test::read_stream(c, id)) {
+    if (e.event == "event") ++events[{e.data["doc"]["station"].get<int>(), e.data["doc"]["sector"].get<int>()}];
+  }
+  EXPECT_EQ(static_cast<int>(events.size()), kSectors);
+  for (const auto& [key, n] : events) EXPECT_EQ(n, 1) << key.first << "/" << key.second;
+  // scan.ply holds every stored sector, read back with our reader.
+  auto scan = formats::read_ply(run_dir / "scan.ply");
+  ASSERT_TRUE(scan) << scan.error().describe();
+  EXPECT_EQ(scan->vertices.size(), points);
+}
+
+}  // namespace
+
+TEST(DaemonLaserScan, ATunnelScanStoresEverySectorOnceAndItsDeviationsAgreeWithTheSimulatorsTruth) {
+  test::TempDir dir;
+  test::Daemon d(dir / "storage", tunnel_profile(dir.path()));
+  ASSERT_TRUE(d.start()) << d.log();
+  auto c = d.client();
+  json answer;
+  const std::string id = test::submit(c, laser_plan(), &answer);
+  ASSERT_FALSE(id.empty()) << answer;
+  EXPECT_EQ(answer["kind"], "laser_scan");
+  EXPECT_EQ(answer["sectors_planned"], kSectors);
+  EXPECT_EQ(answer["stations_planned"], 2);
+
+  // Live view while scanning: a PNG of the newest sector seen from above.
+  test::wait_run(c, id, [](const json& r) { return r.value("sectors_stored", 0) >= 1 || test::is_final(r); });
+  auto live = c.Get("/api/v1/live.png");
+  ASSERT_TRUE(live);
+  EXPECT_EQ(live->status, 200) << live->body;
+  EXPECT_EQ(live->body.substr(1, 3), "PNG");
+
+  auto run = test::wait_run(c, id, test::is_final);
+  ASSERT_EQ(run["state"], "done") << run << d.log();
+  EXPECT_EQ(run["sectors_stored"], kSectors);
+  EXPECT_EQ(run["progress"]["fraction"], 1.0);
+  EXPECT_EQ(run["counters"]["frames_dropped"], 0);
+  EXPECT_EQ(run["counters"]["sectors_dropped"], 0);
+  EXPECT_EQ(run["processing"]["sectors_consumed"], kSectors);
+  ASSERT_EQ(run["processing"]["results"].size(), 1u) << run;
+  EXPECT_EQ(run["processing"]["results"][0]["state"], "done") << run;
+  const auto run_dir = d.storage() / "runs" / id;
+  expect_every_sector_once(c, run_dir, id);
+
+  // The results, downloaded over HTTP and read with our readers.
+  int status = 0;
+  const auto report = json::parse(download(c, id, "results/tunnel/report.json", &status), nullptr, false);
+  ASSERT_EQ(status, 200);
+  ASSERT_TRUE(report.is_object());
+  EXPECT_EQ(report["unit"], "m");
+  ASSERT_TRUE(report.contains("truth")) << "the simulator's truth.ply was not used";
+  // Against the truth: the deviation error is at the scanner's range noise (3 mm), clutter is removed.
+  EXPECT_LT(report["truth"]["deviation_error"]["rms_m"].get<double>(), 1.5 * 0.003) << report["truth"];
+  EXPECT_GT(report["truth"]["clutter_recall_pct"].get<double>(), 99.0);
+  EXPECT_GT(report["truth"]["wall_retention_pct"].get<double>(), 99.0);
+
+  const auto ply_text = download(c, id, "results/tunnel/deviation.ply", &status);
+  ASSERT_EQ(status, 200);
+  test::write_text(dir / "deviation.ply", ply_text);
+  auto deviation = formats::read_ply(dir / "deviation.ply");
+  ASSERT_TRUE(deviation) << deviation.error().describe();
+  ASSERT_TRUE(deviation->vertices.scalars.count("deviation"));
+  const auto& dev = deviation->vertices.scalars.at("deviation");
+  ASSERT_GT(dev.size(), 10000u);
+  // The mean deviation of the kept wall agrees with the truth's mean over the wall points (label 0).
+  auto truth = formats::read_ply(run_dir / "truth.ply");
+  ASSERT_TRUE(truth) << truth.error().describe();
+  const auto& label = truth->vertices.scalars.at("label");
+  const auto& true_dev = truth->vertices.scalars.at("true_deviation");
+  double sum = 0.0;
+  std::size_t n = 0;
+  for (std::size_t i = 0; i < label.size(); ++i) {
+    if (label[i] == 0.0f && std::isfinite(true_dev[i])) {
+      sum += static_cast<double>(true_dev[i]);
+      ++n;
+    }
+  }
+  ASSERT_GT(n, 10000u);
+  const double measured_mean = std::accumulate(dev.begin(), dev.end(), 0.0) / static_cast<double>(dev.size());
+  EXPECT_NEAR(measured_mean, sum / static_cast<double>(n), 0.005);
+
+  const auto sections = download(c, id, "results/tunnel/sections.csv", &status);
+  ASSERT_EQ(status, 200);
+  EXPECT_NE(sections.find("chainage_start_m,chainage_end_m"), std::string::npos);
+  EXPECT_GT(std::count(sections.begin(), sections.end(), '\n'), 20);
+  EXPECT_EQ(download(c, id, "results/tunnel/deviation-map.png", &status).substr(1, 3), "PNG");
+  EXPECT_EQ(status, 200);
+  // The live deviation map stays with the run's results.
+  EXPECT_EQ(download(c, id, "results/tunnel/deviation-map-live.png", &status).substr(1, 3), "PNG");
+}
+
+TEST(DaemonLaserScan, AKilledDaemonResumesTheScanFromTheNextSectorAndTheTunnelStepSeesEverySectorOnce) {
+  test::TempDir dir;
+  // 60 ms a sector: 72 sectors take about 4.5 s, so the kill lands mid-scan.
+  const auto profile = tunnel_profile(dir.path(), "{extra_sector_ms: 60}");
+  std::string id;
+  int before = 0;
+  {
+    test::Daemon daemon(dir / "storage", profile);
+    ASSERT_TRUE(daemon.start()) << daemon.log();
+    auto c = daemon.client();
+    id = test::submit(c, laser_plan());
+    ASSERT_FALSE(id.empty());
+    // Past the first station, so the resume starts in the second.
+    auto r = test::wait_run(c, id, [](const json& x) { return x.value("sectors_stored", 0) >= 45 || test::is_final(x); });
+    before = r.value("sectors_stored", 0);
+    ASSERT_LT(before, kSectors) << r;
+    daemon.kill9();
+  }
+  test::Daemon again(dir / "storage", profile);
+  ASSERT_TRUE(again.start()) << again.log();
+  auto c = again.client();
+  auto run = test::wait_run(c, id, test::is_final);
+  ASSERT_EQ(run["state"], "done") << run << again.log();
+  EXPECT_EQ(run["sectors_stored"], kSectors);
+  EXPECT_EQ(run["resumes"], 1);
+  // It went on from where the folder stopped: the first station was not scanned again.
+  EXPECT_GE(run["counters"]["sectors_resumed_from"].get<int>(), before);
+  EXPECT_LT(run["counters"]["sectors_swept_again"].get<int>(), 36);
+  EXPECT_NE(again.log().find("processing re-fed with the"), std::string::npos);
+  const auto run_dir = again.storage() / "runs" / id;
+  expect_every_sector_once(c, run_dir, id);
+  // The tunnel step saw the sectors stored before the crash too: its truth metrics need the consumed
+  // cloud to match truth.ply point for point, and it processed as many points as scan.ply holds.
+  auto report = json::parse(test::slurp_file(run_dir / "results/tunnel/report.json"));
+  auto scan = formats::read_ply(run_dir / "scan.ply");
+  ASSERT_TRUE(scan);
+  EXPECT_EQ(report["counts"]["input"].get<std::size_t>(), scan->vertices.size());
+  ASSERT_TRUE(report.contains("truth"));
+  EXPECT_LT(report["truth"]["deviation_error"]["rms_m"].get<double>(), 1.5 * 0.003);
+  // And the resumed scan is the scan an uninterrupted run makes (the simulator is deterministic).
+  test::write_text(dir / "plan.json", laser_plan({}).dump());
+  auto offline = test::run(test::cli_path().string() + " scan --quiet --json --profile " + tunnel_profile(dir.path()).string() +
+                           " --plan " + (dir / "plan.json").string() + " --out " + (dir / "offline").string());
+  ASSERT_EQ(offline.exit_code, 0) << offline.err;
+  EXPECT_EQ(json::parse(offline.out)["counters"]["points_stored"].get<std::size_t>(), scan->vertices.size());
+}
+
+TEST(DaemonLaserScan, SigtermStoresTheSectorInProgressMarksTheScanInterruptedAndTheNextStartFinishesIt) {
+  test::TempDir dir;
+  const auto profile = tunnel_profile(dir.path(), "{extra_sector_ms: 40}");
+  std::string id;
+  {
+    test::Daemon daemon(dir / "storage", profile);
+    ASSERT_TRUE(daemon.start()) << daemon.log();
+    auto c = daemon.client();
+    id = test::submit(c, laser_plan({}));
+    test::wait_run(c, id, [](const json& x) { return x.value("sectors_stored", 0) >= 5; });
+    EXPECT_EQ(daemon.terminate(), 0) << daemon.log();
+    EXPECT_NE(daemon.log().find("SIGTERM"), std::string::npos);
+  }
+  // What the daemon left: part of the scan, each sector a complete file.
+  const std::size_t files = sector_files(dir / "storage" / "runs" / id);
+  EXPECT_GE(files, 5u);
+  EXPECT_LT(files, static_cast<std::size_t>(kSectors));
+  test::Daemon again(dir / "storage", profile);
+  ASSERT_TRUE(again.start()) << again.log();
+  auto c = again.client();
+  auto run = test::wait_run(c, id, test::is_final);
+  ASSERT_EQ(run["state"], "done") << run << again.log();
+  EXPECT_EQ(run["resumes"], 1);
+  auto journal = test::get_json(c, "/api/v1/runs/" + id + "/journal");
+  EXPECT_EQ(journal["sectors"].size(), static_cast<std::size_t>(kSectors));
+  // SIGTERM stored and journalled every sector it acquired: nothing needed recovering from the folder.
+  for (const auto& row : journal["sectors"]) EXPECT_FALSE(row["recovered"].get<bool>()) << row;
+}
+
+TEST(DaemonLaserScan, ProcessingThatCannotKeepUpHoldsTheScanBackThenFailsTheRunLoudlyWithTheCounters) {
+  test::TempDir dir;
+  // A processing queue of 2 sectors, 150 ms of patience, and 400 ms of processing per sector.
+  test::write_text(dir / "lithoscand.yaml", "processing: {queue_capacity: 2, queue_timeout_ms: 150, delay_ms: 400}\n");
+  test::Daemon d(dir / "storage", tunnel_profile(dir.path()), {"--config", (dir / "lithoscand.yaml").string()});
+  ASSERT_TRUE(d.start()) << d.log();
+  auto c = d.client();
+  const std::string id = test::submit(c, laser_plan());
+  ASSERT_FALSE(id.empty());
+  auto run = test::wait_run(c, id, test::is_final);
+  ASSERT_EQ(run["state"], "failed") << run;
+  EXPECT_EQ(run["reason"]["code"], "resource_exhausted");
+  EXPECT_NE(run["reason"]["message"].get<std::string>().find("processing did not keep up"), std::string::npos) << run["reason"];
+  const auto& q = run["counters"]["processing_queue"];
+  EXPECT_EQ(q["capacity"], 2);
+  EXPECT_EQ(q["high_water"], 2);
+  EXPECT_GE(q["push_timeouts"].get<int>(), 1);
+  EXPECT_EQ(q["dropped"], 0);
+  EXPECT_EQ(run["counters"]["frames_dropped"], 0);
+  // The scan was held back, not run ahead: it stopped long before its 72 sectors, and every sector
+  // it did store is on disk and journalled.
+  const int stored = run["sectors_stored"].get<int>();
+  EXPECT_LT(stored, 20);
+  auto journal = test::get_json(c, "/api/v1/runs/" + id + "/journal");
+  EXPECT_EQ(static_cast<int>(journal["sectors"].size()), stored);
+  EXPECT_EQ(static_cast<int>(sector_files(d.storage() / "runs" / id)), stored);
+  // The stream's final state document says why.
+  auto events = test::read_stream(c, id);
+  ASSERT_FALSE(events.empty());
+  EXPECT_EQ(events.back().data["doc"]["state"], "failed");
+  EXPECT_EQ(events.back().data["doc"]["reason"]["code"], "resource_exhausted");
+}
+
+TEST(DaemonLaserScan, BadLaserScanPlansAreRefusedWith400AndAClearMessage) {
+  test::TempDir dir;
+  test::Daemon d(dir / "storage", tunnel_profile(dir.path()));
+  ASSERT_TRUE(d.start()) << d.log();
+  auto c = d.client();
+  auto refused = [&](const json& plan, const std::string& needle) {
+    int status = 0;
+    auto j = test::post_json(c, "/api/v1/runs", plan.dump(), &status);
+    EXPECT_EQ(status, 400) << plan << " -> " << j;
+    const std::string message = j.is_object() ? j["error"].value("message", "") : "";
+    EXPECT_NE(message.find(needle), std::string::npos) << "'" << message << "' lacks '" << needle << "'";
+  };
+  json p = laser_plan();
+  p["tunnel"]["design"] = (dir / "no-such-design.yaml").string();
+  refused(p, "no-such-design.yaml");
+  p = laser_plan();
+  p.erase("tunnel");
+  refused(p, "tunnel: {design: FILE}");
+  p = laser_plan();
+  p.erase("stations");
+  refused(p, "stations");
+  p = laser_plan();
+  p["stations"] = json::array();
+  refused(p, "at least one station");
+  p = laser_plan();
+  p["settings"]["h_step_deg"] = -1;
+  refused(p, "h_step_deg");
+  p = laser_plan();
+  p["sweep"] = 1;
+  refused(p, "sweep");
+  p = laser_plan({"reconstruct"});
+  refused(p, "reconstruct");
+  p = laser_plan({"summary"});
+  refused(p, "z-stack");
+  // A z-stack plan on a laser scanner, and pausing a laser scan.
+  refused(test::plan_json(3), "laser_scan");
+  const std::string id = test::submit(c, laser_plan({}));
+  ASSERT_FALSE(id.empty());
+  test::wait_run(c, id, [](const json& x) { return x.value("state", "") != "queued"; });
+  int status = 0;
+  auto j = test::post_json(c, "/api/v1/runs/" + id + "/pause", "", &status);
+  if (test::get_json(c, "/api/v1/runs/" + id)["state"] == "running") {
+    EXPECT_EQ(status, 409) << j;
+  }
+  EXPECT_EQ(test::wait_run(c, id, test::is_final)["state"], "done");
+}
+
+TEST(DaemonLaserScan, ALaserScanPlanOnAMicroscopeDaemonIsRefusedNamingTheProfilesThatCanRunIt) {
+  test::TempDir dir;
+  test::Daemon d(dir / "storage", test::write_profile(dir.path()));
+  ASSERT_TRUE(d.start()) << d.log();
+  auto c = d.client();
+  int status = 0;
+  auto j = test::post_json(c, "/api/v1/runs", laser_plan({}).dump(), &status);
+  EXPECT_EQ(status, 400) << j;
+  EXPECT_NE(j["error"].value("message", "").find("no laser scanner"), std::string::npos) << j;
+}
