@@ -11,6 +11,14 @@
 //
 //   build/release/bench/bench_daemon [--slices 200] [--format 256] [--pollers 50] [--streams 10]
 //                                    [--interval-ms 20] [--memory-slices 1000] [--repeat 3]
+//                                    [--fsync 1] [--neighbour none|idle|busy|ticker] [--loaded 1] [--peer 1]
+//
+// The throughput investigation (BENCHMARKS.md): --fsync 0 runs the daemon with engine.fsync off;
+// --neighbour starts, for the whole measurement, one process per core beside the daemon: `idle` spins
+// at SCHED_IDLE (it runs only when nothing else wants the core, so it keeps the vCPU from halting
+// without taking time from the daemon), `busy` spins at normal priority (it competes), `ticker` sleeps
+// 1 ms in a loop (frequent short wake-ups, like the pollers, without their HTTP work). --loaded 0 /
+// --peer 0 leave out the run with clients / the `lithoscan acquire` peer.
 #include <algorithm>
 #include <atomic>
 #include <cstdio>
@@ -21,6 +29,11 @@
 #include <string>
 #include <thread>
 #include <vector>
+
+#include <sched.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include <fmt/format.h>
 
@@ -34,6 +47,42 @@ namespace {
 
 struct Args {
   int slices = 200, format = 256, pollers = 50, streams = 10, interval_ms = 20, memory_slices = 1000, repeat = 3;
+  int fsync = 1, loaded = 1, peer = 1;
+  std::string neighbour = "none";
+};
+
+// The neighbour processes of --neighbour, one per online core; stopped (by their pids) at exit.
+class Neighbours {
+ public:
+  explicit Neighbours(const std::string& kind) {
+    if (kind == "none") return;
+    const long cores = std::max(1L, ::sysconf(_SC_NPROCESSORS_ONLN));
+    for (long i = 0; i < cores; ++i) {
+      const pid_t pid = ::fork();
+      if (pid == 0) {
+        if (kind == "idle") {
+          sched_param p{};
+          p.sched_priority = 0;
+          if (::sched_setscheduler(0, SCHED_IDLE, &p) != 0) std::_Exit(3);
+        }
+        volatile std::uint64_t spin = 0;
+        while (true) {
+          if (kind == "ticker") std::this_thread::sleep_for(std::chrono::milliseconds(1));
+          else spin = spin + 1;
+        }
+      }
+      if (pid > 0) pids_.push_back(pid);
+    }
+  }
+  ~Neighbours() {
+    for (pid_t p : pids_) ::kill(p, SIGKILL);
+    for (pid_t p : pids_) ::waitpid(p, nullptr, 0);
+  }
+  Neighbours(const Neighbours&) = delete;
+  Neighbours& operator=(const Neighbours&) = delete;
+
+ private:
+  std::vector<pid_t> pids_;
 };
 
 std::int64_t now_us() {
@@ -97,7 +146,12 @@ struct LoadResult {
 
 LoadResult run_with_clients(const Args& a, const std::filesystem::path& profile, int pollers, int streams) {
   test::TempDir dir;
-  test::Daemon d(dir / "storage", profile);
+  std::vector<std::string> extra;
+  if (a.fsync == 0) {
+    test::write_text(dir / "lithoscand.yaml", "engine: {fsync: false}\n");
+    extra = {"--config", (dir / "lithoscand.yaml").string()};
+  }
+  test::Daemon d(dir / "storage", profile, extra);
   if (!d.start()) {
     fmt::print(stderr, "bench_daemon: lithoscand did not start:\n{}\n", d.log());
     std::exit(1);
@@ -249,6 +303,10 @@ int main(int argc, char** argv) {
     else if (k == "--interval-ms") a.interval_ms = v;
     else if (k == "--memory-slices") a.memory_slices = v;
     else if (k == "--repeat") a.repeat = v;
+    else if (k == "--fsync") a.fsync = v;
+    else if (k == "--loaded") a.loaded = v;
+    else if (k == "--peer") a.peer = v;
+    else if (k == "--neighbour") a.neighbour = argv[i + 1];
     else {
       fmt::print(stderr, "bench_daemon: unknown option {}\n", k);
       return 2;
@@ -257,15 +315,21 @@ int main(int argc, char** argv) {
   test::TempDir dir;
   const auto profile = dir / "profile.yaml";
   test::write_text(profile, std::string(test::slurp_file(test::source_dir() / "config/sim-confocal.yaml")));
-  fmt::print("plan: {} slices, {}x{} px, 2 channels (fluorescence, reflection), processing summary, time scale 0\n", a.slices,
-             a.format, a.format);
+  if (a.neighbour != "none" && a.neighbour != "idle" && a.neighbour != "busy" && a.neighbour != "ticker") {
+    fmt::print(stderr, "bench_daemon: --neighbour is none, idle, busy or ticker\n");
+    return 2;
+  }
+  fmt::print("plan: {} slices, {}x{} px, 2 channels (fluorescence, reflection), processing summary, time scale 0; fsync {}; "
+             "neighbour {}\n",
+             a.slices, a.format, a.format, a.fsync ? "on" : "off", a.neighbour);
+  Neighbours neighbours(a.neighbour);
   std::vector<double> peer, alone, loaded;
   LoadResult last;
   std::vector<double> api_p50, api_p99, ev_p50, ev_p99;
   for (int rep = 0; rep < a.repeat; ++rep) {
-    peer.push_back(run_peer(a, profile));
+    peer.push_back(a.peer ? run_peer(a, profile) : 0.0);
     alone.push_back(run_with_clients(a, profile, 0, 0).slices_per_s);
-    last = run_with_clients(a, profile, a.pollers, a.streams);
+    if (a.loaded) last = run_with_clients(a, profile, a.pollers, a.streams);
     loaded.push_back(last.slices_per_s);
     api_p50.push_back(quantile(last.api_ms, 0.5));
     api_p99.push_back(quantile(last.api_ms, 0.99));

@@ -80,16 +80,21 @@ components:
         push_timeouts: {type: integer}
     Run:
       type: object
-      required: [id, state, slices_stored, slices_planned, progress, counters, timings]
+      description: "A z-stack run has slices_planned / slices_stored; a laser scan (kind laser_scan) sectors_planned / sectors_stored / stations_planned instead"
+      required: [id, kind, state, progress, counters, timings]
       properties:
         id: {type: string}
         name: {type: string}
+        kind: {type: string, enum: [zstack, laser_scan]}
         state: {type: string, enum: [queued, running, paused, done, failed, aborted, interrupted]}
         created: {type: string, format: date-time}
         started: {type: string, format: date-time, nullable: true}
         ended: {type: string, format: date-time, nullable: true}
         slices_planned: {type: integer}
         slices_stored: {type: integer}
+        sectors_planned: {type: integer, description: "Laser scans: stations x sectors of a sweep (corrected from the first stored sector)"}
+        sectors_stored: {type: integer, description: "Laser scans: sectors durable (PLY file fsync'd and renamed into place) and journalled"}
+        stations_planned: {type: integer}
         resumes: {type: integer, description: "How often the run was continued after the daemon stopped"}
         reason: {type: object, nullable: true, properties: {code: {type: string}, message: {type: string}}}
         folder: {type: string, description: "runs/<id>, relative to the daemon's storage"}
@@ -101,6 +106,9 @@ components:
             slices_acquired: {type: integer}
             slices_stored: {type: integer}
             slices_planned: {type: integer}
+            sectors_acquired: {type: integer}
+            sectors_stored: {type: integer}
+            sectors_planned: {type: integer}
         counters:
           type: object
           description: "retries, frames_dropped (0), acquisition_queue and processing_queue (QueueCounters), and at the end the engine's counters (bytes_written, queue_high_water, ...)"
@@ -112,16 +120,39 @@ components:
           description: "steps, slices_consumed, queue, results (one per step and channel: files, state, reason)"
         links: {type: object}
     Plan:
+      description: "A z-stack or a laser-scan plan (docs/configuration.md#plans); unknown fields are refused"
+      oneOf:
+        - {$ref: "#/components/schemas/ZStackPlan"}
+        - {$ref: "#/components/schemas/LaserScanPlan"}
+    ZStackPlan:
       type: object
-      description: "A z-stack plan (docs/configuration.md); unknown fields are refused"
-      required: [kind, settings, zstack]
+      required: [settings, zstack]
       additionalProperties: false
       properties:
-        kind: {type: string, enum: [zstack]}
+        kind: {type: string, enum: [zstack], description: "The default"}
         name: {type: string}
         settings: {type: object}
         zstack: {type: object}
         processing: {type: array, items: {type: string}}
+        time_scale: {type: number}
+        resume: {type: boolean}
+    LaserScanPlan:
+      type: object
+      required: [kind, stations]
+      additionalProperties: false
+      properties:
+        kind: {type: string, enum: [laser_scan]}
+        name: {type: string}
+        settings: {type: object, description: "Scanner properties (h_step_deg, v_step_deg, range_noise_m, ...); not the station pose"}
+        stations:
+          type: array
+          minItems: 1
+          items:
+            oneOf:
+              - {type: object, required: [x, y, z], additionalProperties: false, properties: {x: {type: number}, y: {type: number}, z: {type: number}, heading_deg: {type: number}}}
+              - {type: array, items: {type: number}, minItems: 3, maxItems: 4}
+        processing: {type: array, items: {type: string}, description: "tunnel, traces"}
+        tunnel: {type: object, required: [design], additionalProperties: false, properties: {design: {type: string, description: "Tunnel design file; relative: to the instrument profile's folder"}}}
         time_scale: {type: number}
         resume: {type: boolean}
 paths:
@@ -224,7 +255,7 @@ paths:
   /api/v1/runs/{id}/pause:
     parameters: [{$ref: "#/components/parameters/id"}]
     post:
-      summary: Pause a running run between slices
+      summary: Pause a running z-stack between slices (409 for laser scans)
       responses:
         "200": {description: OK, content: {application/json: {schema: {$ref: "#/components/schemas/Run"}}}}
         "409": {$ref: "#/components/responses/Error"}
@@ -249,7 +280,7 @@ paths:
   /api/v1/runs/{id}/journal:
     parameters: [{$ref: "#/components/parameters/id"}]
     get:
-      summary: The per-slice journal (one row per durable slice)
+      summary: "The journal: one row per durable slice ({slices: [...]}) or, for a laser scan, per durable sector ({sectors: [{index, station, sector, points, file, stored_at, recovered}]})"
       responses:
         "200": {description: OK, content: {application/json: {schema: {type: object}}}}
   /api/v1/runs/{id}/files:
@@ -270,9 +301,9 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
   /api/v1/live.png:
     get:
-      summary: The newest stored slice as PNG (newest-wins)
+      summary: "The newest stored slice as PNG (newest-wins); during a laser scan the newest sector seen from above, or (channel=deviation) the tunnel step's live deviation map"
       parameters:
-        - {name: channel, in: query, required: false, schema: {type: string}}
+        - {name: channel, in: query, required: false, schema: {type: string}, description: "A channel of the z-stack; laser scans: plan (default) or deviation"}
       responses:
         "200": {description: PNG, content: {image/png: {schema: {type: string, format: binary}}}}
         "404": {$ref: "#/components/responses/Error"}

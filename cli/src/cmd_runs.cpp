@@ -29,14 +29,17 @@ const RegisterCommand registered([](CLI::App& app, int& exit_code) {
     if (o->json) {
       fmt::print("{}\n", r->dump(2));
     } else {
-      fmt::print("{:<22} {:<12} {:>15}  {}\n", "RUN", "STATE", "SLICES", "NAME / REASON");
+      fmt::print("{:<22} {:<12} {:>15}  {}\n", "RUN", "STATE", "STORED", "NAME / REASON");
       for (const auto& run : (*r)["runs"]) {
         std::string note = run.value("name", "");
         if (run["reason"].is_object() && run["state"] != "done") {
           note += (note.empty() ? "" : ": ") + run["reason"].value("message", "");
         }
-        fmt::print("{:<22} {:<12} {:>7} / {:<5}  {}\n", run.value("id", ""), run.value("state", ""), run.value("slices_stored", 0),
-                   run.value("slices_planned", 0), note);
+        // Laser scans count sectors.
+        const bool laser = run.value("kind", "") == "laser_scan";
+        fmt::print("{:<22} {:<12} {:>7} / {:<5}  {}\n", run.value("id", ""), run.value("state", ""),
+                   run.value(laser ? "sectors_stored" : "slices_stored", 0), run.value(laser ? "sectors_planned" : "slices_planned", 0),
+                   laser ? "(sectors) " + note : note);
       }
     }
     exit_code = kExitOk;

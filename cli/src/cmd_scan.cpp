@@ -61,19 +61,17 @@ int run_scan(const ScanOptions& o) {
   if (!profile) return report(profile.error());
   acquisition::LaserScanPlan plan;
   // The plan may name the processing this command runs live (`processing: [tunnel]` with
-  // `tunnel: {design: FILE}`, relative to the plan's folder); --tunnel overrides it.
+  // `tunnel: {design: FILE}`, relative to the profile's folder as in lithoscand); --tunnel overrides it.
   const acquisition::PlanLimits limits{{"tunnel"}};
-  std::filesystem::path plan_base;
+  const std::filesystem::path plan_base = std::filesystem::path(o.profile).parent_path();
   if (!o.plan_file.empty()) {
     auto p = acquisition::load_laser_scan_plan(o.plan_file, limits);
     if (!p) return report(p.error());
     plan = *p;
-    plan_base = std::filesystem::path(o.plan_file).parent_path();
   } else if (auto node = profile->optional_child("scan")) {
     auto p = acquisition::parse_laser_scan_plan(*node, limits);
     if (!p) return report(p.error());
     plan = *p;
-    plan_base = std::filesystem::path(o.profile).parent_path();
   } else if (o.stations.empty()) {
     return report(Error{Errc::invalid_argument, fmt::format("{}: no scan plan: the profile has no 'scan:' map; give --plan FILE or --station x,y,z", o.profile)});
   }

@@ -14,13 +14,21 @@ int watch(const ServerOptions& server, const std::string& run, bool quiet) {
   ApiClient client(server);
   auto info = client.get("/api/v1/runs/" + run);
   if (!info) return report(info.error());
-  ProgressBar bar(fmt::format("run {}", run), info->value("slices_planned", 1u), !quiet);
+  // A laser scan counts sectors, a z-stack slices.
+  const bool laser = info->value("kind", "") == "laser_scan";
+  const char* stored_key = laser ? "sectors_stored" : "slices_stored";
+  const char* planned_key = laser ? "sectors_planned" : "slices_planned";
+  ProgressBar bar(fmt::format("run {}", run), std::max(1u, info->value(planned_key, 1u)), !quiet);
   std::vector<std::string> files;
   nlohmann::json final_state;
   auto r = client.follow("/api/v1/runs/" + run + "/events", 0, [&](const StreamEvent& ev) {
     const auto& doc = ev.data.contains("doc") ? ev.data["doc"] : nlohmann::json::object();
     if (ev.event == "event") {
-      bar.update(doc.value("slices_stored", 0u), fmt::format("z = {:.2f} um", doc.value("z_um", 0.0)));
+      if (laser) {
+        bar.update(doc.value(stored_key, 0u), fmt::format("station {} sector {}", doc.value("station", 0u), doc.value("sector", 0u)));
+      } else {
+        bar.update(doc.value(stored_key, 0u), fmt::format("z = {:.2f} um", doc.value("z_um", 0.0)));
+      }
     } else if (ev.event == "result") {
       for (const auto& f : doc.value("files", nlohmann::json::array())) files.push_back(f.get<std::string>());
       if (doc.value("state", "") == "failed" && !quiet) {
@@ -44,8 +52,8 @@ int watch(const ServerOptions& server, const std::string& run, bool quiet) {
   bar.finish();
   const std::string state = final_state.value("state", "");
   auto folder = client.get("/api/v1/runs/" + run);
-  fmt::print("Run {} {}: {} of {} slices stored\n", run, state, final_state.value("slices_stored", 0u),
-             final_state.value("slices_planned", 0u));
+  fmt::print("Run {} {}: {} of {} {} stored\n", run, state, final_state.value(stored_key, 0u), final_state.value(planned_key, 0u),
+             laser ? "sectors" : "slices");
   if (folder) fmt::print("  run folder (on the daemon's storage): {}\n", folder->value("folder", ""));
   if (!files.empty()) {
     fmt::print("Results (lithoscan fetch {} FILE):\n", run);

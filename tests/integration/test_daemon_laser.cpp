@@ -331,3 +331,32 @@ TEST(DaemonLaserScan, ALaserScanPlanOnAMicroscopeDaemonIsRefusedNamingTheProfile
   EXPECT_EQ(status, 400) << j;
   EXPECT_NE(j["error"].value("message", "").find("no laser scanner"), std::string::npos) << j;
 }
+
+TEST(DaemonLaserScan, SubmitWatchRunsAndFetchDriveALaserScanFromTheCommandLine) {
+  test::TempDir dir;
+  test::Daemon d(dir / "storage", tunnel_profile(dir.path()));
+  ASSERT_TRUE(d.start()) << d.log();
+  const std::string cli = test::cli_path().string();
+  const std::string server = " --server " + d.url();
+  // YAML, as a user writes it; the design relative to the profile's folder (the test's).
+  std::filesystem::copy_file(kDesign, dir / "design.yaml");
+  test::write_text(dir / "plan.yaml",
+                   "kind: laser_scan\nname: cli tunnel\nsettings: {h_step_deg: 1.0, v_step_deg: 1.0}\n"
+                   "stations:\n  - {x: 19.2874, y: -4.1597, z: 54.9512, heading_deg: 67.5}\n  - [28.4621, 18.0153, 54.6419, 67.5]\n"
+                   "processing: [tunnel]\ntunnel: {design: design.yaml}\n");
+  auto s = test::run(cli + " submit" + server + " " + (dir / "plan.yaml").string());
+  ASSERT_EQ(s.exit_code, 0) << s.err;
+  std::string id = s.out;
+  while (!id.empty() && (id.back() == '\n' || id.back() == ' ')) id.pop_back();
+  ASSERT_FALSE(id.empty());
+  auto w = test::run(cli + " watch" + server + " " + id);
+  EXPECT_EQ(w.exit_code, 0) << w.err;
+  EXPECT_NE(w.out.find("done: 72 of 72 sectors stored"), std::string::npos) << w.out;
+  EXPECT_NE(w.out.find("results/tunnel/deviation-map.png"), std::string::npos) << w.out;
+  EXPECT_NE(w.err.find("72/72"), std::string::npos) << w.err;  // the progress bar counts sectors
+  auto r = test::run(cli + " runs" + server);
+  EXPECT_NE(r.out.find("72 / 72"), std::string::npos) << r.out;
+  auto f = test::run(cli + " fetch" + server + " " + id + " results/tunnel/sections.csv -o " + (dir / "sections.csv").string());
+  ASSERT_EQ(f.exit_code, 0) << f.err;
+  EXPECT_NE(test::slurp_file(dir / "sections.csv").find("chainage_start_m"), std::string::npos);
+}
