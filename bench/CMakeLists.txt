@@ -22,6 +22,12 @@ if(TARGET lithoscan_test_support)
   target_compile_definitions(bench_daemon PRIVATE LITHOSCAND="$<TARGET_FILE:lithoscand>")
   add_dependencies(bench_daemon lithoscand lithoscan)
   lithoscan_target_warnings(bench_daemon)
+  # The hand-off latencies of a run alone and beside neighbour processes (BENCHMARKS.md, lithoscand
+  # under load: the throughput investigation).
+  add_executable(bench_wakeup bench_wakeup.cpp)
+  set_target_properties(bench_wakeup PROPERTIES RUNTIME_OUTPUT_DIRECTORY "${CMAKE_BINARY_DIR}/bench")
+  target_link_libraries(bench_wakeup PRIVATE lithoscan::core fmt::fmt Threads::Threads)
+  lithoscan_target_warnings(bench_wakeup)
 endif()
 
 lithoscan_benchmark(bench_confocal SOURCES bench_confocal.cpp

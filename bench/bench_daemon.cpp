@@ -30,14 +30,10 @@
 #include <thread>
 #include <vector>
 
-#include <sched.h>
-#include <signal.h>
-#include <sys/wait.h>
-#include <unistd.h>
-
 #include <fmt/format.h>
 
 #include "daemon_support.hpp"
+#include "neighbours.hpp"
 
 using namespace lithoscan;
 using nlohmann::json;
@@ -51,39 +47,6 @@ struct Args {
   std::string neighbour = "none";
 };
 
-// The neighbour processes of --neighbour, one per online core; stopped (by their pids) at exit.
-class Neighbours {
- public:
-  explicit Neighbours(const std::string& kind) {
-    if (kind == "none") return;
-    const long cores = std::max(1L, ::sysconf(_SC_NPROCESSORS_ONLN));
-    for (long i = 0; i < cores; ++i) {
-      const pid_t pid = ::fork();
-      if (pid == 0) {
-        if (kind == "idle") {
-          sched_param p{};
-          p.sched_priority = 0;
-          if (::sched_setscheduler(0, SCHED_IDLE, &p) != 0) std::_Exit(3);
-        }
-        volatile std::uint64_t spin = 0;
-        while (true) {
-          if (kind == "ticker") std::this_thread::sleep_for(std::chrono::milliseconds(1));
-          else spin = spin + 1;
-        }
-      }
-      if (pid > 0) pids_.push_back(pid);
-    }
-  }
-  ~Neighbours() {
-    for (pid_t p : pids_) ::kill(p, SIGKILL);
-    for (pid_t p : pids_) ::waitpid(p, nullptr, 0);
-  }
-  Neighbours(const Neighbours&) = delete;
-  Neighbours& operator=(const Neighbours&) = delete;
-
- private:
-  std::vector<pid_t> pids_;
-};
 
 std::int64_t now_us() {
   return std::chrono::duration_cast<std::chrono::microseconds>(std::chrono::system_clock::now().time_since_epoch()).count();
@@ -142,7 +105,17 @@ struct LoadResult {
   std::uint64_t requests = 0, failed_requests = 0;
   int frames_dropped = -1;
   int streams_complete = 0;  // streams that saw every slice event exactly once
+  std::string stages;        // where a slice's time goes (the engine's per-stage medians)
 };
+
+// The engine's per-slice stage medians (ms) and its fdatasync total (s) from a final run document.
+std::string stage_summary(const json& run) {
+  const auto& t = run["timings"];
+  auto med = [&](const char* k) { return t.contains(k) ? 1000.0 * t[k].value("median_s", 0.0) : 0.0; };
+  return fmt::format("acquire {:.2f} ms, queue wait {:.2f} ms, write {:.2f} ms, acquired->stored {:.2f} ms (medians); fdatasync total {:.2f} s",
+                     med("acquire_slice"), med("queue_wait"), med("write_slice"), med("acquired_to_stored"),
+                     run["counters"].value("sync_s", 0.0));
+}
 
 LoadResult run_with_clients(const Args& a, const std::filesystem::path& profile, int pollers, int streams) {
   test::TempDir dir;
@@ -218,6 +191,7 @@ LoadResult run_with_clients(const Args& a, const std::filesystem::path& profile,
   stop = true;
   for (auto& t : threads) t.join();
   r.frames_dropped = final_run["counters"].value("frames_dropped", -1);
+  r.stages = stage_summary(final_run);
   r.slices_per_s = throughput(stored_times_from_events_jsonl(d.storage() / "runs" / id / "events.jsonl"));
   d.terminate();
   return r;
@@ -315,22 +289,40 @@ int main(int argc, char** argv) {
   test::TempDir dir;
   const auto profile = dir / "profile.yaml";
   test::write_text(profile, std::string(test::slurp_file(test::source_dir() / "config/sim-confocal.yaml")));
-  if (a.neighbour != "none" && a.neighbour != "idle" && a.neighbour != "busy" && a.neighbour != "ticker") {
+  if (!bench::is_neighbour_kind(a.neighbour)) {
     fmt::print(stderr, "bench_daemon: --neighbour is none, idle, busy or ticker\n");
     return 2;
   }
   fmt::print("plan: {} slices, {}x{} px, 2 channels (fluorescence, reflection), processing summary, time scale 0; fsync {}; "
              "neighbour {}\n",
              a.slices, a.format, a.format, a.fsync ? "on" : "off", a.neighbour);
-  Neighbours neighbours(a.neighbour);
-  std::vector<double> peer, alone, loaded;
+  bench::Neighbours neighbours(a.neighbour);
+  std::vector<double> peer, alone, loaded, ratios;
   LoadResult last;
   std::vector<double> api_p50, api_p99, ev_p50, ev_p99;
   for (int rep = 0; rep < a.repeat; ++rep) {
     peer.push_back(a.peer ? run_peer(a, profile) : 0.0);
-    alone.push_back(run_with_clients(a, profile, 0, 0).slices_per_s);
-    if (a.loaded) last = run_with_clients(a, profile, a.pollers, a.streams);
+    // Alternate the order (alone first in odd repetitions, with clients first in even ones), so that a
+    // drift of the shared machine's load does not favour one side.
+    auto run_alone = [&] {
+      const auto lone = run_with_clients(a, profile, 0, 0);
+      alone.push_back(lone.slices_per_s);
+      fmt::print("  alone: {}\n", lone.stages);
+    };
+    auto run_loaded = [&] {
+      if (!a.loaded) return;
+      last = run_with_clients(a, profile, a.pollers, a.streams);
+      fmt::print("  with clients: {}\n", last.stages);
+    };
+    if (rep % 2 == 0) {
+      run_alone();
+      run_loaded();
+    } else {
+      run_loaded();
+      run_alone();
+    }
     loaded.push_back(last.slices_per_s);
+    ratios.push_back(alone.back() > 0 ? loaded.back() / alone.back() : 0.0);
     api_p50.push_back(quantile(last.api_ms, 0.5));
     api_p99.push_back(quantile(last.api_ms, 0.99));
     ev_p50.push_back(quantile(last.event_ms, 0.5));
@@ -345,10 +337,10 @@ int main(int argc, char** argv) {
   }
   fmt::print("median of {}: peer (lithoscan acquire) {:.2f} slices/s; daemon alone {:.2f} ({:.2f}x the peer); with {} pollers every {} ms "
              "and {} streams {:.2f} ({:.1f} % of alone); API latency p50 {:.2f} ms, p99 {:.2f} ms; stored->event at a client "
-             "p50 {:.2f} ms, p99 {:.2f} ms\n",
+             "p50 {:.2f} ms, p99 {:.2f} ms; median of the per-repetition ratios with / without clients {:.3f}\n",
              a.repeat, median(peer), median(alone), median(alone) / median(peer), a.pollers, a.interval_ms, a.streams,
              median(loaded), 100.0 * median(loaded) / median(alone), median(api_p50), median(api_p99), median(ev_p50),
-             median(ev_p99));
+             median(ev_p99), median(ratios));
   if (a.memory_slices > 0) memory_run(a, profile);
   return 0;
 }

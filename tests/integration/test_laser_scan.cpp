@@ -191,3 +191,74 @@ TEST(LaserScanEngine, AbortStopsAfterTheSectorInProgress) {
   EXPECT_FALSE(s.scanner->busy());
   EXPECT_FALSE(s.scanner->locked_for_run());
 }
+
+TEST(LaserScanEngine, AResumedScanKeepsTheStoredSectorsAndEndsAsTheUninterruptedScan) {
+  auto s = open(profile());
+  test::TempDir dir;
+  LaserScanEngine whole(*s.scanner);
+  auto full = whole.run(plan(kPlan), dir / "whole", nullptr);
+  ASSERT_TRUE(full);
+  ASSERT_EQ(full->state, RunState::done);
+  // Stop in the second station, then resume in the same folder.
+  LaserScanEngine engine(*s.scanner);
+  auto first = engine.run(plan(kPlan), dir / "run", [&](const RunDocument& d) {
+    if (d.kind == DocumentKind::event && d.body["sectors_stored"].get<std::uint32_t>() == full->sectors_stored / 2 + 2) engine.abort();
+  });
+  ASSERT_TRUE(first);
+  ASSERT_EQ(first->state, RunState::aborted);
+  const auto kept = stored_sectors(dir / "run");
+  ASSERT_EQ(kept.size(), first->sectors_stored);
+  ASSERT_EQ(kept.back().station, 1u);
+  std::vector<std::uint32_t> announced;
+  std::uint32_t first_sector = 0;
+  auto second = engine.run(plan(kPlan), dir / "run", [&](const RunDocument& d) {
+    if (d.kind == DocumentKind::start) first_sector = d.body["first_sector"].get<std::uint32_t>();
+    if (d.kind == DocumentKind::event) announced.push_back(d.body["sectors_stored"].get<std::uint32_t>());
+  }, RunOptions{true});
+  ASSERT_TRUE(second) << second.error().describe();
+  EXPECT_EQ(second->state, RunState::done);
+  EXPECT_EQ(first_sector, first->sectors_stored);
+  EXPECT_EQ(second->sectors_stored, full->sectors_stored);
+  ASSERT_FALSE(announced.empty());
+  EXPECT_EQ(announced.front(), first->sectors_stored + 1);  // numbering goes on; nothing announced twice
+  EXPECT_EQ(announced.size(), full->sectors_stored - first->sectors_stored);
+  // The second station swept again from its start; its stored sectors were not stored twice.
+  EXPECT_EQ(second->report["counters"]["sectors_swept_again"], kept.back().index + 1);
+  EXPECT_EQ(stored_sectors(dir / "run").size(), full->sectors_stored);
+  // scan.ply and truth.ply are those of the uninterrupted scan (the simulator is deterministic).
+  auto a = formats::read_point_cloud(dir / "whole/scan.ply");
+  auto b = formats::read_point_cloud(dir / "run/scan.ply");
+  ASSERT_TRUE(a && b);
+  ASSERT_EQ(a->cloud.size(), b->cloud.size());
+  for (std::size_t i = 0; i < a->cloud.size(); i += 97) EXPECT_EQ(a->cloud.points[i], b->cloud.points[i]) << i;
+  auto ta = formats::read_point_cloud(dir / "whole/truth.ply");
+  auto tb = formats::read_point_cloud(dir / "run/truth.ply");
+  ASSERT_TRUE(ta && tb);
+  EXPECT_EQ(ta->points_in_file, tb->points_in_file);
+  // A stored sector reads back with its place in the scan.
+  auto back = read_stored_sector(kept.back());
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->station, 1u);
+  EXPECT_EQ(back->index, kept.back().index);
+  EXPECT_EQ(back->sectors_total, full->sectors_stored / 2);
+  EXPECT_FALSE(back->points.empty());
+}
+
+TEST(LaserScanPlan, ProcessingTunnelAndResumeKeysAreReadAndChecked) {
+  auto doc = parse_config(std::string(kPlan) + "processing: [tunnel]\ntunnel: {design: d.yaml}\nresume: false\n", "plan.yaml");
+  ASSERT_TRUE(doc);
+  auto p = parse_laser_scan_plan(*doc, PlanLimits{{"tunnel"}});
+  ASSERT_TRUE(p) << p.error().message;
+  EXPECT_EQ(p->processing, std::vector<std::string>{"tunnel"});
+  EXPECT_EQ(p->tunnel_design, "d.yaml");
+  EXPECT_FALSE(p->resume_after_crash);
+  EXPECT_EQ(to_json(*p)["tunnel"]["design"], "d.yaml");
+  auto no_design = parse_config(std::string(kPlan) + "processing: [tunnel]\n", "plan.yaml");
+  auto e = parse_laser_scan_plan(*no_design, PlanLimits{{"tunnel"}});
+  ASSERT_FALSE(e);
+  EXPECT_NE(e.error().message.find("tunnel: {design: FILE}"), std::string::npos) << e.error().message;
+  auto unknown = parse_config(std::string(kPlan) + "processing: [nope]\n", "plan.yaml");
+  auto u = parse_laser_scan_plan(*unknown, PlanLimits{{"tunnel"}});
+  ASSERT_FALSE(u);
+  EXPECT_NE(u.error().message.find("plan.yaml:6"), std::string::npos) << u.error().message;
+}

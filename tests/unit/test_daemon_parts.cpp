@@ -223,3 +223,111 @@ TEST(ProcessingPipeline, AConsumerThatFallsBehindBlocksTheFeedAndTimesOutLoudly)
   EXPECT_EQ(p.counters().dropped, 0u);
   p.cancel();
 }
+
+TEST(RunStore, JournalsEachLaserScanSectorOnceAndCountsThemAsStored) {
+  test::TempDir dir;
+  auto store = RunStore::open(dir / "s.db");
+  ASSERT_TRUE(store) << store.error().describe();
+  RunRecord r;
+  r.id = "scan";
+  r.plan = R"({"kind":"laser_scan"})";
+  r.created = "t0";
+  r.slices_planned = 4;
+  ASSERT_TRUE((*store)->insert_run(r));
+  for (std::uint32_t k = 0; k < 3; ++k) {
+    const SectorRow row{k, k / 2, k % 2, 100 + k, "sectors/s0" + std::to_string(k / 2) + "_k000" + std::to_string(k % 2) + ".ply", "t", false};
+    ASSERT_TRUE((*store)->record_sector("scan", row, {k + 1, "event", "{}"}));
+  }
+  // A sector found again after a crash is journalled once.
+  ASSERT_TRUE((*store)->record_sector("scan", {1, 0, 1, 101, "sectors/s00_k0001.ply", "t", true}, {4, "event", "{}"}));
+  auto rows = (*store)->sector_journal("scan");
+  ASSERT_TRUE(rows);
+  ASSERT_EQ(rows->size(), 3u);
+  EXPECT_EQ((*rows)[2].station, 1u);
+  EXPECT_EQ((*rows)[2].sector, 0u);
+  EXPECT_EQ((*rows)[2].points, 102u);
+  EXPECT_FALSE((*rows)[1].recovered);
+  EXPECT_EQ((*store)->load_runs()->front().slices_stored, 3u);
+  EXPECT_TRUE((*store)->journal("scan")->empty());  // the slice journal is the z-stacks'
+}
+
+namespace {
+
+class SectorCounter final : public processing::SectorConsumer {
+ public:
+  explicit SectorCounter(std::vector<std::uint32_t>& seen) : seen_(seen) {}
+  Result<void> consume(const PointSector& s) override {
+    seen_.push_back(s.index);
+    return {};
+  }
+  Result<processing::Outputs> finish(const std::filesystem::path&, const processing::ProgressCallback&) override {
+    return processing::Outputs{};
+  }
+
+ private:
+  std::vector<std::uint32_t>& seen_;
+};
+
+std::shared_ptr<const PointSector> sector(std::uint32_t index) {
+  auto s = std::make_shared<PointSector>();
+  s->index = index;
+  s->points.points.assign(3, Eigen::Vector3d(1.0, 2.0, 3.0));
+  return s;
+}
+
+}  // namespace
+
+TEST(ProcessingPipeline, SectorStepsGetEverySectorInOrderAndSliceStepsRefuseLaserScans) {
+  test::TempDir dir;
+  std::vector<std::uint32_t> seen;
+  StepRegistry registry;
+  register_builtin_steps(registry);
+  registry.add_sector_step("count", "counts sectors", [&](const StepContext&) -> Result<std::unique_ptr<processing::SectorConsumer>> {
+    return std::unique_ptr<processing::SectorConsumer>(std::make_unique<SectorCounter>(seen));
+  });
+  StepContext laser;
+  laser.kind = "laser_scan";
+  auto summary = registry.bind("summary", laser);
+  ASSERT_FALSE(summary);
+  EXPECT_NE(summary.error().message.find("z-stack"), std::string::npos) << summary.error().message;
+  ASSERT_FALSE(registry.bind("count", StepContext{{"fluorescence"}, {1, 1, 1}, 3, {}, "zstack", {}}));
+  auto b = registry.bind("count", laser);
+  ASSERT_TRUE(b);
+  ProcessingPipeline p(std::move(*b), dir.path(), 2, std::chrono::seconds(5), {});
+  for (std::uint32_t k = 0; k < 5; ++k) ASSERT_TRUE(p.feed_sector(k, sector(k)));
+  p.finish();
+  auto results = p.wait();
+  ASSERT_EQ(results.size(), 1u);
+  EXPECT_FALSE(results[0].error);
+  EXPECT_EQ(seen, (std::vector<std::uint32_t>{0, 1, 2, 3, 4}));
+}
+
+TEST(ProcessingPipeline, AnItemDelayMakesAFastStepFallBehindAndTheFeedTimesOut) {
+  test::TempDir dir;
+  std::vector<std::uint32_t> seen;
+  std::vector<StepBinding> b;
+  b.push_back({"count", "", 0, nullptr, std::make_unique<SectorCounter>(seen)});
+  ProcessingPipeline p(std::move(b), dir.path(), 1, std::chrono::milliseconds(50), {});
+  p.set_item_delay(std::chrono::milliseconds(300));
+  Result<void> r;
+  for (std::uint32_t k = 0; k < 4 && r; ++k) r = p.feed_sector(k, sector(k));
+  ASSERT_FALSE(r);
+  EXPECT_EQ(r.error().code, Errc::resource_exhausted);
+  EXPECT_NE(r.error().message.find("sectors stayed full"), std::string::npos) << r.error().message;
+  EXPECT_GE(p.counters().push_timeouts, 1u);
+  EXPECT_EQ(p.counters().dropped, 0u);
+  p.cancel();
+}
+
+TEST(DaemonConfig, TheProcessingDelayIsReadAndBoundedForRehearsals) {
+  test::TempDir dir;
+  test::write_text(dir / "d.yaml", "processing: {queue_capacity: 2, queue_timeout_ms: 100, delay_ms: 250}\n");
+  auto c = load_daemon_config(dir / "d.yaml");
+  ASSERT_TRUE(c) << c.error().describe();
+  EXPECT_EQ(c->processing_delay, std::chrono::milliseconds(250));
+  EXPECT_EQ(c->processing_queue, 2u);
+  test::write_text(dir / "bad.yaml", "processing: {delay_ms: -1}\n");
+  auto bad = load_daemon_config(dir / "bad.yaml");
+  ASSERT_FALSE(bad);
+  EXPECT_NE(bad.error().message.find("delay_ms"), std::string::npos) << bad.error().message;
+}
