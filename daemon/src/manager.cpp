@@ -142,6 +142,13 @@ Result<std::string> plan_view_png(const PointCloud& pc) {
   return formats::encode_png(rgb, w, h, 3, static_cast<std::size_t>(w) * 3);
 }
 
+// A processing feed that failed stops the run's engine; a closed pipeline (shutdown) is not a failure.
+void keep_failure(Result<void> fed, std::optional<Error>& processing_error, const std::function<void()>& stop_engine) {
+  if (fed || fed.error().code == Errc::aborted) return;
+  processing_error = fed.error();
+  stop_engine();
+}
+
 bool reopen_after(Errc code) { return code == Errc::disconnected || code == Errc::hardware_fault || code == Errc::timeout; }
 
 }  // namespace
@@ -780,10 +787,7 @@ void RunManager::execute(const std::string& id) {
     std::lock_guard lock(mutex_);
     rec = runs_.at(id);
   }
-  auto fail_run = [&](const Error& e) {
-    log->error("run {}: {}", id, e.describe());
-    set_state(id, kFailed, e);
-  };
+  auto fail_run = [&](const Error& e) { fail_before_start(id, e); };
   auto doc = parse_config(rec.plan, fmt::format("plan of run {}", id));
   if (!doc) return fail_run(doc.error());
   if (is_laser_scan(rec)) return execute_laser_scan(id, *doc);
@@ -797,15 +801,8 @@ void RunManager::execute(const std::string& id) {
   const bool resuming = fs::exists(folder / "stack.ome.tif", ec);
   if (!resuming && fs::exists(folder, ec)) fs::remove_all(folder, ec);  // nothing was stored: start afresh
 
-  std::shared_lock instrument_lock(instrument_mutex_, std::defer_lock);
-  {
-    std::unique_lock reopen(instrument_mutex_);
-    if (needs_reopen_ || !instrument_) {
-      log->info("reopening the instrument before run {}", id);
-      if (auto r = open_instrument_locked(); !r) return fail_run(r.error().with_context("reopening the instrument"));
-    }
-  }
-  instrument_lock.lock();
+  auto instrument_lock = lock_instrument_for(id);
+  if (!instrument_lock) return fail_run(instrument_lock.error());
   if (!instrument_->microscope) return fail_run(Error{Errc::invalid_argument, "the instrument has no confocal microscope for a z-stack"});
   acquisition::EngineOptions eo;
   eo.queue_capacity = config_.engine_queue;
@@ -819,26 +816,13 @@ void RunManager::execute(const std::string& id) {
   if (!valid) return fail_run(valid.error());
   const auto& vs = valid->settings;
   StepContext ctx{vs.settings.channels, {vs.pixel_size_um, vs.pixel_size_y_um, plan->step_um}, plan->slices, folder, "zstack", {}};
-  std::vector<StepBinding> bindings;
-  for (const auto& step : plan->processing) {
-    auto b = steps_.bind(step, ctx);
-    if (!b) return fail_run(b.error());
-    for (auto& x : *b) bindings.push_back(std::move(x));
-  }
+  auto bindings = bind_steps(plan->processing, ctx);
+  if (!bindings) return fail_run(bindings.error());
   RunResults results;
-  auto pipeline_ptr = make_pipeline(id, std::move(bindings), folder, results);
+  auto pipeline_ptr = make_pipeline(id, std::move(*bindings), folder, results);
   ProcessingPipeline& pipeline = *pipeline_ptr;
   // The API reaches the engine and the pipeline through active_ until they go out of scope here.
-  struct Detach {
-    RunManager& m;
-    ~Detach() {
-      std::lock_guard lock(m.mutex_);
-      if (m.active_) {
-        m.active_->engine = nullptr;
-        m.active_->pipeline = nullptr;
-      }
-    }
-  } detach{*this};
+  const DetachActive detach{*this};
   {
     std::lock_guard lock(mutex_);
     active_->engine = &engine;
@@ -879,16 +863,10 @@ void RunManager::execute(const std::string& id) {
         }
         for (std::uint32_t k = 0; k < first_slice; ++k) {
           if (journalled[k]) continue;
-          std::lock_guard lock(emit_mutex_);
-          StoredDocument sd;
-          sd.seq = ++seq_[id];
-          sd.kind = "event";
-          sd.body = json{{"kind", "event"}, {"seq", sd.seq},
-                         {"doc", {{"run_id", id}, {"slice", k}, {"z_um", plan->z_at(k)}, {"slices_stored", k + 1},
-                                  {"slices_planned", plan->slices}, {"recovered", true}, {"file", "stack.ome.tif"}}}}
-                        .dump();
-          if (auto r = store_->record_slice(id, {k, plan->z_at(k), now_utc(), true}, sd); !r) log->error("{}", r.error().describe());
-          hub_.publish(id, std::move(sd));
+          record_event(id, "event",
+                       {{"run_id", id}, {"slice", k}, {"z_um", plan->z_at(k)}, {"slices_stored", k + 1},
+                        {"slices_planned", plan->slices}, {"recovered", true}, {"file", "stack.ome.tif"}},
+                       [&](const StoredDocument& sd) { return store_->record_slice(id, {k, plan->z_at(k), now_utc(), true}, sd); });
         }
         if (!pipeline.empty()) {
           std::vector<ImageStack> stacks;
@@ -922,35 +900,18 @@ void RunManager::execute(const std::string& id) {
     }
     if (d.kind == acquisition::DocumentKind::event) {
       const std::uint32_t k = body.value("slice", 0u);
-      {
-        std::lock_guard lock(emit_mutex_);
-        StoredDocument sd;
-        sd.seq = ++seq_[id];
-        sd.kind = kind;
-        sd.body = json{{"kind", kind}, {"seq", sd.seq}, {"doc", body}}.dump();
-        if (auto r = store_->record_slice(id, {k, body.value("z_um", 0.0), body.value("time", std::string()), false}, sd); !r) {
-          log->error("{}", r.error().describe());
-        }
-        hub_.publish(id, std::move(sd));
-      }
+      record_event(id, kind, body, [&](const StoredDocument& sd) {
+        return store_->record_slice(id, {k, body.value("z_um", 0.0), body.value("time", std::string()), false}, sd);
+      });
       {
         std::lock_guard lock(mutex_);
         auto& r = runs_.at(id);
         r.slices_stored = std::max(r.slices_stored, k + 1);
         ++slices_stored_total_;
       }
-      {
-        std::lock_guard lock(live_->mutex);
-        if (live_->frames && live_->viewed_version != live_->version) ++live_->replaced_unviewed;
-        live_->frames = d.frames;
-        ++live_->version;
-      }
+      show_live(d.frames, nullptr);
       if (!processing_error && d.frames) {
-        // A closed pipeline (shutdown) is not a processing failure: the run is being interrupted.
-        if (auto r = pipeline.feed(k, d.frames); !r && r.error().code != Errc::aborted) {
-          processing_error = r.error();
-          engine.abort();
-        }
+        keep_failure(pipeline.feed(k, d.frames), processing_error, [&] { engine.abort(); });
       }
       return;
     }
@@ -958,8 +919,7 @@ void RunManager::execute(const std::string& id) {
   };
 
   auto summary = engine.run(*plan, folder, on_document, acquisition::RunOptions{resuming});
-  const auto [final_state, reason] = summary ? conclude(summary->state, summary->error, processing_error, pipeline)
-                                             : conclude(acquisition::RunState::failed, summary.error(), processing_error, pipeline, true);
+  const auto [final_state, reason] = conclude(engine_end(summary), processing_error, pipeline);
   {
     std::lock_guard lock(mutex_);
     auto& r = runs_.at(id);
@@ -974,8 +934,62 @@ void RunManager::execute(const std::string& id) {
     }
     record_outcome_locked(r, final_state, reason, plan->processing, results, pipeline);
   }
-  set_state(id, final_state, reason);
-  log->info("run {} {}{}", id, final_state, reason ? ": " + reason->message : "");
+  end_run(id, final_state, reason);
+}
+
+void RunManager::record_event(const std::string& id, const std::string& kind, json body,
+                              const std::function<Result<void>(const StoredDocument&)>& journal) {
+  std::lock_guard lock(emit_mutex_);
+  StoredDocument sd;
+  sd.seq = ++seq_[id];
+  sd.kind = kind;
+  sd.body = json{{"kind", kind}, {"seq", sd.seq}, {"doc", std::move(body)}}.dump();
+  if (auto r = journal(sd); !r) log::get("daemon")->error("{}", r.error().describe());
+  hub_.publish(id, std::move(sd));
+}
+
+void RunManager::show_live(std::shared_ptr<const FrameSet> frames, std::shared_ptr<const PointSector> sector) {
+  std::lock_guard lock(live_->mutex);
+  const bool had = live_->frames || live_->sector;
+  if (had && live_->viewed_version != live_->version) ++live_->replaced_unviewed;
+  live_->frames = std::move(frames);
+  live_->sector = std::move(sector);
+  ++live_->version;
+}
+
+void RunManager::fail_before_start(const std::string& id, const Error& e) {
+  log::get("daemon")->error("run {}: {}", id, e.describe());
+  set_state(id, kFailed, e);
+}
+
+Result<std::shared_lock<std::shared_mutex>> RunManager::lock_instrument_for(const std::string& id) {
+  {
+    std::unique_lock reopen(instrument_mutex_);
+    if (needs_reopen_ || !instrument_) {
+      log::get("daemon")->info("reopening the instrument before run {}", id);
+      if (auto r = open_instrument_locked(); !r) return fail(r.error().with_context("reopening the instrument"));
+    }
+  }
+  return std::shared_lock(instrument_mutex_);
+}
+
+Result<std::vector<StepBinding>> RunManager::bind_steps(const std::vector<std::string>& steps, const StepContext& ctx) const {
+  std::vector<StepBinding> bindings;
+  for (const auto& step : steps) {
+    auto b = steps_.bind(step, ctx);
+    if (!b) return fail(b.error());
+    for (auto& x : *b) bindings.push_back(std::move(x));
+  }
+  return bindings;
+}
+
+RunManager::DetachActive::~DetachActive() {
+  std::lock_guard lock(m.mutex_);
+  if (m.active_) {
+    m.active_->engine = nullptr;
+    m.active_->scan_engine = nullptr;
+    m.active_->pipeline = nullptr;
+  }
 }
 
 std::unique_ptr<ProcessingPipeline> RunManager::make_pipeline(const std::string& id, std::vector<StepBinding> bindings,
@@ -999,9 +1013,16 @@ std::unique_ptr<ProcessingPipeline> RunManager::make_pipeline(const std::string&
   return pipeline;
 }
 
-std::pair<std::string, std::optional<Error>> RunManager::conclude(acquisition::RunState st, std::optional<Error> engine_error,
-                                                                  const std::optional<Error>& processing_error,
-                                                                  ProcessingPipeline& pipeline, bool engine_failed) {
+void RunManager::end_run(const std::string& id, const std::string& final_state, const std::optional<Error>& reason) {
+  set_state(id, final_state, reason);
+  log::get("daemon")->info("run {} {}{}", id, final_state, reason ? ": " + reason->message : "");
+}
+
+std::pair<std::string, std::optional<Error>> RunManager::conclude(const EngineEnd& end, const std::optional<Error>& processing_error,
+                                                                  ProcessingPipeline& pipeline) {
+  const bool engine_failed = !end.ran;
+  const acquisition::RunState st = end.state;
+  const std::optional<Error>& engine_error = end.error;
   const bool interrupting = [&] {
     std::lock_guard lock(mutex_);
     return active_->interrupting;
@@ -1142,10 +1163,7 @@ ApiResult<json> RunManager::submit_laser_scan(const ConfigNode& doc) {
 
 void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc) {
   auto log = log::get("daemon");
-  auto fail_run = [&](const Error& e) {
-    log->error("run {}: {}", id, e.describe());
-    set_state(id, kFailed, e);
-  };
+  auto fail_run = [&](const Error& e) { fail_before_start(id, e); };
   acquisition::PlanLimits limits;
   limits.processing = steps_.names();
   auto plan = acquisition::parse_laser_scan_plan(doc, limits);
@@ -1155,15 +1173,8 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
   const bool resuming = !acquisition::stored_sectors(folder).empty();
   if (!resuming && fs::exists(folder, ec)) fs::remove_all(folder, ec);  // nothing was stored: start afresh
 
-  std::shared_lock instrument_lock(instrument_mutex_, std::defer_lock);
-  {
-    std::unique_lock reopen(instrument_mutex_);
-    if (needs_reopen_ || !instrument_) {
-      log->info("reopening the instrument before run {}", id);
-      if (auto r = open_instrument_locked(); !r) return fail_run(r.error().with_context("reopening the instrument"));
-    }
-  }
-  instrument_lock.lock();
+  auto instrument_lock = lock_instrument_for(id);
+  if (!instrument_lock) return fail_run(instrument_lock.error());
   hal::LaserScanner* scanner = scanner_locked();
   if (!scanner) return fail_run(Error{Errc::invalid_argument, "the instrument has no laser scanner for a laser scan"});
   acquisition::ScanEngineOptions eo;
@@ -1174,25 +1185,12 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
   acquisition::LaserScanEngine engine(*scanner, eo);
   if (auto v = engine.validate(*plan); !v) return fail_run(v.error());
   const StepContext ctx = laser_context(*plan, folder);
-  std::vector<StepBinding> bindings;
-  for (const auto& step : plan->processing) {
-    auto b = steps_.bind(step, ctx);
-    if (!b) return fail_run(b.error());
-    for (auto& x : *b) bindings.push_back(std::move(x));
-  }
+  auto bindings = bind_steps(plan->processing, ctx);
+  if (!bindings) return fail_run(bindings.error());
   RunResults results;
-  auto pipeline_ptr = make_pipeline(id, std::move(bindings), folder, results);
+  auto pipeline_ptr = make_pipeline(id, std::move(*bindings), folder, results);
   ProcessingPipeline& pipeline = *pipeline_ptr;
-  struct Detach {
-    RunManager& m;
-    ~Detach() {
-      std::lock_guard lock(m.mutex_);
-      if (m.active_) {
-        m.active_->scan_engine = nullptr;
-        m.active_->pipeline = nullptr;
-      }
-    }
-  } detach{*this};
+  const DetachActive detach{*this};
   {
     std::lock_guard lock(mutex_);
     active_->scan_engine = &engine;
@@ -1241,18 +1239,11 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
         }
         if (!journalled[k]) {
           const std::string file = fs::relative(stored[k].file, folder).generic_string();
-          std::lock_guard lock(emit_mutex_);
-          StoredDocument sd;
-          sd.seq = ++seq_[id];
-          sd.kind = "event";
-          sd.body = json{{"kind", "event"}, {"seq", sd.seq},
-                         {"doc", {{"run_id", id}, {"station", stored[k].station}, {"sector", stored[k].index}, {"sectors_stored", k + 1},
-                                  {"points", sector->points.size()}, {"recovered", true}, {"file", file}}}}
-                        .dump();
-          if (auto r = store_->record_sector(id, {k, stored[k].station, stored[k].index, sector->points.size(), file, now_utc(), true}, sd); !r) {
-            log->error("{}", r.error().describe());
-          }
-          hub_.publish(id, std::move(sd));
+          const SectorRow row{k, stored[k].station, stored[k].index, sector->points.size(), file, now_utc(), true};
+          record_event(id, "event",
+                       {{"run_id", id}, {"station", row.station}, {"sector", row.sector}, {"sectors_stored", k + 1},
+                        {"points", row.points}, {"recovered", true}, {"file", file}},
+                       [&](const StoredDocument& sd) { return store_->record_sector(id, row, sd); });
         }
         if (pipeline.empty()) continue;
         if (auto r = pipeline.feed_sector(k, std::make_shared<const PointSector>(std::move(*sector))); !r) {
@@ -1267,17 +1258,9 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
     if (d.kind == acquisition::DocumentKind::event) {
       const std::uint32_t stored_count = body.value("sectors_stored", 1u);
       const std::uint32_t k = stored_count == 0 ? 0 : stored_count - 1;
-      {
-        std::lock_guard lock(emit_mutex_);
-        StoredDocument sd;
-        sd.seq = ++seq_[id];
-        sd.kind = kind;
-        sd.body = json{{"kind", kind}, {"seq", sd.seq}, {"doc", body}}.dump();
-        const SectorRow row{k, body.value("station", 0u), body.value("sector", 0u), body.value("points", std::uint64_t{0}),
-                            body.value("file", std::string()), body.value("time", std::string()), false};
-        if (auto r = store_->record_sector(id, row, sd); !r) log->error("{}", r.error().describe());
-        hub_.publish(id, std::move(sd));
-      }
+      const SectorRow row{k, body.value("station", 0u), body.value("sector", 0u), body.value("points", std::uint64_t{0}),
+                          body.value("file", std::string()), body.value("time", std::string()), false};
+      record_event(id, kind, body, [&](const StoredDocument& sd) { return store_->record_sector(id, row, sd); });
       {
         std::lock_guard lock(mutex_);
         auto& r = runs_.at(id);
@@ -1289,17 +1272,9 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
         }
         ++slices_stored_total_;
       }
-      {
-        std::lock_guard lock(live_->mutex);
-        if (live_->sector && live_->viewed_version != live_->version) ++live_->replaced_unviewed;
-        live_->sector = d.sector;
-        ++live_->version;
-      }
+      show_live(nullptr, d.sector);
       if (!processing_error && d.sector) {
-        if (auto r = pipeline.feed_sector(k, d.sector); !r && r.error().code != Errc::aborted) {
-          processing_error = r.error();
-          engine.abort();
-        }
+        keep_failure(pipeline.feed_sector(k, d.sector), processing_error, [&] { engine.abort(); });
       }
       return;
     }
@@ -1307,8 +1282,7 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
   };
 
   auto summary = engine.run(*plan, folder, on_document, acquisition::RunOptions{resuming});
-  const auto [final_state, reason] = summary ? conclude(summary->state, summary->error, processing_error, pipeline)
-                                             : conclude(acquisition::RunState::failed, summary.error(), processing_error, pipeline, true);
+  const auto [final_state, reason] = conclude(engine_end(summary), processing_error, pipeline);
   {
     std::lock_guard lock(mutex_);
     auto& r = runs_.at(id);
@@ -1324,8 +1298,7 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
     }
     record_outcome_locked(r, final_state, reason, plan->processing, results, pipeline);
   }
-  set_state(id, final_state, reason);
-  log->info("run {} {}{}", id, final_state, reason ? ": " + reason->message : "");
+  end_run(id, final_state, reason);
 }
 
 }  // namespace lithoscan::daemon

@@ -15,6 +15,7 @@
 #pragma once
 
 #include <condition_variable>
+#include <functional>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -105,16 +106,41 @@ class RunManager {
   void executor_loop();
   void execute(const std::string& id);
   void execute_laser_scan(const std::string& id, const ConfigNode& doc);
+  void fail_before_start(const std::string& id, const Error& e);
+  // A stored slice's or sector's `event` document: journalled by `journal` with it in one transaction,
+  // then published (the journal row and the event are durable before any client sees them).
+  void record_event(const std::string& id, const std::string& kind, nlohmann::json body,
+                    const std::function<Result<void>(const StoredDocument&)>& journal);
+  void show_live(std::shared_ptr<const FrameSet> frames, std::shared_ptr<const PointSector> sector);  // newest wins
+  // Reopens the instrument when a device failure asked for it, then holds it shared for a run.
+  Result<std::shared_lock<std::shared_mutex>> lock_instrument_for(const std::string& id);
+  Result<std::vector<StepBinding>> bind_steps(const std::vector<std::string>& steps, const StepContext& ctx) const;
+  // Clears active_'s engine and pipeline pointers when a run's execution leaves scope.
+  struct DetachActive {
+    RunManager& m;
+    ~DetachActive();
+  };
   ApiResult<nlohmann::json> enqueue(RunRecord rec, const std::vector<std::string>& processing);
   ApiResult<nlohmann::json> submit_laser_scan(const ConfigNode& doc);
   hal::LaserScanner* scanner_locked() const;  // instrument_mutex_ held
   StepContext laser_context(const acquisition::LaserScanPlan& plan, const std::filesystem::path& folder) const;
   std::unique_ptr<ProcessingPipeline> make_pipeline(const std::string& id, std::vector<StepBinding> bindings,
                                                     const std::filesystem::path& folder, RunResults& results);
+  // How an engine's run() ended: it ran (to a final state, maybe with an error) or it failed to run.
+  struct EngineEnd {
+    bool ran = false;
+    acquisition::RunState state = acquisition::RunState::failed;
+    std::optional<Error> error;
+  };
+  template <class Summary>
+  static EngineEnd engine_end(const Result<Summary>& s) {
+    if (!s) return {false, acquisition::RunState::failed, s.error()};
+    return {true, s->state, s->error};
+  }
   // The final state of a run from its engine's end and its processing (finishing or cancelling it).
-  std::pair<std::string, std::optional<Error>> conclude(acquisition::RunState st, std::optional<Error> engine_error,
-                                                        const std::optional<Error>& processing_error, ProcessingPipeline& pipeline,
-                                                        bool engine_failed = false);
+  std::pair<std::string, std::optional<Error>> conclude(const EngineEnd& end, const std::optional<Error>& processing_error,
+                                                        ProcessingPipeline& pipeline);
+  void end_run(const std::string& id, const std::string& final_state, const std::optional<Error>& reason);
   void record_outcome_locked(RunRecord& r, const std::string& final_state, const std::optional<Error>& reason,
                              const std::vector<std::string>& steps, RunResults& results, ProcessingPipeline& pipeline);
   static bool is_laser_scan(const RunRecord& rec);
