@@ -6,6 +6,10 @@
 //   3. the same run with P pollers (GET /api/v1/runs/{id} in a loop, I ms apart) and S event streams:
 //      API latency p50/p99, stored -> event latency at the stream clients, dropped frames, throughput,
 //   4. a long run (--memory-slices) with the daemon's resident memory sampled every 100 ms.
+// With --laser 1 the runs are instead the laser scan of config/plans/demo-tunnel.yaml (the simulated
+// tunnel scanner, 2 stations x 36 sectors, processing [tunnel]) and the peer is `lithoscan scan
+// --tunnel` of the same plan: throughput in sectors per second, and the time from the last sector
+// stored to the tunnel step's result.
 // Throughput is slices per second between the first and the last slice stored (from the `event`
 // documents' stored_unix_us), so the simulator's ground-truth export before the first slice is excluded.
 //
@@ -31,6 +35,7 @@
 #include <vector>
 
 #include <fmt/format.h>
+#include <yaml-cpp/yaml.h>
 
 #include "daemon_support.hpp"
 #include "neighbours.hpp"
@@ -43,7 +48,7 @@ namespace {
 
 struct Args {
   int slices = 200, format = 256, pollers = 50, streams = 10, interval_ms = 20, memory_slices = 1000, repeat = 3;
-  int fsync = 1, loaded = 1, peer = 1;
+  int fsync = 1, loaded = 1, peer = 1, laser = 0;
   std::string neighbour = "none";
 };
 
@@ -106,7 +111,30 @@ struct LoadResult {
   int frames_dropped = -1;
   int streams_complete = 0;  // streams that saw every slice event exactly once
   std::string stages;        // where a slice's time goes (the engine's per-stage medians)
+  double result_after_s = 0;  // laser scans: the tunnel step's finish() after the last sector
 };
+
+// The laser-scan plan and profile of --laser: config/plans/demo-tunnel.yaml on config/sim-tunnel.yaml.
+std::filesystem::path laser_profile(const std::filesystem::path& dir) {
+  std::string text = test::slurp_file(test::source_dir() / "config/sim-tunnel.yaml");
+  const std::string key = "design_file: designs/example-circular.yaml";
+  text.replace(text.find(key), key.size(), "design_file: " + (test::source_dir() / "config/designs/example-circular.yaml").string());
+  test::write_text(dir / "tunnel.yaml", text);
+  return dir / "tunnel.yaml";
+}
+
+json laser_plan_json() {
+  auto doc = YAML::LoadFile((test::source_dir() / "config/plans/demo-tunnel.yaml").string());
+  json p{{"kind", "laser_scan"}, {"name", "bench"}, {"processing", {"tunnel"}}, {"time_scale", 0}};
+  p["settings"] = {{"h_step_deg", doc["settings"]["h_step_deg"].as<double>()}, {"v_step_deg", doc["settings"]["v_step_deg"].as<double>()}};
+  p["stations"] = json::array();
+  for (const auto& st : doc["stations"]) {
+    p["stations"].push_back({{"x", st["x"].as<double>()}, {"y", st["y"].as<double>()}, {"z", st["z"].as<double>()},
+                             {"heading_deg", st["heading_deg"].as<double>()}});
+  }
+  p["tunnel"] = {{"design", (test::source_dir() / "config/designs/example-circular.yaml").string()}};
+  return p;
+}
 
 // The engine's per-slice stage medians (ms) and its fdatasync total (s) from a final run document.
 std::string stage_summary(const json& run) {
@@ -130,8 +158,13 @@ LoadResult run_with_clients(const Args& a, const std::filesystem::path& profile,
     std::exit(1);
   }
   auto c = d.client();
-  const std::string id = test::submit(c, plan(a.slices, a.format));
-  if (id.empty()) std::exit(1);
+  json answer;
+  const std::string id = test::submit(c, a.laser ? laser_plan_json() : plan(a.slices, a.format), &answer);
+  if (id.empty()) {
+    fmt::print(stderr, "bench_daemon: the plan was refused: {}\n", answer.dump());
+    std::exit(1);
+  }
+  const int pieces = a.laser ? answer.value("sectors_planned", 0) : a.slices;
   LoadResult r;
   std::atomic<bool> stop{false};
   std::mutex m;
@@ -155,12 +188,12 @@ LoadResult run_with_clients(const Args& a, const std::filesystem::path& profile,
           auto j = json::parse(block.substr(p + 6), nullptr, false);
           if (!j.is_object() || j.value("kind", "") != "event") continue;
           const auto& doc = j["doc"];
-          ++seen[doc.value("slice", -1)];
+          ++seen[doc.contains("slice") ? doc.value("slice", -1) : doc.value("sectors_stored", -1)];
           lat.push_back(static_cast<double>(t - doc.value("stored_unix_us", t)) / 1000.0);
         }
         return true;
       });
-      bool complete = static_cast<int>(seen.size()) == a.slices;
+      bool complete = static_cast<int>(seen.size()) == pieces;
       for (const auto& [k, n] : seen) complete = complete && n == 1;
       (void)s;
       std::lock_guard lock(m);
@@ -191,7 +224,13 @@ LoadResult run_with_clients(const Args& a, const std::filesystem::path& profile,
   stop = true;
   for (auto& t : threads) t.join();
   r.frames_dropped = final_run["counters"].value("frames_dropped", -1);
-  r.stages = stage_summary(final_run);
+  r.stages = a.laser ? std::string() : stage_summary(final_run);
+  if (a.laser) {
+    const auto& results = final_run["processing"]["results"];
+    r.result_after_s = results.empty() ? -1.0 : results[0].value("seconds", -1.0);  // the tunnel step's finish()
+    r.stages = fmt::format("state {}, {} sectors, tunnel finish() {:.2f} s after the last sector", final_run.value("state", ""),
+                           final_run.value("sectors_stored", 0), r.result_after_s);
+  }
   r.slices_per_s = throughput(stored_times_from_events_jsonl(d.storage() / "runs" / id / "events.jsonl"));
   d.terminate();
   return r;
@@ -199,6 +238,21 @@ LoadResult run_with_clients(const Args& a, const std::filesystem::path& profile,
 
 double run_peer(const Args& a, const std::filesystem::path& profile) {
   test::TempDir dir;
+  if (a.laser) {
+    // `lithoscan scan --tunnel` of the same plan: the engine and the same tunnel consumer, no daemon.
+    json p = laser_plan_json();
+    p.erase("tunnel");
+    p["processing"] = json::array();
+    test::write_text(dir / "plan.json", p.dump());
+    auto r = test::run(test::cli_path().string() + " scan --quiet --profile " + profile.string() + " --plan " + (dir / "plan.json").string() +
+                       " --tunnel " + (test::source_dir() / "config/designs/example-circular.yaml").string() + " --out " +
+                       (dir / "run").string());
+    if (r.exit_code != 0) {
+      fmt::print(stderr, "bench_daemon: lithoscan scan failed: {}\n", r.err);
+      std::exit(1);
+    }
+    return throughput(stored_times_from_events_jsonl(dir / "run/events.jsonl"));
+  }
   json p = plan(a.slices, a.format);
   p["processing"] = json::array();  // the CLI runs no processing: the peer is the engine alone
   test::write_text(dir / "plan.json", p.dump());
@@ -280,6 +334,7 @@ int main(int argc, char** argv) {
     else if (k == "--fsync") a.fsync = v;
     else if (k == "--loaded") a.loaded = v;
     else if (k == "--peer") a.peer = v;
+    else if (k == "--laser") a.laser = v;
     else if (k == "--neighbour") a.neighbour = argv[i + 1];
     else {
       fmt::print(stderr, "bench_daemon: unknown option {}\n", k);
@@ -289,29 +344,33 @@ int main(int argc, char** argv) {
   test::TempDir dir;
   const auto profile = dir / "profile.yaml";
   test::write_text(profile, std::string(test::slurp_file(test::source_dir() / "config/sim-confocal.yaml")));
+  const auto scanner_profile = laser_profile(dir.path());
   if (!bench::is_neighbour_kind(a.neighbour)) {
     fmt::print(stderr, "bench_daemon: --neighbour is none, idle, busy or ticker\n");
     return 2;
   }
-  fmt::print("plan: {} slices, {}x{} px, 2 channels (fluorescence, reflection), processing summary, time scale 0; fsync {}; "
+  if (a.laser) fmt::print("laser scan: config/plans/demo-tunnel.yaml on config/sim-tunnel.yaml, processing tunnel (the --slices, --format and --fsync options do not apply)\n");
+  else fmt::print("plan: {} slices, {}x{} px, 2 channels (fluorescence, reflection), processing summary, time scale 0; fsync {}; "
              "neighbour {}\n",
              a.slices, a.format, a.format, a.fsync ? "on" : "off", a.neighbour);
   bench::Neighbours neighbours(a.neighbour);
   std::vector<double> peer, alone, loaded, ratios;
+  const char* unit = a.laser ? "sectors" : "slices";
   LoadResult last;
   std::vector<double> api_p50, api_p99, ev_p50, ev_p99;
   for (int rep = 0; rep < a.repeat; ++rep) {
-    peer.push_back(a.peer ? run_peer(a, profile) : 0.0);
+    const auto& used = a.laser ? scanner_profile : profile;
+    peer.push_back(a.peer ? run_peer(a, used) : 0.0);
     // Alternate the order (alone first in odd repetitions, with clients first in even ones), so that a
     // drift of the shared machine's load does not favour one side.
     auto run_alone = [&] {
-      const auto lone = run_with_clients(a, profile, 0, 0);
+      const auto lone = run_with_clients(a, used, 0, 0);
       alone.push_back(lone.slices_per_s);
       fmt::print("  alone: {}\n", lone.stages);
     };
     auto run_loaded = [&] {
       if (!a.loaded) return;
-      last = run_with_clients(a, profile, a.pollers, a.streams);
+      last = run_with_clients(a, used, a.pollers, a.streams);
       fmt::print("  with clients: {}\n", last.stages);
     };
     if (rep % 2 == 0) {
@@ -327,20 +386,20 @@ int main(int argc, char** argv) {
     api_p99.push_back(quantile(last.api_ms, 0.99));
     ev_p50.push_back(quantile(last.event_ms, 0.5));
     ev_p99.push_back(quantile(last.event_ms, 0.99));
-    fmt::print("repetition {}: peer {:.2f} slices/s, daemon alone {:.2f}, daemon with clients {:.2f}; API p50 {:.2f} ms p99 {:.2f} ms "
+    fmt::print("repetition {}: peer {:.2f} {}/s, daemon alone {:.2f}, daemon with clients {:.2f}; API p50 {:.2f} ms p99 {:.2f} ms "
                "({} requests, {} failed); stored->event p50 {:.2f} ms p99 {:.2f} ms ({} events); frames dropped {}; "
-               "streams with every slice once {}/{}\n",
-               rep + 1, peer.back(), alone.back(), loaded.back(), api_p50.back(), api_p99.back(), last.requests,
-               last.failed_requests, ev_p50.back(), ev_p99.back(), last.event_ms.size(), last.frames_dropped, last.streams_complete,
+               "streams with every {} once {}/{}\n",
+               rep + 1, peer.back(), unit, alone.back(), loaded.back(), api_p50.back(), api_p99.back(), last.requests,
+               last.failed_requests, ev_p50.back(), ev_p99.back(), last.event_ms.size(), last.frames_dropped, a.laser ? "sector" : "slice", last.streams_complete,
                a.streams);
     std::fflush(stdout);
   }
-  fmt::print("median of {}: peer (lithoscan acquire) {:.2f} slices/s; daemon alone {:.2f} ({:.2f}x the peer); with {} pollers every {} ms "
+  fmt::print("median of {}: peer ({}) {:.2f} {}/s; daemon alone {:.2f} ({:.2f}x the peer); with {} pollers every {} ms "
              "and {} streams {:.2f} ({:.1f} % of alone); API latency p50 {:.2f} ms, p99 {:.2f} ms; stored->event at a client "
              "p50 {:.2f} ms, p99 {:.2f} ms; median of the per-repetition ratios with / without clients {:.3f}\n",
-             a.repeat, median(peer), median(alone), median(alone) / median(peer), a.pollers, a.interval_ms, a.streams,
+             a.repeat, a.laser ? "lithoscan scan --tunnel" : "lithoscan acquire", median(peer), unit, median(alone), median(alone) / median(peer), a.pollers, a.interval_ms, a.streams,
              median(loaded), 100.0 * median(loaded) / median(alone), median(api_p50), median(api_p99), median(ev_p50),
              median(ev_p99), median(ratios));
-  if (a.memory_slices > 0) memory_run(a, profile);
+  if (a.memory_slices > 0 && !a.laser) memory_run(a, profile);
   return 0;
 }

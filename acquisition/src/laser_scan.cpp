@@ -218,6 +218,9 @@ nlohmann::json to_json(const LaserScanPlan& plan) {
   }
   nlohmann::json j{{"kind", "laser_scan"}, {"name", plan.name}, {"settings", settings}, {"stations", stations}};
   if (plan.time_scale) j["time_scale"] = *plan.time_scale;
+  j["processing"] = plan.processing;
+  if (!plan.tunnel_design.empty()) j["tunnel"] = {{"design", plan.tunnel_design}};
+  j["resume"] = plan.resume_after_crash;
   return j;
 }
 
@@ -457,6 +460,8 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
                                     {"dropped_returns", s.dropped_returns},
                                     {"azimuth_deg", {s.azimuth_start_deg, s.azimuth_end_deg}},
                                     {"time", utc_timestamp(std::chrono::system_clock::now())},
+                                    {"stored_unix_us", std::chrono::duration_cast<std::chrono::microseconds>(
+                                                           std::chrono::system_clock::now().time_since_epoch()).count()},
                                     {"file", "sectors/" + name}},
               item.sector);
     }
