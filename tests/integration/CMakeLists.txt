@@ -11,6 +11,11 @@ lithoscan_test(daemon_integration_tests LABEL integration TIMEOUT 600
   DEPS lithoscan::daemon lithoscan::formats PkgConfig::HTTPLIB yaml-cpp nlohmann_json::nlohmann_json)
 target_compile_definitions(daemon_integration_tests PRIVATE LITHOSCAND="$<TARGET_FILE:lithoscand>")
 add_dependencies(daemon_integration_tests lithoscand lithoscan)
+# The VLP-16 packet simulator, for the daemon's udp-lidar laser scan (the test skips without it).
+if(TARGET lithoscan-vlp16-sim)
+  target_compile_definitions(daemon_integration_tests PRIVATE LITHOSCAN_VLP16_SIM="$<TARGET_FILE:lithoscan-vlp16-sim>")
+  add_dependencies(daemon_integration_tests lithoscan-vlp16-sim)
+endif()
 
 # An independent reader (tifffile) opens what the writer wrote; Debian's python, not a venv's.
 add_test(NAME OmeTiff.AnIndependentReaderOpensCompleteAndCutShortStacks

@@ -4,6 +4,10 @@
 // tunnel processing checked against the simulator's truth, kill -9 and SIGTERM mid-scan with resume
 // from the next sector, a run whose processing cannot keep up (back-pressure, then a loud failure with
 // the counters), and bad laser-scan plans.
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
 #include <algorithm>
 #include <map>
 #include <numeric>
@@ -359,4 +363,58 @@ TEST(DaemonLaserScan, SubmitWatchRunsAndFetchDriveALaserScanFromTheCommandLine) 
   auto f = test::run(cli + " fetch" + server + " " + id + " results/tunnel/sections.csv -o " + (dir / "sections.csv").string());
   ASSERT_EQ(f.exit_code, 0) << f.err;
   EXPECT_NE(test::slurp_file(dir / "sections.csv").find("chainage_start_m"), std::string::npos);
+}
+
+TEST(DaemonLaserScan, TheVlp16DriverNamedByTheProfileFeedsTheTunnelStepOverUdpOnLoopback) {
+#ifndef LITHOSCAN_VLP16_SIM
+  GTEST_SKIP() << "built without the udp-lidar driver and lithoscan-vlp16-sim";
+#else
+  test::TempDir dir;
+  // A UDP port that was free a moment ago on 127.0.0.1.
+  int port = -1;
+  {
+    const int fd = ::socket(AF_INET, SOCK_DGRAM, 0);
+    sockaddr_in a{};
+    a.sin_family = AF_INET;
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    socklen_t len = sizeof a;
+    if (::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0 && ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len) == 0) {
+      port = ntohs(a.sin_port);
+    }
+    ::close(fd);
+  }
+  ASSERT_GT(port, 0);
+  // The shipped VLP-16 profile (back end udp-lidar), bound to loopback on that port.
+  std::string profile = test::slurp_file(test::source_dir() / "config/tunnel-vlp16.yaml");
+  for (const auto& [from, to] : {std::pair<std::string, std::string>{"bind_address: 0.0.0.0", "bind_address: 127.0.0.1"},
+                                 {"port: 2368", "port: " + std::to_string(port)}}) {
+    ASSERT_NE(profile.find(from), std::string::npos) << from;
+    profile.replace(profile.find(from), from.size(), to);
+  }
+  test::write_text(dir / "lidar.yaml", profile);
+  test::Daemon d(dir / "storage", dir / "lidar.yaml");
+  ASSERT_TRUE(d.start()) << d.log();
+  auto c = d.client();
+  json plan{{"kind", "laser_scan"},
+            {"name", "vlp16"},
+            {"stations", json::array({json::array({0.0, 0.0, 1.2, 0.0})})},
+            {"processing", {"tunnel"}},
+            {"tunnel", {{"design", (test::source_dir() / "config/designs/vlp16-sim-tunnel.yaml").string()}}}};
+  json answer;
+  const std::string id = test::submit(c, plan, &answer);
+  ASSERT_FALSE(id.empty()) << answer;
+  test::wait_run(c, id, [](const json& r) { return r.value("state", "") != "queued"; });
+  // The driver waits up to its timeout (2 s) for the first packet; the simulator sends 3 s of them.
+  auto sim = test::run(std::string(LITHOSCAN_VLP16_SIM) + " --port " + std::to_string(port) + " --seconds 3 >/dev/null");
+  EXPECT_EQ(sim.exit_code, 0) << sim.err;
+  auto run = test::wait_run(c, id, test::is_final);
+  ASSERT_EQ(run["state"], "done") << run << d.log();
+  EXPECT_GT(run["sectors_stored"].get<int>(), 0);
+  EXPECT_EQ(run["sectors_stored"], run["sectors_planned"]);
+  EXPECT_EQ(run["counters"]["frames_dropped"], 0);
+  auto report = json::parse(test::slurp_file(d.storage() / "runs" / id / "results/tunnel/report.json"));
+  // The simulated tunnel lies on its design within the sensor's resolution.
+  EXPECT_LT(report["deviation"]["rms_m"].get<double>(), 0.002) << report["deviation"];
+  EXPECT_EQ(report["deviation"]["beyond_allowable_over"], 0);
+#endif
 }
