@@ -110,7 +110,7 @@ struct LoadResult {
   std::uint64_t requests = 0, failed_requests = 0;
   int frames_dropped = -1;
   int streams_complete = 0;  // streams that saw every slice event exactly once
-  std::string stages;        // where a slice's time goes (the engine's per-stage medians)
+  std::string stages;        // where a slice's time goes (the engine's per-stage means)
   double result_after_s = 0;  // laser scans: the tunnel step's finish() after the last sector
 };
 
@@ -136,12 +136,13 @@ json laser_plan_json() {
   return p;
 }
 
-// The engine's per-slice stage medians (ms) and its fdatasync total (s) from a final run document.
+// The engine's per-slice stage means (ms) and its fdatasync total (s) from a final run document.
 std::string stage_summary(const json& run) {
   const auto& t = run["timings"];
-  auto med = [&](const char* k) { return t.contains(k) ? 1000.0 * t[k].value("median_s", 0.0) : 0.0; };
-  return fmt::format("acquire {:.2f} ms, queue wait {:.2f} ms, write {:.2f} ms, acquired->stored {:.2f} ms (medians); fdatasync total {:.2f} s",
-                     med("acquire_slice"), med("queue_wait"), med("write_slice"), med("acquired_to_stored"),
+  // Means: a slice's stages add up to the run's time (the medians of a skewed distribution do not).
+  auto mean = [&](const char* k) { return t.contains(k) ? 1000.0 * t[k].value("mean_s", 0.0) : 0.0; };
+  return fmt::format("acquire {:.2f} ms, queue wait {:.2f} ms, write {:.2f} ms, acquired->stored {:.2f} ms (means); fdatasync total {:.2f} s",
+                     mean("acquire_slice"), mean("queue_wait"), mean("write_slice"), mean("acquired_to_stored"),
                      run["counters"].value("sync_s", 0.0));
 }
 
