@@ -702,7 +702,7 @@ std::string RunManager::metrics() const {
   for (const auto& [id, r] : runs_) ++by_state[r.state];
   out += "# HELP lithoscan_runs Runs known to the daemon, by state.\n# TYPE lithoscan_runs gauge\n";
   for (const auto& [s, n] : by_state) out += fmt::format("lithoscan_runs{{state=\"{}\"}} {}\n", s, n);
-  out += "# HELP lithoscan_slices_stored_total Slices made durable by this daemon process.\n# TYPE lithoscan_slices_stored_total counter\n";
+  out += "# HELP lithoscan_slices_stored_total Slices (and laser-scan sectors) made durable by this daemon process.\n# TYPE lithoscan_slices_stored_total counter\n";
   out += fmt::format("lithoscan_slices_stored_total {}\n", slices_stored_total_);
   out += "# HELP lithoscan_slice_retries_total Slice acquisitions tried again after a device error.\n# TYPE lithoscan_slice_retries_total counter\n";
   std::uint64_t retries = retries_total_;
