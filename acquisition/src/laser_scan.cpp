@@ -1,7 +1,9 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "lithoscan/acquisition/laser_scan.hpp"
 
+#include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <fstream>
 #include <mutex>
 #include <thread>
@@ -475,7 +477,7 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
   summary.stations_done = resume_station;
   for (std::uint32_t i = resume_station; i < plan.stations.size() && !acquire_error && !aborted && !writer_failed; ++i) {
     const auto& st = plan.stations[i];
-    const std::uint32_t skip = (first_sector > 0 && i == resume_station) ? resume_skip : 0;
+    std::uint32_t skip = (first_sector > 0 && i == resume_station) ? resume_skip : 0;
     station_ = i;
     scanner_.lock_for_run(false);
     const double pose[] = {st.position.x(), st.position.y(), st.position.z(), st.heading_deg};
@@ -489,6 +491,9 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
       break;
     }
     std::uint64_t station_points = 0;
+    std::uint32_t next_index = skip;  // the first sector of this station not stored yet
+    std::uint32_t attempt = 1;  // sweeps of this station (a device error sweeps it again, as the policy says)
+    auto backoff = options_.retry.backoff;
     while (true) {
       if (abort_) {
         aborted = true;
@@ -499,7 +504,28 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
       const auto t0 = Clock::now();
       auto next = scanner_.next_sector(t0 + timeout);
       if (!next) {
-        acquire_error = next.error().with_context(fmt::format("station {}", i));
+        const auto& retry_on = options_.retry.retry_on;
+        const bool retryable = std::find(retry_on.begin(), retry_on.end(), next.error().code) != retry_on.end();
+        if (retryable && attempt < options_.retry.attempts && !abort_) {
+          // Sweep the station again from its start; the sectors already stored are discarded as
+          // they arrive, as on a resume.
+          log->warn("station {}: {} (attempt {} of {}; sweeping the station again in {} ms)", i, next.error().describe(), attempt,
+                    options_.retry.attempts, backoff.count());
+          (void)scanner_.stop_scan();
+          for (auto until = Clock::now() + backoff; Clock::now() < until && !abort_;) std::this_thread::sleep_for(std::chrono::milliseconds(10));
+          backoff = std::min(options_.retry.max_backoff, std::chrono::milliseconds(static_cast<std::int64_t>(
+                                                             static_cast<double>(backoff.count()) * options_.retry.backoff_factor)));
+          ++attempt;
+          ++summary.retries;
+          skip = std::max(skip, next_index);
+          if (auto r = scanner_.start_scan(); !r) {
+            acquire_error = r.error().with_context(fmt::format("station {}", i));
+            break;
+          }
+          continue;
+        }
+        acquire_error = next.error().with_context(attempt > 1 ? fmt::format("station {} (after {} attempts)", i, attempt)
+                                                              : fmt::format("station {}", i));
         break;
       }
       if (!*next) break;  // the sweep is complete
@@ -508,6 +534,7 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
         continue;
       }
       sector_times.push_back(seconds_since(t0));
+      next_index = (*next)->index + 1;
       PointSector sector = std::move(**next);
       sector.station = i;
       auto split = split_truth(sector.points);
@@ -588,7 +615,7 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
                         {"sectors_acquired", acquired_.load()},     {"sectors_stored", summary.sectors_stored},
                         {"points_stored", summary.points_stored},   {"dropped_returns", summary.dropped_returns},
                         {"sectors_dropped", summary.queue.dropped}, {"queue_capacity", summary.queue.capacity},
-                        {"sectors_resumed_from", first_sector}, {"sectors_swept_again", discarded},
+                        {"sectors_resumed_from", first_sector}, {"sectors_swept_again", discarded}, {"retries", summary.retries},
                         {"queue_high_water", summary.queue.high_water}, {"queue_push_timeouts", summary.queue.push_timeouts}};
   report["timings"] = {{"acquire_sector", detail::timing_stats(sector_times)},
                        {"queue_wait", detail::timing_stats(wait_times)},

@@ -1182,6 +1182,7 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
   eo.queue_timeout = config_.engine_queue_timeout;
   eo.profile_name = instrument_->name;
   eo.run_id = id;
+  eo.retry = policy_.retry;
   acquisition::LaserScanEngine engine(*scanner, eo);
   if (auto v = engine.validate(*plan); !v) return fail_run(v.error());
   const StepContext ctx = laser_context(*plan, folder);
@@ -1293,6 +1294,7 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
       r.report["counters"]["acquisition_queue"] = queue_json(summary->queue);
       r.report["timings"] = summary->report.value("timings", json::object());
       r.report["timings"]["wall_s"] = summary->wall_s;
+      retries_total_ += summary->retries;
       last_acquisition_queue_ = summary->queue;
       last_acquisition_queue_.depth = 0;
     }

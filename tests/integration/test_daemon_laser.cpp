@@ -24,7 +24,9 @@ namespace {
 const std::filesystem::path kDesign = test::source_dir() / "config/designs/example-circular.yaml";
 
 // The shipped tunnel profile with its design file made absolute and, when given, simulator faults.
-std::filesystem::path tunnel_profile(const std::filesystem::path& dir, const std::string& faults = "") {
+// `runs`: the profile's runs section (retry policy); `timeout_ms`: the scanner's sector timeout.
+std::filesystem::path tunnel_profile(const std::filesystem::path& dir, const std::string& faults = "", const std::string& runs = "",
+                                     int timeout_ms = 0) {
   std::string text = test::slurp_file(test::source_dir() / "config/sim-tunnel.yaml");
   const std::string key = "design_file: designs/example-circular.yaml";
   text.replace(text.find(key), key.size(), "design_file: " + kDesign.string());
@@ -32,6 +34,11 @@ std::filesystem::path tunnel_profile(const std::filesystem::path& dir, const std
     const std::string at = "    scene:\n";
     text.insert(text.find(at), "    faults: " + faults + "\n");
   }
+  if (timeout_ms > 0) {
+    const std::string at = "max_range_m: 120}";
+    text.replace(text.find(at), at.size(), "max_range_m: 120, timeout_ms: " + std::to_string(timeout_ms) + "}");
+  }
+  if (!runs.empty()) text += "runs: " + runs + "\n";
   const auto file = dir / "tunnel-profile.yaml";
   test::write_text(file, text);
   return file;
@@ -276,6 +283,31 @@ TEST(DaemonLaserScan, ProcessingThatCannotKeepUpHoldsTheScanBackThenFailsTheRunL
   ASSERT_FALSE(events.empty());
   EXPECT_EQ(events.back().data["doc"]["state"], "failed");
   EXPECT_EQ(events.back().data["doc"]["reason"]["code"], "resource_exhausted");
+}
+
+TEST(DaemonLaserScan, ADeviceTimeoutSweepsTheStationAgainAsTheProfileSaysThenFailsTheRunWithTheReason) {
+  test::TempDir dir;
+  // Sector 5 of every sweep times out (after the scanner's 300 ms); the profile allows 3 attempts.
+  const auto profile = tunnel_profile(dir.path(), "{timeout_at_sector: 5}", "{retry: {attempts: 3, backoff_ms: 50}}", 300);
+  test::Daemon d(dir / "storage", profile);
+  ASSERT_TRUE(d.start()) << d.log();
+  auto c = d.client();
+  const std::string id = test::submit(c, laser_plan({}));
+  ASSERT_FALSE(id.empty());
+  auto run = test::wait_run(c, id, test::is_final);
+  ASSERT_EQ(run["state"], "failed") << run;
+  EXPECT_EQ(run["reason"]["code"], "timeout");
+  EXPECT_NE(run["reason"]["message"].get<std::string>().find("after 3 attempts"), std::string::npos) << run["reason"];
+  EXPECT_EQ(run["counters"]["retries"], 2);
+  // The sectors before the fault are stored once; the sweeps again discarded them.
+  EXPECT_EQ(run["sectors_stored"], 5);
+  EXPECT_EQ(run["counters"]["sectors_swept_again"], 10);
+  auto journal = test::get_json(c, "/api/v1/runs/" + id + "/journal");
+  ASSERT_EQ(journal["sectors"].size(), 5u);
+  for (int k = 0; k < 5; ++k) EXPECT_EQ(journal["sectors"][k]["sector"], k);
+  auto metrics = c.Get("/metrics");
+  ASSERT_TRUE(metrics);
+  EXPECT_NE(metrics->body.find("lithoscan_slice_retries_total 2"), std::string::npos);
 }
 
 TEST(DaemonLaserScan, BadLaserScanPlansAreRefusedWith400AndAClearMessage) {

@@ -83,6 +83,9 @@ struct ScanEngineOptions {
   std::string profile_name;
   std::string run_id;                              // generated when empty
   bool merge = true;                               // write scan.ply / truth.ply at the end
+  // A sector that times out or whose scanner disconnects: the station is swept again (its sectors
+  // already stored discarded as they arrive) after the back-off, up to `attempts` sweeps in all.
+  RetryPolicy retry;
 };
 
 struct ScanProgress {
@@ -99,6 +102,7 @@ struct ScanSummary {
   std::uint32_t stations_planned = 0, stations_done = 0;
   std::uint32_t sectors_stored = 0;
   std::uint64_t points_stored = 0, dropped_returns = 0;
+  std::uint32_t retries = 0;  // stations swept again after a device error
   std::filesystem::path folder;
   std::vector<std::filesystem::path> files;
   std::vector<std::string> warnings;
