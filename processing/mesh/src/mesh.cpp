@@ -661,21 +661,26 @@ struct Region {
 };
 
 // Fills region.active, offsets, corners and local from region.movers; `faces_of(v)` lists the faces of a
-// mover (complete), `mover_index` maps a global vertex to its local mover index or kNone.
+// mover (complete, all within [face_lo, face_hi)), `mover_index` maps a global vertex to its local mover
+// index or kNone.
 template <class Index, class FacesOf>
-void link_region(const TriangleMesh& m, Region& r, const Index& mover_index, FacesOf&& faces_of) {
-  std::unordered_map<std::uint32_t, std::uint32_t> face_local;
+void link_region(const TriangleMesh& m, Region& r, const Index& mover_index, FacesOf&& faces_of, std::size_t face_lo,
+                 std::size_t face_hi) {
+  std::vector<std::uint32_t> face_local(face_hi - face_lo, kNone);
   r.offsets.assign(r.movers.size() + 1, 0);
   r.corners.clear();
   r.active.clear();
   for (std::uint32_t i = 0; i < r.movers.size(); ++i) {
     const auto v = r.movers[i];
     for (auto f : faces_of(v)) {
-      auto [it, fresh] = face_local.try_emplace(f, static_cast<std::uint32_t>(r.active.size()));
-      if (fresh) r.active.push_back(f);
+      auto& local = face_local[f - face_lo];
+      if (local == kNone) {
+        local = static_cast<std::uint32_t>(r.active.size());
+        r.active.push_back(f);
+      }
       const auto& t = m.faces[f];
       const std::uint32_t k = t[0] == v ? 0 : t[1] == v ? 1 : 2;
-      r.corners.push_back(it->second * 3 + k);
+      r.corners.push_back(local * 3 + k);
     }
     r.offsets[i + 1] = static_cast<std::uint32_t>(r.corners.size());
   }
@@ -916,7 +921,7 @@ OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& p, std::sp
     }
   }
   if (r.movers.empty()) return {};
-  link_region(m, r, index, [&](std::uint32_t v) { return vf.of(v); });
+  link_region(m, r, index, [&](std::uint32_t v) { return vf.of(v); }, 0, m.faces.size());
   return descend(m, r, p, s);
 }
 
@@ -1002,7 +1007,6 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
   std::vector<EdgeAround> around;
   std::vector<Neighbour> scratch;
   Region r;
-  std::unordered_map<std::uint32_t, std::uint32_t> mover_of;
   for (std::uint32_t v = lo; v < hi; ++v) {
     if (!moving[v - lo]) continue;
     const auto fs = faces_of(v);
@@ -1024,7 +1028,6 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
       k = j;
     }
     if (!interior) continue;
-    mover_of.emplace(v, static_cast<std::uint32_t>(r.movers.size()));
     r.movers.push_back(v);
   }
   done_ = vertex_end;
@@ -1039,14 +1042,14 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
       }
     }
     std::vector<std::uint32_t> dense(vmax - vmin + 1, kNone);
-    for (const auto& [v, i] : mover_of) dense[v - vmin] = i;
+    for (std::uint32_t i = 0; i < r.movers.size(); ++i) dense[r.movers[i] - vmin] = i;
     // Shift: link_region indexes mover_index by global id; give it a view that subtracts vmin.
     struct Shifted {
       const std::vector<std::uint32_t>& d;
       std::uint32_t base;
       std::uint32_t operator[](std::uint32_t v) const { return d[v - base]; }
     } shifted{dense, vmin};
-    link_region(m, r, shifted, faces_of);
+    link_region(m, r, shifted, faces_of, face_begin, face_end);
     auto p = params_;
     p.bounds = bounds;
     if (overlap_) p.max_iterations = (p.max_iterations + 1) / 2;  // two passes per vertex
