@@ -48,11 +48,12 @@ struct EdgeAround {
   std::uint32_t faces;
   std::int32_t dir_sum;
 };
-void edges_around(const TriangleMesh& m, const VertexFaces& vf, std::uint32_t v, std::vector<Neighbour>& scratch,
+// `faces`: every face of v.
+void edges_around(const TriangleMesh& m, std::span<const std::uint32_t> faces, std::uint32_t v, std::vector<Neighbour>& scratch,
                   std::vector<EdgeAround>& out) {
   scratch.clear();
   out.clear();
-  for (auto f : vf.of(v)) {
+  for (auto f : faces) {
     const auto& t = m.faces[f];
     const int i = t[0] == v ? 0 : t[1] == v ? 1 : 2;
     scratch.push_back({t[static_cast<std::size_t>((i + 1) % 3)], 1});
@@ -66,6 +67,10 @@ void edges_around(const TriangleMesh& m, const VertexFaces& vf, std::uint32_t v,
     out.push_back({scratch[k].w, static_cast<std::uint32_t>(j - k), dir});
     k = j;
   }
+}
+void edges_around(const TriangleMesh& m, const VertexFaces& vf, std::uint32_t v, std::vector<Neighbour>& scratch,
+                  std::vector<EdgeAround>& out) {
+  edges_around(m, vf.of(v), v, scratch, out);
 }
 
 double triangle_area(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) {
@@ -1011,23 +1016,8 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
     if (!moving[v - lo]) continue;
     const auto fs = faces_of(v);
     if (fs.empty()) continue;
-    scratch.clear();
-    around.clear();
-    for (auto f : fs) {
-      const auto& t = m.faces[f];
-      const int i = t[0] == v ? 0 : t[1] == v ? 1 : 2;
-      scratch.push_back({t[static_cast<std::size_t>((i + 1) % 3)], 1});
-      scratch.push_back({t[static_cast<std::size_t>((i + 2) % 3)], -1});
-    }
-    std::sort(scratch.begin(), scratch.end(), [](const Neighbour& a, const Neighbour& b) { return a.w < b.w; });
-    bool interior = true;
-    for (std::size_t k = 0; k < scratch.size() && interior;) {
-      std::size_t j = k;
-      while (j < scratch.size() && scratch[j].w == scratch[k].w) ++j;
-      interior = j - k == 2;
-      k = j;
-    }
-    if (!interior) continue;
+    edges_around(m, fs, v, scratch, around);
+    if (!std::all_of(around.begin(), around.end(), [](const EdgeAround& e) { return e.faces == 2; })) continue;
     r.movers.push_back(v);
   }
   done_ = vertex_end;
