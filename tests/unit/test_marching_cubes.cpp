@@ -196,6 +196,35 @@ TEST(MeshOps, SubdividingARegionKeepsTheMeshConformingAndTheRestInPlace) {
   }
 }
 
+TEST(MeshOps, TheFaceEnergyGradientMatchesFiniteDifferences) {
+  // A sliver, a near-equilateral and an obtuse triangle, with area and edge terms far from their means.
+  const std::array<std::array<Eigen::Vector3d, 3>, 3> faces{{
+      {Eigen::Vector3d(0, 0, 0), Eigen::Vector3d(1.3, 0.02, 0.1), Eigen::Vector3d(0.7, 0.05, -0.03)},
+      {Eigen::Vector3d(0.1, 0, 0.2), Eigen::Vector3d(1, 0.1, 0), Eigen::Vector3d(0.45, 0.9, 0.1)},
+      {Eigen::Vector3d(-0.5, 0.2, 0), Eigen::Vector3d(1.5, -0.1, 0.3), Eigen::Vector3d(0.3, 0.4, 0.9)},
+  }};
+  const double ma = 0.3, me = 0.8, alpha = 0.2, beta = 0.5, gamma = 1.0;
+  auto weighted = [&](const std::array<Eigen::Vector3d, 3>& q) {
+    const auto fe = mesh::detail::face_energy(q[0], q[1], q[2], ma, me, alpha, beta, gamma, nullptr);
+    return alpha * fe.area + beta * fe.edge + gamma * fe.angle;
+  };
+  for (const auto& q : faces) {
+    std::array<Eigen::Vector3d, 3> g;
+    const auto fe = mesh::detail::face_energy(q[0], q[1], q[2], ma, me, alpha, beta, gamma, &g);
+    EXPECT_NEAR(fe.normal.norm(), (q[1] - q[0]).cross(q[2] - q[0]).norm(), 1e-12);
+    for (std::size_t k = 0; k < 3; ++k) {
+      for (int d = 0; d < 3; ++d) {
+        const double h = 1e-6;
+        auto up = q, down = q;
+        up[k][d] += h;
+        down[k][d] -= h;
+        const double fd = (weighted(up) - weighted(down)) / (2 * h);
+        EXPECT_NEAR(g[k][d], fd, 1e-5 * std::max(1.0, std::fabs(fd))) << "corner " << k << " axis " << d;
+      }
+    }
+  }
+}
+
 TEST(MeshOps, EnergyOptimisationRaisesTheSmallestAnglesAndStaysOnTheSurface) {
   const Eigen::Vector3d c(12.3, 11.6, 12.2);
   const auto vol = sphere_volume(26, 9.0, {1, 1, 1}, c);

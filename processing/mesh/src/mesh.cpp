@@ -546,17 +546,6 @@ double corner_atan2(double y, double x) {
   return r;
 }
 
-// The angles of a triangle at a, b, c (atan2 of |u x v| and u . v: accurate for slivers too).
-std::array<double, 3> fast_angles(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) {
-  auto angle = [](const Eigen::Vector3d& u, const Eigen::Vector3d& v) { return corner_atan2(u.cross(v).norm(), u.dot(v)); };
-  return {angle(b - a, c - a), angle(c - b, a - b), angle(a - c, b - c)};
-}
-
-struct FaceTerms {
-  double area = 0, edge = 0, angle = 0;
-  bool flipped = false;
-};
-
 struct EnergyScale {
   double mean_area = 1.0, mean_edge = 1.0;
 };
@@ -568,66 +557,62 @@ double corner_cos(const Eigen::Vector3d& p, const Eigen::Vector3d& q, const Eige
   return d > 0 ? u.dot(w) / d : 1.0;
 }
 
-FaceTerms face_terms(const Eigen::Vector3d& p0, const Eigen::Vector3d& p1, const Eigen::Vector3d& p2,
-                     const Eigen::Vector3d& n0, const EnergyScale& s) {
-  FaceTerms t;
-  const Eigen::Vector3d n = (p1 - p0).cross(p2 - p0);
-  t.flipped = n.dot(n0) <= 0.0;
-  const double a = 0.5 * n.norm();
-  t.area = std::pow(a / s.mean_area - 1.0, 2);
-  const double l0 = (p1 - p0).norm(), l1 = (p2 - p1).norm(), l2 = (p0 - p2).norm();
-  t.edge = 0.5 * (std::pow(l0 / s.mean_edge - 1.0, 2) + std::pow(l1 / s.mean_edge - 1.0, 2) + std::pow(l2 / s.mean_edge - 1.0, 2));
-  for (double th : fast_angles(p0, p1, p2)) t.angle += std::pow(th - kPi / 3.0, 2);
-  return t;
-}
+}  // namespace
 
-Eigen::Vector3d perp_toward(const Eigen::Vector3d& e, const Eigen::Vector3d& q) {
-  const double ee = e.squaredNorm();
-  if (ee <= 0.0) return Eigen::Vector3d::Zero();
-  const Eigen::Vector3d r = q - (q.dot(e) / ee) * e;
-  const double rn = r.norm();
-  return rn > 0.0 ? Eigen::Vector3d(r / rn) : Eigen::Vector3d::Zero();
-}
+namespace detail {
 
-// Gradients of alpha area + beta edge + gamma angle of face (p0, p1, p2) with respect to each corner, with
-// the shared parts (normal, lengths, angles) found once.
-std::array<Eigen::Vector3d, 3> face_gradients(const std::array<const Eigen::Vector3d*, 3>& q, const OptimizeParams& p,
-                                              const EnergyScale& s) {
-  std::array<Eigen::Vector3d, 3> g{Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero()};
-  const Eigen::Vector3d& p0 = *q[0];
-  const Eigen::Vector3d& p1 = *q[1];
-  const Eigen::Vector3d& p2 = *q[2];
-  const Eigen::Vector3d n = (p1 - p0).cross(p2 - p0);
-  const double nn = n.norm();
-  if (nn <= 0.0) return g;
-  const Eigen::Vector3d nh = n / nn;
+// One pass over a face for the terms of eq. 8 and, when asked, their gradients. The parts every corner
+// shares are found once: the edges e_k = q[k+1] - q[k] and their lengths, the normal n = e_0 x (q2 - q0)
+// (|n| = twice the area, which is also |u x w| for the two edges at any corner, so each angle is
+// atan2(|n|, u . w) with no further cross product). For corner v with the next corners a, b (the face's
+// order, so (a - v) x (b - v) = n): d theta_a / d v = -((v - a) x n^) / |v - a|^2 and d theta_b / d v =
+// -(n^ x (v - b)) / |v - b|^2 (the in-plane perpendiculars of the edges at v, pointing into the face),
+// d theta_v / d v = -(both), as the angles sum to pi.
+FaceEnergy face_energy(const Eigen::Vector3d& p0, const Eigen::Vector3d& p1, const Eigen::Vector3d& p2, double mean_area,
+                       double mean_edge, double alpha, double beta, double gamma, std::array<Eigen::Vector3d, 3>* grad) {
+  FaceEnergy out;
+  const std::array<Eigen::Vector3d, 3> e{p1 - p0, p2 - p1, p0 - p2};
+  const std::array<double, 3> len{e[0].norm(), e[1].norm(), e[2].norm()};
+  out.normal = e[0].cross(-e[2]);
+  const double nn = out.normal.norm();
   const double area = 0.5 * nn;
-  const double ca = p.alpha * 2.0 * (area / s.mean_area - 1.0) / s.mean_area * 0.5;
-  // Edge k runs from corner k to corner k + 1.
-  std::array<double, 3> len{};
-  std::array<Eigen::Vector3d, 3> e;
+  out.area = (area / mean_area - 1.0) * (area / mean_area - 1.0);
+  for (double l : len) out.edge += 0.5 * (l / mean_edge - 1.0) * (l / mean_edge - 1.0);
+  // Corner k lies between the edge to k + 1 (e_k) and the edge to k - 1 (-e_{k-1}).
+  std::array<double, 3> ang{};
   for (std::size_t k = 0; k < 3; ++k) {
-    e[k] = *q[(k + 1) % 3] - *q[k];
-    len[k] = e[k].norm();
+    ang[k] = corner_atan2(nn, -e[k].dot(e[(k + 2) % 3]));
+    out.angle += (ang[k] - kPi / 3.0) * (ang[k] - kPi / 3.0);
   }
-  const auto ang = fast_angles(p0, p1, p2);
+  if (!grad) return out;
+  auto& g = *grad;
+  g = {Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero()};
+  if (nn <= 0.0) return out;
+  const Eigen::Vector3d nh = out.normal / nn;
+  const double ca = alpha * (area / mean_area - 1.0) / mean_area;
   for (std::size_t k = 0; k < 3; ++k) {
-    const Eigen::Vector3d& v = *q[k];
-    const Eigen::Vector3d& a = *q[(k + 1) % 3];
-    const Eigen::Vector3d& b = *q[(k + 2) % 3];
+    const std::size_t ka = (k + 1) % 3, kb = (k + 2) % 3;
     Eigen::Vector3d& gk = g[k];
-    gk += ca * nh.cross(b - a);
-    const double la = len[k], lb = len[(k + 2) % 3];  // |a - v|, |v - b|
-    if (la > 0) gk += p.beta * (la / s.mean_edge - 1.0) / s.mean_edge * (v - a) / la;
-    if (lb > 0) gk += p.beta * (lb / s.mean_edge - 1.0) / s.mean_edge * (v - b) / lb;
+    gk = ca * nh.cross(e[ka]);  // b - a
+    const double la = len[k], lb = len[kb];  // |a - v|, |v - b|
+    const Eigen::Vector3d va = -e[k], vb = e[kb];  // v - a, v - b
     Eigen::Vector3d d_a = Eigen::Vector3d::Zero(), d_b = Eigen::Vector3d::Zero();
-    if (la > 0) d_a = -perp_toward(v - a, b - a) / la;  // d theta_a / d v
-    if (lb > 0) d_b = -perp_toward(v - b, a - b) / lb;  // d theta_b / d v
-    const Eigen::Vector3d d_v = -(d_a + d_b);            // the angles sum to pi
-    gk += p.gamma * 2.0 * ((ang[k] - kPi / 3.0) * d_v + (ang[(k + 1) % 3] - kPi / 3.0) * d_a + (ang[(k + 2) % 3] - kPi / 3.0) * d_b);
+    if (la > 0) {
+      gk += beta * (la / mean_edge - 1.0) / (mean_edge * la) * va;
+      d_a = -va.cross(nh) / (la * la);
+    }
+    if (lb > 0) {
+      gk += beta * (lb / mean_edge - 1.0) / (mean_edge * lb) * vb;
+      d_b = -nh.cross(vb) / (lb * lb);
+    }
+    gk += gamma * 2.0 * ((ang[ka] - kPi / 3.0) * d_a + (ang[kb] - kPi / 3.0) * d_b - (ang[k] - kPi / 3.0) * (d_a + d_b));
   }
-  return g;
+  return out;
 }
+
+}  // namespace detail
+
+namespace {
 
 }  // namespace
 
@@ -737,19 +722,21 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
     const auto l = r.local[j][k];
     return l != kNone ? at[l] : m.vertices[m.faces[r.active[j]][k]];
   };
-  // Energy of a configuration (weighted total and the four unweighted means). A face turned against its
-  // reference normal adds kFlipPenalty to the angle term, so the descent unfolds such faces and never folds
-  // new ones.
+  // Energy of a configuration (weighted total and the four unweighted means) and, with `grad`, each active
+  // face's gradient for its three corners, in the same pass. A face turned against its reference normal
+  // adds kFlipPenalty to the angle term, so the descent unfolds such faces and never folds new ones.
   constexpr double kFlipPenalty = 10.0;
-  auto energy = [&](const std::vector<Eigen::Vector3d>& at, std::array<double, 4>* terms) {
+  using FaceGrad = std::array<Eigen::Vector3d, 3>;
+  auto evaluate = [&](const std::vector<Eigen::Vector3d>& at, std::vector<FaceGrad>* grad, std::array<double, 4>* terms) {
     std::array<double, 4> sum{0, 0, 0, 0};
     auto faces_part = [&](std::size_t lo, std::size_t hi) {
       std::array<double, 3> acc{0, 0, 0};
       for (std::size_t j = lo; j < hi; ++j) {
-        const FaceTerms ft = face_terms(corner(at, j, 0), corner(at, j, 1), corner(at, j, 2), face_n0[j], s);
-        acc[0] += ft.area;
-        acc[1] += ft.edge;
-        acc[2] += ft.angle + (ft.flipped ? kFlipPenalty : 0.0);
+        const auto fe = detail::face_energy(corner(at, j, 0), corner(at, j, 1), corner(at, j, 2), s.mean_area, s.mean_edge,
+                                            p.alpha, p.beta, p.gamma, grad ? &(*grad)[j] : nullptr);
+        acc[0] += fe.area;
+        acc[1] += fe.edge;
+        acc[2] += fe.angle + (fe.normal.dot(face_n0[j]) <= 0.0 ? kFlipPenalty : 0.0);
       }
       return acc;
     };
@@ -782,7 +769,9 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
   };
 
   std::vector<Eigen::Vector3d> x = x0, trial = x0, step(nm);
-  std::vector<std::array<Eigen::Vector3d, 3>> face_grad(na);
+  // The gradients at x, and at the trial point (which become those at x when the trial is accepted: one
+  // pass over the faces per trial, not one for the gradient and one for the energy).
+  std::vector<FaceGrad> grad_x(na), grad_trial(na);
   // A vertex moves at most a quarter of its mean edge length per iteration.
   std::vector<double> cap(nm);
   region_for(nm, [&](std::size_t i) {
@@ -795,18 +784,18 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
     }
     cap[i] = 0.25 * (n ? len / static_cast<double>(n) : s.mean_edge);
   });
-  double e = energy(x, &rep.terms_before);
+  double e = evaluate(x, &grad_x, &rep.terms_before);
   rep.energy_before = e;
+  rep.terms_after = rep.terms_before;
   // The step size: from 0.2 (of the preconditioned gradient), growing by half after each accepted step and
   // cut to 0.3x when a trial does not lower E.
   double eta = 0.2;
   for (int it = 0; it < p.max_iterations; ++it) {
-    // Each active face's gradient once, for its three corners; then per mover the sum over its faces.
-    region_for(na, [&](std::size_t j) { face_grad[j] = face_gradients({&corner(x, j, 0), &corner(x, j, 1), &corner(x, j, 2)}, p, s); });
-    // Preconditioned gradient: divide by the number of faces around the vertex; in units of mean edge^2.
+    // Preconditioned gradient: per mover the sum over its faces, divided by the number of faces around the
+    // vertex; in units of mean edge^2.
     region_for(nm, [&](std::size_t i) {
       Eigen::Vector3d g = Eigen::Vector3d::Zero();
-      for (std::uint32_t c = r.offsets[i]; c < r.offsets[i + 1]; ++c) g += face_grad[r.corners[c] / 3][r.corners[c] % 3];
+      for (std::uint32_t c = r.offsets[i]; c < r.offsets[i + 1]; ++c) g += grad_x[r.corners[c] / 3][r.corners[c] % 3];
       const Eigen::Vector3d d = x[i] - x0[i];
       g += p.delta * 2.0 * (d.dot(n0[i]) * n0[i] + p.tangential_eps * d) / l2;
       // Moves stay in the original tangent plane: the normal part of the shape term is a hard constraint
@@ -818,6 +807,7 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
     });
     bool accepted = false;
     double e_new = e;
+    std::array<double, 4> terms_new{};
     for (int tries = 0; tries < 8 && !accepted; ++tries) {
       region_for(nm, [&](std::size_t i) {
         Eigen::Vector3d d = eta * step[i];
@@ -826,7 +816,7 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
         trial[i] = x[i] + d;
         if (!p.bounds.isEmpty()) trial[i] = trial[i].cwiseMax(p.bounds.min()).cwiseMin(p.bounds.max());
       });
-      e_new = energy(trial, nullptr);
+      e_new = evaluate(trial, &grad_trial, &terms_new);
       if (e_new < e) {
         accepted = true;
       } else {
@@ -835,13 +825,15 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
     }
     if (!accepted) break;
     std::swap(x, trial);
+    std::swap(grad_x, grad_trial);
     rep.iterations = it + 1;
+    rep.terms_after = terms_new;
     const double decrease = (e - e_new) / std::max(e, 1e-300);
     e = e_new;
     eta = std::min(1.0, eta * 1.5);
     if (decrease < p.tolerance) break;
   }
-  rep.energy_after = energy(x, &rep.terms_after);
+  rep.energy_after = e;
   for (std::size_t i = 0; i < nm; ++i) {
     rep.max_displacement = std::max(rep.max_displacement, (x[i] - x0[i]).norm());
     m.vertices[r.movers[i]] = x[i];

@@ -127,6 +127,19 @@ struct OptimizeReport {
 OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& params, std::span<const std::uint8_t> fixed = {},
                                const Topology* topology = nullptr);
 
+namespace detail {
+// The unweighted terms of eq. 8 for one face (area and angle terms as in E_area and E_angle; edge: half
+// of the sum over its three edges, as each edge has two faces) and, with `grad`, the gradient of
+// alpha area + beta edge + gamma angle with respect to each corner. `normal` is (p1 - p0) x (p2 - p0).
+// Exposed for the tests (finite differences); the optimiser's inner loop.
+struct FaceEnergy {
+  double area = 0, edge = 0, angle = 0;
+  Eigen::Vector3d normal = Eigen::Vector3d::Zero();
+};
+FaceEnergy face_energy(const Eigen::Vector3d& p0, const Eigen::Vector3d& p1, const Eigen::Vector3d& p2, double mean_area,
+                       double mean_edge, double alpha, double beta, double gamma, std::array<Eigen::Vector3d, 3>* grad);
+}  // namespace detail
+
 // The same minimisation on a mesh that grows slab by slab (StreamingMarchingCubes appends the vertices and
 // faces of each slab), so that the work is done while the slices arrive. Each advance() optimises the
 // vertices [done, vertex_end) not yet optimised; the caller promises that every face of those vertices is
