@@ -179,6 +179,29 @@ TEST(Reconstruct, SlicesOutOfOrderOrOfAnotherSizeAreRefused) {
   EXPECT_EQ(rec.slices(), 1u);
 }
 
+TEST(Reconstruct, StartingAgainFromSliceZeroWhileTheSurfaceThreadRunsGivesTheModelOfOnePass) {
+  // The marching cubes and the optimiser run on their own thread; a resumption from slice 0 midway must
+  // stop it and start clean, and the model must not depend on how the two threads were interleaved.
+  const auto& s = stack20x();
+  test::TempDir dir;
+  confocal::ReconstructParams p;
+  p.preview = false;
+  ASSERT_TRUE(reconstruct(s, p, dir / "once"));
+  p.voxel = s.voxel;
+  confocal::StackReconstructor rec(p);
+  for (std::uint32_t i = 0; i < s.frames.size() / 2; ++i) ASSERT_TRUE(rec.consume(s.frames[i], i));
+  for (std::uint32_t i = 0; i < s.frames.size(); ++i) ASSERT_TRUE(rec.consume(s.frames[i], i));
+  ASSERT_TRUE(rec.finish(dir / "again", {}));
+  const auto once = read_file(dir / "once/mesh.ply"), again = read_file(dir / "again/mesh.ply");
+  ASSERT_TRUE(once && again);
+  EXPECT_GT(once->size(), 10000u);
+  EXPECT_TRUE(*once == *again) << "the model of a resumed stream differs from that of one pass";
+  // The report says what the surface thread did.
+  const auto rep = nlohmann::json::parse(read_file(dir / "again/report.json").value());
+  EXPECT_GT(rep["streaming"]["surface_thread_s"].get<double>(), 0.0);
+  EXPECT_LE(rep["streaming"]["surface_queue"]["high_water"].get<std::size_t>(), rep["streaming"]["surface_queue"]["capacity"].get<std::size_t>());
+}
+
 TEST(Reconstruct, BadStacksFailWithoutWritingAnything) {
   test::TempDir dir;
   struct Case {

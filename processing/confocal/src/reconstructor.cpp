@@ -4,10 +4,14 @@
 #include <cmath>
 #include <future>
 #include <limits>
+#include <atomic>
+#include <exception>
 #include <optional>
+#include <thread>
 
 #include <fmt/format.h>
 
+#include "lithoscan/core/bounded_queue.hpp"
 #include "lithoscan/core/files.hpp"
 #include "lithoscan/core/log.hpp"
 #include "lithoscan/core/parallel.hpp"
@@ -111,7 +115,39 @@ struct StackReconstructor::State {
   double vmin = std::numeric_limits<double>::infinity(), vmax = -std::numeric_limits<double>::infinity();
   image::PreprocessTimes pre;
   double segment_s = 0.0, mc_s = 0.0, consume_s = 0.0, consume_max_s = 0.0;
+  // The surface side (marching cubes and the streaming optimiser) runs on its own thread, fed the segmented
+  // fields through a bounded queue, so that segmenting slice k + 1 overlaps polygonising and optimising
+  // slice k. The queue is short: what is still queued when the last slice is in is done in finish(). Only that thread touches mc, opt, marks, block_end and block_slabs until finish() joins it;
+  // mc_s, mesh_max_s and mesh_slices are its own timings, read after the join.
+  BoundedQueue<image::FloatImage> mesh_jobs{2};
+  std::atomic<bool> mesh_stop{false}, mesh_failed{false};
+  std::exception_ptr mesh_error;
+  double mesh_max_s = 0.0;
+  std::uint32_t mesh_slices = 0;
+  std::thread mesh_worker;  // last: started after every member it uses exists
+  State() = default;
+  State(const State&) = delete;
+  State& operator=(const State&) = delete;
+  ~State() { stop_mesh_worker(true); }
+  // Ends the surface thread: `abandon` drops what is still queued (a reset or an abandoned run); otherwise
+  // the thread first polygonises everything queued.
+  void stop_mesh_worker(bool abandon) {
+    if (abandon) mesh_stop = true;
+    mesh_jobs.close();
+    if (mesh_worker.joinable()) mesh_worker.join();
+  }
 };
+
+Error StackReconstructor::mesh_failure(const State& s) {
+  try {
+    if (s.mesh_error) std::rethrow_exception(s.mesh_error);
+  } catch (const std::bad_alloc&) {
+    return Error{Errc::resource_exhausted, "the surface thread ran out of memory"};
+  } catch (const std::exception& e) {
+    return Error{Errc::internal, fmt::format("the surface thread failed: {}", e.what())};
+  }
+  return Error{Errc::internal, "the surface thread failed"};
+}
 
 StackReconstructor::StackReconstructor(ReconstructParams params) : params_(std::move(params)), state_(std::make_unique<State>()) {}
 StackReconstructor::~StackReconstructor() = default;
@@ -122,15 +158,15 @@ void StackReconstructor::segment_and_feed(image::FloatImage filtered) {
   State& s = *state_;
   const auto t_seg = Clock::now();
   image::SegmentedSlice seg = s.segmenter->next(std::move(filtered));
-  s.segment_s += since(t_seg);
-  const auto t_mc = Clock::now();
   s.iso = seg.iso;
   if (s.boost) {
-    for (auto& ready : s.boost->push(std::move(seg.field))) feed(std::move(ready));
+    auto ready = s.boost->push(std::move(seg.field));
+    s.segment_s += since(t_seg);
+    for (auto& r : ready) feed(std::move(r));
   } else {
+    s.segment_s += since(t_seg);
     feed(std::move(seg.field));
   }
-  s.mc_s += since(t_mc);
 }
 
 void StackReconstructor::feed(image::FloatImage field) {
@@ -139,20 +175,49 @@ void StackReconstructor::feed(image::FloatImage field) {
     s.waiting.push_back(std::move(field));
     return;
   }
-  if (!s.mc) start_surface();
-  s.mc->add_slice(std::move(field.pixels));
-  optimize_streamed(false);
+  if (!s.mesh_worker.joinable()) {
+    s.mesh_worker = std::thread([this, &s, iso = s.iso] { mesh_worker_loop(s, iso); });
+  }
+  // Back-pressure: wait while the surface thread is behind; it only stops early on an error, which the
+  // next consume() or finish() reports.
+  while (!s.mesh_failed) {
+    if (s.mesh_jobs.push(std::move(field), std::chrono::milliseconds(200)) != QueueStatus::timeout) break;
+  }
 }
 
-void StackReconstructor::start_surface() {
-  State& s = *state_;
-  s.mc = std::make_unique<mesh::StreamingMarchingCubes>(s.width, s.height, s.voxel, s.iso);
+void StackReconstructor::mesh_worker_loop(State& s, float iso) {
+  try {
+    auto t = Clock::now();
+    start_surface(s, iso);
+    s.mc_s += since(t);
+    image::FloatImage field;
+    while (!s.mesh_stop) {
+      const auto status = s.mesh_jobs.pop(field, std::chrono::milliseconds(200));
+      if (status == QueueStatus::closed) break;
+      if (status == QueueStatus::timeout || s.mesh_stop) continue;
+      t = Clock::now();
+      s.mc->add_slice(std::move(field.pixels));
+      optimize_streamed(s, false);
+      const double dt = since(t);
+      s.mc_s += dt;
+      s.mesh_max_s = std::max(s.mesh_max_s, dt);
+      ++s.mesh_slices;
+    }
+  } catch (...) {
+    s.mesh_error = std::current_exception();
+    s.mesh_failed = true;
+    s.mesh_jobs.close();
+  }
+}
+
+void StackReconstructor::start_surface(State& s, float iso) {
+  s.mc = std::make_unique<mesh::StreamingMarchingCubes>(s.width, s.height, s.voxel, iso);
   if (params_.optimize && params_.optimizer == Optimizer::energy && params_.method == SurfaceMethod::mc) {
     s.opt = std::make_unique<mesh::StreamingOptimizer>(params_.optimize_params, true);
   }
   for (const auto& w : s.waiting) {
     s.mc->add_slice(w.pixels);
-    optimize_streamed(false);
+    optimize_streamed(s, false);
   }
   s.waiting.clear();
 }
@@ -163,8 +228,7 @@ void StackReconstructor::start_surface() {
 // last block are optimised together: a block some lateral voxels thick lets a vertex move with most of its
 // neighbours (with thin slabs, as at 10x where the z step is a third of the pixel, one-slab blocks hardly
 // moved). `last`: the stack is complete, so every vertex left is final.
-void StackReconstructor::optimize_streamed(bool last) {
-  State& s = *state_;
+void StackReconstructor::optimize_streamed(State& s, bool last) {
   if (!s.opt) return;
   TriangleMesh& m = s.mc->mesh_for_update();
   if (!last) {
@@ -191,8 +255,12 @@ void StackReconstructor::optimize_streamed(bool last) {
 
 Result<void> StackReconstructor::consume(const Frame& slice, std::uint32_t index) {
   const auto t0 = Clock::now();
-  if (index == 0 && state_->slices > 0) state_ = std::make_unique<State>();  // resumed from the start
+  if (index == 0 && state_->slices > 0) {  // resumed from the start
+    state_.reset();  // joins the surface thread of the old state first
+    state_ = std::make_unique<State>();
+  }
   State& s = *state_;
+  if (s.mesh_failed) return fail(mesh_failure(s));
   if (index != s.slices) {
     return fail(Errc::invalid_argument, "slice {} arrived after {} slices: slices must come in order from 0", index, s.slices);
   }
@@ -331,13 +399,15 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   if (s.boost) {
     for (auto& ready : s.boost->flush()) feed(std::move(ready));
   }
+  s.stop_mesh_worker(false);
+  if (s.mesh_failed) return fail(mesh_failure(s));
   if (params_.segment.method == image::SegmentMethod::global_otsu) {
     const double thr = s.segmenter->global_threshold();
     s.iso = static_cast<float>(thr);
-    start_surface();
+    start_surface(s, s.iso);
   }
   if (!s.mc) return fail(Errc::internal, "no isosurface was built");
-  optimize_streamed(true);
+  optimize_streamed(s, true);
   const double streamed_opt_s = s.opt ? s.opt->seconds() : 0.0;
   const double porosity = static_cast<double>(s.mc->inside_voxels()) / nvox;
   TriangleMesh mesh = s.mc->take_mesh();
@@ -419,7 +489,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
         // The isosurface was optimised slab by slab as the slices came; what is left are the faces the hole
         // filling and subdivision added (every other vertex stays).
         extra["streamed"] = s.opt->to_json();
-        extra["streamed"]["note"] = "inside consume() while the slices arrived, in blocks of slabs, each block twice (with the one before and the one after)";
+        extra["streamed"]["note"] = "on the surface thread while the slices arrived, in blocks of slabs, each block twice (with the one before and the one after)";
         extra["streamed"]["block_slabs"] = s.block_slabs;
         if (std::find(patch.begin(), patch.end(), 1) != patch.end()) {
           std::vector<std::uint8_t> fixed(mesh.vertices.size(), 1);
@@ -597,6 +667,10 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   r["streaming"] = {{"consume_s", s.consume_s},
                     {"consume_ms_per_slice", 1e3 * s.consume_s / s.slices},
                     {"consume_ms_max", 1e3 * s.consume_max_s},
+                    {"surface_thread_s", s.mc_s},
+                    {"surface_ms_per_slice", s.mesh_slices ? 1e3 * s.mc_s / s.mesh_slices : 0.0},
+                    {"surface_ms_max", 1e3 * s.mesh_max_s},
+                    {"surface_queue", {{"capacity", s.mesh_jobs.counters().capacity}, {"high_water", s.mesh_jobs.counters().high_water}}},
                     {"finish_s", finish_s}};
   r["counts"] = {{"points", points}, {"vertices", mesh.vertices.size()}, {"faces", mesh.faces.size()}};
   r["holes"] = holes_json;

@@ -557,10 +557,6 @@ double corner_cos(const Eigen::Vector3d& p, const Eigen::Vector3d& q, const Eige
   return d > 0 ? u.dot(w) / d : 1.0;
 }
 
-}  // namespace
-
-namespace detail {
-
 // One pass over a face for the terms of eq. 8 and, when asked, their gradients. The parts every corner
 // shares are found once: the edges e_k = q[k+1] - q[k] and their lengths, the normal n = e_0 x (q2 - q0)
 // (|n| = twice the area, which is also |u x w| for the two edges at any corner, so each angle is
@@ -568,53 +564,62 @@ namespace detail {
 // order, so (a - v) x (b - v) = n): d theta_a / d v = -((v - a) x n^) / |v - a|^2 and d theta_b / d v =
 // -(n^ x (v - b)) / |v - b|^2 (the in-plane perpendiculars of the edges at v, pointing into the face),
 // d theta_v / d v = -(both), as the angles sum to pi.
-FaceEnergy face_energy(const Eigen::Vector3d& p0, const Eigen::Vector3d& p1, const Eigen::Vector3d& p2, double mean_area,
-                       double mean_edge, double alpha, double beta, double gamma, std::array<Eigen::Vector3d, 3>* grad) {
-  FaceEnergy out;
+// Inlined into the optimiser's loops (a call into it cost a fifth more); detail::face_energy is the same.
+inline detail::FaceEnergy face_energy_inline(const Eigen::Vector3d& p0, const Eigen::Vector3d& p1, const Eigen::Vector3d& p2,
+                                             double mean_area, double mean_edge, double alpha, double beta, double gamma,
+                                             std::array<Eigen::Vector3d, 3>* grad) {
+  // Divisions and square roots are the cost here: each is done once (the compiler may not turn x / c into
+  // x * (1 / c) by itself).
+  detail::FaceEnergy out;
+  const double inv_area = 1.0 / mean_area, inv_edge = 1.0 / mean_edge;
   const std::array<Eigen::Vector3d, 3> e{p1 - p0, p2 - p1, p0 - p2};
   const std::array<double, 3> len{e[0].norm(), e[1].norm(), e[2].norm()};
   out.normal = e[0].cross(-e[2]);
   const double nn = out.normal.norm();
   const double area = 0.5 * nn;
-  out.area = (area / mean_area - 1.0) * (area / mean_area - 1.0);
-  for (double l : len) out.edge += 0.5 * (l / mean_edge - 1.0) * (l / mean_edge - 1.0);
-  // Corner k lies between the edge to k + 1 (e_k) and the edge to k - 1 (-e_{k-1}).
-  std::array<double, 3> ang{};
+  const double da = area * inv_area - 1.0;
+  out.area = da * da;
+  std::array<double, 3> de{};  // l / mean - 1 per edge
   for (std::size_t k = 0; k < 3; ++k) {
-    ang[k] = corner_atan2(nn, -e[k].dot(e[(k + 2) % 3]));
-    out.angle += (ang[k] - kPi / 3.0) * (ang[k] - kPi / 3.0);
+    de[k] = len[k] * inv_edge - 1.0;
+    out.edge += 0.5 * de[k] * de[k];
+  }
+  // Corner k lies between the edge to k + 1 (e_k) and the edge to k - 1 (-e_{k-1}).
+  std::array<double, 3> dth{};  // theta - pi / 3 per corner
+  for (std::size_t k = 0; k < 3; ++k) {
+    dth[k] = corner_atan2(nn, -e[k].dot(e[(k + 2) % 3])) - kPi / 3.0;
+    out.angle += dth[k] * dth[k];
   }
   if (!grad) return out;
   auto& g = *grad;
   g = {Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero()};
   if (nn <= 0.0) return out;
-  const Eigen::Vector3d nh = out.normal / nn;
-  const double ca = alpha * (area / mean_area - 1.0) / mean_area;
+  const Eigen::Vector3d nh = out.normal * (1.0 / nn);
+  const double ca = alpha * da * inv_area;
+  std::array<double, 3> inv_len{};
+  for (std::size_t k = 0; k < 3; ++k) inv_len[k] = len[k] > 0 ? 1.0 / len[k] : 0.0;
   for (std::size_t k = 0; k < 3; ++k) {
     const std::size_t ka = (k + 1) % 3, kb = (k + 2) % 3;
     Eigen::Vector3d& gk = g[k];
     gk = ca * nh.cross(e[ka]);  // b - a
-    const double la = len[k], lb = len[kb];  // |a - v|, |v - b|
+    // |a - v| = len[k], |v - b| = len[kb]; a zero length has inv_len 0 and adds nothing.
     const Eigen::Vector3d va = -e[k], vb = e[kb];  // v - a, v - b
-    Eigen::Vector3d d_a = Eigen::Vector3d::Zero(), d_b = Eigen::Vector3d::Zero();
-    if (la > 0) {
-      gk += beta * (la / mean_edge - 1.0) / (mean_edge * la) * va;
-      d_a = -va.cross(nh) / (la * la);
-    }
-    if (lb > 0) {
-      gk += beta * (lb / mean_edge - 1.0) / (mean_edge * lb) * vb;
-      d_b = -nh.cross(vb) / (lb * lb);
-    }
-    gk += gamma * 2.0 * ((ang[ka] - kPi / 3.0) * d_a + (ang[kb] - kPi / 3.0) * d_b - (ang[k] - kPi / 3.0) * (d_a + d_b));
+    gk += (beta * de[k] * inv_edge * inv_len[k]) * va + (beta * de[kb] * inv_edge * inv_len[kb]) * vb;
+    const Eigen::Vector3d d_a = -(inv_len[k] * inv_len[k]) * va.cross(nh);
+    const Eigen::Vector3d d_b = -(inv_len[kb] * inv_len[kb]) * nh.cross(vb);
+    gk += gamma * 2.0 * ((dth[ka] - dth[k]) * d_a + (dth[kb] - dth[k]) * d_b);
   }
   return out;
 }
 
-}  // namespace detail
-
-namespace {
-
 }  // namespace
+
+namespace detail {
+FaceEnergy face_energy(const Eigen::Vector3d& p0, const Eigen::Vector3d& p1, const Eigen::Vector3d& p2, double mean_area,
+                       double mean_edge, double alpha, double beta, double gamma, std::array<Eigen::Vector3d, 3>* grad) {
+  return face_energy_inline(p0, p1, p2, mean_area, mean_edge, alpha, beta, gamma, grad);
+}
+}  // namespace detail
 
 std::string_view optimize_scope_name(OptimizeScope s) noexcept {
   return s == OptimizeScope::bad ? "bad" : s == OptimizeScope::bad_ring ? "bad-ring" : "all";
@@ -717,10 +722,29 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
     }
   }
   const double l2 = s.mean_edge * s.mean_edge;
-  // Position of corner k of active face j when the movers are at `at`.
+  // The positions the descent reads are nodes of one compact array: the movers first, then the other
+  // vertices of the active faces (which stay); each corner of an active face is a node index, so reading
+  // a corner is one load.
+  std::vector<std::uint32_t> still;
+  for (std::size_t j = 0; j < na; ++j) {
+    for (std::size_t k = 0; k < 3; ++k) {
+      if (r.local[j][k] == kNone) still.push_back(m.faces[r.active[j]][k]);
+    }
+  }
+  std::sort(still.begin(), still.end());
+  still.erase(std::unique(still.begin(), still.end()), still.end());
+  std::vector<std::array<std::uint32_t, 3>> node(na);
+  region_for(na, [&](std::size_t j) {
+    for (std::size_t k = 0; k < 3; ++k) {
+      const auto l = r.local[j][k];
+      node[j][k] = l != kNone ? l
+                              : static_cast<std::uint32_t>(nm + static_cast<std::size_t>(std::lower_bound(still.begin(), still.end(), m.faces[r.active[j]][k]) -
+                                                                                      still.begin()));
+    }
+  });
+  // Position of corner k of active face j in the configuration `at` (nodes).
   auto corner = [&](const std::vector<Eigen::Vector3d>& at, std::size_t j, std::size_t k) -> const Eigen::Vector3d& {
-    const auto l = r.local[j][k];
-    return l != kNone ? at[l] : m.vertices[m.faces[r.active[j]][k]];
+    return at[node[j][k]];
   };
   // Energy of a configuration (weighted total and the four unweighted means) and, with `grad`, each active
   // face's gradient for its three corners, in the same pass. A face turned against its reference normal
@@ -732,7 +756,7 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
     auto faces_part = [&](std::size_t lo, std::size_t hi) {
       std::array<double, 3> acc{0, 0, 0};
       for (std::size_t j = lo; j < hi; ++j) {
-        const auto fe = detail::face_energy(corner(at, j, 0), corner(at, j, 1), corner(at, j, 2), s.mean_area, s.mean_edge,
+        const auto fe = face_energy_inline(corner(at, j, 0), corner(at, j, 1), corner(at, j, 2), s.mean_area, s.mean_edge,
                                             p.alpha, p.beta, p.gamma, grad ? &(*grad)[j] : nullptr);
         acc[0] += fe.area;
         acc[1] += fe.edge;
@@ -768,7 +792,10 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
     return p.alpha * sum[0] + p.beta * sum[1] + p.gamma * sum[2] + p.delta * sum[3];
   };
 
-  std::vector<Eigen::Vector3d> x = x0, trial = x0, step(nm);
+  std::vector<Eigen::Vector3d> x(nm + still.size()), step(nm);
+  std::copy(x0.begin(), x0.end(), x.begin());
+  for (std::size_t i = 0; i < still.size(); ++i) x[nm + i] = m.vertices[still[i]];
+  std::vector<Eigen::Vector3d> trial = x;
   // The gradients at x, and at the trial point (which become those at x when the trial is accepted: one
   // pass over the faces per trial, not one for the gradient and one for the energy).
   std::vector<FaceGrad> grad_x(na), grad_trial(na);

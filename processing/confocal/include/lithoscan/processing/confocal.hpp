@@ -118,8 +118,10 @@ class StackReconstructor final : public processing::SliceConsumer {
   struct State;
   void segment_and_feed(image::FloatImage filtered);  // segmentation, boost, marching cubes
   void feed(image::FloatImage field);                  // a segmented (and boosted) slice into marching cubes
-  void start_surface();                                // the marching cubes (and streaming optimiser) start
-  void optimize_streamed(bool last);                   // eq. 8 on the slabs whose vertices are final
+  void start_surface(State& s, float iso);             // the marching cubes (and streaming optimiser) start
+  void optimize_streamed(State& s, bool last);         // eq. 8 on the slabs whose vertices are final
+  void mesh_worker_loop(State& s, float iso);          // the surface thread: marching cubes and eq. 8
+  static Error mesh_failure(const State& s);           // what the surface thread's failure was
   ReconstructParams params_;
   std::unique_ptr<State> state_;
   double input_seconds_ = 0.0;
