@@ -104,6 +104,8 @@ struct StackReconstructor::State {
   std::unique_ptr<image::ZMean> zmean;
   std::unique_ptr<mesh::StreamingMarchingCubes> mc;
   std::unique_ptr<mesh::StreamingOptimizer> opt;        // eq. 8 slab by slab (mc with the energy optimiser)
+  mesh::Components components;                          // the faces so far, joined as they come
+  std::size_t joined_faces = 0;
   std::vector<std::array<std::size_t, 2>> marks;       // (vertices, faces) after each slice given to the marching cubes
   std::ptrdiff_t block_end = -1;                        // marks index the optimised vertices end at (-1: none yet)
   std::size_t block_slabs = 2;                          // slabs per optimised block
@@ -196,8 +198,7 @@ void StackReconstructor::mesh_worker_loop(State& s, float iso) {
       if (status == QueueStatus::closed) break;
       if (status == QueueStatus::timeout || s.mesh_stop) continue;
       t = Clock::now();
-      s.mc->add_slice(std::move(field.pixels));
-      optimize_streamed(s, false);
+      add_to_surface(s, std::move(field.pixels));
       const double dt = since(t);
       s.mc_s += dt;
       s.mesh_max_s = std::max(s.mesh_max_s, dt);
@@ -215,11 +216,16 @@ void StackReconstructor::start_surface(State& s, float iso) {
   if (params_.optimize && params_.optimizer == Optimizer::energy && params_.method == SurfaceMethod::mc) {
     s.opt = std::make_unique<mesh::StreamingOptimizer>(params_.optimize_params, true);
   }
-  for (const auto& w : s.waiting) {
-    s.mc->add_slice(w.pixels);
-    optimize_streamed(s, false);
-  }
+  for (auto& w : s.waiting) add_to_surface(s, std::move(w.pixels));
   s.waiting.clear();
+}
+
+void StackReconstructor::add_to_surface(State& s, std::vector<float> field) {
+  s.mc->add_slice(std::move(field));
+  const auto& m = s.mc->mesh();
+  s.components.add_faces(m, s.joined_faces, m.faces.size());
+  s.joined_faces = m.faces.size();
+  optimize_streamed(s, false);
 }
 
 // After each slice given to the marching cubes. The slab made by slice k + 1 (marks index k) has the
@@ -401,21 +407,31 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   }
   s.stop_mesh_worker(false);
   if (s.mesh_failed) return fail(mesh_failure(s));
+  nlohmann::json after_last;  // where the time after the last slice goes, before the stages below
+  after_last["surface_thread_drain_s"] = since(t_finish);
   if (params_.segment.method == image::SegmentMethod::global_otsu) {
     const double thr = s.segmenter->global_threshold();
     s.iso = static_cast<float>(thr);
     start_surface(s, s.iso);
   }
   if (!s.mc) return fail(Errc::internal, "no isosurface was built");
+  auto t_part = Clock::now();
   optimize_streamed(s, true);
+  after_last["last_block_s"] = since(t_part);
+  t_part = Clock::now();
   const double streamed_opt_s = s.opt ? s.opt->seconds() : 0.0;
   const double porosity = static_cast<double>(s.mc->inside_voxels()) / nvox;
   TriangleMesh mesh = s.mc->take_mesh();
   s.mc.reset();
   const std::size_t mc_faces = mesh.faces.size();
+  after_last["take_s"] = since(t_part);
   const std::size_t degenerate = mesh::remove_degenerate_faces(mesh);
-  const std::size_t specks = mesh::remove_small_components(mesh, params_.min_component_faces);
-  mesh::remove_unreferenced_vertices(mesh);
+  after_last["degenerate_s"] = since(t_part);
+  s.components.add_faces(mesh, s.joined_faces, mesh.faces.size());  // none: every slab was joined as it came
+  const std::size_t specks = s.components.remove_small(mesh, params_.min_component_faces);
+  after_last["components_s"] = since(t_part);
+  if (specks == 0) mesh::remove_unreferenced_vertices(mesh);  // otherwise done by remove_small
+  after_last["clean_up_s"] = since(t_part);
   const std::size_t points = mesh.vertices.size();
   stage(params_.method == SurfaceMethod::mc ? "marching_cubes" : "point_cloud", s.mc_s + since(t) - streamed_opt_s,
         {{"iso_level", s.iso}, {"faces", mc_faces}, {"degenerate_faces_removed", degenerate}, {"speck_faces_removed", specks}, {"points", points}});
@@ -671,7 +687,8 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
                     {"surface_ms_per_slice", s.mesh_slices ? 1e3 * s.mc_s / s.mesh_slices : 0.0},
                     {"surface_ms_max", 1e3 * s.mesh_max_s},
                     {"surface_queue", {{"capacity", s.mesh_jobs.counters().capacity}, {"high_water", s.mesh_jobs.counters().high_water}}},
-                    {"finish_s", finish_s}};
+                    {"finish_s", finish_s},
+                    {"finish_parts", after_last}};
   r["counts"] = {{"points", points}, {"vertices", mesh.vertices.size()}, {"faces", mesh.faces.size()}};
   r["holes"] = holes_json;
   r["quality"] = quality.to_json();

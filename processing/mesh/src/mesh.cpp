@@ -48,24 +48,33 @@ struct EdgeAround {
   std::uint32_t faces;
   std::int32_t dir_sum;
 };
-// `faces`: every face of v.
+// `faces`: every face of v. A vertex has a handful of neighbours: they are merged by a linear search and
+// then put in order of w by insertion (faster here than sorting the face corners).
 void edges_around(const TriangleMesh& m, std::span<const std::uint32_t> faces, std::uint32_t v, std::vector<Neighbour>& scratch,
                   std::vector<EdgeAround>& out) {
   scratch.clear();
   out.clear();
+  auto add = [&](std::uint32_t w, std::int32_t dir) {
+    for (auto& e : out) {
+      if (e.w == w) {
+        ++e.faces;
+        e.dir_sum += dir;
+        return;
+      }
+    }
+    out.push_back({w, 1, dir});
+  };
   for (auto f : faces) {
     const auto& t = m.faces[f];
     const int i = t[0] == v ? 0 : t[1] == v ? 1 : 2;
-    scratch.push_back({t[static_cast<std::size_t>((i + 1) % 3)], 1});
-    scratch.push_back({t[static_cast<std::size_t>((i + 2) % 3)], -1});
+    add(t[static_cast<std::size_t>((i + 1) % 3)], 1);
+    add(t[static_cast<std::size_t>((i + 2) % 3)], -1);
   }
-  std::sort(scratch.begin(), scratch.end(), [](const Neighbour& a, const Neighbour& b) { return a.w < b.w; });
-  for (std::size_t k = 0; k < scratch.size();) {
+  for (std::size_t k = 1; k < out.size(); ++k) {
+    const EdgeAround e = out[k];
     std::size_t j = k;
-    std::int32_t dir = 0;
-    while (j < scratch.size() && scratch[j].w == scratch[k].w) dir += scratch[j++].dir;
-    out.push_back({scratch[k].w, static_cast<std::uint32_t>(j - k), dir});
-    k = j;
+    for (; j > 0 && out[j - 1].w > e.w; --j) out[j] = out[j - 1];
+    out[j] = e;
   }
 }
 void edges_around(const TriangleMesh& m, const VertexFaces& vf, std::uint32_t v, std::vector<Neighbour>& scratch,
@@ -81,16 +90,35 @@ double triangle_area(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const E
 }  // namespace
 
 VertexFaces::VertexFaces(const TriangleMesh& m) {
-  offsets.assign(m.vertices.size() + 1, 0);
-  for (const auto& f : m.faces) {
-    for (auto v : f) ++offsets[v + 1];
+  // The faces are split into a few contiguous parts, each counted and filled on its own thread; part p's
+  // faces of a vertex go after those of parts before it, so each list is in face order as a serial pass
+  // would leave it.
+  const std::size_t nv = m.vertices.size(), nf = m.faces.size();
+  const std::size_t parts = nf < 200000 ? 1 : std::max<std::size_t>(1, default_worker_count());
+  const std::size_t step = (nf + parts - 1) / parts;
+  std::vector<std::vector<std::uint32_t>> cursor(parts, std::vector<std::uint32_t>(nv, 0));
+  parallel_for(0, parts, [&](std::size_t p) {
+    for (std::size_t i = p * step; i < std::min(nf, (p + 1) * step); ++i) {
+      for (auto v : m.faces[i]) ++cursor[p][v];
+    }
+  });
+  offsets.assign(nv + 1, 0);
+  std::uint32_t pos = 0;
+  for (std::size_t v = 0; v < nv; ++v) {
+    offsets[v] = pos;
+    for (auto& c : cursor) {
+      const auto n = c[v];
+      c[v] = pos;
+      pos += n;
+    }
   }
-  std::partial_sum(offsets.begin(), offsets.end(), offsets.begin());
-  faces.resize(offsets.back());
-  std::vector<std::uint32_t> fill(offsets.begin(), offsets.end() - 1);
-  for (std::uint32_t i = 0; i < m.faces.size(); ++i) {
-    for (auto v : m.faces[i]) faces[fill[v]++] = i;
-  }
+  offsets[nv] = pos;
+  faces.resize(pos);
+  parallel_for(0, parts, [&](std::size_t p) {
+    for (std::size_t i = p * step; i < std::min(nf, (p + 1) * step); ++i) {
+      for (auto v : m.faces[i]) faces[cursor[p][v]++] = static_cast<std::uint32_t>(i);
+    }
+  });
 }
 
 EdgeCounts count_edges(const TriangleMesh& m, const VertexFaces& vf) {
@@ -331,29 +359,49 @@ std::vector<std::uint32_t> remove_unreferenced_vertices(TriangleMesh& m) {
   return map;
 }
 
-std::size_t remove_small_components(TriangleMesh& m, std::size_t min_faces) {
-  if (min_faces <= 1 || m.faces.empty()) return 0;
-  std::vector<std::uint32_t> parent(m.vertices.size());
-  std::iota(parent.begin(), parent.end(), 0u);
-  auto find = [&](std::uint32_t x) {
-    while (parent[x] != x) {
-      parent[x] = parent[parent[x]];
-      x = parent[x];
-    }
-    return x;
-  };
-  for (const auto& f : m.faces) {
-    const auto a = find(f[0]), b = find(f[1]), c = find(f[2]);
-    parent[b] = a;
-    parent[find(c)] = a;
+std::uint32_t Components::find(std::uint32_t x) {
+  while (parent_[x] != x) {
+    parent_[x] = parent_[parent_[x]];
+    x = parent_[x];
   }
-  std::vector<std::uint32_t> faces_of_root(m.vertices.size(), 0);
-  for (const auto& f : m.faces) ++faces_of_root[find(f[0])];
+  return x;
+}
+
+void Components::add_faces(const TriangleMesh& m, std::size_t face_begin, std::size_t face_end) {
+  if (parent_.size() < m.vertices.size()) {
+    const auto old = parent_.size();
+    parent_.resize(m.vertices.size());
+    std::iota(parent_.begin() + static_cast<std::ptrdiff_t>(old), parent_.end(), static_cast<std::uint32_t>(old));
+  }
+  face_end = std::min(face_end, m.faces.size());
+  for (std::size_t i = face_begin; i < face_end; ++i) {
+    const auto& f = m.faces[i];
+    const auto a = find(f[0]), b = find(f[1]);
+    parent_[b] = a;
+    parent_[find(f[2])] = a;
+  }
+}
+
+std::size_t Components::remove_small(TriangleMesh& m, std::size_t min_faces) {
+  if (min_faces <= 1 || m.faces.empty()) return 0;
+  if (parent_.size() < m.vertices.size()) add_faces(m, m.faces.size(), m.faces.size());  // vertices of no face
+  // Flattened once, a face's component is the root of any of its vertices.
+  for (std::uint32_t v = 0; v < parent_.size(); ++v) parent_[v] = find(v);
+  std::vector<std::uint32_t> faces_of_root(parent_.size(), 0);
+  for (const auto& f : m.faces) ++faces_of_root[parent_[f[0]]];
   const std::size_t before = m.faces.size();
-  std::erase_if(m.faces, [&](const std::array<std::uint32_t, 3>& f) { return faces_of_root[find(f[0])] < min_faces; });
+  std::erase_if(m.faces, [&](const std::array<std::uint32_t, 3>& f) { return faces_of_root[parent_[f[0]]] < min_faces; });
   const std::size_t dropped = before - m.faces.size();
+  parent_.clear();  // the vertex numbering changes below
   if (dropped) remove_unreferenced_vertices(m);
   return dropped;
+}
+
+std::size_t remove_small_components(TriangleMesh& m, std::size_t min_faces) {
+  if (min_faces <= 1 || m.faces.empty()) return 0;
+  Components c;
+  c.add_faces(m, 0, m.faces.size());
+  return c.remove_small(m, min_faces);
 }
 
 void compute_vertex_normals(TriangleMesh& m) {

@@ -121,6 +121,7 @@ class StackReconstructor final : public processing::SliceConsumer {
   void start_surface(State& s, float iso);             // the marching cubes (and streaming optimiser) start
   void optimize_streamed(State& s, bool last);         // eq. 8 on the slabs whose vertices are final
   void mesh_worker_loop(State& s, float iso);          // the surface thread: marching cubes and eq. 8
+  void add_to_surface(State& s, std::vector<float> field);  // one field: polygonise, join, optimise
   static Error mesh_failure(const State& s);           // what the surface thread's failure was
   ReconstructParams params_;
   std::unique_ptr<State> state_;

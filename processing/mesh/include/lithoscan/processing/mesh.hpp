@@ -79,6 +79,19 @@ std::size_t remove_degenerate_faces(TriangleMesh& m, double min_area = 0.0);
 std::vector<std::uint32_t> remove_unreferenced_vertices(TriangleMesh& m);
 // Keeps connected components (through shared vertices) of at least `min_faces` faces; returns faces dropped.
 std::size_t remove_small_components(TriangleMesh& m, std::size_t min_faces);
+// The same for a mesh that grows by appended faces (the streamed marching cubes): the faces are joined
+// into components as they come (union-find over the vertices), so that only the count and the removal are
+// left for the end. remove_small() may be given the mesh with some of the added faces removed (degenerate
+// ones): components are then joined through them still. It ends the use (the numbering changes).
+class Components {
+ public:
+  void add_faces(const TriangleMesh& m, std::size_t face_begin, std::size_t face_end);
+  std::size_t remove_small(TriangleMesh& m, std::size_t min_faces);
+
+ private:
+  std::uint32_t find(std::uint32_t x);
+  std::vector<std::uint32_t> parent_;
+};
 
 // Area-weighted vertex normals (unit; zero for isolated vertices).
 void compute_vertex_normals(TriangleMesh& m);
