@@ -225,6 +225,43 @@ TEST(MeshOps, TheFaceEnergyGradientMatchesFiniteDifferences) {
   }
 }
 
+TEST(MeshOps, FourFacesAtOnceAgreeWithOneAtATime) {
+  // The optimiser's AVX2 lanes (where the processor has them) against the scalar kernel: random faces,
+  // slivers, a face with two equal corners (zero area) and one with all three equal.
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  std::vector<std::array<Eigen::Vector3d, 3>> faces;
+  for (int i = 0; i < 400; ++i) faces.push_back({Eigen::Vector3d(u(rng), u(rng), u(rng)), Eigen::Vector3d(u(rng), u(rng), u(rng)), Eigen::Vector3d(u(rng), u(rng), u(rng))});
+  const Eigen::Vector3d a(0.1, 0.2, 0.3), b(1.1, 0.2, 0.3);
+  faces.push_back({a, b, Eigen::Vector3d(0.6, 0.2 + 1e-9, 0.3)});
+  faces.push_back({a, a, b});
+  faces.push_back({a, a, a});
+  faces.push_back({a, b, Eigen::Vector3d(-2.0, 0.2, 0.3)});  // collinear, the far corner outside
+  const double ma = 0.4, me = 0.9, alpha = 0.2, beta = 0.5, gamma = 1.0;
+  double worst = 0;
+  for (std::size_t i = 0; i + 4 <= faces.size(); i += 4) {
+    const std::array<std::array<Eigen::Vector3d, 3>, 4> four{faces[i], faces[i + 1], faces[i + 2], faces[i + 3]};
+    std::array<std::array<Eigen::Vector3d, 3>, 4> g4;
+    const auto out = mesh::detail::face_energy4(four, ma, me, alpha, beta, gamma, &g4);
+    for (std::size_t l = 0; l < 4; ++l) {
+      std::array<Eigen::Vector3d, 3> g;
+      const auto& q = four[l];
+      const auto one = mesh::detail::face_energy(q[0], q[1], q[2], ma, me, alpha, beta, gamma, &g);
+      auto close = [&](double x, double y) {
+        worst = std::max(worst, std::fabs(x - y) / std::max(1.0, std::fabs(y)));
+        return std::fabs(x - y) <= 1e-12 * std::max(1.0, std::fabs(y));
+      };
+      EXPECT_TRUE(close(out[l].area, one.area) && close(out[l].edge, one.edge) && close(out[l].angle, one.angle)) << "face " << i + l;
+      EXPECT_TRUE((out[l].normal - one.normal).norm() <= 1e-12 * std::max(1.0, one.normal.norm())) << "face " << i + l;
+      for (std::size_t k = 0; k < 3; ++k) {
+        for (int d = 0; d < 3; ++d) EXPECT_TRUE(close(g4[l][k][d], g[k][d])) << "face " << i + l << " corner " << k << " axis " << d;
+      }
+    }
+  }
+  RecordProperty("vectorised", mesh::detail::faces4_vectorised() ? "avx2" : "scalar");
+  RecordProperty("worst_relative_difference", std::to_string(worst));
+}
+
 TEST(MeshOps, EnergyOptimisationRaisesTheSmallestAnglesAndStaysOnTheSurface) {
   const Eigen::Vector3d c(12.3, 11.6, 12.2);
   const auto vol = sphere_volume(26, 9.0, {1, 1, 1}, c);

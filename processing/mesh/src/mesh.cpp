@@ -662,10 +662,177 @@ inline detail::FaceEnergy face_energy_inline(const Eigen::Vector3d& p0, const Ei
 
 }  // namespace
 
+// The same for four faces at once, with AVX2 where the processor has it (one lane per face; the same
+// operations in the same order as face_energy_inline, so the lanes agree with it to rounding: the tests
+// compare them). in[3 * k + d][lane]: coordinate d of corner k. out rows: area, edge, angle terms, the
+// normal (3), then the gradient of corner k, coordinate d, at 6 + 3 * k + d.
+struct Faces4 {
+  alignas(32) double in[9][4];
+  alignas(32) double out[15][4];
+};
+
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define LITHOSCAN_FACES4_AVX2 1
+using v4d = double __attribute__((vector_size(32)));
+// (GCC warns that 32-byte vector arguments pass differently without AVX; these helpers are inlined into
+// the AVX2 kernel only.)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wpsabi"
+#define LITHOSCAN_AVX2 __attribute__((target("avx2"), always_inline)) inline
+LITHOSCAN_AVX2 v4d vsqrt(v4d v) { return __builtin_ia32_sqrtpd256(v); }
+LITHOSCAN_AVX2 v4d vmax(v4d a, v4d b) { return a > b ? a : b; }
+LITHOSCAN_AVX2 v4d vmin(v4d a, v4d b) { return a < b ? a : b; }
+LITHOSCAN_AVX2 void vcross(const v4d* u, const v4d* w, v4d* out) {
+  out[0] = u[1] * w[2] - u[2] * w[1];
+  out[1] = u[2] * w[0] - u[0] * w[2];
+  out[2] = u[0] * w[1] - u[1] * w[0];
+}
+#undef LITHOSCAN_AVX2
+
+__attribute__((target("avx2"))) void face_energy4_avx2(Faces4& f, double mean_area, double mean_edge, double alpha, double beta,
+                                                       double gamma, bool want_grad) {
+  const v4d zero = {0, 0, 0, 0}, one = {1, 1, 1, 1};
+#define LOAD(r) (*reinterpret_cast<const v4d*>(f.in[r]))
+#define STORE(r, v) (*reinterpret_cast<v4d*>(f.out[r]) = (v))
+  const v4d inv_area = one * (1.0 / mean_area), inv_edge = one * (1.0 / mean_edge);
+  v4d p[3][3];
+  for (int k = 0; k < 3; ++k)
+    for (int d = 0; d < 3; ++d) p[k][d] = LOAD(3 * k + d);
+  v4d e[3][3];
+  for (int k = 0; k < 3; ++k)
+    for (int d = 0; d < 3; ++d) e[k][d] = p[(k + 1) % 3][d] - p[k][d];
+  v4d len[3];
+  for (int k = 0; k < 3; ++k) len[k] = vsqrt(e[k][0] * e[k][0] + e[k][1] * e[k][1] + e[k][2] * e[k][2]);
+  // n = e0 x (-e2)
+  const v4d nx = -(e[0][1] * e[2][2] - e[0][2] * e[2][1]);
+  const v4d ny = -(e[0][2] * e[2][0] - e[0][0] * e[2][2]);
+  const v4d nz = -(e[0][0] * e[2][1] - e[0][1] * e[2][0]);
+  const v4d nn = vsqrt(nx * nx + ny * ny + nz * nz);
+  const v4d area = 0.5 * nn;
+  const v4d da = area * inv_area - 1.0;
+  v4d de[3], edge = zero;
+  for (int k = 0; k < 3; ++k) {
+    de[k] = len[k] * inv_edge - 1.0;
+    edge += 0.5 * de[k] * de[k];
+  }
+  v4d dth[3], angle = zero;
+  for (int k = 0; k < 3; ++k) {
+    const int kb = (k + 2) % 3;
+    const v4d x = -(e[k][0] * e[kb][0] + e[k][1] * e[kb][1] + e[k][2] * e[kb][2]);
+    // corner_atan2(nn, x), lane by lane
+    const v4d ax = x < 0 ? -x : x;
+    const v4d mx = vmax(ax, nn), mn = vmin(ax, nn);
+    const v4d a = mx > 0 ? mn / (mx > 0 ? mx : one) : zero, z = a * a;
+    v4d r = one * -0.0040540580;
+    r = r * z + 0.0218612288;
+    r = r * z - 0.0559098861;
+    r = r * z + 0.0964200441;
+    r = r * z - 0.1390853351;
+    r = r * z + 0.1994653599;
+    r = r * z - 0.3332985605;
+    r = r * z + 0.9999993329;
+    r *= a;
+    r = nn > ax ? 0.5 * kPi - r : r;
+    r = x < 0 ? kPi - r : r;
+    r = mx > 0 ? r : zero;
+    dth[k] = r - kPi / 3.0;
+    angle += dth[k] * dth[k];
+  }
+  STORE(0, da * da);
+  STORE(1, edge);
+  STORE(2, angle);
+  STORE(3, nx);
+  STORE(4, ny);
+  STORE(5, nz);
+  if (!want_grad) return;
+  const auto valid = nn > 0;
+  const v4d inv_nn = one / (valid ? nn : one);
+  const v4d h[3] = {nx * inv_nn, ny * inv_nn, nz * inv_nn};
+  const v4d ca = alpha * da * inv_area;
+  v4d inv_len[3];
+  for (int k = 0; k < 3; ++k) inv_len[k] = len[k] > 0 ? one / (len[k] > 0 ? len[k] : one) : zero;
+  for (int k = 0; k < 3; ++k) {
+    const int ka = (k + 1) % 3, kb = (k + 2) % 3;
+    v4d g[3], c[3], va[3], vb[3], xa[3], xb[3];
+    vcross(h, e[ka], c);
+    for (int d = 0; d < 3; ++d) {
+      va[d] = -e[k][d];
+      vb[d] = e[kb][d];
+    }
+    vcross(va, h, xa);
+    vcross(h, vb, xb);
+    const v4d wa = beta * de[k] * inv_edge * inv_len[k], wb = beta * de[kb] * inv_edge * inv_len[kb];
+    const v4d sa = -(inv_len[k] * inv_len[k]), sb = -(inv_len[kb] * inv_len[kb]);
+    const v4d ta = gamma * 2.0 * (dth[ka] - dth[k]), tb = gamma * 2.0 * (dth[kb] - dth[k]);
+    for (int d = 0; d < 3; ++d) {
+      g[d] = ca * c[d];
+      g[d] += wa * va[d] + wb * vb[d];
+      g[d] += ta * (sa * xa[d]) + tb * (sb * xb[d]);
+      STORE(6 + 3 * k + d, valid ? g[d] : zero);
+    }
+  }
+#undef LOAD
+#undef STORE
+}
+#pragma GCC diagnostic pop
+#endif
+
+bool faces4_available() {
+#ifdef LITHOSCAN_FACES4_AVX2
+  static const bool yes = __builtin_cpu_supports("avx2");
+  return yes;
+#else
+  return false;
+#endif
+}
+
+// Four faces through the AVX2 kernel, or one by one through face_energy_inline without it.
+void face_energy4(Faces4& f, double mean_area, double mean_edge, double alpha, double beta, double gamma, bool want_grad) {
+#ifdef LITHOSCAN_FACES4_AVX2
+  if (faces4_available()) {
+    face_energy4_avx2(f, mean_area, mean_edge, alpha, beta, gamma, want_grad);
+    return;
+  }
+#endif
+  for (int l = 0; l < 4; ++l) {
+    const Eigen::Vector3d p0(f.in[0][l], f.in[1][l], f.in[2][l]), p1(f.in[3][l], f.in[4][l], f.in[5][l]), p2(f.in[6][l], f.in[7][l], f.in[8][l]);
+    std::array<Eigen::Vector3d, 3> g;
+    const auto fe = face_energy_inline(p0, p1, p2, mean_area, mean_edge, alpha, beta, gamma, want_grad ? &g : nullptr);
+    f.out[0][l] = fe.area;
+    f.out[1][l] = fe.edge;
+    f.out[2][l] = fe.angle;
+    for (int d = 0; d < 3; ++d) f.out[3 + d][l] = fe.normal[d];
+    if (want_grad) {
+      for (int k = 0; k < 3; ++k)
+        for (int d = 0; d < 3; ++d) f.out[6 + 3 * k + d][l] = g[static_cast<std::size_t>(k)][d];
+    }
+  }
+}
+
 namespace detail {
 FaceEnergy face_energy(const Eigen::Vector3d& p0, const Eigen::Vector3d& p1, const Eigen::Vector3d& p2, double mean_area,
                        double mean_edge, double alpha, double beta, double gamma, std::array<Eigen::Vector3d, 3>* grad) {
   return face_energy_inline(p0, p1, p2, mean_area, mean_edge, alpha, beta, gamma, grad);
+}
+bool faces4_vectorised() { return faces4_available(); }
+std::array<FaceEnergy, 4> face_energy4(const std::array<std::array<Eigen::Vector3d, 3>, 4>& faces, double mean_area, double mean_edge,
+                                       double alpha, double beta, double gamma, std::array<std::array<Eigen::Vector3d, 3>, 4>* grad) {
+  Faces4 f;
+  for (std::size_t l = 0; l < 4; ++l)
+    for (std::size_t k = 0; k < 3; ++k)
+      for (std::size_t d = 0; d < 3; ++d) f.in[3 * k + d][l] = faces[l][k][static_cast<Eigen::Index>(d)];
+  mesh::face_energy4(f, mean_area, mean_edge, alpha, beta, gamma, grad != nullptr);
+  std::array<FaceEnergy, 4> out;
+  for (std::size_t l = 0; l < 4; ++l) {
+    out[l].area = f.out[0][l];
+    out[l].edge = f.out[1][l];
+    out[l].angle = f.out[2][l];
+    out[l].normal = Eigen::Vector3d(f.out[3][l], f.out[4][l], f.out[5][l]);
+    if (grad) {
+      for (std::size_t k = 0; k < 3; ++k) (*grad)[l][k] = Eigen::Vector3d(f.out[6 + 3 * k][l], f.out[7 + 3 * k][l], f.out[8 + 3 * k][l]);
+    }
+  }
+  return out;
 }
 }  // namespace detail
 
@@ -803,7 +970,31 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
     std::array<double, 4> sum{0, 0, 0, 0};
     auto faces_part = [&](std::size_t lo, std::size_t hi) {
       std::array<double, 3> acc{0, 0, 0};
-      for (std::size_t j = lo; j < hi; ++j) {
+      std::size_t j = lo;
+      if (faces4_available()) {
+        Faces4 f;
+        for (; j + 4 <= hi; j += 4) {
+          for (std::size_t l = 0; l < 4; ++l)
+            for (std::size_t k = 0; k < 3; ++k) {
+              const Eigen::Vector3d& q = corner(at, j + l, k);
+              f.in[3 * k][l] = q.x();
+              f.in[3 * k + 1][l] = q.y();
+              f.in[3 * k + 2][l] = q.z();
+            }
+          face_energy4(f, s.mean_area, s.mean_edge, p.alpha, p.beta, p.gamma, grad != nullptr);
+          for (std::size_t l = 0; l < 4; ++l) {
+            acc[0] += f.out[0][l];
+            acc[1] += f.out[1][l];
+            const Eigen::Vector3d n(f.out[3][l], f.out[4][l], f.out[5][l]);
+            acc[2] += f.out[2][l] + (n.dot(face_n0[j + l]) <= 0.0 ? kFlipPenalty : 0.0);
+            if (grad) {
+              auto& g = (*grad)[j + l];
+              for (std::size_t k = 0; k < 3; ++k) g[k] = Eigen::Vector3d(f.out[6 + 3 * k][l], f.out[7 + 3 * k][l], f.out[8 + 3 * k][l]);
+            }
+          }
+        }
+      }
+      for (; j < hi; ++j) {
         const auto fe = face_energy_inline(corner(at, j, 0), corner(at, j, 1), corner(at, j, 2), s.mean_area, s.mean_edge,
                                             p.alpha, p.beta, p.gamma, grad ? &(*grad)[j] : nullptr);
         acc[0] += fe.area;
