@@ -223,13 +223,19 @@ TEST_F(AravisFake, AFrameWithoutItsPixelsIsRefusedAsCorruptedAndTheNextOneIsFine
   std::this_thread::sleep_for(50ms);
   camera->discard_pending();
   arv_fake_camera_set_fill_pattern(fake_of(*camera), fill_nothing, nullptr);
+  // The fake camera's own thread fills the buffers: one it had filled before the pattern changed can
+  // still come first (this test failed once in a full run under load, 2026-12-15), so up to one frame on
+  // either side of a change
+  // may be of the other kind, never more.
   auto bad = camera->snap(Clock::now() + 2s);
+  if (bad) bad = camera->snap(Clock::now() + 2s);
   ASSERT_FALSE(bad);
   EXPECT_EQ(bad.error().code, Errc::corrupted_data);
   EXPECT_NE(bad.error().message.find("camera: frame"), std::string::npos) << bad.error().message;
   EXPECT_NE(bad.error().message.find("holds 0 bytes, expected 262144 for 512x512"), std::string::npos) << bad.error().message;
   arv_fake_camera_set_fill_pattern(fake_of(*camera), nullptr, nullptr);  // back to the camera's own pattern
   auto good = camera->snap(Clock::now() + 2s);
+  if (!good && good.error().code == Errc::corrupted_data) good = camera->snap(Clock::now() + 2s);
   ASSERT_TRUE(good) << good.error().describe();
   expect_pattern(*good);
 }
