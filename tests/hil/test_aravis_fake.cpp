@@ -224,9 +224,8 @@ TEST_F(AravisFake, AFrameWithoutItsPixelsIsRefusedAsCorruptedAndTheNextOneIsFine
   camera->discard_pending();
   arv_fake_camera_set_fill_pattern(fake_of(*camera), fill_nothing, nullptr);
   // The fake camera's own thread fills the buffers: one it had filled before the pattern changed can
-  // still come first (this test failed once in a full run under load, 2026-12-15), so up to one frame on
-  // either side of a change
-  // may be of the other kind, never more.
+  // still come first (this test failed once in a full run under load, 2026-12-15), so up to one frame
+  // on either side of a change may be of the other kind, never more.
   auto bad = camera->snap(Clock::now() + 2s);
   if (bad) bad = camera->snap(Clock::now() + 2s);
   ASSERT_FALSE(bad);
