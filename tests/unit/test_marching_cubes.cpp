@@ -302,7 +302,7 @@ TEST(MeshOps, StreamedOptimisationSlabBySlabMendsTheSliversLikeTheWholeMeshOneAn
     if (z >= 2) opt.advance(m, marks[1][0], marks[0][1], marks[2][1], box);
   }
   auto& m = mc.mesh_for_update();
-  opt.advance(m, m.vertices.size(), marks[0][1], m.faces.size(), Eigen::AlignedBox3d(Eigen::Vector3d::Zero(), Eigen::Vector3d(n - 1, n - 1, depth - 1)));
+  opt.last(m, marks[0][1], Eigen::AlignedBox3d(Eigen::Vector3d::Zero(), Eigen::Vector3d(n - 1, n - 1, depth - 1)));
   const auto streamed = mc.take_mesh();
   // Moving vertices never changes the polygonisation.
   ASSERT_EQ(streamed.faces, plain.faces);

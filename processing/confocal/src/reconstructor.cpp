@@ -249,8 +249,9 @@ void StackReconstructor::optimize_streamed(State& s, bool last) {
                                                                             static_cast<double>(n - 1) * s.voxel.z_um));
   const std::size_t face_begin = s.block_end >= 0 ? s.marks[static_cast<std::size_t>(s.block_end)][1] : 0;
   if (last) {
-    // The last block once only: after the last slice every second counts.
-    s.opt->advance(m, m.vertices.size(), face_begin, m.faces.size(), bounds, false);
+    // The last block, with the one before, then its second pass alone (at 40x over 80 slices, moving it
+    // once only left 3x the slivers: 0.39 % of triangles under 10 deg against 0.13 %).
+    s.opt->last(m, face_begin, bounds);
     s.block_end = n - 1;
   } else if (n - 2 - s.block_end >= static_cast<std::ptrdiff_t>(s.block_slabs)) {
     const auto e = static_cast<std::size_t>(n - 2);

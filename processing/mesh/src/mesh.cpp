@@ -1188,6 +1188,15 @@ OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& p, std::sp
   return descend(m, r, p, s);
 }
 
+void StreamingOptimizer::last(TriangleMesh& m, std::size_t new_face_begin, const Eigen::AlignedBox3d& bounds) {
+  advance(m, m.vertices.size(), new_face_begin, m.faces.size(), bounds, true);
+  if (!overlap_ || prev_done_ >= done_) return;
+  // The last block has no block after it to move with: its second pass is alone.
+  const std::size_t face_begin = prev_face_begin_;
+  done_ = prev_done_;
+  advance(m, m.vertices.size(), face_begin, m.faces.size(), bounds, false);
+}
+
 nlohmann::json StreamingOptimizer::to_json() const {
   auto j = report_.to_json();
   j["slabs"] = slabs_;
@@ -1300,7 +1309,7 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
     link_region(m, r, shifted, faces_of, face_begin, face_end);
     auto p = params_;
     p.bounds = bounds;
-    if (overlap_) p.max_iterations = (p.max_iterations + 1) / 2;  // two passes per vertex
+    if (overlap_) p.max_iterations = (p.max_iterations + 1) / 2;  // two passes per vertex (last() gives the last block its second)
     add_up(report_, descend(m, r, p, s));
   }
   seconds_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();

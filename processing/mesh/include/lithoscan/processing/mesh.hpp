@@ -170,9 +170,12 @@ class StreamingOptimizer {
   // overlap: each block moves twice, with the block before and with the block after it, each time for half
   // of max_iterations (the same work; the borders between blocks then come out as well as the rest).
   explicit StreamingOptimizer(OptimizeParams params, bool overlap = false) : params_(std::move(params)), overlap_(overlap) {}
-  // `revisit` = false: the previous block does not move again (for the last call, where time counts).
+  // `revisit` = false: the previous block does not move again.
   void advance(TriangleMesh& m, std::size_t vertex_end, std::size_t face_begin, std::size_t face_end,
                const Eigen::AlignedBox3d& bounds, bool revisit = true);
+  // The last call, once the mesh is complete: advance() to the end and, with overlap, the last block's
+  // second pass (it has no block after it), so that it moves as much as every other block.
+  void last(TriangleMesh& m, std::size_t face_begin, const Eigen::AlignedBox3d& bounds);
   // Summed over the slabs: moving vertices, energies; iterations is the largest of any slab.
   [[nodiscard]] const OptimizeReport& report() const noexcept { return report_; }
   [[nodiscard]] double seconds() const noexcept { return seconds_; }
