@@ -120,19 +120,20 @@ gp3speed() {
 }
 
 daemon() {
-  # The live path: lithoscand acquires 397 x 753 x 753 (time scale 0: the simulator as fast as it renders,
-  # i.e. faster than the instrument) and runs `reconstruct` on every stored slice; finish_s is the time
-  # from the last slice to the finished model.
+  # The live path: lithoscand acquires 397 x 753 x 753 (time scale DAEMON_TIME_SCALE, default 0: the
+  # simulator as fast as it renders, i.e. faster than the instrument; 0.25: a slice every 0.47 s, four
+  # times the instrument's pace) and runs `reconstruct` on every stored slice; finish_s is the time from
+  # the last slice to the finished model.
   d="$OUT/daemon"
   rm -rf "$d"
   mkdir -p "$d"
-  cat >"$d/plan.yaml" <<'PLAN'
+  cat >"$d/plan.yaml" <<PLAN
 kind: zstack
 name: bench-confocal
 settings: {objective: 20x, laser_nm: 488, format: 753x753, scan_hz: 400, channels: [fluorescence]}
 zstack: {start_um: 0.0, step_um: 1.0, slices: 397}
 processing: [reconstruct]
-time_scale: 0
+time_scale: ${DAEMON_TIME_SCALE:-0}
 PLAN
   "$LITHOSCAND_BIN" --config config/lithoscand.yaml --listen 127.0.0.1:0 --storage "$d/storage" --port-file "$d/port" >"$d/out" 2>"$d/log" &
   pid=$!
