@@ -30,30 +30,59 @@ Result<void> sync_directory(const std::filesystem::path& dir) {
   return {};
 }
 
-Result<void> write_file_atomic(const std::filesystem::path& file, std::string_view contents) {
-  std::filesystem::path tmp = file;
-  tmp += ".tmp";
-  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) return fail(errno_error("create", tmp));
+AtomicFile::~AtomicFile() {
+  if (fd_ >= 0) {
+    ::close(fd_);
+    std::error_code ec;
+    std::filesystem::remove(tmp_, ec);  // not committed: the old file (if any) stays
+  }
+}
+
+Result<AtomicFile> AtomicFile::create(const std::filesystem::path& file) {
+  AtomicFile f;
+  f.file_ = file;
+  f.tmp_ = file;
+  f.tmp_ += ".tmp";
+  f.fd_ = ::open(f.tmp_.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  if (f.fd_ < 0) return fail(errno_error("create", f.tmp_));
+  return f;
+}
+
+AtomicFile::AtomicFile(AtomicFile&& o) noexcept : file_(std::move(o.file_)), tmp_(std::move(o.tmp_)), fd_(o.fd_) { o.fd_ = -1; }
+
+Result<void> AtomicFile::write(std::string_view bytes) {
+  if (fd_ < 0) return fail(Errc::internal, "{}: write after commit", file_.string());
   std::size_t done = 0;
-  while (done < contents.size()) {
-    const ssize_t n = ::write(fd, contents.data() + done, contents.size() - done);
+  while (done < bytes.size()) {
+    const ssize_t n = ::write(fd_, bytes.data() + done, bytes.size() - done);
     if (n < 0) {
       if (errno == EINTR) continue;
-      auto e = errno_error("write", tmp);
-      ::close(fd);
-      return fail(e);
+      return fail(errno_error("write", tmp_));
     }
     done += static_cast<std::size_t>(n);
   }
-  if (::fsync(fd) != 0) {
-    auto e = errno_error("fsync", tmp);
-    ::close(fd);
+  return {};
+}
+
+Result<void> AtomicFile::commit() {
+  if (fd_ < 0) return fail(Errc::internal, "{}: committed twice", file_.string());
+  if (::fsync(fd_) != 0) return fail(errno_error("fsync", tmp_));
+  ::close(fd_);
+  fd_ = -1;
+  if (::rename(tmp_.c_str(), file_.c_str()) != 0) {
+    auto e = errno_error("rename", file_);
+    std::error_code ec;
+    std::filesystem::remove(tmp_, ec);
     return fail(e);
   }
-  ::close(fd);
-  if (::rename(tmp.c_str(), file.c_str()) != 0) return fail(errno_error("rename", file));
-  return sync_directory(file.has_parent_path() ? file.parent_path() : std::filesystem::path("."));
+  return sync_directory(file_.has_parent_path() ? file_.parent_path() : std::filesystem::path("."));
+}
+
+Result<void> write_file_atomic(const std::filesystem::path& file, std::string_view contents) {
+  auto f = AtomicFile::create(file);
+  if (!f) return fail(f.error());
+  LITHOSCAN_TRY(f->write(contents));
+  return f->commit();
 }
 
 Result<std::string> read_file(const std::filesystem::path& file) {

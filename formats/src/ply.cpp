@@ -369,10 +369,13 @@ Result<void> write_ply(const std::filesystem::path& file, const PointCloud& clou
   return finish(file, w);
 }
 
-// Binary little-endian mesh rows straight into one buffer of the exact size, in parallel (a marching-cubes
-// model of 12 M faces is 318 MB: appending field by field took longer than writing and syncing the file).
+// Binary little-endian mesh rows, filled in parallel into one buffer of at most kChunkRows rows that is
+// written and reused (a marching-cubes model of 12 M faces is 318 MB: appending field by field took
+// longer than writing and syncing the file, and one buffer of the whole file cost its size in memory and
+// the time to touch that much fresh memory).
 Result<void> write_binary_mesh(const std::filesystem::path& file, const TriangleMesh& mesh, std::string header, bool dbl,
                                bool normals, bool colors) {
+  constexpr std::size_t kChunkRows = std::size_t{1} << 20;
   const std::size_t n = mesh.vertices.size();
   std::vector<const std::vector<float>*> scalars;
   for (const auto& [name, values] : mesh.scalars) {
@@ -380,12 +383,22 @@ Result<void> write_binary_mesh(const std::filesystem::path& file, const Triangle
   }
   const std::size_t per_vertex = (dbl ? 24 : 12) + (normals ? 12 : 0) + (colors ? 3 : 0) + 4 * scalars.size();
   constexpr std::size_t per_face = 13;
-  const std::size_t body_at = header.size(), faces_at = body_at + n * per_vertex;
-  std::string out = std::move(header);
-  out.resize(faces_at + mesh.faces.size() * per_face);
-  char* base = out.data();
-  parallel_for(0, n, [&](std::size_t i) {
-    char* d = base + body_at + i * per_vertex;
+  auto out = AtomicFile::create(file);
+  if (!out) return fail(out.error());
+  LITHOSCAN_TRY(out->write(header));
+  std::string buffer;
+  // Rows [begin, end) of `rows` rows of `size` bytes each, `put_row(i, dest)` filling one.
+  auto rows = [&](std::size_t count, std::size_t size, auto&& put_row) -> Result<void> {
+    for (std::size_t begin = 0; begin < count; begin += kChunkRows) {
+      const std::size_t end = std::min(count, begin + kChunkRows);
+      buffer.resize((end - begin) * size);
+      char* base = buffer.data();
+      parallel_for(begin, end, [&](std::size_t i) { put_row(i, base + (i - begin) * size); });
+      LITHOSCAN_TRY(out->write(buffer));
+    }
+    return {};
+  };
+  LITHOSCAN_TRY(rows(n, per_vertex, [&](std::size_t i, char* d) {
     auto put = [&d](auto v) {
       std::memcpy(d, &v, sizeof v);
       d += sizeof v;
@@ -401,16 +414,15 @@ Result<void> write_binary_mesh(const std::filesystem::path& file, const Triangle
     for (std::size_t k = 0; normals && k < 3; ++k) put(mesh.normals[i][static_cast<Eigen::Index>(k)]);
     for (std::size_t k = 0; colors && k < 3; ++k) put(mesh.colors[i][k]);
     for (const auto* sc : scalars) put((*sc)[i]);
-  });
-  parallel_for(0, mesh.faces.size(), [&](std::size_t i) {
-    char* d = base + faces_at + i * per_face;
+  }));
+  LITHOSCAN_TRY(rows(mesh.faces.size(), per_face, [&](std::size_t i, char* d) {
     d[0] = 3;
     for (std::size_t k = 0; k < 3; ++k) {
       const auto v = static_cast<std::int32_t>(mesh.faces[i][k]);
       std::memcpy(d + 1 + 4 * k, &v, 4);
     }
-  });
-  return write_file_atomic(file, out);
+  }));
+  return out->commit();
 }
 
 Result<void> write_ply(const std::filesystem::path& file, const TriangleMesh& mesh, const PlyWriteOptions& options) {

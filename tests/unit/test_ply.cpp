@@ -3,6 +3,7 @@
 
 #include <fstream>
 
+#include "lithoscan/core/files.hpp"
 #include "lithoscan/formats/ply.hpp"
 #include "test_support.hpp"
 
@@ -87,4 +88,28 @@ TEST(Ply, TruncatedAndMalformedFilesAreParseErrors) {
                    "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
                    "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n3 0 1 2\n");
   EXPECT_FALSE(read_ply(dir / "idx.ply"));
+}
+
+TEST(AtomicFile, PiecesAppearOnlyOnCommitAndAnAbandonedWriteLeavesTheOldFile) {
+  test::TempDir dir;
+  const auto file = dir / "model.ply";
+  ASSERT_TRUE(write_file_atomic(file, "old"));
+  {
+    auto f = AtomicFile::create(file);
+    ASSERT_TRUE(f);
+    ASSERT_TRUE(f->write("new "));
+    ASSERT_TRUE(f->write("contents"));
+    EXPECT_EQ(read_file(file).value(), "old");  // not yet
+  }  // destroyed without commit()
+  EXPECT_EQ(read_file(file).value(), "old");
+  EXPECT_FALSE(std::filesystem::exists(dir / "model.ply.tmp"));
+  auto f = AtomicFile::create(file);
+  ASSERT_TRUE(f);
+  ASSERT_TRUE(f->write("new "));
+  ASSERT_TRUE(f->write("contents"));
+  ASSERT_TRUE(f->commit());
+  EXPECT_EQ(read_file(file).value(), "new contents");
+  EXPECT_FALSE(std::filesystem::exists(dir / "model.ply.tmp"));
+  EXPECT_FALSE(f->commit());  // once only
+  EXPECT_FALSE(AtomicFile::create(dir / "no-such-folder" / "x.ply"));
 }

@@ -16,6 +16,26 @@ namespace lithoscan {
 // Replaces `file` atomically with `contents`.
 Result<void> write_file_atomic(const std::filesystem::path& file, std::string_view contents);
 
+// The same for contents written piece by piece (a large model from a reused buffer): the pieces go to
+// FILE.tmp; commit() fsyncs it, renames it over `file` and fsyncs the directory. Destroyed without
+// commit(), the temporary is removed and `file` is untouched.
+class AtomicFile {
+ public:
+  static Result<AtomicFile> create(const std::filesystem::path& file);
+  AtomicFile(AtomicFile&& other) noexcept;
+  AtomicFile& operator=(AtomicFile&&) = delete;
+  AtomicFile(const AtomicFile&) = delete;
+  AtomicFile& operator=(const AtomicFile&) = delete;
+  ~AtomicFile();
+  Result<void> write(std::string_view bytes);
+  Result<void> commit();
+
+ private:
+  AtomicFile() = default;
+  std::filesystem::path file_, tmp_;
+  int fd_ = -1;
+};
+
 // Reads a whole file.
 Result<std::string> read_file(const std::filesystem::path& file);
 
