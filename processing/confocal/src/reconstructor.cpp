@@ -1,11 +1,11 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
+#include <exception>
 #include <future>
 #include <limits>
-#include <atomic>
-#include <exception>
 #include <optional>
 #include <thread>
 
@@ -119,8 +119,9 @@ struct StackReconstructor::State {
   double segment_s = 0.0, mc_s = 0.0, consume_s = 0.0, consume_max_s = 0.0;
   // The surface side (marching cubes and the streaming optimiser) runs on its own thread, fed the segmented
   // fields through a bounded queue, so that segmenting slice k + 1 overlaps polygonising and optimising
-  // slice k. The queue is short: what is still queued when the last slice is in is done in finish(). Only that thread touches mc, opt, marks, block_end and block_slabs until finish() joins it;
-  // mc_s, mesh_max_s and mesh_slices are its own timings, read after the join.
+  // slice k. The queue is short: what is still queued when the last slice is in is done in finish().
+  // Only that thread touches mc, opt, components, joined_faces, marks, block_end and block_slabs until
+  // finish() joins it; mc_s, mesh_max_s and mesh_slices are its own timings, read after the join.
   BoundedQueue<image::FloatImage> mesh_jobs{2};
   std::atomic<bool> mesh_stop{false}, mesh_failed{false};
   std::exception_ptr mesh_error;
