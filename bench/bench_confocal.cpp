@@ -1,10 +1,12 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // Per-slice cost of the confocal reconstruction (what consume() does while a scan runs): preprocessing,
 // the z mean, adaptive segmentation, one marching-cubes slab, and the whole consume(), on 753 x 753
-// slices of the simulated microscope (20x / 0.5, 488 nm, the default photon levels). Results go to
+// slices of the simulated microscope (20x / 0.5, 488 nm, the default photon levels); and two pieces of
+// the finish: preview.png's rasteriser on a marching-cubes gyroid of 4.7 M faces. Results go to
 // BENCHMARKS.md; run with --benchmark_repetitions=5 --benchmark_report_aggregates_only=true.
 #include <benchmark/benchmark.h>
 
+#include <cmath>
 #include <memory>
 
 #include "lithoscan/processing/confocal.hpp"
@@ -103,6 +105,33 @@ void BM_ConsumeSlice(benchmark::State& state) {
   }
 }
 BENCHMARK(BM_ConsumeSlice)->Unit(benchmark::kMillisecond);
+
+// A mesh with the face size of a marching-cubes model (sub-voxel triangles) and many surfaces behind one
+// another: the gyroid sin x cos y + sin y cos z + sin z cos x = 0 with a period of 24 voxels, 512 x 512 x 96.
+const TriangleMesh& gyroid() {
+  static const TriangleMesh m = [] {
+    constexpr std::uint32_t kW = 512, kD = 96;
+    std::vector<float> v(std::size_t{kW} * kW * kD);
+    const double k = 2.0 * 3.14159265358979 / 24.0;
+    for (std::uint32_t z = 0; z < kD; ++z) {
+      for (std::uint32_t y = 0; y < kW; ++y) {
+        for (std::uint32_t x = 0; x < kW; ++x) {
+          v[(std::size_t{z} * kW + y) * kW + x] = static_cast<float>(std::sin(k * x) * std::cos(k * y) + std::sin(k * y) * std::cos(k * z) +
+                                                                     std::sin(k * z) * std::cos(k * x));
+        }
+      }
+    }
+    return mesh::marching_cubes(v, kW, kW, kD, {kPixel, kPixel, 1.0}, 0.0f);
+  }();
+  return m;
+}
+
+void BM_RenderPreview(benchmark::State& state) {
+  const auto& m = gyroid();
+  for (auto _ : state) benchmark::DoNotOptimize(confocal::render_preview(m));
+  state.counters["faces"] = static_cast<double>(m.faces.size());
+}
+BENCHMARK(BM_RenderPreview)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 }  // namespace
 

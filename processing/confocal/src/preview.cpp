@@ -35,30 +35,37 @@ Eigen::Matrix3d view_rotation(int view) {
   return r;
 }
 
+// Projects each face's corners as it goes rather than keeping a projected copy of the vertices: four
+// views at once would hold four copies (576 MB for a 12 M-face model), and on a host where fresh memory
+// is slow to touch that cost seconds at the end of a reconstruction (BENCHMARKS.md). Projecting into
+// buffers per run of faces was slower still (a run's faces reach back a whole slab of vertices).
 void render_view(const TriangleMesh& m, int view, std::uint32_t n, std::vector<std::uint8_t>& rgb) {
   rgb.assign(std::size_t{n} * n * 3, 30);
   if (m.faces.empty()) return;
   const Eigen::Matrix3d r = view_rotation(view);
-  std::vector<Eigen::Vector3d> p(m.vertices.size());
   Eigen::Vector3d lo = Eigen::Vector3d::Constant(std::numeric_limits<double>::infinity()), hi = -lo;
-  for (std::size_t i = 0; i < p.size(); ++i) {
-    p[i] = r * m.vertices[i];
-    lo = lo.cwiseMin(p[i]);
-    hi = hi.cwiseMax(p[i]);
+  for (const auto& v : m.vertices) {
+    const Eigen::Vector3d q = r * v;
+    lo = lo.cwiseMin(q);
+    hi = hi.cwiseMax(q);
   }
   const double span = std::max({hi.x() - lo.x(), hi.y() - lo.y(), 1e-9});
   const double scale = 0.94 * n / span;
   const double ox = 0.5 * (n - scale * (hi.x() - lo.x())), oy = 0.5 * (n - scale * (hi.y() - lo.y()));
-  for (auto& q : p) {
+  auto project = [&](std::uint32_t i) {
+    Eigen::Vector3d q = r * m.vertices[i];
     q.x() = ox + (q.x() - lo.x()) * scale;
     q.y() = oy + (q.y() - lo.y()) * scale;
-  }
+    q.z() = (q.z() - lo.z()) * scale;  // in pixels too, so that the screen-space normal is the true one
+    return q;
+  };
   std::vector<float> depth(std::size_t{n} * n, std::numeric_limits<float>::infinity());
   const Eigen::Vector3d light = Eigen::Vector3d(-0.3, -0.4, -1.0).normalized();  // from the viewer, upper left
   const bool colours = m.colors.size() == m.vertices.size();
-  auto shade = [&](std::size_t f, std::array<std::uint8_t, 3>& out) {
+  auto shade = [&](std::size_t f, const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& d,
+                   std::array<std::uint8_t, 3>& out) {
     const auto& t = m.faces[f];
-    const Eigen::Vector3d nrm = (p[t[1]] - p[t[0]]).cross(p[t[2]] - p[t[0]]).normalized();
+    const Eigen::Vector3d nrm = (b - a).cross(d - a).normalized();
     const double lambert = 0.25 + 0.75 * std::fabs(nrm.dot(light));
     double tex = 1.0;
     if (colours) tex = 0.45 + 0.55 * (m.colors[t[0]][0] + m.colors[t[1]][0] + m.colors[t[2]][0]) / (3.0 * 255.0);
@@ -75,7 +82,7 @@ void render_view(const TriangleMesh& m, int view, std::uint32_t n, std::vector<s
   std::array<std::uint8_t, 3> c{};
   for (std::size_t f = 0; f < m.faces.size(); ++f) {
     const auto& t = m.faces[f];
-    const Eigen::Vector3d &a = p[t[0]], &b = p[t[1]], &d = p[t[2]];
+    const Eigen::Vector3d a = project(t[0]), b = project(t[1]), d = project(t[2]);
     const double x0 = std::min({a.x(), b.x(), d.x()}), x1 = std::max({a.x(), b.x(), d.x()});
     const double y0 = std::min({a.y(), b.y(), d.y()}), y1 = std::max({a.y(), b.y(), d.y()});
     if (x1 < 0 || y1 < 0 || x0 >= n || y0 >= n) continue;
@@ -84,11 +91,11 @@ void render_view(const TriangleMesh& m, int view, std::uint32_t n, std::vector<s
       const int gx = static_cast<int>(g.x()), gy = static_cast<int>(g.y());
       if (gx < 0 || gy < 0 || gx >= static_cast<int>(n) || gy >= static_cast<int>(n)) continue;
       if (static_cast<float>(g.z()) >= depth[static_cast<std::size_t>(gy) * n + static_cast<std::size_t>(gx)]) continue;
-      shade(f, c);
+      shade(f, a, b, d, c);
       plot(gx, gy, g.z(), c);
       continue;
     }
-    shade(f, c);
+    shade(f, a, b, d, c);
     const double area = (b.x() - a.x()) * (d.y() - a.y()) - (b.y() - a.y()) * (d.x() - a.x());
     if (std::fabs(area) < 1e-12) continue;
     for (int y = std::max(0, static_cast<int>(y0)); y <= std::min(static_cast<int>(n) - 1, static_cast<int>(y1)); ++y) {

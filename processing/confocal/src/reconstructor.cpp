@@ -618,18 +618,31 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   formats::PlyWriteOptions po;
   po.comments = {std::string("frame: ") + kFrame, "pore surface from lithoscan reconstruct (" + std::string(surface_method_name(params_.method)) + ")"};
   // The preview renders on a second thread while mesh.ply is written (both only read the mesh).
-  std::future<Picture> picture;
-  if (params_.preview) picture = std::async(std::launch::async, [&mesh] { return render_preview(mesh); });
+  std::future<std::pair<Picture, double>> picture;
+  if (params_.preview) {
+    picture = std::async(std::launch::async, [&mesh] {
+      const auto t0 = Clock::now();
+      auto pic = render_preview(mesh);
+      return std::pair{std::move(pic), since(t0)};
+    });
+  }
   auto written = formats::write_ply(out_dir / "mesh.ply", mesh, po);
+  nlohmann::json writing_parts = {{"mesh_ply_s", since(t)}};
   std::optional<Picture> pic;
-  if (picture.valid()) pic = picture.get();
+  if (picture.valid()) {
+    auto [p, render_s] = picture.get();
+    pic = std::move(p);
+    writing_parts["preview_render_s"] = render_s;
+  }
   LITHOSCAN_TRY(std::move(written));
   out.files.push_back(out_dir / "mesh.ply");
   if (pic) {
+    const auto t_png = Clock::now();
     LITHOSCAN_TRY(formats::write_png(out_dir / "preview.png", pic->rgb, pic->width, pic->height, 3));
+    writing_parts["preview_png_s"] = since(t_png);
     out.files.push_back(out_dir / "preview.png");
   }
-  stage("writing", since(t));
+  stage("writing", since(t), writing_parts);
   const double finish_s = since(t_finish);
 
   nlohmann::json metrics_json = nullptr;
