@@ -2,16 +2,19 @@
 // Per-slice cost of the confocal reconstruction (what consume() does while a scan runs): preprocessing,
 // the z mean, adaptive segmentation, one marching-cubes slab, and the whole consume(), on 753 x 753
 // slices of the simulated microscope (20x / 0.5, 488 nm, the default photon levels); and two pieces of
-// the finish: preview.png's rasteriser on a marching-cubes gyroid of 4.7 M faces. Results go to
+// the rest: the eq. 8 face kernel (one face, and four at once), and preview.png's rasteriser on a
+// marching-cubes gyroid of 10 M faces. Results go to
 // BENCHMARKS.md; run with --benchmark_repetitions=5 --benchmark_report_aggregates_only=true.
 #include <benchmark/benchmark.h>
 
 #include <cmath>
 #include <memory>
+#include <random>
 
 #include "lithoscan/processing/confocal.hpp"
 #include "lithoscan/processing/image.hpp"
 #include "lithoscan/processing/marching_cubes.hpp"
+#include "lithoscan/processing/mesh.hpp"
 #include "lithoscan/processing/segment.hpp"
 #include "lithoscan/simulators/confocal/imaging.hpp"
 #include "lithoscan/simulators/confocal/phantom.hpp"
@@ -105,6 +108,42 @@ void BM_ConsumeSlice(benchmark::State& state) {
   }
 }
 BENCHMARK(BM_ConsumeSlice)->Unit(benchmark::kMillisecond);
+
+// The terms of eq. 8 and their gradient for one face (what the optimiser's line search evaluates for each
+// face of its region per trial step), through the entry points the tests use: face_energy, and
+// face_energy4 (AVX2 lanes where the processor has them; it also packs the corners into lanes and back).
+// Arg 0: one at a time, 1: four at once. Faces near equilateral with a few slivers, as after marching cubes.
+void BM_FaceEnergy(benchmark::State& state) {
+  constexpr std::size_t kFaces = 4096;
+  std::mt19937_64 rng(5);
+  std::normal_distribution<double> jitter(0.0, 0.25);
+  std::vector<std::array<Eigen::Vector3d, 3>> faces(kFaces);
+  for (auto& f : faces) {
+    f = {Eigen::Vector3d(0, 0, 0), Eigen::Vector3d(1, 0, 0), Eigen::Vector3d(0.5, 0.866, 0)};
+    for (auto& p : f) p += Eigen::Vector3d(jitter(rng), jitter(rng), jitter(rng));
+  }
+  const bool four = state.range(0) != 0;
+  std::array<Eigen::Vector3d, 3> g;
+  std::array<std::array<Eigen::Vector3d, 3>, 4> g4;
+  for (auto _ : state) {
+    double sum = 0;
+    if (four) {
+      for (std::size_t i = 0; i < kFaces; i += 4) {
+        const auto fe = mesh::detail::face_energy4({faces[i], faces[i + 1], faces[i + 2], faces[i + 3]}, 0.43, 1.0, 1.0, 1.0, 1.0, &g4);
+        sum += fe[0].angle + fe[3].angle + g4[3][2].x();
+      }
+    } else {
+      for (const auto& f : faces) {
+        const auto fe = mesh::detail::face_energy(f[0], f[1], f[2], 0.43, 1.0, 1.0, 1.0, 1.0, &g);
+        sum += fe.angle + g[2].x();
+      }
+    }
+    benchmark::DoNotOptimize(sum);
+  }
+  state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations() * kFaces));
+  state.counters["vectorised"] = four && mesh::detail::faces4_vectorised() ? 1 : 0;
+}
+BENCHMARK(BM_FaceEnergy)->Arg(0)->Arg(1)->ArgName("four")->Unit(benchmark::kMicrosecond);
 
 // A mesh with the face size of a marching-cubes model (sub-voxel triangles) and many surfaces behind one
 // another: the gyroid sin x cos y + sin y cos z + sin z cos x = 0 with a period of 24 voxels, 512 x 512 x 96.

@@ -37,11 +37,6 @@ std::size_t block_count(std::size_t n) {
   return std::max<std::size_t>(1, std::min(workers * 4, n / 4096 + 1));
 }
 
-struct Neighbour {
-  std::uint32_t w;
-  std::int8_t dir;  // +1: a face walks v -> w, -1: w -> v
-};
-
 // The edges around vertex v, each neighbour once with the number of faces on that edge and how they walk it.
 struct EdgeAround {
   std::uint32_t w;
@@ -49,10 +44,8 @@ struct EdgeAround {
   std::int32_t dir_sum;
 };
 // `faces`: every face of v. A vertex has a handful of neighbours: they are merged by a linear search and
-// then put in order of w by insertion (faster here than sorting the face corners).
-void edges_around(const TriangleMesh& m, std::span<const std::uint32_t> faces, std::uint32_t v, std::vector<Neighbour>& scratch,
-                  std::vector<EdgeAround>& out) {
-  scratch.clear();
+// then put in order of w by insertion (the order makes sums over them, as in eq. 7, reproducible).
+void edges_around(const TriangleMesh& m, std::span<const std::uint32_t> faces, std::uint32_t v, std::vector<EdgeAround>& out) {
   out.clear();
   auto add = [&](std::uint32_t w, std::int32_t dir) {
     for (auto& e : out) {
@@ -77,9 +70,36 @@ void edges_around(const TriangleMesh& m, std::span<const std::uint32_t> faces, s
     out[j] = e;
   }
 }
-void edges_around(const TriangleMesh& m, const VertexFaces& vf, std::uint32_t v, std::vector<Neighbour>& scratch,
-                  std::vector<EdgeAround>& out) {
-  edges_around(m, vf.of(v), v, scratch, out);
+void edges_around(const TriangleMesh& m, const VertexFaces& vf, std::uint32_t v, std::vector<EdgeAround>& out) {
+  edges_around(m, vf.of(v), v, out);
+}
+
+// Counts the edges from v to its neighbours w > v into c (so each edge once over all vertices) and calls
+// on_boundary(w, dir_sum) for those of one face. Returns whether any edge of v has other than two faces.
+template <class OnBoundary>
+bool tally_edges(const TriangleMesh& m, const VertexFaces& vf, std::uint32_t v, std::vector<EdgeAround>& around, EdgeCounts& c,
+                 OnBoundary&& on_boundary) {
+  edges_around(m, vf, v, around);
+  bool open = false;
+  for (const auto& e : around) {
+    if (e.faces != 2) open = true;
+    if (e.w <= v) continue;
+    ++c.edges;
+    if (e.faces == 1) {
+      ++c.boundary;
+      on_boundary(e.w, e.dir_sum);
+    }
+    if (e.faces > 2) ++c.non_manifold;
+    if (e.faces == 2 && e.dir_sum != 0) ++c.inconsistent;
+  }
+  return open;
+}
+
+void add(EdgeCounts& total, const EdgeCounts& c) {
+  total.edges += c.edges;
+  total.boundary += c.boundary;
+  total.non_manifold += c.non_manifold;
+  total.inconsistent += c.inconsistent;
 }
 
 double triangle_area(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) {
@@ -125,28 +145,11 @@ EdgeCounts count_edges(const TriangleMesh& m, const VertexFaces& vf) {
   const std::size_t n = m.vertices.size();
   std::vector<EdgeCounts> partial(block_count(n));
   for_blocks(n, [&](std::size_t lo, std::size_t hi, std::size_t b) {
-    std::vector<Neighbour> scratch;
     std::vector<EdgeAround> around;
-    EdgeCounts c;
-    for (std::size_t v = lo; v < hi; ++v) {
-      edges_around(m, vf, static_cast<std::uint32_t>(v), scratch, around);
-      for (const auto& e : around) {
-        if (e.w <= v) continue;
-        ++c.edges;
-        if (e.faces == 1) ++c.boundary;
-        if (e.faces > 2) ++c.non_manifold;
-        if (e.faces == 2 && e.dir_sum != 0) ++c.inconsistent;
-      }
-    }
-    partial[b] = c;
+    for (std::size_t v = lo; v < hi; ++v) tally_edges(m, vf, static_cast<std::uint32_t>(v), around, partial[b], [](std::uint32_t, std::int32_t) {});
   });
   EdgeCounts total;
-  for (const auto& c : partial) {
-    total.edges += c.edges;
-    total.boundary += c.boundary;
-    total.non_manifold += c.non_manifold;
-    total.inconsistent += c.inconsistent;
-  }
+  for (const auto& c : partial) add(total, c);
   return total;
 }
 
@@ -157,31 +160,17 @@ Topology::Topology(const TriangleMesh& m) : vf(m) {
   std::vector<EdgeCounts> partial(nb);
   std::vector<std::vector<std::array<std::uint32_t, 2>>> edges(nb);
   for_blocks(n, [&](std::size_t lo, std::size_t hi, std::size_t b) {
-    std::vector<Neighbour> scratch;
     std::vector<EdgeAround> around;
-    EdgeCounts c;
-    for (std::size_t v = lo; v < hi; ++v) {
-      edges_around(m, vf, static_cast<std::uint32_t>(v), scratch, around);
-      for (const auto& e : around) {
-        if (e.faces != 2) on_boundary[v] = 1;
-        if (e.w <= v) continue;
-        ++c.edges;
-        if (e.faces == 1) {
-          ++c.boundary;
-          edges[b].push_back(e.dir_sum > 0 ? std::array<std::uint32_t, 2>{static_cast<std::uint32_t>(v), e.w}
-                                           : std::array<std::uint32_t, 2>{e.w, static_cast<std::uint32_t>(v)});
-        }
-        if (e.faces > 2) ++c.non_manifold;
-        if (e.faces == 2 && e.dir_sum != 0) ++c.inconsistent;
-      }
+    for (std::size_t i = lo; i < hi; ++i) {
+      const auto v = static_cast<std::uint32_t>(i);
+      const bool open = tally_edges(m, vf, v, around, partial[b], [&](std::uint32_t w, std::int32_t dir_sum) {
+        edges[b].push_back(dir_sum > 0 ? std::array<std::uint32_t, 2>{v, w} : std::array<std::uint32_t, 2>{w, v});
+      });
+      if (open) on_boundary[v] = 1;
     }
-    partial[b] = c;
   });
   for (std::size_t b = 0; b < nb; ++b) {
-    counts.edges += partial[b].edges;
-    counts.boundary += partial[b].boundary;
-    counts.non_manifold += partial[b].non_manifold;
-    counts.inconsistent += partial[b].inconsistent;
+    add(counts, partial[b]);
     boundary_edges.insert(boundary_edges.end(), edges[b].begin(), edges[b].end());
   }
 }
@@ -496,12 +485,11 @@ SubdivideReport loop_subdivide(TriangleMesh& m, std::vector<std::uint8_t>& selec
       }
     }
     // Even vertices: eq. (7) for vertices whose whole umbrella is selected and closed.
-    std::vector<Neighbour> scratch;
     std::vector<EdgeAround> around;
     for (std::uint32_t v = 0; v < old.size(); ++v) {
       const auto fs = vf.of(v);
       if (fs.empty() || !std::all_of(fs.begin(), fs.end(), [&](std::uint32_t f) { return selected[f] != 0; })) continue;
-      edges_around(m, vf, v, scratch, around);
+      edges_around(m, vf, v, around);
       if (!std::all_of(around.begin(), around.end(), [](const EdgeAround& e) { return e.faces == 2; })) continue;
       const std::size_t n = around.size();
       const double beta = loop_beta(n);
@@ -572,16 +560,15 @@ SubdivideReport loop_subdivide(TriangleMesh& m, std::vector<std::uint8_t>& selec
 
 namespace {
 
-// atan2(y, x) for y >= 0 (a corner angle from |u x v| and u . v), in [0, pi], to 2e-8 rad: the polynomial
-// of Abramowitz and Stegun 4.4.49 for atan on [0, 1]. The optimiser evaluates three angles per face per
-// step; glibc's exact atan2 was a third of its time.
-double corner_atan2(double y, double x) {
-  const double ax = std::fabs(x);
-  const double mx = std::max(ax, y), mn = std::min(ax, y);
-  if (mx <= 0.0) return 0.0;
-  const double a = mn / mx, z = a * a;
-  double r = -0.0040540580;
-  r = r * z + 0.0218612288;
+// atan(a) for a in [0, 1] to 2e-8 rad, into r: the polynomial of Abramowitz and Stegun 4.4.49. For double
+// and, in the AVX2 kernel below, for four lanes at once (GCC's vector type; the same operations in the
+// same order, so the lanes agree with the scalar code to the bit). By reference and always inlined: the
+// vector form must be compiled inside its AVX2 caller and never passed by value (which GCC warns changes
+// the ABI without AVX).
+template <class T>
+__attribute__((always_inline)) inline void atan_unit(const T& a, T& r) {
+  const T z = a * a;
+  r = -0.0040540580 * z + 0.0218612288;
   r = r * z - 0.0559098861;
   r = r * z + 0.0964200441;
   r = r * z - 0.1390853351;
@@ -589,6 +576,16 @@ double corner_atan2(double y, double x) {
   r = r * z - 0.3332985605;
   r = r * z + 0.9999993329;
   r *= a;
+}
+
+// atan2(y, x) for y >= 0 (a corner angle from |u x v| and u . v), in [0, pi]. The optimiser evaluates
+// three angles per face per step; glibc's exact atan2 was a third of its time.
+double corner_atan2(double y, double x) {
+  const double ax = std::fabs(x);
+  const double mx = std::max(ax, y), mn = std::min(ax, y);
+  if (mx <= 0.0) return 0.0;
+  double r = 0.0;
+  atan_unit(mn / mx, r);
   if (y > ax) r = 0.5 * kPi - r;
   if (x < 0.0) r = kPi - r;
   return r;
@@ -722,16 +719,9 @@ __attribute__((target("avx2"))) void face_energy4_avx2(Faces4& f, double mean_ar
     // corner_atan2(nn, x), lane by lane
     const v4d ax = x < 0 ? -x : x;
     const v4d mx = vmax(ax, nn), mn = vmin(ax, nn);
-    const v4d a = mx > 0 ? mn / (mx > 0 ? mx : one) : zero, z = a * a;
-    v4d r = one * -0.0040540580;
-    r = r * z + 0.0218612288;
-    r = r * z - 0.0559098861;
-    r = r * z + 0.0964200441;
-    r = r * z - 0.1390853351;
-    r = r * z + 0.1994653599;
-    r = r * z - 0.3332985605;
-    r = r * z + 0.9999993329;
-    r *= a;
+    const v4d a = mx > 0 ? mn / (mx > 0 ? mx : one) : zero;
+    v4d r;
+    atan_unit(a, r);
     r = nn > ax ? 0.5 * kPi - r : r;
     r = x < 0 ? kPi - r : r;
     r = mx > 0 ? r : zero;
@@ -1277,13 +1267,12 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
     }
   }
   std::vector<EdgeAround> around;
-  std::vector<Neighbour> scratch;
   Region r;
   for (std::uint32_t v = lo; v < hi; ++v) {
     if (!moving[v - lo]) continue;
     const auto fs = faces_of(v);
     if (fs.empty()) continue;
-    edges_around(m, fs, v, scratch, around);
+    edges_around(m, fs, v, around);
     if (!std::all_of(around.begin(), around.end(), [](const EdgeAround& e) { return e.faces == 2; })) continue;
     r.movers.push_back(v);
   }
