@@ -860,13 +860,23 @@ struct Region {
   std::vector<std::array<std::uint32_t, 3>> local;  // per active face
 };
 
+// The working arrays of one descent. A streamed optimisation keeps them from block to block: allocating
+// them anew for each block cost a seventh of its time in page faults (fresh memory) on 753 x 753 x 100.
+struct DescendBuffers {
+  std::vector<Eigen::Vector3d> x0, n0, face_n0, x, trial, step;
+  std::vector<std::uint32_t> still;
+  std::vector<std::array<std::uint32_t, 3>> node;
+  std::vector<std::array<Eigen::Vector3d, 3>> grad_x, grad_trial;
+  std::vector<double> cap;
+};
+
 // Fills region.active, offsets, corners and local from region.movers; `faces_of(v)` lists the faces of a
 // mover (complete, all within [face_lo, face_hi)), `mover_index` maps a global vertex to its local mover
 // index or kNone.
 template <class Index, class FacesOf>
 void link_region(const TriangleMesh& m, Region& r, const Index& mover_index, FacesOf&& faces_of, std::size_t face_lo,
-                 std::size_t face_hi) {
-  std::vector<std::uint32_t> face_local(face_hi - face_lo, kNone);
+                 std::size_t face_hi, std::vector<std::uint32_t>& face_local) {
+  face_local.assign(face_hi - face_lo, kNone);
   r.offsets.assign(r.movers.size() + 1, 0);
   r.corners.clear();
   r.active.clear();
@@ -903,14 +913,17 @@ void region_for(std::size_t n, Fn&& fn) {
 
 // Preconditioned gradient descent of eq. 8 over a region (see optimize_energy in mesh.hpp); moves the
 // movers of `m` in place.
-OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p, const EnergyScale& s) {
+OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p, const EnergyScale& s, DescendBuffers& buf) {
   OptimizeReport rep;
   rep.moving_vertices = r.movers.size();
   if (r.movers.empty()) return rep;
   const std::size_t nm = r.movers.size(), na = r.active.size();
   // Reference normals: area-weighted over a mover's faces (smooth, so a sliver's own unreliable normal does
   // not matter) and, per face, the sum over its moving corners, against which a face counts as flipped.
-  std::vector<Eigen::Vector3d> x0(nm), n0(nm);
+  auto& x0 = buf.x0;
+  auto& n0 = buf.n0;
+  x0.resize(nm);
+  n0.resize(nm);
   region_for(nm, [&](std::size_t i) {
     x0[i] = m.vertices[r.movers[i]];
     Eigen::Vector3d n = Eigen::Vector3d::Zero();
@@ -920,7 +933,8 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
     }
     n0[i] = n.normalized();
   });
-  std::vector<Eigen::Vector3d> face_n0(na, Eigen::Vector3d::Zero());
+  auto& face_n0 = buf.face_n0;
+  face_n0.assign(na, Eigen::Vector3d::Zero());
   for (std::size_t j = 0; j < na; ++j) {
     for (auto l : r.local[j]) {
       if (l != kNone) face_n0[j] += n0[l];
@@ -930,7 +944,8 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
   // The positions the descent reads are nodes of one compact array: the movers first, then the other
   // vertices of the active faces (which stay); each corner of an active face is a node index, so reading
   // a corner is one load.
-  std::vector<std::uint32_t> still;
+  auto& still = buf.still;
+  still.clear();
   for (std::size_t j = 0; j < na; ++j) {
     for (std::size_t k = 0; k < 3; ++k) {
       if (r.local[j][k] == kNone) still.push_back(m.faces[r.active[j]][k]);
@@ -938,7 +953,8 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
   }
   std::sort(still.begin(), still.end());
   still.erase(std::unique(still.begin(), still.end()), still.end());
-  std::vector<std::array<std::uint32_t, 3>> node(na);
+  auto& node = buf.node;
+  node.resize(na);
   region_for(na, [&](std::size_t j) {
     for (std::size_t k = 0; k < 3; ++k) {
       const auto l = r.local[j][k];
@@ -1021,15 +1037,23 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
     return p.alpha * sum[0] + p.beta * sum[1] + p.gamma * sum[2] + p.delta * sum[3];
   };
 
-  std::vector<Eigen::Vector3d> x(nm + still.size()), step(nm);
+  auto& x = buf.x;
+  auto& step = buf.step;
+  x.resize(nm + still.size());
+  step.resize(nm);
   std::copy(x0.begin(), x0.end(), x.begin());
   for (std::size_t i = 0; i < still.size(); ++i) x[nm + i] = m.vertices[still[i]];
-  std::vector<Eigen::Vector3d> trial = x;
+  auto& trial = buf.trial;
+  trial = x;
   // The gradients at x, and at the trial point (which become those at x when the trial is accepted: one
   // pass over the faces per trial, not one for the gradient and one for the energy).
-  std::vector<FaceGrad> grad_x(na), grad_trial(na);
+  auto& grad_x = buf.grad_x;
+  auto& grad_trial = buf.grad_trial;
+  grad_x.resize(na);
+  grad_trial.resize(na);
   // A vertex moves at most a quarter of its mean edge length per iteration.
-  std::vector<double> cap(nm);
+  auto& cap = buf.cap;
+  cap.resize(nm);
   region_for(nm, [&](std::size_t i) {
     double len = 0;
     std::size_t n = 0;
@@ -1174,17 +1198,29 @@ OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& p, std::sp
     }
   }
   if (r.movers.empty()) return {};
-  link_region(m, r, index, [&](std::uint32_t v) { return vf.of(v); }, 0, m.faces.size());
-  return descend(m, r, p, s);
+  std::vector<std::uint32_t> face_local;
+  link_region(m, r, index, [&](std::uint32_t v) { return vf.of(v); }, 0, m.faces.size(), face_local);
+  DescendBuffers buffers;
+  return descend(m, r, p, s, buffers);
 }
+
+struct StreamingOptimizer::Scratch {
+  std::vector<std::uint32_t> offsets, faces, fill, dense, face_local;
+  std::vector<std::uint8_t> moving;
+  std::vector<EdgeAround> around;
+  Region region;
+  DescendBuffers descend;
+};
 
 void StreamingOptimizer::last(TriangleMesh& m, std::size_t new_face_begin, const Eigen::AlignedBox3d& bounds) {
   advance(m, m.vertices.size(), new_face_begin, m.faces.size(), bounds, true);
-  if (!overlap_ || prev_done_ >= done_) return;
-  // The last block has no block after it to move with: its second pass is alone.
-  const std::size_t face_begin = prev_face_begin_;
-  done_ = prev_done_;
-  advance(m, m.vertices.size(), face_begin, m.faces.size(), bounds, false);
+  if (overlap_ && prev_done_ < done_) {
+    // The last block has no block after it to move with: its second pass is alone.
+    const std::size_t face_begin = prev_face_begin_;
+    done_ = prev_done_;
+    advance(m, m.vertices.size(), face_begin, m.faces.size(), bounds, false);
+  }
+  scratch_.reset();  // the finish needs the memory
 }
 
 nlohmann::json StreamingOptimizer::to_json() const {
@@ -1224,9 +1260,13 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
   prev_done_ = done_;
   prev_face_begin_ = new_face_begin;
   auto block = [&](std::uint32_t v) { return v >= lo && v < hi; };
+  if (!scratch_) scratch_ = std::make_shared<Scratch>();
+  Scratch& sc = *scratch_;
   // The faces of the block's vertices (all within [face_begin, face_end) by the caller's promise) and, per
   // block vertex, its edges: a vertex on an edge without exactly two faces stays.
-  std::vector<std::uint32_t> offsets(hi - lo + 1, 0), faces;
+  auto& offsets = sc.offsets;
+  auto& faces = sc.faces;
+  offsets.assign(hi - lo + 1, 0);
   for (std::size_t f = face_begin; f < face_end; ++f) {
     for (auto v : m.faces[f]) {
       if (block(v)) ++offsets[v - lo + 1];
@@ -1235,7 +1275,8 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
   std::partial_sum(offsets.begin(), offsets.end(), offsets.begin());
   faces.resize(offsets.back());
   {
-    std::vector<std::uint32_t> fill(offsets.begin(), offsets.end() - 1);
+    auto& fill = sc.fill;
+    fill.assign(offsets.begin(), offsets.end() - 1);
     for (std::size_t f = face_begin; f < face_end; ++f) {
       for (auto v : m.faces[f]) {
         if (block(v)) faces[fill[v - lo]++] = static_cast<std::uint32_t>(f);
@@ -1246,7 +1287,8 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
     return std::span<const std::uint32_t>(faces.data() + offsets[v - lo], offsets[v - lo + 1] - offsets[v - lo]);
   };
   const double cos_bad = std::cos(params_.bad_angle_deg * kPi / 180.0);
-  std::vector<std::uint8_t> moving(hi - lo, params_.scope == OptimizeScope::all ? 1 : 0);
+  auto& moving = sc.moving;
+  moving.assign(hi - lo, params_.scope == OptimizeScope::all ? 1 : 0);
   if (params_.scope != OptimizeScope::all) {
     for (std::size_t f = face_begin; f < face_end; ++f) {
       const auto& t = m.faces[f];
@@ -1266,8 +1308,9 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
       }
     }
   }
-  std::vector<EdgeAround> around;
-  Region r;
+  auto& around = sc.around;
+  Region& r = sc.region;
+  r.movers.clear();
   for (std::uint32_t v = lo; v < hi; ++v) {
     if (!moving[v - lo]) continue;
     const auto fs = faces_of(v);
@@ -1287,7 +1330,8 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
         vmax = std::max(vmax, v);
       }
     }
-    std::vector<std::uint32_t> dense(vmax - vmin + 1, kNone);
+    auto& dense = sc.dense;
+    dense.assign(vmax - vmin + 1, kNone);
     for (std::uint32_t i = 0; i < r.movers.size(); ++i) dense[r.movers[i] - vmin] = i;
     // Shift: link_region indexes mover_index by global id; give it a view that subtracts vmin.
     struct Shifted {
@@ -1295,11 +1339,11 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
       std::uint32_t base;
       std::uint32_t operator[](std::uint32_t v) const { return d[v - base]; }
     } shifted{dense, vmin};
-    link_region(m, r, shifted, faces_of, face_begin, face_end);
+    link_region(m, r, shifted, faces_of, face_begin, face_end, sc.face_local);
     auto p = params_;
     p.bounds = bounds;
     if (overlap_) p.max_iterations = (p.max_iterations + 1) / 2;  // two passes per vertex (last() gives the last block its second)
-    add_up(report_, descend(m, r, p, s));
+    add_up(report_, descend(m, r, p, s, sc.descend));
   }
   seconds_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
 }

@@ -8,6 +8,7 @@
 
 #include <array>
 #include <cstdint>
+#include <memory>
 #include <span>
 #include <string_view>
 #include <vector>
@@ -188,6 +189,8 @@ class StreamingOptimizer {
   bool overlap_ = false;
   std::size_t done_ = 0, prev_done_ = 0, prev_face_begin_ = 0, scaled_end_ = 0, slabs_ = 0;
   double area_sum_ = 0.0, edge_sum_ = 0.0, seconds_ = 0.0;
+  struct Scratch;                    // a block's working arrays, kept from block to block until last()
+  std::shared_ptr<Scratch> scratch_;
 };
 
 }  // namespace lithoscan::mesh
