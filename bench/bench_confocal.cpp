@@ -3,7 +3,7 @@
 // the z mean, adaptive segmentation, one marching-cubes slab, and the whole consume(), on 753 x 753
 // slices of the simulated microscope (20x / 0.5, 488 nm, the default photon levels); and two pieces of
 // the rest: the eq. 8 face kernel (one face, and four at once), and preview.png's rasteriser on a
-// marching-cubes gyroid of 10 M faces. Results go to
+// marching-cubes gyroid of 10 M faces (both ways it draws). Results go to
 // BENCHMARKS.md; run with --benchmark_repetitions=5 --benchmark_report_aggregates_only=true.
 #include <benchmark/benchmark.h>
 
@@ -160,17 +160,21 @@ const TriangleMesh& gyroid() {
         }
       }
     }
-    return mesh::marching_cubes(v, kW, kW, kD, {kPixel, kPixel, 1.0}, 0.0f);
+    auto out = mesh::marching_cubes(v, kW, kW, kD, {kPixel, kPixel, 1.0}, 0.0f);
+    mesh::compute_vertex_normals(out);  // as the reconstruction has them when it renders
+    return out;
   }();
   return m;
 }
 
+// Panels of 480 px (the default): faces of about 0.9 px on screen, rasterised; of 320 px: about 0.6 px, drawn as
+// their vertices (render_preview chooses below 0.75 px).
 void BM_RenderPreview(benchmark::State& state) {
   const auto& m = gyroid();
-  for (auto _ : state) benchmark::DoNotOptimize(confocal::render_preview(m));
+  for (auto _ : state) benchmark::DoNotOptimize(confocal::render_preview(m, static_cast<std::uint32_t>(state.range(0))));
   state.counters["faces"] = static_cast<double>(m.faces.size());
 }
-BENCHMARK(BM_RenderPreview)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_RenderPreview)->Arg(480)->Arg(320)->ArgName("panel")->Unit(benchmark::kMillisecond)->UseRealTime();
 
 }  // namespace
 

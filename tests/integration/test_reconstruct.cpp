@@ -291,38 +291,53 @@ TEST(MeshCgal, WholeMeshLoopSubdivisionQuadruplesTheFacesAndRemeshingRaisesTheAn
   EXPECT_NEAR(after.area, 4.0 * kPi * 49.0, 0.03 * 4.0 * kPi * 49.0);
 }
 
-TEST(Preview, ASphereIsALitDiscInEachOfTheFourViews) {
-  const auto m = sphere_mesh({20.2, 19.9, 20.1}, 15.0, 41);
-  constexpr std::uint32_t kPanel = 100, kGap = 4;
-  const auto pic = confocal::render_preview(m, kPanel);
-  ASSERT_EQ(pic.width, 2 * kPanel + 3 * kGap);
+// The four panels of a sphere's preview: each a disc of radius 0.47 panel (the model fills 94 % of it),
+// lit from the upper left; the rest the background (30), the gaps between panels 12.
+// `grow`: pixels by which the lit disc is wider (a pixel that any vertex falls in is lit).
+void expect_sphere_discs(const confocal::Picture& pic, std::uint32_t panel, double grow) {
+  constexpr std::uint32_t kGap = 4;
+  ASSERT_EQ(pic.width, 2 * panel + 3 * kGap);
   ASSERT_EQ(pic.height, pic.width);
   ASSERT_EQ(pic.rgb.size(), std::size_t{pic.width} * pic.height * 3);
   auto red = [&](std::uint32_t x, std::uint32_t y) { return pic.rgb[(std::size_t{y} * pic.width + x) * 3]; };
+  const double c = 0.5 * panel, radius = 0.47 * panel;
   for (std::uint32_t v = 0; v < 4; ++v) {
     SCOPED_TRACE(v);
-    const std::uint32_t px = kGap + (v % 2) * (kPanel + kGap), py = kGap + (v / 2) * (kPanel + kGap);
-    // The sphere fills 94 % of the panel: a disc of radius 47 px; the rest is the background (30).
+    const std::uint32_t px = kGap + (v % 2) * (panel + kGap), py = kGap + (v / 2) * (panel + kGap);
     std::size_t lit = 0;
     double upper_left = 0, lower_right = 0;
-    for (std::uint32_t y = 0; y < kPanel; ++y) {
-      for (std::uint32_t x = 0; x < kPanel; ++x) {
-        const auto c = red(px + x, py + y);
-        if (c != 30) ++lit;
-        const double dx = x + 0.5 - 50.0, dy = y + 0.5 - 50.0;
-        if (std::hypot(dx, dy) > 49.0) {
-          EXPECT_EQ(c, 30) << x << "," << y;
-        } else if (std::hypot(dx, dy) < 45.0) {
-          EXPECT_NE(c, 30) << x << "," << y;
+    for (std::uint32_t y = 0; y < panel; ++y) {
+      for (std::uint32_t x = 0; x < panel; ++x) {
+        const auto value = red(px + x, py + y);
+        if (value != 30) ++lit;
+        const double dx = x + 0.5 - c, dy = y + 0.5 - c, d = std::hypot(dx, dy);
+        if (d > radius + 2.0) {
+          EXPECT_EQ(value, 30) << x << "," << y;
+        } else if (d < radius - 2.0) {
+          EXPECT_NE(value, 30) << x << "," << y;
         }
-        if (std::hypot(dx + 20.0, dy + 20.0) < 8.0) upper_left += c;
-        if (std::hypot(dx - 20.0, dy - 20.0) < 8.0) lower_right += c;
+        if (std::hypot(dx + 0.43 * radius, dy + 0.43 * radius) < 0.17 * radius) upper_left += value;
+        if (std::hypot(dx - 0.43 * radius, dy - 0.43 * radius) < 0.17 * radius) lower_right += value;
       }
     }
-    EXPECT_NEAR(static_cast<double>(lit), kPi * 47.0 * 47.0, 0.04 * kPi * 47.0 * 47.0);
-    // Flat shading with the light from the viewer's upper left: the top-left of the disc is brighter,
-    // in the axis views; the oblique view turns the sphere, which looks the same from any side.
+    const double area = kPi * (radius + grow) * (radius + grow);
+    EXPECT_NEAR(static_cast<double>(lit), area, 0.05 * area);
+    // With the light from the viewer's upper left, the top-left of the disc is brighter (in every view: the
+    // oblique one turns the sphere, which looks the same from any side).
     EXPECT_GT(upper_left, 1.2 * lower_right);
-    EXPECT_EQ(red(px - 1, py + 50), 12);  // the gap between the panels
+    EXPECT_EQ(red(px - 1, py + panel / 2), 12);
   }
+}
+
+TEST(Preview, ASphereIsALitDiscInEachOfTheFourViews) {
+  // Faces of three pixels: rasterised and flat shaded.
+  const auto m = sphere_mesh({20.2, 19.9, 20.1}, 15.0, 41);
+  expect_sphere_discs(confocal::render_preview(m, 100), 100, 0.0);
+}
+
+TEST(Preview, FacesSmallerThanAPixelAreDrawnAsTheirVerticesWithoutGaps) {
+  // Faces of 0.57 pixel on screen, with vertex normals as a reconstruction has them: drawn vertex by vertex.
+  auto m = sphere_mesh({20.2, 19.9, 20.1}, 15.0, 41);
+  mesh::compute_vertex_normals(m);
+  expect_sphere_discs(confocal::render_preview(m, 18), 18, 0.5);
 }

@@ -35,10 +35,16 @@ Eigen::Matrix3d view_rotation(int view) {
   return r;
 }
 
-// Projects each face's corners as it goes rather than keeping a projected copy of the vertices: four
-// views at once would hold four copies (576 MB for a 12 M-face model), and on a host where fresh memory
-// is slow to touch that cost seconds at the end of a reconstruction (BENCHMARKS.md). Projecting into
-// buffers per run of faces was slower still (a run's faces reach back a whole slab of vertices).
+// Two ways to draw, chosen per view by the mean edge length on screen:
+// - Faces smaller than half a pixel (a marching-cubes model of a whole stack: 0.43 px at 753 x 753 on a
+//   480 px panel) are drawn as their vertices: each vertex that is in front takes its pixel, and the
+//   pixels are shaded once at the end from the vertex normals and colours. A face-on surface then has
+//   about five vertices per pixel, and the vertices are half the number of faces with one projection each
+//   instead of three.
+// - Otherwise the faces are rasterised (flat shaded), each face's corners projected as it goes rather than
+//   kept as a projected copy of the vertices: four views at once would hold four copies (576 MB for a 12
+//   M-face model), and on a host where fresh memory is slow to touch that cost seconds at the end of a
+//   reconstruction (BENCHMARKS.md).
 void render_view(const TriangleMesh& m, int view, std::uint32_t n, std::vector<std::uint8_t>& rgb) {
   rgb.assign(std::size_t{n} * n * 3, 30);
   if (m.faces.empty()) return;
@@ -62,15 +68,44 @@ void render_view(const TriangleMesh& m, int view, std::uint32_t n, std::vector<s
   std::vector<float> depth(std::size_t{n} * n, std::numeric_limits<float>::infinity());
   const Eigen::Vector3d light = Eigen::Vector3d(-0.3, -0.4, -1.0).normalized();  // from the viewer, upper left
   const bool colours = m.colors.size() == m.vertices.size();
+  // The colour of a surface with unit normal `nrm` (screen frame) and grey level `grey` (0-255 summed
+  // over `count` corners).
+  auto colour = [&](const Eigen::Vector3d& nrm, double grey, double count, std::uint8_t* out) {
+    const double lambert = 0.25 + 0.75 * std::fabs(nrm.dot(light));
+    const double tex = colours ? 0.45 + 0.55 * grey / (count * 255.0) : 1.0;
+    const double base[3] = {0.95, 0.62, 0.30};
+    for (int k = 0; k < 3; ++k) out[k] = static_cast<std::uint8_t>(std::clamp(255.0 * base[k] * lambert * tex, 0.0, 255.0));
+  };
+  double edge_px = 0.0;
+  std::size_t sampled = 0;
+  for (std::size_t f = 0; f < m.faces.size(); f += 61, ++sampled) {
+    const auto& t = m.faces[f];
+    edge_px += (m.vertices[t[1]] - m.vertices[t[0]]).norm();
+  }
+  edge_px *= scale / static_cast<double>(sampled);
+  if (edge_px < 0.75 && m.normals.size() == m.vertices.size()) {
+    std::vector<std::uint32_t> front(std::size_t{n} * n, std::numeric_limits<std::uint32_t>::max());
+    for (std::uint32_t v = 0; v < m.vertices.size(); ++v) {
+      const Eigen::Vector3d q = project(v);
+      if (!(q.x() >= 0.0 && q.y() >= 0.0 && q.x() < n && q.y() < n)) continue;
+      const std::size_t i = static_cast<std::size_t>(q.y()) * n + static_cast<std::size_t>(q.x());
+      if (static_cast<float>(q.z()) >= depth[i]) continue;
+      depth[i] = static_cast<float>(q.z());
+      front[i] = v;
+    }
+    for (std::size_t i = 0; i < front.size(); ++i) {
+      const auto v = front[i];
+      if (v == std::numeric_limits<std::uint32_t>::max()) continue;
+      const Eigen::Vector3d nrm = (r * m.normals[v].cast<double>()).normalized();
+      colour(nrm, colours ? m.colors[v][0] : 0.0, 1.0, &rgb[3 * i]);
+    }
+    return;
+  }
   auto shade = [&](std::size_t f, const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& d,
                    std::array<std::uint8_t, 3>& out) {
     const auto& t = m.faces[f];
-    const Eigen::Vector3d nrm = (b - a).cross(d - a).normalized();
-    const double lambert = 0.25 + 0.75 * std::fabs(nrm.dot(light));
-    double tex = 1.0;
-    if (colours) tex = 0.45 + 0.55 * (m.colors[t[0]][0] + m.colors[t[1]][0] + m.colors[t[2]][0]) / (3.0 * 255.0);
-    const double base[3] = {0.95, 0.62, 0.30};
-    for (int k = 0; k < 3; ++k) out[static_cast<std::size_t>(k)] = static_cast<std::uint8_t>(std::clamp(255.0 * base[k] * lambert * tex, 0.0, 255.0));
+    const double grey = colours ? m.colors[t[0]][0] + m.colors[t[1]][0] + m.colors[t[2]][0] : 0.0;
+    colour((b - a).cross(d - a).normalized(), grey, 3.0, out.data());
   };
   auto plot = [&](int x, int y, double z, const std::array<std::uint8_t, 3>& c) {
     if (x < 0 || y < 0 || x >= static_cast<int>(n) || y >= static_cast<int>(n)) return;
