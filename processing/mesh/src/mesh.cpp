@@ -595,13 +595,6 @@ struct EnergyScale {
   double mean_area = 1.0, mean_edge = 1.0;
 };
 
-// Cosine of the corner at p between the edges to q and r.
-double corner_cos(const Eigen::Vector3d& p, const Eigen::Vector3d& q, const Eigen::Vector3d& r) {
-  const Eigen::Vector3d u = q - p, w = r - p;
-  const double d = u.norm() * w.norm();
-  return d > 0 ? u.dot(w) / d : 1.0;
-}
-
 // One pass over a face for the terms of eq. 8 and, when asked, their gradients. The parts every corner
 // shares are found once: the edges e_k = q[k+1] - q[k] and their lengths, the normal n = e_0 x (q2 - q0)
 // (|n| = twice the area, which is also |u x w| for the two edges at any corner, so each angle is
@@ -843,7 +836,10 @@ nlohmann::json OptimizeReport::to_json() const {
           {"terms_before", {{"area", terms_before[0]}, {"edge", terms_before[1]}, {"angle", terms_before[2]}, {"shape", terms_before[3]}}},
           {"terms_after", {{"area", terms_after[0]}, {"edge", terms_after[1]}, {"angle", terms_after[2]}, {"shape", terms_after[3]}}},
           {"moving_vertices", moving_vertices},
-          {"max_displacement", max_displacement}};
+          {"max_displacement", max_displacement},
+          {"face_passes", face_passes},
+          {"rejected_steps", rejected_steps},
+          {"faces_evaluated", faces_evaluated}};
 }
 
 namespace {
@@ -973,6 +969,8 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
   constexpr double kFlipPenalty = 10.0;
   using FaceGrad = std::array<Eigen::Vector3d, 3>;
   auto evaluate = [&](const std::vector<Eigen::Vector3d>& at, std::vector<FaceGrad>* grad, std::array<double, 4>* terms) {
+    ++rep.face_passes;
+    rep.faces_evaluated += na;
     std::array<double, 4> sum{0, 0, 0, 0};
     auto faces_part = [&](std::size_t lo, std::size_t hi) {
       std::array<double, 3> acc{0, 0, 0};
@@ -1101,6 +1099,7 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
         accepted = true;
       } else {
         eta *= 0.3;
+        ++rep.rejected_steps;
       }
     }
     if (!accepted) break;
@@ -1121,12 +1120,42 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
   return rep;
 }
 
-// Whether a triangle's smallest angle is below the bound (cos_bad = cos(bound)).
+// Whether a triangle's smallest angle is below the bound (cos_bad = cos(bound)). The smallest angle is
+// opposite the shortest edge a, with cos = (b^2 + c^2 - a^2) / (2 b c) (law of cosines): one square root
+// and no division (the streamed optimiser asks this of every face twice). An edge of length zero is bad.
 bool is_bad(const TriangleMesh& m, const std::array<std::uint32_t, 3>& t, double cos_bad) {
-  const auto& a = m.vertices[t[0]];
-  const auto& b = m.vertices[t[1]];
-  const auto& c = m.vertices[t[2]];
-  return std::max({corner_cos(a, b, c), corner_cos(b, c, a), corner_cos(c, a, b)}) > cos_bad;
+  const auto& p0 = m.vertices[t[0]];
+  const auto& p1 = m.vertices[t[1]];
+  const auto& p2 = m.vertices[t[2]];
+  const double s0 = (p1 - p0).squaredNorm(), s1 = (p2 - p1).squaredNorm(), s2 = (p0 - p2).squaredNorm();
+  const double a2 = std::min({s0, s1, s2}), c2 = std::max({s0, s1, s2}), b2 = s0 + s1 + s2 - a2 - c2;
+  if (!(a2 > 0.0)) return true;
+  return b2 + c2 - a2 > 2.0 * cos_bad * std::sqrt(b2 * c2);
+}
+
+// Whether every edge from v has exactly two faces, from the faces `fs` of v: each neighbour is then named
+// exactly twice over them (as a face's next or previous corner after v). The same answer as edges_around
+// without building and ordering its list; a vertex with more than 16 faces goes through edges_around.
+bool inside_closed_fan(const TriangleMesh& m, std::span<const std::uint32_t> fs, std::uint32_t v, std::vector<EdgeAround>& scratch) {
+  constexpr std::size_t kMax = 16;
+  if (fs.size() > kMax) {
+    edges_around(m, fs, v, scratch);
+    return std::all_of(scratch.begin(), scratch.end(), [](const EdgeAround& e) { return e.faces == 2; });
+  }
+  std::array<std::uint32_t, 2 * kMax> w{};
+  std::size_t n = 0;
+  for (auto f : fs) {
+    const auto& t = m.faces[f];
+    const int i = t[0] == v ? 0 : t[1] == v ? 1 : 2;
+    w[n++] = t[static_cast<std::size_t>((i + 1) % 3)];
+    w[n++] = t[static_cast<std::size_t>((i + 2) % 3)];
+  }
+  for (std::size_t i = 0; i < n; ++i) {
+    std::size_t count = 0;
+    for (std::size_t j = 0; j < n; ++j) count += w[j] == w[i];
+    if (count != 2) return false;
+  }
+  return true;
 }
 
 void add_up(OptimizeReport& total, const OptimizeReport& part) {
@@ -1140,6 +1169,9 @@ void add_up(OptimizeReport& total, const OptimizeReport& part) {
   total.energy_after += part.energy_after;
   total.iterations = std::max(total.iterations, part.iterations);
   total.moving_vertices += part.moving_vertices;
+  total.face_passes += part.face_passes;
+  total.rejected_steps += part.rejected_steps;
+  total.faces_evaluated += part.faces_evaluated;
   total.max_displacement = std::max(total.max_displacement, part.max_displacement);
 }
 
@@ -1227,6 +1259,7 @@ nlohmann::json StreamingOptimizer::to_json() const {
   auto j = report_.to_json();
   j["slabs"] = slabs_;
   j["seconds"] = seconds_;
+  j["descend_s"] = descend_seconds_;  // the rest of seconds: finding each block's movers and faces
   return j;
 }
 
@@ -1314,9 +1347,7 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
   for (std::uint32_t v = lo; v < hi; ++v) {
     if (!moving[v - lo]) continue;
     const auto fs = faces_of(v);
-    if (fs.empty()) continue;
-    edges_around(m, fs, v, around);
-    if (!std::all_of(around.begin(), around.end(), [](const EdgeAround& e) { return e.faces == 2; })) continue;
+    if (fs.empty() || !inside_closed_fan(m, fs, v, around)) continue;
     r.movers.push_back(v);
   }
   done_ = vertex_end;
@@ -1343,7 +1374,9 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
     auto p = params_;
     p.bounds = bounds;
     if (overlap_) p.max_iterations = (p.max_iterations + 1) / 2;  // two passes per vertex (last() gives the last block its second)
+    const auto t_descend = std::chrono::steady_clock::now();
     add_up(report_, descend(m, r, p, s, sc.descend));
+    descend_seconds_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - t_descend).count();
   }
   seconds_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
 }

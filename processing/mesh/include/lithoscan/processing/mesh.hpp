@@ -136,6 +136,8 @@ struct OptimizeReport {
   std::array<double, 4> terms_before{}, terms_after{};  // area, edge, angle, shape (unweighted)
   std::uint64_t moving_vertices = 0;
   double max_displacement = 0.0;  // unit
+  // Passes over the region's faces (each the energy and its gradient), and their trial steps rejected.
+  std::uint64_t face_passes = 0, rejected_steps = 0, faces_evaluated = 0;
   [[nodiscard]] nlohmann::json to_json() const;
 };
 OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& params, std::span<const std::uint8_t> fixed = {},
@@ -188,7 +190,7 @@ class StreamingOptimizer {
   OptimizeReport report_;
   bool overlap_ = false;
   std::size_t done_ = 0, prev_done_ = 0, prev_face_begin_ = 0, scaled_end_ = 0, slabs_ = 0;
-  double area_sum_ = 0.0, edge_sum_ = 0.0, seconds_ = 0.0;
+  double area_sum_ = 0.0, edge_sum_ = 0.0, seconds_ = 0.0, descend_seconds_ = 0.0;
   struct Scratch;                    // a block's working arrays, kept from block to block until last()
   std::shared_ptr<Scratch> scratch_;
 };
