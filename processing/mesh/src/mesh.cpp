@@ -860,7 +860,7 @@ struct Region {
 // them anew for each block cost a seventh of its time in page faults (fresh memory) on 753 x 753 x 100.
 struct DescendBuffers {
   std::vector<Eigen::Vector3d> x0, n0, face_n0, x, trial, step;
-  std::vector<std::uint32_t> still;
+  std::vector<std::uint32_t> still, slot;
   std::vector<std::array<std::uint32_t, 3>> node;
   std::vector<std::array<Eigen::Vector3d, 3>> grad_x, grad_trial;
   std::vector<double> cap;
@@ -940,25 +940,38 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
   // The positions the descent reads are nodes of one compact array: the movers first, then the other
   // vertices of the active faces (which stay); each corner of an active face is a node index, so reading
   // a corner is one load.
+  // The still vertices are numbered in the order the faces first name them, through a map over their
+  // range of ids (a sorted list and a binary search per corner took longer).
   auto& still = buf.still;
+  auto& node = buf.node;
   still.clear();
+  node.resize(na);
+  std::uint32_t vmin = std::numeric_limits<std::uint32_t>::max(), vmax = 0;
   for (std::size_t j = 0; j < na; ++j) {
     for (std::size_t k = 0; k < 3; ++k) {
-      if (r.local[j][k] == kNone) still.push_back(m.faces[r.active[j]][k]);
+      if (r.local[j][k] != kNone) continue;
+      vmin = std::min(vmin, m.faces[r.active[j]][k]);
+      vmax = std::max(vmax, m.faces[r.active[j]][k]);
     }
   }
-  std::sort(still.begin(), still.end());
-  still.erase(std::unique(still.begin(), still.end()), still.end());
-  auto& node = buf.node;
-  node.resize(na);
-  region_for(na, [&](std::size_t j) {
+  auto& slot = buf.slot;
+  if (vmin <= vmax) slot.assign(std::size_t{vmax - vmin} + 1, kNone);
+  for (std::size_t j = 0; j < na; ++j) {
     for (std::size_t k = 0; k < 3; ++k) {
       const auto l = r.local[j][k];
-      node[j][k] = l != kNone ? l
-                              : static_cast<std::uint32_t>(nm + static_cast<std::size_t>(std::lower_bound(still.begin(), still.end(), m.faces[r.active[j]][k]) -
-                                                                                      still.begin()));
+      if (l != kNone) {
+        node[j][k] = l;
+        continue;
+      }
+      const auto v = m.faces[r.active[j]][k];
+      auto& sl = slot[v - vmin];
+      if (sl == kNone) {
+        sl = static_cast<std::uint32_t>(still.size());
+        still.push_back(v);
+      }
+      node[j][k] = static_cast<std::uint32_t>(nm + sl);
     }
-  });
+  }
   // Position of corner k of active face j in the configuration `at` (nodes).
   auto corner = [&](const std::vector<Eigen::Vector3d>& at, std::size_t j, std::size_t k) -> const Eigen::Vector3d& {
     return at[node[j][k]];
