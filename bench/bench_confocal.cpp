@@ -2,8 +2,8 @@
 // Per-slice cost of the confocal reconstruction (what consume() does while a scan runs): preprocessing,
 // the z mean, adaptive segmentation, one marching-cubes slab, and the whole consume(), on 753 x 753
 // slices of the simulated microscope (20x / 0.5, 488 nm, the default photon levels); and two pieces of
-// the rest: the eq. 8 face kernel (one face, and four at once), and preview.png's rasteriser on a
-// marching-cubes gyroid of 10 M faces (both ways it draws). Results go to
+// the rest: the eq. 8 face kernel (one face, and four at once), and on a marching-cubes gyroid of 10 M
+// faces the finish's topology pass and preview.png's rasteriser (both ways it draws). Results go to
 // BENCHMARKS.md; run with --benchmark_repetitions=5 --benchmark_report_aggregates_only=true.
 #include <benchmark/benchmark.h>
 
@@ -166,6 +166,14 @@ const TriangleMesh& gyroid() {
   }();
   return m;
 }
+
+// The connectivity the finish builds once (faces per vertex, edges and their face counts, boundary edges).
+void BM_Topology(benchmark::State& state) {
+  const auto& m = gyroid();
+  for (auto _ : state) benchmark::DoNotOptimize(mesh::Topology(m));
+  state.counters["faces"] = static_cast<double>(m.faces.size());
+}
+BENCHMARK(BM_Topology)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 // Panels of 480 px (the default): faces of about 0.9 px on screen, rasterised; of 320 px: about 0.6 px, drawn as
 // their vertices (render_preview chooses below 0.75 px).

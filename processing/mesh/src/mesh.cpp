@@ -76,9 +76,10 @@ void edges_around(const TriangleMesh& m, const VertexFaces& vf, std::uint32_t v,
 
 // Counts the edges from v to its neighbours w > v into c (so each edge once over all vertices) and calls
 // on_boundary(w, dir_sum) for those of one face. Returns whether any edge of v has other than two faces.
+// (Inlined: as a call it made the Topology pass 5 % slower in bench_confocal's BM_Topology.)
 template <class OnBoundary>
-bool tally_edges(const TriangleMesh& m, const VertexFaces& vf, std::uint32_t v, std::vector<EdgeAround>& around, EdgeCounts& c,
-                 OnBoundary&& on_boundary) {
+__attribute__((always_inline)) inline bool tally_edges(const TriangleMesh& m, const VertexFaces& vf, std::uint32_t v,
+                                                       std::vector<EdgeAround>& around, EdgeCounts& c, OnBoundary&& on_boundary) {
   edges_around(m, vf, v, around);
   bool open = false;
   for (const auto& e : around) {
@@ -146,7 +147,9 @@ EdgeCounts count_edges(const TriangleMesh& m, const VertexFaces& vf) {
   std::vector<EdgeCounts> partial(block_count(n));
   for_blocks(n, [&](std::size_t lo, std::size_t hi, std::size_t b) {
     std::vector<EdgeAround> around;
-    for (std::size_t v = lo; v < hi; ++v) tally_edges(m, vf, static_cast<std::uint32_t>(v), around, partial[b], [](std::uint32_t, std::int32_t) {});
+    EdgeCounts c;  // on the stack: partial[b] and partial[b + 1] share a cache line
+    for (std::size_t v = lo; v < hi; ++v) tally_edges(m, vf, static_cast<std::uint32_t>(v), around, c, [](std::uint32_t, std::int32_t) {});
+    partial[b] = c;
   });
   EdgeCounts total;
   for (const auto& c : partial) add(total, c);
@@ -161,13 +164,17 @@ Topology::Topology(const TriangleMesh& m) : vf(m) {
   std::vector<std::vector<std::array<std::uint32_t, 2>>> edges(nb);
   for_blocks(n, [&](std::size_t lo, std::size_t hi, std::size_t b) {
     std::vector<EdgeAround> around;
+    EdgeCounts c;  // on the stack: partial[b] and partial[b + 1] share a cache line
+    std::vector<std::array<std::uint32_t, 2>> open_edges;
     for (std::size_t i = lo; i < hi; ++i) {
       const auto v = static_cast<std::uint32_t>(i);
-      const bool open = tally_edges(m, vf, v, around, partial[b], [&](std::uint32_t w, std::int32_t dir_sum) {
-        edges[b].push_back(dir_sum > 0 ? std::array<std::uint32_t, 2>{v, w} : std::array<std::uint32_t, 2>{w, v});
+      const bool open = tally_edges(m, vf, v, around, c, [&](std::uint32_t w, std::int32_t dir_sum) {
+        open_edges.push_back(dir_sum > 0 ? std::array<std::uint32_t, 2>{v, w} : std::array<std::uint32_t, 2>{w, v});
       });
       if (open) on_boundary[v] = 1;
     }
+    partial[b] = c;
+    edges[b] = std::move(open_edges);
   });
   for (std::size_t b = 0; b < nb; ++b) {
     add(counts, partial[b]);
