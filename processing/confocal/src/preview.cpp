@@ -36,16 +36,16 @@ Eigen::Matrix3d view_rotation(int view) {
 }
 
 // Two ways to draw, chosen per view by the mean edge length on screen:
-// - Faces smaller than half a pixel (a marching-cubes model of a whole stack: 0.43 px at 753 x 753 on a
-//   480 px panel) are drawn as their vertices: each vertex that is in front takes its pixel, and the
-//   pixels are shaded once at the end from the vertex normals and colours. A face-on surface then has
-//   about five vertices per pixel, and the vertices are half the number of faces with one projection each
-//   instead of three.
+// - Faces under 0.75 px on screen (a marching-cubes model of a whole stack: about 0.55 px at 753 x 753 on
+//   a 480 px panel) are drawn as their vertices: each vertex of a face that is in front takes its pixel,
+//   and the pixels are shaded once at the end from the vertex normals and colours. A surface then has a
+//   few vertices per pixel, and the vertices are half the number of faces, with one projection each
+//   instead of three. (`used`: the vertices of some face; a vertex of none is not drawn.)
 // - Otherwise the faces are rasterised (flat shaded), each face's corners projected as it goes rather than
 //   kept as a projected copy of the vertices: four views at once would hold four copies (576 MB for a 12
 //   M-face model), and on a host where fresh memory is slow to touch that cost seconds at the end of a
 //   reconstruction (BENCHMARKS.md).
-void render_view(const TriangleMesh& m, int view, std::uint32_t n, std::vector<std::uint8_t>& rgb) {
+void render_view(const TriangleMesh& m, const std::vector<std::uint8_t>& used, int view, std::uint32_t n, std::vector<std::uint8_t>& rgb) {
   rgb.assign(std::size_t{n} * n * 3, 30);
   if (m.faces.empty()) return;
   const Eigen::Matrix3d r = view_rotation(view);
@@ -86,6 +86,7 @@ void render_view(const TriangleMesh& m, int view, std::uint32_t n, std::vector<s
   if (edge_px < 0.75 && m.normals.size() == m.vertices.size()) {
     std::vector<std::uint32_t> front(std::size_t{n} * n, std::numeric_limits<std::uint32_t>::max());
     for (std::uint32_t v = 0; v < m.vertices.size(); ++v) {
+      if (!used[v]) continue;
       const Eigen::Vector3d q = project(v);
       if (!(q.x() >= 0.0 && q.y() >= 0.0 && q.x() < n && q.y() < n)) continue;
       const std::size_t i = static_cast<std::size_t>(q.y()) * n + static_cast<std::size_t>(q.x());
@@ -154,7 +155,11 @@ Picture render_preview(const TriangleMesh& mesh, std::uint32_t panel) {
   pic.width = pic.height = 2 * panel + 3 * gap;
   pic.rgb.assign(std::size_t{pic.width} * pic.height * 3, 12);
   std::array<std::vector<std::uint8_t>, 4> views;
-  parallel_for(0, 4, [&](std::size_t v) { render_view(mesh, static_cast<int>(v), panel, views[v]); });
+  std::vector<std::uint8_t> used(mesh.vertices.size(), 0);
+  for (const auto& f : mesh.faces) {
+    for (auto v : f) used[v] = 1;
+  }
+  parallel_for(0, 4, [&](std::size_t v) { render_view(mesh, used, static_cast<int>(v), panel, views[v]); });
   for (std::size_t v = 0; v < 4; ++v) {
     const std::uint32_t px = gap + static_cast<std::uint32_t>(v % 2) * (panel + gap), py = gap + static_cast<std::uint32_t>(v / 2) * (panel + gap);
     for (std::uint32_t y = 0; y < panel; ++y) {
