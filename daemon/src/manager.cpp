@@ -780,6 +780,28 @@ void RunManager::executor_loop() {
   }
 }
 
+template <class Summary, class Extra>
+void RunManager::settle(const std::string& id, const Result<Summary>& summary, std::uint32_t stored, const std::string& final_state,
+                        const std::optional<Error>& reason, const std::vector<std::string>& steps, RunResults& results,
+                        ProcessingPipeline& pipeline, Extra&& extra) {
+  {
+    std::lock_guard lock(mutex_);
+    auto& r = runs_.at(id);
+    if (summary) {
+      r.slices_stored = stored;
+      r.report["counters"] = summary->report.value("counters", json::object());
+      extra(r, *summary);
+      r.report["timings"] = summary->report.value("timings", json::object());
+      r.report["timings"]["wall_s"] = summary->wall_s;
+      retries_total_ += summary->retries;
+      last_acquisition_queue_ = summary->queue;
+      last_acquisition_queue_.depth = 0;
+    }
+    record_outcome_locked(r, final_state, reason, steps, results, pipeline);
+  }
+  end_run(id, final_state, reason);
+}
+
 void RunManager::execute(const std::string& id) {
   auto log = log::get("daemon");
   RunRecord rec;
@@ -920,21 +942,8 @@ void RunManager::execute(const std::string& id) {
 
   auto summary = engine.run(*plan, folder, on_document, acquisition::RunOptions{resuming});
   const auto [final_state, reason] = conclude(engine_end(summary), processing_error, pipeline);
-  {
-    std::lock_guard lock(mutex_);
-    auto& r = runs_.at(id);
-    if (summary) {
-      r.slices_stored = summary->stored;
-      r.report["counters"] = summary->report.value("counters", json::object());
-      r.report["timings"] = summary->report.value("timings", json::object());
-      r.report["timings"]["wall_s"] = summary->wall_s;
-      retries_total_ += summary->retries;
-      last_acquisition_queue_ = summary->queue;
-      last_acquisition_queue_.depth = 0;
-    }
-    record_outcome_locked(r, final_state, reason, plan->processing, results, pipeline);
-  }
-  end_run(id, final_state, reason);
+  settle(id, summary, summary ? summary->stored : 0, final_state, reason, plan->processing, results, pipeline,
+         [](RunRecord&, const acquisition::RunSummary&) {});
 }
 
 void RunManager::record_event(const std::string& id, const std::string& kind, json body,
@@ -1284,23 +1293,11 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
 
   auto summary = engine.run(*plan, folder, on_document, acquisition::RunOptions{resuming});
   const auto [final_state, reason] = conclude(engine_end(summary), processing_error, pipeline);
-  {
-    std::lock_guard lock(mutex_);
-    auto& r = runs_.at(id);
-    if (summary) {
-      r.slices_stored = summary->sectors_stored;
-      r.report["counters"] = summary->report.value("counters", json::object());
-      r.report["counters"]["frames_dropped"] = summary->queue.dropped;
-      r.report["counters"]["acquisition_queue"] = queue_json(summary->queue);
-      r.report["timings"] = summary->report.value("timings", json::object());
-      r.report["timings"]["wall_s"] = summary->wall_s;
-      retries_total_ += summary->retries;
-      last_acquisition_queue_ = summary->queue;
-      last_acquisition_queue_.depth = 0;
-    }
-    record_outcome_locked(r, final_state, reason, plan->processing, results, pipeline);
-  }
-  end_run(id, final_state, reason);
+  settle(id, summary, summary ? summary->sectors_stored : 0, final_state, reason, plan->processing, results, pipeline,
+         [](RunRecord& r, const acquisition::ScanSummary& s) {
+           r.report["counters"]["frames_dropped"] = s.queue.dropped;
+           r.report["counters"]["acquisition_queue"] = queue_json(s.queue);
+         });
 }
 
 }  // namespace lithoscan::daemon

@@ -143,6 +143,13 @@ class RunManager {
   void end_run(const std::string& id, const std::string& final_state, const std::optional<Error>& reason);
   void record_outcome_locked(RunRecord& r, const std::string& final_state, const std::optional<Error>& reason,
                              const std::vector<std::string>& steps, RunResults& results, ProcessingPipeline& pipeline);
+  // The end of an engine's run (z-stack or laser scan): its summary's counters and timings into the
+  // record, with `stored` slices or sectors and `extra(record, summary)` for what only that kind has; the
+  // outcome; end_run. Defined in manager.cpp, where both executors use it.
+  template <class Summary, class Extra>
+  void settle(const std::string& id, const Result<Summary>& summary, std::uint32_t stored, const std::string& final_state,
+              const std::optional<Error>& reason, const std::vector<std::string>& steps, RunResults& results,
+              ProcessingPipeline& pipeline, Extra&& extra);
   static bool is_laser_scan(const RunRecord& rec);
   void set_state(const std::string& id, const std::string& state, std::optional<Error> reason = {});
   void emit(const std::string& id, std::string_view kind, nlohmann::json body, bool terminal = false);
