@@ -496,24 +496,9 @@ Result<RunSummary> AcquisitionEngine::run(const ZStackPlan& plan_in, const fs::p
                        {"acquired_to_stored", stats(latency_times)}};
   if (!fs::exists(folder / "truth.json", ec)) report["files"] = {"stack.ome.tif"};
   else report["files"] = {"stack.ome.tif", "truth.json"};
-  report["warnings"] = summary.warnings;
-  summary.report = report;
-  if (auto r = write_file_atomic(folder / "run.json", report.dump(2) + "\n"); !r) log->error("{}", r.error().describe());
-  summary.files.push_back(folder / "run.json");
-  summary.files.push_back(events_path);
-
-  nlohmann::json stop{{"exit_status", report["exit_status"]},
-                      {"state", run_state_name(summary.state)},
-                      {"slices_stored", summary.stored},
-                      {"slices_planned", plan.slices},
-                      {"wall_s", summary.wall_s},
-                      {"time", utc_timestamp(std::chrono::system_clock::now())}};
-  if (summary.error) stop["reason"] = summary.error->message;
-  publish(DocumentKind::stop, stop);
-  publisher.close();
+  detail::conclude_run(summary, std::move(report), folder, events_path,
+                       {{"slices_stored", summary.stored}, {"slices_planned", plan.slices}, {"wall_s", summary.wall_s}}, publisher, "run");
   state_ = summary.state;
-  if (summary.error) log->log(summary.state == RunState::aborted ? spdlog::level::warn : spdlog::level::err, "run {}: {}", summary.run_id,
-                              summary.error->describe());
   return summary;
 }
 

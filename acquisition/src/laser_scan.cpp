@@ -623,24 +623,10 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
                        {"acquired_to_stored", detail::timing_stats(latency_times)}};
   report["truth_labels"] = truth_labels;
   report["files"] = files;
-  report["warnings"] = summary.warnings;
-  summary.report = report;
-  if (auto r = write_file_atomic(folder / "run.json", report.dump(2) + "\n"); !r) log->error("{}", r.error().describe());
-  summary.files.push_back(folder / "run.json");
-  summary.files.push_back(events_path);
-  nlohmann::json stop{{"exit_status", report["exit_status"]},
-                      {"state", run_state_name(summary.state)},
-                      {"sectors_stored", summary.sectors_stored},
-                      {"points_stored", summary.points_stored},
-                      {"wall_s", summary.wall_s},
-                      {"time", utc_timestamp(std::chrono::system_clock::now())}};
-  if (summary.error) stop["reason"] = summary.error->message;
-  publish(DocumentKind::stop, stop);
-  publisher.close();
+  detail::conclude_run(summary, std::move(report), folder, events_path,
+                       {{"sectors_stored", summary.sectors_stored}, {"points_stored", summary.points_stored}, {"wall_s", summary.wall_s}},
+                       publisher, "scan");
   state_ = summary.state;
-  if (summary.error) {
-    log->log(summary.state == RunState::aborted ? spdlog::level::warn : spdlog::level::err, "scan {}: {}", summary.run_id, summary.error->describe());
-  }
   return summary;
 }
 

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-// Pieces both engines (z-stack and laser scan) use for run folders: run ids, timing statistics and the
-// device snapshot of run.json. Internal to the acquisition module.
+// Pieces both engines (z-stack and laser scan) use for run folders: run ids, timing statistics, the
+// device snapshot of run.json, the document stream and the end of a run. Internal to the acquisition
+// module.
 #pragma once
 
 #include <algorithm>
@@ -12,6 +13,7 @@
 #include <mutex>
 #include <random>
 #include <string>
+#include <string_view>
 #include <variant>
 #include <vector>
 
@@ -20,6 +22,8 @@
 
 #include "lithoscan/acquisition/documents.hpp"
 #include "lithoscan/acquisition/engine.hpp"
+#include "lithoscan/core/files.hpp"
+#include "lithoscan/core/log.hpp"
 #include "lithoscan/hal/device.hpp"
 
 namespace lithoscan::acquisition::detail {
@@ -105,5 +109,31 @@ class DocumentPublisher {
   std::mutex mutex_;
   std::uint64_t seq_ = 0;
 };
+
+// The end of a run, the same for both engines: `report` (with the summary's warnings) becomes run.json
+// and the summary's report, run.json and events.jsonl join its files, and the stop document (`stop`: the
+// kind's counts; the exit status, state, time and reason are added here) is published and the stream
+// closed. A run that did not end done is logged with its reason (`what`: "run" or "scan").
+template <class Summary>
+void conclude_run(Summary& summary, nlohmann::json report, const std::filesystem::path& folder,
+                  const std::filesystem::path& events_path, nlohmann::json stop, DocumentPublisher& publisher,
+                  std::string_view what) {
+  auto log = log::get("acquisition");
+  report["warnings"] = summary.warnings;
+  summary.report = report;
+  if (auto r = write_file_atomic(folder / "run.json", report.dump(2) + "\n"); !r) log->error("{}", r.error().describe());
+  summary.files.push_back(folder / "run.json");
+  summary.files.push_back(events_path);
+  stop["exit_status"] = report["exit_status"];
+  stop["state"] = run_state_name(summary.state);
+  stop["time"] = utc_timestamp(std::chrono::system_clock::now());
+  if (summary.error) stop["reason"] = summary.error->message;
+  publisher.publish(DocumentKind::stop, std::move(stop));
+  publisher.close();
+  if (summary.error) {
+    log->log(summary.state == RunState::aborted ? spdlog::level::warn : spdlog::level::err, "{} {}: {}", what, summary.run_id,
+             summary.error->describe());
+  }
+}
 
 }  // namespace lithoscan::acquisition::detail
