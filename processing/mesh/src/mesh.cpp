@@ -864,7 +864,8 @@ struct Region {
 };
 
 // The working arrays of one descent. A streamed optimisation keeps them from block to block: allocating
-// them anew for each block cost a seventh of its time in page faults (fresh memory) on 753 x 753 x 100.
+// them anew for each block cost a tenth to a fifth of its time, mostly in page faults of fresh memory, on
+// 753 x 753 x 100 (BENCHMARKS.md).
 struct DescendBuffers {
   std::vector<Eigen::Vector3d> x0, n0, face_n0, x, trial, step;
   std::vector<std::uint32_t> still, slot;
