@@ -7,6 +7,7 @@
 // BENCHMARKS.md; run with --benchmark_repetitions=5 --benchmark_report_aggregates_only=true.
 #include <benchmark/benchmark.h>
 
+#include <algorithm>
 #include <cmath>
 #include <memory>
 #include <random>
@@ -175,12 +176,20 @@ void BM_Topology(benchmark::State& state) {
 }
 BENCHMARK(BM_Topology)->Unit(benchmark::kMillisecond)->UseRealTime();
 
-// Panels of 480 px (the default): faces of about 0.9 px on screen, rasterised; of 320 px: about 0.6 px, drawn as
-// their vertices (render_preview chooses below 0.75 px).
+// Panels of 480 px (the default) and 320 px. render_preview draws a view's faces as their vertices when
+// its mean edge is under 0.75 px on screen, and rasterises them otherwise; the counter `edge_px` is that
+// mean for the top view (render_preview's scale: 94 % of the panel over the larger of the x and y spans).
 void BM_RenderPreview(benchmark::State& state) {
   const auto& m = gyroid();
-  for (auto _ : state) benchmark::DoNotOptimize(confocal::render_preview(m, static_cast<std::uint32_t>(state.range(0))));
+  const auto panel = static_cast<std::uint32_t>(state.range(0));
+  for (auto _ : state) benchmark::DoNotOptimize(confocal::render_preview(m, panel));
+  Eigen::AlignedBox3d box;
+  for (const auto& v : m.vertices) box.extend(v);
+  double edge = 0.0;
+  for (const auto& t : m.faces) edge += (m.vertices[t[1]] - m.vertices[t[0]]).norm();
+  const Eigen::Vector3d span = box.sizes();
   state.counters["faces"] = static_cast<double>(m.faces.size());
+  state.counters["edge_px"] = edge / static_cast<double>(m.faces.size()) * 0.94 * panel / std::max(span.x(), span.y());
 }
 BENCHMARK(BM_RenderPreview)->Arg(480)->Arg(320)->ArgName("panel")->Unit(benchmark::kMillisecond)->UseRealTime();
 

@@ -5,11 +5,13 @@
 #include <fmt/format.h>
 
 #include "common.hpp"
+#include "lithoscan/core/huge_pages.hpp"
 #include "lithoscan/core/log.hpp"
 #include "lithoscan/core/version.hpp"
 
 int main(int argc, char** argv) {
   using namespace lithoscan;
+  use_huge_pages(argv);  // may re-execute the program once (core/huge_pages.hpp)
   log::init_from_environment();
   CLI::App app{"lithoscan: acquisition and 3D processing for rock imaging instruments"};
   app.require_subcommand(1);

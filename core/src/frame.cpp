@@ -78,15 +78,6 @@ std::span<std::uint16_t> Frame::mutable_pixels16() noexcept {
   return {reinterpret_cast<std::uint16_t*>(data_), bytes_ / 2};
 }
 
-double Frame::at(std::uint32_t column, std::uint32_t row) const noexcept {
-  assert(column < width_ && row < height_);
-  const std::size_t i = std::size_t{row} * width_ + column;
-  if (type_ == PixelType::u8) return static_cast<double>(reinterpret_cast<const std::uint8_t*>(data_)[i]);
-  std::uint16_t v;
-  std::memcpy(&v, data_ + 2 * i, 2);
-  return static_cast<double>(v);
-}
-
 void Frame::truncate(std::size_t bytes) noexcept {
   if (bytes < bytes_) bytes_ = bytes;
 }

@@ -17,6 +17,7 @@
 
 #include "lithoscan/acquisition/instrument.hpp"
 #include "lithoscan/core/files.hpp"
+#include "lithoscan/core/huge_pages.hpp"
 #include "lithoscan/core/log.hpp"
 #include "lithoscan/core/version.hpp"
 #include "lithoscan/daemon/api.hpp"
@@ -33,6 +34,7 @@ int die(const lithoscan::Error& e) {
 
 int main(int argc, char** argv) {
   using namespace lithoscan;
+  use_huge_pages(argv);  // may re-execute the program once (core/huge_pages.hpp)
   log::init_from_environment();
   CLI::App app{"lithoscand: the Lithoscan acquisition daemon"};
   app.set_version_flag("--version", std::string(kVersion));

@@ -139,6 +139,7 @@ class Daemon {
   }
   [[nodiscard]] std::string url() const { return "http://127.0.0.1:" + std::to_string(port_); }
   [[nodiscard]] int port() const noexcept { return port_; }
+  [[nodiscard]] pid_t pid() const noexcept { return pid_; }
   [[nodiscard]] int exit_status() const noexcept { return exit_status_; }
   [[nodiscard]] std::string log() const { return slurp_file(storage_ / "lithoscand.log"); }
   [[nodiscard]] const std::filesystem::path& storage() const noexcept { return storage_; }

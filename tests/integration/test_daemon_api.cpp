@@ -3,6 +3,8 @@
 // Devices and properties, runs from submission to results, the event stream, pause/resume/abort,
 // the queue's order, downloads, metrics, and the OpenAPI file against the routes the server has.
 #include <algorithm>
+#include <cstdlib>
+#include <fstream>
 #include <set>
 
 #include <yaml-cpp/yaml.h>
@@ -32,6 +34,35 @@ TEST(DaemonApi, RefusesToListenBeyondLoopbackWithoutAToken) {
   EXPECT_FALSE(daemon.start("0.0.0.0:0"));
   EXPECT_EQ(daemon.exit_status(), 2);
   EXPECT_NE(daemon.log().find("without a token"), std::string::npos) << daemon.log();
+}
+
+// core/huge_pages.hpp: the daemon re-executes itself once with glibc.malloc.hugetlb=1 (same pid, so the
+// environment of the running process shows it), and not with LITHOSCAN_HUGE_PAGES=0.
+TEST(DaemonApi, RunsWithHugePagesAskedOfTheAllocatorUnlessTurnedOff) {
+  std::ifstream thp("/sys/kernel/mm/transparent_hugepage/enabled");
+  std::string mode;
+  if (!std::getline(thp, mode) || mode.find("[never]") != std::string::npos) GTEST_SKIP() << "needs transparent huge pages (not [never])";
+#if defined(__SANITIZE_ADDRESS__)
+  GTEST_SKIP() << "the sanitizer build keeps its own allocator and does not re-execute";
+#endif
+  ASSERT_EQ(std::getenv("GLIBC_TUNABLES"), nullptr) << "run the test without GLIBC_TUNABLES";
+  auto environment = [](pid_t pid) {
+    std::string env = test::slurp_file(std::filesystem::path("/proc") / std::to_string(pid) / "environ");
+    std::replace(env.begin(), env.end(), '\0', '\n');
+    return env;
+  };
+  {
+    Fixture f;
+    ASSERT_TRUE(f.daemon.start()) << f.daemon.log();
+    EXPECT_NE(environment(f.daemon.pid()).find("GLIBC_TUNABLES=glibc.malloc.hugetlb=1\n"), std::string::npos);
+    EXPECT_EQ(f.daemon.terminate(), 0);
+  }
+  ::setenv("LITHOSCAN_HUGE_PAGES", "0", 1);
+  Fixture f;
+  const bool started = f.daemon.start();
+  ::unsetenv("LITHOSCAN_HUGE_PAGES");
+  ASSERT_TRUE(started) << f.daemon.log();
+  EXPECT_EQ(environment(f.daemon.pid()).find("GLIBC_TUNABLES"), std::string::npos);
 }
 
 TEST(DaemonApi, ServesHealthAndListsDevicesWithTheirProperties) {

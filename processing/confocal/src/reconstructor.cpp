@@ -3,13 +3,11 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
-#include <cstring>
 #include <exception>
 #include <future>
 #include <limits>
 #include <optional>
 #include <thread>
-#include <type_traits>
 
 #include <fmt/format.h>
 
@@ -568,44 +566,26 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     const double off = params_.texture_offset_voxels * lateral;
     mesh.colors.assign(mesh.vertices.size(), Rgb{0, 0, 0});
     const std::size_t w = s.width, h = s.height, d = s.raw.size();
-    std::vector<const std::byte*> planes(d);
-    for (std::size_t z = 0; z < d; ++z) planes[z] = s.raw[z].data().data();
-    // Trilinear, with the pixel type fixed outside the loop (Frame::at decides it per read, out of line).
-    auto sample_all = [&](auto wide) {
-      auto pixel = [](const std::byte* plane, std::size_t i) -> double {
-        if constexpr (decltype(wide)::value) {
-          std::uint16_t v;
-          std::memcpy(&v, plane + 2 * i, 2);
-          return v;
-        } else {
-          return static_cast<double>(std::to_integer<std::uint8_t>(plane[i]));
-        }
-      };
-      parallel_for(0, mesh.vertices.size(), [&](std::size_t i) {
-        const Eigen::Vector3d q = mesh.vertices[i] + off * mesh.normals[i].cast<double>();
-        const double gx = std::clamp(q.x() / s.voxel.x_um, 0.0, static_cast<double>(w - 1));
-        const double gy = std::clamp(q.y() / s.voxel.y_um, 0.0, static_cast<double>(h - 1));
-        const double gz = std::clamp(q.z() / s.voxel.z_um, 0.0, static_cast<double>(d - 1));
-        const auto x0 = std::min(static_cast<std::size_t>(gx), w - 2), y0 = std::min(static_cast<std::size_t>(gy), h - 2);
-        const auto z0 = std::min(static_cast<std::size_t>(gz), d > 1 ? d - 2 : 0);
-        const double fx = gx - x0, fy = gy - y0, fz = d > 1 ? gz - z0 : 0.0;
-        const std::size_t at = y0 * w + x0;
-        double v = 0;
-        for (std::size_t k = 0; k < 2; ++k) {
-          const std::byte* plane = planes[std::min(d - 1, z0 + k)];
-          const double wz = k ? fz : 1.0 - fz;
-          const double a = pixel(plane, at), b = pixel(plane, at + 1), c = pixel(plane, at + w), e = pixel(plane, at + w + 1);
-          v += wz * ((1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * e));
-        }
-        const auto g = static_cast<std::uint8_t>(std::clamp((v - lo) / (hi - lo) * 255.0, 0.0, 255.0));
-        mesh.colors[i] = {g, g, g};
-      });
-    };
-    if (s.type == PixelType::u8) {
-      sample_all(std::false_type{});
-    } else {
-      sample_all(std::true_type{});
-    }
+    // Trilinear through Frame::at (inline: the pixel type's test is hoisted out of the loop).
+    parallel_for(0, mesh.vertices.size(), [&](std::size_t i) {
+      const Eigen::Vector3d q = mesh.vertices[i] + off * mesh.normals[i].cast<double>();
+      const double gx = std::clamp(q.x() / s.voxel.x_um, 0.0, static_cast<double>(w - 1));
+      const double gy = std::clamp(q.y() / s.voxel.y_um, 0.0, static_cast<double>(h - 1));
+      const double gz = std::clamp(q.z() / s.voxel.z_um, 0.0, static_cast<double>(d - 1));
+      const auto x0 = static_cast<std::uint32_t>(std::min(static_cast<std::size_t>(gx), w - 2));
+      const auto y0 = static_cast<std::uint32_t>(std::min(static_cast<std::size_t>(gy), h - 2));
+      const auto z0 = std::min(static_cast<std::size_t>(gz), d > 1 ? d - 2 : 0);
+      const double fx = gx - x0, fy = gy - y0, fz = d > 1 ? gz - z0 : 0.0;
+      double v = 0;
+      for (std::size_t k = 0; k < 2; ++k) {
+        const Frame& plane = s.raw[std::min(d - 1, z0 + k)];
+        const double wz = k ? fz : 1.0 - fz;
+        const double a = plane.at(x0, y0), b = plane.at(x0 + 1, y0), c = plane.at(x0, y0 + 1), e = plane.at(x0 + 1, y0 + 1);
+        v += wz * ((1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * e));
+      }
+      const auto g = static_cast<std::uint8_t>(std::clamp((v - lo) / (hi - lo) * 255.0, 0.0, 255.0));
+      mesh.colors[i] = {g, g, g};
+    });
     stage("texture", since(t), {{"method", "per-vertex grey, trilinear in the source slices"}, {"offset_um", off}, {"range", {lo, hi}}});
     s.raw.clear();
   }

@@ -5,9 +5,11 @@
 // publishes the frame, after which they are treated as immutable.
 #pragma once
 
+#include <cassert>
 #include <chrono>
 #include <cstddef>
 #include <cstdint>
+#include <cstring>
 #include <memory>
 #include <span>
 #include <string>
@@ -61,7 +63,15 @@ class Frame {
   [[nodiscard]] std::span<std::uint16_t> mutable_pixels16() noexcept;
 
   // Value at (column, row) as a double, whatever the pixel type. No bounds check beyond an assert.
-  [[nodiscard]] double at(std::uint32_t column, std::uint32_t row) const noexcept;
+  // Inline, so that a loop over pixels can hoist the type test out of its body.
+  [[nodiscard]] double at(std::uint32_t column, std::uint32_t row) const noexcept {
+    assert(column < width_ && row < height_);
+    const std::size_t i = std::size_t{row} * width_ + column;
+    if (type_ == PixelType::u8) return static_cast<double>(std::to_integer<std::uint8_t>(data_[i]));
+    std::uint16_t v;
+    std::memcpy(&v, data_ + 2 * i, 2);
+    return static_cast<double>(v);
+  }
 
   // Keeps only the first `bytes` bytes (fault injection: a truncated transfer).
   void truncate(std::size_t bytes) noexcept;

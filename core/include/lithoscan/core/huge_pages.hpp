@@ -1,0 +1,24 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Transparent huge pages for the allocator. A reconstruction touches gigabytes of fresh memory (slices,
+// the growing mesh, its connectivity, the PLY buffer), and on a virtual machine each 4 KiB page fault is
+// costly: it was a tenth of the CPU time of a reconstruction here (BENCHMARKS.md). glibc (2.35 and
+// later) asks the kernel for huge pages on its heaps when GLIBC_TUNABLES has glibc.malloc.hugetlb=1,
+// and tunables are read only at start-up, so the programs re-execute themselves once with it set.
+#pragma once
+
+namespace lithoscan {
+
+// Call first in main(). Re-executes the program (/proc/self/exe, the same argv) with
+// glibc.malloc.hugetlb=1 added to GLIBC_TUNABLES, unless:
+// - LITHOSCAN_HUGE_PAGES=0 is set, or GLIBC_TUNABLES already names glibc.malloc.hugetlb (also what
+//   stops a second re-execution);
+// - the kernel's transparent huge pages are off ("[never]", or the setting cannot be read);
+// - the build has a sanitizer (its own allocator), the C library is not glibc 2.35 or later, or the
+//   program runs under valgrind (the re-executed program would leave it).
+// If the re-execution fails, the program goes on as it is. Returns only in that case or when skipped.
+void use_huge_pages(char** argv) noexcept;
+
+// Whether huge pages were asked for in this process (GLIBC_TUNABLES names glibc.malloc.hugetlb=1).
+[[nodiscard]] bool huge_pages_requested() noexcept;
+
+}  // namespace lithoscan
