@@ -938,12 +938,14 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
     n0[i] = n.normalized();
   });
   auto& face_n0 = buf.face_n0;
-  face_n0.assign(na, Eigen::Vector3d::Zero());
-  for (std::size_t j = 0; j < na; ++j) {
+  face_n0.resize(na);
+  region_for(na, [&](std::size_t j) {
+    Eigen::Vector3d n = Eigen::Vector3d::Zero();
     for (auto l : r.local[j]) {
-      if (l != kNone) face_n0[j] += n0[l];
+      if (l != kNone) n += n0[l];
     }
-  }
+    face_n0[j] = n;
+  });
   const double l2 = s.mean_edge * s.mean_edge;
   // The positions the descent reads are nodes of one compact array: the movers first, then the other
   // vertices of the active faces (which stay); each corner of an active face is a node index, so reading
@@ -1155,13 +1157,15 @@ bool is_bad(const TriangleMesh& m, const std::array<std::uint32_t, 3>& t, double
 }
 
 // Whether every edge from v has exactly two faces, from the faces `fs` of v: each neighbour is then named
-// exactly twice over them (as a face's next or previous corner after v). The same answer as edges_around
-// without building and ordering its list; a vertex with more than 16 faces goes through edges_around.
-bool inside_closed_fan(const TriangleMesh& m, std::span<const std::uint32_t> fs, std::uint32_t v, std::vector<EdgeAround>& scratch) {
+// exactly twice over them (as a face's next or previous corner after v), so that once sorted the names
+// come in equal pairs and no pair equals the next. The same answer as edges_around without building and
+// ordering its list; a vertex with more than 16 faces goes through edges_around.
+bool inside_closed_fan(const TriangleMesh& m, std::span<const std::uint32_t> fs, std::uint32_t v) {
   constexpr std::size_t kMax = 16;
   if (fs.size() > kMax) {
-    edges_around(m, fs, v, scratch);
-    return std::all_of(scratch.begin(), scratch.end(), [](const EdgeAround& e) { return e.faces == 2; });
+    std::vector<EdgeAround> around;
+    edges_around(m, fs, v, around);
+    return std::all_of(around.begin(), around.end(), [](const EdgeAround& e) { return e.faces == 2; });
   }
   std::array<std::uint32_t, 2 * kMax> w{};
   std::size_t n = 0;
@@ -1171,10 +1175,9 @@ bool inside_closed_fan(const TriangleMesh& m, std::span<const std::uint32_t> fs,
     w[n++] = t[static_cast<std::size_t>((i + 1) % 3)];
     w[n++] = t[static_cast<std::size_t>((i + 2) % 3)];
   }
-  for (std::size_t i = 0; i < n; ++i) {
-    std::size_t count = 0;
-    for (std::size_t j = 0; j < n; ++j) count += w[j] == w[i];
-    if (count != 2) return false;
+  std::sort(w.begin(), w.begin() + static_cast<std::ptrdiff_t>(n));
+  for (std::size_t i = 0; i < n; i += 2) {
+    if (w[i] != w[i + 1] || (i + 2 < n && w[i + 2] == w[i])) return false;
   }
   return true;
 }
@@ -1259,8 +1262,7 @@ OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& p, std::sp
 
 struct StreamingOptimizer::Scratch {
   std::vector<std::uint32_t> offsets, faces, fill, dense, face_local;
-  std::vector<std::uint8_t> moving;
-  std::vector<EdgeAround> around;
+  std::vector<std::uint8_t> moving, bad, near_bad;
   Region region;
   DescendBuffers descend;
 };
@@ -1340,36 +1342,47 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
   auto faces_of = [&](std::uint32_t v) {
     return std::span<const std::uint32_t>(faces.data() + offsets[v - lo], offsets[v - lo + 1] - offsets[v - lo]);
   };
+  // Which block vertices move, in three passes that each write only their own elements (so that they
+  // can share the cores): the window's bad faces; the block vertices with a bad face (scope bad: these
+  // move); with bad-ring, the block vertices that share a face with one of those. Then a vertex on an
+  // edge without exactly two faces stays.
   const double cos_bad = std::cos(params_.bad_angle_deg * kPi / 180.0);
+  const std::size_t nb = hi - lo;
   auto& moving = sc.moving;
-  moving.assign(hi - lo, params_.scope == OptimizeScope::all ? 1 : 0);
+  moving.assign(nb, params_.scope == OptimizeScope::all ? 1 : 0);
   if (params_.scope != OptimizeScope::all) {
-    for (std::size_t f = face_begin; f < face_end; ++f) {
-      const auto& t = m.faces[f];
-      if (!(block(t[0]) || block(t[1]) || block(t[2])) || !is_bad(m, t, cos_bad)) continue;
-      for (auto v : t) {
-        if (params_.scope == OptimizeScope::bad) {
-          if (block(v)) moving[v - lo] = 1;
-          continue;
-        }
-        // bad-ring: the block's vertices of the faces around the bad triangle's block vertices.
-        if (!block(v)) continue;
-        for (auto g : faces_of(v)) {
+    auto& bad = sc.bad;
+    bad.resize(face_end - face_begin);
+    region_for(bad.size(), [&](std::size_t i) { bad[i] = is_bad(m, m.faces[face_begin + i], cos_bad) ? 1 : 0; });
+    auto& near_bad = params_.scope == OptimizeScope::bad ? moving : sc.near_bad;
+    near_bad.resize(nb);
+    region_for(nb, [&](std::size_t i) {
+      const auto fs = faces_of(static_cast<std::uint32_t>(lo + i));
+      near_bad[i] = std::any_of(fs.begin(), fs.end(), [&](std::uint32_t f) { return bad[f - face_begin] != 0; }) ? 1 : 0;
+    });
+    if (params_.scope == OptimizeScope::bad_ring) {
+      region_for(nb, [&](std::size_t i) {
+        for (auto g : faces_of(static_cast<std::uint32_t>(lo + i))) {
           for (auto w : m.faces[g]) {
-            if (block(w)) moving[w - lo] = 1;
+            if (block(w) && near_bad[w - lo]) {
+              moving[i] = 1;
+              return;
+            }
           }
         }
-      }
+      });
     }
   }
-  auto& around = sc.around;
+  region_for(nb, [&](std::size_t i) {
+    if (!moving[i]) return;
+    const auto v = static_cast<std::uint32_t>(lo + i);
+    const auto fs = faces_of(v);
+    if (fs.empty() || !inside_closed_fan(m, fs, v)) moving[i] = 0;
+  });
   Region& r = sc.region;
   r.movers.clear();
   for (std::uint32_t v = lo; v < hi; ++v) {
-    if (!moving[v - lo]) continue;
-    const auto fs = faces_of(v);
-    if (fs.empty() || !inside_closed_fan(m, fs, v, around)) continue;
-    r.movers.push_back(v);
+    if (moving[v - lo]) r.movers.push_back(v);
   }
   done_ = vertex_end;
   ++slabs_;
