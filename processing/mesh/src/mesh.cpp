@@ -661,10 +661,12 @@ inline detail::FaceEnergy face_energy_inline(const Eigen::Vector3d& p0, const Ei
 
 // The same for four faces at once, with AVX2 where the processor has it (one lane per face; the same
 // operations in the same order as face_energy_inline, so the lanes agree with it to rounding: the tests
-// compare them). in[3 * k + d][lane]: coordinate d of corner k. out rows: area, edge, angle terms, the
-// normal (3), then the gradient of corner k, coordinate d, at 6 + 3 * k + d.
+// compare them). at[lane][k]: corner k's x, y, z (the kernel reads them straight into its vectors: a
+// copy into an array of four lanes, read back as vectors, stalled on store forwarding, which took 14-41 %
+// of the kernel's samples). out rows: area, edge, angle terms, the normal (3), then the gradient of
+// corner k, coordinate d, at 6 + 3 * k + d.
 struct Faces4 {
-  alignas(32) double in[9][4];
+  const double* at[4][3];
   alignas(32) double out[15][4];
 };
 
@@ -689,12 +691,11 @@ LITHOSCAN_AVX2 void vcross(const v4d* u, const v4d* w, v4d* out) {
 __attribute__((target("avx2"))) void face_energy4_avx2(Faces4& f, double mean_area, double mean_edge, double alpha, double beta,
                                                        double gamma, bool want_grad) {
   const v4d zero = {0, 0, 0, 0}, one = {1, 1, 1, 1};
-#define LOAD(r) (*reinterpret_cast<const v4d*>(f.in[r]))
 #define STORE(r, v) (*reinterpret_cast<v4d*>(f.out[r]) = (v))
   const v4d inv_area = one * (1.0 / mean_area), inv_edge = one * (1.0 / mean_edge);
   v4d p[3][3];
   for (int k = 0; k < 3; ++k)
-    for (int d = 0; d < 3; ++d) p[k][d] = LOAD(3 * k + d);
+    for (int d = 0; d < 3; ++d) p[k][d] = v4d{f.at[0][k][d], f.at[1][k][d], f.at[2][k][d], f.at[3][k][d]};
   v4d e[3][3];
   for (int k = 0; k < 3; ++k)
     for (int d = 0; d < 3; ++d) e[k][d] = p[(k + 1) % 3][d] - p[k][d];
@@ -761,7 +762,6 @@ __attribute__((target("avx2"))) void face_energy4_avx2(Faces4& f, double mean_ar
       STORE(6 + 3 * k + d, valid ? g[d] : zero);
     }
   }
-#undef LOAD
 #undef STORE
 }
 #pragma GCC diagnostic pop
@@ -785,7 +785,8 @@ void face_energy4(Faces4& f, double mean_area, double mean_edge, double alpha, d
   }
 #endif
   for (int l = 0; l < 4; ++l) {
-    const Eigen::Vector3d p0(f.in[0][l], f.in[1][l], f.in[2][l]), p1(f.in[3][l], f.in[4][l], f.in[5][l]), p2(f.in[6][l], f.in[7][l], f.in[8][l]);
+    using Corner = Eigen::Map<const Eigen::Vector3d>;
+    const Eigen::Vector3d p0 = Corner(f.at[l][0]), p1 = Corner(f.at[l][1]), p2 = Corner(f.at[l][2]);
     std::array<Eigen::Vector3d, 3> g;
     const auto fe = face_energy_inline(p0, p1, p2, mean_area, mean_edge, alpha, beta, gamma, want_grad ? &g : nullptr);
     f.out[0][l] = fe.area;
@@ -809,8 +810,7 @@ std::array<FaceEnergy, 4> face_energy4(const std::array<std::array<Eigen::Vector
                                        double alpha, double beta, double gamma, std::array<std::array<Eigen::Vector3d, 3>, 4>* grad) {
   Faces4 f;
   for (std::size_t l = 0; l < 4; ++l)
-    for (std::size_t k = 0; k < 3; ++k)
-      for (std::size_t d = 0; d < 3; ++d) f.in[3 * k + d][l] = faces[l][k][static_cast<Eigen::Index>(d)];
+    for (std::size_t k = 0; k < 3; ++k) f.at[l][k] = faces[l][k].data();
   mesh::face_energy4(f, mean_area, mean_edge, alpha, beta, gamma, grad != nullptr);
   std::array<FaceEnergy, 4> out;
   for (std::size_t l = 0; l < 4; ++l) {
@@ -1002,12 +1002,7 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
         Faces4 f;
         for (; j + 4 <= hi; j += 4) {
           for (std::size_t l = 0; l < 4; ++l)
-            for (std::size_t k = 0; k < 3; ++k) {
-              const Eigen::Vector3d& q = corner(at, j + l, k);
-              f.in[3 * k][l] = q.x();
-              f.in[3 * k + 1][l] = q.y();
-              f.in[3 * k + 2][l] = q.z();
-            }
+            for (std::size_t k = 0; k < 3; ++k) f.at[l][k] = corner(at, j + l, k).data();
           face_energy4(f, s.mean_area, s.mean_edge, p.alpha, p.beta, p.gamma, grad != nullptr);
           for (std::size_t l = 0; l < 4; ++l) {
             acc[0] += f.out[0][l];
@@ -1157,9 +1152,9 @@ bool is_bad(const TriangleMesh& m, const std::array<std::uint32_t, 3>& t, double
 }
 
 // Whether every edge from v has exactly two faces, from the faces `fs` of v: each neighbour is then named
-// exactly twice over them (as a face's next or previous corner after v), so that once sorted the names
-// come in equal pairs and no pair equals the next. The same answer as edges_around without building and
-// ordering its list; a vertex with more than 16 faces goes through edges_around.
+// exactly twice over them (as a face's next or previous corner after v). The same answer as edges_around
+// without building and ordering its list (sorting the names instead of counting them took longer); a
+// vertex with more than 16 faces goes through edges_around.
 bool inside_closed_fan(const TriangleMesh& m, std::span<const std::uint32_t> fs, std::uint32_t v) {
   constexpr std::size_t kMax = 16;
   if (fs.size() > kMax) {
@@ -1175,9 +1170,10 @@ bool inside_closed_fan(const TriangleMesh& m, std::span<const std::uint32_t> fs,
     w[n++] = t[static_cast<std::size_t>((i + 1) % 3)];
     w[n++] = t[static_cast<std::size_t>((i + 2) % 3)];
   }
-  std::sort(w.begin(), w.begin() + static_cast<std::ptrdiff_t>(n));
-  for (std::size_t i = 0; i < n; i += 2) {
-    if (w[i] != w[i + 1] || (i + 2 < n && w[i + 2] == w[i])) return false;
+  for (std::size_t i = 0; i < n; ++i) {
+    std::size_t count = 0;
+    for (std::size_t j = 0; j < n; ++j) count += w[j] == w[i];
+    if (count != 2) return false;
   }
   return true;
 }
@@ -1263,6 +1259,7 @@ OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& p, std::sp
 struct StreamingOptimizer::Scratch {
   std::vector<std::uint32_t> offsets, faces, fill, dense, face_local;
   std::vector<std::uint8_t> moving, bad, near_bad;
+  std::vector<std::uint8_t> fan;  // per vertex id: 0 not asked yet, 1 inside a closed fan, 2 not
   Region region;
   DescendBuffers descend;
 };
@@ -1342,10 +1339,11 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
   auto faces_of = [&](std::uint32_t v) {
     return std::span<const std::uint32_t>(faces.data() + offsets[v - lo], offsets[v - lo + 1] - offsets[v - lo]);
   };
-  // Which block vertices move, in three passes that each write only their own elements (so that they
-  // can share the cores): the window's bad faces; the block vertices with a bad face (scope bad: these
-  // move); with bad-ring, the block vertices that share a face with one of those. Then a vertex on an
-  // edge without exactly two faces stays.
+  // Which block vertices move: the window's bad faces; the block vertices with a bad face (scope bad:
+  // these move); with bad-ring, the block vertices that share a face with one of those. (The same
+  // vertices as marking the ring of each bad face, with a fifth of the writes.) Then a vertex on an edge
+  // without exactly two faces stays; a vertex is in two blocks (three for the last), with the same
+  // faces each time, so its answer is kept from the first.
   const double cos_bad = std::cos(params_.bad_angle_deg * kPi / 180.0);
   const std::size_t nb = hi - lo;
   auto& moving = sc.moving;
@@ -1353,32 +1351,34 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
   if (params_.scope != OptimizeScope::all) {
     auto& bad = sc.bad;
     bad.resize(face_end - face_begin);
-    region_for(bad.size(), [&](std::size_t i) { bad[i] = is_bad(m, m.faces[face_begin + i], cos_bad) ? 1 : 0; });
+    for (std::size_t i = 0; i < bad.size(); ++i) bad[i] = is_bad(m, m.faces[face_begin + i], cos_bad) ? 1 : 0;
     auto& near_bad = params_.scope == OptimizeScope::bad ? moving : sc.near_bad;
     near_bad.resize(nb);
-    region_for(nb, [&](std::size_t i) {
+    for (std::size_t i = 0; i < nb; ++i) {
       const auto fs = faces_of(static_cast<std::uint32_t>(lo + i));
       near_bad[i] = std::any_of(fs.begin(), fs.end(), [&](std::uint32_t f) { return bad[f - face_begin] != 0; }) ? 1 : 0;
-    });
+    }
     if (params_.scope == OptimizeScope::bad_ring) {
-      region_for(nb, [&](std::size_t i) {
-        for (auto g : faces_of(static_cast<std::uint32_t>(lo + i))) {
-          for (auto w : m.faces[g]) {
-            if (block(w) && near_bad[w - lo]) {
-              moving[i] = 1;
-              return;
-            }
-          }
-        }
-      });
+      for (std::size_t i = 0; i < nb; ++i) {
+        const auto fs = faces_of(static_cast<std::uint32_t>(lo + i));
+        moving[i] = std::any_of(fs.begin(), fs.end(), [&](std::uint32_t g) {
+          const auto& t = m.faces[g];
+          return std::any_of(t.begin(), t.end(), [&](std::uint32_t w) { return block(w) && near_bad[w - lo]; });
+        }) ? 1 : 0;
+      }
     }
   }
-  region_for(nb, [&](std::size_t i) {
-    if (!moving[i]) return;
+  auto& fan = sc.fan;
+  if (fan.size() < hi) fan.resize(hi, 0);
+  for (std::size_t i = 0; i < nb; ++i) {
+    if (!moving[i]) continue;
     const auto v = static_cast<std::uint32_t>(lo + i);
-    const auto fs = faces_of(v);
-    if (fs.empty() || !inside_closed_fan(m, fs, v)) moving[i] = 0;
-  });
+    if (fan[v] == 0) {
+      const auto fs = faces_of(v);
+      fan[v] = !fs.empty() && inside_closed_fan(m, fs, v) ? 1 : 2;
+    }
+    if (fan[v] == 2) moving[i] = 0;
+  }
   Region& r = sc.region;
   r.movers.clear();
   for (std::uint32_t v = lo; v < hi; ++v) {
