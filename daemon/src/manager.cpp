@@ -826,13 +826,8 @@ void RunManager::execute(const std::string& id) {
   auto instrument_lock = lock_instrument_for(id);
   if (!instrument_lock) return fail_run(instrument_lock.error());
   if (!instrument_->microscope) return fail_run(Error{Errc::invalid_argument, "the instrument has no confocal microscope for a z-stack"});
-  acquisition::EngineOptions eo;
-  eo.queue_capacity = config_.engine_queue;
-  eo.queue_timeout = config_.engine_queue_timeout;
+  auto eo = engine_options<acquisition::EngineOptions>(id);
   eo.fsync = config_.fsync;
-  eo.profile_name = instrument_->name;
-  eo.run_id = id;
-  eo.retry = policy_.retry;
   acquisition::AcquisitionEngine engine(*instrument_->microscope, eo);
   auto valid = engine.validate(*plan);
   if (!valid) return fail_run(valid.error());
@@ -845,20 +840,12 @@ void RunManager::execute(const std::string& id) {
   ProcessingPipeline& pipeline = *pipeline_ptr;
   // The API reaches the engine and the pipeline through active_ until they go out of scope here.
   const DetachActive detach{*this};
-  {
-    std::lock_guard lock(mutex_);
-    active_->engine = &engine;
-    active_->pipeline = &pipeline;
-    active_->started = Clock::now();
-    if (resuming) ++runs_.at(id).resumes;
-    {
-      std::lock_guard live_lock(live_->mutex);
-      live_->channels = vs.settings.channels;
-      live_->laser = false;
-      live_->sector.reset();
-    }
-  }
-  set_state(id, kRunning);
+  start_running(id, resuming, pipeline, [&](Active& active, LiveView& live) {
+    active.engine = &engine;
+    live.channels = vs.settings.channels;
+    live.laser = false;
+    live.sector.reset();
+  });
 
   std::optional<Error> processing_error;
   std::uint32_t first_slice = 0;
@@ -990,6 +977,30 @@ Result<std::vector<StepBinding>> RunManager::bind_steps(const std::vector<std::s
     for (auto& x : *b) bindings.push_back(std::move(x));
   }
   return bindings;
+}
+
+template <class Options>
+Options RunManager::engine_options(const std::string& id) const {
+  Options eo;
+  eo.queue_capacity = config_.engine_queue;
+  eo.queue_timeout = config_.engine_queue_timeout;
+  eo.profile_name = instrument_->name;
+  eo.run_id = id;
+  eo.retry = policy_.retry;
+  return eo;
+}
+
+void RunManager::start_running(const std::string& id, bool resuming, ProcessingPipeline& pipeline,
+                               const std::function<void(Active&, LiveView&)>& attach) {
+  {
+    std::lock_guard lock(mutex_);
+    active_->pipeline = &pipeline;
+    active_->started = Clock::now();
+    if (resuming) ++runs_.at(id).resumes;
+    std::lock_guard live_lock(live_->mutex);
+    attach(*active_, *live_);
+  }
+  set_state(id, kRunning);
 }
 
 RunManager::DetachActive::~DetachActive() {
@@ -1186,13 +1197,7 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
   if (!instrument_lock) return fail_run(instrument_lock.error());
   hal::LaserScanner* scanner = scanner_locked();
   if (!scanner) return fail_run(Error{Errc::invalid_argument, "the instrument has no laser scanner for a laser scan"});
-  acquisition::ScanEngineOptions eo;
-  eo.queue_capacity = config_.engine_queue;
-  eo.queue_timeout = config_.engine_queue_timeout;
-  eo.profile_name = instrument_->name;
-  eo.run_id = id;
-  eo.retry = policy_.retry;
-  acquisition::LaserScanEngine engine(*scanner, eo);
+  acquisition::LaserScanEngine engine(*scanner, engine_options<acquisition::ScanEngineOptions>(id));
   if (auto v = engine.validate(*plan); !v) return fail_run(v.error());
   const StepContext ctx = laser_context(*plan, folder);
   auto bindings = bind_steps(plan->processing, ctx);
@@ -1201,19 +1206,13 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
   auto pipeline_ptr = make_pipeline(id, std::move(*bindings), folder, results);
   ProcessingPipeline& pipeline = *pipeline_ptr;
   const DetachActive detach{*this};
-  {
-    std::lock_guard lock(mutex_);
-    active_->scan_engine = &engine;
-    active_->pipeline = &pipeline;
-    active_->started = Clock::now();
-    if (resuming) ++runs_.at(id).resumes;
-    std::lock_guard live_lock(live_->mutex);
-    live_->laser = true;
-    live_->sector.reset();
-    live_->frames.reset();
-    live_->live_map = folder / "results" / "tunnel" / "deviation-map-live.png";
-  }
-  set_state(id, kRunning);
+  start_running(id, resuming, pipeline, [&](Active& active, LiveView& live) {
+    active.scan_engine = &engine;
+    live.laser = true;
+    live.sector.reset();
+    live.frames.reset();
+    live.live_map = folder / "results" / "tunnel" / "deviation-map-live.png";
+  });
 
   const auto stations = static_cast<std::uint32_t>(plan->stations.size());
   std::optional<Error> processing_error;

@@ -126,6 +126,13 @@ class RunManager {
   StepContext laser_context(const acquisition::LaserScanPlan& plan, const std::filesystem::path& folder) const;
   std::unique_ptr<ProcessingPipeline> make_pipeline(const std::string& id, std::vector<StepBinding> bindings,
                                                     const std::filesystem::path& folder, RunResults& results);
+  // What both executors set in their engine's options (queues, retries, names); defined in manager.cpp.
+  template <class Options>
+  Options engine_options(const std::string& id) const;
+  // Shows the run's engine and pipeline to the API (`attach` sets active_'s engine and the live view,
+  // under both locks), counts a resume, then marks the run running.
+  void start_running(const std::string& id, bool resuming, ProcessingPipeline& pipeline,
+                     const std::function<void(Active&, LiveView&)>& attach);
   // How an engine's run() ended: it ran (to a final state, maybe with an error) or it failed to run.
   struct EngineEnd {
     bool ran = false;
