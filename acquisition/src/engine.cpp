@@ -123,12 +123,7 @@ Result<ValidatedPlan> AcquisitionEngine::validate(const ZStackPlan& plan) const 
 Result<RunSummary> AcquisitionEngine::run(const ZStackPlan& plan_in, const fs::path& folder,
                                           const DocumentCallback& on_document, RunOptions run_options) {
   auto log = log::get("acquisition");
-  RunState current = state_.load();
-  do {
-    if (current == RunState::validating || current == RunState::running || current == RunState::finishing) {
-      return fail(Errc::busy, "the engine is already running a plan");
-    }
-  } while (!state_.compare_exchange_weak(current, RunState::validating));
+  if (auto claimed = detail::claim_engine(state_, "engine"); !claimed) return fail(claimed.error());
   abort_ = false;
   interrupt_ = false;
   resume();

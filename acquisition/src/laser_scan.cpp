@@ -272,12 +272,7 @@ Result<void> LaserScanEngine::validate(const LaserScanPlan& plan) const {
 Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::path& folder, const DocumentCallback& on_document,
                                          RunOptions run_options) {
   auto log = log::get("acquisition");
-  RunState current = state_.load();
-  do {
-    if (current == RunState::validating || current == RunState::running || current == RunState::finishing) {
-      return fail(Errc::busy, "the scan engine is already running a plan");
-    }
-  } while (!state_.compare_exchange_weak(current, RunState::validating));
+  if (auto claimed = detail::claim_engine(state_, "scan engine"); !claimed) return fail(claimed.error());
   abort_ = false;
   stations_ = static_cast<std::uint32_t>(plan.stations.size());
   station_ = acquired_ = stored_ = 0;

@@ -5,6 +5,7 @@
 #pragma once
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <filesystem>
@@ -109,6 +110,18 @@ class DocumentPublisher {
   std::mutex mutex_;
   std::uint64_t seq_ = 0;
 };
+
+// Claims an engine for a run: from any state but validating, running or finishing (busy, `engine`
+// naming it in the message) to validating.
+inline Result<void> claim_engine(std::atomic<RunState>& state, std::string_view engine) {
+  RunState current = state.load();
+  do {
+    if (current == RunState::validating || current == RunState::running || current == RunState::finishing) {
+      return fail(Errc::busy, "the {} is already running a plan", engine);
+    }
+  } while (!state.compare_exchange_weak(current, RunState::validating));
+  return {};
+}
 
 // The end of a run, the same for both engines: `report` (with the summary's warnings) becomes run.json
 // and the summary's report, run.json and events.jsonl join its files, and the stop document (`stop`: the
