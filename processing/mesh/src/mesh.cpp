@@ -866,11 +866,19 @@ struct Region {
 // The working arrays of one descent. A streamed optimisation keeps them from block to block: allocating
 // them anew for each block cost a tenth to a fifth of its time, mostly in page faults of fresh memory, on
 // 753 x 753 x 100 (BENCHMARKS.md).
+// An element that resize() leaves uninitialised (a user-provided default constructor: no zeroing): for
+// arrays that each pass overwrites. Value-initialised std::arrays are zeroed first, which for the
+// gradients of a whole mesh's optimisation (gp3: 1.2 M faces, 170 MB) took as long as the descent.
+template <class T>
+struct Overwritten : T {
+  Overwritten() {}  // NOLINT(modernize-use-equals-default): `= default` would zero the element again
+};
+
 struct DescendBuffers {
   std::vector<Eigen::Vector3d> x0, n0, face_n0, x, trial, step;
   std::vector<std::uint32_t> still, slot;
-  std::vector<std::array<std::uint32_t, 3>> node;
-  std::vector<std::array<Eigen::Vector3d, 3>> grad_x, grad_trial;
+  std::vector<Overwritten<std::array<std::uint32_t, 3>>> node;
+  std::vector<Overwritten<std::array<Eigen::Vector3d, 3>>> grad_x, grad_trial;
   std::vector<double> cap;
 };
 
@@ -990,7 +998,7 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
   // face's gradient for its three corners, in the same pass. A face turned against its reference normal
   // adds kFlipPenalty to the angle term, so the descent unfolds such faces and never folds new ones.
   constexpr double kFlipPenalty = 10.0;
-  using FaceGrad = std::array<Eigen::Vector3d, 3>;
+  using FaceGrad = Overwritten<std::array<Eigen::Vector3d, 3>>;
   auto evaluate = [&](const std::vector<Eigen::Vector3d>& at, std::vector<FaceGrad>* grad, std::array<double, 4>* terms) {
     ++rep.face_passes;
     rep.faces_evaluated += na;
