@@ -863,17 +863,18 @@ struct Region {
   std::vector<std::array<std::uint32_t, 3>> local;  // per active face
 };
 
-// The working arrays of one descent. A streamed optimisation keeps them from block to block: allocating
-// them anew for each block cost a tenth to a fifth of its time, mostly in page faults of fresh memory, on
-// 753 x 753 x 100 (BENCHMARKS.md).
 // An element that resize() leaves uninitialised (a user-provided default constructor: no zeroing): for
-// arrays that each pass overwrites. Value-initialised std::arrays are zeroed first, which for the
-// gradients of a whole mesh's optimisation (gp3: 1.2 M faces, 170 MB) took as long as the descent.
+// arrays that each pass overwrites. Value-initialised std::arrays are zeroed first: for gp3's whole-mesh
+// optimisation on the 20x stack (1.16 M faces, 170 MB of gradients) the stage took 0.79-0.86 s with
+// the zeroing and 0.70-0.74 s without (BENCHMARKS.md).
 template <class T>
 struct Overwritten : T {
   Overwritten() {}  // NOLINT(modernize-use-equals-default): `= default` would zero the element again
 };
 
+// The working arrays of one descent. A streamed optimisation keeps them from block to block: allocating
+// them anew for each block cost a tenth to a fifth of its time, mostly in page faults of fresh memory, on
+// 753 x 753 x 100 (BENCHMARKS.md).
 struct DescendBuffers {
   std::vector<Eigen::Vector3d> x0, n0, face_n0, x, trial, step;
   std::vector<std::uint32_t> still, slot;
@@ -1348,10 +1349,10 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
     return std::span<const std::uint32_t>(faces.data() + offsets[v - lo], offsets[v - lo + 1] - offsets[v - lo]);
   };
   // Which block vertices move: the window's bad faces; the block vertices with a bad face (scope bad:
-  // these move); with bad-ring, the block vertices that share a face with one of those. (The same
-  // vertices as marking the ring of each bad face, with a fifth of the writes.) Then a vertex on an edge
-  // without exactly two faces stays; a vertex is in two blocks (three for the last), with the same
-  // faces each time, so its answer is kept from the first.
+  // these move); with bad-ring, the block vertices that share a face with one of those (the same
+  // vertices as marking the ring around each bad face, which wrote most vertices many times over).
+  // Then a vertex on an edge without exactly two faces stays; a vertex is in two blocks (three for the
+  // last), with the same faces each time, so its answer is kept from the first.
   const double cos_bad = std::cos(params_.bad_angle_deg * kPi / 180.0);
   const std::size_t nb = hi - lo;
   auto& moving = sc.moving;
