@@ -50,8 +50,6 @@ std::string_view env(const char* name) {
 
 }  // namespace
 
-bool huge_pages_requested() noexcept { return env("GLIBC_TUNABLES").find(std::string(kTunable) + "=1") != std::string_view::npos; }
-
 void use_huge_pages(char** argv) noexcept {
   try {
     if (env("LITHOSCAN_HUGE_PAGES") == "0" || sanitized() || !glibc_has_tunable()) return;

@@ -566,7 +566,8 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     const double off = params_.texture_offset_voxels * lateral;
     mesh.colors.assign(mesh.vertices.size(), Rgb{0, 0, 0});
     const std::size_t w = s.width, h = s.height, d = s.raw.size();
-    // Trilinear through Frame::at (inline: the pixel type's test is hoisted out of the loop).
+    // Trilinear through Frame::at, inline since 2026-12-21: on the paper's stack 0.11-0.13 s, within
+    // 0.02 s of a loop that read the raw planes with the pixel type fixed outside it (BENCHMARKS.md).
     parallel_for(0, mesh.vertices.size(), [&](std::size_t i) {
       const Eigen::Vector3d q = mesh.vertices[i] + off * mesh.normals[i].cast<double>();
       const double gx = std::clamp(q.x() / s.voxel.x_um, 0.0, static_cast<double>(w - 1));

@@ -18,7 +18,4 @@ namespace lithoscan {
 // If the re-execution fails, the program goes on as it is. Returns only in that case or when skipped.
 void use_huge_pages(char** argv) noexcept;
 
-// Whether huge pages were asked for in this process (GLIBC_TUNABLES names glibc.malloc.hugetlb=1).
-[[nodiscard]] bool huge_pages_requested() noexcept;
-
 }  // namespace lithoscan
