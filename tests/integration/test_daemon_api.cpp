@@ -45,7 +45,7 @@ TEST(DaemonApi, RunsWithHugePagesAskedOfTheAllocatorUnlessTurnedOff) {
 #if defined(__SANITIZE_ADDRESS__)
   GTEST_SKIP() << "the sanitizer build keeps its own allocator and does not re-execute";
 #endif
-  ASSERT_EQ(std::getenv("GLIBC_TUNABLES"), nullptr) << "run the test without GLIBC_TUNABLES";
+  if (std::getenv("GLIBC_TUNABLES") != nullptr) GTEST_SKIP() << "needs an environment without GLIBC_TUNABLES";
   auto environment = [](pid_t pid) {
     std::string env = test::slurp_file(std::filesystem::path("/proc") / std::to_string(pid) / "environ");
     std::replace(env.begin(), env.end(), '\0', '\n');
