@@ -312,6 +312,7 @@ int run_reconstruct(const Options& o) {
   params->voxel = in->voxel;
   params->source = o.stack;
   params->channel = in->channel_name;
+  params->expected_slices = in->slices;
   if (params->preprocess.equalize && in->type == PixelType::u16 && params->segment.method == image::SegmentMethod::threshold) {
     // The threshold then applies to the 8-bit equalized values: say so rather than surprise.
     fmt::print(stderr, "lithoscan: note: --threshold applies to the equalized 0..255 values\n");

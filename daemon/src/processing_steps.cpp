@@ -19,6 +19,7 @@ void register_processing_steps(StepRegistry& registry) {
       "fluorescence", [](const StepContext& c) -> Result<std::unique_ptr<processing::SliceConsumer>> {
         confocal::ReconstructParams p;
         p.voxel = c.voxel;
+        p.expected_slices = c.slices_planned;
         p.channel = "fluorescence";
         p.source = c.run_dir.empty() ? std::string("live acquisition") : (c.run_dir / "stack.ome.tif").string();
         if (!c.run_dir.empty()) {

@@ -202,6 +202,27 @@ TEST(Reconstruct, StartingAgainFromSliceZeroWhileTheSurfaceThreadRunsGivesTheMod
   EXPECT_LE(rep["streaming"]["surface_queue"]["high_water"].get<std::size_t>(), rep["streaming"]["surface_queue"]["capacity"].get<std::size_t>());
 }
 
+TEST(Reconstruct, TheExpectedSliceCountOnlyReservesRoomAndAWrongOneChangesNothing) {
+  // expected_slices makes the mesh's arrays reserved once 16 slabs are in: the model must be the same
+  // with the true count, with one too small (the arrays then grow again past the reservation) and
+  // without a count.
+  const auto& s = stack20x();
+  test::TempDir dir;
+  confocal::ReconstructParams p;
+  p.preview = false;
+  ASSERT_TRUE(reconstruct(s, p, dir / "none"));
+  const auto none = read_file(dir / "none/mesh.ply");
+  ASSERT_TRUE(none);
+  for (const std::uint32_t expected : {static_cast<std::uint32_t>(s.frames.size()), 18u}) {
+    p.expected_slices = expected;
+    const auto out = dir / ("expected-" + std::to_string(expected));
+    ASSERT_TRUE(reconstruct(s, p, out));
+    const auto with = read_file(out / "mesh.ply");
+    ASSERT_TRUE(with);
+    EXPECT_TRUE(*with == *none) << "expected_slices " << expected << " changed the model";
+  }
+}
+
 TEST(Reconstruct, BadStacksFailWithoutWritingAnything) {
   test::TempDir dir;
   struct Case {

@@ -224,6 +224,15 @@ void StackReconstructor::start_surface(State& s, float iso) {
 void StackReconstructor::add_to_surface(State& s, std::vector<float> field) {
   s.mc->add_slice(std::move(field));
   const auto& m = s.mc->mesh();
+  // Once 16 slabs are in, room for the whole stack at twice their rate: growing by doubling copied the
+  // arrays and touched twice their memory. Pages beyond what is used are never touched, so a generous
+  // reservation costs address space only.
+  constexpr std::uint32_t kEstimateAfter = 17;
+  if (s.mc->slices() == kEstimateAfter && params_.expected_slices > kEstimateAfter) {
+    const double per_slab = 2.0 * static_cast<double>(params_.expected_slices - 1) / (kEstimateAfter - 1);
+    s.mc->reserve(static_cast<std::size_t>(per_slab * static_cast<double>(m.vertices.size())),
+                  static_cast<std::size_t>(per_slab * static_cast<double>(m.faces.size())));
+  }
   s.components.add_faces(m, s.joined_faces, m.faces.size());
   s.joined_faces = m.faces.size();
   optimize_streamed(s, false);

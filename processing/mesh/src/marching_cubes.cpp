@@ -5,6 +5,7 @@
 #include <array>
 #include <cassert>
 #include <cmath>
+#include <exception>
 
 #include <Eigen/Geometry>
 
@@ -405,6 +406,15 @@ void StreamingMarchingCubes::polygonise_slab() {
         }
       }
     }
+  }
+}
+
+void StreamingMarchingCubes::reserve(std::size_t vertices, std::size_t faces) {
+  try {
+    mesh_.vertices.reserve(vertices);
+    mesh_.faces.reserve(faces);
+  } catch (const std::exception&) {
+    // More than the system will give at once (bad_alloc, length_error): the arrays grow as they did.
   }
 }
 

@@ -89,6 +89,9 @@ struct ReconstructParams {
   bool truth_if_present = false;
   metrics::MetricsParams metrics{};
   bool error_clouds = false;             // with a truth: errors.ply (model far from the truth red, missed truth blue)
+  // The number of slices to come, when known (the file's depth, the plan's): once a few slabs are in,
+  // the mesh's arrays are reserved for the whole stack instead of growing by doubling (0: unknown).
+  std::uint32_t expected_slices = 0;
   std::string source;                    // what the slices come from, for the report
   std::string channel;
   [[nodiscard]] nlohmann::json to_json() const;

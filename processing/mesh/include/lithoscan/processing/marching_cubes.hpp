@@ -39,6 +39,9 @@ class StreamingMarchingCubes {
   [[nodiscard]] TriangleMesh& mesh_for_update() noexcept { return mesh_; }
   // Moves the mesh out (the object is then spent).
   TriangleMesh take_mesh() { return std::move(mesh_); }
+  // Room for this many vertices and faces in all (a caller that knows how many slices will come); a
+  // reservation the system refuses is skipped.
+  void reserve(std::size_t vertices, std::size_t faces);
   // Voxels with value > iso so far (for the porosity of the segmentation).
   [[nodiscard]] std::uint64_t inside_voxels() const noexcept { return inside_voxels_; }
 
