@@ -11,7 +11,6 @@
 
 int main(int argc, char** argv) {
   using namespace lithoscan;
-  use_huge_pages(argv);  // may re-execute the program once (core/huge_pages.hpp)
   log::init_from_environment();
   CLI::App app{"lithoscan: acquisition and 3D processing for rock imaging instruments"};
   app.require_subcommand(1);
@@ -21,6 +20,11 @@ int main(int argc, char** argv) {
   app.parse_complete_callback([&] {
     if (!level.empty() && !log::set_level(level)) {
       throw CLI::ValidationError("--log-level", "unknown level '" + level + "'");
+    }
+    // The commands that process data re-execute once with huge pages for the allocator
+    // (core/huge_pages.hpp); the client commands are short and would only pay a second start.
+    for (const char* heavy : {"reconstruct", "tunnel", "traces", "scan", "acquire"}) {
+      if (app.got_subcommand(heavy)) use_huge_pages(argv);
     }
   });
   int exit_code = cli::kExitOk;

@@ -8,8 +8,10 @@
 
 namespace lithoscan {
 
-// Call first in main(). Re-executes the program (/proc/self/exe, the same argv) with
-// glibc.malloc.hugetlb=1 added to GLIBC_TUNABLES, unless:
+// Call before any work starts: lithoscand first in main(); lithoscan once its arguments name a command
+// that processes data (a second start would double the time of a short client command). Re-executes
+// the program (/proc/self/exe, the same argv) with glibc.malloc.hugetlb=1 added to GLIBC_TUNABLES,
+// unless:
 // - LITHOSCAN_HUGE_PAGES=0 is set, or GLIBC_TUNABLES already names glibc.malloc.hugetlb (also what
 //   stops a second re-execution);
 // - the kernel's transparent huge pages are off ("[never]", or the setting cannot be read);
