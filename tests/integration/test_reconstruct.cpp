@@ -73,6 +73,14 @@ Result<processing::Outputs> reconstruct(const SimStack& s, confocal::Reconstruct
   return rec.finish(out, {});
 }
 
+// The mesh.ply bytes of a reconstruction of `s` into `out` (empty when it failed), preview off.
+std::string model_bytes(const SimStack& s, confocal::ReconstructParams p, const std::filesystem::path& out) {
+  p.preview = false;
+  if (!reconstruct(s, p, out)) return {};
+  auto bytes = read_file(out / "mesh.ply");
+  return bytes ? *bytes : std::string{};
+}
+
 TriangleMesh sphere_mesh(const Eigen::Vector3d& c, double r, std::uint32_t n) {
   std::vector<float> v(std::size_t{n} * n * n);
   for (std::uint32_t z = 0; z < n; ++z)
@@ -185,17 +193,17 @@ TEST(Reconstruct, StartingAgainFromSliceZeroWhileTheSurfaceThreadRunsGivesTheMod
   const auto& s = stack20x();
   test::TempDir dir;
   confocal::ReconstructParams p;
+  const std::string once = model_bytes(s, p, dir / "once");
   p.preview = false;
-  ASSERT_TRUE(reconstruct(s, p, dir / "once"));
   p.voxel = s.voxel;
   confocal::StackReconstructor rec(p);
   for (std::uint32_t i = 0; i < s.frames.size() / 2; ++i) ASSERT_TRUE(rec.consume(s.frames[i], i));
   for (std::uint32_t i = 0; i < s.frames.size(); ++i) ASSERT_TRUE(rec.consume(s.frames[i], i));
   ASSERT_TRUE(rec.finish(dir / "again", {}));
-  const auto once = read_file(dir / "once/mesh.ply"), again = read_file(dir / "again/mesh.ply");
-  ASSERT_TRUE(once && again);
-  EXPECT_GT(once->size(), 10000u);
-  EXPECT_TRUE(*once == *again) << "the model of a resumed stream differs from that of one pass";
+  const auto again = read_file(dir / "again/mesh.ply");
+  ASSERT_TRUE(again);
+  EXPECT_GT(once.size(), 10000u);
+  EXPECT_TRUE(once == *again) << "the model of a resumed stream differs from that of one pass";
   // The report says what the surface thread did.
   const auto rep = nlohmann::json::parse(read_file(dir / "again/report.json").value());
   EXPECT_GT(rep["streaming"]["surface_thread_s"].get<double>(), 0.0);
@@ -209,17 +217,12 @@ TEST(Reconstruct, TheExpectedSliceCountOnlyReservesRoomAndAWrongOneChangesNothin
   const auto& s = stack20x();
   test::TempDir dir;
   confocal::ReconstructParams p;
-  p.preview = false;
-  ASSERT_TRUE(reconstruct(s, p, dir / "none"));
-  const auto none = read_file(dir / "none/mesh.ply");
-  ASSERT_TRUE(none);
+  const std::string none = model_bytes(s, p, dir / "none");
+  ASSERT_GT(none.size(), 10000u);
   for (const std::uint32_t expected : {static_cast<std::uint32_t>(s.frames.size()), 18u}) {
     p.expected_slices = expected;
-    const auto out = dir / ("expected-" + std::to_string(expected));
-    ASSERT_TRUE(reconstruct(s, p, out));
-    const auto with = read_file(out / "mesh.ply");
-    ASSERT_TRUE(with);
-    EXPECT_TRUE(*with == *none) << "expected_slices " << expected << " changed the model";
+    EXPECT_TRUE(model_bytes(s, p, dir / ("expected-" + std::to_string(expected))) == none)
+        << "expected_slices " << expected << " changed the model";
   }
 }
 
