@@ -1,12 +1,19 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-// parallel_for: splits [begin, end) into contiguous blocks over a few threads and waits for all.
+// parallel_for: splits [begin, end) into contiguous blocks over a few threads and waits for all (with
+// two, the second block goes to a helper thread kept for the purpose).
 // For per-row work in simulators and filters; results must not depend on the split (the callers write
 // disjoint outputs and seed any randomness per index), so runs stay bit-identical.
 #pragma once
 
+#include <pthread.h>
+
 #include <algorithm>
+#include <condition_variable>
 #include <cstddef>
+#include <cstdint>
+#include <mutex>
 #include <thread>
+#include <type_traits>
 #include <vector>
 
 namespace lithoscan {
@@ -15,6 +22,69 @@ inline unsigned default_worker_count() {
   const unsigned hw = std::thread::hardware_concurrency();
   return std::clamp(hw == 0 ? 1u : hw, 1u, 8u);
 }
+
+namespace detail {
+
+// A helper thread that parallel_for keeps for the second of two blocks (two workers: the machines here),
+// instead of starting a thread per call (3,591 per reconstruction of the paper's stack, about 50 us
+// each). One job at a time: a call that finds it busy (another thread's parallel_for, or one nested in
+// the helper's own block) starts threads as before. Never destroyed (it lives until the process exits);
+// a child after fork() gets a new one.
+class ForHelper {
+ public:
+  static ForHelper& get() {
+    static const bool registered = [] { return ::pthread_atfork(nullptr, nullptr, [] { instance() = nullptr; }) == 0; }();
+    (void)registered;
+    auto& h = instance();
+    if (!h) h = new ForHelper();
+    return *h;
+  }
+  // Starts run(ctx) on the helper: the job's ticket, or 0 when the helper is busy.
+  std::uint64_t start(void (*run)(void*), void* ctx) {
+    std::unique_lock lock(mutex_);
+    if (busy_) return 0;
+    busy_ = true;
+    run_ = run;
+    ctx_ = ctx;
+    const std::uint64_t ticket = ++started_;
+    lock.unlock();
+    wake_.notify_one();
+    return ticket;
+  }
+  void wait(std::uint64_t ticket) {
+    std::unique_lock lock(mutex_);
+    done_cv_.wait(lock, [&] { return finished_ >= ticket; });
+  }
+
+ private:
+  static ForHelper*& instance() {
+    static ForHelper* h = nullptr;
+    return h;
+  }
+  ForHelper() { std::thread([this] { loop(); }).detach(); }
+  void loop() {
+    std::unique_lock lock(mutex_);
+    for (;;) {
+      wake_.wait(lock, [&] { return started_ != finished_; });
+      auto* run = run_;
+      auto* ctx = ctx_;
+      lock.unlock();
+      run(ctx);
+      lock.lock();
+      ++finished_;
+      busy_ = false;
+      done_cv_.notify_all();
+    }
+  }
+  std::mutex mutex_;
+  std::condition_variable wake_, done_cv_;
+  bool busy_ = false;
+  std::uint64_t started_ = 0, finished_ = 0;
+  void (*run_)(void*) = nullptr;
+  void* ctx_ = nullptr;
+};
+
+}  // namespace detail
 
 template <class Fn>
 void parallel_for(std::size_t begin, std::size_t end, Fn&& fn, unsigned workers = default_worker_count()) {
@@ -25,9 +95,29 @@ void parallel_for(std::size_t begin, std::size_t end, Fn&& fn, unsigned workers 
     for (std::size_t i = begin; i < end; ++i) fn(i);
     return;
   }
+  const std::size_t block = (n + threads - 1) / threads;
+  if (threads == 2) {
+    struct Job {
+      std::remove_reference_t<Fn>* fn;
+      std::size_t b, e;
+    } job{&fn, begin + block, end};
+    auto& helper = detail::ForHelper::get();
+    if (const std::uint64_t ticket = helper.start([](void* p) {
+          const auto& j = *static_cast<Job*>(p);
+          for (std::size_t i = j.b; i < j.e; ++i) (*j.fn)(i);
+        }, &job)) {
+      // The helper reads `job` and `fn`: wait for it even when the caller's block throws.
+      struct Join {
+        detail::ForHelper& h;
+        std::uint64_t t;
+        ~Join() { h.wait(t); }
+      } join{helper, ticket};
+      for (std::size_t i = begin; i < begin + block; ++i) fn(i);
+      return;
+    }
+  }
   std::vector<std::jthread> pool;
   pool.reserve(threads - 1);
-  const std::size_t block = (n + threads - 1) / threads;
   for (std::size_t t = 1; t < threads; ++t) {
     const std::size_t b = begin + t * block;
     const std::size_t e = std::min(end, b + block);
