@@ -6,7 +6,7 @@
 //      storage folder;
 //   3. parallel_for (core/parallel.hpp) of two blocks of ~8 ms of arithmetic, as the simulated
 //      microscope renders a slice: about 8 ms when the second block gets the other core at once,
-//      about 16 ms when it waits for it;
+//      about 16 ms when it waits for it; and of two empty blocks (the hand-off alone);
 // each back to back and with a pause between iterations (as in a run: the CPUs go idle between
 // hand-offs), with --neighbour none | idle | busy | ticker (bench/neighbours.hpp).
 //
@@ -173,5 +173,6 @@ int main(int argc, char** argv) {
   print("one block of ~8 ms, 1 thread", neighbour, 0, one);
   print("parallel_for 2 x 8 ms", neighbour, 0, split_work(n, iterations / 4, 0));
   print("parallel_for 2 x 8 ms", neighbour, 10 * gap_us, split_work(n, iterations / 4, 10 * gap_us));
+  print("parallel_for 2 x nothing", neighbour, 0, split_work(0, iterations, 0));
   return 0;
 }

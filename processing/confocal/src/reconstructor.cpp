@@ -224,9 +224,9 @@ void StackReconstructor::start_surface(State& s, float iso) {
 void StackReconstructor::add_to_surface(State& s, std::vector<float> field) {
   s.mc->add_slice(std::move(field));
   const auto& m = s.mc->mesh();
-  // Once 16 slabs are in, room for the whole stack at twice their rate: growing by doubling copied the
-  // arrays and touched twice their memory. Pages beyond what is used are never touched, so a generous
-  // reservation costs address space only.
+  // Once 16 slabs are in, room for the whole stack at twice their rate, instead of growing by doubling
+  // (397 x 1024 x 1024: 167 k -> 153 k page faults, peak 1.72 -> 1.68 GB; BENCHMARKS.md). Pages beyond
+  // what is used are never touched, so a generous reservation costs address space only.
   constexpr std::uint32_t kEstimateAfter = 17;
   if (s.mc->slices() == kEstimateAfter && params_.expected_slices > kEstimateAfter) {
     const double per_slab = 2.0 * static_cast<double>(params_.expected_slices - 1) / (kEstimateAfter - 1);

@@ -63,7 +63,7 @@ class Frame {
   [[nodiscard]] std::span<std::uint16_t> mutable_pixels16() noexcept;
 
   // Value at (column, row) as a double, whatever the pixel type. No bounds check beyond an assert.
-  // Inline, so that a loop over pixels can hoist the type test out of its body.
+  // Inline: the texture calls it eight times per vertex of a model.
   [[nodiscard]] double at(std::uint32_t column, std::uint32_t row) const noexcept {
     assert(column < width_ && row < height_);
     const std::size_t i = std::size_t{row} * width_ + column;

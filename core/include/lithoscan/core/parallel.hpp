@@ -8,6 +8,7 @@
 #include <pthread.h>
 
 #include <algorithm>
+#include <atomic>
 #include <condition_variable>
 #include <cstddef>
 #include <cstdint>
@@ -33,10 +34,17 @@ namespace detail {
 class ForHelper {
  public:
   static ForHelper& get() {
-    static const bool registered = [] { return ::pthread_atfork(nullptr, nullptr, [] { instance() = nullptr; }) == 0; }();
+    static const bool registered = [] { return ::pthread_atfork(nullptr, nullptr, [] { instance().store(nullptr); }) == 0; }();
     (void)registered;
-    auto& h = instance();
-    if (!h) h = new ForHelper();
+    ForHelper* h = instance().load(std::memory_order_acquire);
+    if (h) return *h;
+    // Two threads may get here at once: one helper wins, the other is deleted before it has a thread.
+    auto* fresh = new ForHelper();
+    if (instance().compare_exchange_strong(h, fresh, std::memory_order_acq_rel)) {
+      std::thread([fresh] { fresh->loop(); }).detach();
+      return *fresh;
+    }
+    delete fresh;
     return *h;
   }
   // Starts run(ctx) on the helper: the job's ticket, or 0 when the helper is busy.
@@ -57,11 +65,11 @@ class ForHelper {
   }
 
  private:
-  static ForHelper*& instance() {
-    static ForHelper* h = nullptr;
+  static std::atomic<ForHelper*>& instance() {
+    static std::atomic<ForHelper*> h{nullptr};
     return h;
   }
-  ForHelper() { std::thread([this] { loop(); }).detach(); }
+  ForHelper() = default;
   void loop() {
     std::unique_lock lock(mutex_);
     for (;;) {
