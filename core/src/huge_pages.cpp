@@ -12,6 +12,12 @@ namespace lithoscan {
 namespace {
 
 constexpr std::string_view kTunable = "glibc.malloc.hugetlb";
+// Added beside it (each unless GLIBC_TUNABLES already names it): one arena for every thread, whose heap
+// glibc asks huge pages for (the threads' own 64 MiB arenas are not, and were faulted in and trimmed page
+// by page), and a fixed 32 MiB mmap threshold, so that per-slice buffers (2.3 MB at 753 x 753, 16 MB at
+// 2048 x 2048) are reused from the heap and only the large arrays are mapped on their own. On the
+// paper's stack: 101 k -> 13 k page faults, 9.96 -> 9.50 s (BENCHMARKS.md "One arena").
+constexpr std::string_view kBeside[] = {"glibc.malloc.arena_max=1", "glibc.malloc.mmap_threshold=33554432"};
 
 bool sanitized() {
 #if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
@@ -50,6 +56,18 @@ std::string_view env(const char* name) {
 
 }  // namespace
 
+std::string allocator_tunables(std::string_view existing) {
+  std::string value(existing);
+  auto add = [&](std::string_view setting) {
+    if (existing.find(setting.substr(0, setting.find('=') + 1)) != std::string_view::npos) return;  // the caller's own
+    if (!value.empty()) value += ':';
+    value += setting;
+  };
+  add("glibc.malloc.hugetlb=1");
+  for (auto setting : kBeside) add(setting);
+  return value;
+}
+
 void use_huge_pages(char** argv) noexcept {
   try {
     if (env("LITHOSCAN_HUGE_PAGES") == "0" || sanitized() || !glibc_has_tunable()) return;
@@ -57,9 +75,7 @@ void use_huge_pages(char** argv) noexcept {
     if (tunables.find(kTunable) != std::string::npos) return;
     if (env("LD_PRELOAD").find("vgpreload") != std::string_view::npos) return;  // valgrind
     if (!kernel_allows_huge_pages()) return;
-    std::string value = tunables;
-    if (!value.empty()) value += ':';
-    value += std::string(kTunable) + "=1";
+    const std::string value = allocator_tunables(tunables);
     if (setenv("GLIBC_TUNABLES", value.c_str(), 1) != 0) return;
     execv("/proc/self/exe", argv);
     // Still here: the re-execution failed (no /proc, say). Go on without huge pages, with

@@ -36,8 +36,9 @@ TEST(DaemonApi, RefusesToListenBeyondLoopbackWithoutAToken) {
   EXPECT_NE(daemon.log().find("without a token"), std::string::npos) << daemon.log();
 }
 
-// core/huge_pages.hpp: the daemon re-executes itself once with glibc.malloc.hugetlb=1 (same pid, so the
-// environment of the running process shows it), and not with LITHOSCAN_HUGE_PAGES=0.
+// core/huge_pages.hpp: the daemon re-executes itself once with glibc.malloc.hugetlb=1 and the two
+// allocator settings beside it (same pid, so the environment of the running process shows them), and not
+// with LITHOSCAN_HUGE_PAGES=0.
 TEST(DaemonApi, RunsWithHugePagesAskedOfTheAllocatorUnlessTurnedOff) {
   std::ifstream thp("/sys/kernel/mm/transparent_hugepage/enabled");
   std::string mode;
@@ -54,7 +55,10 @@ TEST(DaemonApi, RunsWithHugePagesAskedOfTheAllocatorUnlessTurnedOff) {
   {
     Fixture f;
     ASSERT_TRUE(f.daemon.start()) << f.daemon.log();
-    EXPECT_NE(environment(f.daemon.pid()).find("GLIBC_TUNABLES=glibc.malloc.hugetlb=1\n"), std::string::npos);
+    // glibc 2.36 cuts the variable after its first setting while it parses it, so only that one is seen
+    // here. The other two still take effect (checked by hand: malloc_stats() then lists one arena, and a
+    // 3 MB block comes from the heap); tests/unit AllocatorTunables checks the whole value.
+    EXPECT_NE(environment(f.daemon.pid()).find("GLIBC_TUNABLES=glibc.malloc.hugetlb=1"), std::string::npos) << environment(f.daemon.pid());
     EXPECT_EQ(f.daemon.terminate(), 0);
   }
   ::setenv("LITHOSCAN_HUGE_PAGES", "0", 1);

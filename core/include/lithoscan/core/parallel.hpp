@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-// parallel_for: splits [begin, end) into contiguous blocks over a few threads and waits for all (with
-// two, the second block goes to a helper thread kept for the purpose).
+// parallel_for: runs fn(i) for every i in [begin, end) over a few threads and waits for all. With two
+// workers (the machines here) the caller and a helper thread kept for the purpose share the range from
+// its two ends; with more, each thread gets a contiguous block.
 // For per-row work in simulators and filters; results must not depend on the split (the callers write
 // disjoint outputs and seed any randomness per index), so runs stay bit-identical.
 #pragma once
@@ -26,7 +27,7 @@ inline unsigned default_worker_count() {
 
 namespace detail {
 
-// A helper thread that parallel_for keeps for the second of two blocks (two workers: the machines here),
+// A helper thread that parallel_for keeps to share its range with two workers (the machines here),
 // instead of starting a thread per call (3,591 per reconstruction of the paper's stack, about 50 us
 // each). One job at a time: a call that finds it busy (another thread's parallel_for, or one nested in
 // the helper's own block) starts threads as before. Never destroyed (it lives until the process exits);
@@ -105,22 +106,50 @@ void parallel_for(std::size_t begin, std::size_t end, Fn&& fn, unsigned workers 
   }
   const std::size_t block = (n + threads - 1) / threads;
   if (threads == 2) {
+    // Two-ended sharing: [begin, end) is cut into chunks; the caller takes them from the front and the
+    // helper from the back until they meet. When both run at full speed each ends near the middle, as a
+    // fixed split would (and from pass to pass each core keeps mostly the same indices in its caches);
+    // when one shares its core with a third thread (a consumer, a reader), the other takes over its
+    // chunks instead of waiting for it.
     struct Job {
       std::remove_reference_t<Fn>* fn;
-      std::size_t b, e;
-    } job{&fn, begin + block, end};
+      std::size_t begin, n, chunks;
+      std::atomic<std::uint64_t> span;  // front chunk in the low 32 bits, back (one past) in the high
+      std::size_t at(std::uint64_t c) const { return begin + static_cast<std::size_t>(c * n / chunks); }
+      // Claims the next chunk from the front (or the back): its index, or -1 once the two ends meet.
+      std::int64_t claim(bool front) {
+        std::uint64_t s = span.load(std::memory_order_relaxed);
+        for (;;) {
+          const std::uint64_t f = s & 0xffffffffu, b = s >> 32;
+          if (f >= b) return -1;
+          const std::uint64_t next = front ? (b << 32) | (f + 1) : ((b - 1) << 32) | f;
+          if (span.compare_exchange_weak(s, next, std::memory_order_relaxed)) return static_cast<std::int64_t>(front ? f : b - 1);
+        }
+      }
+      void cancel() { span.store(0, std::memory_order_relaxed); }
+      void run(bool front) {
+        for (std::int64_t c; (c = claim(front)) >= 0;) {
+          for (std::size_t i = at(static_cast<std::uint64_t>(c)), e = at(static_cast<std::uint64_t>(c) + 1); i < e; ++i) (*fn)(i);
+        }
+      }
+    };
+    const std::size_t chunks = std::min<std::size_t>(n, 128);
+    Job job{&fn, begin, n, chunks, {static_cast<std::uint64_t>(chunks) << 32}};
     auto& helper = detail::ForHelper::get();
-    if (const std::uint64_t ticket = helper.start([](void* p) {
-          const auto& j = *static_cast<Job*>(p);
-          for (std::size_t i = j.b; i < j.e; ++i) (*j.fn)(i);
-        }, &job)) {
-      // The helper reads `job` and `fn`: wait for it even when the caller's block throws.
+    if (const std::uint64_t ticket = helper.start([](void* p) { static_cast<Job*>(p)->run(false); }, &job)) {
+      // The helper reads `job` and `fn`: wait for it even when the caller's chunk throws (and then leave
+      // it no more chunks to take).
       struct Join {
         detail::ForHelper& h;
         std::uint64_t t;
         ~Join() { h.wait(t); }
       } join{helper, ticket};
-      for (std::size_t i = begin; i < begin + block; ++i) fn(i);
+      try {
+        job.run(true);
+      } catch (...) {
+        job.cancel();
+        throw;
+      }
       return;
     }
   }
