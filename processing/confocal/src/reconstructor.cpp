@@ -546,7 +546,8 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   // The quality figures only read the faces and vertices: they are measured on a second thread while the
   // normals and the texture (other members of the mesh) are computed.
   report_progress("quality", 0.0);
-  auto quality_task = std::async(std::launch::async, [&mesh, topo = std::shared_ptr<mesh::Topology>(std::move(topology))] {
+  std::shared_ptr<const mesh::Topology> topo(std::move(topology));  // freed when both are done with it
+  auto quality_task = std::async(std::launch::async, [&mesh, topo] {
     const auto t0 = Clock::now();
     auto q = mesh::measure_quality(mesh, topo.get());
     return std::pair{q, since(t0)};
@@ -554,7 +555,8 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   report_progress("normals", 0.0);
   t = Clock::now();
   mesh.unit = "um";
-  mesh::compute_vertex_normals(mesh);
+  mesh::compute_vertex_normals(mesh, &topo->vf);
+  topo.reset();
   stage("normals", since(t));
 
   if (params_.texture && !s.raw.empty()) {

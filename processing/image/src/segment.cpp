@@ -137,6 +137,31 @@ struct BlockSums {
     pore_n.assign(std::size_t{bw} * bh, 0);
     matrix_n.assign(std::size_t{bw} * bh, 0);
   }
+  // Adds row `row` (of block row by) to the sums: `classify(x, value)` is +1 pore, -1 matrix, 0 neither.
+  // Block by block, each block's sums in registers; the additions are in the same order as pixel by pixel
+  // into the arrays, so the sums are the same to the bit.
+  template <class Classify>
+  void add_row(std::size_t by, const float* row, std::uint32_t w, const Classify& classify) {
+    for (std::uint32_t x0 = 0, bx = 0; x0 < w; x0 += b, ++bx) {
+      const std::size_t k = by * bw + bx;
+      double ps = pore_sum[k], ms = matrix_sum[k];
+      std::uint32_t pn = pore_n[k], mn = matrix_n[k];
+      for (std::uint32_t x = x0, x1 = std::min(w, x0 + b); x < x1; ++x) {
+        const int c = classify(x, row[x]);
+        if (c > 0) {
+          ps += static_cast<double>(row[x]);
+          ++pn;
+        } else if (c < 0) {
+          ms += static_cast<double>(row[x]);
+          ++mn;
+        }
+      }
+      pore_sum[k] = ps;
+      matrix_sum[k] = ms;
+      pore_n[k] = pn;
+      matrix_n[k] = mn;
+    }
+  }
 };
 
 // Bilinear interpolation of a block-centre grid to pixels, row by row.
@@ -279,18 +304,8 @@ SegmentedSlice Segmenter::adaptive(const FloatImage& f) {
       std::vector<float> scratch;
       for (std::uint32_t y = static_cast<std::uint32_t>(by) * block; y < std::min(h, static_cast<std::uint32_t>(by + 1) * block); ++y) {
         const float* row = f.pixels.data() + std::size_t{y} * w;
-        classify.begin_row(y, scratch);
-        for (std::uint32_t x = 0; x < w; ++x) {
-          const int c = classify(x, row[x]);
-          const std::size_t k = by * bw + x / block;
-          if (c > 0) {
-            sums.pore_sum[k] += static_cast<double>(row[x]);
-            ++sums.pore_n[k];
-          } else if (c < 0) {
-            sums.matrix_sum[k] += static_cast<double>(row[x]);
-            ++sums.matrix_n[k];
-          }
-        }
+        classify.begin_row(y, row, scratch);
+        sums.add_row(by, row, w, classify);
       }
     });
   };
@@ -339,7 +354,7 @@ SegmentedSlice Segmenter::adaptive(const FloatImage& f) {
   // Pass 0: classes by value around the slice's Otsu threshold.
   struct ByValue {
     double hi, lo;
-    void begin_row(std::uint32_t, std::vector<float>&) {}
+    void begin_row(std::uint32_t, const float*, std::vector<float>&) {}
     int operator()(std::uint32_t, float v) const {
       const auto d = static_cast<double>(v);
       return d > hi ? 1 : d < lo ? -1 : 0;
@@ -389,15 +404,22 @@ SegmentedSlice Segmenter::adaptive(const FloatImage& f) {
       std::uint32_t w;
       double min_span;
       std::vector<float> fl, bl;
-      void begin_row(std::uint32_t y, std::vector<float>& scratch) {
+      std::vector<double> occupancy;
+      // The row's occupancies in a loop of their own, which the compiler turns into vector divisions
+      // (the division was most of this pass's time when it sat in the classifying loop).
+      void begin_row(std::uint32_t y, const float* row, std::vector<float>& scratch) {
         fl.resize(w);
         bl.resize(w);
+        occupancy.resize(w);
         interp->row(*pore_grid, y, scratch, fl.data(), w);
         interp->row(*matrix_grid, y, scratch, bl.data(), w);
+        for (std::uint32_t x = 0; x < w; ++x) {
+          const double b = bl[x], span = std::max(static_cast<double>(fl[x]) - b, min_span);
+          occupancy[x] = (static_cast<double>(row[x]) - b) / span;
+        }
       }
-      int operator()(std::uint32_t x, float v) const {
-        const double b = bl[x], span = std::max(static_cast<double>(fl[x]) - b, min_span);
-        const double g = (static_cast<double>(v) - b) / span;
+      int operator()(std::uint32_t x, float) const {
+        const double g = occupancy[x];
         return g > 0.75 ? 1 : g < 0.25 ? -1 : 0;
       }
     };
@@ -407,22 +429,12 @@ SegmentedSlice Segmenter::adaptive(const FloatImage& f) {
     std::fill(sums.pore_n.begin(), sums.pore_n.end(), 0u);
     std::fill(sums.matrix_n.begin(), sums.matrix_n.end(), 0u);
     parallel_for(0, bh, [&](std::size_t by) {
-      ByOccupancy c{&interp, &pore_grid, &matrix_grid, w, min_span, {}, {}};
+      ByOccupancy c{&interp, &pore_grid, &matrix_grid, w, min_span, {}, {}, {}};
       std::vector<float> scratch;
       for (std::uint32_t y = static_cast<std::uint32_t>(by) * block; y < std::min(h, static_cast<std::uint32_t>(by + 1) * block); ++y) {
         const float* row = f.pixels.data() + std::size_t{y} * w;
-        c.begin_row(y, scratch);
-        for (std::uint32_t x = 0; x < w; ++x) {
-          const int k = c(x, row[x]);
-          const std::size_t i = by * bw + x / block;
-          if (k > 0) {
-            sums.pore_sum[i] += static_cast<double>(row[x]);
-            ++sums.pore_n[i];
-          } else if (k < 0) {
-            sums.matrix_sum[i] += static_cast<double>(row[x]);
-            ++sums.matrix_n[i];
-          }
-        }
+        c.begin_row(y, row, scratch);
+        sums.add_row(by, row, w, c);
       }
     });
     valid = fit();

@@ -400,19 +400,34 @@ std::size_t remove_small_components(TriangleMesh& m, std::size_t min_faces) {
   return c.remove_small(m, min_faces);
 }
 
-void compute_vertex_normals(TriangleMesh& m) {
+void compute_vertex_normals(TriangleMesh& m, const VertexFaces* vf) {
+  auto face_normal = [&](const std::array<std::uint32_t, 3>& f) -> Eigen::Vector3d {
+    return (m.vertices[f[1]] - m.vertices[f[0]]).cross(m.vertices[f[2]] - m.vertices[f[0]]);
+  };
+  auto unit = [](const Eigen::Vector3d& a) {
+    const double len = a.norm();
+    return len > 0 ? Eigen::Vector3f((a / len).cast<float>()) : Eigen::Vector3f::Zero();
+  };
+  if (vf) {
+    // Each face's normal is found once per corner (three cross products instead of one), which costs less
+    // than the 24 bytes per vertex of fresh scratch memory and the serial scatter (paper's stack: BENCHMARKS.md).
+    m.normals.resize(m.vertices.size());
+    parallel_for(0, m.vertices.size(), [&](std::size_t v) {
+      Eigen::Vector3d acc = Eigen::Vector3d::Zero();
+      for (const auto f : vf->of(v)) acc += face_normal(m.faces[f]);
+      m.normals[v] = unit(acc);
+    });
+    return;
+  }
   std::vector<Eigen::Vector3d> acc(m.vertices.size(), Eigen::Vector3d::Zero());
   for (const auto& f : m.faces) {
-    const Eigen::Vector3d n = (m.vertices[f[1]] - m.vertices[f[0]]).cross(m.vertices[f[2]] - m.vertices[f[0]]);
+    const Eigen::Vector3d n = face_normal(f);
     acc[f[0]] += n;
     acc[f[1]] += n;
     acc[f[2]] += n;
   }
   m.normals.resize(m.vertices.size());
-  parallel_for(0, m.vertices.size(), [&](std::size_t v) {
-    const double len = acc[v].norm();
-    m.normals[v] = len > 0 ? Eigen::Vector3f((acc[v] / len).cast<float>()) : Eigen::Vector3f::Zero();
-  });
+  parallel_for(0, m.vertices.size(), [&](std::size_t v) { m.normals[v] = unit(acc[v]); });
 }
 
 // ---------------------------------------------------------------------------------------------------------

@@ -94,8 +94,10 @@ class Components {
   std::vector<std::uint32_t> parent_;
 };
 
-// Area-weighted vertex normals (unit; zero for isolated vertices).
-void compute_vertex_normals(TriangleMesh& m);
+// Area-weighted vertex normals (unit; zero for isolated vertices). With `vf` (which must describe `m`)
+// each vertex sums its own faces, in parallel and without a scratch array; the sums are in face order
+// either way, so the normals are the same to the bit.
+void compute_vertex_normals(TriangleMesh& m, const VertexFaces* vf = nullptr);
 
 // Loop subdivision (paper eq. 7: beta(n) = (5/8 - (3/8 + cos(2 pi / n) / 4)^2) / n) of the selected faces,
 // `iterations` times. Selected faces split 1:4; unselected neighbours split 1:2 or 1:3 so the mesh stays
