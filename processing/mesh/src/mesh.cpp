@@ -1374,35 +1374,36 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
   moving.assign(nb, params_.scope == OptimizeScope::all ? 1 : 0);
   if (params_.scope != OptimizeScope::all) {
     auto& bad = sc.bad;
+    // Each pass writes its own entry per face or vertex: parallel, the same marks as serial.
     bad.resize(face_end - face_begin);
-    for (std::size_t i = 0; i < bad.size(); ++i) bad[i] = is_bad(m, m.faces[face_begin + i], cos_bad) ? 1 : 0;
+    region_for(bad.size(), [&](std::size_t i) { bad[i] = is_bad(m, m.faces[face_begin + i], cos_bad) ? 1 : 0; });
     auto& near_bad = params_.scope == OptimizeScope::bad ? moving : sc.near_bad;
     near_bad.resize(nb);
-    for (std::size_t i = 0; i < nb; ++i) {
+    region_for(nb, [&](std::size_t i) {
       const auto fs = faces_of(static_cast<std::uint32_t>(lo + i));
       near_bad[i] = std::any_of(fs.begin(), fs.end(), [&](std::uint32_t f) { return bad[f - face_begin] != 0; }) ? 1 : 0;
-    }
+    });
     if (params_.scope == OptimizeScope::bad_ring) {
-      for (std::size_t i = 0; i < nb; ++i) {
+      region_for(nb, [&](std::size_t i) {
         const auto fs = faces_of(static_cast<std::uint32_t>(lo + i));
         moving[i] = std::any_of(fs.begin(), fs.end(), [&](std::uint32_t g) {
           const auto& t = m.faces[g];
           return std::any_of(t.begin(), t.end(), [&](std::uint32_t w) { return block(w) && near_bad[w - lo]; });
         }) ? 1 : 0;
-      }
+      });
     }
   }
   auto& fan = sc.fan;
   if (fan.size() < hi) fan.resize(hi, 0);
-  for (std::size_t i = 0; i < nb; ++i) {
-    if (!moving[i]) continue;
+  region_for(nb, [&](std::size_t i) {
+    if (!moving[i]) return;
     const auto v = static_cast<std::uint32_t>(lo + i);
     if (fan[v] == 0) {
       const auto fs = faces_of(v);
       fan[v] = !fs.empty() && inside_closed_fan(m, fs, v) ? 1 : 2;
     }
     if (fan[v] == 2) moving[i] = 0;
-  }
+  });
   Region& r = sc.region;
   r.movers.clear();
   for (std::uint32_t v = lo; v < hi; ++v) {
