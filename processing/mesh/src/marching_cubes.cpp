@@ -235,17 +235,18 @@ StreamingMarchingCubes::StreamingMarchingCubes(std::uint32_t width, std::uint32_
   cur_bits_.assign(words_ * h_, 0);
   const std::size_t nx = w_ > 0 ? std::size_t{w_ - 1} * h_ : 0;
   const std::size_t ny = h_ > 0 ? std::size_t{w_} * (h_ - 1) : 0;
-  prev_x_.assign(nx, -1);
-  cur_x_.assign(nx, -1);
-  prev_y_.assign(ny, -1);
-  cur_y_.assign(ny, -1);
-  z_.assign(n, -1);
+  prev_x_.reset(nx);
+  cur_x_.reset(nx);
+  prev_y_.reset(ny);
+  cur_y_.reset(ny);
+  z_.reset(n);
 }
 
-std::int32_t StreamingMarchingCubes::vertex_on(std::size_t slot, std::vector<std::int32_t>& map, const Eigen::Vector3d& a,
-                                               const Eigen::Vector3d& b, float va, float vb) {
-  std::int32_t& id = map[slot];
+std::int32_t StreamingMarchingCubes::vertex_on(std::size_t slot, EdgeMap& map, const Eigen::Vector3d& a, const Eigen::Vector3d& b,
+                                               float va, float vb) {
+  std::int32_t& id = map.id[slot];
   if (id >= 0) return id;
+  map.set.push_back(static_cast<std::uint32_t>(slot));
   const double iso = static_cast<double>(iso_), a_val = static_cast<double>(va), b_val = static_cast<double>(vb);
   double t = (iso - a_val) / (b_val - a_val);
   if (!std::isfinite(t)) t = 0.5;
@@ -291,9 +292,9 @@ void StreamingMarchingCubes::add_slice(std::vector<float>&& values) {
   std::swap(prev_bits_, cur_bits_);
   std::swap(prev_x_, cur_x_);
   std::swap(prev_y_, cur_y_);
-  std::fill(cur_x_.begin(), cur_x_.end(), -1);
-  std::fill(cur_y_.begin(), cur_y_.end(), -1);
-  std::fill(z_.begin(), z_.end(), -1);
+  cur_x_.clear();
+  cur_y_.clear();
+  z_.clear();
 }
 
 void StreamingMarchingCubes::polygonise_slab() {

@@ -898,6 +898,16 @@ struct DescendBuffers {
   std::vector<double> cap;
 };
 
+// parallel_for, or a plain loop for small regions (a slab of a streamed mesh).
+template <class Fn>
+void region_for(std::size_t n, Fn&& fn) {
+  if (n < 4096) {
+    for (std::size_t i = 0; i < n; ++i) fn(i);
+  } else {
+    parallel_for(0, n, fn);
+  }
+}
+
 // Fills region.active, offsets, corners and local from region.movers; `faces_of(v)` lists the faces of a
 // mover (complete, all within [face_lo, face_hi)), `mover_index` maps a global vertex to its local mover
 // index or kNone.
@@ -923,20 +933,10 @@ void link_region(const TriangleMesh& m, Region& r, const Index& mover_index, Fac
     r.offsets[i + 1] = static_cast<std::uint32_t>(r.corners.size());
   }
   r.local.resize(r.active.size());
-  for (std::size_t j = 0; j < r.active.size(); ++j) {
+  region_for(r.active.size(), [&](std::size_t j) {
     const auto& t = m.faces[r.active[j]];
     for (std::size_t k = 0; k < 3; ++k) r.local[j][k] = mover_index[t[k]];
-  }
-}
-
-// parallel_for, or a plain loop for small regions (a slab of a streamed mesh).
-template <class Fn>
-void region_for(std::size_t n, Fn&& fn) {
-  if (n < 4096) {
-    for (std::size_t i = 0; i < n; ++i) fn(i);
-  } else {
-    parallel_for(0, n, fn);
-  }
+  });
 }
 
 // Preconditioned gradient descent of eq. 8 over a region (see optimize_energy in mesh.hpp); moves the

@@ -46,8 +46,21 @@ class StreamingMarchingCubes {
   [[nodiscard]] std::uint64_t inside_voxels() const noexcept { return inside_voxels_; }
 
  private:
-  std::int32_t vertex_on(std::size_t edge_slot, std::vector<std::int32_t>& map, const Eigen::Vector3d& a,
-                         const Eigen::Vector3d& b, float va, float vb);
+  // An edge map and the slots it has set, so that clearing it touches only those (about 1 % of a
+  // 753 x 753 slice) instead of the whole array every slab.
+  struct EdgeMap {
+    std::vector<std::int32_t> id;  // vertex index per grid edge, -1 = none
+    std::vector<std::uint32_t> set;
+    void reset(std::size_t n) {
+      id.assign(n, -1);
+      set.clear();
+    }
+    void clear() {
+      for (const auto slot : set) id[slot] = -1;
+      set.clear();
+    }
+  };
+  std::int32_t vertex_on(std::size_t edge_slot, EdgeMap& map, const Eigen::Vector3d& a, const Eigen::Vector3d& b, float va, float vb);
   void polygonise_slab();
 
   std::uint32_t w_, h_;
@@ -58,7 +71,7 @@ class StreamingMarchingCubes {
   std::vector<std::uint8_t> prev_in_, cur_in_;
   std::vector<std::uint64_t> prev_bits_, cur_bits_;  // the same as bit rows, to skip cubes all in or all out
   std::size_t words_ = 0;
-  std::vector<std::int32_t> prev_x_, prev_y_, cur_x_, cur_y_, z_;  // vertex index per grid edge, -1 = none
+  EdgeMap prev_x_, prev_y_, cur_x_, cur_y_, z_;
   std::uint64_t inside_voxels_ = 0;
   TriangleMesh mesh_;
 };
