@@ -137,6 +137,24 @@ TEST(MarchingCubes, StreamingCountsTheInsideVoxelsAndLeavesTheVolumeBoundaryOpen
   for (const auto& p : m.vertices) EXPECT_TRUE(std::fabs(p.z() - 2.5) < 1e-9 || std::fabs(p.z() - 5.5) < 1e-9);
 }
 
+TEST(MeshOps, VertexNormalsFromTheVertexFaceListsAreTheScatteredOnesToTheBitAndPointOut) {
+  // Large enough (over 4,096 vertices) that the gathering runs on two threads.
+  const Eigen::Vector3d c(20.3, 19.8, 20.1);
+  const auto vol = sphere_volume(42, 16.0, {1, 1, 1}, c);
+  auto scattered = mesh::marching_cubes(vol.v, vol.w, vol.h, vol.d, {1, 1, 1}, 0.0f);
+  ASSERT_GT(scattered.vertices.size(), 4096u);
+  auto gathered = scattered;
+  mesh::compute_vertex_normals(scattered);
+  const mesh::VertexFaces vf(gathered);
+  mesh::compute_vertex_normals(gathered, &vf);
+  ASSERT_EQ(gathered.normals.size(), scattered.normals.size());
+  for (std::size_t v = 0; v < scattered.normals.size(); ++v) {
+    ASSERT_EQ(gathered.normals[v], scattered.normals[v]) << "vertex " << v;
+    // The field is positive inside, so the outward normal points away from the centre.
+    EXPECT_GT(gathered.normals[v].cast<double>().dot((gathered.vertices[v] - c).normalized()), 0.9) << v;
+  }
+}
+
 TEST(MeshOps, QualityOfAnEquilateralTriangleIsPerfect) {
   TriangleMesh m;
   m.vertices = {{0, 0, 0}, {1, 0, 0}, {0.5, std::sqrt(3.0) / 2.0, 0}};
