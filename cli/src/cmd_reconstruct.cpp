@@ -34,8 +34,8 @@ struct Options {
   double clahe_clip = 2.0;
   int clahe_tiles = 8, mean = 1, z_mean = 3;
   // segmentation
-  std::string segment = "adaptive", pores = "bright";
-  double threshold = 0.0, level = 0.5, min_separation = 4.0, min_coherence = 0.4, carry = 0.5;
+  std::string segment = "adaptive", pores = "bright", smoothing = "box";
+  double threshold = 0.0, level = 0.5, min_separation = 4.0, min_coherence = 0.4, carry = 0.5, max_noise = 0.08;
   int tiles = 16, matrix_window = 0;
   bool boost = false;
   double boost_radius = 2.0, boost_radius_z = 2.0, boost_min_peak = 0.3;
@@ -112,6 +112,10 @@ Result<confocal::ReconstructParams> build_params(const Options& o) {
   p.segment.min_separation = o.min_separation;
   p.segment.min_coherence = o.min_coherence;
   p.segment.carry = std::clamp(o.carry, 0.0, 0.95);
+  if (o.smoothing != "box" && o.smoothing != "gaussian") return fail(bad(fmt::format("--smoothing {}: allowed: box, gaussian", o.smoothing)));
+  p.segment.smoothing = o.smoothing == "gaussian" ? image::SegmentParams::Smoothing::gaussian : image::SegmentParams::Smoothing::box;
+  if (!(o.max_noise >= 0 && o.max_noise < 1)) return fail(bad(fmt::format("--max-noise {} must be at least 0 and below 1 (0 = never smooth)", o.max_noise)));
+  p.segment.max_noise = o.max_noise;
   p.boost = o.boost;
   p.boost_radius_um = o.boost_radius;
   p.boost_radius_z_um = o.boost_radius_z;
@@ -456,6 +460,8 @@ const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   cmd->add_option("--min-separation", o->min_separation, "Adaptive: pore contrast in matrix sigmas below which a slice has no pores")->capture_default_str()->group(sg);
   cmd->add_option("--min-coherence", o->min_coherence, "Adaptive: share of bright pixels with a bright neighbour below which a slice is noise")->capture_default_str()->group(sg);
   cmd->add_option("--carry", o->carry, "Adaptive: weight of the previous slice's pore level")->capture_default_str()->group(sg);
+  cmd->add_option("--max-noise", o->max_noise, "Adaptive: occupancy noise above which a slice is smoothed (0 = never)")->capture_default_str()->group(sg);
+  cmd->add_option("--smoothing", o->smoothing, "Adaptive: box (the smallest odd box under --max-noise) or gaussian (exactly down to it)")->capture_default_str()->group(sg);
   cmd->add_flag("--boost,!--no-boost", o->boost, "Adaptive: thin-structure boost (fractures keep a surface at half their peak)")->group(sg);
   cmd->add_option("--boost-radius", o->boost_radius, "Adaptive: in-plane radius of the local peak (um)")->capture_default_str()->group(sg);
   cmd->add_option("--boost-radius-z", o->boost_radius_z, "Adaptive: z radius of the local peak (um)")->capture_default_str()->group(sg);

@@ -122,6 +122,31 @@ TEST(ReconstructCli, TheOtherMethodAndTheStageSwitchesAreHonoured) {
   EXPECT_FALSE(std::filesystem::exists(dir / "g/preview.png"));
 }
 
+TEST(ReconstructCli, TheSmoothingOfNoisySlicesIsABoxByDefaultAndANoiseMatchedGaussianWhenAsked) {
+  // --max-noise 0.01 is below every slice's noise, so every slice is smoothed: a box is an odd side of
+  // 3 px or more, the Gaussian a sigma of a fraction of a pixel to a few.
+  test::TempDir dir;
+  auto smoothing_of = [&](const std::string& extra, const std::string& name) {
+    auto r = test::run(cli() + " reconstruct " + (sim_run() / "stack.ome.tif").string() + " --max-noise 0.01 --no-texture --no-preview --quiet " +
+                       extra + " --out " + (dir / name).string());
+    EXPECT_EQ(r.exit_code, 0) << r.err;
+    return nlohmann::json::parse(read_file(dir / name / "report.json").value())["segmentation"];
+  };
+  const auto box = smoothing_of("", "box");
+  const auto gauss = smoothing_of("--smoothing gaussian", "gauss");
+  EXPECT_EQ(box["smoothing"], "box");
+  EXPECT_EQ(gauss["smoothing"], "gaussian");
+  ASSERT_FALSE(box["smoothing_px_per_slice"].empty());
+  ASSERT_EQ(box["smoothing_px_per_slice"].size(), gauss["smoothing_px_per_slice"].size());
+  for (std::size_t i = 0; i < box["smoothing_px_per_slice"].size(); ++i) {
+    const double b = box["smoothing_px_per_slice"][i], g = gauss["smoothing_px_per_slice"][i];
+    EXPECT_GE(b, 3.0) << i;
+    EXPECT_EQ(static_cast<int>(b) % 2, 1) << i;
+    EXPECT_GT(g, 0.0) << i;
+    EXPECT_LT(g, b) << i;  // a box of side b divides white noise by b; the Gaussian for that is narrower
+  }
+}
+
 TEST(ReconstructCli, EveryBadInputExitsTwoWithOneMessageAndLeavesNothing) {
   test::TempDir dir;
   const auto out = dir / "never";
@@ -167,6 +192,8 @@ TEST(ReconstructCli, EveryBadInputExitsTwoWithOneMessageAndLeavesNothing) {
   // Options out of their sets.
   expect_bad_input((dir / "plain.tif").string() + " --voxel-size 1,1,1 --method poisson", "allowed: gp3, mc", out);
   expect_bad_input((sim_run() / "stack.ome.tif").string() + " --channel 7", "out of range", out);
+  expect_bad_input((dir / "plain.tif").string() + " --voxel-size 1,1,1 --smoothing median", "allowed: box, gaussian", out);
+  expect_bad_input((dir / "plain.tif").string() + " --voxel-size 1,1,1 --max-noise -0.1", "--max-noise -0.1 must be", out);
   test::write_text(dir / "truth.json", "{}");
   expect_bad_input((sim_run() / "stack.ome.tif").string() + " --truth " + (dir / "truth.json").string(), "ground-truth", out);
   // An output folder that holds other files is not touched.

@@ -101,6 +101,35 @@ TEST(Image, MeanFilterIsTheBoxMeanWithReplicatedBorders) {
   }
 }
 
+TEST(Image, TheNoiseMatchedGaussianDividesWhiteNoiseByTheAskedFactor) {
+  EXPECT_EQ(image::sigma_for_noise_reduction(1.0), 0.0);
+  std::mt19937 rng(7);
+  std::normal_distribution<float> noise(0.0f, 1.0f);
+  image::FloatImage in(256, 256);
+  for (auto& v : in.pixels) v = noise(rng);
+  auto stddev = [](const image::FloatImage& im) {  // away from the replicated borders
+    double s = 0, s2 = 0, n = 0;
+    for (std::uint32_t y = 16; y < im.height - 16; ++y) {
+      for (std::uint32_t x = 16; x < im.width - 16; ++x) {
+        const double v = im.pixels[std::size_t{y} * im.width + x];
+        s += v, s2 += v * v, ++n;
+      }
+    }
+    return std::sqrt(s2 / n - (s / n) * (s / n));
+  };
+  const double before = stddev(in);
+  double last_sigma = 0.0;
+  for (double factor : {1.25, 2.0, 3.0, 6.0}) {
+    const double sigma = image::sigma_for_noise_reduction(factor);
+    EXPECT_GT(sigma, last_sigma) << factor;  // more reduction, a wider kernel
+    last_sigma = sigma;
+    EXPECT_NEAR(before / stddev(image::gaussian_filter(in, sigma)), factor, 0.05 * factor) << "sigma " << sigma;
+  }
+  // A flat image stays flat (the kernel sums to one).
+  const image::FloatImage flat(64, 64, 3.5f);
+  for (float v : image::gaussian_filter(flat, 1.3).pixels) ASSERT_NEAR(v, 3.5f, 1e-5f);
+}
+
 TEST(Image, ClaheKeepsSizeAndTypeAndRaisesLocalContrast) {
   std::vector<std::uint8_t> values(64 * 64);
   for (std::size_t i = 0; i < values.size(); ++i) values[i] = static_cast<std::uint8_t>(100 + (i % 7));  // a faint pattern

@@ -104,6 +104,38 @@ FloatImage mean_filter(const FloatImage& in, int size) {
   return out;
 }
 
+namespace {
+int gaussian_size(double sigma) { return 2 * static_cast<int>(std::ceil(3.0 * sigma)) + 1; }
+// Sum of the squared weights of the 1D kernel: the factor by which it divides white noise's variance.
+double squared_weights(double sigma) {
+  const cv::Mat k = cv::getGaussianKernel(gaussian_size(sigma), sigma, CV_64F);
+  return k.dot(k);
+}
+}  // namespace
+
+double sigma_for_noise_reduction(double factor) {
+  if (!(factor > 1.0)) return 0.0;
+  // The separable kernel's weights are g_i g_j, so white noise's deviation is multiplied by
+  // sqrt(sum (g_i g_j)^2) = sum g_i^2.
+  const double target = 1.0 / factor;
+  double lo = 0.05, hi = 0.5 * factor + 1.0;        // sum of squares falls from about 1 to below target
+  for (int i = 0; i < 50; ++i) {
+    const double mid = 0.5 * (lo + hi);
+    (squared_weights(mid) > target ? lo : hi) = mid;
+  }
+  return hi;
+}
+
+FloatImage gaussian_filter(const FloatImage& in, double sigma) {
+  if (!(sigma > 0) || in.size() == 0) return in;
+  FloatImage out(in.width, in.height);
+  const cv::Mat src(static_cast<int>(in.height), static_cast<int>(in.width), CV_32FC1, const_cast<float*>(in.pixels.data()));
+  cv::Mat dst(static_cast<int>(in.height), static_cast<int>(in.width), CV_32FC1, out.pixels.data());
+  const int size = gaussian_size(sigma);
+  cv::GaussianBlur(src, dst, cv::Size(size, size), sigma, sigma, cv::BORDER_REPLICATE);
+  return out;
+}
+
 FloatImage ZMean::average(std::size_t e, std::size_t known) const {
   FloatImage out(window_.front().width, window_.front().height, 0.0f);
   const auto n = static_cast<std::ptrdiff_t>(known);

@@ -472,15 +472,21 @@ SegmentedSlice Segmenter::adaptive(const FloatImage& f) {
       noise = 1.4826 * static_cast<double>(*mid);
     }
   }
-  int k = 1;
+  double smoothing = 0.0;  // box side or Gaussian sigma, px
   if (params_.max_noise > 0 && noise > params_.max_noise) {
-    k = static_cast<int>(std::ceil(noise / params_.max_noise));
-    if (k % 2 == 0) ++k;
-    k = std::min(k, std::max(1, params_.max_smoothing | 1));
-    if (k > 1) g = mean_filter(g, k);
+    if (params_.smoothing == SegmentParams::Smoothing::gaussian) {
+      smoothing = sigma_for_noise_reduction(std::min(noise / params_.max_noise, static_cast<double>(std::max(1, params_.max_smoothing))));
+      g = gaussian_filter(g, smoothing);
+    } else {
+      int k = static_cast<int>(std::ceil(noise / params_.max_noise));
+      if (k % 2 == 0) ++k;
+      k = std::min(k, std::max(1, params_.max_smoothing | 1));
+      if (k > 1) g = mean_filter(g, k);
+      smoothing = k > 1 ? k : 0;
+    }
   }
   noise_levels_.push_back(noise);
-  smoothing_.push_back(k);
+  smoothing_.push_back(smoothing);
   out.field = std::move(g);
   if (valid) pore_fit_ = pore_q.c;
   record(pore_q.mean(), matrix_q.mean(), valid);
@@ -629,7 +635,8 @@ nlohmann::json Segmenter::summary() const {
     j["min_coherence"] = params_.min_coherence;
     j["coherence_per_slice"] = rounded(coherence_);
     j["noise_per_slice"] = rounded(noise_levels_);
-    j["smoothing_px_per_slice"] = smoothing_;
+    j["smoothing"] = params_.smoothing == SegmentParams::Smoothing::gaussian ? "gaussian" : "box";
+    j["smoothing_px_per_slice"] = rounded(smoothing_);  // box side or Gaussian sigma; 0 = none
     j["pore_level_per_slice"] = rounded(pore_levels_);
     j["matrix_level_per_slice"] = rounded(matrix_levels_);
   } else if (params_.method == SegmentMethod::threshold) {

@@ -49,6 +49,13 @@ FloatImage to_float(const Frame& in);
 // size x size box mean, borders replicated (cv::blur). size 1 copies.
 FloatImage mean_filter(const FloatImage& in, int size);
 
+// The standard deviation (px) of the Gaussian whose discrete kernel (OpenCV's, radius ceil(3 sigma))
+// divides the standard deviation of white noise by `factor` (> 1; 0 otherwise): the sum of the 1D
+// kernel's squared weights is 1 / factor, found by bisection.
+double sigma_for_noise_reduction(double factor);
+// In-plane Gaussian smoothing with that kernel, borders replicated; sigma <= 0 returns the input.
+FloatImage gaussian_filter(const FloatImage& in, double sigma);
+
 // A box mean across `size` consecutive slices (odd; 1 = off), centred, the first and last slice replicated
 // beyond the stack. The axial PSF spans several z steps (FWHM 3.2 um at 20x / 0.5 and 488 nm, z step 1 um),
 // so this lowers the noise while barely widening it, where an in-plane mean blurs the undersampled lateral

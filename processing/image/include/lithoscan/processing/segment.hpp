@@ -44,8 +44,13 @@ struct SegmentParams {
   double carry = 0.5;        // adaptive: weight of the previous slice's pore-level fit (0 = none)
   double full_scale = 255.0; // largest preprocessed value (255 for 8-bit data or after equalization)
   // adaptive: deep slices are dim and noisy; where the occupancy's noise in the matrix (robust sigma) is above
-  // max_noise, the field is smoothed in-plane by a box of the smallest odd size that brings it down (up to
-  // max_smoothing px), so that noise does not turn into surfaces.
+  // max_noise, the field is smoothed in-plane so that noise does not turn into surfaces: `box`, by a box of
+  // the smallest odd size that brings it down (up to max_smoothing px; a 3 px box already divides white
+  // noise by 3); `gaussian`, by the Gaussian that divides it by exactly noise / max_noise (at most by
+  // max_smoothing), which keeps more of the thin fractures and more of the noise (BENCHMARKS.md "Smoothing
+  // the deep slices").
+  enum class Smoothing { box, gaussian };
+  Smoothing smoothing = Smoothing::box;
   double max_noise = 0.08;
   int max_smoothing = 9;
 };
@@ -79,7 +84,7 @@ class Segmenter {
   SegmentParams params_;
   std::optional<std::array<double, 6>> pore_fit_;   // previous slice's F(x, y) coefficients
   std::vector<double> pore_levels_, matrix_levels_, noise_levels_, coherence_;
-  std::vector<int> smoothing_;
+  std::vector<double> smoothing_;
   std::uint32_t slices_ = 0, no_pore_slices_ = 0;
   // global_otsu: histogram of every value over [0, full_scale] (sign-adjusted).
   std::vector<double> hist_;
