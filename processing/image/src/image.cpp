@@ -106,7 +106,7 @@ FloatImage mean_filter(const FloatImage& in, int size) {
 
 namespace {
 int gaussian_size(double sigma) { return 2 * static_cast<int>(std::ceil(3.0 * sigma)) + 1; }
-// Sum of the squared weights of the 1D kernel: the factor by which it divides white noise's variance.
+// Sum of the squared weights of the 1D kernel: what it multiplies white noise's variance by along one axis.
 double squared_weights(double sigma) {
   const cv::Mat k = cv::getGaussianKernel(gaussian_size(sigma), sigma, CV_64F);
   return k.dot(k);
