@@ -28,6 +28,11 @@ if(TARGET lithoscan_test_support)
   set_target_properties(bench_wakeup PROPERTIES RUNTIME_OUTPUT_DIRECTORY "${CMAKE_BINARY_DIR}/bench")
   target_link_libraries(bench_wakeup PRIVATE lithoscan::core fmt::fmt Threads::Threads)
   lithoscan_target_warnings(bench_wakeup)
+  # What a first touch of memory costs, with huge pages and without (BENCHMARKS.md, "One arena").
+  add_executable(bench_fresh_memory bench_fresh_memory.cpp)
+  set_target_properties(bench_fresh_memory PROPERTIES RUNTIME_OUTPUT_DIRECTORY "${CMAKE_BINARY_DIR}/bench")
+  target_link_libraries(bench_fresh_memory PRIVATE fmt::fmt)
+  lithoscan_target_warnings(bench_fresh_memory)
 endif()
 
 lithoscan_benchmark(bench_confocal SOURCES bench_confocal.cpp

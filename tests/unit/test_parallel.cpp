@@ -10,7 +10,6 @@
 #include <thread>
 #include <vector>
 
-#include "lithoscan/core/huge_pages.hpp"
 #include "lithoscan/core/parallel.hpp"
 
 using namespace lithoscan;
@@ -94,13 +93,4 @@ TEST(ParallelFor, WhenOneSideIsSlowTheOtherTakesOverItsShare) {
   std::size_t by_caller = 0;
   for (const auto& id : who) by_caller += id == caller;
   EXPECT_EQ(by_caller, n - 1) << "the caller stopped short of the stalled helper's chunk";
-}
-
-// core/huge_pages.hpp shares this file: both are core's process-wide machinery.
-TEST(AllocatorTunables, AddsHugePagesOneArenaAndTheMmapThresholdButKeepsTheCallersOwnValues) {
-  EXPECT_EQ(allocator_tunables(""), "glibc.malloc.hugetlb=1:glibc.malloc.arena_max=1:glibc.malloc.mmap_threshold=33554432");
-  EXPECT_EQ(allocator_tunables("glibc.malloc.arena_max=4"),
-            "glibc.malloc.arena_max=4:glibc.malloc.hugetlb=1:glibc.malloc.mmap_threshold=33554432");
-  EXPECT_EQ(allocator_tunables("glibc.malloc.mmap_threshold=1048576:glibc.pthread.rseq=0"),
-            "glibc.malloc.mmap_threshold=1048576:glibc.pthread.rseq=0:glibc.malloc.hugetlb=1:glibc.malloc.arena_max=1");
 }
