@@ -32,10 +32,11 @@ struct Options {
   // preprocessing
   bool equalize = false, clahe = false;
   double clahe_clip = 2.0;
-  int clahe_tiles = 8, mean = 1, z_mean = 3;
+  int clahe_tiles = 8, mean = 1, z_mean = 3, z_mean_max = 7;
+  double z_noise = 0.08;
   // segmentation
-  std::string segment = "adaptive", pores = "bright", smoothing = "box";
-  double threshold = 0.0, level = 0.5, min_separation = 4.0, min_coherence = 0.4, carry = 0.5, max_noise = 0.08;
+  std::string segment = "adaptive", pores = "bright", smoothing = "gaussian";
+  double threshold = 0.0, level = 0.5, min_separation = 4.0, min_coherence = 0.4, carry = 0.5, max_noise = 0.065;
   int tiles = 16, matrix_window = 0;
   bool boost = false;
   double boost_radius = 2.0, boost_radius_z = 2.0, boost_min_peak = 0.3;
@@ -92,6 +93,12 @@ Result<confocal::ReconstructParams> build_params(const Options& o) {
   if (o.given("--mean") || !o.paper) p.preprocess.mean_size = o.mean;
   if (o.z_mean < 1 || o.z_mean > 15 || o.z_mean % 2 == 0) return fail(bad(fmt::format("--z-mean {} must be an odd number of slices from 1 to 15", o.z_mean)));
   p.z_mean = o.z_mean;
+  if (o.z_mean_max < 1 || o.z_mean_max > 15 || o.z_mean_max % 2 == 0) {
+    return fail(bad(fmt::format("--z-mean-max {} must be an odd number of slices from 1 to 15 (at most --z-mean keeps the window fixed)", o.z_mean_max)));
+  }
+  p.z_mean_max = o.z_mean_max;
+  if (!(o.z_noise > 0 && o.z_noise < 1)) return fail(bad(fmt::format("--z-noise {} must be above 0 and below 1", o.z_noise)));
+  p.z_noise = o.z_noise;
   auto seg = image::parse_segment_method(o.segment);
   if (!seg) return fail(seg.error());
   p.segment.method = *seg;
@@ -450,6 +457,8 @@ const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   cmd->add_option("--clahe-tiles", o->clahe_tiles, "CLAHE tiles per side")->capture_default_str()->group(pre);
   cmd->add_option("--mean", o->mean, "Mean filter size (odd; 1 = off)")->capture_default_str()->group(pre);
   cmd->add_option("--z-mean", o->z_mean, "Mean across this many slices (odd; 1 = off)")->capture_default_str()->group(pre);
+  cmd->add_option("--z-mean-max", o->z_mean_max, "Adaptive: widen the z mean up to this many slices where the noise is above --z-noise (<= --z-mean: fixed)")->capture_default_str()->group(pre);
+  cmd->add_option("--z-noise", o->z_noise, "Adaptive: occupancy noise above which the z mean widens")->capture_default_str()->group(pre);
   auto* sg = "Segmentation";
   cmd->add_option("--segment", o->segment, "adaptive, threshold or global-otsu")->capture_default_str()->group(sg);
   cmd->add_option("--threshold", o->threshold, "Given threshold on the preprocessed intensity (implies --segment threshold)")->group(sg);
@@ -461,7 +470,7 @@ const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   cmd->add_option("--min-coherence", o->min_coherence, "Adaptive: share of bright pixels with a bright neighbour below which a slice is noise")->capture_default_str()->group(sg);
   cmd->add_option("--carry", o->carry, "Adaptive: weight of the previous slice's pore level")->capture_default_str()->group(sg);
   cmd->add_option("--max-noise", o->max_noise, "Adaptive: occupancy noise above which a slice is smoothed (0 = never)")->capture_default_str()->group(sg);
-  cmd->add_option("--smoothing", o->smoothing, "Adaptive: box (the smallest odd box under --max-noise) or gaussian (exactly down to it)")->capture_default_str()->group(sg);
+  cmd->add_option("--smoothing", o->smoothing, "Adaptive: gaussian (exactly down to --max-noise) or box (the smallest odd box under it)")->capture_default_str()->group(sg);
   cmd->add_flag("--boost,!--no-boost", o->boost, "Adaptive: thin-structure boost (fractures keep a surface at half their peak)")->group(sg);
   cmd->add_option("--boost-radius", o->boost_radius, "Adaptive: in-plane radius of the local peak (um)")->capture_default_str()->group(sg);
   cmd->add_option("--boost-radius-z", o->boost_radius_z, "Adaptive: z radius of the local peak (um)")->capture_default_str()->group(sg);

@@ -122,7 +122,7 @@ TEST(ReconstructCli, TheOtherMethodAndTheStageSwitchesAreHonoured) {
   EXPECT_FALSE(std::filesystem::exists(dir / "g/preview.png"));
 }
 
-TEST(ReconstructCli, TheSmoothingOfNoisySlicesIsABoxByDefaultAndANoiseMatchedGaussianWhenAsked) {
+TEST(ReconstructCli, TheSmoothingOfNoisySlicesIsANoiseMatchedGaussianByDefaultAndABoxWhenAsked) {
   // --max-noise 0.01 is below every slice's noise, so every slice is smoothed: a box is an odd side of
   // 3 px or more, the Gaussian a sigma of a fraction of a pixel to a few.
   test::TempDir dir;
@@ -132,8 +132,8 @@ TEST(ReconstructCli, TheSmoothingOfNoisySlicesIsABoxByDefaultAndANoiseMatchedGau
     EXPECT_EQ(r.exit_code, 0) << r.err;
     return nlohmann::json::parse(read_file(dir / name / "report.json").value())["segmentation"];
   };
-  const auto box = smoothing_of("", "box");
-  const auto gauss = smoothing_of("--smoothing gaussian", "gauss");
+  const auto box = smoothing_of("--smoothing box", "box");
+  const auto gauss = smoothing_of("", "gauss");
   EXPECT_EQ(box["smoothing"], "box");
   EXPECT_EQ(gauss["smoothing"], "gaussian");
   ASSERT_FALSE(box["smoothing_px_per_slice"].empty());
@@ -145,6 +145,32 @@ TEST(ReconstructCli, TheSmoothingOfNoisySlicesIsABoxByDefaultAndANoiseMatchedGau
     EXPECT_GT(g, 0.0) << i;
     EXPECT_LT(g, b) << i;  // a box of side b divides white noise by b; the Gaussian for that is narrower
   }
+}
+
+TEST(ReconstructCli, TheZMeanWidensWhereTheNoiseIsAboveZNoiseAndStaysFixedWhenAskedTo) {
+  test::TempDir dir;
+  auto segmentation_of = [&](const std::string& extra, const std::string& name) {
+    auto r = test::run(cli() + " reconstruct " + (sim_run() / "stack.ome.tif").string() + " --no-texture --no-preview --quiet " + extra +
+                       " --out " + (dir / name).string());
+    EXPECT_EQ(r.exit_code, 0) << r.err;
+    return nlohmann::json::parse(read_file(dir / name / "report.json").value());
+  };
+  // --z-noise 0.001 is below every slice's noise: from the second slice on, the window is the widest.
+  const auto wide = segmentation_of("--z-noise 0.001 --z-mean-max 9", "wide");
+  const auto& sizes = wide["segmentation"]["z_mean_per_slice"];
+  ASSERT_GE(sizes.size(), 3u);
+  EXPECT_EQ(sizes[0], 3);
+  for (std::size_t i = 1; i < sizes.size(); ++i) EXPECT_EQ(sizes[i], 9) << i;
+  EXPECT_EQ(wide["parameters"]["preprocess"]["z_mean_max_slices"], 9);
+  // The wider mean lowers the noise the segmentation measures.
+  const auto fixed = segmentation_of("--z-noise 0.001 --z-mean-max 3", "fixed");
+  for (const auto& z : fixed["segmentation"]["z_mean_per_slice"]) EXPECT_EQ(z, 3);
+  const auto& nw = wide["segmentation"]["noise_per_slice"];
+  const auto& nf = fixed["segmentation"]["noise_per_slice"];
+  ASSERT_EQ(nw.size(), nf.size());
+  double sum_w = 0, sum_f = 0;
+  for (std::size_t i = 1; i < nw.size(); ++i) sum_w += nw[i].get<double>(), sum_f += nf[i].get<double>();
+  EXPECT_LT(sum_w, 0.8 * sum_f);
 }
 
 TEST(ReconstructCli, EveryBadInputExitsTwoWithOneMessageAndLeavesNothing) {
@@ -194,6 +220,9 @@ TEST(ReconstructCli, EveryBadInputExitsTwoWithOneMessageAndLeavesNothing) {
   expect_bad_input((sim_run() / "stack.ome.tif").string() + " --channel 7", "out of range", out);
   expect_bad_input((dir / "plain.tif").string() + " --voxel-size 1,1,1 --smoothing median", "allowed: box, gaussian", out);
   expect_bad_input((dir / "plain.tif").string() + " --voxel-size 1,1,1 --max-noise -0.1", "--max-noise -0.1 must be", out);
+  expect_bad_input((dir / "plain.tif").string() + " --voxel-size 1,1,1 --z-mean-max 4", "--z-mean-max 4 must be an odd number", out);
+  expect_bad_input((dir / "plain.tif").string() + " --voxel-size 1,1,1 --z-mean-max 17", "--z-mean-max 17 must be an odd number", out);
+  expect_bad_input((dir / "plain.tif").string() + " --voxel-size 1,1,1 --z-noise 0", "--z-noise 0 must be above 0", out);
   test::write_text(dir / "truth.json", "{}");
   expect_bad_input((sim_run() / "stack.ome.tif").string() + " --truth " + (dir / "truth.json").string(), "ground-truth", out);
   // An output folder that holds other files is not touched.

@@ -130,6 +130,50 @@ TEST(Image, TheNoiseMatchedGaussianDividesWhiteNoiseByTheAskedFactor) {
   for (float v : image::gaussian_filter(flat, 1.3).pixels) ASSERT_NEAR(v, 3.5f, 1e-5f);
 }
 
+TEST(Image, TheZMeanAveragesTheWindowOfEachSliceAsItIsSetAndReplicatesTheEnds) {
+  // Slice z holds the value z * z everywhere (not linear, so a wrong window gives a wrong mean).
+  constexpr int kSlices = 12;
+  auto slice = [](int z) { return image::FloatImage(3, 2, static_cast<float>(z * z)); };
+  auto expected = [](int z, int size) {
+    double sum = 0;
+    for (int k = -size / 2; k <= size / 2; ++k) {
+      const int c = std::clamp(z + k, 0, kSlices - 1);
+      sum += c * c;
+    }
+    return sum / size;
+  };
+  // The window of each emitted slice: 3, widening to 7, then back to 5.
+  auto window_of = [](int z) { return z < 4 ? 3 : z < 8 ? 7 : 5; };
+  image::ZMean zm(3, 7);
+  std::vector<image::FloatImage> out;
+  auto take = [&](std::vector<image::FloatImage> ready) {
+    for (auto& r : ready) {
+      out.push_back(std::move(r));
+      zm.set_size(window_of(static_cast<int>(out.size())));  // decided after each slice, as the reconstructor does
+    }
+  };
+  for (int z = 0; z < kSlices; ++z) {
+    take(zm.push(slice(z)));
+    // The delay is that of the widest window: slice z - 3 is out once slice z is in.
+    EXPECT_EQ(static_cast<int>(out.size()), std::max(0, z - 2)) << z;
+  }
+  for (image::FloatImage f; zm.flush_one(f);) {
+    out.push_back(std::move(f));
+    zm.set_size(window_of(static_cast<int>(out.size())));
+  }
+  ASSERT_EQ(static_cast<int>(out.size()), kSlices);
+  for (int z = 0; z < kSlices; ++z) {
+    for (float v : out[static_cast<std::size_t>(z)].pixels) ASSERT_NEAR(v, expected(z, window_of(z)), 1e-3) << "slice " << z;
+  }
+  // set_size() is clamped to the widest window; a fixed window has the delay of its own size.
+  image::ZMean capped(3, 5);
+  capped.set_size(9);
+  EXPECT_EQ(capped.size(), 5);
+  image::ZMean fixed(3);
+  EXPECT_TRUE(fixed.push(slice(0)).empty());
+  EXPECT_EQ(fixed.push(slice(1)).size(), 1u);
+}
+
 TEST(Image, ClaheKeepsSizeAndTypeAndRaisesLocalContrast) {
   std::vector<std::uint8_t> values(64 * 64);
   for (std::size_t i = 0; i < values.size(); ++i) values[i] = static_cast<std::uint8_t>(100 + (i % 7));  // a faint pattern

@@ -52,7 +52,9 @@ nlohmann::json ReconstructParams::to_json() const {
                      {"clahe_clip_limit", preprocess.clahe_params.clip_limit},
                      {"clahe_tiles", preprocess.clahe_params.tiles},
                      {"mean_filter_size", preprocess.mean_size},
-                     {"z_mean_slices", z_mean}};
+                     {"z_mean_slices", z_mean},
+                     {"z_mean_max_slices", std::max(z_mean, z_mean_max)},
+                     {"z_noise", z_noise}};
   j["segmentation"] = {{"method", image::segment_method_name(segment.method)},
                        {"pores", segment.pores_bright ? "bright" : "dark"},
                        {"threshold", segment.threshold},
@@ -102,6 +104,7 @@ struct StackReconstructor::State {
   std::unique_ptr<image::Segmenter> segmenter;
   std::unique_ptr<image::ThinStructureBoost> boost;
   std::unique_ptr<image::ZMean> zmean;
+  std::vector<int> z_sizes;                             // the z window of each segmented slice
   std::unique_ptr<mesh::StreamingMarchingCubes> mc;
   std::unique_ptr<mesh::StreamingOptimizer> opt;        // eq. 8 slab by slab (mc with the energy optimiser)
   mesh::Components components;                          // the faces so far, joined as they come
@@ -162,6 +165,8 @@ void StackReconstructor::segment_and_feed(image::FloatImage filtered) {
   const auto t_seg = Clock::now();
   image::SegmentedSlice seg = s.segmenter->next(std::move(filtered));
   s.iso = seg.iso;
+  s.z_sizes.push_back(s.zmean->size());
+  adapt_z_window(s);
   if (s.boost) {
     auto ready = s.boost->push(std::move(seg.field));
     s.segment_s += since(t_seg);
@@ -170,6 +175,18 @@ void StackReconstructor::segment_and_feed(image::FloatImage filtered) {
     s.segment_s += since(t_seg);
     feed(std::move(seg.field));
   }
+}
+
+void StackReconstructor::adapt_z_window(State& s) const {
+  const int zmax = std::max(params_.z_mean, params_.z_mean_max);
+  if (zmax <= params_.z_mean || params_.segment.method != image::SegmentMethod::adaptive || !(params_.z_noise > 0)) return;
+  // White noise falls as 1 / sqrt(window): the noise of one slice, then the smallest window that brings
+  // it to the target.
+  const double target = params_.z_noise;
+  const double single = s.segmenter->last_noise() * std::sqrt(static_cast<double>(s.zmean->size()));
+  int k = std::max(1, params_.z_mean);
+  while (k < zmax && single / std::sqrt(static_cast<double>(k)) > target) k += 2;
+  s.zmean->set_size(std::min(k, zmax));
 }
 
 void StackReconstructor::feed(image::FloatImage field) {
@@ -305,7 +322,7 @@ Result<void> StackReconstructor::consume(const Frame& slice, std::uint32_t index
     auto seg = params_.segment;
     seg.full_scale = params_.preprocess.equalize ? 255.0 : s.full_scale;
     s.segmenter = std::make_unique<image::Segmenter>(seg);
-    s.zmean = std::make_unique<image::ZMean>(params_.z_mean);
+    s.zmean = std::make_unique<image::ZMean>(params_.z_mean, seg.method == image::SegmentMethod::adaptive ? params_.z_mean_max : 0);
     if (params_.boost && seg.method == image::SegmentMethod::adaptive) {
       auto bp = params_.boost_params;
       bp.radius_xy = std::max(1, static_cast<int>(std::lround(params_.boost_radius_um / std::min(s.voxel.x_um, s.voxel.y_um))));
@@ -412,7 +429,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   // The isosurface (its vertices are the point cloud of the boundaries).
   report_progress("surface", 0.0);
   auto t = Clock::now();
-  for (auto& ready : s.zmean->flush()) segment_and_feed(std::move(ready));
+  for (image::FloatImage ready; s.zmean->flush_one(ready);) segment_and_feed(std::move(ready));
   if (s.boost) {
     for (auto& ready : s.boost->flush()) feed(std::move(ready));
   }
@@ -721,6 +738,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   r["holes"] = holes_json;
   r["quality"] = quality.to_json();
   r["segmentation"] = s.segmenter->summary();
+  r["segmentation"]["z_mean_per_slice"] = s.z_sizes;
   r["segmentation"]["porosity"] = porosity;
   r["metrics"] = metrics_json;
   r["metrics_s"] = metrics_s;

@@ -150,17 +150,17 @@ FloatImage ZMean::average(std::size_t e, std::size_t known) const {
 
 std::vector<FloatImage> ZMean::push(FloatImage slice) {
   std::vector<FloatImage> out;
-  if (r_ == 0) {
+  if (rmax_ == 0) {
     out.push_back(std::move(slice));
     return out;
   }
   window_.push_back(std::move(slice));
   ++pushed_;
-  while (pushed_ >= emitted_ + r_ + 1) {
+  while (pushed_ >= emitted_ + rmax_ + 1) {
     out.push_back(average(emitted_, pushed_));
     ++emitted_;
-    // Keep slices from emitted_ - r_ on (and slice 0 while the start is replicated).
-    while (emitted_ > r_ && base_ < emitted_ - r_) {
+    // Keep slices from emitted_ - rmax_ on (and slice 0 while the start is replicated).
+    while (emitted_ > rmax_ && base_ < emitted_ - rmax_) {
       window_.erase(window_.begin());
       ++base_;
     }
@@ -170,8 +170,14 @@ std::vector<FloatImage> ZMean::push(FloatImage slice) {
 
 std::vector<FloatImage> ZMean::flush() {
   std::vector<FloatImage> out;
-  while (r_ > 0 && emitted_ < pushed_) out.push_back(average(emitted_++, pushed_));
+  for (FloatImage f; flush_one(f);) out.push_back(std::move(f));
   return out;
+}
+
+bool ZMean::flush_one(FloatImage& out) {
+  if (rmax_ == 0 || emitted_ >= pushed_) return false;
+  out = average(emitted_++, pushed_);
+  return true;
 }
 
 Result<FloatImage> preprocess(const Frame& in, const PreprocessParams& params, PreprocessTimes* times) {

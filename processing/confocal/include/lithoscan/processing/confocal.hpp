@@ -60,6 +60,12 @@ struct ReconstructParams {
   std::optional<VoxelSize> voxel;
   image::PreprocessParams preprocess{.equalize = false, .clahe = false, .clahe_params = {}, .mean_size = 1};
   int z_mean = 3;                        // box mean across this many slices before segmentation (1 = off)
+  // Adaptive segmentation: the window widens (odd, up to z_mean_max; <= z_mean keeps it fixed) where the
+  // last slice's occupancy noise in the matrix is above z_noise. The axial PSF spans about three z steps,
+  // so a wider z mean costs less detail than the in-plane smoothing (segment.max_noise), which takes what
+  // is left. The delay grows to z_mean_max / 2 slices.
+  int z_mean_max = 7;
+  double z_noise = 0.08;
   image::SegmentParams segment{};
   // Adaptive segmentation only: thin structures (fractures) keep a surface at half their blurred peak.
   bool boost = false;                    // off by default: measured, it adds false surfaces on bright grains
@@ -120,6 +126,7 @@ class StackReconstructor final : public processing::SliceConsumer {
  private:
   struct State;
   void segment_and_feed(image::FloatImage filtered);  // segmentation, boost, marching cubes
+  void adapt_z_window(State& s) const;               // the z window of the next slices, from the last one's noise
   void feed(image::FloatImage field);                  // a segmented (and boosted) slice into marching cubes
   void start_surface(State& s, float iso);             // the marching cubes (and streaming optimiser) start
   void optimize_streamed(State& s, bool last);         // eq. 8 on the slabs whose vertices are final

@@ -44,14 +44,14 @@ struct SegmentParams {
   double carry = 0.5;        // adaptive: weight of the previous slice's pore-level fit (0 = none)
   double full_scale = 255.0; // largest preprocessed value (255 for 8-bit data or after equalization)
   // adaptive: deep slices are dim and noisy; where the occupancy's noise in the matrix (robust sigma) is above
-  // max_noise, the field is smoothed in-plane so that noise does not turn into surfaces: `box`, by a box of
-  // the smallest odd size that brings it down (up to max_smoothing px; a 3 px box already divides white
-  // noise by 3); `gaussian`, by the Gaussian that divides it by exactly noise / max_noise (at most by
-  // max_smoothing), which keeps more of the thin fractures and more of the noise (BENCHMARKS.md "Smoothing
-  // the deep slices").
+  // max_noise, the field is smoothed in-plane so that noise does not turn into surfaces: `gaussian` (the
+  // default), by the Gaussian that divides it by exactly noise / max_noise (at most by max_smoothing);
+  // `box`, by a box of the smallest odd size that brings it down (up to max_smoothing px; a 3 px box
+  // already divides white noise by 3, where 1.2 would do, and thin fractures vanish). BENCHMARKS.md
+  // "A z window that widens with the noise" measures both.
   enum class Smoothing { box, gaussian };
-  Smoothing smoothing = Smoothing::box;
-  double max_noise = 0.08;
+  Smoothing smoothing = Smoothing::gaussian;
+  double max_noise = 0.065;
   int max_smoothing = 9;
 };
 
@@ -77,6 +77,8 @@ class Segmenter {
 
   // Per-slice diagnostics for report.json (pore and matrix levels, slices without pores).
   [[nodiscard]] nlohmann::json summary() const;
+  // The occupancy's noise in the matrix of the last slice (adaptive; before its in-plane smoothing).
+  [[nodiscard]] double last_noise() const noexcept { return noise_levels_.empty() ? 0.0 : noise_levels_.back(); }
 
  private:
   SegmentedSlice adaptive(const FloatImage& slice);
