@@ -5,6 +5,7 @@
 
 #include <tiffio.h>
 
+#include <cmath>
 #include <fstream>
 
 #include <nlohmann/json.hpp>
@@ -161,6 +162,8 @@ TEST(ReconstructCli, TheZMeanWidensWhereTheNoiseIsAboveZNoiseAndStaysFixedWhenAs
   ASSERT_GE(sizes.size(), 3u);
   EXPECT_EQ(sizes[0], 3);
   for (std::size_t i = 1; i < sizes.size(); ++i) EXPECT_EQ(sizes[i], 9) << i;
+  // On the simulator's white noise the widening does lower the noise, so it is never stopped.
+  EXPECT_TRUE(wide["segmentation"]["z_widening_stopped_at_slice"].is_null()) << wide["segmentation"]["z_widenings"];
   EXPECT_EQ(wide["parameters"]["preprocess"]["z_mean_max_slices"], 9);
   // The wider mean lowers the noise the segmentation measures.
   const auto fixed = segmentation_of("--z-noise 0.001 --z-mean-max 3", "fixed");
@@ -261,6 +264,17 @@ TEST(ReconstructCli, RealConfocalStacksGivePlausibleSurfaces) {
   j = nlohmann::json::parse(r.out);
   EXPECT_GT(j["counts"]["faces"].get<int>(), 1000);
   EXPECT_EQ(j["quality"]["non_manifold_edges"].get<int>(), 0);
+  {
+    // Its noise does not fall when the z mean widens (the lines are thin along z, and the noise is not
+    // independent from slice to slice): the widening stops, and the window is 3 again after it.
+    const auto& seg = j["segmentation"];
+    ASSERT_FALSE(seg["z_widening_stopped_at_slice"].is_null()) << seg["z_widenings"];
+    const auto stop = seg["z_widening_stopped_at_slice"].get<std::size_t>();
+    ASSERT_LT(stop + 1, seg["z_mean_per_slice"].size());
+    for (std::size_t i = stop + 1; i < seg["z_mean_per_slice"].size(); ++i) EXPECT_EQ(seg["z_mean_per_slice"][i], 3) << i;
+    const auto& last = seg["z_widenings"].back();
+    EXPECT_GT(last["noise_ratio"].get<double>(), std::sqrt(last["expected"].get<double>()));
+  }
   // A plant embryo without a voxel size in the file (CC-BY-4.0; read from ../shared when it is there).
   if (std::filesystem::exists(shared("microscopy/arabidopsis-embryo.tif"))) {
     r = test::run(cli() + " reconstruct " + shared("microscopy/arabidopsis-embryo.tif").string() + " --voxel-size 1,1,1 --quiet --json --out " +

@@ -105,6 +105,10 @@ struct StackReconstructor::State {
   std::unique_ptr<image::ThinStructureBoost> boost;
   std::unique_ptr<image::ZMean> zmean;
   std::vector<int> z_sizes;                             // the z window of each segmented slice
+  double z_last_noise = 0.0;                            // the noise of the slice before, and its window
+  int z_last_size = 0;
+  nlohmann::json z_steps = nlohmann::json::array();     // each widening: slice, windows, noise ratio measured and expected
+  std::optional<std::uint32_t> z_stopped;               // the slice where a widening did not lower the noise
   std::unique_ptr<mesh::StreamingMarchingCubes> mc;
   std::unique_ptr<mesh::StreamingOptimizer> opt;        // eq. 8 slab by slab (mc with the energy optimiser)
   mesh::Components components;                          // the faces so far, joined as they come
@@ -180,12 +184,28 @@ void StackReconstructor::segment_and_feed(image::FloatImage filtered) {
 void StackReconstructor::adapt_z_window(State& s) const {
   const int zmax = std::max(params_.z_mean, params_.z_mean_max);
   if (zmax <= params_.z_mean || params_.segment.method != image::SegmentMethod::adaptive || !(params_.z_noise > 0)) return;
-  // White noise falls as 1 / sqrt(window): the noise of one slice, then the smallest window that brings
-  // it to the target.
-  const double target = params_.z_noise;
-  const double single = s.segmenter->last_noise() * std::sqrt(static_cast<double>(s.zmean->size()));
+  const double noise = s.segmenter->last_noise();
+  const int used = s.zmean->size();  // the window of the slice just segmented
+  // White noise falls as 1 / sqrt(window). Where a wider window did not lower the noise by at least half
+  // that (in log terms), the noise is not independent from slice to slice, or the structures are thin
+  // along z and lose their contrast: the window goes back to z_mean for the rest of the stack.
+  if (!s.z_stopped && s.z_last_size > 0 && used > s.z_last_size && s.z_last_noise > 0) {
+    const double expected = std::sqrt(static_cast<double>(s.z_last_size) / used);
+    const double ratio = noise / s.z_last_noise;
+    s.z_steps.push_back({{"slice", s.z_sizes.size() - 1}, {"from", s.z_last_size}, {"to", used},
+                         {"noise_ratio", std::round(ratio * 1000.0) / 1000.0}, {"expected", std::round(expected * 1000.0) / 1000.0}});
+    if (ratio > std::sqrt(expected)) s.z_stopped = static_cast<std::uint32_t>(s.z_sizes.size() - 1);
+  }
+  s.z_last_noise = noise;
+  s.z_last_size = used;
+  if (s.z_stopped) {
+    s.zmean->set_size(params_.z_mean);
+    return;
+  }
+  // The noise of one slice, then the smallest window that brings it to the target.
+  const double single = noise * std::sqrt(static_cast<double>(used));
   int k = std::max(1, params_.z_mean);
-  while (k < zmax && single / std::sqrt(static_cast<double>(k)) > target) k += 2;
+  while (k < zmax && single / std::sqrt(static_cast<double>(k)) > params_.z_noise) k += 2;
   s.zmean->set_size(std::min(k, zmax));
 }
 
@@ -739,6 +759,8 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   r["quality"] = quality.to_json();
   r["segmentation"] = s.segmenter->summary();
   r["segmentation"]["z_mean_per_slice"] = s.z_sizes;
+  r["segmentation"]["z_widenings"] = s.z_steps;
+  r["segmentation"]["z_widening_stopped_at_slice"] = s.z_stopped ? nlohmann::json(*s.z_stopped) : nlohmann::json(nullptr);
   r["segmentation"]["porosity"] = porosity;
   r["metrics"] = metrics_json;
   r["metrics_s"] = metrics_s;
