@@ -100,6 +100,7 @@ Eigen::Vector3d Ellipsoid::surface_point(double theta, double phi) const noexcep
 
 void PoreModel::build_index(double padding_um) {
   const Eigen::Vector3d pad = Eigen::Vector3d::Constant(std::max(0.0, padding_um));
+  padding_ = std::max(0.0, padding_um);
   all_.resize(ellipsoids.size());
   std::iota(all_.begin(), all_.end(), 0);
   bins_.clear();

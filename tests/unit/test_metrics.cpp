@@ -103,6 +103,38 @@ TEST(Metrics, TruthSamplesCoverTheAreaOfTheSurfaceOnceInsideTheVolume) {
   EXPECT_NEAR(metrics::sample_truth_surface(half, 0.2).area(), 2.0 * kPi * 25.0, 0.03 * 2.0 * kPi * 25.0);
 }
 
+TEST(Metrics, TheDistanceToTheTruthIsToTheUnionsBoundaryInsideOverlappingPoresToo) {
+  // Two overlapping spheres and, far off, a tilted disk whose bounding box still holds the point p
+  // between the spheres' centres. Each sphere's closest point to p lies inside the other sphere, so it
+  // is not on the union's boundary; the boundary nearest p is the circle where the spheres meet
+  // (radius sqrt(25 - 4)). The disk's closest point is on the boundary but 42 um away, and it used to be
+  // taken as the answer.
+  PoreModel m;
+  Ellipsoid a, b, disk;
+  a.semi_axes = b.semi_axes = Eigen::Vector3d::Constant(5.0);
+  a.center = Eigen::Vector3d(20, 20, 20);
+  b.center = Eigen::Vector3d(24, 20, 20);
+  a.component = b.component = 0;
+  disk.center = Eigen::Vector3d(20, 20, 80);
+  disk.semi_axes = Eigen::Vector3d(100, 100, 1);
+  disk.axes = Eigen::AngleAxisd(kPi / 4, Eigen::Vector3d::UnitX()).toRotationMatrix();
+  disk.kind = PoreKind::fracture;
+  disk.component = 1;
+  m.ellipsoids = {a, b, disk};
+  m.extent_um = {200, 200, 200};
+  m.build_index(3.0);
+  const Eigen::Vector3d p(22, 20, 20);
+  ASSERT_EQ(m.candidates(p).size(), 3u);  // the disk's box holds p
+  const auto samples = metrics::sample_truth_surface(m, 0.25);
+  const metrics::TruthDistance to_truth(m, samples);
+  const auto hit = to_truth.query(p);
+  EXPECT_NEAR(hit.distance, std::sqrt(21.0), 0.2);
+  EXPECT_NE(hit.ellipsoid, 2);
+  // Where a candidate's closest point is on the boundary and near, the answer stays exact.
+  const Eigen::Vector3d outside(12, 20, 20);
+  EXPECT_NEAR(to_truth.query(outside).distance, 3.0, 1e-9);
+}
+
 TEST(Metrics, AFaithfulSphereScoresNearlyPerfectAndAShiftedOneDoesNot) {
   const Eigen::Vector3d c(16.2, 15.7, 16.4);
   const auto truth = sphere_truth(c, 10.0, 40.0);

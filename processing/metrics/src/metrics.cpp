@@ -222,26 +222,33 @@ TruthDistance::TruthDistance(const PoreModel& truth, const SurfaceSamples& sampl
 TruthDistance::Hit TruthDistance::query(const Eigen::Vector3d& p) const {
   Hit hit{kInf, -1};
   if (samples_.points.empty()) return hit;
-  // Exact distances to the ellipsoids near p (the index is padded, so every ellipsoid within the padding
-  // is a candidate), where the closest point lies on the union's boundary.
+  // Exact distances to the ellipsoids near p, where the closest point lies on the union's boundary. That
+  // is the answer when it is within the index's padding (every ellipsoid that near is a candidate) and no
+  // nearer candidate had its closest point inside another ellipsoid (the union's boundary may then pass
+  // nearer, on a part of that ellipsoid or on another one).
+  bool exact = true;
   auto try_ellipsoid = [&](std::int32_t k) {
     Eigen::Vector3d q;
     const double d = distance_to_ellipsoid(truth_.ellipsoids[static_cast<std::size_t>(k)], p, &q);
     if (d >= hit.distance) return;
     for (auto o : truth_.candidates(q)) {
-      if (o != k && truth_.ellipsoids[static_cast<std::size_t>(o)].implicit(q) < -1e-9) return;
+      if (o != k && truth_.ellipsoids[static_cast<std::size_t>(o)].implicit(q) < -1e-9) {
+        exact = false;
+        return;
+      }
     }
     hit.distance = d;
     hit.ellipsoid = k;
   };
   for (auto k : truth_.candidates(p)) try_ellipsoid(k);
-  if (hit.ellipsoid >= 0) return hit;
-  // Farther than the padding, or inside where the nearest boundary point is not on a candidate: the
-  // nearest surface sample, by rings of cells outward until the ring is farther than the best so far.
+  if (hit.ellipsoid >= 0 && exact && hit.distance <= truth_.index_padding()) return hit;
+  // Otherwise the nearest surface sample too, by rings of cells outward until the ring is farther than
+  // the best so far. (Taking the candidates' answer when it was not exact put model pieces inside a
+  // cluster of overlapping pores hundreds of micrometres from the truth: the far side of a large one.)
   const GridBuilder g{origin_, cell_, dims_};
   const auto c = g.cell_of(p);
-  double best2 = kInf;
-  std::uint32_t best_i = 0;
+  double best2 = hit.ellipsoid >= 0 ? hit.distance * hit.distance : kInf;
+  std::int64_t best_i = -1;
   const int max_ring = std::max({dims_[0], dims_[1], dims_[2]});
   for (int r = 0; r <= max_ring; ++r) {
     for (int z = c[2] - r; z <= c[2] + r; ++z) {
@@ -265,8 +272,9 @@ TruthDistance::Hit TruthDistance::query(const Eigen::Vector3d& p) const {
     // Cells of ring r + 1 are at least r * cell away (the point may sit anywhere in its own cell).
     if (best2 < kInf && std::sqrt(best2) <= r * cell_) break;
   }
+  if (best_i < 0) return hit;  // no sample nearer than the candidates' answer
   hit.distance = std::sqrt(best2);
-  hit.ellipsoid = samples_.ellipsoid[best_i];
+  hit.ellipsoid = samples_.ellipsoid[static_cast<std::size_t>(best_i)];
   try_ellipsoid(hit.ellipsoid);
   return hit;
 }

@@ -58,8 +58,10 @@ class PoreModel {
   // changing `ellipsoids` (load_json and label_components do). Without it they test every ellipsoid.
   // `padding_um` widens every ellipsoid's box (an imaging model that blurs needs its neighbourhood too).
   void build_index(double padding_um = 0.0);
-  // Indices of the ellipsoids whose bounding boxes may contain p.
+  // Indices of the ellipsoids whose bounding boxes may contain p: with the index, every ellipsoid whose
+  // surface is within index_padding() of p is among them.
   [[nodiscard]] const std::vector<std::int32_t>& candidates(const Eigen::Vector3d& p) const noexcept;
+  [[nodiscard]] double index_padding() const noexcept { return padding_; }
 
   // Inside the union of ellipsoids.
   [[nodiscard]] bool contains(const Eigen::Vector3d& p) const noexcept;
@@ -90,6 +92,7 @@ class PoreModel {
   std::vector<std::vector<std::int32_t>> bins_;    // uniform grid over the bounds of all ellipsoids
   Eigen::Vector3d bin_origin_ = Eigen::Vector3d::Zero();
   double bin_size_ = 0.0;
+  double padding_ = 0.0;
   std::array<int, 3> bin_count_{0, 0, 0};
   std::vector<std::int32_t> empty_;
 };
