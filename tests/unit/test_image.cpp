@@ -220,6 +220,35 @@ TEST(Image, AdaptiveSegmentationPutsTheSurfaceHalfWayUnderAttenuationAndVignetti
   }
 }
 
+TEST(Image, TheCarriedPoreLevelFollowsASlowFallButSteadiesAFastChange) {
+  // The signal falls by 1.5 % a slice (attenuation and bleaching). The carry blends in the previous
+  // slice's fit; unscaled, that held the level 1.5 % above this slice's (0.5 / (1 - 0.5 / 0.985) = 1.015
+  // in steady state), which moved every surface inward at depth. Scaled by the trend (up to 2 % a
+  // slice), it does not lag; a sudden drop to half (a slice where the pores are out of focus) is still
+  // steadied by the slices before.
+  const std::vector<Disk> disks{{40, 40, 12}, {150, 60, 9}, {100, 150, 15}, {170, 170, 10}, {30, 170, 8}, {110, 100, 6}};
+  auto level_alone = [&](const image::FloatImage& slice) {
+    image::SegmentParams no_carry;
+    no_carry.carry = 0.0;
+    image::Segmenter fresh(no_carry);
+    (void)fresh.next(slice);
+    return fresh.summary()["pore_level_per_slice"].back().get<double>();
+  };
+  auto last_level = [](const image::Segmenter& seg) { return seg.summary()["pore_level_per_slice"].back().get<double>(); };
+  image::Segmenter carried({});
+  image::FloatImage last;
+  for (int k = 0; k < 25; ++k) {
+    last = disks_slice(200, disks, 120.0, 16.0, std::pow(0.985, k), 0.4, 1.2, 5, false);
+    (void)carried.next(last);
+  }
+  ASSERT_GT(level_alone(last), 0.0);
+  EXPECT_NEAR(last_level(carried) / level_alone(last), 1.0, 0.004);
+  // Then one slice at half the level: the carried level stays well above that slice's own.
+  const auto dim = disks_slice(200, disks, 120.0, 16.0, 0.5 * std::pow(0.985, 24), 0.4, 1.2, 5, false);
+  (void)carried.next(dim);
+  EXPECT_GT(last_level(carried) / level_alone(dim), 1.3);
+}
+
 TEST(Image, AGlobalThresholdMissesTheSurfaceWhereTheAdaptiveOneDoesNot) {
   // The same disks at the field centre and corner under 40 % vignetting: one threshold for the slice puts
   // the corner disk's edge off by much more than the adaptive field does.

@@ -389,7 +389,15 @@ SegmentedSlice Segmenter::adaptive(const FloatImage& f) {
     if (!valid) {
       pore_q.c = *pore_fit_;  // no pores here: carry the previous slice's pore level
     } else if (pore_fit_ && params_.carry > 0.0) {
-      for (std::size_t k = 0; k < 6; ++k) pore_q.c[k] = (1.0 - params_.carry) * pore_q.c[k] + params_.carry * (*pore_fit_)[k];
+      // The previous slice's fit, scaled toward this slice's mean level by at most kMaxTrend: the carry
+      // still steadies the level against what changes fast (a slice where the pores are few or out of
+      // focus), without holding it back where it falls slowly with depth (attenuation and bleaching: about
+      // 1 % a slice on the phantom).
+      constexpr double kMaxTrend = 0.02;
+      Quadratic prev = pore_q;
+      prev.c = *pore_fit_;
+      const double scale = prev.mean() > 0 && pore_q.mean() > 0 ? std::clamp(pore_q.mean() / prev.mean(), 1.0 - kMaxTrend, 1.0 + kMaxTrend) : 1.0;
+      for (std::size_t k = 0; k < 6; ++k) pore_q.c[k] = (1.0 - params_.carry) * pore_q.c[k] + params_.carry * scale * (*pore_fit_)[k];
     }
   };
   blend_carry();
