@@ -53,7 +53,7 @@ nlohmann::json ReconstructParams::to_json() const {
                      {"clahe_tiles", preprocess.clahe_params.tiles},
                      {"mean_filter_size", preprocess.mean_size},
                      {"z_mean_slices", z_mean},
-                     {"z_mean_max_slices", std::max(z_mean, z_mean_max)},
+                     {"z_mean_max_slices", segment.method == image::SegmentMethod::adaptive ? std::max(z_mean, z_mean_max) : z_mean},
                      {"z_noise", z_noise}};
   j["segmentation"] = {{"method", image::segment_method_name(segment.method)},
                        {"pores", segment.pores_bright ? "bright" : "dark"},

@@ -168,12 +168,6 @@ std::vector<FloatImage> ZMean::push(FloatImage slice) {
   return out;
 }
 
-std::vector<FloatImage> ZMean::flush() {
-  std::vector<FloatImage> out;
-  for (FloatImage f; flush_one(f);) out.push_back(std::move(f));
-  return out;
-}
-
 bool ZMean::flush_one(FloatImage& out) {
   if (rmax_ == 0 || emitted_ >= pushed_) return false;
   out = average(emitted_++, pushed_);

@@ -294,13 +294,16 @@ SegmentedSlice Segmenter::adaptive(const FloatImage& f) {
   const double prior = 0.05 * window * window;
   std::vector<float> pore_grid(std::size_t{bw} * bh), matrix_grid(std::size_t{bw} * bh);
 
-  // Accumulates the block sums; `classify(x, y, value)` returns +1 pore interior, -1 clear matrix, 0 neither.
-  auto accumulate = [&](auto&& classify) {
+  // Accumulates the block sums. `make_classifier()` gives each block row its own classifier (they keep
+  // per-row state): begin_row(y, row, scratch), then classify(x, value) = +1 pore interior, -1 clear
+  // matrix, 0 neither.
+  auto accumulate = [&](auto&& make_classifier) {
     std::fill(sums.pore_sum.begin(), sums.pore_sum.end(), 0.0);
     std::fill(sums.matrix_sum.begin(), sums.matrix_sum.end(), 0.0);
     std::fill(sums.pore_n.begin(), sums.pore_n.end(), 0u);
     std::fill(sums.matrix_n.begin(), sums.matrix_n.end(), 0u);
     parallel_for(0, bh, [&](std::size_t by) {
+      auto classify = make_classifier();
       std::vector<float> scratch;
       for (std::uint32_t y = static_cast<std::uint32_t>(by) * block; y < std::min(h, static_cast<std::uint32_t>(by + 1) * block); ++y) {
         const float* row = f.pixels.data() + std::size_t{y} * w;
@@ -360,7 +363,7 @@ SegmentedSlice Segmenter::adaptive(const FloatImage& f) {
       return d > hi ? 1 : d < lo ? -1 : 0;
     }
   };
-  accumulate(ByValue{0.5 * (t0 + f0), 0.5 * (b0 + t0)});
+  accumulate([&] { return ByValue{0.5 * (t0 + f0), 0.5 * (b0 + t0)}; });
   // Pores are blobs: most bright pixels have a bright neighbour. Noise above a threshold is scattered
   // (its share of bright right-hand neighbours is the bright fraction itself).
   double coherence = 0.0;
@@ -431,20 +434,7 @@ SegmentedSlice Segmenter::adaptive(const FloatImage& f) {
         return g > 0.75 ? 1 : g < 0.25 ? -1 : 0;
       }
     };
-    // accumulate() shares one classifier across threads; give each block row its own copy instead.
-    std::fill(sums.pore_sum.begin(), sums.pore_sum.end(), 0.0);
-    std::fill(sums.matrix_sum.begin(), sums.matrix_sum.end(), 0.0);
-    std::fill(sums.pore_n.begin(), sums.pore_n.end(), 0u);
-    std::fill(sums.matrix_n.begin(), sums.matrix_n.end(), 0u);
-    parallel_for(0, bh, [&](std::size_t by) {
-      ByOccupancy c{&interp, &pore_grid, &matrix_grid, w, min_span, {}, {}, {}};
-      std::vector<float> scratch;
-      for (std::uint32_t y = static_cast<std::uint32_t>(by) * block; y < std::min(h, static_cast<std::uint32_t>(by + 1) * block); ++y) {
-        const float* row = f.pixels.data() + std::size_t{y} * w;
-        c.begin_row(y, row, scratch);
-        sums.add_row(by, row, w, c);
-      }
-    });
+    accumulate([&] { return ByOccupancy{&interp, &pore_grid, &matrix_grid, w, min_span, {}, {}, {}}; });
     valid = fit();
     blend_carry();
     matrix_local();

@@ -59,7 +59,8 @@ FloatImage gaussian_filter(const FloatImage& in, double sigma);
 // A box mean across `size` consecutive slices (odd; 1 = off), centred, the first and last slice replicated
 // beyond the stack. The axial PSF spans several z steps (FWHM 3.2 um at 20x / 0.5 and 488 nm, z step 1 um),
 // so this lowers the noise while barely widening it, where an in-plane mean blurs the undersampled lateral
-// detail. Streaming with a delay of size / 2 slices: push() returns the slices that are complete.
+// detail. Streaming with a delay of size / 2 slices: push() returns the slices that are complete,
+// flush_one() the rest, one at a time, once the last slice is in.
 //
 // The window can change from slice to slice between `size` and `max_size` (set_size()): the delay is then
 // max_size / 2 slices, and with max_size == size the output is that of the fixed window.
@@ -68,8 +69,8 @@ class ZMean {
   explicit ZMean(int size, int max_size = 0)
       : r_(static_cast<std::size_t>(std::max(0, size / 2))), rmax_(std::max(r_, static_cast<std::size_t>(std::max(0, max_size / 2)))) {}
   std::vector<FloatImage> push(FloatImage slice);
-  std::vector<FloatImage> flush();
-  // One slice of the flush at a time (so that set_size() between them applies); false when none is left.
+  // The next slice after the last one is in (one at a time, so that set_size() between them applies);
+  // false when none is left.
   bool flush_one(FloatImage& out);
   // The window of the slices emitted from now on (odd; clamped to [1, max_size]).
   void set_size(int size) { r_ = std::min(rmax_, static_cast<std::size_t>(std::max(0, size / 2))); }
