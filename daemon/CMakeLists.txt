@@ -5,18 +5,11 @@ find_package(SQLite3 REQUIRED)
 pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)
 
 lithoscan_module(daemon
-  SOURCES src/config.cpp src/store.cpp src/hub.cpp src/steps.cpp src/pipeline.cpp src/manager.cpp src/api.cpp
-  PUBLIC_DEPS lithoscan::acquisition lithoscan::processing nlohmann_json::nlohmann_json
+  SOURCES src/config.cpp src/store.cpp src/hub.cpp src/manager.cpp src/api.cpp
+  PUBLIC_DEPS lithoscan::acquisition lithoscan::processing_runner nlohmann_json::nlohmann_json
   PRIVATE_DEPS lithoscan::backends lithoscan::processing_summary lithoscan::formats SQLite::SQLite3 PkgConfig::HTTPLIB)
 
-# The processing back ends' steps (PCL, CGAL) in their own library: lithoscan::daemon alone stays light
-# for the unit tests and the sanitizer build.
-lithoscan_module(daemon_steps
-  SOURCES src/processing_steps.cpp
-  PUBLIC_DEPS lithoscan::daemon
-  PRIVATE_DEPS lithoscan::confocal lithoscan::tunnel lithoscan::processing_traces)
-
 add_executable(lithoscand src/main.cpp)
-target_link_libraries(lithoscand PRIVATE lithoscan::daemon lithoscan::daemon_steps CLI11::CLI11)
+target_link_libraries(lithoscand PRIVATE lithoscan::daemon lithoscan::processing_steps CLI11::CLI11)
 lithoscan_target_warnings(lithoscand)
 install(TARGETS lithoscand RUNTIME DESTINATION bin)

@@ -61,33 +61,11 @@ AcquisitionEngine::AcquisitionEngine(hal::ConfocalMicroscope& microscope, Engine
 
 AcquisitionEngine::~AcquisitionEngine() = default;
 
-void AcquisitionEngine::abort() {
-  abort_ = true;
-  resume();
-}
-
-void AcquisitionEngine::interrupt() {
-  interrupt_ = true;
-  abort();
-}
-
-void AcquisitionEngine::pause() {
-  std::lock_guard lock(pause_mutex_);
-  paused_ = true;
-}
-
-void AcquisitionEngine::resume() {
-  {
-    std::lock_guard lock(pause_mutex_);
-    paused_ = false;
-  }
-  pause_cv_.notify_all();
-}
-
-bool AcquisitionEngine::paused() const {
-  std::lock_guard lock(pause_mutex_);
-  return paused_;
-}
+void AcquisitionEngine::abort() { control_.abort(); }
+void AcquisitionEngine::interrupt() { control_.interrupt(); }
+void AcquisitionEngine::pause() { control_.pause(); }
+void AcquisitionEngine::resume() { control_.resume(); }
+bool AcquisitionEngine::paused() const { return control_.paused(); }
 
 Progress AcquisitionEngine::progress() const {
   Progress p{planned_.load(), acquired_.load(), stored_.load(), retries_.load(), state_.load(), {}};
@@ -124,9 +102,7 @@ Result<RunSummary> AcquisitionEngine::run(const ZStackPlan& plan_in, const fs::p
                                           const DocumentCallback& on_document, RunOptions run_options) {
   auto log = log::get("acquisition");
   if (auto claimed = detail::claim_engine(state_, "engine"); !claimed) return fail(claimed.error());
-  abort_ = false;
-  interrupt_ = false;
-  resume();
+  control_.reset();
   planned_ = acquired_ = stored_ = retries_ = 0;
   auto back_to_idle = [&](Error e) {
     state_ = RunState::idle;
@@ -141,19 +117,10 @@ Result<RunSummary> AcquisitionEngine::run(const ZStackPlan& plan_in, const fs::p
   const fs::path stack_path = folder / "stack.ome.tif";
   std::error_code ec;
   bool created_folder = false;
-  if (run_options.resume) {
-    if (!fs::exists(stack_path, ec)) {
-      return back_to_idle(Error{Errc::not_found, fmt::format("{}: nothing to resume (no stack.ome.tif)", folder.string())});
-    }
-  } else if (fs::exists(folder, ec)) {
-    if (!fs::is_directory(folder, ec)) {
-      return back_to_idle(Error{Errc::invalid_argument, fmt::format("{}: exists and is not a folder", folder.string())});
-    }
-    if (!fs::is_empty(folder, ec)) {
-      return back_to_idle(Error{Errc::invalid_argument,
-                                fmt::format("{}: folder is not empty (choose a new --out folder; runs never overwrite)", folder.string())});
-    }
+  if (run_options.resume && !fs::exists(stack_path, ec)) {
+    return back_to_idle(Error{Errc::not_found, fmt::format("{}: nothing to resume (no stack.ome.tif)", folder.string())});
   }
+  if (auto r = detail::check_run_folder(folder, run_options.resume); !r) return back_to_idle(r.error());
   auto free = free_disk_bytes(folder);
   if (free && static_cast<double>(*free) < static_cast<double>(validated->planned_bytes) * options_.disk_margin) {
     return back_to_idle(Error{Errc::resource_exhausted,
@@ -172,6 +139,9 @@ Result<RunSummary> AcquisitionEngine::run(const ZStackPlan& plan_in, const fs::p
     if (ec) return back_to_idle(Error{Errc::io_error, fmt::format("{}: cannot create the folder: {}", folder.string(), ec.message())});
     created_folder = true;
   }
+  // Held while the run writes: `lithoscan process` and a second engine on the same folder are refused.
+  auto folder_lock = try_lock_file(folder / "run.lock");
+  if (!folder_lock) return back_to_idle(folder_lock.error().with_context("the run folder is in use"));
 
   // 3. Open the stack.
   const auto started_wall = std::chrono::system_clock::now();
@@ -301,85 +271,55 @@ Result<RunSummary> AcquisitionEngine::run(const ZStackPlan& plan_in, const fs::p
   state_ = RunState::running;
 
   // 4. The writer thread: store, make durable, then announce.
-  BoundedQueue<SliceItem> queue(options_.queue_capacity);
+  std::vector<double> write_times, latency_times;
+  detail::StorageThread<SliceItem> storage(options_.queue_capacity, [&](SliceItem& item) -> Result<void> {
+    const auto t0 = Clock::now();
+    if (auto r = writer.append_slice(*item.frames, item.z_um, item.delta_t_s); !r) {
+      return fail(r.error().with_context(fmt::format("storing slice {}", item.index)));
+    }
+    const double write_s = seconds_since(t0);
+    write_times.push_back(write_s);
+    latency_times.push_back(seconds_since(item.acquired_at));
+    stored_ = item.index + 1;
+    publish(DocumentKind::event, {{"slice", item.index},
+                                  {"z_um", item.z_um},
+                                  {"slices_stored", item.index + 1},
+                                  {"slices_planned", plan.slices},
+                                  {"time", utc_timestamp(std::chrono::system_clock::now())},
+                                  {"stored_unix_us", std::chrono::duration_cast<std::chrono::microseconds>(
+                                                         std::chrono::system_clock::now().time_since_epoch()).count()},
+                                  {"delta_t_s", item.delta_t_s},
+                                  {"write_s", write_s},
+                                  {"file", "stack.ome.tif"}},
+            item.frames);
+    return {};
+  });
   {
     std::lock_guard lock(queue_mutex_);
-    queue_counters_ = [&queue] { return queue.counters(); };
+    queue_counters_ = [&storage] { return storage.counters(); };
   }
-  std::mutex error_mutex;
-  std::optional<Error> writer_error;
-  std::atomic<bool> writer_failed{false};
-  std::vector<double> write_times, latency_times;
-  std::jthread writer_thread([&] {
-    SliceItem item;
-    while (true) {
-      const auto status = queue.pop(item, std::chrono::milliseconds(200));
-      if (status == QueueStatus::timeout) continue;
-      if (status == QueueStatus::closed) break;
-      if (writer_failed) continue;  // drain without writing after a failure
-      const auto t0 = Clock::now();
-      auto r = writer.append_slice(*item.frames, item.z_um, item.delta_t_s);
-      if (!r) {
-        std::lock_guard lock(error_mutex);
-        writer_error = r.error().with_context(fmt::format("storing slice {}", item.index));
-        writer_failed = true;
-        continue;
-      }
-      const double write_s = seconds_since(t0);
-      const double latency = seconds_since(item.acquired_at);
-      write_times.push_back(write_s);
-      latency_times.push_back(latency);
-      stored_ = item.index + 1;
-      publish(DocumentKind::event, {{"slice", item.index},
-                                    {"z_um", item.z_um},
-                                    {"slices_stored", item.index + 1},
-                                    {"slices_planned", plan.slices},
-                                    {"time", utc_timestamp(std::chrono::system_clock::now())},
-                                    {"stored_unix_us", std::chrono::duration_cast<std::chrono::microseconds>(
-                                                           std::chrono::system_clock::now().time_since_epoch()).count()},
-                                    {"delta_t_s", item.delta_t_s},
-                                    {"write_s", write_s},
-                                    {"file", "stack.ome.tif"}},
-              item.frames);
-    }
-  });
 
   // 5. Acquire.
   std::optional<Error> acquire_error;
   bool aborted = false;
   std::vector<double> acquire_times, wait_times;
   for (std::uint32_t k = first; k < plan.slices; ++k) {
-    {
-      std::unique_lock lock(pause_mutex_);
-      pause_cv_.wait(lock, [&] { return !paused_ || abort_.load(); });
-    }
-    if (abort_) {
+    if (!control_.wait_while_paused()) {
       aborted = true;
       break;
     }
-    if (writer_failed) break;
+    if (storage.failed()) break;
     const double z = plan.z_at(k);
     const auto t0 = Clock::now();
-    auto frames = microscope_.acquire_slice(static_cast<std::int32_t>(k), z, vs.settings.channels);
-    const RetryPolicy& retry = options_.retry;
-    auto backoff = retry.backoff;
     std::uint32_t attempts = 1;
-    for (; !frames && attempts < retry.attempts && !abort_; ++attempts) {
-      if (std::find(retry.retry_on.begin(), retry.retry_on.end(), frames.error().code) == retry.retry_on.end()) break;
-      const std::uint32_t attempt = attempts;
-      log->warn("slice {}: {} (attempt {} of {}; trying again in {} ms)", k, frames.error().describe(), attempt, retry.attempts,
-                backoff.count());
-      {
-        std::unique_lock lock(pause_mutex_);
-        pause_cv_.wait_for(lock, backoff, [&] { return abort_.load(); });
-      }
-      if (abort_) break;
-      backoff = std::min(retry.max_backoff, std::chrono::milliseconds(static_cast<std::int64_t>(
-                                                static_cast<double>(backoff.count()) * retry.backoff_factor)));
-      ++retries_;
-      frames = microscope_.acquire_slice(static_cast<std::int32_t>(k), z, vs.settings.channels);
-    }
-    if (!frames && abort_) {
+    auto frames = detail::acquire_with_retry(
+        control_, options_.retry, [&] { return microscope_.acquire_slice(static_cast<std::int32_t>(k), z, vs.settings.channels); },
+        [&](const Error& e, std::uint32_t attempt, std::chrono::milliseconds backoff) {
+          log->warn("slice {}: {} (attempt {} of {}; trying again in {} ms)", k, e.describe(), attempt, options_.retry.attempts, backoff.count());
+          ++retries_;
+        },
+        attempts);
+    if (!frames && control_.aborted()) {
       aborted = true;
       break;
     }
@@ -416,7 +356,7 @@ Result<RunSummary> AcquisitionEngine::run(const ZStackPlan& plan_in, const fs::p
     acquired_ = k + 1;
     SliceItem item{k, z, seconds_since(started), Clock::now(), std::make_shared<const FrameSet>(std::move(*frames))};
     const auto w0 = Clock::now();
-    const auto status = queue.push(std::move(item), options_.queue_timeout);
+    const auto status = storage.push(std::move(item), options_.queue_timeout);
     wait_times.push_back(seconds_since(w0));
     if (status == QueueStatus::timeout) {
       acquire_error = Error{Errc::resource_exhausted,
@@ -429,35 +369,24 @@ Result<RunSummary> AcquisitionEngine::run(const ZStackPlan& plan_in, const fs::p
 
   // 6. Finishing: drain and store what was acquired, close, release the instrument.
   state_ = RunState::finishing;
-  queue.close();
-  writer_thread.join();
+  storage.finish();
+  std::optional<Error> writer_error = storage.error();
   if (auto r = writer.close(); !r && !writer_error) writer_error = r.error();
   microscope_.lock_for_run(false);
   if (auto r = microscope_.laser().set("enabled", false); !r) log->warn("closing the laser shutter: {}", r.error().describe());
 
   summary.stored = stored_.load();
-  summary.queue = queue.counters();
+  summary.queue = storage.counters();
   {
     std::lock_guard lock(queue_mutex_);
     queue_counters_ = nullptr;
   }
   summary.wall_s = seconds_since(started);
   summary.retries = retries_.load();
-  if (writer_error) {
-    summary.state = RunState::failed;
-    summary.error = writer_error;
-  } else if (acquire_error) {
-    summary.state = RunState::failed;
-    summary.error = acquire_error;
-  } else if (aborted && interrupt_) {
-    summary.state = RunState::interrupted;
-    summary.error = Error{Errc::interrupted, fmt::format("interrupted after {} of {} slices (resumable)", summary.stored, plan.slices)};
-  } else if (aborted) {
-    summary.state = RunState::aborted;
-    summary.error = Error{Errc::aborted, fmt::format("aborted on request after {} of {} slices", summary.stored, plan.slices)};
-  } else {
-    summary.state = RunState::done;
-  }
+  auto end = detail::end_of_run(writer_error, acquire_error, aborted, control_.interrupted(),
+                                fmt::format("after {} of {} slices", summary.stored, plan.slices));
+  summary.state = end.state;
+  summary.error = std::move(end.error);
 
   const auto& wc = writer.counters();
   report["state"] = run_state_name(summary.state);

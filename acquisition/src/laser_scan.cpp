@@ -38,7 +38,6 @@ struct SectorItem {
   Clock::time_point acquired_at;
 };
 
-std::string sector_name(std::uint32_t station, std::uint32_t sector) { return fmt::format("s{:02}_k{:04}.ply", station, sector); }
 
 }  // namespace
 
@@ -143,16 +142,20 @@ Result<LaserScanPlan> parse_laser_scan_plan(const ConfigNode& doc, const PlanLim
   if (!processing) return fail(processing.error());
   plan.processing = std::move(*processing);
   if (auto t = doc.optional_child("tunnel")) {
+    // Before steps took parameters: a top-level `tunnel: {design: FILE}` beside `processing: [tunnel]`.
+    // Still accepted, with a warning naming the new form; it becomes the tunnel step's `design`.
     if (!t->is_map()) return fail(t->error(Errc::parse_error, "tunnel must be a map: {design: FILE}"));
     LITHOSCAN_TRY(t->check_keys({"design"}));
     auto design = t->get<std::string>("design");
     if (!design) return fail(design.error());
-    plan.tunnel_design = *design;
-    plan.locations["tunnel.design"] = location_of(*t->child("design"));
-  }
-  const bool wants_tunnel = std::find(plan.processing.begin(), plan.processing.end(), "tunnel") != plan.processing.end();
-  if (wants_tunnel && plan.tunnel_design.empty()) {
-    return fail(doc.error(Errc::invalid_argument, "processing 'tunnel' needs the design: add tunnel: {design: FILE}"));
+    auto step = std::find_if(plan.processing.begin(), plan.processing.end(), [](const StepSpec& s) { return s.name == "tunnel"; });
+    if (step == plan.processing.end()) {
+      return fail(t->error(Errc::invalid_argument, "tunnel: {design: ...} is given but processing has no tunnel step; write "
+                                                   "processing: [{tunnel: {design: FILE}}]"));
+    }
+    if (step->param("design") == nullptr) step->set("design", *design);
+    plan.warnings.push_back(fmt::format("{}: the top-level 'tunnel: {{design: ...}}' is the old form; write processing: [{{tunnel: "
+                                        "{{design: {}}}}}] (docs/configuration.md)", location_of(*t), *design));
   }
   auto resume = doc.get_or<bool>("resume", true);
   if (!resume) return fail(resume.error());
@@ -166,51 +169,6 @@ Result<LaserScanPlan> load_laser_scan_plan(const fs::path& file, const PlanLimit
   return parse_laser_scan_plan(*doc, limits);
 }
 
-std::vector<StoredSector> stored_sectors(const fs::path& folder) {
-  std::vector<StoredSector> out;
-  std::error_code ec;
-  for (fs::directory_iterator it(folder / "sectors", ec), end; !ec && it != end; it.increment(ec)) {
-    const std::string name = it->path().filename().string();
-    unsigned station = 0, index = 0;
-    char tail = 0;
-    // sSS_kKKKK.ply, written atomically (a temporary file is renamed), so a listed file is complete.
-    if (std::sscanf(name.c_str(), "s%u_k%u.ply%c", &station, &index, &tail) != 2 || name.size() < 10 ||
-        name.compare(name.size() - 4, 4, ".ply") != 0) {
-      continue;
-    }
-    StoredSector st{station, index, it->path(), {}};
-    if (fs::exists(folder / "truth" / name, ec)) st.truth = folder / "truth" / name;
-    out.push_back(std::move(st));
-  }
-  std::sort(out.begin(), out.end(), [](const StoredSector& a, const StoredSector& b) {
-    return a.station != b.station ? a.station < b.station : a.index < b.index;
-  });
-  return out;
-}
-
-Result<PointSector> read_stored_sector(const StoredSector& stored) {
-  auto ply = formats::read_ply(stored.file);
-  if (!ply) return fail(ply.error());
-  PointSector s;
-  s.station = stored.station;
-  s.index = stored.index;
-  s.points = std::move(ply->vertices);
-  if (s.points.unit.empty()) s.points.unit = "m";
-  for (const auto& c : ply->comments) {
-    unsigned k = 0, n = 0;
-    double a = 0, b = 0;
-    unsigned long long d = 0;
-    if (std::sscanf(c.c_str(), "sector %u of %u", &k, &n) == 2) s.sectors_total = n;
-    else if (std::sscanf(c.c_str(), "azimuth_deg %lf %lf", &a, &b) == 2) {
-      s.azimuth_start_deg = a;
-      s.azimuth_end_deg = b;
-    } else if (std::sscanf(c.c_str(), "dropped_returns %llu", &d) == 1) {
-      s.dropped_returns = d;
-    }
-  }
-  return s;
-}
-
 nlohmann::json to_json(const LaserScanPlan& plan) {
   nlohmann::json settings = nlohmann::json::object();
   for (const auto& [k, v] : plan.settings) settings[k] = v;
@@ -220,8 +178,7 @@ nlohmann::json to_json(const LaserScanPlan& plan) {
   }
   nlohmann::json j{{"kind", "laser_scan"}, {"name", plan.name}, {"settings", settings}, {"stations", stations}};
   if (plan.time_scale) j["time_scale"] = *plan.time_scale;
-  j["processing"] = plan.processing;
-  if (!plan.tunnel_design.empty()) j["tunnel"] = {{"design", plan.tunnel_design}};
+  j["processing"] = to_json(plan.processing);
   j["resume"] = plan.resume_after_crash;
   return j;
 }
@@ -230,7 +187,11 @@ nlohmann::json to_json(const LaserScanPlan& plan) {
 
 LaserScanEngine::LaserScanEngine(hal::LaserScanner& scanner, ScanEngineOptions options) : scanner_(scanner), options_(std::move(options)) {}
 
-void LaserScanEngine::abort() { abort_ = true; }
+void LaserScanEngine::abort() { control_.abort(); }
+void LaserScanEngine::interrupt() { control_.interrupt(); }
+void LaserScanEngine::pause() { control_.pause(); }
+void LaserScanEngine::resume() { control_.resume(); }
+bool LaserScanEngine::paused() const { return control_.paused(); }
 
 ScanProgress LaserScanEngine::progress() const {
   return ScanProgress{stations_.load(), station_.load(), acquired_.load(), stored_.load(), points_.load(), state_.load()};
@@ -273,7 +234,7 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
                                          RunOptions run_options) {
   auto log = log::get("acquisition");
   if (auto claimed = detail::claim_engine(state_, "scan engine"); !claimed) return fail(claimed.error());
-  abort_ = false;
+  control_.reset();
   stations_ = static_cast<std::uint32_t>(plan.stations.size());
   station_ = acquired_ = stored_ = 0;
   points_ = 0;
@@ -286,14 +247,7 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
   if (auto v = validate(plan); !v) return back_to_idle(v.error());
   std::error_code ec;
   const std::vector<StoredSector> already = run_options.resume ? stored_sectors(folder) : std::vector<StoredSector>{};
-  if (fs::exists(folder, ec)) {
-    if (!fs::is_directory(folder, ec)) return back_to_idle(Error{Errc::invalid_argument, fmt::format("{}: exists and is not a folder", folder.string())});
-    if (!run_options.resume && !fs::is_empty(folder, ec)) {
-      return back_to_idle(Error{Errc::invalid_argument,
-                                fmt::format("{}: folder is not empty (choose a new --out folder; runs never overwrite)", folder.string())});
-    }
-  }
-
+  if (auto r = detail::check_run_folder(folder, run_options.resume); !r) return back_to_idle(r.error());
   // 2. Set the scanner up (after validation nothing here should fail; if it does, nothing is written).
   for (const auto& [key, text] : plan.settings) {
     auto spec = scanner_.spec(key);
@@ -313,6 +267,9 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
   }
   fs::create_directories(folder / "sectors", ec);
   if (ec) return back_to_idle(Error{Errc::io_error, fmt::format("{}: cannot create the folder: {}", folder.string(), ec.message())});
+  // Held while the run writes: `lithoscan process` and a second engine on the same folder are refused.
+  auto folder_lock = try_lock_file(folder / "run.lock");
+  if (!folder_lock) return back_to_idle(folder_lock.error().with_context("the run folder is in use"));
 
   const auto started_wall = std::chrono::system_clock::now();
   const auto started = Clock::now();
@@ -403,74 +360,60 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
   state_ = RunState::running;
 
   // 3. The writer thread: store, make durable, then announce.
-  BoundedQueue<SectorItem> queue(options_.queue_capacity);
-  std::optional<Error> writer_error;
-  std::atomic<bool> writer_failed{false};
   std::vector<double> write_times, latency_times;
   std::uint64_t dropped_returns = 0;
-  std::jthread writer_thread([&] {
-    SectorItem item;
-    while (true) {
-      const auto status = queue.pop(item, std::chrono::milliseconds(200));
-      if (status == QueueStatus::timeout) continue;
-      if (status == QueueStatus::closed) break;
-      if (writer_failed) continue;
-      const auto t0 = Clock::now();
-      const auto& s = *item.sector;
-      formats::PlyWriteOptions o;
-      o.comments = {fmt::format("station {}", item.station), fmt::format("sector {} of {}", s.index, s.sectors_total),
-                    fmt::format("azimuth_deg {:.4f} {:.4f}", s.azimuth_start_deg, s.azimuth_end_deg),
-                    fmt::format("dropped_returns {}", s.dropped_returns), fmt::format("time {}", utc_timestamp(s.timestamp))};
-      const std::string name = sector_name(item.station, s.index);
-      Result<void> r = formats::write_ply(folder / "sectors" / name, s.points, o);
-      if (r && item.truth) {
-        fs::create_directories(folder / "truth", ec);
-        r = formats::write_ply(folder / "truth" / name, *item.truth, o);
-      }
-      if (!r) {
-        writer_error = r.error().with_context(fmt::format("storing station {} sector {}", item.station, s.index));
-        writer_failed = true;
-        continue;
-      }
-      write_times.push_back(seconds_since(t0));
-      latency_times.push_back(seconds_since(item.acquired_at));
-      if (options_.merge && !s.points.empty()) {  // (an empty first cloud would drop the attributes of the rest)
-        PointCloud with_station = s.points;
-        with_station.scalars["station"].assign(s.points.size(), static_cast<float>(item.station));
-        merged.append(with_station);
-        if (item.truth) {
-          PointCloud t = *item.truth;
-          t.scalars["station"].assign(t.size(), static_cast<float>(item.station));
-          merged_truth.append(t);
-          any_truth = true;
-        }
-      }
-      dropped_returns += s.dropped_returns;
-      const auto stored = stored_.fetch_add(1) + 1;
-      points_ += s.points.size();
-      publish(DocumentKind::event, {{"station", item.station},
-                                    {"sector", s.index},
-                                    {"sectors_total", s.sectors_total},
-                                    {"sectors_stored", stored},
-                                    {"points", s.points.size()},
-                                    {"points_stored", points_.load()},
-                                    {"dropped_returns", s.dropped_returns},
-                                    {"azimuth_deg", {s.azimuth_start_deg, s.azimuth_end_deg}},
-                                    {"time", utc_timestamp(std::chrono::system_clock::now())},
-                                    {"stored_unix_us", std::chrono::duration_cast<std::chrono::microseconds>(
-                                                           std::chrono::system_clock::now().time_since_epoch()).count()},
-                                    {"file", "sectors/" + name}},
-              item.sector);
+  detail::StorageThread<SectorItem> storage(options_.queue_capacity, [&](SectorItem& item) -> Result<void> {
+    const auto t0 = Clock::now();
+    const auto& s = *item.sector;
+    formats::PlyWriteOptions o;
+    o.comments = {fmt::format("station {}", item.station), fmt::format("sector {} of {}", s.index, s.sectors_total),
+                  fmt::format("azimuth_deg {:.4f} {:.4f}", s.azimuth_start_deg, s.azimuth_end_deg),
+                  fmt::format("dropped_returns {}", s.dropped_returns), fmt::format("time {}", utc_timestamp(s.timestamp))};
+    const std::string name = formats::sector_file_name(item.station, s.index);
+    Result<void> r = formats::write_ply(folder / "sectors" / name, s.points, o);
+    if (r && item.truth) {
+      fs::create_directories(folder / "truth", ec);
+      r = formats::write_ply(folder / "truth" / name, *item.truth, o);
     }
+    if (!r) return fail(r.error().with_context(fmt::format("storing station {} sector {}", item.station, s.index)));
+    write_times.push_back(seconds_since(t0));
+    latency_times.push_back(seconds_since(item.acquired_at));
+    if (options_.merge && !s.points.empty()) {  // (an empty first cloud would drop the attributes of the rest)
+      PointCloud with_station = s.points;
+      with_station.scalars["station"].assign(s.points.size(), static_cast<float>(item.station));
+      merged.append(with_station);
+      if (item.truth) {
+        PointCloud t = *item.truth;
+        t.scalars["station"].assign(t.size(), static_cast<float>(item.station));
+        merged_truth.append(t);
+        any_truth = true;
+      }
+    }
+    dropped_returns += s.dropped_returns;
+    const auto stored = stored_.fetch_add(1) + 1;
+    points_ += s.points.size();
+    publish(DocumentKind::event, {{"station", item.station},
+                                  {"sector", s.index},
+                                  {"sectors_total", s.sectors_total},
+                                  {"sectors_stored", stored},
+                                  {"points", s.points.size()},
+                                  {"points_stored", points_.load()},
+                                  {"dropped_returns", s.dropped_returns},
+                                  {"azimuth_deg", {s.azimuth_start_deg, s.azimuth_end_deg}},
+                                  {"time", utc_timestamp(std::chrono::system_clock::now())},
+                                  {"stored_unix_us", std::chrono::duration_cast<std::chrono::microseconds>(
+                                                         std::chrono::system_clock::now().time_since_epoch()).count()},
+                                  {"file", "sectors/" + name}},
+            item.sector);
+    return {};
   });
-
   // 4. Scan, station by station.
   std::optional<Error> acquire_error;
   bool aborted = false;
   std::vector<double> sector_times, wait_times;
-  std::uint64_t discarded = 0;  // sectors swept again on a resume and dropped as already stored
+  std::uint64_t discarded = 0;  // sectors swept again (a resume, a retry, a pause) and dropped as already stored
   summary.stations_done = resume_station;
-  for (std::uint32_t i = resume_station; i < plan.stations.size() && !acquire_error && !aborted && !writer_failed; ++i) {
+  for (std::uint32_t i = resume_station; i < plan.stations.size() && !acquire_error && !aborted && !storage.failed(); ++i) {
     const auto& st = plan.stations[i];
     std::uint32_t skip = (first_sector > 0 && i == resume_station) ? resume_skip : 0;
     station_ = i;
@@ -481,6 +424,10 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
     }
     scanner_.lock_for_run(true);
     if (acquire_error) break;
+    if (!control_.wait_while_paused()) {
+      aborted = true;
+      break;
+    }
     if (auto r = scanner_.start_scan(); !r) {
       acquire_error = r.error().with_context(fmt::format("station {}", i));
       break;
@@ -489,34 +436,46 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
     std::uint32_t next_index = skip;  // the first sector of this station not stored yet
     std::uint32_t attempt = 1;  // sweeps of this station (a device error sweeps it again, as the policy says)
     auto backoff = options_.retry.backoff;
+    // Stops the sweep and starts it again from the station's start once `wait` allows; the sectors
+    // already stored are discarded as they arrive. False when the run was aborted meanwhile.
+    auto sweep_again = [&](const std::function<bool()>& wait) -> bool {
+      (void)scanner_.stop_scan();
+      if (!wait()) return false;
+      skip = std::max(skip, next_index);
+      if (auto r = scanner_.start_scan(); !r) acquire_error = r.error().with_context(fmt::format("station {}", i));
+      return true;
+    };
     while (true) {
-      if (abort_) {
+      if (control_.aborted()) {
         aborted = true;
         break;
       }
-      if (writer_failed) break;
+      if (storage.failed()) break;
+      if (control_.paused()) {
+        log->info("station {}: paused after {} sectors; the station is swept again on resume", i, next_index);
+        ++summary.pauses;
+        if (!sweep_again([&] { return control_.wait_while_paused(); })) {
+          aborted = true;
+          break;
+        }
+        if (acquire_error) break;
+        continue;
+      }
       const auto timeout = options_.sector_timeout.count() > 0 ? options_.sector_timeout : scanner_.default_timeout();
       const auto t0 = Clock::now();
       auto next = scanner_.next_sector(t0 + timeout);
       if (!next) {
-        const auto& retry_on = options_.retry.retry_on;
-        const bool retryable = std::find(retry_on.begin(), retry_on.end(), next.error().code) != retry_on.end();
-        if (retryable && attempt < options_.retry.attempts && !abort_) {
-          // Sweep the station again from its start; the sectors already stored are discarded as
-          // they arrive, as on a resume.
+        if (options_.retry.retries(next.error().code) && attempt < options_.retry.attempts && !control_.aborted()) {
           log->warn("station {}: {} (attempt {} of {}; sweeping the station again in {} ms)", i, next.error().describe(), attempt,
                     options_.retry.attempts, backoff.count());
-          (void)scanner_.stop_scan();
-          for (auto until = Clock::now() + backoff; Clock::now() < until && !abort_;) std::this_thread::sleep_for(std::chrono::milliseconds(10));
-          backoff = std::min(options_.retry.max_backoff, std::chrono::milliseconds(static_cast<std::int64_t>(
-                                                             static_cast<double>(backoff.count()) * options_.retry.backoff_factor)));
-          ++attempt;
-          ++summary.retries;
-          skip = std::max(skip, next_index);
-          if (auto r = scanner_.start_scan(); !r) {
-            acquire_error = r.error().with_context(fmt::format("station {}", i));
+          if (!sweep_again([&] { return control_.wait_for(backoff); })) {
+            aborted = true;
             break;
           }
+          backoff = options_.retry.next(backoff);
+          ++attempt;
+          ++summary.retries;
+          if (acquire_error) break;
           continue;
         }
         acquire_error = next.error().with_context(attempt > 1 ? fmt::format("station {} (after {} attempts)", i, attempt)
@@ -534,11 +493,13 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
       sector.station = i;
       auto split = split_truth(sector.points);
       sector.points = std::move(split.data);
+      // What processing sees live is what the sector file holds (and a re-run reads back).
+      formats::round_to_stored_precision(sector.points);
       station_points += sector.points.size();
       acquired_ += 1;
       SectorItem item{i, std::make_shared<const PointSector>(std::move(sector)), std::move(split.truth), Clock::now()};
       const auto w0 = Clock::now();
-      const auto status = queue.push(std::move(item), options_.queue_timeout);
+      const auto status = storage.push(std::move(item), options_.queue_timeout);
       wait_times.push_back(seconds_since(w0));
       if (status == QueueStatus::timeout) {
         acquire_error = Error{Errc::resource_exhausted, fmt::format("station {}: storage did not keep up: the queue of {} sectors stayed full for {} ms",
@@ -553,19 +514,18 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
     if (station_points == 0 && skip == 0) summary.warnings.push_back(fmt::format("station {} ({}) returned no points: is it inside the scene?", i, st.location));
     summary.stations_done = i + 1;
   }
-
   // 5. Finishing: drain and store what was acquired, merge, release the scanner.
   state_ = RunState::finishing;
-  queue.close();
-  writer_thread.join();
+  storage.finish();
+  std::optional<Error> writer_error = storage.error();
   scanner_.lock_for_run(false);
-  summary.queue = queue.counters();
+  summary.queue = storage.counters();
   summary.sectors_stored = stored_.load();
   summary.points_stored = points_.load();
   summary.dropped_returns = dropped_returns;
   std::vector<std::string> files{"run.json", "events.jsonl"};
   for (const auto& f : truth_files) files.push_back(f);
-  if (options_.merge && !writer_failed) {
+  if (options_.merge && !writer_error) {
     formats::PlyWriteOptions o;
     o.comments = {fmt::format("lithoscan laser scan {}: {} stations, {} sectors", summary.run_id, summary.stations_done, summary.sectors_stored)};
     if (auto r = formats::write_ply(folder / "scan.ply", merged, o); r) {
@@ -589,18 +549,10 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
     }
   }
   summary.wall_s = seconds_since(started);
-  if (writer_error) {
-    summary.state = RunState::failed;
-    summary.error = writer_error;
-  } else if (acquire_error) {
-    summary.state = RunState::failed;
-    summary.error = acquire_error;
-  } else if (aborted) {
-    summary.state = RunState::aborted;
-    summary.error = Error{Errc::aborted, fmt::format("aborted on request after {} sectors", summary.sectors_stored)};
-  } else {
-    summary.state = RunState::done;
-  }
+  auto end = detail::end_of_run(writer_error, acquire_error, aborted, control_.interrupted(),
+                                fmt::format("after {} sectors", summary.sectors_stored));
+  summary.state = end.state;
+  summary.error = std::move(end.error);
   report["state"] = run_state_name(summary.state);
   report["exit_status"] = detail::exit_status(summary.state);
   if (summary.error) report["reason"] = {{"code", errc_name(summary.error->code)}, {"message", summary.error->message}};
@@ -610,7 +562,7 @@ Result<ScanSummary> LaserScanEngine::run(const LaserScanPlan& plan, const fs::pa
                         {"sectors_acquired", acquired_.load()},     {"sectors_stored", summary.sectors_stored},
                         {"points_stored", summary.points_stored},   {"dropped_returns", summary.dropped_returns},
                         {"sectors_dropped", summary.queue.dropped}, {"queue_capacity", summary.queue.capacity},
-                        {"sectors_resumed_from", first_sector}, {"sectors_swept_again", discarded}, {"retries", summary.retries},
+                        {"sectors_resumed_from", first_sector}, {"sectors_swept_again", discarded}, {"retries", summary.retries}, {"pauses", summary.pauses},
                         {"queue_high_water", summary.queue.high_water}, {"queue_push_timeouts", summary.queue.push_timeouts}};
   report["timings"] = {{"acquire_sector", detail::timing_stats(sector_times)},
                        {"queue_wait", detail::timing_stats(wait_times)},

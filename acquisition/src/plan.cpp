@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <charconv>
 #include <cmath>
+#include <cstdlib>
 
 #include <fmt/ranges.h>
 #include <nlohmann/json.hpp>
@@ -57,19 +58,49 @@ Error ZStackPlan::locate(const Error& error) const {
   return error;
 }
 
-Result<std::vector<std::string>> parse_processing(const ConfigNode& doc, const PlanLimits& limits) {
+namespace {
+
+// JSON for a parameter's text: numbers and booleans as such, the rest as strings.
+nlohmann::json param_json(const std::string& text) {
+  if (text == "true") return true;
+  if (text == "false") return false;
+  char* end = nullptr;
+  const double v = std::strtod(text.c_str(), &end);
+  if (!text.empty() && end == text.c_str() + text.size() && std::isfinite(v)) {
+    if (text.find_first_of(".eE") == std::string::npos && std::abs(v) < 9e15) return static_cast<std::int64_t>(v);
+    return v;
+  }
+  return text;
+}
+
+}  // namespace
+
+Result<std::vector<StepSpec>> parse_processing(const ConfigNode& doc, const PlanLimits& limits) {
   auto p = doc.optional_child("processing");
-  if (!p) return std::vector<std::string>{};
-  auto v = p->as_list<std::string>();
-  if (!v) return fail(v.error());
-  for (const auto& step_name : *v) {
-    if (std::find(limits.processing.begin(), limits.processing.end(), step_name) == limits.processing.end()) {
-      return fail(p->error(Errc::invalid_argument,
-                           fmt::format("processing '{}' is not available (available: {})", step_name,
-                                       limits.processing.empty() ? std::string("none") : fmt::format("{}", fmt::join(limits.processing, ", ")))));
+  if (!p) return std::vector<StepSpec>{};
+  auto steps = parse_steps(*p);
+  if (!steps) return fail(steps.error());
+  for (const auto& spec : *steps) {
+    if (std::find(limits.processing.begin(), limits.processing.end(), spec.name) == limits.processing.end()) {
+      return fail(Errc::invalid_argument, "{}: processing '{}' is not available (available: {})", spec.location, spec.name,
+                  limits.processing.empty() ? std::string("none") : fmt::format("{}", fmt::join(limits.processing, ", ")));
     }
   }
-  return *v;
+  return steps;
+}
+
+nlohmann::json to_json(const std::vector<StepSpec>& steps) {
+  nlohmann::json out = nlohmann::json::array();
+  for (const auto& s : steps) {
+    if (s.params.empty()) {
+      out.push_back(s.name);
+      continue;
+    }
+    nlohmann::json params = nlohmann::json::object();
+    for (const auto& [k, v] : s.params) params[k] = param_json(v);
+    out.push_back({{s.name, params}});
+  }
+  return out;
 }
 
 Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& limits) {
@@ -259,7 +290,7 @@ nlohmann::json to_json(const ZStackPlan& p) {
   if (!p.name.empty()) j["name"] = p.name;
   j["settings"] = s;
   j["zstack"] = {{"start_um", p.start_um}, {"step_um", p.step_um}, {"slices", p.slices}};
-  j["processing"] = p.processing;
+  j["processing"] = to_json(p.processing);
   if (p.time_scale) j["time_scale"] = *p.time_scale;
   j["resume"] = p.resume_after_crash;
   return j;

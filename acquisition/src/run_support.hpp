@@ -10,9 +10,12 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <random>
+#include <thread>
 #include <string>
 #include <string_view>
 #include <variant>
@@ -23,6 +26,8 @@
 
 #include "lithoscan/acquisition/documents.hpp"
 #include "lithoscan/acquisition/engine.hpp"
+#include "lithoscan/acquisition/run_control.hpp"
+#include "lithoscan/core/bounded_queue.hpp"
 #include "lithoscan/core/files.hpp"
 #include "lithoscan/core/log.hpp"
 #include "lithoscan/hal/device.hpp"
@@ -147,6 +152,102 @@ void conclude_run(Summary& summary, nlohmann::json report, const std::filesystem
     log->log(summary.state == RunState::aborted ? spdlog::level::warn : spdlog::level::err, "{} {}: {}", what, summary.run_id,
              summary.error->describe());
   }
+}
+
+
+// The run folder of a new run must be absent or empty (runs never overwrite); a resumed run's folder
+// must be a folder. Touches nothing.
+inline Result<void> check_run_folder(const std::filesystem::path& folder, bool resume) {
+  std::error_code ec;
+  if (!std::filesystem::exists(folder, ec)) return {};
+  if (!std::filesystem::is_directory(folder, ec)) return fail(Errc::invalid_argument, "{}: exists and is not a folder", folder.string());
+  if (!resume && !std::filesystem::is_empty(folder, ec)) {
+    return fail(Errc::invalid_argument, "{}: folder is not empty (choose a new --out folder; runs never overwrite)", folder.string());
+  }
+  return {};
+}
+
+// The storage side of a run, the same for every unit of data: one writer thread pops the units the
+// acquisition loop pushes (back-pressure: push blocks while the queue is full, up to its timeout) and
+// hands each to `store`, which makes it durable and then announces it. After the first failure the
+// remaining units are drained without being written, and the failure is the run's.
+//
+// Threads: push() from the acquisition loop; `store` on the writer thread; finish() joins it.
+template <class Item>
+class StorageThread {
+ public:
+  StorageThread(std::size_t capacity, std::function<Result<void>(Item&)> store) : queue_(capacity), store_(std::move(store)) {
+    thread_ = std::jthread([this] { loop(); });
+  }
+  ~StorageThread() { finish(); }
+  StorageThread(const StorageThread&) = delete;
+  StorageThread& operator=(const StorageThread&) = delete;
+
+  QueueStatus push(Item&& item, std::chrono::milliseconds timeout) { return queue_.push(std::move(item), timeout); }
+  // Stop sequence: close the queue, let the thread store what is queued, join it.
+  void finish() {
+    queue_.close();
+    if (thread_.joinable()) thread_.join();
+  }
+  [[nodiscard]] bool failed() const noexcept { return failed_.load(); }
+  // After finish(): the first storage error, if any.
+  [[nodiscard]] const std::optional<Error>& error() const noexcept { return error_; }
+  [[nodiscard]] QueueCounters counters() const { return queue_.counters(); }
+
+ private:
+  void loop() {
+    Item item;
+    while (true) {
+      const auto status = queue_.pop(item, std::chrono::milliseconds(200));
+      if (status == QueueStatus::timeout) continue;
+      if (status == QueueStatus::closed) break;
+      if (failed_) continue;  // drain without writing after a failure
+      if (auto r = store_(item); !r) {
+        error_ = r.error();
+        failed_ = true;
+      }
+    }
+  }
+
+  BoundedQueue<Item> queue_;
+  std::function<Result<void>(Item&)> store_;
+  std::optional<Error> error_;
+  std::atomic<bool> failed_{false};
+  std::jthread thread_;
+};
+
+// One unit acquired with the run's retry policy: `attempt` is tried again after a device error of a
+// kind the policy retries, with the policy's back-off, until it succeeds, the attempts run out or the
+// run is aborted (the back-off ends at once then). `on_retry(error, attempt, backoff)` is told before
+// each wait; `attempts` is how many were made.
+template <class Attempt, class OnRetry>
+auto acquire_with_retry(RunControl& control, const RetryPolicy& policy, Attempt&& attempt, OnRetry&& on_retry, std::uint32_t& attempts) {
+  auto result = attempt();
+  auto backoff = policy.backoff;
+  attempts = 1;
+  while (!result && attempts < policy.attempts && !control.aborted() && policy.retries(result.error().code)) {
+    on_retry(result.error(), attempts, backoff);
+    if (!control.wait_for(backoff)) break;
+    backoff = policy.next(backoff);
+    ++attempts;
+    result = attempt();
+  }
+  return result;
+}
+
+// How a run ended, from what went wrong (storage first: it is what loses data), the requests it got
+// and `counted` ("after 12 of 40 slices") for the messages.
+struct RunEnd {
+  RunState state = RunState::done;
+  std::optional<Error> error;
+};
+inline RunEnd end_of_run(const std::optional<Error>& storage_error, const std::optional<Error>& acquire_error, bool aborted,
+                         bool interrupted, const std::string& counted) {
+  if (storage_error) return {RunState::failed, storage_error};
+  if (acquire_error) return {RunState::failed, acquire_error};
+  if (aborted && interrupted) return {RunState::interrupted, Error{Errc::interrupted, fmt::format("interrupted {} (resumable)", counted)}};
+  if (aborted) return {RunState::aborted, Error{Errc::aborted, fmt::format("aborted on request {}", counted)}};
+  return {RunState::done, std::nullopt};
 }
 
 }  // namespace lithoscan::acquisition::detail

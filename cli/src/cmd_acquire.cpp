@@ -1,6 +1,8 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // lithoscan acquire: runs a z-stack plan (from --plan, from flags, or a plan with flags on top) on an
-// instrument and stores it in --out. Ctrl-C stops after the current slice; what was stored stays.
+// instrument and stores it in --out, with the plan's processing steps on the slices as they are stored
+// (OUT/results/<step>/, as in lithoscand). Ctrl-C stops after the current slice; what was stored stays,
+// and `--resume` continues the run folder from its next slice (the plan from its run.json).
 #include <atomic>
 #include <csignal>
 #include <sstream>
@@ -11,6 +13,8 @@
 
 #include "common.hpp"
 #include "lithoscan/acquisition/engine.hpp"
+#include "lithoscan/core/files.hpp"
+#include "run_processing.hpp"
 
 namespace lithoscan::cli {
 namespace {
@@ -35,6 +39,7 @@ struct AcquireOptions {
   double time_scale = 1.0;
   bool quiet = false;
   bool json = false;
+  bool resume = false;
   CLI::App* cmd = nullptr;
 
   [[nodiscard]] bool given(const char* flag) const { return cmd->count(flag) > 0; }
@@ -52,14 +57,28 @@ std::vector<std::string> split(const std::string& text) {
 
 Result<acquisition::ZStackPlan> build_plan(const AcquireOptions& o) {
   acquisition::ZStackPlan plan;
+  acquisition::PlanLimits limits;
+  limits.processing = step_registry().names();
   if (!o.plan_file.empty()) {
-    auto p = acquisition::load_zstack_plan(o.plan_file);
+    auto p = acquisition::load_zstack_plan(o.plan_file, limits);
+    if (!p) return fail(p.error());
+    plan = *p;
+  } else if (o.resume) {
+    // The plan of the run being resumed, as its run.json keeps it (flags given as well override it).
+    const auto run_json = std::filesystem::path(o.out) / "run.json";
+    auto text = read_file(run_json);
+    if (!text) return fail(Errc::not_found, "{}: nothing to resume (no run.json; give --plan)", o.out);
+    auto doc = parse_config(*text, run_json.string());
+    if (!doc) return fail(doc.error());
+    auto node = doc->child("plan");
+    if (!node) return fail(node.error());
+    auto p = acquisition::parse_zstack_plan(*node, limits);
     if (!p) return fail(p.error());
     plan = *p;
   } else {
     plan.settings.channels = split(o.channels);
   }
-  const bool fresh = o.plan_file.empty();
+  const bool fresh = o.plan_file.empty() && !o.resume;
   auto& s = plan.settings;
   if (fresh || o.given("--objective")) s.objective = o.objective;
   if (fresh || o.given("--laser")) s.laser_nm = o.laser_nm;
@@ -104,23 +123,46 @@ int run_acquire(const AcquireOptions& o) {
   }
   acquisition::EngineOptions eo;
   eo.profile_name = inst->name;
+  if (o.resume) {
+    // The same run id as the run being resumed (its documents continue in events.jsonl).
+    if (auto text = read_file(std::filesystem::path(o.out) / "run.json")) {
+      if (auto doc = parse_config(*text, "run.json")) eo.run_id = doc->get_or<std::string>("run_id", "").value_or("");
+    }
+  }
   acquisition::AcquisitionEngine engine(*inst->microscope, eo);
-  // Validate before printing anything about the run: a bad setting exits 2 with one message.
+  // Validate before printing anything about the run: a bad setting or step exits 2 with one message.
   auto valid = engine.validate(*plan);
   if (!valid) return report(valid.error());
+  const auto& vs = valid->settings;
+  const processing::StepContext context{vs.settings.channels, {vs.pixel_size_um, vs.pixel_size_y_um, plan->step_um}, plan->slices,
+                                        std::filesystem::absolute(o.out), "zstack",
+                                        o.instrument.profile.empty() ? std::filesystem::current_path()
+                                                                     : std::filesystem::absolute(o.instrument.profile).parent_path()};
+  auto processing = RunProcessing::bind(plan->processing, context, !o.json);
+  if (!processing) return report(processing.error());
 
   ProgressBar bar("acquire", plan->slices, !o.quiet && !o.json);
-  std::optional<InterruptWatcher> interrupt(std::in_place, [&engine] { engine.abort(); });
+  std::optional<InterruptWatcher> interrupt(std::in_place, [&engine] { engine.interrupt(); });
   auto summary = engine.run(*plan, o.out, [&](const acquisition::RunDocument& d) {
-    if (d.kind == acquisition::DocumentKind::event) {
+    if (d.kind == acquisition::DocumentKind::start) {
+      const auto first = d.body.value("first_slice", 0u);
+      if (first > 0 && !(*processing)->refeed(first, plan->start_um, plan->step_um)) engine.abort();
+    } else if (d.kind == acquisition::DocumentKind::event) {
       bar.update(d.body.value("slices_stored", 0u), fmt::format("z = {:.2f} um", d.body.value("z_um", 0.0)));
+      if (d.frames && !(*processing)->feed_slice(d.body.value("slice", 0u), d.frames)) engine.abort();
     }
-  });
+  }, acquisition::RunOptions{o.resume});
   interrupt.reset();
-  if (!summary) return report(summary.error());
+  if (!summary) {
+    (void)(*processing)->conclude(false);
+    return report(summary.error());
+  }
   bar.finish();
+  auto results = (*processing)->conclude(summary->state == acquisition::RunState::done);
   if (o.json) {
-    fmt::print("{}\n", summary->report.dump(2));
+    nlohmann::json j = summary->report;
+    if (results) j["processing"] = {{"steps", step_names(plan->processing)}, {"results", *results}};
+    fmt::print("{}\n", j.dump(2));
   } else {
     for (const auto& w : summary->warnings) fmt::print(stderr, "lithoscan: warning: {}\n", w);
     const auto& d = summary->report["derived"];
@@ -132,6 +174,14 @@ int run_acquire(const AcquireOptions& o) {
                plan->settings.format_x, plan->settings.format_y,
                summary->report["settings"]["bit_depth"].get<int>() > 8 ? "uint16" : "uint8");
     print_files(summary->files);
+    if (results && !results->empty()) {
+      fmt::print("Processing:\n");
+      print_results(*results, summary->folder);
+    }
+  }
+  if (!results) {
+    fmt::print(stderr, "lithoscan: processing: {}\n", results.error().message);
+    if (!summary->error) return kExitFailure;
   }
   if (summary->error) {
     fmt::print(stderr, "lithoscan: run {}: {}\n", acquisition::run_state_name(summary->state), summary->error->message);
@@ -139,7 +189,11 @@ int run_acquire(const AcquireOptions& o) {
       fmt::print(stderr, "lithoscan: the {} slices stored before that are intact in {}\n", summary->stored,
                  (summary->folder / "stack.ome.tif").string());
     }
-    return summary->state == acquisition::RunState::aborted ? 130 : kExitFailure;
+    if (summary->state == acquisition::RunState::interrupted) {
+      fmt::print(stderr, "lithoscan: continue it with: lithoscan acquire {} --out {} --resume\n",
+                 o.instrument.profile.empty() ? std::string("--sim") : "--profile " + o.instrument.profile, o.out);
+    }
+    return summary->state == acquisition::RunState::aborted || summary->state == acquisition::RunState::interrupted ? 130 : kExitFailure;
   }
   return kExitOk;
 }
@@ -150,7 +204,7 @@ const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   o->cmd = cmd;
   o->instrument.add_to(*cmd);
   cmd->add_option("--plan", o->plan_file, "Plan file (YAML); flags given as well override its values");
-  cmd->add_option("--out", o->out, "Run folder to create (must not exist or be empty)")->required();
+  cmd->add_option("--out", o->out, "Run folder to create (must not exist or be empty; with --resume: the run to continue)")->required();
   cmd->add_option("--objective", o->objective, "Objective: 10x, 20x or 40x")->capture_default_str();
   cmd->add_option("--laser", o->laser_nm, "Laser line in nm (405, 458, 475, 488, 514, 543, 561, 633)")->capture_default_str();
   cmd->add_option("--format", o->format, "Format: 512, 1024, 2048 or WxH")->capture_default_str();
@@ -167,6 +221,7 @@ const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   cmd->add_option("--time-scale", o->time_scale, "Simulators: 1 = real timing, 0 = as fast as possible");
   cmd->add_flag("--quiet", o->quiet, "No progress bar");
   cmd->add_flag("--json", o->json, "Print run.json to stdout at the end");
+  cmd->add_flag("--resume", o->resume, "Continue the stopped run in --out from its next slice (its plan from run.json unless --plan)");
   cmd->callback([o, &exit_code] {
     if (!o->instrument.sim && o->instrument.profile.empty()) {
       throw CLI::RequiredError("--profile or --sim");

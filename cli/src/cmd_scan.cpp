@@ -1,7 +1,9 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // lithoscan scan: runs a laser-scan plan (the profile's `scan:` map, a --plan file, flags on top) on the
 // profile's laser scanner and stores it in --out: every sector durable as it arrives, then scan.ply and,
-// from a simulator, truth.ply and the scene's design.yaml. Ctrl-C stops after the current sector.
+// from a simulator, truth.ply and the scene's design.yaml. The plan's processing steps (or --tunnel)
+// run on the sectors as they are stored, into OUT/results/<step>/ as in lithoscand. Ctrl-C stops after
+// the current sector; `--resume` continues the run folder (its plan from run.json).
 #include <atomic>
 #include <csignal>
 #include <sstream>
@@ -12,7 +14,9 @@
 #include "common.hpp"
 #include "lithoscan/acquisition/laser_scan.hpp"
 #include "lithoscan/backends/register_all.hpp"
-#include "scan_processing.hpp"
+#include "lithoscan/core/files.hpp"
+#include "lithoscan/processing/runner/stored_run.hpp"
+#include "run_processing.hpp"
 
 namespace lithoscan::cli {
 namespace {
@@ -25,7 +29,7 @@ struct ScanOptions {
   std::vector<std::string> stations;
   double h_step = 0, v_step = 0, noise = 0, time_scale = 0;
   std::string tunnel_design;
-  bool quiet = false, json = false;
+  bool quiet = false, json = false, resume = false;
   CLI::App* cmd = nullptr;
   [[nodiscard]] bool given(const char* flag) const { return cmd->count(flag) > 0; }
 };
@@ -60,12 +64,25 @@ int run_scan(const ScanOptions& o) {
   auto profile = load_config_file(o.profile);
   if (!profile) return report(profile.error());
   acquisition::LaserScanPlan plan;
-  // The plan may name the processing this command runs live (`processing: [tunnel]` with
-  // `tunnel: {design: FILE}`, relative to the profile's folder as in lithoscand); --tunnel overrides it.
-  const acquisition::PlanLimits limits{{"tunnel"}};
-  const std::filesystem::path plan_base = std::filesystem::path(o.profile).parent_path();
+  // The plan may name the processing this command runs live (`processing: [{tunnel: {design: FILE}}]`,
+  // a relative file being relative to the profile's folder, as in lithoscand); --tunnel adds or
+  // overrides the tunnel step's design.
+  acquisition::PlanLimits limits;
+  limits.processing = step_registry().names();
+  const std::filesystem::path plan_base = std::filesystem::absolute(o.profile).parent_path();
+  const auto run_json = std::filesystem::path(o.out) / "run.json";
   if (!o.plan_file.empty()) {
     auto p = acquisition::load_laser_scan_plan(o.plan_file, limits);
+    if (!p) return report(p.error());
+    plan = *p;
+  } else if (o.resume) {
+    auto text = read_file(run_json);
+    if (!text) return report(Error{Errc::not_found, fmt::format("{}: nothing to resume (no run.json; give --plan)", o.out)});
+    auto doc = parse_config(*text, run_json.string());
+    if (!doc) return report(doc.error());
+    auto node = doc->child("plan");
+    if (!node) return report(node.error());
+    auto p = acquisition::parse_laser_scan_plan(*node, limits);
     if (!p) return report(p.error());
     plan = *p;
   } else if (auto node = profile->optional_child("scan")) {
@@ -99,48 +116,60 @@ int run_scan(const ScanOptions& o) {
   hal::LaserScanner* scanner = *found;
   acquisition::ScanEngineOptions eo;
   eo.profile_name = inst->name;
+  if (o.resume) {
+    if (auto text = read_file(run_json)) {
+      if (auto doc = parse_config(*text, "run.json")) eo.run_id = doc->get_or<std::string>("run_id", "").value_or("");
+    }
+  }
   acquisition::LaserScanEngine engine(*scanner, eo);
   if (auto v = engine.validate(plan); !v) return report(v.error());
-
-  // Live processing: every stored sector goes to the tunnel consumer on its own thread.
-  std::string design = o.tunnel_design;
-  if (design.empty() && !plan.tunnel_design.empty()) {
-    const std::filesystem::path d(plan.tunnel_design);
-    design = (d.is_absolute() ? d : plan_base / d).string();
+  if (!o.tunnel_design.empty()) {
+    auto step = std::find_if(plan.processing.begin(), plan.processing.end(), [](const StepSpec& s) { return s.name == "tunnel"; });
+    if (step == plan.processing.end()) step = plan.processing.insert(plan.processing.end(), StepSpec{"tunnel", {}, "--tunnel"});
+    step->set("design", std::filesystem::absolute(o.tunnel_design).string());
   }
-  std::unique_ptr<LiveTunnel> live;
-  if (!design.empty()) {
-    auto l = LiveTunnel::open(design, std::filesystem::path(o.out) / "tunnel", !o.quiet && !o.json);
-    if (!l) return report(l.error());
-    live = std::move(*l);
+  if (!o.quiet && !o.json) {
+    for (const auto& w : plan.warnings) fmt::print(stderr, "lithoscan: warning: {}\n", w);
   }
 
-  std::optional<InterruptWatcher> interrupt(std::in_place, [&engine] { engine.abort(); });
+  // Live processing: every stored sector goes to the plan's steps on the pipeline's thread.
+  processing::StepContext context;
+  context.kind = "laser_scan";
+  context.run_dir = std::filesystem::absolute(o.out);
+  context.base_dir = plan_base;
+  auto processing = RunProcessing::bind(plan.processing, context, !o.json);
+  if (!processing) return report(processing.error());
+  processing::absolute_step_files(plan.processing, plan_base);  // run.json's plan then finds them from anywhere
+
+  std::optional<InterruptWatcher> interrupt(std::in_place, [&engine] { engine.interrupt(); });
   const auto stations = plan.stations.size();
   bool sized = false;
   ProgressBar sized_bar("scan", 1, false);
   auto summary = engine.run(plan, o.out, [&](const acquisition::RunDocument& d) {
+    if (d.kind == acquisition::DocumentKind::start) {
+      const auto first = d.body.value("first_sector", 0u);
+      if (first > 0 && !(*processing)->refeed(first, 0.0, 0.0)) engine.abort();
+      return;
+    }
     if (d.kind != acquisition::DocumentKind::event) return;
     if (!sized) {
       sized_bar = ProgressBar("scan", stations * d.body.value("sectors_total", 1u), !o.quiet && !o.json);
       sized = true;
     }
     sized_bar.update(d.body.value("sectors_stored", 0u), fmt::format("{} points", d.body.value("points_stored", 0ull)));
-    if (live && d.sector) live->push(d.sector);
-  });
+    const std::uint32_t stored = d.body.value("sectors_stored", 1u);
+    if (d.sector && !(*processing)->feed_sector(stored == 0 ? 0 : stored - 1, d.sector)) engine.abort();
+  }, acquisition::RunOptions{o.resume});
   interrupt.reset();
-  if (!summary) return report(summary.error());
-  if (sized) sized_bar.finish();
-  std::optional<Error> live_error;
-  nlohmann::json live_report;
-  if (live) {
-    auto r = live->finish();
-    if (!r) live_error = r.error();
-    else live_report = *r;
+  if (!summary) {
+    (void)(*processing)->conclude(false);
+    return report(summary.error());
   }
+  if (sized) sized_bar.finish();
+  auto results = (*processing)->conclude(summary->state == acquisition::RunState::done);
   if (o.json) {
     nlohmann::json j = summary->report;
-    if (live && !live_error) j["tunnel"] = live_report;
+    if (results) j["processing"] = {{"steps", step_names(plan.processing)}, {"results", *results}};
     fmt::print("{}\n", j.dump(2));
   } else {
     for (const auto& w : summary->warnings) fmt::print(stderr, "lithoscan: warning: {}\n", w);
@@ -149,16 +178,25 @@ int run_scan(const ScanOptions& o) {
                summary->dropped_returns, summary->wall_s);
     print_files(summary->files);
     fmt::print("  {}/sectors/ ({} files)\n", o.out, summary->sectors_stored);
-    if (live && !live_error) fmt::print("  {}/tunnel/ (deviation map, mesh, sections, report)\n", o.out);
+    if (results && !results->empty()) {
+      fmt::print("Processing:\n");
+      print_results(*results, summary->folder);
+    }
   }
-  if (live_error) return report(live_error->with_context("tunnel processing"));
+  if (!results) {
+    fmt::print(stderr, "lithoscan: processing: {}\n", results.error().message);
+    if (!summary->error) return kExitFailure;
+  }
   if (summary->error) {
     fmt::print(stderr, "lithoscan: scan {}: {}\n", acquisition::run_state_name(summary->state), summary->error->message);
     if (summary->sectors_stored > 0) {
       fmt::print(stderr, "lithoscan: the {} sectors stored before that are intact in {}\n", summary->sectors_stored,
                  (summary->folder / "sectors").string());
     }
-    return summary->state == acquisition::RunState::aborted ? 130 : kExitFailure;
+    if (summary->state == acquisition::RunState::interrupted) {
+      fmt::print(stderr, "lithoscan: continue it with: lithoscan scan --profile {} --out {} --resume\n", o.profile, o.out);
+    }
+    return summary->state == acquisition::RunState::aborted || summary->state == acquisition::RunState::interrupted ? 130 : kExitFailure;
   }
   return kExitOk;
 }
@@ -176,7 +214,8 @@ const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   cmd->add_option("--v-step", o->v_step, "Vertical angular step (deg)");
   cmd->add_option("--noise", o->noise, "Range noise, 1 sigma (m)");
   cmd->add_option("--time-scale", o->time_scale, "Simulators: 1 = real timing, 0 = as fast as possible");
-  cmd->add_option("--tunnel", o->tunnel_design, "Process the sectors live against this tunnel design; outputs in OUT/tunnel");
+  cmd->add_option("--tunnel", o->tunnel_design, "Process the sectors live against this tunnel design (the tunnel step); outputs in OUT/results/tunnel");
+  cmd->add_flag("--resume", o->resume, "Continue the stopped scan in --out (its plan from run.json unless --plan)");
   cmd->add_flag("--quiet", o->quiet, "No progress bar");
   cmd->add_flag("--json", o->json, "Print run.json to stdout at the end");
   cmd->callback([o, &exit_code] { exit_code = run_scan(*o); });

@@ -14,6 +14,7 @@
 #include "lithoscan/formats/obj.hpp"
 #include "lithoscan/formats/ply.hpp"
 #include "lithoscan/formats/point_cloud_io.hpp"
+#include "lithoscan/processing/runner/step_options.hpp"
 #include "lithoscan/processing/traces/traces.hpp"
 
 namespace lithoscan::cli {
@@ -22,17 +23,10 @@ namespace {
 namespace tr = lithoscan::processing::traces;
 
 struct TracesOptions {
-  std::string input, out, control, truth, unwrap = "auto";
+  std::string input, out, truth;
   double truth_tolerance = 0.03;
-  int image_size = 4096;
-  double sigma_s = 5.0, sigma_r = 0.05;
-  int iterations = 10;
-  double canny_low = 50.0, canny_high = 0.0, normal_low = 50.0, normal_high = 0.0;
-  std::vector<double> scales{1.0, 0.5, 0.25};
-  double min_length = 0.2, overlap = 0.5, max_edge = 0.0;
-  int fusion_radius = 2, border = 6;
-  bool geometry_only = false, smooth_normals = false, quiet = false, json = false;
-  CLI::App* cmd = nullptr;
+  processing::TracesOptions step;  // the traces step's parameters (the same keys as in a plan)
+  bool quiet = false, json = false;
 };
 
 std::string lower_extension(const std::string& file) {
@@ -41,66 +35,14 @@ std::string lower_extension(const std::string& file) {
   return e;
 }
 
-Result<tr::TraceParams> params_from(const TracesOptions& o) {
-  tr::TraceParams p;
-  auto positive = [](double v, const char* flag) -> Result<void> {
-    if (!(v > 0) || !std::isfinite(v)) return fail(Errc::invalid_argument, "{} {} must be a positive number", flag, v);
-    return {};
-  };
-  LITHOSCAN_TRY(positive(o.sigma_s, "--rgf-sigma-s"));
-  LITHOSCAN_TRY(positive(o.sigma_r, "--rgf-sigma-r"));
-  LITHOSCAN_TRY(positive(o.canny_low, "--canny-low"));
-  LITHOSCAN_TRY(positive(o.normal_low, "--normal-low"));
-  if (o.iterations < 1 || o.iterations > 100) return fail(Errc::invalid_argument, "--rgf-iterations {} is out of range (1 to 100)", o.iterations);
-  if (o.sigma_s > 100) return fail(Errc::invalid_argument, "--rgf-sigma-s {} is out of range (at most 100 pixels)", o.sigma_s);
-  if (!(o.overlap >= 0 && o.overlap <= 1)) return fail(Errc::invalid_argument, "--overlap {} is out of range (0 to 1)", o.overlap);
-  if (!(o.min_length >= 0)) return fail(Errc::invalid_argument, "--min-trace-length {} must not be negative", o.min_length);
-  if (o.fusion_radius < 0 || o.fusion_radius > 50) return fail(Errc::invalid_argument, "--fusion-radius {} is out of range (0 to 50)", o.fusion_radius);
-  if (o.border < 0 || o.border > 1000) return fail(Errc::invalid_argument, "--border {} is out of range (0 to 1000)", o.border);
-  if (o.scales.empty()) return fail(Errc::invalid_argument, "--scales needs at least one scale");
-  for (double s : o.scales) {
-    if (!(s > 0 && s <= 1)) return fail(Errc::invalid_argument, "--scales: {} is not in (0, 1]", s);
-  }
-  const double chigh = o.cmd->count("--canny-high") ? o.canny_high : 2 * o.canny_low;
-  const double nhigh = o.cmd->count("--normal-high") ? o.normal_high : 2 * o.normal_low;
-  if (chigh < o.canny_low) return fail(Errc::invalid_argument, "--canny-high {} is below --canny-low {}", chigh, o.canny_low);
-  if (nhigh < o.normal_low) return fail(Errc::invalid_argument, "--normal-high {} is below --normal-low {}", nhigh, o.normal_low);
-  if (o.unwrap == "auto") p.unwrap.method = tr::UnwrapMethod::automatic;
-  else if (o.unwrap == "planar") p.unwrap.method = tr::UnwrapMethod::planar;
-  else if (o.unwrap == "lscm") p.unwrap.method = tr::UnwrapMethod::lscm;
-  else return fail(Errc::invalid_argument, "--unwrap {}: expected auto, planar or lscm", o.unwrap);
-  p.raster.image_size = o.image_size;
-  p.rgf.sigma_s = o.sigma_s;
-  p.rgf.sigma_r = o.sigma_r;
-  p.rgf.iterations = o.iterations;
-  p.texture_edges.low = o.canny_low;
-  p.texture_edges.high = chigh;
-  p.normal_edges.low = o.normal_low;
-  p.normal_edges.high = nhigh;
-  p.texture_edges.scales = p.normal_edges.scales = o.scales;
-  p.texture_edges.border_px = p.normal_edges.border_px = o.border;
-  p.min_trace_length_m = o.min_length;
-  p.overlap = o.overlap;
-  p.fusion_radius_px = o.fusion_radius;
-  p.geometry_only = o.geometry_only;
-  p.raster.flat_normals = !o.smooth_normals;
-  p.triangulation.max_edge_m = o.max_edge;
-  return p;
-}
-
 int run_traces(const TracesOptions& o) {
-  auto params = params_from(o);
+  auto params = o.step.params();  // (reads the --control points when given)
   if (!params) return report(params.error());
   // Refuse an impossible --image-size before reading or allocating anything.
   if (auto r = tr::check_image_size(params->raster.image_size, 0); !r) return report(r.error());
   std::error_code ec;
   if (std::filesystem::exists(o.out, ec) && !std::filesystem::is_directory(o.out, ec)) {
     return report(Error{Errc::invalid_argument, fmt::format("--out {}: exists and is not a folder", o.out)});
-  }
-  if (!o.control.empty()) {
-    auto cps = tr::read_control_points(o.control);
-    if (!cps) return report(cps.error());
-    params->control_points = std::move(*cps);
   }
   std::optional<Polylines> truth;
   if (!o.truth.empty()) {
@@ -157,7 +99,7 @@ int run_traces(const TracesOptions& o) {
     }
   }
   if (cloud.unit != "m" && verbose) fmt::print(stderr, "lithoscan: {} says its unit is '{}'; traces are computed as if it were metres\n", o.input, cloud.unit);
-  if (!cloud.has_colors() && !o.geometry_only && verbose) {
+  if (!cloud.has_colors() && !o.step.geometry_only && verbose) {
     fmt::print(stderr, "lithoscan: {} has no colour: geometry-only traces (normal map only, no texture map)\n", o.input);
   }
   ProgressBar bar("traces", 9, verbose);
@@ -211,29 +153,12 @@ int run_traces(const TracesOptions& o) {
 const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<TracesOptions>();
   auto* cmd = app.add_subcommand("traces", "Discontinuity traces of a rock face from a coloured point cloud or a mesh");
-  o->cmd = cmd;
   cmd->add_option("input", o->input, "Cloud (PLY, PCD, XYZ, PTS, TXT, CSV, ASC; metres; RGB optional) or mesh (PLY with faces, OBJ)")->required();
   cmd->add_option("--out", o->out, "Output folder (created if missing)")->required();
-  cmd->add_option("--image-size", o->image_size, "Pixels along the longer side of the unwrapped maps")->capture_default_str();
-  cmd->add_option("--rgf-sigma-s", o->sigma_s, "Rolling guidance filter: spatial sigma (pixels)")->capture_default_str();
-  cmd->add_option("--rgf-sigma-r", o->sigma_r, "Rolling guidance filter: range sigma (image values in 0..1)")->capture_default_str();
-  cmd->add_option("--rgf-iterations", o->iterations, "Rolling guidance filter: iterations, the Gaussian first")->capture_default_str();
-  cmd->add_option("--canny-low", o->canny_low, "Texture map Canny low threshold (Sobel magnitude of the eq. 1 grey)")->capture_default_str();
-  cmd->add_option("--canny-high", o->canny_high, "Texture map Canny high threshold (default: 2 x low)");
-  cmd->add_option("--normal-low", o->normal_low, "Normal map Canny low threshold (eqs. 4-6 angle gradient, degrees)")->capture_default_str();
-  cmd->add_option("--normal-high", o->normal_high, "Normal map Canny high threshold (default: 2 x low)");
-  cmd->add_option("--scales", o->scales, "MSEdge pyramid levels as factors of the full size")->delimiter(',')->capture_default_str();
-  cmd->add_option("--min-trace-length", o->min_length, "Drop chains shorter than this in 3D (m)")->capture_default_str();
-  cmd->add_option("--overlap", o->overlap, "Drop a texture chain when more than this share of it lies next to normal chains")->capture_default_str();
-  cmd->add_option("--fusion-radius", o->fusion_radius, "What 'next to' means in the fusion (pixels)")->capture_default_str();
-  cmd->add_option("--border", o->border, "Ignore edges this close to the edge of the map (pixels)")->capture_default_str();
-  cmd->add_option("--control", o->control, "Control points (x y z or name x y z per line): eq. 8 accuracy in report.json");
   cmd->add_option("--truth", o->truth, "Reference traces (a simulator's truth-traces.csv, or traces.csv): recall and precision in report.json");
   cmd->add_option("--truth-tolerance", o->truth_tolerance, "Distance within which a trace matches the reference (m)")->capture_default_str();
-  cmd->add_option("--unwrap", o->unwrap, "auto (planar when near-planar, else LSCM), planar or lscm")->capture_default_str();
-  cmd->add_option("--max-edge", o->max_edge, "Longest triangle edge of the cloud triangulation (m; 0 = 6 x the median edge)")->capture_default_str();
-  cmd->add_flag("--geometry-only", o->geometry_only, "Use the normal map only, even when the input has colour");
-  cmd->add_flag("--smooth-normals", o->smooth_normals, "Normal map from interpolated vertex normals instead of each face's normal");
+  // The step's own parameters: the same as a plan's {traces: {...}} (processing/runner/step_options.hpp).
+  o->step.add_to(*cmd);
   cmd->add_flag("--quiet", o->quiet, "No progress output");
   cmd->add_flag("--json", o->json, "Print report.json to stdout");
   cmd->callback([o, &exit_code] { exit_code = run_traces(*o); });

@@ -7,6 +7,7 @@
 #include "common.hpp"
 #include "lithoscan/core/tunnel_design.hpp"
 #include "lithoscan/formats/point_cloud_io.hpp"
+#include "lithoscan/processing/runner/step_options.hpp"
 #include "lithoscan/processing/tunnel/tunnel.hpp"
 
 namespace lithoscan::cli {
@@ -15,49 +16,15 @@ namespace {
 namespace tun = lithoscan::processing::tunnel;
 
 struct TunnelOptions {
-  std::string cloud, design, out, truth;
-  double allowable = 0, filter_factor = 1.5, voxel = 0.1, alpha = 0.2, section_step = 1.0, hole_max = 3.0, map_pixel = 0.0;
-  std::string limits = "minmax";
-  std::vector<double> percentiles{1.0, 99.0};
-  std::string anchor = "bbox";
-  int neighbours = 3;
-  unsigned workers = 0;
-  bool no_model_filter = false, no_voxel = false, no_mesh = false, no_optimize = false, no_mesh_colours = false;
+  std::string cloud, out, truth;
+  processing::TunnelOptions step;  // the tunnel step's parameters (the same keys as in a plan), --design among them
   bool quiet = false, json = false;
-  CLI::App* cmd = nullptr;
 };
 
-Result<tun::TunnelParams> params_from(const TunnelOptions& o) {
-  tun::TunnelParams p;
-  if (o.cmd->count("--allowable-error")) p.allowable_error_m = o.allowable;
-  p.filter_factor = o.filter_factor;
-  p.voxel_m = o.voxel;
-  p.alpha_m = o.alpha;
-  p.section_step_m = o.section_step;
-  p.hole_max_m = o.hole_max;
-  p.map_pixel_m = o.map_pixel;
-  p.colour_neighbours = o.neighbours;
-  p.workers = o.workers;
-  if (o.limits == "robust") p.ramp = tun::RampLimits::percentile;
-  else if (o.limits != "minmax") return fail(Errc::invalid_argument, "--colour-limits {}: expected minmax or robust", o.limits);
-  if (o.percentiles.size() != 2) return fail(Errc::invalid_argument, "--percentiles takes two numbers, LOW,HIGH (got {})", o.percentiles.size());
-  p.ramp_low_pct = o.percentiles[0];
-  p.ramp_high_pct = o.percentiles[1];
-  if (o.anchor == "origin") p.voxel_anchor = tun::VoxelAnchor::origin;
-  else if (o.anchor != "bbox") return fail(Errc::invalid_argument, "--voxel-anchor {}: expected bbox or origin", o.anchor);
-  p.model_filter = !o.no_model_filter;
-  p.voxel_filter = !o.no_voxel;
-  p.mesh = !o.no_mesh;
-  p.optimize = !o.no_optimize;
-  p.colour_mesh = !o.no_mesh_colours;
-  p.truth_file = o.truth;
-  LITHOSCAN_TRY(tun::validate(p));
-  return p;
-}
-
 int run_tunnel(const TunnelOptions& o) {
-  auto params = params_from(o);
+  auto params = o.step.params();
   if (!params) return report(params.error());
+  params->truth_file = o.truth;
   std::error_code ec;
   if (std::filesystem::exists(o.out, ec) && !std::filesystem::is_directory(o.out, ec)) {
     return report(Error{Errc::invalid_argument, fmt::format("--out {}: exists and is not a folder", o.out)});
@@ -65,7 +32,7 @@ int run_tunnel(const TunnelOptions& o) {
   if (!o.truth.empty() && !std::filesystem::exists(o.truth, ec)) {
     return report(Error{Errc::not_found, fmt::format("--truth {}: no such file", o.truth)});
   }
-  auto design = load_tunnel_design(o.design);
+  auto design = load_tunnel_design(o.step.design);
   if (!design) return report(design.error());
   auto loaded = formats::read_point_cloud(o.cloud);
   if (!loaded) return report(loaded.error());
@@ -144,29 +111,12 @@ int run_tunnel(const TunnelOptions& o) {
 const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<TunnelOptions>();
   auto* cmd = app.add_subcommand("tunnel", "Over/under-excavation of a tunnel scan against its design: map, sections, coloured mesh");
-  o->cmd = cmd;
   cmd->add_option("cloud", o->cloud, "The scan: PLY, PCD, XYZ, PTS or TXT (metres)")->required();
-  cmd->add_option("--design", o->design, "The design (YAML, docs/processing-tunnel.md)")->required();
   cmd->add_option("--out", o->out, "Output folder (created if missing)")->required();
-  cmd->add_option("--allowable-error", o->allowable, "Allowable excavation error in m (overrides the design's allowable_error_m)");
-  cmd->add_option("--filter-factor", o->filter_factor, "Model filter keeps points within factor x allowable error of the design")->capture_default_str();
-  cmd->add_option("--voxel", o->voxel, "Improved voxel filter leaf (m)")->capture_default_str();
-  cmd->add_option("--voxel-anchor", o->anchor, "Voxel grid starts at the cloud's bounding box (bbox, the paper) or at the origin (origin, as pcl::VoxelGrid)")
-      ->capture_default_str();
-  cmd->add_option("--alpha", o->alpha, "Alpha-shape ball radius (m)")->capture_default_str();
-  cmd->add_option("--hole-max", o->hole_max, "Largest hole the optimisation fills (m)")->capture_default_str();
-  cmd->add_option("--section-step", o->section_step, "Chainage step of sections.csv (m)")->capture_default_str();
-  cmd->add_option("--map-pixel", o->map_pixel, "Deviation map pixel along the axis (m; 0 = 5 cm)")->capture_default_str();
-  cmd->add_option("--colour-limits", o->limits, "Colour ramp limits: minmax (the paper) or robust (percentiles)")->capture_default_str();
-  cmd->add_option("--percentiles", o->percentiles, "Robust limits LOW,HIGH in percent")->delimiter(',')->capture_default_str();
-  cmd->add_option("--colour-neighbours", o->neighbours, "Mesh vertex colour: mean of this many nearest points")->capture_default_str();
   cmd->add_option("--truth", o->truth, "truth.ply of a simulated scan: adds clutter recall, wall retention and deviation error");
-  cmd->add_option("--workers", o->workers, "Threads for the per-point stages (0 = all cores)");
-  cmd->add_flag("--no-model-filter", o->no_model_filter, "Keep every point (no model filter)");
-  cmd->add_flag("--no-voxel-filter", o->no_voxel, "Reconstruct from every kept point");
-  cmd->add_flag("--no-mesh", o->no_mesh, "No reconstruction (no mesh.ply)");
-  cmd->add_flag("--no-optimize", o->no_optimize, "Plain alpha shape: no hole filling or refinement");
-  cmd->add_flag("--no-mesh-colours", o->no_mesh_colours, "No vertex colours on the mesh");
+  // The step's own parameters: the same as a plan's {tunnel: {...}} (processing/runner/step_options.hpp).
+  o->step.add_to(*cmd);
+  cmd->get_option("--design")->required();
   cmd->add_flag("--quiet", o->quiet, "No progress output");
   cmd->add_flag("--json", o->json, "Print report.json to stdout");
   cmd->callback([o, &exit_code] { exit_code = run_tunnel(*o); });

@@ -83,7 +83,7 @@ int main(int argc, char** argv) {
   std::signal(SIGPIPE, SIG_IGN);
 
   auto log = log::get("daemon");
-  auto manager = daemon::RunManager::create(config, *profile_doc, daemon::register_processing_steps);
+  auto manager = daemon::RunManager::create(config, *profile_doc, processing::register_processing_steps);
   if (!manager) return die(manager.error());
   daemon::ApiServer api(**manager, config);
   auto port = api.bind();

@@ -15,6 +15,7 @@
 #include "lithoscan/core/log.hpp"
 #include "lithoscan/formats/png.hpp"
 #include "lithoscan/formats/tiff_reader.hpp"
+#include "lithoscan/processing/runner/stored_run.hpp"
 
 namespace lithoscan::daemon {
 namespace fs = std::filesystem;
@@ -25,6 +26,7 @@ struct RunManager::Active {
   std::string id;
   acquisition::AcquisitionEngine* engine = nullptr;
   acquisition::LaserScanEngine* scan_engine = nullptr;
+  acquisition::RunControl* control = nullptr;  // the running engine's, whichever kind it is
   ProcessingPipeline* pipeline = nullptr;
   Clock::time_point started = Clock::now();
   std::uint32_t first_slice = 0;
@@ -149,6 +151,13 @@ void keep_failure(Result<void> fed, std::optional<Error>& processing_error, cons
   stop_engine();
 }
 
+// A step that cannot be bound for a submitted plan is the plan's fault: a missing design file it names
+// is bad input (400), not a missing resource of the daemon.
+Error as_bad_input(Error e) {
+  if (e.code == Errc::not_found) e.code = Errc::invalid_argument;
+  return e;
+}
+
 bool reopen_after(Errc code) { return code == Errc::disconnected || code == Errc::hardware_fault || code == Errc::timeout; }
 
 }  // namespace
@@ -241,8 +250,7 @@ void RunManager::shutdown() {
     stopping_ = true;
     if (active_) {
       active_->interrupting = true;
-      if (active_->engine) active_->engine->interrupt();
-      if (active_->scan_engine) active_->scan_engine->abort();  // after the sector in progress is stored
+      if (active_->control) active_->control->interrupt();  // after the slice or sector in progress is stored
       if (active_->pipeline) active_->pipeline->cancel();
     }
   }
@@ -324,17 +332,16 @@ ApiResult<json> RunManager::submit(std::string_view body, bool is_json) {
     acquisition::AcquisitionEngine check(*instrument_->microscope);
     auto v = check.validate(*plan);
     if (!v) return api_fail(v.error());
-    StepContext ctx{v->settings.settings.channels, {v->settings.pixel_size_um, v->settings.pixel_size_y_um, plan->step_um}, plan->slices, {}, "zstack", {}};
-    for (const auto& step : plan->processing) {
-      auto b = steps_.bind(step, ctx);
-      if (!b) return api_fail(b.error());
-    }
+    StepContext ctx{v->settings.settings.channels, {v->settings.pixel_size_um, v->settings.pixel_size_y_um, plan->step_um}, plan->slices, {}, "zstack",
+                    profile_dir()};
+    if (auto b = steps_.bind_all(plan->processing, ctx); !b) return api_fail(as_bad_input(b.error()));
   }
+  processing::absolute_step_files(plan->processing, profile_dir());
   RunRecord rec;
   rec.name = plan->name;
   rec.plan_doc = acquisition::to_json(*plan);
   rec.slices_planned = plan->slices;
-  return enqueue(std::move(rec), plan->processing);
+  return enqueue(std::move(rec), step_names(plan->processing));
 }
 
 ApiResult<json> RunManager::enqueue(RunRecord rec, const std::vector<std::string>& processing) {
@@ -469,8 +476,7 @@ ApiResult<json> RunManager::abort(const std::string& id) {
       return api_fail(Error{Errc::busy, fmt::format("run {} has already ended ({})", id, state)});
     }
     if (active_ && active_->id == id) {
-      if (active_->engine) active_->engine->abort();  // the executor then cancels the processing
-      if (active_->scan_engine) active_->scan_engine->abort();
+      if (active_->control) active_->control->abort();  // the executor then cancels the processing
       it->second.reason_code = std::string(errc_name(Errc::aborted));
       it->second.reason = "aborted on request";
     }
@@ -491,16 +497,13 @@ ApiResult<json> RunManager::hold(const std::string& id, bool pause) {
     auto it = runs_.find(id);
     if (it == runs_.end()) return api_fail(Error{Errc::not_found, fmt::format("no run '{}'", id)});
     if (it->second.state == to) return run_json(it->second);
-    if (is_laser_scan(it->second)) {
-      return api_fail(Error{Errc::busy, fmt::format("run {} is a laser scan: it cannot {} (a station's sweep runs to its end; abort it instead)",
-                                                    id, pause ? "pause" : "resume")});
-    }
-    if (it->second.state != from || !active_ || active_->id != id || !active_->engine) {
+    if (it->second.state != from || !active_ || active_->id != id || !active_->control) {
       return api_fail(Error{Errc::busy, fmt::format("run {} is {}: only a {} run can {}", id, it->second.state, from,
                                                     pause ? "pause" : "resume")});
     }
-    if (pause) active_->engine->pause();
-    else active_->engine->resume();
+    // A laser scan stops its sweep after the sector in progress and sweeps the station again on resume.
+    if (pause) active_->control->pause();
+    else active_->control->resume();
   }
   set_state(id, to);
   return get(id);
@@ -832,8 +835,8 @@ void RunManager::execute(const std::string& id) {
   auto valid = engine.validate(*plan);
   if (!valid) return fail_run(valid.error());
   const auto& vs = valid->settings;
-  StepContext ctx{vs.settings.channels, {vs.pixel_size_um, vs.pixel_size_y_um, plan->step_um}, plan->slices, folder, "zstack", {}};
-  auto bindings = bind_steps(plan->processing, ctx);
+  StepContext ctx{vs.settings.channels, {vs.pixel_size_um, vs.pixel_size_y_um, plan->step_um}, plan->slices, folder, "zstack", profile_dir()};
+  auto bindings = steps_.bind_all(plan->processing, ctx);
   if (!bindings) return fail_run(bindings.error());
   RunResults results;
   auto pipeline_ptr = make_pipeline(id, std::move(*bindings), folder, results);
@@ -842,6 +845,7 @@ void RunManager::execute(const std::string& id) {
   const DetachActive detach{*this};
   start_running(id, resuming, pipeline, [&](Active& active, LiveView& live) {
     active.engine = &engine;
+    active.control = &engine.control();
     live.channels = vs.settings.channels;
     live.laser = false;
     live.sector.reset();
@@ -878,29 +882,12 @@ void RunManager::execute(const std::string& id) {
                        [&](const StoredDocument& sd) { return store_->record_slice(id, {k, plan->z_at(k), now_utc(), true}, sd); });
         }
         if (!pipeline.empty()) {
-          std::vector<ImageStack> stacks;
-          for (std::uint32_t c = 0; c < vs.settings.channels.size(); ++c) {
-            auto s = formats::read_tiff_channel(folder / "stack.ome.tif", c);
-            if (!s) {
-              processing_error = s.error().with_context("re-reading the stored slices for processing");
-              engine.abort();
-              return;
-            }
-            stacks.push_back(std::move(*s));
-          }
-          for (std::uint32_t k = 0; k < first_slice && !processing_error; ++k) {
-            auto frames = std::make_shared<FrameSet>();
-            for (auto& s : stacks) {
-              Frame f = k < s.depth() ? s.slice(k) : Frame{};
-              f.z_index = static_cast<std::int32_t>(k);
-              f.z_um = plan->z_at(k);
-              frames->push_back(std::move(f));
-            }
-            if (auto r = pipeline.feed(k, std::move(frames)); !r) {
-              if (r.error().code != Errc::aborted) processing_error = r.error();
-              engine.abort();
-              break;
-            }
+          auto fed = processing::feed_stored_slices(pipeline, folder, vs.settings.channels.size(), first_slice,
+                                                    [&](std::uint32_t k) { return plan->z_at(k); });
+          if (!fed) {
+            processing_error = fed.error();
+            engine.abort();
+            return;
           }
           log->info("run {}: processing re-fed with the {} stored slices", id, first_slice);
         }
@@ -929,7 +916,7 @@ void RunManager::execute(const std::string& id) {
 
   auto summary = engine.run(*plan, folder, on_document, acquisition::RunOptions{resuming});
   const auto [final_state, reason] = conclude(engine_end(summary), processing_error, pipeline);
-  settle(id, summary, summary ? summary->stored : 0, final_state, reason, plan->processing, results, pipeline,
+  settle(id, summary, summary ? summary->stored : 0, final_state, reason, step_names(plan->processing), results, pipeline,
          [](RunRecord&, const acquisition::RunSummary&) {});
 }
 
@@ -969,15 +956,7 @@ Result<std::shared_lock<std::shared_mutex>> RunManager::lock_instrument_for(cons
   return std::shared_lock(instrument_mutex_);
 }
 
-Result<std::vector<StepBinding>> RunManager::bind_steps(const std::vector<std::string>& steps, const StepContext& ctx) const {
-  std::vector<StepBinding> bindings;
-  for (const auto& step : steps) {
-    auto b = steps_.bind(step, ctx);
-    if (!b) return fail(b.error());
-    for (auto& x : *b) bindings.push_back(std::move(x));
-  }
-  return bindings;
-}
+fs::path RunManager::profile_dir() const { return fs::absolute(config_.profile).parent_path(); }
 
 template <class Options>
 Options RunManager::engine_options(const std::string& id) const {
@@ -1008,6 +987,7 @@ RunManager::DetachActive::~DetachActive() {
   if (m.active_) {
     m.active_->engine = nullptr;
     m.active_->scan_engine = nullptr;
+    m.active_->control = nullptr;
     m.active_->pipeline = nullptr;
   }
 }
@@ -1110,16 +1090,13 @@ hal::LaserScanner* RunManager::scanner_locked() const {
   return s ? *s : nullptr;
 }
 
-StepContext RunManager::laser_context(const acquisition::LaserScanPlan& plan, const fs::path& folder) const {
+StepContext RunManager::laser_context(const fs::path& folder) const {
   StepContext ctx;
   ctx.kind = "laser_scan";
   ctx.run_dir = folder;
-  if (!plan.tunnel_design.empty()) {
-    // A relative design file is relative to the instrument profile's folder (config/ for the
-    // simulated tunnel, whose own design_file is relative to it too).
-    const fs::path d(plan.tunnel_design);
-    ctx.tunnel_design = d.is_absolute() ? d : fs::path(config_.profile).parent_path() / d;
-  }
+  // A relative file in a step's parameters (the tunnel design) is relative to the instrument profile's
+  // folder (config/ for the simulated tunnel, whose own design_file is relative to it too).
+  ctx.base_dir = profile_dir();
   return ctx;
 }
 
@@ -1162,23 +1139,14 @@ ApiResult<json> RunManager::submit_laser_scan(const ConfigNode& doc) {
     if (auto v = check.validate(*plan); !v) return api_fail(v.error());
     planned = static_cast<std::uint32_t>(plan->stations.size()) * sectors_per_station(*scanner, *plan);
   }
-  const StepContext ctx = laser_context(*plan, {});
-  for (const auto& step : plan->processing) {
-    auto b = steps_.bind(step, ctx);
-    if (!b) {
-      Error e = b.error();
-      if (e.code == Errc::not_found) e.code = Errc::invalid_argument;  // a file the plan names: bad input (400)
-      if (auto it = plan->locations.find("tunnel.design"); it != plan->locations.end() && step == "tunnel") {
-        e = Error{e.code, fmt::format("{}: tunnel.design: {}", it->second, e.message)};
-      }
-      return api_fail(e);
-    }
-  }
+  if (auto b = steps_.bind_all(plan->processing, laser_context({})); !b) return api_fail(as_bad_input(b.error()));
+  processing::absolute_step_files(plan->processing, profile_dir());
+  for (const auto& w : plan->warnings) log::get("daemon")->warn("{}", w);
   RunRecord rec;
   rec.name = plan->name;
   rec.plan_doc = acquisition::to_json(*plan);
   rec.slices_planned = planned;
-  return enqueue(std::move(rec), plan->processing);
+  return enqueue(std::move(rec), step_names(plan->processing));
 }
 
 void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc) {
@@ -1199,8 +1167,7 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
   if (!scanner) return fail_run(Error{Errc::invalid_argument, "the instrument has no laser scanner for a laser scan"});
   acquisition::LaserScanEngine engine(*scanner, engine_options<acquisition::ScanEngineOptions>(id));
   if (auto v = engine.validate(*plan); !v) return fail_run(v.error());
-  const StepContext ctx = laser_context(*plan, folder);
-  auto bindings = bind_steps(plan->processing, ctx);
+  auto bindings = steps_.bind_all(plan->processing, laser_context(folder));
   if (!bindings) return fail_run(bindings.error());
   RunResults results;
   auto pipeline_ptr = make_pipeline(id, std::move(*bindings), folder, results);
@@ -1208,6 +1175,7 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
   const DetachActive detach{*this};
   start_running(id, resuming, pipeline, [&](Active& active, LiveView& live) {
     active.scan_engine = &engine;
+    active.control = &engine.control();
     live.laser = true;
     live.sector.reset();
     live.frames.reset();
@@ -1238,28 +1206,25 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
           if (r.index < journalled.size()) journalled[r.index] = true;
         }
       }
-      for (std::uint32_t k = 0; k < stored.size() && !processing_error; ++k) {
-        if (journalled[k] && pipeline.empty()) continue;
+      for (std::uint32_t k = 0; k < stored.size(); ++k) {
+        if (journalled[k]) continue;
         auto sector = acquisition::read_stored_sector(stored[k]);
         if (!sector) {
           processing_error = sector.error().with_context("re-reading the stored sectors");
           engine.abort();
           return;
         }
-        if (!journalled[k]) {
-          const std::string file = fs::relative(stored[k].file, folder).generic_string();
-          const SectorRow row{k, stored[k].station, stored[k].index, sector->points.size(), file, now_utc(), true};
-          record_event(id, "event",
-                       {{"run_id", id}, {"station", row.station}, {"sector", row.sector}, {"sectors_stored", k + 1},
-                        {"points", row.points}, {"recovered", true}, {"file", file}},
-                       [&](const StoredDocument& sd) { return store_->record_sector(id, row, sd); });
-        }
-        if (pipeline.empty()) continue;
-        if (auto r = pipeline.feed_sector(k, std::make_shared<const PointSector>(std::move(*sector))); !r) {
-          if (r.error().code != Errc::aborted) processing_error = r.error();
-          engine.abort();
-          return;
-        }
+        const std::string file = fs::relative(stored[k].file, folder).generic_string();
+        const SectorRow row{k, stored[k].station, stored[k].index, sector->points.size(), file, now_utc(), true};
+        record_event(id, "event",
+                     {{"run_id", id}, {"station", row.station}, {"sector", row.sector}, {"sectors_stored", k + 1},
+                      {"points", row.points}, {"recovered", true}, {"file", file}},
+                     [&](const StoredDocument& sd) { return store_->record_sector(id, row, sd); });
+      }
+      if (auto fed = processing::feed_stored_sectors(pipeline, folder, static_cast<std::uint32_t>(stored.size())); !fed) {
+        processing_error = fed.error();
+        engine.abort();
+        return;
       }
       if (!pipeline.empty()) log->info("run {}: processing re-fed with the {} stored sectors", id, stored.size());
       return;
@@ -1292,7 +1257,7 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
 
   auto summary = engine.run(*plan, folder, on_document, acquisition::RunOptions{resuming});
   const auto [final_state, reason] = conclude(engine_end(summary), processing_error, pipeline);
-  settle(id, summary, summary ? summary->sectors_stored : 0, final_state, reason, plan->processing, results, pipeline,
+  settle(id, summary, summary ? summary->sectors_stored : 0, final_state, reason, step_names(plan->processing), results, pipeline,
          [](RunRecord& r, const acquisition::ScanSummary& s) {
            r.report["counters"]["frames_dropped"] = s.queue.dropped;
            r.report["counters"]["acquisition_queue"] = queue_json(s.queue);

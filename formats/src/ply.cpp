@@ -359,6 +359,11 @@ Result<void> finish(const std::filesystem::path& file, Writer& w) {
 
 }  // namespace
 
+void round_to_stored_precision(PointCloud& cloud) {
+  if (needs_double(cloud.points)) return;
+  for (auto& p : cloud.points) p = p.cast<float>().cast<double>();
+}
+
 Result<void> write_ply(const std::filesystem::path& file, const PointCloud& cloud, const PlyWriteOptions& options) {
   Writer w;
   begin(w, options, cloud.unit);

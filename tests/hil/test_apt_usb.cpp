@@ -1,11 +1,19 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The apt focus drive over real serial I/O: a pseudo-terminal whose other side is the simulated APT
-// controller (simulators/apt_controller). The USB transport's libusb side is exercised where no
-// controller is plugged in: enumeration finds none, opening one names what was looked for, and the
-// hotplug callback registers and deregisters.
+// controller (simulators/apt_controller). The USB transport's libusb side is exercised without a
+// controller: enumeration agrees with the kernel's device list (sysfs), opening a controller that is not
+// there (directly and through a profile's usb drive) names what was looked for, and the hotplug
+// callback registers and deregisters. Tests whose USB subsystem is absent skip (GTEST_SKIP) saying so.
 #include <gtest/gtest.h>
 
+#include <filesystem>
+#include <fstream>
+#include <optional>
+#include <set>
 #include <thread>
+#include <utility>
+
+#include <fmt/format.h>
 
 #include "lithoscan/drivers/usb/apt_focus.hpp"
 #include "lithoscan/drivers/usb/transport.hpp"
@@ -18,6 +26,40 @@ using drivers::apt::AptOptions;
 using Clock = std::chrono::steady_clock;
 
 namespace {
+
+// The USB devices the kernel lists in sysfs (each device directory has idVendor, idProduct, busnum,
+// devnum; interfaces have none). std::nullopt when there is no sysfs USB tree at all.
+constexpr const char* kSysfsUsb = "/sys/bus/usb/devices";
+
+struct KernelUsbDevice {
+  std::uint16_t vendor = 0, product = 0;
+  int bus = 0, address = 0;
+};
+
+std::optional<std::vector<KernelUsbDevice>> sysfs_usb_devices() {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  if (!fs::is_directory(kSysfsUsb, ec)) return std::nullopt;
+  auto read = [](const fs::path& file, int base) -> std::optional<long> {
+    std::ifstream in(file);
+    std::string text;
+    if (!(in >> text)) return std::nullopt;
+    try {
+      return std::stol(text, nullptr, base);
+    } catch (const std::exception&) {
+      return std::nullopt;
+    }
+  };
+  std::vector<KernelUsbDevice> out;
+  for (const auto& entry : fs::directory_iterator(kSysfsUsb, ec)) {
+    const auto vendor = read(entry.path() / "idVendor", 16), product = read(entry.path() / "idProduct", 16);
+    const auto bus = read(entry.path() / "busnum", 10), address = read(entry.path() / "devnum", 10);
+    if (!vendor || !product || !bus || !address) continue;
+    out.push_back({static_cast<std::uint16_t>(*vendor), static_cast<std::uint16_t>(*product), static_cast<int>(*bus),
+                   static_cast<int>(*address)});
+  }
+  return out;
+}
 
 class AptSerial : public ::testing::Test {
  protected:
@@ -151,11 +193,71 @@ TEST_F(AptSerial, TheRegistryBuildsTheDriveFromAProfile) {
   EXPECT_TRUE(focus->move_to(42.0));
 }
 
-TEST(AptUsb, EnumerationFindsNoControllerWhereNoneIsPluggedIn) {
+TEST(AptUsb, EnumerationReturnsExactlyTheDevicesTheKernelListsForAVendorAndProduct) {
+  // The kernel's own list (sysfs) is the reference: for the Thorlabs id (whether or not a controller is
+  // plugged in) and for every id present (root hubs at least), libusb enumeration through
+  // list_usb_devices must find the same devices at the same bus and address, and no others.
+  const auto kernel = sysfs_usb_devices();
+  if (!kernel) GTEST_SKIP() << "needs a USB subsystem: " << kSysfsUsb << " does not exist here (a container or VM without USB)";
+  if (kernel->empty()) GTEST_SKIP() << "needs at least one USB device (a root hub): " << kSysfsUsb << " lists none";
+  if (auto probe = drivers::apt::list_usb_devices(0x0403, 0xfaf0); !probe) {
+    GTEST_SKIP() << "needs libusb to start (usbfs, /dev/bus/usb): " << probe.error().message;
+  }
+  std::set<std::pair<std::uint16_t, std::uint16_t>> ids{{0x0403, 0xfaf0}};
+  for (const auto& k : *kernel) ids.insert({k.vendor, k.product});
+  for (const auto& [vendor, product] : ids) {
+    std::multiset<std::pair<int, int>> want, got;
+    for (const auto& k : *kernel) {
+      if (k.vendor == vendor && k.product == product) want.insert({k.bus, k.address});
+    }
+    auto list = drivers::apt::list_usb_devices(vendor, product);
+    ASSERT_TRUE(list) << list.error().describe();
+    for (const auto& d : *list) {
+      EXPECT_EQ(d.vendor, vendor);
+      EXPECT_EQ(d.product, product);
+      got.insert({d.bus, d.address});
+    }
+    EXPECT_EQ(got, want) << fmt::format("{:04x}:{:04x}: (bus, address) of the devices libusb found vs the ones {} lists", vendor,
+                                        product, kSysfsUsb);
+  }
+}
+
+TEST(AptUsb, AUsbFocusDriveWithNoSuchControllerFailsInitialisationNamingWhatItLookedFor) {
+  // The drive as a profile builds it (transport usb, the controller's serial number), on a machine where
+  // that controller is not plugged in: initialisation fails at once with the device, the USB id and the
+  // serial it looked for, and why: not_found where libusb runs, io_error where there is no USB at all.
+  const std::string serial = "27999999";
   auto list = drivers::apt::list_usb_devices(0x0403, 0xfaf0);
-  if (!list) GTEST_SKIP() << "libusb cannot start here (no USB subsystem): " << list.error().message;
-  if (!list->empty()) GTEST_SKIP() << "a Thorlabs controller is plugged in: this test is for machines without one";
-  EXPECT_TRUE(list->empty());
+  if (list && !list->empty()) {
+    GTEST_SKIP() << "needs a machine without a Thorlabs APT controller (USB 0403:faf0): " << list->size() << " plugged in here";
+  }
+  hal::Registry registry;
+  backends::register_apt(registry);
+  auto p = parse_config("devices:\n  - {name: zfocus, role: focus_drive, backend: apt, transport: usb, serial: '" + serial +
+                            "', reply_timeout_ms: 200}\n",
+                        "apt-usb.yaml");
+  ASSERT_TRUE(p) << p.error().describe();
+  auto d = hal::build_devices(registry, *p);
+  ASSERT_TRUE(d) << d.error().describe();
+  auto* focus = d->find("zfocus");
+  ASSERT_NE(focus, nullptr);
+  const auto t0 = Clock::now();
+  auto r = d->initialize_all();
+  const auto took = Clock::now() - t0;
+  ASSERT_FALSE(r) << "initialised a USB controller with serial " << serial << " that is not there";
+  const std::string prefix = "zfocus: initialise: USB 0403:faf0 serial " + serial + ": ";
+  EXPECT_EQ(r.error().message.substr(0, prefix.size()), prefix) << r.error().message;
+  if (list) {
+    EXPECT_EQ(r.error().code, Errc::not_found) << r.error().describe();
+    EXPECT_NE(r.error().message.find("no such controller on the USB (0 with this vendor and product id)"), std::string::npos)
+        << r.error().message;
+  } else {
+    EXPECT_EQ(r.error().code, Errc::io_error) << r.error().describe();
+    EXPECT_NE(r.error().message.find("libusb cannot start"), std::string::npos) << r.error().message;
+  }
+  EXPECT_FALSE(focus->initialized());
+  EXPECT_EQ(focus->error_count(), 1u);
+  EXPECT_LT(took, 1s) << "a missing controller is not waited for (no reply timeouts, no retries)";
 }
 
 TEST(AptUsb, OpeningAMissingControllerNamesWhatWasLookedForAtOnce) {

@@ -3,6 +3,9 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <chrono>
+#include <condition_variable>
+#include <mutex>
 #include <thread>
 
 #include "lithoscan/hal/device.hpp"
@@ -98,25 +101,56 @@ TEST(Device, LockedForARunRefusesChanges) {
 }
 
 TEST(Device, WaitUntilReadyTimesOutWithDeviceOperationAndLimit) {
+  // Busy for 5 s (then ready, so that a wait ignoring its 200 ms deadline ends in a success, not a
+  // hang): the wait must fail at its deadline, no sooner and long before the device is ready.
   ProbeDevice d;
   d.moving = true;
-  const auto t0 = std::chrono::steady_clock::now();
-  auto r = d.wait_until_ready("move to 5 um", 40ms);
-  ASSERT_FALSE(r);
-  EXPECT_GE(std::chrono::steady_clock::now() - t0, 35ms);
-  EXPECT_EQ(r.error().code, Errc::timeout);
-  EXPECT_EQ(r.error().message, "probe: move to 5 um did not finish within 40 ms");
-}
-
-TEST(Device, WaitUntilReadyReturnsWhenTheDeviceSettles) {
-  ProbeDevice d;
-  d.moving = true;
-  std::thread t([&] {
-    std::this_thread::sleep_for(20ms);
+  std::mutex m;
+  std::condition_variable cv;
+  bool done = false;
+  std::thread settle([&] {
+    std::unique_lock lock(m);
+    cv.wait_for(lock, 5s, [&] { return done; });
     d.moving = false;
   });
-  EXPECT_TRUE(d.wait_until_ready("settle", 2s));
+  const auto t0 = std::chrono::steady_clock::now();
+  auto r = d.wait_until_ready("move to 5 um", 200ms);
+  const auto took = std::chrono::steady_clock::now() - t0;
+  {
+    std::lock_guard lock(m);
+    done = true;
+  }
+  cv.notify_one();
+  settle.join();
+  ASSERT_FALSE(r) << "returned success after " << std::chrono::duration<double, std::milli>(took).count() << " ms";
+  EXPECT_EQ(r.error().code, Errc::timeout);
+  EXPECT_EQ(r.error().message, "probe: move to 5 um did not finish within 200 ms");
+  EXPECT_GE(took, 200ms) << "gave up before its deadline";
+  EXPECT_LT(took, 3s) << "the deadline was not kept";
+}
+
+TEST(Device, WaitUntilReadyWaitsForTheDeviceAndReturnsWhenItSettles) {
+  // The device settles 300 ms in, well inside the 10 s deadline: the wait must succeed, not before the
+  // device became ready (an instant return fails) and soon after it (a wait running to its deadline fails).
+  ProbeDevice d;
+  d.moving = true;
+  using Clock = std::chrono::steady_clock;
+  std::atomic<Clock::rep> settled_at{0};  // time_since_epoch().count(), set before the device is ready
+  const auto t0 = Clock::now();
+  std::thread t([&] {
+    std::this_thread::sleep_for(300ms);
+    settled_at = Clock::now().time_since_epoch().count();
+    d.moving = false;
+  });
+  auto r = d.wait_until_ready("settle", 10s);
+  const auto returned = Clock::now();
   t.join();
+  ASSERT_TRUE(r) << r.error().describe();
+  const auto settled = Clock::time_point(Clock::duration(settled_at.load()));
+  auto ms = [](Clock::duration x) { return std::chrono::duration<double, std::milli>(x).count(); };
+  EXPECT_GE(returned - t0, 300ms) << "returned after " << ms(returned - t0) << " ms, before the device settled";
+  EXPECT_GE(returned, settled) << "returned " << ms(settled - returned) << " ms before the device was ready";
+  EXPECT_LT(returned - settled, 3s) << "returned " << ms(returned - settled) << " ms after the device was ready (deadline 10 s)";
 }
 
 TEST(Device, EveryDeviceHasAFiniteDefaultDeadline) {

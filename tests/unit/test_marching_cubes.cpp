@@ -243,9 +243,28 @@ TEST(MeshOps, TheFaceEnergyGradientMatchesFiniteDifferences) {
   }
 }
 
+TEST(MeshOps, TheFourFaceKernelIsTheAvx2OneWhereverTheProcessorHasAvx2) {
+  // The dispatch itself: where the library was built with its AVX2 kernel (GCC on x86-64, the same
+  // condition as in mesh.cpp) and the processor has AVX2, face_energy4 must take that kernel; a
+  // dispatch that fell back to the scalar loop would otherwise go unnoticed (the comparison below would
+  // then skip, and the optimiser run four times slower).
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+  __builtin_cpu_init();
+  EXPECT_EQ(mesh::detail::faces4_vectorised(), __builtin_cpu_supports("avx2") != 0);
+#else
+  EXPECT_FALSE(mesh::detail::faces4_vectorised()) << "this compiler or architecture has no AVX2 kernel in mesh.cpp";
+#endif
+}
+
 TEST(MeshOps, FourFacesAtOnceAgreeWithOneAtATime) {
-  // The optimiser's AVX2 lanes (where the processor has them) against the scalar kernel: random faces,
-  // slivers, a face with two equal corners (zero area) and one with all three equal.
+  // The optimiser's AVX2 lanes against the scalar kernel: random faces, slivers, a face with two equal
+  // corners (zero area) and one with all three equal. detail::face_energy is the scalar kernel, always;
+  // detail::face_energy4 is the AVX2 kernel only where faces4_vectorised() says so: elsewhere it runs
+  // the scalar kernel four times, and the comparison would be of a function with itself.
+  if (!mesh::detail::faces4_vectorised()) {
+    GTEST_SKIP() << "needs the AVX2 four-face kernel: this processor has no AVX2 or the build has no AVX2 kernel "
+                    "(GCC on x86-64 only), so face_energy4 is the scalar kernel here";
+  }
   std::mt19937 rng(7);
   std::uniform_real_distribution<double> u(-1.0, 1.0);
   std::vector<std::array<Eigen::Vector3d, 3>> faces;
@@ -276,7 +295,7 @@ TEST(MeshOps, FourFacesAtOnceAgreeWithOneAtATime) {
       }
     }
   }
-  RecordProperty("vectorised", mesh::detail::faces4_vectorised() ? "avx2" : "scalar");
+  RecordProperty("vectorised", "avx2");
   RecordProperty("worst_relative_difference", std::to_string(worst));
 }
 

@@ -32,6 +32,7 @@
 
 #include "lithoscan/acquisition/documents.hpp"
 #include "lithoscan/acquisition/plan.hpp"
+#include "lithoscan/acquisition/run_control.hpp"
 #include "lithoscan/core/bounded_queue.hpp"
 #include "lithoscan/hal/microscope.hpp"
 
@@ -39,15 +40,6 @@ namespace lithoscan::acquisition {
 
 enum class RunState { idle, validating, running, finishing, done, failed, aborted, interrupted };
 std::string_view run_state_name(RunState s) noexcept;
-
-// How a slice whose acquisition failed is tried again (the profile's runs.retry section).
-struct RetryPolicy {
-  std::uint32_t attempts = 1;                            // 1 = no retry
-  std::chrono::milliseconds backoff{200};                // wait before the second attempt
-  double backoff_factor = 2.0;                           // each further wait is this much longer
-  std::chrono::milliseconds max_backoff{10000};
-  std::vector<Errc> retry_on{Errc::timeout, Errc::disconnected};
-};
 
 struct EngineOptions {
   std::size_t queue_capacity = 8;                        // slices between acquisition and storage
@@ -122,6 +114,8 @@ class AcquisitionEngine {
   void pause();
   void resume();
   [[nodiscard]] bool paused() const;
+  // The run's controls (abort, interrupt, pause, resume), for a caller that holds either engine.
+  [[nodiscard]] RunControl& control() noexcept { return control_; }
   [[nodiscard]] RunState state() const noexcept { return state_.load(); }
   [[nodiscard]] Progress progress() const;
 
@@ -130,15 +124,11 @@ class AcquisitionEngine {
   hal::ConfocalMicroscope& microscope_;
   EngineOptions options_;
   std::atomic<RunState> state_{RunState::idle};
-  std::atomic<bool> abort_{false};
-  std::atomic<bool> interrupt_{false};
+  RunControl control_;
   std::atomic<std::uint32_t> retries_{0};
   std::atomic<std::uint32_t> planned_{0}, acquired_{0}, stored_{0};
   mutable std::mutex queue_mutex_;
   std::function<QueueCounters()> queue_counters_;  // set while a run holds its queue
-  mutable std::mutex pause_mutex_;
-  std::condition_variable pause_cv_;
-  bool paused_ = false;
 };
 
 }  // namespace lithoscan::acquisition

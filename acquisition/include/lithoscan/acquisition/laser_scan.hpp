@@ -10,13 +10,18 @@
 //   stations:
 //     - {x: 19.29, y: -4.16, z: 54.95, heading_deg: 67.5}
 //   time_scale: 0                                                        # simulators only
-//   processing: [tunnel]                 # lithoscand (and `lithoscan scan --plan`): steps on the sectors
-//   tunnel: {design: designs/example-circular.yaml}                      # the `tunnel` step's design
+//   processing: [{tunnel: {design: designs/example-circular.yaml}}]   # steps on the sectors, with parameters
 //   resume: true                         # lithoscand: continue after a crash from the next sector
 //
 // Threads: run() scans on the caller's thread (next_sector) and starts one writer thread; sectors pass
 // between them through a BoundedQueue (back-pressure; a wait longer than queue_timeout fails the run,
-// nothing is dropped). `event` documents come from the writer thread; abort() and progress() from any.
+// nothing is dropped). `event` documents come from the writer thread; abort(), interrupt(), pause(),
+// resume(), state() and progress() from any thread (the same RunControl as the z-stack engine).
+//
+// Pause: a scanner cannot hold a sweep half done, so a pause stops the sweep after the sector in
+// progress is stored; resume sweeps that station again from its start and discards the sectors already
+// stored as they arrive (as a resume after a crash does). Abort and interrupt end the run after the
+// sector in progress; interrupted (a signal, a shutdown) is resumable.
 //
 // Stop sequence (finishing): stop the sweep; close the queue; let the writer store every sector already
 // acquired; write scan.ply and truth.ply (every stored sector, in order); unlock the scanner; write
@@ -48,6 +53,7 @@
 #include "lithoscan/acquisition/plan.hpp"
 #include "lithoscan/core/bounded_queue.hpp"
 #include "lithoscan/core/config.hpp"
+#include "lithoscan/formats/run_folder.hpp"
 #include "lithoscan/hal/laser_scanner.hpp"
 
 namespace lithoscan::acquisition {
@@ -66,8 +72,8 @@ struct LaserScanPlan {
   std::optional<double> time_scale;
   std::map<std::string, std::string> locations;  // settings key -> "plan.yaml:4"
   std::string source;                            // file or "profile scan:"
-  std::vector<std::string> processing;           // steps on the sectors (lithoscand, `lithoscan scan`)
-  std::string tunnel_design;                     // `tunnel: {design: FILE}` as written (relative: to the plan's base)
+  std::vector<StepSpec> processing;              // steps on the sectors, with their parameters
+  std::vector<std::string> warnings;             // e.g. an old form that was accepted
   bool resume_after_crash = true;                // daemon: continue an interrupted run from its next sector
 };
 
@@ -103,6 +109,7 @@ struct ScanSummary {
   std::uint32_t sectors_stored = 0;
   std::uint64_t points_stored = 0, dropped_returns = 0;
   std::uint32_t retries = 0;  // stations swept again after a device error
+  std::uint32_t pauses = 0;   // stations swept again after a pause
   std::filesystem::path folder;
   std::vector<std::filesystem::path> files;
   std::vector<std::string> warnings;
@@ -125,6 +132,12 @@ class LaserScanEngine {
                           RunOptions run_options = {});
 
   void abort();
+  void interrupt();
+  void pause();
+  void resume();
+  [[nodiscard]] bool paused() const;
+  // The run's controls (abort, interrupt, pause, resume), for a caller that holds either engine.
+  [[nodiscard]] RunControl& control() noexcept { return control_; }
   [[nodiscard]] RunState state() const noexcept { return state_.load(); }
   [[nodiscard]] ScanProgress progress() const;
 
@@ -132,7 +145,7 @@ class LaserScanEngine {
   hal::LaserScanner& scanner_;
   ScanEngineOptions options_;
   std::atomic<RunState> state_{RunState::idle};
-  std::atomic<bool> abort_{false};
+  RunControl control_;
   std::atomic<std::uint32_t> stations_{0}, station_{0}, acquired_{0}, stored_{0};
   std::atomic<std::uint64_t> points_{0};
 };
@@ -145,15 +158,9 @@ struct SplitSector {
 };
 SplitSector split_truth(const PointCloud& points);
 
-// A sector stored in a run folder: sectors/sSS_kKKKK.ply (and truth/sSS_kKKKK.ply from a simulator).
-struct StoredSector {
-  std::uint32_t station = 0, index = 0;
-  std::filesystem::path file, truth;  // truth: empty when there is none
-};
-// The stored sectors of a run folder in scan order (station, then sector); none when there are none.
-std::vector<StoredSector> stored_sectors(const std::filesystem::path& folder);
-// Reads a stored sector back: points (metres) and, from the file's comments, station, index,
-// sectors_total, azimuths and dropped returns.
-Result<PointSector> read_stored_sector(const StoredSector& stored);
+// The stored sectors of a run folder (formats/run_folder.hpp), under their old names.
+using formats::read_stored_sector;
+using formats::stored_sectors;
+using formats::StoredSector;
 
 }  // namespace lithoscan::acquisition

@@ -7,7 +7,7 @@
 //   settings: {objective: 20x, laser_nm: 488, format: 512, scan_hz: 400,
 //              channels: [fluorescence, reflection, transmission]}
 //   zstack: {start_um: 0.0, step_um: 1.0, slices: 40}     # or end_um instead of slices
-//   processing: []
+//   processing: [summary, {reconstruct: {method: mc}}]   # steps, bare or with parameters
 //   time_scale: 1.0                                       # simulators only
 #pragma once
 
@@ -20,6 +20,7 @@
 #include <nlohmann/json_fwd.hpp>
 
 #include "lithoscan/core/config.hpp"
+#include "lithoscan/core/step_spec.hpp"
 #include "lithoscan/hal/microscope.hpp"
 
 namespace lithoscan::acquisition {
@@ -30,7 +31,7 @@ struct ZStackPlan {
   double start_um = 0.0;
   double step_um = 1.0;
   std::uint32_t slices = 40;
-  std::vector<std::string> processing;
+  std::vector<StepSpec> processing;    // steps on the slices as they are stored, with their parameters
   std::optional<double> time_scale;
   bool resume_after_crash = true;      // daemon: continue an interrupted run from its next slice
   // "plan.yaml:4" for each settings key that was given ("laser_nm", "format", ...), for locate().
@@ -50,8 +51,12 @@ struct PlanLimits {
 };
 
 Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& limits = {});
-// The plan's `processing:` list (absent: empty), every name checked against limits.processing.
-Result<std::vector<std::string>> parse_processing(const ConfigNode& doc, const PlanLimits& limits);
+// The plan's `processing:` list (absent: empty): each item a step's name (its defaults) or a map of one
+// key, the name, to the step's parameters. Every name is checked against limits.processing; the
+// parameters are checked by the processing runner, which knows each step's keys.
+Result<std::vector<StepSpec>> parse_processing(const ConfigNode& doc, const PlanLimits& limits);
+// The list as a plan writes it (bare names where a step has no parameters).
+nlohmann::json to_json(const std::vector<StepSpec>& steps);
 Result<ZStackPlan> load_zstack_plan(const std::filesystem::path& file, const PlanLimits& limits = {});
 
 // "512" -> 512x512, "1024x768" -> 1024 x 768.

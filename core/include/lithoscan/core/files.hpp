@@ -8,6 +8,7 @@
 #include <filesystem>
 #include <string>
 #include <string_view>
+#include <utility>
 
 #include "lithoscan/core/error.hpp"
 
@@ -47,5 +48,26 @@ Result<std::uint64_t> free_disk_bytes(const std::filesystem::path& path);
 
 // ISO 8601 UTC with milliseconds: 2026-12-14T17:09:00.123Z
 std::string utc_timestamp(std::chrono::system_clock::time_point t);
+
+// An exclusive advisory lock (flock) on a file, held while the object lives; the kernel drops it when
+// the process dies, so a crashed writer never leaves a run locked. A run's engine holds <run>/run.lock
+// while it writes; `lithoscan process` takes the same lock before re-running steps on the folder.
+class FileLock {
+ public:
+  FileLock() = default;
+  FileLock(FileLock&& other) noexcept : fd_(std::exchange(other.fd_, -1)) {}
+  FileLock& operator=(FileLock&& other) noexcept;
+  FileLock(const FileLock&) = delete;
+  FileLock& operator=(const FileLock&) = delete;
+  ~FileLock();
+  [[nodiscard]] bool held() const noexcept { return fd_ >= 0; }
+
+ private:
+  friend Result<FileLock> try_lock_file(const std::filesystem::path& file);
+  explicit FileLock(int fd) : fd_(fd) {}
+  int fd_ = -1;
+};
+// Creates `file` if needed and locks it without waiting; Errc::busy when another process holds it.
+Result<FileLock> try_lock_file(const std::filesystem::path& file);
 
 }  // namespace lithoscan

@@ -32,11 +32,21 @@
 #include "lithoscan/acquisition/laser_scan.hpp"
 #include "lithoscan/daemon/config.hpp"
 #include "lithoscan/daemon/hub.hpp"
-#include "lithoscan/daemon/pipeline.hpp"
-#include "lithoscan/daemon/steps.hpp"
 #include "lithoscan/daemon/store.hpp"
+#include "lithoscan/processing/runner/pipeline.hpp"
+#include "lithoscan/processing/runner/steps.hpp"
 
 namespace lithoscan::daemon {
+
+// The processing runner's parts the daemon wires up (processing/runner).
+using processing::PipelineCallbacks;
+using processing::ProcessingPipeline;
+using processing::register_builtin_steps;
+using processing::StepBinding;
+using processing::StepContext;
+using processing::StepRegistrar;
+using processing::StepRegistry;
+using processing::StepResult;
 
 // An error with what the API should add to its JSON body (allowed values, limits).
 struct ApiError {
@@ -114,7 +124,7 @@ class RunManager {
   void show_live(std::shared_ptr<const FrameSet> frames, std::shared_ptr<const PointSector> sector);  // newest wins
   // Reopens the instrument when a device failure asked for it, then holds it shared for a run.
   Result<std::shared_lock<std::shared_mutex>> lock_instrument_for(const std::string& id);
-  Result<std::vector<StepBinding>> bind_steps(const std::vector<std::string>& steps, const StepContext& ctx) const;
+  std::filesystem::path profile_dir() const;  // where a relative file in a step's parameters is
   // Clears active_'s engine and pipeline pointers when a run's execution leaves scope.
   struct DetachActive {
     RunManager& m;
@@ -123,7 +133,7 @@ class RunManager {
   ApiResult<nlohmann::json> enqueue(RunRecord rec, const std::vector<std::string>& processing);
   ApiResult<nlohmann::json> submit_laser_scan(const ConfigNode& doc);
   hal::LaserScanner* scanner_locked() const;  // instrument_mutex_ held
-  StepContext laser_context(const acquisition::LaserScanPlan& plan, const std::filesystem::path& folder) const;
+  StepContext laser_context(const std::filesystem::path& folder) const;
   std::unique_ptr<ProcessingPipeline> make_pipeline(const std::string& id, std::vector<StepBinding> bindings,
                                                     const std::filesystem::path& folder, RunResults& results);
   // What both executors set in their engine's options (queues, retries, names); defined in manager.cpp.

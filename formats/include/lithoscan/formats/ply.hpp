@@ -34,6 +34,10 @@ struct PlyWriteOptions {
 };
 
 Result<void> write_ply(const std::filesystem::path& file, const PointCloud& cloud, const PlyWriteOptions& options = {});
+// write_ply stores coordinates as float unless one is beyond 1e4 (then double). This rounds a cloud's
+// points to what write_ply would store, so that what is processed from memory equals what is read back
+// from the file (live processing and a re-run on the stored run see the same numbers).
+void round_to_stored_precision(PointCloud& cloud);
 Result<void> write_ply(const std::filesystem::path& file, const TriangleMesh& mesh, const PlyWriteOptions& options = {});
 // Polylines as vertices + edges (CloudCompare and MeshLab show them as lines); per-vertex scalar
 // "line" holds the polyline index.

@@ -1,9 +1,9 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-#include "lithoscan/daemon/pipeline.hpp"
+#include "lithoscan/processing/runner/pipeline.hpp"
 
 #include "lithoscan/core/log.hpp"
 
-namespace lithoscan::daemon {
+namespace lithoscan::processing {
 
 ProcessingPipeline::ProcessingPipeline(std::vector<StepBinding> bindings, std::filesystem::path run_folder, std::size_t capacity,
                                        std::chrono::milliseconds timeout, PipelineCallbacks callbacks)
@@ -56,7 +56,7 @@ std::vector<StepResult> ProcessingPipeline::wait() {
 }
 
 void ProcessingPipeline::loop() {
-  auto log = log::get("daemon");
+  auto log = log::get("processing");
   Item item;
   while (true) {
     const auto status = queue_.pop(item, std::chrono::milliseconds(500));
@@ -94,7 +94,7 @@ void ProcessingPipeline::loop() {
     StepResult r{b.step, b.channel, failed_[i], {}, 0.0};
     if (!r.error) {
       const auto t0 = std::chrono::steady_clock::now();
-      const auto progress = [&](const processing::StageProgress& p) {
+      const auto progress = [&](const StageProgress& p) {
         if (callbacks_.on_progress) callbacks_.on_progress(b.step, p);
       };
       auto out = b.sector_consumer ? b.sector_consumer->finish(folder_ / "results" / b.step, progress)
@@ -113,4 +113,4 @@ void ProcessingPipeline::loop() {
   }
 }
 
-}  // namespace lithoscan::daemon
+}  // namespace lithoscan::processing

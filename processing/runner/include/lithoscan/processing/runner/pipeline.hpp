@@ -24,9 +24,9 @@
 #include <nlohmann/json.hpp>
 
 #include "lithoscan/core/bounded_queue.hpp"
-#include "lithoscan/daemon/steps.hpp"
+#include "lithoscan/processing/runner/steps.hpp"
 
-namespace lithoscan::daemon {
+namespace lithoscan::processing {
 
 struct StepResult {
   std::string step, channel;
@@ -36,7 +36,7 @@ struct StepResult {
 };
 
 struct PipelineCallbacks {
-  std::function<void(const std::string& step, const processing::StageProgress&)> on_progress;
+  std::function<void(const std::string& step, const StageProgress&)> on_progress;
   std::function<void(const StepResult&)> on_result;
 };
 
@@ -88,4 +88,4 @@ class ProcessingPipeline {
   std::thread thread_;
 };
 
-}  // namespace lithoscan::daemon
+}  // namespace lithoscan::processing

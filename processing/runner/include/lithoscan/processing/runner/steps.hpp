@@ -1,0 +1,90 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The processing steps a plan may name (`processing: [summary, {reconstruct: {method: gp3}}]`), by
+// name -> factory. A factory reads the step's parameters (StepSpec, step_params.hpp) and binds one or
+// more SliceConsumers to channels of a z-stack run, or one SectorConsumer to a laser-scan run; the
+// ProcessingPipeline feeds them. A step refuses the kind of run it cannot process and the parameters it
+// does not know. register_processing_steps() (processing/runner/src/all_steps.cpp) lists every step of
+// this build: adding a back end is one call there. lithoscand, `lithoscan acquire|scan|process` and
+// the offline commands all bind their steps here.
+//
+// Threads: the registry is filled once at start-up and read-only afterwards.
+#pragma once
+
+#include <filesystem>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "lithoscan/core/error.hpp"
+#include "lithoscan/core/frame.hpp"
+#include "lithoscan/core/step_spec.hpp"
+#include "lithoscan/processing/consumer.hpp"
+
+namespace lithoscan::processing {
+
+// What a step knows about the run it is bound to.
+struct StepContext {
+  std::vector<std::string> channels;  // the plan's channels, in stack order
+  VoxelSize voxel;                    // um
+  std::uint32_t slices_planned = 0;
+  std::filesystem::path run_dir;      // the run folder (empty while a plan is only checked)
+  std::string kind = "zstack";        // the plan's kind: "zstack" or "laser_scan"
+  std::filesystem::path base_dir;     // where a relative file in a step's parameters is (the profile's folder)
+};
+
+// A relative path from a step's parameters, resolved against the context's base_dir.
+std::filesystem::path resolve_path(const StepContext& context, const std::string& file);
+// The index of `wanted` among the run's channels (empty: the first), or an error naming the step.
+Result<std::size_t> resolve_channel(std::string_view step, const StepContext& context, const std::string& wanted);
+// Fails unless the run is of `kind` ("zstack", "laser_scan"), naming the step.
+Result<void> require_kind(std::string_view step, const StepContext& context, std::string_view kind);
+
+// One consumer fed with one channel of every slice (z-stacks), or with every sector (laser scans:
+// `sector_consumer`, channel empty).
+struct StepBinding {
+  std::string step;                   // the step's name (results/<step>/ holds its outputs)
+  std::string channel;
+  std::size_t channel_index = 0;
+  std::unique_ptr<SliceConsumer> consumer;
+  std::unique_ptr<SectorConsumer> sector_consumer;
+};
+
+using StepFactory = std::function<Result<std::vector<StepBinding>>(const StepContext&, const StepSpec&)>;
+
+class StepRegistry {
+ public:
+  void add(std::string name, std::string description, StepFactory factory);
+  // A step with one consumer of every sector of a laser scan.
+  void add_sector_step(std::string name, std::string description,
+                       std::function<Result<std::unique_ptr<SectorConsumer>>(const StepContext&, const StepSpec&)> make);
+
+  [[nodiscard]] std::vector<std::string> names() const;
+  [[nodiscard]] std::string description(std::string_view name) const;
+  // The step's consumers for a run; refuses an unknown step, the wrong kind of run and a parameter
+  // the step does not take (before anything runs: a submitted plan is bound once to check it).
+  [[nodiscard]] Result<std::vector<StepBinding>> bind(const StepSpec& step, const StepContext& context) const;
+  // Every step of a list, in order.
+  [[nodiscard]] Result<std::vector<StepBinding>> bind_all(const std::vector<StepSpec>& steps, const StepContext& context) const;
+
+ private:
+  struct Entry {
+    std::string name, description;
+    StepFactory factory;
+  };
+  std::vector<Entry> entries_;
+};
+
+// The light steps (no PCL or CGAL): "summary" (per-slice statistics and projections of every channel).
+void register_builtin_steps(StepRegistry& registry);
+
+// Every step of this build: the built-in ones and the processing back ends ("reconstruct": the confocal
+// pore model; "tunnel": deviation maps of a tunnel scan against its design; "traces": discontinuity
+// traces of a scanned rock face). In its own library (lithoscan::processing_steps), so that what links
+// the runner alone (the daemon library, the unit tests, the sanitizer build) does not pull in PCL and
+// CGAL; lithoscand passes it to RunManager::create(), the CLI calls it.
+void register_processing_steps(StepRegistry& registry);
+
+using StepRegistrar = void (*)(StepRegistry&);
+
+}  // namespace lithoscan::processing

@@ -1,0 +1,121 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "lithoscan/processing/runner/stored_run.hpp"
+
+#include <fmt/format.h>
+#include <nlohmann/json.hpp>
+
+#include "lithoscan/core/config.hpp"
+#include "lithoscan/core/files.hpp"
+#include "lithoscan/formats/run_folder.hpp"
+#include "lithoscan/formats/tiff_reader.hpp"
+
+namespace lithoscan::processing {
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+Result<StoredRun> open_stored_run(const fs::path& folder) {
+  std::error_code ec;
+  if (!fs::is_directory(folder, ec)) return fail(Errc::not_found, "{}: no such run folder", folder.string());
+  auto text = read_file(folder / "run.json");
+  if (!text) return fail(Errc::not_found, "{}: not a run folder (no run.json)", folder.string());
+  json run;
+  try {
+    run = json::parse(*text);
+  } catch (const json::exception& e) {
+    return fail(Errc::parse_error, "{}: run.json is not valid JSON: {}", folder.string(), e.what());
+  }
+  StoredRun out;
+  out.folder = folder;
+  out.run_id = run.value("run_id", std::string());
+  out.kind = run.value("kind", std::string("zstack"));
+  out.state = run.value("state", std::string());
+  const json plan = run.value("plan", json::object());
+  if (plan.contains("processing")) {
+    auto doc = parse_config(json{{"processing", plan["processing"]}}.dump(), (folder / "run.json").string() + " plan");
+    if (!doc) return fail(doc.error());
+    auto steps = parse_steps(*doc->child("processing"));
+    if (!steps) return fail(steps.error());
+    out.steps = std::move(*steps);
+  }
+  StepContext& c = out.context;
+  c.kind = out.kind;
+  c.run_dir = folder;
+  try {
+    if (out.kind == "zstack") {
+      c.channels = run.at("settings").at("channels").get<std::vector<std::string>>();
+      const auto v = run.at("derived").at("voxel_size_um").get<std::vector<double>>();
+      if (v.size() != 3) return fail(Errc::parse_error, "{}: run.json: derived.voxel_size_um must have 3 values", folder.string());
+      c.voxel = VoxelSize{v[0], v[1], v[2]};
+      c.slices_planned = plan.at("zstack").at("slices").get<std::uint32_t>();
+      out.start_um = plan.at("zstack").value("start_um", 0.0);
+      out.step_um = plan.at("zstack").value("step_um", 1.0);
+      auto probe = formats::probe_tiff(folder / "stack.ome.tif");
+      if (!probe) return fail(probe.error().with_context(folder.string()));
+      out.stored = probe->slices;
+    } else if (out.kind == "laser_scan") {
+      out.stored = static_cast<std::uint32_t>(formats::stored_sectors(folder).size());
+    } else {
+      return fail(Errc::parse_error, "{}: run.json: unknown kind '{}'", folder.string(), out.kind);
+    }
+  } catch (const json::exception& e) {
+    return fail(Errc::parse_error, "{}: run.json lacks what processing needs: {}", folder.string(), e.what());
+  }
+  return out;
+}
+
+Result<void> feed_stored_slices(ProcessingPipeline& pipeline, const fs::path& folder, std::size_t channels, std::uint32_t count,
+                                const std::function<double(std::uint32_t)>& z_of) {
+  if (pipeline.empty() || count == 0) return {};
+  std::vector<ImageStack> stacks;
+  for (std::uint32_t c = 0; c < channels; ++c) {
+    auto s = formats::read_tiff_channel(folder / "stack.ome.tif", c);
+    if (!s) return fail(s.error().with_context("reading the stored slices for processing"));
+    stacks.push_back(std::move(*s));
+  }
+  for (std::uint32_t k = 0; k < count; ++k) {
+    auto frames = std::make_shared<FrameSet>();
+    for (auto& s : stacks) {
+      Frame f = k < s.depth() ? s.slice(k) : Frame{};
+      f.z_index = static_cast<std::int32_t>(k);
+      f.z_um = z_of(k);
+      frames->push_back(std::move(f));
+    }
+    if (auto r = pipeline.feed(k, std::move(frames)); !r) {
+      if (r.error().code == Errc::aborted) return {};
+      return fail(r.error());
+    }
+  }
+  return {};
+}
+
+Result<void> feed_stored_sectors(ProcessingPipeline& pipeline, const fs::path& folder, std::uint32_t count) {
+  if (pipeline.empty()) return {};
+  const auto stored = formats::stored_sectors(folder);
+  for (std::uint32_t k = 0; k < count && k < stored.size(); ++k) {
+    auto sector = formats::read_stored_sector(stored[k]);
+    if (!sector) return fail(sector.error().with_context("reading the stored sectors for processing"));
+    if (auto r = pipeline.feed_sector(k, std::make_shared<const PointSector>(std::move(*sector))); !r) {
+      if (r.error().code == Errc::aborted) return {};
+      return fail(r.error());
+    }
+  }
+  return {};
+}
+
+Result<void> feed_stored_run(ProcessingPipeline& pipeline, const StoredRun& run) {
+  if (run.kind == "laser_scan") return feed_stored_sectors(pipeline, run.folder, run.stored);
+  return feed_stored_slices(pipeline, run.folder, run.context.channels.size(), run.stored,
+                            [&](std::uint32_t k) { return run.start_um + run.step_um * k; });
+}
+
+void absolute_step_files(std::vector<StepSpec>& steps, const fs::path& base_dir) {
+  for (auto& step : steps) {
+    for (auto& [key, value] : step.params) {
+      if ((key == "design" || key == "control") && !value.empty() && !fs::path(value).is_absolute()) {
+        value = fs::absolute(base_dir / value).lexically_normal().string();
+      }
+    }
+  }
+}
+
+}  // namespace lithoscan::processing
