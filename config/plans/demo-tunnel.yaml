@@ -8,6 +8,6 @@ settings: {h_step_deg: 0.5, v_step_deg: 0.5}
 stations:
   - {x: 19.2874, y: -4.1597, z: 54.9512, heading_deg: 67.5}    # chainage 8, 1.5 m above the floor
   - {x: 28.4621, y: 18.0153, z: 54.6419, heading_deg: 67.5}    # chainage 32
-processing: [tunnel]
-tunnel: {design: designs/example-circular.yaml}                 # relative to the profile's folder (config/)
+processing:
+  - tunnel: {design: designs/example-circular.yaml}             # relative to the profile's folder (config/)
 time_scale: 0

@@ -218,6 +218,7 @@ const std::vector<Route>& ApiServer::routes() {
       {"POST", "/api/v1/runs/{id}/abort", "abort a run"},
       {"POST", "/api/v1/runs/{id}/pause", "pause between slices"},
       {"POST", "/api/v1/runs/{id}/resume", "resume a paused run"},
+      {"POST", "/api/v1/runs/{id}/process", "run processing steps again on an ended run ({steps: [...]}, default: the plan's)"},
       {"GET", "/api/v1/runs/{id}/events", "the run's documents as Server-Sent Events"},
       {"GET", "/api/v1/runs/{id}/journal", "the per-slice journal"},
       {"GET", "/api/v1/runs/{id}/files", "files of the run folder"},
@@ -343,6 +344,11 @@ void ApiServer::Impl::setup() {
             send(res, a == "abort" ? manager.abort(run) : a == "pause" ? manager.pause(run) : manager.resume(run));
           });
   }
+  route("POST", ("/api/v1/runs/" + id + "/process").c_str(), "process", [this](const httplib::Request& req, httplib::Response& res) {
+    auto body = strict_object(req.body, {"steps"});
+    if (!body) return send_error(res, body.error());
+    send(res, manager.process(req.matches[1], *body), 202);
+  });
   route("GET", ("/api/v1/runs/" + id + "/events").c_str(), "events",
         [this](const httplib::Request& req, httplib::Response& res) { events(req, res); });
   route("GET", ("/api/v1/runs/" + id + "/journal").c_str(), "journal",

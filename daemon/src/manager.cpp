@@ -48,6 +48,14 @@ struct RunManager::LiveView {
   fs::path live_map;
 };
 
+struct RunManager::Reprocessing {
+  std::string id;
+  std::unique_ptr<ProcessingPipeline> pipeline;
+  RunResults results;
+  std::thread thread;
+  bool done = false;
+};
+
 namespace {
 
 std::string now_utc() { return utc_timestamp(std::chrono::system_clock::now()); }
@@ -256,6 +264,15 @@ void RunManager::shutdown() {
   }
   cv_.notify_all();
   if (executor_.joinable()) executor_.join();
+  std::unique_ptr<Reprocessing> reprocessing;
+  {
+    std::lock_guard lock(mutex_);
+    reprocessing = std::move(reprocessing_);
+  }
+  if (reprocessing) {
+    if (reprocessing->pipeline) reprocessing->pipeline->cancel();
+    if (reprocessing->thread.joinable()) reprocessing->thread.join();
+  }
   hub_.stop();
 }
 
@@ -435,6 +452,7 @@ json RunManager::run_json(const RunRecord& rec) const {
   j["timings"] = timings;
   if (!processing.contains("steps") && !j["plan"].is_null()) processing["steps"] = j["plan"].value("processing", json::array());
   j["processing"] = processing;
+  if (rec.report.contains("reprocessing")) j["reprocessing"] = rec.report["reprocessing"];  // POST /runs/{id}/process
   j["links"] = {{"self", "/api/v1/runs/" + rec.id},
                 {"events", "/api/v1/runs/" + rec.id + "/events"},
                 {"files", "/api/v1/runs/" + rec.id + "/files"}};
@@ -530,6 +548,79 @@ ApiResult<json> RunManager::journal(const std::string& id) const {
   json out = json::array();
   for (const auto& r : *rows) out.push_back({{"slice", r.slice}, {"z_um", r.z_um}, {"stored_at", r.stored_at}, {"recovered", r.recovered}});
   return json{{"run_id", id}, {"slices", out}};
+}
+
+ApiResult<json> RunManager::process(const std::string& id, const json& body) {
+  std::string state;
+  {
+    std::lock_guard lock(mutex_);
+    auto it = runs_.find(id);
+    if (it == runs_.end()) return api_fail(Error{Errc::not_found, fmt::format("no run '{}'", id)});
+    state = it->second.state;
+    if (!is_terminal_state(state)) {
+      return api_fail(Error{Errc::busy, fmt::format("run {} is {}: processing it again waits until it has ended", id, state)});
+    }
+    if (reprocessing_ && !reprocessing_->done) {
+      return api_fail(Error{Errc::busy, fmt::format("run {} is being processed again: one at a time", reprocessing_->id)});
+    }
+  }
+  const fs::path folder = runs_dir_ / id;
+  auto run = processing::open_stored_run(folder);
+  if (!run) return api_fail(run.error());
+  if (run->stored == 0) return api_fail(Error{Errc::invalid_argument, fmt::format("run {} stored nothing to process", id)});
+  std::vector<StepSpec> steps = run->steps;
+  if (body.contains("steps")) {
+    auto doc = parse_config(json{{"processing", body["steps"]}}.dump(), "body");
+    if (!doc) return api_fail(doc.error());
+    acquisition::PlanLimits limits;
+    limits.processing = steps_.names();
+    auto parsed = acquisition::parse_processing(*doc, limits);
+    if (!parsed) return api_fail(parsed.error());
+    steps = std::move(*parsed);
+  }
+  if (steps.empty()) return api_fail(Error{Errc::invalid_argument, fmt::format("run {}: its plan has no processing steps: name them in `steps`", id)});
+  run->context.base_dir = profile_dir();
+  auto bindings = steps_.bind_all(steps, run->context);
+  if (!bindings) return api_fail(as_bad_input(bindings.error()));
+  auto lock = try_lock_file(folder / "run.lock");
+  if (!lock) return api_fail(Error{Errc::busy, fmt::format("run {} is still being written", id)});
+
+  auto job = std::make_unique<Reprocessing>();
+  job->id = id;
+  job->pipeline = make_pipeline(id, std::move(*bindings), folder, job->results);
+  Reprocessing* raw = job.get();
+  {
+    std::lock_guard guard(mutex_);
+    if (reprocessing_ && reprocessing_->thread.joinable()) reprocessing_->thread.join();  // the previous one has ended
+    reprocessing_ = std::move(job);
+  }
+  const auto names = step_names(steps);
+  const std::uint32_t stored = run->stored;
+  emit(id, "state", {{"state", state}, {"reprocessing", names}, {"time", now_utc()}});
+  raw->thread = std::thread([this, raw, run = std::move(*run), names, held = std::move(*lock)]() mutable {
+    const auto t0 = Clock::now();
+    auto fed = processing::feed_stored_run(*raw->pipeline, run);
+    if (fed) raw->pipeline->finish();
+    else raw->pipeline->cancel();
+    raw->pipeline->wait();
+    const double seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+    json outcome{{"steps", names}, {"seconds", seconds}, {"time", now_utc()}};
+    {
+      std::lock_guard results_lock(raw->results.mutex);
+      outcome["results"] = raw->results.results;
+    }
+    if (!fed) outcome["error"] = {{"code", errc_name(fed.error().code)}, {"message", fed.error().message}};
+    {
+      std::lock_guard state_lock(mutex_);
+      auto& r = runs_.at(raw->id);
+      r.report["reprocessing"] = outcome;
+      persist(r);
+      raw->done = true;
+    }
+    log::get("daemon")->info("run {}: processed again ({}) in {:.1f} s", raw->id, fmt::join(names, ", "), seconds);
+    (void)held;  // run.lock is released when this thread ends
+  });
+  return json{{"run_id", id}, {"steps", names}, {"state", "processing"}, {"stored", stored}};
 }
 
 ApiResult<fs::path> RunManager::folder(const std::string& id) const {

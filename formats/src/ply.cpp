@@ -360,8 +360,15 @@ Result<void> finish(const std::filesystem::path& file, Writer& w) {
 }  // namespace
 
 void round_to_stored_precision(PointCloud& cloud) {
-  if (needs_double(cloud.points)) return;
-  for (auto& p : cloud.points) p = p.cast<float>().cast<double>();
+  if (cloud.points.empty() || needs_double(cloud.points)) return;
+  // Over the coordinates as one flat array (a Vector3d is three packed doubles). g++ 12 -O3 vectorised
+  // the loop over points, in both p = p.cast<float>().cast<double>() and a loop over p[0..2], with a
+  // scalar tail that rounded only z: a sector's last points kept their x and y unrounded, and live
+  // processing saw other numbers than a re-run on the stored files (tested in test_ply.cpp).
+  static_assert(sizeof(Eigen::Vector3d) == 3 * sizeof(double));
+  double* d = cloud.points.data()->data();
+  const std::size_t n = 3 * cloud.points.size();
+  for (std::size_t i = 0; i < n; ++i) d[i] = static_cast<double>(static_cast<float>(d[i]));
 }
 
 Result<void> write_ply(const std::filesystem::path& file, const PointCloud& cloud, const PlyWriteOptions& options) {

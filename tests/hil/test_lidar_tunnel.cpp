@@ -63,7 +63,7 @@ TEST(LidarTunnel, AScanFromTheVlp16IsProcessedLiveIntoADeviationMapOnTheDesign) 
   ASSERT_TRUE(cloud) << cloud.error().message;
   EXPECT_GT(cloud->vertices.size(), 50000u);  // 10 turns of 16 lasers at 0.2 deg, minus the misses
 
-  auto report = nlohmann::json::parse(test::read_text(out / "tunnel/report.json"));
+  auto report = nlohmann::json::parse(test::read_text(out / "results/tunnel/report.json"));
   const auto& c = report["counts"];
   const auto& d = report["deviation"];
   // The floor (below the design's open bottom) is dropped; the lining is kept.
@@ -75,6 +75,6 @@ TEST(LidarTunnel, AScanFromTheVlp16IsProcessedLiveIntoADeviationMapOnTheDesign) 
   EXPECT_EQ(d["beyond_allowable_over"], 0);
   EXPECT_EQ(d["beyond_allowable_under"], 0);
   for (const char* f : {"deviation.ply", "mesh.ply", "sections.csv", "deviation-map.png"}) {
-    EXPECT_TRUE(std::filesystem::exists(out / "tunnel" / f)) << f;
+    EXPECT_TRUE(std::filesystem::exists(out / "results" / "tunnel" / f)) << f;
   }
 }

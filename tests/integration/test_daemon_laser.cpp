@@ -51,8 +51,11 @@ json laser_plan(std::vector<std::string> processing = {"tunnel"}) {
          {"settings", {{"h_step_deg", 1.0}, {"v_step_deg", 1.0}}},
          {"stations", json::array({{{"x", 19.2874}, {"y", -4.1597}, {"z", 54.9512}, {"heading_deg", 67.5}},
                                    {{"x", 28.4621}, {"y", 18.0153}, {"z", 54.6419}, {"heading_deg", 67.5}}})},
-         {"processing", processing}};
-  if (std::find(processing.begin(), processing.end(), "tunnel") != processing.end()) p["tunnel"] = {{"design", kDesign.string()}};
+         {"processing", json::array()}};
+  for (const auto& step : processing) {
+    if (step == "tunnel") p["processing"].push_back({{"tunnel", {{"design", kDesign.string()}}}});
+    else p["processing"].push_back(step);
+  }
   return p;
 }
 
@@ -323,11 +326,17 @@ TEST(DaemonLaserScan, BadLaserScanPlansAreRefusedWith400AndAClearMessage) {
     EXPECT_NE(message.find(needle), std::string::npos) << "'" << message << "' lacks '" << needle << "'";
   };
   json p = laser_plan();
-  p["tunnel"]["design"] = (dir / "no-such-design.yaml").string();
+  p["processing"][0]["tunnel"]["design"] = (dir / "no-such-design.yaml").string();
   refused(p, "no-such-design.yaml");
   p = laser_plan();
-  p.erase("tunnel");
+  p["processing"] = {"tunnel"};
   refused(p, "tunnel: {design: FILE}");
+  p = laser_plan();
+  p["processing"][0]["tunnel"]["voxl"] = 0.05;  // a key the step does not have: named, with the allowed ones
+  refused(p, "unknown parameter 'voxl' (allowed: design, allowable-error");
+  p = laser_plan();
+  p["processing"][0]["tunnel"]["voxel"] = "fine";
+  refused(p, "voxel");
   p = laser_plan();
   p.erase("stations");
   refused(p, "stations");
@@ -344,17 +353,17 @@ TEST(DaemonLaserScan, BadLaserScanPlansAreRefusedWith400AndAClearMessage) {
   refused(p, "reconstruct");
   p = laser_plan({"summary"});
   refused(p, "z-stack");
-  // A z-stack plan on a laser scanner, and pausing a laser scan.
+  // A z-stack plan on a laser scanner.
   refused(test::plan_json(3), "laser_scan");
-  const std::string id = test::submit(c, laser_plan({}));
-  ASSERT_FALSE(id.empty());
-  test::wait_run(c, id, [](const json& x) { return x.value("state", "") != "queued"; });
+  // The old form (a top-level tunnel: {design}) is still accepted (with a warning in the log).
+  json old_form = laser_plan({});
+  old_form["processing"] = {"tunnel"};
+  old_form["tunnel"] = {{"design", kDesign.string()}};
   int status = 0;
-  auto j = test::post_json(c, "/api/v1/runs/" + id + "/pause", "", &status);
-  if (test::get_json(c, "/api/v1/runs/" + id)["state"] == "running") {
-    EXPECT_EQ(status, 409) << j;
-  }
-  EXPECT_EQ(test::wait_run(c, id, test::is_final)["state"], "done");
+  auto j = test::post_json(c, "/api/v1/runs", old_form.dump(), &status);
+  EXPECT_EQ(status, 201) << j;
+  EXPECT_EQ(j["plan"]["processing"][0]["tunnel"]["design"], kDesign.string()) << j;
+  EXPECT_EQ(test::wait_run(c, j.value("id", ""), test::is_final)["state"], "done");
 }
 
 TEST(DaemonLaserScan, ALaserScanPlanOnAMicroscopeDaemonIsRefusedNamingTheProfilesThatCanRunIt) {
@@ -449,4 +458,86 @@ TEST(DaemonLaserScan, TheVlp16DriverNamedByTheProfileFeedsTheTunnelStepOverUdpOn
   EXPECT_LT(report["deviation"]["rms_m"].get<double>(), 0.002) << report["deviation"];
   EXPECT_EQ(report["deviation"]["beyond_allowable_over"], 0);
 #endif
+}
+
+TEST(DaemonLaserScan, APauseStopsTheSweepAfterTheSectorInProgressAndResumeFinishesTheScanWithEverySectorOnce) {
+  test::TempDir dir;
+  const auto profile = tunnel_profile(dir.path(), "{extra_sector_ms: 40}");
+  test::Daemon d(dir / "storage", profile);
+  ASSERT_TRUE(d.start()) << d.log();
+  auto c = d.client();
+  const std::string id = test::submit(c, laser_plan());
+  ASSERT_FALSE(id.empty());
+  test::wait_run(c, id, [](const json& x) { return x.value("sectors_stored", 0) >= 10 || test::is_final(x); });
+  int status = 0;
+  auto paused = test::post_json(c, "/api/v1/runs/" + id + "/pause", "", &status);
+  ASSERT_EQ(status, 200) << paused;
+  EXPECT_EQ(paused["state"], "paused");
+  // Held: after the sector in progress, nothing more is stored while paused.
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  const int held = test::get_json(c, "/api/v1/runs/" + id)["sectors_stored"].get<int>();
+  std::this_thread::sleep_for(std::chrono::milliseconds(700));
+  EXPECT_EQ(test::get_json(c, "/api/v1/runs/" + id)["sectors_stored"].get<int>(), held);
+  EXPECT_LT(held, kSectors);
+  auto resumed = test::post_json(c, "/api/v1/runs/" + id + "/resume", "", &status);
+  ASSERT_EQ(status, 200) << resumed;
+  auto run = test::wait_run(c, id, test::is_final);
+  ASSERT_EQ(run["state"], "done") << run << d.log();
+  EXPECT_EQ(run["sectors_stored"], kSectors);
+  EXPECT_GE(run["counters"]["pauses"].get<int>(), 1) << run["counters"];
+  const auto run_dir = d.storage() / "runs" / id;
+  expect_every_sector_once(c, run_dir, id);
+  // The paused scan is the scan an uninterrupted run makes: the same deviation cloud, byte for byte.
+  test::write_text(dir / "plan.json", laser_plan().dump());
+  auto cli = test::run(test::cli_path().string() + " scan --quiet --profile " + tunnel_profile(dir.path()).string() + " --plan " +
+                       (dir / "plan.json").string() + " --out " + (dir / "cli").string());
+  ASSERT_EQ(cli.exit_code, 0) << cli.err;
+  EXPECT_EQ(test::slurp_file(run_dir / "results/tunnel/deviation.ply"), test::slurp_file(dir / "cli/results/tunnel/deviation.ply"));
+}
+
+TEST(DaemonLaserScan, TheSamePlanThroughTheCliAndTheDaemonGivesTheSameSectorsAndOutputsAndProcessReproducesThem) {
+  test::TempDir dir;
+  const auto profile = tunnel_profile(dir.path());
+  test::write_text(dir / "plan.json", laser_plan().dump());
+  auto cli = test::run(test::cli_path().string() + " scan --quiet --profile " + profile.string() + " --plan " + (dir / "plan.json").string() +
+                       " --out " + (dir / "cli").string());
+  ASSERT_EQ(cli.exit_code, 0) << cli.err;
+  test::Daemon d(dir / "storage", profile);
+  ASSERT_TRUE(d.start()) << d.log();
+  auto c = d.client();
+  const std::string id = test::submit(c, laser_plan());
+  ASSERT_EQ(test::wait_run(c, id, test::is_final)["state"], "done") << d.log();
+  const auto live = d.storage() / "runs" / id;
+  const auto offline = dir / "cli";
+  // The stored data: every sector file the same, and the merged scan.
+  for (const auto& e : std::filesystem::directory_iterator(offline / "sectors")) {
+    const auto name = e.path().filename();
+    EXPECT_EQ(test::slurp_file(live / "sectors" / name), test::slurp_file(e.path())) << name;
+  }
+  EXPECT_EQ(test::slurp_file(live / "scan.ply"), test::slurp_file(offline / "scan.ply"));
+  // The outputs of the tunnel step, live in each: byte for byte.
+  for (const char* f : {"deviation.ply", "mesh.ply", "sections.csv"}) {
+    EXPECT_EQ(test::slurp_file(live / "results/tunnel" / f), test::slurp_file(offline / "results/tunnel" / f)) << f;
+  }
+  // `lithoscan process` on the stored run gives the live outputs again, and so does `lithoscan tunnel`
+  // on the merged scan (the same points: live processing rounds to what the sector files store).
+  const std::string before = test::slurp_file(live / "results/tunnel/deviation.ply");
+  ASSERT_FALSE(before.empty());
+  auto again = test::run(test::cli_path().string() + " process --quiet " + live.string());
+  ASSERT_EQ(again.exit_code, 0) << again.err;
+  EXPECT_EQ(test::slurp_file(live / "results/tunnel/deviation.ply"), before);
+  auto file = test::run(test::cli_path().string() + " tunnel --quiet --json " + (offline / "scan.ply").string() + " --design " +
+                        kDesign.string() + " --out " + (dir / "file").string());
+  ASSERT_EQ(file.exit_code, 0) << file.err;
+  EXPECT_EQ(test::slurp_file(dir / "file/deviation.ply"), before);
+  // And through the API: POST /process re-runs the plan's step on the ended run.
+  int status = 0;
+  auto j = test::post_json(c, "/api/v1/runs/" + id + "/process", "", &status);
+  ASSERT_EQ(status, 202) << j;
+  EXPECT_EQ(j["steps"], json::array({"tunnel"}));
+  auto done = test::wait_run(c, id, [](const json& x) { return x.contains("reprocessing"); });
+  ASSERT_TRUE(done.contains("reprocessing")) << done;
+  EXPECT_FALSE(done["reprocessing"].contains("error")) << done["reprocessing"];
+  EXPECT_EQ(done["reprocessing"]["results"][0]["state"], "done") << done["reprocessing"];
+  EXPECT_EQ(test::slurp_file(live / "results/tunnel/deviation.ply"), before);
 }

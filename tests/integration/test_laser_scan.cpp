@@ -245,18 +245,27 @@ TEST(LaserScanEngine, AResumedScanKeepsTheStoredSectorsAndEndsAsTheUninterrupted
 }
 
 TEST(LaserScanPlan, ProcessingTunnelAndResumeKeysAreReadAndChecked) {
-  auto doc = parse_config(std::string(kPlan) + "processing: [tunnel]\ntunnel: {design: d.yaml}\nresume: false\n", "plan.yaml");
+  auto doc = parse_config(std::string(kPlan) + "processing: [{tunnel: {design: d.yaml, voxel: 0.05}}]\nresume: false\n", "plan.yaml");
   ASSERT_TRUE(doc);
   auto p = parse_laser_scan_plan(*doc, PlanLimits{{"tunnel"}});
   ASSERT_TRUE(p) << p.error().message;
-  EXPECT_EQ(p->processing, std::vector<std::string>{"tunnel"});
-  EXPECT_EQ(p->tunnel_design, "d.yaml");
+  ASSERT_EQ(p->processing.size(), 1u);
+  EXPECT_EQ(p->processing[0].name, "tunnel");
+  ASSERT_NE(p->processing[0].param("design"), nullptr);
+  EXPECT_EQ(*p->processing[0].param("design"), "d.yaml");
+  EXPECT_TRUE(p->warnings.empty());
   EXPECT_FALSE(p->resume_after_crash);
-  EXPECT_EQ(to_json(*p)["tunnel"]["design"], "d.yaml");
-  auto no_design = parse_config(std::string(kPlan) + "processing: [tunnel]\n", "plan.yaml");
-  auto e = parse_laser_scan_plan(*no_design, PlanLimits{{"tunnel"}});
-  ASSERT_FALSE(e);
-  EXPECT_NE(e.error().message.find("tunnel: {design: FILE}"), std::string::npos) << e.error().message;
+  EXPECT_EQ(to_json(*p)["processing"][0]["tunnel"]["design"], "d.yaml");
+  EXPECT_FALSE(to_json(*p).contains("tunnel"));
+  // Today's old form (a top-level tunnel: {design}) is accepted with a warning naming the new one.
+  auto old_form = parse_config(std::string(kPlan) + "processing: [tunnel]\ntunnel: {design: d.yaml}\n", "plan.yaml");
+  auto o = parse_laser_scan_plan(*old_form, PlanLimits{{"tunnel"}});
+  ASSERT_TRUE(o) << o.error().message;
+  EXPECT_EQ(*o->processing[0].param("design"), "d.yaml");
+  ASSERT_EQ(o->warnings.size(), 1u);
+  EXPECT_NE(o->warnings[0].find("processing: [{tunnel: {design: d.yaml}}]"), std::string::npos) << o->warnings[0];
+  auto orphan = parse_config(std::string(kPlan) + "tunnel: {design: d.yaml}\n", "plan.yaml");
+  EXPECT_FALSE(parse_laser_scan_plan(*orphan, PlanLimits{{"tunnel"}}));
   auto unknown = parse_config(std::string(kPlan) + "processing: [nope]\n", "plan.yaml");
   auto u = parse_laser_scan_plan(*unknown, PlanLimits{{"tunnel"}});
   ASSERT_FALSE(u);

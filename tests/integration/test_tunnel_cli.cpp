@@ -229,12 +229,12 @@ TEST_F(TunnelCli, ALiveScanFillsTheDeviationMapAsSectorsArrive) {
   const auto r = test::run(cli() + " scan --profile " + quote(test::source_dir() / "config/sim-tunnel.yaml") +
                            " --h-step 1.0 --v-step 1.0 --quiet --tunnel " + quote(scan_ / "design.yaml") + " --out " + quote(out));
   ASSERT_EQ(r.exit_code, 0) << r.err;
-  EXPECT_TRUE(std::filesystem::exists(out / "tunnel/deviation-map-live.png"));
-  const auto rep = read_json(out / "tunnel/report.json");
+  EXPECT_TRUE(std::filesystem::exists(out / "results/tunnel/deviation-map-live.png"));
+  const auto rep = read_json(out / "results/tunnel/report.json");
   const auto run = read_json(out / "run.json");
   EXPECT_EQ(rep["counts"]["input"], run["counters"]["points_stored"]);
   EXPECT_EQ(rep["input"]["sectors"], run["counters"]["sectors_stored"]);
-  EXPECT_TRUE(std::filesystem::exists(out / "tunnel/mesh.ply"));
+  EXPECT_TRUE(std::filesystem::exists(out / "results/tunnel/mesh.ply"));
 }
 
 TEST_F(TunnelCli, TheReplayScannerPlaysTheRecordedScanWithItsTruth) {

@@ -15,6 +15,9 @@ lithoscan_test(processing_unit_tests LABEL unit
   SOURCES test_summary.cpp test_image.cpp test_marching_cubes.cpp test_metrics.cpp
   DEPS lithoscan::processing_summary lithoscan::formats lithoscan::image lithoscan::mesh lithoscan::metrics
     nlohmann_json::nlohmann_json)
+lithoscan_test(processing_runner_unit_tests LABEL unit
+  SOURCES test_processing_runner.cpp
+  DEPS lithoscan::processing_runner lithoscan::acquisition CLI11::CLI11 nlohmann_json::nlohmann_json)
 lithoscan_test(daemon_unit_tests LABEL unit
   SOURCES test_daemon_parts.cpp
   DEPS lithoscan::daemon nlohmann_json::nlohmann_json)

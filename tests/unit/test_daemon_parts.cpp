@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-// The daemon's parts without a server: its configuration, the run store (a real SQLite file), the
-// event hub and the processing pipeline with the real summary step.
+// The daemon's parts without a server: its configuration, the run store (a real SQLite file) and the
+// event hub. The processing pipeline it wires up is tested in test_processing_runner.cpp.
 #include <gtest/gtest.h>
 
 #include <fstream>
@@ -9,7 +9,6 @@
 #include "lithoscan/acquisition/instrument.hpp"
 #include "lithoscan/daemon/config.hpp"
 #include "lithoscan/daemon/hub.hpp"
-#include "lithoscan/daemon/pipeline.hpp"
 #include "lithoscan/daemon/store.hpp"
 #include "test_support.hpp"
 
@@ -155,75 +154,6 @@ TEST(EventHub, WaitersGetNewDocumentsAndAreSentToTheStoreWhenBehindTheRing) {
   EXPECT_TRUE(hub.wait("r", 11, std::chrono::seconds(5)).stopping);
 }
 
-namespace {
-
-// A consumer slower than the feed: exercises back-pressure (the real steps are too fast to fill a
-// queue in a unit test). Not a stand-in for a real step.
-class SlowConsumer final : public processing::SliceConsumer {
- public:
-  Result<void> consume(const Frame&, std::uint32_t) override {
-    std::this_thread::sleep_for(std::chrono::milliseconds(200));
-    return {};
-  }
-  Result<processing::Outputs> finish(const std::filesystem::path&, const processing::ProgressCallback&) override { return processing::Outputs{}; }
-};
-
-std::shared_ptr<const FrameSet> slice(std::uint8_t value, std::int32_t z) {
-  auto fs = std::make_shared<FrameSet>();
-  for (int c = 0; c < 2; ++c) {
-    Frame f = Frame::allocate(8, 8, PixelType::u8);
-    for (auto& p : f.mutable_pixels8()) p = static_cast<std::uint8_t>(value + c);
-    f.z_index = z;
-    fs->push_back(f);
-  }
-  return fs;
-}
-
-}  // namespace
-
-TEST(ProcessingPipeline, FeedsEveryStepItsChannelAndReportsTheResults) {
-  test::TempDir dir;
-  StepRegistry registry;
-  register_builtin_steps(registry);
-  auto bindings = registry.bind("summary", StepContext{{"fluorescence", "reflection"}, {1, 1, 1}, 3, {}, "zstack", {}});
-  ASSERT_TRUE(bindings);
-  ASSERT_EQ(bindings->size(), 2u);
-  std::vector<StepResult> reported;
-  ProcessingPipeline p(std::move(*bindings), dir.path(), 2, std::chrono::seconds(5),
-                       {nullptr, [&](const StepResult& r) { reported.push_back(r); }});
-  for (std::uint32_t k = 0; k < 3; ++k) ASSERT_TRUE(p.feed(k, slice(static_cast<std::uint8_t>(10 * k), static_cast<std::int32_t>(k))));
-  p.finish();
-  auto results = p.wait();
-  ASSERT_EQ(results.size(), 2u);
-  EXPECT_EQ(reported.size(), 2u);
-  EXPECT_EQ(p.consumed(), 3u);
-  EXPECT_EQ(p.counters().dropped, 0u);
-  for (const auto& r : results) {
-    EXPECT_FALSE(r.error);
-    EXPECT_EQ(r.files.size(), 2u);
-  }
-  std::ifstream js(dir / "results/summary/summary-reflection.json");
-  auto j = nlohmann::json::parse(js);
-  EXPECT_EQ(j["slices"][2]["mean"], 21.0);  // the reflection channel (value + 1) of slice 2
-  EXPECT_FALSE(registry.bind("nosuch", {}));
-}
-
-TEST(ProcessingPipeline, AConsumerThatFallsBehindBlocksTheFeedAndTimesOutLoudly) {
-  test::TempDir dir;
-  std::vector<StepBinding> b;
-  b.push_back({"slow", "fluorescence", 0, std::make_unique<SlowConsumer>(), nullptr});
-  ProcessingPipeline p(std::move(b), dir.path(), 1, std::chrono::milliseconds(50), {});
-  ASSERT_TRUE(p.feed(0, slice(1, 0)));
-  Result<void> r;
-  for (std::uint32_t k = 1; k < 4 && r; ++k) r = p.feed(k, slice(1, static_cast<std::int32_t>(k)));
-  ASSERT_FALSE(r);
-  EXPECT_EQ(r.error().code, Errc::resource_exhausted);
-  EXPECT_NE(r.error().message.find("did not keep up"), std::string::npos);
-  EXPECT_GE(p.counters().push_timeouts, 1u);
-  EXPECT_EQ(p.counters().dropped, 0u);
-  p.cancel();
-}
-
 TEST(RunStore, JournalsEachLaserScanSectorOnceAndCountsThemAsStored) {
   test::TempDir dir;
   auto store = RunStore::open(dir / "s.db");
@@ -249,74 +179,6 @@ TEST(RunStore, JournalsEachLaserScanSectorOnceAndCountsThemAsStored) {
   EXPECT_FALSE((*rows)[1].recovered);
   EXPECT_EQ((*store)->load_runs()->front().slices_stored, 3u);
   EXPECT_TRUE((*store)->journal("scan")->empty());  // the slice journal is the z-stacks'
-}
-
-namespace {
-
-class SectorCounter final : public processing::SectorConsumer {
- public:
-  explicit SectorCounter(std::vector<std::uint32_t>& seen) : seen_(seen) {}
-  Result<void> consume(const PointSector& s) override {
-    seen_.push_back(s.index);
-    return {};
-  }
-  Result<processing::Outputs> finish(const std::filesystem::path&, const processing::ProgressCallback&) override {
-    return processing::Outputs{};
-  }
-
- private:
-  std::vector<std::uint32_t>& seen_;
-};
-
-std::shared_ptr<const PointSector> sector(std::uint32_t index) {
-  auto s = std::make_shared<PointSector>();
-  s->index = index;
-  s->points.points.assign(3, Eigen::Vector3d(1.0, 2.0, 3.0));
-  return s;
-}
-
-}  // namespace
-
-TEST(ProcessingPipeline, SectorStepsGetEverySectorInOrderAndSliceStepsRefuseLaserScans) {
-  test::TempDir dir;
-  std::vector<std::uint32_t> seen;
-  StepRegistry registry;
-  register_builtin_steps(registry);
-  registry.add_sector_step("count", "counts sectors", [&](const StepContext&) -> Result<std::unique_ptr<processing::SectorConsumer>> {
-    return std::unique_ptr<processing::SectorConsumer>(std::make_unique<SectorCounter>(seen));
-  });
-  StepContext laser;
-  laser.kind = "laser_scan";
-  auto summary = registry.bind("summary", laser);
-  ASSERT_FALSE(summary);
-  EXPECT_NE(summary.error().message.find("z-stack"), std::string::npos) << summary.error().message;
-  ASSERT_FALSE(registry.bind("count", StepContext{{"fluorescence"}, {1, 1, 1}, 3, {}, "zstack", {}}));
-  auto b = registry.bind("count", laser);
-  ASSERT_TRUE(b);
-  ProcessingPipeline p(std::move(*b), dir.path(), 2, std::chrono::seconds(5), {});
-  for (std::uint32_t k = 0; k < 5; ++k) ASSERT_TRUE(p.feed_sector(k, sector(k)));
-  p.finish();
-  auto results = p.wait();
-  ASSERT_EQ(results.size(), 1u);
-  EXPECT_FALSE(results[0].error);
-  EXPECT_EQ(seen, (std::vector<std::uint32_t>{0, 1, 2, 3, 4}));
-}
-
-TEST(ProcessingPipeline, AnItemDelayMakesAFastStepFallBehindAndTheFeedTimesOut) {
-  test::TempDir dir;
-  std::vector<std::uint32_t> seen;
-  std::vector<StepBinding> b;
-  b.push_back({"count", "", 0, nullptr, std::make_unique<SectorCounter>(seen)});
-  ProcessingPipeline p(std::move(b), dir.path(), 1, std::chrono::milliseconds(50), {});
-  p.set_item_delay(std::chrono::milliseconds(300));
-  Result<void> r;
-  for (std::uint32_t k = 0; k < 4 && r; ++k) r = p.feed_sector(k, sector(k));
-  ASSERT_FALSE(r);
-  EXPECT_EQ(r.error().code, Errc::resource_exhausted);
-  EXPECT_NE(r.error().message.find("sectors stayed full"), std::string::npos) << r.error().message;
-  EXPECT_GE(p.counters().push_timeouts, 1u);
-  EXPECT_EQ(p.counters().dropped, 0u);
-  p.cancel();
 }
 
 TEST(DaemonConfig, TheProcessingDelayIsReadAndBoundedForRehearsals) {

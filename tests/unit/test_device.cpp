@@ -149,7 +149,7 @@ TEST(Device, WaitUntilReadyWaitsForTheDeviceAndReturnsWhenItSettles) {
   const auto settled = Clock::time_point(Clock::duration(settled_at.load()));
   auto ms = [](Clock::duration x) { return std::chrono::duration<double, std::milli>(x).count(); };
   EXPECT_GE(returned - t0, 300ms) << "returned after " << ms(returned - t0) << " ms, before the device settled";
-  EXPECT_GE(returned, settled) << "returned " << ms(settled - returned) << " ms before the device was ready";
+  EXPECT_GE(returned - settled, Clock::duration::zero()) << "returned " << ms(settled - returned) << " ms before the device was ready";
   EXPECT_LT(returned - settled, 3s) << "returned " << ms(returned - settled) << " ms after the device was ready (deadline 10 s)";
 }
 

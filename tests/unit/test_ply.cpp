@@ -113,3 +113,31 @@ TEST(AtomicFile, PiecesAppearOnlyOnCommitAndAnAbandonedWriteLeavesTheOldFile) {
   EXPECT_FALSE(f->commit());  // once only
   EXPECT_FALSE(AtomicFile::create(dir / "no-such-folder" / "x.ply"));
 }
+
+TEST(Ply, RoundingToTheStoredPrecisionGivesExactlyWhatTheFileReadsBackForEveryPointOfEveryCloudSize) {
+  test::TempDir dir;
+  for (std::size_t n = 1; n <= 41; ++n) {
+    PointCloud c;
+    for (std::size_t i = 0; i < n; ++i) {
+      const double t = static_cast<double>(i);
+      c.points.emplace_back(19.2874 + 0.37 * t, -4.1597 - 0.11 * t, 61.546 + 0.013 * t);  // none float-exact
+    }
+    formats::round_to_stored_precision(c);
+    for (std::size_t i = 0; i < n; ++i) {
+      for (int k = 0; k < 3; ++k) {
+        const double v = c.points[i][k];
+        ASSERT_EQ(v, static_cast<double>(static_cast<float>(v))) << "point " << i << " of " << n << ", coordinate " << k;
+      }
+    }
+    ASSERT_TRUE(formats::write_ply(dir / "c.ply", c));
+    auto back = formats::read_ply(dir / "c.ply");
+    ASSERT_TRUE(back);
+    ASSERT_EQ(back->vertices.points, c.points) << n << " points";
+  }
+  // Beyond 1e4 the file stores doubles, so nothing is rounded.
+  PointCloud far;
+  far.points.emplace_back(662605.7527, 5103295.4466, 517.6398);
+  const auto before = far.points;
+  formats::round_to_stored_precision(far);
+  EXPECT_EQ(far.points, before);
+}

@@ -77,6 +77,11 @@ class RunManager {
   ApiResult<nlohmann::json> pause(const std::string& id);
   ApiResult<nlohmann::json> resume(const std::string& id);
   ApiResult<nlohmann::json> journal(const std::string& id) const;
+  // Runs processing steps again on a run that has ended (`body`: {steps: [...]} as a plan writes them;
+  // absent: the plan's), from its stored slices or sectors, on a thread of its own: 202 at once, then
+  // `progress` and `result` documents on the run's stream and the results in its report
+  // (`reprocessing`). One at a time; 409 while the run or another reprocessing is going.
+  ApiResult<nlohmann::json> process(const std::string& id, const nlohmann::json& body);
   ApiResult<std::filesystem::path> folder(const std::string& id) const;
   nlohmann::json queue() const;
   nlohmann::json release_queue();
@@ -201,6 +206,9 @@ class RunManager {
 
   std::unique_ptr<LiveView> live_;
   std::thread executor_;
+
+  struct Reprocessing;  // POST /runs/{id}/process in progress (guarded by mutex_)
+  std::unique_ptr<Reprocessing> reprocessing_;
 };
 
 }  // namespace lithoscan::daemon
