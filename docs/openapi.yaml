@@ -255,7 +255,7 @@ paths:
   /api/v1/runs/{id}/pause:
     parameters: [{$ref: "#/components/parameters/id"}]
     post:
-      summary: Pause a running z-stack between slices (409 for laser scans)
+      summary: Pause a running run between slices, or after the sector in progress (a laser scan sweeps that station again on resume)
       responses:
         "200": {description: OK, content: {application/json: {schema: {$ref: "#/components/schemas/Run"}}}}
         "409": {$ref: "#/components/responses/Error"}
@@ -265,6 +265,24 @@ paths:
       summary: Resume a paused run
       responses:
         "200": {description: OK, content: {application/json: {schema: {$ref: "#/components/schemas/Run"}}}}
+        "409": {$ref: "#/components/responses/Error"}
+  /api/v1/runs/{id}/process:
+    parameters: [{$ref: "#/components/parameters/id"}]
+    post:
+      summary: Run processing steps again on an ended run, from its stored slices or sectors (202; results in the run's `reprocessing`)
+      requestBody:
+        required: false
+        content:
+          application/json:
+            schema:
+              type: object
+              additionalProperties: false
+              properties:
+                steps: {type: array, description: "Steps as a plan writes them (a name, or {name: {key: value}}); default: the plan's", items: {}}
+      responses:
+        "202": {description: Started, content: {application/json: {schema: {type: object}}}}
+        "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
   /api/v1/runs/{id}/events:
     parameters:

@@ -65,12 +65,7 @@ Result<acquisition::ZStackPlan> build_plan(const AcquireOptions& o) {
     plan = *p;
   } else if (o.resume) {
     // The plan of the run being resumed, as its run.json keeps it (flags given as well override it).
-    const auto run_json = std::filesystem::path(o.out) / "run.json";
-    auto text = read_file(run_json);
-    if (!text) return fail(Errc::not_found, "{}: nothing to resume (no run.json; give --plan)", o.out);
-    auto doc = parse_config(*text, run_json.string());
-    if (!doc) return fail(doc.error());
-    auto node = doc->child("plan");
+    auto node = resumed_plan(o.out);
     if (!node) return fail(node.error());
     auto p = acquisition::parse_zstack_plan(*node, limits);
     if (!p) return fail(p.error());
@@ -123,12 +118,7 @@ int run_acquire(const AcquireOptions& o) {
   }
   acquisition::EngineOptions eo;
   eo.profile_name = inst->name;
-  if (o.resume) {
-    // The same run id as the run being resumed (its documents continue in events.jsonl).
-    if (auto text = read_file(std::filesystem::path(o.out) / "run.json")) {
-      if (auto doc = parse_config(*text, "run.json")) eo.run_id = doc->get_or<std::string>("run_id", "").value_or("");
-    }
-  }
+  if (o.resume) eo.run_id = resumed_run_id(o.out);  // its documents continue in events.jsonl
   acquisition::AcquisitionEngine engine(*inst->microscope, eo);
   // Validate before printing anything about the run: a bad setting or step exits 2 with one message.
   auto valid = engine.validate(*plan);
@@ -174,15 +164,8 @@ int run_acquire(const AcquireOptions& o) {
                plan->settings.format_x, plan->settings.format_y,
                summary->report["settings"]["bit_depth"].get<int>() > 8 ? "uint16" : "uint8");
     print_files(summary->files);
-    if (results && !results->empty()) {
-      fmt::print("Processing:\n");
-      print_results(*results, summary->folder);
-    }
   }
-  if (!results) {
-    fmt::print(stderr, "lithoscan: processing: {}\n", results.error().message);
-    if (!summary->error) return kExitFailure;
-  }
+  if (int rc = report_processing(results, summary->folder, !o.json, summary->error.has_value()); rc != kExitOk) return rc;
   if (summary->error) {
     fmt::print(stderr, "lithoscan: run {}: {}\n", acquisition::run_state_name(summary->state), summary->error->message);
     if (summary->stored > 0) {

@@ -70,17 +70,12 @@ int run_scan(const ScanOptions& o) {
   acquisition::PlanLimits limits;
   limits.processing = step_registry().names();
   const std::filesystem::path plan_base = std::filesystem::absolute(o.profile).parent_path();
-  const auto run_json = std::filesystem::path(o.out) / "run.json";
   if (!o.plan_file.empty()) {
     auto p = acquisition::load_laser_scan_plan(o.plan_file, limits);
     if (!p) return report(p.error());
     plan = *p;
   } else if (o.resume) {
-    auto text = read_file(run_json);
-    if (!text) return report(Error{Errc::not_found, fmt::format("{}: nothing to resume (no run.json; give --plan)", o.out)});
-    auto doc = parse_config(*text, run_json.string());
-    if (!doc) return report(doc.error());
-    auto node = doc->child("plan");
+    auto node = resumed_plan(o.out);
     if (!node) return report(node.error());
     auto p = acquisition::parse_laser_scan_plan(*node, limits);
     if (!p) return report(p.error());
@@ -116,11 +111,7 @@ int run_scan(const ScanOptions& o) {
   hal::LaserScanner* scanner = *found;
   acquisition::ScanEngineOptions eo;
   eo.profile_name = inst->name;
-  if (o.resume) {
-    if (auto text = read_file(run_json)) {
-      if (auto doc = parse_config(*text, "run.json")) eo.run_id = doc->get_or<std::string>("run_id", "").value_or("");
-    }
-  }
+  if (o.resume) eo.run_id = resumed_run_id(o.out);
   acquisition::LaserScanEngine engine(*scanner, eo);
   if (auto v = engine.validate(plan); !v) return report(v.error());
   if (!o.tunnel_design.empty()) {
@@ -178,15 +169,8 @@ int run_scan(const ScanOptions& o) {
                summary->dropped_returns, summary->wall_s);
     print_files(summary->files);
     fmt::print("  {}/sectors/ ({} files)\n", o.out, summary->sectors_stored);
-    if (results && !results->empty()) {
-      fmt::print("Processing:\n");
-      print_results(*results, summary->folder);
-    }
   }
-  if (!results) {
-    fmt::print(stderr, "lithoscan: processing: {}\n", results.error().message);
-    if (!summary->error) return kExitFailure;
-  }
+  if (int rc = report_processing(results, summary->folder, !o.json, summary->error.has_value()); rc != kExitOk) return rc;
   if (summary->error) {
     fmt::print(stderr, "lithoscan: scan {}: {}\n", acquisition::run_state_name(summary->state), summary->error->message);
     if (summary->sectors_stored > 0) {

@@ -3,7 +3,9 @@
 
 #include <fmt/format.h>
 
+#include "common.hpp"
 #include "lithoscan/core/error.hpp"
+#include "lithoscan/core/files.hpp"
 #include "lithoscan/processing/runner/stored_run.hpp"
 
 namespace lithoscan::cli {
@@ -90,6 +92,35 @@ void print_results(const nlohmann::json& results, const std::filesystem::path& f
     fmt::print("  {}{} ({:.2f} s):\n", r.value("step", std::string()), channel.empty() ? "" : " (" + channel + ")", r.value("seconds", 0.0));
     for (const auto& f : r.value("files", std::vector<std::string>{})) fmt::print("    {}\n", (folder / f).string());
   }
+}
+
+int report_processing(const Result<nlohmann::json>& results, const std::filesystem::path& folder, bool print, bool run_failed) {
+  if (!results) {
+    fmt::print(stderr, "lithoscan: processing: {}\n", results.error().message);
+    return run_failed ? kExitOk : kExitFailure;
+  }
+  if (print && !results->empty()) {
+    fmt::print("Processing:\n");
+    print_results(*results, folder);
+  }
+  return kExitOk;
+}
+
+Result<ConfigNode> resumed_plan(const std::filesystem::path& folder) {
+  const auto file = folder / "run.json";
+  auto text = read_file(file);
+  if (!text) return fail(Errc::not_found, "{}: nothing to resume (no run.json; give --plan)", folder.string());
+  auto doc = parse_config(*text, file.string());
+  if (!doc) return fail(doc.error());
+  return doc->child("plan");
+}
+
+std::string resumed_run_id(const std::filesystem::path& folder) {
+  auto text = read_file(folder / "run.json");
+  if (!text) return {};
+  auto doc = parse_config(*text, "run.json");
+  if (!doc) return {};
+  return doc->get_or<std::string>("run_id", "").value_or("");
 }
 
 }  // namespace lithoscan::cli

@@ -16,6 +16,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "lithoscan/core/config.hpp"
 #include "lithoscan/processing/runner/pipeline.hpp"
 #include "lithoscan/processing/runner/steps.hpp"
 
@@ -52,5 +53,13 @@ class RunProcessing {
 
 // Prints the steps' results ("  reconstruct (fluorescence): results/reconstruct/mesh.ply ...").
 void print_results(const nlohmann::json& results, const std::filesystem::path& folder);
+
+// After a run: prints "Processing:" and each step's outputs (when `print`), or the processing failure on
+// stderr. The exit code processing asks for: kExitFailure when it failed and the run itself did not.
+int report_processing(const Result<nlohmann::json>& results, const std::filesystem::path& folder, bool print, bool run_failed);
+
+// --resume: the plan a run folder keeps in its run.json (`plan`), or "nothing to resume"; its run id.
+Result<ConfigNode> resumed_plan(const std::filesystem::path& folder);
+std::string resumed_run_id(const std::filesystem::path& folder);
 
 }  // namespace lithoscan::cli

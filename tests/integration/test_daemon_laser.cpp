@@ -509,12 +509,21 @@ TEST(DaemonLaserScan, TheSamePlanThroughTheCliAndTheDaemonGivesTheSameSectorsAnd
   ASSERT_EQ(test::wait_run(c, id, test::is_final)["state"], "done") << d.log();
   const auto live = d.storage() / "runs" / id;
   const auto offline = dir / "cli";
-  // The stored data: every sector file the same, and the merged scan.
+  // The stored data: every sector the same points with the same attributes (the files' comments differ
+  // by their acquisition times), and the merged scan.
+  auto same_cloud = [](const std::filesystem::path& a, const std::filesystem::path& b) {
+    auto x = formats::read_ply(a);
+    auto y = formats::read_ply(b);
+    return x && y && x->vertices.points == y->vertices.points && x->vertices.intensity == y->vertices.intensity &&
+           x->vertices.colors == y->vertices.colors && x->vertices.scalars == y->vertices.scalars;
+  };
+  std::size_t sectors = 0;
   for (const auto& e : std::filesystem::directory_iterator(offline / "sectors")) {
-    const auto name = e.path().filename();
-    EXPECT_EQ(test::slurp_file(live / "sectors" / name), test::slurp_file(e.path())) << name;
+    EXPECT_TRUE(same_cloud(live / "sectors" / e.path().filename(), e.path())) << e.path().filename();
+    ++sectors;
   }
-  EXPECT_EQ(test::slurp_file(live / "scan.ply"), test::slurp_file(offline / "scan.ply"));
+  EXPECT_EQ(sectors, static_cast<std::size_t>(kSectors));
+  EXPECT_TRUE(same_cloud(live / "scan.ply", offline / "scan.ply"));
   // The outputs of the tunnel step, live in each: byte for byte.
   for (const char* f : {"deviation.ply", "mesh.ply", "sections.csv"}) {
     EXPECT_EQ(test::slurp_file(live / "results/tunnel" / f), test::slurp_file(offline / "results/tunnel" / f)) << f;
