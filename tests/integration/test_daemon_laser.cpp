@@ -6,9 +6,12 @@
 // the counters), and bad laser-scan plans.
 #include <netinet/in.h>
 #include <sys/socket.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <algorithm>
+#include <csignal>
+#include <thread>
 #include <map>
 #include <numeric>
 #include <set>
@@ -60,6 +63,16 @@ json laser_plan(std::vector<std::string> processing = {"tunnel"}) {
 }
 
 constexpr int kSectors = 72;
+
+// Sector files in a run folder that may not have its sectors/ yet.
+std::size_t sector_files_if_any(const std::filesystem::path& run_dir) {
+  std::error_code ec;
+  std::size_t n = 0;
+  for (std::filesystem::directory_iterator it(run_dir / "sectors", ec), end; !ec && it != end; it.increment(ec)) {
+    n += it->path().extension() == ".ply" ? 1 : 0;
+  }
+  return n;
+}
 
 std::size_t sector_files(const std::filesystem::path& run_dir) {
   std::size_t n = 0;
@@ -549,4 +562,50 @@ TEST(DaemonLaserScan, TheSamePlanThroughTheCliAndTheDaemonGivesTheSameSectorsAnd
   EXPECT_FALSE(done["reprocessing"].contains("error")) << done["reprocessing"];
   EXPECT_EQ(done["reprocessing"]["results"][0]["state"], "done") << done["reprocessing"];
   EXPECT_EQ(test::slurp_file(live / "results/tunnel/deviation.ply"), before);
+}
+
+TEST(DaemonLaserScan, SigintInterruptsACliScanAndResumeFinishesItIntoTheOutputsOfAnUninterruptedScan) {
+  test::TempDir dir;
+  test::write_text(dir / "plan.json", laser_plan().dump());
+  const std::string cli = test::cli_path().string();
+  auto whole = test::run(cli + " scan --quiet --profile " + tunnel_profile(dir.path()).string() + " --plan " + (dir / "plan.json").string() +
+                         " --out " + (dir / "whole").string());
+  ASSERT_EQ(whole.exit_code, 0) << whole.err;
+  // 40 ms a sector, so that SIGINT lands mid-scan.
+  const auto slow = tunnel_profile(dir.path(), "{extra_sector_ms: 40}");
+  const auto run_dir = dir / "run";
+  const pid_t pid = ::fork();
+  if (pid == 0) {
+    const std::string log = (dir / "first.log").string();
+    std::FILE* f = std::fopen(log.c_str(), "w");
+    if (f) {
+      ::dup2(::fileno(f), 1);
+      ::dup2(::fileno(f), 2);
+    }
+    const std::string plan = (dir / "plan.json").string(), out = run_dir.string(), prof = slow.string();
+    ::execl(cli.c_str(), cli.c_str(), "scan", "--quiet", "--profile", prof.c_str(), "--plan", plan.c_str(), "--out", out.c_str(), nullptr);
+    ::_exit(127);
+  }
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  while (std::chrono::steady_clock::now() < deadline && sector_files_if_any(run_dir) < 10) std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  ::kill(pid, SIGINT);
+  int status = 0;
+  ::waitpid(pid, &status, 0);
+  const std::string first = test::slurp_file(dir / "first.log");
+  ASSERT_TRUE(WIFEXITED(status)) << first;
+  EXPECT_EQ(WEXITSTATUS(status), 130) << first;
+  EXPECT_NE(first.find("interrupted"), std::string::npos) << first;
+  const std::size_t stored = sector_files_if_any(run_dir);
+  ASSERT_LT(stored, static_cast<std::size_t>(kSectors)) << "the interrupt came too late to test a resume";
+  EXPECT_EQ(json::parse(test::slurp_file(run_dir / "run.json"))["state"], "interrupted");
+  // --resume: the plan from run.json, the stored sectors kept and fed to the tunnel step again first.
+  auto resumed = test::run(cli + " scan --quiet --resume --profile " + tunnel_profile(dir.path()).string() + " --out " + run_dir.string());
+  ASSERT_EQ(resumed.exit_code, 0) << resumed.err;
+  EXPECT_EQ(sector_files(run_dir), static_cast<std::size_t>(kSectors));
+  const auto run = json::parse(test::slurp_file(run_dir / "run.json"));
+  EXPECT_EQ(run["state"], "done");
+  EXPECT_GE(run["counters"]["sectors_resumed_from"].get<std::size_t>(), stored);
+  for (const char* f : {"deviation.ply", "mesh.ply", "sections.csv"}) {
+    EXPECT_EQ(test::slurp_file(run_dir / "results/tunnel" / f), test::slurp_file(dir / "whole/results/tunnel" / f)) << f;
+  }
 }

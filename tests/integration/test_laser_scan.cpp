@@ -3,7 +3,9 @@
 // the document stream, faults and aborts.
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <fstream>
+#include <thread>
 
 #include <nlohmann/json.hpp>
 
@@ -11,6 +13,7 @@
 #include "lithoscan/acquisition/laser_scan.hpp"
 #include "lithoscan/backends/register_all.hpp"
 #include "lithoscan/formats/point_cloud_io.hpp"
+#include "lithoscan/formats/ply.hpp"
 #include "test_support.hpp"
 
 using namespace lithoscan;
@@ -190,6 +193,65 @@ TEST(LaserScanEngine, AbortStopsAfterTheSectorInProgress) {
   EXPECT_LT(r->sectors_stored, 24u);
   EXPECT_FALSE(s.scanner->busy());
   EXPECT_FALSE(s.scanner->locked_for_run());
+}
+
+TEST(LaserScanEngine, InterruptEndsTheScanInterruptedAndResumableAfterTheSectorInProgress) {
+  auto s = open(profile());
+  LaserScanEngine engine(*s.scanner);
+  test::TempDir dir;
+  auto r = engine.run(plan(kPlan), dir / "run", [&](const RunDocument& d) {
+    if (d.kind == DocumentKind::event && d.body["sectors_stored"].get<int>() == 3) engine.interrupt();
+  });
+  ASSERT_TRUE(r);
+  EXPECT_EQ(r->state, RunState::interrupted);
+  ASSERT_TRUE(r->error);
+  EXPECT_EQ(r->error->code, Errc::interrupted);
+  EXPECT_NE(r->error->message.find("resumable"), std::string::npos) << r->error->message;
+  EXPECT_EQ(r->report["exit_status"], "abort");
+}
+
+TEST(LaserScanEngine, APauseHoldsBetweenSectorsAndResumeSweepsTheStationAgainIntoTheUninterruptedScan) {
+  auto s = open(profile());
+  test::TempDir dir;
+  LaserScanEngine reference(*s.scanner);
+  auto whole = reference.run(plan(kPlan), dir / "whole", nullptr);
+  ASSERT_TRUE(whole);
+  ASSERT_EQ(whole->state, RunState::done);
+
+  LaserScanEngine engine(*s.scanner);
+  std::atomic<int> stored{0};
+  std::atomic<bool> paused_once{false};
+  std::thread runner;
+  Result<ScanSummary> r = fail(Errc::internal, "not run");
+  runner = std::thread([&] {
+    r = engine.run(plan(kPlan), dir / "run", [&](const RunDocument& d) {
+      if (d.kind != DocumentKind::event) return;
+      stored = d.body["sectors_stored"].get<int>();
+      if (stored == 4 && !paused_once.exchange(true)) engine.pause();  // mid-sweep of the first station
+    });
+  });
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+  while (!paused_once && std::chrono::steady_clock::now() < deadline) std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  ASSERT_TRUE(paused_once);
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  const int held = stored.load();
+  std::this_thread::sleep_for(std::chrono::milliseconds(400));
+  EXPECT_EQ(stored.load(), held) << "sectors were stored while paused";
+  EXPECT_TRUE(engine.paused());
+  EXPECT_EQ(engine.state(), RunState::running);
+  engine.resume();
+  runner.join();
+  ASSERT_TRUE(r) << r.error().message;
+  EXPECT_EQ(r->state, RunState::done);
+  EXPECT_EQ(r->pauses, 1u);
+  EXPECT_EQ(r->sectors_stored, whole->sectors_stored);
+  EXPECT_GT(r->report["counters"]["sectors_swept_again"].get<int>(), 0);
+  // Every sector once, and the same scan as without the pause.
+  auto a = formats::read_ply(dir / "run/scan.ply");
+  auto b = formats::read_ply(dir / "whole/scan.ply");
+  ASSERT_TRUE(a && b);
+  EXPECT_EQ(a->vertices.points, b->vertices.points);
+  EXPECT_EQ(stored_sectors(dir / "run").size(), stored_sectors(dir / "whole").size());
 }
 
 TEST(LaserScanEngine, AResumedScanKeepsTheStoredSectorsAndEndsAsTheUninterruptedScan) {
