@@ -203,3 +203,35 @@ TEST(OneRunner, ProcessRefusesARunFolderThatAnEngineIsWritingNamingTheRun) {
   }
   EXPECT_EQ(test::run(cli() + " process --quiet " + (dir / "run").string()).exit_code, 0);
 }
+
+TEST(OneRunner, ASlopeScanWithItsTracesStepGivesTheSameTracesThroughTheCliTheDaemonAndAgainFromTheStoredRun) {
+  test::TempDir dir;
+  const auto profile = test::source_dir() / "config/sim-slope.yaml";
+  // The profile's two stations at coarser steps, with the traces step and two of its parameters.
+  const json plan{{"kind", "laser_scan"},
+                  {"name", "slope"},
+                  {"settings", {{"h_step_deg", 0.15}, {"v_step_deg", 0.15}}},
+                  {"stations", json::array({{{"x", 662605.7527}, {"y", 5103295.4466}, {"z", 517.6398}, {"heading_deg", 80.2}},
+                                            {{"x", 662614.6210}, {"y", 5103293.9126}, {"z", 517.6398}, {"heading_deg", 100.0}}})},
+                  {"processing", json::array({json{{"traces", {{"image_size", 1024}, {"min_trace_length", 0.3}}}}})}};
+  test::write_text(dir / "plan.json", plan.dump());
+  auto r = test::run(cli() + " scan --quiet --profile " + profile.string() + " --plan " + (dir / "plan.json").string() + " --out " +
+                     (dir / "cli").string());
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const std::string traces = test::read_text(dir / "cli/results/traces/traces.csv");
+  ASSERT_FALSE(traces.empty()) << r.out;
+  const auto report = json::parse(test::read_text(dir / "cli/results/traces/report.json"));
+  EXPECT_EQ(report["parameters"]["image_size"], 1024) << "the step's parameters did not reach it";
+  EXPECT_EQ(report["parameters"]["min_trace_length_m"], 0.3);
+  test::Daemon d(dir / "storage", profile);
+  ASSERT_TRUE(d.start()) << d.log();
+  auto c = d.client();
+  const std::string id = test::submit(c, plan);
+  ASSERT_FALSE(id.empty()) << d.log();
+  ASSERT_EQ(test::wait_run(c, id, test::is_final, std::chrono::seconds(300))["state"], "done") << d.log();
+  const auto live = d.storage() / "runs" / id;
+  EXPECT_TRUE(test::read_text(live / "results/traces/traces.csv") == traces) << "the daemon found other traces";
+  auto again = test::run(cli() + " process --quiet " + live.string());
+  ASSERT_EQ(again.exit_code, 0) << again.err;
+  EXPECT_TRUE(test::read_text(live / "results/traces/traces.csv") == traces) << "process found other traces";
+}
