@@ -1,4 +1,6 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
+// RunManager: submission, recovery, the executor (the one execute path per kind of run), run control and
+// reprocessing. Its API answers are in api_json.cpp, the live view in live_view.cpp, metrics in metrics.cpp.
 #include "lithoscan/daemon/manager.hpp"
 
 #include <algorithm>
@@ -13,52 +15,12 @@
 #include "lithoscan/backends/register_all.hpp"
 #include "lithoscan/core/files.hpp"
 #include "lithoscan/core/log.hpp"
-#include "lithoscan/formats/png.hpp"
-#include "lithoscan/formats/tiff_reader.hpp"
 #include "lithoscan/processing/runner/stored_run.hpp"
+#include "manager_parts.hpp"
 
 namespace lithoscan::daemon {
-namespace fs = std::filesystem;
-using nlohmann::json;
-using Clock = std::chrono::steady_clock;
-
-struct RunManager::Active {
-  std::string id;
-  acquisition::AcquisitionEngine* engine = nullptr;
-  acquisition::LaserScanEngine* scan_engine = nullptr;
-  acquisition::RunControl* control = nullptr;  // the running engine's, whichever kind it is
-  ProcessingPipeline* pipeline = nullptr;
-  Clock::time_point started = Clock::now();
-  std::uint32_t first_slice = 0;
-  bool interrupting = false;
-};
-
-// Newest-wins: one slot, overwritten by every stored slice; PNGs encoded on demand, cached per slice.
-struct RunManager::LiveView {
-  std::mutex mutex;
-  std::shared_ptr<const FrameSet> frames;
-  std::vector<std::string> channels;
-  std::uint64_t version = 0;
-  std::uint64_t viewed_version = 0;
-  std::uint64_t replaced_unviewed = 0;  // slices overwritten before anyone looked (previews only)
-  std::map<std::string, std::pair<std::uint64_t, std::string>> png;
-  // Laser scans: the newest sector, and where the tunnel step keeps its live deviation map.
-  bool laser = false;
-  std::shared_ptr<const PointSector> sector;
-  fs::path live_map;
-};
-
-struct RunManager::Reprocessing {
-  std::string id;
-  std::unique_ptr<ProcessingPipeline> pipeline;
-  RunResults results;
-  std::thread thread;
-  bool done = false;
-};
 
 namespace {
-
-std::string now_utc() { return utc_timestamp(std::chrono::system_clock::now()); }
 
 std::string new_run_id() {
   const auto now = std::chrono::system_clock::now();
@@ -68,88 +30,6 @@ std::string new_run_id() {
   std::random_device rd;
   return fmt::format("{:04}{:02}{:02}-{:02}{:02}{:02}-{:04x}", tm.tm_year + 1900, tm.tm_mon + 1, tm.tm_mday, tm.tm_hour, tm.tm_min,
                      tm.tm_sec, rd() & 0xFFFFu);
-}
-
-ApiError api_error(Error e, json detail = json::object()) { return ApiError{std::move(e), std::move(detail)}; }
-std::unexpected<ApiError> api_fail(Error e, json detail = json::object()) { return std::unexpected(api_error(std::move(e), std::move(detail))); }
-
-json queue_json(const QueueCounters& c) {
-  return {{"depth", c.depth}, {"high_water", c.high_water}, {"capacity", c.capacity}, {"pushed", c.pushed},
-          {"popped", c.popped}, {"dropped", c.dropped}, {"push_timeouts", c.push_timeouts}};
-}
-
-json value_json(const hal::PropertyValue& v) {
-  return std::visit([](const auto& x) { return json(x); }, v);
-}
-
-// What a property accepts: the error detail of a refused write, and part of every property's JSON.
-json spec_detail(const hal::PropertySpec& s) {
-  json d{{"property", s.name}, {"constraint", s.constraint_text()}};
-  if (!s.allowed.empty()) {
-    json a = json::array();
-    for (const auto& v : s.allowed) a.push_back(value_json(v));
-    d["allowed"] = a;
-  }
-  if (s.lower) d["lower"] = *s.lower;
-  if (s.upper) d["upper"] = *s.upper;
-  if (!s.unit.empty()) d["unit"] = s.unit;
-  return d;
-}
-
-json property_json(const hal::Property& p) {
-  const auto& s = p.spec;
-  json j = spec_detail(s);
-  j.erase("property");
-  j.update({{"name", s.name}, {"type", hal::property_type_name(s.type)}, {"unit", s.unit}, {"value", value_json(p.value)},
-            {"description", s.description}, {"read_only", s.read_only}, {"pre_init_only", s.pre_init_only}});
-  return j;
-}
-
-std::string prom_escape(std::string_view s) {
-  std::string out;
-  for (char c : s) {
-    if (c == '"' || c == '\\') out += '\\';
-    if (c == '\n') {
-      out += "\\n";
-      continue;
-    }
-    out += c;
-  }
-  return out;
-}
-
-// A sector seen from above (x to the right, y up), each pixel the colour (or intensity) of its highest
-// point, at most 512 pixels on the long side: the live view of a laser scan.
-Result<std::string> plan_view_png(const PointCloud& pc) {
-  if (pc.empty()) return fail(Errc::not_found, "the newest sector has no points");
-  Eigen::Vector3d lo = pc.points.front(), hi = lo;
-  for (const auto& p : pc.points) {
-    lo = lo.cwiseMin(p);
-    hi = hi.cwiseMax(p);
-  }
-  const double extent = std::max({hi.x() - lo.x(), hi.y() - lo.y(), 1e-6});
-  const double scale = 511.0 / extent;
-  const auto w = static_cast<std::uint32_t>((hi.x() - lo.x()) * scale) + 1;
-  const auto h = static_cast<std::uint32_t>((hi.y() - lo.y()) * scale) + 1;
-  std::vector<std::uint8_t> rgb(static_cast<std::size_t>(w) * h * 3, 0);
-  std::vector<double> top(static_cast<std::size_t>(w) * h, -std::numeric_limits<double>::infinity());
-  for (std::size_t i = 0; i < pc.size(); ++i) {
-    const auto& p = pc.points[i];
-    if (!p.allFinite()) continue;
-    const auto x = std::min(w - 1, static_cast<std::uint32_t>((p.x() - lo.x()) * scale));
-    const auto y = std::min(h - 1, static_cast<std::uint32_t>((hi.y() - p.y()) * scale));
-    const std::size_t k = static_cast<std::size_t>(y) * w + x;
-    if (p.z() <= top[k]) continue;
-    top[k] = p.z();
-    std::uint8_t c[3] = {200, 200, 200};
-    if (pc.has_colors()) {
-      std::copy(pc.colors[i].begin(), pc.colors[i].end(), c);
-    } else if (pc.has_intensity()) {
-      c[0] = c[1] = c[2] = static_cast<std::uint8_t>(std::clamp(pc.intensity[i], 0.0f, 1.0f) * 255.0f);
-    }
-    std::copy(c, c + 3, rgb.begin() + static_cast<std::ptrdiff_t>(3 * k));
-  }
-  return formats::encode_png(rgb, w, h, 3, static_cast<std::size_t>(w) * 3);
 }
 
 // A processing feed that failed stops the run's engine; a closed pipeline (shutdown) is not a failure.
@@ -390,99 +270,6 @@ bool RunManager::has_run(const std::string& id) const {
   return runs_.count(id) > 0;
 }
 
-json RunManager::run_json(const RunRecord& rec) const {
-  json j;
-  j["id"] = rec.id;
-  j["name"] = rec.name;
-  j["state"] = rec.state;
-  j["created"] = rec.created;
-  j["started"] = rec.started.empty() ? json(nullptr) : json(rec.started);
-  j["ended"] = rec.ended.empty() ? json(nullptr) : json(rec.ended);
-  const bool laser = is_laser_scan(rec);
-  j["kind"] = laser ? "laser_scan" : "zstack";
-  if (laser) {
-    j["sectors_planned"] = rec.slices_planned;
-    j["sectors_stored"] = rec.slices_stored;
-    j["stations_planned"] = rec.plan_doc.is_object() ? rec.plan_doc.value("stations", json::array()).size() : 0;
-  } else {
-    j["slices_planned"] = rec.slices_planned;
-    j["slices_stored"] = rec.slices_stored;
-  }
-  j["resumes"] = rec.resumes;
-  j["reason"] = rec.reason.empty() ? json(nullptr) : json{{"code", rec.reason_code}, {"message", rec.reason}};
-  j["folder"] = (fs::path("runs") / rec.id).generic_string();
-  j["plan"] = rec.plan_doc.is_object() ? rec.plan_doc : json(nullptr);
-  json counters = rec.report.value("counters", json::object());
-  json timings = rec.report.value("timings", json::object());
-  json processing = rec.report.value("processing", json::object());
-  std::uint32_t acquired = rec.slices_stored;
-  if (active_ && active_->id == rec.id) {
-    if (active_->engine) {
-      const auto p = active_->engine->progress();
-      acquired = p.acquired;
-      counters["retries"] = p.retries;
-      counters["acquisition_queue"] = queue_json(p.queue);
-      counters["frames_dropped"] = p.queue.dropped;
-    }
-    if (active_->scan_engine) {
-      const auto p = active_->scan_engine->progress();
-      acquired = p.sectors_acquired;
-      counters["station"] = p.station;
-      counters["points_stored"] = p.points_stored;
-    }
-    if (active_->pipeline) {
-      processing["queue"] = queue_json(active_->pipeline->counters());
-      processing["slices_consumed"] = active_->pipeline->consumed();
-    }
-    const double elapsed = std::chrono::duration<double>(Clock::now() - active_->started).count();
-    timings["elapsed_s"] = elapsed;
-    const auto done = rec.slices_stored - std::min(rec.slices_stored, active_->first_slice);
-    timings[laser ? "sectors_per_s" : "slices_per_s"] = elapsed > 0 ? static_cast<double>(done) / elapsed : 0.0;
-  }
-  if (!counters.contains("frames_dropped")) counters["frames_dropped"] = 0;
-  const double fraction = rec.slices_planned ? std::min(1.0, static_cast<double>(rec.slices_stored) / rec.slices_planned) : 0.0;
-  if (laser) {
-    j["progress"] = {{"fraction", fraction}, {"sectors_acquired", acquired}, {"sectors_stored", rec.slices_stored},
-                     {"sectors_planned", rec.slices_planned}};
-  } else {
-    j["progress"] = {{"fraction", fraction}, {"slices_acquired", acquired}, {"slices_stored", rec.slices_stored},
-                     {"slices_planned", rec.slices_planned}};
-  }
-  j["counters"] = counters;
-  j["timings"] = timings;
-  if (!processing.contains("steps") && !j["plan"].is_null()) processing["steps"] = j["plan"].value("processing", json::array());
-  j["processing"] = processing;
-  if (rec.report.contains("reprocessing")) j["reprocessing"] = rec.report["reprocessing"];  // POST /runs/{id}/process
-  j["links"] = {{"self", "/api/v1/runs/" + rec.id},
-                {"events", "/api/v1/runs/" + rec.id + "/events"},
-                {"files", "/api/v1/runs/" + rec.id + "/files"}};
-  return j;
-}
-
-json RunManager::list(std::string_view state_filter) const {
-  std::lock_guard lock(mutex_);
-  std::vector<const RunRecord*> recs;
-  for (const auto& [id, r] : runs_) {
-    if (state_filter.empty() || r.state == state_filter) recs.push_back(&r);
-  }
-  std::sort(recs.begin(), recs.end(), [](auto* a, auto* b) { return a->order < b->order; });
-  json out = json::array();
-  for (const auto* r : recs) {
-    const bool laser = is_laser_scan(*r);
-    out.push_back({{"id", r->id}, {"name", r->name}, {"kind", laser ? "laser_scan" : "zstack"}, {"state", r->state}, {"created", r->created},
-                   {laser ? "sectors_stored" : "slices_stored", r->slices_stored}, {laser ? "sectors_planned" : "slices_planned", r->slices_planned},
-                   {"reason", r->reason.empty() ? json(nullptr) : json{{"code", r->reason_code}, {"message", r->reason}}}});
-  }
-  return json{{"runs", out}};
-}
-
-ApiResult<json> RunManager::get(const std::string& id) const {
-  std::lock_guard lock(mutex_);
-  auto it = runs_.find(id);
-  if (it == runs_.end()) return api_fail(Error{Errc::not_found, fmt::format("no run '{}'", id)});
-  return run_json(it->second);
-}
-
 ApiResult<json> RunManager::abort(const std::string& id) {
   std::string state;
   {
@@ -525,29 +312,6 @@ ApiResult<json> RunManager::hold(const std::string& id, bool pause) {
   }
   set_state(id, to);
   return get(id);
-}
-
-ApiResult<json> RunManager::journal(const std::string& id) const {
-  if (!has_run(id)) return api_fail(Error{Errc::not_found, fmt::format("no run '{}'", id)});
-  const bool laser = [&] {
-    std::lock_guard lock(mutex_);
-    return is_laser_scan(runs_.find(id)->second);
-  }();
-  if (laser) {
-    auto rows = store_->sector_journal(id);
-    if (!rows) return api_fail(rows.error());
-    json out = json::array();
-    for (const auto& r : *rows) {
-      out.push_back({{"index", r.index}, {"station", r.station}, {"sector", r.sector}, {"points", r.points}, {"file", r.file},
-                     {"stored_at", r.stored_at}, {"recovered", r.recovered}});
-    }
-    return json{{"run_id", id}, {"sectors", out}};
-  }
-  auto rows = store_->journal(id);
-  if (!rows) return api_fail(rows.error());
-  json out = json::array();
-  for (const auto& r : *rows) out.push_back({{"slice", r.slice}, {"z_um", r.z_um}, {"stored_at", r.stored_at}, {"recovered", r.recovered}});
-  return json{{"run_id", id}, {"slices", out}};
 }
 
 ApiResult<json> RunManager::process(const std::string& id, const json& body) {
@@ -623,19 +387,6 @@ ApiResult<json> RunManager::process(const std::string& id, const json& body) {
   return json{{"run_id", id}, {"steps", names}, {"state", "processing"}, {"stored", stored}};
 }
 
-ApiResult<fs::path> RunManager::folder(const std::string& id) const {
-  if (!has_run(id)) return api_fail(Error{Errc::not_found, fmt::format("no run '{}'", id)});
-  return runs_dir_ / id;
-}
-
-json RunManager::queue() const {
-  std::lock_guard lock(mutex_);
-  std::size_t queued = 0;
-  for (const auto& [id, r] : runs_) queued += r.state == kQueued ? 1 : 0;
-  return {{"held", held_}, {"reason", held_ ? json(held_reason_) : json(nullptr)}, {"queued", queued},
-          {"active", active_ ? json(active_->id) : json(nullptr)}, {"stop_on_failure", policy_.stop_on_failure}};
-}
-
 json RunManager::release_queue() {
   {
     std::lock_guard lock(mutex_);
@@ -644,208 +395,6 @@ json RunManager::release_queue() {
   }
   cv_.notify_all();
   return queue();
-}
-
-json RunManager::steps() const {
-  json out = json::array();
-  for (const auto& n : steps_.names()) out.push_back({{"name", n}, {"description", steps_.description(n)}});
-  return {{"steps", out}};
-}
-
-json RunManager::devices() const {
-  std::shared_lock lock(instrument_mutex_);
-  json list = json::array();
-  if (instrument_) {
-    for (const auto& d : instrument_->devices->devices()) {
-      json props = json::array();
-      for (const auto& p : d->properties()) props.push_back(property_json(p));
-      list.push_back({{"name", d->name()}, {"role", hal::role_name(d->role())}, {"backend", d->backend()},
-                      {"initialized", d->initialized()}, {"locked_for_run", d->locked_for_run()},
-                      {"errors", d->error_count()}, {"properties", props}});
-    }
-  }
-  return {{"instrument", instrument_ ? json(instrument_->name) : json(nullptr)}, {"devices", list}};
-}
-
-ApiResult<json> RunManager::device(const std::string& name) const {
-  std::shared_lock lock(instrument_mutex_);
-  hal::Device* d = instrument_ ? instrument_->devices->find(name) : nullptr;
-  if (!d) return api_fail(Error{Errc::not_found, fmt::format("no device '{}'", name)});
-  json props = json::array();
-  for (const auto& p : d->properties()) props.push_back(property_json(p));
-  return json{{"name", d->name()}, {"role", hal::role_name(d->role())}, {"backend", d->backend()},
-              {"initialized", d->initialized()}, {"locked_for_run", d->locked_for_run()}, {"errors", d->error_count()},
-              {"properties", props}};
-}
-
-ApiResult<json> RunManager::property(const std::string& device, const std::string& property) const {
-  std::shared_lock lock(instrument_mutex_);
-  hal::Device* d = instrument_ ? instrument_->devices->find(device) : nullptr;
-  if (!d) return api_fail(Error{Errc::not_found, fmt::format("no device '{}'", device)});
-  for (const auto& p : d->properties()) {
-    if (p.spec.name == property) {
-      json j = property_json(p);
-      j["device"] = device;
-      return j;
-    }
-  }
-  auto spec = d->spec(property);
-  return api_fail(spec ? Error{Errc::internal, "property vanished"} : spec.error());
-}
-
-ApiResult<json> RunManager::set_property(const std::string& device, const std::string& property, const json& value) {
-  {
-    std::shared_lock lock(instrument_mutex_);
-    hal::Device* d = instrument_ ? instrument_->devices->find(device) : nullptr;
-    if (!d) return api_fail(Error{Errc::not_found, fmt::format("no device '{}'", device)});
-    auto spec = d->spec(property);
-    if (!spec) return api_fail(spec.error());
-    hal::PropertyValue v;
-    if (value.is_boolean()) v = value.get<bool>();
-    else if (value.is_number_integer()) v = value.get<std::int64_t>();
-    else if (value.is_number_float()) v = value.get<double>();
-    else if (value.is_string()) v = value.get<std::string>();
-    else {
-      return api_fail(Error{Errc::invalid_argument, fmt::format("{}.{}: value must be a boolean, a number or a string, not {}", device,
-                                                                property, value.type_name())},
-                      spec_detail(*spec));
-    }
-    if (auto r = d->set(property, v); !r) return api_fail(r.error(), spec_detail(*spec));
-    log::get("daemon")->info("{}.{} = {}", device, property, hal::to_string(v));
-  }
-  return this->property(device, property);
-}
-
-ApiResult<std::string> RunManager::live_png(const std::string& channel) {
-  {
-    std::unique_lock lock(live_->mutex);
-    if (live_->laser) {
-      if (channel == "deviation") {
-        const fs::path map = live_->live_map;
-        lock.unlock();
-        std::error_code ec;
-        if (map.empty() || !fs::exists(map, ec)) {
-          return api_fail(Error{Errc::not_found, "no live deviation map yet (the run has no tunnel step, or no sector has been processed)"});
-        }
-        auto png = read_file(map);
-        if (!png) return api_fail(png.error());
-        return *png;
-      }
-      if (!channel.empty() && channel != "plan") {
-        return api_fail(Error{Errc::invalid_argument, fmt::format("view '{}' is not available during a laser scan (views: plan, deviation)", channel)},
-                        {{"allowed", {"plan", "deviation"}}});
-      }
-      auto sector = live_->sector;
-      const auto version = live_->version;
-      live_->viewed_version = version;
-      if (!sector) return api_fail(Error{Errc::not_found, "no sector has been stored yet"});
-      if (auto it = live_->png.find("plan"); it != live_->png.end() && it->second.first == version) return it->second.second;
-      lock.unlock();
-      auto png = plan_view_png(sector->points);
-      if (!png) return api_fail(png.error());
-      std::lock_guard again(live_->mutex);
-      if (live_->version == version) live_->png["plan"] = {version, *png};
-      return *png;
-    }
-  }
-  std::shared_ptr<const FrameSet> frames;
-  std::vector<std::string> channels;
-  std::uint64_t version = 0;
-  {
-    std::lock_guard lock(live_->mutex);
-    frames = live_->frames;
-    channels = live_->channels;
-    version = live_->version;
-    live_->viewed_version = version;
-    if (frames) {
-      auto it = live_->png.find(channel);
-      if (it != live_->png.end() && it->second.first == version) return it->second.second;
-    }
-  }
-  if (!frames || frames->empty()) return api_fail(Error{Errc::not_found, "no slice has been stored yet"});
-  std::size_t index = 0;
-  if (!channel.empty()) {
-    auto it = std::find(channels.begin(), channels.end(), channel);
-    if (it == channels.end()) {
-      return api_fail(Error{Errc::invalid_argument, fmt::format("channel '{}' is not in the current run (channels: {})", channel,
-                                                                fmt::join(channels, ", "))},
-                      {{"allowed", channels}});
-    }
-    index = static_cast<std::size_t>(it - channels.begin());
-  }
-  if (index >= frames->size()) return api_fail(Error{Errc::not_found, "the slice lacks that channel"});
-  auto png = formats::frame_to_png((*frames)[index]);
-  if (!png) return api_fail(png.error());
-  std::lock_guard lock(live_->mutex);
-  if (live_->version == version) live_->png[channel] = {version, *png};
-  return *png;
-}
-
-json RunManager::health() const {
-  std::lock_guard lock(mutex_);
-  std::shared_lock ilock(instrument_mutex_);
-  return {{"status", "ok"}, {"instrument", instrument_ ? json(instrument_->name) : json(nullptr)},
-          {"active_run", active_ ? json(active_->id) : json(nullptr)}, {"queue_held", held_}};
-}
-
-std::string RunManager::metrics() const {
-  std::string out;
-  std::lock_guard lock(mutex_);
-  std::map<std::string, int> by_state{{kQueued, 0}, {kRunning, 0}, {kPaused, 0}, {kDone, 0},
-                                      {kFailed, 0}, {kAborted, 0}, {kInterrupted, 0}};
-  for (const auto& [id, r] : runs_) ++by_state[r.state];
-  out += "# HELP lithoscan_runs Runs known to the daemon, by state.\n# TYPE lithoscan_runs gauge\n";
-  for (const auto& [s, n] : by_state) out += fmt::format("lithoscan_runs{{state=\"{}\"}} {}\n", s, n);
-  out += "# HELP lithoscan_slices_stored_total Slices (and laser-scan sectors) made durable by this daemon process.\n# TYPE lithoscan_slices_stored_total counter\n";
-  out += fmt::format("lithoscan_slices_stored_total {}\n", slices_stored_total_);
-  out += "# HELP lithoscan_slice_retries_total Slice acquisitions tried again after a device error.\n# TYPE lithoscan_slice_retries_total counter\n";
-  std::uint64_t retries = retries_total_;
-  QueueCounters acq = last_acquisition_queue_, proc = last_processing_queue_;
-  if (active_ && active_->engine) {
-    const auto p = active_->engine->progress();
-    retries += p.retries;
-    acq = p.queue;
-  }
-  if (active_ && active_->pipeline) proc = active_->pipeline->counters();
-  out += fmt::format("lithoscan_slice_retries_total {}\n", retries);
-  out += "# HELP lithoscan_queue_depth Items waiting in a queue now.\n# TYPE lithoscan_queue_depth gauge\n";
-  out += "# HELP lithoscan_queue_high_water Largest depth of a queue in the current (or last) run.\n# TYPE lithoscan_queue_high_water gauge\n";
-  out += "# HELP lithoscan_queue_capacity Capacity of a queue.\n# TYPE lithoscan_queue_capacity gauge\n";
-  std::size_t queued_runs = static_cast<std::size_t>(by_state[kQueued]);
-  for (const auto& [name, c] : {std::pair<std::string, QueueCounters>{"acquisition", acq}, {"processing", proc}}) {
-    out += fmt::format("lithoscan_queue_depth{{queue=\"{}\"}} {}\n", name, c.depth);
-    out += fmt::format("lithoscan_queue_high_water{{queue=\"{}\"}} {}\n", name, c.high_water);
-    out += fmt::format("lithoscan_queue_capacity{{queue=\"{}\"}} {}\n", name, c.capacity);
-  }
-  out += fmt::format("lithoscan_queue_depth{{queue=\"runs\"}} {}\n", queued_runs);
-  out += "# HELP lithoscan_frames_dropped_total Science frames dropped (always 0: queues block instead).\n# TYPE lithoscan_frames_dropped_total counter\n";
-  out += fmt::format("lithoscan_frames_dropped_total {}\n", acq.dropped + proc.dropped);
-  {
-    std::lock_guard live_lock(live_->mutex);
-    out += "# HELP lithoscan_live_view_replaced_total Live-view slices replaced by a newer one before anyone fetched them (previews are newest-wins).\n# TYPE lithoscan_live_view_replaced_total counter\n";
-    out += fmt::format("lithoscan_live_view_replaced_total {}\n", live_->replaced_unviewed);
-  }
-  out += "# HELP lithoscan_event_streams Open event streams.\n# TYPE lithoscan_event_streams gauge\n";
-  out += fmt::format("lithoscan_event_streams {}\n", hub_.streams());
-  out += "# HELP lithoscan_device_errors_total Errors reported by each device.\n# TYPE lithoscan_device_errors_total counter\n";
-  std::shared_lock ilock(instrument_mutex_);
-  if (instrument_) {
-    for (const auto& d : instrument_->devices->devices()) {
-      out += fmt::format("lithoscan_device_errors_total{{device=\"{}\",role=\"{}\"}} {}\n", prom_escape(d->name()),
-                         hal::role_name(d->role()), d->error_count());
-    }
-    // The back ends' own counters (camera stream: completed, failures, underruns, timeouts, missing
-    // packets; lidar: packets lost, reordered, late; ...), cumulative since the device was opened.
-    out += "# HELP lithoscan_device_counter A back end's own counter (hal::Device::counters()), since the device was opened.\n"
-           "# TYPE lithoscan_device_counter counter\n";
-    for (const auto& d : instrument_->devices->devices()) {
-      for (const auto& c : d->counters()) {
-        out += fmt::format("lithoscan_device_counter{{device=\"{}\",counter=\"{}\"}} {}\n", prom_escape(d->name()), prom_escape(c.name),
-                           c.value);
-      }
-    }
-  }
-  return out;
 }
 
 void RunManager::executor_loop() {
@@ -1020,15 +569,6 @@ void RunManager::record_event(const std::string& id, const std::string& kind, js
   sd.body = json{{"kind", kind}, {"seq", sd.seq}, {"doc", std::move(body)}}.dump();
   if (auto r = journal(sd); !r) log::get("daemon")->error("{}", r.error().describe());
   hub_.publish(id, std::move(sd));
-}
-
-void RunManager::show_live(std::shared_ptr<const FrameSet> frames, std::shared_ptr<const PointSector> sector) {
-  std::lock_guard lock(live_->mutex);
-  const bool had = live_->frames || live_->sector;
-  if (had && live_->viewed_version != live_->version) ++live_->replaced_unviewed;
-  live_->frames = std::move(frames);
-  live_->sector = std::move(sector);
-  ++live_->version;
 }
 
 void RunManager::fail_before_start(const std::string& id, const Error& e) {
