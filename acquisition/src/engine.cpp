@@ -42,30 +42,10 @@ struct SliceItem {
 
 }  // namespace
 
-std::string_view run_state_name(RunState s) noexcept {
-  switch (s) {
-    case RunState::idle: return "idle";
-    case RunState::validating: return "validating";
-    case RunState::running: return "running";
-    case RunState::finishing: return "finishing";
-    case RunState::done: return "done";
-    case RunState::failed: return "failed";
-    case RunState::aborted: return "aborted";
-    case RunState::interrupted: return "interrupted";
-  }
-  return "unknown";
-}
-
 AcquisitionEngine::AcquisitionEngine(hal::ConfocalMicroscope& microscope, EngineOptions options)
     : microscope_(microscope), options_(std::move(options)) {}
 
 AcquisitionEngine::~AcquisitionEngine() = default;
-
-void AcquisitionEngine::abort() { control_.abort(); }
-void AcquisitionEngine::interrupt() { control_.interrupt(); }
-void AcquisitionEngine::pause() { control_.pause(); }
-void AcquisitionEngine::resume() { control_.resume(); }
-bool AcquisitionEngine::paused() const { return control_.paused(); }
 
 Progress AcquisitionEngine::progress() const {
   Progress p{planned_.load(), acquired_.load(), stored_.load(), retries_.load(), state_.load(), {}};

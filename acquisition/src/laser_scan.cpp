@@ -187,11 +187,6 @@ nlohmann::json to_json(const LaserScanPlan& plan) {
 
 LaserScanEngine::LaserScanEngine(hal::LaserScanner& scanner, ScanEngineOptions options) : scanner_(scanner), options_(std::move(options)) {}
 
-void LaserScanEngine::abort() { control_.abort(); }
-void LaserScanEngine::interrupt() { control_.interrupt(); }
-void LaserScanEngine::pause() { control_.pause(); }
-void LaserScanEngine::resume() { control_.resume(); }
-bool LaserScanEngine::paused() const { return control_.paused(); }
 
 ScanProgress LaserScanEngine::progress() const {
   return ScanProgress{stations_.load(), station_.load(), acquired_.load(), stored_.load(), points_.load(), state_.load()};

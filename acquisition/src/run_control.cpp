@@ -5,6 +5,21 @@
 
 namespace lithoscan::acquisition {
 
+std::string_view run_state_name(RunState s) noexcept {
+  switch (s) {
+    case RunState::idle: return "idle";
+    case RunState::validating: return "validating";
+    case RunState::running: return "running";
+    case RunState::finishing: return "finishing";
+    case RunState::done: return "done";
+    case RunState::failed: return "failed";
+    case RunState::aborted: return "aborted";
+    case RunState::interrupted: return "interrupted";
+  }
+  return "unknown";
+}
+
+
 bool RetryPolicy::retries(Errc code) const { return std::find(retry_on.begin(), retry_on.end(), code) != retry_on.end(); }
 
 std::chrono::milliseconds RetryPolicy::next(std::chrono::milliseconds current) const {

@@ -445,6 +445,21 @@ void RunManager::settle(const std::string& id, const Result<Summary>& summary, s
   end_run(id, final_state, reason);
 }
 
+namespace {
+std::uint32_t stored_units(const acquisition::RunSummary& s) { return s.stored; }
+std::uint32_t stored_units(const acquisition::ScanSummary& s) { return s.sectors_stored; }
+}  // namespace
+
+template <class Engine, class Plan, class Extra>
+void RunManager::run_engine(const std::string& id, Engine& engine, const Plan& plan, const fs::path& folder,
+                            const acquisition::DocumentCallback& on_document, bool resuming, const std::optional<Error>& processing_error,
+                            ProcessingPipeline& pipeline, RunResults& results, Extra&& extra) {
+  auto summary = engine.run(plan, folder, on_document, acquisition::RunOptions{resuming});
+  const auto [final_state, reason] = conclude(engine_end(summary), processing_error, pipeline);
+  settle(id, summary, summary ? stored_units(*summary) : 0, final_state, reason, step_names(plan.processing), results, pipeline,
+         std::forward<Extra>(extra));
+}
+
 void RunManager::execute(const std::string& id) {
   auto log = log::get("daemon");
   RunRecord rec;
@@ -483,9 +498,8 @@ void RunManager::execute(const std::string& id) {
   ProcessingPipeline& pipeline = *pipeline_ptr;
   // The API reaches the engine and the pipeline through active_ until they go out of scope here.
   const DetachActive detach{*this};
-  start_running(id, resuming, pipeline, [&](Active& active, LiveView& live) {
+  start_running(id, resuming, pipeline, engine.control(), [&](Active& active, LiveView& live) {
     active.engine = &engine;
-    active.control = &engine.control();
     live.channels = vs.settings.channels;
     live.laser = false;
     live.sector.reset();
@@ -546,18 +560,14 @@ void RunManager::execute(const std::string& id) {
         ++slices_stored_total_;
       }
       show_live(d.frames, nullptr);
-      if (!processing_error && d.frames) {
-        keep_failure(pipeline.feed(k, d.frames), processing_error, [&] { engine.abort(); });
-      }
+      if (!processing_error && d.frames) keep_failure(pipeline.feed(k, d.frames), processing_error, [&] { engine.abort(); });
       return;
     }
     emit(id, kind, body);
   };
 
-  auto summary = engine.run(*plan, folder, on_document, acquisition::RunOptions{resuming});
-  const auto [final_state, reason] = conclude(engine_end(summary), processing_error, pipeline);
-  settle(id, summary, summary ? summary->stored : 0, final_state, reason, step_names(plan->processing), results, pipeline,
-         [](RunRecord&, const acquisition::RunSummary&) {});
+  run_engine(id, engine, *plan, folder, on_document, resuming, processing_error, pipeline, results,
+             [](RunRecord&, const acquisition::RunSummary&) {});
 }
 
 void RunManager::record_event(const std::string& id, const std::string& kind, json body,
@@ -600,11 +610,12 @@ Options RunManager::engine_options(const std::string& id) const {
   return eo;
 }
 
-void RunManager::start_running(const std::string& id, bool resuming, ProcessingPipeline& pipeline,
+void RunManager::start_running(const std::string& id, bool resuming, ProcessingPipeline& pipeline, acquisition::RunControl& control,
                                const std::function<void(Active&, LiveView&)>& attach) {
   {
     std::lock_guard lock(mutex_);
     active_->pipeline = &pipeline;
+    active_->control = &control;
     active_->started = Clock::now();
     if (resuming) ++runs_.at(id).resumes;
     std::lock_guard live_lock(live_->mutex);
@@ -804,9 +815,8 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
   auto pipeline_ptr = make_pipeline(id, std::move(*bindings), folder, results);
   ProcessingPipeline& pipeline = *pipeline_ptr;
   const DetachActive detach{*this};
-  start_running(id, resuming, pipeline, [&](Active& active, LiveView& live) {
+  start_running(id, resuming, pipeline, engine.control(), [&](Active& active, LiveView& live) {
     active.scan_engine = &engine;
-    active.control = &engine.control();
     live.laser = true;
     live.sector.reset();
     live.frames.reset();
@@ -878,18 +888,14 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
         ++slices_stored_total_;
       }
       show_live(nullptr, d.sector);
-      if (!processing_error && d.sector) {
-        keep_failure(pipeline.feed_sector(k, d.sector), processing_error, [&] { engine.abort(); });
-      }
+      if (!processing_error && d.sector) keep_failure(pipeline.feed_sector(k, d.sector), processing_error, [&] { engine.abort(); });
       return;
     }
     emit(id, kind, body);
   };
 
-  auto summary = engine.run(*plan, folder, on_document, acquisition::RunOptions{resuming});
-  const auto [final_state, reason] = conclude(engine_end(summary), processing_error, pipeline);
-  settle(id, summary, summary ? summary->sectors_stored : 0, final_state, reason, step_names(plan->processing), results, pipeline,
-         [](RunRecord& r, const acquisition::ScanSummary& s) {
+  run_engine(id, engine, *plan, folder, on_document, resuming, processing_error, pipeline, results,
+             [](RunRecord& r, const acquisition::ScanSummary& s) {
            r.report["counters"]["frames_dropped"] = s.queue.dropped;
            r.report["counters"]["acquisition_queue"] = queue_json(s.queue);
          });

@@ -38,8 +38,6 @@
 
 namespace lithoscan::acquisition {
 
-enum class RunState { idle, validating, running, finishing, done, failed, aborted, interrupted };
-std::string_view run_state_name(RunState s) noexcept;
 
 struct EngineOptions {
   std::size_t queue_capacity = 8;                        // slices between acquisition and storage
@@ -91,7 +89,7 @@ struct ValidatedPlan {
   std::uint64_t planned_bytes = 0;
 };
 
-class AcquisitionEngine {
+class AcquisitionEngine : public EngineControls {
  public:
   AcquisitionEngine(hal::ConfocalMicroscope& microscope, EngineOptions options = {});
   ~AcquisitionEngine();
@@ -107,24 +105,13 @@ class AcquisitionEngine {
   Result<RunSummary> run(const ZStackPlan& plan, const std::filesystem::path& folder, const DocumentCallback& on_document,
                          RunOptions options = {});
 
-  // Requests: abort stops after the slice in progress (stored slices stay); pause holds between slices.
-  void abort();
-  // Like abort, but the run ends in state interrupted (a signal, a shutdown): it may be resumed later.
-  void interrupt();
-  void pause();
-  void resume();
-  [[nodiscard]] bool paused() const;
-  // The run's controls (abort, interrupt, pause, resume), for a caller that holds either engine.
-  [[nodiscard]] RunControl& control() noexcept { return control_; }
-  [[nodiscard]] RunState state() const noexcept { return state_.load(); }
+  // abort(), interrupt(), pause(), resume(), paused(), state(): EngineControls (run_control.hpp).
   [[nodiscard]] Progress progress() const;
 
  private:
   struct Run;
   hal::ConfocalMicroscope& microscope_;
   EngineOptions options_;
-  std::atomic<RunState> state_{RunState::idle};
-  RunControl control_;
   std::atomic<std::uint32_t> retries_{0};
   std::atomic<std::uint32_t> planned_{0}, acquired_{0}, stored_{0};
   mutable std::mutex queue_mutex_;

@@ -118,7 +118,7 @@ struct ScanSummary {
   nlohmann::json report;  // run.json
 };
 
-class LaserScanEngine {
+class LaserScanEngine : public EngineControls {
  public:
   LaserScanEngine(hal::LaserScanner& scanner, ScanEngineOptions options = {});
   LaserScanEngine(const LaserScanEngine&) = delete;
@@ -131,21 +131,12 @@ class LaserScanEngine {
   Result<ScanSummary> run(const LaserScanPlan& plan, const std::filesystem::path& folder, const DocumentCallback& on_document,
                           RunOptions run_options = {});
 
-  void abort();
-  void interrupt();
-  void pause();
-  void resume();
-  [[nodiscard]] bool paused() const;
-  // The run's controls (abort, interrupt, pause, resume), for a caller that holds either engine.
-  [[nodiscard]] RunControl& control() noexcept { return control_; }
-  [[nodiscard]] RunState state() const noexcept { return state_.load(); }
+  // abort(), interrupt(), pause(), resume(), paused(), state(): EngineControls (run_control.hpp).
   [[nodiscard]] ScanProgress progress() const;
 
  private:
   hal::LaserScanner& scanner_;
   ScanEngineOptions options_;
-  std::atomic<RunState> state_{RunState::idle};
-  RunControl control_;
   std::atomic<std::uint32_t> stations_{0}, station_{0}, acquired_{0}, stored_{0};
   std::atomic<std::uint64_t> points_{0};
 };

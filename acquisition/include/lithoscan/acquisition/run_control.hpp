@@ -11,11 +11,18 @@
 #include <chrono>
 #include <condition_variable>
 #include <mutex>
+#include <string_view>
 #include <vector>
 
 #include "lithoscan/core/error.hpp"
 
 namespace lithoscan::acquisition {
+
+// A run's states: idle -> validating -> running -> finishing -> done | failed | aborted | interrupted
+// (and back to idle for the next run). interrupted is an abort for a reason outside the run (a signal,
+// a shutdown): resumable.
+enum class RunState { idle, validating, running, finishing, done, failed, aborted, interrupted };
+std::string_view run_state_name(RunState s) noexcept;
 
 // How a unit whose acquisition failed is tried again (the profile's runs.retry section).
 struct RetryPolicy {
@@ -55,6 +62,26 @@ class RunControl {
   mutable std::mutex mutex_;
   std::condition_variable cv_;
   bool paused_ = false;
+};
+
+// What both engines offer their caller, the same for a z-stack and a laser scan: the run's controls
+// (abort and interrupt stop after the unit in progress; pause holds between units) and its state.
+// Every method may be called from any thread.
+class EngineControls {
+ public:
+  void abort() { control_.abort(); }
+  void interrupt() { control_.interrupt(); }
+  void pause() { control_.pause(); }
+  void resume() { control_.resume(); }
+  [[nodiscard]] bool paused() const { return control_.paused(); }
+  [[nodiscard]] RunControl& control() noexcept { return control_; }
+  [[nodiscard]] RunState state() const noexcept { return state_.load(); }
+
+ protected:
+  EngineControls() = default;
+  ~EngineControls() = default;
+  RunControl control_;
+  std::atomic<RunState> state_{RunState::idle};
 };
 
 }  // namespace lithoscan::acquisition

@@ -144,9 +144,9 @@ class RunManager {
   // What both executors set in their engine's options (queues, retries, names); defined in manager.cpp.
   template <class Options>
   Options engine_options(const std::string& id) const;
-  // Shows the run's engine and pipeline to the API (`attach` sets active_'s engine and the live view,
-  // under both locks), counts a resume, then marks the run running.
-  void start_running(const std::string& id, bool resuming, ProcessingPipeline& pipeline,
+  // Shows the run's engine, its controls and the pipeline to the API (`attach` sets active_'s engine and
+  // the live view, under both locks), counts a resume, then marks the run running.
+  void start_running(const std::string& id, bool resuming, ProcessingPipeline& pipeline, acquisition::RunControl& control,
                      const std::function<void(Active&, LiveView&)>& attach);
   // How an engine's run() ended: it ran (to a final state, maybe with an error) or it failed to run.
   struct EngineEnd {
@@ -172,6 +172,12 @@ class RunManager {
   void settle(const std::string& id, const Result<Summary>& summary, std::uint32_t stored, const std::string& final_state,
               const std::optional<Error>& reason, const std::vector<std::string>& steps, RunResults& results,
               ProcessingPipeline& pipeline, Extra&& extra);
+  // Either kind of run, once its engine and pipeline are set up: the engine's run(), then conclude()
+  // and settle(). Defined in manager.cpp, where both executors use it.
+  template <class Engine, class Plan, class Extra>
+  void run_engine(const std::string& id, Engine& engine, const Plan& plan, const std::filesystem::path& folder,
+                  const acquisition::DocumentCallback& on_document, bool resuming, const std::optional<Error>& processing_error,
+                  ProcessingPipeline& pipeline, RunResults& results, Extra&& extra);
   static bool is_laser_scan(const RunRecord& rec);
   void set_state(const std::string& id, const std::string& state, std::optional<Error> reason = {});
   void emit(const std::string& id, std::string_view kind, nlohmann::json body, bool terminal = false);
