@@ -39,6 +39,7 @@ find_package(PCL 1.13 REQUIRED COMPONENTS common kdtree search surface filters f
 find_package(CGAL 5.5 REQUIRED)
 
 add_subdirectory(core)
+add_subdirectory(models)
 add_subdirectory(formats)
 add_subdirectory(hal)
 add_subdirectory(simulators)

@@ -2,7 +2,6 @@
 configure_file(version.hpp.in "${CMAKE_CURRENT_BINARY_DIR}/generated/lithoscan/core/version.hpp" @ONLY)
 
 lithoscan_module(core
-  SOURCES src/error.cpp src/frame.cpp src/huge_pages.cpp src/log.cpp src/config.cpp src/pore_model.cpp src/files.cpp src/geometry.cpp src/tunnel_design.cpp src/step_spec.cpp
-  PUBLIC_DEPS fmt::fmt spdlog::spdlog yaml-cpp Eigen3::Eigen Threads::Threads
-  PRIVATE_DEPS nlohmann_json::nlohmann_json)
+  SOURCES src/error.cpp src/frame.cpp src/huge_pages.cpp src/log.cpp src/config.cpp src/files.cpp src/geometry.cpp src/step_spec.cpp
+  PUBLIC_DEPS fmt::fmt spdlog::spdlog yaml-cpp Eigen3::Eigen Threads::Threads)
 target_include_directories(lithoscan_core PUBLIC "${CMAKE_CURRENT_BINARY_DIR}/generated")

@@ -18,8 +18,8 @@
 
 #include "lithoscan/core/config.hpp"
 #include "lithoscan/core/files.hpp"
-#include "lithoscan/core/tunnel_design.hpp"
 #include "lithoscan/formats/point_cloud_io.hpp"
+#include "lithoscan/models/tunnel_design.hpp"
 #include "lithoscan/processing/tunnel/stages.hpp"
 #include "lithoscan/processing/tunnel/surface.hpp"
 #include "lithoscan/simulators/laser_scanner/tunnel_scene.hpp"

@@ -5,8 +5,8 @@
 #include <cstdio>
 #include <cstdlib>
 
-#include "lithoscan/core/tunnel_design.hpp"
 #include "lithoscan/formats/ply.hpp"
+#include "lithoscan/models/tunnel_design.hpp"
 
 int main(int argc, char** argv) {
   using namespace lithoscan;

@@ -17,8 +17,8 @@
 #include "common.hpp"
 #include "lithoscan/core/bounded_queue.hpp"
 #include "lithoscan/core/log.hpp"
-#include "lithoscan/core/pore_model.hpp"
 #include "lithoscan/formats/tiff_reader.hpp"
+#include "lithoscan/models/pore_model.hpp"
 #include "lithoscan/processing/confocal.hpp"
 #include "lithoscan/processing/runner/step_options.hpp"
 

@@ -5,8 +5,8 @@
 #include <fmt/format.h>
 
 #include "common.hpp"
-#include "lithoscan/core/tunnel_design.hpp"
 #include "lithoscan/formats/point_cloud_io.hpp"
+#include "lithoscan/models/tunnel_design.hpp"
 #include "lithoscan/processing/runner/step_options.hpp"
 #include "lithoscan/processing/tunnel/tunnel.hpp"
 

@@ -3,4 +3,4 @@
 lithoscan_module(confocal
   SOURCES src/reconstructor.cpp src/preview.cpp src/gp3.cpp
   PUBLIC_DEPS lithoscan::processing lithoscan::image lithoscan::mesh lithoscan::mesh_cgal lithoscan::metrics lithoscan::formats
-  PRIVATE_DEPS pcl_common pcl_search pcl_kdtree pcl_surface)
+  PRIVATE_DEPS lithoscan::models pcl_common pcl_search pcl_kdtree pcl_surface)

@@ -3,5 +3,5 @@
 # to end (no PCL or CGAL in the product: the peers are measured in bench/).
 lithoscan_module(tunnel
   SOURCES src/stages.cpp src/delaunay.cpp src/surface.cpp src/kdtree.cpp src/sections.cpp src/consumer.cpp src/live.cpp
-  PUBLIC_DEPS lithoscan::processing lithoscan::core
+  PUBLIC_DEPS lithoscan::processing lithoscan::core lithoscan::models
   PRIVATE_DEPS lithoscan::formats)

@@ -3,7 +3,7 @@
 # sim-laser-scanner back end that casts rays into them, and the replay back end for recorded clouds.
 lithoscan_module(sim_laser_scanner
   SOURCES src/scene_factory.cpp src/tunnel_scene.cpp src/primitives.cpp src/backend.cpp src/replay.cpp
-  PUBLIC_DEPS lithoscan::hal
+  PUBLIC_DEPS lithoscan::hal lithoscan::models
   PRIVATE_DEPS lithoscan::formats lithoscan::sim_slope nlohmann_json::nlohmann_json)
 lithoscan_register_backend(lithoscan_sim_laser_scanner register_sim_laser_scanner)
 lithoscan_register_backend(lithoscan_sim_laser_scanner register_replay_scanner)

@@ -14,8 +14,8 @@
 #include "lithoscan/acquisition/instrument.hpp"
 #include "lithoscan/backends/register_all.hpp"
 #include "lithoscan/core/files.hpp"
-#include "lithoscan/core/pore_model.hpp"
 #include "lithoscan/formats/tiff_reader.hpp"
+#include "lithoscan/models/pore_model.hpp"
 #include "sim_profile.hpp"
 #include "test_support.hpp"
 

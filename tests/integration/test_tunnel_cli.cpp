@@ -10,9 +10,9 @@
 #include <nlohmann/json.hpp>
 
 #include "lithoscan/core/files.hpp"
-#include "lithoscan/core/tunnel_design.hpp"
 #include "lithoscan/formats/ply.hpp"
 #include "lithoscan/formats/point_cloud_io.hpp"
+#include "lithoscan/models/tunnel_design.hpp"
 #include "test_support.hpp"
 
 using namespace lithoscan;

@@ -1,7 +1,10 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 lithoscan_test(core_unit_tests LABEL unit
-  SOURCES test_config.cpp test_bounded_queue.cpp test_frame.cpp test_huge_pages.cpp test_parallel.cpp test_pore_model.cpp test_tunnel_design.cpp
+  SOURCES test_config.cpp test_bounded_queue.cpp test_frame.cpp test_huge_pages.cpp test_parallel.cpp
   DEPS lithoscan::core)
+lithoscan_test(models_unit_tests LABEL unit
+  SOURCES test_tunnel_design.cpp test_pore_model.cpp
+  DEPS lithoscan::models)
 lithoscan_test(hal_unit_tests LABEL unit
   SOURCES test_property.cpp test_device.cpp test_optics.cpp
   DEPS lithoscan::hal)

@@ -5,7 +5,7 @@
 
 #include <Eigen/Geometry>
 
-#include "lithoscan/core/pore_model.hpp"
+#include "lithoscan/models/pore_model.hpp"
 #include "test_support.hpp"
 
 using namespace lithoscan;

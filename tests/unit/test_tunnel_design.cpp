@@ -7,7 +7,7 @@
 #include <numbers>
 #include <random>
 
-#include "lithoscan/core/tunnel_design.hpp"
+#include "lithoscan/models/tunnel_design.hpp"
 #include "test_support.hpp"
 
 using namespace lithoscan;

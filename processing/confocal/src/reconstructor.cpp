@@ -15,9 +15,9 @@
 #include "lithoscan/core/files.hpp"
 #include "lithoscan/core/log.hpp"
 #include "lithoscan/core/parallel.hpp"
-#include "lithoscan/core/pore_model.hpp"
 #include "lithoscan/formats/ply.hpp"
 #include "lithoscan/formats/png.hpp"
+#include "lithoscan/models/pore_model.hpp"
 #include "lithoscan/processing/confocal.hpp"
 #include "lithoscan/processing/marching_cubes.hpp"
 

@@ -5,7 +5,7 @@
 
 #include <CLI/CLI.hpp>
 
-#include "lithoscan/core/tunnel_design.hpp"
+#include "lithoscan/models/tunnel_design.hpp"
 #include "lithoscan/processing/runner/step_options.hpp"
 #include "lithoscan/processing/runner/step_params.hpp"
 #include "lithoscan/processing/runner/steps.hpp"

@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // Accuracy of a reconstructed pore surface against the analytic ground truth of the simulator (a union
-// of ellipsoids, core/pore_model.hpp): paper 000's RA (eq. 12), MC (eq. 13), GE (eq. 15) and the Tanks and
+// of ellipsoids, models/pore_model.hpp): paper 000's RA (eq. 12), MC (eq. 13), GE (eq. 15) and the Tanks and
 // Temples precision / recall / F-score at a tolerance tau. Both surfaces are sampled by area; distances
 // are exact point-to-ellipsoid (Newton on the Lagrange parameter) and point-to-triangle distances, found
 // through uniform grids. The reconstructor calls evaluate() from finish(); evaluate() uses the worker
@@ -13,7 +13,7 @@
 #include <nlohmann/json.hpp>
 
 #include "lithoscan/core/geometry.hpp"
-#include "lithoscan/core/pore_model.hpp"
+#include "lithoscan/models/pore_model.hpp"
 
 namespace lithoscan::metrics {
 

@@ -14,7 +14,7 @@
 
 #include "lithoscan/core/error.hpp"
 #include "lithoscan/core/geometry.hpp"
-#include "lithoscan/core/tunnel_design.hpp"
+#include "lithoscan/models/tunnel_design.hpp"
 #include "lithoscan/processing/tunnel/stages.hpp"
 
 namespace lithoscan::processing::tunnel {

@@ -14,7 +14,7 @@
 #include <Eigen/Core>
 
 #include "lithoscan/core/geometry.hpp"
-#include "lithoscan/core/tunnel_design.hpp"
+#include "lithoscan/models/tunnel_design.hpp"
 
 namespace lithoscan::processing::tunnel {
 

@@ -24,7 +24,7 @@
 #include <nlohmann/json.hpp>
 
 #include "lithoscan/core/geometry.hpp"
-#include "lithoscan/core/tunnel_design.hpp"
+#include "lithoscan/models/tunnel_design.hpp"
 
 namespace lithoscan::processing::tunnel {
 

@@ -23,7 +23,7 @@
 #include <string>
 #include <vector>
 
-#include "lithoscan/core/tunnel_design.hpp"
+#include "lithoscan/models/tunnel_design.hpp"
 #include "lithoscan/processing/consumer.hpp"
 #include "lithoscan/processing/tunnel/sections.hpp"
 #include "lithoscan/processing/tunnel/stages.hpp"

@@ -15,7 +15,7 @@
 #include <Eigen/Core>
 
 #include "lithoscan/core/config.hpp"
-#include "lithoscan/core/pore_model.hpp"
+#include "lithoscan/models/pore_model.hpp"
 
 namespace lithoscan::sim {
 

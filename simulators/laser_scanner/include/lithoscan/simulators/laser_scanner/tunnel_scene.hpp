@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The simulated tunnel under construction that the sim-laser-scanner sees: the excavated surface is the
-// design (core/tunnel_design.hpp) plus a seeded over/under-break field (a smooth part and blocky parts
+// design (models/tunnel_design.hpp) plus a seeded over/under-break field (a smooth part and blocky parts
 // where rock fell out or stayed), an open floor, the excavation face beyond the design's end, optional
 // niches and cross passages, and clutter (scaffolding towers, people, vehicles, stray returns from dust).
 // Every hit carries a label and the true deviation of the noise-free point. Built once from the
@@ -15,7 +15,7 @@
 
 #include <Eigen/Core>
 
-#include "lithoscan/core/tunnel_design.hpp"
+#include "lithoscan/models/tunnel_design.hpp"
 #include "lithoscan/simulators/laser_scanner/scene.hpp"
 
 namespace lithoscan::sim {

@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-#include "lithoscan/core/pore_model.hpp"
+#include "lithoscan/models/pore_model.hpp"
 
 #include <algorithm>
 #include <cmath>

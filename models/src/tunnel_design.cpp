@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-#include "lithoscan/core/tunnel_design.hpp"
+#include "lithoscan/models/tunnel_design.hpp"
 
 #include <algorithm>
 #include <cmath>
