@@ -37,10 +37,13 @@ find_package(CLI11 CONFIG REQUIRED)
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc ximgproc)
 find_package(PCL 1.13 REQUIRED COMPONENTS common kdtree search surface filters features io)
 find_package(CGAL 5.5 REQUIRED)
+# The optional drivers' packages and LITHOSCAN_WITH_<NAME> options (drivers/ and simulators/ read them).
+include(LithoscanDrivers)
 
 add_subdirectory(core)
 add_subdirectory(models)
 add_subdirectory(formats)
+add_subdirectory(protocols)
 add_subdirectory(hal)
 add_subdirectory(simulators)
 add_subdirectory(drivers)

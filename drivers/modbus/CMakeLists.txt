@@ -1,9 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 # drivers/modbus: register-mapped controllers over Modbus TCP/RTU through libmodbus (libmodbus-dev).
-# lithoscan_modbus_map (the YAML register map, no I/O) is shared with simulators/modbus_controller.
-lithoscan_module(modbus_map
-  SOURCES src/register_map.cpp
-  PUBLIC_DEPS lithoscan::core)
+# The register map (lithoscan::modbus_map) is in protocols/modbus, shared with simulators/modbus_controller.
 lithoscan_module(drv_modbus
   SOURCES src/link.cpp src/backend.cpp
   PUBLIC_DEPS lithoscan::hal lithoscan::modbus_map

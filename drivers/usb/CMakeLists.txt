@@ -1,9 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 # drivers/usb: the Thorlabs APT focus drive over the FTDI bulk interface (libusb-1.0-0-dev) or serial.
-# lithoscan_apt_protocol (framing, no I/O) is shared with simulators/apt_controller.
-lithoscan_module(apt_protocol
-  SOURCES src/apt_protocol.cpp
-  PUBLIC_DEPS lithoscan::core)
+# The APT framing (lithoscan::apt_protocol) is in protocols/apt, shared with simulators/apt_controller.
 lithoscan_module(drv_usb
   SOURCES src/serial.cpp src/usb.cpp src/apt_focus.cpp
   PUBLIC_DEPS lithoscan::hal lithoscan::apt_protocol

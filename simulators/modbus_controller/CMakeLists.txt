@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-# simulators/modbus_controller: a libmodbus server with the driver's register map (needs libmodbus).
+# simulators/modbus_controller: a libmodbus server with the register map of protocols/modbus (needs libmodbus).
 lithoscan_module(sim_modbus_controller
   SOURCES src/controller.cpp
   PUBLIC_DEPS lithoscan::modbus_map

@@ -3,7 +3,7 @@
 // header, little endian, dest | 0x80 for long messages) and the FTDI bulk-IN status bytes.
 #include <gtest/gtest.h>
 
-#include "lithoscan/drivers/usb/apt_protocol.hpp"
+#include "lithoscan/protocols/apt/apt_protocol.hpp"
 
 using namespace lithoscan;
 using namespace lithoscan::drivers::apt;

@@ -11,8 +11,8 @@
 
 #include <nlohmann/json.hpp>
 
-#include "lithoscan/drivers/modbus/register_map.hpp"
 #include "lithoscan/formats/tiff_reader.hpp"
+#include "lithoscan/protocols/modbus/register_map.hpp"
 #include "lithoscan/simulators/modbus_controller/controller.hpp"
 #include "test_support.hpp"
 

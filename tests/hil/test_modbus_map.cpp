@@ -4,7 +4,7 @@
 // first unless word_order: little).
 #include <gtest/gtest.h>
 
-#include "lithoscan/drivers/modbus/register_map.hpp"
+#include "lithoscan/protocols/modbus/register_map.hpp"
 #include "test_support.hpp"
 
 using namespace lithoscan;

@@ -8,7 +8,7 @@
 #include <numbers>
 #include <vector>
 
-#include "lithoscan/drivers/udp_lidar/vlp16.hpp"
+#include "lithoscan/protocols/vlp16/vlp16.hpp"
 
 using namespace lithoscan;
 using namespace lithoscan::drivers::lidar;

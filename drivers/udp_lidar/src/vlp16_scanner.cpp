@@ -16,7 +16,7 @@
 #include <fmt/format.h>
 
 #include "lithoscan/core/log.hpp"
-#include "lithoscan/drivers/udp_lidar/vlp16.hpp"
+#include "lithoscan/protocols/vlp16/vlp16.hpp"
 
 namespace lithoscan::drivers::lidar {
 namespace {

@@ -11,8 +11,8 @@
 #include <fmt/format.h>
 
 #include "lithoscan/core/log.hpp"
-#include "lithoscan/drivers/usb/apt_protocol.hpp"
 #include "lithoscan/drivers/usb/transport.hpp"
+#include "lithoscan/protocols/apt/apt_protocol.hpp"
 
 namespace lithoscan::drivers::apt {
 namespace {

@@ -12,7 +12,7 @@
 #include <mutex>
 #include <thread>
 
-#include "lithoscan/drivers/usb/apt_protocol.hpp"
+#include "lithoscan/protocols/apt/apt_protocol.hpp"
 
 namespace lithoscan::sim {
 

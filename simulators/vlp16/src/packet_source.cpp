@@ -13,7 +13,7 @@
 #include <random>
 #include <thread>
 
-#include "lithoscan/drivers/udp_lidar/vlp16.hpp"
+#include "lithoscan/protocols/vlp16/vlp16.hpp"
 
 namespace lithoscan::sim {
 namespace {

@@ -18,7 +18,7 @@
 #include <vector>
 
 #include "lithoscan/core/error.hpp"
-#include "lithoscan/drivers/modbus/register_map.hpp"
+#include "lithoscan/protocols/modbus/register_map.hpp"
 
 typedef struct _modbus modbus_t;
 

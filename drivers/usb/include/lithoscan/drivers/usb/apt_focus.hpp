@@ -20,10 +20,10 @@
 #include <optional>
 #include <string>
 
-#include "lithoscan/drivers/usb/apt_protocol.hpp"
 #include "lithoscan/drivers/usb/transport.hpp"
 #include "lithoscan/hal/registry.hpp"
 #include "lithoscan/hal/roles.hpp"
+#include "lithoscan/protocols/apt/apt_protocol.hpp"
 
 namespace lithoscan::drivers::apt {
 

@@ -18,7 +18,7 @@
 
 #include "lithoscan/core/config.hpp"
 #include "lithoscan/core/error.hpp"
-#include "lithoscan/drivers/modbus/register_map.hpp"
+#include "lithoscan/protocols/modbus/register_map.hpp"
 
 namespace lithoscan::sim {
 

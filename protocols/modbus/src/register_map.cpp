@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-#include "lithoscan/drivers/modbus/register_map.hpp"
+#include "lithoscan/protocols/modbus/register_map.hpp"
 
 #include <bit>
 #include <cmath>

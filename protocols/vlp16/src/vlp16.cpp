@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-#include "lithoscan/drivers/udp_lidar/vlp16.hpp"
+#include "lithoscan/protocols/vlp16/vlp16.hpp"
 
 #include <cmath>
 #include <numbers>

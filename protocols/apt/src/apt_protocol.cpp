@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-#include "lithoscan/drivers/usb/apt_protocol.hpp"
+#include "lithoscan/protocols/apt/apt_protocol.hpp"
 
 #include <algorithm>
 #include <array>
