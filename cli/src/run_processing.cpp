@@ -29,7 +29,6 @@ Result<std::unique_ptr<RunProcessing>> RunProcessing::bind(const std::vector<Ste
   }
   std::unique_ptr<RunProcessing> p(new RunProcessing());
   p->context_ = context;
-  p->verbose_ = verbose;
   processing::PipelineCallbacks callbacks;
   if (verbose) {
     callbacks.on_result = [](const processing::StepResult& r) {

@@ -48,7 +48,6 @@ class RunProcessing {
   std::unique_ptr<processing::ProcessingPipeline> pipeline_;
   processing::StepContext context_;
   std::optional<Error> error_;
-  bool verbose_ = false;
 };
 
 // Prints the steps' results ("  reconstruct (fluorescence): results/reconstruct/mesh.ply ...").
