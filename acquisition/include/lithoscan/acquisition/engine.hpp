@@ -39,18 +39,9 @@
 namespace lithoscan::acquisition {
 
 
-struct EngineOptions {
-  std::size_t queue_capacity = 8;                        // slices between acquisition and storage
-  std::chrono::milliseconds queue_timeout{60000};        // longest wait for storage before failing
+struct EngineOptions : RunEngineOptions {
   bool fsync = true;                                     // durability per slice (tests may turn it off)
-  std::string profile_name;                              // for run.json
-  std::string run_id;                                    // for documents; generated when empty
   double disk_margin = 1.05;                             // free space needed: planned bytes x margin
-  RetryPolicy retry;                                     // device errors while acquiring a slice
-};
-
-struct RunOptions {
-  bool resume = false;   // continue the stack in the folder from its next slice
 };
 
 struct Progress {
@@ -62,24 +53,11 @@ struct Progress {
   QueueCounters queue;   // the acquisition -> storage queue of the run in progress (zero between runs)
 };
 
-struct SliceTiming {
-  double move_s = 0, scan_s = 0, queue_wait_s = 0, write_s = 0, stored_after_acquired_s = 0;
-};
-
-struct RunSummary {
-  std::string run_id;
-  RunState state = RunState::idle;
-  std::optional<Error> error;     // why it failed or was aborted
+// RunOutcome (run_control.hpp) with the slices.
+struct RunSummary : RunOutcome {
   std::uint32_t planned = 0;
   std::uint32_t stored = 0;       // slices durable in the stack (including any resumed from)
   std::uint32_t first_slice = 0;  // where this run started (non-zero when resumed)
-  std::filesystem::path folder;
-  std::vector<std::filesystem::path> files;
-  std::vector<std::string> warnings;
-  double wall_s = 0.0;
-  std::uint32_t retries = 0;      // slice acquisitions tried again after a device error
-  QueueCounters queue;
-  nlohmann::json report;          // what run.json holds
 };
 
 // Everything derived from a plan before anything moves.
@@ -109,13 +87,11 @@ class AcquisitionEngine : public EngineControls {
   [[nodiscard]] Progress progress() const;
 
  private:
-  struct Run;
+  class Slices;  // the z-stack as a kind of run (engine.cpp)
   hal::ConfocalMicroscope& microscope_;
   EngineOptions options_;
   std::atomic<std::uint32_t> retries_{0};
   std::atomic<std::uint32_t> planned_{0}, acquired_{0}, stored_{0};
-  mutable std::mutex queue_mutex_;
-  std::function<QueueCounters()> queue_counters_;  // set while a run holds its queue
 };
 
 }  // namespace lithoscan::acquisition

@@ -82,16 +82,15 @@ Result<LaserScanPlan> parse_laser_scan_plan(const ConfigNode& doc, const PlanLim
 Result<LaserScanPlan> load_laser_scan_plan(const std::filesystem::path& file, const PlanLimits& limits = {});
 nlohmann::json to_json(const LaserScanPlan& plan);
 
-struct ScanEngineOptions {
-  std::size_t queue_capacity = 8;                  // sectors between the scanner and storage
-  std::chrono::milliseconds queue_timeout{60000};  // longest wait for storage before failing
+// The scanner properties a station's pose sets (not allowed in a plan's settings).
+inline constexpr const char* kStationPoseProperties[] = {"station_x_m", "station_y_m", "station_z_m", "heading_deg"};
+
+// RunEngineOptions (run_control.hpp) and the scanner's own. Its retry policy: a sector that times out
+// or whose scanner disconnects sweeps the station again (its sectors already stored discarded as they
+// arrive) after the back-off, up to `attempts` sweeps in all.
+struct ScanEngineOptions : RunEngineOptions {
   std::chrono::milliseconds sector_timeout{0};     // 0: the scanner's timeout_ms plus the sector's own time
-  std::string profile_name;
-  std::string run_id;                              // generated when empty
   bool merge = true;                               // write scan.ply / truth.ply at the end
-  // A sector that times out or whose scanner disconnects: the station is swept again (its sectors
-  // already stored discarded as they arrive) after the back-off, up to `attempts` sweeps in all.
-  RetryPolicy retry;
 };
 
 struct ScanProgress {
@@ -99,28 +98,22 @@ struct ScanProgress {
   std::uint32_t sectors_acquired = 0, sectors_stored = 0;
   std::uint64_t points_stored = 0;
   RunState state = RunState::idle;
+  QueueCounters queue;  // the scanner -> storage queue of the run in progress
 };
 
-struct ScanSummary {
-  std::string run_id;
-  RunState state = RunState::idle;
-  std::optional<Error> error;
+// RunOutcome (run_control.hpp) with the stations and sectors; `retries` counts stations swept again
+// after a device error.
+struct ScanSummary : RunOutcome {
   std::uint32_t stations_planned = 0, stations_done = 0;
   std::uint32_t sectors_stored = 0;
   std::uint64_t points_stored = 0, dropped_returns = 0;
-  std::uint32_t retries = 0;  // stations swept again after a device error
   std::uint32_t pauses = 0;   // stations swept again after a pause
-  std::filesystem::path folder;
-  std::vector<std::filesystem::path> files;
-  std::vector<std::string> warnings;
-  double wall_s = 0.0;
-  QueueCounters queue;
-  nlohmann::json report;  // run.json
 };
 
 class LaserScanEngine : public EngineControls {
  public:
   LaserScanEngine(hal::LaserScanner& scanner, ScanEngineOptions options = {});
+  ~LaserScanEngine();
   LaserScanEngine(const LaserScanEngine&) = delete;
   LaserScanEngine& operator=(const LaserScanEngine&) = delete;
 
@@ -135,6 +128,7 @@ class LaserScanEngine : public EngineControls {
   [[nodiscard]] ScanProgress progress() const;
 
  private:
+  class Sectors;  // the laser scan as a kind of run (laser_scan.cpp)
   hal::LaserScanner& scanner_;
   ScanEngineOptions options_;
   std::atomic<std::uint32_t> stations_{0}, station_{0}, acquired_{0}, stored_{0};

@@ -10,10 +10,17 @@
 #include <atomic>
 #include <chrono>
 #include <condition_variable>
+#include <filesystem>
+#include <functional>
 #include <mutex>
+#include <optional>
+#include <string>
 #include <string_view>
 #include <vector>
 
+#include <nlohmann/json.hpp>
+
+#include "lithoscan/core/bounded_queue.hpp"
 #include "lithoscan/core/error.hpp"
 
 namespace lithoscan::acquisition {
@@ -35,6 +42,33 @@ struct RetryPolicy {
   [[nodiscard]] bool retries(Errc code) const;
   // The wait after `current`: current x backoff_factor, at most max_backoff.
   [[nodiscard]] std::chrono::milliseconds next(std::chrono::milliseconds current) const;
+};
+
+// What every engine takes, whatever its unit of data (engine.hpp and laser_scan.hpp add their own).
+struct RunEngineOptions {
+  std::size_t queue_capacity = 8;                  // units between acquisition and storage
+  std::chrono::milliseconds queue_timeout{60000};  // longest wait for storage before failing the run
+  std::string profile_name;                        // for run.json
+  std::string run_id;                              // for documents; generated when empty
+  RetryPolicy retry;                               // device errors while acquiring a unit
+};
+
+struct RunOptions {
+  bool resume = false;  // continue the run in the folder from its next unit
+};
+
+// How a run that started ended, whatever its unit (RunSummary and ScanSummary add their counts).
+struct RunOutcome {
+  std::string run_id;
+  RunState state = RunState::idle;
+  std::optional<Error> error;  // why it failed or was aborted
+  std::filesystem::path folder;
+  std::vector<std::filesystem::path> files;
+  std::vector<std::string> warnings;
+  double wall_s = 0.0;
+  std::uint32_t retries = 0;   // units (slices, station sweeps) tried again after a device error
+  QueueCounters queue;         // the acquisition -> storage queue
+  nlohmann::json report;       // what run.json holds
 };
 
 class RunControl {
@@ -64,9 +98,9 @@ class RunControl {
   bool paused_ = false;
 };
 
-// What both engines offer their caller, the same for a z-stack and a laser scan: the run's controls
-// (abort and interrupt stop after the unit in progress; pause holds between units) and its state.
-// Every method may be called from any thread.
+// What every engine offers its caller, the same for a z-stack and a laser scan: the run's controls
+// (abort and interrupt stop after the unit in progress; pause holds between units), its state and its
+// storage queue. Every method may be called from any thread.
 class EngineControls {
  public:
   void abort() { control_.abort(); }
@@ -76,12 +110,31 @@ class EngineControls {
   [[nodiscard]] bool paused() const { return control_.paused(); }
   [[nodiscard]] RunControl& control() noexcept { return control_; }
   [[nodiscard]] RunState state() const noexcept { return state_.load(); }
+  // The acquisition -> storage queue of the run in progress (zero between runs).
+  [[nodiscard]] QueueCounters queue() const {
+    std::lock_guard lock(queue_mutex_);
+    return queue_counters_ ? queue_counters_() : QueueCounters{};
+  }
+
+  // What the run skeleton (acquisition/src/run_skeleton.hpp) works with: the state, the controls and
+  // the hook through which queue() reads the run's queue.
+  struct Core {
+    std::atomic<RunState>& state;
+    RunControl& control;
+    std::mutex& queue_mutex;
+    std::function<QueueCounters()>& queue_counters;
+  };
 
  protected:
   EngineControls() = default;
   ~EngineControls() = default;
+  [[nodiscard]] Core core() noexcept { return {state_, control_, queue_mutex_, queue_counters_}; }
   RunControl control_;
   std::atomic<RunState> state_{RunState::idle};
+
+ private:
+  mutable std::mutex queue_mutex_;
+  std::function<QueueCounters()> queue_counters_;
 };
 
 }  // namespace lithoscan::acquisition
