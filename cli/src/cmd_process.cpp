@@ -1,8 +1,10 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-// lithoscan process RUN_DIR [--steps a,b]: runs processing steps again on a stored run folder (a z-stack
+// lithoscan process RUN_DIR [--steps a,b] [--set STEP.KEY=VALUE ...]: runs processing steps again on a stored run folder (a z-stack
 // or a laser scan), through the same runner, steps and parameters as the live run: the stored slices or
 // sectors are fed in order, exactly as they were stored, so the outputs equal the live ones. By default
-// the plan's own steps (with its parameters); --steps picks some of them, or others with their defaults.
+// the plan's own steps (with its parameters); --steps picks some of them, or others with their defaults;
+// --set changes one parameter of one step (the same keys as a plan's {step: {key: value}}), checked by
+// the step as a plan's are.
 // A run folder that an engine is still writing is refused (its run.lock is held).
 #include <fmt/format.h>
 #include <fmt/ranges.h>
@@ -18,6 +20,7 @@ namespace {
 struct ProcessOptions {
   std::string run_dir;
   std::vector<std::string> steps;
+  std::vector<std::string> sets;  // STEP.KEY=VALUE
   bool quiet = false, json = false;
 };
 
@@ -38,6 +41,25 @@ Result<std::vector<StepSpec>> choose_steps(const processing::StoredRun& run, con
   return out;
 }
 
+// Applies each --set STEP.KEY=VALUE to the step it names, which must be among those to run.
+Result<void> apply_sets(std::vector<StepSpec>& steps, const std::vector<std::string>& sets) {
+  for (const auto& set : sets) {
+    const auto dot = set.find('.');
+    const auto eq = set.find('=');
+    if (dot == std::string::npos || eq == std::string::npos || dot == 0 || eq < dot + 2) {
+      return fail(Errc::invalid_argument, "--set {}: write STEP.KEY=VALUE, e.g. --set reconstruct.z_mean_max=5", set);
+    }
+    const std::string name = set.substr(0, dot);
+    auto it = std::find_if(steps.begin(), steps.end(), [&](const StepSpec& s) { return s.name == name; });
+    if (it == steps.end()) {
+      return fail(Errc::invalid_argument, "--set {}: '{}' is not among the steps to run ({})", set, name, fmt::join(step_names(steps), ", "));
+    }
+    it->set(set.substr(dot + 1, eq - dot - 1), set.substr(eq + 1));
+    if (it->location.empty() || it->location == "--steps") it->location = "--set";
+  }
+  return {};
+}
+
 int run_process(const ProcessOptions& o) {
   auto run = processing::open_stored_run(o.run_dir);
   if (!run) return report(run.error());
@@ -52,6 +74,7 @@ int run_process(const ProcessOptions& o) {
   }
   auto steps = choose_steps(*run, o.steps);
   if (!steps) return report(steps.error());
+  if (auto r = apply_sets(*steps, o.sets); !r) return report(r.error());
   const bool verbose = !o.quiet && !o.json;
   auto processing = RunProcessing::bind(*steps, run->context, !o.json);
   if (!processing) return report(processing.error());
@@ -81,6 +104,7 @@ const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   auto* cmd = app.add_subcommand("process", "Run processing steps again on a stored run folder (outputs in RUN_DIR/results/<step>/)");
   cmd->add_option("run_dir", o->run_dir, "A run folder (lithoscan acquire|scan --out, or lithoscand's storage/runs/<id>)")->required();
   cmd->add_option("--steps", o->steps, "Steps to run (default: the plan's), comma separated")->delimiter(',');
+  cmd->add_option("--set", o->sets, "STEP.KEY=VALUE: one parameter of a step to run, as in a plan (repeat for more)");
   cmd->add_flag("--quiet", o->quiet, "No progress output");
   cmd->add_flag("--json", o->json, "Print the results as JSON");
   cmd->callback([o, &exit_code] { exit_code = run_process(*o); });

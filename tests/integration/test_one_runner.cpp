@@ -106,6 +106,19 @@ TEST(OneRunner, AZStackPlanGivesTheSameStackAndModelThroughTheCliAndTheDaemonAnd
   auto bad = test::run(cli() + " process " + live.string() + " --steps summary,nope");
   EXPECT_EQ(bad.exit_code, 2);
   EXPECT_NE(bad.err.find("'nope' is not available"), std::string::npos) << bad.err;
+  // --set: one parameter of a step, checked by the step as a plan's are.
+  auto typo = test::run(cli() + " process --quiet " + offline.string() + " --steps reconstruct --set reconstruct.tua=2");
+  EXPECT_EQ(typo.exit_code, 2);
+  EXPECT_NE(typo.err.find("unknown parameter 'tua'"), std::string::npos) << typo.err;
+  auto elsewhere = test::run(cli() + " process --quiet " + offline.string() + " --steps reconstruct --set summary.x=1");
+  EXPECT_EQ(elsewhere.exit_code, 2);
+  EXPECT_NE(elsewhere.err.find("'summary' is not among the steps to run (reconstruct)"), std::string::npos) << elsewhere.err;
+  EXPECT_TRUE(test::read_text(offline / "results/reconstruct/mesh.ply") == mesh) << "a refused --set changed the outputs";
+  auto pruned = test::run(cli() + " process --quiet " + offline.string() + " --steps reconstruct --set reconstruct.min_component_faces=1000000");
+  ASSERT_EQ(pruned.exit_code, 0) << pruned.err;
+  const auto report = json::parse(test::read_text(offline / "results/reconstruct/report.json"));
+  EXPECT_EQ(report["parameters"]["min_component_faces"], 1000000) << "--set did not reach the step";
+  EXPECT_FALSE(test::read_text(offline / "results/reconstruct/mesh.ply") == mesh) << "a model without its small components is the same";
 }
 
 TEST(OneRunner, AStepParameterIsTakenFromThePlanAndAnUnknownOneIsRefusedBeforeTheRunStarts) {
