@@ -1,6 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 lithoscan_module(acquisition
-  SOURCES src/plan.cpp src/documents.cpp src/engine.cpp src/laser_scan.cpp src/run_control.cpp
+  SOURCES src/plan.cpp src/documents.cpp src/engine.cpp src/laser_scan.cpp src/run_control.cpp src/live.cpp
   PUBLIC_DEPS lithoscan::hal lithoscan::formats nlohmann_json::nlohmann_json)
 
 # The built-in simulated profile, compiled from config/sim-confocal.yaml so that the two never differ.

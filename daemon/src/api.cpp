@@ -17,6 +17,7 @@
 #include <fmt/format.h>
 
 #include "lithoscan/core/log.hpp"
+#include "console.hpp"
 
 namespace lithoscan::daemon {
 namespace fs = std::filesystem;
@@ -179,6 +180,7 @@ struct ApiServer::Impl {
   DaemonConfig config;
   httplib::Server server;
   LatencyMetrics latency;
+  ConsoleSessions sessions;
   int port = 0;
 
   Impl(RunManager& m, DaemonConfig c) : manager(m), config(std::move(c)) {}
@@ -198,6 +200,9 @@ struct ApiServer::Impl {
   void setup();
   void events(const httplib::Request& req, httplib::Response& res);
   void download(const httplib::Request& req, httplib::Response& res);
+  void live_events(httplib::Response& res);
+  void console_file(const std::string& path, httplib::Response& res);
+  bool authorized(const httplib::Request& req);
 };
 
 const std::vector<Route>& ApiServer::routes() {
@@ -224,6 +229,16 @@ const std::vector<Route>& ApiServer::routes() {
       {"GET", "/api/v1/runs/{id}/files", "files of the run folder"},
       {"GET", "/api/v1/runs/{id}/files/{path}", "download a file of the run folder"},
       {"GET", "/api/v1/live.png", "the newest slice as PNG"},
+      {"GET", "/api/v1/live", "live mode: on or off, channels, frames acquired, shown and dropped"},
+      {"POST", "/api/v1/live", "live mode on or off ({on, channel}); refused while a run holds the devices"},
+      {"GET", "/api/v1/live/events", "live frames announced as Server-Sent Events (id, time stamp, statistics)"},
+      {"GET", "/api/v1/live/frame.png", "the newest live frame as PNG"},
+      {"POST", "/api/v1/stop", "stop-all: live off, the run aborted, the queue held, the laser disabled"},
+      {"GET", "/api/v1/session", "whether this client is logged in (the console asks first)"},
+      {"POST", "/api/v1/session", "log in with the token ({token}): a session cookie"},
+      {"POST", "/api/v1/session/end", "log out (the session cookie is revoked)"},
+      {"GET", "/", "the operator console"},
+      {"GET", "/console/{path}", "the operator console's files"},
   };
   return r;
 }
@@ -242,13 +257,12 @@ void ApiServer::Impl::setup() {
   server.set_pre_routing_handler([this](const httplib::Request& req, httplib::Response& res) {
     t_arrival = Clock::now();
     t_route = "unmatched";
-    if (config.token.empty() || req.path == "/healthz") return httplib::Server::HandlerResponse::Unhandled;
+    // The console's own files and the session routes are public (they hold no data): the page must load
+    // to show its login prompt. Everything else needs the token or a console session.
+    const bool public_route = req.path == "/healthz" || req.path == "/" || req.path.rfind("/console/", 0) == 0 ||
+                              req.path == "/api/v1/session";
+    if (config.token.empty() || public_route || authorized(req)) return httplib::Server::HandlerResponse::Unhandled;
     const std::string auth = req.get_header_value("Authorization");
-    constexpr std::string_view prefix = "Bearer ";
-    if (auth.size() > prefix.size() && auth.compare(0, prefix.size(), prefix) == 0 &&
-        constant_time_equal(std::string_view(auth).substr(prefix.size()), config.token)) {
-      return httplib::Server::HandlerResponse::Unhandled;
-    }
     t_route = "unauthorized";
     res.set_header("WWW-Authenticate", "Bearer realm=\"lithoscand\"");
     send_json(res, 401, json{{"error", {{"code", "unauthorized"},
@@ -285,6 +299,49 @@ void ApiServer::Impl::setup() {
     log::get("daemon")->debug("{} {} -> {} ({:.2f} ms)", req.method, req.path, res.status, s * 1e3);
   });
 
+  route("GET", "/", "console", [this](const httplib::Request&, httplib::Response& res) { console_file("index.html", res); });
+  route("GET", "/console/([A-Za-z0-9_./-]{1,128})", "console",
+        [this](const httplib::Request& req, httplib::Response& res) { console_file(req.matches[1], res); });
+  route("GET", "/api/v1/session", "session", [this](const httplib::Request& req, httplib::Response& res) {
+    send_json(res, 200, json{{"token_required", !config.token.empty()}, {"authenticated", config.token.empty() || authorized(req)}});
+  });
+  route("POST", "/api/v1/session", "session", [this](const httplib::Request& req, httplib::Response& res) {
+    auto body = strict_object(req.body, {"token"});
+    if (!body) return send_error(res, body.error());
+    if (config.token.empty()) return send_json(res, 200, json{{"token_required", false}, {"authenticated", true}});
+    const auto* token = body->contains("token") && (*body)["token"].is_string() ? (*body)["token"].get_ptr<const std::string*>() : nullptr;
+    if (!token || !constant_time_equal(*token, config.token)) {
+      return send_json(res, 401, json{{"error", {{"code", "unauthorized"}, {"message", "the token is not valid"}}}});
+    }
+    const std::string id = sessions.create();
+    res.set_header("Set-Cookie", fmt::format("{}={}; HttpOnly; SameSite=Strict; Path=/; Max-Age={}", ConsoleSessions::kCookie, id,
+                                             sessions.lifetime().count()));
+    send_json(res, 200, json{{"token_required", true}, {"authenticated", true}});
+  });
+  route("POST", "/api/v1/session/end", "session", [this](const httplib::Request& req, httplib::Response& res) {
+    sessions.end(ConsoleSessions::from_cookie_header(req.get_header_value("Cookie")));
+    res.set_header("Set-Cookie", fmt::format("{}=; HttpOnly; SameSite=Strict; Path=/; Max-Age=0", ConsoleSessions::kCookie));
+    send_json(res, 200, json{{"token_required", !config.token.empty()}, {"authenticated", false}});
+  });
+  route("GET", "/api/v1/live", "live_state", [this](const httplib::Request&, httplib::Response& res) { send_json(res, 200, manager.live_state()); });
+  route("POST", "/api/v1/live", "live_set", [this](const httplib::Request& req, httplib::Response& res) {
+    auto body = strict_object(req.body, {"on", "channel", "channels"});
+    if (!body) return send_error(res, body.error());
+    send(res, manager.set_live(*body));
+  });
+  route("GET", "/api/v1/live/events", "live_events", [this](const httplib::Request&, httplib::Response& res) { live_events(res); });
+  route("GET", "/api/v1/live/frame.png", "live_frame", [this](const httplib::Request& req, httplib::Response& res) {
+    auto png = manager.live_frame_png(req.get_param_value("channel"));
+    if (!png) return send_error(res, png.error().error, png.error().detail);
+    res.set_header("Cache-Control", "no-store");
+    res.set_header("X-Frame-Id", std::to_string(png->first));
+    res.set_content(std::move(png->second), "image/png");
+  });
+  route("POST", "/api/v1/stop", "stop", [this](const httplib::Request& req, httplib::Response& res) {
+    auto body = strict_object(req.body, {});
+    if (!body) return send_error(res, body.error());
+    send_json(res, 200, manager.stop_all());
+  });
   route("GET", "/healthz", "healthz", [this](const httplib::Request&, httplib::Response& res) { send_json(res, 200, manager.health()); });
   route("GET", "/metrics", "metrics", [this](const httplib::Request&, httplib::Response& res) {
     res.set_content(manager.metrics() + latency.text(), "text/plain; version=0.0.4; charset=utf-8");
@@ -424,6 +481,74 @@ void ApiServer::Impl::events(const httplib::Request& req, httplib::Response& res
         if (!out.empty() && !sink.write(out.data(), out.size())) return false;
         if (done) sink.done();
         return true;
+      },
+      [&hub](bool) { hub.stream_closed(); });
+}
+
+bool ApiServer::Impl::authorized(const httplib::Request& req) {
+  if (config.token.empty()) return true;
+  const std::string auth = req.get_header_value("Authorization");
+  constexpr std::string_view prefix = "Bearer ";
+  if (auth.size() > prefix.size() && auth.compare(0, prefix.size(), prefix) == 0 &&
+      constant_time_equal(std::string_view(auth).substr(prefix.size()), config.token)) {
+    return true;
+  }
+  return sessions.valid(ConsoleSessions::from_cookie_header(req.get_header_value("Cookie")));
+}
+
+void ApiServer::Impl::console_file(const std::string& path, httplib::Response& res) {
+  const ConsoleAsset* a = find_console_asset(path);
+  if (!a) return send_error(res, Error{Errc::not_found, fmt::format("the console has no file '{}'", path)});
+  res.set_header("Content-Security-Policy", std::string(console_csp()));
+  res.set_header("X-Content-Type-Options", "nosniff");
+  res.set_header("Referrer-Policy", "no-referrer");
+  res.set_header("Cache-Control", "no-cache");
+  res.set_content(a->body.data(), a->body.size(), std::string(console_mime(path)).c_str());
+}
+
+// Live frames as Server-Sent Events: `live` when live mode goes on or off (the state as GET /live says
+// it), `frame` for each new frame (id, acquisition time stamp, per-channel statistics); the page then
+// fetches /api/v1/live/frame.png. A slow client skips frames (newest wins); it never slows the scan.
+void ApiServer::Impl::live_events(httplib::Response& res) {
+  auto& hub = manager.hub();
+  if (hub.streams() >= config.max_streams) {
+    res.set_header("Retry-After", "5");
+    send_json(res, 503, json{{"error", {{"code", "resource_exhausted"},
+                                        {"message", fmt::format("too many event streams open (limit {})", config.max_streams)}}}});
+    return;
+  }
+  hub.stream_opened();
+  res.set_header("Cache-Control", "no-cache");
+  struct Position {
+    std::uint64_t generation = RunManager::kLiveUnknown, frame = 0;
+    bool first = true;
+  };
+  auto pos = std::make_shared<Position>();
+  res.set_chunked_content_provider(
+      "text/event-stream",
+      [this, pos](std::size_t, httplib::DataSink& sink) {
+        std::string out;
+        if (pos->first) {
+          out = "retry: 1000\n\n";
+          pos->first = false;
+        }
+        auto msg = manager.wait_live(pos->generation, pos->frame, std::chrono::milliseconds(10000));
+        if (msg && msg->event == "end") {
+          sink.done();
+          return true;
+        }
+        if (msg) {
+          if (msg->event == "live") {
+            pos->generation = msg->generation;
+            pos->frame = 0;
+          } else {
+            pos->frame = msg->frame_id;
+          }
+          out += fmt::format("event: {}\ndata: {}\n\n", msg->event, msg->data.dump());
+        } else if (out.empty()) {
+          out = ": keep-alive\n\n";
+        }
+        return sink.write(out.data(), out.size());
       },
       [&hub](bool) { hub.stream_closed(); });
 }

@@ -137,7 +137,8 @@ json RunManager::queue() const {
   std::size_t queued = 0;
   for (const auto& [id, r] : runs_) queued += r.state == kQueued ? 1 : 0;
   return {{"held", held_}, {"reason", held_ ? json(held_reason_) : json(nullptr)}, {"queued", queued},
-          {"active", active_ ? json(active_->id) : json(nullptr)}, {"stop_on_failure", policy_.stop_on_failure}};
+          {"active", active_ ? json(active_->id) : json(nullptr)}, {"stop_on_failure", policy_.stop_on_failure},
+          {"live", live_scan_ != nullptr}, {"waiting_for_live", live_scan_ != nullptr && queued > 0}};
 }
 
 json RunManager::steps() const {

@@ -143,7 +143,14 @@ void RunManager::shutdown() {
     }
   }
   cv_.notify_all();
+  live_cv_.notify_all();
   if (executor_.joinable()) executor_.join();
+  std::shared_ptr<acquisition::LiveScan> live;
+  {
+    std::lock_guard lock(mutex_);
+    live = std::move(live_scan_);
+  }
+  if (live) live->stop();
   std::unique_ptr<Reprocessing> reprocessing;
   {
     std::lock_guard lock(mutex_);
@@ -405,7 +412,7 @@ void RunManager::executor_loop() {
       std::unique_lock lock(mutex_);
       cv_.wait(lock, [&] {
         if (stopping_) return true;
-        if (held_) return false;
+        if (held_ || live_scan_) return false;  // live mode holds the devices until it is turned off
         return std::any_of(runs_.begin(), runs_.end(), [](const auto& kv) { return kv.second.state == kQueued; });
       });
       if (stopping_) break;
@@ -418,8 +425,13 @@ void RunManager::executor_loop() {
       active_->id = next;
     }
     execute(next);
-    std::lock_guard lock(mutex_);
-    active_.reset();
+    bool laser_off = false;
+    {
+      std::lock_guard lock(mutex_);
+      active_.reset();
+      laser_off = std::exchange(laser_off_pending_, false);
+    }
+    if (laser_off) disable_laser();  // a stop-all during the run: the devices are released now
   }
 }
 

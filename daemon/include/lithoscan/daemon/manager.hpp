@@ -30,6 +30,7 @@
 #include "lithoscan/acquisition/engine.hpp"
 #include "lithoscan/acquisition/instrument.hpp"
 #include "lithoscan/acquisition/laser_scan.hpp"
+#include "lithoscan/acquisition/live.hpp"
 #include "lithoscan/daemon/config.hpp"
 #include "lithoscan/daemon/hub.hpp"
 #include "lithoscan/daemon/store.hpp"
@@ -97,6 +98,27 @@ class RunManager {
   // During a laser scan: the newest sector seen from above (`channel` empty or "plan"), or the tunnel
   // step's live deviation map ("deviation").
   ApiResult<std::string> live_png(const std::string& channel);
+
+  // Live mode (live_mode.cpp): body {on, channel | channels}. Refused (busy, 409) while a run holds the
+  // devices; a run submitted while live is on stays queued until live mode is turned off.
+  ApiResult<nlohmann::json> set_live(const nlohmann::json& body);
+  nlohmann::json live_state() const;
+  // The next live-stream message after (generation, frame id): a frame, or a change of the live state;
+  // nullopt at the timeout (the stream then sends a keep-alive). `generation`: the scan the stream
+  // follows (LiveScans are numbered from 1), 0 when it knows live is off, kLiveUnknown at first.
+  static constexpr std::uint64_t kLiveUnknown = ~std::uint64_t{0};
+  struct LiveMessage {
+    std::string event;  // "frame", "live" (the state changed) or "end" (the daemon is stopping)
+    nlohmann::json data;
+    std::uint64_t generation = 0;
+    std::uint64_t frame_id = 0;
+  };
+  std::optional<LiveMessage> wait_live(std::uint64_t generation, std::uint64_t frame_id, std::chrono::milliseconds timeout);
+  // The newest live frame of `channel` (empty: the first) as PNG, with its id; marks it shown.
+  ApiResult<std::pair<std::uint64_t, std::string>> live_frame_png(const std::string& channel);
+  // Stop-all: live mode off, the active run aborted, the queue held, the laser disabled (at once, or
+  // as soon as the aborted run has released the devices). The fail-safe issue extends it.
+  nlohmann::json stop_all();
 
   nlohmann::json health() const;
   // Prometheus text for the run, queue and device metrics.
@@ -211,6 +233,21 @@ class RunManager {
   std::map<std::string, std::uint64_t, std::less<>> seq_;
 
   std::unique_ptr<LiveView> live_;
+
+  // Live mode: live_scan_ under mutex_ (the executor starts no run while it is set); set_live calls are
+  // serialised by live_control_mutex_; live_cv_ wakes the live streams on a change of state.
+  std::mutex live_control_mutex_;
+  std::shared_ptr<acquisition::LiveScan> live_scan_;
+  std::uint64_t live_generation_ = 0;
+  std::condition_variable live_cv_;
+  struct LivePng {
+    std::uint64_t generation = 0, id = 0;
+    std::string channel, png;
+  };
+  std::mutex live_png_mutex_;
+  LivePng live_png_;
+  bool laser_off_pending_ = false;  // stop-all while a run held the laser (mutex_)
+  void disable_laser();
   std::thread executor_;
 
   struct Reprocessing;  // POST /runs/{id}/process in progress (guarded by mutex_)

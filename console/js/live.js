@@ -1,0 +1,214 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The live view: live mode on/off (POST /api/v1/live), frames announced on /api/v1/live/events (SSE)
+// and fetched as PNG, newest wins (a frame announced while one is loading replaces the waiting one);
+// drawn to the canvas with zoom and pan; histogram, min/max/mean and a saturation warning from the
+// frame's statistics. During a run the view shows the run's newest stored slice instead.
+import { get, post, errorText, fmt } from './api.js';
+
+const canvas = () => document.getElementById('live-canvas');
+const view = { zoom: 1, x: 0, y: 0, image: null };
+let state = { on: false, available_channels: [] };
+let loading = false;
+let pending = null;     // the newest frame announced while one was loading
+let source = null;
+const latencies = [];   // ms, frame acquired -> painted, the last 200
+// Read by the browser tests and by anyone measuring: frames painted and the latency figures.
+window.lithoscanLive = { painted: 0, lastFrameId: 0, latencies, p95: null };
+
+function channel() { return document.getElementById('live-channel').value; }
+
+function showState(s) {
+  state = s;
+  const btn = document.querySelector('[data-action="live"]');
+  btn.setAttribute('aria-pressed', s.on ? 'true' : 'false');
+  btn.textContent = s.on ? 'Live off' : 'Live on';
+  btn.dataset.state = s.on ? 'on' : 'off';
+  const sel = document.getElementById('live-channel');
+  const chans = s.available_channels || [];
+  if (sel.options.length !== chans.length) {
+    const keep = sel.value;
+    sel.replaceChildren(...chans.map((c) => new Option(c, c)));
+    if (chans.includes(keep)) sel.value = keep;
+  }
+  if (s.on && s.channels && s.channels.length) sel.value = s.channels[0];
+  document.getElementById('live-empty').hidden = s.on || view.image !== null;
+  if (s.counters) showCounters(s.counters);
+}
+
+function showCounters(c) {
+  document.getElementById('stat-counters').textContent = `${c.shown} / ${c.dropped} (of ${c.acquired})`;
+}
+
+function draw() {
+  const cv = canvas();
+  const ctx = cv.getContext('2d');
+  ctx.setTransform(1, 0, 0, 1, 0, 0);
+  ctx.fillStyle = '#000';
+  ctx.fillRect(0, 0, cv.width, cv.height);
+  if (!view.image) return;
+  const img = view.image;
+  const fit = Math.min(cv.width / img.width, cv.height / img.height);
+  const s = fit * view.zoom;
+  ctx.imageSmoothingEnabled = view.zoom < 2;
+  ctx.setTransform(s, 0, 0, s, cv.width / 2 + view.x - (img.width * s) / 2, cv.height / 2 + view.y - (img.height * s) / 2);
+  ctx.drawImage(img, 0, 0);
+}
+
+function histogram(stats) {
+  const cv = document.getElementById('histogram');
+  const ctx = cv.getContext('2d');
+  ctx.clearRect(0, 0, cv.width, cv.height);
+  if (!stats || !stats.histogram) return;
+  const h = stats.histogram;
+  const peak = Math.max(1, ...h);
+  const w = cv.width / h.length;
+  for (let i = 0; i < h.length; ++i) {
+    const bar = (Math.log1p(h[i]) / Math.log1p(peak)) * cv.height;
+    ctx.fillStyle = i === h.length - 1 && h[i] > 0 ? '#d64545' : '#4c9be8';
+    ctx.fillRect(i * w, cv.height - bar, Math.max(1, w - 1), bar);
+  }
+}
+
+function showStats(frame) {
+  const stats = frame.channels.find((c) => c.name === channel()) || frame.channels[0];
+  if (!stats) return;
+  document.getElementById('stat-min').textContent = fmt(stats.min, 0);
+  document.getElementById('stat-max').textContent = `${fmt(stats.max, 0)} / ${stats.full_scale}`;
+  document.getElementById('stat-mean').textContent = fmt(stats.mean, 1);
+  document.getElementById('stat-frame').textContent = `#${frame.id} · ${stats.width}×${stats.height} · z ${fmt(frame.z_um, 1)} µm`;
+  const sat = document.getElementById('saturation');
+  // Saturation: more than 0.1 % of the pixels at the digitiser's top.
+  sat.hidden = !(stats.saturated_fraction > 0.001);
+  sat.textContent = `Saturated: ${(stats.saturated_fraction * 100).toFixed(2)} % of the pixels at ${stats.full_scale}: lower the gain or the laser power`;
+  sat.dataset.saturated = sat.hidden ? 'false' : 'true';
+  histogram(stats);
+  if (frame.counters) showCounters(frame.counters);
+}
+
+async function paint(url, frame) {
+  loading = true;
+  try {
+    const res = await fetch(url, { cache: 'no-store', credentials: 'same-origin' });
+    if (!res.ok) return;
+    const bitmap = await createImageBitmap(await res.blob());
+    view.image = bitmap;
+    document.getElementById('live-empty').hidden = true;
+    draw();
+    if (frame) {
+      showStats(frame);
+      // Painted: after the next frame of the display.
+      await new Promise((r) => requestAnimationFrame(() => setTimeout(r, 0)));
+      const ms = performance.timeOrigin + performance.now() - frame.acquired_unix_us / 1000;
+      latencies.push(ms);
+      if (latencies.length > 200) latencies.shift();
+      const sorted = [...latencies].sort((a, b) => a - b);
+      window.lithoscanLive.p95 = sorted[Math.min(sorted.length - 1, Math.floor(0.95 * sorted.length))];
+      document.getElementById('stat-latency').textContent = `${fmt(ms, 0)} ms (p95 ${fmt(window.lithoscanLive.p95, 0)})`;
+      window.lithoscanLive.lastFrameId = frame.id;
+    }
+    window.lithoscanLive.painted++;
+    canvas().dataset.frame = String(window.lithoscanLive.painted);
+  } catch {
+    // A frame that failed to load is skipped: the next one replaces it.
+  } finally {
+    loading = false;
+    if (pending) {
+      const next = pending;
+      pending = null;
+      paint(next.url, next.frame);
+    }
+  }
+}
+
+function onFrame(frame) {
+  const url = `/api/v1/live/frame.png?channel=${encodeURIComponent(channel())}&id=${frame.id}`;
+  if (loading) pending = { url, frame };
+  else paint(url, frame);
+}
+
+// A slice stored by the run in progress (runs.js announces them).
+export function showRunSlice() {
+  if (state.on) return;
+  const url = `/api/v1/live.png?channel=${encodeURIComponent(channel())}&t=${Date.now()}`;
+  if (loading) pending = { url, frame: null };
+  else paint(url, null);
+}
+
+function connect() {
+  if (source) source.close();
+  source = new EventSource('/api/v1/live/events');
+  source.addEventListener('live', (e) => showState(JSON.parse(e.data)));
+  source.addEventListener('frame', (e) => onFrame(JSON.parse(e.data)));
+}
+
+async function toggle() {
+  const msg = document.getElementById('start-message');
+  const r = await post('/api/v1/live', { on: !state.on, channel: channel() || undefined });
+  if (!r.ok) {
+    msg.textContent = `Live mode: ${errorText(r)}`;
+    msg.dataset.refused = 'true';
+    return;
+  }
+  msg.textContent = '';
+  showState({ ...state, ...r.body });
+}
+
+export async function setLive(on) {
+  if (state.on === on) return { ok: true };
+  const r = await post('/api/v1/live', { on });
+  if (r.ok) showState({ ...state, ...r.body });
+  return r;
+}
+export const liveOn = () => state.on;
+
+function zoomBy(f, cx, cy) {
+  const cv = canvas();
+  const nz = Math.min(64, Math.max(1, view.zoom * f));
+  const k = nz / view.zoom;
+  // Keep the point under (cx, cy) (canvas pixels from the centre) where it is.
+  view.x = cx - (cx - view.x) * k;
+  view.y = cy - (cy - view.y) * k;
+  view.zoom = nz;
+  if (nz === 1) { view.x = 0; view.y = 0; }
+  cv.dataset.zoom = String(nz);
+  draw();
+}
+
+export async function initLive() {
+  const cv = canvas();
+  document.querySelector('[data-action="live"]').addEventListener('click', toggle);
+  document.getElementById('live-channel').addEventListener('change', async () => {
+    if (state.on) {
+      const r = await post('/api/v1/live', { on: true, channel: channel() });
+      if (r.ok) showState({ ...state, ...r.body });
+    }
+  });
+  document.querySelector('[data-action="zoom-in"]').addEventListener('click', () => zoomBy(1.5, 0, 0));
+  document.querySelector('[data-action="zoom-out"]').addEventListener('click', () => zoomBy(1 / 1.5, 0, 0));
+  document.querySelector('[data-action="zoom-fit"]').addEventListener('click', () => zoomBy(1 / view.zoom, 0, 0));
+  const toCanvas = (e) => {
+    const r = cv.getBoundingClientRect();
+    return [((e.clientX - r.left) / r.width - 0.5) * cv.width, ((e.clientY - r.top) / r.height - 0.5) * cv.height, cv.width / r.width];
+  };
+  cv.addEventListener('wheel', (e) => {
+    e.preventDefault();
+    const [x, y] = toCanvas(e);
+    zoomBy(e.deltaY < 0 ? 1.25 : 0.8, x, y);
+  }, { passive: false });
+  let drag = null;
+  cv.addEventListener('pointerdown', (e) => { drag = { x: e.clientX, y: e.clientY }; cv.setPointerCapture(e.pointerId); });
+  cv.addEventListener('pointermove', (e) => {
+    if (!drag) return;
+    const [, , scale] = toCanvas(e);
+    view.x += (e.clientX - drag.x) * scale;
+    view.y += (e.clientY - drag.y) * scale;
+    drag = { x: e.clientX, y: e.clientY };
+    draw();
+  });
+  cv.addEventListener('pointerup', () => { drag = null; });
+  cv.addEventListener('pointercancel', () => { drag = null; });
+  const r = await get('/api/v1/live');
+  if (r.ok) showState(r.body);
+  connect();
+  draw();
+}

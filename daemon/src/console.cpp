@@ -1,0 +1,78 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The operator console's files, headers and login sessions (console.hpp).
+#include "console.hpp"
+
+#include <array>
+#include <random>
+
+#include <fmt/format.h>
+
+namespace lithoscan::daemon {
+
+const ConsoleAsset* find_console_asset(std::string_view path) {
+  for (const auto& a : console_assets()) {
+    if (a.path == path) return &a;
+  }
+  return nullptr;
+}
+
+std::string_view console_mime(std::string_view path) {
+  auto ends = [&](std::string_view ext) { return path.size() >= ext.size() && path.substr(path.size() - ext.size()) == ext; };
+  if (ends(".html")) return "text/html; charset=utf-8";
+  if (ends(".js")) return "text/javascript; charset=utf-8";
+  if (ends(".css")) return "text/css; charset=utf-8";
+  if (ends(".svg")) return "image/svg+xml";
+  return "application/octet-stream";
+}
+
+std::string_view console_csp() {
+  return "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' blob: data:; connect-src 'self'; "
+         "font-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'";
+}
+
+std::string ConsoleSessions::create() {
+  std::random_device rd;
+  std::array<std::uint32_t, 8> words{};
+  for (auto& w : words) w = rd();
+  std::string id;
+  for (auto w : words) id += fmt::format("{:08x}", w);
+  std::lock_guard lock(mutex_);
+  const auto now = std::chrono::steady_clock::now();
+  std::erase_if(sessions_, [&](const auto& kv) { return kv.second < now; });
+  sessions_[id] = now + lifetime_;
+  return id;
+}
+
+bool ConsoleSessions::valid(std::string_view id) {
+  if (id.empty()) return false;
+  std::lock_guard lock(mutex_);
+  auto it = sessions_.find(id);
+  if (it == sessions_.end()) return false;
+  if (it->second < std::chrono::steady_clock::now()) {
+    sessions_.erase(it);
+    return false;
+  }
+  return true;
+}
+
+void ConsoleSessions::end(std::string_view id) {
+  std::lock_guard lock(mutex_);
+  if (auto it = sessions_.find(id); it != sessions_.end()) sessions_.erase(it);
+}
+
+std::string ConsoleSessions::from_cookie_header(std::string_view header) {
+  std::size_t pos = 0;
+  while (pos < header.size()) {
+    auto end = header.find(';', pos);
+    if (end == std::string_view::npos) end = header.size();
+    auto part = header.substr(pos, end - pos);
+    while (!part.empty() && part.front() == ' ') part.remove_prefix(1);
+    if (part.size() > kCookie.size() && part.substr(0, kCookie.size()) == kCookie && part[kCookie.size()] == '=') {
+      return std::string(part.substr(kCookie.size() + 1));
+    }
+    pos = end + 1;
+  }
+  return {};
+}
+
+}  // namespace lithoscan::daemon

@@ -1,0 +1,48 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Internal to the daemon library: the operator console's files (console/, embedded at build time by
+// cmake/EmbedFiles.cmake), the headers they are served with, and the console's login sessions.
+// ApiServer serves them at / and /console/...; docs/console.md describes the page.
+#pragma once
+
+#include <chrono>
+#include <cstdint>
+#include <map>
+#include <mutex>
+#include <string>
+#include <string_view>
+#include <vector>
+
+namespace lithoscan::daemon {
+
+struct ConsoleAsset {
+  std::string_view path;  // relative to console/: "index.html", "js/main.js"
+  std::string_view body;
+};
+const std::vector<ConsoleAsset>& console_assets();  // generated
+const ConsoleAsset* find_console_asset(std::string_view path);
+std::string_view console_mime(std::string_view path);
+
+// The page's Content-Security-Policy: its own files only, no inline script or style, no other host.
+std::string_view console_csp();
+
+// Sessions of consoles that logged in with the daemon's token (a cookie: EventSource and <img> cannot
+// send an Authorization header). Random 256-bit ids, kept in memory, expiring after `lifetime`.
+// Thread-safe.
+class ConsoleSessions {
+ public:
+  static constexpr std::string_view kCookie = "lithoscan_session";
+  explicit ConsoleSessions(std::chrono::seconds lifetime = std::chrono::hours(12)) : lifetime_(lifetime) {}
+  std::string create();
+  [[nodiscard]] bool valid(std::string_view id);
+  void end(std::string_view id);
+  // The session id in a Cookie header, or "".
+  static std::string from_cookie_header(std::string_view header);
+  [[nodiscard]] std::chrono::seconds lifetime() const noexcept { return lifetime_; }
+
+ private:
+  std::chrono::seconds lifetime_;
+  std::mutex mutex_;
+  std::map<std::string, std::chrono::steady_clock::time_point, std::less<>> sessions_;
+};
+
+}  // namespace lithoscan::daemon
