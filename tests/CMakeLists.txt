@@ -1,6 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 # Tests through CTest. Labels: unit (fast, no files beyond a temp dir; the sanitizer job runs these),
-# integration (real files, the simulators, the CLI), hil (drivers against real protocol peers).
+# integration (real files, the simulators, the CLI), hil (drivers against real protocol peers), browser
+# (the operator console in headless Chromium).
 # A test whose hardware or peer is absent skips: exit code 77, or GTEST_SKIP() in a gtest.
 find_package(GTest REQUIRED)
 include(GoogleTest)
@@ -47,4 +48,5 @@ add_subdirectory(unit)
 add_subdirectory(hil)  # in the unit-tests-only build, only its tests labelled unit
 if(NOT LITHOSCAN_UNIT_TESTS_ONLY)
   add_subdirectory(integration)
+  add_subdirectory(browser)
 endif()

@@ -10,7 +10,13 @@ nlohmann-json3-dev libyaml-cpp-dev libcli11-dev libcpp-httplib-dev
 libpcl-dev libcgal-dev libopencv-dev libopencv-contrib-dev
 libaravis-dev aravis-tools libmodbus-dev libv4l-dev libusb-1.0-0-dev
 libgtest-dev libgmock-dev libbenchmark-dev iproute2 procps curl
-python3-tifffile"
+python3-tifffile
+chromium libjs-three"
+
+# The console's browser tests: node and npm (Debian's, unless a node with npm is already installed).
+if ! command -v npm >/dev/null 2>&1; then
+  PACKAGES="$PACKAGES nodejs npm"
+fi
 
 # Peers for side-by-side benchmarks only (make bench-deps).
 if [ "${1:-}" = "--bench" ]; then
@@ -26,7 +32,18 @@ for p in $PACKAGES; do
   esac
 done
 
+# puppeteer-core for tests/browser, at the version package-lock.json pins, in tests/browser/node_modules.
+browser_tools() {
+  here=$(cd "$(dirname "$0")/.." && pwd)
+  if [ ! -d "$here/tests/browser/node_modules/puppeteer-core" ] && command -v npm >/dev/null 2>&1; then
+    echo "lithoscan: installing the browser-test tools (npm ci in tests/browser)" >&2
+    (cd "$here/tests/browser" && npm ci --no-audit --no-fund --ignore-scripts >/dev/null) ||
+      echo "lithoscan: npm ci failed: the browser tests will skip" >&2
+  fi
+}
+
 if [ -z "$missing" ]; then
+  browser_tools
   exit 0
 fi
 
@@ -37,3 +54,4 @@ export DEBIAN_FRONTEND=noninteractive
 $SUDO apt-get update -qq
 # shellcheck disable=SC2086
 $SUDO apt-get install -y -qq --no-install-recommends $missing >/dev/null
+browser_tools

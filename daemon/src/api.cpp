@@ -313,8 +313,8 @@ void ApiServer::Impl::setup() {
     if (!token || !constant_time_equal(*token, config.token)) {
       return send_json(res, 401, json{{"error", {{"code", "unauthorized"}, {"message", "the token is not valid"}}}});
     }
-    const std::string id = sessions.create();
-    res.set_header("Set-Cookie", fmt::format("{}={}; HttpOnly; SameSite=Strict; Path=/; Max-Age={}", ConsoleSessions::kCookie, id,
+    const std::string session = sessions.create();
+    res.set_header("Set-Cookie", fmt::format("{}={}; HttpOnly; SameSite=Strict; Path=/; Max-Age={}", ConsoleSessions::kCookie, session,
                                              sessions.lifetime().count()));
     send_json(res, 200, json{{"token_required", true}, {"authenticated", true}});
   });

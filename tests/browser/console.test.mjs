@@ -1,0 +1,295 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The operator console in a real browser: Debian's chromium, headless, driven by puppeteer-core, against
+// a lithoscand with the simulated confocal on a free loopback port. CTest label: browser.
+//   node console.test.mjs --lithoscand PATH --out DIR [--chromium PATH]
+// Exits 0 when every check passes, 1 on the first failure, 77 when chromium or puppeteer-core is absent.
+import { spawn } from 'node:child_process';
+import fs from 'node:fs';
+import os from 'node:os';
+import path from 'node:path';
+
+const args = Object.fromEntries(
+  process.argv.slice(2).reduce((acc, a, i, all) => (a.startsWith('--') ? [...acc, [a.slice(2), all[i + 1]]] : acc), []));
+const out = path.resolve(args.out || 'browser-screenshots');
+const chromium = args.chromium || ['/usr/bin/chromium', '/usr/bin/chromium-browser'].find((p) => fs.existsSync(p));
+if (!args.lithoscand || !fs.existsSync(args.lithoscand)) {
+  console.error('needs --lithoscand PATH (the daemon under test)');
+  process.exit(2);
+}
+if (!chromium) {
+  console.log('SKIP: needs Chromium (Debian package chromium: tools/install-deps.sh)');
+  process.exit(77);
+}
+let puppeteer;
+try {
+  puppeteer = (await import('puppeteer-core')).default;
+} catch {
+  console.log('SKIP: needs puppeteer-core (npm ci in tests/browser: tools/install-deps.sh)');
+  process.exit(77);
+}
+
+const t0 = Date.now();
+const elapsed = () => ((Date.now() - t0) / 1000).toFixed(1);
+fs.mkdirSync(out, { recursive: true });
+const work = fs.mkdtempSync(path.join(os.tmpdir(), 'lithoscan-browser-'));
+const daemons = [];
+let browser;
+let failures = 0;
+
+function profile(timeScale) {
+  return `name: Browser-test confocal
+devices:
+  - {name: laser, role: laser_source, backend: sim-confocal}
+  - {name: objectives, role: objective_turret, backend: sim-confocal}
+  - {name: scanner, role: scan_head, backend: sim-confocal, settings: {format_x: 256, format_y: 256}}
+  - {name: focus, role: focus_drive, backend: sim-confocal, settings: {speed_um_s: 2000, settle_ms: 1}}
+  - {name: fluorescence, role: detector, backend: sim-confocal, channel: fluorescence}
+  - {name: reflection, role: detector, backend: sim-confocal, channel: reflection}
+  - {name: transmission, role: detector, backend: sim-confocal, channel: transmission}
+backends:
+  sim-confocal:
+    seed: 77
+    time_scale: ${timeScale}
+    focus_range_um: [-100, 400]
+    phantom: {size_um: [1000, 1000, 300]}
+`;
+}
+
+async function startDaemon(name, env = {}) {
+  const dir = path.join(work, name);
+  fs.mkdirSync(dir, { recursive: true });
+  fs.writeFileSync(path.join(dir, 'profile.yaml'), profile(0.1));
+  const portFile = path.join(dir, 'port');
+  const log = fs.openSync(path.join(dir, 'lithoscand.log'), 'a');
+  const child = spawn(args.lithoscand, ['--listen', '127.0.0.1:0', '--storage', path.join(dir, 'storage'), '--profile',
+    path.join(dir, 'profile.yaml'), '--port-file', portFile], { stdio: ['ignore', log, log], env: { ...process.env, ...env } });
+  daemons.push(child);
+  for (let i = 0; i < 300; ++i) {
+    if (fs.existsSync(portFile) && fs.readFileSync(portFile, 'utf8').trim()) {
+      const url = `http://127.0.0.1:${fs.readFileSync(portFile, 'utf8').trim()}`;
+      try {
+        if ((await fetch(url + '/healthz')).ok) return { url, dir, child };
+      } catch { /* not yet */ }
+    }
+    if (child.exitCode !== null) break;
+    await sleep(50);
+  }
+  throw new Error(`lithoscand did not start; its log:\n${fs.readFileSync(path.join(dir, 'lithoscand.log'), 'utf8')}`);
+}
+
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+
+async function until(what, fn, timeoutMs = 15000) {
+  const end = Date.now() + timeoutMs;
+  let last;
+  while (Date.now() < end) {
+    try {
+      last = await fn();
+      if (last) return last;
+    } catch (e) {
+      last = e;
+    }
+    await sleep(50);
+  }
+  throw new Error(`timed out waiting for ${what} (last: ${last instanceof Error ? last.message : JSON.stringify(last)})`);
+}
+
+async function check(name, fn) {
+  const t = Date.now();
+  try {
+    await fn();
+    console.log(`ok   ${name} (${((Date.now() - t) / 1000).toFixed(1)} s)`);
+  } catch (e) {
+    ++failures;
+    console.log(`FAIL ${name}: ${e.message}`);
+  }
+}
+
+async function api(base, method, p, body) {
+  const r = await fetch(base + p, { method, headers: body ? { 'Content-Type': 'application/json' } : {}, body: body ? JSON.stringify(body) : undefined });
+  return { status: r.status, body: await r.json().catch(() => null) };
+}
+
+async function openConsole(url, viewport = { width: 1280, height: 800 }) {
+  const page = await browser.newPage();
+  await page.setViewport(viewport);
+  page.problems = [];
+  page.on('console', (m) => { if (m.type() === 'error') page.problems.push(`console: ${m.text()}`); });
+  page.on('pageerror', (e) => page.problems.push(`page error: ${e.message}`));
+  page.on('requestfailed', (r) => {
+    const err = r.failure()?.errorText || '';
+    if (!err.includes('ERR_ABORTED')) page.problems.push(`request failed: ${r.url()} ${err}`);
+  });
+  page.on('request', (r) => { if (!r.url().startsWith(url) && !r.url().startsWith('data:') && !r.url().startsWith('blob:')) page.problems.push(`foreign request: ${r.url()}`); });
+  await page.goto(url + '/', { waitUntil: 'load' });
+  return page;
+}
+
+const shot = (page, name) => page.screenshot({ path: path.join(out, `${name}.png`) });
+// Expected refusals (the out-of-limits focus) log a failed resource load in the console: not a page error.
+const realProblems = (page) => page.problems.filter((p) => !/status of (400|404|409)/.test(p));
+
+try {
+  const d = await startDaemon('main');
+  browser = await puppeteer.launch({
+    executablePath: chromium,
+    headless: true,
+    args: ['--no-sandbox', '--disable-gpu', '--disable-dev-shm-usage', '--no-first-run', '--disable-extensions',
+      '--disable-background-networking', '--disable-component-update', '--disable-sync', '--metrics-recording-only'],
+  });
+  const page = await openConsole(d.url);
+  let runId;
+
+  await check('the console loads from the daemon with no page errors and a Content-Security-Policy', async () => {
+    await page.waitForSelector('body[data-ready="true"]', { timeout: 15000 });
+    const res = await fetch(d.url + '/');
+    const csp = res.headers.get('content-security-policy') || '';
+    if (!csp.includes("script-src 'self'")) throw new Error(`CSP is '${csp}'`);
+    if (/<script(?![^>]*src=)/.test(await res.text())) throw new Error('index.html has an inline script');
+    await until('the property controls', () => page.$('[data-property="laser.wavelength_nm"]'));
+    await shot(page, '01-loaded');
+    if (realProblems(page).length) throw new Error(realProblems(page).join('; '));
+  });
+
+  await check('live on: the live view changes at the frame rate', async () => {
+    await page.click('[data-action="live"]');
+    await until('live on', async () => (await api(d.url, 'GET', '/api/v1/live')).body.on);
+    await page.waitForFunction(() => window.lithoscanLive.painted >= 2, { timeout: 10000 });
+    const a = await page.evaluate(() => ({ n: window.lithoscanLive.painted, id: window.lithoscanLive.lastFrameId }));
+    await sleep(1000);
+    const b = await page.evaluate(() => ({ n: window.lithoscanLive.painted, id: window.lithoscanLive.lastFrameId, p95: window.lithoscanLive.p95 }));
+    const state = (await api(d.url, 'GET', '/api/v1/live')).body;
+    const rate = b.n - a.n;
+    console.log(`     live: ${rate} frames painted in 1 s; frames acquired ${state.counters.acquired}, shown ${state.counters.shown}, ` +
+      `dropped ${state.counters.dropped}; ready->painted p95 ${b.p95?.toFixed(0)} ms`);
+    if (!(rate >= 2) || b.id <= a.id) throw new Error(`the view did not change: ${JSON.stringify({ a, b })}`);
+    await shot(page, '02-live');
+  });
+
+  await check('set the laser line to 561 from its control and read it back from the API', async () => {
+    await page.select('[data-property="laser.wavelength_nm"]', '561');
+    await until('laser.wavelength_nm = 561', async () => (await api(d.url, 'GET', '/api/v1/devices/laser/properties/wavelength_nm')).body.value === 561);
+  });
+
+  await check('an out-of-limits focus is refused visibly and the control returns to the device value', async () => {
+    const sel = '[data-property="focus.position_um"]';
+    await page.$eval(sel, (e) => { e.value = '5000'; e.dispatchEvent(new Event('change')); });
+    const msg = await until('the refusal beside the control', () =>
+      page.$eval('[data-message-for="focus.position_um"]', (e) => e.textContent));
+    const value = await until('the control back at the device value', async () => {
+      const v = await page.$eval(sel, (e) => e.value);
+      return v !== '5000' ? v : null;
+    });
+    const device = (await api(d.url, 'GET', '/api/v1/devices/focus/properties/position_um')).body.value;
+    if (Number(value) !== device) throw new Error(`the control shows ${value}, the device ${device}`);
+    console.log(`     refused: "${msg}"`);
+    await shot(page, '03-refused');
+  });
+
+  async function focusTo(z) {
+    await page.$eval('[data-property="focus.position_um"]', (e, v) => { e.value = String(v); e.dispatchEvent(new Event('change')); }, z);
+    await until(`focus at ${z}`, async () => Math.abs((await api(d.url, 'GET', '/api/v1/devices/focus/properties/position_um')).body.value - z) < 1e-6);
+  }
+
+  await check('mark top at 10 um and bottom at 30 um, start: the run has that range and its row reaches done', async () => {
+    await focusTo(10);
+    await page.click('[data-action="mark-top"]');
+    await focusTo(30);
+    await page.click('[data-action="mark-bottom"]');
+    await page.waitForFunction(() => document.getElementById('bottom-um').textContent.startsWith('30'), { timeout: 5000 });
+    await shot(page, '04-zstack');
+    await page.click('[data-action="start"]');
+    runId = await until('the run id', () => page.$eval('#start-message', (e) => e.dataset.run));
+    const plan = (await api(d.url, 'GET', `/api/v1/runs/${runId}`)).body.plan.zstack;
+    const last = plan.start_um + (plan.slices - 1) * plan.step_um;
+    if (Math.abs(plan.start_um - 10) > 1e-6 || last > 30 + 1e-6 || last < 30 - plan.step_um) throw new Error(`plan z range ${JSON.stringify(plan)}`);
+    await page.waitForSelector(`#runs tr[data-run="${runId}"][data-state="done"]`, { timeout: 30000 });
+    await until('the run files listed', () => page.$('#run-files a'));
+    await shot(page, '05-done');
+  });
+
+  await check('pause, resume and abort a run from its row', async () => {
+    await page.$eval('#z-slices', (e) => { e.value = '400'; e.dispatchEvent(new Event('input')); });
+    await page.$eval('#start-message', (e) => { delete e.dataset.run; });
+    await page.click('[data-action="start"]');
+    const id = await until('the second run', () => page.$eval('#start-message', (e) => e.dataset.run));
+    const rowSel = (state) => `#runs tr[data-run="${id}"][data-state="${state}"]`;
+    await page.waitForSelector(rowSel('running'), { timeout: 15000 });
+    await page.click(`${rowSel('running')} [data-action="pause"]`);
+    await page.waitForSelector(rowSel('paused'), { timeout: 15000 });
+    await shot(page, '06-paused');
+    await page.click(`${rowSel('paused')} [data-action="resume"]`);
+    await page.waitForSelector(rowSel('running'), { timeout: 15000 });
+    await page.click(`${rowSel('running')} [data-action="abort"]`);
+    await page.waitForSelector(rowSel('aborted'), { timeout: 15000 });
+  });
+
+  await check('two consoles open at once see the same state', async () => {
+    const other = await openConsole(d.url);
+    await other.waitForSelector('body[data-ready="true"]', { timeout: 15000 });
+    await page.click('[data-action="live"]');   // on again, from the first console
+    await other.waitForSelector('[data-action="live"][aria-pressed="true"]', { timeout: 10000 });
+    const rows = (p) => p.$$eval('#runs tr[data-run]', (trs) => trs.map((t) => `${t.dataset.run}=${t.dataset.state}`).join(' '));
+    await until('the same rows', async () => (await rows(page)) === (await rows(other)));
+    // Stop-all from the second console: live off in both, the queue held.
+    await other.click('[data-action="stop-all"]');
+    await page.waitForSelector('[data-action="live"][aria-pressed="false"]', { timeout: 10000 });
+    await page.waitForSelector('#queue-held:not([hidden])', { timeout: 5000 });
+    const laser = (await api(d.url, 'GET', '/api/v1/devices/laser/properties/enabled')).body.value;
+    if (laser !== false) throw new Error('stop-all left the laser enabled');
+    await shot(other, '07-stop-all');
+    if (realProblems(other).length) throw new Error(realProblems(other).join('; '));
+    await other.close();
+  });
+
+  await check('a touch viewport of 820 x 1180 has no horizontal scroll and 44 px touch targets', async () => {
+    const tab = await openConsole(d.url, { width: 820, height: 1180, isMobile: true, hasTouch: true });
+    await tab.waitForSelector('body[data-ready="true"]', { timeout: 15000 });
+    const r = await tab.evaluate(() => {
+      const small = [...document.querySelectorAll('button, select, input:not([type=checkbox])')]
+        .filter((e) => e.offsetParent !== null)
+        .map((e) => [e.dataset.action || e.dataset.property || e.id || e.tagName, e.getBoundingClientRect()])
+        .filter(([, b]) => b.height < 44 || b.width < 44).map(([n, b]) => `${n} ${b.width.toFixed(0)}x${b.height.toFixed(0)}`);
+      return { scroll: document.documentElement.scrollWidth, width: window.innerWidth, small };
+    });
+    await tab.screenshot({ path: path.join(out, '08-touch.png'), fullPage: false });
+    await tab.close();
+    if (r.scroll > r.width) throw new Error(`horizontal scroll: ${r.scroll} > ${r.width}`);
+    if (r.small.length) throw new Error(`small touch targets: ${r.small.join(', ')}`);
+  });
+
+  if (realProblems(page).length) await check('no page errors during the session', async () => { throw new Error(realProblems(page).join('; ')); });
+
+  await check('with a token: a wrong token gets the login prompt and nothing else', async () => {
+    const t = await startDaemon('token', { LITHOSCAND_TOKEN: 'browser-test-token' });
+    const p = await openConsole(t.url);
+    await p.waitForSelector('#login:not([hidden])', { timeout: 10000 });
+    await p.type('#login-token', 'wrong');
+    await p.click('[data-action="login"]');
+    await until('the refusal', () => p.$eval('#login-message', (e) => e.textContent));
+    if (await p.$eval('#app', (e) => !e.hidden)) throw new Error('the console showed without a valid token');
+    const devices = await p.evaluate(async () => (await fetch('/api/v1/devices')).status);
+    if (devices !== 401) throw new Error(`the API answered ${devices} without a session`);
+    await shot(p, '09-login');
+    await p.$eval('#login-token', (e) => { e.value = ''; });
+    await p.type('#login-token', 'browser-test-token');
+    await p.click('[data-action="login"]');
+    await p.waitForSelector('body[data-ready="true"]', { timeout: 10000 });
+    const cookie = (await p.cookies()).find((c) => c.name === 'lithoscan_session');
+    if (!cookie || !cookie.httpOnly || cookie.sameSite !== 'Strict') throw new Error(`session cookie ${JSON.stringify(cookie)}`);
+    await p.close();
+  });
+} catch (e) {
+  ++failures;
+  console.log(`FAIL ${e.stack || e}`);
+} finally {
+  if (browser) await browser.close().catch(() => {});
+  for (const c of daemons) {
+    c.kill('SIGTERM');
+  }
+  await Promise.all(daemons.map((c) => (c.exitCode !== null ? null : new Promise((r) => { c.on('exit', r); setTimeout(r, 5000); }))));
+  if (failures === 0) fs.rmSync(work, { recursive: true, force: true });
+  else console.log(`daemon logs kept in ${work}`);
+}
+console.log(`${failures === 0 ? 'all passed' : failures + ' failed'} in ${elapsed()} s; screenshots in ${out}`);
+process.exit(failures === 0 ? 0 : 1);
