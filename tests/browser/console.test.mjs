@@ -135,7 +135,8 @@ try {
     executablePath: chromium,
     headless: true,
     args: ['--no-sandbox', '--disable-gpu', '--disable-dev-shm-usage', '--no-first-run', '--disable-extensions',
-      '--disable-background-networking', '--disable-component-update', '--disable-sync', '--metrics-recording-only'],
+      '--disable-background-networking',
+      '--disable-renderer-backgrounding', '--disable-background-timer-throttling', '--disable-backgrounding-occluded-windows', '--disable-component-update', '--disable-sync', '--metrics-recording-only'],
   });
   const page = await openConsole(d.url);
   let runId;
@@ -215,23 +216,27 @@ try {
     const id = await until('the second run', () => page.$eval('#start-message', (e) => e.dataset.run));
     const rowSel = (state) => `#runs tr[data-run="${id}"][data-state="${state}"]`;
     await page.waitForSelector(rowSel('running'), { timeout: 15000 });
-    await page.click(`${rowSel('running')} [data-action="pause"]`);
+    // (A DOM click: the row is redrawn as the run progresses, so a mouse click could land on a stale row.)
+    const press = (sel) => page.$eval(sel, (e) => e.click());
+    await press(`${rowSel('running')} [data-action="pause"]`);
     await page.waitForSelector(rowSel('paused'), { timeout: 15000 });
     await shot(page, '06-paused');
-    await page.click(`${rowSel('paused')} [data-action="resume"]`);
+    await press(`${rowSel('paused')} [data-action="resume"]`);
     await page.waitForSelector(rowSel('running'), { timeout: 15000 });
-    await page.click(`${rowSel('running')} [data-action="abort"]`);
+    await press(`${rowSel('running')} [data-action="abort"]`);
     await page.waitForSelector(rowSel('aborted'), { timeout: 15000 });
   });
 
   await check('two consoles open at once see the same state', async () => {
     const other = await openConsole(d.url);
     await other.waitForSelector('body[data-ready="true"]', { timeout: 15000 });
+    await page.bringToFront();   // (input goes to the tab in front)
     await page.click('[data-action="live"]');   // on again, from the first console
     await other.waitForSelector('[data-action="live"][aria-pressed="true"]', { timeout: 10000 });
     const rows = (p) => p.$$eval('#runs tr[data-run]', (trs) => trs.map((t) => `${t.dataset.run}=${t.dataset.state}`).join(' '));
     await until('the same rows', async () => (await rows(page)) === (await rows(other)));
     // Stop-all from the second console: live off in both, the queue held.
+    await other.bringToFront();
     await other.click('[data-action="stop-all"]');
     await page.waitForSelector('[data-action="live"][aria-pressed="false"]', { timeout: 10000 });
     await page.waitForSelector('#queue-held:not([hidden])', { timeout: 5000 });
