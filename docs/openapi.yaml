@@ -325,3 +325,77 @@ paths:
       responses:
         "200": {description: PNG, content: {image/png: {schema: {type: string, format: binary}}}}
         "404": {$ref: "#/components/responses/Error"}
+  /api/v1/live:
+    get:
+      summary: "Live mode's state: on, channels, the newest frame id, frames acquired/shown/dropped, the last scan error"
+      responses:
+        "200": {description: "{on, generation, available_channels, channels, frame_id, counters: {acquired, shown, dropped, errors}, last_error, runs_waiting}"}
+    post:
+      summary: "Live mode on or off: {on: true|false, channel?: NAME, channels?: [NAME]}; 409 while a run holds the devices"
+      requestBody:
+        content:
+          application/json:
+            schema:
+              type: object
+              required: [on]
+              additionalProperties: false
+              properties:
+                on: {type: boolean}
+                channel: {type: string}
+                channels: {type: array, items: {type: string}}
+      responses:
+        "200": {description: "The live state (as GET)"}
+        "400": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+  /api/v1/live/events:
+    get:
+      summary: "Live frames as Server-Sent Events: `live` (the state, first and on every change) and `frame` ({generation, id, acquired_unix_us, z_um, channels: [{name, width, height, bits, min, max, mean, full_scale, saturated, saturated_fraction, histogram}], counters})"
+      responses:
+        "200": {description: "text/event-stream", content: {text/event-stream: {schema: {type: string}}}}
+        "503": {$ref: "#/components/responses/Error"}
+  /api/v1/live/frame.png:
+    get:
+      summary: "The newest live frame as an 8-bit PNG (header X-Frame-Id: its id); counts it as shown"
+      parameters:
+        - {name: channel, in: query, required: false, schema: {type: string}, description: "A live channel (default: the first)"}
+      responses:
+        "200": {description: PNG, content: {image/png: {schema: {type: string, format: binary}}}}
+        "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+  /api/v1/stop:
+    post:
+      summary: "Stop-all: live mode off, the active run aborted, the queue held (POST /api/v1/queue/resume releases it), the laser disabled (at once, or when the aborted run has released it)"
+      responses:
+        "200": {description: "{stopped: [what was done], aborted_run, queue}"}
+  /api/v1/session:
+    get:
+      summary: "Whether this client is authenticated (bearer token or console session cookie); needs no token"
+      security: []
+      responses:
+        "200": {description: "{token_required, authenticated}"}
+    post:
+      summary: "Log in with the daemon's token ({token}): sets the cookie lithoscan_session (HttpOnly, SameSite=Strict, 12 h)"
+      security: []
+      responses:
+        "200": {description: "{token_required, authenticated: true}"}
+        "401": {$ref: "#/components/responses/Error"}
+  /api/v1/session/end:
+    post:
+      summary: "Log out: the session is revoked and its cookie cleared"
+      responses:
+        "200": {description: "{token_required, authenticated: false}"}
+  /:
+    get:
+      summary: "The operator console (docs/console.md); needs no token: it shows a login prompt"
+      security: []
+      responses:
+        "200": {description: "HTML, with a Content-Security-Policy header", content: {text/html: {schema: {type: string}}}}
+  /console/{path}:
+    get:
+      summary: "The console's files (scripts, styles), embedded in lithoscand at build time"
+      security: []
+      parameters:
+        - {name: path, in: path, required: true, schema: {type: string}}
+      responses:
+        "200": {description: "The file"}
+        "404": {$ref: "#/components/responses/Error"}

@@ -46,6 +46,8 @@ function onDocument(kind, e) {
   while (list.children.length > 300) list.firstChild.remove();
   list.scrollTop = list.scrollHeight;
   if (kind === 'event') showRunSlice();
+  // A run that has ended sends nothing more: close its stream rather than let EventSource reconnect.
+  if ((kind === 'state' && terminal.has(body.state)) && events) events.close();
   if (kind === 'state' || kind === 'result' || kind === 'stop') refreshSelected();
 }
 

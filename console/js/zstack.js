@@ -33,11 +33,20 @@ function update() {
   const s = suggestedStep();
   const stepInput = document.getElementById('z-step');
   document.getElementById('z-suggested').textContent = s ? fmt(s.step, 2) : '–';
-  if (s && !stepEdited) stepInput.value = (Math.floor(s.step * 100) / 100).toFixed(2);
-  const step = Number(stepInput.value);
   const r = range();
   const slicesInput = document.getElementById('z-slices');
-  if (r && step > 0) slicesInput.value = String(Math.floor((r.end - r.start) / step + 1e-9) + 1);
+  if (s && !stepEdited) {
+    // The marked range exactly, in steps no coarser than the suggested one.
+    if (r && r.end > r.start) {
+      const n = Math.ceil((r.end - r.start) / s.step - 1e-9) + 1;
+      slicesInput.value = String(n);
+      stepInput.value = String(+((r.end - r.start) / (n - 1)).toFixed(4));
+    } else {
+      stepInput.value = String(+s.step.toFixed(4));
+    }
+  }
+  const step = Number(stepInput.value);
+  if (r && step > 0 && stepEdited) slicesInput.value = String(Math.floor((r.end - r.start) / step + 1e-6) + 1);
   document.getElementById('top-um').textContent = marks.top === null ? '–' : `${fmt(marks.top, 2)} µm`;
   document.getElementById('bottom-um').textContent = marks.bottom === null ? '–' : `${fmt(marks.bottom, 2)} µm`;
   const slices = Number(slicesInput.value);
@@ -142,7 +151,7 @@ export async function initZstack() {
     const r = range();
     const n = Number(document.getElementById('z-slices').value);
     if (r && n > 1) {
-      document.getElementById('z-step').value = ((r.end - r.start) / (n - 1)).toFixed(3);
+      document.getElementById('z-step').value = String(+((r.end - r.start) / (n - 1)).toFixed(4));
       stepEdited = true;
     }
     update();

@@ -381,6 +381,16 @@ TEST(DaemonApi, TheOpenApiFileDocumentsExactlyTheRoutesTheServerAnswers) {
     fill("{device}", "laser");
     fill("{property}", "power_pct");
     fill("{path}", "run.json");
+    if (path == "/api/v1/live/events") {
+      // An endless stream: its first message (the live state) is enough.
+      std::string first;
+      c.Get(path.c_str(), [&](const char* data, std::size_t n) {
+        first.append(data, n);
+        return first.find("event: live") == std::string::npos;
+      });
+      EXPECT_NE(first.find("event: live"), std::string::npos) << first;
+      continue;
+    }
     httplib::Result r = method == "GET" ? (path.ends_with("/events") ? c.Get((path + "?from=1000000").c_str()) : c.Get(path.c_str()))
                         : method == "PUT" ? c.Put(path.c_str(), R"({"value": 25.0})", "application/json")
                                           : c.Post(path.c_str(), "", "application/json");
