@@ -40,7 +40,8 @@ function update() {
     if (r && r.end > r.start) {
       const n = Math.ceil((r.end - r.start) / s.step - 1e-9) + 1;
       slicesInput.value = String(n);
-      stepInput.value = String(+((r.end - r.start) / (n - 1)).toFixed(4));
+      // (Rounded down, so that the last slice is not beyond the bottom.)
+      stepInput.value = String(Math.floor(((r.end - r.start) / (n - 1)) * 1e4) / 1e4);
     } else {
       stepInput.value = String(+s.step.toFixed(4));
     }
@@ -151,7 +152,7 @@ export async function initZstack() {
     const r = range();
     const n = Number(document.getElementById('z-slices').value);
     if (r && n > 1) {
-      document.getElementById('z-step').value = String(+((r.end - r.start) / (n - 1)).toFixed(4));
+      document.getElementById('z-step').value = String(Math.floor(((r.end - r.start) / (n - 1)) * 1e4) / 1e4);
       stepEdited = true;
     }
     update();

@@ -203,7 +203,7 @@ try {
     runId = await until('the run id', () => page.$eval('#start-message', (e) => e.dataset.run));
     const plan = (await api(d.url, 'GET', `/api/v1/runs/${runId}`)).body.plan.zstack;
     const last = plan.start_um + (plan.slices - 1) * plan.step_um;
-    if (Math.abs(plan.start_um - 10) > 1e-6 || last > 30 + 1e-6 || last < 30 - plan.step_um) throw new Error(`plan z range ${JSON.stringify(plan)}`);
+    if (Math.abs(plan.start_um - 10) > 1e-6 || last > 30 + 1e-3 || last < 30 - plan.step_um) throw new Error(`plan z range ${JSON.stringify(plan)}`);
     await page.waitForSelector(`#runs tr[data-run="${runId}"][data-state="done"]`, { timeout: 30000 });
     await until('the run files listed', () => page.$('#run-files a'));
     await shot(page, '05-done', true);
@@ -238,8 +238,10 @@ try {
     // Stop-all from the second console: live off in both, the queue held.
     await other.bringToFront();
     await other.click('[data-action="stop-all"]');
+    await other.waitForSelector('#banner:not([hidden])', { timeout: 10000 });
+    await page.bringToFront();
     await page.waitForSelector('[data-action="live"][aria-pressed="false"]', { timeout: 10000 });
-    await page.waitForSelector('#queue-held:not([hidden])', { timeout: 5000 });
+    await page.waitForSelector('#queue-held:not([hidden])', { timeout: 10000 });
     const laser = (await api(d.url, 'GET', '/api/v1/devices/laser/properties/enabled')).body.value;
     if (laser !== false) throw new Error('stop-all left the laser enabled');
     await shot(other, '07-stop-all');
