@@ -125,7 +125,9 @@ async function openConsole(url, viewport = { width: 1280, height: 800 }) {
   return page;
 }
 
-const shot = (page, name, fullPage = false) => page.screenshot({ path: path.join(out, `${name}.png`), fullPage });
+// `tall`: the page's top `tall` pixels (live view, z-stack, runs, the selected run) rather than the viewport.
+const shot = (page, name, tall = 0) =>
+  page.screenshot({ path: path.join(out, `${name}.png`), ...(tall ? { clip: { x: 0, y: 0, width: 1280, height: tall }, captureBeyondViewport: true } : {}) });
 // Expected refusals (the out-of-limits focus) log a failed resource load in the console: not a page error.
 const realProblems = (page) => page.problems.filter((p) => !/status of (400|404|409)/.test(p));
 
@@ -164,7 +166,7 @@ try {
     console.log(`     live: ${rate} frames painted in 1 s; frames acquired ${state.counters.acquired}, shown ${state.counters.shown}, ` +
       `dropped ${state.counters.dropped}; ready->painted p95 ${b.p95?.toFixed(0)} ms`);
     if (!(rate >= 2) || b.id <= a.id) throw new Error(`the view did not change: ${JSON.stringify({ a, b })}`);
-    await shot(page, '02-live', true);
+    await shot(page, '02-live', 1000);
   });
 
   await check('set the laser line to 561 from its control and read it back from the API', async () => {
@@ -206,7 +208,7 @@ try {
     if (Math.abs(plan.start_um - 10) > 1e-6 || last > 30 + 1e-3 || last < 30 - plan.step_um) throw new Error(`plan z range ${JSON.stringify(plan)}`);
     await page.waitForSelector(`#runs tr[data-run="${runId}"][data-state="done"]`, { timeout: 30000 });
     await until('the run files listed', () => page.$('#run-files a'));
-    await shot(page, '05-done', true);
+    await shot(page, '05-done', 1700);
   });
 
   await check('pause, resume and abort a run from its row', async () => {
