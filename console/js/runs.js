@@ -4,6 +4,7 @@
 // event log (its SSE stream), files with download links and report.
 import { get, post, errorText, el, fmt } from './api.js';
 import { showRunSlice } from './live.js';
+import { showModel, clearModel } from './model.js';
 
 let selected = null;
 let events = null;
@@ -16,6 +17,7 @@ export function selectRun(id) {
   for (const tr of document.querySelectorAll('#runs tr[data-run]')) tr.classList.toggle('selected', tr.dataset.run === id);
   document.getElementById('run-title').textContent = id || '';
   document.getElementById('run-events').replaceChildren();
+  clearModel();
   if (events) events.close();
   events = null;
   if (!id) return;
@@ -82,6 +84,7 @@ async function refreshSelected() {
     }
     const summary = files.body.files.find((f) => f.path.endsWith('summary.json'));
     if (summary) loadSummary(id, summary.path);
+    showModel(id, files.body.files);
   }
 }
 

@@ -497,13 +497,22 @@ bool ApiServer::Impl::authorized(const httplib::Request& req) {
 }
 
 void ApiServer::Impl::console_file(const std::string& path, httplib::Response& res) {
-  const ConsoleAsset* a = find_console_asset(path);
-  if (!a) return send_error(res, Error{Errc::not_found, fmt::format("the console has no file '{}'", path)});
+  std::string_view body;
+  if (const ConsoleAsset* a = find_console_asset(path)) {
+    body = a->body;
+  } else if (const std::string* v = vendor_file(path)) {
+    body = *v;
+  } else {
+    const bool vendor = path.rfind("vendor/three/", 0) == 0;
+    return send_error(res, Error{Errc::not_found, vendor ? fmt::format("the console has no file '{}' (the model view needs Debian's "
+                                                                      "libjs-three: tools/install-deps.sh)", path)
+                                                         : fmt::format("the console has no file '{}'", path)});
+  }
   res.set_header("Content-Security-Policy", std::string(console_csp()));
   res.set_header("X-Content-Type-Options", "nosniff");
   res.set_header("Referrer-Policy", "no-referrer");
-  res.set_header("Cache-Control", "no-cache");
-  res.set_content(a->body.data(), a->body.size(), std::string(console_mime(path)).c_str());
+  res.set_header("Cache-Control", path.rfind("vendor/", 0) == 0 ? "max-age=86400" : "no-cache");
+  res.set_content(body.data(), body.size(), std::string(console_mime(path)).c_str());
 }
 
 // Live frames as Server-Sent Events: `live` when live mode goes on or off (the state as GET /live says

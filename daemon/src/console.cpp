@@ -3,7 +3,9 @@
 #include "console.hpp"
 
 #include <array>
+#include <fstream>
 #include <random>
+#include <sstream>
 
 #include <fmt/format.h>
 
@@ -14,6 +16,27 @@ const ConsoleAsset* find_console_asset(std::string_view path) {
     if (a.path == path) return &a;
   }
   return nullptr;
+}
+
+const std::string* vendor_file(std::string_view path) {
+  static constexpr std::string_view kDir = "/usr/share/javascript/three/";  // Debian's libjs-three
+  static constexpr std::string_view kFiles[] = {"build/three.module.js", "examples/jsm/controls/OrbitControls.js",
+                                                "examples/jsm/loaders/PLYLoader.js"};
+  static std::mutex mutex;
+  static std::map<std::string, std::string, std::less<>> cache;
+  constexpr std::string_view prefix = "vendor/three/";
+  if (path.substr(0, prefix.size()) != prefix) return nullptr;
+  const std::string_view rest = path.substr(prefix.size());
+  bool listed = false;
+  for (auto f : kFiles) listed = listed || f == rest;
+  if (!listed) return nullptr;
+  std::lock_guard lock(mutex);
+  if (auto it = cache.find(rest); it != cache.end()) return &it->second;
+  std::ifstream in(std::string(kDir) + std::string(rest), std::ios::binary);
+  if (!in) return nullptr;
+  std::ostringstream body;
+  body << in.rdbuf();
+  return &cache.emplace(std::string(rest), body.str()).first->second;
 }
 
 std::string_view console_mime(std::string_view path) {

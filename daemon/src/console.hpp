@@ -20,6 +20,11 @@ struct ConsoleAsset {
 };
 const std::vector<ConsoleAsset>& console_assets();  // generated
 const ConsoleAsset* find_console_asset(std::string_view path);
+
+// The three.js files the model view imports (console/js/model.js), served as vendor/three/<path> from
+// Debian's libjs-three (installed by tools/install-deps.sh) rather than embedded: they are 1.2 MB
+// that the console's own code does not count. Only the listed files are served; nullptr when absent.
+const std::string* vendor_file(std::string_view path);
 std::string_view console_mime(std::string_view path);
 
 // The page's Content-Security-Policy: its own files only, no inline script or style, no other host.

@@ -136,7 +136,7 @@ try {
   browser = await puppeteer.launch({
     executablePath: chromium,
     headless: true,
-    args: ['--no-sandbox', '--disable-gpu', '--disable-dev-shm-usage', '--no-first-run', '--disable-extensions',
+    args: ['--no-sandbox', '--use-angle=swiftshader', '--enable-unsafe-swiftshader', '--disable-dev-shm-usage', '--no-first-run', '--disable-extensions',
       '--disable-background-networking',
       '--disable-renderer-backgrounding', '--disable-background-timer-throttling', '--disable-backgrounding-occluded-windows', '--disable-component-update', '--disable-sync', '--metrics-recording-only'],
   });
@@ -200,6 +200,7 @@ try {
     await focusTo(30);
     await page.click('[data-action="mark-bottom"]');
     await page.waitForFunction(() => document.getElementById('bottom-um').textContent.startsWith('30'), { timeout: 5000 });
+    await page.$eval('#steps input[data-step="reconstruct"]', (e) => { e.checked = true; });
     await shot(page, '04-zstack');
     await page.click('[data-action="start"]');
     runId = await until('the run id', () => page.$eval('#start-message', (e) => e.dataset.run));
@@ -209,6 +210,32 @@ try {
     await page.waitForSelector(`#runs tr[data-run="${runId}"][data-state="done"]`, { timeout: 30000 });
     await until('the run files listed', () => page.$('#run-files a'));
     await shot(page, '05-done', 1700);
+  });
+
+  await check('the model view shows the run\'s reconstructed mesh (WebGL, three.js from the daemon)', async () => {
+    await page.waitForSelector('[data-view="model"][data-state="shown"]', { timeout: 30000 }).catch(async (e) => {
+      const msg = await page.$eval('[data-view="model"]', (v) => `${v.dataset.state}: ${v.textContent}`);
+      throw new Error(`${e.message}; the view says ${msg}`);
+    });
+    const faces = Number(await page.$eval('[data-view="model"]', (v) => v.dataset.faces));
+    const plyFaces = (await api(d.url, 'GET', `/api/v1/runs/${runId}/files/results/reconstruct/report.json`)).body.counts?.faces;
+    if (!(faces > 100)) throw new Error(`the model view shows ${faces} faces`);
+    if (plyFaces !== undefined && plyFaces !== faces) throw new Error(`the view has ${faces} faces, report.json ${plyFaces}`);
+    // The canvas is drawn: not one flat colour.
+    const distinct = await page.$eval('[data-view="model"] canvas', (c) => {
+      const g = document.createElement('canvas');
+      g.width = 64; g.height = 40;
+      const x = g.getContext('2d');
+      x.drawImage(c, 0, 0, 64, 40);
+      const px = x.getImageData(0, 0, 64, 40).data;
+      const set = new Set();
+      for (let i = 0; i < px.length; i += 4) set.add((px[i] >> 3) * 1024 + (px[i + 1] >> 3) * 32 + (px[i + 2] >> 3));
+      return set.size;
+    });
+    if (distinct < 8) throw new Error(`the model canvas has ${distinct} colours: nothing drawn`);
+    await page.$eval('[data-view="model"]', (v) => v.scrollIntoView());
+    await shot(page, '05b-model');
+    await page.evaluate(() => window.scrollTo(0, 0));   // (the sticky header would cover controls scrolled to the top edge)
   });
 
   await check('pause, resume and abort a run from its row', async () => {
