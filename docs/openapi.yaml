@@ -67,6 +67,7 @@ components:
         initialized: {type: boolean}
         locked_for_run: {type: boolean}
         errors: {type: integer}
+        counters: {type: object, additionalProperties: {type: number}, description: "the back end's own counters (frames, packets, retries ...)"}
         properties: {type: array, items: {$ref: "#/components/schemas/Property"}}
     QueueCounters:
       type: object

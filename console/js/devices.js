@@ -1,7 +1,8 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // Property controls generated from the hal property model (GET /api/v1/devices): allowed values as a
 // <select>, limits as a number input with its unit, booleans as a checkbox, read-only values as text.
-// Every control carries data-property="DEVICE.PROPERTY". A refused write shows the daemon's message
+// Every control carries data-property="DEVICE.PROPERTY"; each device shows its health (ready, errors)
+// and its back end's counters (data-health-of="DEVICE", data-state ok | errors | down). A refused write shows the daemon's message
 // beside the control, and the control returns to the device's value.
 import { get, put, errorText, el } from './api.js';
 
@@ -101,7 +102,8 @@ function build(list) {
   for (const dev of list) {
     const card = el('div', { class: 'device', dataset: { device: dev.name } },
       el('h3', {}, dev.name, ' ', el('span', { class: 'muted' }, `${dev.role} · ${dev.backend}`),
-        el('span', { class: 'muted', dataset: { lockedFor: dev.name } })));
+        el('span', { class: 'muted', dataset: { lockedFor: dev.name } })),
+      el('p', { class: 'device-health muted', dataset: { healthOf: dev.name } }));
     for (const p of dev.properties) {
       const key = `${dev.name}.${p.name}`;
       specs.set(key, p);
@@ -137,6 +139,13 @@ export async function refreshDevices() {
     for (const dev of list) {
       const lockNote = document.querySelector(`[data-locked-for="${CSS.escape(dev.name)}"]`);
       if (lockNote) lockNote.textContent = dev.locked_for_run ? ' · held by the run' : '';
+      const health = document.querySelector(`[data-health-of="${CSS.escape(dev.name)}"]`);
+      if (health) {
+        // Health first (an error count that grows is what an operator must see), then the back end's counters.
+        const counters = Object.entries(dev.counters || {}).map(([k, v]) => `${k} ${v}`).join(' · ');
+        health.textContent = `${dev.initialized ? 'ready' : 'not initialised'} · errors ${dev.errors}${counters ? ' · ' + counters : ''}`;
+        health.dataset.state = !dev.initialized ? 'down' : dev.errors > 0 ? 'errors' : 'ok';
+      }
       for (const p of dev.properties) {
         const key = `${dev.name}.${p.name}`;
         specs.set(key, p);

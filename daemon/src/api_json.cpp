@@ -147,17 +147,25 @@ json RunManager::steps() const {
   return {{"steps", out}};
 }
 
+namespace {
+// A device as the API shows it: identity, health (initialised, errors, held by a run), the back end's
+// counters (frames, packets, retries ...) and every property.
+json device_json(const hal::Device& d) {
+  json props = json::array();
+  for (const auto& p : d.properties()) props.push_back(property_json(p));
+  json counters = json::object();
+  for (const auto& c : d.counters()) counters[c.name] = c.value;
+  return {{"name", d.name()},          {"role", hal::role_name(d.role())},       {"backend", d.backend()},
+          {"initialized", d.initialized()}, {"locked_for_run", d.locked_for_run()}, {"errors", d.error_count()},
+          {"counters", counters},      {"properties", props}};
+}
+}  // namespace
+
 json RunManager::devices() const {
   std::shared_lock lock(instrument_mutex_);
   json list = json::array();
   if (instrument_) {
-    for (const auto& d : instrument_->devices->devices()) {
-      json props = json::array();
-      for (const auto& p : d->properties()) props.push_back(property_json(p));
-      list.push_back({{"name", d->name()}, {"role", hal::role_name(d->role())}, {"backend", d->backend()},
-                      {"initialized", d->initialized()}, {"locked_for_run", d->locked_for_run()},
-                      {"errors", d->error_count()}, {"properties", props}});
-    }
+    for (const auto& d : instrument_->devices->devices()) list.push_back(device_json(*d));
   }
   return {{"instrument", instrument_ ? json(instrument_->name) : json(nullptr)}, {"devices", list}};
 }
@@ -166,11 +174,7 @@ ApiResult<json> RunManager::device(const std::string& name) const {
   std::shared_lock lock(instrument_mutex_);
   hal::Device* d = instrument_ ? instrument_->devices->find(name) : nullptr;
   if (!d) return api_fail(Error{Errc::not_found, fmt::format("no device '{}'", name)});
-  json props = json::array();
-  for (const auto& p : d->properties()) props.push_back(property_json(p));
-  return json{{"name", d->name()}, {"role", hal::role_name(d->role())}, {"backend", d->backend()},
-              {"initialized", d->initialized()}, {"locked_for_run", d->locked_for_run()}, {"errors", d->error_count()},
-              {"properties", props}};
+  return device_json(*d);
 }
 
 ApiResult<json> RunManager::property(const std::string& device, const std::string& property) const {

@@ -80,6 +80,10 @@ TEST(DaemonApi, ServesHealthAndListsDevicesWithTheirProperties) {
   auto devices = test::get_json(c, "/api/v1/devices", &status);
   ASSERT_EQ(status, 200);
   ASSERT_EQ(devices["devices"].size(), 7u);
+  for (const auto& d : devices["devices"]) {  // health and the back end's counters, as in /metrics
+    ASSERT_TRUE(d["counters"].is_object()) << d["name"];
+    EXPECT_EQ(d["counters"]["errors"], d["errors"]) << d["name"];
+  }
   auto laser = test::get_json(c, "/api/v1/devices/laser/properties/wavelength_nm", &status);
   ASSERT_EQ(status, 200) << laser;
   EXPECT_EQ(laser["unit"], "nm");
