@@ -36,7 +36,7 @@ if(TARGET lithoscan_test_support)
 endif()
 
 lithoscan_benchmark(bench_confocal SOURCES bench_confocal.cpp
-  DEPS lithoscan::confocal lithoscan::sim_confocal)
+  DEPS lithoscan::processing_confocal lithoscan::sim_confocal)
 
 add_subdirectory(drivers)  # driver benchmarks and their peers (bench/drivers/run.sh)
 add_subdirectory(tunnel)

@@ -52,42 +52,42 @@ const std::vector<Frame>& slices() {
 }
 
 void BM_Preprocess(benchmark::State& state) {
-  image::PreprocessParams p;
+  processing::image::PreprocessParams p;
   p.mean_size = static_cast<int>(state.range(0));
   p.equalize = state.range(1) != 0;
   p.clahe = state.range(1) != 0;
   std::size_t i = 0;
-  for (auto _ : state) benchmark::DoNotOptimize(image::preprocess(slices()[i++ % 8], p));
+  for (auto _ : state) benchmark::DoNotOptimize(processing::image::preprocess(slices()[i++ % 8], p));
 }
 BENCHMARK(BM_Preprocess)->Args({1, 0})->Args({3, 0})->Args({3, 1})->ArgNames({"mean", "he_clahe"})->Unit(benchmark::kMillisecond);
 
 void BM_ZMean(benchmark::State& state) {
-  image::ZMean z(3);
-  const auto f = image::to_float(slices()[0]);
+  processing::image::ZMean z(3);
+  const auto f = processing::image::to_float(slices()[0]);
   for (auto _ : state) benchmark::DoNotOptimize(z.push(f));
 }
 BENCHMARK(BM_ZMean)->Unit(benchmark::kMillisecond);
 
 void BM_SegmentAdaptive(benchmark::State& state) {
-  std::vector<image::FloatImage> in;
-  for (const auto& f : slices()) in.push_back(image::to_float(f));
-  image::Segmenter seg({});
+  std::vector<processing::image::FloatImage> in;
+  for (const auto& f : slices()) in.push_back(processing::image::to_float(f));
+  processing::image::Segmenter seg({});
   std::size_t i = 0;
   for (auto _ : state) benchmark::DoNotOptimize(seg.next(in[i++ % in.size()]));
 }
 BENCHMARK(BM_SegmentAdaptive)->Unit(benchmark::kMillisecond);
 
 void BM_MarchingCubesSlab(benchmark::State& state) {
-  std::vector<image::FloatImage> fields;
-  image::Segmenter seg({});
-  for (const auto& f : slices()) fields.push_back(seg.next(image::to_float(f)).field);
-  mesh::StreamingMarchingCubes mc(kSide, kSide, {kPixel, kPixel, 1.0}, 0.5f);
+  std::vector<processing::image::FloatImage> fields;
+  processing::image::Segmenter seg({});
+  for (const auto& f : slices()) fields.push_back(seg.next(processing::image::to_float(f)).field);
+  processing::mesh::StreamingMarchingCubes mc(kSide, kSide, {kPixel, kPixel, 1.0}, 0.5f);
   std::size_t i = 0;
   for (auto _ : state) {
     mc.add_slice(fields[i++ % fields.size()].pixels);
     if (mc.mesh().faces.size() > 20'000'000) {
       state.PauseTiming();
-      mc = mesh::StreamingMarchingCubes(kSide, kSide, {kPixel, kPixel, 1.0}, 0.5f);
+      mc = processing::mesh::StreamingMarchingCubes(kSide, kSide, {kPixel, kPixel, 1.0}, 0.5f);
       state.ResumeTiming();
     }
   }
@@ -97,10 +97,10 @@ BENCHMARK(BM_MarchingCubesSlab)->Unit(benchmark::kMillisecond);
 // The whole per-slice work of the default reconstruction (statistics, preprocessing, z mean,
 // segmentation, marching cubes).
 void BM_ConsumeSlice(benchmark::State& state) {
-  confocal::ReconstructParams p;
+  processing::confocal::ReconstructParams p;
   p.voxel = VoxelSize{kPixel, kPixel, 1.0};
   p.texture = false;
-  auto rec = std::make_unique<confocal::StackReconstructor>(p);
+  auto rec = std::make_unique<processing::confocal::StackReconstructor>(p);
   std::uint32_t i = 0;
   for (auto _ : state) {
     auto r = rec->consume(slices()[i % 8], i);
@@ -130,19 +130,19 @@ void BM_FaceEnergy(benchmark::State& state) {
     double sum = 0;
     if (four) {
       for (std::size_t i = 0; i < kFaces; i += 4) {
-        const auto fe = mesh::detail::face_energy4({faces[i], faces[i + 1], faces[i + 2], faces[i + 3]}, 0.43, 1.0, 1.0, 1.0, 1.0, &g4);
+        const auto fe = processing::mesh::detail::face_energy4({faces[i], faces[i + 1], faces[i + 2], faces[i + 3]}, 0.43, 1.0, 1.0, 1.0, 1.0, &g4);
         sum += fe[0].angle + fe[3].angle + g4[3][2].x();
       }
     } else {
       for (const auto& f : faces) {
-        const auto fe = mesh::detail::face_energy(f[0], f[1], f[2], 0.43, 1.0, 1.0, 1.0, 1.0, &g);
+        const auto fe = processing::mesh::detail::face_energy(f[0], f[1], f[2], 0.43, 1.0, 1.0, 1.0, 1.0, &g);
         sum += fe.angle + g[2].x();
       }
     }
     benchmark::DoNotOptimize(sum);
   }
   state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations() * kFaces));
-  state.counters["vectorised"] = four && mesh::detail::faces4_vectorised() ? 1 : 0;
+  state.counters["vectorised"] = four && processing::mesh::detail::faces4_vectorised() ? 1 : 0;
 }
 BENCHMARK(BM_FaceEnergy)->Arg(0)->Arg(1)->ArgName("four")->Unit(benchmark::kMicrosecond);
 
@@ -161,8 +161,8 @@ const TriangleMesh& gyroid() {
         }
       }
     }
-    auto out = mesh::marching_cubes(v, kW, kW, kD, {kPixel, kPixel, 1.0}, 0.0f);
-    mesh::compute_vertex_normals(out);  // as the reconstruction has them when it renders
+    auto out = processing::mesh::marching_cubes(v, kW, kW, kD, {kPixel, kPixel, 1.0}, 0.0f);
+    processing::mesh::compute_vertex_normals(out);  // as the reconstruction has them when it renders
     return out;
   }();
   return m;
@@ -171,7 +171,7 @@ const TriangleMesh& gyroid() {
 // The connectivity the finish builds once (faces per vertex, edges and their face counts, boundary edges).
 void BM_Topology(benchmark::State& state) {
   const auto& m = gyroid();
-  for (auto _ : state) benchmark::DoNotOptimize(mesh::Topology(m));
+  for (auto _ : state) benchmark::DoNotOptimize(processing::mesh::Topology(m));
   state.counters["faces"] = static_cast<double>(m.faces.size());
 }
 BENCHMARK(BM_Topology)->Unit(benchmark::kMillisecond)->UseRealTime();
@@ -182,7 +182,7 @@ BENCHMARK(BM_Topology)->Unit(benchmark::kMillisecond)->UseRealTime();
 void BM_RenderPreview(benchmark::State& state) {
   const auto& m = gyroid();
   const auto panel = static_cast<std::uint32_t>(state.range(0));
-  for (auto _ : state) benchmark::DoNotOptimize(confocal::render_preview(m, panel));
+  for (auto _ : state) benchmark::DoNotOptimize(processing::confocal::render_preview(m, panel));
   Eigen::AlignedBox3d box;
   for (const auto& v : m.vertices) box.extend(v);
   double edge = 0.0;

@@ -13,7 +13,7 @@ add_subdirectory(summary)
 add_subdirectory(image)
 add_subdirectory(mesh)
 add_subdirectory(metrics)
-# PCL and CGAL code (lithoscan::mesh_cgal, lithoscan::confocal) is used by the CLI and the integration
+# PCL and CGAL code (lithoscan::processing_mesh_cgal, lithoscan::processing_confocal) is used by the CLI and the integration
 # tests only; the sanitizer job builds the unit-tests target, which needs none of it.
 add_subdirectory(confocal)
 add_subdirectory(tunnel)

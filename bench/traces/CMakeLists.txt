@@ -8,7 +8,7 @@ lithoscan_target_warnings(bench_traces_slope)
 find_package(benchmark REQUIRED)
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc ximgproc)
 add_executable(bench_traces_stages bench_traces_stages.cpp)
-target_link_libraries(bench_traces_stages PRIVATE lithoscan::traces_image benchmark::benchmark opencv_core opencv_imgproc opencv_ximgproc)
+target_link_libraries(bench_traces_stages PRIVATE lithoscan::processing_traces_image benchmark::benchmark opencv_core opencv_imgproc opencv_ximgproc)
 lithoscan_target_warnings(bench_traces_stages)
 
 # Stage 1 beside PCL's greedy projection triangulation (PCL only here: a peer, never in the product).

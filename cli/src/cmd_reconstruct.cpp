@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // lithoscan reconstruct: a z-stack (OME-TIFF, ImageJ or plain TIFF, or a headerless raw volume) -> the
-// measured 3D pore model (mesh.ply, report.json, preview.png) through confocal::StackReconstructor, the
+// measured 3D pore model (mesh.ply, report.json, preview.png) through processing::confocal::StackReconstructor, the
 // same consumer the daemon feeds live. A reader thread decodes slices while the main thread consumes them.
 // Outputs are built in DIR.partial-<pid> and renamed to DIR at the end, so a failed run leaves nothing
 // that looks complete. Bad input exits 2 with one message.
@@ -191,12 +191,12 @@ int run_reconstruct(const Options& o) {
   params->source = o.stack;
   params->channel = in->channel_name;
   params->expected_slices = in->slices;
-  if (params->preprocess.equalize && in->type == PixelType::u16 && params->segment.method == image::SegmentMethod::threshold) {
+  if (params->preprocess.equalize && in->type == PixelType::u16 && params->segment.method == processing::image::SegmentMethod::threshold) {
     // The threshold then applies to the 8-bit equalized values: say so rather than surprise.
     fmt::print(stderr, "lithoscan: note: --threshold applies to the equalized 0..255 values\n");
   }
 
-  confocal::StackReconstructor rec(*params);
+  processing::confocal::StackReconstructor rec(*params);
   const bool show = !o.quiet && !o.json;
   ProgressBar bar("reconstruct", in->slices, show);
   BoundedQueue<Frame> queue(4);

@@ -1,6 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 # Discontinuity traces from coloured point clouds (Guo et al. 2019), in two targets:
-#  lithoscan::traces_image  the image stages (maps, rolling guidance filter, MSEdge, thinning, chains):
+#  lithoscan::processing_traces_image  the image stages (maps, rolling guidance filter, MSEdge, thinning, chains):
 #                           OpenCV core + imgproc, confined to src/edges.cpp; no CGAL, so the unit tests
 #                           (and their sanitizer build) stay light;
 #  lithoscan::processing_traces  triangulation and unwrap (CGAL, confined to src/cgal_bridge.cpp), the
@@ -9,7 +9,7 @@ find_package(CGAL 5.5 REQUIRED)
 include(CGAL_Eigen3_support)
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc)
 
-lithoscan_module(traces_image
+lithoscan_module(processing_traces_image
   SOURCES src/raster.cpp src/rgf.cpp src/edges.cpp src/thinning.cpp src/chains.cpp
   PUBLIC_DEPS lithoscan::core Eigen3::Eigen
   PRIVATE_DEPS opencv_core opencv_imgproc fmt::fmt)
@@ -20,5 +20,5 @@ set_source_files_properties(src/rgf.cpp PROPERTIES COMPILE_OPTIONS "-fno-trappin
 
 lithoscan_module(processing_traces
   SOURCES src/mesh.cpp src/cgal_bridge.cpp src/pipeline.cpp src/outputs.cpp src/memory.cpp src/compare.cpp
-  PUBLIC_DEPS lithoscan::traces_image lithoscan::processing lithoscan::core nlohmann_json::nlohmann_json
+  PUBLIC_DEPS lithoscan::processing_traces_image lithoscan::processing lithoscan::core nlohmann_json::nlohmann_json
   PRIVATE_DEPS lithoscan::formats CGAL::CGAL CGAL::Eigen3_support fmt::fmt)

@@ -25,7 +25,7 @@ set_tests_properties(OmeTiff.AnIndependentReaderOpensCompleteAndCutShortStacks P
 
 lithoscan_test(reconstruct_integration_tests LABEL integration TIMEOUT 900
   SOURCES test_reconstruct.cpp
-  DEPS lithoscan::confocal lithoscan::sim_confocal lithoscan::hal)
+  DEPS lithoscan::processing_confocal lithoscan::sim_confocal lithoscan::hal)
 lithoscan_test(reconstruct_cli_tests LABEL integration TIMEOUT 900
   SOURCES test_reconstruct_cli.cpp
   DEPS lithoscan::formats TIFF::TIFF nlohmann_json::nlohmann_json)

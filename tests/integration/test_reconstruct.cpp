@@ -63,9 +63,9 @@ const SimStack& stack20x() {
   return s;
 }
 
-Result<processing::Outputs> reconstruct(const SimStack& s, confocal::ReconstructParams p, const std::filesystem::path& out) {
+Result<processing::Outputs> reconstruct(const SimStack& s, processing::confocal::ReconstructParams p, const std::filesystem::path& out) {
   p.voxel = s.voxel;
-  confocal::StackReconstructor rec(p);
+  processing::confocal::StackReconstructor rec(p);
   for (std::uint32_t i = 0; i < s.frames.size(); ++i) {
     auto r = rec.consume(s.frames[i], i);
     if (!r) return fail(r.error());
@@ -74,7 +74,7 @@ Result<processing::Outputs> reconstruct(const SimStack& s, confocal::Reconstruct
 }
 
 // The mesh.ply bytes of a reconstruction of `s` into `out` (empty when it failed), preview off.
-std::string model_bytes(const SimStack& s, confocal::ReconstructParams p, const std::filesystem::path& out) {
+std::string model_bytes(const SimStack& s, processing::confocal::ReconstructParams p, const std::filesystem::path& out) {
   p.preview = false;
   if (!reconstruct(s, p, out)) return {};
   auto bytes = read_file(out / "mesh.ply");
@@ -86,7 +86,7 @@ TriangleMesh sphere_mesh(const Eigen::Vector3d& c, double r, std::uint32_t n) {
   for (std::uint32_t z = 0; z < n; ++z)
     for (std::uint32_t y = 0; y < n; ++y)
       for (std::uint32_t x = 0; x < n; ++x) v[(std::size_t{z} * n + y) * n + x] = static_cast<float>(r - (Eigen::Vector3d(x, y, z) - c).norm());
-  return mesh::marching_cubes(v, n, n, n, {1, 1, 1}, 0.0f);
+  return processing::mesh::marching_cubes(v, n, n, n, {1, 1, 1}, 0.0f);
 }
 
 }  // namespace
@@ -96,7 +96,7 @@ TEST(Reconstruct, ASimulatedStackComesOutWithinTheAccuracyTargets) {
   const auto& s = stack20x();
   const auto truth_file = dir / "truth.json";
   ASSERT_TRUE(s.truth.save_json(truth_file));
-  confocal::ReconstructParams p;
+  processing::confocal::ReconstructParams p;
   p.truth = truth_file;
   auto out = reconstruct(s, p, dir / "model");
   ASSERT_TRUE(out) << out.error().message;
@@ -134,14 +134,14 @@ TEST(Reconstruct, OnePlainOtsuThresholdForTheStackIsWorseThanTheAdaptiveDefault)
   const auto& s = stack20x();
   const auto truth_file = dir / "truth.json";
   ASSERT_TRUE(s.truth.save_json(truth_file));
-  confocal::ReconstructParams base;
+  processing::confocal::ReconstructParams base;
   base.truth = truth_file;
   base.optimize = false;
   base.texture = false;
   base.preview = false;
   auto adaptive = reconstruct(s, base, dir / "a");
   auto otsu_params = base;
-  otsu_params.segment.method = image::SegmentMethod::global_otsu;
+  otsu_params.segment.method = processing::image::SegmentMethod::global_otsu;
   otsu_params.z_mean = 1;
   auto otsu = reconstruct(s, otsu_params, dir / "o");
   ASSERT_TRUE(adaptive && otsu);
@@ -154,10 +154,10 @@ TEST(Reconstruct, GreedyProjectionGivesAPlausibleSurfaceOfTheSamePores) {
   const auto& s = stack20x();
   const auto truth_file = dir / "truth.json";
   ASSERT_TRUE(s.truth.save_json(truth_file));
-  confocal::ReconstructParams p;
+  processing::confocal::ReconstructParams p;
   p.truth = truth_file;
-  p.method = confocal::SurfaceMethod::gp3;
-  p.holes.weights = mesh::HoleWeights::paper;
+  p.method = processing::confocal::SurfaceMethod::gp3;
+  p.holes.weights = processing::mesh::HoleWeights::paper;
   auto out = reconstruct(s, p, dir / "g");
   ASSERT_TRUE(out) << out.error().message;
   const auto& m = out->report["metrics"];
@@ -169,9 +169,9 @@ TEST(Reconstruct, GreedyProjectionGivesAPlausibleSurfaceOfTheSamePores) {
 
 TEST(Reconstruct, SlicesOutOfOrderOrOfAnotherSizeAreRefused) {
   const auto& s = stack20x();
-  confocal::ReconstructParams p;
+  processing::confocal::ReconstructParams p;
   p.voxel = s.voxel;
-  confocal::StackReconstructor rec(p);
+  processing::confocal::StackReconstructor rec(p);
   ASSERT_TRUE(rec.consume(s.frames[0], 0));
   auto gap = rec.consume(s.frames[2], 2);
   ASSERT_FALSE(gap);
@@ -192,11 +192,11 @@ TEST(Reconstruct, StartingAgainFromSliceZeroWhileTheSurfaceThreadRunsGivesTheMod
   // stop it and start clean, and the model must not depend on how the two threads were interleaved.
   const auto& s = stack20x();
   test::TempDir dir;
-  confocal::ReconstructParams p;
+  processing::confocal::ReconstructParams p;
   const std::string once = model_bytes(s, p, dir / "once");
   p.preview = false;
   p.voxel = s.voxel;
-  confocal::StackReconstructor rec(p);
+  processing::confocal::StackReconstructor rec(p);
   for (std::uint32_t i = 0; i < s.frames.size() / 2; ++i) ASSERT_TRUE(rec.consume(s.frames[i], i));
   for (std::uint32_t i = 0; i < s.frames.size(); ++i) ASSERT_TRUE(rec.consume(s.frames[i], i));
   ASSERT_TRUE(rec.finish(dir / "again", {}));
@@ -216,7 +216,7 @@ TEST(Reconstruct, TheExpectedSliceCountOnlyReservesRoomAndAWrongOneChangesNothin
   // without a count.
   const auto& s = stack20x();
   test::TempDir dir;
-  confocal::ReconstructParams p;
+  processing::confocal::ReconstructParams p;
   const std::string none = model_bytes(s, p, dir / "none");
   ASSERT_GT(none.size(), 10000u);
   for (const std::uint32_t expected : {static_cast<std::uint32_t>(s.frames.size()), 18u}) {
@@ -248,9 +248,9 @@ TEST(Reconstruct, BadStacksFailWithoutWritingAnything) {
   cases.push_back({"saturated", flat(255, 4), "saturated"});
   cases.push_back({"flat", flat(40, 4), "no contrast"});
   for (const auto& c : cases) {
-    confocal::ReconstructParams p;
+    processing::confocal::ReconstructParams p;
     p.voxel = VoxelSize{1, 1, 1};
-    confocal::StackReconstructor rec(p);
+    processing::confocal::StackReconstructor rec(p);
     for (std::uint32_t i = 0; i < c.frames.size(); ++i) ASSERT_TRUE(rec.consume(c.frames[i], i)) << c.what;
     auto r = rec.finish(dir / c.what, {});
     ASSERT_FALSE(r) << c.what;
@@ -262,7 +262,7 @@ TEST(Reconstruct, BadStacksFailWithoutWritingAnything) {
 
 TEST(MeshCgal, HoleFillingClosesAPunchedSphereAndLeavesVolumeCutsAndLargeHolesOpen) {
   const Eigen::Vector3d c(15.2, 15.1, 14.9);
-  for (auto weights : {mesh::HoleWeights::cgal, mesh::HoleWeights::paper}) {
+  for (auto weights : {processing::mesh::HoleWeights::cgal, processing::mesh::HoleWeights::paper}) {
     auto m = sphere_mesh(c, 10.0, 32);
     // Punch a small hole at the top and a large one at the bottom.
     std::erase_if(m.faces, [&](const std::array<std::uint32_t, 3>& f) {
@@ -270,15 +270,15 @@ TEST(MeshCgal, HoleFillingClosesAPunchedSphereAndLeavesVolumeCutsAndLargeHolesOp
       const Eigen::Vector3d d = (g - c).normalized();
       return d.z() > 0.97 || d.z() < -0.7;
     });
-    mesh::HoleFillParams p;
+    processing::mesh::HoleFillParams p;
     p.max_boundary_edges = 60;
     p.weights = weights;
-    auto rep = mesh::fill_holes(m, p);
+    auto rep = processing::mesh::fill_holes(m, p);
     ASSERT_TRUE(rep) << rep.error().message;
     EXPECT_EQ(rep->holes, 2u);
     EXPECT_EQ(rep->filled, 1u);
     EXPECT_EQ(rep->left_open, 1u);
-    const auto q = mesh::measure_quality(m);
+    const auto q = processing::mesh::measure_quality(m);
     EXPECT_EQ(q.boundary_loops, 1u);
     EXPECT_EQ(q.edges.non_manifold, 0u);
     // The patch follows the sphere (fairing or the weighted tangent planes), not a flat lid far inside.
@@ -287,15 +287,15 @@ TEST(MeshCgal, HoleFillingClosesAPunchedSphereAndLeavesVolumeCutsAndLargeHolesOp
       if (!rep->patch_faces[f]) continue;
       for (auto v : m.faces[f]) worst = std::max(worst, std::fabs((m.vertices[v] - c).norm() - 10.0));
     }
-    EXPECT_LT(worst, 0.5) << (weights == mesh::HoleWeights::paper ? "paper" : "cgal");
+    EXPECT_LT(worst, 0.5) << (weights == processing::mesh::HoleWeights::paper ? "paper" : "cgal");
   }
   // The same holes on the faces of the volume are cuts, not holes.
   auto m = sphere_mesh(c, 10.0, 32);
   std::erase_if(m.faces, [&](const std::array<std::uint32_t, 3>& f) { return m.vertices[f[0]].z() > c.z() + 9.5; });
-  mesh::HoleFillParams p;
+  processing::mesh::HoleFillParams p;
   p.volume = Eigen::AlignedBox3d(Eigen::Vector3d::Constant(-100), Eigen::Vector3d(100, 100, c.z() + 9.5));
   p.cut_distance = 1.0;
-  auto rep = mesh::fill_holes(m, p);
+  auto rep = processing::mesh::fill_holes(m, p);
   ASSERT_TRUE(rep);
   EXPECT_EQ(rep->volume_cuts, 1u);
   EXPECT_EQ(rep->filled, 0u);
@@ -305,11 +305,11 @@ TEST(MeshCgal, WholeMeshLoopSubdivisionQuadruplesTheFacesAndRemeshingRaisesTheAn
   auto m = sphere_mesh({10.3, 10.1, 9.8}, 7.0, 22);
   const auto faces = m.faces.size();
   auto sub = m;
-  ASSERT_TRUE(mesh::loop_subdivide_all(sub, 1));
+  ASSERT_TRUE(processing::mesh::loop_subdivide_all(sub, 1));
   EXPECT_EQ(sub.faces.size(), 4 * faces);
-  const auto before = mesh::measure_quality(m);
-  ASSERT_TRUE(mesh::isotropic_remesh(m, {before.mean_edge_length, 3, true}));
-  const auto after = mesh::measure_quality(m);
+  const auto before = processing::mesh::measure_quality(m);
+  ASSERT_TRUE(processing::mesh::isotropic_remesh(m, {before.mean_edge_length, 3, true}));
+  const auto after = processing::mesh::measure_quality(m);
   EXPECT_GT(after.mean_min_angle_deg, before.mean_min_angle_deg + 5.0);
   EXPECT_EQ(after.edges.boundary, 0u);
   EXPECT_NEAR(after.area, 4.0 * kPi * 49.0, 0.03 * 4.0 * kPi * 49.0);
@@ -318,7 +318,7 @@ TEST(MeshCgal, WholeMeshLoopSubdivisionQuadruplesTheFacesAndRemeshingRaisesTheAn
 // The four panels of a sphere's preview: each a disc of radius 0.47 panel (the model fills 94 % of it),
 // lit from the upper left; the rest the background (30), the gaps between panels 12.
 // `grow`: pixels by which the lit disc is wider (a pixel that any vertex falls in is lit).
-void expect_sphere_discs(const confocal::Picture& pic, std::uint32_t panel, double grow) {
+void expect_sphere_discs(const processing::confocal::Picture& pic, std::uint32_t panel, double grow) {
   constexpr std::uint32_t kGap = 4;
   ASSERT_EQ(pic.width, 2 * panel + 3 * kGap);
   ASSERT_EQ(pic.height, pic.width);
@@ -356,12 +356,12 @@ void expect_sphere_discs(const confocal::Picture& pic, std::uint32_t panel, doub
 TEST(Preview, ASphereIsALitDiscInEachOfTheFourViews) {
   // Faces of three pixels: rasterised and flat shaded.
   const auto m = sphere_mesh({20.2, 19.9, 20.1}, 15.0, 41);
-  expect_sphere_discs(confocal::render_preview(m, 100), 100, 0.0);
+  expect_sphere_discs(processing::confocal::render_preview(m, 100), 100, 0.0);
 }
 
 TEST(Preview, FacesSmallerThanAPixelAreDrawnAsTheirVerticesWithoutGaps) {
   // Faces of 0.57 pixel on screen, with vertex normals as a reconstruction has them: drawn vertex by vertex.
   auto m = sphere_mesh({20.2, 19.9, 20.1}, 15.0, 41);
-  mesh::compute_vertex_normals(m);
-  expect_sphere_discs(confocal::render_preview(m, 18), 18, 0.5);
+  processing::mesh::compute_vertex_normals(m);
+  expect_sphere_discs(processing::confocal::render_preview(m, 18), 18, 0.5);
 }

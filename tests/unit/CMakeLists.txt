@@ -16,7 +16,7 @@ lithoscan_test(acquisition_unit_tests LABEL unit
   DEPS lithoscan::acquisition lithoscan::backends lithoscan::sim_confocal)
 lithoscan_test(processing_unit_tests LABEL unit
   SOURCES test_summary.cpp test_image.cpp test_marching_cubes.cpp test_metrics.cpp
-  DEPS lithoscan::processing_summary lithoscan::formats lithoscan::image lithoscan::mesh lithoscan::metrics
+  DEPS lithoscan::processing_summary lithoscan::formats lithoscan::processing_image lithoscan::processing_mesh lithoscan::processing_metrics
     nlohmann_json::nlohmann_json)
 lithoscan_test(processing_runner_unit_tests LABEL unit
   SOURCES test_processing_runner.cpp
@@ -29,9 +29,9 @@ lithoscan_test(laser_scanner_unit_tests LABEL unit
   DEPS lithoscan::backends lithoscan::sim_laser_scanner lithoscan::formats)
 lithoscan_test(tunnel_unit_tests LABEL unit
   SOURCES test_tunnel_delaunay.cpp test_tunnel_stages.cpp
-  DEPS lithoscan::tunnel lithoscan::formats PNG::PNG)
+  DEPS lithoscan::processing_tunnel lithoscan::formats PNG::PNG)
 # Trace extraction's image stages (no CGAL) against references and OpenCV ximgproc; the slope scene.
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc ximgproc)
 lithoscan_test(traces_unit_tests LABEL unit
   SOURCES test_traces_stages.cpp test_slope_scene.cpp
-  DEPS lithoscan::traces_image lithoscan::sim_slope lithoscan::formats nlohmann_json::nlohmann_json opencv_core opencv_imgproc opencv_ximgproc)
+  DEPS lithoscan::processing_traces_image lithoscan::sim_slope lithoscan::formats nlohmann_json::nlohmann_json opencv_core opencv_imgproc opencv_ximgproc)

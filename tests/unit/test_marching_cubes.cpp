@@ -47,9 +47,9 @@ TEST(MarchingCubes, ASphereComesOutClosedManifoldOutwardAndOnItsSurface) {
   const VoxelSize vox{1.0, 1.0, 1.0};
   const Eigen::Vector3d c(15.3, 14.8, 15.1);
   const auto vol = sphere_volume(32, 10.0, vox, c);
-  const auto m = mesh::marching_cubes(vol.v, vol.w, vol.h, vol.d, vox, 0.0f);
+  const auto m = processing::mesh::marching_cubes(vol.v, vol.w, vol.h, vol.d, vox, 0.0f);
   ASSERT_GT(m.faces.size(), 1000u);
-  const auto q = mesh::measure_quality(m);
+  const auto q = processing::mesh::measure_quality(m);
   EXPECT_EQ(q.edges.boundary, 0u);
   EXPECT_EQ(q.edges.non_manifold, 0u);
   EXPECT_EQ(q.edges.inconsistent, 0u);
@@ -68,7 +68,7 @@ TEST(MarchingCubes, VerticesLieOnGridEdgesAtTheInterpolatedCrossingInMicrometres
   vol.v.resize(std::size_t{9} * 7 * 6);
   for (auto& x : vol.v) x = std::uniform_real_distribution<float>(0.0f, 1.0f)(rng);
   const float iso = 0.6f;
-  const auto m = mesh::marching_cubes(vol.v, vol.w, vol.h, vol.d, vox, iso);
+  const auto m = processing::mesh::marching_cubes(vol.v, vol.w, vol.h, vol.d, vox, iso);
   ASSERT_FALSE(m.vertices.empty());
   auto value = [&](int x, int y, int z) { return vol.v[(static_cast<std::size_t>(z) * 7 + static_cast<std::size_t>(y)) * 9 + static_cast<std::size_t>(x)]; };
   std::size_t centroids = 0;
@@ -111,8 +111,8 @@ TEST(MarchingCubes, RandomFieldsGiveClosedConsistentSurfacesWithoutCracks) {
     for (std::uint32_t z = 1; z + 1 < n; ++z)
       for (std::uint32_t y = 1; y + 1 < n; ++y)
         for (std::uint32_t x = 1; x + 1 < n; ++x) v[(std::size_t{z} * n + y) * n + x] = std::uniform_real_distribution<float>(-1, 1)(rng);
-    const auto m = mesh::marching_cubes(v, n, n, n, {1, 1, 1}, 0.0f);
-    const auto q = mesh::measure_quality(m);
+    const auto m = processing::mesh::marching_cubes(v, n, n, n, {1, 1, 1}, 0.0f);
+    const auto q = processing::mesh::measure_quality(m);
     EXPECT_EQ(q.edges.boundary, 0u) << seed;
     EXPECT_EQ(q.edges.non_manifold, 0u) << seed;
     EXPECT_EQ(q.edges.inconsistent, 0u) << seed;
@@ -123,7 +123,7 @@ TEST(MarchingCubes, RandomFieldsGiveClosedConsistentSurfacesWithoutCracks) {
 TEST(MarchingCubes, StreamingCountsTheInsideVoxelsAndLeavesTheVolumeBoundaryOpen) {
   // A slab of "pore" through the whole volume: its surface is cut by the volume's sides.
   const std::uint32_t n = 10;
-  mesh::StreamingMarchingCubes mc(n, n, {1, 1, 1}, 0.5f);
+  processing::mesh::StreamingMarchingCubes mc(n, n, {1, 1, 1}, 0.5f);
   std::vector<float> slice(n * n);
   for (std::uint32_t z = 0; z < n; ++z) {
     for (std::uint32_t i = 0; i < n * n; ++i) slice[i] = (z >= 3 && z <= 5) ? 1.0f : 0.0f;
@@ -131,8 +131,8 @@ TEST(MarchingCubes, StreamingCountsTheInsideVoxelsAndLeavesTheVolumeBoundaryOpen
   }
   EXPECT_EQ(mc.inside_voxels(), 300u);
   const auto m = mc.take_mesh();
-  mesh::VertexFaces vf(m);
-  const auto loops = mesh::boundary_loops(m, vf);
+  processing::mesh::VertexFaces vf(m);
+  const auto loops = processing::mesh::boundary_loops(m, vf);
   EXPECT_EQ(loops.size(), 2u);  // the top and bottom sheets, each open along the four sides
   for (const auto& p : m.vertices) EXPECT_TRUE(std::fabs(p.z() - 2.5) < 1e-9 || std::fabs(p.z() - 5.5) < 1e-9);
 }
@@ -141,12 +141,12 @@ TEST(MeshOps, VertexNormalsFromTheVertexFaceListsAreTheScatteredOnesToTheBitAndP
   // Large enough (over 4,096 vertices) that the gathering runs on two threads.
   const Eigen::Vector3d c(20.3, 19.8, 20.1);
   const auto vol = sphere_volume(42, 16.0, {1, 1, 1}, c);
-  auto scattered = mesh::marching_cubes(vol.v, vol.w, vol.h, vol.d, {1, 1, 1}, 0.0f);
+  auto scattered = processing::mesh::marching_cubes(vol.v, vol.w, vol.h, vol.d, {1, 1, 1}, 0.0f);
   ASSERT_GT(scattered.vertices.size(), 4096u);
   auto gathered = scattered;
-  mesh::compute_vertex_normals(scattered);
-  const mesh::VertexFaces vf(gathered);
-  mesh::compute_vertex_normals(gathered, &vf);
+  processing::mesh::compute_vertex_normals(scattered);
+  const processing::mesh::VertexFaces vf(gathered);
+  processing::mesh::compute_vertex_normals(gathered, &vf);
   ASSERT_EQ(gathered.normals.size(), scattered.normals.size());
   for (std::size_t v = 0; v < scattered.normals.size(); ++v) {
     ASSERT_EQ(gathered.normals[v], scattered.normals[v]) << "vertex " << v;
@@ -159,7 +159,7 @@ TEST(MeshOps, QualityOfAnEquilateralTriangleIsPerfect) {
   TriangleMesh m;
   m.vertices = {{0, 0, 0}, {1, 0, 0}, {0.5, std::sqrt(3.0) / 2.0, 0}};
   m.faces = {{0, 1, 2}};
-  const auto q = mesh::measure_quality(m);
+  const auto q = processing::mesh::measure_quality(m);
   EXPECT_NEAR(q.min_angle_deg, 60.0, 1e-9);
   EXPECT_NEAR(q.max_aspect_ratio, 1.0, 1e-9);
   EXPECT_EQ(q.edges.boundary, 3u);
@@ -171,7 +171,7 @@ TEST(MeshOps, LoopSubdivisionFollowsEquationSevenOnAnOctahedron) {
   m.vertices = {{1, 0, 0}, {-1, 0, 0}, {0, 1, 0}, {0, -1, 0}, {0, 0, 1}, {0, 0, -1}};
   m.faces = {{0, 2, 4}, {2, 1, 4}, {1, 3, 4}, {3, 0, 4}, {2, 0, 5}, {1, 2, 5}, {3, 1, 5}, {0, 3, 5}};
   std::vector<std::uint8_t> sel(m.faces.size(), 1);
-  const auto rep = mesh::loop_subdivide(m, sel, 1);
+  const auto rep = processing::mesh::loop_subdivide(m, sel, 1);
   EXPECT_EQ(rep.faces_after, 32u);
   EXPECT_EQ(m.vertices.size(), 18u);
   // Valence 4: beta = (5/8 - (3/8 + cos(pi/2)/4)^2) / 4; the neighbours of (1,0,0) sum to 0.
@@ -184,26 +184,26 @@ TEST(MeshOps, LoopSubdivisionFollowsEquationSevenOnAnOctahedron) {
     if ((m.vertices[v] - Eigen::Vector3d(3.0 / 8.0, 3.0 / 8.0, 0.0)).norm() < 1e-12) found = true;
   }
   EXPECT_TRUE(found);
-  const auto q = mesh::measure_quality(m);
+  const auto q = processing::mesh::measure_quality(m);
   EXPECT_EQ(q.edges.boundary, 0u);
   EXPECT_EQ(q.edges.inconsistent, 0u);
 }
 
 TEST(MeshOps, SubdividingARegionKeepsTheMeshConformingAndTheRestInPlace) {
   const auto vol = sphere_volume(24, 8.0, {1, 1, 1}, {11.5, 11.7, 11.2});
-  auto m = mesh::marching_cubes(vol.v, 24, 24, 24, {1, 1, 1}, 0.0f);
+  auto m = processing::mesh::marching_cubes(vol.v, 24, 24, 24, {1, 1, 1}, 0.0f);
   const auto before = m.vertices;
   std::vector<std::uint8_t> sel(m.faces.size(), 0);
   for (std::size_t f = 0; f < m.faces.size(); ++f) sel[f] = m.vertices[m.faces[f][0]].z() > 15.0;
-  mesh::VertexFaces vf0(m);
+  processing::mesh::VertexFaces vf0(m);
   std::vector<std::uint8_t> touches(m.vertices.size(), 0);
   for (std::size_t f = 0; f < m.faces.size(); ++f) {
     if (sel[f]) {
       for (auto v : m.faces[f]) touches[v] = 1;
     }
   }
-  mesh::loop_subdivide(m, sel, 2);
-  const auto q = mesh::measure_quality(m);
+  processing::mesh::loop_subdivide(m, sel, 2);
+  const auto q = processing::mesh::measure_quality(m);
   EXPECT_EQ(q.edges.boundary, 0u);
   EXPECT_EQ(q.edges.non_manifold, 0u);
   EXPECT_EQ(q.edges.inconsistent, 0u);
@@ -223,12 +223,12 @@ TEST(MeshOps, TheFaceEnergyGradientMatchesFiniteDifferences) {
   }};
   const double ma = 0.3, me = 0.8, alpha = 0.2, beta = 0.5, gamma = 1.0;
   auto weighted = [&](const std::array<Eigen::Vector3d, 3>& q) {
-    const auto fe = mesh::detail::face_energy(q[0], q[1], q[2], ma, me, alpha, beta, gamma, nullptr);
+    const auto fe = processing::mesh::detail::face_energy(q[0], q[1], q[2], ma, me, alpha, beta, gamma, nullptr);
     return alpha * fe.area + beta * fe.edge + gamma * fe.angle;
   };
   for (const auto& q : faces) {
     std::array<Eigen::Vector3d, 3> g;
-    const auto fe = mesh::detail::face_energy(q[0], q[1], q[2], ma, me, alpha, beta, gamma, &g);
+    const auto fe = processing::mesh::detail::face_energy(q[0], q[1], q[2], ma, me, alpha, beta, gamma, &g);
     EXPECT_NEAR(fe.normal.norm(), (q[1] - q[0]).cross(q[2] - q[0]).norm(), 1e-12);
     for (std::size_t k = 0; k < 3; ++k) {
       for (int d = 0; d < 3; ++d) {
@@ -250,9 +250,9 @@ TEST(MeshOps, TheFourFaceKernelIsTheAvx2OneWhereverTheProcessorHasAvx2) {
   // then skip, and the optimiser run four times slower).
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
   __builtin_cpu_init();
-  EXPECT_EQ(mesh::detail::faces4_vectorised(), __builtin_cpu_supports("avx2") != 0);
+  EXPECT_EQ(processing::mesh::detail::faces4_vectorised(), __builtin_cpu_supports("avx2") != 0);
 #else
-  EXPECT_FALSE(mesh::detail::faces4_vectorised()) << "this compiler or architecture has no AVX2 kernel in mesh.cpp";
+  EXPECT_FALSE(processing::mesh::detail::faces4_vectorised()) << "this compiler or architecture has no AVX2 kernel in mesh.cpp";
 #endif
 }
 
@@ -261,7 +261,7 @@ TEST(MeshOps, FourFacesAtOnceAgreeWithOneAtATime) {
   // corners (zero area) and one with all three equal. detail::face_energy is the scalar kernel, always;
   // detail::face_energy4 is the AVX2 kernel only where faces4_vectorised() says so: elsewhere it runs
   // the scalar kernel four times, and the comparison would be of a function with itself.
-  if (!mesh::detail::faces4_vectorised()) {
+  if (!processing::mesh::detail::faces4_vectorised()) {
     GTEST_SKIP() << "needs the AVX2 four-face kernel: this processor has no AVX2 or the build has no AVX2 kernel "
                     "(GCC on x86-64 only), so face_energy4 is the scalar kernel here";
   }
@@ -279,11 +279,11 @@ TEST(MeshOps, FourFacesAtOnceAgreeWithOneAtATime) {
   for (std::size_t i = 0; i + 4 <= faces.size(); i += 4) {
     const std::array<std::array<Eigen::Vector3d, 3>, 4> four{faces[i], faces[i + 1], faces[i + 2], faces[i + 3]};
     std::array<std::array<Eigen::Vector3d, 3>, 4> g4;
-    const auto out = mesh::detail::face_energy4(four, ma, me, alpha, beta, gamma, &g4);
+    const auto out = processing::mesh::detail::face_energy4(four, ma, me, alpha, beta, gamma, &g4);
     for (std::size_t l = 0; l < 4; ++l) {
       std::array<Eigen::Vector3d, 3> g;
       const auto& q = four[l];
-      const auto one = mesh::detail::face_energy(q[0], q[1], q[2], ma, me, alpha, beta, gamma, &g);
+      const auto one = processing::mesh::detail::face_energy(q[0], q[1], q[2], ma, me, alpha, beta, gamma, &g);
       auto close = [&](double x, double y) {
         worst = std::max(worst, std::fabs(x - y) / std::max(1.0, std::fabs(y)));
         return std::fabs(x - y) <= 1e-12 * std::max(1.0, std::fabs(y));
@@ -302,12 +302,12 @@ TEST(MeshOps, FourFacesAtOnceAgreeWithOneAtATime) {
 TEST(MeshOps, EnergyOptimisationRaisesTheSmallestAnglesAndStaysOnTheSurface) {
   const Eigen::Vector3d c(12.3, 11.6, 12.2);
   const auto vol = sphere_volume(26, 9.0, {1, 1, 1}, c);
-  auto m = mesh::marching_cubes(vol.v, 26, 26, 26, {1, 1, 1}, 0.0f);
-  const auto q0 = mesh::measure_quality(m);
-  mesh::OptimizeParams p;
-  p.scope = mesh::OptimizeScope::all;
-  const auto rep = mesh::optimize_energy(m, p);
-  const auto q1 = mesh::measure_quality(m);
+  auto m = processing::mesh::marching_cubes(vol.v, 26, 26, 26, {1, 1, 1}, 0.0f);
+  const auto q0 = processing::mesh::measure_quality(m);
+  processing::mesh::OptimizeParams p;
+  p.scope = processing::mesh::OptimizeScope::all;
+  const auto rep = processing::mesh::optimize_energy(m, p);
+  const auto q1 = processing::mesh::measure_quality(m);
   EXPECT_GT(rep.iterations, 0);
   EXPECT_LT(rep.energy_after, rep.energy_before);
   EXPECT_GT(q1.mean_min_angle_deg, q0.mean_min_angle_deg + 3.0);
@@ -325,11 +325,11 @@ TEST(MeshOps, StreamedOptimisationSlabBySlabMendsTheSliversLikeTheWholeMeshOneAn
   const std::uint32_t n = 26;
   const auto vol = sphere_volume(n, 9.0, {1, 1, 1}, c);
   const std::uint32_t depth = 21;  // the sphere reaches z = 23.2: cut at z = 20
-  const auto plain = mesh::marching_cubes(std::span(vol.v).first(std::size_t{n} * n * depth), n, n, depth, {1, 1, 1}, 0.0f);
-  mesh::OptimizeParams p;
-  p.scope = mesh::OptimizeScope::bad_ring;
-  mesh::StreamingOptimizer opt(p, true);
-  mesh::StreamingMarchingCubes mc(n, n, {1, 1, 1}, 0.0f);
+  const auto plain = processing::mesh::marching_cubes(std::span(vol.v).first(std::size_t{n} * n * depth), n, n, depth, {1, 1, 1}, 0.0f);
+  processing::mesh::OptimizeParams p;
+  p.scope = processing::mesh::OptimizeScope::bad_ring;
+  processing::mesh::StreamingOptimizer opt(p, true);
+  processing::mesh::StreamingMarchingCubes mc(n, n, {1, 1, 1}, 0.0f);
   std::array<std::array<std::size_t, 2>, 3> marks{};
   for (std::uint32_t z = 0; z < depth; ++z) {
     mc.add_slice(std::span(vol.v).subspan(std::size_t{z} * n * n, std::size_t{n} * n));
@@ -349,8 +349,8 @@ TEST(MeshOps, StreamedOptimisationSlabBySlabMendsTheSliversLikeTheWholeMeshOneAn
   EXPECT_LT(opt.report().energy_after, opt.report().energy_before);
   // The same mend as the whole-mesh optimisation, within a little.
   auto whole = plain;
-  mesh::optimize_energy(whole, p);
-  const auto q0 = mesh::measure_quality(plain), qs = mesh::measure_quality(streamed), qw = mesh::measure_quality(whole);
+  processing::mesh::optimize_energy(whole, p);
+  const auto q0 = processing::mesh::measure_quality(plain), qs = processing::mesh::measure_quality(streamed), qw = processing::mesh::measure_quality(whole);
   EXPECT_GT(qs.mean_min_angle_deg, q0.mean_min_angle_deg + 3.0);
   EXPECT_GT(qs.mean_min_angle_deg, qw.mean_min_angle_deg - 1.0);
   EXPECT_LT(qs.share_min_angle_below_10, 0.1 * q0.share_min_angle_below_10);
@@ -374,12 +374,12 @@ TEST(MeshOps, CleanUpDropsDegenerateFacesSmallPiecesAndUnusedVertices) {
   m.vertices = {{0, 0, 0}, {1, 0, 0}, {0, 1, 0}, {5, 5, 5}, {2, 0, 0}};
   m.faces = {{0, 1, 2}, {0, 1, 1}, {0, 1, 4}};
   m.colors = {{1, 1, 1}, {2, 2, 2}, {3, 3, 3}, {4, 4, 4}, {5, 5, 5}};
-  EXPECT_EQ(mesh::remove_degenerate_faces(m), 2u);  // a repeated vertex and a collinear triangle
-  const auto map = mesh::remove_unreferenced_vertices(m);
+  EXPECT_EQ(processing::mesh::remove_degenerate_faces(m), 2u);  // a repeated vertex and a collinear triangle
+  const auto map = processing::mesh::remove_unreferenced_vertices(m);
   EXPECT_EQ(m.vertices.size(), 3u);
   EXPECT_EQ(m.colors.size(), 3u);
   EXPECT_EQ(m.colors[2][0], 3);
   EXPECT_EQ(map[3], UINT32_MAX);
-  EXPECT_EQ(mesh::remove_small_components(m, 2), 1u);
+  EXPECT_EQ(processing::mesh::remove_small_components(m, 2), 1u);
   EXPECT_TRUE(m.faces.empty());
 }

@@ -43,7 +43,7 @@ TriangleMesh sphere_mesh(const Eigen::Vector3d& c, double r, std::uint32_t n, do
   for (std::uint32_t z = 0; z < n; ++z)
     for (std::uint32_t y = 0; y < n; ++y)
       for (std::uint32_t x = 0; x < n; ++x) v[(std::size_t{z} * n + y) * n + x] = static_cast<float>(r - (Eigen::Vector3d(x, y, z) * vox - c).norm());
-  return mesh::marching_cubes(v, n, n, n, {vox, vox, vox}, 0.0f);
+  return processing::mesh::marching_cubes(v, n, n, n, {vox, vox, vox}, 0.0f);
 }
 
 }  // namespace
@@ -56,7 +56,7 @@ TEST(Metrics, DistanceToAnEllipsoidMatchesADenseSurfaceSearch) {
     for (int j = 0; j < 10; ++j) {
       const Eigen::Vector3d p = e.center + Eigen::Vector3d(g(rng), g(rng), g(rng));
       Eigen::Vector3d q;
-      const double d = metrics::distance_to_ellipsoid(e, p, &q);
+      const double d = processing::metrics::distance_to_ellipsoid(e, p, &q);
       EXPECT_NEAR(e.implicit(q), 0.0, 1e-9);
       // Brute force over a fine angle grid: never nearer than the exact answer, and close to it.
       double best = 1e300;
@@ -74,7 +74,7 @@ TEST(Metrics, ClosestPointOnATriangleMatchesBarycentricSearch) {
   std::normal_distribution<double> g(0.0, 1.0);
   for (int k = 0; k < 200; ++k) {
     const Eigen::Vector3d a(g(rng), g(rng), g(rng)), b(g(rng), g(rng), g(rng)), c(g(rng), g(rng), g(rng)), p(2 * g(rng), 2 * g(rng), 2 * g(rng));
-    const double d = (metrics::closest_point_on_triangle(p, a, b, c) - p).norm();
+    const double d = (processing::metrics::closest_point_on_triangle(p, a, b, c) - p).norm();
     double best = 1e300;
     for (int i = 0; i <= 200; ++i)
       for (int j = 0; i + j <= 200; ++j) best = std::min(best, (a + (b - a) * (i / 200.0) + (c - a) * (j / 200.0) - p).norm());
@@ -94,13 +94,13 @@ TEST(Metrics, TruthSamplesCoverTheAreaOfTheSurfaceOnceInsideTheVolume) {
   }
   m.extent_um = {30, 30, 30};
   m.build_index();
-  const auto s = metrics::sample_truth_surface(m, 0.2);
+  const auto s = processing::metrics::sample_truth_surface(m, 0.2);
   const double expected = 2.0 * (4.0 * kPi * 25.0 - 2.0 * kPi * 5.0 * 2.0);
   EXPECT_NEAR(s.area(), expected, 0.01 * expected);
   // Cut by the volume: a sphere centred on the z = 0 face keeps half its area.
   auto half = sphere_truth({15, 15, 0}, 5.0, 30);
   // (within half a ring of samples, which the cut may keep or drop)
-  EXPECT_NEAR(metrics::sample_truth_surface(half, 0.2).area(), 2.0 * kPi * 25.0, 0.03 * 2.0 * kPi * 25.0);
+  EXPECT_NEAR(processing::metrics::sample_truth_surface(half, 0.2).area(), 2.0 * kPi * 25.0, 0.03 * 2.0 * kPi * 25.0);
 }
 
 TEST(Metrics, TheDistanceToTheTruthIsToTheUnionsBoundaryInsideOverlappingPoresToo) {
@@ -125,8 +125,8 @@ TEST(Metrics, TheDistanceToTheTruthIsToTheUnionsBoundaryInsideOverlappingPoresTo
   m.build_index(3.0);
   const Eigen::Vector3d p(22, 20, 20);
   ASSERT_EQ(m.candidates(p).size(), 3u);  // the disk's box holds p
-  const auto samples = metrics::sample_truth_surface(m, 0.25);
-  const metrics::TruthDistance to_truth(m, samples);
+  const auto samples = processing::metrics::sample_truth_surface(m, 0.25);
+  const processing::metrics::TruthDistance to_truth(m, samples);
   const auto hit = to_truth.query(p);
   EXPECT_NEAR(hit.distance, std::sqrt(21.0), 0.2);
   EXPECT_NE(hit.ellipsoid, 2);
@@ -139,7 +139,7 @@ TEST(Metrics, AFaithfulSphereScoresNearlyPerfectAndAShiftedOneDoesNot) {
   const Eigen::Vector3d c(16.2, 15.7, 16.4);
   const auto truth = sphere_truth(c, 10.0, 40.0);
   const auto mesh = sphere_mesh(c, 10.0, 34, 1.0);
-  const auto good = metrics::evaluate(mesh, truth, {});
+  const auto good = processing::metrics::evaluate(mesh, truth, {});
   EXPECT_GT(good.precision, 0.999);
   EXPECT_GT(good.recall, 0.999);
   EXPECT_GT(good.f_score, 0.999);
@@ -151,7 +151,7 @@ TEST(Metrics, AFaithfulSphereScoresNearlyPerfectAndAShiftedOneDoesNot) {
   // sphere, so the share within tau = 1 um is tau / s = 2/3 (uniform in cos theta) and the mean is s / 2.
   auto shifted = mesh;
   for (auto& v : shifted.vertices) v.x() += 1.5;
-  const auto bad = metrics::evaluate(shifted, truth, {});
+  const auto bad = processing::metrics::evaluate(shifted, truth, {});
   EXPECT_NEAR(bad.precision, 2.0 / 3.0, 0.03);
   EXPECT_NEAR(bad.recall, 2.0 / 3.0, 0.03);
   EXPECT_NEAR(bad.mean_abs_um, 0.75, 0.1);
@@ -163,7 +163,7 @@ TEST(Metrics, AMissingHalfHalvesRecallButNotPrecision) {
   const auto truth = sphere_truth(c, 10.0, 40.0);
   auto mesh = sphere_mesh(c, 10.0, 34, 1.0);
   std::erase_if(mesh.faces, [&](const std::array<std::uint32_t, 3>& f) { return mesh.vertices[f[0]].z() > c.z(); });
-  const auto m = metrics::evaluate(mesh, truth, {});
+  const auto m = processing::metrics::evaluate(mesh, truth, {});
   EXPECT_GT(m.precision, 0.999);
   // Half the sphere, plus the band within tau of the cut: 1/2 + tau / (2 R).
   EXPECT_NEAR(m.recall, 0.55, 0.02);

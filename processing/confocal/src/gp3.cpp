@@ -9,7 +9,7 @@
 
 #include "lithoscan/processing/confocal.hpp"
 
-namespace lithoscan::confocal {
+namespace lithoscan::processing::confocal {
 
 nlohmann::json Gp3Params::to_json() const {
   return {{"search_radius_um", search_radius_um}, {"mu", mu}, {"max_neighbours", max_neighbours},
@@ -69,4 +69,4 @@ Result<TriangleMesh> greedy_projection(const PointCloud& points, const Gp3Params
   return out;
 }
 
-}  // namespace lithoscan::confocal
+}  // namespace lithoscan::processing::confocal

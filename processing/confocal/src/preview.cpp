@@ -9,7 +9,7 @@
 #include "lithoscan/core/parallel.hpp"
 #include "lithoscan/processing/confocal.hpp"
 
-namespace lithoscan::confocal {
+namespace lithoscan::processing::confocal {
 namespace {
 
 // Rows of the rotation: screen right, screen down, away from the viewer.
@@ -170,4 +170,4 @@ Picture render_preview(const TriangleMesh& mesh, std::uint32_t panel) {
   return pic;
 }
 
-}  // namespace lithoscan::confocal
+}  // namespace lithoscan::processing::confocal

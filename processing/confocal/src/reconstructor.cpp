@@ -21,7 +21,7 @@
 #include "lithoscan/processing/confocal.hpp"
 #include "lithoscan/processing/marching_cubes.hpp"
 
-namespace lithoscan::confocal {
+namespace lithoscan::processing::confocal {
 namespace {
 
 using Clock = std::chrono::steady_clock;
@@ -776,4 +776,4 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   return out;
 }
 
-}  // namespace lithoscan::confocal
+}  // namespace lithoscan::processing::confocal

@@ -9,7 +9,7 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
 
-namespace lithoscan::image {
+namespace lithoscan::processing::image {
 namespace {
 
 using Clock = std::chrono::steady_clock;
@@ -240,4 +240,4 @@ double otsu_threshold(std::span<const float> values, float lo, float hi, int bin
   return otsu_threshold(hist, lo_d, static_cast<double>(hi));
 }
 
-}  // namespace lithoscan::image
+}  // namespace lithoscan::processing::image

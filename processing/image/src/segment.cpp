@@ -10,7 +10,7 @@
 
 #include "lithoscan/core/parallel.hpp"
 
-namespace lithoscan::image {
+namespace lithoscan::processing::image {
 namespace {
 
 constexpr int kHistBins = 4096;
@@ -645,4 +645,4 @@ nlohmann::json Segmenter::summary() const {
   return j;
 }
 
-}  // namespace lithoscan::image
+}  // namespace lithoscan::processing::image

@@ -21,7 +21,7 @@
 #include "lithoscan/core/log.hpp"
 #include "lithoscan/processing/mesh.hpp"
 
-namespace lithoscan::mesh {
+namespace lithoscan::processing::mesh {
 namespace {
 
 using Kernel = CGAL::Exact_predicates_inexact_constructions_kernel;
@@ -384,4 +384,4 @@ Result<void> isotropic_remesh(TriangleMesh& m, const RemeshParams& p) {
   return {};
 }
 
-}  // namespace lithoscan::mesh
+}  // namespace lithoscan::processing::mesh

@@ -9,7 +9,7 @@
 
 #include <Eigen/Geometry>
 
-namespace lithoscan::mesh {
+namespace lithoscan::processing::mesh {
 namespace {
 
 // Corner i of a cube is at (i & 1, (i >> 1) & 1, (i >> 2) & 1).
@@ -427,4 +427,4 @@ TriangleMesh marching_cubes(std::span<const float> volume, std::uint32_t width, 
   return mc.take_mesh();
 }
 
-}  // namespace lithoscan::mesh
+}  // namespace lithoscan::processing::mesh

@@ -14,7 +14,7 @@
 
 #include "lithoscan/core/parallel.hpp"
 
-namespace lithoscan::mesh {
+namespace lithoscan::processing::mesh {
 namespace {
 
 constexpr double kPi = 3.14159265358979323846;
@@ -1440,4 +1440,4 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
   seconds_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
 }
 
-}  // namespace lithoscan::mesh
+}  // namespace lithoscan::processing::mesh

@@ -12,7 +12,7 @@
 
 #include "lithoscan/core/parallel.hpp"
 
-namespace lithoscan::metrics {
+namespace lithoscan::processing::metrics {
 namespace {
 
 constexpr double kPi = 3.14159265358979323846;
@@ -495,4 +495,4 @@ Metrics evaluate(const TriangleMesh& model, const PoreModel& truth_in, const Met
   return m;
 }
 
-}  // namespace lithoscan::metrics
+}  // namespace lithoscan::processing::metrics

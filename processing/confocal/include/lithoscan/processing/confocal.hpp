@@ -29,7 +29,7 @@
 #include "lithoscan/processing/metrics.hpp"
 #include "lithoscan/processing/segment.hpp"
 
-namespace lithoscan::confocal {
+namespace lithoscan::processing::confocal {
 
 enum class SurfaceMethod : std::uint8_t { mc, gp3 };
 enum class Optimizer : std::uint8_t { energy, remesh };
@@ -146,4 +146,4 @@ struct Picture {
 };
 Picture render_preview(const TriangleMesh& mesh, std::uint32_t panel_px = 480);
 
-}  // namespace lithoscan::confocal
+}  // namespace lithoscan::processing::confocal

@@ -12,7 +12,7 @@
 #include "lithoscan/core/error.hpp"
 #include "lithoscan/core/frame.hpp"
 
-namespace lithoscan::image {
+namespace lithoscan::processing::image {
 
 // A single-channel float image, rows top to bottom. Values keep the unit of their source (DN) unless
 // a function says otherwise.
@@ -106,4 +106,4 @@ double otsu_threshold(std::span<const float> values, float lo, float hi, int bin
 // Otsu on a ready histogram (bin centres at lo + (i + 0.5) (hi - lo) / bins).
 double otsu_threshold(std::span<const double> histogram, double lo, double hi);
 
-}  // namespace lithoscan::image
+}  // namespace lithoscan::processing::image

@@ -25,7 +25,7 @@
 
 #include "lithoscan/processing/image.hpp"
 
-namespace lithoscan::image {
+namespace lithoscan::processing::image {
 
 enum class SegmentMethod : std::uint8_t { adaptive, threshold, global_otsu };
 
@@ -122,4 +122,4 @@ class ThinStructureBoost {
   std::size_t emitted_ = 0, pushed_ = 0;
 };
 
-}  // namespace lithoscan::image
+}  // namespace lithoscan::processing::image

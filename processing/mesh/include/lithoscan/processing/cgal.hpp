@@ -16,7 +16,7 @@
 #include "lithoscan/core/geometry.hpp"
 #include "lithoscan/processing/mesh.hpp"
 
-namespace lithoscan::mesh {
+namespace lithoscan::processing::mesh {
 
 enum class HoleWeights : std::uint8_t {
   cgal,   // CGAL's fairing (cotangent Laplacian, continuity 1) positions the new vertices
@@ -66,4 +66,4 @@ struct RemeshParams {
 // CGAL isotropic remeshing (split, collapse, flip, tangential relaxation, projection).
 Result<void> isotropic_remesh(TriangleMesh& mesh, const RemeshParams& params);
 
-}  // namespace lithoscan::mesh
+}  // namespace lithoscan::processing::mesh

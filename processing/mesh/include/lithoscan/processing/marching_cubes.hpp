@@ -19,7 +19,7 @@
 #include "lithoscan/core/frame.hpp"
 #include "lithoscan/core/geometry.hpp"
 
-namespace lithoscan::mesh {
+namespace lithoscan::processing::mesh {
 
 class StreamingMarchingCubes {
  public:
@@ -80,4 +80,4 @@ class StreamingMarchingCubes {
 TriangleMesh marching_cubes(std::span<const float> volume, std::uint32_t width, std::uint32_t height, std::uint32_t depth,
                             VoxelSize voxel, float iso);
 
-}  // namespace lithoscan::mesh
+}  // namespace lithoscan::processing::mesh

@@ -18,7 +18,7 @@
 
 #include "lithoscan/core/geometry.hpp"
 
-namespace lithoscan::mesh {
+namespace lithoscan::processing::mesh {
 
 // Vertex -> incident faces, compressed (faces of vertex v are faces[offsets[v] .. offsets[v + 1])).
 struct VertexFaces {
@@ -197,4 +197,4 @@ class StreamingOptimizer {
   std::shared_ptr<Scratch> scratch_;
 };
 
-}  // namespace lithoscan::mesh
+}  // namespace lithoscan::processing::mesh

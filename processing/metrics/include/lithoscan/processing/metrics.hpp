@@ -15,7 +15,7 @@
 #include "lithoscan/core/geometry.hpp"
 #include "lithoscan/models/pore_model.hpp"
 
-namespace lithoscan::metrics {
+namespace lithoscan::processing::metrics {
 
 // Exact unsigned distance from p to the surface of e; `nearest` receives the closest surface point.
 double distance_to_ellipsoid(const Ellipsoid& e, const Eigen::Vector3d& p, Eigen::Vector3d* nearest = nullptr);
@@ -99,4 +99,4 @@ struct Metrics {
 
 Metrics evaluate(const TriangleMesh& model, const PoreModel& truth, const MetricsParams& params = {});
 
-}  // namespace lithoscan::metrics
+}  // namespace lithoscan::processing::metrics
