@@ -229,10 +229,10 @@ int main(int argc, char** argv) {
              alpha, ours_pts.size());
   nlohmann::json mj = nlohmann::json::array();
   for (const auto& m : mrows) {
-    const auto mr = check_manifold(m.mesh);
-    const auto q = face_quality(m.mesh);
+    const auto mr = processing::mesh::check_manifold(m.mesh);
+    const auto q = processing::mesh::measure_quality(m.mesh, nullptr, {.distribution = true});
     fmt::print("| {} | {:.3f} | {} | {} | {} | {} | {} | {:.3f} | {:.1f} |\n", m.name, m.seconds, m.mesh.faces.size(), mr.non_manifold_edges,
-               mr.non_manifold_vertices, mr.inconsistent_edges, mr.boundary_edges, q.radius_ratio_mean, q.below_20deg_pct);
+               mr.non_manifold_vertices, mr.inconsistent_edges, mr.boundary_edges, q.radius_ratio_mean, 100.0 * q.share_min_angle_below_20);
     mj.push_back({{"method", m.name}, {"median_s", m.seconds}, {"manifold", mr.to_json()}, {"quality", q.to_json()},
                   {"interior_facets", m.interior}});
   }

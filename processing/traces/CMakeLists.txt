@@ -21,4 +21,4 @@ set_source_files_properties(src/rgf.cpp PROPERTIES COMPILE_OPTIONS "-fno-trappin
 lithoscan_module(processing_traces
   SOURCES src/mesh.cpp src/cgal_bridge.cpp src/pipeline.cpp src/outputs.cpp src/memory.cpp src/compare.cpp
   PUBLIC_DEPS lithoscan::processing_traces_image lithoscan::processing lithoscan::core nlohmann_json::nlohmann_json
-  PRIVATE_DEPS lithoscan::formats CGAL::CGAL CGAL::Eigen3_support fmt::fmt)
+  PRIVATE_DEPS lithoscan::processing_mesh lithoscan::formats CGAL::CGAL CGAL::Eigen3_support fmt::fmt)

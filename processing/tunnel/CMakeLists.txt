@@ -2,6 +2,6 @@
 # lithoscan::processing_tunnel: paper 001 (tunnel over/under-excavation maps and coloured meshes). Our own code end
 # to end (no PCL or CGAL in the product: the peers are measured in bench/).
 lithoscan_module(processing_tunnel
-  SOURCES src/stages.cpp src/delaunay.cpp src/surface.cpp src/kdtree.cpp src/sections.cpp src/consumer.cpp src/live.cpp
+  SOURCES src/stages.cpp src/delaunay.cpp src/surface.cpp src/sections.cpp src/consumer.cpp src/live.cpp
   PUBLIC_DEPS lithoscan::processing lithoscan::core lithoscan::models
-  PRIVATE_DEPS lithoscan::formats)
+  PRIVATE_DEPS lithoscan::processing_mesh lithoscan::formats)

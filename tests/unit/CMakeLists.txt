@@ -15,7 +15,7 @@ lithoscan_test(acquisition_unit_tests LABEL unit
   SOURCES test_plan.cpp test_validation.cpp test_phantom.cpp
   DEPS lithoscan::acquisition lithoscan::backends lithoscan::sim_confocal)
 lithoscan_test(processing_unit_tests LABEL unit
-  SOURCES test_summary.cpp test_image.cpp test_marching_cubes.cpp test_metrics.cpp
+  SOURCES test_summary.cpp test_image.cpp test_marching_cubes.cpp test_mesh_toolkit.cpp test_metrics.cpp
   DEPS lithoscan::processing_summary lithoscan::formats lithoscan::processing_image lithoscan::processing_mesh lithoscan::processing_metrics
     nlohmann_json::nlohmann_json)
 lithoscan_test(processing_runner_unit_tests LABEL unit
@@ -29,7 +29,7 @@ lithoscan_test(laser_scanner_unit_tests LABEL unit
   DEPS lithoscan::backends lithoscan::sim_laser_scanner lithoscan::formats)
 lithoscan_test(tunnel_unit_tests LABEL unit
   SOURCES test_tunnel_delaunay.cpp test_tunnel_stages.cpp
-  DEPS lithoscan::processing_tunnel lithoscan::formats PNG::PNG)
+  DEPS lithoscan::processing_tunnel lithoscan::processing_mesh lithoscan::formats PNG::PNG)
 # Trace extraction's image stages (no CGAL) against references and OpenCV ximgproc; the slope scene.
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc ximgproc)
 lithoscan_test(traces_unit_tests LABEL unit

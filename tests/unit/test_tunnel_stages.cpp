@@ -12,7 +12,7 @@
 
 #include "lithoscan/core/files.hpp"
 #include "lithoscan/formats/point_cloud_io.hpp"
-#include "lithoscan/processing/tunnel/kdtree.hpp"
+#include "lithoscan/processing/mesh.hpp"
 #include "lithoscan/processing/tunnel/sections.hpp"
 #include "lithoscan/processing/tunnel/stages.hpp"
 #include "lithoscan/processing/tunnel/surface.hpp"
@@ -133,27 +133,6 @@ TEST(ColourRamp, FollowsThePapersAnchorsAndRobustLimitsIgnoreOutliers) {
   EXPECT_GT(robust.min, -0.11);
 }
 
-TEST(KdTree, NearestNeighboursMatchBruteForce) {
-  std::mt19937_64 rng(3);
-  std::uniform_real_distribution<double> u(-10, 10);
-  std::vector<Eigen::Vector3d> pts;
-  for (int i = 0; i < 3000; ++i) pts.emplace_back(u(rng) + 5e5, u(rng) + 4e6, u(rng));
-  const KdTree tree(pts);
-  for (int q = 0; q < 200; ++q) {
-    const Eigen::Vector3d x(u(rng) + 5e5, u(rng) + 4e6, u(rng));
-    for (std::size_t k : {1u, 3u, 8u}) {
-      std::uint32_t idx[16];
-      float d2[16];
-      ASSERT_EQ(tree.knn(x, k, idx, d2), k);
-      std::vector<std::pair<double, std::uint32_t>> all;
-      for (std::uint32_t i = 0; i < pts.size(); ++i) all.emplace_back((pts[i] - x).squaredNorm(), i);
-      std::partial_sort(all.begin(), all.begin() + static_cast<std::ptrdiff_t>(k), all.end());
-      for (std::size_t j = 0; j < k; ++j) EXPECT_NEAR(d2[j], all[j].first, 1e-3 * (1 + all[j].first)) << j;
-      EXPECT_EQ(idx[0], all[0].second);
-    }
-  }
-}
-
 namespace {
 
 struct Sheet {
@@ -195,7 +174,7 @@ TEST(Surface, AlphaSurfaceOfAScannedWallIsAManifoldFacingTheAxisOnTheSurface) {
   prm.optimize = false;
   const auto r = reconstruct_surface(in, prm);
   ASSERT_GT(r.mesh.faces.size(), sh.pts.size());
-  const auto m = check_manifold(r.mesh);
+  const auto m = processing::mesh::check_manifold(r.mesh);
   EXPECT_TRUE(m.manifold()) << m.to_json().dump();
   EXPECT_EQ(m.boundary_edges > 0, true);
   // Normals face the axis; face centres lie on the sampled surface (within the chord error).
@@ -212,7 +191,7 @@ TEST(Surface, AlphaSurfaceOfAScannedWallIsAManifoldFacingTheAxisOnTheSurface) {
   EXPECT_EQ(inward, r.mesh.faces.size());
   // The area is the developed area of the sampled band (about 20 m x the arc length).
   const double arc = 5.0 * (std::numbers::pi - 2 * std::asin(-0.6) - 0.04);
-  EXPECT_NEAR(face_quality(r.mesh).area_m2, 20.0 * arc, 0.03 * 20.0 * arc);
+  EXPECT_NEAR(processing::mesh::measure_quality(r.mesh).area, 20.0 * arc, 0.03 * 20.0 * arc);
 }
 
 TEST(Surface, OptimisationFillsScanShadowsAndLeavesOpeningsOpen) {
@@ -227,11 +206,12 @@ TEST(Surface, OptimisationFillsScanShadowsAndLeavesOpeningsOpen) {
   const auto filled = reconstruct_surface(in, prm);
   EXPECT_EQ(filled.holes_filled, 1u);
   EXPECT_GT(filled.inserted_points, 20u);
-  const double area_before = face_quality(before.mesh).area_m2, area_after = face_quality(filled.mesh).area_m2;
+  const double area_before = processing::mesh::measure_quality(before.mesh).area;
+  const double area_after = processing::mesh::measure_quality(filled.mesh).area;
   // The gap is 0.8 m x 0.75 m; the hole reaches to the nearest samples around it (spacing 0.1 m).
   EXPECT_NEAR(area_after - area_before, 0.9 * 0.8, 0.12);
-  EXPECT_TRUE(check_manifold(filled.mesh).manifold());
-  EXPECT_LT(check_manifold(filled.mesh).boundary_edges, check_manifold(before.mesh).boundary_edges);
+  EXPECT_TRUE(processing::mesh::check_manifold(filled.mesh).manifold());
+  EXPECT_LT(processing::mesh::check_manifold(filled.mesh).boundary_edges, processing::mesh::check_manifold(before.mesh).boundary_edges);
   // With points seen beyond the design in the gap (a niche), the hole stays open.
   EvidenceGrid ev;
   ev.s0 = 0, ev.u0 = 0, ev.cell = 0.25, ev.ns = 80, ev.nu = 100;
@@ -244,22 +224,7 @@ TEST(Surface, OptimisationFillsScanShadowsAndLeavesOpeningsOpen) {
   const auto open = reconstruct_surface(in, prm);
   EXPECT_EQ(open.holes_filled, 0u);
   EXPECT_EQ(open.holes_open_openings, 1u);
-  EXPECT_NEAR(face_quality(open.mesh).area_m2, area_before, 1e-6);
-}
-
-TEST(Surface, ManifoldCheckFindsTheDefectsOfAlphaComplexes) {
-  TriangleMesh m;
-  m.vertices = {{0, 0, 0}, {1, 0, 0}, {0, 1, 0}, {0, -1, 0}, {0, 0, 1}, {-1, 0, 0}, {-1, -1, 0}};
-  m.faces = {{0, 1, 2}, {1, 0, 3}};
-  EXPECT_TRUE(check_manifold(m).manifold());
-  m.faces.push_back({0, 1, 4});  // a third face on edge 0-1
-  EXPECT_EQ(check_manifold(m).non_manifold_edges, 1u);
-  m.faces = {{0, 1, 2}, {0, 1, 3}};  // both faces run 0 -> 1
-  EXPECT_EQ(check_manifold(m).inconsistent_edges, 1u);
-  m.faces = {{0, 1, 2}, {0, 5, 6}};  // two fans touching at vertex 0
-  EXPECT_EQ(check_manifold(m).non_manifold_vertices, 1u);
-  m.faces = {{0, 1, 2}, {2, 0, 1}};
-  EXPECT_EQ(check_manifold(m).duplicate_faces, 1u);
+  EXPECT_NEAR(processing::mesh::measure_quality(open.mesh).area, area_before, 1e-6);
 }
 
 TEST(Sections, AConstantOverbreakGivesItsAreaAndVolumePerStep) {

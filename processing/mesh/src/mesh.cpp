@@ -45,7 +45,7 @@ struct EdgeAround {
 };
 // `faces`: every face of v. A vertex has a handful of neighbours: they are merged by a linear search and
 // then put in order of w by insertion (the order makes sums over them, as in eq. 7, reproducible).
-void edges_around(const TriangleMesh& m, std::span<const std::uint32_t> faces, std::uint32_t v, std::vector<EdgeAround>& out) {
+void edges_around(std::span<const Face> mesh_faces, std::span<const std::uint32_t> faces, std::uint32_t v, std::vector<EdgeAround>& out) {
   out.clear();
   auto add = [&](std::uint32_t w, std::int32_t dir) {
     for (auto& e : out) {
@@ -58,7 +58,7 @@ void edges_around(const TriangleMesh& m, std::span<const std::uint32_t> faces, s
     out.push_back({w, 1, dir});
   };
   for (auto f : faces) {
-    const auto& t = m.faces[f];
+    const auto& t = mesh_faces[f];
     const int i = t[0] == v ? 0 : t[1] == v ? 1 : 2;
     add(t[static_cast<std::size_t>((i + 1) % 3)], 1);
     add(t[static_cast<std::size_t>((i + 2) % 3)], -1);
@@ -70,17 +70,23 @@ void edges_around(const TriangleMesh& m, std::span<const std::uint32_t> faces, s
     out[j] = e;
   }
 }
+void edges_around(std::span<const Face> mesh_faces, const VertexFaces& vf, std::uint32_t v, std::vector<EdgeAround>& out) {
+  edges_around(mesh_faces, vf.of(v), v, out);
+}
+void edges_around(const TriangleMesh& m, std::span<const std::uint32_t> faces, std::uint32_t v, std::vector<EdgeAround>& out) {
+  edges_around(std::span<const Face>(m.faces), faces, v, out);
+}
 void edges_around(const TriangleMesh& m, const VertexFaces& vf, std::uint32_t v, std::vector<EdgeAround>& out) {
-  edges_around(m, vf.of(v), v, out);
+  edges_around(std::span<const Face>(m.faces), vf.of(v), v, out);
 }
 
 // Counts the edges from v to its neighbours w > v into c (so each edge once over all vertices) and calls
 // on_boundary(w, dir_sum) for those of one face. Returns whether any edge of v has other than two faces.
 // (Inlined: as a call it made the Topology pass 5 % slower in bench_confocal's BM_Topology.)
 template <class OnBoundary>
-__attribute__((always_inline)) inline bool tally_edges(const TriangleMesh& m, const VertexFaces& vf, std::uint32_t v,
+__attribute__((always_inline)) inline bool tally_edges(std::span<const Face> faces, const VertexFaces& vf, std::uint32_t v,
                                                        std::vector<EdgeAround>& around, EdgeCounts& c, OnBoundary&& on_boundary) {
-  edges_around(m, vf, v, around);
+  edges_around(faces, vf, v, around);
   bool open = false;
   for (const auto& e : around) {
     if (e.faces != 2) open = true;
@@ -103,24 +109,65 @@ void add(EdgeCounts& total, const EdgeCounts& c) {
   total.inconsistent += c.inconsistent;
 }
 
-double triangle_area(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) {
-  return 0.5 * (b - a).cross(c - a).norm();
-}
+// The fans of faces around a vertex v: its faces (local indices into `fs`, v's faces) joined through
+// their edges (v, w) where join(w, n) says so, n being how many of v's faces hold w. Reused from vertex
+// to vertex (the scratch arrays stay allocated).
+struct Fans {
+  std::vector<std::pair<std::uint32_t, std::uint32_t>> ends;  // (other vertex, local face)
+  std::vector<std::uint32_t> parent;
 
+  std::uint32_t find(std::uint32_t x) {
+    while (parent[x] != x) x = parent[x] = parent[parent[x]];
+    return x;
+  }
+  template <class Join>
+  void build(std::span<const Face> faces, std::span<const std::uint32_t> fs, std::uint32_t v, Join&& join) {
+    ends.clear();
+    for (std::uint32_t k = 0; k < fs.size(); ++k) {
+      for (auto w : faces[fs[k]]) {
+        if (w != v) ends.emplace_back(w, k);
+      }
+    }
+    std::sort(ends.begin(), ends.end());
+    parent.resize(fs.size());
+    std::iota(parent.begin(), parent.end(), 0u);
+    for (std::size_t j = 0; j < ends.size();) {
+      std::size_t e = j + 1;
+      while (e < ends.size() && ends[e].first == ends[j].first) ++e;
+      if (join(ends[j].first, e - j)) {
+        for (std::size_t k = j + 1; k < e; ++k) parent[find(ends[k].second)] = find(ends[j].second);
+      }
+      j = e;
+    }
+  }
+};
 
 }  // namespace
 
-VertexFaces::VertexFaces(const TriangleMesh& m) {
+double triangle_area(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) noexcept {
+  return 0.5 * (b - a).cross(c - a).norm();
+}
+
+double circumradius(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) noexcept {
+  const double la = (b - c).norm(), lb = (c - a).norm(), lc = (a - b).norm();
+  const double area2 = (b - a).cross(c - a).norm();  // twice the area
+  if (area2 <= 0.0) return std::numeric_limits<double>::infinity();
+  return la * lb * lc / (2.0 * area2);
+}
+
+VertexFaces::VertexFaces(const TriangleMesh& m) : VertexFaces(m.vertices.size(), m.faces) {}
+
+VertexFaces::VertexFaces(std::size_t vertex_count, std::span<const Face> mesh_faces) {
   // The faces are split into a few contiguous parts, each counted and filled on its own thread; part p's
   // faces of a vertex go after those of parts before it, so each list is in face order as a serial pass
   // would leave it.
-  const std::size_t nv = m.vertices.size(), nf = m.faces.size();
+  const std::size_t nv = vertex_count, nf = mesh_faces.size();
   const std::size_t parts = nf < 200000 ? 1 : std::max<std::size_t>(1, default_worker_count());
   const std::size_t step = (nf + parts - 1) / parts;
   std::vector<std::vector<std::uint32_t>> cursor(parts, std::vector<std::uint32_t>(nv, 0));
   parallel_for(0, parts, [&](std::size_t p) {
     for (std::size_t i = p * step; i < std::min(nf, (p + 1) * step); ++i) {
-      for (auto v : m.faces[i]) ++cursor[p][v];
+      for (auto v : mesh_faces[i]) ++cursor[p][v];
     }
   });
   offsets.assign(nv + 1, 0);
@@ -137,18 +184,20 @@ VertexFaces::VertexFaces(const TriangleMesh& m) {
   faces.resize(pos);
   parallel_for(0, parts, [&](std::size_t p) {
     for (std::size_t i = p * step; i < std::min(nf, (p + 1) * step); ++i) {
-      for (auto v : m.faces[i]) faces[cursor[p][v]++] = static_cast<std::uint32_t>(i);
+      for (auto v : mesh_faces[i]) faces[cursor[p][v]++] = static_cast<std::uint32_t>(i);
     }
   });
 }
 
-EdgeCounts count_edges(const TriangleMesh& m, const VertexFaces& vf) {
-  const std::size_t n = m.vertices.size();
+EdgeCounts count_edges(const TriangleMesh& m, const VertexFaces& vf) { return count_edges(m.faces, vf); }
+
+EdgeCounts count_edges(std::span<const Face> faces, const VertexFaces& vf) {
+  const std::size_t n = vf.offsets.empty() ? 0 : vf.offsets.size() - 1;
   std::vector<EdgeCounts> partial(block_count(n));
   for_blocks(n, [&](std::size_t lo, std::size_t hi, std::size_t b) {
     std::vector<EdgeAround> around;
     EdgeCounts c;  // on the stack: partial[b] and partial[b + 1] share a cache line
-    for (std::size_t v = lo; v < hi; ++v) tally_edges(m, vf, static_cast<std::uint32_t>(v), around, c, [](std::uint32_t, std::int32_t) {});
+    for (std::size_t v = lo; v < hi; ++v) tally_edges(faces, vf, static_cast<std::uint32_t>(v), around, c, [](std::uint32_t, std::int32_t) {});
     partial[b] = c;
   });
   EdgeCounts total;
@@ -156,8 +205,10 @@ EdgeCounts count_edges(const TriangleMesh& m, const VertexFaces& vf) {
   return total;
 }
 
-Topology::Topology(const TriangleMesh& m) : vf(m) {
-  const std::size_t n = m.vertices.size();
+Topology::Topology(const TriangleMesh& m) : Topology(m.vertices.size(), m.faces) {}
+
+Topology::Topology(std::size_t vertex_count, std::span<const Face> faces) : vf(vertex_count, faces) {
+  const std::size_t n = vertex_count;
   on_boundary.assign(n, 0);
   const std::size_t nb = block_count(n);
   std::vector<EdgeCounts> partial(nb);
@@ -168,7 +219,7 @@ Topology::Topology(const TriangleMesh& m) : vf(m) {
     std::vector<std::array<std::uint32_t, 2>> open_edges;
     for (std::size_t i = lo; i < hi; ++i) {
       const auto v = static_cast<std::uint32_t>(i);
-      const bool open = tally_edges(m, vf, v, around, c, [&](std::uint32_t w, std::int32_t dir_sum) {
+      const bool open = tally_edges(faces, vf, v, around, c, [&](std::uint32_t w, std::int32_t dir_sum) {
         open_edges.push_back(dir_sum > 0 ? std::array<std::uint32_t, 2>{v, w} : std::array<std::uint32_t, 2>{w, v});
       });
       if (open) on_boundary[v] = 1;
@@ -214,11 +265,158 @@ std::vector<std::vector<std::uint32_t>> boundary_loops(const TriangleMesh& m, co
   return boundary_loops(Topology(m));
 }
 
-Quality measure_quality(const TriangleMesh& m, const Topology* topology) {
+nlohmann::json ManifoldReport::to_json() const {
+  return {{"faces", faces},
+          {"vertices_used", vertices_used},
+          {"boundary_edges", boundary_edges},
+          {"interior_edges", interior_edges},
+          {"non_manifold_edges", non_manifold_edges},
+          {"inconsistently_oriented_edges", inconsistent_edges},
+          {"non_manifold_vertices", non_manifold_vertices},
+          {"duplicate_faces", duplicate_faces},
+          {"degenerate_faces", degenerate_faces},
+          {"manifold", manifold()}};
+}
+
+ManifoldReport check_manifold(const TriangleMesh& m, const Topology* topology) {
+  return check_manifold(m.vertices.size(), m.faces, topology);
+}
+
+ManifoldReport check_manifold(std::size_t vertex_count, std::span<const Face> all_faces, const Topology* topology) {
+  ManifoldReport r;
+  r.faces = all_faces.size();
+  auto repeated = [](const Face& t) { return t[0] == t[1] || t[1] == t[2] || t[0] == t[2]; };
+  r.degenerate_faces = static_cast<std::uint64_t>(std::count_if(all_faces.begin(), all_faces.end(), repeated));
+  // Faces with a repeated vertex are no part of any edge or fan: the figures are those of the others.
+  std::vector<Face> kept;
+  std::span<const Face> faces = all_faces;
+  if (r.degenerate_faces > 0) {
+    kept.reserve(all_faces.size() - r.degenerate_faces);
+    for (const auto& t : all_faces) {
+      if (!repeated(t)) kept.push_back(t);
+    }
+    faces = kept;
+    topology = nullptr;
+  }
+  std::optional<Topology> own;
+  if (!topology) topology = &own.emplace(vertex_count, faces);
+  const EdgeCounts& c = topology->counts;
+  r.boundary_edges = c.boundary;
+  r.non_manifold_edges = c.non_manifold;
+  r.interior_edges = c.edges - c.boundary - c.non_manifold;
+  r.inconsistent_edges = c.inconsistent;
+  std::vector<Face> sorted(faces.begin(), faces.end());
+  for (auto& t : sorted) std::sort(t.begin(), t.end());
+  std::sort(sorted.begin(), sorted.end());
+  for (std::size_t i = 1; i < sorted.size(); ++i) r.duplicate_faces += sorted[i] == sorted[i - 1] ? 1 : 0;
+  // Fans around each vertex: its faces, joined through the edges (v, w) that have exactly two faces (the
+  // faces around a manifold vertex form one path or cycle).
+  const VertexFaces& vf = topology->vf;
+  struct Acc {
+    std::uint64_t used = 0, pinched = 0;
+  };
+  std::vector<Acc> partial(block_count(vertex_count));
+  for_blocks(vertex_count, [&](std::size_t lo, std::size_t hi, std::size_t b) {
+    Acc a;
+    Fans fan;
+    for (std::size_t i = lo; i < hi; ++i) {
+      const auto v = static_cast<std::uint32_t>(i);
+      const auto fs = vf.of(v);
+      if (fs.empty()) continue;
+      ++a.used;
+      if (fs.size() < 2) continue;
+      fan.build(faces, fs, v, [](std::uint32_t, std::size_t n) { return n == 2; });
+      std::size_t fans = 0;
+      for (std::uint32_t k = 0; k < fs.size(); ++k) fans += fan.find(k) == k ? 1 : 0;
+      if (fans > 1) ++a.pinched;
+    }
+    partial[b] = a;
+  });
+  for (const auto& a : partial) {
+    r.vertices_used += a.used;
+    r.non_manifold_vertices += a.pinched;
+  }
+  return r;
+}
+
+FaceComponents face_components(std::span<const Face> faces, const VertexFaces& vf) {
+  FaceComponents out;
+  out.of_face.assign(faces.size(), kNone);
+  std::vector<std::uint32_t> stack;
+  for (std::size_t seed = 0; seed < faces.size(); ++seed) {
+    if (out.of_face[seed] != kNone) continue;
+    const auto c = static_cast<std::uint32_t>(out.count++);
+    out.of_face[seed] = c;
+    stack.assign(1, static_cast<std::uint32_t>(seed));
+    while (!stack.empty()) {
+      const auto f = stack.back();
+      stack.pop_back();
+      const auto& t = faces[f];
+      for (std::size_t k = 0; k < 3; ++k) {
+        const auto a = t[k], b = t[(k + 1) % 3];
+        for (const auto g : vf.of(a)) {  // the faces on edge (a, b), in face order
+          const auto& u = faces[g];
+          if (out.of_face[g] == kNone && (u[0] == b || u[1] == b || u[2] == b)) {
+            out.of_face[g] = c;
+            stack.push_back(g);
+          }
+        }
+      }
+    }
+  }
+  return out;
+}
+
+std::vector<std::uint32_t> split_fans(std::size_t vertex_count, std::vector<Face>& faces, std::span<const std::uint32_t> candidates,
+                                      std::span<const std::uint64_t> seams) {
+  std::vector<std::uint64_t> cut(seams.begin(), seams.end());
+  std::sort(cut.begin(), cut.end());
+  cut.erase(std::unique(cut.begin(), cut.end()), cut.end());
+  std::vector<std::uint32_t> todo(candidates.begin(), candidates.end());
+  for (auto e : cut) {
+    todo.push_back(static_cast<std::uint32_t>(e >> 32));
+    todo.push_back(static_cast<std::uint32_t>(e & 0xffffffffu));
+  }
+  std::sort(todo.begin(), todo.end());
+  todo.erase(std::unique(todo.begin(), todo.end()), todo.end());
+  const VertexFaces vf(vertex_count, faces);
+  std::vector<std::uint32_t> copies, copy_of;
+  Fans fan;
+  for (const auto v : todo) {
+    if (v >= vertex_count) continue;
+    const auto fs = vf.of(v);
+    if (fs.size() < 2) continue;
+    // (A face's other corners may be copies of split vertices by now; two faces on one edge (v, w) are in
+    // one fan of w, so they hold the same copy.)
+    fan.build(faces, fs, v, [&](std::uint32_t w, std::size_t) { return !std::binary_search(cut.begin(), cut.end(), edge_key(v, w)); });
+    // The fan of the first face keeps v; the others, in the order of their first face, get copies.
+    copy_of.assign(fs.size(), kNone);
+    bool first = true;
+    for (std::uint32_t k = 0; k < fs.size(); ++k) {
+      const auto r = fan.find(k);
+      if (copy_of[r] == kNone) {
+        copy_of[r] = first ? v : static_cast<std::uint32_t>(vertex_count + copies.size());
+        if (!first) copies.push_back(v);
+        first = false;
+      }
+      for (auto& x : faces[fs[k]]) {
+        if (x == v) x = copy_of[r];
+      }
+    }
+  }
+  return copies;
+}
+
+Quality measure_quality(const TriangleMesh& m, const Topology* topology, QualityOptions options) {
   Quality q;
   q.vertices = m.vertices.size();
   q.faces = m.faces.size();
   if (m.faces.empty()) return q;
+  std::vector<float> ratio, min_angle;  // per face, with options.distribution
+  if (options.distribution) {
+    ratio.resize(m.faces.size());
+    min_angle.resize(m.faces.size());
+  }
   struct Acc {
     double min_angle = 180.0, sum_min = 0.0, max_ar = 0.0, sum_ar = 0.0, area = 0.0, edge_len = 0.0;
     std::uint64_t below10 = 0, below20 = 0, degenerate = 0, counted = 0;
@@ -236,14 +434,21 @@ Quality measure_quality(const TriangleMesh& m, const Topology* topology) {
       const double area = triangle_area(p0, p1, p2);
       a.edge_len += l0 + l1 + l2;
       a.area += area;
+      if (options.distribution) {
+        const double per = l1 + l2 + l0;
+        ratio[i] = static_cast<float>(l0 > 0 && l1 > 0 && l2 > 0 && per > 0 ? 16.0 * area * area / (l1 * l2 * l0 * per) : 0.0);
+      }
       if (!(area > 1e-12 * (l0 * l0 + l1 * l1 + l2 * l2)) || f[0] == f[1] || f[1] == f[2] || f[0] == f[2]) {
         ++a.degenerate;
         a.min_angle = 0.0;
+        if (options.distribution) min_angle[i] = 0.0f;
         continue;
       }
       // The smallest angle is opposite the shortest edge (law of cosines).
-      const double la = std::min({l0, l1, l2}), lc = std::max({l0, l1, l2}), lb = l0 + l1 + l2 - la - lc;
+      const double la = std::min({l0, l1, l2}), lc = std::max({l0, l1, l2});
+      const double lb = std::max(std::min(l0, l1), std::min(std::max(l0, l1), l2));  // the middle one
       const double mn = std::acos(std::clamp((lb * lb + lc * lc - la * la) / (2.0 * lb * lc), -1.0, 1.0)) * 180.0 / kPi;
+      if (options.distribution) min_angle[i] = static_cast<float>(mn);
       const double inradius = 2.0 * area / (l0 + l1 + l2);
       const double ar = std::max({l0, l1, l2}) / (2.0 * std::sqrt(3.0) * inradius);
       a.min_angle = std::min(a.min_angle, mn);
@@ -296,12 +501,22 @@ Quality measure_quality(const TriangleMesh& m, const Topology* topology) {
   if (!topology) topology = &own.emplace(m);
   q.edges = topology->counts;
   q.boundary_loops = q.edges.boundary ? boundary_loops(*topology).size() : 0;
+  if (options.distribution) {
+    q.distribution = true;
+    double sum = 0.0;  // in face order
+    for (float r : ratio) sum += static_cast<double>(r);
+    q.radius_ratio_mean = sum / static_cast<double>(ratio.size());
+    std::nth_element(ratio.begin(), ratio.begin() + static_cast<std::ptrdiff_t>(ratio.size() / 20), ratio.end());
+    q.radius_ratio_p05 = static_cast<double>(ratio[ratio.size() / 20]);
+    std::nth_element(min_angle.begin(), min_angle.begin() + static_cast<std::ptrdiff_t>(min_angle.size() / 2), min_angle.end());
+    q.median_min_angle_deg = static_cast<double>(min_angle[min_angle.size() / 2]);
+  }
   return q;
 }
 
 nlohmann::json Quality::to_json() const {
   auto finite = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr); };
-  return {{"vertices", vertices},
+  nlohmann::json j = {{"vertices", vertices},
           {"faces", faces},
           {"min_angle_deg", min_angle_deg},
           {"mean_min_angle_deg", mean_min_angle_deg},
@@ -318,6 +533,12 @@ nlohmann::json Quality::to_json() const {
           {"boundary_loops", boundary_loops},
           {"area", area},
           {"mean_edge_length", mean_edge_length}};
+  if (distribution) {
+    j["radius_ratio_mean"] = radius_ratio_mean;
+    j["radius_ratio_p05"] = radius_ratio_p05;
+    j["median_min_angle_deg"] = median_min_angle_deg;
+  }
+  return j;
 }
 
 std::size_t remove_degenerate_faces(TriangleMesh& m, double min_area) {
@@ -400,6 +621,32 @@ std::size_t remove_small_components(TriangleMesh& m, std::size_t min_faces) {
   return c.remove_small(m, min_faces);
 }
 
+std::vector<Eigen::Vector3d> vertex_normal_sums(std::span<const Eigen::Vector3d> vertices, std::span<const Face> faces,
+                                                NormalWeights weights) {
+  std::vector<Eigen::Vector3d> acc(vertices.size(), Eigen::Vector3d::Zero());
+  for (const auto& f : faces) {
+    const Eigen::Vector3d& a = vertices[f[0]];
+    const Eigen::Vector3d& b = vertices[f[1]];
+    const Eigen::Vector3d& c = vertices[f[2]];
+    Eigen::Vector3d n = (b - a).cross(c - a);
+    if (weights == NormalWeights::area) {
+      acc[f[0]] += n;
+      acc[f[1]] += n;
+      acc[f[2]] += n;
+      continue;
+    }
+    if (n.norm() < 1e-300) continue;
+    n.normalize();
+    const std::array<const Eigen::Vector3d*, 3> p{&a, &b, &c};
+    for (std::size_t k = 0; k < 3; ++k) {
+      const Eigen::Vector3d u = *p[(k + 1) % 3] - *p[k];
+      const Eigen::Vector3d w = *p[(k + 2) % 3] - *p[k];
+      acc[f[k]] += std::atan2(u.cross(w).norm(), u.dot(w)) * n;
+    }
+  }
+  return acc;
+}
+
 void compute_vertex_normals(TriangleMesh& m, const VertexFaces* vf) {
   auto face_normal = [&](const std::array<std::uint32_t, 3>& f) -> Eigen::Vector3d {
     return (m.vertices[f[1]] - m.vertices[f[0]]).cross(m.vertices[f[2]] - m.vertices[f[0]]);
@@ -419,13 +666,7 @@ void compute_vertex_normals(TriangleMesh& m, const VertexFaces* vf) {
     });
     return;
   }
-  std::vector<Eigen::Vector3d> acc(m.vertices.size(), Eigen::Vector3d::Zero());
-  for (const auto& f : m.faces) {
-    const Eigen::Vector3d n = face_normal(f);
-    acc[f[0]] += n;
-    acc[f[1]] += n;
-    acc[f[2]] += n;
-  }
+  const auto acc = vertex_normal_sums(m.vertices, m.faces, NormalWeights::area);
   m.normals.resize(m.vertices.size());
   parallel_for(0, m.vertices.size(), [&](std::size_t v) { m.normals[v] = unit(acc[v]); });
 }
@@ -435,9 +676,6 @@ void compute_vertex_normals(TriangleMesh& m, const VertexFaces* vf) {
 
 namespace {
 
-std::uint64_t edge_key(std::uint32_t a, std::uint32_t b) {
-  return a < b ? (std::uint64_t{a} << 32) | b : (std::uint64_t{b} << 32) | a;
-}
 
 double loop_beta(std::size_t n) {
   const double c = 3.0 / 8.0 + 0.25 * std::cos(2.0 * kPi / static_cast<double>(n));

@@ -5,7 +5,6 @@
 #include <cmath>
 #include <numeric>
 #include <queue>
-#include <unordered_map>
 
 #include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
@@ -14,17 +13,15 @@
 
 #include "cgal_bridge.hpp"
 #include "lithoscan/core/log.hpp"
+#include "lithoscan/processing/mesh.hpp"
 #include "lithoscan/processing/traces/stages.hpp"
 
 namespace lithoscan::processing::traces {
 namespace {
 
-std::uint64_t edge_key(std::uint32_t a, std::uint32_t b) {
-  if (a > b) std::swap(a, b);
-  return (static_cast<std::uint64_t>(a) << 32) | b;
-}
+using mesh::edge_key;
+using mesh::triangle_area;
 
-double tri_area(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) { return 0.5 * (b - a).cross(c - a).norm(); }
 double tri_area2(const Eigen::Vector2d& a, const Eigen::Vector2d& b, const Eigen::Vector2d& c) {
   const Eigen::Vector2d u = b - a, v = c - a;
   return 0.5 * (u.x() * v.y() - u.y() * v.x());
@@ -74,22 +71,7 @@ LocalFrame fit_plane(const std::vector<Eigen::Vector3d>& points) {
 }
 
 void compute_vertex_normals(WorkMesh& mesh) {
-  std::vector<Eigen::Vector3d> acc(mesh.vertices.size(), Eigen::Vector3d::Zero());
-  for (const auto& f : mesh.faces) {
-    const Eigen::Vector3d& a = mesh.vertices[f[0]];
-    const Eigen::Vector3d& b = mesh.vertices[f[1]];
-    const Eigen::Vector3d& c = mesh.vertices[f[2]];
-    Eigen::Vector3d n = (b - a).cross(c - a);
-    if (n.norm() < 1e-300) continue;
-    n.normalize();
-    const std::array<const Eigen::Vector3d*, 3> p{&a, &b, &c};
-    for (int k = 0; k < 3; ++k) {
-      const Eigen::Vector3d u = (*p[static_cast<std::size_t>((k + 1) % 3)] - *p[static_cast<std::size_t>(k)]);
-      const Eigen::Vector3d v = (*p[static_cast<std::size_t>((k + 2) % 3)] - *p[static_cast<std::size_t>(k)]);
-      const double angle = std::atan2(u.cross(v).norm(), u.dot(v));
-      acc[f[static_cast<std::size_t>(k)]] += angle * n;
-    }
-  }
+  const auto acc = mesh::vertex_normal_sums(mesh.vertices, mesh.faces, mesh::NormalWeights::angle);
   mesh.normals.resize(mesh.vertices.size());
   for (std::size_t i = 0; i < acc.size(); ++i) {
     Eigen::Vector3d n = acc[i];
@@ -202,7 +184,7 @@ Distortion measure_distortion(const WorkMesh& mesh, const std::vector<Eigen::Vec
   Distortion d;
   double a3 = 0, a2 = 0;
   for (const auto& f : mesh.faces) {
-    a3 += tri_area(mesh.vertices[f[0]], mesh.vertices[f[1]], mesh.vertices[f[2]]);
+    a3 += triangle_area(mesh.vertices[f[0]], mesh.vertices[f[1]], mesh.vertices[f[2]]);
     a2 += std::abs(tri_area2(uv[f[0]], uv[f[1]], uv[f[2]]));
   }
   const double scale = a2 > 0 ? a3 / a2 : 1.0;  // compare shapes, not the overall scale
@@ -277,7 +259,7 @@ Result<std::vector<Eigen::Vector2d>> lscm(const WorkMesh& mesh) {
   // the map keeps the face upright.
   double a3 = 0, a2 = 0;
   for (const auto& f : mesh.faces) {
-    a3 += tri_area(mesh.vertices[f[0]], mesh.vertices[f[1]], mesh.vertices[f[2]]);
+    a3 += triangle_area(mesh.vertices[f[0]], mesh.vertices[f[1]], mesh.vertices[f[2]]);
     a2 += tri_area2(uv[f[0]], uv[f[1]], uv[f[2]]);
   }
   if (a2 == 0) return fail(Errc::invalid_argument, "LSCM produced a degenerate map");
@@ -315,62 +297,25 @@ Result<std::vector<Eigen::Vector2d>> lscm(const WorkMesh& mesh) {
 
 namespace {
 
-// Edge -> the faces on it.
-struct EdgeFaces {
-  std::int64_t f0 = -1, f1 = -1;
-  int count = 0;
-};
-
-// Keeps only the largest connected component (by area); returns the number of faces removed.
-std::size_t keep_largest_component(WorkMesh& mesh, const std::unordered_map<std::uint64_t, EdgeFaces>& edges) {
+// Keeps only the largest connected component (through shared edges, by area); returns the number of
+// faces removed.
+std::size_t keep_largest_component(WorkMesh& mesh, const mesh::VertexFaces& vf) {
   const std::size_t nf = mesh.faces.size();
-  std::vector<std::int64_t> comp(nf, -1);
-  std::vector<double> area;
-  for (std::size_t s = 0; s < nf; ++s) {
-    if (comp[s] >= 0) continue;
-    const auto c = static_cast<std::int64_t>(area.size());
-    area.push_back(0);
-    std::vector<std::size_t> stack{s};
-    comp[s] = c;
-    while (!stack.empty()) {
-      const std::size_t f = stack.back();
-      stack.pop_back();
-      const auto& t = mesh.faces[f];
-      area.back() += tri_area(mesh.vertices[t[0]], mesh.vertices[t[1]], mesh.vertices[t[2]]);
-      for (int k = 0; k < 3; ++k) {
-        const auto& e = edges.at(edge_key(t[static_cast<std::size_t>(k)], t[static_cast<std::size_t>((k + 1) % 3)]));
-        for (std::int64_t g : {e.f0, e.f1}) {
-          if (g >= 0 && comp[static_cast<std::size_t>(g)] < 0) {
-            comp[static_cast<std::size_t>(g)] = c;
-            stack.push_back(static_cast<std::size_t>(g));
-          }
-        }
-      }
-    }
+  const auto comp = mesh::face_components(mesh.faces, vf);
+  std::vector<double> area(comp.count, 0.0);
+  for (std::size_t f = 0; f < nf; ++f) {
+    const auto& t = mesh.faces[f];
+    area[comp.of_face[f]] += triangle_area(mesh.vertices[t[0]], mesh.vertices[t[1]], mesh.vertices[t[2]]);
   }
-  const auto best = static_cast<std::int64_t>(std::max_element(area.begin(), area.end()) - area.begin());
+  const auto best = static_cast<std::uint32_t>(std::max_element(area.begin(), area.end()) - area.begin());
   std::vector<std::array<std::uint32_t, 3>> kept;
   kept.reserve(nf);
   for (std::size_t f = 0; f < nf; ++f) {
-    if (comp[f] == best) kept.push_back(mesh.faces[f]);
+    if (comp.of_face[f] == best) kept.push_back(mesh.faces[f]);
   }
   const std::size_t removed = nf - kept.size();
   mesh.faces = std::move(kept);
   return removed;
-}
-
-std::unordered_map<std::uint64_t, EdgeFaces> build_edges(const WorkMesh& mesh) {
-  std::unordered_map<std::uint64_t, EdgeFaces> edges;
-  edges.reserve(mesh.faces.size() * 2);
-  for (std::size_t f = 0; f < mesh.faces.size(); ++f) {
-    const auto& t = mesh.faces[f];
-    for (int k = 0; k < 3; ++k) {
-      auto& e = edges[edge_key(t[static_cast<std::size_t>(k)], t[static_cast<std::size_t>((k + 1) % 3)])];
-      (e.count == 0 ? e.f0 : e.f1) = static_cast<std::int64_t>(f);
-      ++e.count;
-    }
-  }
-  return edges;
 }
 
 // Shortest edge paths (Dijkstra over edge lengths) from `sources` to `target`; returns the edges.
@@ -406,57 +351,13 @@ std::vector<std::uint64_t> shortest_path(const WorkMesh& mesh, const std::vector
 }
 
 // Cuts the mesh open along `seams`: every vertex on a seam (and every vertex in `also`) gets one copy
-// per fan of faces between seam (or border) edges around it. With no seams this splits "bow-tie"
-// vertices, where two fans of faces touch in a vertex only, into one vertex per fan.
+// per fan of faces between seam (or border) edges around it (mesh::split_fans); copies keep the normal
+// and colour of their vertex.
 void cut_along(WorkMesh& mesh, const std::vector<std::uint64_t>& seams, const std::vector<std::uint32_t>& also = {}) {
-  std::unordered_map<std::uint64_t, bool> is_seam;
-  for (auto e : seams) is_seam[e] = true;
-  std::unordered_map<std::uint32_t, std::vector<std::size_t>> fans;  // seam vertex -> its faces
-  for (auto e : seams) {
-    fans.try_emplace(static_cast<std::uint32_t>(e >> 32));
-    fans.try_emplace(static_cast<std::uint32_t>(e & 0xffffffffu));
-  }
-  for (auto v : also) fans.try_emplace(v);
-  for (std::size_t f = 0; f < mesh.faces.size(); ++f) {
-    for (auto v : mesh.faces[f]) {
-      auto it = fans.find(v);
-      if (it != fans.end()) it->second.push_back(f);
-    }
-  }
-  for (auto& [v, faces] : fans) {
-    // Union-find over this vertex's faces joined by non-seam edges through v.
-    std::vector<std::size_t> parent(faces.size());
-    std::iota(parent.begin(), parent.end(), 0);
-    auto find = [&](std::size_t x) {
-      while (parent[x] != x) x = parent[x] = parent[parent[x]];
-      return x;
-    };
-    std::unordered_map<std::uint64_t, std::size_t> first_face_on_edge;
-    for (std::size_t i = 0; i < faces.size(); ++i) {
-      const auto& t = mesh.faces[faces[i]];
-      for (auto w : t) {
-        if (w == v) continue;
-        const auto key = edge_key(v, w);
-        if (is_seam.count(key)) continue;
-        auto [it, fresh] = first_face_on_edge.try_emplace(key, i);
-        if (!fresh) parent[find(i)] = find(it->second);
-      }
-    }
-    std::unordered_map<std::size_t, std::uint32_t> copy_of_root;
-    for (std::size_t i = 0; i < faces.size(); ++i) {
-      const std::size_t r = find(i);
-      auto [it, fresh] = copy_of_root.try_emplace(r, v);
-      if (fresh && copy_of_root.size() > 1) {
-        const auto nv = static_cast<std::uint32_t>(mesh.vertices.size());
-        mesh.vertices.push_back(mesh.vertices[v]);
-        mesh.normals.push_back(mesh.normals[v]);
-        if (!mesh.colours.empty()) mesh.colours.push_back(mesh.colours[v]);
-        it->second = nv;
-      }
-      for (auto& w : mesh.faces[faces[i]]) {
-        if (w == v) w = it->second;
-      }
-    }
+  for (const auto v : mesh::split_fans(mesh.vertices.size(), mesh.faces, also, seams)) {
+    mesh.vertices.push_back(mesh.vertices[v]);
+    mesh.normals.push_back(mesh.normals[v]);
+    if (!mesh.colours.empty()) mesh.colours.push_back(mesh.colours[v]);
   }
 }
 
@@ -487,69 +388,50 @@ Result<UvMap> unwrap(WorkMesh& mesh, const UnwrapParams& params) {
   out.reason = params.method == UnwrapMethod::lscm ? "requested"
                : pd.flipped_faces > 0 ? fmt::format("planar projection folds {} triangles over", pd.flipped_faces)
                                       : fmt::format("planar area stretch {:.3f} > {:.2f}", pd.area_ratio_mean, params.max_planar_stretch);
-  auto edges = build_edges(mesh);
-  for (const auto& [k, e] : edges) {
-    if (e.count > 2) return fail(Errc::invalid_argument, "the mesh is not a manifold (an edge has {} faces): it cannot be unwrapped", e.count);
+  {
+    const mesh::Topology topology(mesh.vertices.size(), mesh.faces);
+    if (topology.counts.non_manifold > 0) {
+      return fail(Errc::invalid_argument, "the mesh is not a manifold ({} edges have more than two faces): it cannot be unwrapped",
+                  topology.counts.non_manifold);
+    }
+    out.dropped_faces = keep_largest_component(mesh, topology.vf);
   }
-  out.dropped_faces = keep_largest_component(mesh, edges);
-  edges = build_edges(mesh);
+  mesh::Topology topology(mesh.vertices.size(), mesh.faces);
   {
     // Vertices with more than two border edges join fans that touch in the vertex only (gaps in a
     // triangulated scan leave them): give each fan its own vertex so that the mesh is a manifold.
-    std::unordered_map<std::uint32_t, int> border_degree;
-    for (const auto& [k, e] : edges) {
-      if (e.count != 1) continue;
-      ++border_degree[static_cast<std::uint32_t>(k >> 32)];
-      ++border_degree[static_cast<std::uint32_t>(k & 0xffffffffu)];
+    std::vector<std::uint32_t> border_degree(mesh.vertices.size(), 0);
+    for (const auto& e : topology.boundary_edges) {
+      ++border_degree[e[0]];
+      ++border_degree[e[1]];
     }
     std::vector<std::uint32_t> pinched;
-    for (const auto& [v, d] : border_degree)
-      if (d > 2) pinched.push_back(v);
+    for (std::uint32_t v = 0; v < border_degree.size(); ++v) {
+      if (border_degree[v] > 2) pinched.push_back(v);
+    }
     if (!pinched.empty()) {
       cut_along(mesh, {}, pinched);
-      edges = build_edges(mesh);
+      topology = mesh::Topology(mesh.vertices.size(), mesh.faces);
     }
   }
   // Topology of the component: chi = V - E + F = 2 - 2g - b.
   std::vector<std::vector<std::uint32_t>> adjacency(mesh.vertices.size());
   std::vector<char> used(mesh.vertices.size(), 0);
-  for (const auto& [k, e] : edges) {
-    const auto a = static_cast<std::uint32_t>(k >> 32), b = static_cast<std::uint32_t>(k & 0xffffffffu);
-    adjacency[a].push_back(b);
-    adjacency[b].push_back(a);
-    used[a] = used[b] = 1;
-  }
-  std::vector<std::vector<std::uint32_t>> loops;
-  {
-    std::unordered_map<std::uint32_t, std::vector<std::uint32_t>> border_adj;
-    for (const auto& [k, e] : edges) {
-      if (e.count != 1) continue;
-      const auto a = static_cast<std::uint32_t>(k >> 32), b = static_cast<std::uint32_t>(k & 0xffffffffu);
-      border_adj[a].push_back(b);
-      border_adj[b].push_back(a);
-    }
-    std::unordered_map<std::uint32_t, bool> seen;
-    for (const auto& [start, nb] : border_adj) {
-      if (seen[start]) continue;
-      std::vector<std::uint32_t> loop;
-      std::vector<std::uint32_t> stack{start};
-      seen[start] = true;
-      while (!stack.empty()) {
-        const auto v = stack.back();
-        stack.pop_back();
-        loop.push_back(v);
-        for (auto w : border_adj[v]) {
-          if (!seen[w]) {
-            seen[w] = true;
-            stack.push_back(w);
-          }
-        }
+  for (std::uint32_t v = 0; v < mesh.vertices.size(); ++v) {
+    for (const auto f : topology.vf.of(v)) {
+      for (const auto w : mesh.faces[f]) {
+        if (w != v) adjacency[v].push_back(w);
       }
-      loops.push_back(std::move(loop));
     }
+    std::sort(adjacency[v].begin(), adjacency[v].end());
+    adjacency[v].erase(std::unique(adjacency[v].begin(), adjacency[v].end()), adjacency[v].end());
+    used[v] = adjacency[v].empty() ? 0 : 1;
   }
+  // Border loops, longest first (ties in the order found).
+  auto loops = mesh::boundary_loops(topology);
+  std::stable_sort(loops.begin(), loops.end(), [](const auto& x, const auto& y) { return x.size() > y.size(); });
   const auto V = static_cast<long long>(std::count(used.begin(), used.end(), 1));
-  const auto E = static_cast<long long>(edges.size());
+  const auto E = static_cast<long long>(topology.counts.edges);
   const auto F = static_cast<long long>(mesh.faces.size());
   const long long b = static_cast<long long>(loops.size());
   const long long chi = V - E + F;
@@ -581,7 +463,6 @@ Result<UvMap> unwrap(WorkMesh& mesh, const UnwrapParams& params) {
     seams = shortest_path(mesh, adjacency, {a}, c);
   } else if (b > 1) {
     // Holes: cut from every inner loop to the longest one so that the component becomes a disk.
-    std::sort(loops.begin(), loops.end(), [](const auto& x, const auto& y) { return x.size() > y.size(); });
     std::vector<std::uint32_t> sources = loops.front();
     for (std::size_t l = 1; l < loops.size(); ++l) {
       auto path = shortest_path(mesh, adjacency, sources, loops[l].front());

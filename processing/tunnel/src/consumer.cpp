@@ -13,7 +13,8 @@
 #include "lithoscan/core/version.hpp"
 #include "lithoscan/formats/ply.hpp"
 #include "lithoscan/formats/point_cloud_io.hpp"
-#include "lithoscan/processing/tunnel/kdtree.hpp"
+#include "lithoscan/processing/mesh.hpp"
+#include "lithoscan/processing/mesh/kdtree.hpp"
 #include "lithoscan/processing/tunnel/tunnel.hpp"
 
 namespace lithoscan::processing::tunnel {
@@ -21,6 +22,17 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 double since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+
+// The report's mesh quality, under the names and units it has always had.
+nlohmann::json face_quality_json(const mesh::Quality& q) {
+  return {{"faces", q.faces},
+          {"radius_ratio_mean", q.radius_ratio_mean},
+          {"radius_ratio_p05", q.radius_ratio_p05},
+          {"min_angle_median_deg", q.median_min_angle_deg},
+          {"faces_with_angle_below_20deg_pct", 100.0 * q.share_min_angle_below_20},
+          {"faces_with_angle_below_10deg_pct", 100.0 * q.share_min_angle_below_10},
+          {"area_m2", q.area}};
+}
 
 const char* anchor_name(VoxelAnchor a) { return a == VoxelAnchor::origin ? "origin" : "bounding_box"; }
 
@@ -42,8 +54,8 @@ Result<void> validate(const TunnelParams& p) {
   if (!(p.ramp_low_pct >= 0.0 && p.ramp_low_pct < p.ramp_high_pct && p.ramp_high_pct <= 100.0)) {
     return fail(Errc::invalid_argument, "--robust-limits needs 0 <= low < high <= 100 (got {:g} and {:g})", p.ramp_low_pct, p.ramp_high_pct);
   }
-  if (p.colour_neighbours < 1 || p.colour_neighbours > static_cast<int>(KdTree::kMaxK)) {
-    return fail(Errc::invalid_argument, "--colour-neighbours must be between 1 and {}", KdTree::kMaxK);
+  if (p.colour_neighbours < 1 || p.colour_neighbours > static_cast<int>(mesh::KdTree::kMaxK)) {
+    return fail(Errc::invalid_argument, "--colour-neighbours must be between 1 and {}", mesh::KdTree::kMaxK);
   }
   return {};
 }
@@ -249,14 +261,14 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
     tell("mesh", 1.0, fmt::format("{} faces", surface.mesh.faces.size()));
     if (prm.colour_mesh && !surface.mesh.vertices.empty()) {
       t0 = Clock::now();
-      const KdTree tree(rendered.points);
+      const mesh::KdTree tree(rendered.points);
       auto& mesh = surface.mesh;
       mesh.colors.resize(mesh.vertices.size());
       const auto k = static_cast<std::size_t>(prm.colour_neighbours);
       parallel_for(
           0, mesh.vertices.size(),
           [&](std::size_t v) {
-            std::uint32_t idx[KdTree::kMaxK];
+            std::uint32_t idx[mesh::KdTree::kMaxK];
             const std::size_t found = tree.knn(mesh.vertices[v], k, idx, nullptr);
             int r = 0, g = 0, b = 0;
             for (std::size_t j = 0; j < found; ++j) {
@@ -281,8 +293,9 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
     timings["write_mesh_s"] = since(t0);
     report_map_from_mesh = st.map.fill_from_mesh(surface.mesh, surface.mesh.scalars.at("deviation"));
     mesh_json = surface.to_json();
-    mesh_json["manifold"] = check_manifold(surface.mesh).to_json();
-    mesh_json["quality"] = face_quality(surface.mesh).to_json();
+    const mesh::Topology topology(surface.mesh);
+    mesh_json["manifold"] = mesh::check_manifold(surface.mesh, &topology).to_json();
+    mesh_json["quality"] = face_quality_json(mesh::measure_quality(surface.mesh, &topology, {.distribution = true}));
   }
 
   // Sections and the map.

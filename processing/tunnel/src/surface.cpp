@@ -10,6 +10,7 @@
 #include <Eigen/Geometry>
 
 #include "lithoscan/core/parallel.hpp"
+#include "lithoscan/processing/mesh.hpp"
 
 namespace lithoscan::processing::tunnel {
 namespace {
@@ -32,13 +33,6 @@ void EvidenceGrid::mark(double s, double u) noexcept {
   const int i = static_cast<int>(std::floor((s - s0) / cell)), j = static_cast<int>(std::floor((u - u0) / cell));
   if (i < 0 || j < 0 || i >= ns || j >= nu) return;
   outside[static_cast<std::size_t>(i) * static_cast<std::size_t>(nu) + static_cast<std::size_t>(j)] = 1;
-}
-
-double circumradius(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) noexcept {
-  const double la = (b - c).norm(), lb = (c - a).norm(), lc = (a - b).norm();
-  const double area2 = (b - a).cross(c - a).norm();  // twice the area
-  if (area2 <= 0.0) return std::numeric_limits<double>::infinity();
-  return la * lb * lc / (2.0 * area2);
 }
 
 nlohmann::json SurfaceResult::to_json() const {
@@ -149,7 +143,7 @@ std::vector<Tri> primary_triangles(const Domain& dom, const Delaunay2D& dt, std:
   }
   parallel_for(0, tris.size(), [&](std::size_t i) {
     auto& tr = tris[i];
-    tr.r3 = circumradius(pts[tr.v[0]], pts[tr.v[1]], pts[tr.v[2]]);
+    tr.r3 = mesh::circumradius(pts[tr.v[0]], pts[tr.v[1]], pts[tr.v[2]]);
   });
   return tris;
 }
@@ -334,196 +328,16 @@ SurfaceResult reconstruct_surface(const SurfaceInput& in, const SurfaceParams& p
   {
     // Bow-tie vertices (two fans of faces meeting at one vertex: where two alpha-rejected triangles touch
     // at a corner) become one vertex per fan, so that even the plain alpha surface is a 2-manifold.
-    const std::size_t nv = mesh.vertices.size();
-    std::vector<std::vector<std::uint32_t>> incident(nv);
-    for (std::size_t f = 0; f < mesh.faces.size(); ++f) {
-      for (auto v : mesh.faces[f]) incident[v].push_back(static_cast<std::uint32_t>(f));
-    }
-    for (std::size_t v = 0; v < nv; ++v) {
-      const auto& fs = incident[v];
-      if (fs.size() < 2) continue;
-      // Union faces around v that share an edge (v, w).
-      std::vector<std::uint32_t> parent(fs.size());
-      std::iota(parent.begin(), parent.end(), 0u);
-      auto find = [&](std::uint32_t x) {
-        while (parent[x] != x) x = parent[x] = parent[parent[x]];
-        return x;
-      };
-      for (std::size_t a = 0; a < fs.size(); ++a) {
-        for (std::size_t b = a + 1; b < fs.size(); ++b) {
-          int shared = 0;
-          for (auto x : mesh.faces[fs[a]]) {
-            for (auto y : mesh.faces[fs[b]]) shared += (x == y && x != v) ? 1 : 0;
-          }
-          if (shared > 0) parent[find(static_cast<std::uint32_t>(a))] = find(static_cast<std::uint32_t>(b));
-        }
-      }
-      std::vector<std::uint32_t> roots;
-      for (std::size_t a = 0; a < fs.size(); ++a) {
-        const auto r = find(static_cast<std::uint32_t>(a));
-        if (std::find(roots.begin(), roots.end(), r) == roots.end()) roots.push_back(r);
-      }
-      for (std::size_t k = 1; k < roots.size(); ++k) {
-        const auto copy = static_cast<std::uint32_t>(mesh.vertices.size());
-        mesh.vertices.push_back(mesh.vertices[v]);
-        mesh_dev.push_back(mesh_dev[v]);
-        out.source.push_back(out.source[v]);
-        for (std::size_t a = 0; a < fs.size(); ++a) {
-          if (find(static_cast<std::uint32_t>(a)) != roots[k]) continue;
-          for (auto& x : mesh.faces[fs[a]]) {
-            if (x == v) x = copy;
-          }
-        }
-        ++out.bowties_split;
-      }
+    std::vector<std::uint32_t> all(mesh.vertices.size());
+    std::iota(all.begin(), all.end(), 0u);
+    for (const auto v : mesh::split_fans(mesh.vertices.size(), mesh.faces, all)) {
+      mesh.vertices.push_back(mesh.vertices[v]);
+      mesh_dev.push_back(mesh_dev[v]);
+      out.source.push_back(out.source[v]);
+      ++out.bowties_split;
     }
   }
   return out;
-}
-
-// ---------------------------------------------------------------------------------------------------
-
-nlohmann::json ManifoldReport::to_json() const {
-  return {{"faces", faces},
-          {"vertices_used", vertices_used},
-          {"boundary_edges", boundary_edges},
-          {"interior_edges", interior_edges},
-          {"non_manifold_edges", non_manifold_edges},
-          {"inconsistently_oriented_edges", inconsistent_edges},
-          {"non_manifold_vertices", non_manifold_vertices},
-          {"duplicate_faces", duplicate_faces},
-          {"degenerate_faces", degenerate_faces},
-          {"manifold", manifold()}};
-}
-
-ManifoldReport check_manifold(const TriangleMesh& mesh) {
-  ManifoldReport r;
-  r.faces = mesh.faces.size();
-  struct E {
-    std::uint32_t lo, hi, face;
-    bool forward;  // lo -> hi in the face's order
-  };
-  std::vector<E> edges;
-  edges.reserve(3 * mesh.faces.size());
-  std::vector<std::array<std::uint32_t, 3>> sorted_faces;
-  sorted_faces.reserve(mesh.faces.size());
-  std::vector<std::uint8_t> used(mesh.vertices.size(), 0);
-  for (std::size_t f = 0; f < mesh.faces.size(); ++f) {
-    const auto& t = mesh.faces[f];
-    if (t[0] == t[1] || t[1] == t[2] || t[0] == t[2]) {
-      ++r.degenerate_faces;
-      continue;
-    }
-    for (int k = 0; k < 3; ++k) {
-      const auto a = t[static_cast<std::size_t>(k)], b = t[static_cast<std::size_t>((k + 1) % 3)];
-      edges.push_back({std::min(a, b), std::max(a, b), static_cast<std::uint32_t>(f), a < b});
-      used[a] = 1;
-    }
-    auto st = t;
-    std::sort(st.begin(), st.end());
-    sorted_faces.push_back(st);
-  }
-  r.vertices_used = static_cast<std::uint64_t>(std::count(used.begin(), used.end(), 1));
-  std::sort(sorted_faces.begin(), sorted_faces.end());
-  for (std::size_t i = 1; i < sorted_faces.size(); ++i) r.duplicate_faces += sorted_faces[i] == sorted_faces[i - 1] ? 1 : 0;
-  std::sort(edges.begin(), edges.end(), [](const E& a, const E& b) { return a.lo != b.lo ? a.lo < b.lo : a.hi < b.hi; });
-  // Per vertex: the faces around it and the edges joining them, to count fans.
-  std::vector<std::vector<std::pair<std::uint32_t, std::uint32_t>>> links(mesh.vertices.size());
-  for (std::size_t i = 0; i < edges.size();) {
-    std::size_t j = i + 1;
-    while (j < edges.size() && edges[j].lo == edges[i].lo && edges[j].hi == edges[i].hi) ++j;
-    const std::size_t count = j - i;
-    if (count == 1) ++r.boundary_edges;
-    else if (count == 2) {
-      ++r.interior_edges;
-      if (edges[i].forward == edges[i + 1].forward) ++r.inconsistent_edges;
-      links[edges[i].lo].emplace_back(edges[i].face, edges[i + 1].face);
-      links[edges[i].hi].emplace_back(edges[i].face, edges[i + 1].face);
-    } else {
-      ++r.non_manifold_edges;
-    }
-    i = j;
-  }
-  std::vector<std::uint32_t> incident_count(mesh.vertices.size(), 0);
-  for (const auto& t : mesh.faces) {
-    if (t[0] == t[1] || t[1] == t[2] || t[0] == t[2]) continue;
-    for (auto v : t) ++incident_count[v];
-  }
-  for (std::size_t v = 0; v < mesh.vertices.size(); ++v) {
-    if (incident_count[v] < 2) continue;
-    // Fans = faces - joins (the link of a manifold vertex is a path or a cycle).
-    const auto& l = links[v];
-    std::vector<std::uint32_t> fs;
-    for (const auto& [a, b] : l) {
-      fs.push_back(a);
-      fs.push_back(b);
-    }
-    std::sort(fs.begin(), fs.end());
-    fs.erase(std::unique(fs.begin(), fs.end()), fs.end());
-    const std::size_t isolated = incident_count[v] - fs.size();
-    std::vector<std::uint32_t> parent(fs.size());
-    std::iota(parent.begin(), parent.end(), 0u);
-    auto find = [&](std::uint32_t x) {
-      while (parent[x] != x) x = parent[x] = parent[parent[x]];
-      return x;
-    };
-    auto idx = [&](std::uint32_t f) { return static_cast<std::uint32_t>(std::lower_bound(fs.begin(), fs.end(), f) - fs.begin()); };
-    for (const auto& [a, b] : l) parent[find(idx(a))] = find(idx(b));
-    std::size_t fans = isolated;
-    for (std::size_t k = 0; k < fs.size(); ++k) fans += find(static_cast<std::uint32_t>(k)) == k ? 1 : 0;
-    if (fans > 1) ++r.non_manifold_vertices;
-  }
-  return r;
-}
-
-nlohmann::json FaceQuality::to_json() const {
-  return {{"faces", faces},
-          {"radius_ratio_mean", radius_ratio_mean},
-          {"radius_ratio_p05", radius_ratio_p05},
-          {"min_angle_median_deg", min_angle_median_deg},
-          {"faces_with_angle_below_20deg_pct", below_20deg_pct},
-          {"faces_with_angle_below_10deg_pct", below_10deg_pct},
-          {"area_m2", area_m2}};
-}
-
-FaceQuality face_quality(const TriangleMesh& mesh) {
-  FaceQuality q;
-  q.faces = mesh.faces.size();
-  if (mesh.faces.empty()) return q;
-  std::vector<float> ratio(mesh.faces.size()), min_angle(mesh.faces.size());
-  double area = 0.0;
-  std::size_t below20 = 0, below10 = 0;
-  for (std::size_t f = 0; f < mesh.faces.size(); ++f) {
-    const auto& t = mesh.faces[f];
-    const Eigen::Vector3d& a = mesh.vertices[t[0]];
-    const Eigen::Vector3d& b = mesh.vertices[t[1]];
-    const Eigen::Vector3d& c = mesh.vertices[t[2]];
-    const double la = (b - c).norm(), lb = (c - a).norm(), lc = (a - b).norm();
-    const double ar = 0.5 * (b - a).cross(c - a).norm();
-    area += ar;
-    const double per = la + lb + lc;
-    const double rr = (la > 0 && lb > 0 && lc > 0 && per > 0) ? 16.0 * ar * ar / (la * lb * lc * per) : 0.0;  // 2 r_in / R
-    ratio[f] = static_cast<float>(rr);
-    auto angle = [](double opp, double x, double y) {
-      const double cv = std::clamp((x * x + y * y - opp * opp) / (2 * x * y), -1.0, 1.0);
-      return std::acos(cv) * 180.0 / std::numbers::pi;
-    };
-    const double m = (la > 0 && lb > 0 && lc > 0) ? std::min({angle(la, lb, lc), angle(lb, la, lc), angle(lc, la, lb)}) : 0.0;
-    min_angle[f] = static_cast<float>(m);
-    below20 += m < 20.0 ? 1 : 0;
-    below10 += m < 10.0 ? 1 : 0;
-  }
-  double sum = 0;
-  for (float r : ratio) sum += static_cast<double>(r);
-  q.radius_ratio_mean = sum / static_cast<double>(ratio.size());
-  std::nth_element(ratio.begin(), ratio.begin() + static_cast<std::ptrdiff_t>(ratio.size() / 20), ratio.end());
-  q.radius_ratio_p05 = static_cast<double>(ratio[ratio.size() / 20]);
-  std::nth_element(min_angle.begin(), min_angle.begin() + static_cast<std::ptrdiff_t>(min_angle.size() / 2), min_angle.end());
-  q.min_angle_median_deg = static_cast<double>(min_angle[min_angle.size() / 2]);
-  q.below_20deg_pct = 100.0 * static_cast<double>(below20) / static_cast<double>(mesh.faces.size());
-  q.below_10deg_pct = 100.0 * static_cast<double>(below10) / static_cast<double>(mesh.faces.size());
-  q.area_m2 = area;
-  return q;
 }
 
 }  // namespace lithoscan::processing::tunnel

@@ -1,9 +1,10 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-// Mesh operations shared by the reconstruction back ends (confocal pores, tunnel linings): adjacency,
-// quality figures, clean-up, normals, Loop subdivision of a region (paper 000 eq. 7) and the
-// energy-minimisation optimisation of eq. (8). Plain C++ (no CGAL/PCL); the CGAL operations (hole filling,
-// whole-mesh subdivision, isotropic remeshing) are in cgal.hpp. Functions are reentrant; those that take
-// a mesh by reference change only that mesh. Heavy loops use lithoscan::parallel_for.
+// The one mesh toolkit of the processing back ends (confocal pores, tunnel linings, rock-slope traces):
+// topology (incident faces, edge counts, boundary loops, the manifold check), quality figures, clean-up,
+// vertex normals, Loop subdivision of a region (paper 000 eq. 7) and the energy-minimisation optimisation
+// of eq. (8). Plain C++ (no CGAL/PCL); the CGAL operations (hole filling, whole-mesh subdivision,
+// isotropic remeshing) are in cgal.hpp, the kd-tree in mesh/kdtree.hpp. Functions are reentrant; those
+// that take a mesh by reference change only that mesh. Heavy loops use lithoscan::parallel_for.
 #pragma once
 
 #include <array>
@@ -20,11 +21,26 @@
 
 namespace lithoscan::processing::mesh {
 
-// Vertex -> incident faces, compressed (faces of vertex v are faces[offsets[v] .. offsets[v + 1])).
+using Face = std::array<std::uint32_t, 3>;
+
+// The area of a triangle, and its circumradius (infinite for a degenerate one).
+double triangle_area(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) noexcept;
+double circumradius(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) noexcept;
+// An undirected edge as one 64-bit key (smaller vertex in the high half).
+[[nodiscard]] constexpr std::uint64_t edge_key(std::uint32_t a, std::uint32_t b) noexcept {
+  return a < b ? (std::uint64_t{a} << 32) | b : (std::uint64_t{b} << 32) | a;
+}
+
+// The topology functions take the faces as a span and the vertex count, so that a back end's own mesh
+// type (traces' WorkMesh) is described without a copy; the TriangleMesh overloads are shorthands.
+
+// Vertex -> incident faces, compressed (faces of vertex v are faces[offsets[v] .. offsets[v + 1])), each
+// list in face order.
 struct VertexFaces {
   std::vector<std::uint32_t> offsets;
   std::vector<std::uint32_t> faces;
   explicit VertexFaces(const TriangleMesh& m);
+  VertexFaces(std::size_t vertex_count, std::span<const Face> mesh_faces);
   [[nodiscard]] std::span<const std::uint32_t> of(std::size_t v) const {
     return {faces.data() + offsets[v], offsets[v + 1] - offsets[v]};
   }
@@ -37,6 +53,7 @@ struct EdgeCounts {
   std::uint64_t inconsistent = 0;   // two faces that walk the edge the same way (orientation flips)
 };
 EdgeCounts count_edges(const TriangleMesh& m, const VertexFaces& vf);
+EdgeCounts count_edges(std::span<const Face> faces, const VertexFaces& vf);
 
 // Everything the later stages ask about the connectivity, found in one parallel pass: incident faces, edge
 // counts, the boundary edges (directed as their one face walks them) and the vertices that touch a
@@ -47,7 +64,42 @@ struct Topology {
   std::vector<std::array<std::uint32_t, 2>> boundary_edges;
   std::vector<std::uint8_t> on_boundary;  // per vertex
   explicit Topology(const TriangleMesh& m);
+  Topology(std::size_t vertex_count, std::span<const Face> faces);
 };
+
+// The manifold check (used for our meshes and the peers' alike). Faces with a repeated vertex are
+// counted as degenerate and otherwise left out; the edge figures are those of Topology.
+struct ManifoldReport {
+  std::uint64_t faces = 0, vertices_used = 0;
+  std::uint64_t boundary_edges = 0, interior_edges = 0;
+  std::uint64_t non_manifold_edges = 0;        // shared by more than two faces
+  std::uint64_t inconsistent_edges = 0;        // two faces that traverse the edge in the same direction
+  std::uint64_t non_manifold_vertices = 0;     // more than one fan of faces around the vertex
+  std::uint64_t duplicate_faces = 0, degenerate_faces = 0;
+  [[nodiscard]] bool manifold() const noexcept {
+    return non_manifold_edges == 0 && inconsistent_edges == 0 && non_manifold_vertices == 0 && duplicate_faces == 0;
+  }
+  [[nodiscard]] nlohmann::json to_json() const;
+};
+// `topology`, when given, must describe `m` (it saves recomputing it).
+ManifoldReport check_manifold(const TriangleMesh& m, const Topology* topology = nullptr);
+ManifoldReport check_manifold(std::size_t vertex_count, std::span<const Face> faces, const Topology* topology = nullptr);
+
+// Faces in connected components through shared edges: per face its component, components numbered in the
+// order of their first face; each component is walked depth first from that face.
+struct FaceComponents {
+  std::vector<std::uint32_t> of_face;
+  std::size_t count = 0;
+};
+FaceComponents face_components(std::span<const Face> faces, const VertexFaces& vf);
+
+// Gives each further fan of faces around a vertex its own copy of the vertex: the faces around v are
+// joined through their edges (v, w) unless the edge is in `seams` (edge_key values). Looks at the
+// vertices in `candidates` and the ends of the seams, in ascending order; copies are numbered from
+// vertex_count on, in that order. Returns, per copy, the vertex it copies (so that the caller copies its
+// per-vertex attributes). With no seams this splits "bow-tie" vertices, so that the mesh is a manifold.
+std::vector<std::uint32_t> split_fans(std::size_t vertex_count, std::vector<Face>& faces, std::span<const std::uint32_t> candidates,
+                                      std::span<const std::uint64_t> seams = {});
 
 struct Quality {
   std::uint64_t vertices = 0, faces = 0;
@@ -63,10 +115,17 @@ struct Quality {
   std::uint64_t boundary_loops = 0;
   double area = 0.0;                  // unit^2
   double mean_edge_length = 0.0;
-  [[nodiscard]] nlohmann::json to_json() const;
+  // With QualityOptions::distribution only (they keep two floats a face): radius ratio 2 r_in / r_circ
+  // (1 equilateral, 0 degenerate), its mean and 5th percentile; the median of the smallest angles.
+  bool distribution = false;
+  double radius_ratio_mean = 0.0, radius_ratio_p05 = 0.0, median_min_angle_deg = 0.0;
+  [[nodiscard]] nlohmann::json to_json() const;  // the three with `distribution` only
+};
+struct QualityOptions {
+  bool distribution = false;
 };
 // `topology`, when given, must describe `m` (it saves recomputing it).
-Quality measure_quality(const TriangleMesh& m, const Topology* topology = nullptr);
+Quality measure_quality(const TriangleMesh& m, const Topology* topology = nullptr, QualityOptions options = {});
 
 // Closed loops of boundary edges (edges of one face), each as vertex indices in the order the faces walk
 // them (so a hole in an outward-oriented mesh runs clockwise seen from outside).
@@ -94,6 +153,12 @@ class Components {
   std::vector<std::uint32_t> parent_;
 };
 
+// Per vertex, the sum of its faces' normals (not normalised), in face order: weighted by area (the cross
+// product (p1 - p0) x (p2 - p0)), or by the corner's angle (unit face normal times the angle; faces
+// of zero area add nothing). Serial.
+enum class NormalWeights { area, angle };
+std::vector<Eigen::Vector3d> vertex_normal_sums(std::span<const Eigen::Vector3d> vertices, std::span<const Face> faces,
+                                                NormalWeights weights);
 // Area-weighted vertex normals (unit; zero for isolated vertices). With `vf` (which must describe `m`)
 // each vertex sums its own faces, in parallel and without a scratch array; the sums are in face order
 // either way, so the normals are the same to the bit.

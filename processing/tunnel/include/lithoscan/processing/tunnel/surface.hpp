@@ -76,34 +76,7 @@ struct SurfaceResult {
 
 SurfaceResult reconstruct_surface(const SurfaceInput& input, const SurfaceParams& params);
 
-// Mesh checks, used for our meshes and the peers' alike.
-struct ManifoldReport {
-  std::uint64_t faces = 0, vertices_used = 0;
-  std::uint64_t boundary_edges = 0, interior_edges = 0;
-  std::uint64_t non_manifold_edges = 0;        // shared by more than two faces
-  std::uint64_t inconsistent_edges = 0;        // two faces that traverse the edge in the same direction
-  std::uint64_t non_manifold_vertices = 0;     // more than one fan of faces around the vertex
-  std::uint64_t duplicate_faces = 0, degenerate_faces = 0;
-  [[nodiscard]] bool manifold() const noexcept {
-    return non_manifold_edges == 0 && inconsistent_edges == 0 && non_manifold_vertices == 0 && duplicate_faces == 0;
-  }
-  [[nodiscard]] nlohmann::json to_json() const;
-};
-ManifoldReport check_manifold(const TriangleMesh& mesh);
-
-struct FaceQuality {
-  std::uint64_t faces = 0;
-  double radius_ratio_mean = 0;       // 2 r_in / r_circ: 1 equilateral, 0 degenerate
-  double radius_ratio_p05 = 0;
-  double min_angle_median_deg = 0;
-  double below_20deg_pct = 0;         // faces with a corner under 20 degrees
-  double below_10deg_pct = 0;
-  double area_m2 = 0;
-  [[nodiscard]] nlohmann::json to_json() const;
-};
-FaceQuality face_quality(const TriangleMesh& mesh);
-
-// Smallest circumscribed sphere radius of a 3D triangle (its circumradius).
-double circumradius(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c) noexcept;
+// The mesh checks (check_manifold, measure_quality), the circumradius and the kd-tree are the mesh
+// toolkit's: lithoscan/processing/mesh.hpp and mesh/kdtree.hpp.
 
 }  // namespace lithoscan::processing::tunnel

@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-// A static 3D kd-tree for k-nearest-neighbour queries (paper 001, section 2.4: mesh vertex colours from
-// the 3 nearest rendered points). Built once over a point set (coordinates kept relative to the first
+// A static 3D kd-tree for k-nearest-neighbour queries, the mesh toolkit's one nearest-neighbour search
+// (first written for paper 001, section 2.4: tunnel mesh vertex colours from the 3 nearest rendered points). Built once over a point set (coordinates kept relative to the first
 // point, so georeferenced clouds keep their precision), then queried from any number of threads: knn()
 // is const and allocation-free for k <= 16. The tree adapts to the caller's points (it stores indices,
 // not copies of the attributes).
@@ -13,7 +13,7 @@
 
 #include <Eigen/Core>
 
-namespace lithoscan::processing::tunnel {
+namespace lithoscan::processing::mesh {
 
 class KdTree {
  public:
@@ -42,4 +42,4 @@ class KdTree {
   std::vector<Node> nodes_;
 };
 
-}  // namespace lithoscan::processing::tunnel
+}  // namespace lithoscan::processing::mesh

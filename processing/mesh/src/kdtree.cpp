@@ -1,11 +1,11 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-#include "lithoscan/processing/tunnel/kdtree.hpp"
+#include "lithoscan/processing/mesh/kdtree.hpp"
 
 #include <algorithm>
 #include <limits>
 #include <numeric>
 
-namespace lithoscan::processing::tunnel {
+namespace lithoscan::processing::mesh {
 
 KdTree::KdTree(std::span<const Eigen::Vector3d> points, std::size_t leaf_size) {
   if (points.empty()) return;
@@ -98,4 +98,4 @@ std::size_t KdTree::knn(const Eigen::Vector3d& qd, std::size_t k, std::uint32_t*
   return found;
 }
 
-}  // namespace lithoscan::processing::tunnel
+}  // namespace lithoscan::processing::mesh
