@@ -5,6 +5,7 @@
 #include <cmath>
 #include <numeric>
 #include <queue>
+#include <unordered_map>
 
 #include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
@@ -318,6 +319,17 @@ std::size_t keep_largest_component(WorkMesh& mesh, const mesh::VertexFaces& vf) 
   return removed;
 }
 
+// Edge -> how many faces hold it (an unordered_map filled in face order, so its order of iteration is
+// that of the hash table; see unwrap()).
+std::unordered_map<std::uint64_t, int> edge_map(const WorkMesh& mesh) {
+  std::unordered_map<std::uint64_t, int> edges;
+  edges.reserve(mesh.faces.size() * 2);
+  for (const auto& t : mesh.faces) {
+    for (std::size_t k = 0; k < 3; ++k) ++edges[edge_key(t[k], t[(k + 1) % 3])];
+  }
+  return edges;
+}
+
 // Shortest edge paths (Dijkstra over edge lengths) from `sources` to `target`; returns the edges.
 std::vector<std::uint64_t> shortest_path(const WorkMesh& mesh, const std::vector<std::vector<std::uint32_t>>& adjacency,
                                          const std::vector<std::uint32_t>& sources, std::uint32_t target) {
@@ -396,8 +408,8 @@ Result<UvMap> unwrap(WorkMesh& mesh, const UnwrapParams& params) {
     }
     out.dropped_faces = keep_largest_component(mesh, topology.vf);
   }
-  mesh::Topology topology(mesh.vertices.size(), mesh.faces);
   {
+    const mesh::Topology topology(mesh.vertices.size(), mesh.faces);
     // Vertices with more than two border edges join fans that touch in the vertex only (gaps in a
     // triangulated scan leave them): give each fan its own vertex so that the mesh is a manifold.
     std::vector<std::uint32_t> border_degree(mesh.vertices.size(), 0);
@@ -411,27 +423,52 @@ Result<UvMap> unwrap(WorkMesh& mesh, const UnwrapParams& params) {
     }
     if (!pinched.empty()) {
       cut_along(mesh, {}, pinched);
-      topology = mesh::Topology(mesh.vertices.size(), mesh.faces);
     }
   }
-  // Topology of the component: chi = V - E + F = 2 - 2g - b.
+  // Topology of the component: chi = V - E + F = 2 - 2g - b. The border loops and the adjacency come
+  // from an edge hash map, in its order, as before the mesh toolkit: which vertex starts a loop decides
+  // the seams, and LSCM's result (tests/integration/test_traces.cpp, the half cylinder) depends on them.
+  // (A seam choice of its own, independent of hashing, is left to do.)
+  const auto edges = edge_map(mesh);
   std::vector<std::vector<std::uint32_t>> adjacency(mesh.vertices.size());
   std::vector<char> used(mesh.vertices.size(), 0);
-  for (std::uint32_t v = 0; v < mesh.vertices.size(); ++v) {
-    for (const auto f : topology.vf.of(v)) {
-      for (const auto w : mesh.faces[f]) {
-        if (w != v) adjacency[v].push_back(w);
-      }
-    }
-    std::sort(adjacency[v].begin(), adjacency[v].end());
-    adjacency[v].erase(std::unique(adjacency[v].begin(), adjacency[v].end()), adjacency[v].end());
-    used[v] = adjacency[v].empty() ? 0 : 1;
+  for (const auto& [k, e] : edges) {
+    const auto a = static_cast<std::uint32_t>(k >> 32), b = static_cast<std::uint32_t>(k & 0xffffffffu);
+    adjacency[a].push_back(b);
+    adjacency[b].push_back(a);
+    used[a] = used[b] = 1;
   }
-  // Border loops, longest first (ties in the order found).
-  auto loops = mesh::boundary_loops(topology);
-  std::stable_sort(loops.begin(), loops.end(), [](const auto& x, const auto& y) { return x.size() > y.size(); });
+  std::vector<std::vector<std::uint32_t>> loops;
+  {
+    std::unordered_map<std::uint32_t, std::vector<std::uint32_t>> border_adj;
+    for (const auto& [k, e] : edges) {
+      if (e != 1) continue;
+      const auto a = static_cast<std::uint32_t>(k >> 32), b = static_cast<std::uint32_t>(k & 0xffffffffu);
+      border_adj[a].push_back(b);
+      border_adj[b].push_back(a);
+    }
+    std::unordered_map<std::uint32_t, bool> seen;
+    for (const auto& [start, nb] : border_adj) {
+      if (seen[start]) continue;
+      std::vector<std::uint32_t> loop;
+      std::vector<std::uint32_t> stack{start};
+      seen[start] = true;
+      while (!stack.empty()) {
+        const auto v = stack.back();
+        stack.pop_back();
+        loop.push_back(v);
+        for (auto w : border_adj[v]) {
+          if (!seen[w]) {
+            seen[w] = true;
+            stack.push_back(w);
+          }
+        }
+      }
+      loops.push_back(std::move(loop));
+    }
+  }
   const auto V = static_cast<long long>(std::count(used.begin(), used.end(), 1));
-  const auto E = static_cast<long long>(topology.counts.edges);
+  const auto E = static_cast<long long>(edges.size());
   const auto F = static_cast<long long>(mesh.faces.size());
   const long long b = static_cast<long long>(loops.size());
   const long long chi = V - E + F;
@@ -463,6 +500,7 @@ Result<UvMap> unwrap(WorkMesh& mesh, const UnwrapParams& params) {
     seams = shortest_path(mesh, adjacency, {a}, c);
   } else if (b > 1) {
     // Holes: cut from every inner loop to the longest one so that the component becomes a disk.
+    std::sort(loops.begin(), loops.end(), [](const auto& x, const auto& y) { return x.size() > y.size(); });
     std::vector<std::uint32_t> sources = loops.front();
     for (std::size_t l = 1; l < loops.size(); ++l) {
       auto path = shortest_path(mesh, adjacency, sources, loops[l].front());
