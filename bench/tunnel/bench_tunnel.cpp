@@ -20,6 +20,7 @@
 #include "lithoscan/core/files.hpp"
 #include "lithoscan/formats/point_cloud_io.hpp"
 #include "lithoscan/models/tunnel_design.hpp"
+#include "lithoscan/processing/mesh.hpp"
 #include "lithoscan/processing/tunnel/stages.hpp"
 #include "lithoscan/processing/tunnel/surface.hpp"
 #include "lithoscan/simulators/laser_scanner/tunnel_scene.hpp"
