@@ -130,7 +130,7 @@ int run_scan(const ScanOptions& o) {
   context.base_dir = plan_base;
   auto processing = RunProcessing::bind(plan.processing, context, !o.json);
   if (!processing) return report(processing.error());
-  processing::absolute_step_files(plan.processing, plan_base);  // run.json's plan then finds them from anywhere
+  step_registry().absolute_files(plan.processing, plan_base);  // run.json's plan then finds them from anywhere
 
   std::optional<InterruptWatcher> interrupt(std::in_place, [&engine] { engine.interrupt(); });
   const auto stations = plan.stations.size();

@@ -202,6 +202,7 @@ struct ApiServer::Impl {
   void download(const httplib::Request& req, httplib::Response& res);
   void live_events(httplib::Response& res);
   void console_file(const std::string& path, httplib::Response& res);
+  bool open_stream(httplib::Response& res);
   bool authorized(const httplib::Request& req);
 };
 
@@ -439,15 +440,8 @@ void ApiServer::Impl::events(const httplib::Request& req, httplib::Response& res
     }
     from = last.empty() ? std::max<std::uint64_t>(v, 1) : v + 1;
   }
+  if (!open_stream(res)) return;
   auto& hub = manager.hub();
-  if (hub.streams() >= config.max_streams) {
-    res.set_header("Retry-After", "5");
-    send_json(res, 503, json{{"error", {{"code", "resource_exhausted"},
-                                        {"message", fmt::format("too many event streams open (limit {})", config.max_streams)}}}});
-    return;
-  }
-  hub.stream_opened();
-  res.set_header("Cache-Control", "no-cache");
   auto next = std::make_shared<std::uint64_t>(from);
   auto first = std::make_shared<bool>(true);
   const RunStore* store = &manager.store();
@@ -496,6 +490,21 @@ bool ApiServer::Impl::authorized(const httplib::Request& req) {
   return sessions.valid(ConsoleSessions::from_cookie_header(req.get_header_value("Cookie")));
 }
 
+// An event stream may open (counted in the hub) unless max_streams are open already: then 503 with
+// Retry-After, and false.
+bool ApiServer::Impl::open_stream(httplib::Response& res) {
+  auto& hub = manager.hub();
+  if (hub.streams() >= config.max_streams) {
+    res.set_header("Retry-After", "5");
+    send_json(res, 503, json{{"error", {{"code", "resource_exhausted"},
+                                        {"message", fmt::format("too many event streams open (limit {})", config.max_streams)}}}});
+    return false;
+  }
+  hub.stream_opened();
+  res.set_header("Cache-Control", "no-cache");
+  return true;
+}
+
 void ApiServer::Impl::console_file(const std::string& path, httplib::Response& res) {
   std::string_view body;
   if (const ConsoleAsset* a = find_console_asset(path)) {
@@ -519,15 +528,8 @@ void ApiServer::Impl::console_file(const std::string& path, httplib::Response& r
 // it), `frame` for each new frame (id, acquisition time stamp, per-channel statistics); the page then
 // fetches /api/v1/live/frame.png. A slow client skips frames (newest wins); it never slows the scan.
 void ApiServer::Impl::live_events(httplib::Response& res) {
+  if (!open_stream(res)) return;
   auto& hub = manager.hub();
-  if (hub.streams() >= config.max_streams) {
-    res.set_header("Retry-After", "5");
-    send_json(res, 503, json{{"error", {{"code", "resource_exhausted"},
-                                        {"message", fmt::format("too many event streams open (limit {})", config.max_streams)}}}});
-    return;
-  }
-  hub.stream_opened();
-  res.set_header("Cache-Control", "no-cache");
   struct Position {
     std::uint64_t generation = RunManager::kLiveUnknown, frame = 0;
     bool first = true;

@@ -240,7 +240,7 @@ ApiResult<json> RunManager::submit(std::string_view body, bool is_json) {
                     profile_dir()};
     if (auto b = steps_.bind_all(plan->processing, ctx); !b) return api_fail(as_bad_input(b.error()));
   }
-  processing::absolute_step_files(plan->processing, profile_dir());
+  steps_.absolute_files(plan->processing, profile_dir());
   RunRecord rec;
   rec.name = plan->name;
   rec.plan_doc = acquisition::to_json(*plan);
@@ -794,7 +794,7 @@ ApiResult<json> RunManager::submit_laser_scan(const ConfigNode& doc) {
     planned = static_cast<std::uint32_t>(plan->stations.size()) * sectors_per_station(*scanner, *plan);
   }
   if (auto b = steps_.bind_all(plan->processing, laser_context({})); !b) return api_fail(as_bad_input(b.error()));
-  processing::absolute_step_files(plan->processing, profile_dir());
+  steps_.absolute_files(plan->processing, profile_dir());
   for (const auto& w : plan->warnings) log::get("daemon")->warn("{}", w);
   RunRecord rec;
   rec.name = plan->name;

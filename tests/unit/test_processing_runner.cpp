@@ -302,6 +302,26 @@ TEST(StepRegistry, SummaryTakesNoParametersAndSaysSo) {
   EXPECT_NE(b.error().message.find("plan.yaml:4: processing 'summary' takes no parameters"), std::string::npos) << b.error().message;
 }
 
+TEST(StepRegistry, TheFilesAStepDeclaresBecomeAbsoluteAndNothingElseDoes) {
+  StepRegistry registry;
+  auto nothing = [](const StepContext&, const StepSpec&) -> Result<std::unique_ptr<processing::SectorConsumer>> {
+    return fail(Errc::internal, "not bound here");
+  };
+  registry.add_sector_step("tunnel", "a design file", nothing, {"design"});
+  registry.add_sector_step("other", "no files", nothing);
+  std::vector<StepSpec> steps{{"tunnel", {{"design", "designs/a.yaml"}, {"voxel", "0.1"}}, {}},
+                              {"tunnel", {{"design", "/abs/b.yaml"}}, {}},
+                              {"other", {{"design", "designs/a.yaml"}}, {}},
+                              {"unknown", {{"design", "x.yaml"}}, {}}};
+  const std::filesystem::path base = "/profiles/lab";
+  registry.absolute_files(steps, base);
+  EXPECT_EQ(steps[0].params[0].second, "/profiles/lab/designs/a.yaml");
+  EXPECT_EQ(steps[0].params[1].second, "0.1");
+  EXPECT_EQ(steps[1].params[0].second, "/abs/b.yaml");
+  EXPECT_EQ(steps[2].params[0].second, "designs/a.yaml") << "a step that declares no files keeps its values";
+  EXPECT_EQ(steps[3].params[0].second, "x.yaml");
+}
+
 // ---------------------------------------------------------------------------------------------------
 // The run controls both engines share.
 

@@ -25,6 +25,7 @@ auto params_of(const StepSpec& spec) -> Result<std::pair<Options, std::decay_t<d
     return fail(Errc::invalid_argument, "{}{}processing '{}': {}", spec.location, spec.location.empty() ? "" : ": ", spec.name,
                 p.error().message);
   }
+  o.forget_parser();  // `holder` goes at the return
   return std::pair{o, std::move(*p)};
 }
 
@@ -82,7 +83,8 @@ void register_processing_steps(StepRegistry& registry) {
           live = c.run_dir / "results" / "tunnel" / "deviation-map-live.png";
         }
         return std::unique_ptr<SectorConsumer>(std::make_unique<tunnel::LiveTunnelConsumer>(std::move(*design), std::move(p), live));
-      });
+      },
+      {"design"});
   registry.add_sector_step(
       "traces",
       "discontinuity traces of a scanned rock face (the whole cloud, when the scan ends): traces.csv, traces.ply, maps, report.json",
@@ -92,7 +94,8 @@ void register_processing_steps(StepRegistry& registry) {
         auto parsed = params_of<TracesOptions>(resolved);
         if (!parsed) return fail(parsed.error());
         return std::unique_ptr<SectorConsumer>(std::make_unique<traces::TraceExtractor>(std::move(parsed->second)));
-      });
+      },
+      {"control"});
 }
 
 }  // namespace lithoscan::processing

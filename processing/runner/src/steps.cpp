@@ -35,12 +35,13 @@ Result<void> require_kind(std::string_view step, const StepContext& c, std::stri
   return fail(Errc::invalid_argument, "processing '{}' works on {} runs, not on a {} plan", step, kind_words(kind), kind_words(c.kind));
 }
 
-void StepRegistry::add(std::string name, std::string description, StepFactory factory) {
-  entries_.push_back({std::move(name), std::move(description), std::move(factory)});
+void StepRegistry::add(std::string name, std::string description, StepFactory factory, std::vector<std::string> file_params) {
+  entries_.push_back({std::move(name), std::move(description), std::move(factory), std::move(file_params)});
 }
 
 void StepRegistry::add_sector_step(std::string name, std::string description,
-                                   std::function<Result<std::unique_ptr<SectorConsumer>>(const StepContext&, const StepSpec&)> make) {
+                                   std::function<Result<std::unique_ptr<SectorConsumer>>(const StepContext&, const StepSpec&)> make,
+                                   std::vector<std::string> file_params) {
   const std::string step = name;
   add(std::move(name), std::move(description),
       [step, make = std::move(make)](const StepContext& c, const StepSpec& spec) -> Result<std::vector<StepBinding>> {
@@ -50,7 +51,23 @@ void StepRegistry::add_sector_step(std::string name, std::string description,
         std::vector<StepBinding> out;
         out.push_back({step, "", 0, nullptr, std::move(*consumer)});
         return out;
-      });
+      },
+      std::move(file_params));
+}
+
+void StepRegistry::absolute_files(std::vector<StepSpec>& steps, const std::filesystem::path& base_dir) const {
+  for (auto& step : steps) {
+    const auto e = std::find_if(entries_.begin(), entries_.end(), [&](const Entry& x) { return x.name == step.name; });
+    if (e == entries_.end()) continue;  // (bind refuses it, naming the steps there are)
+    for (auto& [key, value] : step.params) {
+      std::string option = key;
+      std::replace(option.begin(), option.end(), '-', '_');  // a plan may write either
+      const bool file = std::find(e->file_params.begin(), e->file_params.end(), option) != e->file_params.end();
+      if (file && !value.empty() && !std::filesystem::path(value).is_absolute()) {
+        value = std::filesystem::absolute(base_dir / value).lexically_normal().string();
+      }
+    }
+  }
 }
 
 std::vector<std::string> StepRegistry::names() const {

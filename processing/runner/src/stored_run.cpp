@@ -108,14 +108,4 @@ Result<void> feed_stored_run(ProcessingPipeline& pipeline, const StoredRun& run)
                             [&](std::uint32_t k) { return run.start_um + run.step_um * k; });
 }
 
-void absolute_step_files(std::vector<StepSpec>& steps, const fs::path& base_dir) {
-  for (auto& step : steps) {
-    for (auto& [key, value] : step.params) {
-      if ((key == "design" || key == "control") && !value.empty() && !fs::path(value).is_absolute()) {
-        value = fs::absolute(base_dir / value).lexically_normal().string();
-      }
-    }
-  }
-}
-
 }  // namespace lithoscan::processing

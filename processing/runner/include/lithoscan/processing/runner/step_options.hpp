@@ -55,6 +55,10 @@ struct ReconstructOptions {
   // The parameters from the defaults, the --paper preset and what was given (after parsing `app`).
   [[nodiscard]] Result<confocal::ReconstructParams> params() const;
 
+  // Once params() has been taken and before the CLI::App goes: the options no longer point at it (a
+  // later params() sees no option as given, only the values).
+  void forget_parser() noexcept { app_ = nullptr; }
+
  private:
   [[nodiscard]] bool given(const char* flag) const;
   CLI::App* app_ = nullptr;
@@ -73,6 +77,10 @@ struct TunnelOptions {
 
   void add_to(CLI::App& app);
   [[nodiscard]] Result<tunnel::TunnelParams> params() const;
+
+  // Once params() has been taken and before the CLI::App goes: the options no longer point at it (a
+  // later params() sees no option as given, only the values).
+  void forget_parser() noexcept { app_ = nullptr; }
 
  private:
   CLI::App* app_ = nullptr;
@@ -93,6 +101,10 @@ struct TracesOptions {
   void add_to(CLI::App& app);
   // The parameters (the control points read from `control` when it is given).
   [[nodiscard]] Result<traces::TraceParams> params() const;
+
+  // Once params() has been taken and before the CLI::App goes: the options no longer point at it (a
+  // later params() sees no option as given, only the values).
+  void forget_parser() noexcept { app_ = nullptr; }
 
  private:
   CLI::App* app_ = nullptr;

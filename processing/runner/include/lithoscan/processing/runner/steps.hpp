@@ -54,10 +54,13 @@ using StepFactory = std::function<Result<std::vector<StepBinding>>(const StepCon
 
 class StepRegistry {
  public:
-  void add(std::string name, std::string description, StepFactory factory);
+  // `file_params`: the step's parameters that name files (a tunnel's design), which absolute_files()
+  // makes absolute.
+  void add(std::string name, std::string description, StepFactory factory, std::vector<std::string> file_params = {});
   // A step with one consumer of every sector of a laser scan.
   void add_sector_step(std::string name, std::string description,
-                       std::function<Result<std::unique_ptr<SectorConsumer>>(const StepContext&, const StepSpec&)> make);
+                       std::function<Result<std::unique_ptr<SectorConsumer>>(const StepContext&, const StepSpec&)> make,
+                       std::vector<std::string> file_params = {});
 
   [[nodiscard]] std::vector<std::string> names() const;
   [[nodiscard]] std::string description(std::string_view name) const;
@@ -66,11 +69,16 @@ class StepRegistry {
   [[nodiscard]] Result<std::vector<StepBinding>> bind(const StepSpec& step, const StepContext& context) const;
   // Every step of a list, in order.
   [[nodiscard]] Result<std::vector<StepBinding>> bind_all(const std::vector<StepSpec>& steps, const StepContext& context) const;
+  // Makes the files the steps' parameters name absolute against `base_dir` (each step says which of
+  // its parameters are files), so that the plan kept in run.json finds them when the run is processed
+  // again from anywhere.
+  void absolute_files(std::vector<StepSpec>& steps, const std::filesystem::path& base_dir) const;
 
  private:
   struct Entry {
     std::string name, description;
     StepFactory factory;
+    std::vector<std::string> file_params;
   };
   std::vector<Entry> entries_;
 };

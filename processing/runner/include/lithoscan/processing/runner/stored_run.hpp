@@ -43,8 +43,4 @@ Result<void> feed_stored_sectors(ProcessingPipeline& pipeline, const std::filesy
 // Every stored slice or sector of the run.
 Result<void> feed_stored_run(ProcessingPipeline& pipeline, const StoredRun& run);
 
-// Makes the files a step's parameters name (a tunnel design, control points) absolute against
-// `base_dir`, so that the plan kept in run.json still finds them when the run is processed again.
-void absolute_step_files(std::vector<StepSpec>& steps, const std::filesystem::path& base_dir);
-
 }  // namespace lithoscan::processing
