@@ -199,7 +199,7 @@ ApiResult<std::pair<std::uint64_t, std::string>> RunManager::live_frame_png(cons
       return std::pair{frame->id, live_png_.png};
     }
   }
-  auto png = formats::frame_to_png(frame->frames[index]);
+  auto png = formats::frame_to_png(frame->frames[index], formats::kPngFast);
   if (!png) return api_fail(png.error());
   std::lock_guard lock(live_png_mutex_);
   live_png_ = {generation, frame->id, name, *png};

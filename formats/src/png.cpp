@@ -21,7 +21,7 @@ void flush_nothing(png_structp) {}
 }  // namespace
 
 Result<std::string> encode_png(std::span<const std::uint8_t> pixels, std::uint32_t width, std::uint32_t height,
-                               int channels, std::size_t stride) {
+                               int channels, std::size_t stride, int compression_level) {
   if (channels != 1 && channels != 3) return fail(Errc::invalid_argument, "PNG: {} channels (1 or 3 are supported)", channels);
   if (width == 0 || height == 0) return fail(Errc::invalid_argument, "PNG: empty image");
   if (pixels.size() < stride * (height - 1) + static_cast<std::size_t>(width) * channels) {
@@ -38,7 +38,8 @@ Result<std::string> encode_png(std::span<const std::uint8_t> pixels, std::uint32
   png_set_write_fn(png, &out, append_data, flush_nothing);
   png_set_IHDR(png, info, width, height, 8, channels == 1 ? PNG_COLOR_TYPE_GRAY : PNG_COLOR_TYPE_RGB, PNG_INTERLACE_NONE,
                PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
-  png_set_compression_level(png, 3);
+  png_set_compression_level(png, compression_level);
+  if (compression_level <= 1) png_set_filter(png, PNG_FILTER_TYPE_BASE, PNG_FILTER_NONE);  // speed over size
   png_write_info(png, info);
   for (std::uint32_t y = 0; y < height; ++y) {
     png_write_row(png, const_cast<png_bytep>(pixels.data() + stride * y));
@@ -55,24 +56,37 @@ Result<void> write_png(const std::filesystem::path& file, std::span<const std::u
   return write_file_atomic(file, *data);
 }
 
-Result<std::string> frame_to_png(const Frame& frame) {
+Result<std::string> frame_to_png(const Frame& frame, int compression_level) {
   LITHOSCAN_TRY(frame.validate());
   const std::size_t n = frame.pixel_count();
-  std::vector<double> values(n);
-  for (std::uint32_t y = 0; y < frame.height(); ++y)
-    for (std::uint32_t x = 0; x < frame.width(); ++x) values[static_cast<std::size_t>(y) * frame.width() + x] = frame.at(x, y);
-  std::vector<double> sorted = values;
-  const auto lo_i = static_cast<std::ptrdiff_t>(0.001 * static_cast<double>(n - 1));
-  const auto hi_i = static_cast<std::ptrdiff_t>(0.999 * static_cast<double>(n - 1));
-  std::nth_element(sorted.begin(), sorted.begin() + lo_i, sorted.end());
-  const double lo = sorted[static_cast<std::size_t>(lo_i)];
-  std::nth_element(sorted.begin(), sorted.begin() + hi_i, sorted.end());
-  const double hi = std::max(sorted[static_cast<std::size_t>(hi_i)], lo + 1.0);
-  std::vector<std::uint8_t> grey(n);
-  for (std::size_t i = 0; i < n; ++i) {
-    grey[i] = static_cast<std::uint8_t>(std::clamp(std::lround(255.0 * (values[i] - lo) / (hi - lo)), 0L, 255L));
+  // Pixels are 8- or 16-bit integers: the percentiles from a histogram are the k-th smallest values
+  // (what sorting gives), and the stretch is a table over the values.
+  const std::size_t levels = frame.pixel_type() == PixelType::u8 ? 256 : 65536;
+  std::vector<std::uint64_t> histogram(levels, 0);
+  for (std::uint32_t y = 0; y < frame.height(); ++y) {
+    for (std::uint32_t x = 0; x < frame.width(); ++x) ++histogram[static_cast<std::size_t>(frame.at(x, y))];
   }
-  return encode_png(grey, frame.width(), frame.height(), 1, frame.width());
+  auto kth = [&](std::size_t k) {  // the k-th smallest value, from 0
+    std::uint64_t seen = 0;
+    for (std::size_t v = 0; v < levels; ++v) {
+      seen += histogram[v];
+      if (seen > k) return static_cast<double>(v);
+    }
+    return static_cast<double>(levels - 1);
+  };
+  const double lo = kth(static_cast<std::size_t>(0.001 * static_cast<double>(n - 1)));
+  const double hi = std::max(kth(static_cast<std::size_t>(0.999 * static_cast<double>(n - 1))), lo + 1.0);
+  std::vector<std::uint8_t> table(levels);
+  for (std::size_t v = 0; v < levels; ++v) {
+    table[v] = static_cast<std::uint8_t>(std::clamp(std::lround(255.0 * (static_cast<double>(v) - lo) / (hi - lo)), 0L, 255L));
+  }
+  std::vector<std::uint8_t> grey(n);
+  for (std::uint32_t y = 0; y < frame.height(); ++y) {
+    for (std::uint32_t x = 0; x < frame.width(); ++x) {
+      grey[static_cast<std::size_t>(y) * frame.width() + x] = table[static_cast<std::size_t>(frame.at(x, y))];
+    }
+  }
+  return encode_png(grey, frame.width(), frame.height(), 1, frame.width(), compression_level);
 }
 
 }  // namespace lithoscan::formats

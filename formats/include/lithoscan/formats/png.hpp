@@ -12,13 +12,19 @@
 
 namespace lithoscan::formats {
 
+// zlib levels: kPngSmall for files, kPngFast (stored, not compressed) for what is encoded per request
+// on loopback (live frames: a 2048 x 2048 frame in about 30-90 ms rather than a second, 4.2 MB instead
+// of 3.3 MB).
+inline constexpr int kPngSmall = 3;
+inline constexpr int kPngFast = 0;
+
 // `channels` 1 (grey) or 3 (RGB), rows top to bottom, `stride` bytes per row.
 Result<std::string> encode_png(std::span<const std::uint8_t> pixels, std::uint32_t width, std::uint32_t height,
-                               int channels, std::size_t stride);
+                               int channels, std::size_t stride, int compression_level = kPngSmall);
 Result<void> write_png(const std::filesystem::path& file, std::span<const std::uint8_t> pixels, std::uint32_t width,
                        std::uint32_t height, int channels);
 
 // A frame as an 8-bit grey PNG, contrast stretched between its 0.1 and 99.9 percentiles.
-Result<std::string> frame_to_png(const Frame& frame);
+Result<std::string> frame_to_png(const Frame& frame, int compression_level = kPngSmall);
 
 }  // namespace lithoscan::formats

@@ -1,0 +1,90 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The console's live view, measured in a real browser (Debian's chromium, headless, puppeteer-core from
+// tests/browser/node_modules): for each format and time scale, live mode for --seconds, then the
+// frame's acquisition time stamp -> painted latency (p50, p95: the page's own figures, window.lithoscanLive),
+// frames painted per second, and the daemon's frames acquired / shown / dropped (GET /api/v1/live).
+//   node bench/console/latency.mjs --lithoscand build/release/bin/lithoscand [--seconds 10] [--formats 512,2048] [--time-scales 1,0]
+// Prints one TSV row per case. Loopback only.
+import { spawn } from 'node:child_process';
+import fs from 'node:fs';
+import os from 'node:os';
+import path from 'node:path';
+import { createRequire } from 'node:module';
+
+const args = Object.fromEntries(
+  process.argv.slice(2).reduce((acc, a, i, all) => (a.startsWith('--') ? [...acc, [a.slice(2), all[i + 1]]] : acc), []));
+const seconds = Number(args.seconds || 10);
+const formats = (args.formats || '512,2048').split(',').map(Number);
+const timeScales = (args['time-scales'] || '1,0').split(',').map(Number);
+const require = createRequire(new URL('../../tests/browser/package.json', import.meta.url));
+const puppeteer = require('puppeteer-core');
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+const work = fs.mkdtempSync(path.join(os.tmpdir(), 'lithoscan-latency-'));
+
+function profile(format, timeScale) {
+  return `name: Latency bench
+devices:
+  - {name: laser, role: laser_source, backend: sim-confocal}
+  - {name: objectives, role: objective_turret, backend: sim-confocal}
+  - {name: scanner, role: scan_head, backend: sim-confocal, settings: {format_x: ${format}, format_y: ${format}}}
+  - {name: focus, role: focus_drive, backend: sim-confocal}
+  - {name: fluorescence, role: detector, backend: sim-confocal, channel: fluorescence}
+backends:
+  sim-confocal: {seed: 5, time_scale: ${timeScale}}
+`;
+}
+
+async function daemon(name, format, timeScale) {
+  const dir = path.join(work, name);
+  fs.mkdirSync(dir, { recursive: true });
+  fs.writeFileSync(path.join(dir, 'profile.yaml'), profile(format, timeScale));
+  const portFile = path.join(dir, 'port');
+  const log = fs.openSync(path.join(dir, 'log'), 'a');
+  const child = spawn(args.lithoscand, ['--listen', '127.0.0.1:0', '--storage', path.join(dir, 'storage'), '--profile',
+    path.join(dir, 'profile.yaml'), '--port-file', portFile], { stdio: ['ignore', log, log] });
+  for (let i = 0; i < 300; ++i) {
+    if (fs.existsSync(portFile) && fs.readFileSync(portFile, 'utf8').trim()) {
+      const url = `http://127.0.0.1:${fs.readFileSync(portFile, 'utf8').trim()}`;
+      try { if ((await fetch(url + '/healthz')).ok) return { url, child }; } catch { /* not yet */ }
+    }
+    await sleep(50);
+  }
+  child.kill();
+  throw new Error(`lithoscand did not start: ${fs.readFileSync(path.join(dir, 'log'), 'utf8')}`);
+}
+
+const put = (url, p, value) => fetch(url + p, { method: 'PUT', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify({ value }) });
+const browser = await puppeteer.launch({ executablePath: '/usr/bin/chromium', headless: true,
+  args: ['--no-sandbox', '--disable-dev-shm-usage', '--disable-renderer-backgrounding', '--disable-background-timer-throttling'] });
+console.log('format\ttime_scale\tseconds\tpainted_per_s\tp50_ms\tp95_ms\tacquired\tshown\tdropped');
+try {
+  for (const format of formats) {
+    for (const ts of timeScales) {
+      const d = await daemon(`f${format}-t${ts}`, format, ts);
+      try {
+        await put(d.url, '/api/v1/devices/laser/properties/enabled', true);
+        const page = await browser.newPage();
+        await page.setViewport({ width: 1280, height: 800 });
+        await page.goto(d.url + '/', { waitUntil: 'load' });
+        await page.waitForSelector('body[data-ready="true"]', { timeout: 15000 });
+        await page.click('[data-action="live"]');
+        await page.waitForFunction(() => window.lithoscanLive.painted >= 1, { timeout: 30000 });
+        await page.evaluate(() => { window.lithoscanLive.latencies.length = 0; window.lithoscanLive.painted = 0; });
+        const before = (await (await fetch(d.url + '/api/v1/live')).json()).counters;
+        await sleep(seconds * 1000);
+        const r = await page.evaluate(() => ({ painted: window.lithoscanLive.painted, lat: [...window.lithoscanLive.latencies] }));
+        const after = (await (await fetch(d.url + '/api/v1/live')).json()).counters;
+        const lat = r.lat.sort((a, b) => a - b);
+        const q = (p) => (lat.length ? lat[Math.min(lat.length - 1, Math.floor(p * lat.length))].toFixed(0) : 'n/a');
+        console.log([format, ts, seconds, (r.painted / seconds).toFixed(2), q(0.5), q(0.95), after.acquired - before.acquired,
+          after.shown - before.shown, after.dropped - before.dropped].join('\t'));
+        await page.close();
+      } finally {
+        d.child.kill('SIGTERM');
+      }
+    }
+  }
+} finally {
+  await browser.close();
+  fs.rmSync(work, { recursive: true, force: true });
+}
