@@ -7,6 +7,7 @@
 #include <sstream>
 
 #include <fmt/ranges.h>
+#include <yaml-cpp/yaml.h>
 
 namespace lithoscan {
 namespace {
@@ -20,13 +21,29 @@ std::string scalar_text(const YAML::Node& n) {
 
 }  // namespace
 
+struct ConfigNode::Node {
+  YAML::Node node;
+  YAML::Mark parent_mark = YAML::Mark::null_mark();
+};
+
+ConfigNode::ConfigNode() : node_(std::make_shared<Node>()) {}
+
 ConfigNode::ConfigNode(YAML::Node node, std::shared_ptr<const std::string> source, std::string path)
-    : node_(std::move(node)), source_(std::move(source)), path_(std::move(path)) {}
+    : node_(std::make_shared<Node>(Node{std::move(node), YAML::Mark::null_mark()})),
+      source_(std::move(source)),
+      path_(std::move(path)) {}
+
+bool ConfigNode::defined() const noexcept { return node_->node.IsDefined() && !node_->node.IsNull(); }
+bool ConfigNode::is_map() const noexcept { return node_->node.IsMap(); }
+bool ConfigNode::is_sequence() const noexcept { return node_->node.IsSequence(); }
+bool ConfigNode::is_scalar() const noexcept { return node_->node.IsScalar(); }
+std::size_t ConfigNode::size() const noexcept { return node_->node.size(); }
+const YAML::Node& ConfigNode::yaml() const noexcept { return node_->node; }
 
 int ConfigNode::line() const noexcept {
   YAML::Mark m = YAML::Mark::null_mark();
-  if (node_.IsDefined()) m = node_.Mark();
-  if (m.is_null()) m = parent_mark_;
+  if (node_->node.IsDefined()) m = node_->node.Mark();
+  if (m.is_null()) m = node_->parent_mark;
   return m.is_null() ? 0 : m.line + 1;
 }
 
@@ -42,65 +59,65 @@ Error ConfigNode::error(Errc code, std::string_view message) const {
 }
 
 bool ConfigNode::has(std::string_view key) const {
-  if (!node_.IsMap()) return false;
-  const auto c = node_[std::string(key)];
+  if (!yaml().IsMap()) return false;
+  const auto c = yaml()[std::string(key)];
   return c.IsDefined() && !c.IsNull();
 }
 
 std::vector<std::string> ConfigNode::keys() const {
   std::vector<std::string> out;
-  if (!node_.IsMap()) return out;
-  for (const auto& kv : node_) out.push_back(kv.first.Scalar());
+  if (!yaml().IsMap()) return out;
+  for (const auto& kv : yaml()) out.push_back(kv.first.Scalar());
   return out;
 }
 
 Result<ConfigNode> ConfigNode::child(std::string_view key) const {
   const std::string child_path = path_.empty() ? std::string(key) : fmt::format("{}.{}", path_, key);
-  if (!node_.IsMap()) {
+  if (!yaml().IsMap()) {
     if (!defined()) return fail(error(Errc::parse_error, fmt::format("missing section (needs key '{}')", key)));
-    return fail(error(Errc::parse_error, fmt::format("expected a map with key '{}', got {}", key, scalar_text(node_))));
+    return fail(error(Errc::parse_error, fmt::format("expected a map with key '{}', got {}", key, scalar_text(yaml()))));
   }
-  auto c = node_[std::string(key)];
+  auto c = yaml()[std::string(key)];
   if (!c.IsDefined() || c.IsNull()) {
     return fail(error(Errc::parse_error, fmt::format("missing key '{}'", key)));
   }
   ConfigNode out(c, source_, child_path);
-  out.parent_mark_ = node_.Mark();
+  out.node_->parent_mark = yaml().Mark();
   return out;
 }
 
 std::optional<ConfigNode> ConfigNode::optional_child(std::string_view key) const {
   if (!has(key)) return std::nullopt;
-  ConfigNode out(node_[std::string(key)], source_, path_.empty() ? std::string(key) : fmt::format("{}.{}", path_, key));
-  out.parent_mark_ = node_.Mark();
+  ConfigNode out(yaml()[std::string(key)], source_, path_.empty() ? std::string(key) : fmt::format("{}.{}", path_, key));
+  out.node_->parent_mark = yaml().Mark();
   return out;
 }
 
 ConfigNode ConfigNode::element(std::size_t index) const {
-  ConfigNode out(node_[index], source_, fmt::format("{}[{}]", path_, index));
-  out.parent_mark_ = node_.Mark();
+  ConfigNode out(yaml()[index], source_, fmt::format("{}[{}]", path_, index));
+  out.node_->parent_mark = yaml().Mark();
   return out;
 }
 
 Result<std::vector<ConfigNode>> ConfigNode::elements() const {
-  if (!node_.IsSequence()) return fail(error(Errc::parse_error, fmt::format("expected a list, got {}", scalar_text(node_))));
+  if (!yaml().IsSequence()) return fail(error(Errc::parse_error, fmt::format("expected a list, got {}", scalar_text(yaml()))));
   std::vector<ConfigNode> out;
-  out.reserve(node_.size());
-  for (std::size_t i = 0; i < node_.size(); ++i) out.push_back(element(i));
+  out.reserve(yaml().size());
+  for (std::size_t i = 0; i < yaml().size(); ++i) out.push_back(element(i));
   return out;
 }
 
 template <>
 Result<std::string> ConfigNode::as<std::string>() const {
-  if (!node_.IsScalar()) return fail(error(Errc::parse_error, fmt::format("expected text, got {}", scalar_text(node_))));
-  return node_.Scalar();
+  if (!yaml().IsScalar()) return fail(error(Errc::parse_error, fmt::format("expected text, got {}", scalar_text(yaml()))));
+  return yaml().Scalar();
 }
 
 template <>
 Result<bool> ConfigNode::as<bool>() const {
   bool v = false;
-  if (!node_.IsScalar() || !YAML::convert<bool>::decode(node_, v)) {
-    return fail(error(Errc::parse_error, fmt::format("expected true or false, got '{}'", scalar_text(node_))));
+  if (!yaml().IsScalar() || !YAML::convert<bool>::decode(yaml(), v)) {
+    return fail(error(Errc::parse_error, fmt::format("expected true or false, got '{}'", scalar_text(yaml()))));
   }
   return v;
 }
@@ -108,11 +125,11 @@ Result<bool> ConfigNode::as<bool>() const {
 template <>
 Result<double> ConfigNode::as<double>() const {
   double v = 0;
-  if (!node_.IsScalar() || !YAML::convert<double>::decode(node_, v)) {
-    return fail(error(Errc::parse_error, fmt::format("expected a number, got '{}'", scalar_text(node_))));
+  if (!yaml().IsScalar() || !YAML::convert<double>::decode(yaml(), v)) {
+    return fail(error(Errc::parse_error, fmt::format("expected a number, got '{}'", scalar_text(yaml()))));
   }
   if (!std::isfinite(v)) {
-    return fail(error(Errc::parse_error, fmt::format("expected a finite number, got '{}'", scalar_text(node_))));
+    return fail(error(Errc::parse_error, fmt::format("expected a finite number, got '{}'", scalar_text(yaml()))));
   }
   return v;
 }
@@ -120,8 +137,8 @@ Result<double> ConfigNode::as<double>() const {
 template <>
 Result<std::int64_t> ConfigNode::as<std::int64_t>() const {
   long long v = 0;
-  if (!node_.IsScalar() || !YAML::convert<long long>::decode(node_, v)) {
-    return fail(error(Errc::parse_error, fmt::format("expected a whole number, got '{}'", scalar_text(node_))));
+  if (!yaml().IsScalar() || !YAML::convert<long long>::decode(yaml(), v)) {
+    return fail(error(Errc::parse_error, fmt::format("expected a whole number, got '{}'", scalar_text(yaml()))));
   }
   return static_cast<std::int64_t>(v);
 }
@@ -150,7 +167,7 @@ Result<std::uint32_t> ConfigNode::as<std::uint32_t>() const {
 template <class T>
 Result<std::vector<T>> ConfigNode::as_list() const {
   std::vector<T> out;
-  if (node_.IsScalar()) {
+  if (yaml().IsScalar()) {
     auto v = as<T>();
     if (!v) return std::unexpected(v.error());
     out.push_back(*v);
@@ -177,8 +194,8 @@ Result<void> ConfigNode::check_keys(std::initializer_list<std::string_view> know
 }
 
 Result<void> ConfigNode::check_keys(const std::vector<std::string>& known) const {
-  if (!node_.IsMap()) return {};
-  for (const auto& kv : node_) {
+  if (!yaml().IsMap()) return {};
+  for (const auto& kv : yaml()) {
     const std::string key = kv.first.Scalar();
     bool ok = false;
     for (const auto& k : known) ok = ok || k == key;

@@ -15,3 +15,8 @@ lithoscan_module(sim_slope
   PUBLIC_DEPS lithoscan::core Eigen3::Eigen
   PRIVATE_DEPS lithoscan::formats nlohmann_json::nlohmann_json fmt::fmt)
 target_include_directories(lithoscan_sim_slope PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}/src")
+
+# GCC 12 bug 105329: at -O3 it reports `cloud.unit = "m"` (std::string's inlined memcpy) as overlapping
+# by ~2^63 bytes, a false positive; which translation units it hits depends on what else they include
+# (these two since yaml-cpp left core/config.hpp). LithoscanWarnings.cmake turns it off under the sanitizers.
+set_source_files_properties(src/backend.cpp src/slope_scene.cpp PROPERTIES COMPILE_OPTIONS "-Wno-restrict")

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "lithoscan/protocols/modbus/register_map.hpp"
 
+#include <algorithm>
 #include <bit>
 #include <cmath>
 #include <cstring>

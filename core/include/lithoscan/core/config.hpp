@@ -14,15 +14,18 @@
 #include <string_view>
 #include <vector>
 
-#include <yaml-cpp/yaml.h>
-
 #include "lithoscan/core/error.hpp"
+
+// yaml-cpp stays out of this header (it reaches most translation units): only config.cpp includes it.
+namespace YAML {
+class Node;
+}  // namespace YAML
 
 namespace lithoscan {
 
 class ConfigNode {
  public:
-  ConfigNode() = default;
+  ConfigNode();
   ConfigNode(YAML::Node node, std::shared_ptr<const std::string> source, std::string path);
 
   // "plan.yaml:7: zstack.step_um" (line is 1-based; omitted when unknown).
@@ -31,12 +34,12 @@ class ConfigNode {
   [[nodiscard]] const std::string& source() const noexcept { return *source_; }
   [[nodiscard]] int line() const noexcept;  // 1-based, 0 when unknown
 
-  [[nodiscard]] bool defined() const noexcept { return node_.IsDefined() && !node_.IsNull(); }
-  [[nodiscard]] bool is_map() const noexcept { return node_.IsMap(); }
-  [[nodiscard]] bool is_sequence() const noexcept { return node_.IsSequence(); }
-  [[nodiscard]] bool is_scalar() const noexcept { return node_.IsScalar(); }
+  [[nodiscard]] bool defined() const noexcept;
+  [[nodiscard]] bool is_map() const noexcept;
+  [[nodiscard]] bool is_sequence() const noexcept;
+  [[nodiscard]] bool is_scalar() const noexcept;
   [[nodiscard]] bool has(std::string_view key) const;
-  [[nodiscard]] std::size_t size() const noexcept { return node_.size(); }
+  [[nodiscard]] std::size_t size() const noexcept;
   [[nodiscard]] std::vector<std::string> keys() const;
 
   // Children. A missing required key is an error naming the parent's line.
@@ -71,13 +74,13 @@ class ConfigNode {
   // An error located at this node.
   [[nodiscard]] Error error(Errc code, std::string_view message) const;
 
-  [[nodiscard]] const YAML::Node& yaml() const noexcept { return node_; }
+  [[nodiscard]] const YAML::Node& yaml() const noexcept;
 
  private:
-  YAML::Node node_;
+  struct Node;  // the yaml-cpp node and its parent's mark (config.cpp), shared by copies
+  std::shared_ptr<Node> node_;
   std::shared_ptr<const std::string> source_ = std::make_shared<const std::string>("<config>");
   std::string path_;
-  YAML::Mark parent_mark_ = YAML::Mark::null_mark();
 };
 
 template <> Result<std::string> ConfigNode::as<std::string>() const;
