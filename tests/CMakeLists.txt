@@ -26,6 +26,10 @@ function(lithoscan_test name)
   set_target_properties(${name} PROPERTIES RUNTIME_OUTPUT_DIRECTORY "${CMAKE_BINARY_DIR}/tests")
   target_link_libraries(${name} PRIVATE lithoscan_test_support GTest::gtest_main ${T_DEPS})
   lithoscan_target_warnings(${name})
+  # The tests' own code at -O1 in optimised builds (the libraries under test keep the build type's -O3):
+  # test bodies are gtest macros whose -O3 code generation cost a third of their compile time and
+  # bought nothing. docs/build.md.
+  target_compile_options(${name} PRIVATE $<$<CONFIG:Release,MinSizeRel>:-O1>)
   list(GET T_LABEL 0 first_label)
   gtest_discover_tests(${name}
     DISCOVERY_TIMEOUT 60
