@@ -6,6 +6,3 @@ target_link_libraries(lithoscan PRIVATE lithoscan::acquisition lithoscan::backen
   CLI11::CLI11 PkgConfig::HTTPLIB)
 lithoscan_target_warnings(lithoscan)
 install(TARGETS lithoscan RUNTIME DESTINATION bin)
-# Unity build in two batches: every command's file includes CLI11 (header-only, ~6 CPU-s a file at -O3)
-# and nlohmann/json; two batches parse them twice instead of 17 times and keep both cores busy.
-set_target_properties(lithoscan PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 9)
