@@ -234,4 +234,11 @@ inline std::vector<Sse> read_stream(httplib::Client& c, const std::string& id, s
   return out;
 }
 
+// A daemon on the simulated profile in a fresh folder (not started).
+struct DaemonFixture {
+  TempDir dir;
+  std::filesystem::path profile = write_profile(dir.path());
+  Daemon daemon{dir / "storage", profile};
+};
+
 }  // namespace lithoscan::test

@@ -20,11 +20,7 @@ using nlohmann::json;
 
 namespace {
 
-struct Fixture {
-  test::TempDir dir;
-  std::filesystem::path profile = test::write_profile(dir.path());
-  test::Daemon daemon{dir / "storage", profile};
-};
+using Fixture = test::DaemonFixture;
 
 }  // namespace
 

@@ -10,11 +10,7 @@ using nlohmann::json;
 
 namespace {
 
-struct Fixture {
-  test::TempDir dir;
-  std::filesystem::path profile = test::write_profile(dir.path());
-  test::Daemon daemon{dir / "storage", profile};
-};
+using Fixture = test::DaemonFixture;
 
 json wait_live_frames(httplib::Client& c, std::uint64_t at_least) {
   json s;
