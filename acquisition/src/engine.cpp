@@ -225,7 +225,7 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
       engine_.acquired_ = k + 1;
       SliceItem item{k, z, run.elapsed_s(), Clock::now(), std::make_shared<const FrameSet>(std::move(*frames))};
       if (auto r = sink.push(std::move(item), fmt::format("slice {}", k)); !r) {
-        return r.error().code == Errc::aborted ? detail::AcquireEnd{} : detail::AcquireEnd{r.error()};
+        return {r.error()};
       }
     }
     return {};

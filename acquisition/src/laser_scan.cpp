@@ -278,7 +278,7 @@ class LaserScanEngine::Sectors final : public detail::RunUnits<SectorItem> {
       engine_.acquired_ += 1;
       SectorItem item{i, std::make_shared<const PointSector>(std::move(sector)), std::move(split.truth), Clock::now()};
       if (auto r = sink.push(std::move(item), fmt::format("station {}", i)); !r) {
-        return r.error().code == Errc::aborted ? detail::AcquireEnd{} : detail::AcquireEnd{r.error()};
+        return {r.error()};
       }
     }
     if (station_points == 0 && skip == 0) {

@@ -32,7 +32,6 @@ struct RunContext {
   std::filesystem::path folder;
   bool resume = false;
   RunControl& control;
-  const RunEngineOptions& options;
   RunOutcome& outcome;  // run id, files, warnings and retries the kind adds to
   Clock::time_point started{};
   std::chrono::system_clock::time_point started_wall{};
@@ -68,7 +67,8 @@ class UnitSink {
       return fail(Errc::resource_exhausted, "{}: storage did not keep up: the queue of {} {} stayed full for {} ms", what,
                   options_.queue_capacity, units_, options_.queue_timeout.count());
     }
-    if (status == QueueStatus::closed) return fail(Errc::aborted, "{}: the storage queue is closed", what);
+    // (closed cannot happen here: the skeleton closes the queue only after the acquisition loop returned)
+    if (status == QueueStatus::closed) return fail(Errc::internal, "{}: the storage queue is closed", what);
     return {};
   }
   [[nodiscard]] bool storage_failed() const { return storage_.failed(); }
@@ -167,7 +167,7 @@ Result<void> run_units(EngineControls::Core engine, RunUnits<Item>& units, const
 
   outcome.run_id = options.run_id.empty() ? new_run_id() : options.run_id;
   outcome.folder = folder;
-  RunContext run{folder, run_options.resume, control, options, outcome, Clock::now(), std::chrono::system_clock::now()};
+  RunContext run{folder, run_options.resume, control, outcome, Clock::now(), std::chrono::system_clock::now()};
   if (auto r = units.open(run); !r) {
     folder_lock = {};
     if (created_folder) fs::remove_all(folder, ec);
