@@ -22,6 +22,14 @@ if(TARGET lithoscan_test_support)
   target_compile_definitions(bench_daemon PRIVATE LITHOSCAND="$<TARGET_FILE:lithoscand>")
   add_dependencies(bench_daemon lithoscand lithoscan)
   lithoscan_target_warnings(bench_daemon)
+  # /healthz with hundreds of idle connections, event streams and pollers open (BENCHMARKS.md, "Clients").
+  add_executable(bench_clients bench_clients.cpp)
+  set_target_properties(bench_clients PROPERTIES RUNTIME_OUTPUT_DIRECTORY "${CMAKE_BINARY_DIR}/bench")
+  target_include_directories(bench_clients PRIVATE "${PROJECT_SOURCE_DIR}/tests/integration")
+  target_link_libraries(bench_clients PRIVATE lithoscan_test_support lithoscan::core PkgConfig::HTTPLIB nlohmann_json::nlohmann_json)
+  target_compile_definitions(bench_clients PRIVATE LITHOSCAND="$<TARGET_FILE:lithoscand>")
+  add_dependencies(bench_clients lithoscand)
+  lithoscan_target_warnings(bench_clients)
   # How fast the instrument is safe: stop-all on the simulators and the Modbus controller, kill -9 +
   # lithoscan safe-state (BENCHMARKS.md, "Safe state").
   if(TARGET lithoscan::sim_modbus_controller AND LITHOSCAN_WITH_ARAVIS)

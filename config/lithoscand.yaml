@@ -6,8 +6,12 @@ listen: 127.0.0.1:8470            # a non-loopback address needs a token
 token: ""                         # bearer token for every route but /healthz (or token_file: FILE)
 limits:
   max_body_bytes: 1048576         # larger request bodies get 413
-  threads: 96                     # HTTP workers; every open connection (and event stream) holds one
-  max_streams: 64                 # concurrent event streams (more get 503)
+  threads: 16                     # HTTP workers kept ready; every open connection (and event stream) holds one
+  max_connections: 1024           # more workers are started up to this; beyond, a connection gets 503 at once
+  max_streams: 256                # concurrent event streams, all clients (more get 503)
+  max_streams_per_client: 64      # per remote address
+  request_timeout_s: 10           # reading a request, writing a response
+  keep_alive_s: 5                 # an idle keep-alive connection is closed
 engine:
   queue_capacity: 8               # slices between acquisition and storage
   queue_timeout_ms: 60000         # storage slower than this for one slice fails the run

@@ -12,12 +12,15 @@
 #include <atomic>
 #include <charconv>
 #include <map>
+#include <mutex>
 
 #include <httplib.h>
 
 #include <fmt/format.h>
 
 #include "lithoscan/core/log.hpp"
+#include "lithoscan/core/text.hpp"
+#include "connection_pool.hpp"
 #include "console.hpp"
 
 namespace lithoscan::daemon {
@@ -196,6 +199,10 @@ struct ApiServer::Impl {
   ConsoleSessions sessions;
   int port = 0;
   std::vector<ApiToken> tokens;  // `tokens:` and the legacy `token:` (named "token", role admin)
+  std::atomic<ConnectionPool*> pool{nullptr};  // made (and deleted) by httplib's listen()
+  std::mutex streams_mutex;                    // the streams' count in the hub and per client
+  std::map<std::string, std::size_t> streams_by_client;
+  std::uint64_t streams_refused = 0;
 
   static std::unique_ptr<httplib::Server> make_server(const DaemonConfig& c) {
     if (c.tls_cert.empty()) return std::make_unique<httplib::Server>();
@@ -221,6 +228,11 @@ struct ApiServer::Impl {
     const bool audited = std::string_view(method) != "GET" && std::string_view(label) != "session";
     auto wrapped = [this, label, audited, handler = std::move(handler)](const httplib::Request& req, httplib::Response& res) {
       t_route = label;
+      // Every body the API takes is JSON or YAML text, and what it keeps of one is written as JSON later.
+      if (auto bad = first_invalid_utf8(req.body)) {
+        return send_error(res, Error{Errc::invalid_argument, fmt::format("the request body is not UTF-8 (byte 0x{:02X} at offset {})",
+                                                                         static_cast<unsigned char>(req.body[*bad]), *bad)});
+      }
       if (!audited) return handler(req, res);
       // The audit log: who changed what, with the value before where there is one.
       std::string old_value;
@@ -239,11 +251,48 @@ struct ApiServer::Impl {
   void setup();
   void events(const httplib::Request& req, httplib::Response& res);
   void download(const httplib::Request& req, httplib::Response& res);
-  void live_events(httplib::Response& res);
+  void live_events(const httplib::Request& req, httplib::Response& res);
   void console_file(const std::string& path, httplib::Response& res);
-  bool open_stream(httplib::Response& res);
+  bool open_stream(const httplib::Request& req, httplib::Response& res);
+  void close_stream(const std::string& client);
   std::optional<Caller> identify(const httplib::Request& req);
+  [[nodiscard]] std::string limits_metrics();
 };
+
+// The client limits and what they refused, for /metrics (docs/reliability.md#clients).
+std::string ApiServer::Impl::limits_metrics() {
+  std::string out;
+  auto gauge = [&out](std::string_view name, std::string_view help, auto value, std::string_view type = "gauge") {
+    out += fmt::format("# HELP {0} {1}\n# TYPE {0} {2}\n{0} {3}\n", name, help, type, value);
+  };
+  if (auto* p = pool.load()) {
+    const auto c = p->counters();
+    gauge("lithoscan_http_connections", "Connections being served.", c.open);
+    gauge("lithoscan_http_connections_high_water", "The most connections served at once.", c.high_water);
+    gauge("lithoscan_http_threads", "HTTP worker threads alive.", c.threads);
+    gauge("lithoscan_http_connections_total", "Connections accepted and served.", c.served, "counter");
+    gauge("lithoscan_http_connections_refused_total", "Connections answered 503: limits.max_connections reached.", c.refused, "counter");
+  }
+  std::uint64_t refused = 0;
+  {
+    std::lock_guard lock(streams_mutex);
+    refused = streams_refused;
+  }
+  gauge("lithoscan_event_streams_refused_total", "Event streams answered 503: max_streams or max_streams_per_client reached.", refused,
+        "counter");
+  out += "# HELP lithoscan_limit The client limits of the configuration (limits:).\n# TYPE lithoscan_limit gauge\n";
+  for (const auto& [name, value] : {std::pair<std::string_view, std::size_t>{"max_connections", config.max_connections},
+                                    {"max_streams", config.max_streams},
+                                    {"max_streams_per_client", config.max_streams_per_client},
+                                    {"max_body_bytes", config.max_body_bytes},
+                                    {"max_header_bytes", std::size_t{CPPHTTPLIB_HEADER_MAX_LENGTH}},
+                                    {"max_uri_bytes", std::size_t{CPPHTTPLIB_REQUEST_URI_MAX_LENGTH}},
+                                    {"request_timeout_s", config.request_timeout_s},
+                                    {"keep_alive_s", config.keep_alive_s}}) {
+    out += fmt::format("lithoscan_limit{{name=\"{}\"}} {}\n", name, value);
+  }
+  return out;
+}
 
 const std::vector<Route>& ApiServer::routes() {
   static const std::vector<Route> r{
@@ -291,17 +340,30 @@ const std::vector<Route>& ApiServer::routes() {
 void ApiServer::Impl::setup() {
   const std::string id = "([A-Za-z0-9][A-Za-z0-9._-]{0,63})";
   const std::string name = "([A-Za-z0-9_.-]{1,64})";
-  server.new_task_queue = [n = config.threads] { return new httplib::ThreadPool(n); };
+  server.new_task_queue = [this] {
+    auto* p = new ConnectionPool(config.threads, config.max_connections);
+    pool = p;
+    return p;
+  };
   server.set_payload_max_length(config.max_body_bytes);
   server.set_keep_alive_max_count(100000);
-  server.set_keep_alive_timeout(30);
-  server.set_read_timeout(10);
-  server.set_write_timeout(10);
+  server.set_keep_alive_timeout(static_cast<time_t>(config.keep_alive_s));
+  server.set_read_timeout(static_cast<time_t>(config.request_timeout_s));
+  server.set_write_timeout(static_cast<time_t>(config.request_timeout_s));
   server.set_tcp_nodelay(true);
 
   server.set_pre_routing_handler([this](const httplib::Request& req, httplib::Response& res) {
     t_arrival = Clock::now();
     t_route = "unmatched";
+    if (ConnectionPool::refusing()) {
+      // Over limits.max_connections: answered at once, never queued behind the connections served.
+      t_route = "refused";
+      res.set_header("Retry-After", "1");
+      res.set_header("Connection", "close");
+      send_json(res, 503, json{{"error", {{"code", "resource_exhausted"},
+                                          {"message", fmt::format("too many connections open (limit {})", config.max_connections)}}}});
+      return httplib::Server::HandlerResponse::Handled;
+    }
     // The console's own files and the session routes are public (they hold no data): the page must load
     // to show its login prompt. Everything else needs the token or a console session.
     const bool public_route = req.path == "/healthz" || req.path == "/" || req.path.rfind("/console/", 0) == 0 ||
@@ -353,8 +415,12 @@ void ApiServer::Impl::setup() {
     send_error(res, Error{Errc::internal, what});
   });
   server.set_logger([this](const httplib::Request& req, const httplib::Response& res) {
-    const double s = std::chrono::duration<double>(Clock::now() - t_arrival).count();
-    if (std::string_view(t_route) != "events") latency.observe(t_route, res.status, s);
+    // (a request that httplib refused before routing, e.g. one whose header never ended, never set
+    // t_arrival: it is logged but not timed)
+    const bool routed = t_arrival != Clock::time_point{};
+    const double s = routed ? std::chrono::duration<double>(Clock::now() - t_arrival).count() : 0.0;
+    t_arrival = Clock::time_point{};
+    if (routed && std::string_view(t_route) != "events") latency.observe(t_route, res.status, s);
     log::get("daemon")->debug("{} {} -> {} ({:.2f} ms)", req.method, req.path, res.status, s * 1e3);
   });
 
@@ -392,7 +458,7 @@ void ApiServer::Impl::setup() {
     if (!body) return send_error(res, body.error());
     send(res, manager.set_live(*body));
   });
-  route("GET", "/api/v1/live/events", "live_events", [this](const httplib::Request&, httplib::Response& res) { live_events(res); });
+  route("GET", "/api/v1/live/events", "live_events", [this](const httplib::Request& req, httplib::Response& res) { live_events(req, res); });
   route("GET", "/api/v1/live/frame.png", "live_frame", [this](const httplib::Request& req, httplib::Response& res) {
     auto png = manager.live_frame_png(req.get_param_value("channel"));
     if (!png) return send_error(res, png.error().error, png.error().detail);
@@ -415,7 +481,7 @@ void ApiServer::Impl::setup() {
   });
   route("GET", "/healthz", "healthz", [this](const httplib::Request&, httplib::Response& res) { send_json(res, 200, manager.health()); });
   route("GET", "/metrics", "metrics", [this](const httplib::Request&, httplib::Response& res) {
-    res.set_content(manager.metrics() + latency.text(), "text/plain; version=0.0.4; charset=utf-8");
+    res.set_content(manager.metrics() + latency.text() + limits_metrics(), "text/plain; version=0.0.4; charset=utf-8");
   });
   route("GET", "/api/v1", "index", [](const httplib::Request&, httplib::Response& res) {
     json r = json::array();
@@ -533,7 +599,7 @@ void ApiServer::Impl::events(const httplib::Request& req, httplib::Response& res
     }
     from = last.empty() ? std::max<std::uint64_t>(v, 1) : v + 1;
   }
-  if (!open_stream(res)) return;
+  if (!open_stream(req, res)) return;
   auto& hub = manager.hub();
   auto next = std::make_shared<std::uint64_t>(from);
   auto first = std::make_shared<bool>(true);
@@ -569,7 +635,7 @@ void ApiServer::Impl::events(const httplib::Request& req, httplib::Response& res
         if (done) sink.done();
         return true;
       },
-      [&hub](bool) { hub.stream_closed(); });
+      [this, client = req.remote_addr](bool) { close_stream(client); });
 }
 
 std::optional<Caller> ApiServer::Impl::identify(const httplib::Request& req) {
@@ -584,17 +650,37 @@ std::optional<Caller> ApiServer::Impl::identify(const httplib::Request& req) {
 
 // An event stream may open (counted in the hub) unless max_streams are open already: then 503 with
 // Retry-After, and false.
-bool ApiServer::Impl::open_stream(httplib::Response& res) {
+bool ApiServer::Impl::open_stream(const httplib::Request& req, httplib::Response& res) {
   auto& hub = manager.hub();
-  if (hub.streams() >= config.max_streams) {
+  auto refuse = [&](std::string message) {
     res.set_header("Retry-After", "5");
-    send_json(res, 503, json{{"error", {{"code", "resource_exhausted"},
-                                        {"message", fmt::format("too many event streams open (limit {})", config.max_streams)}}}});
+    send_json(res, 503, json{{"error", {{"code", "resource_exhausted"}, {"message", std::move(message)}}}});
     return false;
+  };
+  {
+    std::lock_guard lock(streams_mutex);
+    if (hub.streams() >= config.max_streams) {
+      ++streams_refused;
+      return refuse(fmt::format("too many event streams open (limit {})", config.max_streams));
+    }
+    auto& mine = streams_by_client[req.remote_addr];
+    if (mine >= config.max_streams_per_client) {
+      ++streams_refused;
+      return refuse(fmt::format("this client ({}) has {} event streams open (limit {} a client)", req.remote_addr, mine,
+                                config.max_streams_per_client));
+    }
+    ++mine;
+    hub.stream_opened();
   }
-  hub.stream_opened();
   res.set_header("Cache-Control", "no-cache");
   return true;
+}
+
+void ApiServer::Impl::close_stream(const std::string& client) {
+  std::lock_guard lock(streams_mutex);
+  manager.hub().stream_closed();
+  auto it = streams_by_client.find(client);
+  if (it != streams_by_client.end() && --it->second == 0) streams_by_client.erase(it);
 }
 
 void ApiServer::Impl::console_file(const std::string& path, httplib::Response& res) {
@@ -619,9 +705,8 @@ void ApiServer::Impl::console_file(const std::string& path, httplib::Response& r
 // Live frames as Server-Sent Events: `live` when live mode goes on or off (the state as GET /live says
 // it), `frame` for each new frame (id, acquisition time stamp, per-channel statistics); the page then
 // fetches /api/v1/live/frame.png. A slow client skips frames (newest wins); it never slows the scan.
-void ApiServer::Impl::live_events(httplib::Response& res) {
-  if (!open_stream(res)) return;
-  auto& hub = manager.hub();
+void ApiServer::Impl::live_events(const httplib::Request& req, httplib::Response& res) {
+  if (!open_stream(req, res)) return;
   struct Position {
     std::uint64_t generation = RunManager::kLiveUnknown, frame = 0;
     bool first = true;
@@ -653,7 +738,7 @@ void ApiServer::Impl::live_events(httplib::Response& res) {
         }
         return sink.write(out.data(), out.size());
       },
-      [&hub](bool) { hub.stream_closed(); });
+      [this, client = req.remote_addr](bool) { close_stream(client); });
 }
 
 void ApiServer::Impl::download(const httplib::Request& req, httplib::Response& res) {

@@ -228,16 +228,36 @@ Result<DaemonConfig> load_daemon_config(const std::filesystem::path& file) {
     }
   }
   if (auto n = doc->optional_child("limits")) {
-    LITHOSCAN_TRY(n->check_keys({"max_body_bytes", "threads", "max_streams"}));
+    LITHOSCAN_TRY(n->check_keys({"max_body_bytes", "threads", "max_connections", "max_streams", "max_streams_per_client",
+                                 "request_timeout_s", "keep_alive_s"}));
     auto b = positive(*n, "max_body_bytes", c.max_body_bytes, std::size_t{1} << 30);
     if (!b) return fail(b.error());
     c.max_body_bytes = *b;
     auto t = positive(*n, "threads", c.threads, 1024);
     if (!t) return fail(t.error());
     c.threads = *t;
-    auto s = positive(*n, "max_streams", c.max_streams, 1000);
+    auto mc = positive(*n, "max_connections", c.max_connections, 65536);
+    if (!mc) return fail(mc.error());
+    c.max_connections = *mc;
+    // (left out, max_streams follows a smaller max_connections: half of it)
+    if (!n->optional_child("max_streams")) c.max_streams = std::min(c.max_streams, std::max<std::size_t>(c.max_connections / 2, 1));
+    auto s = positive(*n, "max_streams", c.max_streams, 65536);
     if (!s) return fail(s.error());
     c.max_streams = *s;
+    auto sc = positive(*n, "max_streams_per_client", c.max_streams_per_client, 65536);
+    if (!sc) return fail(sc.error());
+    c.max_streams_per_client = *sc;
+    auto rt = positive(*n, "request_timeout_s", c.request_timeout_s, 3600);
+    if (!rt) return fail(rt.error());
+    c.request_timeout_s = *rt;
+    auto ka = positive(*n, "keep_alive_s", c.keep_alive_s, 3600);
+    if (!ka) return fail(ka.error());
+    c.keep_alive_s = *ka;
+    if (c.max_streams >= c.max_connections) {
+      return fail(n->error(Errc::invalid_argument, fmt::format("max_streams ({}) must be below max_connections ({}): every stream holds "
+                                                               "a connection, and /healthz needs one too",
+                                                               c.max_streams, c.max_connections)));
+    }
   }
   if (auto n = doc->optional_child("engine")) {
     LITHOSCAN_TRY(n->check_keys({"queue_capacity", "queue_timeout_ms", "fsync"}));

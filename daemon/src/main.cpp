@@ -5,6 +5,7 @@
 // SIGTERM or SIGINT: the slice (or laser-scan sector) in progress is finished and stored, the run is marked interrupted (and
 // resumed at the next start), then the daemon exits 0.
 #include <signal.h>
+#include <sys/resource.h>
 
 #include <csignal>
 
@@ -33,6 +34,18 @@ int die(const lithoscan::Error& e) {
 
 }  // namespace
 
+namespace {
+// Every connection is a file descriptor: limits.max_connections (1024 by default) and the run files
+// need more than the usual soft limit of 1024, so the soft limit is raised to the hard one.
+void raise_open_files_limit() {
+  rlimit r{};
+  if (::getrlimit(RLIMIT_NOFILE, &r) == 0 && r.rlim_cur < r.rlim_max) {
+    r.rlim_cur = r.rlim_max;
+    ::setrlimit(RLIMIT_NOFILE, &r);
+  }
+}
+}  // namespace
+
 int main(int argc, char** argv) {
   using namespace lithoscan;
   use_huge_pages(argv);  // may re-execute the program once (core/huge_pages.hpp)
@@ -54,6 +67,7 @@ int main(int argc, char** argv) {
   if (!level.empty() && !log::set_level(level)) return die(Error{Errc::invalid_argument, fmt::format("--log-level: unknown level '{}'", level)});
 
   daemon::DaemonConfig config;
+  raise_open_files_limit();
   if (!config_file.empty()) {
     auto c = daemon::load_daemon_config(config_file);
     if (!c) return die(c.error());

@@ -77,7 +77,8 @@ TEST(Watchdog, NotifiesReadyThenWatchdogWhileItAnswersAndStopsWhenTheApiStalls) 
   NotifySocket sock(dir / "notify.sock");
   ASSERT_TRUE(sock.ok());
   const auto profile = test::write_profile(dir.path());
-  test::write_text(dir / "lithoscand.yaml", "limits: {threads: 2}\n");
+  // Two connections at most: four half-sent requests hold both and the two refusal threads too.
+  test::write_text(dir / "lithoscand.yaml", "limits: {threads: 2, max_connections: 2}\n");
   ::setenv("NOTIFY_SOCKET", (dir / "notify.sock").c_str(), 1);
   ::setenv("WATCHDOG_USEC", "400000", 1);  // notify every 200 ms
   test::Daemon d(dir / "storage", profile, {"--config", (dir / "lithoscand.yaml").string()});

@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include "lithoscan/core/config.hpp"
+#include "lithoscan/core/text.hpp"
 #include "test_support.hpp"
 
 using namespace lithoscan;
@@ -67,4 +68,23 @@ TEST(Errors, CodesMapToExitAndHttpStatus) {
   EXPECT_EQ(http_status(Errc::invalid_argument), 400);
   EXPECT_EQ(http_status(Errc::busy), 409);
   EXPECT_EQ(errc_name(Errc::disconnected), "disconnected");
+}
+
+TEST(Text, FirstInvalidUtf8FindsTheFirstByteThatIsNotWellFormed) {
+  using lithoscan::first_invalid_utf8;
+  EXPECT_FALSE(first_invalid_utf8("plain ascii"));
+  EXPECT_FALSE(first_invalid_utf8("Gneis \xC3\xA4 \xE2\x82\xAC \xF0\x9F\xAA\xA8"));  // 2-, 3- and 4-byte forms
+  EXPECT_EQ(first_invalid_utf8("ab\xFF"), 2u);
+  EXPECT_EQ(first_invalid_utf8("\xC0\xAF"), 0u);          // overlong '/'
+  EXPECT_EQ(first_invalid_utf8("x\xE0\x80\xAF"), 1u);     // overlong 3-byte
+  EXPECT_EQ(first_invalid_utf8("\xED\xA0\x80"), 0u);      // a surrogate
+  EXPECT_EQ(first_invalid_utf8("\xF4\x90\x80\x80"), 0u);  // above U+10FFFF
+  EXPECT_EQ(first_invalid_utf8("ok\xE2\x82"), 2u);        // cut short
+  EXPECT_EQ(first_invalid_utf8("\xC3\x28"), 0u);          // a continuation byte missing
+}
+
+TEST(Text, APlanThatIsNotUtf8IsRefusedWithItsLineAndColumn) {
+  auto r = lithoscan::parse_config("kind: zstack\nname: \"ab\xFE\"\n", "plan.yaml");
+  ASSERT_FALSE(r);
+  EXPECT_NE(r.error().message.find("plan.yaml:2:10: not UTF-8 (byte 0xFE"), std::string::npos) << r.error().message;
 }

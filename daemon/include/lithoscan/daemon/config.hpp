@@ -8,7 +8,8 @@
 //   token: ""                      # bearer token for every request but /healthz (or token_file): role admin
 //   tokens:                         # named tokens with roles (docs/api.md#tokens-and-roles)
 //     - {name: alice, token_file: alice.token, role: operator}   # read | operator | admin
-//   limits: {max_body_bytes: 1048576, threads: 96, max_streams: 64}
+//   limits: {max_body_bytes: 1048576, threads: 16, max_connections: 1024, max_streams: 256,
+//            max_streams_per_client: 64, request_timeout_s: 10, keep_alive_s: 5}   # docs/reliability.md
 //   engine: {queue_capacity: 8, queue_timeout_ms: 60000, fsync: true}
 //   processing: {queue_capacity: 16, queue_timeout_ms: 60000, delay_ms: 0}   # delay_ms: rehearsal only
 //   alerts:                         # docs/safety.md#alerts
@@ -83,8 +84,14 @@ struct DaemonConfig {
   std::string token;                         // `token:` (or LITHOSCAND_TOKEN): named "token", role admin
   std::vector<ApiToken> tokens;              // `tokens:`
   std::size_t max_body_bytes = 1 << 20;
-  std::size_t threads = 96;                  // HTTP worker threads (each open connection holds one)
-  std::size_t max_streams = 64;              // concurrent event streams
+  // Each open connection (an event stream too) holds one HTTP worker thread for its life: `threads` are
+  // kept ready, more are started up to `max_connections`; beyond, a connection gets 503 at once.
+  std::size_t threads = 16;
+  std::size_t max_connections = 1024;
+  std::size_t max_streams = 256;             // concurrent event streams, all clients
+  std::size_t max_streams_per_client = 64;   // per remote address
+  std::size_t request_timeout_s = 10;        // reading a request, writing a response
+  std::size_t keep_alive_s = 5;              // an idle keep-alive connection is closed after this
   std::size_t engine_queue = 8;
   std::chrono::milliseconds engine_queue_timeout{60000};
   bool fsync = true;
