@@ -7,6 +7,11 @@ function(lithoscan_target_warnings target)
   if(LITHOSCAN_WERROR)
     target_compile_options(${target} PRIVATE -Werror)
   endif()
+  if(LITHOSCAN_UNITY_BUILD)
+    # In a unity unit the included .cpp files count as headers for GCC, and a class that uses a type of
+    # their anonymous namespace is reported as if a header did it (-Wsubobject-linkage).
+    target_compile_options(${target} PRIVATE -Wno-subobject-linkage)
+  endif()
   if(LITHOSCAN_SANITIZE)
     # GCC 12's flow analysis reports std::variant/std::string members as maybe-uninitialized once the
     # sanitizers instrument them (false positives); the sanitizers themselves check the real thing.

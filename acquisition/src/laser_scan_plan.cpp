@@ -8,16 +8,14 @@
 #include <fmt/format.h>
 
 #include "lithoscan/hal/ground_truth.hpp"
+#include "plan_support.hpp"
 
 namespace lithoscan::acquisition {
 namespace {
 
-namespace fs = std::filesystem;
+using detail::location_of;
 
-std::string location_of(const ConfigNode& node) {
-  const int line = node.line();
-  return line > 0 ? fmt::format("{}:{}", node.source(), line) : node.source();
-}
+namespace fs = std::filesystem;
 
 }  // namespace
 

@@ -8,14 +8,12 @@
 
 #include <fmt/ranges.h>
 #include <nlohmann/json.hpp>
+#include "plan_support.hpp"
 
 namespace lithoscan::acquisition {
 namespace {
 
-std::string location_of(const ConfigNode& node) {
-  const int line = node.line();
-  return line > 0 ? fmt::format("{}:{}", node.source(), line) : node.source();
-}
+using detail::location_of;
 
 Result<std::uint32_t> parse_u32(std::string_view text) {
   std::uint32_t v = 0;

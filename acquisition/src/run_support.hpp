@@ -28,15 +28,12 @@
 #include "lithoscan/acquisition/engine.hpp"
 #include "lithoscan/acquisition/run_control.hpp"
 #include "lithoscan/core/bounded_queue.hpp"
+#include "lithoscan/core/clock.hpp"
 #include "lithoscan/core/files.hpp"
 #include "lithoscan/core/log.hpp"
 #include "lithoscan/hal/device.hpp"
 
 namespace lithoscan::acquisition::detail {
-
-inline double seconds_since(std::chrono::steady_clock::time_point t0) {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-}
 
 inline std::string new_run_id() {
   std::random_device rd;

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "lithoscan/models/pore_model.hpp"
 
+#include <numbers>
 #include <algorithm>
 #include <cmath>
 #include <fstream>
@@ -12,7 +13,6 @@
 namespace lithoscan {
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
 
 struct DisjointSet {
   std::vector<std::int32_t> parent;
@@ -43,9 +43,9 @@ bool boxes_overlap(const std::array<Eigen::Vector3d, 2>& a, const std::array<Eig
 bool ellipsoids_overlap(const Ellipsoid& a, const Ellipsoid& b) {
   if (a.contains(b.center) || b.contains(a.center)) return true;
   for (int i = 0; i <= 24; ++i) {
-    const double theta = kPi * i / 24.0;
+    const double theta = std::numbers::pi * i / 24.0;
     for (int j = 0; j < 48; ++j) {
-      const double phi = 2.0 * kPi * j / 48.0;
+      const double phi = 2.0 * std::numbers::pi * j / 48.0;
       if (b.contains(a.surface_point(theta, phi)) || a.contains(b.surface_point(theta, phi))) return true;
     }
   }
@@ -90,7 +90,7 @@ std::array<Eigen::Vector3d, 2> Ellipsoid::bounds() const noexcept {
   return {center - half, center + half};
 }
 
-double Ellipsoid::volume() const noexcept { return 4.0 / 3.0 * kPi * semi_axes.prod(); }
+double Ellipsoid::volume() const noexcept { return 4.0 / 3.0 * std::numbers::pi * semi_axes.prod(); }
 
 Eigen::Vector3d Ellipsoid::surface_point(double theta, double phi) const noexcept {
   const Eigen::Vector3d local(semi_axes[0] * std::sin(theta) * std::cos(phi),
@@ -249,7 +249,7 @@ void PoreModel::label_components(double spacing_um) {
           }
       comp.volume_um3 = static_cast<double>(count) * h * h * h;
     }
-    comp.equivalent_radius_um = std::cbrt(3.0 * comp.volume_um3 / (4.0 * kPi));
+    comp.equivalent_radius_um = std::cbrt(3.0 * comp.volume_um3 / (4.0 * std::numbers::pi));
   }
 }
 
@@ -259,12 +259,12 @@ std::vector<PoreModel::SurfaceSample> PoreModel::sample_surface(double spacing_u
   for (std::size_t k = 0; k < ellipsoids.size(); ++k) {
     const Ellipsoid& e = ellipsoids[k];
     const double r = e.semi_axes.maxCoeff();
-    const int rings = std::max(4, static_cast<int>(std::ceil(kPi * r / h)));
+    const int rings = std::max(4, static_cast<int>(std::ceil(std::numbers::pi * r / h)));
     for (int i = 0; i <= rings; ++i) {
-      const double theta = kPi * i / rings;
-      const int around = std::max(1, static_cast<int>(std::ceil(2.0 * kPi * r * std::sin(theta) / h)));
+      const double theta = std::numbers::pi * i / rings;
+      const int around = std::max(1, static_cast<int>(std::ceil(2.0 * std::numbers::pi * r * std::sin(theta) / h)));
       for (int j = 0; j < around; ++j) {
-        const double phi = 2.0 * kPi * (j + 0.5 * (i % 2)) / around;
+        const double phi = 2.0 * std::numbers::pi * (j + 0.5 * (i % 2)) / around;
         const Eigen::Vector3d p = e.surface_point(theta, phi);
         if (!inside_extent(p, extent_um)) continue;
         bool covered = false;

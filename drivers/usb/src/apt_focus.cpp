@@ -12,7 +12,7 @@ namespace lithoscan::drivers::apt {
 namespace {
 
 using Clock = std::chrono::steady_clock;
-auto logger() { return log::get("drivers.usb"); }
+auto apt_logger() { return log::get("drivers.usb"); }
 
 }  // namespace
 
@@ -164,7 +164,7 @@ Result<void> AptFocus::on_initialize() {
     LITHOSCAN_TRY(send_locked(short_message(mod_set_chan_enable_state, kChannel, 0x01), Clock::now() + options_.reply_timeout));
     LITHOSCAN_TRY(set_velocity_locked(speed_um_s()));
     last_ack_ = Clock::now();
-    logger()->info("{}: {} firmware {} on {}", name(), hw->model, hw->firmware, transport_->describe());
+    apt_logger()->info("{}: {} firmware {} on {}", name(), hw->model, hw->firmware, transport_->describe());
     auto pos = request_locked(short_message(mot_req_pos_counter, kChannel), mot_get_pos_counter, fmt::format("{}: read position", name()));
     if (!pos) return fail(pos.error());
     auto counts = parse_position(*pos);
@@ -270,7 +270,7 @@ double AptFocus::read_position() const {
   std::lock_guard lock(mutex_);
   auto reply = request_locked(short_message(mot_req_pos_counter, kChannel), mot_get_pos_counter, "read the position");
   if (!reply) {
-    logger()->warn("{}: {}", name(), reply.error().message);
+    apt_logger()->warn("{}: {}", name(), reply.error().message);
     return last_position_.load();
   }
   if (auto c = parse_position(*reply)) last_position_ = *c / options_.counts_per_um;

@@ -20,12 +20,12 @@
 #include "lithoscan/models/pore_model.hpp"
 #include "lithoscan/processing/confocal.hpp"
 #include "lithoscan/processing/marching_cubes.hpp"
+#include "lithoscan/core/clock.hpp"
 
 namespace lithoscan::processing::confocal {
 namespace {
 
 using Clock = std::chrono::steady_clock;
-double since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 
 constexpr std::size_t kHistBins = 4096;
 constexpr const char* kFrame =
@@ -173,10 +173,10 @@ void StackReconstructor::segment_and_feed(image::FloatImage filtered) {
   adapt_z_window(s);
   if (s.boost) {
     auto ready = s.boost->push(std::move(seg.field));
-    s.segment_s += since(t_seg);
+    s.segment_s += seconds_since(t_seg);
     for (auto& r : ready) feed(std::move(r));
   } else {
-    s.segment_s += since(t_seg);
+    s.segment_s += seconds_since(t_seg);
     feed(std::move(seg.field));
   }
 }
@@ -229,7 +229,7 @@ void StackReconstructor::mesh_worker_loop(State& s, float iso) {
   try {
     auto t = Clock::now();
     start_surface(s, iso);
-    s.mc_s += since(t);
+    s.mc_s += seconds_since(t);
     image::FloatImage field;
     while (!s.mesh_stop) {
       const auto status = s.mesh_jobs.pop(field, std::chrono::milliseconds(200));
@@ -237,7 +237,7 @@ void StackReconstructor::mesh_worker_loop(State& s, float iso) {
       if (status == QueueStatus::timeout || s.mesh_stop) continue;
       t = Clock::now();
       add_to_surface(s, std::move(field.pixels));
-      const double dt = since(t);
+      const double dt = seconds_since(t);
       s.mc_s += dt;
       s.mesh_max_s = std::max(s.mesh_max_s, dt);
       ++s.mesh_slices;
@@ -397,7 +397,7 @@ Result<void> StackReconstructor::consume(const Frame& slice, std::uint32_t index
   if (!pre) return fail(pre.error().with_context(fmt::format("slice {}", index)));
   for (auto& ready : s.zmean->push(std::move(*pre))) segment_and_feed(std::move(ready));
   ++s.slices;
-  const double dt = since(t0);
+  const double dt = seconds_since(t0);
   s.consume_s += dt;
   s.consume_max_s = std::max(s.consume_max_s, dt);
   return {};
@@ -456,7 +456,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   s.stop_mesh_worker(false);
   if (s.mesh_failed) return fail(mesh_failure(s));
   nlohmann::json after_last;  // where the time after the last slice goes, before the stages below
-  after_last["surface_thread_drain_s"] = since(t_finish);
+  after_last["surface_thread_drain_s"] = seconds_since(t_finish);
   if (params_.segment.method == image::SegmentMethod::global_otsu) {
     const double thr = s.segmenter->global_threshold();
     s.iso = static_cast<float>(thr);
@@ -465,23 +465,23 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   if (!s.mc) return fail(Errc::internal, "no isosurface was built");
   auto t_part = Clock::now();
   optimize_streamed(s, true);
-  after_last["last_block_s"] = since(t_part);
+  after_last["last_block_s"] = seconds_since(t_part);
   t_part = Clock::now();
   const double streamed_opt_s = s.opt ? s.opt->seconds() : 0.0;
   const double porosity = static_cast<double>(s.mc->inside_voxels()) / nvox;
   TriangleMesh mesh = s.mc->take_mesh();
   s.mc.reset();
   const std::size_t mc_faces = mesh.faces.size();
-  after_last["take_s"] = since(t_part);
+  after_last["take_s"] = seconds_since(t_part);
   const std::size_t degenerate = mesh::remove_degenerate_faces(mesh);
-  after_last["degenerate_s"] = since(t_part);
+  after_last["degenerate_s"] = seconds_since(t_part);
   s.components.add_faces(mesh, s.joined_faces, mesh.faces.size());  // none: every slab was joined as it came
   const std::size_t specks = s.components.remove_small(mesh, params_.min_component_faces);
-  after_last["components_s"] = since(t_part);
+  after_last["components_s"] = seconds_since(t_part);
   if (specks == 0) mesh::remove_unreferenced_vertices(mesh);  // otherwise done by remove_small
-  after_last["clean_up_s"] = since(t_part);
+  after_last["clean_up_s"] = seconds_since(t_part);
   const std::size_t points = mesh.vertices.size();
-  stage(params_.method == SurfaceMethod::mc ? "marching_cubes" : "point_cloud", s.mc_s + since(t) - streamed_opt_s,
+  stage(params_.method == SurfaceMethod::mc ? "marching_cubes" : "point_cloud", s.mc_s + seconds_since(t) - streamed_opt_s,
         {{"iso_level", s.iso}, {"faces", mc_faces}, {"degenerate_faces_removed", degenerate}, {"speck_faces_removed", specks}, {"points", points}});
 
   if (params_.method == SurfaceMethod::gp3) {
@@ -498,7 +498,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     if (!tri) return fail(tri.error());
     mesh = std::move(*tri);
     mesh::remove_degenerate_faces(mesh);
-    stage("triangulation", since(t), {{"method", "pcl::GreedyProjectionTriangulation"}, {"parameters", g.to_json()}, {"faces", mesh.faces.size()}});
+    stage("triangulation", seconds_since(t), {{"method", "pcl::GreedyProjectionTriangulation"}, {"parameters", g.to_json()}, {"faces", mesh.faces.size()}});
   }
 
   const double lateral = std::max(s.voxel.x_um, s.voxel.y_um);
@@ -507,7 +507,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   // The connectivity, found once and renewed only when a stage changes the faces.
   t = Clock::now();
   auto topology = std::make_unique<mesh::Topology>(mesh);
-  stage("topology", since(t));
+  stage("topology", seconds_since(t));
   if (params_.hole_fill) {
     report_progress("hole filling", 0.0);
     t = Clock::now();
@@ -522,7 +522,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     if (filled->faces_added > 0) topology = std::make_unique<mesh::Topology>(mesh);
     patch = std::move(filled->patch_faces);
     holes_json = filled->to_json();
-    stage("hole_filling", since(t), {{"method", "CGAL triangulate_refine_and_fair_hole"}, {"parameters", hp.to_json()}, {"result", holes_json}});
+    stage("hole_filling", seconds_since(t), {{"method", "CGAL triangulate_refine_and_fair_hole"}, {"parameters", hp.to_json()}, {"result", holes_json}});
   }
   if (params_.subdivide && params_.subdivide_iterations > 0) {
     report_progress("subdivision", 0.0);
@@ -539,7 +539,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
       sub = {{"scope", "patches"}, {"method", "Loop (eq. 7) on the hole-filling patches"}, {"faces_before", rep.faces_before},
              {"faces_after", rep.faces_after}, {"vertices_added", rep.vertices_added}};
     }
-    stage("subdivision", since(t), sub);
+    stage("subdivision", seconds_since(t), sub);
   }
   if (params_.optimize) {
     report_progress("optimization", 0.0);
@@ -564,11 +564,11 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
           }
           extra["patches"] = mesh::optimize_energy(mesh, op, fixed, topology.get()).to_json();
         }
-        extra["finish_s"] = since(t);
-        stage("optimization", streamed_opt_s + since(t), extra);
+        extra["finish_s"] = seconds_since(t);
+        stage("optimization", streamed_opt_s + seconds_since(t), extra);
       } else {
         extra["result"] = mesh::optimize_energy(mesh, op, {}, topology.get()).to_json();
-        stage("optimization", since(t), extra);
+        stage("optimization", seconds_since(t), extra);
       }
     } else {
       mesh::RemeshParams rp;
@@ -576,7 +576,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
       rp.target_edge = params_.remesh_edge_um > 0 ? params_.remesh_edge_um : mesh::measure_quality(mesh).mean_edge_length;
       LITHOSCAN_TRY(mesh::isotropic_remesh(mesh, rp));
       topology = std::make_unique<mesh::Topology>(mesh);
-      stage("optimization", since(t), {{"method", "CGAL isotropic_remeshing"}, {"target_edge_um", rp.target_edge}, {"iterations", rp.iterations}});
+      stage("optimization", seconds_since(t), {{"method", "CGAL isotropic_remeshing"}, {"target_edge_um", rp.target_edge}, {"iterations", rp.iterations}});
     }
   }
 
@@ -587,14 +587,14 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   auto quality_task = std::async(std::launch::async, [&mesh, topo] {
     const auto t0 = Clock::now();
     auto q = mesh::measure_quality(mesh, topo.get());
-    return std::pair{q, since(t0)};
+    return std::pair{q, seconds_since(t0)};
   });
   report_progress("normals", 0.0);
   t = Clock::now();
   mesh.unit = "um";
   mesh::compute_vertex_normals(mesh, &topo->vf);
   topo.reset();
-  stage("normals", since(t));
+  stage("normals", seconds_since(t));
 
   if (params_.texture && !s.raw.empty()) {
     report_progress("texture", 0.0);
@@ -635,7 +635,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
       const auto g = static_cast<std::uint8_t>(std::clamp((v - lo) / (hi - lo) * 255.0, 0.0, 255.0));
       mesh.colors[i] = {g, g, g};
     });
-    stage("texture", since(t), {{"method", "per-vertex grey, trilinear in the source slices"}, {"offset_um", off}, {"range", {lo, hi}}});
+    stage("texture", seconds_since(t), {{"method", "per-vertex grey, trilinear in the source slices"}, {"offset_um", off}, {"range", {lo, hi}}});
     s.raw.clear();
   }
 
@@ -673,11 +673,11 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     picture = std::async(std::launch::async, [&mesh] {
       const auto t0 = Clock::now();
       auto pic = render_preview(mesh);
-      return std::pair{std::move(pic), since(t0)};
+      return std::pair{std::move(pic), seconds_since(t0)};
     });
   }
   auto written = formats::write_ply(out_dir / "mesh.ply", mesh, po);
-  nlohmann::json writing_parts = {{"mesh_ply_s", since(t)}};
+  nlohmann::json writing_parts = {{"mesh_ply_s", seconds_since(t)}};
   std::optional<Picture> pic;
   if (picture.valid()) {
     auto [p, render_s] = picture.get();
@@ -689,11 +689,11 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   if (pic) {
     const auto t_png = Clock::now();
     LITHOSCAN_TRY(formats::write_png(out_dir / "preview.png", pic->rgb, pic->width, pic->height, 3));
-    writing_parts["preview_png_s"] = since(t_png);
+    writing_parts["preview_png_s"] = seconds_since(t_png);
     out.files.push_back(out_dir / "preview.png");
   }
-  stage("writing", since(t), writing_parts);
-  const double finish_s = since(t_finish);
+  stage("writing", seconds_since(t), writing_parts);
+  const double finish_s = seconds_since(t_finish);
 
   nlohmann::json metrics_json = nullptr;
   double metrics_s = 0.0;
@@ -720,7 +720,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
       LITHOSCAN_TRY(formats::write_ply(out_dir / "errors.ply", errors, eo));
       out.files.push_back(out_dir / "errors.ply");
     }
-    metrics_s = since(t);
+    metrics_s = seconds_since(t);
   }
 
   double pt = input_seconds_;

@@ -16,12 +16,12 @@
 #include "lithoscan/processing/mesh.hpp"
 #include "lithoscan/processing/mesh/kdtree.hpp"
 #include "lithoscan/processing/tunnel/tunnel.hpp"
+#include "lithoscan/core/clock.hpp"
 
 namespace lithoscan::processing::tunnel {
 namespace {
 
 using Clock = std::chrono::steady_clock;
-double since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 
 // The report's mesh quality, under the names and units it has always had.
 nlohmann::json face_quality_json(const mesh::Quality& q) {
@@ -161,7 +161,7 @@ Result<void> TunnelConsumer::consume(const PointSector& sector) {
   st.counts.add(c);
   st.consumed += n;
   ++st.sectors;
-  st.filter_s += since(t0);
+  st.filter_s += seconds_since(t0);
   return {};
 }
 
@@ -199,7 +199,7 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
   rendered.points = st.pts;
   rendered.colors.resize(n);
   for (std::size_t i = 0; i < n; ++i) rendered.colors[i] = ramp(static_cast<double>(dev[i]));
-  timings["colour_s"] = since(t0);
+  timings["colour_s"] = seconds_since(t0);
   t0 = Clock::now();
   {
     PointCloud file = rendered;
@@ -220,7 +220,7 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
     LITHOSCAN_TRY(formats::write_ply(out / "deviation.ply", file, o));
     result.files.push_back(out / "deviation.ply");
   }
-  timings["write_deviation_s"] = since(t0);
+  timings["write_deviation_s"] = seconds_since(t0);
   tell("deviation", 1.0, fmt::format("{} points", n));
 
   // Improved voxel filter.
@@ -232,7 +232,7 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
     sample.resize(n);
     for (std::size_t i = 0; i < n; ++i) sample[i] = static_cast<std::uint32_t>(i);
   }
-  timings["voxel_filter_s"] = since(t0);
+  timings["voxel_filter_s"] = seconds_since(t0);
   tell("voxel_filter", 1.0, fmt::format("{} points", sample.size()));
 
   // Reconstruction, optimisation, colours.
@@ -257,7 +257,7 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
     SurfaceResult surface = reconstruct_surface(in, sprm);
     timings["reconstruct_s"] = surface.triangulate_s + surface.alpha_s;
     timings["optimize_s"] = surface.optimize_s;
-    timings["mesh_total_s"] = since(t0);
+    timings["mesh_total_s"] = seconds_since(t0);
     tell("mesh", 1.0, fmt::format("{} faces", surface.mesh.faces.size()));
     if (prm.colour_mesh && !surface.mesh.vertices.empty()) {
       t0 = Clock::now();
@@ -281,7 +281,7 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
                                  static_cast<std::uint8_t>((b + f / 2) / f)};
           },
           prm.workers == 0 ? default_worker_count() : prm.workers);
-      timings["colour_mesh_s"] = since(t0);
+      timings["colour_mesh_s"] = seconds_since(t0);
     }
     t0 = Clock::now();
     formats::PlyWriteOptions o;
@@ -290,7 +290,7 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
                   "vertex colours: mean of the nearest rendered points; deviation per vertex in metres"};
     LITHOSCAN_TRY(formats::write_ply(out / "mesh.ply", surface.mesh, o));
     result.files.push_back(out / "mesh.ply");
-    timings["write_mesh_s"] = since(t0);
+    timings["write_mesh_s"] = seconds_since(t0);
     report_map_from_mesh = st.map.fill_from_mesh(surface.mesh, surface.mesh.scalars.at("deviation"));
     mesh_json = surface.to_json();
     const mesh::Topology topology(surface.mesh);
@@ -303,13 +303,13 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
   const auto rows = st.sections.rows();
   LITHOSCAN_TRY(write_sections_csv(out / "sections.csv", rows));
   result.files.push_back(out / "sections.csv");
-  timings["sections_s"] = since(t0);
+  timings["sections_s"] = seconds_since(t0);
   t0 = Clock::now();
   auto png = st.map.render_png(ramp, fmt::format("DEVIATION FROM DESIGN{}", st.design.name.empty() ? "" : ": " + st.design.name));
   if (!png) return fail(png.error());
   LITHOSCAN_TRY(write_file_atomic(out / "deviation-map.png", *png));
   result.files.push_back(out / "deviation-map.png");
-  timings["map_s"] = since(t0);
+  timings["map_s"] = seconds_since(t0);
 
   // Statistics.
   nlohmann::json stats;
@@ -403,7 +403,7 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
     }
     report["truth"] = truth_metrics(*truth, st.kept_flag, st.index, dev);
     report["truth"]["file"] = prm.truth_file.string();
-    timings["truth_s"] = since(t0);
+    timings["truth_s"] = seconds_since(t0);
   }
   report["timings_s"] = timings;
   std::vector<std::string> names;

@@ -11,12 +11,12 @@
 
 #include "lithoscan/core/parallel.hpp"
 #include "lithoscan/processing/mesh.hpp"
+#include "lithoscan/core/clock.hpp"
 
 namespace lithoscan::processing::tunnel {
 namespace {
 
 using Clock = std::chrono::steady_clock;
-double since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 
 inline std::size_t next_he(std::size_t e) { return e % 3 == 2 ? e - 2 : e + 1; }
 
@@ -165,13 +165,13 @@ SurfaceResult reconstruct_surface(const SurfaceInput& in, const SurfaceParams& p
   Domain dom = make_domain(s, u, period, band);
   Delaunay2D dt = delaunay(dom.uv);
   std::vector<Tri> tris = primary_triangles(dom, dt, pts);
-  out.triangulate_s = since(t0);
+  out.triangulate_s = seconds_since(t0);
   out.delaunay_triangles = tris.size();
   t0 = Clock::now();
   std::vector<std::uint8_t> keep(tris.size());
   for (std::size_t i = 0; i < tris.size(); ++i) keep[i] = tris[i].r3 <= prm.alpha_m ? 1 : 0;
   out.alpha_faces = static_cast<std::uint64_t>(std::count(keep.begin(), keep.end(), 1));
-  out.alpha_s = since(t0);
+  out.alpha_s = seconds_since(t0);
 
   if (prm.optimize) {
     t0 = Clock::now();
@@ -303,7 +303,7 @@ SurfaceResult reconstruct_surface(const SurfaceInput& in, const SurfaceParams& p
         }
       }
     }
-    out.optimize_s = since(t0);
+    out.optimize_s = seconds_since(t0);
   }
 
   // The mesh: used vertices only; faces reversed so that normals face the tunnel axis.
