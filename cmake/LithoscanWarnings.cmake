@@ -11,6 +11,10 @@ function(lithoscan_target_warnings target)
     # In a unity unit the included .cpp files count as headers for GCC, and a class that uses a type of
     # their anonymous namespace is reported as if a header did it (-Wsubobject-linkage).
     target_compile_options(${target} PRIVATE -Wno-subobject-linkage)
+    # glibc's <resolv.h> (which cpp-httplib includes) defines `_res` as a macro, and Eigen names a
+    # parameter `_res`: a unit in which a file with httplib comes before one with Eigen would not
+    # compile. Nothing of ours uses the resolver's `_res`.
+    set_property(TARGET ${target} PROPERTY UNITY_BUILD_CODE_BEFORE_INCLUDE "#undef _res")
   endif()
   if(LITHOSCAN_SANITIZE)
     # GCC 12's flow analysis reports std::variant/std::string members as maybe-uninitialized once the

@@ -16,7 +16,6 @@ namespace lithoscan::acquisition {
 namespace {
 
 using detail::Clock;
-using detail::seconds_since;
 namespace fs = std::filesystem;
 
 struct SliceItem {

@@ -18,7 +18,6 @@ namespace lithoscan::acquisition {
 namespace {
 
 using detail::Clock;
-using detail::seconds_since;
 namespace fs = std::filesystem;
 
 struct SectorItem {

@@ -181,7 +181,7 @@ int run_acquire(const AcquireOptions& o) {
   return kExitOk;
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_acquire([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<AcquireOptions>();
   auto* cmd = app.add_subcommand("acquire", "Acquire a z-stack into an OME-TIFF run folder");
   o->cmd = cmd;

@@ -31,7 +31,7 @@ void add_control(CLI::App& app, int& exit_code, const std::string& action, const
   });
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_control([](CLI::App& app, int& exit_code) {
   add_control(app, exit_code, "abort", "Abort a run of lithoscand after the slice in progress");
   add_control(app, exit_code, "pause", "Pause a running run of lithoscand between slices");
   add_control(app, exit_code, "resume", "Resume a paused run of lithoscand");

@@ -69,7 +69,7 @@ int run_convert(const ConvertOptions& o) {
   return kExitOk;
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_convert([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<ConvertOptions>();
   auto* cmd = app.add_subcommand("convert", "Convert a point cloud: PLY, PCD, XYZ, LAS, LAZ, E57 in; PLY, PCD, XYZ, LAS, E57 out");
   cmd->add_option("in", o->in, "Input cloud (.ply .pcd .xyz .pts .txt .csv .asc .las .laz .e57)")->required();

@@ -65,7 +65,7 @@ int run_devices(const DevicesOptions& o) {
   return kExitOk;
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_devices([](CLI::App& app, int& exit_code) {
   auto options = std::make_shared<DevicesOptions>();
   auto* cmd = app.add_subcommand("devices", "List the devices of an instrument with their properties");
   options->instrument.add_to(*cmd);

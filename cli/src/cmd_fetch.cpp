@@ -42,7 +42,7 @@ int fetch(const ServerOptions& server, const std::string& run, const std::string
   return kExitOk;
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_fetch([](CLI::App& app, int& exit_code) {
   struct Options {
     ServerOptions server;
     std::string run, file, out;

@@ -132,7 +132,7 @@ int run_inspect(const InspectOptions& o) {
   return kExitOk;
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_inspect([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<InspectOptions>();
   auto* cmd = app.add_subcommand("inspect", "Describe a TIFF stack (optionally export a slice as PNG) or a point cloud file (PLY, PCD, XYZ, LAS, LAZ, E57)");
   cmd->add_option("file", o->file, "TIFF, OME-TIFF or ImageJ stack, or a point cloud")->required();

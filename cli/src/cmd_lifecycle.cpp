@@ -29,7 +29,7 @@ int run_retention(ServerOptions& server, bool apply) {
   return kExitOk;
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_lifecycle([](CLI::App& app, int& exit_code) {
   struct Options {
     ServerOptions server;
     bool apply = false;

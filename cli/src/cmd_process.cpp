@@ -99,7 +99,7 @@ int run_process(const ProcessOptions& o) {
   return kExitOk;
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_process([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<ProcessOptions>();
   auto* cmd = app.add_subcommand("process", "Run processing steps again on a stored run folder (outputs in RUN_DIR/results/<step>/)");
   cmd->add_option("run_dir", o->run_dir, "A run folder (lithoscan acquire|scan --out, or lithoscand's storage/runs/<id>)")->required();

@@ -302,7 +302,7 @@ int run_reconstruct(const Options& o) {
   return kExitOk;
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_reconstruct([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<Options>();
   auto* cmd = app.add_subcommand("reconstruct", "Reconstruct the 3D pore model of a z-stack (mesh.ply, report.json, preview.png)");
   cmd->add_option("stack", o->stack, "OME-TIFF, ImageJ or plain TIFF stack, or a raw volume with --raw")->required();

@@ -8,7 +8,7 @@
 namespace lithoscan::cli {
 namespace {
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_runs([](CLI::App& app, int& exit_code) {
   struct Options {
     ServerOptions server;
     std::string state;

@@ -76,7 +76,7 @@ int run_safe_state(SafeStateOptions o) {
   return failed == 0 ? kExitOk : kExitFailure;
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_safety([](CLI::App& app, int& exit_code) {
   auto server = std::make_shared<ServerOptions>();
   auto* stop = app.add_subcommand("stop", "Stop all on lithoscand: live off, the run aborted, the queue held, the safe state");
   server->add_to(*stop);

@@ -185,7 +185,7 @@ int run_scan(const ScanOptions& o) {
   return kExitOk;
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_scan([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<ScanOptions>();
   auto* cmd = app.add_subcommand("scan", "Run a laser scan (stations x sectors) into a run folder of PLY files");
   o->cmd = cmd;

@@ -101,7 +101,7 @@ int run_sets(const SetsCliOptions& o) {
   return kExitOk;
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_sets([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<SetsCliOptions>();
   auto* cmd = app.add_subcommand("sets", "Discontinuity sets of a rock face (facets, poles, spacing, persistence, stereonet) from a cloud or a mesh");
   cmd->add_option("input", o->input, "Cloud (PLY, PCD, XYZ, PTS, TXT, CSV, ASC; metres) or mesh (PLY with faces, OBJ)")->required();

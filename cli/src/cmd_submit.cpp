@@ -10,7 +10,7 @@
 namespace lithoscan::cli {
 namespace {
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_submit([](CLI::App& app, int& exit_code) {
   struct Options {
     ServerOptions server;
     std::string plan;

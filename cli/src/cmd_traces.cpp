@@ -110,7 +110,7 @@ int run_traces(const TracesOptions& o) {
   return kExitOk;
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_traces([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<TracesOptions>();
   auto* cmd = app.add_subcommand("traces", "Discontinuity traces of a rock face from a coloured point cloud or a mesh");
   cmd->add_option("input", o->input, "Cloud (PLY, PCD, LAS, LAZ, E57, XYZ, PTS, TXT, CSV, ASC; metres; RGB optional) or mesh (PLY with faces, OBJ)")->required();

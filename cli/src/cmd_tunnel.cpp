@@ -125,7 +125,7 @@ int run_tunnel(const TunnelOptions& o) {
   return kExitOk;
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_tunnel([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<TunnelOptions>();
   auto* cmd = app.add_subcommand("tunnel", "Over/under-excavation of a tunnel scan against its design: map, sections, coloured mesh");
   cmd->add_option("cloud", o->cloud, "The scan: PLY, PCD, LAS, LAZ, E57, XYZ, PTS or TXT (metres)")->required();

@@ -69,7 +69,7 @@ int watch(const ServerOptions& server, const std::string& run, bool quiet) {
   return state == "aborted" ? 130 : kExitFailure;
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_watch([](CLI::App& app, int& exit_code) {
   struct Options {
     ServerOptions server;
     std::string run;

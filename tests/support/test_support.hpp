@@ -22,6 +22,8 @@ class TempDir {
 };
 
 std::filesystem::path source_dir();
+// A file of tests/data.
+inline std::filesystem::path data_file(const std::string& name) { return source_dir() / "tests/data" / name; }
 std::filesystem::path cli_path();
 
 struct CommandResult {

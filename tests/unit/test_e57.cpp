@@ -15,7 +15,6 @@
 namespace lithoscan::formats {
 namespace {
 
-std::filesystem::path data(const std::string& name) { return test::source_dir() / "tests/data" / name; }
 
 TEST(E57, Crc32cOfTheCheckStringIsTheKnownValue) {
   const char* s = "123456789";
@@ -23,7 +22,7 @@ TEST(E57, Crc32cOfTheCheckStringIsTheKnownValue) {
 }
 
 TEST(E57, TheColouredCubeReadsWithItsColours) {
-  auto r = read_point_cloud(data("ColouredCubeFloat.e57"));
+  auto r = read_point_cloud(test::data_file("ColouredCubeFloat.e57"));
   ASSERT_TRUE(r) << r.error().message;
   EXPECT_EQ(r->format, "e57/1.0");
   ASSERT_EQ(r->cloud.size(), 7680U);
@@ -38,12 +37,12 @@ TEST(E57, TheColouredCubeReadsWithItsColours) {
 }
 
 TEST(E57, ScaledIntegerCoordinatesFromAnotherWriterRead) {
-  auto reader = E57Reader::open(data("ColourRepresentation.e57"));
+  auto reader = E57Reader::open(test::data_file("ColourRepresentation.e57"));
   ASSERT_TRUE(reader) << reader.error().message;
   ASSERT_EQ(reader->scans().size(), 1U);
   EXPECT_EQ(reader->scans()[0].records, 153U);
   EXPECT_EQ(reader->scans()[0].fields[0].type, "ScaledInteger");
-  auto r = read_e57(data("ColourRepresentation.e57"));
+  auto r = read_e57(test::data_file("ColourRepresentation.e57"));
   ASSERT_TRUE(r) << r.error().message;
   EXPECT_EQ(r->cloud.size() + r->dropped_non_finite, 153U);
   for (const auto& p : r->cloud.points) {
@@ -105,7 +104,7 @@ TEST(E57, NormalsAndScalarsTravelAsExtensionFields) {
 
 TEST(E57, LasToE57ToPlyToLasKeepsEveryPointAndAttributeWithinTheScale) {
   test::TempDir dir;
-  auto first = read_las(data("simple.las"));
+  auto first = read_las(test::data_file("simple.las"));
   ASSERT_TRUE(first) << first.error().message;
   ASSERT_TRUE(write_e57(dir / "a.e57", first->cloud));
   auto e57 = read_e57(dir / "a.e57");
@@ -207,7 +206,7 @@ struct BadCase {
 class BadE57 : public testing::TestWithParam<BadCase> {};
 
 TEST_P(BadE57, IsRefusedNamingTheFileAndWhatIsWrong) {
-  const auto f = data(GetParam().file);
+  const auto f = test::data_file(GetParam().file);
   auto r = read_point_cloud(f);
   ASSERT_FALSE(r);
   EXPECT_NE(r.error().message.find(f.string()), std::string::npos) << r.error().message;
@@ -243,7 +242,7 @@ TEST(E57, ABadCrcInAPageNoScanReadsIsStillFound) {
 
 TEST(E57, ATruncatedFileIsRefused) {
   test::TempDir dir;
-  const std::string bytes = test::read_text(data("ColouredCubeFloat.e57"));
+  const std::string bytes = test::read_text(test::data_file("ColouredCubeFloat.e57"));
   std::ofstream(dir / "t.e57", std::ios::binary) << bytes.substr(0, bytes.size() - 2048);
   auto r = read_point_cloud(dir / "t.e57");
   ASSERT_FALSE(r);

@@ -17,7 +17,6 @@
 namespace lithoscan::formats {
 namespace {
 
-std::filesystem::path data(const std::string& name) { return test::source_dir() / "tests/data" / name; }
 
 template <class V>
 auto minmax(const V& v) {
@@ -37,7 +36,7 @@ std::string point_records(const std::filesystem::path& f) {
 }
 
 TEST(Las, SimpleLasHeaderHoldsWhatLaspyAsserts) {
-  auto r = LasReader::open(data("simple.las"));
+  auto r = LasReader::open(test::data_file("simple.las"));
   ASSERT_TRUE(r) << r.error().message;
   const auto& h = r->header();
   EXPECT_EQ(h.version_major, 1);
@@ -64,7 +63,7 @@ TEST(Las, SimpleLasHeaderHoldsWhatLaspyAsserts) {
 }
 
 TEST(Las, SimpleLasPointsHoldWhatLaspyAsserts) {
-  auto las = read_las_file(data("simple.las"));
+  auto las = read_las_file(test::data_file("simple.las"));
   ASSERT_TRUE(las) << las.error().message;
   const auto& p = las->points;
   ASSERT_EQ(p.size(), 1065U);
@@ -92,7 +91,7 @@ TEST(Las, SimpleLasPointsHoldWhatLaspyAsserts) {
 }
 
 TEST(Las, Test14PointsHoldWhatLaspyAsserts) {
-  auto las = read_las_file(data("test1_4.las"));
+  auto las = read_las_file(test::data_file("test1_4.las"));
   ASSERT_TRUE(las) << las.error().message;
   EXPECT_EQ(las->header.version_minor, 4);
   EXPECT_GE(las->header.point_format, 6);
@@ -114,20 +113,20 @@ TEST(Las, Test14PointsHoldWhatLaspyAsserts) {
 }
 
 TEST(Las, ExtraBytesFieldsAreNamedAsLaspyNamesThem) {
-  auto r = LasReader::open(data("extrabytes.las"));
+  auto r = LasReader::open(test::data_file("extrabytes.las"));
   ASSERT_TRUE(r) << r.error().message;
   std::vector<std::string> names;
   for (const auto& e : r->extra_bytes()) names.push_back(e.name);
   EXPECT_EQ(names, (std::vector<std::string>{"Colors", "Reserved", "Flags", "Intensity", "Time"}));
-  auto cloud = read_las(data("extrabytes.las"));
+  auto cloud = read_las(test::data_file("extrabytes.las"));
   ASSERT_TRUE(cloud) << cloud.error().message;
   EXPECT_TRUE(cloud->cloud.scalars.contains("Time"));
   EXPECT_TRUE(cloud->cloud.scalars.contains("Colors[0]"));
 }
 
 TEST(Las, TheCloudIsScaleTimesXPlusOffsetInDoublePrecision) {
-  auto las = read_las_file(data("simple.las"));
-  auto loaded = read_point_cloud(data("simple.las"));
+  auto las = read_las_file(test::data_file("simple.las"));
+  auto loaded = read_point_cloud(test::data_file("simple.las"));
   ASSERT_TRUE(las && loaded);
   ASSERT_EQ(loaded->cloud.size(), 1065U);
   EXPECT_EQ(loaded->format, "las/1.2/3");
@@ -142,8 +141,8 @@ TEST(Las, TheCloudIsScaleTimesXPlusOffsetInDoublePrecision) {
 }
 
 TEST(Las, ChunkedReadingGivesTheSamePointsAsOneRead) {
-  auto r = LasReader::open(data("simple.las"));
-  auto all = read_las_file(data("simple.las"));
+  auto r = LasReader::open(test::data_file("simple.las"));
+  auto all = read_las_file(test::data_file("simple.las"));
   ASSERT_TRUE(r && all);
   LasPoints chunk;
   std::vector<std::int32_t> xs;
@@ -158,7 +157,7 @@ TEST(Las, ChunkedReadingGivesTheSamePointsAsOneRead) {
 }
 
 TEST(Las, ReadingOlderVersionsWorks) {
-  auto r = read_las(data("simple1_1.las"));
+  auto r = read_las(test::data_file("simple1_1.las"));
   ASSERT_TRUE(r) << r.error().message;
   EXPECT_TRUE(r->format.starts_with("las/1.1/"));
   EXPECT_GT(r->cloud.size(), 0U);
@@ -168,11 +167,11 @@ class Rewrite : public testing::TestWithParam<const char*> {};
 
 TEST_P(Rewrite, ReWritingGivesByteIdenticalPointRecords) {
   test::TempDir dir;
-  auto las = read_las_file(data(GetParam()));
+  auto las = read_las_file(test::data_file(GetParam()));
   ASSERT_TRUE(las) << las.error().message;
   const auto out = dir / "out.las";
   ASSERT_TRUE(write_las(out, *las));
-  EXPECT_EQ(point_records(out), point_records(data(GetParam())));
+  EXPECT_EQ(point_records(out), point_records(test::data_file(GetParam())));
   // The header and the extra bytes descriptors read back the same.
   auto again = LasReader::open(out);
   ASSERT_TRUE(again) << again.error().message;
@@ -189,10 +188,10 @@ TEST_P(Rewrite, ReWritingGivesByteIdenticalPointRecords) {
 
 TEST_P(Rewrite, StreamingCopyGivesTheSameFileAsTheInMemoryWrite) {
   test::TempDir dir;
-  auto las = read_las_file(data(GetParam()));
+  auto las = read_las_file(test::data_file(GetParam()));
   ASSERT_TRUE(las) << las.error().message;
   ASSERT_TRUE(write_las(dir / "a.las", *las));
-  auto n = copy_las(data(GetParam()), dir / "b.las");
+  auto n = copy_las(test::data_file(GetParam()), dir / "b.las");
   ASSERT_TRUE(n) << n.error().message;
   EXPECT_EQ(*n, las->points.size());
   EXPECT_EQ(test::read_text(dir / "b.las"), test::read_text(dir / "a.las"));
@@ -202,7 +201,7 @@ INSTANTIATE_TEST_SUITE_P(LaspyFiles, Rewrite, testing::Values("simple.las", "tes
 
 TEST(Las, LasToPlyToLasKeepsEveryPointAndAttributeWithinTheScale) {
   test::TempDir dir;
-  auto first = read_las(data("simple.las"));
+  auto first = read_las(test::data_file("simple.las"));
   ASSERT_TRUE(first);
   ASSERT_TRUE(write_ply(dir / "a.ply", first->cloud));
   auto ply = read_point_cloud(dir / "a.ply");
@@ -323,7 +322,7 @@ TEST(Las, OtherScalarsAreWrittenAsFloatExtraBytes) {
 // Bad input: every case an error naming the file, never a crash or a huge allocation.
 class BadLas : public testing::Test {
  protected:
-  std::string original = bytes_of(data("simple.las"));
+  std::string original = bytes_of(test::data_file("simple.las"));
   test::TempDir dir;
   std::filesystem::path write(const std::string& bytes) {
     const auto f = dir / "bad.las";

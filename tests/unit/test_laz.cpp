@@ -18,7 +18,6 @@
 namespace lithoscan::formats {
 namespace {
 
-std::filesystem::path data(const std::string& name) { return test::source_dir() / "tests/data" / name; }
 std::filesystem::path shared(const std::string& name) { return test::source_dir() / "../shared/data/real/las" / name; }
 
 // Every record of a file, encoded back to bytes.
@@ -44,17 +43,17 @@ void expect_same_points(const std::filesystem::path& laz, const std::filesystem:
 }
 
 TEST(Laz, SimpleLazDecodesToTheRecordsOfSimpleLas) {
-  auto r = LasReader::open(data("simple.laz"));
+  auto r = LasReader::open(test::data_file("simple.laz"));
   ASSERT_TRUE(r) << r.error().message;
   EXPECT_TRUE(r->header().compressed);
   EXPECT_EQ(r->header().point_count, 1065U);
-  expect_same_points(data("simple.laz"), data("simple.las"));
+  expect_same_points(test::data_file("simple.laz"), test::data_file("simple.las"));
 }
 
 TEST(Laz, ConvertingLazToLasGivesTheFileThatConvertingItsTwinGives) {
   test::TempDir dir;
-  ASSERT_TRUE(copy_las(data("simple.laz"), dir / "from-laz.las"));
-  ASSERT_TRUE(copy_las(data("simple.las"), dir / "from-las.las"));
+  ASSERT_TRUE(copy_las(test::data_file("simple.laz"), dir / "from-laz.las"));
+  ASSERT_TRUE(copy_las(test::data_file("simple.las"), dir / "from-las.las"));
   auto a = LasReader::open(dir / "from-laz.las");
   ASSERT_TRUE(a) << a.error().message;
   EXPECT_FALSE(a->header().compressed);
@@ -66,7 +65,7 @@ TEST(Laz, ConvertingLazToLasGivesTheFileThatConvertingItsTwinGives) {
 
 TEST(Laz, ExtraLazDecodesToTheRecordsOfExtrabytesLas) {
   if (!std::filesystem::exists(shared("extra.laz"))) GTEST_SKIP() << "../shared/data/real is absent";
-  expect_same_points(shared("extra.laz"), data("extrabytes.las"));
+  expect_same_points(shared("extra.laz"), test::data_file("extrabytes.las"));
 }
 
 TEST(Laz, AutzenDecodesWithinItsHeaderBounds) {
@@ -90,7 +89,7 @@ TEST(Laz, SimpleCopcLazHoldsThePointsOfSimpleLas) {
   if (!std::filesystem::exists(shared("simple.copc.laz"))) GTEST_SKIP() << "../shared/data/real is absent";
   auto copc = read_las_file(shared("simple.copc.laz"));
   ASSERT_TRUE(copc) << copc.error().message;
-  auto las = read_las_file(data("simple.las"));
+  auto las = read_las_file(test::data_file("simple.las"));
   ASSERT_TRUE(las);
   EXPECT_EQ(copc->points.format, 7);
   ASSERT_EQ(copc->points.size(), las->points.size());
@@ -116,7 +115,7 @@ TEST(Laz, SimpleCopcLazHoldsThePointsOfSimpleLas) {
 
 class BadLaz : public testing::Test {
  protected:
-  std::string original = test::read_text(data("simple.laz"));
+  std::string original = test::read_text(test::data_file("simple.laz"));
   test::TempDir dir;
   void expect_refused(const std::string& bytes, const std::string& says) {
     const auto f = dir / "bad.laz";
@@ -131,7 +130,7 @@ class BadLaz : public testing::Test {
 
 TEST_F(BadLaz, AChunkTableOffsetPastTheEndIsRefused) {
   std::string s = original;
-  auto h = LasReader::open(data("simple.laz"));
+  auto h = LasReader::open(test::data_file("simple.laz"));
   ASSERT_TRUE(h);
   const std::int64_t past = static_cast<std::int64_t>(s.size()) + 1000;
   std::memcpy(s.data() + h->header().offset_to_points, &past, 8);
@@ -173,7 +172,7 @@ TEST_F(BadLaz, CorruptedChunkBytesAreRefusedOrDecodeWithoutCrashing) {
   // Flipped bytes inside the compressed stream: the coder decodes other values (no check sum in LAZ),
   // but must stay inside its buffer and finish.
   std::string s = original;
-  auto h = LasReader::open(data("simple.laz"));
+  auto h = LasReader::open(test::data_file("simple.laz"));
   ASSERT_TRUE(h);
   for (std::size_t i = h->header().offset_to_points + 100; i < s.size() - 200; i += 37) s[i] = static_cast<char>(s[i] ^ 0x5A);
   const auto f = dir / "flipped.laz";

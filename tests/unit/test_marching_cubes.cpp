@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // Streaming marching cubes and the plain mesh operations (processing/mesh), against analytic shapes and
 // direct evaluation.
+#include <numbers>
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -16,7 +17,6 @@ using namespace lithoscan;
 
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
 
 struct Volume {
   std::uint32_t w, h, d;
@@ -55,9 +55,9 @@ TEST(MarchingCubes, ASphereComesOutClosedManifoldOutwardAndOnItsSurface) {
   EXPECT_EQ(q.edges.inconsistent, 0u);
   // Euler characteristic of a sphere.
   EXPECT_EQ(static_cast<long>(q.vertices) - static_cast<long>(q.edges.edges) + static_cast<long>(q.faces), 2);
-  EXPECT_NEAR(q.area, 4.0 * kPi * 100.0, 0.02 * 4.0 * kPi * 100.0);
+  EXPECT_NEAR(q.area, 4.0 * std::numbers::pi * 100.0, 0.02 * 4.0 * std::numbers::pi * 100.0);
   EXPECT_GT(signed_volume(m), 0.0);  // normals point out of the inside
-  EXPECT_NEAR(signed_volume(m), 4.0 / 3.0 * kPi * 1000.0, 0.02 * 4.0 / 3.0 * kPi * 1000.0);
+  EXPECT_NEAR(signed_volume(m), 4.0 / 3.0 * std::numbers::pi * 1000.0, 0.02 * 4.0 / 3.0 * std::numbers::pi * 1000.0);
   for (const auto& p : m.vertices) EXPECT_NEAR((p - c).norm(), 10.0, 0.05);
 }
 

@@ -1,5 +1,6 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // Accuracy metrics (processing/metrics) against brute-force distances and known shapes.
+#include <numbers>
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -14,7 +15,6 @@ using namespace lithoscan;
 
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
 
 Ellipsoid random_ellipsoid(std::mt19937_64& rng) {
   std::uniform_real_distribution<double> u(0.0, 1.0);
@@ -32,7 +32,7 @@ PoreModel sphere_truth(const Eigen::Vector3d& c, double r, double extent) {
   e.semi_axes = Eigen::Vector3d::Constant(r);
   e.component = 0;
   m.ellipsoids.push_back(e);
-  m.components.push_back({0, 4.0 / 3.0 * kPi * r * r * r, r});
+  m.components.push_back({0, 4.0 / 3.0 * std::numbers::pi * r * r * r, r});
   m.extent_um = {extent, extent, extent};
   m.build_index();
   return m;
@@ -61,7 +61,7 @@ TEST(Metrics, DistanceToAnEllipsoidMatchesADenseSurfaceSearch) {
       // Brute force over a fine angle grid: never nearer than the exact answer, and close to it.
       double best = 1e300;
       for (int i = 0; i <= 400; ++i) {
-        for (int m = 0; m < 800; ++m) best = std::min(best, (e.surface_point(kPi * i / 400.0, 2.0 * kPi * m / 800.0) - p).norm());
+        for (int m = 0; m < 800; ++m) best = std::min(best, (e.surface_point(std::numbers::pi * i / 400.0, 2.0 * std::numbers::pi * m / 800.0) - p).norm());
       }
       EXPECT_LE(d, best + 1e-9);
       EXPECT_NEAR(d, best, 0.02 * e.semi_axes.maxCoeff());
@@ -95,12 +95,12 @@ TEST(Metrics, TruthSamplesCoverTheAreaOfTheSurfaceOnceInsideTheVolume) {
   m.extent_um = {30, 30, 30};
   m.build_index();
   const auto s = processing::metrics::sample_truth_surface(m, 0.2);
-  const double expected = 2.0 * (4.0 * kPi * 25.0 - 2.0 * kPi * 5.0 * 2.0);
+  const double expected = 2.0 * (4.0 * std::numbers::pi * 25.0 - 2.0 * std::numbers::pi * 5.0 * 2.0);
   EXPECT_NEAR(s.area(), expected, 0.01 * expected);
   // Cut by the volume: a sphere centred on the z = 0 face keeps half its area.
   auto half = sphere_truth({15, 15, 0}, 5.0, 30);
   // (within half a ring of samples, which the cut may keep or drop)
-  EXPECT_NEAR(processing::metrics::sample_truth_surface(half, 0.2).area(), 2.0 * kPi * 25.0, 0.03 * 2.0 * kPi * 25.0);
+  EXPECT_NEAR(processing::metrics::sample_truth_surface(half, 0.2).area(), 2.0 * std::numbers::pi * 25.0, 0.03 * 2.0 * std::numbers::pi * 25.0);
 }
 
 TEST(Metrics, TheDistanceToTheTruthIsToTheUnionsBoundaryInsideOverlappingPoresToo) {
@@ -117,7 +117,7 @@ TEST(Metrics, TheDistanceToTheTruthIsToTheUnionsBoundaryInsideOverlappingPoresTo
   a.component = b.component = 0;
   disk.center = Eigen::Vector3d(20, 20, 80);
   disk.semi_axes = Eigen::Vector3d(100, 100, 1);
-  disk.axes = Eigen::AngleAxisd(kPi / 4, Eigen::Vector3d::UnitX()).toRotationMatrix();
+  disk.axes = Eigen::AngleAxisd(std::numbers::pi / 4, Eigen::Vector3d::UnitX()).toRotationMatrix();
   disk.kind = PoreKind::fracture;
   disk.component = 1;
   m.ellipsoids = {a, b, disk};
@@ -145,7 +145,7 @@ TEST(Metrics, AFaithfulSphereScoresNearlyPerfectAndAShiftedOneDoesNot) {
   EXPECT_GT(good.f_score, 0.999);
   EXPECT_LT(good.ge_um, 0.05);
   EXPECT_GT(good.ra, 0.995);
-  EXPECT_NEAR(good.model_area_um2, 4.0 * kPi * 100.0, 0.02 * 4.0 * kPi * 100.0);
+  EXPECT_NEAR(good.model_area_um2, 4.0 * std::numbers::pi * 100.0, 0.02 * 4.0 * std::numbers::pi * 100.0);
 
   // Shift by s = 1.5 um along x: a point at polar angle theta (from x) is about s |cos theta| from the other
   // sphere, so the share within tau = 1 um is tau / s = 2/3 (uniform in cos theta) and the mean is s / 2.

@@ -16,7 +16,6 @@ using namespace lithoscan::processing::sets;
 
 namespace {
 
-constexpr double kDeg = std::numbers::pi / 180.0;
 
 // A Fisher-distributed unit vector around `mean` (Wood 1994: w = 1 + log(u + (1 - u) e^-2k) / k).
 Eigen::Vector3d fisher_sample(std::mt19937_64& rng, const Eigen::Vector3d& mean, double kappa) {

@@ -8,11 +8,11 @@
 #include <numeric>
 
 #include "lithoscan/processing/sets/sets.hpp"
+#include "lithoscan/processing/sets/stereonet.hpp"
 
 namespace lithoscan::processing::sets {
 namespace {
 
-constexpr double kDeg = std::numbers::pi / 180.0;
 
 double kappa_of(double bandwidth_deg) {
   const double b = bandwidth_deg * kDeg;

@@ -11,11 +11,11 @@
 #include "lithoscan/core/parallel.hpp"
 #include "lithoscan/processing/mesh.hpp"
 #include "lithoscan/processing/sets/sets.hpp"
+#include "lithoscan/processing/sets/stereonet.hpp"
 
 namespace lithoscan::processing::sets {
 namespace {
 
-constexpr double kDeg = std::numbers::pi / 180.0;
 
 // Running area-weighted sums of triangle centres: the plane through their centroid, normal to the
 // direction of least spread.

@@ -12,12 +12,12 @@
 #include "lithoscan/processing/mesh.hpp"
 #include "lithoscan/processing/mesh/kdtree.hpp"
 #include "lithoscan/processing/sets/sets.hpp"
+#include "lithoscan/processing/sets/stereonet.hpp"
 #include "lithoscan/processing/traces/traces.hpp"
 
 namespace lithoscan::processing::sets {
 namespace {
 
-constexpr double kDeg = std::numbers::pi / 180.0;
 
 class Stopwatch {
  public:

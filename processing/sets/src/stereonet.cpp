@@ -12,7 +12,6 @@
 namespace lithoscan::processing::sets {
 namespace {
 
-constexpr double kDeg = std::numbers::pi / 180.0;
 constexpr Rgb kInk{20, 20, 20};
 
 // Density bands (multiples of the uniform density) and their fills, light to dark.

@@ -7,6 +7,7 @@
 // Threads: reentrant.
 #pragma once
 
+#include <numbers>
 #include <optional>
 #include <string>
 #include <vector>
@@ -18,6 +19,9 @@
 #include "lithoscan/processing/sets/sets.hpp"
 
 namespace lithoscan::processing::sets {
+
+// Degrees to radians.
+inline constexpr double kDeg = std::numbers::pi / 180.0;
 
 // The net: a circle of `radius` pixels centred at (cx, cy), north up, east right.
 struct NetGeometry {
