@@ -1,9 +1,11 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-# File formats shared by acquisition (writers) and processing (readers): OME-XML, OME-TIFF, TIFF, PNG,
-# PLY, PCD, XYZ, OBJ, LAS/LAZ, E57.
+# File formats shared by acquisition (writers) and processing (readers): OME-XML, OME-TIFF, OME-Zarr,
+# TIFF, PNG, PLY, PCD, XYZ, OBJ, LAS/LAZ, E57.
 find_package(pugixml REQUIRED)
+pkg_check_modules(BLOSC REQUIRED IMPORTED_TARGET GLOBAL blosc)
+pkg_check_modules(ZSTD REQUIRED IMPORTED_TARGET GLOBAL libzstd)
 lithoscan_module(formats
   SOURCES src/ome_xml.cpp src/ome_tiff_writer.cpp src/tiff_reader.cpp src/png.cpp src/canvas.cpp src/ply.cpp src/point_cloud_io.cpp src/obj.cpp src/run_folder.cpp
-    src/las.cpp src/laz.cpp src/e57.cpp src/cloud_writer.cpp
+    src/las.cpp src/laz.cpp src/e57.cpp src/cloud_writer.cpp src/ome_zarr.cpp
   PUBLIC_DEPS lithoscan::core
-  PRIVATE_DEPS TIFF::TIFF PNG::PNG pugixml::pugixml)
+  PRIVATE_DEPS TIFF::TIFF PNG::PNG pugixml::pugixml PkgConfig::BLOSC PkgConfig::ZSTD nlohmann_json::nlohmann_json)

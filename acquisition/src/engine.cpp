@@ -1,13 +1,17 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The z-stack engine: the z-stack as a kind of run (the unit is a slice: every channel at one z,
-// stored in stack.ome.tif) on the one run skeleton of run_skeleton.hpp.
+// stored in stack.ome.tif, and in stack.ome.zarr when the plan's output lists ome-zarr) on the one
+// run skeleton of run_skeleton.hpp.
 #include "lithoscan/acquisition/engine.hpp"
+
+#include <algorithm>
 
 #include <fmt/format.h>
 
 #include "lithoscan/core/log.hpp"
 #include "lithoscan/core/version.hpp"
 #include "lithoscan/formats/ome_tiff_writer.hpp"
+#include "lithoscan/formats/ome_zarr.hpp"
 #include "lithoscan/hal/ground_truth.hpp"
 #include "lithoscan/hal/registry.hpp"
 #include "run_skeleton.hpp"
@@ -78,6 +82,9 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     if (!v) return fail(v.error());
     validated_ = std::move(*v);
     stack_path_ = folder / "stack.ome.tif";
+    zarr_path_ = folder / "stack.ome.zarr";
+    const auto& out = validated_.plan.output;
+    with_zarr_ = std::find(out.begin(), out.end(), "ome-zarr") != out.end();
     std::error_code ec;
     if (resume && !fs::exists(stack_path_, ec)) return fail(Errc::not_found, "{}: nothing to resume (no stack.ome.tif)", folder.string());
     return {};
@@ -108,10 +115,21 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
       }
     }
     first_ = writer_->slices();
+    if (with_zarr_) {
+      // The OME-TIFF is the journal: a resumed run writes the OME-Zarr again from its slices (the chunks
+      // a killed writer left may be partial), then continues both.
+      formats::OmeZarrOptions zo;
+      zo.sync = options_.fsync;
+      auto z = run.resume ? formats::rebuild_ome_zarr_from_tiff(stack_path_, zarr_path_, meta, plan.slices, zo)
+                          : formats::OmeZarrWriter::create(zarr_path_, meta, plan.slices, zo);
+      if (!z) return fail(z.error().with_context("ome-zarr"));
+      zarr_.emplace(std::move(*z));
+    }
     summary_.planned = plan.slices;
     summary_.first_slice = first_;
     summary_.warnings = vs.warnings;
     summary_.files.push_back(stack_path_);
+    if (with_zarr_) summary_.files.push_back(zarr_path_);
     engine_.planned_ = plan.slices;
     engine_.stored_ = first_;
     engine_.acquired_ = first_;
@@ -157,6 +175,7 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
                          {"frame_time_s", std::chrono::duration<double>(vs.frame_time).count()},
                          {"planned_bytes", validated_.planned_bytes}};
     report["files"] = {"stack.ome.tif"};
+    if (with_zarr_) report["files"].push_back("stack.ome.zarr");
   }
 
   nlohmann::json start_document() const override {
@@ -222,6 +241,9 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     if (auto r = writer_->append_slice(*item.frames, item.z_um, item.delta_t_s); !r) {
       return fail(r.error().with_context(fmt::format("storing slice {}", item.index)));
     }
+    if (zarr_) {
+      if (auto r = zarr_->append_slice(*item.frames); !r) return fail(r.error().with_context(fmt::format("storing slice {} in the OME-Zarr", item.index)));
+    }
     const double write_s = seconds_since(t0);
     engine_.stored_ = item.index + 1;
     const auto now = std::chrono::system_clock::now();
@@ -280,7 +302,15 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     return {};
   }
 
-  Result<void> close(detail::RunContext&, bool) override { return writer_->close(); }
+  Result<void> close(detail::RunContext&, bool) override {
+    auto closed = writer_->close();
+    if (zarr_) {
+      // What was stored is in both files; a failed finish is the run's error unless the TIFF had one.
+      auto finished = zarr_->finish();
+      if (closed && !finished) return fail(finished.error().with_context("ome-zarr"));
+    }
+    return closed;
+  }
   void safe_state() override {
     for (const auto& r : hal::apply_safe_state(microscope_.all_devices())) {
       if (r.error) log::get("acquisition")->warn("safe state: {}", r.describe());
@@ -302,6 +332,14 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     std::error_code ec;
     report["files"] = fs::exists(run.folder / "truth.json", ec) ? nlohmann::json{"stack.ome.tif", "truth.json"}
                                                                 : nlohmann::json{"stack.ome.tif"};
+    if (zarr_) {
+      report["files"].push_back("stack.ome.zarr");
+      const auto& zc = zarr_->counters();
+      report["counters"]["zarr_chunks"] = zc.chunks;
+      report["counters"]["zarr_bytes_written"] = zc.stored_bytes;
+      report["counters"]["zarr_compress_s"] = zc.compress_seconds;
+      report["counters"]["zarr_write_s"] = zc.write_seconds;
+    }
     stop["slices_stored"] = summary_.stored;
     stop["slices_planned"] = validated_.plan.slices;
     stop["num_events"] = {{"primary", summary_.stored}};
@@ -340,6 +378,9 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
   ValidatedPlan validated_;
   fs::path stack_path_;
   std::optional<formats::OmeTiffWriter> writer_;
+  fs::path zarr_path_;
+  bool with_zarr_ = false;
+  std::optional<formats::OmeZarrWriter> zarr_;
   std::uint32_t first_ = 0;
   std::vector<double> acquire_times_;
 };

@@ -106,7 +106,7 @@ nlohmann::json to_json(const std::vector<StepSpec>& steps) {
 Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& limits) {
   ZStackPlan plan;
   if (!doc.is_map()) return fail(doc.error(Errc::parse_error, "a plan must be a map (kind, settings, zstack, ...)"));
-  LITHOSCAN_TRY(doc.check_keys({"kind", "name", "settings", "zstack", "processing", "time_scale", "resume"}));
+  LITHOSCAN_TRY(doc.check_keys({"kind", "name", "settings", "zstack", "processing", "time_scale", "resume", "output"}));
   auto kind = doc.get<std::string>("kind");
   if (!kind) return fail(kind.error());
   if (*kind != "zstack") {
@@ -255,6 +255,18 @@ Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& li
   auto resume = doc.get_or<bool>("resume", true);
   if (!resume) return fail(resume.error());
   plan.resume_after_crash = *resume;
+  if (auto out = doc.optional_child("output")) {
+    auto list = out->as_list<std::string>();
+    if (!list) return fail(list.error());
+    for (const auto& o : *list) {
+      if (o != "ome-tiff" && o != "ome-zarr") return fail(out->error(Errc::invalid_argument, fmt::format("'{}' is not a stack output (ome-tiff, ome-zarr)", o)));
+      if (std::count(list->begin(), list->end(), o) > 1) return fail(out->error(Errc::invalid_argument, fmt::format("'{}' is listed twice", o)));
+    }
+    if (std::find(list->begin(), list->end(), "ome-tiff") == list->end()) {
+      return fail(out->error(Errc::invalid_argument, "ome-tiff must be listed: it is always written (the journal and resume read it)"));
+    }
+    plan.output = std::move(*list);
+  }
   return plan;
 }
 
@@ -293,6 +305,7 @@ nlohmann::json to_json(const ZStackPlan& p) {
   j["processing"] = to_json(p.processing);
   if (p.time_scale) j["time_scale"] = *p.time_scale;
   j["resume"] = p.resume_after_crash;
+  if (p.output != std::vector<std::string>{"ome-tiff"}) j["output"] = p.output;
   return j;
 }
 

@@ -1,5 +1,6 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-// lithoscan inspect: what a TIFF stack holds (kind, sizes, channels, voxel size), and optionally one
+// lithoscan inspect: what a TIFF stack or an OME-Zarr holds (kind, sizes, channels, voxel size, the
+// OME-Zarr's pyramid levels), and optionally one
 // slice of one channel as a PNG for a quick look; or what a point cloud file holds (format, version,
 // counts, bounds, scans and their poses, VLRs and attributes) for PLY, PCD, XYZ, LAS, LAZ and E57.
 #include <algorithm>
@@ -11,6 +12,7 @@
 #include "lithoscan/core/files.hpp"
 #include "lithoscan/formats/e57.hpp"
 #include "lithoscan/formats/las.hpp"
+#include "lithoscan/formats/ome_zarr.hpp"
 #include "lithoscan/formats/point_cloud_io.hpp"
 #include "lithoscan/formats/png.hpp"
 #include "lithoscan/formats/tiff_reader.hpp"
@@ -22,8 +24,38 @@ struct InspectOptions {
   std::string file;
   std::string channel = "0";
   std::int64_t slice = -1;
+  std::uint32_t level = 0;  // OME-Zarr: the pyramid level for --png
   std::string png;
 };
+
+int write_png(const InspectOptions& o, const ImageStack& stack);
+
+int inspect_zarr(const InspectOptions& o) {
+  auto info = formats::probe_ome_zarr(o.file);
+  if (!info) return report(info.error());
+  fmt::print("{}: OME-Zarr (NGFF 0.4, Zarr v2), {}, {} levels{}\n", o.file, info->compressor, info->levels.size(),
+             info->complete ? "" : ", incomplete (still being written or cut short)");
+  fmt::print("  {} x {} pixels, {} slices, {} channels ({}), {}\n", info->width, info->height, info->slices, info->channels,
+             fmt::join(info->channel_names, ", "), pixel_type_name(info->pixel_type));
+  if (info->voxel_known) {
+    fmt::print("  voxel size {:.4g} x {:.4g} x {:.4g} um\n", info->voxel.x_um, info->voxel.y_um, info->voxel.z_um);
+  } else {
+    fmt::print("  voxel size not (fully) recorded: x {} y {} z {} um\n", info->voxel.x_um, info->voxel.y_um, info->voxel.z_um);
+  }
+  for (const auto& l : info->levels) {
+    fmt::print("  level {}: {} x {} x {}, chunks {} x {} x {}, voxel {:.4g} x {:.4g} x {:.4g} um\n", l.path, l.width, l.height, l.slices, l.chunk[2],
+               l.chunk[1], l.chunk[0], l.scale.x_um, l.scale.y_um, l.scale.z_um);
+  }
+  if (o.png.empty()) return kExitOk;
+  auto channel = formats::find_channel(formats::as_stack_info(*info), o.channel);
+  if (!channel) return report(channel.error());
+  if (o.level >= info->levels.size()) {
+    return report(Error{Errc::invalid_argument, fmt::format("--level {} is out of range (0 to {})", o.level, info->levels.size() - 1)});
+  }
+  auto stack = formats::read_ome_zarr(o.file, *channel, o.level);
+  if (!stack) return report(stack.error());
+  return write_png(o, *stack);
+}
 
 bool is_cloud(const std::string& file) {
   std::string e = std::filesystem::path(file).extension().string();
@@ -98,7 +130,20 @@ int inspect_cloud(const InspectOptions& o) {
   return kExitOk;
 }
 
+int write_png(const InspectOptions& o, const ImageStack& stack) {
+  if (stack.depth() == 0) return report(Error{Errc::invalid_argument, fmt::format("{}: no slice stored", o.file)});
+  const auto z = o.slice < 0 ? stack.depth() / 2 : static_cast<std::size_t>(o.slice);
+  if (z >= stack.depth()) return report(Error{Errc::invalid_argument, fmt::format("--slice {} is out of range (0 to {})", z, stack.depth() - 1)});
+  auto png = formats::frame_to_png(stack.slice(z));
+  if (!png) return report(png.error());
+  if (auto r = write_file_atomic(o.png, *png); !r) return report(r.error());
+  fmt::print("  slice {} of channel '{}' written to {}\n", z, stack.channel(), o.png);
+  return kExitOk;
+}
+
 int run_inspect(const InspectOptions& o) {
+  if (formats::is_ome_zarr(o.file)) return inspect_zarr(o);
+  if (o.level != 0) return report(Error{Errc::invalid_argument, "--level applies to OME-Zarr stacks only"});
   if (is_cloud(o.file)) {
     if (!o.png.empty()) return report(Error{Errc::invalid_argument, "--png applies to TIFF stacks only"});
     return inspect_cloud(o);
@@ -123,21 +168,16 @@ int run_inspect(const InspectOptions& o) {
   if (!channel) return report(channel.error());
   auto stack = formats::read_tiff_channel(o.file, *channel);
   if (!stack) return report(stack.error());
-  const auto z = o.slice < 0 ? stack->depth() / 2 : static_cast<std::size_t>(o.slice);
-  if (z >= stack->depth()) return report(Error{Errc::invalid_argument, fmt::format("--slice {} is out of range (0 to {})", z, stack->depth() - 1)});
-  auto png = formats::frame_to_png(stack->slice(z));
-  if (!png) return report(png.error());
-  if (auto r = write_file_atomic(o.png, *png); !r) return report(r.error());
-  fmt::print("  slice {} of channel '{}' written to {}\n", z, stack->channel(), o.png);
-  return kExitOk;
+  return write_png(o, *stack);
 }
 
 const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<InspectOptions>();
-  auto* cmd = app.add_subcommand("inspect", "Describe a TIFF stack (optionally export a slice as PNG) or a point cloud file (PLY, PCD, XYZ, LAS, LAZ, E57)");
-  cmd->add_option("file", o->file, "TIFF, OME-TIFF or ImageJ stack, or a point cloud")->required();
+  auto* cmd = app.add_subcommand("inspect", "Describe a TIFF stack or an OME-Zarr (optionally export a slice as PNG) or a point cloud file (PLY, PCD, XYZ, LAS, LAZ, E57)");
+  cmd->add_option("file", o->file, "TIFF, OME-TIFF, ImageJ stack or OME-Zarr directory, or a point cloud")->required();
   cmd->add_option("--channel", o->channel, "Channel name or index (for --png)")->capture_default_str();
   cmd->add_option("--slice", o->slice, "Slice index (for --png; default: the middle one)");
+  cmd->add_option("--level", o->level, "OME-Zarr pyramid level (for --png; default 0, full resolution)");
   cmd->add_option("--png", o->png, "Write the slice as an 8-bit PNG (contrast stretched)");
   cmd->callback([o, &exit_code] { exit_code = run_inspect(*o); });
 });

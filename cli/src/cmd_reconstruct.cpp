@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-// lithoscan reconstruct: a z-stack (OME-TIFF, ImageJ or plain TIFF, or a headerless raw volume) -> the
+// lithoscan reconstruct: a z-stack (OME-TIFF, ImageJ or plain TIFF, OME-Zarr, or a headerless raw volume) -> the
 // measured 3D pore model (mesh.ply, report.json, preview.png) through processing::confocal::StackReconstructor, the
 // same consumer the daemon feeds live. A reader thread decodes slices while the main thread consumes them.
 // Outputs are built in DIR.partial-<pid> and renamed to DIR at the end, so a failed run leaves nothing
@@ -17,6 +17,7 @@
 #include "common.hpp"
 #include "lithoscan/core/bounded_queue.hpp"
 #include "lithoscan/core/log.hpp"
+#include "lithoscan/formats/ome_zarr.hpp"
 #include "lithoscan/formats/tiff_reader.hpp"
 #include "lithoscan/models/pore_model.hpp"
 #include "lithoscan/processing/confocal.hpp"
@@ -54,6 +55,7 @@ Result<std::vector<double>> parse_numbers(const std::string& text, std::size_t c
 // The input: how to read it and what it is.
 struct Input {
   bool raw = false;
+  bool zarr = false;  // an OME-Zarr directory (its level 0)
   std::uint32_t width = 0, height = 0, slices = 0;
   PixelType type = PixelType::u8;
   std::uint32_t channel = 0;
@@ -91,7 +93,12 @@ Result<Input> open_input(const Options& o) {
     in.channel_name = "raw";
     in.description = fmt::format("raw {} {}", o.raw, o.dtype);
   } else {
-    auto info = formats::probe_tiff(o.stack);
+    in.zarr = formats::is_ome_zarr(o.stack);
+    auto info = in.zarr ? formats::probe_ome_zarr(o.stack).and_then([&](const formats::OmeZarrInfo& z) -> Result<formats::TiffStackInfo> {
+      if (!z.complete) return fail(Errc::parse_error, "{}: incomplete: the OME-Zarr is still being written or its run was cut short", o.stack);
+      return formats::as_stack_info(z);
+    })
+                        : formats::probe_tiff(o.stack);
     if (!info) {
       auto e = info.error();
       if (e.code != Errc::not_found) e.code = Errc::parse_error;  // any unreadable input is bad input
@@ -124,7 +131,7 @@ Result<Input> open_input(const Options& o) {
       return fail(bad(fmt::format("{}: the voxel size is unknown ({}: x {} y {} z {} um): pass --voxel-size X,Y,Z (um)", o.stack,
                                   kind, info->voxel.x_um, info->voxel.y_um, info->voxel.z_um)));
     }
-    const char* kind = info->kind == formats::TiffKind::ome ? "OME-TIFF" : info->kind == formats::TiffKind::imagej ? "ImageJ TIFF" : "TIFF";
+    const char* kind = in.zarr ? "OME-Zarr" : info->kind == formats::TiffKind::ome ? "OME-TIFF" : info->kind == formats::TiffKind::imagej ? "ImageJ TIFF" : "TIFF";
     in.description = kind;
   }
   if (in.slices < 2) return fail(bad(fmt::format("{}: the stack has {} slice{}: a 3D model needs at least two", o.stack, in.slices, in.slices == 1 ? "" : "s")));
@@ -134,13 +141,14 @@ Result<Input> open_input(const Options& o) {
 // Reads the slices of `in`, calling on_slice(frame) for each, in z order.
 Result<void> read_slices(const Options& o, const Input& in, const std::function<Result<void>(Frame)>& on_slice) {
   if (!in.raw) {
-    auto r = formats::for_each_tiff_slice(o.stack, in.channel, true, [&](Frame f) {
+    auto with_voxel = [&](Frame f) {
       f.pixel_size_x_um = in.voxel.x_um;
       f.pixel_size_y_um = in.voxel.y_um;
       f.z_um = f.z_index * in.voxel.z_um;
       return on_slice(std::move(f));
-    });
-    return r;
+    };
+    if (in.zarr) return formats::for_each_ome_zarr_slice(o.stack, in.channel, 0, with_voxel);
+    return formats::for_each_tiff_slice(o.stack, in.channel, true, with_voxel);
   }
   std::ifstream file(o.stack, std::ios::binary);
   if (!file) return fail(Errc::not_found, "{}: cannot open", o.stack);
@@ -305,7 +313,7 @@ int run_reconstruct(const Options& o) {
 const RegisterCommand registered([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<Options>();
   auto* cmd = app.add_subcommand("reconstruct", "Reconstruct the 3D pore model of a z-stack (mesh.ply, report.json, preview.png)");
-  cmd->add_option("stack", o->stack, "OME-TIFF, ImageJ or plain TIFF stack, or a raw volume with --raw")->required();
+  cmd->add_option("stack", o->stack, "OME-TIFF, ImageJ or plain TIFF stack, an OME-Zarr directory (level 0), or a raw volume with --raw")->required();
   cmd->add_option("--out", o->out, "Output folder (created; replaced if it holds only a previous model)")->required();
   cmd->add_option("--voxel-size", o->voxel_size, "X,Y,Z in um (required when the file does not record it)");
   cmd->add_option("--truth", o->truth, "Ground truth (the simulator's truth.json): adds RA, MC, GE, precision, recall, F");

@@ -24,6 +24,13 @@ add_test(NAME OmeTiff.AnIndependentReaderOpensCompleteAndCutShortStacks
 set_tests_properties(OmeTiff.AnIndependentReaderOpensCompleteAndCutShortStacks PROPERTIES
   LABELS integration SKIP_RETURN_CODE 77 TIMEOUT 300)
 
+# The OME-Zarr of a z-stack read by python3-zarr against tifffile's OME-TIFF: complete, while written,
+# after kill -9 and --resume; inspect and reconstruct read it.
+add_test(NAME OmeZarr.PythonZarrReadsTheRunWhileWrittenAndAfterResume
+  COMMAND /usr/bin/python3 "${CMAKE_CURRENT_SOURCE_DIR}/ome_zarr_interop.py" "$<TARGET_FILE:lithoscan>")
+set_tests_properties(OmeZarr.PythonZarrReadsTheRunWhileWrittenAndAfterResume PROPERTIES
+  LABELS integration SKIP_RETURN_CODE 77 TIMEOUT 300)
+
 lithoscan_test(reconstruct_integration_tests LABEL integration TIMEOUT 900
   SOURCES test_reconstruct.cpp
   DEPS lithoscan::processing_confocal lithoscan::sim_confocal lithoscan::hal)

@@ -9,10 +9,10 @@ lithoscan_test(hal_unit_tests LABEL unit
   SOURCES test_property.cpp test_device.cpp test_optics.cpp
   DEPS lithoscan::hal)
 lithoscan_test(formats_unit_tests LABEL unit
-  SOURCES test_ome_tiff.cpp test_ply.cpp test_point_cloud_io.cpp test_las.cpp test_laz.cpp test_e57.cpp test_cloud_mutations.cpp
+  SOURCES test_ome_tiff.cpp test_ply.cpp test_point_cloud_io.cpp test_las.cpp test_laz.cpp test_e57.cpp test_cloud_mutations.cpp test_ome_zarr.cpp
   DEPS lithoscan::formats TIFF::TIFF)
 lithoscan_test(acquisition_unit_tests LABEL unit
-  SOURCES test_plan.cpp test_validation.cpp test_phantom.cpp
+  SOURCES test_plan.cpp test_validation.cpp test_phantom.cpp test_plan_output.cpp
   DEPS lithoscan::acquisition lithoscan::backends lithoscan::sim_confocal)
 lithoscan_test(processing_unit_tests LABEL unit
   SOURCES test_summary.cpp test_image.cpp test_marching_cubes.cpp test_mesh_toolkit.cpp test_metrics.cpp

@@ -34,6 +34,9 @@ struct ZStackPlan {
   std::vector<StepSpec> processing;    // steps on the slices as they are stored, with their parameters
   std::optional<double> time_scale;
   bool resume_after_crash = true;      // daemon: continue an interrupted run from its next slice
+  // Stack files written as slices are stored: "ome-tiff" (always: the journal and resume read it) and
+  // optionally "ome-zarr" (stack.ome.zarr beside stack.ome.tif).
+  std::vector<std::string> output{"ome-tiff"};
   // "plan.yaml:4" for each settings key that was given ("laser_nm", "format", ...), for locate().
   std::map<std::string, std::string> locations;
 
