@@ -55,6 +55,6 @@ add_subdirectory(tunnel)
 add_subdirectory(traces)
 
 # LAS read and LAZ decode speed (formats/las.hpp, laz.hpp).
-lithoscan_benchmark(bench_formats SOURCES bench_formats.cpp DEPS lithoscan::formats)
+lithoscan_benchmark(bench_formats SOURCES bench_formats.cpp DEPS lithoscan::formats PkgConfig::BLOSC)
 target_compile_definitions(bench_formats PRIVATE LITHOSCAN_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 add_subdirectory(sets)

@@ -94,11 +94,13 @@ Result<Input> open_input(const Options& o) {
     in.description = fmt::format("raw {} {}", o.raw, o.dtype);
   } else {
     in.zarr = formats::is_ome_zarr(o.stack);
-    auto info = in.zarr ? formats::probe_ome_zarr(o.stack).and_then([&](const formats::OmeZarrInfo& z) -> Result<formats::TiffStackInfo> {
-      if (!z.complete) return fail(Errc::parse_error, "{}: incomplete: the OME-Zarr is still being written or its run was cut short", o.stack);
-      return formats::as_stack_info(z);
-    })
-                        : formats::probe_tiff(o.stack);
+    auto probe_zarr = [&]() -> Result<formats::TiffStackInfo> {
+      auto z = formats::probe_ome_zarr(o.stack);
+      if (!z) return fail(z.error());
+      if (!z->complete) return fail(Errc::parse_error, "{}: incomplete: the OME-Zarr is still being written or its run was cut short", o.stack);
+      return formats::as_stack_info(*z);
+    };
+    auto info = in.zarr ? probe_zarr() : formats::probe_tiff(o.stack);
     if (!info) {
       auto e = info.error();
       if (e.code != Errc::not_found) e.code = Errc::parse_error;  // any unreadable input is bad input

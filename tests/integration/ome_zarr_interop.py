@@ -17,6 +17,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import xml.etree.ElementTree as ET
 
 try:
     import numcodecs
@@ -31,6 +32,7 @@ cli = sys.argv[1]
 SLICES = 40
 W, H = 100, 80
 CHANNELS = ["fluorescence", "reflection", "transmission"]
+OME = "{http://www.openmicroscopy.org/Schemas/OME/2016-06}"
 
 
 def plan(folder, time_scale):
@@ -74,6 +76,13 @@ def pyramid(czyx, levels):
     return out
 
 
+def physical_sizes(folder):
+    with tifffile.TiffFile(os.path.join(folder, "stack.ome.tif")) as t:
+        root = ET.fromstring(t.ome_metadata)
+    pixels = root.find(f"{OME}Image/{OME}Pixels")
+    return [float(pixels.get(f"PhysicalSize{a}")) for a in "ZYX"]
+
+
 def check_metadata(store):
     group = zarr.open_group(store, mode="r")
     attrs = group.attrs.asdict()
@@ -84,13 +93,15 @@ def check_metadata(store):
     assert all(a["unit"] == "micrometer" for a in ms["axes"][2:]), ms["axes"]
     paths = [d["path"] for d in ms["datasets"]]
     assert paths == ["0", "1"], paths  # 100 x 80 halves once to at most 64 pixels
-    pixel = 777.817 / W  # the 20x objective's field at zoom 1, as ome_interop.py checks
+    dz, dy, dx = physical_sizes(os.path.dirname(store))  # the OME-TIFF's, in um
+    assert abs(dx - 777.817 / W) < 1e-3, dx  # the 20x objective's field at zoom 1, as ome_interop.py checks
     for k, d in enumerate(ms["datasets"]):
         (t,) = d["coordinateTransformations"]
         assert t["type"] == "scale"
         s = t["scale"]
-        assert s[:3] == [1.0, 1.0, 1.0], s
-        assert abs(s[4] - pixel * 2**k) < 1e-3 and abs(s[3] - pixel * 2**k) < 1e-3, s
+        assert s[:2] == [1.0, 1.0], s
+        want = [dz, dy * 2**k, dx * 2**k]
+        assert all(abs(a - b) <= 1e-5 * b for a, b in zip(s[2:], want)), (s, want)
     assert [c["label"] for c in attrs["omero"]["channels"]] == CHANNELS, attrs["omero"]
     assert attrs["omero"]["channels"][0]["window"]["end"] == 65535, attrs["omero"]["channels"][0]
     return group, attrs
@@ -202,9 +213,13 @@ with tempfile.TemporaryDirectory() as tmp:
     assert "level 1: 50 x 40 x 40" in r.stdout, r.stdout
     assert os.path.getsize(os.path.join(tmp, "s.png")) > 0
     models = {}
+    # The same voxel size for both (the OME-XML prints 10 digits, the Zarr scale all 17), so that the
+    # models are byte-identical exactly when the pixels read are.
+    dz, dy, dx = physical_sizes(whole)
+    voxel = f"{dx!r},{dy!r},{dz!r}"
     for name, stack in (("tif", os.path.join(whole, "stack.ome.tif")), ("zarr", os.path.join(whole, "stack.ome.zarr"))):
         out = os.path.join(tmp, "model-" + name)
-        r = subprocess.run([cli, "reconstruct", stack, "--out", out, "--quiet"], capture_output=True, text=True)
+        r = subprocess.run([cli, "reconstruct", stack, "--out", out, "--quiet", "--voxel-size", voxel], capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
         models[name] = open(os.path.join(out, "mesh.ply"), "rb").read()
     assert models["tif"] == models["zarr"], "reconstruct gives another model from the OME-Zarr than from the OME-TIFF"

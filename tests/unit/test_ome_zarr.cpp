@@ -139,7 +139,9 @@ TEST_P(OmeZarrRoundTrip, EveryLevelEqualsTheSlicesAndTheirMeans) {
   }
   ASSERT_TRUE(w->finish());
   EXPECT_EQ(w->counters().chunks, 2u * 3u * (3u * 2u + 2u * 1u + 1u * 1u));  // channels x z-rows x (chunks of levels 0, 1, 2)
-  if (o.codec != ZarrCodec::none) EXPECT_LT(w->counters().stored_bytes, w->counters().raw_bytes);
+  if (o.codec != ZarrCodec::none) {
+    EXPECT_LT(w->counters().stored_bytes, w->counters().raw_bytes);
+  }
   auto info = probe_ome_zarr(tmp / "s.ome.zarr");
   ASSERT_TRUE(info) << info.error().message;
   EXPECT_EQ(info->compressor, zarr_codec_name(o.codec));

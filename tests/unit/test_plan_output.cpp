@@ -3,6 +3,8 @@
 // refusals naming the plan's line, and the round trip through run.json's plan (to_json).
 #include <gtest/gtest.h>
 
+#include <nlohmann/json.hpp>
+
 #include "lithoscan/acquisition/plan.hpp"
 
 using namespace lithoscan;
