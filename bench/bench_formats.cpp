@@ -137,7 +137,7 @@ OmeMetadata zarr_meta() {
   m.height = kZH;
   m.pixel_type = PixelType::u16;
   m.significant_bits = 12;
-  for (std::uint32_t c = 0; c < kZChannels; ++c) m.channels.push_back({"c" + std::to_string(c), std::nullopt});
+  for (std::uint32_t c = 0; c < kZChannels; ++c) m.channels.push_back({fmt::format("c{}", c), std::nullopt});
   return m;
 }
 
