@@ -539,6 +539,13 @@ Result<Array> read_zarray(const fs::path& dir, std::size_t dims) {
     std::uint64_t chunk_elems = 1;
     for (auto c : a.chunks) chunk_elems *= c;
     if (chunk_elems * a.bpp > (std::uint64_t{1} << 31)) return bad("a chunk of more than 2 GiB");
+    // The reader holds one z-row of chunks' planes (chunk z x height x width): bound it before allocating.
+    const std::uint64_t plane = a.shape[dims - 1] * a.shape[dims - 2] * a.bpp;
+    const std::uint64_t row_z = dims > 2 ? std::min<std::uint64_t>(a.chunks[dims - 3], std::max<std::uint64_t>(a.shape[dims - 3], 1)) : 1;
+    if (plane > (std::uint64_t{1} << 31) || plane * row_z > (std::uint64_t{1} << 32)) {
+      return bad(fmt::format("{} x {} pixels in z-rows of {} slices is more than the reader's limit (2 GiB a plane, 4 GiB a z-row)",
+                             a.shape[dims - 1], a.shape[dims - 2], row_z));
+    }
     return a;
   } catch (const json::exception& e) {
     return bad(fmt::format("bad field: {}", e.what()));

@@ -341,6 +341,13 @@ TEST(OmeZarr, ReaderRefusesDamagedStoresNamingTheFile) {
   {
     test::TempDir tmp;
     const auto dir = good_store(tmp);
+    // A shape that would need terabytes is refused before anything is allocated.
+    replace_in(dir / "1/.zarray", "\"shape\": [\n    1,\n    1,\n    6,\n    10,\n    12", "\"shape\": [\n    1,\n    1,\n    6,\n    9000000,\n    9000000");
+    expect_refused(dir, "bad.ome.zarr/1/.zarray", "limit");
+  }
+  {
+    test::TempDir tmp;
+    const auto dir = good_store(tmp);
     fs::remove(dir / "1/.zarray");
     expect_refused(dir, "bad.ome.zarr/1/.zarray", "missing");
   }
