@@ -137,6 +137,7 @@ components:
         processing: {type: array, items: {type: string}}
         time_scale: {type: number}
         resume: {type: boolean}
+        output: {type: array, items: {type: string, enum: [ome-tiff, ome-zarr]}, description: "Stack files; ome-tiff is always written and must be listed; default [ome-tiff]"}
     LaserScanPlan:
       type: object
       required: [kind, stations]
