@@ -89,7 +89,10 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     if (resume && !fs::exists(stack_path_, ec)) return fail(Errc::not_found, "{}: nothing to resume (no stack.ome.tif)", folder.string());
     return {};
   }
-  double planned_bytes() const override { return static_cast<double>(validated_.planned_bytes) * options_.disk_margin; }
+  // With the OME-Zarr: its worst case too (incompressible pixels, the pyramid adds up to 1/3).
+  double planned_bytes() const override {
+    return static_cast<double>(validated_.planned_bytes) * (with_zarr_ ? 1.0 + 4.0 / 3.0 : 1.0) * options_.disk_margin;
+  }
 
   Result<void> apply() override {
     const ZStackPlan& plan = validated_.plan;
