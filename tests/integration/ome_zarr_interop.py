@@ -197,6 +197,11 @@ with tempfile.TemporaryDirectory() as tmp:
     assert stored < SLICES, f"the kill came too late ({stored} slices stored)"
     assert published <= stored, (published, stored)
     assert any(key[1].startswith("0/0/0/") for key in seen), sorted(seen)
+    # What the killed run left is readable but not finished: inspect says so, reconstruct refuses it.
+    r = subprocess.run([cli, "inspect", store], capture_output=True, text=True)
+    assert r.returncode == 0 and "incomplete" in r.stdout and f"{published} slices" in r.stdout, (r.returncode, r.stdout, r.stderr)
+    r = subprocess.run([cli, "reconstruct", store, "--out", os.path.join(tmp, "partial"), "--quiet"], capture_output=True, text=True)
+    assert r.returncode == 2 and "incomplete" in r.stderr, (r.returncode, r.stderr)
     r = subprocess.run([cli, "acquire", "--sim", "--quiet", "--resume", "--time-scale", "0", "--plan", plan(tmp, 0), "--out", slow],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
