@@ -11,7 +11,7 @@ libpcl-dev libcgal-dev libopencv-dev libopencv-contrib-dev
 libaravis-dev aravis-tools libmodbus-dev libv4l-dev libusb-1.0-0-dev
 libgtest-dev libgmock-dev libbenchmark-dev iproute2 procps curl
 python3-tifffile python3-jsonschema python3-numpy python3-yaml python3-setuptools python3-venv
-libsystemd-dev libpugixml-dev
+libsystemd-dev libpugixml-dev libfftw3-dev
 chromium libjs-three"
 
 # The console's browser tests: node and npm (Debian's, unless a node with npm is already installed).
@@ -21,7 +21,7 @@ fi
 
 # Peers for side-by-side benchmarks only (make bench-deps).
 if [ "${1:-}" = "--bench" ]; then
-  PACKAGES="$PACKAGES python3-open3d cloudcompare hyperfine xvfb"
+  PACKAGES="$PACKAGES python3-open3d cloudcompare hyperfine xvfb python3-skimage"
 fi
 
 missing=""
