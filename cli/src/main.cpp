@@ -23,7 +23,7 @@ int main(int argc, char** argv) {
     }
     // The commands that process data re-execute once with huge pages for the allocator
     // (core/huge_pages.hpp); the client commands are short and would only pay a second start.
-    for (const char* heavy : {"reconstruct", "tunnel", "traces", "sets", "scan", "acquire", "process", "convert"}) {
+    for (const char* heavy : {"reconstruct", "tunnel", "traces", "sets", "scan", "acquire", "process", "convert", "stitch"}) {
       if (app.got_subcommand(heavy)) use_huge_pages(argv);
     }
   });

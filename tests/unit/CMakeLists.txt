@@ -40,3 +40,7 @@ lithoscan_test(traces_unit_tests LABEL unit
 lithoscan_test(sets_unit_tests LABEL unit
   SOURCES test_sets.cpp
   DEPS lithoscan::processing_sets_core)
+# Stitching of tile scans: phase correlation on real crops, a textureless link, the global fit.
+lithoscan_test(stitch_unit_tests LABEL unit
+  SOURCES test_stitch.cpp
+  DEPS lithoscan::processing_stitch lithoscan::formats)
