@@ -56,3 +56,8 @@ lithoscan_test(sets_integration_tests LABEL integration TIMEOUT 600
   SOURCES test_sets.cpp
   DEPS lithoscan::processing_sets lithoscan::processing_steps lithoscan::sim_slope lithoscan::formats nlohmann_json::nlohmann_json)
 add_dependencies(sets_integration_tests lithoscan)
+# lithoscan stitch on tiles cut from the real bead stack with known shifts and noise; bad input.
+lithoscan_test(stitch_cli_tests LABEL integration TIMEOUT 300
+  SOURCES test_stitch_cli.cpp
+  DEPS lithoscan::formats nlohmann_json::nlohmann_json fmt::fmt)
+add_dependencies(stitch_cli_tests lithoscan)

@@ -84,13 +84,13 @@ void expect_recovers(const Volume& fine, std::size_t f, std::size_t fx, std::siz
 TEST(StitchCorrelation, RecoversSubVoxelShiftsOnTheBeadStack) {
   const Volume beads = load_beads();  // 150 x 150 x 41, real confocal beads
   // Half- and quarter-pixel shifts (block averages by 2 and 4), with a z shift, under noise.
-  expect_recovers(beads, 2, 3, 1, 2, 1.0, {64, 64, 36}, 0.2);
-  expect_recovers(beads, 4, 5, 2, 1, 1.0, {32, 32, 36}, 0.2);
+  expect_recovers(beads, 2, 3, 1, 2, 1.0, {64, 64, 36}, 0.1);
+  expect_recovers(beads, 4, 5, 2, 1, 1.0, {32, 32, 36}, 0.1);
 }
 
 TEST(StitchCorrelation, RecoversSubVoxelShiftsOnTheMicroCtCube) {
   const Volume ct = load_microct();  // 50^3 uint16 rock micro-CT
-  expect_recovers(ct, 2, 1, 3, 3, 20.0, {20, 20, 44}, 0.2);
+  expect_recovers(ct, 2, 1, 3, 3, 20.0, {20, 20, 44}, 0.1);
 }
 
 TEST(StitchCorrelation, FlatWindowsHaveNoTexture) {

@@ -199,14 +199,16 @@ ShiftEstimate phase_correlate(const Volume& a, const Volume& b, const Correlatio
     est.textured = false;
     return est;
   }
-  // Search limits per axis, and the padded size: enough zeros that a displacement up to the limit does
-  // not wrap the content around (capped at twice the window).
+  // Search limits per axis, and the padded size.
   long limit[3];
   std::size_t p[3];
   for (int k = 0; k < 3; ++k) {
     const double lim = std::min(o.max_shift[static_cast<std::size_t>(k)], 0.75 * static_cast<double>(n[k]));
     limit[k] = std::max(0L, static_cast<long>(std::floor(lim)));
-    p[k] = n[k] == 1 ? 1 : good_size(n[k] + static_cast<std::size_t>(limit[k]));
+    // Zeros only where the search reaches far into the window: elsewhere the wrapped content is a small
+    // part, uncorrelated, and the search limit already excludes the aliases.
+    const bool pad = 3 * limit[k] > static_cast<long>(n[k]);
+    p[k] = n[k] == 1 ? 1 : good_size(n[k] + (pad ? static_cast<std::size_t>(limit[k]) : 0));
   }
   const std::size_t total = p[0] * p[1] * p[2], hx = p[0] / 2 + 1, nc = hx * p[1] * p[2];
   const std::vector<float> wx = taper_1d(n[0], o.taper), wy = taper_1d(n[1], o.taper);
