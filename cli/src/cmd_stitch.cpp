@@ -7,6 +7,7 @@
 #include <chrono>
 #include <cmath>
 #include <fstream>
+#include <future>
 #include <map>
 #include <optional>
 
@@ -229,16 +230,32 @@ int run_stitch(const StitchCliOptions& o) {
   for (const char* name : {"fused.ome.tif", "positions.csv", "report.json"}) fs::remove(out / name, ec);
 
   stitch::Stitcher stitcher(so);
+  // Tiles arrive as in a scan: the next one is read while the current one is registered.
   double read_seconds = 0;
-  for (const auto& in : inputs) {
-    const auto t0 = Clock::now();
-    auto stack = formats::read_tiff_channel(in.file, in.channel);
-    if (!stack) return report(stack.error());
-    stack->set_voxel_size(voxel);
-    read_seconds += std::chrono::duration<double>(Clock::now() - t0).count();
+  auto read = [&](std::size_t i) {
+    return std::async(std::launch::async, [&, i] {
+      const auto t0 = Clock::now();
+      auto stack = formats::read_tiff_channel(inputs[i].file, inputs[i].channel);
+      if (stack) stack->set_voxel_size(voxel);
+      return std::make_pair(std::move(stack), std::chrono::duration<double>(Clock::now() - t0).count());
+    });
+  };
+  auto next = read(0);
+  for (std::size_t i = 0; i < inputs.size(); ++i) {
+    auto [stack, seconds] = next.get();
+    if (i + 1 < inputs.size()) next = read(i + 1);
+    read_seconds += seconds;
+    if (!stack) {
+      if (next.valid()) next.wait();
+      return report(stack.error());
+    }
+    const auto& in = inputs[i];
     const stitch::Vec3 nominal{in.position.x_um / voxel.x_um, in.position.y_um / voxel.y_um, in.position.z_um / voxel.z_um};
     auto added = stitcher.add_tile(in.file, std::move(*stack), nominal);
-    if (!added) return report(added.error());
+    if (!added) {
+      if (next.valid()) next.wait();
+      return report(added.error());
+    }
   }
   const auto& first = inputs.front().info;
   const std::string channel_name = inputs.front().channel < first.channel_names.size() ? first.channel_names[inputs.front().channel] : "channel0";
