@@ -65,7 +65,8 @@ void add_stage_xy(const fs::path& file, double x_um, double y_um) {
   ASSERT_NE(plane, std::string::npos);
   const std::string attrs = fmt::format("PositionX=\"{}\" PositionXUnit=\"µm\" PositionY=\"{}\" PositionYUnit=\"µm\" ", x_um, y_um);
   bytes.insert(plane + 7, attrs);
-  const std::size_t end = bytes.find("</OME>", plane) + 6;
+  std::size_t end = bytes.find("</OME>", plane) + 6;
+  if (bytes[end] == '\n') ++end;
   ASSERT_EQ(bytes.substr(end, attrs.size()), std::string(attrs.size(), ' ')) << "no room in the XML region";
   bytes.erase(end, attrs.size());
   std::ofstream(file, std::ios::binary | std::ios::trunc) << bytes;
