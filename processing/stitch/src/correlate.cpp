@@ -286,6 +286,7 @@ ShiftEstimate phase_correlate(const Volume& a, const Volume& b, const Correlatio
   est.peak = best / ideal;
   // Three-point Gaussian fit per axis (parabola on the values where they are not all positive).
   for (int k = 0; k < 3; ++k) {
+    est.shift[static_cast<std::size_t>(k)] = static_cast<double>(bi[k]);
     if (p[k] < 3) continue;
     long m[3] = {bi[0], bi[1], bi[2]}, q[3] = {bi[0], bi[1], bi[2]};
     m[k] -= 1;
