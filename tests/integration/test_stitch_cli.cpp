@@ -178,5 +178,31 @@ TEST(StitchCli, MixedPixelSizesExitTwoNamingTheFile) {
   EXPECT_FALSE(fs::exists(dir / "out" / "fused.ome.tif"));
 }
 
+TEST(StitchCli, ATexturelessOverlapIsReportedAndTheTileStaysAtItsNominalPlace) {
+  test::TempDir dir;
+  auto stack = formats::read_tiff_channel(test::source_dir() / "tests/data/Bead_Image1_crop.tif", 0);
+  ASSERT_TRUE(stack.has_value());
+  // Tile b is cut from the bead stack's empty corner (x, y >= 100: background and noise only) but
+  // reported to the right of tile a, overlapping it by 40 pixels.
+  const int oa[3] = {0, 60, 0}, ob[3] = {100, 100, 0}, n[3] = {50, 50, 20};
+  write_tile(*stack, dir / "a.ome.tif", oa, n, 1, 0.0);
+  write_tile(*stack, dir / "b.ome.tif", ob, n, 2, 0.0);
+  add_stage_xy(dir / "a.ome.tif", 0, 0);
+  add_stage_xy(dir / "b.ome.tif", 10 * kBeadVoxel.x_um, 0);
+  const auto r = test::run(fmt::format("{} stitch {} {} --out {}", test::cli_path().string(), (dir / "a.ome.tif").string(),
+                                       (dir / "b.ome.tif").string(), (dir / "out").string()));
+  ASSERT_EQ(r.exit_code, 0) << r.out << r.err;
+  EXPECT_NE(r.out.find("dropped"), std::string::npos) << r.out;
+  const auto report = nlohmann::json::parse(test::read_text(dir / "out" / "report.json"));
+  ASSERT_EQ(report["links"].size(), 1u);
+  EXPECT_FALSE(report["links"][0]["used"].get<bool>());
+  EXPECT_NE(report["links"][0]["dropped"].get<std::string>().find("no texture"), std::string::npos) << report.dump(1);
+  EXPECT_EQ(report["links_dropped"], 1);
+  EXPECT_NEAR(report["tiles"][1]["refined_um"][0].get<double>(), 10 * kBeadVoxel.x_um, 1e-4);
+  auto info = formats::probe_tiff(dir / "out" / "fused.ome.tif");
+  ASSERT_TRUE(info.has_value());
+  EXPECT_EQ(info->width, 60u);
+}
+
 }  // namespace
 }  // namespace lithoscan
