@@ -54,13 +54,25 @@ struct ComplexBuffer {
 };
 
 // FFTW's planner is not thread-safe; executing a plan on new arrays is (fftw_execute_dft_r2c).
-// Plans are made once per size (FFTW_ESTIMATE: no trial runs) and kept for the process.
+// Plans are made once per size (FFTW_ESTIMATE: no trial runs) and kept until the process exits.
 struct Plans {
   fftwf_plan forward = nullptr, inverse = nullptr;
 };
+struct PlanCache {
+  std::mutex mutex;
+  std::map<std::tuple<std::size_t, std::size_t, std::size_t>, Plans> plans;
+  ~PlanCache() {
+    for (auto& [key, p] : plans) {
+      fftwf_destroy_plan(p.forward);
+      fftwf_destroy_plan(p.inverse);
+    }
+    fftwf_cleanup();
+  }
+};
 Plans plans_for(std::size_t px, std::size_t py, std::size_t pz) {
-  static std::mutex mutex;
-  static std::map<std::tuple<std::size_t, std::size_t, std::size_t>, Plans> cache;
+  static PlanCache store;
+  auto& mutex = store.mutex;
+  auto& cache = store.plans;
   std::lock_guard lock(mutex);
   auto key = std::make_tuple(px, py, pz);
   if (auto it = cache.find(key); it != cache.end()) return it->second;
