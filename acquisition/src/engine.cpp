@@ -12,6 +12,8 @@
 #include "lithoscan/hal/registry.hpp"
 #include "run_skeleton.hpp"
 
+#include <queue>
+
 namespace lithoscan::acquisition {
 namespace {
 
@@ -20,7 +22,10 @@ using detail::seconds_since;
 namespace fs = std::filesystem;
 
 struct SliceItem {
-  std::uint32_t index = 0;
+  std::uint32_t index = 0;  // across the stacks of a tile scan or time series: stack x slices + z_index
+  std::uint32_t stack = 0;
+  std::uint32_t z_index = 0;
+  std::optional<std::pair<double, double>> xy_um;  // the stage's reported position (tile scans)
   double z_um = 0;
   double delta_t_s = 0;
   Clock::time_point acquired_at;
@@ -60,6 +65,81 @@ formats::OmeMetadata stack_metadata(const ValidatedPlan& v, const fs::path& fold
   return meta;
 }
 
+// tiles/t000_tile003.ome.tif: stack s of a tile scan or time series (relative to the run folder).
+std::string stack_file(std::uint32_t stack, std::uint32_t tiles) {
+  return fmt::format("tiles/t{:03}_tile{:03}.ome.tif", stack / tiles, stack % tiles);
+}
+
+// The refusals of a tile scan or time series that need the instrument: a stage, every tile inside its
+// travel, explicit tiles that overlap a neighbour, a time series whose interval holds one time point.
+Result<void> validate_stacks(const ZStackPlan& plan, const hal::ConfocalMicroscope& microscope, ValidatedPlan& out) {
+  const hal::ValidatedSettings& vs = out.settings;
+  const double field_x = vs.pixel_size_um * vs.settings.format_x, field_y = vs.pixel_size_y_um * vs.settings.format_y;
+  const auto& focus = microscope.focus();
+  const double frame_s = std::chrono::duration<double>(vs.frame_time).count();
+  const double slice_s = frame_s + plan.step_um / focus.speed_um_s() + focus.settle_ms() / 1000.0;
+  double stack_s = plan.slices * slice_s + std::fabs(plan.last_z() - plan.start_um) / focus.speed_um_s();
+  double pass_s = stack_s;
+  if (plan.tiles) {
+    const hal::XyStage* stage = microscope.stage();
+    if (stage == nullptr) {
+      return fail(Errc::invalid_argument, "tiles: the instrument has no xy_stage device (a tile scan needs one; see docs/hardware.md)");
+    }
+    out.tile_positions = plan.tiles->layout(field_x, field_y);
+    const auto& t = out.tile_positions;
+    for (std::size_t i = 0; i < t.size(); ++i) {
+      const bool x_out = t[i][0] < stage->x_min_um() || t[i][0] > stage->x_max_um();
+      const bool y_out = t[i][1] < stage->y_min_um() || t[i][1] > stage->y_max_um();
+      if (x_out || y_out) {
+        return fail(Errc::invalid_argument, "tiles: tile {} at ({:g}, {:g}) um leaves the stage travel ({} limits: {:g} to {:g} um; "
+                    "a {:.0f} x {:.0f} um field)", i, t[i][0], t[i][1], x_out ? "x_um" : "y_um",
+                    x_out ? stage->x_min_um() : stage->y_min_um(), x_out ? stage->x_max_um() : stage->y_max_um(), field_x, field_y);
+      }
+    }
+    // Every tile overlaps another, and all of them hang together (a grid does by construction).
+    if (t.size() > 1) {
+      auto overlap = [&](std::size_t a, std::size_t b) {
+        return std::fabs(t[a][0] - t[b][0]) < field_x && std::fabs(t[a][1] - t[b][1]) < field_y;
+      };
+      std::vector<bool> reached(t.size(), false);
+      std::queue<std::size_t> next;
+      next.push(0);
+      reached[0] = true;
+      while (!next.empty()) {
+        const std::size_t a = next.front();
+        next.pop();
+        for (std::size_t b = 0; b < t.size(); ++b) {
+          if (!reached[b] && overlap(a, b)) {
+            reached[b] = true;
+            next.push(b);
+          }
+        }
+      }
+      for (std::size_t i = 0; i < t.size(); ++i) {
+        if (!reached[i]) {
+          return fail(Errc::invalid_argument, "tiles: tile {} at ({:g}, {:g}) um does not overlap the mosaic of tile 0 (the field is "
+                      "{:.1f} x {:.1f} um; neighbours must be closer than that to be stitched)", i, t[i][0], t[i][1], field_x, field_y);
+        }
+      }
+    }
+    // One pass: the stacks and the stage moves between them (the longer axis at the stage's speed).
+    pass_s = 0.0;
+    std::array<double, 2> at = t.front();
+    for (const auto& p : t) {
+      pass_s += stack_s + std::max(std::fabs(p[0] - at[0]), std::fabs(p[1] - at[1])) / stage->speed_um_s() + stage->settle_ms() / 1000.0;
+      at = p;
+    }
+    pass_s += std::max(std::fabs(t.front()[0] - at[0]), std::fabs(t.front()[1] - at[1])) / stage->speed_um_s();
+  }
+  out.stack_estimate_s = pass_s;
+  if (plan.timelapse && plan.timelapse->count > 1 && plan.timelapse->every_s < pass_s) {
+    return fail(Errc::invalid_argument, "timelapse: every_s {:g} s is shorter than one time point (an estimated {:.1f} s: {} tile{} of {} "
+                "slices at {:.3f} s per slice; limit: every_s >= {:.1f} s)", plan.timelapse->every_s, pass_s, plan.tile_count(),
+                plan.tile_count() == 1 ? "" : "s", plan.slices, slice_s, std::ceil(pass_s * 10.0) / 10.0);
+  }
+  return {};
+}
+
 }  // namespace
 
 // The z-stack as a kind of run.
@@ -74,12 +154,18 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
 
   Result<void> validate(const fs::path& folder, bool resume) override {
     engine_.planned_ = engine_.acquired_ = engine_.stored_ = engine_.retries_ = 0;
+    engine_.tile_ = engine_.time_point_ = 0;
+    engine_.tiles_ = engine_.time_points_ = 1;
     auto v = engine_.validate(plan_in_);
     if (!v) return fail(v.error());
     validated_ = std::move(*v);
-    stack_path_ = folder / "stack.ome.tif";
+    multi_ = validated_.plan.multi_stack();
+    tiles_ = validated_.plan.tile_count();
+    stack_path_ = folder / (multi_ ? "tiles" : "stack.ome.tif");
     std::error_code ec;
-    if (resume && !fs::exists(stack_path_, ec)) return fail(Errc::not_found, "{}: nothing to resume (no stack.ome.tif)", folder.string());
+    if (resume && !fs::exists(stack_path_, ec)) {
+      return fail(Errc::not_found, "{}: nothing to resume (no {})", folder.string(), multi_ ? "tiles/" : "stack.ome.tif");
+    }
     return {};
   }
   double planned_bytes() const override { return static_cast<double>(validated_.planned_bytes) * options_.disk_margin; }
@@ -94,6 +180,7 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
   Result<void> open(detail::RunContext& run) override {
     const ZStackPlan& plan = validated_.plan;
     const hal::ValidatedSettings& vs = validated_.settings;
+    if (multi_) return open_stacks(run);
     const auto meta = stack_metadata(validated_, run.folder, options_.profile_name, run.started_wall);
     auto opened = run.resume ? formats::OmeTiffWriter::open_existing(stack_path_, options_.fsync)
                              : formats::OmeTiffWriter::create(stack_path_, meta, plan.slices, formats::TiffFlavour::automatic,
@@ -157,16 +244,27 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
                          {"frame_time_s", std::chrono::duration<double>(vs.frame_time).count()},
                          {"planned_bytes", validated_.planned_bytes}};
     report["files"] = {"stack.ome.tif"};
+    if (multi_) describe_stacks(report);
   }
 
   nlohmann::json start_document() const override {
-    return {{"plan_name", "zstack"},
-            {"kind", "zstack"},
-            {"plan", to_json(validated_.plan)},
-            {"num_points", validated_.plan.slices},
-            {"slices_planned", validated_.plan.slices},
-            {"first_slice", first_},
-            {"hints", {{"dimensions", nlohmann::json::array({nlohmann::json::array({nlohmann::json::array({"z_um"}), "primary"})})}}}};
+    nlohmann::json start{{"plan_name", "zstack"},
+                         {"kind", "zstack"},
+                         {"plan", to_json(validated_.plan)},
+                         {"num_points", planned_units()},
+                         {"slices_planned", planned_units()},
+                         {"first_slice", first_},
+                         {"hints", {{"dimensions", nlohmann::json::array({nlohmann::json::array({nlohmann::json::array({"z_um"}), "primary"})})}}}};
+    if (multi_) {
+      start["plan_name"] = validated_.plan.tiles ? "tile_scan" : "time_series";
+      start["stacks_planned"] = validated_.plan.stacks();
+      start["tiles_planned"] = tiles_;
+      start["time_points_planned"] = validated_.plan.time_points();
+      start["slices_per_stack"] = validated_.plan.slices;
+      start["hints"]["dimensions"] = nlohmann::json::array(
+          {nlohmann::json::array({nlohmann::json::array({"time_point", "tile", "z_um"}), "primary"})});
+    }
+    return start;
   }
   // The stream "primary": one event per slice; the pixels of each channel stay in stack.ome.tif
   // (external, `filled: false`): the event's value is a datum of the resource below, whose
@@ -200,6 +298,17 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     keys["write_s"] = scalar("number", "lithoscan:storage", "s");
     keys["recovered"] = scalar("boolean", "lithoscan:storage", nullptr);
     keys["file"] = scalar("string", "lithoscan:storage", nullptr);
+    if (multi_) {
+      const std::string stage = microscope_.stage() != nullptr ? microscope_.stage()->name() : std::string("lithoscan:plan");
+      keys["stack"] = scalar("integer", "lithoscan:engine", nullptr);
+      keys["tile"] = scalar("integer", "lithoscan:engine", nullptr);
+      keys["time_point"] = scalar("integer", "lithoscan:engine", nullptr);
+      keys["z_index"] = scalar("integer", "lithoscan:engine", nullptr);
+      keys["x_um"] = scalar("number", stage + ":x_um", "um");
+      keys["y_um"] = scalar("number", stage + ":y_um", "um");
+      keys["tiles_planned"] = scalar("integer", "lithoscan:plan", nullptr);
+      keys["time_points_planned"] = scalar("integer", "lithoscan:plan", nullptr);
+    }
     return {{"name", "primary"},
             {"data_keys", std::move(keys)},
             {"object_keys", {{head, vs.settings.channels}, {focus, {"z_um"}}}},
@@ -208,9 +317,17 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
             {"shape", {vs.settings.format_y, vs.settings.format_x}},
             {"dtype", pixel_type_name(vs.pixel_type)},
             {"voxel_size_um", {vs.pixel_size_um, vs.pixel_size_y_um, validated_.plan.step_um}},
-            {"file", "stack.ome.tif"}};
+            {"file", multi_ ? "tiles/" : "stack.ome.tif"}};
   }
   nlohmann::json resource_document() const override {
+    if (multi_) {
+      // One OME-TIFF per stack in the folder tiles/; a datum's kwargs name its file and page.
+      return {{"spec", "OMETIFF_STACKS"},
+              {"resource_path", "tiles"},
+              {"resource_kwargs", {{"channels", validated_.settings.settings.channels},
+                                   {"dimension_order", "XYCZT"},
+                                   {"file_pattern", "tiles/t{time_point:03}_tile{tile:03}.ome.tif"}}}};
+    }
     return {{"spec", "OMETIFF"},
             {"resource_path", "stack.ome.tif"},
             {"resource_kwargs", {{"channels", validated_.settings.settings.channels}, {"dimension_order", "XYCZT"}}}};
@@ -218,6 +335,7 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
   void lock_devices(bool locked) override { microscope_.lock_for_run(locked); }
 
   Result<void> store(SliceItem& item, detail::RunContext& run) override {
+    if (multi_) return store_stacked(item, run);
     const auto t0 = Clock::now();
     if (auto r = writer_->append_slice(*item.frames, item.z_um, item.delta_t_s); !r) {
       return fail(r.error().with_context(fmt::format("storing slice {}", item.index)));
@@ -249,14 +367,23 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     auto log = log::get("acquisition");
     const ZStackPlan& plan = validated_.plan;
     const auto& channels = validated_.settings.settings.channels;
-    for (std::uint32_t k = first_; k < plan.slices; ++k) {
+    const std::uint32_t units = planned_units();
+    std::optional<std::pair<double, double>> xy;
+    for (std::uint32_t k = first_; k < units; ++k) {
       if (!run.control.wait_while_paused()) return {std::nullopt, true};
       if (sink.storage_failed()) return {};
-      const double z = plan.z_at(k);
+      const std::uint32_t stack = k / plan.slices, zk = k % plan.slices;
+      if (multi_ && (k == first_ || zk == 0)) {
+        // A new stack (or the one a resumed run continues): wait for its time point, move the stage.
+        auto r = begin_stack(run, stack, xy);
+        if (!r && run.control.aborted()) return {std::nullopt, true};
+        if (!r) return {r.error()};
+      }
+      const double z = plan.z_at(zk);
       const auto t0 = Clock::now();
       std::uint32_t attempts = 1;
       auto frames = detail::acquire_with_retry(
-          run.control, options_.retry, [&] { return microscope_.acquire_slice(static_cast<std::int32_t>(k), z, channels); },
+          run.control, options_.retry, [&] { return microscope_.acquire_slice(static_cast<std::int32_t>(zk), z, channels); },
           [&](const Error& e, std::uint32_t attempt, std::chrono::milliseconds backoff) {
             log->warn("slice {}: {} (attempt {} of {}; trying again in {} ms)", k, e.describe(), attempt, options_.retry.attempts,
                       backoff.count());
@@ -266,13 +393,14 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
           attempts);
       if (!frames && run.control.aborted()) return {std::nullopt, true};
       if (!frames) {
-        return {frames.error().with_context(attempts > 1 ? fmt::format("slice {} at z = {:g} um (after {} attempts)", k, z, attempts)
-                                                         : fmt::format("slice {} at z = {:g} um", k, z))};
+        const std::string where = multi_ ? fmt::format("{}, slice {}", stack_name(stack), zk) : fmt::format("slice {}", k);
+        return {frames.error().with_context(attempts > 1 ? fmt::format("{} at z = {:g} um (after {} attempts)", where, z, attempts)
+                                                         : fmt::format("{} at z = {:g} um", where, z))};
       }
       acquire_times_.push_back(seconds_since(t0));
-      if (auto r = check_frames(*frames, k, z); !r) return {r.error()};
+      if (auto r = check_frames(*frames, zk, z); !r) return {r.error()};
       engine_.acquired_ = k + 1;
-      SliceItem item{k, z, run.elapsed_s(), Clock::now(), std::make_shared<const FrameSet>(std::move(*frames))};
+      SliceItem item{k, stack, zk, xy, z, run.elapsed_s(), Clock::now(), std::make_shared<const FrameSet>(std::move(*frames))};
       if (auto r = sink.push(std::move(item), fmt::format("slice {}", k)); !r) {
         return {r.error()};
       }
@@ -280,16 +408,28 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     return {};
   }
 
-  Result<void> close(detail::RunContext&, bool) override { return writer_->close(); }
+  Result<void> close(detail::RunContext&, bool) override {
+    if (!writer_) return {};
+    add_counters(writer_->counters());
+    return writer_->close();
+  }
   void safe_state() override {
     for (const auto& r : hal::apply_safe_state(microscope_.all_devices())) {
       if (r.error) log::get("acquisition")->warn("safe state: {}", r.describe());
     }
   }
-  std::string counted() const override { return fmt::format("after {} of {} slices", engine_.stored_.load(), validated_.plan.slices); }
+  std::string counted() const override {
+    if (multi_) {
+      const std::uint32_t stored = engine_.stored_.load(), n = validated_.plan.slices;
+      return fmt::format("after {} of {} slices ({} of {} stacks complete; next: {}, slice {})", stored, planned_units(), stored / n,
+                         validated_.plan.stacks(), stored / n < validated_.plan.stacks() ? stack_name(stored / n) : "none", stored % n);
+    }
+    return fmt::format("after {} of {} slices", engine_.stored_.load(), validated_.plan.slices);
+  }
 
   void conclude(nlohmann::json& report, nlohmann::json& stop, const detail::RunContext& run) override {
     summary_.stored = engine_.stored_.load();
+    if (multi_) return conclude_stacks(report, stop, run);
     const auto& wc = writer_->counters();
     report["counters"] = {{"slices_planned", validated_.plan.slices},
                           {"slices_acquired", engine_.acquired_.load()},
@@ -306,9 +446,287 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     stop["slices_planned"] = validated_.plan.slices;
     stop["num_events"] = {{"primary", summary_.stored}};
   }
-  nlohmann::json timings() const override { return {{"acquire_slice", detail::timing_stats(acquire_times_)}}; }
+  nlohmann::json timings() const override {
+    nlohmann::json t{{"acquire_slice", detail::timing_stats(acquire_times_)}};
+    if (multi_) t["stage_move"] = detail::timing_stats(move_times_);
+    return t;
+  }
 
  private:
+  // --- tile scans and time series --------------------------------------------------------------------
+  [[nodiscard]] std::uint32_t planned_units() const { return validated_.plan.stacks() * validated_.plan.slices; }
+  [[nodiscard]] std::string stack_name(std::uint32_t stack) const {
+    return fmt::format("time point {}, tile {}", stack / tiles_, stack % tiles_);
+  }
+  void add_counters(const formats::WriterCounters& c) {
+    written_.slices += c.slices;
+    written_.bytes += c.bytes;
+    written_.write_seconds += c.write_seconds;
+    written_.sync_seconds += c.sync_seconds;
+  }
+
+  // The folder tiles/ (created, or read back when resuming: each stack's complete slices, the torn tail
+  // of the one a kill interrupted dropped). The run continues at the first slice not stored.
+  Result<void> open_stacks(detail::RunContext& run) {
+    const ZStackPlan& plan = validated_.plan;
+    std::error_code ec;
+    fs::create_directories(stack_path_, ec);
+    if (ec) return fail(Errc::io_error, "{}: cannot create the folder: {}", stack_path_.string(), ec.message());
+    first_ = 0;
+    if (run.resume) {
+      bool gap = false;
+      for (std::uint32_t s = 0; s < plan.stacks(); ++s) {
+        const fs::path file = run.folder / stack_file(s, tiles_);
+        if (!fs::exists(file, ec)) {
+          gap = true;
+          continue;
+        }
+        if (gap) return fail(Errc::corrupted_data, "{}: exists after a stack that is missing; the folder is not this run's", file.string());
+        auto w = formats::OmeTiffWriter::open_existing(file, options_.fsync);
+        if (!w) return fail(w.error());
+        const auto& m = w->metadata();
+        const auto meta = stack_metadata(validated_, run.folder, options_.profile_name, run.started_wall);
+        if (m.width != meta.width || m.height != meta.height || m.pixel_type != meta.pixel_type || m.channels.size() != meta.channels.size()) {
+          return fail(Errc::invalid_argument, "{}: the stored stack ({}x{}, {} channels) does not match the plan ({}x{}, {} channels)",
+                      file.string(), m.width, m.height, m.channels.size(), meta.width, meta.height, meta.channels.size());
+        }
+        const std::uint32_t n = std::min(w->slices(), plan.slices);
+        (void)w->close();
+        if (first_ != s * plan.slices) {
+          return fail(Errc::corrupted_data, "{}: a stack after an incomplete one; the folder is not this run's", file.string());
+        }
+        first_ = s * plan.slices + n;
+      }
+      // The stage truth of the first session(s), kept and continued.
+      if (auto text = read_file(run.folder / "truth.json")) {
+        auto j = nlohmann::json::parse(*text, nullptr, false);
+        if (!j.is_discarded() && j.value("format", "") == "lithoscan-stage-truth" && j.contains("tiles")) truth_tiles_ = j["tiles"];
+      }
+    }
+    const hal::ValidatedSettings& vs = validated_.settings;
+    summary_.planned = planned_units();
+    summary_.first_slice = first_;
+    summary_.warnings = vs.warnings;
+    summary_.files.push_back(stack_path_);
+    engine_.planned_ = planned_units();
+    engine_.stored_ = first_;
+    engine_.acquired_ = first_;
+    engine_.tiles_ = tiles_;
+    engine_.time_points_ = plan.time_points();
+    if (microscope_.stage() != nullptr) stage_truth_ = dynamic_cast<const hal::StageTruthSource*>(microscope_.stage());
+    if (stage_truth_ == nullptr && dynamic_cast<const hal::GroundTruthSource*>(&microscope_.scan_head()) != nullptr && plan.tiles) {
+      summary_.warnings.push_back("ground truth: the stage is not simulated, so truth.json holds no true tile positions");
+    }
+    return {};
+  }
+
+  void describe_stacks(nlohmann::json& report) const {
+    const ZStackPlan& plan = validated_.plan;
+    const hal::ValidatedSettings& vs = validated_.settings;
+    nlohmann::json stacks{{"count", plan.stacks()},
+                          {"slices_per_stack", plan.slices},
+                          {"tiles", tiles_},
+                          {"time_points", plan.time_points()},
+                          {"file_pattern", "tiles/t{time_point:03}_tile{tile:03}.ome.tif"},
+                          {"field_um", {vs.pixel_size_um * vs.settings.format_x, vs.pixel_size_y_um * vs.settings.format_y}},
+                          {"estimated_time_point_s", validated_.stack_estimate_s}};
+    if (plan.timelapse) stacks["every_s"] = plan.timelapse->every_s;
+    nlohmann::json tiles = nlohmann::json::array();
+    for (std::uint32_t i = 0; i < tiles_; ++i) {
+      nlohmann::json t{{"tile", i}};
+      if (!validated_.tile_positions.empty()) {
+        t["nominal_um"] = validated_.tile_positions[i];
+        if (plan.tiles && plan.tiles->positions.empty()) {
+          const std::uint32_t row = i / plan.tiles->columns, j = i % plan.tiles->columns;
+          t["row"] = row;
+          t["column"] = plan.tiles->snake && row % 2 == 1 ? plan.tiles->columns - 1 - j : j;
+        }
+      }
+      tiles.push_back(std::move(t));
+    }
+    stacks["tiles_list"] = std::move(tiles);
+    report["stacks"] = std::move(stacks);
+    report["files"] = {"tiles/"};
+  }
+
+  // Before stack `stack`'s first slice (or the slice a resumed run continues at): the time series'
+  // schedule, then the stage to the tile, settled; its reported and (simulated) true position recorded.
+  Result<void> begin_stack(detail::RunContext& run, std::uint32_t stack, std::optional<std::pair<double, double>>& xy) {
+    auto log = log::get("acquisition");
+    const ZStackPlan& plan = validated_.plan;
+    const std::uint32_t t = stack / tiles_, tile = stack % tiles_;
+    engine_.tile_ = tile;
+    engine_.time_point_ = t;
+    if (plan.timelapse && stack % tiles_ == 0 && stack != first_ / plan.slices) {
+      // Time point t starts every_s after time point t - 1 began (scaled like the simulator's timing).
+      const double scale = plan.time_scale.value_or(1.0);
+      const auto due = time_point_start_ + std::chrono::duration_cast<Clock::duration>(
+                                               std::chrono::duration<double>(plan.timelapse->every_s * scale));
+      const auto wait = std::chrono::duration_cast<std::chrono::milliseconds>(due - Clock::now());
+      if (wait.count() > 0) {
+        log->info("time point {} of {} starts in {:.1f} s", t, plan.time_points(), wait.count() / 1000.0);
+        if (!run.control.wait_for(wait)) return fail(Errc::aborted, "aborted while waiting for time point {}", t);
+      }
+    }
+    if (stack % tiles_ == 0 || stack == first_ / plan.slices) time_point_start_ = Clock::now();
+    hal::XyStage* stage = microscope_.stage();
+    if (!plan.tiles || stage == nullptr) {
+      if (stage != nullptr) {
+        const auto p = stage->position_um();
+        xy = p;
+      }
+      return {};
+    }
+    const auto& target = validated_.tile_positions[tile];
+    const auto t0 = Clock::now();
+    std::uint32_t attempts = 1;
+    auto moved = detail::acquire_with_retry(
+        run.control, options_.retry, [&] { return stage->move_to(target[0], target[1]); },
+        [&](const Error& e, std::uint32_t attempt, std::chrono::milliseconds backoff) {
+          log->warn("{}: stage move: {} (attempt {} of {}; trying again in {} ms)", stack_name(stack), e.describe(), attempt,
+                    options_.retry.attempts, backoff.count());
+          ++engine_.retries_;
+          ++run.outcome.retries;
+        },
+        attempts);
+    if (!moved) return fail(moved.error().with_context(fmt::format("{}: moving the stage to ({:g}, {:g}) um", stack_name(stack), target[0], target[1])));
+    move_times_.push_back(seconds_since(t0));
+    const auto reported = stage->position_um();
+    xy = reported;
+    log->info("{} of {} tiles, time point {} of {}: stage at ({:.2f}, {:.2f}) um", tile + 1, tiles_, t + 1, plan.time_points(),
+              reported.first, reported.second);
+    nlohmann::json entry{{"stack", stack},
+                         {"time_point", t},
+                         {"tile", tile},
+                         {"first_slice", stack == first_ / plan.slices ? first_ % plan.slices : 0},
+                         {"file", stack_file(stack, tiles_)},
+                         {"nominal_um", target},
+                         {"reported_um", {reported.first, reported.second}}};
+    if (stage_truth_ != nullptr) {
+      const auto truth = stage_truth_->true_position_um();
+      entry["true_um"] = {truth.first, truth.second};
+      entry["error_um"] = {truth.first - reported.first, truth.second - reported.second};
+    }
+    moves_.push_back(entry);
+    if (stage_truth_ != nullptr) {
+      // Written at each tile (atomically): a run killed mid-mosaic keeps the truth of what it stored.
+      truth_tiles_.push_back(std::move(entry));
+      nlohmann::json model = nlohmann::json::object();
+      for (const auto& [k, v] : stage_truth_->error_model()) model[k] = v;
+      nlohmann::json truth{{"format", "lithoscan-stage-truth"},
+                           {"version", 1},
+                           {"description", "true stage positions of a simulated tile scan: true_um is where the stage really "
+                                           "was while the stack was scanned (reported_um plus the error model's error)"},
+                           {"stage", stage->name()},
+                           {"error_model", std::move(model)},
+                           {"tiles", truth_tiles_}};
+      if (auto r = write_file_atomic(run.folder / "truth.json", truth.dump(2) + "\n"); !r) log->warn("{}", r.error().describe());
+    }
+    return {};
+  }
+
+  // The writer thread: stack by stack, each its own OME-TIFF (created at its first slice; reopened when
+  // a resumed run continues it), every plane with the stage position.
+  Result<void> store_stacked(SliceItem& item, detail::RunContext& run) {
+    const auto t0 = Clock::now();
+    const std::string name = stack_file(item.stack, tiles_);
+    if (!writer_ || writer_stack_ != item.stack) {
+      if (writer_) {
+        add_counters(writer_->counters());
+        if (auto r = writer_->close(); !r) return r;
+        writer_.reset();
+      }
+      const fs::path file = run.folder / name;
+      std::error_code ec;
+      Result<formats::OmeTiffWriter> opened = fail(Errc::internal, "unopened");
+      if (fs::exists(file, ec)) {
+        opened = formats::OmeTiffWriter::open_existing(file, options_.fsync);
+      } else {
+        auto meta = stack_metadata(validated_, run.folder, options_.profile_name, run.started_wall);
+        meta.image_name = fmt::format("{} t{:03} tile{:03}", meta.image_name, item.stack / tiles_, item.stack % tiles_);
+        meta.plane_positions_xy = item.xy_um.has_value();
+        meta.annotations.emplace_back("time_point", std::to_string(item.stack / tiles_));
+        meta.annotations.emplace_back("tile", std::to_string(item.stack % tiles_));
+        if (!validated_.tile_positions.empty()) {
+          const auto& p = validated_.tile_positions[item.stack % tiles_];
+          meta.annotations.emplace_back("tile_nominal_x_um", fmt::format("{:g}", p[0]));
+          meta.annotations.emplace_back("tile_nominal_y_um", fmt::format("{:g}", p[1]));
+        }
+        opened = formats::OmeTiffWriter::create(file, meta, validated_.plan.slices, formats::TiffFlavour::automatic, options_.fsync);
+      }
+      if (!opened) return fail(opened.error().with_context(fmt::format("storing {}", stack_name(item.stack))));
+      writer_.emplace(std::move(*opened));
+      writer_stack_ = item.stack;
+      if (writer_->slices() != item.z_index) {
+        return fail(Errc::internal, "{}: holds {} slices, the next to store is slice {}", name, writer_->slices(), item.z_index);
+      }
+    }
+    if (auto r = writer_->append_slice(*item.frames, item.z_um, item.delta_t_s, item.xy_um); !r) {
+      return fail(r.error().with_context(fmt::format("storing {}, slice {}", stack_name(item.stack), item.z_index)));
+    }
+    const double write_s = seconds_since(t0);
+    engine_.stored_ = item.index + 1;
+    const auto now = std::chrono::system_clock::now();
+    const auto& channels = validated_.settings.settings.channels;
+    nlohmann::json data{{"slice", item.index},
+                        {"z_um", item.z_um},
+                        {"slices_stored", item.index + 1},
+                        {"slices_planned", planned_units()},
+                        {"stored_unix_us", std::chrono::duration_cast<std::chrono::microseconds>(now.time_since_epoch()).count()},
+                        {"delta_t_s", item.delta_t_s},
+                        {"write_s", write_s},
+                        {"recovered", false},
+                        {"file", name},
+                        {"stack", item.stack},
+                        {"tile", item.stack % tiles_},
+                        {"time_point", item.stack / tiles_},
+                        {"z_index", item.z_index},
+                        {"x_um", item.xy_um ? nlohmann::json(item.xy_um->first) : nlohmann::json()},
+                        {"y_um", item.xy_um ? nlohmann::json(item.xy_um->second) : nlohmann::json()},
+                        {"tiles_planned", tiles_},
+                        {"time_points_planned", validated_.plan.time_points()}};
+    nlohmann::json external = nlohmann::json::object();
+    for (std::size_t c = 0; c < channels.size(); ++c) {
+      external[channels[c]] = {{"file", name}, {"page", c + channels.size() * item.z_index}, {"channel", channels[c]}, {"slice", item.z_index}};
+    }
+    // No frames with the event: the processing steps take one stack's slices (plans refuse steps here).
+    run.publish_event(item.index + 1, std::move(data), now, external);
+    return {};
+  }
+
+  void conclude_stacks(nlohmann::json& report, nlohmann::json& stop, const detail::RunContext& run) {
+    const ZStackPlan& plan = validated_.plan;
+    const std::uint32_t stored = summary_.stored;
+    report["counters"] = {{"slices_planned", planned_units()},
+                          {"slices_acquired", engine_.acquired_.load()},
+                          {"slices_stored", stored},
+                          {"first_slice", first_},
+                          {"stacks_planned", plan.stacks()},
+                          {"stacks_complete", stored / plan.slices},
+                          {"frames_dropped", run.outcome.queue.dropped},
+                          {"bytes_written", written_.bytes},
+                          {"write_s", written_.write_seconds},
+                          {"sync_s", written_.sync_seconds}};
+    nlohmann::json stacks = nlohmann::json::array();
+    for (std::uint32_t s = 0; s < plan.stacks() && s * plan.slices < stored; ++s) {
+      stacks.push_back({{"stack", s},
+                        {"time_point", s / tiles_},
+                        {"tile", s % tiles_},
+                        {"file", stack_file(s, tiles_)},
+                        {"slices", std::min(plan.slices, stored - s * plan.slices)}});
+    }
+    report["stacks"]["stored"] = std::move(stacks);
+    report["stacks"]["moves"] = moves_;  // this session's stage moves: nominal and reported positions
+    std::error_code ec;
+    report["files"] = fs::exists(run.folder / "truth.json", ec) ? nlohmann::json{"tiles/", "truth.json"} : nlohmann::json{"tiles/"};
+    if (fs::exists(run.folder / "truth.json", ec)) summary_.files.push_back(run.folder / "truth.json");
+    stop["slices_stored"] = stored;
+    stop["slices_planned"] = planned_units();
+    stop["stacks_complete"] = stored / plan.slices;
+    stop["stacks_planned"] = plan.stacks();
+    stop["num_events"] = {{"primary", stored}};
+  }
+
   // Every channel's frame of slice k has the plan's format and pixel type; each is labelled with its
   // slice, z and channel.
   Result<void> check_frames(FrameSet& frames, std::uint32_t k, double z) const {
@@ -342,6 +760,16 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
   std::optional<formats::OmeTiffWriter> writer_;
   std::uint32_t first_ = 0;
   std::vector<double> acquire_times_;
+  // Tile scans and time series.
+  bool multi_ = false;
+  std::uint32_t tiles_ = 1;
+  std::uint32_t writer_stack_ = 0;
+  formats::WriterCounters written_;  // of the stacks closed so far
+  const hal::StageTruthSource* stage_truth_ = nullptr;
+  nlohmann::json truth_tiles_ = nlohmann::json::array();
+  nlohmann::json moves_ = nlohmann::json::array();
+  std::vector<double> move_times_;
+  Clock::time_point time_point_start_{};
 };
 
 AcquisitionEngine::AcquisitionEngine(hal::ConfocalMicroscope& microscope, EngineOptions options)
@@ -350,7 +778,8 @@ AcquisitionEngine::AcquisitionEngine(hal::ConfocalMicroscope& microscope, Engine
 AcquisitionEngine::~AcquisitionEngine() = default;
 
 Progress AcquisitionEngine::progress() const {
-  return Progress{planned_.load(), acquired_.load(), stored_.load(), retries_.load(), state_.load(), queue()};
+  return Progress{planned_.load(), acquired_.load(), stored_.load(), retries_.load(), state_.load(), queue(),
+                  tile_.load(),    tiles_.load(),    time_point_.load(), time_points_.load()};
 }
 
 Result<ValidatedPlan> AcquisitionEngine::validate(const ZStackPlan& plan) const {
@@ -373,7 +802,10 @@ Result<ValidatedPlan> AcquisitionEngine::validate(const ZStackPlan& plan) const 
   out.plan.settings = v->settings;
   out.settings = *v;
   out.planned_bytes = std::uint64_t{v->settings.format_x} * v->settings.format_y * bytes_per_pixel(v->pixel_type) *
-                      v->settings.channels.size() * plan.slices;
+                      v->settings.channels.size() * plan.slices * plan.stacks();
+  if (plan.multi_stack()) {
+    if (auto r = validate_stacks(out.plan, microscope_, out); !r) return fail(plan.locate(r.error()));
+  }
   return out;
 }
 

@@ -51,8 +51,9 @@ Error ZStackPlan::locate(const Error& error) const {
   for (const auto& candidate : {key, head}) {
     auto it = locations.find(candidate);
     if (it != locations.end()) {
-      return Error{error.code, fmt::format("{}: {}{}", it->second, candidate.rfind("zstack", 0) == 0 ? "" : "settings.",
-                                           error.message)};
+      const bool top = candidate.rfind("zstack", 0) == 0 || candidate.rfind("tiles", 0) == 0 ||
+                       candidate.rfind("timelapse", 0) == 0;
+      return Error{error.code, fmt::format("{}: {}{}", it->second, top ? "" : "settings.", error.message)};
     }
   }
   return error;
@@ -73,7 +74,104 @@ nlohmann::json param_json(const std::string& text) {
   return text;
 }
 
+// `tiles:` of a plan: a grid or positions, the overlap and the order. Refused here: an overlap outside
+// 0..0.5, a grid whose tiles would not overlap (overlap 0), an empty or huge grid. The stage limits and
+// whether explicit positions overlap need the instrument: AcquisitionEngine::validate.
+Result<TileSpec> parse_tiles(const ConfigNode& t) {
+  TileSpec spec;
+  spec.location = location_of(t);
+  if (!t.is_map()) return fail(t.error(Errc::parse_error, "expected a map: {grid: [columns, rows], overlap, order} or {positions: [[x_um, y_um], ...]}"));
+  LITHOSCAN_TRY(t.check_keys({"grid", "positions", "overlap", "order", "centre_um"}));
+  const bool grid = t.has("grid"), positions = t.has("positions");
+  if (grid == positions) return fail(t.error(Errc::invalid_argument, "give either grid: [columns, rows] or positions: [[x_um, y_um], ...]"));
+  if (grid) {
+    auto g = t.child("grid");
+    auto v = g->as_list<std::int64_t>();
+    if (!v) return fail(v.error());
+    if (v->size() != 2 || (*v)[0] < 1 || (*v)[1] < 1 || (*v)[0] > 1000 || (*v)[1] > 1000) {
+      return fail(g->error(Errc::invalid_argument, "expected [columns, rows], each 1 to 1000"));
+    }
+    spec.columns = static_cast<std::uint32_t>((*v)[0]);
+    spec.rows = static_cast<std::uint32_t>((*v)[1]);
+  } else {
+    auto n = t.child("positions");
+    if (!n->is_sequence()) return fail(n->error(Errc::parse_error, "expected a list of [x_um, y_um]"));
+    for (std::size_t i = 0; i < n->size(); ++i) {
+      auto item = n->element(i);
+      auto v = item.as_list<double>();
+      if (!v) return fail(v.error());
+      if (v->size() != 2 || !std::isfinite((*v)[0]) || !std::isfinite((*v)[1])) {
+        return fail(item.error(Errc::invalid_argument, fmt::format("tile {}: expected [x_um, y_um]", i)));
+      }
+      spec.positions.push_back({(*v)[0], (*v)[1]});
+    }
+    if (spec.positions.empty()) return fail(n->error(Errc::invalid_argument, "at least one position is needed"));
+    if (spec.positions.size() > 100000) return fail(n->error(Errc::invalid_argument, "more than 100000 tiles"));
+  }
+  if (auto o = t.optional_child("overlap")) {
+    auto v = o->as<double>();
+    if (!v) return fail(v.error());
+    if (!(*v >= 0.0 && *v <= 0.5)) {
+      return fail(o->error(Errc::invalid_argument, fmt::format("overlap {:g} is out of range (limits: 0 to 0.5 of the field)", *v)));
+    }
+    if (grid && *v == 0.0) {
+      return fail(o->error(Errc::invalid_argument,
+                           "overlap 0: the tiles would not overlap (stitching needs a shared strip; limits: more than 0 up to 0.5)"));
+    }
+    spec.overlap = *v;
+  }
+  if (auto o = t.optional_child("order")) {
+    auto v = o->as<std::string>();
+    if (!v) return fail(v.error());
+    if (*v != "snake" && *v != "raster") return fail(o->error(Errc::invalid_argument, fmt::format("'{}' is not an order (allowed: snake, raster)", *v)));
+    spec.snake = *v == "snake";
+  }
+  if (auto c = t.optional_child("centre_um")) {
+    auto v = c->as_list<double>();
+    if (!v) return fail(v.error());
+    if (v->size() != 2) return fail(c->error(Errc::invalid_argument, "expected [x_um, y_um]"));
+    spec.centre_um = {(*v)[0], (*v)[1]};
+  }
+  return spec;
+}
+
+Result<TimelapseSpec> parse_timelapse(const ConfigNode& t) {
+  TimelapseSpec spec;
+  spec.location = location_of(t);
+  if (!t.is_map()) return fail(t.error(Errc::parse_error, "expected a map: {every_s, count}"));
+  LITHOSCAN_TRY(t.check_keys({"every_s", "count"}));
+  auto every = t.child("every_s");
+  if (!every) return fail(every.error());
+  auto e = every->as<double>();
+  if (!e) return fail(e.error());
+  if (!(*e > 0.0) || *e > 30.0 * 86400.0) {
+    return fail(every->error(Errc::invalid_argument, fmt::format("{:g} s is out of range (limits: more than 0 up to 30 days)", *e)));
+  }
+  spec.every_s = *e;
+  auto count = t.child("count");
+  if (!count) return fail(count.error());
+  auto c = count->as<std::int64_t>();
+  if (!c) return fail(c.error());
+  if (*c < 1 || *c > 100000) return fail(count->error(Errc::invalid_argument, fmt::format("{} is out of range (limits: 1 to 100000)", *c)));
+  spec.count = static_cast<std::uint32_t>(*c);
+  return spec;
+}
+
 }  // namespace
+
+std::vector<std::array<double, 2>> TileSpec::layout(double field_x_um, double field_y_um) const {
+  if (!positions.empty()) return positions;
+  std::vector<std::array<double, 2>> out;
+  const double dx = field_x_um * (1.0 - overlap), dy = field_y_um * (1.0 - overlap);
+  for (std::uint32_t r = 0; r < rows; ++r) {
+    for (std::uint32_t i = 0; i < columns; ++i) {
+      const std::uint32_t c = snake && r % 2 == 1 ? columns - 1 - i : i;
+      out.push_back({centre_um[0] + (static_cast<double>(c) - 0.5 * (columns - 1)) * dx,
+                     centre_um[1] + (static_cast<double>(r) - 0.5 * (rows - 1)) * dy});
+    }
+  }
+  return out;
+}
 
 Result<std::vector<StepSpec>> parse_processing(const ConfigNode& doc, const PlanLimits& limits) {
   auto p = doc.optional_child("processing");
@@ -106,7 +204,7 @@ nlohmann::json to_json(const std::vector<StepSpec>& steps) {
 Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& limits) {
   ZStackPlan plan;
   if (!doc.is_map()) return fail(doc.error(Errc::parse_error, "a plan must be a map (kind, settings, zstack, ...)"));
-  LITHOSCAN_TRY(doc.check_keys({"kind", "name", "settings", "zstack", "processing", "time_scale", "resume"}));
+  LITHOSCAN_TRY(doc.check_keys({"kind", "name", "settings", "zstack", "processing", "time_scale", "resume", "tiles", "timelapse"}));
   auto kind = doc.get<std::string>("kind");
   if (!kind) return fail(kind.error());
   if (*kind != "zstack") {
@@ -255,6 +353,29 @@ Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& li
   auto resume = doc.get_or<bool>("resume", true);
   if (!resume) return fail(resume.error());
   plan.resume_after_crash = *resume;
+  if (auto t = doc.optional_child("tiles")) {
+    auto tiles = parse_tiles(*t);
+    if (!tiles) return fail(tiles.error());
+    plan.tiles = std::move(*tiles);
+    plan.locations["tiles"] = plan.tiles->location;
+  }
+  if (auto t = doc.optional_child("timelapse")) {
+    auto tl = parse_timelapse(*t);
+    if (!tl) return fail(tl.error());
+    plan.timelapse = std::move(*tl);
+    plan.locations["timelapse"] = plan.timelapse->location;
+  }
+  if (plan.multi_stack() && !plan.processing.empty()) {
+    // The steps consume one stack's slices as they arrive; a tile scan or time series is processed
+    // afterwards (lithoscan process, stitch), per stored stack.
+    return fail(doc.child("processing")->error(
+        Errc::invalid_argument, "processing during a tile scan or time series is not supported yet (run the steps afterwards "
+                                "with lithoscan process on the stored tiles)"));
+  }
+  if (static_cast<std::uint64_t>(plan.stacks()) * plan.slices > 100000000ULL) {
+    return fail(doc.error(Errc::invalid_argument, fmt::format("{} stacks of {} slices is more than the limit of 1e8 slices",
+                                                              plan.stacks(), plan.slices)));
+  }
   return plan;
 }
 
@@ -293,6 +414,19 @@ nlohmann::json to_json(const ZStackPlan& p) {
   j["processing"] = to_json(p.processing);
   if (p.time_scale) j["time_scale"] = *p.time_scale;
   j["resume"] = p.resume_after_crash;
+  if (p.tiles) {
+    nlohmann::json t;
+    if (p.tiles->positions.empty()) {
+      t["grid"] = {p.tiles->columns, p.tiles->rows};
+      t["order"] = p.tiles->snake ? "snake" : "raster";
+      t["centre_um"] = p.tiles->centre_um;
+    } else {
+      t["positions"] = p.tiles->positions;
+    }
+    t["overlap"] = p.tiles->overlap;
+    j["tiles"] = std::move(t);
+  }
+  if (p.timelapse) j["timelapse"] = {{"every_s", p.timelapse->every_s}, {"count", p.timelapse->count}};
   return j;
 }
 

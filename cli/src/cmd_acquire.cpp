@@ -131,14 +131,16 @@ int run_acquire(const AcquireOptions& o) {
   auto processing = RunProcessing::bind(plan->processing, context, !o.json);
   if (!processing) return report(processing.error());
 
-  ProgressBar bar("acquire", plan->slices, !o.quiet && !o.json);
+  ProgressBar bar("acquire", plan->slices * plan->stacks(), !o.quiet && !o.json);
   std::optional<InterruptWatcher> interrupt(std::in_place, [&engine] { engine.interrupt(); });
   auto summary = engine.run(*plan, o.out, [&](const acquisition::RunDocument& d) {
     if (d.kind == acquisition::DocumentKind::start || d.kind == acquisition::DocumentKind::resume) {
       const auto first = d.body.value("first_slice", 0u);
       if (first > 0 && !(*processing)->refeed(first, plan->start_um, plan->step_um)) engine.abort();
     } else if (d.kind == acquisition::DocumentKind::event) {
-      bar.update(d.data("slices_stored", 0u), fmt::format("z = {:.2f} um", d.data("z_um", 0.0)));
+      bar.update(d.data("slices_stored", 0u),
+                 plan->multi_stack() ? fmt::format("t {} tile {} z = {:.2f} um", d.data("time_point", 0u), d.data("tile", 0u), d.data("z_um", 0.0))
+                                     : fmt::format("z = {:.2f} um", d.data("z_um", 0.0)));
       if (d.frames && !(*processing)->feed_slice(d.data("slice", 0u), d.frames)) engine.abort();
     }
   }, acquisition::RunOptions{o.resume});
@@ -170,7 +172,7 @@ int run_acquire(const AcquireOptions& o) {
     fmt::print(stderr, "lithoscan: run {}: {}\n", acquisition::run_state_name(summary->state), summary->error->message);
     if (summary->stored > 0) {
       fmt::print(stderr, "lithoscan: the {} slices stored before that are intact in {}\n", summary->stored,
-                 (summary->folder / "stack.ome.tif").string());
+                 (summary->folder / (plan->multi_stack() ? "tiles" : "stack.ome.tif")).string());
     }
     if (summary->state == acquisition::RunState::interrupted) {
       fmt::print(stderr, "lithoscan: continue it with: lithoscan acquire {} --out {} --resume\n",

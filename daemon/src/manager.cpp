@@ -355,7 +355,7 @@ ApiResult<json> RunManager::submit(std::string_view body, bool is_json) {
   RunRecord rec;
   rec.name = plan->name;
   rec.plan_doc = acquisition::to_json(*plan);
-  rec.slices_planned = plan->slices;
+  rec.slices_planned = plan->slices * plan->stacks();  // (a tile scan or time series: every stack's slices)
   return enqueue(std::move(rec), step_names(plan->processing));
 }
 
@@ -598,7 +598,7 @@ void RunManager::execute(const std::string& id) {
 
   const fs::path folder = runs_dir_ / id;
   std::error_code ec;
-  const bool resuming = fs::exists(folder / "stack.ome.tif", ec);
+  const bool resuming = fs::exists(folder / "stack.ome.tif", ec) || fs::exists(folder / "tiles", ec);  // (tile scans: tiles/)
   if (!resuming && fs::exists(folder, ec)) fs::remove_all(folder, ec);  // nothing was stored: start afresh
 
   auto instrument_lock = lock_instrument_for(id);
@@ -641,15 +641,20 @@ void RunManager::execute(const std::string& id) {
     const auto& channels = vs.settings.channels;
     for (std::uint32_t k = 0; k < first_slice; ++k) {
       if (journalled[k]) continue;
-      json data{{"slice", k}, {"z_um", plan->z_at(k)}, {"slices_stored", k + 1}, {"slices_planned", plan->slices},
-                {"delta_t_s", nullptr}, {"write_s", nullptr}, {"file", "stack.ome.tif"}};
+      // (a tile scan or time series: slice k is slice k % slices of stack k / slices, in tiles/)
+      const std::uint32_t zk = k % plan->slices, stack = k / plan->slices, tiles = plan->tile_count();
+      const std::string file = plan->multi_stack() ? fmt::format("tiles/t{:03}_tile{:03}.ome.tif", stack / tiles, stack % tiles)
+                                                   : std::string("stack.ome.tif");
+      json data{{"slice", k}, {"z_um", plan->z_at(zk)}, {"slices_stored", k + 1}, {"slices_planned", plan->slices * plan->stacks()},
+                {"delta_t_s", nullptr}, {"write_s", nullptr}, {"file", file}};
       json external = json::object(), filled = json::object();
       for (std::size_t c = 0; c < channels.size(); ++c) {
-        external[channels[c]] = {{"page", c + channels.size() * k}, {"channel", channels[c]}, {"slice", k}};
+        external[channels[c]] = {{"page", c + channels.size() * zk}, {"channel", channels[c]}, {"slice", zk}};
+        if (plan->multi_stack()) external[channels[c]]["file"] = file;
       }
       emit(id, "datum_page", acquisition::datum_page(resource, k + 1, external, data, filled));
       record_event(id, "event", recovered_event(descriptor, k + 1, std::move(data), std::move(filled)),
-                   [&](const StoredDocument& sd) { return store_->record_slice(id, {k, plan->z_at(k), now_utc(), true}, sd); });
+                   [&](const StoredDocument& sd) { return store_->record_slice(id, {k, plan->z_at(zk), now_utc(), true}, sd); });
     }
     if (!pipeline.empty()) {
       auto fed = processing::feed_stored_slices(pipeline, folder, vs.settings.channels.size(), first_slice,

@@ -309,7 +309,8 @@ Result<OmeTiffWriter> OmeTiffWriter::create(const std::filesystem::path& file, c
   return OmeTiffWriter(std::move(s));
 }
 
-Result<void> OmeTiffWriter::append_slice(const FrameSet& frames, double z_um, double delta_t_s) {
+Result<void> OmeTiffWriter::append_slice(const FrameSet& frames, double z_um, double delta_t_s,
+                                         std::optional<std::pair<double, double>> xy_um) {
   State& s = *s_;
   if (s.fd < 0) return fail(Errc::internal, "{}: writer is closed", s.path.string());
   if (frames.size() != s.channels()) {
@@ -387,7 +388,12 @@ Result<void> OmeTiffWriter::append_slice(const FrameSet& frames, double z_um, do
   s.file_end = cursor;
   const std::uint32_t z = s.meta.slices;
   for (std::size_t c = 0; c < frames.size(); ++c) {
-    s.meta.planes.push_back(OmePlane{z, static_cast<std::uint32_t>(c), z_um, delta_t_s});
+    OmePlane plane{z, static_cast<std::uint32_t>(c), z_um, delta_t_s, std::nullopt, std::nullopt};
+    if (xy_um) {
+      plane.position_x_um = xy_um->first;
+      plane.position_y_um = xy_um->second;
+    }
+    s.meta.planes.push_back(plane);
   }
   s.meta.slices += 1;
   s.planes += frames.size();

@@ -154,10 +154,11 @@ std::string make_ome_xml(const OmeMetadata& m) {
   const std::size_t planes = static_cast<std::size_t>(m.slices) * std::max<std::size_t>(m.channels.size(), 1);
   x += fmt::format("<TiffData IFD=\"0\" PlaneCount=\"{}\"/>", planes);
   for (const auto& p : m.planes) {
-    x += fmt::format(
-        "<Plane TheZ=\"{}\" TheC=\"{}\" TheT=\"0\" DeltaT=\"{:.6f}\" DeltaTUnit=\"s\" PositionZ=\"{}\" "
-        "PositionZUnit=\"{}\"/>",
-        p.the_z, p.the_c, p.delta_t_s, number(p.position_z_um), um);
+    x += fmt::format("<Plane TheZ=\"{}\" TheC=\"{}\" TheT=\"0\" DeltaT=\"{:.6f}\" DeltaTUnit=\"s\" ", p.the_z, p.the_c,
+                     p.delta_t_s);
+    if (p.position_x_um) x += fmt::format("PositionX=\"{}\" PositionXUnit=\"{}\" ", number(*p.position_x_um), um);
+    if (p.position_y_um) x += fmt::format("PositionY=\"{}\" PositionYUnit=\"{}\" ", number(*p.position_y_um), um);
+    x += fmt::format("PositionZ=\"{}\" PositionZUnit=\"{}\"/>", number(p.position_z_um), um);
   }
   x += "</Pixels>";
   if (!m.annotations.empty()) x += "<AnnotationRef ID=\"Annotation:0\"/>";
@@ -178,7 +179,9 @@ std::size_t ome_xml_capacity(const OmeMetadata& meta, std::uint32_t slices) {
   m.planes.clear();
   const std::size_t fixed = make_ome_xml(m).size();
   // A Plane element is at most ~190 bytes with 9-digit indices and long numbers.
-  return fixed + static_cast<std::size_t>(slices) * std::max<std::size_t>(m.channels.size(), 1) * 200 + 1024;
+  // PositionX and PositionY with their units add at most ~100 bytes.
+  const std::size_t per_plane = meta.plane_positions_xy ? 300 : 200;
+  return fixed + static_cast<std::size_t>(slices) * std::max<std::size_t>(m.channels.size(), 1) * per_plane + 1024;
 }
 
 Result<OmeMetadata> parse_ome_xml(std::string_view xml) {
@@ -273,6 +276,9 @@ Result<OmeMetadata> parse_ome_xml(std::string_view xml) {
     p.the_c = static_cast<std::uint32_t>(parse_double(pa, "TheC").value_or(0));
     p.position_z_um = to_um(parse_double(pa, "PositionZ").value_or(0), pa.count("PositionZUnit") ? pa.at("PositionZUnit") : "");
     p.delta_t_s = parse_double(pa, "DeltaT").value_or(0);
+    if (auto v = parse_double(pa, "PositionX")) p.position_x_um = to_um(*v, pa.count("PositionXUnit") ? pa.at("PositionXUnit") : "");
+    if (auto v = parse_double(pa, "PositionY")) p.position_y_um = to_um(*v, pa.count("PositionYUnit") ? pa.at("PositionYUnit") : "");
+    if (p.position_x_um || p.position_y_um) m.plane_positions_xy = true;
     m.planes.push_back(p);
     pos = plane->second;
   }

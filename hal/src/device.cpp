@@ -14,7 +14,7 @@ namespace {
 
 constexpr std::size_t npos = static_cast<std::size_t>(-1);
 
-constexpr std::array<std::pair<Role, std::string_view>, 8> kRoles{{
+constexpr std::array<std::pair<Role, std::string_view>, 9> kRoles{{
     {Role::laser_source, "laser_source"},
     {Role::objective_turret, "objective_turret"},
     {Role::scan_head, "scan_head"},
@@ -23,6 +23,7 @@ constexpr std::array<std::pair<Role, std::string_view>, 8> kRoles{{
     {Role::camera, "camera"},
     {Role::laser_scanner, "laser_scanner"},
     {Role::auxiliary, "auxiliary"},
+    {Role::xy_stage, "xy_stage"},
 }};
 
 }  // namespace

@@ -57,6 +57,14 @@ Result<ConfocalMicroscope> ConfocalMicroscope::assemble(const DeviceSet& devices
     m.detectors_.push_back(det);
   }
   if (m.detectors_.empty()) return fail(Errc::not_found, "the instrument profile has no detector");
+  const auto stages = devices.with_role(Role::xy_stage);
+  if (stages.size() > 1) {
+    return fail(Errc::invalid_argument, "the instrument profile has {} devices of role xy_stage; a confocal uses one", stages.size());
+  }
+  if (!stages.empty()) {
+    m.stage_ = dynamic_cast<XyStage*>(stages.front());
+    if (!m.stage_) return fail(Errc::internal, "{}: not an xy stage", stages.front()->name());
+  }
   return m;
 }
 
@@ -71,6 +79,7 @@ Detector* ConfocalMicroscope::detector(std::string_view channel) const {
 std::vector<Device*> ConfocalMicroscope::all_devices() const {
   std::vector<Device*> out{laser_, turret_, scan_head_, focus_};
   out.insert(out.end(), detectors_.begin(), detectors_.end());
+  if (stage_ != nullptr) out.push_back(stage_);
   return out;
 }
 

@@ -81,6 +81,7 @@ int safe_state_order(Role r) {
     case Role::scan_head: return 2;
     case Role::camera: return 3;
     case Role::focus_drive: return 4;
+    case Role::xy_stage: return 4;
     case Role::objective_turret: return 5;
     default: return 6;
   }

@@ -188,6 +188,101 @@ PropertyValue FocusDrive::on_get(const PropertySpec& spec, const PropertyValue& 
   return stored;
 }
 
+XyStage::XyStage(std::string name, std::string backend, double x_min_um, double x_max_um, double y_min_um, double y_max_um)
+    : Device(std::move(name), Role::xy_stage, std::move(backend)) {
+  add_property(real_property("x_um", "um", std::clamp(0.0, x_min_um, x_max_um), x_min_um, x_max_um,
+                             "Stage x position (setting it moves the x axis and waits)"));
+  add_property(real_property("y_um", "um", std::clamp(0.0, y_min_um, y_max_um), y_min_um, y_max_um,
+                             "Stage y position (setting it moves the y axis and waits)"));
+  add_property(real_property("speed_um_s", "um/s", 5000.0, 1.0, 1000000.0, "Travel speed of each axis"));
+  add_property(real_property("settle_ms", "ms", 50.0, 0.0, 10000.0, "Settling time after a move"));
+  auto homed = bool_property("homed", false, "The reference switches have been found since power-up");
+  homed.read_only = true;
+  add_property(std::move(homed));
+  auto moving = bool_property("busy", false, "The stage is moving or settling");
+  moving.read_only = true;
+  add_property(std::move(moving));
+}
+
+double XyStage::limit(std::string_view axis, bool upper) const {
+  auto s = spec(axis);
+  if (!s) return 0.0;
+  const auto& l = upper ? s->upper : s->lower;
+  return l ? *l : 0.0;
+}
+
+Result<void> XyStage::check_position(double x_um, double y_um) const {
+  for (const auto& [axis, v] : {std::pair<const char*, double>{"x_um", x_um}, {"y_um", y_um}}) {
+    auto s = spec(axis);
+    if (!s) return fail(s.error());
+    if (auto ok = s->validate(v, name()); !ok) return fail(ok.error());
+  }
+  return {};
+}
+
+double XyStage::move_seconds(double x_um, double y_um) const {
+  const auto [x, y] = read_position();
+  return std::max(std::fabs(x_um - x), std::fabs(y_um - y)) / speed_um_s() + settle_ms() / 1000.0;
+}
+
+Milliseconds XyStage::move_allowance(double seconds) const {
+  return Milliseconds(static_cast<std::int64_t>(std::ceil(1000.0 * seconds))) + default_timeout();
+}
+
+Result<void> XyStage::start_move(double x_um, double y_um) {
+  LITHOSCAN_TRY(check_position(x_um, y_um));
+  if (!initialized()) return fail(Errc::not_initialized, "{}: move to ({}, {}) um before initialisation", name(), x_um, y_um);
+  auto r = begin_move(x_um, y_um);
+  if (!r) {
+    note_error();
+    return fail(r.error().with_context(fmt::format("{}: move to ({}, {}) um", name(), x_um, y_um)));
+  }
+  update_value("x_um", x_um);
+  update_value("y_um", y_um);
+  return {};
+}
+
+Result<void> XyStage::move_to(double x_um, double y_um) {
+  const double seconds = move_seconds(x_um, y_um);
+  LITHOSCAN_TRY(start_move(x_um, y_um));
+  return wait_until_ready(fmt::format("move to ({}, {}) um", x_um, y_um), move_allowance(seconds));
+}
+
+Result<void> XyStage::home() {
+  if (!initialized()) return fail(Errc::not_initialized, "{}: homing before initialisation", name());
+  const double x_span = x_max_um() - x_min_um(), y_span = y_max_um() - y_min_um();
+  auto r = begin_home();
+  if (!r) {
+    note_error();
+    return fail(r.error().with_context(fmt::format("{}: homing", name())));
+  }
+  LITHOSCAN_TRY(wait_until_ready("homing", move_allowance(std::max(x_span, y_span) / speed_um_s() + settle_ms() / 1000.0)));
+  update_value("homed", true);
+  return {};
+}
+
+Result<void> XyStage::halt() {
+  const auto [x, y] = read_position();
+  return begin_move(x, y);
+}
+
+Result<void> XyStage::on_set(const PropertySpec& spec, const PropertyValue& v) {
+  if (spec.name != "x_um" && spec.name != "y_um") return {};
+  auto [x, y] = read_position();
+  (spec.name == "x_um" ? x : y) = as_real(v);
+  const double seconds = move_seconds(x, y);
+  LITHOSCAN_TRY(begin_move(x, y));
+  return wait_until_ready(fmt::format("move to ({}, {}) um", x, y), move_allowance(seconds));
+}
+
+PropertyValue XyStage::on_get(const PropertySpec& spec, const PropertyValue& stored) const {
+  if (!initialized()) return stored;
+  if (spec.name == "x_um") return read_position().first;
+  if (spec.name == "y_um") return read_position().second;
+  if (spec.name == "busy") return busy();
+  return stored;
+}
+
 Detector::Detector(std::string name, std::string backend, std::string channel)
     : Device(std::move(name), Role::detector, std::move(backend)), channel_(std::move(channel)) {
   auto ch = text_property("channel", channel_, "Detector channel (fluorescence, reflection, transmission)");

@@ -56,3 +56,8 @@ lithoscan_test(sets_integration_tests LABEL integration TIMEOUT 600
   SOURCES test_sets.cpp
   DEPS lithoscan::processing_sets lithoscan::processing_steps lithoscan::sim_slope lithoscan::formats nlohmann_json::nlohmann_json)
 add_dependencies(sets_integration_tests lithoscan)
+
+# Tile scans and time series on the simulated stage: files, positions, truth, refusals, resume.
+lithoscan_test(tile_scan_integration_tests LABEL integration TIMEOUT 300
+  SOURCES test_tile_scan.cpp
+  DEPS lithoscan::acquisition lithoscan::backends lithoscan::formats nlohmann_json::nlohmann_json)

@@ -40,3 +40,8 @@ lithoscan_test(traces_unit_tests LABEL unit
 lithoscan_test(sets_unit_tests LABEL unit
   SOURCES test_sets.cpp
   DEPS lithoscan::processing_sets_core)
+
+# Tile scan and time-series plans (tiles:, timelapse:): parsing, layout, refusals.
+lithoscan_test(tile_plan_unit_tests LABEL unit
+  SOURCES test_tile_plan.cpp
+  DEPS lithoscan::acquisition nlohmann_json::nlohmann_json)

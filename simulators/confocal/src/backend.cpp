@@ -12,6 +12,7 @@
 #include <mutex>
 #include <optional>
 #include <thread>
+#include <tuple>
 
 #include <fmt/format.h>
 
@@ -40,6 +41,21 @@ struct Faults {
 
 class SimScanHead;
 class SimFocus;
+class SimStage;
+
+// The stage's error model (docs/configuration.md, `stage:`): where the stage really goes when it is
+// commanded to (x, y). Per move and axis: backlash (the true position lags the commanded one by half
+// the backlash against the direction of the last move), a normal repeatability error (sigma) and a
+// uniform random error (up to +-random_error_um); over time a slow drift along a seeded direction.
+// Random numbers are counter based (seed, move, axis), so a run is reproducible.
+struct StageModel {
+  double x_min_um = -1200.0, x_max_um = 1200.0, y_min_um = -1200.0, y_max_um = 1200.0;
+  double repeatability_um = 0.0;  // sigma of a normal error per move
+  double backlash_um = 0.0;
+  double drift_um_per_h = 0.0;
+  double random_error_um = 0.0;   // uniform in [-r, r] per move and axis
+  bool configured = false;        // the profile gave a `stage:` section
+};
 
 struct SimWorld {
   std::uint64_t seed = 20240607;
@@ -49,6 +65,7 @@ struct SimWorld {
   Faults faults;
   double focus_min_um = -100.0;
   double focus_max_um = 800.0;
+  StageModel stage_model;
 
   std::mutex phantom_mutex;
   std::shared_ptr<sim::RockPhantom> phantom;  // built on first use (profiles can be listed without it)
@@ -57,6 +74,7 @@ struct SimWorld {
   LaserSource* laser = nullptr;
   ObjectiveTurret* turret = nullptr;
   SimFocus* focus = nullptr;
+  SimStage* stage = nullptr;
   std::map<std::string, Detector*> detectors;
 
   std::atomic<bool> disconnected{false};
@@ -123,7 +141,7 @@ Result<std::shared_ptr<SimWorld>> world_of(BackendContext& ctx) {
   auto w = std::make_shared<SimWorld>();
   const ConfigNode& s = ctx.section;
   if (s.defined()) {
-    LITHOSCAN_TRY(s.check_keys({"seed", "time_scale", "phantom", "imaging", "faults", "focus_range_um"}));
+    LITHOSCAN_TRY(s.check_keys({"seed", "time_scale", "phantom", "imaging", "faults", "focus_range_um", "stage"}));
     auto seed = s.get_or<std::int64_t>("seed", static_cast<std::int64_t>(w->seed));
     if (!seed) return fail(seed.error());
     w->seed = static_cast<std::uint64_t>(*seed);
@@ -142,6 +160,40 @@ Result<std::shared_ptr<SimWorld>> world_of(BackendContext& ctx) {
       }
       w->focus_min_um = (*v)[0];
       w->focus_max_um = (*v)[1];
+    }
+    if (auto st = s.optional_child("stage")) {
+      LITHOSCAN_TRY(st->check_keys({"range_x_um", "range_y_um", "repeatability_um", "backlash_um", "drift_um_per_h",
+                                    "random_error_um"}));
+      auto& m = w->stage_model;
+      m.configured = true;
+      for (const auto& [key, lo, hi] : {std::tuple{"range_x_um", &m.x_min_um, &m.x_max_um}, std::tuple{"range_y_um", &m.y_min_um, &m.y_max_um}}) {
+        auto r = st->optional_child(key);
+        if (!r) continue;
+        auto v = r->as_list<double>();
+        if (!v) return fail(v.error());
+        if (v->size() != 2 || (*v)[0] >= (*v)[1]) return fail(r->error(Errc::invalid_argument, "expected [min, max] with min < max"));
+        *lo = (*v)[0];
+        *hi = (*v)[1];
+      }
+      struct Key {
+        const char* name;
+        double* target;
+        double hi;
+      };
+      const Key keys[] = {{"repeatability_um", &m.repeatability_um, 100.0},
+                          {"backlash_um", &m.backlash_um, 100.0},
+                          {"drift_um_per_h", &m.drift_um_per_h, 1000.0},
+                          {"random_error_um", &m.random_error_um, 100.0}};
+      for (const auto& k : keys) {
+        auto c = st->optional_child(k.name);
+        if (!c) continue;
+        auto v = c->as<double>();
+        if (!v) return fail(v.error());
+        if (*v < 0.0 || *v > k.hi) {
+          return fail(c->error(Errc::invalid_argument, fmt::format("{:g} is out of range (limits: 0 to {:g})", *v, k.hi)));
+        }
+        *k.target = *v;
+      }
     }
     if (auto im = s.optional_child("imaging")) {
       LITHOSCAN_TRY(im->check_keys({"photons_pore", "photons_matrix", "photons_reflection", "photons_transmission",
@@ -308,6 +360,104 @@ class SimFocus final : public FocusDrive {
   bool stuck_ = false;
 };
 
+// The simulated xy stage: travel time at the set speed plus settling, and the error model of
+// StageModel deciding the true position the scan head images (the reported position stays the
+// commanded one, as a stepper's step count does).
+class SimStage final : public XyStage, public StageTruthSource {
+ public:
+  SimStage(std::string name, std::shared_ptr<SimWorld> world)
+      : XyStage(std::move(name), kBackend, world->stage_model.x_min_um, world->stage_model.x_max_um, world->stage_model.y_min_um,
+                world->stage_model.y_max_um),
+        world_(std::move(world)) {}
+
+  [[nodiscard]] bool busy() const override {
+    std::lock_guard lock(mutex_);
+    return Clock::now() < settled_at_;
+  }
+
+  [[nodiscard]] std::pair<double, double> true_position_um() const override {
+    std::lock_guard lock(mutex_);
+    const auto& m = world_->stage_model;
+    const double hours = std::chrono::duration<double>(Clock::now() - powered_).count() / 3600.0;
+    const double drift = m.drift_um_per_h * hours;
+    return {true_x_ + drift * std::cos(drift_angle_), true_y_ + drift * std::sin(drift_angle_)};
+  }
+
+  [[nodiscard]] std::vector<std::pair<std::string, double>> error_model() const override {
+    const auto& m = world_->stage_model;
+    return {{"repeatability_um", m.repeatability_um}, {"backlash_um", m.backlash_um}, {"drift_um_per_h", m.drift_um_per_h},
+            {"drift_direction_rad", drift_angle_},    {"random_error_um", m.random_error_um}, {"seed", static_cast<double>(world_->seed)}};
+  }
+
+ protected:
+  Result<void> on_initialize() override {
+    LITHOSCAN_TRY(world_->check(name()));
+    std::lock_guard lock(mutex_);
+    x_ = true_x_ = as_real(value("x_um"));
+    y_ = true_y_ = as_real(value("y_um"));
+    powered_ = Clock::now();
+    drift_angle_ = 2.0 * 3.14159265358979323846 * unit(sim::splitmix64(world_->seed ^ 0x57A6E0D1F7ULL));
+    return {};
+  }
+
+  Result<void> begin_move(double x_um, double y_um) override { return move(x_um, y_um, false); }
+  Result<void> begin_home() override { return move(0.0, 0.0, true); }
+
+  Result<void> halt() override {
+    std::lock_guard lock(mutex_);
+    settled_at_ = std::min(settled_at_, Clock::now());
+    return {};
+  }
+
+  [[nodiscard]] std::pair<double, double> read_position() const override {
+    std::lock_guard lock(mutex_);
+    return {x_, y_};
+  }
+
+ private:
+  static double unit(std::uint64_t h) { return static_cast<double>(h >> 11) * 0x1.0p-53; }
+
+  // The true position of one axis after a move from `from` to `to` (commanded), move number `n`.
+  double true_axis(double from, double to, int& direction, std::uint64_t n, std::uint64_t axis) const {
+    const auto& m = world_->stage_model;
+    if (to > from) direction = 1;
+    else if (to < from) direction = -1;
+    const std::uint64_t key = sim::splitmix64(world_->seed ^ sim::splitmix64((n << 2) | axis));
+    const double u1 = std::max(unit(key), 1e-300), u2 = unit(sim::splitmix64(key ^ 1)), u3 = unit(sim::splitmix64(key ^ 2));
+    const double normal = std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * 3.14159265358979323846 * u2);  // Box-Muller
+    return to - 0.5 * m.backlash_um * direction + m.repeatability_um * normal + m.random_error_um * (2.0 * u3 - 1.0);
+  }
+
+  Result<void> move(double x_um, double y_um, bool homing) {
+    LITHOSCAN_TRY(world_->check(name()));
+    const double seconds = homing ? (std::max(x_max_um() - x_min_um(), y_max_um() - y_min_um()) / speed_um_s() + settle_ms() / 1000.0)
+                                  : move_seconds(x_um, y_um);
+    std::lock_guard lock(mutex_);
+    const bool moves = homing || x_um != x_ || y_um != y_;
+    if (moves) {
+      const std::uint64_t n = moves_++;
+      if (homing) dir_x_ = dir_y_ = 0;  // the reference switch takes the backlash out
+      true_x_ = homing ? 0.0 : true_axis(x_, x_um, dir_x_, n, 0);
+      true_y_ = homing ? 0.0 : true_axis(y_, y_um, dir_y_, n, 1);
+    }
+    x_ = x_um;
+    y_ = y_um;
+    settled_at_ = Clock::now() + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(seconds * world_->time_scale.load()));
+    return {};
+  }
+
+  std::shared_ptr<SimWorld> world_;
+  Attached<SimStage> attached_{*world_, &SimWorld::stage, this};
+  mutable std::mutex mutex_;
+  double x_ = 0.0, y_ = 0.0;            // commanded (reported)
+  double true_x_ = 0.0, true_y_ = 0.0;  // where the stage really is (before drift)
+  int dir_x_ = 0, dir_y_ = 0;           // direction of the last move per axis (backlash side)
+  std::uint64_t moves_ = 0;
+  double drift_angle_ = 0.0;
+  Clock::time_point powered_ = Clock::now();
+  Clock::time_point settled_at_{};
+};
+
 class SimDetector final : public Detector {
  public:
   SimDetector(std::string name, std::string channel, std::shared_ptr<SimWorld> world)
@@ -375,6 +525,7 @@ class SimScanHead final : public ScanHead, public GroundTruthSource {
 
     sim::ImagingParams prm = world_->imaging;
     std::vector<sim::ChannelImaging> channels;
+    std::pair<double, double> stage{0.0, 0.0};
     {
       std::lock_guard lock(world_->devices_mutex);
       if (!world_->laser || !world_->turret || !world_->focus) {
@@ -391,6 +542,7 @@ class SimScanHead final : public ScanHead, public GroundTruthSource {
       prm.axial_sigma_um = fwhm_to_sigma(axial_fwhm_um(wavelength, obj.numerical_aperture, obj.refractive_index));
       prm.laser_power_factor = world_->laser->enabled() ? world_->laser->power_pct() / 20.0 : 0.0;
       prm.z_um = world_->focus->position_um();
+      stage = stage_offset();
       for (std::size_t i = 0; i < request.channels.size(); ++i) {
         const auto it = world_->detectors.find(request.channels[i]);
         if (it == world_->detectors.end()) {
@@ -409,8 +561,8 @@ class SimScanHead final : public ScanHead, public GroundTruthSource {
     }
     prm.bit_depth = bit_depth();
     prm.slice_index = request.z_index;
-    prm.origin_um = Eigen::Vector3d(as_real(value("stage_x_um")) - 0.5 * (prm.width - 1) * prm.pixel_x_um,
-                                    as_real(value("stage_y_um")) - 0.5 * (prm.height - 1) * prm.pixel_y_um, 0.0);
+    prm.origin_um = Eigen::Vector3d(as_real(value("stage_x_um")) + stage.first - 0.5 * (prm.width - 1) * prm.pixel_x_um,
+                                    as_real(value("stage_y_um")) + stage.second - 0.5 * (prm.height - 1) * prm.pixel_y_um, 0.0);
     auto phantom = world_->get_phantom();
     FrameSet frames = sim::render_slice(*phantom, prm, channels);
     const auto now = std::chrono::system_clock::now();
@@ -445,8 +597,13 @@ class SimScanHead final : public ScanHead, public GroundTruthSource {
   Result<std::vector<std::filesystem::path>> export_ground_truth(const StackGeometry& g,
                                                                  const std::filesystem::path& dir) const override {
     auto phantom = world_->get_phantom();
-    const Eigen::Vector3d origin(as_real(value("stage_x_um")) - 0.5 * (g.width - 1) * g.pixel_x_um,
-                                 as_real(value("stage_y_um")) - 0.5 * (g.height - 1) * g.pixel_y_um, g.z_first_um);
+    std::pair<double, double> stage{0.0, 0.0};
+    {
+      std::lock_guard lock(world_->devices_mutex);
+      stage = stage_offset();
+    }
+    const Eigen::Vector3d origin(as_real(value("stage_x_um")) + stage.first - 0.5 * (g.width - 1) * g.pixel_x_um,
+                                 as_real(value("stage_y_um")) + stage.second - 0.5 * (g.height - 1) * g.pixel_y_um, g.z_first_um);
     const Eigen::Vector3d extent((g.width - 1) * g.pixel_x_um, (g.height - 1) * g.pixel_y_um,
                                  (g.slices > 0 ? g.slices - 1 : 0) * g.z_step_um);
     const double spacing = std::clamp(std::min(g.pixel_x_um, g.z_step_um), 0.5, 2.0);  // volume sampling
@@ -487,6 +644,13 @@ class SimScanHead final : public ScanHead, public GroundTruthSource {
   }
 
  private:
+  // The true position of the xy stage (0, 0 without one): the field centre is (stage_x_um, stage_y_um)
+  // in the phantom plus it. Called with world_->devices_mutex held.
+  std::pair<double, double> stage_offset() const {
+    return world_->stage != nullptr ? static_cast<const StageTruthSource*>(world_->stage)->true_position_um()
+                                    : std::pair<double, double>{0.0, 0.0};
+  }
+
   std::shared_ptr<SimWorld> world_;
   std::mutex stop_mutex_;
   std::condition_variable stopped_;
@@ -512,6 +676,9 @@ void register_sim_confocal(Registry& registry) {
                factory<SimTurret>());
   registry.add({kBackend, Role::focus_drive, "Simulated focus drive with travel time and settling", {}},
                factory<SimFocus>());
+  registry.add({kBackend, Role::xy_stage,
+                "Simulated xy stage with travel time, settling and an error model (backends.sim-confocal.stage)", {}},
+               factory<SimStage>());
   registry.add({kBackend, Role::scan_head, "Simulated scan head imaging the rock phantom", {}}, factory<SimScanHead>());
   registry.add({kBackend, Role::detector, "Simulated detector channel (key: channel)", {"channel"}},
                [](const DeviceConfig& config, BackendContext& ctx) -> Result<std::unique_ptr<Device>> {

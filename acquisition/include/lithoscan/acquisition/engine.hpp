@@ -16,8 +16,17 @@
 //
 // Run folder: stack.ome.tif (all channels, XYCZT), run.json, truth.json when the source is simulated,
 // and events.jsonl (every document, one per line).
+//
+// A tile scan or time series (plan `tiles:` / `timelapse:`) is the same run with more stacks: for each
+// time point, for each tile, the stage moves to the tile (and settles), then the z-stack; one OME-TIFF
+// per stack, tiles/tTTT_tileNNN.ome.tif (time point, tile in acquisition order), each plane with its
+// stage position (PositionX/Y/Z). The unit stays the slice, numbered across the stacks (slice k is
+// slice k % slices of stack k / slices), so pause, abort and resume work as for one z-stack: a resumed
+// run moves the stage back to the tile it stopped in and continues at the next slice. run.json lists
+// the tiles with their nominal positions; truth.json (simulated stage) the true ones.
 #pragma once
 
+#include <array>
 #include <atomic>
 #include <chrono>
 #include <condition_variable>
@@ -51,6 +60,8 @@ struct Progress {
   std::uint32_t retries = 0;
   RunState state = RunState::idle;
   QueueCounters queue;   // the acquisition -> storage queue of the run in progress (zero between runs)
+  // Tile scans and time series: the stack being acquired (planned and acquired count slices of all stacks).
+  std::uint32_t tile = 0, tiles = 1, time_point = 0, time_points = 1;
 };
 
 // RunOutcome (run_control.hpp) with the slices.
@@ -65,6 +76,8 @@ struct ValidatedPlan {
   ZStackPlan plan;
   hal::ValidatedSettings settings;
   std::uint64_t planned_bytes = 0;
+  std::vector<std::array<double, 2>> tile_positions;  // nominal stage positions, acquisition order (tile scans)
+  double stack_estimate_s = 0.0;                      // one time point, at the instrument's timing
 };
 
 class AcquisitionEngine : public EngineControls {
@@ -92,6 +105,7 @@ class AcquisitionEngine : public EngineControls {
   EngineOptions options_;
   std::atomic<std::uint32_t> retries_{0};
   std::atomic<std::uint32_t> planned_{0}, acquired_{0}, stored_{0};
+  std::atomic<std::uint32_t> tile_{0}, tiles_{1}, time_point_{0}, time_points_{1};
 };
 
 }  // namespace lithoscan::acquisition

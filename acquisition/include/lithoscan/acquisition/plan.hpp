@@ -8,9 +8,12 @@
 //              channels: [fluorescence, reflection, transmission]}
 //   zstack: {start_um: 0.0, step_um: 1.0, slices: 40}     # or end_um instead of slices
 //   processing: [summary, {reconstruct: {method: mc}}]   # steps, bare or with parameters
-//   time_scale: 1.0                                       # simulators only
+//   time_scale: 1.0                                       # simulators only (also scales a time series' interval)
+//   tiles: {grid: [4, 3], overlap: 0.10, order: snake}    # a tile scan (or positions: [[x_um, y_um], ...])
+//   timelapse: {every_s: 600, count: 12}                  # a time series of the stack or the tile scan
 #pragma once
 
+#include <array>
 #include <filesystem>
 #include <map>
 #include <optional>
@@ -25,6 +28,33 @@
 
 namespace lithoscan::acquisition {
 
+// A tile scan: the stage moves the sample under the objective, one z-stack per tile. Either a grid
+// (columns x rows around `centre_um`, neighbours `overlap` of the field apart, visited row by row:
+// raster, or every other row backwards: snake) or explicit tile centres (`positions`). Stage
+// coordinates in um; the field size comes from the objective, zoom and format (engine validation).
+struct TileSpec {
+  std::uint32_t columns = 0, rows = 0;        // grid (0 x 0 when positions are given)
+  double overlap = 0.10;                      // share of the field shared by neighbours (0 < overlap <= 0.5)
+  bool snake = true;                          // order: snake (true) or raster
+  std::array<double, 2> centre_um{0.0, 0.0};  // the grid's centre on the stage
+  std::vector<std::array<double, 2>> positions;
+  std::string location;                       // "plan.yaml:7", for the engine's refusals
+
+  [[nodiscard]] std::uint32_t count() const noexcept {
+    return positions.empty() ? columns * rows : static_cast<std::uint32_t>(positions.size());
+  }
+  // The nominal tile centres in acquisition order for a field of field_x_um x field_y_um.
+  [[nodiscard]] std::vector<std::array<double, 2>> layout(double field_x_um, double field_y_um) const;
+};
+
+// A time series: the whole stack (or tile scan) `count` times, one every `every_s` seconds (from the
+// start of the first; a time point that takes longer starts the next at once).
+struct TimelapseSpec {
+  double every_s = 0.0;
+  std::uint32_t count = 1;
+  std::string location;
+};
+
 struct ZStackPlan {
   std::string name;                    // optional label
   hal::MicroscopeSettings settings;
@@ -36,6 +66,15 @@ struct ZStackPlan {
   bool resume_after_crash = true;      // daemon: continue an interrupted run from its next slice
   // "plan.yaml:4" for each settings key that was given ("laser_nm", "format", ...), for locate().
   std::map<std::string, std::string> locations;
+  // Tile scan and time series (absent: one z-stack where the stage is, as before).
+  std::optional<TileSpec> tiles;
+  std::optional<TimelapseSpec> timelapse;
+
+  // Tiles per time point (1 without tiles), time points (1 without a time series), their product.
+  [[nodiscard]] std::uint32_t tile_count() const noexcept { return tiles ? tiles->count() : 1; }
+  [[nodiscard]] std::uint32_t time_points() const noexcept { return timelapse ? timelapse->count : 1; }
+  [[nodiscard]] std::uint32_t stacks() const noexcept { return tile_count() * time_points(); }
+  [[nodiscard]] bool multi_stack() const noexcept { return tiles.has_value() || timelapse.has_value(); }
 
   [[nodiscard]] double z_at(std::uint32_t slice) const noexcept { return start_um + step_um * slice; }
   [[nodiscard]] double last_z() const noexcept { return z_at(slices == 0 ? 0 : slices - 1); }

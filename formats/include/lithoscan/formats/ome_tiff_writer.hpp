@@ -15,6 +15,8 @@
 #include <cstdint>
 #include <filesystem>
 #include <memory>
+#include <optional>
+#include <utility>
 
 #include "lithoscan/core/error.hpp"
 #include "lithoscan/core/frame.hpp"
@@ -47,8 +49,10 @@ class OmeTiffWriter {
   static Result<OmeTiffWriter> open_existing(const std::filesystem::path& file, bool sync = true);
 
   // Appends one slice: frames[c] is channel c (same count and order as meta.channels; each width x
-  // height of the metadata's type). `z_um` and `delta_t_s` go into the Plane elements.
-  Result<void> append_slice(const FrameSet& frames, double z_um, double delta_t_s);
+  // height of the metadata's type). `z_um` and `delta_t_s` go into the Plane elements, and so does the
+  // stage position `xy_um` (PositionX, PositionY) when given.
+  Result<void> append_slice(const FrameSet& frames, double z_um, double delta_t_s,
+                            std::optional<std::pair<double, double>> xy_um = std::nullopt);
 
   [[nodiscard]] std::uint32_t slices() const noexcept;
   [[nodiscard]] const OmeMetadata& metadata() const noexcept;

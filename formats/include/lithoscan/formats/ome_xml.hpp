@@ -26,6 +26,9 @@ struct OmePlane {
   std::uint32_t the_c = 0;
   double position_z_um = 0.0;
   double delta_t_s = 0.0;
+  // The stage position of the plane (a tile's), written as PositionX/PositionY with their units when set.
+  std::optional<double> position_x_um;
+  std::optional<double> position_y_um;
 };
 
 struct OmeMetadata {
@@ -47,6 +50,7 @@ struct OmeMetadata {
   std::string objective_immersion;
   std::optional<double> laser_nm;
   std::vector<OmePlane> planes;
+  bool plane_positions_xy = false;  // planes carry PositionX/PositionY: ome_xml_capacity leaves room for them
   std::vector<std::pair<std::string, std::string>> annotations;  // a MapAnnotation: scan_hz, zoom, ...
 };
 

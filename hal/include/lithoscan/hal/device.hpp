@@ -30,6 +30,7 @@ enum class Role : std::uint8_t {
   camera,
   laser_scanner,
   auxiliary,  // a device outside the roles above (a stage heater, a register-mapped controller): properties only
+  xy_stage,   // the sample stage: x/y travel under the objective (tile scans)
 };
 std::string_view role_name(Role r) noexcept;  // "laser_source", ...
 std::optional<Role> parse_role(std::string_view name) noexcept;

@@ -9,6 +9,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "lithoscan/core/error.hpp"
@@ -33,6 +34,17 @@ class GroundTruthSource {
   // Writes the ground truth of the imaged volume into `dir`; returns the files written.
   virtual Result<std::vector<std::filesystem::path>> export_ground_truth(const StackGeometry& geometry,
                                                                          const std::filesystem::path& dir) const = 0;
+};
+
+// A simulated xy stage knows where it really is: the reported position plus its error model's
+// (repeatability, backlash, drift, random) error. A tile scan records both for each tile (truth.json).
+class StageTruthSource {
+ public:
+  virtual ~StageTruthSource() = default;
+  // The true position now, um.
+  [[nodiscard]] virtual std::pair<double, double> true_position_um() const = 0;
+  // The error model's parameters ({"repeatability_um", 0.5}, ...), for the truth file.
+  [[nodiscard]] virtual std::vector<std::pair<std::string, double>> error_model() const = 0;
 };
 
 // Per-point truth scalars a simulated scanner attaches to its sectors' points:

@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // ConfocalMicroscope: the composite of the roles a laser scanning confocal needs (a laser source, an
-// objective turret, a scan head, a focus drive and detector channels). It validates a whole settings
+// objective turret, a scan head, a focus drive and detector channels; optionally an xy stage). It validates a whole settings
 // set before anything moves, applies it, and acquires one slice (focus move + scan). The acquisition
 // engine and the daemon use it; the devices stay owned by the DeviceSet it was assembled from.
 #pragma once
@@ -79,6 +79,8 @@ class ConfocalMicroscope {
   [[nodiscard]] ObjectiveTurret& turret() const { return *turret_; }
   [[nodiscard]] ScanHead& scan_head() const { return *scan_head_; }
   [[nodiscard]] FocusDrive& focus() const { return *focus_; }
+  // The sample stage, when the profile has an xy_stage device (tile scans need one); else nullptr.
+  [[nodiscard]] XyStage* stage() const { return stage_; }
   [[nodiscard]] const std::vector<Detector*>& detectors() const { return detectors_; }
   [[nodiscard]] Detector* detector(std::string_view channel) const;
   [[nodiscard]] std::vector<Device*> all_devices() const;
@@ -88,6 +90,7 @@ class ConfocalMicroscope {
   ObjectiveTurret* turret_ = nullptr;
   ScanHead* scan_head_ = nullptr;
   FocusDrive* focus_ = nullptr;
+  XyStage* stage_ = nullptr;  // optional
   std::vector<Detector*> detectors_;
 };
 

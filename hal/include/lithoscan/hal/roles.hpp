@@ -142,6 +142,51 @@ class FocusDrive : public Device {
   [[nodiscard]] Milliseconds move_allowance(double distance_um) const;
 };
 
+// The sample stage (x/y under the objective; a tile scan moves it between tiles). Properties: x_um,
+// y_um (the travel limits of the profile; setting one moves that axis and waits), speed_um_s,
+// settle_ms, read-only homed and busy. The safe state halts a move where the stage is.
+class XyStage : public Device {
+ public:
+  XyStage(std::string name, std::string backend, double x_min_um, double x_max_um, double y_min_um, double y_max_um);
+  // Starts a move of both axes and returns at once; busy() until the position has settled.
+  Result<void> start_move(double x_um, double y_um);
+  // Starts a move and waits for it (deadline: the longer axis's travel at the set speed + settle +
+  // timeout_ms).
+  Result<void> move_to(double x_um, double y_um);
+  // Finds the reference switches (the back end's homing) and waits; afterwards homed() is true.
+  Result<void> home();
+  // Whether (x, y) is inside the travel: an error naming the axis and its limits when not. No motion.
+  [[nodiscard]] Result<void> check_position(double x_um, double y_um) const;
+  // The position the stage reports (a real stage's encoder or step count: not its error).
+  [[nodiscard]] std::pair<double, double> position_um() const { return read_position(); }
+  [[nodiscard]] double x_min_um() const { return limit("x_um", false); }
+  [[nodiscard]] double x_max_um() const { return limit("x_um", true); }
+  [[nodiscard]] double y_min_um() const { return limit("y_um", false); }
+  [[nodiscard]] double y_max_um() const { return limit("y_um", true); }
+  [[nodiscard]] double speed_um_s() const { return as_real(value("speed_um_s")); }
+  [[nodiscard]] double settle_ms() const { return as_real(value("settle_ms")); }
+  [[nodiscard]] bool homed() const { return as_bool(value("homed")); }
+  // Travel + settle time of a move from the current position (the nominal timing, unscaled).
+  [[nodiscard]] double move_seconds(double x_um, double y_um) const;
+  [[nodiscard]] std::string safe_action() const override { return "stopped where it is"; }
+
+ protected:
+  virtual Result<void> begin_move(double x_um, double y_um) = 0;
+  // Starts homing; busy() until done. The default moves to (0, 0) (a stage without reference switches).
+  virtual Result<void> begin_home() { return begin_move(0.0, 0.0); }
+  // The safe state: stops a move where the stage is. The default commands a move to the reported
+  // position; a back end with a stop command overrides it. Any thread.
+  virtual Result<void> halt();
+  Result<void> on_safe_state() override { return halt(); }
+  [[nodiscard]] virtual std::pair<double, double> read_position() const = 0;
+  Result<void> on_set(const PropertySpec& spec, const PropertyValue& value) override;
+  PropertyValue on_get(const PropertySpec& spec, const PropertyValue& stored) const override;
+
+ private:
+  [[nodiscard]] double limit(std::string_view axis, bool upper) const;
+  [[nodiscard]] Milliseconds move_allowance(double seconds) const;
+};
+
 // A detector channel: transmission, reflection (the paper's "light image") or fluorescence (its
 // "heavy image"). Properties: channel (read-only), gain, offset, enabled.
 class Detector : public Device {
