@@ -131,6 +131,21 @@ Result<void> validate_stacks(const ZStackPlan& plan, const hal::ConfocalMicrosco
     }
     pass_s += std::max(std::fabs(t.front()[0] - at[0]), std::fabs(t.front()[1] - at[1])) / stage->speed_um_s();
   }
+  if (plan.focus_map) {
+    const auto& fm = *plan.focus_map;
+    const hal::Detector* reflection = microscope.detector("reflection");
+    if (reflection == nullptr || !reflection->enabled()) {
+      return fail(Errc::invalid_argument, "focus_map: the instrument has no enabled reflection detector (the surface is found as the "
+                  "peak of the reflection signal)");
+    }
+    for (const double z : {fm.range_um[0], fm.range_um[1]}) {
+      if (z < focus.min_um() || z > focus.max_um()) {
+        return fail(Errc::invalid_argument, "focus_map: the sweep to {:g} um leaves the focus travel (position_um limits: {:g} to {:g} um)",
+                    z, focus.min_um(), focus.max_um());
+      }
+    }
+    pass_s += 0.0;  // measured once, at the start: not part of a time point
+  }
   out.stack_estimate_s = pass_s;
   if (plan.timelapse && plan.timelapse->count > 1 && plan.timelapse->every_s < pass_s) {
     return fail(Errc::invalid_argument, "timelapse: every_s {:g} s is shorter than one time point (an estimated {:.1f} s: {} tile{} of {} "
@@ -379,7 +394,7 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
         if (!r && run.control.aborted()) return {std::nullopt, true};
         if (!r) return {r.error()};
       }
-      const double z = plan.z_at(zk);
+      const double z = plan.z_at(zk) + z_offset(stack);
       const auto t0 = Clock::now();
       std::uint32_t attempts = 1;
       auto frames = detail::acquire_with_retry(
@@ -454,6 +469,129 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
 
  private:
   // --- tile scans and time series --------------------------------------------------------------------
+  // The focus map's shift of stack `stack`'s z range (0 without one).
+  [[nodiscard]] double z_offset(std::uint32_t stack) const {
+    if (!focus_plane_ || validated_.tile_positions.empty()) return 0.0;
+    const auto& p = validated_.tile_positions[stack % tiles_];
+    return (*focus_plane_)[0] + (*focus_plane_)[1] * p[0] + (*focus_plane_)[2] * p[1];
+  }
+
+  // The focus map (plan focus_map:): at up to `points` tiles spread over the mosaic, a focus sweep of the
+  // reflection channel; the surface is the sweep's peak; a plane z = a + b x + c y is fitted (least
+  // squares; fewer than 3 points or collinear ones: a level plane). A resumed run reads focus_map.json,
+  // so its stacks keep the z ranges of the first session. Refused when a sweep shows no surface.
+  Result<void> focus_map(detail::RunContext& run) {
+    auto log = log::get("acquisition");
+    const ZStackPlan& plan = validated_.plan;
+    const FocusMapSpec& fm = *plan.focus_map;
+    const fs::path file = run.folder / "focus_map.json";
+    if (run.resume) {
+      if (auto text = read_file(file)) {
+        auto j = nlohmann::json::parse(*text, nullptr, false);
+        if (!j.is_discarded() && j.contains("plane") && j["plane"].is_array() && j["plane"].size() == 3) {
+          focus_plane_ = std::array<double, 3>{j["plane"][0].get<double>(), j["plane"][1].get<double>(), j["plane"][2].get<double>()};
+          focus_report_ = j;
+          return check_focus_ranges();
+        }
+      }
+    }
+    hal::XyStage* stage = microscope_.stage();
+    const auto& tiles = validated_.tile_positions;
+    std::vector<std::size_t> chosen;
+    const std::size_t n = std::min<std::size_t>(fm.points, tiles.size());
+    for (std::size_t i = 0; i < n; ++i) {
+      const std::size_t k = n == 1 ? tiles.size() / 2 : (i * (tiles.size() - 1) + (n - 1) / 2) / (n - 1);
+      if (std::find(chosen.begin(), chosen.end(), k) == chosen.end()) chosen.push_back(k);
+    }
+    const std::vector<std::string> channel{"reflection"};
+    nlohmann::json points = nlohmann::json::array();
+    std::vector<std::array<double, 3>> surface;
+    const auto steps = static_cast<std::uint32_t>(std::floor((fm.range_um[1] - fm.range_um[0]) / fm.step_um + 1e-9)) + 1;
+    for (const std::size_t k : chosen) {
+      if (run.control.aborted()) return fail(Errc::aborted, "aborted during the focus map");
+      const auto& p = tiles[k];
+      LITHOSCAN_TRY(stage->move_to(p[0], p[1]));
+      std::vector<double> signal;
+      for (std::uint32_t i = 0; i < steps; ++i) {
+        if (run.control.aborted()) return fail(Errc::aborted, "aborted during the focus map");
+        const double z = fm.range_um[0] + fm.step_um * i;
+        auto frames = microscope_.acquire_slice(static_cast<std::int32_t>(i), z, channel);
+        if (!frames) return fail(frames.error().with_context(fmt::format("focus map at tile {}, z = {:g} um", k, z)));
+        const Frame& f = frames->front();
+        double sum = 0.0;
+        if (f.pixel_type() == PixelType::u8) {
+          for (auto v : f.pixels8()) sum += v;
+        } else {
+          for (auto v : f.pixels16()) sum += v;
+        }
+        signal.push_back(sum / static_cast<double>(std::max<std::size_t>(1, static_cast<std::size_t>(f.width()) * f.height())));
+      }
+      const auto peak = static_cast<std::size_t>(std::max_element(signal.begin(), signal.end()) - signal.begin());
+      const double low = *std::min_element(signal.begin(), signal.end());
+      const double contrast = (signal[peak] - low) / std::max(low, 1.0);
+      // A surface: a peak clearly above the sweep's floor, inside the sweep (not at its ends).
+      if (contrast < 0.5 || peak == 0 || peak + 1 == signal.size()) {
+        return fail(Errc::not_found, "focus_map: no sample surface found at tile {} ({:g}, {:g}) um: the reflection signal {} over the "
+                    "sweep {:g} to {:g} um (peak {:.1f} at {:g} um, floor {:.1f}); widen focus_map.range_um or check the sample",
+                    k, p[0], p[1], peak == 0 ? "falls from the first position" : peak + 1 == signal.size() ? "rises to the last position" : "has no clear peak",
+                    fm.range_um[0], fm.range_um[1], signal[peak], fm.range_um[0] + fm.step_um * peak, low);
+      }
+      // The surface: where the rising flank before the peak crosses half the height above the floor
+      // (linear between the sweep's positions). For a reflection peak of axial FWHM w that is w / 2 above
+      // the peak, the same at every point: the plane's tilt is unbiased, its offset off by w / 2 at most.
+      const double half = low + 0.5 * (signal[peak] - low);
+      std::size_t rise = peak;
+      while (rise > 0 && signal[rise - 1] >= half) --rise;
+      double z_peak = fm.range_um[0] + fm.step_um * static_cast<double>(rise);
+      if (rise > 0) {
+        const double below = signal[rise - 1], above = signal[rise];
+        z_peak -= fm.step_um * (above - half) / std::max(above - below, 1e-12);
+      }
+      surface.push_back({p[0], p[1], z_peak});
+      points.push_back({{"tile", k}, {"x_um", p[0]}, {"y_um", p[1]}, {"surface_z_um", z_peak}, {"peak_signal", signal[peak]},
+                        {"contrast", contrast}, {"sweep", signal}});
+      log->info("focus map: surface at {:.1f} um under tile {} ({:.0f}, {:.0f}) um", z_peak, k, p[0], p[1]);
+    }
+    // Least squares z = a + b x + c y (normal equations, Cramer's rule); a level plane when degenerate.
+    double sx = 0, sy = 0, sz = 0, sxx = 0, sxy = 0, syy = 0, sxz = 0, syz = 0;
+    const double m = static_cast<double>(surface.size());
+    for (const auto& q : surface) {
+      sx += q[0], sy += q[1], sz += q[2], sxx += q[0] * q[0], sxy += q[0] * q[1], syy += q[1] * q[1];
+      sxz += q[0] * q[2], syz += q[1] * q[2];
+    }
+    auto det3 = [](double a, double b, double c, double d, double e, double f, double g, double h, double i) {
+      return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g);
+    };
+    const double d = det3(m, sx, sy, sx, sxx, sxy, sy, sxy, syy);
+    std::array<double, 3> plane{sz / m, 0.0, 0.0};
+    if (surface.size() >= 3 && std::fabs(d) > 1e-6 * std::max(1.0, sxx * syy)) {
+      plane = {det3(sz, sx, sy, sxz, sxx, sxy, syz, sxy, syy) / d, det3(m, sz, sy, sx, sxz, sxy, sy, syz, syy) / d,
+               det3(m, sx, sz, sx, sxx, sxz, sy, sxy, syz) / d};
+    }
+    focus_plane_ = plane;
+    nlohmann::json offsets = nlohmann::json::array();
+    for (std::uint32_t i = 0; i < tiles_; ++i) offsets.push_back({{"tile", i}, {"z_offset_um", z_offset(i)}});
+    focus_report_ = {{"method", fm.method}, {"plane", plane}, {"plane_form", "z_um = plane[0] + plane[1] * x_um + plane[2] * y_um"},
+                     {"points", std::move(points)}, {"tiles", std::move(offsets)}};
+    if (auto r = write_file_atomic(file, focus_report_.dump(2) + "\n"); !r) log->warn("{}", r.error().describe());
+    log->info("focus map: z = {:.2f} + {:.5f} x + {:.5f} y um ({} points)", plane[0], plane[1], plane[2], surface.size());
+    return check_focus_ranges();
+  }
+
+  // Every tile's shifted z range inside the focus travel.
+  Result<void> check_focus_ranges() const {
+    const ZStackPlan& plan = validated_.plan;
+    const auto& focus = microscope_.focus();
+    for (std::uint32_t i = 0; i < tiles_; ++i) {
+      const double lo = plan.start_um + z_offset(i), hi = plan.last_z() + z_offset(i);
+      if (lo < focus.min_um() || hi > focus.max_um()) {
+        return fail(Errc::invalid_argument, "focus_map: the fitted surface puts tile {}'s z range ({:g} to {:g} um) outside the focus "
+                    "travel (position_um limits: {:g} to {:g} um)", i, lo, hi, focus.min_um(), focus.max_um());
+      }
+    }
+    return {};
+  }
+
   [[nodiscard]] std::uint32_t planned_units() const { return validated_.plan.stacks() * validated_.plan.slices; }
   [[nodiscard]] std::string stack_name(std::uint32_t stack) const {
     return fmt::format("time point {}, tile {}", stack / tiles_, stack % tiles_);
@@ -577,6 +715,7 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
       }
       return {};
     }
+    if (plan.focus_map && !focus_plane_) LITHOSCAN_TRY(focus_map(run));
     const auto& target = validated_.tile_positions[tile];
     const auto t0 = Clock::now();
     std::uint32_t attempts = 1;
@@ -717,6 +856,7 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     }
     report["stacks"]["stored"] = std::move(stacks);
     report["stacks"]["moves"] = moves_;  // this session's stage moves: nominal and reported positions
+    if (focus_plane_) report["focus_map"] = focus_report_;
     std::error_code ec;
     report["files"] = fs::exists(run.folder / "truth.json", ec) ? nlohmann::json{"tiles/", "truth.json"} : nlohmann::json{"tiles/"};
     if (fs::exists(run.folder / "truth.json", ec)) summary_.files.push_back(run.folder / "truth.json");
@@ -770,6 +910,8 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
   nlohmann::json moves_ = nlohmann::json::array();
   std::vector<double> move_times_;
   Clock::time_point time_point_start_{};
+  std::optional<std::array<double, 3>> focus_plane_;
+  nlohmann::json focus_report_;
 };
 
 AcquisitionEngine::AcquisitionEngine(hal::ConfocalMicroscope& microscope, EngineOptions options)

@@ -52,7 +52,7 @@ Error ZStackPlan::locate(const Error& error) const {
     auto it = locations.find(candidate);
     if (it != locations.end()) {
       const bool top = candidate.rfind("zstack", 0) == 0 || candidate.rfind("tiles", 0) == 0 ||
-                       candidate.rfind("timelapse", 0) == 0;
+                       candidate.rfind("timelapse", 0) == 0 || candidate.rfind("focus_map", 0) == 0;
       return Error{error.code, fmt::format("{}: {}{}", it->second, top ? "" : "settings.", error.message)};
     }
   }
@@ -157,6 +157,42 @@ Result<TimelapseSpec> parse_timelapse(const ConfigNode& t) {
   return spec;
 }
 
+Result<FocusMapSpec> parse_focus_map(const ConfigNode& t) {
+  FocusMapSpec spec;
+  spec.location = location_of(t);
+  if (!t.is_map()) return fail(t.error(Errc::parse_error, "expected a map: {method: reflection_peak, points, range_um, step_um}"));
+  LITHOSCAN_TRY(t.check_keys({"method", "points", "range_um", "step_um"}));
+  if (auto m = t.optional_child("method")) {
+    auto v = m->as<std::string>();
+    if (!v) return fail(v.error());
+    if (*v != "reflection_peak") return fail(m->error(Errc::invalid_argument, fmt::format("'{}' is not a method (allowed: reflection_peak)", *v)));
+  }
+  if (auto n = t.optional_child("points")) {
+    auto v = n->as<std::int64_t>();
+    if (!v) return fail(v.error());
+    if (*v < 1 || *v > 100) return fail(n->error(Errc::invalid_argument, fmt::format("{} is out of range (limits: 1 to 100)", *v)));
+    spec.points = static_cast<std::uint32_t>(*v);
+  }
+  if (auto r = t.optional_child("range_um")) {
+    auto v = r->as_list<double>();
+    if (!v) return fail(v.error());
+    if (v->size() != 2 || (*v)[0] >= (*v)[1] || (*v)[1] - (*v)[0] > 2000.0) {
+      return fail(r->error(Errc::invalid_argument, "expected [below, above] um around the nominal focus, below < above, at most 2000 um apart"));
+    }
+    spec.range_um = {(*v)[0], (*v)[1]};
+  }
+  if (auto s = t.optional_child("step_um")) {
+    auto v = s->as<double>();
+    if (!v) return fail(v.error());
+    if (!(*v > 0.0) || *v > 100.0) return fail(s->error(Errc::invalid_argument, fmt::format("{:g} um is out of range (limits: more than 0 up to 100 um)", *v)));
+    spec.step_um = *v;
+  }
+  if ((spec.range_um[1] - spec.range_um[0]) / spec.step_um > 2000.0) {
+    return fail(t.error(Errc::invalid_argument, "more than 2000 focus positions per point (a larger step_um or a smaller range_um)"));
+  }
+  return spec;
+}
+
 }  // namespace
 
 std::vector<std::array<double, 2>> TileSpec::layout(double field_x_um, double field_y_um) const {
@@ -204,7 +240,8 @@ nlohmann::json to_json(const std::vector<StepSpec>& steps) {
 Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& limits) {
   ZStackPlan plan;
   if (!doc.is_map()) return fail(doc.error(Errc::parse_error, "a plan must be a map (kind, settings, zstack, ...)"));
-  LITHOSCAN_TRY(doc.check_keys({"kind", "name", "settings", "zstack", "processing", "time_scale", "resume", "tiles", "timelapse"}));
+  LITHOSCAN_TRY(doc.check_keys({"kind", "name", "settings", "zstack", "processing", "time_scale", "resume", "tiles", "timelapse",
+                                "focus_map"}));
   auto kind = doc.get<std::string>("kind");
   if (!kind) return fail(kind.error());
   if (*kind != "zstack") {
@@ -365,6 +402,13 @@ Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& li
     plan.timelapse = std::move(*tl);
     plan.locations["timelapse"] = plan.timelapse->location;
   }
+  if (auto t = doc.optional_child("focus_map")) {
+    if (!plan.tiles) return fail(t->error(Errc::invalid_argument, "a focus map needs tiles: (it places each tile's z range)"));
+    auto fm = parse_focus_map(*t);
+    if (!fm) return fail(fm.error());
+    plan.focus_map = std::move(*fm);
+    plan.locations["focus_map"] = plan.focus_map->location;
+  }
   if (plan.multi_stack() && !plan.processing.empty()) {
     // The steps consume one stack's slices as they arrive; a tile scan or time series is processed
     // afterwards (lithoscan process, stitch), per stored stack.
@@ -427,6 +471,10 @@ nlohmann::json to_json(const ZStackPlan& p) {
     j["tiles"] = std::move(t);
   }
   if (p.timelapse) j["timelapse"] = {{"every_s", p.timelapse->every_s}, {"count", p.timelapse->count}};
+  if (p.focus_map) {
+    j["focus_map"] = {{"method", p.focus_map->method}, {"points", p.focus_map->points}, {"range_um", p.focus_map->range_um},
+                      {"step_um", p.focus_map->step_um}};
+  }
   return j;
 }
 

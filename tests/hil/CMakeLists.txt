@@ -33,6 +33,10 @@ if(LITHOSCAN_WITH_MODBUS)
   lithoscan_test(modbus_hil_tests LABEL hil TIMEOUT 300
     SOURCES test_modbus.cpp
     DEPS lithoscan::drv_modbus lithoscan::sim_modbus_controller)
+  # The xy stage on a Modbus controller (config/modbus/example-stage.yaml).
+  lithoscan_test(modbus_stage_hil_tests LABEL hil TIMEOUT 120
+    SOURCES test_modbus_stage.cpp
+    DEPS lithoscan::drv_modbus lithoscan::sim_modbus_controller)
 endif()
 
 # The camera confocal profile end to end (the CLI against the fake camera and the Modbus simulator).

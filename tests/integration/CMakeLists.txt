@@ -61,3 +61,9 @@ add_dependencies(sets_integration_tests lithoscan)
 lithoscan_test(tile_scan_integration_tests LABEL integration TIMEOUT 300
   SOURCES test_tile_scan.cpp
   DEPS lithoscan::acquisition lithoscan::backends lithoscan::formats nlohmann_json::nlohmann_json)
+# ... and through lithoscand (kill -9 mid-mosaic, restart) and the CLI.
+lithoscan_test(tile_scan_daemon_tests LABEL integration TIMEOUT 300
+  SOURCES test_tile_scan_daemon.cpp
+  DEPS lithoscan::daemon lithoscan::formats PkgConfig::HTTPLIB yaml-cpp nlohmann_json::nlohmann_json)
+target_compile_definitions(tile_scan_daemon_tests PRIVATE LITHOSCAND="$<TARGET_FILE:lithoscand>")
+add_dependencies(tile_scan_daemon_tests lithoscand lithoscan)

@@ -251,8 +251,88 @@ TEST(TileScan, ARunStoppedMidMosaicResumesWithoutRepeatingOrLosingATile) {
   std::multiset<std::uint32_t> stacks;
   for (const auto& t : truth["tiles"]) stacks.insert(t["stack"].get<std::uint32_t>());
   for (std::uint32_t s = 0; s < 8; ++s) {
-    if (s != first / 3) EXPECT_EQ(stacks.count(s), 1u) << s;
-    else if (first % 3 != 0) EXPECT_EQ(stacks.count(s), 2u) << s;  // moved to in both sessions
-    else EXPECT_GE(stacks.count(s), 1u) << s;  // (the first session may have moved there before the stop)
+    if (s != first / 3) {
+      EXPECT_EQ(stacks.count(s), 1u) << s;
+    } else if (first % 3 != 0) {
+      EXPECT_EQ(stacks.count(s), 2u) << s;  // moved to in both sessions
+    } else {
+      EXPECT_GE(stacks.count(s), 1u) << s;  // (the first session may have moved there before the stop)
+    }
   }
+}
+
+TEST(TileScan, ATimeSeriesStartsItsTimePointsEveryEveryS) {
+  // No tiles: the stack where the stage is, three times, 40 s apart at time scale 0.01 (0.4 s).
+  auto inst = open(stage_profile(""));
+  AcquisitionEngine engine(*inst.microscope);
+  test::TempDir dir;
+  auto plan = tile_plan();
+  plan.tiles.reset();
+  plan.timelapse = TimelapseSpec{40.0, 3, ""};
+  plan.time_scale = 0.01;
+  std::vector<double> starts;
+  auto r = engine.run(plan, dir / "run", [&](const RunDocument& d) {
+    if (d.kind == DocumentKind::event && d.body["data"]["z_index"] == 0) starts.push_back(d.body["data"]["delta_t_s"].get<double>());
+  });
+  ASSERT_TRUE(r) << r.error().message;
+  ASSERT_EQ(r->state, RunState::done);
+  EXPECT_EQ(r->stored, 9u);
+  ASSERT_EQ(starts.size(), 3u);
+  for (std::size_t t = 1; t < 3; ++t) {
+    EXPECT_GE(starts[t] - starts[t - 1], 0.39) << t;
+    EXPECT_LT(starts[t] - starts[t - 1], 0.8) << t;
+  }
+  for (int t = 0; t < 3; ++t) {
+    auto info = formats::probe_tiff(dir / fmt::format("run/tiles/t{:03}_tile000.ome.tif", t));
+    ASSERT_TRUE(info) << t;
+    EXPECT_EQ(info->slices, 3u);
+    ASSERT_FALSE(info->ome->planes.empty());
+    EXPECT_EQ(info->ome->planes[0].position_x_um, 0.0);  // where the stage stood
+  }
+}
+
+TEST(TileScan, TheFocusMapFindsATiltedSurfaceAndPlacesEachTilesZRangeOnIt) {
+  // The sample's surface at 8 um + 30 um/mm x - 20 um/mm y (focus coordinates).
+  const std::string tilted = "surface_offset_um: 8, surface_tilt_um_per_mm: [30, -20]";
+  auto inst = open(stage_profile(tilted));
+  AcquisitionEngine engine(*inst.microscope);
+  test::TempDir dir;
+  auto plan = tile_plan();
+  plan.settings.zoom = 2.0;  // 389 um fields: tiles at +-175 um
+  plan.start_um = 5.0;       // 5 um below the surface
+  plan.focus_map = FocusMapSpec{"reflection_peak", 4, {-10.0, 30.0}, 0.5, ""};
+  auto r = engine.run(plan, dir / "run", nullptr);
+  ASSERT_TRUE(r) << r.error().message;
+  ASSERT_EQ(r->state, RunState::done) << (r->error ? r->error->message : "");
+  auto map = nlohmann::json::parse(*read_file(dir / "run/focus_map.json"));
+  ASSERT_EQ(map["points"].size(), 4u);
+  const auto plane = map["plane"];
+  // The surface is found on the rising flank of the reflection, within one step (0.5 um) of the truth.
+  EXPECT_NEAR(plane[0].get<double>(), 8.0, 0.5);
+  EXPECT_NEAR(plane[1].get<double>(), 0.030, 0.003);
+  EXPECT_NEAR(plane[2].get<double>(), -0.020, 0.003);
+  for (const auto& p : map["points"]) {
+    const double truth = 8.0 + 0.030 * p["x_um"].get<double>() - 0.020 * p["y_um"].get<double>();
+    EXPECT_NEAR(p["surface_z_um"].get<double>(), truth, 0.5) << p["tile"];
+  }
+  // Each tile's planes sit 5, 7, 9 um below the fitted surface at its centre.
+  for (int t = 0; t < 4; ++t) {
+    auto info = formats::probe_tiff(dir / fmt::format("run/tiles/t000_tile{:03}.ome.tif", t));
+    ASSERT_TRUE(info);
+    const auto& p0 = info->ome->planes.front();
+    const double surface = plane[0].get<double>() + plane[1].get<double>() * *p0.position_x_um + plane[2].get<double>() * *p0.position_y_um;
+    EXPECT_NEAR(p0.position_z_um, surface + 5.0, 1e-6) << t;
+    EXPECT_NEAR(info->ome->planes.back().position_z_um, surface + 9.0, 1e-6) << t;
+  }
+  EXPECT_TRUE(nlohmann::json::parse(*read_file(dir / "run/run.json")).contains("focus_map"));
+
+  // A surface outside the sweep: the run stops with the reason before the first tile's stack.
+  auto deep = open(stage_profile("surface_offset_um: 80"));
+  AcquisitionEngine e2(*deep.microscope);
+  auto r2 = e2.run(plan, dir / "deep", nullptr);
+  ASSERT_TRUE(r2);
+  EXPECT_EQ(r2->state, RunState::failed);
+  ASSERT_TRUE(r2->error);
+  EXPECT_NE(r2->error->message.find("focus_map: no sample surface found at tile 0"), std::string::npos) << r2->error->message;
+  EXPECT_EQ(r2->stored, 0u);
 }

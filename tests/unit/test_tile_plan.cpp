@@ -83,12 +83,31 @@ TEST(TilePlan, BadTilesAndTimeSeriesAreRefusedNamingLineAndLimit) {
       {"timelapse: {every_s: 10, count: 0}\n", "timelapse.count: 0 is out of range (limits: 1 to 100000)"},
       {"timelapse: {every_s: 10}\n", "count"},
       {"tiles: {grid: [2, 2]}\nprocessing: [summary]\n", "processing during a tile scan or time series is not supported"},
+      {"focus_map: {points: 5}\n", "plan.yaml:4: focus_map: a focus map needs tiles:"},
+      {"tiles: {grid: [2, 2]}\nfocus_map: {method: autofocus}\n", "'autofocus' is not a method (allowed: reflection_peak)"},
+      {"tiles: {grid: [2, 2]}\nfocus_map: {range_um: [10, -10]}\n", "below < above"},
+      {"tiles: {grid: [2, 2]}\nfocus_map: {points: 0}\n", "focus_map.points: 0 is out of range (limits: 1 to 100)"},
   };
   for (const auto& c : cases) {
     auto p = parse(kHead + c.yaml);
     ASSERT_FALSE(p) << c.yaml;
     EXPECT_NE(p.error().message.find(c.words), std::string::npos) << c.yaml << " -> " << p.error().message;
   }
+}
+
+TEST(TilePlan, AFocusMapParsesWithItsDefaults) {
+  auto p = parse(kHead + "tiles: {grid: [2, 2]}\nfocus_map: {method: reflection_peak, points: 5}\n");
+  ASSERT_TRUE(p) << p.error().message;
+  ASSERT_TRUE(p->focus_map);
+  EXPECT_EQ(p->focus_map->points, 5u);
+  EXPECT_DOUBLE_EQ(p->focus_map->range_um[0], -50.0);
+  EXPECT_DOUBLE_EQ(p->focus_map->step_um, 2.0);
+  auto doc = parse_config(to_json(*p).dump(), "run.json");
+  ASSERT_TRUE(doc);
+  auto q = parse_zstack_plan(*doc, PlanLimits{{"summary"}, 100000});
+  ASSERT_TRUE(q) << q.error().message;
+  ASSERT_TRUE(q->focus_map);
+  EXPECT_EQ(q->focus_map->points, 5u);
 }
 
 TEST(TilePlan, EngineRefusalsPointAtTheTilesKey) {
@@ -111,6 +130,8 @@ TEST(TilePlan, RunJsonsPlanParsesBackToTheSamePlan) {
     EXPECT_EQ(q->tiles->layout(100, 100), p->tiles->layout(100, 100));
     EXPECT_EQ(q->tile_count(), p->tile_count());
     EXPECT_EQ(q->time_points(), p->time_points());
-    if (p->timelapse) EXPECT_DOUBLE_EQ(q->timelapse->every_s, 90.0);
+    if (p->timelapse) {
+      EXPECT_DOUBLE_EQ(q->timelapse->every_s, 90.0);
+    }
   }
 }

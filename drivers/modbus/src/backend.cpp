@@ -304,6 +304,92 @@ class ModbusFocus final : public FocusDrive {
   mutable std::atomic<double> last_position_{0.0};
 };
 
+// An xy stage on the controller: x_target / y_target (holding, with min and max: the travel),
+// x_position / y_position (measured), status (busy bit), optional speed, stop and home coils.
+class ModbusStage final : public XyStage {
+ public:
+  ModbusStage(std::string name, Binding b)
+      : XyStage(std::move(name), kBackend, b.device->find("x_target")->min.value_or(-1e6), b.device->find("x_target")->max.value_or(1e6),
+                b.device->find("y_target")->min.value_or(-1e6), b.device->find("y_target")->max.value_or(1e6)),
+        b_(std::move(b)), poller_(b_) {
+    if (const auto* speed = b_.device->find("speed")) {
+      add_property(real_property("speed_um_s", "um/s", std::clamp(5000.0, speed->min.value_or(1.0), speed->max.value_or(1e6)),
+                                 speed->min.value_or(1.0), speed->max.value_or(1e6), "Travel speed of each axis (controller register)"));
+    }
+  }
+
+  [[nodiscard]] bool busy() const override {
+    auto b = poll_busy();
+    return !b || *b;
+  }
+  [[nodiscard]] Result<bool> poll_busy() const override { return poller_.poll(settle_ms()); }
+  [[nodiscard]] std::vector<DeviceCounter> counters() const override {
+    auto out = XyStage::counters();
+    add_link_counters(out, *b_.link);
+    return out;
+  }
+
+ protected:
+  Result<void> on_initialize() override {
+    LITHOSCAN_TRY(b_.link->connect());
+    LITHOSCAN_TRY(poller_.check_error());
+    if (const auto* speed = b_.device->find("speed")) LITHOSCAN_TRY(b_.link->write_value(*speed, speed_um_s(), b_.map->word_order));
+    auto x = b_.link->read_value(*b_.device->find("x_position"), b_.map->word_order);
+    if (!x) return fail(x.error());
+    auto y = b_.link->read_value(*b_.device->find("y_position"), b_.map->word_order);
+    if (!y) return fail(y.error());
+    last_x_ = *x;
+    last_y_ = *y;
+    update_value("x_um", std::clamp(*x, x_min_um(), x_max_um()));
+    update_value("y_um", std::clamp(*y, y_min_um(), y_max_um()));
+    return {};
+  }
+
+  Result<void> on_set(const PropertySpec& spec, const PropertyValue& v) override {
+    if (spec.name == "speed_um_s") {
+      if (const auto* speed = b_.device->find("speed")) return b_.link->write_value(*speed, as_real(v), b_.map->word_order);
+      return {};
+    }
+    return XyStage::on_set(spec, v);
+  }
+
+  Result<void> begin_move(double x_um, double y_um) override {
+    poller_.command_sent();
+    LITHOSCAN_TRY(b_.link->write_value(*b_.device->find("x_target"), x_um, b_.map->word_order));
+    return b_.link->write_value(*b_.device->find("y_target"), y_um, b_.map->word_order);
+  }
+
+  Result<void> begin_home() override {
+    if (const auto* home = b_.device->find("home")) {
+      poller_.command_sent();
+      return b_.link->write_value(*home, 1.0, b_.map->word_order);
+    }
+    return XyStage::begin_home();
+  }
+
+  Result<void> halt() override {
+    if (const auto* stop = b_.device->find("stop")) return b_.link->write_value(*stop, 1.0, b_.map->word_order);
+    return XyStage::halt();
+  }
+
+  [[nodiscard]] std::pair<double, double> read_position() const override {
+    auto x = b_.link->read_value(*b_.device->find("x_position"), b_.map->word_order);
+    auto y = b_.link->read_value(*b_.device->find("y_position"), b_.map->word_order);
+    if (!x || !y) {
+      logger()->warn("{}: {}", name(), (!x ? x.error() : y.error()).message);
+      return {last_x_.load(), last_y_.load()};
+    }
+    last_x_ = *x;
+    last_y_ = *y;
+    return {*x, *y};
+  }
+
+ private:
+  Binding b_;
+  StatusPoller poller_;
+  mutable std::atomic<double> last_x_{0.0}, last_y_{0.0};
+};
+
 Result<std::vector<Objective>> parse_objectives(const ConfigNode& node, std::vector<std::int64_t>& positions) {
   auto list = node.elements();
   if (!list) return fail(list.error());
@@ -526,6 +612,19 @@ Result<std::unique_ptr<Device>> make_focus(const DeviceConfig& config, BackendCo
   return std::unique_ptr<Device>(std::make_unique<ModbusFocus>(config.name, std::move(*b)));
 }
 
+Result<std::unique_ptr<Device>> make_stage(const DeviceConfig& config, BackendContext& ctx) {
+  auto b = bind(config, ctx, "xy_stage");
+  if (!b) return fail(b.error());
+  for (const char* axis : {"x_target", "y_target"}) {
+    const auto* target = b->device->find(axis);
+    if (!target->min || !target->max) {
+      return fail(config.node.error(Errc::invalid_argument, fmt::format("the {} register of {} needs min and max (the travel)", axis,
+                                                                        b->map->source)));
+    }
+  }
+  return std::unique_ptr<Device>(std::make_unique<ModbusStage>(config.name, std::move(*b)));
+}
+
 Result<std::unique_ptr<Device>> make_turret(const DeviceConfig& config, BackendContext& ctx) {
   auto b = bind(config, ctx, "objective_turret");
   if (!b) return fail(b.error());
@@ -580,6 +679,9 @@ void register_modbus(Registry& registry) {
   registry.add({kBackend, Role::laser_source,
                 "Laser combiner on a Modbus controller: line, power, shutter (keys: map, description, connection)", device_keys()},
                make_laser);
+  registry.add({kBackend, Role::xy_stage, "XY stage on a Modbus controller: x/y target and position (keys: map, description, connection)",
+                device_keys()},
+               make_stage);
   registry.add({kBackend, Role::auxiliary, "Any register-mapped Modbus device: every register is a property", device_keys()},
                make_generic);
 }

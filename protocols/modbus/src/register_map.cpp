@@ -25,6 +25,8 @@ const std::vector<KindRules>& kind_rules() {
       {"focus_drive", {"target", "position", "status"}, {"target"}, {"speed", "error", "stop"}},
       {"objective_turret", {"position"}, {"position"}, {"status", "error"}},
       {"laser_source", {"line", "power", "shutter"}, {"line", "power", "shutter"}, {"status", "error"}},
+      {"xy_stage", {"x_target", "y_target", "x_position", "y_position", "status"}, {"x_target", "y_target"},
+       {"speed", "error", "stop", "home"}},
       {"generic", {}, {}, {}},
   };
   return rules;
@@ -251,7 +253,7 @@ Result<RegisterMap> parse_register_map(const ConfigNode& root) {
     }
     if (rules == nullptr) {
       return fail(node->child("kind")->error(
-          Errc::parse_error, fmt::format("unknown kind '{}' (allowed: focus_drive, objective_turret, laser_source, generic)", *kind)));
+          Errc::parse_error, fmt::format("unknown kind '{}' (allowed: focus_drive, objective_turret, laser_source, xy_stage, generic)", *kind)));
     }
     d.kind = *kind;
     auto busy = node->get_or<int>("busy_bit", 0);

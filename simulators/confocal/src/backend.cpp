@@ -54,7 +54,14 @@ struct StageModel {
   double backlash_um = 0.0;
   double drift_um_per_h = 0.0;
   double random_error_um = 0.0;   // uniform in [-r, r] per move and axis
+  // The sample's polished surface in focus coordinates at stage position (x, y) (a mounted sample is
+  // never quite level): offset + tilt_x x / 1000 + tilt_y y / 1000 um (tilts in um per mm).
+  double surface_offset_um = 0.0;
+  double surface_tilt_x = 0.0, surface_tilt_y = 0.0;
   bool configured = false;        // the profile gave a `stage:` section
+  [[nodiscard]] double surface_um(double x_um, double y_um) const {
+    return surface_offset_um + surface_tilt_x * x_um / 1000.0 + surface_tilt_y * y_um / 1000.0;
+  }
 };
 
 struct SimWorld {
@@ -163,7 +170,7 @@ Result<std::shared_ptr<SimWorld>> world_of(BackendContext& ctx) {
     }
     if (auto st = s.optional_child("stage")) {
       LITHOSCAN_TRY(st->check_keys({"range_x_um", "range_y_um", "repeatability_um", "backlash_um", "drift_um_per_h",
-                                    "random_error_um"}));
+                                    "random_error_um", "surface_offset_um", "surface_tilt_um_per_mm"}));
       auto& m = w->stage_model;
       m.configured = true;
       for (const auto& [key, lo, hi] : {std::tuple{"range_x_um", &m.x_min_um, &m.x_max_um}, std::tuple{"range_y_um", &m.y_min_um, &m.y_max_um}}) {
@@ -180,6 +187,21 @@ Result<std::shared_ptr<SimWorld>> world_of(BackendContext& ctx) {
         double* target;
         double hi;
       };
+      if (auto t = st->optional_child("surface_tilt_um_per_mm")) {
+        auto v = t->as_list<double>();
+        if (!v) return fail(v.error());
+        if (v->size() != 2 || std::fabs((*v)[0]) > 200.0 || std::fabs((*v)[1]) > 200.0) {
+          return fail(t->error(Errc::invalid_argument, "expected [x, y] um per mm, each -200 to 200"));
+        }
+        m.surface_tilt_x = (*v)[0];
+        m.surface_tilt_y = (*v)[1];
+      }
+      if (auto o = st->optional_child("surface_offset_um")) {
+        auto v = o->as<double>();
+        if (!v) return fail(v.error());
+        if (std::fabs(*v) > 500.0) return fail(o->error(Errc::invalid_argument, fmt::format("{:g} is out of range (limits: -500 to 500)", *v)));
+        m.surface_offset_um = *v;
+      }
       const Key keys[] = {{"repeatability_um", &m.repeatability_um, 100.0},
                           {"backlash_um", &m.backlash_um, 100.0},
                           {"drift_um_per_h", &m.drift_um_per_h, 1000.0},
@@ -386,7 +408,9 @@ class SimStage final : public XyStage, public StageTruthSource {
   [[nodiscard]] std::vector<std::pair<std::string, double>> error_model() const override {
     const auto& m = world_->stage_model;
     return {{"repeatability_um", m.repeatability_um}, {"backlash_um", m.backlash_um}, {"drift_um_per_h", m.drift_um_per_h},
-            {"drift_direction_rad", drift_angle_},    {"random_error_um", m.random_error_um}, {"seed", static_cast<double>(world_->seed)}};
+            {"drift_direction_rad", drift_angle_},    {"random_error_um", m.random_error_um}, {"seed", static_cast<double>(world_->seed)},
+            {"surface_offset_um", m.surface_offset_um}, {"surface_tilt_x_um_per_mm", m.surface_tilt_x},
+            {"surface_tilt_y_um_per_mm", m.surface_tilt_y}};
   }
 
  protected:
@@ -543,6 +567,7 @@ class SimScanHead final : public ScanHead, public GroundTruthSource {
       prm.laser_power_factor = world_->laser->enabled() ? world_->laser->power_pct() / 20.0 : 0.0;
       prm.z_um = world_->focus->position_um();
       stage = stage_offset();
+      prm.z_um -= world_->stage_model.surface_um(stage.first, stage.second);  // depth below the surface
       for (std::size_t i = 0; i < request.channels.size(); ++i) {
         const auto it = world_->detectors.find(request.channels[i]);
         if (it == world_->detectors.end()) {
@@ -603,7 +628,8 @@ class SimScanHead final : public ScanHead, public GroundTruthSource {
       stage = stage_offset();
     }
     const Eigen::Vector3d origin(as_real(value("stage_x_um")) + stage.first - 0.5 * (g.width - 1) * g.pixel_x_um,
-                                 as_real(value("stage_y_um")) + stage.second - 0.5 * (g.height - 1) * g.pixel_y_um, g.z_first_um);
+                                 as_real(value("stage_y_um")) + stage.second - 0.5 * (g.height - 1) * g.pixel_y_um,
+                                 g.z_first_um - world_->stage_model.surface_um(stage.first, stage.second));
     const Eigen::Vector3d extent((g.width - 1) * g.pixel_x_um, (g.height - 1) * g.pixel_y_um,
                                  (g.slices > 0 ? g.slices - 1 : 0) * g.z_step_um);
     const double spacing = std::clamp(std::min(g.pixel_x_um, g.z_step_um), 0.5, 2.0);  // volume sampling

@@ -44,6 +44,10 @@ struct DeviceState {
   bool moving = false;
   bool settling = false;
   Clock::time_point settle_until{};
+  // xy stage: two axes moving together at speed_um_s each
+  double axis_position[2] = {0.0, 0.0};
+  double axis_target[2] = {0.0, 0.0};
+  bool homing = false;
   // turret
   double move_ms = 300.0;
   Clock::time_point done_at{};
@@ -217,6 +221,11 @@ struct ModbusControllerSim::Impl {
         s.position = s.target = get(*d.find("position"));
         if (const RegisterSpec* speed = d.find("speed")) put(*speed, s.speed_um_s);
       }
+      if (d.kind == "xy_stage") {
+        s.axis_position[0] = s.axis_target[0] = get(*d.find("x_position"));
+        s.axis_position[1] = s.axis_target[1] = get(*d.find("y_position"));
+        if (const RegisterSpec* speed = d.find("speed")) put(*speed, s.speed_um_s);
+      }
       states.push_back(s);
     }
   }
@@ -256,6 +265,45 @@ struct ModbusControllerSim::Impl {
           s.settle_until = now + std::chrono::microseconds(static_cast<std::int64_t>(s.settle_ms * 1000.0 * options.time_scale));
         }
       }
+      if (d.kind == "xy_stage") {
+        for (int a = 0; a < 2; ++a) {
+          const RegisterSpec* target = d.find(a == 0 ? "x_target" : "y_target");
+          if (!touched(target)) continue;
+          const double v = get(*target);
+          if ((target->min && v < *target->min) || (target->max && v > *target->max)) {
+            set_error(s, 1);  // limit switch
+            continue;
+          }
+          s.axis_target[a] = v;
+          s.moving = true;
+          s.settling = false;
+          s.last_step = now;
+          set_busy(s, true);
+        }
+        if (touched(d.find("speed"))) s.speed_um_s = std::max(1e-3, get(*d.find("speed")));
+        if (touched(d.find("home")) && get(*d.find("home")) != 0.0) {
+          // The reference run: both axes to 0, the coil reads 1 until it is done.
+          s.axis_target[0] = s.axis_target[1] = 0.0;
+          put(*d.find("x_target"), 0.0);
+          put(*d.find("y_target"), 0.0);
+          s.homing = s.moving = true;
+          s.settling = false;
+          s.last_step = now;
+          set_error(s, 0);
+          set_busy(s, true);
+        }
+        if (touched(d.find("stop")) && get(*d.find("stop")) != 0.0) {
+          for (int a = 0; a < 2; ++a) s.axis_target[a] = s.axis_position[a];
+          put(*d.find("x_target"), s.axis_target[0]);
+          put(*d.find("y_target"), s.axis_target[1]);
+          put(*d.find("stop"), 0.0);
+          if (s.moving) {
+            s.moving = false;
+            s.settling = true;
+            s.settle_until = now + std::chrono::microseconds(static_cast<std::int64_t>(s.settle_ms * 1000.0 * options.time_scale));
+          }
+        }
+      }
       if (d.kind == "objective_turret" && touched(d.find("position"))) {
         const auto p = static_cast<std::int64_t>(std::llround(get(*d.find("position"))));
         if (!s.valid_positions.contains(p)) {
@@ -292,6 +340,37 @@ struct ModbusControllerSim::Impl {
             s.position += std::copysign(travel, left);
           }
           put(*d.find("position"), s.position);
+        }
+        if (s.settling && now >= s.settle_until && !faults.stuck_busy) {
+          s.settling = false;
+          set_busy(s, false);
+        }
+      }
+      if (d.kind == "xy_stage" && (s.moving || s.settling)) {
+        if (s.moving) {
+          const double dt = std::chrono::duration<double>(now - s.last_step).count();
+          const double travel = options.time_scale <= 0.0 ? 1e300 : s.speed_um_s * dt / options.time_scale;
+          bool arrived = true;
+          for (int a = 0; a < 2; ++a) {
+            const double left = s.axis_target[a] - s.axis_position[a];
+            if (std::fabs(left) <= travel) {
+              s.axis_position[a] = s.axis_target[a];
+            } else {
+              s.axis_position[a] += std::copysign(travel, left);
+              arrived = false;
+            }
+          }
+          put(*d.find("x_position"), s.axis_position[0]);
+          put(*d.find("y_position"), s.axis_position[1]);
+          if (arrived) {
+            s.moving = false;
+            s.settling = true;
+            s.settle_until = now + std::chrono::microseconds(static_cast<std::int64_t>(s.settle_ms * 1000.0 * options.time_scale));
+            if (s.homing) {
+              s.homing = false;
+              if (const RegisterSpec* home = d.find("home")) put(*home, 0.0);
+            }
+          }
         }
         if (s.settling && now >= s.settle_until && !faults.stuck_busy) {
           s.settling = false;

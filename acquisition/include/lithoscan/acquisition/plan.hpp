@@ -11,6 +11,7 @@
 //   time_scale: 1.0                                       # simulators only (also scales a time series' interval)
 //   tiles: {grid: [4, 3], overlap: 0.10, order: snake}    # a tile scan (or positions: [[x_um, y_um], ...])
 //   timelapse: {every_s: 600, count: 12}                  # a time series of the stack or the tile scan
+//   focus_map: {method: reflection_peak, points: 5}       # the sample surface under the tiles, a fitted plane
 #pragma once
 
 #include <array>
@@ -55,6 +56,18 @@ struct TimelapseSpec {
   std::string location;
 };
 
+// A focus map of a tile scan: the sample surface found at `points` tiles as the peak of the mean
+// reflection signal over a focus sweep (range_um around the nominal focus, step_um apart), a plane
+// z = a + b x + c y fitted to them, and each tile's z range shifted by the plane at its centre. Measured
+// once, at the start of the run (focus_map.json keeps it for a resumed run).
+struct FocusMapSpec {
+  std::string method = "reflection_peak";
+  std::uint32_t points = 5;
+  std::array<double, 2> range_um{-50.0, 50.0};
+  double step_um = 2.0;
+  std::string location;
+};
+
 struct ZStackPlan {
   std::string name;                    // optional label
   hal::MicroscopeSettings settings;
@@ -69,6 +82,7 @@ struct ZStackPlan {
   // Tile scan and time series (absent: one z-stack where the stage is, as before).
   std::optional<TileSpec> tiles;
   std::optional<TimelapseSpec> timelapse;
+  std::optional<FocusMapSpec> focus_map;  // tile scans only
 
   // Tiles per time point (1 without tiles), time points (1 without a time series), their product.
   [[nodiscard]] std::uint32_t tile_count() const noexcept { return tiles ? tiles->count() : 1; }

@@ -9,7 +9,7 @@
 //   word_order: big                  # 32-bit values: high word first (big) or low word first (little)
 //   devices:
 //     focus:
-//       kind: focus_drive            # focus_drive | objective_turret | laser_source | generic
+//       kind: focus_drive            # focus_drive | objective_turret | laser_source | xy_stage | generic
 //       busy_bit: 0                  # bit of `status` that is 1 while moving
 //       registers:
 //         target:   {table: holding, address: 0, type: s32, scale: 0.01, unit: um, min: -100, max: 800}
@@ -66,7 +66,7 @@ struct RegisterSpec {
 
 struct MappedDevice {
   std::string key;                                  // its name in the description ("focus")
-  std::string kind;                                 // focus_drive, objective_turret, laser_source, generic
+  std::string kind;                                 // focus_drive, objective_turret, laser_source, xy_stage, generic
   std::map<std::string, RegisterSpec> registers;    // by name
   ConfigNode node;                                  // the whole entry (lists, busy_bit, simulation ...)
   int busy_bit = 0;
