@@ -27,5 +27,7 @@ backends:
       backlash_um: 2.0
       drift_um_per_h: 1.0
       random_error_um: 10.0
+      surface_offset_um: 4.0          # the sample is not mounted quite level (the focus map finds it)
+      surface_tilt_um_per_mm: [6.0, -3.0]
 runs:
   retry: {attempts: 3, backoff_ms: 200, backoff_factor: 2.0, max_backoff_ms: 5000}

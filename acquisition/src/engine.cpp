@@ -144,7 +144,7 @@ Result<void> validate_stacks(const ZStackPlan& plan, const hal::ConfocalMicrosco
                     z, focus.min_um(), focus.max_um());
       }
     }
-    pass_s += 0.0;  // measured once, at the start: not part of a time point
+    // (measured once, at the start of the run: not part of a time point's estimate)
   }
   out.stack_estimate_s = pass_s;
   if (plan.timelapse && plan.timelapse->count > 1 && plan.timelapse->every_s < pass_s) {
@@ -714,6 +714,10 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
         xy = p;
       }
       return {};
+    }
+    if (plan.tiles->home && !stage->homed()) {
+      log->info("{}: homing", stage->name());
+      if (auto r = stage->home(); !r) return fail(r.error().with_context("homing the stage before the tiles"));
     }
     if (plan.focus_map && !focus_plane_) LITHOSCAN_TRY(focus_map(run));
     const auto& target = validated_.tile_positions[tile];

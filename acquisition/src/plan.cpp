@@ -81,7 +81,10 @@ Result<TileSpec> parse_tiles(const ConfigNode& t) {
   TileSpec spec;
   spec.location = location_of(t);
   if (!t.is_map()) return fail(t.error(Errc::parse_error, "expected a map: {grid: [columns, rows], overlap, order} or {positions: [[x_um, y_um], ...]}"));
-  LITHOSCAN_TRY(t.check_keys({"grid", "positions", "overlap", "order", "centre_um"}));
+  LITHOSCAN_TRY(t.check_keys({"grid", "positions", "overlap", "order", "centre_um", "home"}));
+  auto home = t.get_or<bool>("home", false);
+  if (!home) return fail(home.error());
+  spec.home = *home;
   const bool grid = t.has("grid"), positions = t.has("positions");
   if (grid == positions) return fail(t.error(Errc::invalid_argument, "give either grid: [columns, rows] or positions: [[x_um, y_um], ...]"));
   if (grid) {
@@ -468,6 +471,7 @@ nlohmann::json to_json(const ZStackPlan& p) {
       t["positions"] = p.tiles->positions;
     }
     t["overlap"] = p.tiles->overlap;
+    if (p.tiles->home) t["home"] = true;
     j["tiles"] = std::move(t);
   }
   if (p.timelapse) j["timelapse"] = {{"every_s", p.timelapse->every_s}, {"count", p.timelapse->count}};

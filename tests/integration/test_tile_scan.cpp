@@ -301,9 +301,12 @@ TEST(TileScan, TheFocusMapFindsATiltedSurfaceAndPlacesEachTilesZRangeOnIt) {
   plan.settings.zoom = 2.0;  // 389 um fields: tiles at +-175 um
   plan.start_um = 5.0;       // 5 um below the surface
   plan.focus_map = FocusMapSpec{"reflection_peak", 4, {-10.0, 30.0}, 0.5, ""};
+  plan.tiles->home = true;
+  EXPECT_FALSE(inst.microscope->stage()->homed());
   auto r = engine.run(plan, dir / "run", nullptr);
   ASSERT_TRUE(r) << r.error().message;
   ASSERT_EQ(r->state, RunState::done) << (r->error ? r->error->message : "");
+  EXPECT_TRUE(inst.microscope->stage()->homed());
   auto map = nlohmann::json::parse(*read_file(dir / "run/focus_map.json"));
   ASSERT_EQ(map["points"].size(), 4u);
   const auto plane = map["plane"];

@@ -39,6 +39,7 @@ struct TileSpec {
   bool snake = true;                          // order: snake (true) or raster
   std::array<double, 2> centre_um{0.0, 0.0};  // the grid's centre on the stage
   std::vector<std::array<double, 2>> positions;
+  bool home = false;                          // home the stage first unless it is homed already
   std::string location;                       // "plan.yaml:7", for the engine's refusals
 
   [[nodiscard]] std::uint32_t count() const noexcept {
