@@ -97,7 +97,9 @@ TEST(TileScanDaemon, KillMinus9MidMosaicThenRestartResumesWithoutRepeatingOrLosi
     EXPECT_LE(std::abs(t["error_um"][0].get<double>()), 5.0 + 5 * 0.3);
   }
   for (int s = 0; s < tiles; ++s) EXPECT_GE(stacks.count(s), 1u) << s;
-  if (first % slices != 0) EXPECT_EQ(stacks.count(first / slices), 2u);
+  if (first % slices != 0) {
+    EXPECT_EQ(stacks.count(first / slices), 2u);
+  }
 }
 
 TEST(TileScanDaemon, TheCliRefusesAMosaicThatLeavesTheStageTravelBeforeAnythingMoves) {
