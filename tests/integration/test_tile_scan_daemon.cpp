@@ -47,7 +47,7 @@ TEST(TileScanDaemon, KillMinus9MidMosaicThenRestartResumesWithoutRepeatingOrLosi
     // 64 lines at 400 Hz x time_scale 0.25 = 40 ms a slice: the kill lands in tile 1 or 2.
     json answer;
     id = test::submit(c, tile_plan(slices, 0.25), &answer);
-    ASSERT_FALSE(id.empty()) << answer;
+    ASSERT_FALSE(id.empty()) << answer << daemon.log();
     auto r = test::wait_run(c, id, [](const json& x) { return x["slices_stored"].get<int>() >= 17; });
     ASSERT_LT(r["slices_stored"].get<int>(), total) << r;
     EXPECT_EQ(r["slices_planned"], total);
