@@ -864,6 +864,7 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     std::error_code ec;
     report["files"] = fs::exists(run.folder / "truth.json", ec) ? nlohmann::json{"tiles/", "truth.json"} : nlohmann::json{"tiles/"};
     if (fs::exists(run.folder / "truth.json", ec)) summary_.files.push_back(run.folder / "truth.json");
+    if (fs::exists(run.folder / "focus_map.json", ec)) summary_.files.push_back(run.folder / "focus_map.json");
     stop["slices_stored"] = stored;
     stop["slices_planned"] = planned_units();
     stop["stacks_complete"] = stored / plan.slices;
