@@ -49,8 +49,9 @@ Error ZStackPlan::locate(const Error& error) const {
   for (const auto& candidate : {key, head}) {
     auto it = locations.find(candidate);
     if (it != locations.end()) {
-      return Error{error.code, fmt::format("{}: {}{}", it->second, candidate.rfind("zstack", 0) == 0 ? "" : "settings.",
-                                           error.message)};
+      const bool top = candidate.rfind("zstack", 0) == 0 || candidate.rfind("tiles", 0) == 0 ||
+                       candidate.rfind("timelapse", 0) == 0 || candidate.rfind("focus_map", 0) == 0;
+      return Error{error.code, fmt::format("{}: {}{}", it->second, top ? "" : "settings.", error.message)};
     }
   }
   return error;
@@ -71,7 +72,143 @@ nlohmann::json param_json(const std::string& text) {
   return text;
 }
 
+// `tiles:` of a plan: a grid or positions, the overlap and the order. Refused here: an overlap outside
+// 0..0.5, a grid whose tiles would not overlap (overlap 0), an empty or huge grid. The stage limits and
+// whether explicit positions overlap need the instrument: AcquisitionEngine::validate.
+Result<TileSpec> parse_tiles(const ConfigNode& t) {
+  TileSpec spec;
+  spec.location = location_of(t);
+  if (!t.is_map()) return fail(t.error(Errc::parse_error, "expected a map: {grid: [columns, rows], overlap, order} or {positions: [[x_um, y_um], ...]}"));
+  LITHOSCAN_TRY(t.check_keys({"grid", "positions", "overlap", "order", "centre_um", "home"}));
+  auto home = t.get_or<bool>("home", false);
+  if (!home) return fail(home.error());
+  spec.home = *home;
+  const bool grid = t.has("grid"), positions = t.has("positions");
+  if (grid == positions) return fail(t.error(Errc::invalid_argument, "give either grid: [columns, rows] or positions: [[x_um, y_um], ...]"));
+  if (grid) {
+    auto g = t.child("grid");
+    auto v = g->as_list<std::int64_t>();
+    if (!v) return fail(v.error());
+    if (v->size() != 2 || (*v)[0] < 1 || (*v)[1] < 1 || (*v)[0] > 1000 || (*v)[1] > 1000) {
+      return fail(g->error(Errc::invalid_argument, "expected [columns, rows], each 1 to 1000"));
+    }
+    spec.columns = static_cast<std::uint32_t>((*v)[0]);
+    spec.rows = static_cast<std::uint32_t>((*v)[1]);
+  } else {
+    auto n = t.child("positions");
+    if (!n->is_sequence()) return fail(n->error(Errc::parse_error, "expected a list of [x_um, y_um]"));
+    for (std::size_t i = 0; i < n->size(); ++i) {
+      auto item = n->element(i);
+      auto v = item.as_list<double>();
+      if (!v) return fail(v.error());
+      if (v->size() != 2 || !std::isfinite((*v)[0]) || !std::isfinite((*v)[1])) {
+        return fail(item.error(Errc::invalid_argument, fmt::format("tile {}: expected [x_um, y_um]", i)));
+      }
+      spec.positions.push_back({(*v)[0], (*v)[1]});
+    }
+    if (spec.positions.empty()) return fail(n->error(Errc::invalid_argument, "at least one position is needed"));
+    if (spec.positions.size() > 100000) return fail(n->error(Errc::invalid_argument, "more than 100000 tiles"));
+  }
+  if (auto o = t.optional_child("overlap")) {
+    auto v = o->as<double>();
+    if (!v) return fail(v.error());
+    if (!(*v >= 0.0 && *v <= 0.5)) {
+      return fail(o->error(Errc::invalid_argument, fmt::format("overlap {:g} is out of range (limits: 0 to 0.5 of the field)", *v)));
+    }
+    if (grid && *v == 0.0) {
+      return fail(o->error(Errc::invalid_argument,
+                           "overlap 0: the tiles would not overlap (stitching needs a shared strip; limits: more than 0 up to 0.5)"));
+    }
+    spec.overlap = *v;
+  }
+  if (auto o = t.optional_child("order")) {
+    auto v = o->as<std::string>();
+    if (!v) return fail(v.error());
+    if (*v != "snake" && *v != "raster") return fail(o->error(Errc::invalid_argument, fmt::format("'{}' is not an order (allowed: snake, raster)", *v)));
+    spec.snake = *v == "snake";
+  }
+  if (auto c = t.optional_child("centre_um")) {
+    auto v = c->as_list<double>();
+    if (!v) return fail(v.error());
+    if (v->size() != 2) return fail(c->error(Errc::invalid_argument, "expected [x_um, y_um]"));
+    spec.centre_um = {(*v)[0], (*v)[1]};
+  }
+  return spec;
+}
+
+Result<TimelapseSpec> parse_timelapse(const ConfigNode& t) {
+  TimelapseSpec spec;
+  spec.location = location_of(t);
+  if (!t.is_map()) return fail(t.error(Errc::parse_error, "expected a map: {every_s, count}"));
+  LITHOSCAN_TRY(t.check_keys({"every_s", "count"}));
+  auto every = t.child("every_s");
+  if (!every) return fail(every.error());
+  auto e = every->as<double>();
+  if (!e) return fail(e.error());
+  if (!(*e > 0.0) || *e > 30.0 * 86400.0) {
+    return fail(every->error(Errc::invalid_argument, fmt::format("{:g} s is out of range (limits: more than 0 up to 30 days)", *e)));
+  }
+  spec.every_s = *e;
+  auto count = t.child("count");
+  if (!count) return fail(count.error());
+  auto c = count->as<std::int64_t>();
+  if (!c) return fail(c.error());
+  if (*c < 1 || *c > 100000) return fail(count->error(Errc::invalid_argument, fmt::format("{} is out of range (limits: 1 to 100000)", *c)));
+  spec.count = static_cast<std::uint32_t>(*c);
+  return spec;
+}
+
+Result<FocusMapSpec> parse_focus_map(const ConfigNode& t) {
+  FocusMapSpec spec;
+  spec.location = location_of(t);
+  if (!t.is_map()) return fail(t.error(Errc::parse_error, "expected a map: {method: reflection_peak, points, range_um, step_um}"));
+  LITHOSCAN_TRY(t.check_keys({"method", "points", "range_um", "step_um"}));
+  if (auto m = t.optional_child("method")) {
+    auto v = m->as<std::string>();
+    if (!v) return fail(v.error());
+    if (*v != "reflection_peak") return fail(m->error(Errc::invalid_argument, fmt::format("'{}' is not a method (allowed: reflection_peak)", *v)));
+  }
+  if (auto n = t.optional_child("points")) {
+    auto v = n->as<std::int64_t>();
+    if (!v) return fail(v.error());
+    if (*v < 1 || *v > 100) return fail(n->error(Errc::invalid_argument, fmt::format("{} is out of range (limits: 1 to 100)", *v)));
+    spec.points = static_cast<std::uint32_t>(*v);
+  }
+  if (auto r = t.optional_child("range_um")) {
+    auto v = r->as_list<double>();
+    if (!v) return fail(v.error());
+    if (v->size() != 2 || (*v)[0] >= (*v)[1] || (*v)[1] - (*v)[0] > 2000.0) {
+      return fail(r->error(Errc::invalid_argument, "expected [below, above] um around the nominal focus, below < above, at most 2000 um apart"));
+    }
+    spec.range_um = {(*v)[0], (*v)[1]};
+  }
+  if (auto s = t.optional_child("step_um")) {
+    auto v = s->as<double>();
+    if (!v) return fail(v.error());
+    if (!(*v > 0.0) || *v > 100.0) return fail(s->error(Errc::invalid_argument, fmt::format("{:g} um is out of range (limits: more than 0 up to 100 um)", *v)));
+    spec.step_um = *v;
+  }
+  if ((spec.range_um[1] - spec.range_um[0]) / spec.step_um > 2000.0) {
+    return fail(t.error(Errc::invalid_argument, "more than 2000 focus positions per point (a larger step_um or a smaller range_um)"));
+  }
+  return spec;
+}
+
 }  // namespace
+
+std::vector<std::array<double, 2>> TileSpec::layout(double field_x_um, double field_y_um) const {
+  if (!positions.empty()) return positions;
+  std::vector<std::array<double, 2>> out;
+  const double dx = field_x_um * (1.0 - overlap), dy = field_y_um * (1.0 - overlap);
+  for (std::uint32_t r = 0; r < rows; ++r) {
+    for (std::uint32_t i = 0; i < columns; ++i) {
+      const std::uint32_t c = snake && r % 2 == 1 ? columns - 1 - i : i;
+      out.push_back({centre_um[0] + (static_cast<double>(c) - 0.5 * (columns - 1)) * dx,
+                     centre_um[1] + (static_cast<double>(r) - 0.5 * (rows - 1)) * dy});
+    }
+  }
+  return out;
+}
 
 Result<std::vector<StepSpec>> parse_processing(const ConfigNode& doc, const PlanLimits& limits) {
   auto p = doc.optional_child("processing");
@@ -104,7 +241,8 @@ nlohmann::json to_json(const std::vector<StepSpec>& steps) {
 Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& limits) {
   ZStackPlan plan;
   if (!doc.is_map()) return fail(doc.error(Errc::parse_error, "a plan must be a map (kind, settings, zstack, ...)"));
-  LITHOSCAN_TRY(doc.check_keys({"kind", "name", "settings", "zstack", "processing", "time_scale", "resume", "output"}));
+  LITHOSCAN_TRY(doc.check_keys({"kind", "name", "settings", "zstack", "processing", "time_scale", "resume", "output", "tiles",
+                                "timelapse", "focus_map"}));
   auto kind = doc.get<std::string>("kind");
   if (!kind) return fail(kind.error());
   if (*kind != "zstack") {
@@ -264,6 +402,39 @@ Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& li
       return fail(out->error(Errc::invalid_argument, "ome-tiff must be listed: it is always written (the journal and resume read it)"));
     }
     plan.output = std::move(*list);
+  if (auto t = doc.optional_child("tiles")) {
+    auto tiles = parse_tiles(*t);
+    if (!tiles) return fail(tiles.error());
+    plan.tiles = std::move(*tiles);
+    plan.locations["tiles"] = plan.tiles->location;
+  }
+  if (auto t = doc.optional_child("timelapse")) {
+    auto tl = parse_timelapse(*t);
+    if (!tl) return fail(tl.error());
+    plan.timelapse = std::move(*tl);
+    plan.locations["timelapse"] = plan.timelapse->location;
+  }
+  if (auto t = doc.optional_child("focus_map")) {
+    if (!plan.tiles) return fail(t->error(Errc::invalid_argument, "a focus map needs tiles: (it places each tile's z range)"));
+    auto fm = parse_focus_map(*t);
+    if (!fm) return fail(fm.error());
+    plan.focus_map = std::move(*fm);
+    plan.locations["focus_map"] = plan.focus_map->location;
+  }
+  if ((plan.tiles || plan.timelapse) && std::find(plan.output.begin(), plan.output.end(), "ome-zarr") != plan.output.end()) {
+    return fail(doc.child("output")->error(Errc::invalid_argument, "ome-zarr is not written for tile scans and time series yet (each tile is "
+                                                                   "its own OME-TIFF; `lithoscan stitch` fuses them)"));
+  }
+  if (plan.multi_stack() && !plan.processing.empty()) {
+    // The steps consume one stack's slices as they arrive; a tile scan or time series is processed
+    // afterwards (lithoscan process, stitch), per stored stack.
+    return fail(doc.child("processing")->error(
+        Errc::invalid_argument, "processing during a tile scan or time series is not supported yet (run the steps afterwards "
+                                "with lithoscan process on the stored tiles)"));
+  }
+  if (static_cast<std::uint64_t>(plan.stacks()) * plan.slices > 100000000ULL) {
+    return fail(doc.error(Errc::invalid_argument, fmt::format("{} stacks of {} slices is more than the limit of 1e8 slices",
+                                                              plan.stacks(), plan.slices)));
   }
   return plan;
 }
@@ -304,6 +475,24 @@ nlohmann::json to_json(const ZStackPlan& p) {
   if (p.time_scale) j["time_scale"] = *p.time_scale;
   j["resume"] = p.resume_after_crash;
   if (p.output != std::vector<std::string>{"ome-tiff"}) j["output"] = p.output;
+  if (p.tiles) {
+    nlohmann::json t;
+    if (p.tiles->positions.empty()) {
+      t["grid"] = {p.tiles->columns, p.tiles->rows};
+      t["order"] = p.tiles->snake ? "snake" : "raster";
+      t["centre_um"] = p.tiles->centre_um;
+    } else {
+      t["positions"] = p.tiles->positions;
+    }
+    t["overlap"] = p.tiles->overlap;
+    if (p.tiles->home) t["home"] = true;
+    j["tiles"] = std::move(t);
+  }
+  if (p.timelapse) j["timelapse"] = {{"every_s", p.timelapse->every_s}, {"count", p.timelapse->count}};
+  if (p.focus_map) {
+    j["focus_map"] = {{"method", p.focus_map->method}, {"points", p.focus_map->points}, {"range_um", p.focus_map->range_um},
+                      {"step_um", p.focus_map->step_um}};
+  }
   return j;
 }
 

@@ -44,3 +44,8 @@ lithoscan_test(sets_unit_tests LABEL unit
 lithoscan_test(stitch_unit_tests LABEL unit
   SOURCES test_stitch.cpp
   DEPS lithoscan::processing_stitch lithoscan::formats)
+
+# Tile scan and time-series plans (tiles:, timelapse:): parsing, layout, refusals.
+lithoscan_test(tile_plan_unit_tests LABEL unit
+  SOURCES test_tile_plan.cpp
+  DEPS lithoscan::acquisition nlohmann_json::nlohmann_json)
