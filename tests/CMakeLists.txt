@@ -55,6 +55,7 @@ endfunction()
 
 add_subdirectory(unit)
 add_subdirectory(hil)  # in the unit-tests-only build, only its tests labelled unit
+add_subdirectory(fuzz)  # the fuzz harnesses: replayed here (LABEL unit), fuzzed by tools/fuzz.sh
 if(NOT LITHOSCAN_UNIT_TESTS_ONLY)
   add_subdirectory(integration)
   add_subdirectory(browser)

@@ -1,0 +1,1 @@
+<OME><Image><Pixels SizeX="2" SizeY="2" SizeZ="1" SizeC="1" Type="uint8" DimensionOrder="XYCZT"/></Image></OME>
