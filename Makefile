@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 # The README's two commands: `make demo` and `make test`. Both install the Debian packages first
 # (idempotent and quick when they are present), then build with CMake presets.
-.PHONY: all deps bench-deps build demo test test-release test-asan bench clean
+.PHONY: all deps bench-deps fuzz-deps build demo test test-release test-asan bench fuzz clean
 
 all: build
 
@@ -10,6 +10,9 @@ deps:
 
 bench-deps:
 	@./tools/install-deps.sh --bench
+
+fuzz-deps:
+	@./tools/install-deps.sh --fuzz
 
 build: deps
 	cmake --preset release -DLITHOSCAN_BUILD_BENCHMARKS=ON
@@ -34,6 +37,11 @@ test-asan:
 
 bench: bench-deps build
 	./tools/run-benchmarks.sh
+
+# The coverage-guided fuzzers (clang 16 libFuzzer + ASan/UBSan in build/fuzz), FUZZ_SECONDS each (default
+# 1800) or 10 million executions; FUZZ_HARNESSES="tiff las" for some. docs/reliability.md, "Fuzzing".
+fuzz: fuzz-deps
+	./tools/fuzz.sh
 
 clean:
 	rm -rf build demo-out

@@ -20,6 +20,7 @@ cd "$here"
 FUZZ_SECONDS=${FUZZ_SECONDS:-1800}
 FUZZ_RUNS=${FUZZ_RUNS:-10000000}
 FUZZ_JOBS=${FUZZ_JOBS:-1}
+export FUZZ_SECONDS FUZZ_RUNS
 CXX_FUZZ=${CXX_FUZZ:-clang++-16}
 CC_FUZZ=${CC_FUZZ:-clang-16}
 ALL="tiff ome_xml ply pcd lzf xyz obj las e57 vlp16 apt modbus_map config_yaml json_api"

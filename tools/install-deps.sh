@@ -24,6 +24,11 @@ if [ "${1:-}" = "--bench" ]; then
   PACKAGES="$PACKAGES python3-open3d cloudcompare hyperfine xvfb"
 fi
 
+# The libFuzzer build of make fuzz only (make test replays the fuzz corpus without clang).
+if [ "${1:-}" = "--fuzz" ]; then
+  PACKAGES="$PACKAGES clang-16 libclang-rt-16-dev"
+fi
+
 missing=""
 for p in $PACKAGES; do
   status=$(dpkg-query -W -f='${Status}' "$p" 2>/dev/null || true)

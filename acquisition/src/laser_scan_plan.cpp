@@ -76,6 +76,7 @@ Result<LaserScanPlan> parse_laser_scan_plan(const ConfigNode& doc, const PlanLim
     if (!settings->is_map()) return fail(settings->error(Errc::parse_error, "settings must be a map of scanner properties"));
     for (const auto& key : settings->keys()) {
       auto node = settings->child(key);
+      if (!node) return fail(node.error());  // `key:` with no value
       auto text = node->as<std::string>();
       if (!text) return fail(text.error());
       for (const char* p : kStationPoseProperties) {

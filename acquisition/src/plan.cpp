@@ -121,7 +121,9 @@ Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& li
   LITHOSCAN_TRY(settings->check_keys({"objective", "laser_nm", "laser_power_pct", "format", "scan_hz", "zoom",
                                       "bidirectional", "line_average", "bit_depth", "channels", "detectors"}));
   auto& s = plan.settings;
-  for (const auto& key : settings->keys()) plan.locations[key] = location_of(*settings->child(key));
+  for (const auto& key : settings->keys()) {
+    if (auto c = settings->child(key)) plan.locations[key] = location_of(*c);  // none for `key:` with no value
+  }
   if (auto n = settings->optional_child("objective")) {
     auto v = n->as<std::string>();
     if (!v) return fail(v.error());
@@ -183,6 +185,7 @@ Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& li
     if (!n->is_map()) return fail(n->error(Errc::parse_error, "expected a map of channel: {gain, offset}"));
     for (const auto& ch : n->keys()) {
       auto d = n->child(ch);
+      if (!d) return fail(d.error());  // `name:` with no value
       LITHOSCAN_TRY(d->check_keys({"gain", "offset"}));
       hal::DetectorSettings ds;
       if (auto g = d->optional_child("gain")) {

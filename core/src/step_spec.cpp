@@ -48,7 +48,9 @@ Result<std::vector<StepSpec>> parse_steps(const ConfigNode& list) {
           return fail(params->error(Errc::parse_error, fmt::format("the parameters of '{}' must be a map of key: value", spec.name)));
         }
         for (const auto& key : params->keys()) {
-          auto text = param_text(*params->child(key));
+          auto param = params->child(key);
+          if (!param) return fail(param.error());  // `key:` with no value
+          auto text = param_text(*param);
           if (!text) return fail(text.error());
           spec.params.emplace_back(key, *text);
         }

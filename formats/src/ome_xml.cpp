@@ -242,7 +242,11 @@ Result<OmeMetadata> parse_ome_xml(std::string_view xml) {
       const std::string text(xml.substr(date->second, end - date->second));
       std::tm tm{};
       if (::strptime(text.c_str(), "%Y-%m-%dT%H:%M:%S", &tm) != nullptr) {
-        m.acquisition_date = std::chrono::system_clock::from_time_t(::timegm(&tm));
+        // Only dates system_clock can hold (about 1678 to 2262 with nanoseconds): a year like 4052
+        // overflowed the conversion (found by tests/fuzz, regressions/ome_xml/).
+        const std::time_t t = ::timegm(&tm);
+        constexpr auto limit = std::chrono::duration_cast<std::chrono::seconds>(std::chrono::system_clock::duration::max()).count() - 1;
+        if (t > -limit && t < limit) m.acquisition_date = std::chrono::system_clock::from_time_t(t);
       }
     }
   }

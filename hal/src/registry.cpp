@@ -182,6 +182,7 @@ Result<DeviceSet> build_devices(const Registry& registry, const ConfigNode& prof
       if (!config.settings.is_map()) return fail(config.settings.error(Errc::parse_error, "settings must be a map"));
       for (const auto& key : config.settings.keys()) {
         auto node = config.settings.child(key);
+        if (!node) return fail(node.error());  // `key:` with no value
         auto text = node->as<std::string>();
         if (!text) return fail(text.error());
         auto spec = (*device)->spec(key);
@@ -196,6 +197,7 @@ Result<DeviceSet> build_devices(const Registry& registry, const ConfigNode& prof
       std::vector<SafeSetting> settings;
       for (const auto& key : safe->keys()) {
         auto node = safe->child(key);
+        if (!node) return fail(node.error());  // `key:` with no value
         auto text = node->as<std::string>();
         if (!text) return fail(text.error());
         auto spec = (*device)->spec(key);

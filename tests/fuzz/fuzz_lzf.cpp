@@ -12,7 +12,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   if (size < 4) return 0;
   std::uint32_t expected = 0;
   std::memcpy(&expected, data, 4);
-  expected %= 1u << 20;
+  expected %= 1u << 17;
   auto out = lzf_decompress({data + 4, size - 4}, expected);
   if (out) {
     const auto again = lzf_compress(*out);

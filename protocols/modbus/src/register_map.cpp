@@ -239,6 +239,7 @@ Result<RegisterMap> parse_register_map(const ConfigNode& root) {
   std::map<std::pair<Table, std::uint32_t>, std::vector<std::pair<std::string, std::optional<int>>>> used;
   for (const auto& key : devices->keys()) {
     auto node = devices->child(key);
+    if (!node) return fail(node.error());  // a key that is not a plain name (a list or a map as key)
     LITHOSCAN_TRY(node->check_keys({"kind", "description", "busy_bit", "registers", "objectives", "lines", "simulation"}));
     MappedDevice d;
     d.key = key;
@@ -263,6 +264,7 @@ Result<RegisterMap> parse_register_map(const ConfigNode& root) {
     if (!regs->is_map() || regs->size() == 0) return fail(regs->error(Errc::parse_error, "expected a map of registers"));
     for (const auto& rname : regs->keys()) {
       auto rnode = regs->child(rname);
+      if (!rnode) return fail(rnode.error());
       auto r = parse_register(rname, *rnode);
       if (!r) return fail(r.error());
       if (d.kind != "generic") {
