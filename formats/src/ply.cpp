@@ -107,6 +107,10 @@ bool is_color(const std::string& n, int& channel) {
   return false;
 }
 
+// A vertex index as a PLY file stores it (any numeric type): a whole number that fits uint32. A cast
+// of a negative or huge value was undefined (found by tests/fuzz, regressions/ply/).
+bool is_index(double v) { return v >= 0.0 && v < 4294967296.0 && v == std::floor(v); }
+
 }  // namespace
 
 Result<PlyData> read_ply(const std::filesystem::path& file) {
@@ -228,6 +232,7 @@ Result<PlyData> read_ply(const std::filesystem::path& file) {
           for (int j = 0; j < static_cast<int>(*count); ++j) {
             auto v = src.read(p.type);
             if (!v) return bad(fmt::format("{} {}: {}", e.name, k, v.error().message));
+            if (!is_index(*v)) return bad(fmt::format("{} {}: {} is not a vertex index", e.name, k, *v));
             poly.push_back(static_cast<std::uint32_t>(*v));
           }
           if (face && (p.name == "vertex_indices" || p.name == "vertex_index") && poly.size() >= 3) {
@@ -257,6 +262,9 @@ Result<PlyData> read_ply(const std::filesystem::path& file) {
             s[idx] = static_cast<float>(*v);
           }
         } else if (edge) {
+          if ((p.name == "vertex1" || p.name == "vertex2") && !is_index(*v)) {
+            return bad(fmt::format("{} {}: {} is not a vertex index", e.name, k, *v));
+          }
           if (p.name == "vertex1") poly.insert(poly.begin(), static_cast<std::uint32_t>(*v));
           if (p.name == "vertex2") poly.push_back(static_cast<std::uint32_t>(*v));
         }

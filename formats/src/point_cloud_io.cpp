@@ -561,6 +561,16 @@ Result<LoadedCloud> read_pcd(const std::filesystem::path& file) {
           if (e > 0) continue;  // multi-element fields keep their first element
           double v = 0;
           if (!parse_double(tokens[t], v)) return bad(line_no, fmt::format("'{}' is not a number", std::string(tokens[t])));
+          if (f.type != 'F') {
+            // An integer field's value must fit its type (a cast of -3 to U2, or of NaN, is undefined;
+            // found by tests/fuzz, regressions/pcd/).
+            const int bits = 8 * f.size;
+            const double lo = f.type == 'U' ? 0.0 : -std::ldexp(1.0, bits - 1);
+            const double hi = f.type == 'U' ? std::ldexp(1.0, bits) : std::ldexp(1.0, bits - 1);
+            if (!(v > lo - 1.0 && v < hi)) {
+              return bad(line_no, fmt::format("'{}' does not fit field '{}' ({} {})", std::string(tokens[t]), f.name, f.type, f.size));
+            }
+          }
           // Re-encode the value in the field's binary type so that one store() serves all encodings.
           if (f.type == 'F' && f.size == 4) { const float x = static_cast<float>(v); std::memcpy(buf, &x, 4); }
           else if (f.type == 'F') std::memcpy(buf, &v, 8);
