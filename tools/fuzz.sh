@@ -26,6 +26,13 @@ CC_FUZZ=${CC_FUZZ:-clang-16}
 ALL="tiff ome_xml ply pcd lzf xyz obj las e57 vlp16 apt modbus_map config_yaml json_api"
 HARNESSES=${FUZZ_HARNESSES:-$ALL}
 
+# Symbolised reports (function, file, line) when an llvm-symbolizer is installed.
+if [ -z "${ASAN_SYMBOLIZER_PATH:-}" ]; then
+  for s in llvm-symbolizer-16 llvm-symbolizer-14 llvm-symbolizer; do
+    if command -v "$s" >/dev/null 2>&1; then ASAN_SYMBOLIZER_PATH=$(command -v "$s"); export ASAN_SYMBOLIZER_PATH; break; fi
+  done
+fi
+
 run_one() {
   h=$1
   mkdir -p "build/fuzz/corpus/$h" "build/fuzz/artifacts/$h"

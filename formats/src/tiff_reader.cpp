@@ -284,12 +284,29 @@ Result<void> for_each_tiff_slice(const std::filesystem::path& file, std::uint32_
   const int sample_bits = info->pixel_type == PixelType::u8 ? 8 : 16;
   const auto significant_bits = static_cast<std::uint8_t>(
       info->ome && info->ome->significant_bits >= 1 && info->ome->significant_bits <= sample_bits ? info->ome->significant_bits : sample_bits);
-  const tmsize_t line_bytes = TIFFScanlineSize(t);
-  std::vector<std::uint8_t> line(static_cast<std::size_t>(std::max<tmsize_t>(line_bytes, 1)));
+  const std::size_t pixel_bytes = info->samples_per_pixel * bpp;  // one interleaved pixel
+  std::vector<std::uint8_t> line;
   for (std::uint32_t z = 0; z < info->slices; ++z) {
     const std::uint32_t page = channel + info->channels * z;
     if (!TIFFSetDirectory(t, static_cast<tdir_t>(page))) {
       return fail(Errc::parse_error, "{}: cannot reach page {} (truncated file?)", file.string(), page);
+    }
+    // The loops below read interleaved pixels: a page whose samples are stored as separate planes, or
+    // whose rows or tiles hold fewer bytes than that, is refused (an RGB page with PlanarConfiguration 2
+    // read past its row buffer; found by tests/fuzz, regressions/tiff/).
+    std::uint16_t planar = PLANARCONFIG_CONTIG;
+    TIFFGetFieldDefaulted(t, TIFFTAG_PLANARCONFIG, &planar);
+    if (info->samples_per_pixel > 1 && planar != PLANARCONFIG_CONTIG) {
+      return fail(Errc::not_supported, "{}: page {} stores its {} samples as separate planes (only interleaved pixels are supported)",
+                  file.string(), page, info->samples_per_pixel);
+    }
+    if (TIFFIsTiled(t) == 0) {
+      const tmsize_t line_bytes = TIFFScanlineSize(t);
+      if (line_bytes <= 0 || static_cast<std::size_t>(line_bytes) < pixel_bytes * info->width) {
+        return fail(Errc::corrupted_data, "{}: page {} has rows of {} bytes, {} pixels need {}", file.string(), page, line_bytes,
+                    info->width, pixel_bytes * info->width);
+      }
+      line.resize(static_cast<std::size_t>(line_bytes));
     }
     Frame f = Frame::allocate(info->width, info->height, info->pixel_type);
     f.channel = name;
@@ -306,7 +323,11 @@ Result<void> for_each_tiff_slice(const std::filesystem::path& file, std::uint32_
       std::uint32_t tw = 0, th = 0;
       TIFFGetField(t, TIFFTAG_TILEWIDTH, &tw);
       TIFFGetField(t, TIFFTAG_TILELENGTH, &th);
-      std::vector<std::uint8_t> tile(static_cast<std::size_t>(TIFFTileSize(t)));
+      const tmsize_t tile_bytes = TIFFTileSize(t);
+      if (tw == 0 || th == 0 || tile_bytes <= 0 || static_cast<std::uint64_t>(tile_bytes) < std::uint64_t{tw} * th * pixel_bytes) {
+        return fail(Errc::corrupted_data, "{}: page {} has {}x{} tiles of {} bytes", file.string(), page, tw, th, tile_bytes);
+      }
+      std::vector<std::uint8_t> tile(static_cast<std::size_t>(tile_bytes));
       const std::size_t spp = info->samples_per_pixel;
       for (std::uint32_t ty = 0; ty < info->height; ty += th) {
         for (std::uint32_t tx = 0; tx < info->width; tx += tw) {

@@ -3,7 +3,8 @@
 """Writes the fuzz harnesses' seed corpus, tests/fuzz/corpus/<harness>/, from the real files of
 tests/data and config/ (cropped or cut down so that the corpus stays small and the fuzzer fast), and,
 where the repository has no sample (VLP-16 packets, APT messages, OBJ), from the published formats.
-Run from anywhere: /usr/bin/python3 tests/fuzz/make_seeds.py. Deterministic; the output is committed."""
+Run from anywhere: /usr/bin/python3 tests/fuzz/make_seeds.py. Deterministic but for the UUID tifffile
+puts in its OME-XML; the output is committed."""
 import json
 import struct
 from pathlib import Path
@@ -72,7 +73,8 @@ def tiff_seeds():
     xml = project_ome_xml(12, 12, 3, 2, "uint16")
     pages = two.reshape(6, 12, 12)
     put("tiff", "ome_lithoscan_3z2c_u16.tif", tiff_bytes(pages, description=xml.encode(), metadata=None))
-    put("tiff", "plain_deflate_u8.tif", tiff_bytes(crop, compression="zlib", metadata=None))
+    put("tiff", "plain_deflate_u8.tif", tiff_bytes(crop, photometric="minisblack", compression="zlib", metadata=None))
+    # (without photometric, tifffile takes a first axis of 3 for separate RGB planes: regressions/tiff/)
     rgb = numpy.stack([crop[0], crop[1], crop[2]], axis=-1)
     put("tiff", "plain_rgb_u8.tif", tiff_bytes(rgb, photometric="rgb", metadata=None))
     put("tiff", "plain_float32.tif", tiff_bytes(crop[:2].astype(numpy.float32) / 255.0, metadata=None))
