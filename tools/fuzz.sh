@@ -39,8 +39,11 @@ run_one() {
   log="build/fuzz/$h.log"
   set -- "build/fuzz/corpus/$h" "tests/fuzz/corpus/$h"
   [ -d "tests/fuzz/regressions/$h" ] && set -- "$@" "tests/fuzz/regressions/$h"
+  timer=""
+  [ -x /usr/bin/time ] && timer="/usr/bin/time -f %U+%S -o build/fuzz/$h.cpu"
+  # shellcheck disable=SC2086
   ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
-    "build/fuzz/fuzz/fuzz_$h" -max_total_time="$FUZZ_SECONDS" -runs="$FUZZ_RUNS" -rss_limit_mb=2048 \
+    $timer "build/fuzz/fuzz/fuzz_$h" -max_total_time="$FUZZ_SECONDS" -runs="$FUZZ_RUNS" -rss_limit_mb=2048 \
     -malloc_limit_mb=2048 -timeout=10 -max_len=65536 -print_final_stats=1 \
     -artifact_prefix="build/fuzz/artifacts/$h/" "$@" >"$log" 2>&1 && rc=0 || rc=$?
   execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -1)
@@ -48,8 +51,9 @@ run_one() {
   last=$(grep -E '^#[0-9]+' "$log" | tail -1)
   cov=$(printf '%s\n' "$last" | sed -n 's/.* cov: \([0-9]*\) .*/\1/p')
   ft=$(printf '%s\n' "$last" | sed -n 's/.* ft: \([0-9]*\) .*/\1/p')
+  cpu=$( [ -f "build/fuzz/$h.cpu" ] && tail -n 1 "build/fuzz/$h.cpu" | awk -F+ '{printf "%.0f", $1 + $2}' )
   crashes=$(find "build/fuzz/artifacts/$h" -type f | wc -l)
-  line="$(date -u +%FT%TZ) $h: rc=$rc executions=${execs:-?} seconds=${secs:-?} cov=${cov:-?} ft=${ft:-?} artifacts=$crashes"
+  line="$(date -u +%FT%TZ) $h: rc=$rc executions=${execs:-?} seconds=${secs:-?} cpu_seconds=${cpu:-?} cov=${cov:-?} ft=${ft:-?} artifacts=$crashes"
   echo "$line" | tee -a build/fuzz/summary.txt
   return "$rc"
 }

@@ -113,7 +113,7 @@ Result<json> strict_object(const std::string& body, std::initializer_list<std::s
   json j;
   try {
     j = json::parse(body);
-  } catch (const json::parse_error& e) {
+  } catch (const json::exception& e) {  // parse_error, or out_of_range for a number like 1e999 (tests/fuzz)
     return fail(Errc::parse_error, "the body is not valid JSON: {}", e.what());
   }
   if (!j.is_object()) return fail(Errc::parse_error, "the body must be a JSON object, not {}", j.type_name());

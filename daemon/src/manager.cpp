@@ -324,6 +324,8 @@ ApiResult<json> RunManager::submit(std::string_view body, bool is_json) {
       parsed = json::parse(body.begin(), body.end());
     } catch (const json::parse_error& e) {
       return api_fail(Error{Errc::parse_error, fmt::format("the body is not valid JSON: {}", e.what())}, {{"byte", e.byte}});
+    } catch (const json::exception& e) {  // a number out of range (1e999) throws out_of_range, not parse_error
+      return api_fail(Error{Errc::parse_error, fmt::format("the body is not valid JSON: {}", e.what())});
     }
     if (!parsed.is_object()) return api_fail(Error{Errc::parse_error, "the body must be a JSON object (a plan)"});
   }

@@ -19,7 +19,9 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   nlohmann::json parsed;
   try {
     parsed = nlohmann::json::parse(text.begin(), text.end());
-  } catch (const nlohmann::json::parse_error&) {
+  } catch (const nlohmann::json::exception&) {
+    // As the daemon does (manager.cpp, api.cpp): a number out of range throws out_of_range, which the
+    // daemon once let through to a 500 (regressions/json_api/).
     return 0;
   }
   (void)PoreModel::load_json(fuzz::as_file(data, size));
