@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <bit>
+#include <charconv>
 #include <cmath>
 #include <cstring>
 #include <fstream>
@@ -149,8 +150,13 @@ Result<PlyData> read_ply(const std::filesystem::path& file) {
       out.comments.push_back(rest);
     } else if (word == "element") {
       Element e;
-      ls >> e.name >> e.count;
-      if (!ls) return bad(fmt::format("malformed element line '{}'", line));
+      std::string count;
+      ls >> e.name >> count;
+      // The count as digits only: ">> uint64" took "-1" for 2^64 - 1 (found by tests/fuzz).
+      const auto r = std::from_chars(count.data(), count.data() + count.size(), e.count);
+      if (!ls || count.empty() || r.ec != std::errc() || r.ptr != count.data() + count.size()) {
+        return bad(fmt::format("malformed element line '{}'", line));
+      }
       elements.push_back(e);
     } else if (word == "property") {
       if (elements.empty()) return bad("property before any element");
@@ -186,8 +192,24 @@ Result<PlyData> read_ply(const std::filesystem::path& file) {
       }
     }
   }
+  // Every item of an element takes at least one byte per property (binary: its size; ascii: a digit and
+  // a separator), so a count the rest of the file cannot hold is refused before anything is allocated;
+  // an element without properties holds nothing to read. A header claiming 2^64 - 1 such items spun for
+  // ever, and 2^31 vertices asked for 24 GB (found by tests/fuzz, regressions/ply/).
+  const std::uint64_t body_bytes = data.size() - std::min(body, data.size());
+  for (const auto& e : elements) {
+    std::uint64_t min_item = 0;
+    for (const auto& p : e.properties) {
+      min_item += enc == Encoding::ascii ? 2 : type_size(p.list ? p.count_type : p.type);
+    }
+    if (min_item > 0 && e.count > body_bytes / min_item + 1) {
+      return bad(fmt::format("element '{}' declares {} items; the {} bytes after the header hold at most {}", e.name, e.count,
+                             body_bytes, body_bytes / min_item + 1));
+    }
+  }
   Source src(data, body, enc);
   for (const auto& e : elements) {
+    if (e.properties.empty() && e.name != "vertex") continue;  // (a vertex element must have x, y, z: below)
     const bool vertex = e.name == "vertex";
     const bool face = e.name == "face";
     const bool edge = e.name == "edge";
