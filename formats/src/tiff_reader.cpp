@@ -3,6 +3,7 @@
 
 #include <tiffio.h>
 
+#include <algorithm>
 #include <charconv>
 #include <cmath>
 #include <cstring>
@@ -299,6 +300,28 @@ Result<void> for_each_tiff_slice(const std::filesystem::path& file, std::uint32_
     if (info->samples_per_pixel > 1 && planar != PLANARCONFIG_CONTIG) {
       return fail(Errc::not_supported, "{}: page {} stores its {} samples as separate planes (only interleaved pixels are supported)",
                   file.string(), page, info->samples_per_pixel);
+    }
+    // A page must store enough bytes for its pixels (uncompressed), or at least 1/4096 of them
+    // (compressed: deflate's best ratio is about 1:1000), so that a small file whose header claims a huge
+    // page is refused before the frame is allocated (such a file spent minutes in memset; tests/fuzz).
+    {
+      const bool tiled_page = TIFFIsTiled(t) != 0;
+      const std::uint32_t pieces = tiled_page ? TIFFNumberOfTiles(t) : TIFFNumberOfStrips(t);
+      std::uint64_t* counts = nullptr;
+      std::uint64_t stored = 0;
+      std::error_code size_ec;
+      const std::uint64_t file_bytes = std::filesystem::file_size(file, size_ec);
+      if (TIFFGetField(t, tiled_page ? TIFFTAG_TILEBYTECOUNTS : TIFFTAG_STRIPBYTECOUNTS, &counts) != 0 && counts != nullptr) {
+        for (std::uint32_t i = 0; i < pieces && stored < file_bytes; ++i) stored += std::min<std::uint64_t>(counts[i], file_bytes);
+      }
+      stored = std::min(stored, file_bytes);
+      std::uint16_t compression = COMPRESSION_NONE;
+      TIFFGetFieldDefaulted(t, TIFFTAG_COMPRESSION, &compression);
+      const std::uint64_t raw = std::uint64_t{info->width} * info->height * pixel_bytes;
+      if (compression == COMPRESSION_NONE ? stored < raw : stored < raw / 4096) {
+        return fail(Errc::corrupted_data, "{}: page {} stores {} bytes, too few for {}x{} pixels ({} bytes; truncated file?)",
+                    file.string(), page, stored, info->width, info->height, raw);
+      }
     }
     if (TIFFIsTiled(t) == 0) {
       const tmsize_t line_bytes = TIFFScanlineSize(t);
