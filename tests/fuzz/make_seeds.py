@@ -295,7 +295,21 @@ def apt_seeds():
 def config_seeds():
     for f in sorted((ROOT / "config").rglob("*.yaml")):
         put("config_yaml", f.relative_to(ROOT / "config").as_posix().replace("/", "_"), f.read_bytes())
-    put("modbus_map", "example-controller.yaml", (ROOT / "config" / "modbus" / "example-controller.yaml").read_bytes())
+    example = (ROOT / "config" / "modbus" / "example-controller.yaml").read_text()
+    put("modbus_map", "example-controller.yaml", example)
+    put("modbus_map", "example-controller-little.yaml", example.replace("word_order: big", "word_order: little"))
+    put("modbus_map", "generic-every-type.yaml",
+        "format: lithoscan-modbus-device\nname: every register type\nword_order: little\ndevices:\n"
+        "  heater:\n    kind: generic\n    registers:\n"
+        "      a: {table: holding, address: 0, type: u16, min: 0, max: 100}\n"
+        "      b: {table: holding, address: 1, type: s16, scale: 0.5, offset: -10}\n"
+        "      c: {table: holding, address: 2, type: u32}\n"
+        "      d: {table: input, address: 0, type: s32, scale: 0.001, unit: degC}\n"
+        "      e: {table: input, address: 2, type: f32}\n"
+        "      f: {table: holding, address: 4, type: bool, bit: 3}\n"
+        "      g: {table: coil, address: 0, access: r}\n"
+        "      h: {table: discrete, address: 1}\n"
+        "      i: {table: input, address: 4, type: u16, codes: {1: open, 2: short}}\n")
     for f in sorted((ROOT / "config" / "plans").glob("*.yaml")):
         put("json_api", f.stem + ".json", json.dumps(yaml.safe_load(f.read_text()), indent=1))
     put("json_api", "property_value.json", '{"value": 12.5}')
