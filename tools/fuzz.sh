@@ -84,6 +84,6 @@ if [ "$FUZZ_JOBS" -le 1 ]; then
   for h in $HARNESSES; do run_one "$h" || status=1; done
 else
   # shellcheck disable=SC2086
-  printf '%s\n' $HARNESSES | xargs -P "$FUZZ_JOBS" -I{} sh -c '"$0" --one {}' "$0" || status=1
+  printf '%s\n' $HARNESSES | xargs -P "$FUZZ_JOBS" -I{} sh -c '"$0" --one {}' "$here/tools/fuzz.sh" || status=1
 fi
 exit $status
