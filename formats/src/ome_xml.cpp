@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "lithoscan/formats/ome_xml.hpp"
 
+#include <algorithm>
 #include <charconv>
 #include <cstring>
 #include <ctime>
@@ -68,6 +69,13 @@ double to_um(double v, std::string_view unit) {
   if (unit == "m") return v * 1e6;
   if (unit == "Å") return v * 1e-4;
   return v;
+}
+
+// A count or index from an attribute as a whole number in [lo, hi]: NaN, negative and huge values
+// were cast to unsigned as they were (undefined; found by tests/fuzz, regressions/ome_xml/).
+std::uint32_t bounded_u32(double v, double lo, double hi) {
+  if (!(v >= lo)) return static_cast<std::uint32_t>(lo);
+  return static_cast<std::uint32_t>(std::min(v, hi));
 }
 
 std::optional<double> parse_double(const std::map<std::string, std::string>& a, const std::string& key) {
@@ -218,7 +226,7 @@ Result<OmeMetadata> parse_ome_xml(std::string_view xml) {
   if (auto v = parse_double(a, "PhysicalSizeZ")) m.voxel.z_um = to_um(*v, unit("PhysicalSizeZUnit"));
   else m.voxel.z_um = std::nan("");
   std::uint32_t size_c = 1;
-  if (auto v = parse_double(a, "SizeC")) size_c = static_cast<std::uint32_t>(std::max(1.0, *v));
+  if (auto v = parse_double(a, "SizeC")) size_c = bounded_u32(*v, 1.0, 4.0e9);
   std::size_t pos = pixels->second;
   while (auto ch = find_tag(xml, "Channel", pos)) {
     const auto ca = attributes(xml.substr(ch->first, ch->second - ch->first));
@@ -267,14 +275,14 @@ Result<OmeMetadata> parse_ome_xml(std::string_view xml) {
       for (auto& ch : m.objective_immersion) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
     }
   }
-  if (auto sb = parse_double(a, "SignificantBits")) m.significant_bits = static_cast<std::uint8_t>(*sb);
+  if (auto sb = parse_double(a, "SignificantBits")) m.significant_bits = static_cast<std::uint8_t>(bounded_u32(*sb, 0.0, 255.0));
   else m.significant_bits = m.pixel_type == PixelType::u8 ? 8 : 16;
   pos = pixels->second;
   while (auto plane = find_tag(xml, "Plane", pos)) {
     const auto pa = attributes(xml.substr(plane->first, plane->second - plane->first));
     OmePlane p;
-    p.the_z = static_cast<std::uint32_t>(parse_double(pa, "TheZ").value_or(0));
-    p.the_c = static_cast<std::uint32_t>(parse_double(pa, "TheC").value_or(0));
+    p.the_z = bounded_u32(parse_double(pa, "TheZ").value_or(0), 0.0, 4.0e9);
+    p.the_c = bounded_u32(parse_double(pa, "TheC").value_or(0), 0.0, 4.0e9);
     p.position_z_um = to_um(parse_double(pa, "PositionZ").value_or(0), pa.count("PositionZUnit") ? pa.at("PositionZUnit") : "");
     p.delta_t_s = parse_double(pa, "DeltaT").value_or(0);
     m.planes.push_back(p);
