@@ -226,7 +226,12 @@ Result<OmeMetadata> parse_ome_xml(std::string_view xml) {
   if (auto v = parse_double(a, "PhysicalSizeZ")) m.voxel.z_um = to_um(*v, unit("PhysicalSizeZUnit"));
   else m.voxel.z_um = std::nan("");
   std::uint32_t size_c = 1;
-  if (auto v = parse_double(a, "SizeC")) size_c = bounded_u32(*v, 1.0, 4.0e9);
+  if (auto v = parse_double(a, "SizeC")) {
+    // Every channel gets an entry (named or "channelN"): a SizeC of a billion spent seconds and
+    // gigabytes on names (found by tests/fuzz, regressions/ome_xml/).
+    if (*v > 65535.0) return fail(Errc::parse_error, "OME-XML Pixels SizeC {} is more than 65535 channels", *v);
+    size_c = bounded_u32(*v, 1.0, 65535.0);
+  }
   std::size_t pos = pixels->second;
   while (auto ch = find_tag(xml, "Channel", pos)) {
     const auto ca = attributes(xml.substr(ch->first, ch->second - ch->first));

@@ -1,0 +1,2 @@
+<?xml version="1.0" encoding="UTF-8"?>
+<OME xmlns="http://www.open-icroscopy.org/Schemas/e:0" Name="Image0"><Pixels ID="Pixels:0" DimensionOrder="XYCZT" Type="uint16" SizeX="12" SizeY="12" SizeC="99999999999999999999999999999999999999999999999999999999999999999999999999999999999999999999999999999999997" SizeZ="3" SizeT="1" PhysicalSize="http://www.openmicroscopy.org/Schemas/OME/2016-06" Creator="lithoscan 0.1.0"><Instrument ID="InightSourceSettings VD="LightSource:0"/></Chtions></OME>
