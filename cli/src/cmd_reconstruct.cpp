@@ -281,6 +281,13 @@ int run_reconstruct(const Options& o) {
   fmt::print("  mesh: {} vertices, {} faces; min angle {:.1f} deg, mean min angle {:.1f} deg, non-manifold edges {}\n",
              r["counts"]["vertices"].get<std::uint64_t>(), r["counts"]["faces"].get<std::uint64_t>(), q["min_angle_deg"].get<double>(),
              q["mean_min_angle_deg"].get<double>(), q["non_manifold_edges"].get<std::uint64_t>());
+  if (r["decimation"].is_object()) {
+    const auto& d = r["decimation"];
+    fmt::print("  decimated from {} faces to {} ({:.1f} %) within {:.4g} um ({} voxel): Hausdorff {:.4g} um, {:.2f} s\n",
+               d["faces_before"].get<std::uint64_t>(), d["faces_after"].get<std::uint64_t>(), 100.0 * d["face_ratio"].get<double>(),
+               d["tolerance_um"].get<double>(), d["tolerance_voxels"].get<double>(), d["hausdorff_um"]["symmetric_max"].get<double>(),
+               d["seconds"].get<double>());
+  }
   if (r["holes"].is_object()) {
     const auto& h = r["holes"];
     fmt::print("  holes: {} before, {} after repair ({} left open as too large; {} boundary loops are cuts by the imaged volume)\n",

@@ -40,3 +40,8 @@ lithoscan_test(traces_unit_tests LABEL unit
 lithoscan_test(sets_unit_tests LABEL unit
   SOURCES test_sets.cpp
   DEPS lithoscan::processing_sets_core)
+
+# Bounded quadric edge collapse and the vertex Hausdorff distance (issue 23) on marching-cubes shapes.
+lithoscan_test(decimate_unit_tests LABEL unit
+  SOURCES test_decimate.cpp
+  DEPS lithoscan::processing_mesh)

@@ -20,6 +20,7 @@
 #include "lithoscan/models/pore_model.hpp"
 #include "lithoscan/processing/confocal.hpp"
 #include "lithoscan/processing/marching_cubes.hpp"
+#include "lithoscan/processing/mesh/decimate.hpp"
 
 namespace lithoscan::processing::confocal {
 namespace {
@@ -87,6 +88,8 @@ nlohmann::json ReconstructParams::to_json() const {
       j["optimization"] = {{"target_edge_um", remesh_edge_um}, {"iterations", remesh_iterations}};
     }
   }
+  j["decimate"] = decimate;
+  if (decimate) j["decimation_tolerance_voxels"] = decimate_tolerance_voxels;
   j["texture"] = texture;
   j["texture_offset_voxels"] = texture_offset_voxels;
   if (truth) j["truth"] = truth->string();
@@ -580,6 +583,31 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     }
   }
 
+  // Decimation (issue 23): the mesh sized by its information, within the tolerance of the full resolution.
+  // The symmetric vertex Hausdorff distance to the full-resolution mesh is measured on a second thread
+  // while the normals and the texture are computed (it reads only faces and vertices), like the quality.
+  const std::size_t full_faces = mesh.faces.size();
+  nlohmann::json decimation_json = nullptr;
+  std::future<mesh::HausdorffReport> hausdorff_task;
+  std::shared_ptr<const TriangleMesh> full_mesh;
+  if (params_.decimate && !mesh.faces.empty()) {
+    report_progress("decimation", 0.0);
+    t = Clock::now();
+    topology.reset();
+    full_mesh = std::make_shared<const TriangleMesh>(mesh);
+    const double voxel_min = std::min({s.voxel.x_um, s.voxel.y_um, s.voxel.z_um});
+    mesh::DecimateParams dp;
+    dp.tolerance = params_.decimate_tolerance_voxels * voxel_min;
+    const auto dr = mesh::decimate(mesh, dp);
+    decimation_json = dr.to_json();
+    decimation_json["tolerance_voxels"] = params_.decimate_tolerance_voxels;
+    decimation_json["tolerance_um"] = dp.tolerance;
+    decimation_json["unit"] = "um (tolerance, bound_max)";
+    topology = std::make_unique<mesh::Topology>(mesh);
+    stage("decimation", since(t), {{"method", "bounded quadric edge collapse (processing/mesh/decimate.hpp)"}, {"result", decimation_json}});
+    hausdorff_task = std::async(std::launch::async, [&mesh, full_mesh] { return mesh::hausdorff(*full_mesh, mesh); });
+  }
+
   // The quality figures only read the faces and vertices: they are measured on a second thread while the
   // normals and the texture (other members of the mesh) are computed.
   report_progress("quality", 0.0);
@@ -642,6 +670,15 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   // The connectivity (and the memory it holds) is released before the files are written.
   const auto [quality, quality_s] = quality_task.get();
   stage("quality", quality_s, {{"beside", "normals and texture"}});
+  if (hausdorff_task.valid()) {
+    const auto h = hausdorff_task.get();
+    full_mesh.reset();
+    decimation_json["hausdorff_um"] = h.to_json();
+    if (h.symmetric() > decimation_json["tolerance_um"].get<double>() * (1.0 + 1e-9)) {
+      warnings.push_back(fmt::format("the decimated mesh is {:.4g} um from the full resolution, above the tolerance {:.4g} um", h.symmetric(),
+                                     decimation_json["tolerance_um"].get<double>()));
+    }
+  }
   if (mesh.faces.empty()) {
     std::string why;
     const auto seg = s.segmenter->summary();
@@ -754,7 +791,9 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
                     {"surface_queue", {{"capacity", s.mesh_jobs.counters().capacity}, {"high_water", s.mesh_jobs.counters().high_water}}},
                     {"finish_s", finish_s},
                     {"finish_parts", after_last}};
-  r["counts"] = {{"points", points}, {"vertices", mesh.vertices.size()}, {"faces", mesh.faces.size()}};
+  r["counts"] = {{"points", points}, {"vertices", mesh.vertices.size()}, {"faces", mesh.faces.size()},
+                 {"full_resolution_faces", full_faces}, {"decimated_faces", decimation_json.is_object() ? nlohmann::json(mesh.faces.size()) : nlohmann::json(nullptr)}};
+  r["decimation"] = decimation_json;
   r["holes"] = holes_json;
   r["quality"] = quality.to_json();
   r["segmentation"] = s.segmenter->summary();

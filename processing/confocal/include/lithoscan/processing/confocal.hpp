@@ -86,6 +86,10 @@ struct ReconstructParams {
   mesh::OptimizeParams optimize_params{};
   double remesh_edge_um = 0.0;           // isotropic remeshing target; 0: the mesh's mean edge length
   int remesh_iterations = 3;
+  // Decimation after the optimisation (issue 23): bounded quadric edge collapse, every vertex of either
+  // mesh within this many voxels (the smallest voxel side) of the other's surface; off: the full resolution.
+  bool decimate = true;
+  double decimate_tolerance_voxels = 0.1;
   bool texture = true;
   double texture_offset_voxels = 1.0;    // colour sampled this far out of the pore, along the normal
   bool preview = true;

@@ -1,0 +1,686 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Quadric edge collapse under a hard vertex Hausdorff bound, and the measurement of that distance
+// (decimate.hpp says what is guaranteed and cites the methods).
+#include "lithoscan/processing/mesh/decimate.hpp"
+
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <vector>
+
+#include <Eigen/Dense>
+
+#include "lithoscan/core/parallel.hpp"
+#include "lithoscan/processing/mesh.hpp"
+
+namespace lithoscan::processing::mesh {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using Vec = Eigen::Vector3d;
+constexpr std::uint32_t kNone = std::numeric_limits<std::uint32_t>::max();
+constexpr float kInf = std::numeric_limits<float>::infinity();
+
+// A symmetric 4 x 4 quadric: xx xy xz xw yy yz yw zz zw ww.
+struct Quadric {
+  std::array<double, 10> q{};
+  static Quadric plane(const Vec& n, double d) {
+    Quadric r;
+    r.q = {n.x() * n.x(), n.x() * n.y(), n.x() * n.z(), n.x() * d, n.y() * n.y(), n.y() * n.z(), n.y() * d, n.z() * n.z(), n.z() * d, d * d};
+    return r;
+  }
+  Quadric& operator+=(const Quadric& o) {
+    for (std::size_t i = 0; i < 10; ++i) q[i] += o.q[i];
+    return *this;
+  }
+  [[nodiscard]] double error(const Vec& p) const {
+    const double x = p.x(), y = p.y(), z = p.z();
+    return q[0] * x * x + 2 * q[1] * x * y + 2 * q[2] * x * z + 2 * q[3] * x + q[4] * y * y + 2 * q[5] * y * z + 2 * q[6] * y +
+           q[7] * z * z + 2 * q[8] * z + q[9];
+  }
+  // The minimiser, when the 3 x 3 part is well conditioned.
+  [[nodiscard]] bool optimum(Vec& out) const {
+    Eigen::Matrix3d a;
+    a << q[0], q[1], q[2], q[1], q[4], q[5], q[2], q[5], q[7];
+    const double scale = (q[0] + q[4] + q[7]) / 3.0;
+    const double det = a.determinant();
+    if (!(scale > 0) || std::abs(det) < 1e-3 * scale * scale * scale) return false;
+    out = a.inverse() * Vec(-q[3], -q[6], -q[8]);
+    return out.allFinite();
+  }
+};
+
+double compactness(const Vec& a, const Vec& b, const Vec& c) {
+  const double l2 = (b - a).squaredNorm() + (c - b).squaredNorm() + (a - c).squaredNorm();
+  if (!(l2 > 0)) return 0.0;
+  return 2.0 * std::sqrt(3.0) * (b - a).cross(c - a).norm() / l2;  // 4 sqrt(3) area / sum l^2
+}
+
+// A uniform grid of triangles for nearest-surface queries.
+class TriangleGrid {
+ public:
+  TriangleGrid(const std::vector<Vec>& v, const std::vector<Face>& f) : v_(v), f_(f) {
+    Eigen::AlignedBox3d box;
+    double edge_sum = 0.0;
+    std::size_t edges = 0;
+    for (const auto& t : f) {
+      for (int k = 0; k < 3; ++k) {
+        box.extend(v[t[k]]);
+        edge_sum += (v[t[k]] - v[t[(k + 1) % 3]]).norm();
+        ++edges;
+      }
+    }
+    if (f.empty()) box.extend(Vec::Zero());
+    lo_ = box.min();
+    const Vec ext = box.max() - box.min();
+    cell_ = std::max(2.0 * (edges ? edge_sum / static_cast<double>(edges) : 1.0), 1e-9);
+    // Keep the cell count to a few per face (and at most 2^26).
+    const double max_cells = std::clamp(4.0 * static_cast<double>(f.size()), 1.0, 67108864.0);
+    while ((ext.x() / cell_ + 1) * (ext.y() / cell_ + 1) * (ext.z() / cell_ + 1) > max_cells) cell_ *= 1.25;
+    for (int k = 0; k < 3; ++k) dims_[k] = static_cast<int>(ext[k] / cell_) + 1;
+    const std::size_t cells = static_cast<std::size_t>(dims_[0]) * dims_[1] * dims_[2];
+    offsets_.assign(cells + 1, 0);
+    auto cell_range = [&](const Face& t, std::array<int, 3>& c0, std::array<int, 3>& c1) {
+      Eigen::AlignedBox3d tb;
+      for (auto i : t) tb.extend(v[i]);
+      c0 = cell_of(tb.min());
+      c1 = cell_of(tb.max());
+    };
+    for (const auto& t : f) {
+      std::array<int, 3> c0{}, c1{};
+      cell_range(t, c0, c1);
+      for (int z = c0[2]; z <= c1[2]; ++z)
+        for (int y = c0[1]; y <= c1[1]; ++y)
+          for (int x = c0[0]; x <= c1[0]; ++x) ++offsets_[index(x, y, z) + 1];
+    }
+    for (std::size_t i = 0; i < cells; ++i) offsets_[i + 1] += offsets_[i];
+    items_.resize(offsets_[cells]);
+    std::vector<std::uint32_t> fill(offsets_.begin(), offsets_.end() - 1);
+    for (std::size_t fi = 0; fi < f.size(); ++fi) {
+      std::array<int, 3> c0{}, c1{};
+      cell_range(f[fi], c0, c1);
+      for (int z = c0[2]; z <= c1[2]; ++z)
+        for (int y = c0[1]; y <= c1[1]; ++y)
+          for (int x = c0[0]; x <= c1[0]; ++x) items_[fill[index(x, y, z)]++] = static_cast<std::uint32_t>(fi);
+    }
+  }
+
+  // The squared distance from p to the nearest triangle (infinity for none).
+  [[nodiscard]] double nearest2(const Vec& p) const {
+    double best = std::numeric_limits<double>::infinity();
+    if (f_.empty()) return best;
+    const auto c = cell_of(p);
+    const int rmax = std::max({dims_[0], dims_[1], dims_[2]});
+    for (int r = 0; r <= rmax; ++r) {
+      for (int z = c[2] - r; z <= c[2] + r; ++z) {
+        if (z < 0 || z >= dims_[2]) continue;
+        for (int y = c[1] - r; y <= c[1] + r; ++y) {
+          if (y < 0 || y >= dims_[1]) continue;
+          const bool shell_yz = std::abs(z - c[2]) == r || std::abs(y - c[1]) == r;
+          for (int x = c[0] - r; x <= c[0] + r; x += (shell_yz || r == 0) ? 1 : 2 * r) {
+            if (x < 0 || x >= dims_[0]) continue;
+            const std::size_t i = index(x, y, z);
+            for (std::uint32_t k = offsets_[i]; k < offsets_[i + 1]; ++k) {
+              const Face& t = f_[items_[k]];
+              best = std::min(best, point_triangle_distance2(p, v_[t[0]], v_[t[1]], v_[t[2]]));
+            }
+          }
+        }
+      }
+      // Everything not yet seen is at least r cells away (p lies in the centre cell, clamped inside).
+      const double reach = static_cast<double>(r) * cell_;
+      if (best <= reach * reach) break;
+    }
+    return best;
+  }
+
+ private:
+  [[nodiscard]] std::array<int, 3> cell_of(const Vec& p) const {
+    std::array<int, 3> c{};
+    for (int k = 0; k < 3; ++k) c[k] = std::clamp(static_cast<int>(std::floor((p[k] - lo_[k]) / cell_)), 0, dims_[k] - 1);
+    return c;
+  }
+  [[nodiscard]] std::size_t index(int x, int y, int z) const {
+    return (static_cast<std::size_t>(z) * dims_[1] + y) * dims_[0] + x;
+  }
+  const std::vector<Vec>& v_;
+  const std::vector<Face>& f_;
+  Vec lo_ = Vec::Zero();
+  double cell_ = 1.0;
+  std::array<int, 3> dims_{1, 1, 1};
+  std::vector<std::uint32_t> offsets_, items_;
+};
+
+// The one-sided part of hausdorff(): the largest and mean distance of the used vertices of `from` to `to`.
+std::pair<double, double> one_side(const TriangleMesh& from, const TriangleGrid& to) {
+  std::vector<std::uint8_t> used(from.vertices.size(), 0);
+  for (const auto& t : from.faces) used[t[0]] = used[t[1]] = used[t[2]] = 1;
+  std::vector<double> d2(from.vertices.size(), 0.0);
+  parallel_for(0, from.vertices.size(), [&](std::size_t i) {
+    if (used[i]) d2[i] = to.nearest2(from.vertices[i]);
+  });
+  double mx = 0.0, sum = 0.0;
+  std::size_t n = 0;
+  for (std::size_t i = 0; i < d2.size(); ++i) {
+    if (!used[i]) continue;
+    const double d = std::sqrt(d2[i]);
+    mx = std::max(mx, d);
+    sum += d;
+    ++n;
+  }
+  return {mx, n ? sum / static_cast<double>(n) : 0.0};
+}
+
+// The decimation's state: flat arrays over the vertices and faces of the input.
+class Decimator {
+ public:
+  Decimator(TriangleMesh& m, const DecimateParams& p)
+      : p_(p), orig_v_(m.vertices), orig_f_(m.faces), orig_vf_(m.vertices.size(), orig_f_), pos_(m.vertices), faces_(m.faces) {
+    tol2_ = p.tolerance * p.tolerance;
+    cos_turn_ = std::cos(p.max_normal_turn_deg * 3.14159265358979323846 / 180.0);
+  }
+
+  DecimateReport run() {
+    DecimateReport rep;
+    const auto t0 = Clock::now();
+    const std::size_t nv = pos_.size(), nf = faces_.size();
+    rep.faces_before = nf;
+    rep.tolerance = p_.tolerance;
+    dead_.assign(nf, 0);
+    std::size_t live = nf;
+    // Adjacency (per vertex a run of `refs_`, stale entries of dead faces skipped), locks, quadrics.
+    vstart_.resize(nv);
+    vcount_.resize(nv);
+    refs_.assign(orig_vf_.faces.begin(), orig_vf_.faces.end());
+    for (std::size_t v = 0; v < nv; ++v) {
+      vstart_[v] = orig_vf_.offsets[v];
+      vcount_[v] = orig_vf_.offsets[v + 1] - orig_vf_.offsets[v];
+    }
+    initial_refs_ = refs_.size();
+    lock_vertices(rep);
+    std::uint64_t used_vertices = 0;
+    quadric_.assign(nv, Quadric{});
+    for (std::size_t f = 0; f < nf; ++f) {
+      const auto& t = faces_[f];
+      const Vec n = (pos_[t[1]] - pos_[t[0]]).cross(pos_[t[2]] - pos_[t[0]]);
+      const double len = n.norm();
+      if (!(len > 0)) continue;
+      const Vec u = n / len;
+      const Quadric q = Quadric::plane(u, -u.dot(pos_[t[0]]));
+      for (auto v : t) quadric_[v] += q;
+    }
+    // Every original vertex is assigned to one face around it, at distance 0.
+    head_.assign(nf, kNone);
+    next_.assign(nv, kNone);
+    for (std::size_t v = 0; v < nv; ++v) {
+      if (vcount_[v] == 0) continue;
+      ++used_vertices;
+      const std::uint32_t f = refs_[vstart_[v]];
+      next_[v] = head_[f];
+      head_[f] = static_cast<std::uint32_t>(v);
+    }
+    rep.vertices_before = used_vertices;
+    stamp_.assign(nv, 1);
+    touched_.assign(nv, 0);
+    rejected_.assign(3 * nf, 0);
+    cost_.resize(3 * nf);
+    parallel_for(0, nf, [&](std::size_t f) { face_costs(static_cast<std::uint32_t>(f)); });
+
+    // Passes under a rising threshold (in squared mesh units against the bound), then at no threshold
+    // until a pass removes almost nothing.
+    const double base = tol2_;
+    const std::array<double, 9> steps{1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 0.05, 0.2, 1.0, 4.0};
+    std::uint32_t pass = 0;
+    for (int it = 0; it < p_.max_passes; ++it) {
+      const bool open = static_cast<std::size_t>(it) >= steps.size();
+      const double thr = open ? std::numeric_limits<double>::infinity() : base * steps[static_cast<std::size_t>(it)];
+      ++pass;
+      std::size_t done = 0;
+      for (std::uint32_t f = 0; f < nf; ++f) {
+        if (dead_[f]) continue;
+        if (p_.target_faces > 0 && live <= p_.target_faces) break;
+        for (int k = 0; k < 3; ++k) {
+          if (dead_[f]) break;
+          if (!(static_cast<double>(cost_[3 * f + k]) <= thr)) continue;
+          const std::uint32_t a = faces_[f][k], b = faces_[f][(k + 1) % 3];
+          if (touched_[a] == pass || touched_[b] == pass) continue;
+          if (rejected_[3 * f + k] == stamp_[a] + stamp_[b]) continue;
+          if (collapse(a, b, pass, rep)) {
+            live -= 2;
+            ++done;
+          } else if (!dead_[f]) {
+            rejected_[3 * f + k] = stamp_[a] + stamp_[b];
+          }
+        }
+      }
+      rep.passes = pass;
+      rep.collapses += done;
+      if (p_.target_faces > 0 && live <= p_.target_faces) break;
+      if (open && static_cast<double>(done) < 1e-3 * static_cast<double>(live)) break;
+      if (refs_.size() > 3 * initial_refs_) compact_refs();
+    }
+
+    // The result: live faces, used vertices.
+    std::vector<Face> out;
+    out.reserve(live);
+    for (std::size_t f = 0; f < nf; ++f) {
+      if (!dead_[f]) out.push_back(faces_[f]);
+    }
+    result_faces_ = std::move(out);
+    rep.faces_after = result_faces_.size();
+    rep.bound_max = std::sqrt(bound_max2_);
+    rep.seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+    return rep;
+  }
+
+  void write(TriangleMesh& m, DecimateReport& rep) {
+    m.vertices = std::move(pos_);
+    m.faces = std::move(result_faces_);
+    m.normals.clear();
+    m.colors.clear();
+    m.scalars.clear();
+    remove_unreferenced_vertices(m);
+    rep.vertices_after = m.vertices.size();
+  }
+
+ private:
+  // Vertices on a boundary or non-manifold edge, and those with more than one fan of faces.
+  void lock_vertices(DecimateReport& rep) {
+    const Topology topo(pos_.size(), faces_);
+    locked_.assign(pos_.size(), 0);
+    std::vector<std::uint32_t> ring;
+    for (std::size_t v = 0; v < pos_.size(); ++v) {
+      if (topo.on_boundary[v]) {
+        locked_[v] = 1;
+        continue;
+      }
+      // Walk the fan from the first face: every face must be reached (else a bow-tie).
+      const auto fs = topo.vf.of(v);
+      if (fs.size() < 3) {
+        if (!fs.empty()) locked_[v] = 1;
+        continue;
+      }
+      std::size_t reached = 1;
+      std::uint32_t cur = fs[0];
+      // The vertex after v in the current face: the next face has the edge (v, w) the other way.
+      auto after = [&](std::uint32_t f) {
+        const auto& t = faces_[f];
+        for (int k = 0; k < 3; ++k) {
+          if (t[k] == v) return t[(k + 1) % 3];
+        }
+        return kNone;
+      };
+      auto before = [&](std::uint32_t f) {
+        const auto& t = faces_[f];
+        for (int k = 0; k < 3; ++k) {
+          if (t[k] == v) return t[(k + 2) % 3];
+        }
+        return kNone;
+      };
+      while (reached <= fs.size()) {
+        const std::uint32_t w = after(cur);
+        std::uint32_t nxt = kNone;
+        for (auto g : fs) {
+          if (g != cur && before(g) == w) {
+            nxt = g;
+            break;
+          }
+        }
+        if (nxt == kNone || nxt == fs[0]) break;
+        cur = nxt;
+        ++reached;
+      }
+      if (reached != fs.size()) locked_[v] = 1;
+    }
+    for (auto l : locked_) rep.locked_vertices += l;
+  }
+
+  void compact_refs() {
+    std::vector<std::uint32_t> fresh;
+    fresh.reserve(initial_refs_);
+    for (std::size_t v = 0; v < pos_.size(); ++v) {
+      const std::uint32_t s = static_cast<std::uint32_t>(fresh.size());
+      for (std::uint32_t i = 0; i < vcount_[v]; ++i) {
+        const std::uint32_t f = refs_[vstart_[v] + i];
+        if (!dead_[f]) fresh.push_back(f);
+      }
+      vstart_[v] = s;
+      vcount_[v] = static_cast<std::uint32_t>(fresh.size()) - s;
+    }
+    refs_ = std::move(fresh);
+  }
+
+  // Where (a, b) would go and at what cost: the survivor's position when one end is locked.
+  float edge_cost(std::uint32_t a, std::uint32_t b, Vec* where = nullptr) const {
+    if (locked_[a] && locked_[b]) return kInf;
+    Quadric q = quadric_[a];
+    q += quadric_[b];
+    Vec p;
+    if (locked_[a] || locked_[b]) {
+      p = locked_[a] ? pos_[a] : pos_[b];
+    } else {
+      const Vec mid = 0.5 * (pos_[a] + pos_[b]);
+      Vec opt;
+      if (q.optimum(opt) && (opt - mid).squaredNorm() <= (pos_[a] - pos_[b]).squaredNorm()) {
+        p = opt;
+      } else {
+        const double ea = q.error(pos_[a]), eb = q.error(pos_[b]), em = q.error(mid);
+        p = ea <= eb && ea <= em ? pos_[a] : (eb <= em ? pos_[b] : mid);
+      }
+    }
+    if (where) *where = p;
+    return static_cast<float>(std::max(0.0, q.error(p)));
+  }
+
+  void face_costs(std::uint32_t f) {
+    const auto& t = faces_[f];
+    for (int k = 0; k < 3; ++k) cost_[3 * f + k] = edge_cost(t[k], t[(k + 1) % 3]);
+  }
+
+  // The live faces of v.
+  void fan(std::uint32_t v, std::vector<std::uint32_t>& out) const {
+    out.clear();
+    for (std::uint32_t i = 0; i < vcount_[v]; ++i) {
+      const std::uint32_t f = refs_[vstart_[v] + i];
+      if (!dead_[f]) out.push_back(f);
+    }
+  }
+
+  bool collapse(std::uint32_t a, std::uint32_t b, std::uint32_t pass, DecimateReport& rep) {
+    if (locked_[a] && locked_[b]) return false;
+    fan(a, fa_);
+    fan(b, fb_);
+    // The two faces of the edge, and their opposite vertices.
+    std::array<std::uint32_t, 2> shared{kNone, kNone}, opposite{kNone, kNone};
+    int ns = 0;
+    for (auto f : fa_) {
+      const auto& t = faces_[f];
+      if (t[0] == b || t[1] == b || t[2] == b) {
+        if (ns == 2) return ++rep.refused_link, false;
+        shared[ns] = f;
+        opposite[ns] = t[0] != a && t[0] != b ? t[0] : (t[1] != a && t[1] != b ? t[1] : t[2]);
+        ++ns;
+      }
+    }
+    if (ns != 2 || opposite[0] == opposite[1]) return ++rep.refused_link, false;
+    // Link condition: the common neighbours of a and b are the two opposite vertices only.
+    ring_a_.clear();
+    ring_b_.clear();
+    for (auto f : fa_) {
+      for (auto w : faces_[f]) {
+        if (w != a && w != b) ring_a_.push_back(w);
+      }
+    }
+    for (auto f : fb_) {
+      for (auto w : faces_[f]) {
+        if (w != a && w != b) ring_b_.push_back(w);
+      }
+    }
+    std::sort(ring_a_.begin(), ring_a_.end());
+    ring_a_.erase(std::unique(ring_a_.begin(), ring_a_.end()), ring_a_.end());
+    std::sort(ring_b_.begin(), ring_b_.end());
+    ring_b_.erase(std::unique(ring_b_.begin(), ring_b_.end()), ring_b_.end());
+    std::size_t common = 0;
+    for (std::size_t i = 0, j = 0; i < ring_a_.size() && j < ring_b_.size();) {
+      if (ring_a_[i] < ring_b_[j]) {
+        ++i;
+      } else if (ring_b_[j] < ring_a_[i]) {
+        ++j;
+      } else {
+        if (ring_a_[i] != opposite[0] && ring_a_[i] != opposite[1]) return ++rep.refused_link, false;
+        ++common;
+        ++i;
+        ++j;
+      }
+    }
+    if (common != 2) return ++rep.refused_link, false;
+    // Valences: the new vertex keeps at least 3 neighbours, the opposite vertices too after losing one.
+    if (ring_a_.size() + ring_b_.size() - 2 < 3) return ++rep.refused_link, false;
+    for (auto o : opposite) {
+      std::size_t n = 0;
+      for (std::uint32_t i = 0; i < vcount_[o]; ++i) n += dead_[refs_[vstart_[o] + i]] ? 0 : 1;
+      if (n <= 3) return ++rep.refused_link, false;
+    }
+    // The survivor and its place: a locked end stays; otherwise the quadric's optimum, then the cheaper end.
+    std::uint32_t keep = a, gone = b;
+    if (locked_[b]) std::swap(keep, gone);
+    Vec p;
+    edge_cost(a, b, &p);
+    std::array<Vec, 2> tries{p, p};
+    int ntries = 1;
+    if (!locked_[a] && !locked_[b] && p != pos_[a] && p != pos_[b]) {
+      Quadric q = quadric_[a];
+      q += quadric_[b];
+      tries[1] = q.error(pos_[a]) <= q.error(pos_[b]) ? pos_[a] : pos_[b];
+      ntries = 2;
+    }
+    int why = 0;
+    for (int t = 0; t < ntries; ++t) {
+      why = acceptable(a, b, shared, tries[static_cast<std::size_t>(t)]);
+      if (why == 0) {
+        apply(keep, gone, shared, tries[static_cast<std::size_t>(t)], pass);
+        return true;
+      }
+    }
+    if (why == 1) {
+      ++rep.refused_fold;
+    } else {
+      ++rep.refused_bound;
+    }
+    return false;
+  }
+
+  // 0: the collapse of (a, b) to p passes; 1: a face folds or becomes a needle; 2: the bound.
+  int acceptable(std::uint32_t a, std::uint32_t b, const std::array<std::uint32_t, 2>& shared, const Vec& p) {
+    // Folds and needles, on the faces that stay.
+    new_faces_.clear();
+    new_ids_.clear();
+    for (int side = 0; side < 2; ++side) {
+      const auto& fs = side == 0 ? fa_ : fb_;
+      const std::uint32_t moved = side == 0 ? a : b;
+      for (auto f : fs) {
+        if (f == shared[0] || f == shared[1]) continue;
+        const auto& t = faces_[f];
+        std::array<Vec, 3> before{pos_[t[0]], pos_[t[1]], pos_[t[2]]}, after = before;
+        for (int k = 0; k < 3; ++k) {
+          if (t[k] == moved) after[static_cast<std::size_t>(k)] = p;
+        }
+        const Vec n0 = (before[1] - before[0]).cross(before[2] - before[0]);
+        const Vec n1 = (after[1] - after[0]).cross(after[2] - after[0]);
+        const double l0 = n0.norm(), l1 = n1.norm();
+        if (!(l1 > 0)) return 1;
+        if (l0 > 0 && n0.dot(n1) < cos_turn_ * l0 * l1) return 1;
+        const double c1 = compactness(after[0], after[1], after[2]);
+        if (c1 < p_.min_compactness && c1 < compactness(before[0], before[1], before[2])) return 1;
+        new_faces_.push_back({after[0], after[1], after[2]});
+        new_ids_.push_back(f);
+      }
+    }
+    // The new vertex against the original surface (not needed where it is an end: vertices never move
+    // otherwise, and each was within the bound where it is).
+    if (p != pos_[a] && p != pos_[b]) {
+      if (!near_original(p, a, b)) return 2;
+    }
+    // The original vertices assigned around a and b against the new faces.
+    best_.clear();
+    for (int side = 0; side < 2; ++side) {
+      for (auto f : side == 0 ? fa_ : fb_) {
+        if (side == 1 && (f == shared[0] || f == shared[1])) continue;  // already in a's fan
+        for (std::uint32_t ov = head_[f]; ov != kNone; ov = next_[ov]) {
+          double bd = std::numeric_limits<double>::infinity();
+          std::uint32_t bf = kNone;
+          for (std::size_t i = 0; i < new_faces_.size(); ++i) {
+            const auto& nf = new_faces_[i];
+            const double d = point_triangle_distance2(orig_v_[ov], nf[0], nf[1], nf[2]);
+            if (d < bd) {
+              bd = d;
+              bf = new_ids_[i];
+            }
+          }
+          if (!(bd <= tol2_)) return 2;
+          best_.push_back({ov, bf, bd});
+        }
+      }
+    }
+    return 0;
+  }
+
+  // Whether p is within the bound of the original faces around the original vertices a, b and those
+  // assigned around them (a conservative test: a subset of the original surface).
+  bool near_original(const Vec& p, std::uint32_t a, std::uint32_t b) const {
+    auto within = [&](std::uint32_t ov) {
+      for (auto f : orig_vf_.of(ov)) {
+        const auto& t = orig_f_[f];
+        if (point_triangle_distance2(p, orig_v_[t[0]], orig_v_[t[1]], orig_v_[t[2]]) <= tol2_) return true;
+      }
+      return false;
+    };
+    if (within(a) || within(b)) return true;
+    for (int side = 0; side < 2; ++side) {
+      for (auto f : side == 0 ? fa_ : fb_) {
+        for (std::uint32_t ov = head_[f]; ov != kNone; ov = next_[ov]) {
+          if (ov != a && ov != b && within(ov)) return true;
+        }
+      }
+    }
+    return false;
+  }
+
+  void apply(std::uint32_t keep, std::uint32_t gone, const std::array<std::uint32_t, 2>& shared, const Vec& p, std::uint32_t pass) {
+    pos_[keep] = p;
+    quadric_[keep] += quadric_[gone];
+    dead_[shared[0]] = dead_[shared[1]] = 1;
+    // The faces around the two, and the original vertices reassigned to the nearest of them.
+    const std::uint32_t start = static_cast<std::uint32_t>(refs_.size());
+    for (int side = 0; side < 2; ++side) {
+      for (auto f : side == 0 ? fa_ : fb_) {
+        head_[f] = kNone;
+        if (dead_[f]) continue;
+        auto& t = faces_[f];
+        for (auto& w : t) {
+          if (w == gone) w = keep;
+        }
+        refs_.push_back(f);
+      }
+    }
+    for (const auto& e : best_) {
+      next_[e.ov] = head_[e.face];
+      head_[e.face] = e.ov;
+      bound_max2_ = std::max(bound_max2_, e.d2);
+    }
+    vstart_[keep] = start;
+    vcount_[keep] = static_cast<std::uint32_t>(refs_.size()) - start;
+    vcount_[gone] = 0;
+    touched_[keep] = pass;
+    // What changed: the rings of the survivor and its neighbours; the costs of its faces.
+    for (std::uint32_t i = start; i < refs_.size(); ++i) {
+      const std::uint32_t f = refs_[i];
+      for (auto w : faces_[f]) ++stamp_[w];
+    }
+    for (std::uint32_t i = start; i < refs_.size(); ++i) face_costs(refs_[i]);
+  }
+
+  struct Assigned {
+    std::uint32_t ov, face;
+    double d2;
+  };
+
+  const DecimateParams& p_;
+  const std::vector<Vec> orig_v_;
+  const std::vector<Face> orig_f_;
+  const VertexFaces orig_vf_;
+  std::vector<Vec> pos_;
+  std::vector<Face> faces_;
+  std::vector<Face> result_faces_;
+  std::vector<std::uint8_t> dead_, locked_;
+  std::vector<std::uint32_t> vstart_, vcount_, refs_;
+  std::size_t initial_refs_ = 0;
+  std::vector<Quadric> quadric_;
+  std::vector<std::uint32_t> head_, next_;
+  std::vector<std::uint32_t> stamp_, touched_, rejected_;
+  std::vector<float> cost_;
+  double tol2_ = 0.0, cos_turn_ = 0.5, bound_max2_ = 0.0;
+  // Scratch of one collapse.
+  std::vector<std::uint32_t> fa_, fb_, ring_a_, ring_b_, new_ids_;
+  std::vector<std::array<Vec, 3>> new_faces_;
+  std::vector<Assigned> best_;
+};
+
+}  // namespace
+
+double point_triangle_distance2(const Vec& p, const Vec& a, const Vec& b, const Vec& c) noexcept {
+  // Ericson, Real-Time Collision Detection, 5.1.5: the Voronoi regions of the vertices, edges and face.
+  const Vec ab = b - a, ac = c - a, ap = p - a;
+  const double d1 = ab.dot(ap), d2 = ac.dot(ap);
+  if (d1 <= 0 && d2 <= 0) return ap.squaredNorm();
+  const Vec bp = p - b;
+  const double d3 = ab.dot(bp), d4 = ac.dot(bp);
+  if (d3 >= 0 && d4 <= d3) return bp.squaredNorm();
+  const double vc = d1 * d4 - d3 * d2;
+  if (vc <= 0 && d1 >= 0 && d3 <= 0) {
+    const double v = d1 / (d1 - d3);
+    return (ap - v * ab).squaredNorm();
+  }
+  const Vec cp = p - c;
+  const double d5 = ab.dot(cp), d6 = ac.dot(cp);
+  if (d6 >= 0 && d5 <= d6) return cp.squaredNorm();
+  const double vb = d5 * d2 - d1 * d6;
+  if (vb <= 0 && d2 >= 0 && d6 <= 0) {
+    const double w = d2 / (d2 - d6);
+    return (ap - w * ac).squaredNorm();
+  }
+  const double va = d3 * d6 - d5 * d4;
+  if (va <= 0 && (d4 - d3) >= 0 && (d5 - d6) >= 0) {
+    const double w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+    return (bp - w * (c - b)).squaredNorm();
+  }
+  const double sum = va + vb + vc;
+  if (!(sum != 0)) return std::min({ap.squaredNorm(), bp.squaredNorm(), cp.squaredNorm()});  // degenerate
+  const double denom = 1.0 / sum;
+  const double v = vb * denom, w = vc * denom;
+  return (ap - ab * v - ac * w).squaredNorm();
+}
+
+DecimateReport decimate(TriangleMesh& m, const DecimateParams& params) {
+  remove_degenerate_faces(m, -1.0);  // repeated vertices only
+  Decimator d(m, params);
+  auto rep = d.run();
+  d.write(m, rep);
+  return rep;
+}
+
+HausdorffReport hausdorff(const TriangleMesh& a, const TriangleMesh& b) {
+  const auto t0 = Clock::now();
+  HausdorffReport r;
+  const TriangleGrid ga(a.vertices, a.faces), gb(b.vertices, b.faces);
+  std::tie(r.a_to_b, r.mean_a_to_b) = one_side(a, gb);
+  std::tie(r.b_to_a, r.mean_b_to_a) = one_side(b, ga);
+  r.seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+  return r;
+}
+
+nlohmann::json DecimateReport::to_json() const {
+  return {{"method", "quadric edge collapse (Garland and Heckbert 1997) under a hard vertex Hausdorff bound"},
+          {"tolerance", tolerance},
+          {"faces_before", faces_before},
+          {"faces_after", faces_after},
+          {"vertices_before", vertices_before},
+          {"vertices_after", vertices_after},
+          {"face_ratio", faces_before ? static_cast<double>(faces_after) / static_cast<double>(faces_before) : 0.0},
+          {"collapses", collapses},
+          {"passes", passes},
+          {"locked_vertices", locked_vertices},
+          {"refused", {{"link", refused_link}, {"fold", refused_fold}, {"bound", refused_bound}}},
+          {"bound_max", bound_max},
+          {"seconds", seconds}};
+}
+
+nlohmann::json HausdorffReport::to_json() const {
+  return {{"symmetric_max", symmetric()}, {"full_to_decimated_max", a_to_b}, {"decimated_to_full_max", b_to_a},
+          {"full_to_decimated_mean", mean_a_to_b}, {"decimated_to_full_mean", mean_b_to_a},
+          {"definition", "every vertex of each mesh against the other's surface (point to triangle)"}, {"seconds", seconds}};
+}
+
+}  // namespace lithoscan::processing::mesh
