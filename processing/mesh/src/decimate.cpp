@@ -52,6 +52,46 @@ struct Quadric {
   }
 };
 
+// A triangle prepared for many distance queries: the same regions as point_triangle_distance2, with the
+// edge products computed once, so a query costs two dot products and |p - a|^2.
+struct PreparedTriangle {
+  Vec a, ab, ac;
+  double aa = 0, bb = 0, ab_ac = 0;
+  PreparedTriangle() = default;
+  PreparedTriangle(const Vec& pa, const Vec& pb, const Vec& pc) : a(pa), ab(pb - pa), ac(pc - pa) {
+    aa = ab.squaredNorm();
+    bb = ac.squaredNorm();
+    ab_ac = ab.dot(ac);
+  }
+  [[nodiscard]] double distance2(const Vec& p) const {
+    const Vec ap = p - a;
+    const double pp = ap.squaredNorm();
+    const double d1 = ab.dot(ap), d2 = ac.dot(ap);
+    if (d1 <= 0 && d2 <= 0) return pp;                                    // vertex a
+    const double d3 = d1 - aa, d4 = d2 - ab_ac;                            // ab.bp, ac.bp
+    if (d3 >= 0 && d4 <= d3) return std::max(0.0, pp - 2 * d1 + aa);      // vertex b
+    const double vc = d1 * d4 - d3 * d2;
+    if (vc <= 0 && d1 >= 0 && d3 <= 0) return std::max(0.0, pp - d1 * d1 / aa);  // edge ab
+    const double d5 = d1 - ab_ac, d6 = d2 - bb;                            // ab.cp, ac.cp
+    if (d6 >= 0 && d5 <= d6) return std::max(0.0, pp - 2 * d2 + bb);      // vertex c
+    const double vb = d5 * d2 - d1 * d6;
+    if (vb <= 0 && d2 >= 0 && d6 <= 0) return std::max(0.0, pp - d2 * d2 / bb);  // edge ac
+    const double va = d3 * d6 - d5 * d4;
+    const double e43 = d4 - d3, e56 = d5 - d6;
+    if (va <= 0 && e43 >= 0 && e56 >= 0) {                                 // edge bc
+      const double w = e43 / (e43 + e56);
+      const double bp2 = pp - 2 * d1 + aa;                                 // |p - b|^2
+      const double bc2 = aa + bb - 2 * ab_ac;
+      // |bp - w bc|^2 with bp.bc = d4 - d3
+      return std::max(0.0, bp2 - 2 * w * e43 + w * w * bc2);
+    }
+    const double sum = va + vb + vc;
+    if (!(sum != 0)) return point_triangle_distance2(p, a, a + ab, a + ac);
+    const double v = vb / sum, w = vc / sum;
+    return std::max(0.0, pp - 2 * v * d1 - 2 * w * d2 + v * v * aa + 2 * v * w * ab_ac + w * w * bb);
+  }
+};
+
 double compactness(const Vec& a, const Vec& b, const Vec& c) {
   const double l2 = (b - a).squaredNorm() + (c - b).squaredNorm() + (a - c).squaredNorm();
   if (!(l2 > 0)) return 0.0;
@@ -121,6 +161,7 @@ class TriangleGrid {
           const bool shell_yz = std::abs(z - c[2]) == r || std::abs(y - c[1]) == r;
           for (int x = c[0] - r; x <= c[0] + r; x += (shell_yz || r == 0) ? 1 : 2 * r) {
             if (x < 0 || x >= dims_[0]) continue;
+            if (r > 0 && box_distance2(p, x, y, z) >= best) continue;
             const std::size_t i = index(x, y, z);
             for (std::uint32_t k = offsets_[i]; k < offsets_[i + 1]; ++k) {
               const Face& t = f_[items_[k]];
@@ -141,6 +182,16 @@ class TriangleGrid {
     std::array<int, 3> c{};
     for (int k = 0; k < 3; ++k) c[k] = std::clamp(static_cast<int>(std::floor((p[k] - lo_[k]) / cell_)), 0, dims_[k] - 1);
     return c;
+  }
+  [[nodiscard]] double box_distance2(const Vec& p, int x, int y, int z) const {
+    const std::array<int, 3> c{x, y, z};
+    double d2 = 0;
+    for (int k = 0; k < 3; ++k) {
+      const double lo = lo_[k] + c[static_cast<std::size_t>(k)] * cell_, hi = lo + cell_;
+      const double e = p[k] < lo ? lo - p[k] : (p[k] > hi ? p[k] - hi : 0.0);
+      d2 += e * e;
+    }
+    return d2;
   }
   [[nodiscard]] std::size_t index(int x, int y, int z) const {
     return (static_cast<std::size_t>(z) * dims_[1] + y) * dims_[0] + x;
@@ -494,7 +545,7 @@ class Decimator {
         if (l0 > 0 && n0.dot(n1) < cos_turn_ * l0 * l1) return 1;
         const double c1 = compactness(after[0], after[1], after[2]);
         if (c1 < p_.min_compactness && c1 < compactness(before[0], before[1], before[2])) return 1;
-        new_faces_.push_back({after[0], after[1], after[2]});
+        new_faces_.emplace_back(after[0], after[1], after[2]);
         new_ids_.push_back(f);
       }
     }
@@ -503,20 +554,45 @@ class Decimator {
     if (p != pos_[a] && p != pos_[b]) {
       if (!near_original(p, a, b)) return 2;
     }
-    // The original vertices assigned around a and b against the new faces.
+    // The original vertices assigned around a and b against the new faces: first the two ends' own
+    // (where most of the error is), then each, starting from the face it was on and stopping early when
+    // it is (almost) on it.
+    const double close2 = 0.01 * tol2_;
+    for (auto ov : {a, b}) {
+      bool ok = false;
+      for (const auto& nf : new_faces_) {
+        if (nf.distance2(orig_v_[ov]) <= tol2_) {
+          ok = true;
+          break;
+        }
+      }
+      if (!ok) return 2;
+    }
     best_.clear();
     for (int side = 0; side < 2; ++side) {
       for (auto f : side == 0 ? fa_ : fb_) {
         if (side == 1 && (f == shared[0] || f == shared[1])) continue;  // already in a's fan
+        std::size_t first = new_faces_.size();
+        for (std::size_t i = 0; i < new_ids_.size(); ++i) {
+          if (new_ids_[i] == f) first = i;
+        }
         for (std::uint32_t ov = head_[f]; ov != kNone; ov = next_[ov]) {
+          const Vec& q = orig_v_[ov];
           double bd = std::numeric_limits<double>::infinity();
           std::uint32_t bf = kNone;
-          for (std::size_t i = 0; i < new_faces_.size(); ++i) {
-            const auto& nf = new_faces_[i];
-            const double d = point_triangle_distance2(orig_v_[ov], nf[0], nf[1], nf[2]);
-            if (d < bd) {
-              bd = d;
-              bf = new_ids_[i];
+          if (first < new_faces_.size()) {
+            bd = new_faces_[first].distance2(q);
+            bf = new_ids_[first];
+          }
+          if (!(bd <= close2)) {
+            for (std::size_t i = 0; i < new_faces_.size(); ++i) {
+              if (i == first) continue;
+              const double d = new_faces_[i].distance2(q);
+              if (d < bd) {
+                bd = d;
+                bf = new_ids_[i];
+                if (d <= close2) break;
+              }
             }
           }
           if (!(bd <= tol2_)) return 2;
@@ -604,7 +680,7 @@ class Decimator {
   double tol2_ = 0.0, cos_turn_ = 0.5, bound_max2_ = 0.0;
   // Scratch of one collapse.
   std::vector<std::uint32_t> fa_, fb_, ring_a_, ring_b_, new_ids_;
-  std::vector<std::array<Vec, 3>> new_faces_;
+  std::vector<PreparedTriangle> new_faces_;
   std::vector<Assigned> best_;
 };
 
