@@ -176,6 +176,56 @@ TEST(ReconstructCli, TheZMeanWidensWhereTheNoiseIsAboveZNoiseAndStaysFixedWhenAs
   EXPECT_LT(sum_w, 0.8 * sum_f);
 }
 
+TEST(ReconstructCli, TheModelIsDecimatedWithinTheToleranceAndTheFullResolutionIsThereOnRequest) {
+  test::TempDir dir;
+  const auto stack = (sim_run() / "stack.ome.tif").string();
+  const auto truth = (sim_run() / "truth.json").string();
+  auto r = test::run(cli() + " reconstruct " + stack + " --truth " + truth + " --no-preview --quiet --json --out " + (dir / "d").string());
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto d = nlohmann::json::parse(r.out);
+  ASSERT_TRUE(d["decimation"].is_object()) << d.dump();
+  const auto& dec = d["decimation"];
+  const double tol_um = dec["tolerance_um"].get<double>();
+  EXPECT_DOUBLE_EQ(dec["tolerance_voxels"].get<double>(), 0.1);
+  EXPECT_NEAR(tol_um, 0.1 * d["stack"]["voxel_size_um"][0].get<double>(), 1e-9);  // square pixels, z step larger
+  EXPECT_EQ(d["counts"]["decimated_faces"], d["counts"]["faces"]);
+  EXPECT_EQ(d["counts"]["full_resolution_faces"], dec["faces_before"]);
+  EXPECT_LT(d["counts"]["faces"].get<std::size_t>(), dec["faces_before"].get<std::size_t>() / 2);
+  EXPECT_LE(dec["hausdorff_um"]["symmetric_max"].get<double>(), tol_um * (1 + 1e-9));
+  EXPECT_GT(dec["hausdorff_um"]["symmetric_max"].get<double>(), 0.0);
+  EXPECT_EQ(d["quality"]["non_manifold_edges"].get<int>(), 0);
+  EXPECT_EQ(d["quality"]["inconsistently_oriented_edges"].get<int>(), 0);
+  auto ply = formats::read_ply(dir / "d/mesh.ply");
+  ASSERT_TRUE(ply) << ply.error().message;
+  EXPECT_EQ(ply->faces.size(), d["counts"]["faces"].get<std::size_t>());
+
+  // The full resolution: the same pipeline without the decimation.
+  r = test::run(cli() + " reconstruct " + stack + " --truth " + truth + " --full-resolution --no-preview --quiet --json --out " + (dir / "f").string());
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto f = nlohmann::json::parse(r.out);
+  EXPECT_TRUE(f["decimation"].is_null());
+  EXPECT_TRUE(f["counts"]["decimated_faces"].is_null());
+  EXPECT_EQ(f["counts"]["faces"], d["counts"]["full_resolution_faces"]);
+  EXPECT_EQ(f["quality"]["boundary_edges"], d["quality"]["boundary_edges"]);  // the cuts by the volume are kept
+  // The accuracy stays close to the full resolution's.
+  EXPECT_LE(d["metrics"]["GE_um"].get<double>(), 1.05 * f["metrics"]["GE_um"].get<double>() + 0.01);
+
+  // A looser tolerance keeps fewer faces.
+  r = test::run(cli() + " reconstruct " + stack + " --tolerance 0.5 --no-preview --no-texture --quiet --json --out " + (dir / "l").string());
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto l = nlohmann::json::parse(r.out);
+  EXPECT_LT(l["counts"]["faces"].get<std::size_t>(), d["counts"]["faces"].get<std::size_t>());
+  EXPECT_LE(l["decimation"]["hausdorff_um"]["symmetric_max"].get<double>(), l["decimation"]["tolerance_um"].get<double>() * (1 + 1e-9));
+
+  // Bad values: exit 2 naming the option and its range.
+  const auto out = dir / "never";
+  for (const char* t : {"0", "-0.1", "2.5", "nan"}) {
+    expect_bad_input(stack + " --tolerance " + t, std::string("--tolerance ") + (std::string(t) == "nan" ? "nan" : t), out);
+    expect_bad_input(stack + " --tolerance " + t, "(above 0, at most 2 voxels)", out);
+  }
+  expect_bad_input(stack + " --full-resolution --tolerance 0.2", "--full-resolution and --tolerance 0.2 exclude each other", out);
+}
+
 TEST(ReconstructCli, EveryBadInputExitsTwoWithOneMessageAndLeavesNothing) {
   test::TempDir dir;
   const auto out = dir / "never";

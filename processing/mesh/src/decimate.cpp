@@ -551,9 +551,7 @@ class Decimator {
     }
     // The new vertex against the original surface (not needed where it is an end: vertices never move
     // otherwise, and each was within the bound where it is).
-    if (p != pos_[a] && p != pos_[b]) {
-      if (!near_original(p, a, b)) return 2;
-    }
+    const bool moved = p != pos_[a] && p != pos_[b];
     // The original vertices assigned around a and b against the new faces: first the two ends' own
     // (where most of the error is), then each, starting from the face it was on and stopping early when
     // it is (almost) on it.
@@ -568,6 +566,8 @@ class Decimator {
       }
       if (!ok) return 2;
     }
+    // The cheap half of near_original() first; its fallback after the assigned vertices pass.
+    const bool placed = !moved || near_original_quick(p, a, b);
     best_.clear();
     for (int side = 0; side < 2; ++side) {
       for (auto f : side == 0 ? fa_ : fb_) {
@@ -600,20 +600,24 @@ class Decimator {
         }
       }
     }
+    if (!placed && !near_original(p, a, b)) return 2;
     return 0;
   }
 
   // Whether p is within the bound of the original faces around the original vertices a, b and those
   // assigned around them (a conservative test: a subset of the original surface).
+  [[nodiscard]] bool within_faces_of(const Vec& p, std::uint32_t ov) const {
+    for (auto f : orig_vf_.of(ov)) {
+      const auto& t = orig_f_[f];
+      if (point_triangle_distance2(p, orig_v_[t[0]], orig_v_[t[1]], orig_v_[t[2]]) <= tol2_) return true;
+    }
+    return false;
+  }
+  [[nodiscard]] bool near_original_quick(const Vec& p, std::uint32_t a, std::uint32_t b) const {
+    return within_faces_of(p, a) || within_faces_of(p, b);
+  }
   bool near_original(const Vec& p, std::uint32_t a, std::uint32_t b) const {
-    auto within = [&](std::uint32_t ov) {
-      for (auto f : orig_vf_.of(ov)) {
-        const auto& t = orig_f_[f];
-        if (point_triangle_distance2(p, orig_v_[t[0]], orig_v_[t[1]], orig_v_[t[2]]) <= tol2_) return true;
-      }
-      return false;
-    };
-    if (within(a) || within(b)) return true;
+    auto within = [&](std::uint32_t ov) { return within_faces_of(p, ov); };
     for (int side = 0; side < 2; ++side) {
       for (auto f : side == 0 ? fa_ : fb_) {
         for (std::uint32_t ov = head_[f]; ov != kNone; ov = next_[ov]) {
