@@ -3,6 +3,8 @@
 // every kind of bad input (exit 2, one message, nothing left behind), and real stacks that no one here made.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+
 #include <tiffio.h>
 
 #include <cmath>
@@ -187,7 +189,8 @@ TEST(ReconstructCli, TheModelIsDecimatedWithinTheToleranceAndTheFullResolutionIs
   const auto& dec = d["decimation"];
   const double tol_um = dec["tolerance_um"].get<double>();
   EXPECT_DOUBLE_EQ(dec["tolerance_voxels"].get<double>(), 0.1);
-  EXPECT_NEAR(tol_um, 0.1 * d["stack"]["voxel_size_um"][0].get<double>(), 1e-9);  // square pixels, z step larger
+  const auto& vs = d["stack"]["voxel_size_um"];
+  EXPECT_NEAR(tol_um, 0.1 * std::min({vs[0].get<double>(), vs[1].get<double>(), vs[2].get<double>()}), 1e-9);  // the smallest side
   EXPECT_EQ(d["counts"]["decimated_faces"], d["counts"]["faces"]);
   EXPECT_EQ(d["counts"]["full_resolution_faces"], dec["faces_before"]);
   EXPECT_LT(d["counts"]["faces"].get<std::size_t>(), dec["faces_before"].get<std::size_t>() / 2);
