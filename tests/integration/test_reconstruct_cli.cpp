@@ -3,10 +3,9 @@
 // every kind of bad input (exit 2, one message, nothing left behind), and real stacks that no one here made.
 #include <gtest/gtest.h>
 
-#include <algorithm>
-
 #include <tiffio.h>
 
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 
