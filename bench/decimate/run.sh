@@ -39,8 +39,8 @@ for s in big753 s777; do
     /usr/bin/time -v "$LITHOSCAN_BIN" reconstruct "$OUT/$s/stack.ome.tif" --truth "$OUT/$s/truth.json" --out "$OUT/$s-$mode" \
       --no-preview --quiet $flag >"$OUT/$s-$mode.out" 2>"$OUT/$s-$mode.time"
   done
-  # The voxel's smallest side (um) from the report, times the tolerance in voxels.
-  tol_um=$(/usr/bin/python3 -c "import json,sys; r=json.load(open(sys.argv[1])); print(float(sys.argv[2])*min(r['stack']['voxel_size_um']))" \
+  # The lateral voxel size (um) from the report, times the tolerance in voxels.
+  tol_um=$(/usr/bin/python3 -c "import json,sys; r=json.load(open(sys.argv[1])); print(float(sys.argv[2])*max(r['stack']['voxel_size_um'][:2]))" \
     "$OUT/$s-full/report.json" "$TOL")
   "$BENCH_BIN" --mesh "$OUT/$s-full/mesh.ply" --truth "$OUT/$s/truth.json" --tolerance-um "$tol_um" --reps "$REPS" \
     >"$OUT/$s-bench.json"

@@ -189,7 +189,7 @@ TEST(ReconstructCli, TheModelIsDecimatedWithinTheToleranceAndTheFullResolutionIs
   const double tol_um = dec["tolerance_um"].get<double>();
   EXPECT_DOUBLE_EQ(dec["tolerance_voxels"].get<double>(), 0.1);
   const auto& vs = d["stack"]["voxel_size_um"];
-  EXPECT_NEAR(tol_um, 0.1 * std::min({vs[0].get<double>(), vs[1].get<double>(), vs[2].get<double>()}), 1e-9);  // the smallest side
+  EXPECT_NEAR(tol_um, 0.1 * std::max(vs[0].get<double>(), vs[1].get<double>()), 1e-9);  // lateral voxels
   EXPECT_EQ(d["counts"]["decimated_faces"], d["counts"]["faces"]);
   EXPECT_EQ(d["counts"]["full_resolution_faces"], dec["faces_before"]);
   EXPECT_LT(d["counts"]["faces"].get<std::size_t>(), dec["faces_before"].get<std::size_t>() / 2);

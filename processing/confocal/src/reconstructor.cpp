@@ -595,9 +595,9 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     t = Clock::now();
     topology.reset();
     full_mesh = std::make_shared<const TriangleMesh>(mesh);
-    const double voxel_min = std::min({s.voxel.x_um, s.voxel.y_um, s.voxel.z_um});
+    // In lateral voxels, like the other voxel-sized options (hole diameter, texture offset).
     mesh::DecimateParams dp;
-    dp.tolerance = params_.decimate_tolerance_voxels * voxel_min;
+    dp.tolerance = params_.decimate_tolerance_voxels * lateral;
     const auto dr = mesh::decimate(mesh, dp);
     decimation_json = dr.to_json();
     decimation_json["tolerance_voxels"] = params_.decimate_tolerance_voxels;

@@ -595,7 +595,11 @@ class Decimator {
               }
             }
           }
-          if (!(bd <= tol2_)) return 2;
+          if (!(bd <= tol2_)) {
+            // Not near the new fan: the faces just outside it (around its rim vertices), which this
+            // collapse leaves as they are, may hold it instead.
+            if (!outside_ring(q, a, b, bd, bf)) return 2;
+          }
           best_.push_back({ov, bf, bd});
         }
       }
@@ -606,6 +610,28 @@ class Decimator {
 
   // Whether p is within the bound of the original faces around the original vertices a, b and those
   // assigned around them (a conservative test: a subset of the original surface).
+  // The nearest face within the bound around the rim of the collapse (the neighbours of a and b) that
+  // is not a face of a or b; false if there is none.
+  bool outside_ring(const Vec& q, std::uint32_t a, std::uint32_t b, double& bd, std::uint32_t& bf) const {
+    bool found = false;
+    for (int side = 0; side < 2; ++side) {
+      for (auto w : side == 0 ? ring_a_ : ring_b_) {
+        for (std::uint32_t i = 0; i < vcount_[w]; ++i) {
+          const std::uint32_t f = refs_[vstart_[w] + i];
+          if (dead_[f]) continue;
+          const auto& t = faces_[f];
+          if (t[0] == a || t[1] == a || t[2] == a || t[0] == b || t[1] == b || t[2] == b) continue;
+          const double d = point_triangle_distance2(q, pos_[t[0]], pos_[t[1]], pos_[t[2]]);
+          if (d <= tol2_ && d < bd) {
+            bd = d;
+            bf = f;
+            found = true;
+          }
+        }
+      }
+    }
+    return found;
+  }
   [[nodiscard]] bool within_faces_of(const Vec& p, std::uint32_t ov) const {
     for (auto f : orig_vf_.of(ov)) {
       const auto& t = orig_f_[f];

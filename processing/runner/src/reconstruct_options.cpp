@@ -74,7 +74,7 @@ void ReconstructOptions::add_to(CLI::App& app) {
   app.add_option("--bad-angle", bad_angle, "Smallest angle (deg) below which a triangle is optimised")->capture_default_str()->group(mp);
   app.add_option("--remesh-edge", remesh_edge, "Isotropic remeshing target edge (um; 0 = mean edge)")->capture_default_str()->group(mp);
   app.add_option("--remesh-iterations", remesh_iterations, "Isotropic remeshing iterations")->capture_default_str()->group(mp);
-  app.add_option("--tolerance", tolerance, "Decimation: every vertex of the model and of the full-resolution mesh within this many voxels (the smallest side) of the other's surface (above 0, at most 2)")->capture_default_str()->group(mp);
+  app.add_option("--tolerance", tolerance, "Decimation: every vertex of the model and of the full-resolution mesh within this many lateral voxels of the other's surface (above 0, at most 2)")->capture_default_str()->group(mp);
   app.add_flag("--full-resolution", full_resolution, "No decimation: write the full-resolution mesh (not with --tolerance)")->group(mp);
   app.add_flag("--no-texture", no_texture, "No per-vertex colour")->group(mp);
   app.add_option("--texture-offset", texture_offset, "Colour sampled this many voxels out of the pore")->capture_default_str()->group(mp);

@@ -87,7 +87,7 @@ struct ReconstructParams {
   double remesh_edge_um = 0.0;           // isotropic remeshing target; 0: the mesh's mean edge length
   int remesh_iterations = 3;
   // Decimation after the optimisation (issue 23): bounded quadric edge collapse, every vertex of either
-  // mesh within this many voxels (the smallest voxel side) of the other's surface; off: the full resolution.
+  // mesh within this many lateral voxels of the other's surface; off: the full resolution.
   bool decimate = true;
   double decimate_tolerance_voxels = 0.1;
   bool texture = true;
