@@ -6,7 +6,8 @@
 // The bound. Every vertex of the input ("original") mesh is kept assigned to one face of the current mesh,
 // the nearest of those the collapses left near it, and every collapse (a, b) -> p is accepted only if
 //   - every original vertex assigned to a face around a or b is within `tolerance` of one of the faces
-//     around p after the collapse (it is then assigned to the nearest of them), and
+//     around p after the collapse, or else of a face just outside them (around their rim vertices; it is
+//     then assigned to the nearest of those), and
 //   - p is within `tolerance` of an original face (p = a or b: it is already, as vertices never move
 //     otherwise).
 // So, by construction, every original vertex is within `tolerance` of the decimated surface and every
