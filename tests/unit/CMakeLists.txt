@@ -49,3 +49,8 @@ lithoscan_test(stitch_unit_tests LABEL unit
 lithoscan_test(tile_plan_unit_tests LABEL unit
   SOURCES test_tile_plan.cpp
   DEPS lithoscan::acquisition nlohmann_json::nlohmann_json)
+
+# Bounded quadric edge collapse and the vertex Hausdorff distance (issue 23) on marching-cubes shapes.
+lithoscan_test(decimate_unit_tests LABEL unit
+  SOURCES test_decimate.cpp
+  DEPS lithoscan::processing_mesh)
