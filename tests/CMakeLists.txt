@@ -37,6 +37,11 @@ function(lithoscan_test name)
   # bought nothing. docs/build.md.
   target_compile_options(${name} PRIVATE $<$<CONFIG:Release,MinSizeRel>:-O1>)
   list(GET T_LABEL 0 first_label)
+  if(NOT first_label STREQUAL "unit")
+    # Integration and hardware tests each define their own small helpers (cli(), the daemon's
+    # profile, ...) in an anonymous namespace: they are compiled one file a unit.
+    set_target_properties(${name} PROPERTIES UNITY_BUILD OFF)
+  endif()
   gtest_discover_tests(${name}
     DISCOVERY_TIMEOUT 60
     TEST_LIST ${name}_TESTS

@@ -405,6 +405,7 @@ Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& li
       return fail(out->error(Errc::invalid_argument, "ome-tiff must be listed: it is always written (the journal and resume read it)"));
     }
     plan.output = std::move(*list);
+  }
   if (auto t = doc.optional_child("tiles")) {
     auto tiles = parse_tiles(*t);
     if (!tiles) return fail(tiles.error());

@@ -323,7 +323,7 @@ int run_stitch(const StitchCliOptions& o) {
   return kExitOk;
 }
 
-const RegisterCommand registered([](CLI::App& app, int& exit_code) {
+const RegisterCommand registered_stitch([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<StitchCliOptions>();
   auto* cmd = app.add_subcommand("stitch", "Stitch tile scans: register the overlaps, fit the positions, fuse one volume");
   cmd->add_option("tiles", o->tiles, "Tile stacks (OME-TIFF with Plane PositionX/Y[/Z] and PhysicalSizeX/Y/Z)")->required();

@@ -594,7 +594,7 @@ Result<void> read_chunk(const Array& a, const std::vector<std::uint64_t>& index,
   return {};
 }
 
-struct Layout {
+struct ZarrLayout {
   std::size_t dims = 0;
   int t = -1, c = -1, z = -1;  // axis indices (-1: absent); y = dims - 2, x = dims - 1
 };
@@ -609,7 +609,7 @@ std::optional<double> unit_to_um(const std::string& unit) {
 
 struct Parsed {
   OmeZarrInfo info;
-  Layout layout;
+  ZarrLayout layout;
   std::vector<Array> arrays;
 };
 
@@ -630,7 +630,7 @@ Result<Parsed> parse_store(const fs::path& dir) {
     p.info.name = ms.value("name", std::string());
     if (!ms.contains("axes") || !ms["axes"].is_array()) return bad("multiscales[0] has no \"axes\" list (OME-NGFF 0.4)");
     const json& axes = ms["axes"];
-    Layout& lay = p.layout;
+    ZarrLayout& lay = p.layout;
     lay.dims = axes.size();
     if (lay.dims < 2 || lay.dims > 5) return bad(fmt::format("{} axes (2 to 5 expected)", lay.dims));
     std::vector<std::string> names, units(lay.dims);
@@ -738,7 +738,7 @@ Result<void> for_each_ome_zarr_slice(const fs::path& dir, std::uint32_t channel,
   if (level >= info.levels.size()) return fail(Errc::invalid_argument, "{}: level {} of {} levels", dir.string(), level, info.levels.size());
   const Array& a = p->arrays[level];
   const OmeZarrLevel& l = info.levels[level];
-  const Layout& lay = p->layout;
+  const ZarrLayout& lay = p->layout;
   const std::size_t dims = lay.dims;
   // Element strides of a chunk (C order).
   std::vector<std::uint64_t> stride(dims, 1);

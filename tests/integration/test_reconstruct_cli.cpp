@@ -177,11 +177,12 @@ TEST(ReconstructCli, TheZMeanWidensWhereTheNoiseIsAboveZNoiseAndStaysFixedWhenAs
   EXPECT_LT(sum_w, 0.8 * sum_f);
 }
 
-TEST(ReconstructCli, TheModelIsDecimatedWithinTheToleranceAndTheFullResolutionIsThereOnRequest) {
+TEST(ReconstructCli, TheModelIsDecimatedWithinTheToleranceAndTheFullResolutionIsTheDefault) {
   test::TempDir dir;
   const auto stack = (sim_run() / "stack.ome.tif").string();
   const auto truth = (sim_run() / "truth.json").string();
-  auto r = test::run(cli() + " reconstruct " + stack + " --truth " + truth + " --no-preview --quiet --json --out " + (dir / "d").string());
+  auto r = test::run(cli() + " reconstruct " + stack + " --truth " + truth + " --tolerance 0.1 --no-preview --quiet --json --out " +
+                     (dir / "d").string());
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const auto d = nlohmann::json::parse(r.out);
   ASSERT_TRUE(d["decimation"].is_object()) << d.dump();
@@ -201,8 +202,8 @@ TEST(ReconstructCli, TheModelIsDecimatedWithinTheToleranceAndTheFullResolutionIs
   ASSERT_TRUE(ply) << ply.error().message;
   EXPECT_EQ(ply->faces.size(), d["counts"]["faces"].get<std::size_t>());
 
-  // The full resolution: the same pipeline without the decimation.
-  r = test::run(cli() + " reconstruct " + stack + " --truth " + truth + " --full-resolution --no-preview --quiet --json --out " + (dir / "f").string());
+  // The default: the full resolution, the same pipeline without the decimation.
+  r = test::run(cli() + " reconstruct " + stack + " --truth " + truth + " --no-preview --quiet --json --out " + (dir / "f").string());
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const auto f = nlohmann::json::parse(r.out);
   EXPECT_TRUE(f["decimation"].is_null());

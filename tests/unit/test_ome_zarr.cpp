@@ -18,7 +18,7 @@ namespace fs = std::filesystem;
 
 namespace {
 
-OmeMetadata meta(std::uint32_t w, std::uint32_t h, PixelType t, int channels) {
+OmeMetadata zarr_meta(std::uint32_t w, std::uint32_t h, PixelType t, int channels) {
   OmeMetadata m;
   m.image_name = "zarr-test";
   m.width = w;
@@ -39,7 +39,7 @@ std::uint32_t value(std::uint32_t x, std::uint32_t y, std::uint32_t z, std::uint
   return v ^ (v >> 15);
 }
 
-FrameSet slice(const OmeMetadata& m, std::uint32_t z) {
+FrameSet zarr_slice(const OmeMetadata& m, std::uint32_t z) {
   FrameSet out;
   for (std::uint32_t c = 0; c < m.channels.size(); ++c) {
     auto f = Frame::allocate(m.width, m.height, m.pixel_type);
@@ -123,7 +123,7 @@ class OmeZarrRoundTrip : public ::testing::TestWithParam<Case> {};
 
 TEST_P(OmeZarrRoundTrip, EveryLevelEqualsTheSlicesAndTheirMeans) {
   test::TempDir tmp;
-  const auto m = meta(75, 50, GetParam().type, 2);  // odd width: edge chunks and an odd last column
+  const auto m = zarr_meta(75, 50, GetParam().type, 2);  // odd width: edge chunks and an odd last column
   OmeZarrOptions o;
   o.codec = GetParam().codec;
   o.chunk_z = 4;
@@ -134,7 +134,7 @@ TEST_P(OmeZarrRoundTrip, EveryLevelEqualsTheSlicesAndTheirMeans) {
   ASSERT_TRUE(w) << w.error().message;
   std::vector<FrameSet> slices;
   for (std::uint32_t z = 0; z < 10; ++z) {
-    slices.push_back(slice(m, z));
+    slices.push_back(zarr_slice(m, z));
     ASSERT_TRUE(w->append_slice(slices.back()));
   }
   ASSERT_TRUE(w->finish());
@@ -169,7 +169,7 @@ INSTANTIATE_TEST_SUITE_P(Codecs, OmeZarrRoundTrip,
 
 TEST(OmeZarr, AutomaticLevelsHalveToAtMost64Pixels) {
   test::TempDir tmp;
-  const auto m = meta(300, 130, PixelType::u8, 1);
+  const auto m = zarr_meta(300, 130, PixelType::u8, 1);
   auto w = OmeZarrWriter::create(tmp / "a.ome.zarr", m, 1, OmeZarrOptions{.sync = false});
   ASSERT_TRUE(w) << w.error().message;
   EXPECT_EQ(w->levels(), 4u);  // 300 -> 150 -> 75 -> 38
@@ -177,7 +177,7 @@ TEST(OmeZarr, AutomaticLevelsHalveToAtMost64Pixels) {
 
 TEST(OmeZarr, APartialStackShowsItsCompleteZRowsOnly) {
   test::TempDir tmp;
-  const auto m = meta(40, 30, PixelType::u16, 3);
+  const auto m = zarr_meta(40, 30, PixelType::u16, 3);
   OmeZarrOptions o;
   o.chunk_z = 4;
   o.chunk_xy = 16;
@@ -186,7 +186,7 @@ TEST(OmeZarr, APartialStackShowsItsCompleteZRowsOnly) {
   ASSERT_TRUE(w) << w.error().message;
   std::vector<FrameSet> slices;
   for (std::uint32_t z = 0; z < 3; ++z) {
-    slices.push_back(slice(m, z));
+    slices.push_back(zarr_slice(m, z));
     ASSERT_TRUE(w->append_slice(slices.back()));
   }
   auto empty = probe_ome_zarr(tmp / "p.ome.zarr");
@@ -194,7 +194,7 @@ TEST(OmeZarr, APartialStackShowsItsCompleteZRowsOnly) {
   EXPECT_FALSE(empty->complete);
   EXPECT_EQ(empty->slices, 0u);  // no z-row is complete yet
   for (std::uint32_t z = 3; z < 7; ++z) {
-    slices.push_back(slice(m, z));
+    slices.push_back(zarr_slice(m, z));
     ASSERT_TRUE(w->append_slice(slices.back()));
   }
   // 7 slices appended: one complete z-row of 4 is durable and described; the next is in memory.
@@ -206,17 +206,17 @@ TEST(OmeZarr, APartialStackShowsItsCompleteZRowsOnly) {
   auto done = probe_ome_zarr(tmp / "p.ome.zarr");
   ASSERT_TRUE(done);
   EXPECT_TRUE(done->complete);
-  EXPECT_FALSE(w->append_slice(slice(m, 7)));
+  EXPECT_FALSE(w->append_slice(zarr_slice(m, 7)));
 }
 
 TEST(OmeZarr, RebuiltFromTheOmeTiffAndContinued) {
   test::TempDir tmp;
-  const auto m = meta(33, 20, PixelType::u16, 2);
+  const auto m = zarr_meta(33, 20, PixelType::u16, 2);
   auto tiff = OmeTiffWriter::create(tmp / "stack.ome.tif", m, 9, TiffFlavour::automatic, false);
   ASSERT_TRUE(tiff) << tiff.error().message;
   std::vector<FrameSet> slices;
   for (std::uint32_t z = 0; z < 6; ++z) {
-    slices.push_back(slice(m, z));
+    slices.push_back(zarr_slice(m, z));
     ASSERT_TRUE(tiff->append_slice(slices.back(), z, 0));
   }
   // What a killed writer leaves: a stray partial store.
@@ -231,20 +231,20 @@ TEST(OmeZarr, RebuiltFromTheOmeTiffAndContinued) {
   ASSERT_TRUE(w) << w.error().message;
   EXPECT_EQ(w->slices(), 6u);
   for (std::uint32_t z = 6; z < 9; ++z) {
-    slices.push_back(slice(m, z));
+    slices.push_back(zarr_slice(m, z));
     ASSERT_TRUE(w->append_slice(slices.back()));
   }
   ASSERT_TRUE(w->finish());
   expect_store_equals(tmp / "stack.ome.zarr", m, slices, 2);
   // A TIFF of another size is refused, naming it.
-  auto other = rebuild_ome_zarr_from_tiff(tmp / "stack.ome.tif", tmp / "other.ome.zarr", meta(32, 20, PixelType::u16, 2), 9, o);
+  auto other = rebuild_ome_zarr_from_tiff(tmp / "stack.ome.tif", tmp / "other.ome.zarr", zarr_meta(32, 20, PixelType::u16, 2), 9, o);
   ASSERT_FALSE(other);
   EXPECT_NE(other.error().message.find("stack.ome.tif"), std::string::npos) << other.error().message;
 }
 
 TEST(OmeZarr, WriterRefusesBadInput) {
   test::TempDir tmp;
-  const auto m = meta(20, 20, PixelType::u8, 2);
+  const auto m = zarr_meta(20, 20, PixelType::u8, 2);
   OmeZarrOptions o;
   o.sync = false;
   o.chunk_z = 0;
@@ -253,12 +253,12 @@ TEST(OmeZarr, WriterRefusesBadInput) {
   auto w = OmeZarrWriter::create(tmp / "a.zarr", m, 4, o);
   ASSERT_TRUE(w) << w.error().message;
   EXPECT_FALSE(OmeZarrWriter::create(tmp / "a.zarr", m, 1, o)) << "an existing directory must not be overwritten";
-  auto wrong = slice(meta(21, 20, PixelType::u8, 2), 0);
+  auto wrong = zarr_slice(zarr_meta(21, 20, PixelType::u8, 2), 0);
   auto r = w->append_slice(wrong);
   ASSERT_FALSE(r);
   EXPECT_NE(r.error().message.find("a.zarr"), std::string::npos) << r.error().message;
-  EXPECT_FALSE(w->append_slice(FrameSet{slice(m, 0)[0]}));  // one frame for two channels
-  ASSERT_TRUE(w->append_plane(0, slice(m, 0)[0]));
+  EXPECT_FALSE(w->append_slice(FrameSet{zarr_slice(m, 0)[0]}));  // one frame for two channels
+  ASSERT_TRUE(w->append_plane(0, zarr_slice(m, 0)[0]));
   EXPECT_FALSE(w->finish()) << "channel 1 has fewer slices than channel 0";
 }
 
@@ -266,7 +266,7 @@ namespace {
 
 // A finished two-level store of 6 slices (chunk_z 4) to damage.
 fs::path good_store(const test::TempDir& tmp) {
-  const auto m = meta(24, 20, PixelType::u16, 1);
+  const auto m = zarr_meta(24, 20, PixelType::u16, 1);
   OmeZarrOptions o;
   o.chunk_z = 4;
   o.chunk_xy = 16;
@@ -275,7 +275,7 @@ fs::path good_store(const test::TempDir& tmp) {
   const fs::path dir = tmp / "bad.ome.zarr";
   auto w = OmeZarrWriter::create(dir, m, 6, o);
   EXPECT_TRUE(w);
-  for (std::uint32_t z = 0; z < 6; ++z) EXPECT_TRUE(w->append_slice(slice(m, z)));
+  for (std::uint32_t z = 0; z < 6; ++z) EXPECT_TRUE(w->append_slice(zarr_slice(m, z)));
   EXPECT_TRUE(w->finish());
   EXPECT_TRUE(read_ome_zarr(dir));
   return dir;

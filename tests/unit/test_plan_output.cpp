@@ -11,7 +11,7 @@ using namespace lithoscan;
 using namespace lithoscan::acquisition;
 
 namespace {
-Result<ZStackPlan> parse(const std::string& text) {
+Result<ZStackPlan> parse_output_plan(const std::string& text) {
   auto doc = parse_config(text, "plan.yaml");
   if (!doc) return fail(doc.error());
   return parse_zstack_plan(*doc);
@@ -20,11 +20,11 @@ const std::string kHead = "kind: zstack\nsettings: {format: 64}\nzstack: {step_u
 }  // namespace
 
 TEST(PlanOutput, DefaultIsOmeTiffOnlyAndZarrIsAdded) {
-  auto d = parse(kHead);
+  auto d = parse_output_plan(kHead);
   ASSERT_TRUE(d) << d.error().message;
   EXPECT_EQ(d->output, std::vector<std::string>{"ome-tiff"});
   EXPECT_FALSE(to_json(*d).contains("output"));
-  auto z = parse(kHead + "output: [ome-tiff, ome-zarr]\n");
+  auto z = parse_output_plan(kHead + "output: [ome-tiff, ome-zarr]\n");
   ASSERT_TRUE(z) << z.error().message;
   EXPECT_EQ(z->output, (std::vector<std::string>{"ome-tiff", "ome-zarr"}));
   const auto j = to_json(*z);
@@ -39,13 +39,13 @@ TEST(PlanOutput, DefaultIsOmeTiffOnlyAndZarrIsAdded) {
 }
 
 TEST(PlanOutput, RefusalsNameTheLine) {
-  auto unknown = parse(kHead + "output: [ome-tiff, hdf5]\n");
+  auto unknown = parse_output_plan(kHead + "output: [ome-tiff, hdf5]\n");
   ASSERT_FALSE(unknown);
   EXPECT_NE(unknown.error().message.find("plan.yaml:4: output: 'hdf5' is not a stack output"), std::string::npos) << unknown.error().message;
-  auto no_tiff = parse(kHead + "output: [ome-zarr]\n");
+  auto no_tiff = parse_output_plan(kHead + "output: [ome-zarr]\n");
   ASSERT_FALSE(no_tiff);
   EXPECT_NE(no_tiff.error().message.find("ome-tiff must be listed"), std::string::npos) << no_tiff.error().message;
-  auto twice = parse(kHead + "output: [ome-tiff, ome-zarr, ome-zarr]\n");
+  auto twice = parse_output_plan(kHead + "output: [ome-tiff, ome-zarr, ome-zarr]\n");
   ASSERT_FALSE(twice);
   EXPECT_NE(twice.error().message.find("listed twice"), std::string::npos) << twice.error().message;
 }

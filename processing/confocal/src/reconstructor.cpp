@@ -604,7 +604,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     decimation_json["tolerance_um"] = dp.tolerance;
     decimation_json["unit"] = "um (tolerance, bound_max)";
     topology = std::make_unique<mesh::Topology>(mesh);
-    stage("decimation", since(t), {{"method", "bounded quadric edge collapse (processing/mesh/decimate.hpp)"}, {"result", decimation_json}});
+    stage("decimation", seconds_since(t), {{"method", "bounded quadric edge collapse (processing/mesh/decimate.hpp)"}, {"result", decimation_json}});
     hausdorff_task = std::async(std::launch::async, [&mesh, full_mesh] { return mesh::hausdorff(*full_mesh, mesh); });
   }
 

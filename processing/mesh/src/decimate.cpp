@@ -20,7 +20,7 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 using Vec = Eigen::Vector3d;
-constexpr std::uint32_t kNone = std::numeric_limits<std::uint32_t>::max();
+constexpr std::uint32_t kNoIndex = std::numeric_limits<std::uint32_t>::max();
 constexpr float kInf = std::numeric_limits<float>::infinity();
 
 // A symmetric 4 x 4 quadric: xx xy xz xw yy yz yw zz zw ww.
@@ -263,8 +263,8 @@ class Decimator {
       for (auto v : t) quadric_[v] += q;
     }
     // Every original vertex is assigned to one face around it, at distance 0.
-    head_.assign(nf, kNone);
-    next_.assign(nv, kNone);
+    head_.assign(nf, kNoIndex);
+    next_.assign(nv, kNoIndex);
     for (std::size_t v = 0; v < nv; ++v) {
       if (vcount_[v] == 0) continue;
       ++used_vertices;
@@ -361,25 +361,25 @@ class Decimator {
         for (int k = 0; k < 3; ++k) {
           if (t[k] == v) return t[(k + 1) % 3];
         }
-        return kNone;
+        return kNoIndex;
       };
       auto before = [&](std::uint32_t f) {
         const auto& t = faces_[f];
         for (int k = 0; k < 3; ++k) {
           if (t[k] == v) return t[(k + 2) % 3];
         }
-        return kNone;
+        return kNoIndex;
       };
       while (reached <= fs.size()) {
         const std::uint32_t w = after(cur);
-        std::uint32_t nxt = kNone;
+        std::uint32_t nxt = kNoIndex;
         for (auto g : fs) {
           if (g != cur && before(g) == w) {
             nxt = g;
             break;
           }
         }
-        if (nxt == kNone || nxt == fs[0]) break;
+        if (nxt == kNoIndex || nxt == fs[0]) break;
         cur = nxt;
         ++reached;
       }
@@ -444,7 +444,7 @@ class Decimator {
     fan(a, fa_);
     fan(b, fb_);
     // The two faces of the edge, and their opposite vertices.
-    std::array<std::uint32_t, 2> shared{kNone, kNone}, opposite{kNone, kNone};
+    std::array<std::uint32_t, 2> shared{kNoIndex, kNoIndex}, opposite{kNoIndex, kNoIndex};
     int ns = 0;
     for (auto f : fa_) {
       const auto& t = faces_[f];
@@ -576,10 +576,10 @@ class Decimator {
         for (std::size_t i = 0; i < new_ids_.size(); ++i) {
           if (new_ids_[i] == f) first = i;
         }
-        for (std::uint32_t ov = head_[f]; ov != kNone; ov = next_[ov]) {
+        for (std::uint32_t ov = head_[f]; ov != kNoIndex; ov = next_[ov]) {
           const Vec& q = orig_v_[ov];
           double bd = std::numeric_limits<double>::infinity();
-          std::uint32_t bf = kNone;
+          std::uint32_t bf = kNoIndex;
           if (first < new_faces_.size()) {
             bd = new_faces_[first].distance2(q);
             bf = new_ids_[first];
@@ -646,7 +646,7 @@ class Decimator {
     auto within = [&](std::uint32_t ov) { return within_faces_of(p, ov); };
     for (int side = 0; side < 2; ++side) {
       for (auto f : side == 0 ? fa_ : fb_) {
-        for (std::uint32_t ov = head_[f]; ov != kNone; ov = next_[ov]) {
+        for (std::uint32_t ov = head_[f]; ov != kNoIndex; ov = next_[ov]) {
           if (ov != a && ov != b && within(ov)) return true;
         }
       }
@@ -662,7 +662,7 @@ class Decimator {
     const std::uint32_t start = static_cast<std::uint32_t>(refs_.size());
     for (int side = 0; side < 2; ++side) {
       for (auto f : side == 0 ? fa_ : fb_) {
-        head_[f] = kNone;
+        head_[f] = kNoIndex;
         if (dead_[f]) continue;
         auto& t = faces_[f];
         for (auto& w : t) {

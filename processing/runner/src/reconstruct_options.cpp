@@ -74,8 +74,8 @@ void ReconstructOptions::add_to(CLI::App& app) {
   app.add_option("--bad-angle", bad_angle, "Smallest angle (deg) below which a triangle is optimised")->capture_default_str()->group(mp);
   app.add_option("--remesh-edge", remesh_edge, "Isotropic remeshing target edge (um; 0 = mean edge)")->capture_default_str()->group(mp);
   app.add_option("--remesh-iterations", remesh_iterations, "Isotropic remeshing iterations")->capture_default_str()->group(mp);
-  app.add_option("--tolerance", tolerance, "Decimation: every vertex of the model and of the full-resolution mesh within this many lateral voxels of the other's surface (above 0, at most 2)")->capture_default_str()->group(mp);
-  app.add_flag("--full-resolution", full_resolution, "No decimation: write the full-resolution mesh (not with --tolerance)")->group(mp);
+  app.add_option("--tolerance", tolerance, "Decimate the mesh: every vertex of the model and of the full-resolution mesh within this many lateral voxels of the other's surface (above 0, at most 2; e.g. 0.1)")->capture_default_str()->group(mp);
+  app.add_flag("--full-resolution", full_resolution, "No decimation (the default): write the full-resolution mesh (not with --tolerance)")->group(mp);
   app.add_flag("--no-texture", no_texture, "No per-vertex colour")->group(mp);
   app.add_option("--texture-offset", texture_offset, "Colour sampled this many voxels out of the pore")->capture_default_str()->group(mp);
   app.add_flag("--no-preview", no_preview, "No preview.png")->group(mp);
@@ -185,7 +185,9 @@ Result<confocal::ReconstructParams> ReconstructOptions::params() const {
     return fail(bad(fmt::format("--full-resolution and --tolerance {} exclude each other (--tolerance sets the decimation, which --full-resolution turns off)", tolerance)));
   }
   if (!(tolerance > 0 && tolerance <= 2)) return fail(bad(fmt::format("--tolerance {} is out of range (above 0, at most 2 voxels)", tolerance)));
-  p.decimate = !full_resolution;
+  // Decimation is asked for with --tolerance: it is serial and runs after the whole mesh is built (86 s
+  // on the default phantom's 11 M faces), so it is not yet the default (docs/processing-confocal.md).
+  p.decimate = given("--tolerance") && !full_resolution;
   p.decimate_tolerance_voxels = tolerance;
   p.texture = !no_texture;
   p.texture_offset_voxels = texture_offset;
