@@ -82,3 +82,10 @@ TEST(StorageFaults, ADiskThatFillsMidRunFailsTheRunWithItsCauseAndLosesNoAnnounc
 TEST(StorageFaults, AnFdatasyncThatFailsWithEioFailsTheRunAndLosesNoAnnouncedSlice) {
   storage_fault("sync", "EIO", "Input/output error");
 }
+
+// A file system that the kernel turns read-only under the run (ext4's errors=remount-ro): the writes
+// fail with EROFS. (A real remount cannot be made mid-run: Linux refuses to remount read-only while
+// files are open for writing, EBUSY; test_storage_mounts.cpp fills a real tmpfs instead.)
+TEST(StorageFaults, AFileSystemTurnedReadOnlyUnderTheRunFailsItAndLosesNoAnnouncedSlice) {
+  storage_fault("write", "EROFS", "Read-only file system");
+}

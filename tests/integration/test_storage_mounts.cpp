@@ -131,4 +131,7 @@ void mount_fault(Fault fault) {
 
 TEST(StorageMounts, ATmpfsThatFillsMidRunFailsTheRunAndLosesNoAnnouncedSlice) { mount_fault(Fault::full); }
 
-TEST(StorageMounts, AReadOnlyRemountMidRunFailsTheRunAndLosesNoAnnouncedSlice) { mount_fault(Fault::read_only); }
+// (A read-only remount mid-run cannot be made here: Linux refuses to remount a file system read-only
+// while files are open for writing (EBUSY), and the run store and the stack are. What the kernel does
+// on its own after errors (ext4's errors=remount-ro) is what the EROFS case of the LD_PRELOAD shim
+// rehearses: StorageFaults.AFileSystemTurnedReadOnlyUnderTheRunFailsItAndLosesNoAnnouncedSlice.)

@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // An LD_PRELOAD shim for storage-fault tests (tests/integration/test_storage_faults.cpp): write(),
 // pwrite(), writev(), fsync() and fdatasync() on files whose path contains LITHOSCAN_FAULT_PATH fail
-// with LITHOSCAN_FAULT_ERRNO (ENOSPC or EIO) once LITHOSCAN_FAULT_AFTER such calls have passed, for as
+// with LITHOSCAN_FAULT_ERRNO (ENOSPC, EIO or EROFS) once LITHOSCAN_FAULT_AFTER such calls have passed, for as
 // long as the file LITHOSCAN_FAULT_FLAG exists (the disk is full; remove the file and space is back).
 // LITHOSCAN_FAULT_CALLS picks the calls that fail: "write" (write, pwrite, writev, pwritev) and/or "sync"
 // (fsync, fdatasync); both when unset. Everything else passes through untouched.
@@ -35,7 +35,7 @@ static int should_fail(int fd, int is_sync) {
   struct stat st;
   if (stat(flag, &st) != 0) return 0;  // space is back
   const char* e = getenv("LITHOSCAN_FAULT_ERRNO");
-  errno = (e && strcmp(e, "EIO") == 0) ? EIO : ENOSPC;
+  errno = (e && strcmp(e, "EIO") == 0) ? EIO : (e && strcmp(e, "EROFS") == 0) ? EROFS : ENOSPC;
   return 1;
 }
 
