@@ -1,6 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 # Benchmarks (Google Benchmark). Results and the commands that reproduce them go to BENCHMARKS.md.
 find_package(benchmark REQUIRED)
+# The benchmarks and their peers (PCL, CGAL) are compiled one file a unit: each bench keeps its own
+# small helpers, and they are not part of `make test`'s build (docs/build.md).
+set(CMAKE_UNITY_BUILD OFF)
 
 function(lithoscan_benchmark name)
   cmake_parse_arguments(B "" "" "SOURCES;DEPS" ${ARGN})
