@@ -10,7 +10,9 @@ function(lithoscan_target_warnings target)
   if(LITHOSCAN_UNITY_BUILD)
     # In a unity unit the included .cpp files count as headers for GCC, and a class that uses a type of
     # their anonymous namespace is reported as if a header did it (-Wsubobject-linkage).
-    target_compile_options(${target} PRIVATE -Wno-subobject-linkage)
+    if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+      target_compile_options(${target} PRIVATE -Wno-subobject-linkage)
+    endif()
     # glibc's <resolv.h> (which cpp-httplib includes) defines `_res` as a macro, and Eigen names a
     # parameter `_res`: a unit in which a file with httplib comes before one with Eigen would not
     # compile. Nothing of ours uses the resolver's `_res`.
