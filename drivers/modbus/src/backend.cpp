@@ -234,14 +234,18 @@ class StatusPoller {
 
 // ---------------------------------------------------------------------------------------------------
 
-class ModbusFocus final : public FocusDrive {
+// What the moving devices on the controller share (the focus drive, the xy stage): the binding, status
+// polling (busy bit, fault code, settling), the link's counters, the optional speed register and stop
+// coil. Role is FocusDrive or XyStage.
+template <class Role>
+class ModbusMover : public Role {
  public:
-  ModbusFocus(std::string name, Binding b)
-      : FocusDrive(std::move(name), kBackend, b.device->find("target")->min.value_or(-1e6), b.device->find("target")->max.value_or(1e6)),
-        b_(std::move(b)), poller_(b_) {
+  template <class... RoleArgs>
+  ModbusMover(const Binding& b, double default_speed, double max_speed, std::string_view speed_help, RoleArgs&&... role_args)
+      : Role(std::forward<RoleArgs>(role_args)...), b_(b), poller_(b_) {
     if (const auto* speed = b_.device->find("speed")) {
-      add_property(real_property("speed_um_s", "um/s", std::clamp(1000.0, speed->min.value_or(1.0), speed->max.value_or(1e5)),
-                                 speed->min.value_or(1.0), speed->max.value_or(1e5), "Travel speed (controller register)"));
+      this->add_property(real_property("speed_um_s", "um/s", std::clamp(default_speed, speed->min.value_or(1.0), speed->max.value_or(max_speed)),
+                                       speed->min.value_or(1.0), speed->max.value_or(max_speed), std::string(speed_help)));
     }
   }
 
@@ -249,23 +253,25 @@ class ModbusFocus final : public FocusDrive {
     auto b = poll_busy();
     return !b || *b;
   }
-  [[nodiscard]] Result<bool> poll_busy() const override { return poller_.poll(settle_ms()); }
+  [[nodiscard]] Result<bool> poll_busy() const override { return poller_.poll(this->settle_ms()); }
   [[nodiscard]] std::vector<DeviceCounter> counters() const override {
-    auto out = FocusDrive::counters();
+    auto out = Role::counters();
     add_link_counters(out, *b_.link);
     return out;
   }
 
  protected:
-  Result<void> on_initialize() override {
+  // Connects, checks the fault code and writes the speed where the controller has the register.
+  Result<void> open_link() {
     LITHOSCAN_TRY(b_.link->connect());
     LITHOSCAN_TRY(poller_.check_error());
-    if (const auto* speed = b_.device->find("speed")) LITHOSCAN_TRY(b_.link->write_value(*speed, speed_um_s(), b_.map->word_order));
-    auto z = b_.link->read_value(*b_.device->find("position"), b_.map->word_order);
-    if (!z) return fail(z.error());
-    last_position_ = *z;
-    update_value("position_um", std::clamp(*z, min_um(), max_um()));
+    if (const auto* speed = b_.device->find("speed")) LITHOSCAN_TRY(b_.link->write_value(*speed, this->speed_um_s(), b_.map->word_order));
     return {};
+  }
+  Result<double> read_register(const char* key) const { return b_.link->read_value(*b_.device->find(key), b_.map->word_order); }
+  Result<void> command(const char* key, double value) {
+    poller_.command_sent();
+    return b_.link->write_value(*b_.device->find(key), value, b_.map->word_order);
   }
 
   Result<void> on_set(const PropertySpec& spec, const PropertyValue& v) override {
@@ -273,23 +279,41 @@ class ModbusFocus final : public FocusDrive {
       if (const auto* speed = b_.device->find("speed")) return b_.link->write_value(*speed, as_real(v), b_.map->word_order);
       return {};
     }
-    return FocusDrive::on_set(spec, v);
+    return Role::on_set(spec, v);
   }
-
-  Result<void> begin_move(double z_um) override {
-    poller_.command_sent();
-    return b_.link->write_value(*b_.device->find("target"), z_um, b_.map->word_order);
-  }
-
-  // The controller's stop command where the description has one; otherwise a move to the measured
-  // position (which lags a moving drive by a round trip: the drive then comes back a few um).
+  // The controller's stop command where the description has one; otherwise the role's own halt.
   Result<void> halt() override {
     if (const auto* stop = b_.device->find("stop")) return b_.link->write_value(*stop, 1.0, b_.map->word_order);
-    return FocusDrive::halt();
+    return Role::halt();
   }
 
+  Binding b_;
+  StatusPoller poller_;
+};
+
+class ModbusFocus final : public ModbusMover<FocusDrive> {
+ public:
+  ModbusFocus(std::string name, const Binding& b)
+      : ModbusMover(b, 1000.0, 1e5, "Travel speed (controller register)", std::move(name), kBackend,
+                    b.device->find("target")->min.value_or(-1e6), b.device->find("target")->max.value_or(1e6)) {}
+
+ protected:
+  Result<void> on_initialize() override {
+    LITHOSCAN_TRY(open_link());
+    auto z = read_register("position");
+    if (!z) return fail(z.error());
+    last_position_ = *z;
+    update_value("position_um", std::clamp(*z, min_um(), max_um()));
+    return {};
+  }
+
+  Result<void> begin_move(double z_um) override { return command("target", z_um); }
+
+  // (Without a stop coil, FocusDrive::halt moves to the measured position, which lags a moving drive
+  // by a round trip: the drive then comes back a few um.)
+
   [[nodiscard]] double read_position() const override {
-    auto z = b_.link->read_value(*b_.device->find("position"), b_.map->word_order);
+    auto z = read_register("position");
     if (!z) {
       logger()->warn("{}: {}", name(), z.error().message);
       return last_position_.load();
@@ -299,44 +323,24 @@ class ModbusFocus final : public FocusDrive {
   }
 
  private:
-  Binding b_;
-  StatusPoller poller_;
   mutable std::atomic<double> last_position_{0.0};
 };
 
 // An xy stage on the controller: x_target / y_target (holding, with min and max: the travel),
 // x_position / y_position (measured), status (busy bit), optional speed, stop and home coils.
-class ModbusStage final : public XyStage {
+class ModbusStage final : public ModbusMover<XyStage> {
  public:
-  ModbusStage(std::string name, Binding b)
-      : XyStage(std::move(name), kBackend, b.device->find("x_target")->min.value_or(-1e6), b.device->find("x_target")->max.value_or(1e6),
-                b.device->find("y_target")->min.value_or(-1e6), b.device->find("y_target")->max.value_or(1e6)),
-        b_(std::move(b)), poller_(b_) {
-    if (const auto* speed = b_.device->find("speed")) {
-      add_property(real_property("speed_um_s", "um/s", std::clamp(5000.0, speed->min.value_or(1.0), speed->max.value_or(1e6)),
-                                 speed->min.value_or(1.0), speed->max.value_or(1e6), "Travel speed of each axis (controller register)"));
-    }
-  }
-
-  [[nodiscard]] bool busy() const override {
-    auto b = poll_busy();
-    return !b || *b;
-  }
-  [[nodiscard]] Result<bool> poll_busy() const override { return poller_.poll(settle_ms()); }
-  [[nodiscard]] std::vector<DeviceCounter> counters() const override {
-    auto out = XyStage::counters();
-    add_link_counters(out, *b_.link);
-    return out;
-  }
+  ModbusStage(std::string name, const Binding& b)
+      : ModbusMover(b, 5000.0, 1e6, "Travel speed of each axis (controller register)", std::move(name), kBackend,
+                    b.device->find("x_target")->min.value_or(-1e6), b.device->find("x_target")->max.value_or(1e6),
+                    b.device->find("y_target")->min.value_or(-1e6), b.device->find("y_target")->max.value_or(1e6)) {}
 
  protected:
   Result<void> on_initialize() override {
-    LITHOSCAN_TRY(b_.link->connect());
-    LITHOSCAN_TRY(poller_.check_error());
-    if (const auto* speed = b_.device->find("speed")) LITHOSCAN_TRY(b_.link->write_value(*speed, speed_um_s(), b_.map->word_order));
-    auto x = b_.link->read_value(*b_.device->find("x_position"), b_.map->word_order);
+    LITHOSCAN_TRY(open_link());
+    auto x = read_register("x_position");
     if (!x) return fail(x.error());
-    auto y = b_.link->read_value(*b_.device->find("y_position"), b_.map->word_order);
+    auto y = read_register("y_position");
     if (!y) return fail(y.error());
     last_x_ = *x;
     last_y_ = *y;
@@ -345,36 +349,19 @@ class ModbusStage final : public XyStage {
     return {};
   }
 
-  Result<void> on_set(const PropertySpec& spec, const PropertyValue& v) override {
-    if (spec.name == "speed_um_s") {
-      if (const auto* speed = b_.device->find("speed")) return b_.link->write_value(*speed, as_real(v), b_.map->word_order);
-      return {};
-    }
-    return XyStage::on_set(spec, v);
-  }
-
   Result<void> begin_move(double x_um, double y_um) override {
-    poller_.command_sent();
-    LITHOSCAN_TRY(b_.link->write_value(*b_.device->find("x_target"), x_um, b_.map->word_order));
-    return b_.link->write_value(*b_.device->find("y_target"), y_um, b_.map->word_order);
+    LITHOSCAN_TRY(command("x_target", x_um));
+    return command("y_target", y_um);
   }
 
   Result<void> begin_home() override {
-    if (const auto* home = b_.device->find("home")) {
-      poller_.command_sent();
-      return b_.link->write_value(*home, 1.0, b_.map->word_order);
-    }
+    if (b_.device->find("home") != nullptr) return command("home", 1.0);
     return XyStage::begin_home();
   }
 
-  Result<void> halt() override {
-    if (const auto* stop = b_.device->find("stop")) return b_.link->write_value(*stop, 1.0, b_.map->word_order);
-    return XyStage::halt();
-  }
-
   [[nodiscard]] std::pair<double, double> read_position() const override {
-    auto x = b_.link->read_value(*b_.device->find("x_position"), b_.map->word_order);
-    auto y = b_.link->read_value(*b_.device->find("y_position"), b_.map->word_order);
+    auto x = read_register("x_position");
+    auto y = read_register("y_position");
     if (!x || !y) {
       logger()->warn("{}: {}", name(), (!x ? x.error() : y.error()).message);
       return {last_x_.load(), last_y_.load()};
@@ -385,8 +372,6 @@ class ModbusStage final : public XyStage {
   }
 
  private:
-  Binding b_;
-  StatusPoller poller_;
   mutable std::atomic<double> last_x_{0.0}, last_y_{0.0};
 };
 
