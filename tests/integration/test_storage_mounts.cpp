@@ -1,12 +1,11 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // Storage faults for real (issue 19; docs/reliability.md): lithoscand's storage, run store included, on a
-// small tmpfs that this test mounts. (1) The disk fills mid-run: a filler file takes the free space
-// after some slices are announced. (2) The file system is remounted read-only mid-run. Either way the
-// run ends failed with the cause, every slice announced before is in the stack and readable, the SQLite
-// run store stays consistent (the run listed once, final), the daemon stays healthy, and when space (or
-// write access) is back the next plan runs to its end. Mounting needs root (CAP_SYS_ADMIN): elsewhere
-// the tests skip and say so; the LD_PRELOAD shim tests (test_storage_faults.cpp) cover the same faults
-// without it.
+// small tmpfs that this test mounts. The disk fills mid-run: a filler file takes the free space after
+// some slices are announced. The run ends failed with the cause, every slice announced before is in
+// the stack and readable, the SQLite run store stays consistent (the run listed once, final), the
+// daemon stays healthy, and when space is back the next plan runs to its end. Mounting needs root
+// (CAP_SYS_ADMIN): elsewhere the test skips and says so; the LD_PRELOAD shim tests
+// (test_storage_faults.cpp) cover the same faults without it.
 #include <sys/mount.h>
 #include <sys/statvfs.h>
 
@@ -39,9 +38,6 @@ class Tmpfs {
   Tmpfs& operator=(const Tmpfs&) = delete;
   [[nodiscard]] bool mounted() const { return mounted_; }
   [[nodiscard]] const std::string& why() const { return why_; }
-  bool remount(bool read_only) {
-    return ::mount("lithoscan-test", at_.c_str(), "tmpfs", MS_REMOUNT | (read_only ? MS_RDONLY : 0), nullptr) == 0;
-  }
   [[nodiscard]] std::uint64_t free_bytes() const {
     struct statvfs s{};
     return ::statvfs(at_.c_str(), &s) == 0 ? static_cast<std::uint64_t>(s.f_bavail) * s.f_frsize : 0;
@@ -69,9 +65,7 @@ int announced_slices(httplib::Client& c, const std::string& id) {
   return run.is_object() ? run.value("slices_stored", 0) : 0;
 }
 
-enum class Fault { full, read_only };
-
-void mount_fault(Fault fault) {
+void fill_mid_run() {
   test::TempDir dir;
   Tmpfs fs(dir / "storage", 24u << 20);
   if (!fs.mounted()) GTEST_SKIP() << "needs root to mount a tmpfs (" << fs.why() << "); the LD_PRELOAD tests cover the fault without";
@@ -86,15 +80,10 @@ void mount_fault(Fault fault) {
   ASSERT_FALSE(id.empty());
   for (int i = 0; i < 1000 && announced_slices(c, id) < 10; ++i) std::this_thread::sleep_for(10ms);
   ASSERT_GE(announced_slices(c, id), 10);
-  if (fault == Fault::full) {
-    fill(dir / "storage" / "filler", fs.free_bytes(), 4096);
-  } else {
-    ASSERT_TRUE(fs.remount(true)) << std::strerror(errno);
-  }
+  fill(dir / "storage" / "filler", fs.free_bytes(), 4096);
   auto run = test::wait_run(c, id, test::is_final, 120s);
   EXPECT_EQ(run.value("state", ""), "failed") << run;
-  const std::string cause = fault == Fault::full ? "No space left on device" : "Read-only file system";
-  EXPECT_NE(run["reason"].dump().find(cause), std::string::npos) << run["reason"];
+  EXPECT_NE(run["reason"].dump().find("No space left on device"), std::string::npos) << run["reason"];
   const int announced = run.value("slices_stored", -1);
   EXPECT_GE(announced, 10);
   EXPECT_LT(announced, 400);
@@ -113,12 +102,8 @@ void mount_fault(Fault fault) {
   int listed = 0;
   for (const auto& r : runs["runs"]) listed += r.value("id", "") == id ? 1 : 0;
   EXPECT_EQ(listed, 1) << runs;
-  // Space (or write access) is back: the next plan runs to its end.
-  if (fault == Fault::full) {
-    std::filesystem::remove(dir / "storage" / "filler");
-  } else {
-    ASSERT_TRUE(fs.remount(false)) << std::strerror(errno);
-  }
+  // Space is back: the next plan runs to its end.
+  std::filesystem::remove(dir / "storage" / "filler");
   const auto next = test::submit(c, test::plan_json(10));
   ASSERT_FALSE(next.empty()) << d.log();
   auto done = test::wait_run(c, next, test::is_final, 60s);
@@ -129,7 +114,7 @@ void mount_fault(Fault fault) {
 
 }  // namespace
 
-TEST(StorageMounts, ATmpfsThatFillsMidRunFailsTheRunAndLosesNoAnnouncedSlice) { mount_fault(Fault::full); }
+TEST(StorageMounts, ATmpfsThatFillsMidRunFailsTheRunAndLosesNoAnnouncedSlice) { fill_mid_run(); }
 
 // (A read-only remount mid-run cannot be made here: Linux refuses to remount a file system read-only
 // while files are open for writing (EBUSY), and the run store and the stack are. What the kernel does
