@@ -50,6 +50,7 @@ add_subdirectory(drivers)
 add_subdirectory(acquisition)
 add_subdirectory(processing)
 add_subdirectory(backends)
+add_subdirectory(batch)
 add_subdirectory(daemon)
 add_subdirectory(cli)
 

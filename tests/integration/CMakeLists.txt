@@ -79,3 +79,18 @@ lithoscan_test(tile_scan_daemon_tests LABEL integration TIMEOUT 300
   DEPS lithoscan::daemon lithoscan::formats PkgConfig::HTTPLIB yaml-cpp nlohmann_json::nlohmann_json)
 target_compile_definitions(tile_scan_daemon_tests PRIVATE LITHOSCAND="$<TARGET_FILE:lithoscand>")
 add_dependencies(tile_scan_daemon_tests lithoscand lithoscan)
+
+# lithoscan batch (issue 26): local tasks, retries, timeouts and refusals; then the same job through a
+# real one-node Slurm (munged, slurmctld, slurmd) that a fixture starts and stops (skips without it).
+add_test(NAME Batch.LocalTasksRetriesTimeoutsAndRefusals
+  COMMAND /usr/bin/python3 "${CMAKE_CURRENT_SOURCE_DIR}/batch_tests.py" local "$<TARGET_FILE:lithoscan>")
+set_tests_properties(Batch.LocalTasksRetriesTimeoutsAndRefusals PROPERTIES LABELS integration TIMEOUT 300)
+set(LITHOSCAN_SLURM_DIR "${CMAKE_CURRENT_BINARY_DIR}/slurm-cluster")
+add_test(NAME SlurmCluster.Start COMMAND sh "${CMAKE_SOURCE_DIR}/tests/slurm/slurm_cluster.sh" start "${LITHOSCAN_SLURM_DIR}")
+add_test(NAME SlurmCluster.Stop COMMAND sh "${CMAKE_SOURCE_DIR}/tests/slurm/slurm_cluster.sh" stop "${LITHOSCAN_SLURM_DIR}")
+set_tests_properties(SlurmCluster.Start PROPERTIES FIXTURES_SETUP slurm LABELS integration TIMEOUT 60)
+set_tests_properties(SlurmCluster.Stop PROPERTIES FIXTURES_CLEANUP slurm LABELS integration TIMEOUT 60)
+add_test(NAME Batch.SlurmArrayAndMergeGiveTheLocalOutputs
+  COMMAND /usr/bin/python3 "${CMAKE_CURRENT_SOURCE_DIR}/batch_tests.py" slurm "$<TARGET_FILE:lithoscan>" "${LITHOSCAN_SLURM_DIR}")
+set_tests_properties(Batch.SlurmArrayAndMergeGiveTheLocalOutputs PROPERTIES
+  FIXTURES_REQUIRED slurm LABELS integration SKIP_RETURN_CODE 77 TIMEOUT 600)

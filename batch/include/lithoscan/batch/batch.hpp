@@ -1,0 +1,110 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Batch processing (issue 26): a job file names inputs and one processing command of `lithoscan`;
+// every input is a task, run as a child `lithoscan <command> INPUT --out TASK/output [options]`, retried
+// up to `retries` times, its outcome in TASK/task.json. The same tasks run locally (`batch run -j N`)
+// or on a Slurm cluster (`batch submit --slurm`: an sbatch array job, one task per index, and a merge
+// job that depends on it with afterok). Only the lithoscan binary and the shared output folder are
+// needed on the compute nodes. The file layout and the job file's keys: docs/batch.md.
+#pragma once
+
+#include <cstddef>
+#include <filesystem>
+#include <functional>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "lithoscan/core/error.hpp"
+
+namespace lithoscan::batch {
+
+// A job with every path made absolute and every glob expanded: what the tasks read (OUT/batch.json),
+// so that all of them, on any node, see the same list.
+struct Job {
+  std::string name;                         // default: the job file's stem
+  std::string command;                      // reconstruct | tunnel | traces | sets
+  std::vector<std::filesystem::path> inputs;
+  std::vector<std::string> options;         // after INPUT and --out on each task's command line
+  std::filesystem::path out;                // the shared output folder
+  int retries = 0;                          // attempts after the first
+  double task_timeout_s = 0;                // 0 = none
+  std::filesystem::path program;            // the lithoscan binary the tasks run
+};
+
+// The commands a job may run (each takes INPUT --out DIR).
+const std::vector<std::string>& known_commands();
+
+// Reads and checks a job file: command known, every input present (globs must match something), the
+// options' files present, out not an existing file. Errors name the file, line and key (exit 2).
+Result<Job> load_job(const std::filesystem::path& job_file, const std::filesystem::path& program);
+
+// Creates OUT (and OUT/tasks) and writes OUT/batch.json; refuses an OUT that holds another job's batch.
+Result<void> prepare(const Job& job);
+// The job of a prepared folder.
+Result<Job> load_prepared(const std::filesystem::path& out);
+
+std::filesystem::path task_dir(const Job& job, std::size_t index);
+
+enum class TaskState { pending, running, done, failed };
+std::string_view task_state_name(TaskState s);
+
+struct Attempt {
+  int exit_code = -1;
+  int signal = 0;
+  bool timed_out = false;
+  double seconds = 0;
+  std::string started;  // UTC
+};
+
+struct TaskRecord {
+  std::size_t index = 0;
+  std::filesystem::path input;
+  TaskState state = TaskState::pending;
+  std::vector<Attempt> attempts;
+  std::string log_tail;  // the last lines of the log when it failed
+};
+
+// Runs task `index` of a prepared job (retrying), writes TASK/task.json, returns its record. A task
+// already done is not run again. `node` names where it ran (hostname) in the log.
+Result<TaskRecord> run_task(const Job& job, std::size_t index);
+// The record of a task from its task.json (pending when there is none).
+TaskRecord read_task(const Job& job, std::size_t index);
+
+// The merge: refuses unless every task is done (names the failed and missing ones, with log tails),
+// then writes OUT/summary.json (every task, its attempts and its report.json) and OUT/summary.csv.
+Result<void> merge(const Job& job);
+
+// Runs every task not yet done with `parallel` workers, then the merge. `on_task` is called (from the
+// workers, serialised) after each task.
+Result<void> run_local(const Job& job, int parallel, const std::function<void(const TaskRecord&)>& on_task = {});
+
+// Slurm.
+struct SlurmOptions {
+  std::string partition, account, time, mem;
+  std::string sbatch = "sbatch";  // the program names (or paths) of the Slurm commands
+  std::string squeue = "squeue";
+  std::string scontrol = "scontrol";
+  std::string sinfo = "sinfo";
+};
+struct Submission {
+  std::string array_job, merge_job;
+  std::filesystem::path array_script, merge_script;
+};
+// Checks that Slurm answers (sinfo), that the partition exists and the array fits MaxArraySize, writes
+// OUT/slurm/array.sh and merge.sh, submits both (merge: --dependency=afterok:ARRAY, cancelled when the
+// dependency can never be met) and writes OUT/slurm/jobs.json. Nothing is submitted when a check
+// fails (Errc::invalid_argument / not_found: exit 2).
+Result<Submission> submit_slurm(const Job& job, const SlurmOptions& options);
+
+struct Status {
+  Job job;
+  std::vector<TaskRecord> tasks;
+  std::optional<Submission> slurm;
+  std::string merge_state;  // pending, running, done, failed, cancelled (with its reason), or "not run"
+  bool merged = false;      // OUT/summary.json exists
+};
+// Where a batch stands: the folder, or a Slurm job id of its array or merge job (found through
+// scontrol's WorkDir). Task states come from the tasks' own files, then squeue for the rest.
+Result<Status> status(const std::string& folder_or_job_id, const SlurmOptions& options);
+
+}  // namespace lithoscan::batch

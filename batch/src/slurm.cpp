@@ -1,0 +1,246 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Slurm: the array and merge scripts, sbatch, and the state from squeue / scontrol and the tasks' own
+// files (no slurmdbd or sacct needed).
+#include <sys/stat.h>
+
+#include <algorithm>
+#include <cctype>
+#include <map>
+
+#include <fmt/format.h>
+#include <nlohmann/json.hpp>
+
+#include "lithoscan/batch/batch.hpp"
+#include "lithoscan/core/files.hpp"
+#include "lithoscan/core/process.hpp"
+
+namespace lithoscan::batch {
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr std::chrono::milliseconds kSlurmCommandTimeout{30000};
+
+Error slurm_refused(std::string message) { return Error{Errc::invalid_argument, std::move(message)}; }
+
+// One Slurm command with its output; a missing program or a failure is an error that says which.
+Result<std::string> slurm_query(const std::vector<std::string>& argv) {
+  CommandOptions o;
+  o.timeout = kSlurmCommandTimeout;
+  auto r = run_command(argv, o);
+  if (!r) {
+    return std::unexpected(Error{Errc::not_found, fmt::format("{}: Slurm's command is not installed here (or not in PATH): {}", argv[0], r.error().message)});
+  }
+  if (r->timed_out) return std::unexpected(slurm_refused(fmt::format("{} did not answer within {} s: is slurmctld reachable?", argv[0], kSlurmCommandTimeout.count() / 1000)));
+  if (!r->ok()) {
+    const std::string why = last_lines(r->err.empty() ? r->out : r->err, 3);
+    return std::unexpected(slurm_refused(fmt::format("{} failed (exit {}): {}", fmt::join(argv, " "), r->exit_code, why)));
+  }
+  return r->out;
+}
+
+std::string shell_quote(const std::string& s) {
+  std::string out = "'";
+  for (char c : s) out += c == '\'' ? std::string("'\\''") : std::string(1, c);
+  return out + "'";
+}
+
+// `Key=Value` of scontrol's one-line output (values end at the next space).
+std::optional<std::string> scontrol_field(const std::string& line, const std::string& key) {
+  std::size_t pos = 0;
+  const std::string k = key + "=";
+  while ((pos = line.find(k, pos)) != std::string::npos) {
+    if (pos == 0 || line[pos - 1] == ' ' || line[pos - 1] == '\n') {
+      const std::size_t start = pos + k.size();
+      const std::size_t end = line.find_first_of(" \n", start);
+      return line.substr(start, end == std::string::npos ? std::string::npos : end - start);
+    }
+    pos += k.size();
+  }
+  return std::nullopt;
+}
+
+std::string job_id_of(const std::string& parsable) {
+  std::string id = parsable.substr(0, parsable.find(';'));
+  while (!id.empty() && std::isspace(static_cast<unsigned char>(id.back()))) id.pop_back();
+  return id;
+}
+
+Result<void> write_script(const fs::path& file, const std::string& text) {
+  if (auto w = write_file_atomic(file, text); !w) return w;
+  if (::chmod(file.c_str(), 0755) != 0) return std::unexpected(Error{Errc::io_error, fmt::format("{}: chmod failed", file.string())});
+  return {};
+}
+
+std::string sbatch_header(const Job& job, const SlurmOptions& o, const std::string& what, const std::string& output) {
+  std::string s = fmt::format("#!/bin/sh\n# lithoscan batch '{}': {} (written by lithoscan batch submit; docs/batch.md)\n", job.name, what);
+  s += fmt::format("#SBATCH --job-name=lithoscan-{}\n#SBATCH --chdir={}\n#SBATCH --output={}\n", job.name, job.out.string(), output);
+  if (!o.partition.empty()) s += fmt::format("#SBATCH --partition={}\n", o.partition);
+  if (!o.account.empty()) s += fmt::format("#SBATCH --account={}\n", o.account);
+  if (!o.time.empty()) s += fmt::format("#SBATCH --time={}\n", o.time);
+  if (!o.mem.empty()) s += fmt::format("#SBATCH --mem={}\n", o.mem);
+  return s;
+}
+
+std::string lower(std::string s) {
+  for (char& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return s;
+}
+
+bool is_job_id(const std::string& s) { return !s.empty() && std::all_of(s.begin(), s.end(), [](char c) { return std::isdigit(static_cast<unsigned char>(c)); }); }
+
+}  // namespace
+
+Result<Submission> submit_slurm(const Job& job, const SlurmOptions& o) {
+  // Checks first: nothing is submitted unless Slurm answers and takes this job.
+  if (!find_program(o.sbatch)) {
+    return std::unexpected(Error{Errc::not_found, fmt::format("{}: not found: Slurm's client commands are not installed here (Debian: slurm-client)", o.sbatch)});
+  }
+  auto partitions = slurm_query({o.sinfo, "-h", "-o", "%P"});
+  if (!partitions) return std::unexpected(partitions.error());
+  std::vector<std::string> names;
+  for (std::size_t pos = 0; pos < partitions->size();) {
+    const std::size_t end = partitions->find('\n', pos);
+    std::string p = partitions->substr(pos, end == std::string::npos ? std::string::npos : end - pos);
+    if (!p.empty() && p.back() == '*') p.pop_back();
+    if (!p.empty()) names.push_back(p);
+    if (end == std::string::npos) break;
+    pos = end + 1;
+  }
+  if (names.empty()) return std::unexpected(slurm_refused("Slurm has no partition (sinfo lists none)"));
+  if (!o.partition.empty() && std::find(names.begin(), names.end(), o.partition) == names.end()) {
+    return std::unexpected(slurm_refused(fmt::format("--partition {}: Slurm has no such partition (it has: {})", o.partition, fmt::join(names, ", "))));
+  }
+  auto config = slurm_query({o.scontrol, "show", "config"});
+  if (!config) return std::unexpected(config.error());
+  std::size_t max_array = 1001;  // Slurm's default
+  if (auto pos = config->find("MaxArraySize"); pos != std::string::npos) {
+    const std::size_t eq = config->find('=', pos);
+    if (eq != std::string::npos) max_array = std::strtoul(config->c_str() + eq + 1, nullptr, 10);
+  }
+  if (job.inputs.size() > max_array) {
+    return std::unexpected(slurm_refused(fmt::format("{} tasks: more than this cluster's MaxArraySize ({}): split the job file", job.inputs.size(), max_array)));
+  }
+  if (auto p = prepare(job); !p) return std::unexpected(p.error());
+
+  const fs::path dir = job.out / "slurm";
+  std::error_code ec;
+  fs::create_directories(dir, ec);
+  if (ec) return std::unexpected(Error{Errc::io_error, fmt::format("{}: {}", dir.string(), ec.message())});
+  Submission s;
+  s.array_script = dir / "array.sh";
+  s.merge_script = dir / "merge.sh";
+  const std::string program = shell_quote(job.program.string()), out = shell_quote(job.out.string());
+  std::string array = sbatch_header(job, o, fmt::format("{} tasks, one per input", job.inputs.size()), (dir / "task-%a.out").string());
+  array += fmt::format("#SBATCH --array=0-{}\nexec {} batch task {} --index \"$SLURM_ARRAY_TASK_ID\"\n", job.inputs.size() - 1, program, out);
+  std::string merge = sbatch_header(job, o, "the merge, after every task succeeded", (dir / "merge.out").string());
+  merge += fmt::format("exec {} batch merge {}\n", program, out);
+  if (auto w = write_script(s.array_script, array); !w) return std::unexpected(w.error());
+  if (auto w = write_script(s.merge_script, merge); !w) return std::unexpected(w.error());
+
+  auto a = slurm_query({o.sbatch, "--parsable", s.array_script.string()});
+  if (!a) return std::unexpected(Error{a.error().code, "sbatch refused the array job: " + a.error().message});
+  s.array_job = job_id_of(*a);
+  auto m = slurm_query({o.sbatch, "--parsable", "--dependency=afterok:" + s.array_job, "--kill-on-invalid-dep=yes", s.merge_script.string()});
+  if (!m) {
+    // Do not leave an array whose results nobody merges.
+    const fs::path scancel = fs::path(o.sbatch).has_parent_path() ? fs::path(o.sbatch).parent_path() / "scancel" : fs::path("scancel");
+    (void)slurm_query({scancel.string(), s.array_job});
+    return std::unexpected(Error{m.error().code, fmt::format("sbatch refused the merge job (array job {} cancelled): {}", s.array_job, m.error().message)});
+  }
+  s.merge_job = job_id_of(*m);
+  nlohmann::json j{{"array_job", s.array_job},
+                   {"merge_job", s.merge_job},
+                   {"submitted", utc_timestamp(std::chrono::system_clock::now())},
+                   {"partition", o.partition},
+                   {"account", o.account},
+                   {"time", o.time},
+                   {"mem", o.mem}};
+  if (auto w = write_file_atomic(dir / "jobs.json", j.dump(2) + "\n"); !w) return std::unexpected(w.error());
+  return s;
+}
+
+Result<Status> status(const std::string& folder_or_job_id, const SlurmOptions& o) {
+  fs::path out(folder_or_job_id);
+  std::error_code ec;
+  if (!fs::is_directory(out, ec)) {
+    if (!is_job_id(folder_or_job_id)) return std::unexpected(Error{Errc::not_found, fmt::format("{}: neither a batch folder nor a Slurm job id", folder_or_job_id)});
+    auto line = slurm_query({o.scontrol, "show", "job", "-o", folder_or_job_id});
+    if (!line) {
+      return std::unexpected(Error{Errc::not_found, fmt::format("Slurm job {}: {} (Slurm forgets finished jobs after MinJobAge: give the batch folder)", folder_or_job_id,
+                                                                line.error().message)});
+    }
+    auto work = scontrol_field(*line, "WorkDir");
+    if (!work) return std::unexpected(Error{Errc::not_found, fmt::format("Slurm job {}: no WorkDir in scontrol's answer", folder_or_job_id)});
+    out = *work;
+  }
+  auto job = load_prepared(out);
+  if (!job) return std::unexpected(job.error());
+  Status st;
+  st.job = *job;
+  for (std::size_t k = 0; k < job->inputs.size(); ++k) st.tasks.push_back(read_task(*job, k));
+  st.merged = fs::exists(job->out / "summary.json", ec);
+  st.merge_state = st.merged ? "done" : "not run";
+
+  const fs::path jobs_file = job->out / "slurm" / "jobs.json";
+  auto jobs_text = read_file(jobs_file);
+  if (!jobs_text) return st;  // a local batch
+  Submission sub;
+  try {
+    const auto j = nlohmann::json::parse(*jobs_text);
+    sub.array_job = j.at("array_job").get<std::string>();
+    sub.merge_job = j.at("merge_job").get<std::string>();
+  } catch (const std::exception& e) {
+    return std::unexpected(Error{Errc::parse_error, fmt::format("{}: {}", jobs_file.string(), e.what())});
+  }
+  sub.array_script = job->out / "slurm" / "array.sh";
+  sub.merge_script = job->out / "slurm" / "merge.sh";
+  st.slurm = sub;
+
+  // Tasks without a final file: what the queue says of them.
+  std::map<std::size_t, std::string> queued;
+  if (auto q = slurm_query({o.squeue, "-h", "-r", "-j", sub.array_job, "-o", "%K|%T|%r"})) {
+    for (std::size_t pos = 0; pos < q->size();) {
+      const std::size_t end = q->find('\n', pos);
+      const std::string line = q->substr(pos, end == std::string::npos ? std::string::npos : end - pos);
+      const std::size_t bar = line.find('|');
+      if (bar != std::string::npos && is_job_id(line.substr(0, bar))) queued[std::stoul(line.substr(0, bar))] = line.substr(bar + 1);
+      if (end == std::string::npos) break;
+      pos = end + 1;
+    }
+  }
+  const bool array_in_queue = !queued.empty();
+  for (auto& t : st.tasks) {
+    if (t.state == TaskState::done || t.state == TaskState::failed) continue;
+    if (auto it = queued.find(t.index); it != queued.end()) {
+      t.state = it->second.rfind("RUNNING", 0) == 0 || it->second.rfind("COMPLETING", 0) == 0 || it->second.rfind("CONFIGURING", 0) == 0
+                    ? TaskState::running
+                    : TaskState::pending;
+      continue;
+    }
+    if (array_in_queue && t.state == TaskState::pending) continue;  // not yet listed (being scheduled)
+    // Gone from the queue without a final record: cancelled, timed out or its node died.
+    t.state = TaskState::failed;
+    auto log = read_file(job->out / "slurm" / fmt::format("task-{}.out", t.index));
+    t.log_tail = fmt::format("ended without a result (cancelled, killed at its time limit or lost with its node){}",
+                             log && !log->empty() ? ":\n" + last_lines(*log, 8) : std::string(": no Slurm output"));
+  }
+  if (!st.merged) {
+    auto q = slurm_query({o.squeue, "-h", "-j", sub.merge_job, "-o", "%T|%r"});
+    if (q && !q->empty()) {
+      const std::string s = last_lines(*q, 1);
+      st.merge_state = s.rfind("PENDING", 0) == 0 ? "pending (" + s.substr(s.find('|') + 1) + ")" : "running";
+    } else if (auto line = slurm_query({o.scontrol, "show", "job", "-o", sub.merge_job})) {
+      std::string state = scontrol_field(*line, "JobState").value_or("UNKNOWN");
+      const std::string reason = scontrol_field(*line, "Reason").value_or("None");
+      st.merge_state = state == "CANCELLED" && reason.find("Dependency") != std::string::npos ? "cancelled: a task failed (its dependency can never be met)"
+                       : state == "COMPLETED"                                               ? "done"
+                                                                                            : fmt::format("{} ({})", lower(state), reason);
+    } else {
+      st.merge_state = "unknown (Slurm forgot the merge job; no summary.json)";
+    }
+  }
+  return st;
+}
+
+}  // namespace lithoscan::batch
