@@ -87,11 +87,17 @@ Result<std::vector<std::string>> read_options(const ConfigNode& node, const fs::
 }  // namespace
 
 const std::vector<std::string>& known_commands() {
-  static const std::vector<std::string> commands{"reconstruct", "tunnel", "traces", "sets"};
+  static const std::vector<std::string> commands{"reconstruct", "tunnel", "traces", "sets", "process"};
   return commands;
 }
 
 fs::path task_dir(const Job& job, std::size_t index) { return job.out / "tasks" / fmt::format("{:04d}", index); }
+
+bool writes_into_input(const Job& job) { return job.command == "process"; }
+
+fs::path task_output(const Job& job, std::size_t index) {
+  return writes_into_input(job) ? job.inputs.at(index) / "results" : task_dir(job, index) / "output";
+}
 
 std::string_view task_state_name(TaskState s) {
   switch (s) {
@@ -133,6 +139,14 @@ Result<Job> load_job(const fs::path& job_file, const fs::path& program) {
         return std::unexpected(job_error(*inputs, fmt::format("{} is named twice", f.string())));
       }
       job.inputs.push_back(std::move(f));
+    }
+  }
+  if (job.command == "process") {
+    for (const auto& in : job.inputs) {
+      std::error_code dir_ec;
+      if (!fs::exists(in / "run.json", dir_ec)) {
+        return std::unexpected(job_error(*inputs, fmt::format("{}: not a run folder (no run.json): `process` takes run folders", in.string())));
+      }
     }
   }
   if (auto o = root->optional_child("options")) {

@@ -90,14 +90,18 @@ Result<TaskRecord> run_task(const Job& job, std::size_t index) {
   r.state = TaskState::running;
   if (auto w = write_record(job, r); !w) return std::unexpected(w.error());
 
-  std::vector<std::string> argv{job.program.string(), job.command, job.inputs[index].string(), "--out", (dir / "output").string()};
+  std::vector<std::string> argv{job.program.string(), job.command, job.inputs[index].string()};
+  if (!writes_into_input(job)) {
+    argv.push_back("--out");
+    argv.push_back(task_output(job, index).string());
+  }
   argv.insert(argv.end(), job.options.begin(), job.options.end());
   const fs::path log = dir / "log.txt";
   CommandOptions run;
   run.log_file = log;
   run.timeout = std::chrono::milliseconds(static_cast<std::int64_t>(job.task_timeout_s * 1000));
   for (int attempt = 0; attempt <= job.retries; ++attempt) {
-    fs::remove_all(dir / "output", ec);  // what a failed attempt left
+    if (!writes_into_input(job)) fs::remove_all(task_output(job, index), ec);  // what a failed attempt left
     Attempt a;
     a.started = utc_timestamp(std::chrono::system_clock::now());
     {
@@ -148,14 +152,26 @@ Result<void> merge(const Job& job) {
     }
     const double seconds = r.attempts.empty() ? 0.0 : r.attempts.back().seconds;
     total += seconds;
-    const fs::path output = fs::relative(task_dir(job, k) / "output", job.out);
+    const fs::path output = writes_into_input(job) ? task_output(job, k) : fs::relative(task_output(job, k), job.out);
     nlohmann::json t{{"index", k}, {"input", job.inputs[k].string()}, {"attempts", r.attempts.size()}, {"seconds", seconds}, {"output", output.string()}};
-    if (auto rep = read_file(task_dir(job, k) / "output" / "report.json")) {
+    auto parsed_report = [](const fs::path& file) -> nlohmann::json {
+      auto rep = read_file(file);
+      if (!rep) return nullptr;
       try {
-        t["report"] = nlohmann::json::parse(*rep);
+        return nlohmann::json::parse(*rep);
       } catch (const std::exception&) {
-        t["report"] = nullptr;
+        return nullptr;
       }
+    };
+    if (writes_into_input(job)) {
+      // `process`: one report per step folder.
+      t["report"] = nlohmann::json::object();
+      std::error_code list_ec;
+      for (const auto& step : fs::directory_iterator(task_output(job, k), list_ec)) {
+        if (step.is_directory()) t["report"][step.path().filename().string()] = parsed_report(step.path() / "report.json");
+      }
+    } else {
+      t["report"] = parsed_report(task_output(job, k) / "report.json");
     }
     summary["tasks"].push_back(std::move(t));
     csv += fmt::format("{},{},{},{:.3f},{}\n", k, job.inputs[k].string(), r.attempts.size(), seconds, output.string());

@@ -40,7 +40,9 @@ std::string attempts_text(const bt::TaskRecord& t) {
 }
 
 void print_task(const bt::TaskRecord& t) {
-  fmt::print("  task {:<4} {:<8} {}  {}\n", t.index, bt::task_state_name(t.state), t.input.filename().string(), attempts_text(t));
+  // The input by its last two path parts: stacks/s1/stack.ome.tif shows as s1/stack.ome.tif.
+  const fs::path shown = t.input.parent_path().filename() / t.input.filename();
+  fmt::print("  task {:<4} {:<8} {}  {}\n", t.index, bt::task_state_name(t.state), shown.string(), attempts_text(t));
   if (t.state == bt::TaskState::failed && !t.log_tail.empty()) {
     std::string tail = t.log_tail;
     for (std::size_t pos = 0; (pos = tail.find('\n', pos)) != std::string::npos; pos += 7) tail.replace(pos, 1, "\n      ");
@@ -144,7 +146,7 @@ int run_batch_fetch(const BatchCliOptions& o) {
     std::string stem = t.input.filename().string();
     stem = stem.substr(0, stem.find('.'));
     const fs::path dest = to / fmt::format("{:04d}_{}", t.index, stem);
-    fs::copy(bt::task_dir(st->job, t.index) / "output", dest, copy, ec);
+    fs::copy(bt::task_output(st->job, t.index), dest, copy, ec);
     if (ec) return report(Error{Errc::io_error, fmt::format("task {}: {}", t.index, ec.message())});
   }
   if (!o.quiet) fmt::print("fetched {} task outputs and the summary into {}\n", st->tasks.size(), to.string());

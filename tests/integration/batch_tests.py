@@ -89,6 +89,17 @@ def local_tests(tmp):
     st = run("batch", "status", out, "--json")
     check(st.returncode == 0 and json.loads(st.stdout)["merged"], "status: merged")
 
+    # Run folders through `process`: the outputs go into RUN/results/<step>/, the summary has each step's report.
+    job_p = write_job(tmp, "job-process.yaml", "command: process\ninputs: [stacks/s0, stacks/s2]\noptions: {steps: reconstruct}\nout: out-process\n")
+    r = run("batch", "run", job_p, "-j", "2")
+    check(r.returncode == 0, f"batch run of process: {r.stderr}")
+    summary = json.loads(read(os.path.join(tmp, "out-process", "summary.json"), "r"))
+    check(os.path.exists(os.path.join(tmp, "stacks", "s2", "results", "reconstruct", "mesh.ply")), "process wrote into the run folder")
+    check(summary["tasks"][1]["report"]["reconstruct"]["counts"]["faces"] > 0, "the summary holds the step's report")
+    bad_p = write_job(tmp, "bad-process.yaml", "command: process\ninputs: [stacks]\nout: o7\n")
+    r = run("batch", "run", bad_p)
+    check(r.returncode == 2 and "not a run folder" in r.stderr, f"process on a folder that is not a run: exit 2 ({r.stderr.strip()})")
+
     # A task over its timeout is killed and retried: 1 + retries attempts, then failed; no merge.
     job_t = write_job(tmp, "job-timeout.yaml",
                       f"command: reconstruct\ninputs: [{stacks[0]}]\nout: out-timeout\nretries: 2\ntask_timeout_s: 0.05\n")

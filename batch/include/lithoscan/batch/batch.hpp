@@ -22,7 +22,7 @@ namespace lithoscan::batch {
 // so that all of them, on any node, see the same list.
 struct Job {
   std::string name;                         // default: the job file's stem
-  std::string command;                      // reconstruct | tunnel | traces | sets
+  std::string command;                      // reconstruct | tunnel | traces | sets | process
   std::vector<std::filesystem::path> inputs;
   std::vector<std::string> options;         // after INPUT and --out on each task's command line
   std::filesystem::path out;                // the shared output folder
@@ -31,7 +31,8 @@ struct Job {
   std::filesystem::path program;            // the lithoscan binary the tasks run
 };
 
-// The commands a job may run (each takes INPUT --out DIR).
+// The commands a job may run: each takes INPUT --out DIR, but `process`, which takes a run folder and
+// writes into RUN/results/<step>/.
 const std::vector<std::string>& known_commands();
 
 // Reads and checks a job file: command known, every input present (globs must match something), the
@@ -44,6 +45,9 @@ Result<void> prepare(const Job& job);
 Result<Job> load_prepared(const std::filesystem::path& out);
 
 std::filesystem::path task_dir(const Job& job, std::size_t index);
+// Where task `index` writes its outputs: TASK/output, or RUN/results for `process`.
+std::filesystem::path task_output(const Job& job, std::size_t index);
+bool writes_into_input(const Job& job);
 
 enum class TaskState { pending, running, done, failed };
 std::string_view task_state_name(TaskState s);
