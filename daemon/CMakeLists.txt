@@ -6,8 +6,8 @@ pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)
 pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET GLOBAL libsystemd)
 
 lithoscan_module(daemon
-  SOURCES src/config.cpp src/alerts.cpp src/retention.cpp src/store.cpp src/hub.cpp src/manager.cpp src/api_json.cpp src/live_view.cpp src/live_mode.cpp src/metrics.cpp src/console.cpp src/api.cpp src/connection_pool.cpp src/watchdog.cpp
-  PUBLIC_DEPS lithoscan::acquisition lithoscan::processing_runner nlohmann_json::nlohmann_json
+  SOURCES src/config.cpp src/alerts.cpp src/retention.cpp src/store.cpp src/hub.cpp src/manager.cpp src/api_json.cpp src/live_view.cpp src/live_mode.cpp src/metrics.cpp src/console.cpp src/api.cpp src/connection_pool.cpp src/watchdog.cpp src/offload.cpp
+  PUBLIC_DEPS lithoscan::acquisition lithoscan::processing_runner lithoscan::batch nlohmann_json::nlohmann_json
   PRIVATE_DEPS lithoscan::backends lithoscan::processing_summary lithoscan::formats SQLite::SQLite3 PkgConfig::HTTPLIB PkgConfig::SYSTEMD)
 
 # The operator console (console/): its files are compiled into the daemon, so lithoscand serves them

@@ -222,7 +222,7 @@ Result<Status> status(const std::string& folder_or_job_id, const SlurmOptions& o
     // Gone from the queue without a final record: cancelled, timed out or its node died.
     t.state = TaskState::failed;
     auto log = read_file(job->out / "slurm" / fmt::format("task-{}.out", t.index));
-    t.log_tail = fmt::format("ended without a result (cancelled, killed at its time limit or lost with its node){}",
+    t.log_tail = fmt::format("ended without a result (it could not start, was cancelled, killed at its time limit or lost with its node){}",
                              log && !log->empty() ? ":\n" + last_lines(*log, 8) : std::string(": no Slurm output"));
   }
   if (!st.merged) {

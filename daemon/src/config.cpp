@@ -272,7 +272,50 @@ Result<DaemonConfig> load_daemon_config(const std::filesystem::path& file) {
     c.fsync = *f;
   }
   if (auto n = doc->optional_child("processing")) {
-    LITHOSCAN_TRY(n->check_keys({"queue_capacity", "queue_timeout_ms", "delay_ms"}));
+    LITHOSCAN_TRY(n->check_keys({"queue_capacity", "queue_timeout_ms", "delay_ms", "offload", "slurm"}));
+    if (auto o = n->optional_child("offload")) {
+      auto to = o->as<std::string>();
+      if (!to) return fail(to.error());
+      if (*to == "slurm") {
+        c.offload.enabled = true;
+      } else if (*to != "none") {
+        return fail(o->error(Errc::invalid_argument, fmt::format("'{}': offload to slurm or none", *to)));
+      }
+    }
+    if (auto sl = n->optional_child("slurm")) {
+      LITHOSCAN_TRY(sl->check_keys({"partition", "account", "time", "mem", "sbatch", "program", "retries", "poll_s"}));
+      for (auto [key, target] : {std::pair<const char*, std::string*>{"partition", &c.offload.slurm.partition}, {"account", &c.offload.slurm.account},
+                                 {"time", &c.offload.slurm.time}, {"mem", &c.offload.slurm.mem}}) {
+        auto v = sl->get_or<std::string>(key, *target);
+        if (!v) return fail(v.error());
+        *target = *v;
+      }
+      if (auto sb = sl->optional_child("sbatch")) {
+        auto v = sb->as<std::string>();
+        if (!v) return fail(v.error());
+        // squeue, scontrol and sinfo are taken beside a given sbatch.
+        const auto path = std::filesystem::path(*v);
+        c.offload.slurm.sbatch = *v;
+        if (path.has_parent_path()) {
+          c.offload.slurm.squeue = (path.parent_path() / "squeue").string();
+          c.offload.slurm.scontrol = (path.parent_path() / "scontrol").string();
+          c.offload.slurm.sinfo = (path.parent_path() / "sinfo").string();
+        }
+      }
+      if (auto pr = sl->optional_child("program")) {
+        auto v = pr->as<std::string>();
+        if (!v) return fail(v.error());
+        c.offload.program = relative_to(base, *v);
+      }
+      auto r = sl->get_or<int>("retries", c.offload.retries);
+      if (!r) return fail(r.error());
+      if (*r < 0 || *r > 10) return fail(sl->child("retries")->error(Errc::invalid_argument, fmt::format("{} is out of range (limits: 0 to 10)", *r)));
+      c.offload.retries = *r;
+      auto poll = sl->get_or<double>("poll_s", 5.0);
+      if (!poll) return fail(poll.error());
+      if (*poll < 0.1 || *poll > 3600) return fail(sl->child("poll_s")->error(Errc::invalid_argument, fmt::format("{} is out of range (limits: 0.1 to 3600)", *poll)));
+      c.offload.poll = std::chrono::milliseconds(static_cast<std::int64_t>(*poll * 1000));
+    }
     auto q = positive(*n, "queue_capacity", c.processing_queue, 4096);
     if (!q) return fail(q.error());
     c.processing_queue = *q;

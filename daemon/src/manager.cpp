@@ -17,6 +17,7 @@
 #include "lithoscan/core/files.hpp"
 #include "lithoscan/core/log.hpp"
 #include "lithoscan/processing/runner/stored_run.hpp"
+#include "offload.hpp"
 #include "manager_parts.hpp"
 
 namespace lithoscan::daemon {
@@ -95,6 +96,29 @@ Result<std::unique_ptr<RunManager>> RunManager::create(const DaemonConfig& confi
     LITHOSCAN_TRY(m->open_instrument_locked());
   }
   m->recover();
+  if (config.offload.enabled) {
+    OffloadConfig oc = config.offload;
+    if (oc.program.empty()) {
+      // The CLI installed beside lithoscand (both in bin/).
+      oc.program = fs::read_symlink("/proc/self/exe", ec).parent_path() / "lithoscan";
+    }
+    auto* raw = m.get();
+    m->offload_ = std::make_unique<SlurmOffload>(
+        oc, config.storage, [raw](const std::string& id, const json& body) { raw->emit(id, "offload", body); },
+        [raw](const std::string& id, const json& body) {
+          std::lock_guard lock(raw->mutex_);
+          auto it = raw->runs_.find(id);
+          if (it == raw->runs_.end()) return;
+          it->second.report["processing"]["offload"] = body;
+          raw->persist(it->second);
+        });
+    // Offloads that had not ended when the daemon stopped are followed again.
+    std::lock_guard lock(m->mutex_);
+    for (const auto& [id, r] : m->runs_) {
+      const auto state = r.report.is_object() ? r.report.value("/processing/offload/state"_json_pointer, std::string()) : std::string();
+      if (!state.empty() && state != "failed" && !SlurmOffload::final_state(state)) m->offload_->follow(id);
+    }
+  }
   return m;
 }
 
@@ -199,6 +223,7 @@ void RunManager::start() { executor_ = std::thread([this] { executor_loop(); });
 void RunManager::shutdown() {
   retention_thread_.request_stop();
   if (retention_thread_.joinable()) retention_thread_.join();
+  offload_.reset();  // its thread stops (a submitted job keeps running; it is followed again at the next start)
   {
     std::lock_guard lock(mutex_);
     if (stopping_) return;
@@ -538,10 +563,13 @@ void RunManager::executor_loop() {
       active_->id = next;
     }
     execute(next);
+    bool offload = false;
     {
       std::lock_guard lock(mutex_);
       active_.reset();
+      offload = offload_pending_.erase(next) > 0 && runs_.at(next).state == kDone && offload_;
     }
+    if (offload) offload_->submit(next, runs_dir_ / next);
   }
 }
 
@@ -615,6 +643,7 @@ void RunManager::execute(const std::string& id) {
   StepContext ctx{vs.settings.channels, {vs.pixel_size_um, vs.pixel_size_y_um, plan->step_um}, plan->slices, folder, "zstack", profile_dir()};
   auto bindings = steps_.bind_all(plan->processing, ctx);
   if (!bindings) return fail_run(bindings.error());
+  offload_steps(id, *bindings);
   RunResults results;
   auto pipeline_ptr = make_pipeline(id, std::move(*bindings), folder, results);
   ProcessingPipeline& pipeline = *pipeline_ptr;
@@ -799,6 +828,15 @@ std::unique_ptr<ProcessingPipeline> RunManager::make_pipeline(const std::string&
   return pipeline;
 }
 
+// processing.offload: slurm: the steps were checked (bound); the run is acquired without them and its
+// processing is submitted to Slurm when it has completed (executor_loop).
+void RunManager::offload_steps(const std::string& id, std::vector<StepBinding>& bindings) {
+  if (!offload_ || bindings.empty()) return;
+  bindings.clear();
+  std::lock_guard lock(mutex_);
+  offload_pending_.insert(id);
+}
+
 void RunManager::end_run(const std::string& id, const std::string& final_state, const std::optional<Error>& reason) {
   set_state(id, final_state, reason);
   log::get("daemon")->info("run {} {}{}", id, final_state, reason ? ": " + reason->message : "");
@@ -956,6 +994,7 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
   if (auto v = engine.validate(*plan); !v) return fail_run(v.error());
   auto bindings = steps_.bind_all(plan->processing, laser_context(folder));
   if (!bindings) return fail_run(bindings.error());
+  offload_steps(id, *bindings);
   RunResults results;
   auto pipeline_ptr = make_pipeline(id, std::move(*bindings), folder, results);
   ProcessingPipeline& pipeline = *pipeline_ptr;

@@ -3,6 +3,8 @@
 # lithoscan batch (issue 26), against the real CLI on real stacks from the simulator:
 #   batch_tests.py local LITHOSCAN          run -j 2, a re-run keeps done tasks, retries and timeouts,
 #                                           bad job files (exit 2), the merge refused on partial results
+#   batch_tests.py daemon LITHOSCAN CLUSTER LITHOSCAND
+#                                           lithoscand with processing.offload: slurm (a kill -9 between)
 #   batch_tests.py slurm LITHOSCAN CLUSTER  the same job through a real Slurm (the one-node cluster of
 #                                           tests/slurm/slurm_cluster.sh): identical outputs to the local
 #                                           run, a failing task (merge cancelled, status names it), a
@@ -14,7 +16,7 @@ import sys
 import tempfile
 import time
 
-mode, cli = sys.argv[1], sys.argv[2]
+mode, cli = sys.argv[1], os.path.abspath(sys.argv[2])
 failures = []
 
 
@@ -205,11 +207,86 @@ def slurm_tests(tmp, cluster):
     check(squeue_count(env) == n and not os.path.exists(os.path.join(tmp, "out-missing")), "nothing was submitted")
 
 
+def daemon_tests(tmp, cluster, lithoscand):
+    """lithoscand with processing.offload: slurm: the run is acquired without its steps, then its
+    processing runs as a Slurm job; `offload` documents follow it, also across a kill -9 of the daemon."""
+    if os.path.exists(os.path.join(cluster, "unavailable")):
+        print("no Slurm cluster:", read(os.path.join(cluster, "unavailable"), "r").strip())
+        sys.exit(77)
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "python"))
+    import harness  # noqa: E402
+    os.environ["SLURM_CONF"] = os.path.join(cluster, "slurm.conf")
+    os.environ["PATH"] = os.environ.get("PATH", "") + ":/usr/sbin"
+    storage = os.path.join(tmp, "storage")
+
+    def config(partition="test"):
+        path = os.path.join(tmp, "lithoscand.yaml")
+        with open(path, "w") as f:
+            f.write(f"processing:\n  offload: slurm\n  slurm: {{partition: {partition}, program: {cli}, poll_s: 0.3, retries: 1}}\n")
+        return ["--config", path]
+
+    def offload_state(d, run):
+        _, r = d.get_json(f"/api/v1/runs/{run}")
+        return ((r or {}).get("processing") or {}).get("offload", {})
+
+    def wait_offload(d, run, states, timeout=120):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            o = offload_state(d, run)
+            if o.get("state") in states:
+                return o
+            time.sleep(0.2)
+        return offload_state(d, run)
+
+    plan = harness.zstack_plan(slices=10, fmt=64, processing=("reconstruct",))
+    d = harness.Daemon(lithoscand, storage, harness.confocal_profile(), extra=config()).start()
+    try:
+        status, body = d.post_json("/api/v1/runs", plan)
+        check(status in (200, 201, 202), f"submit: {status} {body}")
+        run = body["id"] if "id" in body else body["run_id"]
+        d.wait_state(run, ("done", "failed"), timeout=120)
+        o = wait_offload(d, run, ("submitted", "pending", "running", "merging", "done", "failed"), timeout=30)
+        check(o.get("state") in ("submitted", "pending", "running", "merging", "done") and o.get("array_job"), f"offloaded: {o}")
+        # kill -9 while the job may still be going: the next daemon follows it to its end.
+        d.kill9()
+        d = harness.Daemon(lithoscand, storage, harness.confocal_profile(), extra=config()).start()
+        o = wait_offload(d, run, ("done", "failed"))
+        check(o.get("state") == "done", f"the offloaded processing ended done: {o}")
+        folder = os.path.join(storage, "runs", run)
+        mesh = os.path.join(folder, "results", "reconstruct", "mesh.ply")
+        check(os.path.exists(mesh), "the Slurm job wrote RUN/results/reconstruct/mesh.ply")
+        docs = d.stream(run, timeout=30)
+        states = [doc.get("doc", {}).get("state") for ev, doc in docs if doc.get("kind") == "offload" or ev == "offload"]
+        check(states and states[0] == "submitted" and states[-1] == "done", f"offload documents on the run's stream: {states}")
+        # The same result as processing the stored run here.
+        copy = os.path.join(tmp, "copy")
+        subprocess.run(["cp", "-r", folder, copy], check=True)
+        subprocess.run(["rm", "-rf", os.path.join(copy, "results")], check=True)
+        r = subprocess.run([cli, "process", copy, "--quiet"], capture_output=True, text=True)
+        check(r.returncode == 0, f"process here: {r.stderr}")
+        check(os.path.exists(os.path.join(copy, "results", "reconstruct", "mesh.ply")) and
+              read(mesh) == read(os.path.join(copy, "results", "reconstruct", "mesh.ply")), "the offloaded mesh equals processing here")
+    finally:
+        d.kill9()
+    # A refused submission: the run is done, its offload failed with the reason.
+    d = harness.Daemon(lithoscand, storage, harness.confocal_profile(), extra=config("nope")).start()
+    try:
+        status, body = d.post_json("/api/v1/runs", plan)
+        run = body["id"] if "id" in body else body["run_id"]
+        d.wait_state(run, ("done", "failed"), timeout=120)
+        o = wait_offload(d, run, ("failed",), timeout=30)
+        check(o.get("state") == "failed" and "no such partition" in o.get("error", {}).get("message", ""), f"a refused offload says why: {o}")
+    finally:
+        d.kill9()
+
+
 with tempfile.TemporaryDirectory() as tmp:
     if mode == "local":
         local_tests(tmp)
-    else:
+    elif mode == "slurm":
         slurm_tests(tmp, sys.argv[3])
+    else:
+        daemon_tests(tmp, sys.argv[3], sys.argv[4])
 if failures:
     print(f"{len(failures)} check(s) failed")
     sys.exit(1)

@@ -29,6 +29,7 @@
 #include <string>
 #include <vector>
 
+#include "lithoscan/batch/batch.hpp"
 #include "lithoscan/core/error.hpp"
 
 namespace lithoscan::daemon {
@@ -76,6 +77,15 @@ struct AlertConfig {
   std::size_t queue = 256;                          // alerts waiting; beyond, the oldest is dropped
 };
 
+// Processing handed to a Slurm cluster.
+struct OffloadConfig {
+  bool enabled = false;                    // offload: slurm
+  batch::SlurmOptions slurm;              // partition, account, time, mem, the Slurm commands
+  std::filesystem::path program;           // the lithoscan CLI the task runs (default: beside lithoscand)
+  int retries = 1;
+  std::chrono::milliseconds poll{5000};    // how often the job's state is looked at
+};
+
 struct DaemonConfig {
   std::string profile;                       // file; empty: the built-in simulated confocal
   std::filesystem::path storage = "runs";
@@ -100,6 +110,9 @@ struct DaemonConfig {
   // A pause before each slice or sector reaches the processing steps: rehearses processing that cannot
   // keep up (back-pressure, the loud failure). 0 in production.
   std::chrono::milliseconds processing_delay{0};
+  // `processing: {offload: slurm, slurm: {...}}`: a run's processing steps go to Slurm when it has
+  // completed, instead of running here (docs/batch.md).
+  OffloadConfig offload;
   AlertConfig alerts;
   RetentionConfig retention;
   // HTTPS (`tls: {cert: FILE, key: FILE}`, PEM): the API and the console are then served over TLS only.

@@ -22,6 +22,7 @@
 #include <mutex>
 #include <optional>
 #include <shared_mutex>
+#include <set>
 #include <string>
 #include <thread>
 #include <vector>
@@ -59,6 +60,8 @@ struct ApiError {
 };
 template <class T>
 using ApiResult = std::expected<T, ApiError>;
+
+class SlurmOffload;
 
 class RunManager {
  public:
@@ -241,6 +244,7 @@ class RunManager {
   // One document of the run's event stream: {kind, seq, run_id, [acquisition_seq], doc: body}.
   void emit(const std::string& id, std::string_view kind, nlohmann::json body, bool terminal = false, std::uint64_t acquisition_seq = 0);
   void persist(const RunRecord& rec);
+  void offload_steps(const std::string& id, std::vector<StepBinding>& bindings);
   nlohmann::json run_json(const RunRecord& rec) const;  // mutex_ held
 
   DaemonConfig config_;
@@ -249,6 +253,9 @@ class RunManager {
   StepRegistry steps_;
   std::unique_ptr<RunStore> store_;
   std::unique_ptr<Alerter> alerter_;  // created with the manager; raise() never blocks
+  // processing.offload: slurm (offload.hpp); destroyed first, its thread calls emit() and persist().
+  std::unique_ptr<SlurmOffload> offload_;
+  std::set<std::string> offload_pending_;  // runs acquired without their steps, guarded by mutex_
   mutable std::mutex lifecycle_mutex_;
   std::map<std::string, RunLifecycle> lifecycle_;  // guarded by lifecycle_mutex_; mirrored in the store
   std::jthread retention_thread_;                  // retention.apply_every_h > 0
