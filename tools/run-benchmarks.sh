@@ -3,7 +3,7 @@
 # `make bench`: every benchmark of BENCHMARKS.md, after `make build` (the Makefile builds first). Each
 # suite writes under bench-out/ and prints its table; a suite that fails is reported and the others
 # still run. Long: the confocal suite alone is about an hour on 2 shared cores. One suite:
-#   tools/run-benchmarks.sh confocal|tunnel|traces|stitch|drivers|acquisition|daemon|console
+#   tools/run-benchmarks.sh confocal|tunnel|traces|stitch|drivers|acquisition|daemon|console|batch
 set -u
 cd "$(dirname "$0")/.."
 bin=build/release/bin
@@ -28,6 +28,7 @@ sel confocal && run confocal bench/confocal/run.sh
 sel tunnel && run tunnel bench/tunnel/run.sh bench-out/tunnel
 sel traces && run traces bench/traces/run.sh bench-out/traces
 sel stitch && run stitch bench/stitch/run.sh
+sel batch && run batch bench/batch/run.sh 8 3
 sel console && run console node bench/console/latency.mjs --lithoscand "$bin/lithoscand" --seconds 8
 
 if [ -n "$failed" ]; then
