@@ -370,16 +370,35 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
   }
   void lock_devices(bool locked) override { microscope_.lock_for_run(locked); }
 
-  Result<void> store(SliceItem& item, detail::RunContext& run) override {
-    if (multi_) return store_stacked(item, run);
+  Result<void> store(SliceItem& item, detail::RunContext& run) override { return store_group(std::span<SliceItem>(&item, 1), run); }
+
+  // The slices of one group made durable together (OmeTiffWriter::append_slices: one round of
+  // fdatasyncs), then announced in order. Tile scans store slice by slice (each tile its own file).
+  Result<void> store_group(std::span<SliceItem> items, detail::RunContext& run) override {
+    if (multi_) {
+      for (auto& item : items) {
+        if (auto r = store_stacked(item, run); !r) return r;
+      }
+      return {};
+    }
     const auto t0 = Clock::now();
-    if (auto r = writer_->append_slice(*item.frames, item.z_um, item.delta_t_s); !r) {
-      return fail(r.error().with_context(fmt::format("storing slice {}", item.index)));
+    std::vector<formats::OmeTiffWriter::SliceToWrite> group;
+    for (const auto& item : items) group.push_back({item.frames.get(), item.z_um, item.delta_t_s, std::nullopt});
+    if (auto r = writer_->append_slices(group); !r) {
+      return fail(r.error().with_context(items.size() == 1 ? fmt::format("storing slice {}", items.front().index)
+                                                          : fmt::format("storing slices {} to {}", items.front().index, items.back().index)));
     }
     if (zarr_) {
-      if (auto r = zarr_->append_slice(*item.frames); !r) return fail(r.error().with_context(fmt::format("storing slice {} in the OME-Zarr", item.index)));
+      for (const auto& item : items) {
+        if (auto r = zarr_->append_slice(*item.frames); !r) return fail(r.error().with_context(fmt::format("storing slice {} in the OME-Zarr", item.index)));
+      }
     }
-    const double write_s = seconds_since(t0);
+    const double write_s = seconds_since(t0) / static_cast<double>(items.size());
+    for (auto& item : items) announce(item, write_s, run);
+    return {};
+  }
+
+  void announce(SliceItem& item, double write_s, detail::RunContext& run) {
     engine_.stored_ = item.index + 1;
     const auto now = std::chrono::system_clock::now();
     const auto& channels = validated_.settings.settings.channels;
@@ -397,7 +416,6 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
       external[channels[c]] = {{"page", c + channels.size() * item.index}, {"channel", channels[c]}, {"slice", item.index}};
     }
     run.publish_event(item.index + 1, std::move(data), now, external, item.frames);
-    return {};
   }
 
   // Slice by slice from the first not stored: each acquired with the retry policy, checked, labelled

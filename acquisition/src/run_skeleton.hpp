@@ -137,6 +137,14 @@ class RunUnits {
   virtual void lock_devices(bool locked) = 0;
   // The writer thread: make one unit durable, then announce it (run.publish).
   virtual Result<void> store(Item& item, RunContext& run) = 0;
+  // Group commit (RunEngineOptions::max_group > 1): make the units durable together, then announce
+  // each; a kind that cannot group stores them one by one.
+  virtual Result<void> store_group(std::span<Item> items, RunContext& run) {
+    for (auto& item : items) {
+      if (auto r = store(item, run); !r) return r;
+    }
+    return {};
+  }
   // The acquisition loop, on the caller's thread: every unit pushed through `sink`.
   virtual AcquireEnd acquire(RunContext& run, UnitSink<Item>& sink) = 0;
   // After the writer drained: close the store (and merge), given whether storage succeeded.
@@ -266,13 +274,26 @@ Result<void> run_units(EngineControls::Core engine, RunUnits<Item>& units, const
 
   // 4. The writer thread (store, make durable, then announce) and the acquisition loop on this one.
   std::vector<double> write_times, latency_times;
-  StorageThread<Item> storage(options.queue_capacity, [&](Item& item) -> Result<void> {
-    const auto t0 = Clock::now();
-    if (auto r = units.store(item, run); !r) return r;
-    write_times.push_back(seconds_since(t0));
-    latency_times.push_back(seconds_since(item.acquired_at));
-    return {};
-  });
+  StorageThread<Item> storage(
+      options.queue_capacity,
+      [&](std::span<Item> items) -> Result<void> {
+        const auto t0 = Clock::now();
+        if (auto r = items.size() == 1 ? units.store(items.front(), run) : units.store_group(items, run); !r) return r;
+        const double per_unit = seconds_since(t0) / static_cast<double>(items.size());
+        for (const auto& item : items) {
+          write_times.push_back(per_unit);
+          const double latency = seconds_since(item.acquired_at);
+          latency_times.push_back(latency);
+          // The bound on durability: a unit announced later than this after it was acquired fails
+          // the run (the storage cannot keep the promise), naming the figure.
+          if (options.max_durable_latency.count() > 0 && latency * 1000.0 > static_cast<double>(options.max_durable_latency.count())) {
+            return fail(Errc::resource_exhausted, "storage too slow: a {} was durable {:.0f} ms after it was acquired (limit {} ms, engine.max_durable_latency_ms)",
+                        units.unit_plural().substr(0, units.unit_plural().size() - 1), latency * 1000.0, options.max_durable_latency.count());
+          }
+        }
+        return {};
+      },
+      options.max_group);
   UnitSink<Item> sink(storage, options, units.unit_plural());
   set_queue([&storage] { return storage.counters(); });
   AcquireEnd acquired = units.acquire(run, sink);
@@ -316,7 +337,13 @@ Result<void> run_units(EngineControls::Core engine, RunUnits<Item>& units, const
   const std::string unit(units.unit_plural().substr(0, units.unit_plural().size() - 1));
   timings["queue_wait"] = timing_stats(sink.wait_times);
   timings["write_" + unit] = timing_stats(write_times);
-  timings["acquired_to_stored"] = timing_stats(latency_times);
+  timings["acquired_to_stored"] = timing_stats(latency_times);  // the durability latency
+  {
+    std::vector<double> groups(storage.group_sizes().begin(), storage.group_sizes().end());
+    auto g = timing_stats(std::move(groups));  // (sizes, not seconds: the keys say _s)
+    timings["group_commit"] = {{"max_group", options.max_group}, {"groups", g["count"]}, {"median_units", g.value("median_s", 0.0)},
+                               {"max_units", g.value("max_s", 0.0)}};
+  }
   report["timings"] = std::move(timings);
   report["run_start"] = run.run_start;  // the uid of the run's start document
   conclude_run(outcome, std::move(report), folder, events_path, std::move(stop), run.run_start, publisher, units.run_word());

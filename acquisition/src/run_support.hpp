@@ -16,6 +16,7 @@
 #include <optional>
 #include <random>
 #include <thread>
+#include <span>
 #include <string>
 #include <string_view>
 #include <variant>
@@ -195,10 +196,16 @@ inline Result<void> check_run_folder(const std::filesystem::path& folder, bool r
 // remaining units are drained without being written, and the failure is the run's.
 //
 // Threads: push() from the acquisition loop; `store` on the writer thread; finish() joins it.
+//
+// Group commit: with `max_group` > 1 the thread takes, after the unit it waited for, the units that
+// arrived meanwhile (up to max_group in all) and hands them to `store` together, so that one group
+// costs one round of fdatasyncs: a camera faster than one fdatasync per frame is stored at its rate.
 template <class Item>
 class StorageThread {
  public:
-  StorageThread(std::size_t capacity, std::function<Result<void>(Item&)> store) : queue_(capacity), store_(std::move(store)) {
+  using Store = std::function<Result<void>(std::span<Item>)>;
+  StorageThread(std::size_t capacity, Store store, std::size_t max_group = 1)
+      : queue_(capacity), store_(std::move(store)), max_group_(std::max<std::size_t>(1, max_group)) {
     thread_ = std::jthread([this] { loop(); });
   }
   ~StorageThread() { finish(); }
@@ -218,21 +225,37 @@ class StorageThread {
 
  private:
   void loop() {
+    std::vector<Item> group;
     Item item;
     while (true) {
       const auto status = queue_.pop(item, std::chrono::milliseconds(200));
       if (status == QueueStatus::timeout) continue;
       if (status == QueueStatus::closed) break;
       if (failed_) continue;  // drain without writing after a failure
-      if (auto r = store_(item); !r) {
+      group.clear();
+      group.push_back(std::move(item));
+      while (group.size() < max_group_) {
+        auto more = queue_.try_pop();
+        if (!more) break;
+        group.push_back(std::move(*more));
+      }
+      group_sizes_.push_back(group.size());
+      if (auto r = store_(std::span<Item>(group)); !r) {
         error_ = r.error();
         failed_ = true;
       }
     }
   }
 
+ public:
+  // After finish(): the size of every group stored.
+  [[nodiscard]] const std::vector<std::size_t>& group_sizes() const noexcept { return group_sizes_; }
+
+ private:
   BoundedQueue<Item> queue_;
-  std::function<Result<void>(Item&)> store_;
+  Store store_;
+  std::size_t max_group_;
+  std::vector<std::size_t> group_sizes_;
   std::optional<Error> error_;
   std::atomic<bool> failed_{false};
   std::jthread thread_;

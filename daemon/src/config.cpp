@@ -260,10 +260,19 @@ Result<DaemonConfig> load_daemon_config(const std::filesystem::path& file) {
     }
   }
   if (auto n = doc->optional_child("engine")) {
-    LITHOSCAN_TRY(n->check_keys({"queue_capacity", "queue_timeout_ms", "fsync"}));
+    LITHOSCAN_TRY(n->check_keys({"queue_capacity", "queue_timeout_ms", "fsync", "max_group", "max_durable_latency_ms"}));
     auto q = positive(*n, "queue_capacity", c.engine_queue, 4096);
     if (!q) return fail(q.error());
     c.engine_queue = *q;
+    auto g = positive(*n, "max_group", c.engine_max_group, 1024);
+    if (!g) return fail(g.error());
+    c.engine_max_group = *g;
+    auto lat = n->get_or<std::int64_t>("max_durable_latency_ms", 0);
+    if (!lat) return fail(lat.error());
+    if (*lat < 0 || *lat > 3600000) {
+      return fail(n->child("max_durable_latency_ms")->error(Errc::invalid_argument, fmt::format("{} is out of range (limits: 0 = none to 3600000)", *lat)));
+    }
+    c.engine_max_durable_latency = std::chrono::milliseconds(*lat);
     auto t = positive(*n, "queue_timeout_ms", static_cast<std::size_t>(c.engine_queue_timeout.count()), 3600000);
     if (!t) return fail(t.error());
     c.engine_queue_timeout = std::chrono::milliseconds(*t);

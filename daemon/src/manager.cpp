@@ -777,6 +777,8 @@ Options RunManager::engine_options(const std::string& id) const {
   Options eo;
   eo.queue_capacity = config_.engine_queue;
   eo.queue_timeout = config_.engine_queue_timeout;
+  eo.max_group = config_.engine_max_group;
+  eo.max_durable_latency = config_.engine_max_durable_latency;
   eo.profile_name = instrument_->name;
   eo.run_id = id;
   eo.retry = policy_.retry;

@@ -311,20 +311,31 @@ Result<OmeTiffWriter> OmeTiffWriter::create(const std::filesystem::path& file, c
 
 Result<void> OmeTiffWriter::append_slice(const FrameSet& frames, double z_um, double delta_t_s,
                                          std::optional<std::pair<double, double>> xy_um) {
+  const SliceToWrite one{&frames, z_um, delta_t_s, xy_um};
+  return append_slices(std::span<const SliceToWrite>(&one, 1));
+}
+
+Result<void> OmeTiffWriter::append_slices(std::span<const SliceToWrite> slices) {
   State& s = *s_;
   if (s.fd < 0) return fail(Errc::internal, "{}: writer is closed", s.path.string());
-  if (frames.size() != s.channels()) {
-    return fail(Errc::invalid_argument, "{}: slice has {} frames, the stack has {} channels", s.path.string(),
-                frames.size(), s.channels());
-  }
+  if (slices.empty()) return {};
   const std::uint64_t plane_bytes = std::uint64_t{s.meta.width} * s.meta.height * bytes_per_pixel(s.meta.pixel_type);
-  for (const auto& f : frames) {
-    if (f.width() != s.meta.width || f.height() != s.meta.height || f.pixel_type() != s.meta.pixel_type) {
-      return fail(Errc::invalid_argument, "{}: frame of channel '{}' is {}x{} {}, the stack is {}x{} {}", s.path.string(),
-                  f.channel, f.width(), f.height(), pixel_type_name(f.pixel_type()), s.meta.width, s.meta.height,
-                  pixel_type_name(s.meta.pixel_type));
+  std::vector<const Frame*> planes;  // every plane of every slice, in file order
+  for (const auto& slice : slices) {
+    const FrameSet& frames = *slice.frames;
+    if (frames.size() != s.channels()) {
+      return fail(Errc::invalid_argument, "{}: slice has {} frames, the stack has {} channels", s.path.string(),
+                  frames.size(), s.channels());
     }
-    if (f.bytes() != plane_bytes) return fail(f.validate().error());
+    for (const auto& f : frames) {
+      if (f.width() != s.meta.width || f.height() != s.meta.height || f.pixel_type() != s.meta.pixel_type) {
+        return fail(Errc::invalid_argument, "{}: frame of channel '{}' is {}x{} {}, the stack is {}x{} {}", s.path.string(),
+                    f.channel, f.width(), f.height(), pixel_type_name(f.pixel_type()), s.meta.width, s.meta.height,
+                    pixel_type_name(s.meta.pixel_type));
+      }
+      if (f.bytes() != plane_bytes) return fail(f.validate().error());
+      planes.push_back(&f);
+    }
   }
   // Lay out [pixels][pad][IFD] per plane after the current end; plane k's IFD links to plane k+1's.
   std::uint64_t at = (s.file_end + 1) & ~std::uint64_t{1};
@@ -334,7 +345,7 @@ Result<void> OmeTiffWriter::append_slice(const FrameSet& frames, double z_um, do
   };
   std::vector<PlaneLayout> layout;
   const bool first_ifd = s.planes == 0;
-  for (std::size_t c = 0; c < frames.size(); ++c) {
+  for (std::size_t c = 0; c < planes.size(); ++c) {
     PlaneLayout l;
     l.strip = at;
     at += plane_bytes;
@@ -351,32 +362,37 @@ Result<void> OmeTiffWriter::append_slice(const FrameSet& frames, double z_um, do
   }
   std::vector<std::vector<std::uint8_t>> ifds;
   std::vector<std::uint64_t> next_fields;
-  for (std::size_t c = 0; c < frames.size(); ++c) {
-    const std::uint64_t next = c + 1 < frames.size() ? layout[c + 1].ifd : 0;
+  for (std::size_t c = 0; c < planes.size(); ++c) {
+    const std::uint64_t next = c + 1 < planes.size() ? layout[c + 1].ifd : 0;
     auto [bytes, next_field] = s.encode_ifd(layout[c].ifd, layout[c].strip, plane_bytes, first_ifd && c == 0, next);
     ifds.push_back(std::move(bytes));
     next_fields.push_back(next_field);
   }
   static const std::uint8_t zeros[8] = {};
-  std::vector<iovec> iov;
   std::uint64_t cursor = start;
-  for (std::size_t c = 0; c < frames.size(); ++c) {
-    const auto data = frames[c].data();
-    iov.push_back({const_cast<std::byte*>(data.data()), data.size()});
-    cursor += data.size();
-    if (cursor < layout[c].ifd) {
-      iov.push_back({const_cast<std::uint8_t*>(zeros), layout[c].ifd - cursor});
-      cursor = layout[c].ifd;
+  // One pwritev per slice (a group can be larger than IOV_MAX entries all at once).
+  std::size_t c = 0;
+  for (const auto& slice : slices) {
+    std::vector<iovec> iov;
+    const std::uint64_t slice_start = cursor;
+    for (std::size_t k = 0; k < slice.frames->size(); ++k, ++c) {
+      const auto data = planes[c]->data();
+      iov.push_back({const_cast<std::byte*>(data.data()), data.size()});
+      cursor += data.size();
+      if (cursor < layout[c].ifd) {
+        iov.push_back({const_cast<std::uint8_t*>(zeros), layout[c].ifd - cursor});
+        cursor = layout[c].ifd;
+      }
+      iov.push_back({ifds[c].data(), ifds[c].size()});
+      cursor += ifds[c].size();
+      const std::uint64_t aligned = (cursor + 1) & ~std::uint64_t{1};
+      if (aligned > cursor) {
+        iov.push_back({const_cast<std::uint8_t*>(zeros), aligned - cursor});
+        cursor = aligned;
+      }
     }
-    iov.push_back({ifds[c].data(), ifds[c].size()});
-    cursor += ifds[c].size();
-    const std::uint64_t aligned = (cursor + 1) & ~std::uint64_t{1};
-    if (aligned > cursor) {
-      iov.push_back({const_cast<std::uint8_t*>(zeros), aligned - cursor});
-      cursor = aligned;
-    }
+    LITHOSCAN_TRY(s.pwritev_all(std::move(iov), slice_start));
   }
-  LITHOSCAN_TRY(s.pwritev_all(std::move(iov), start));
   LITHOSCAN_TRY(s.sync_data());  // the new planes are on disk before anything points at them
 
   // Link them in and count them in the XML.
@@ -386,21 +402,23 @@ Result<void> OmeTiffWriter::append_slice(const FrameSet& frames, double z_um, do
   if (first_ifd) s.desc_entry_offset = s.description_entry_offset(layout.front().ifd);
   s.last_next_field = next_fields.back();
   s.file_end = cursor;
-  const std::uint32_t z = s.meta.slices;
-  for (std::size_t c = 0; c < frames.size(); ++c) {
-    OmePlane plane{z, static_cast<std::uint32_t>(c), z_um, delta_t_s, std::nullopt, std::nullopt};
-    if (xy_um) {
-      plane.position_x_um = xy_um->first;
-      plane.position_y_um = xy_um->second;
+  for (const auto& slice : slices) {
+    const std::uint32_t z = s.meta.slices;
+    for (std::size_t ch = 0; ch < slice.frames->size(); ++ch) {
+      OmePlane plane{z, static_cast<std::uint32_t>(ch), slice.z_um, slice.delta_t_s, std::nullopt, std::nullopt};
+      if (slice.xy_um) {
+        plane.position_x_um = slice.xy_um->first;
+        plane.position_y_um = slice.xy_um->second;
+      }
+      s.meta.planes.push_back(plane);
     }
-    s.meta.planes.push_back(plane);
+    s.meta.slices += 1;
   }
-  s.meta.slices += 1;
-  s.planes += frames.size();
+  s.planes += planes.size();
   LITHOSCAN_TRY(s.write_xml());
   LITHOSCAN_TRY(s.sync_data());
-  s.counters.slices += 1;
-  s.counters.bytes += plane_bytes * frames.size();
+  s.counters.slices += slices.size();
+  s.counters.bytes += plane_bytes * planes.size();
   return {};
 }
 

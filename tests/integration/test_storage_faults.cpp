@@ -4,6 +4,7 @@
 // EIO, after N calls and for as long as a flag file exists. The run must end failed with the cause;
 // every slice announced before stays readable; the daemon stays healthy; once space is back the next
 // plan runs to the end. (These tests never skip: the shim needs nothing but the dynamic loader.)
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
 #include "daemon_support.hpp"
@@ -88,4 +89,65 @@ TEST(StorageFaults, AnFdatasyncThatFailsWithEioFailsTheRunAndLosesNoAnnouncedSli
 // files are open for writing, EBUSY; test_storage_mounts.cpp fills a real tmpfs instead.)
 TEST(StorageFaults, AFileSystemTurnedReadOnlyUnderTheRunFailsItAndLosesNoAnnouncedSlice) {
   storage_fault("write", "EROFS", "Read-only file system");
+}
+
+namespace {
+// A z-stack on a slow disk (every fdatasync of the stack 15 ms longer, through the shim) with the
+// engine's group commit at `max_group`: its run.json and the stored stack.
+json slow_disk_run(const test::TempDir& dir, std::size_t max_group) {
+  const auto config = dir / fmt::format("lithoscand-{}.yaml", max_group);
+  test::write_text(config, fmt::format("engine: {{max_group: {}}}\n", max_group));
+  std::unique_ptr<test::Daemon> d;
+  {
+    Env env;
+    env.set("LD_PRELOAD", LITHOSCAN_FAULT_SHIM);
+    env.set("LITHOSCAN_SLOW_SYNC_PATH", "stack.ome.tif");
+    env.set("LITHOSCAN_SLOW_SYNC_MS", "15");
+    d = std::make_unique<test::Daemon>(dir / fmt::format("storage-{}", max_group), test::write_profile(dir.path()),
+                                       std::vector<std::string>{"--config", config.string()});
+    if (!d->start()) return json{{"error", d->log()}};
+  }
+  auto c = d->client();
+  const auto id = test::submit(c, test::plan_json(40, 64, {"fluorescence", "reflection"}));
+  auto run = test::wait_run(c, id, test::is_final, 120s);
+  // Every event came after its slice was in the stack: the event stream lists 40 slices in order.
+  const auto stream = test::read_stream(c, id);
+  int last = -1, events = 0;
+  for (const auto& e : stream) {
+    if (e.event != "event") continue;
+    const int slice = e.data["doc"]["data"].value("slice", -1);
+    if (slice != last + 1) return json{{"error", fmt::format("event for slice {} after {}", slice, last)}};
+    last = slice;
+    ++events;
+  }
+  run["events_seen"] = events;
+  run["folder_path"] = (dir / fmt::format("storage-{}", max_group) / "runs" / id).string();
+  return run;
+}
+}  // namespace
+
+// Group commit (issue 23): on a disk whose fdatasync is slow, the writer stores the slices that queued
+// while it synced in one group: the same 40 slices, every event in order after its group is durable,
+// far fewer rounds of fdatasync than slices, and the run faster than slice by slice (max_group 1).
+TEST(StorageFaults, OnASlowDiskSlicesAreMadeDurableInGroupsAndAnnouncedAfterTheirGroup) {
+  test::TempDir dir;
+  const json grouped = slow_disk_run(dir, 16);
+  ASSERT_FALSE(grouped.contains("error")) << grouped["error"];
+  const json single = slow_disk_run(dir, 1);
+  ASSERT_FALSE(single.contains("error")) << single["error"];
+  for (const json* r : {&grouped, &single}) {
+    EXPECT_EQ(r->value("state", ""), "done") << *r;
+    EXPECT_EQ(r->value("slices_stored", 0), 40);
+    EXPECT_EQ(r->value("events_seen", 0), 40);
+    auto info = formats::probe_tiff(std::filesystem::path(r->value("folder_path", "")) / "stack.ome.tif");
+    ASSERT_TRUE(info) << info.error().describe();
+    EXPECT_EQ(info->slices, 40u);
+  }
+  auto run_json = [](const json& r) { return json::parse(test::slurp_file(std::filesystem::path(r.value("folder_path", "")) / "run.json")); };
+  const json g = run_json(grouped)["timings"]["group_commit"], s = run_json(single)["timings"]["group_commit"];
+  EXPECT_EQ(s.value("groups", 0), 40) << s;
+  EXPECT_EQ(s.value("max_units", 0.0), 1.0) << s;
+  EXPECT_LT(g.value("groups", 40), 40) << g;
+  EXPECT_GT(g.value("max_units", 0.0), 1.0) << g;
+  EXPECT_LE(g.value("max_units", 99.0), 16.0) << g;
 }

@@ -4,7 +4,9 @@
 // with LITHOSCAN_FAULT_ERRNO (ENOSPC, EIO or EROFS) once LITHOSCAN_FAULT_AFTER such calls have passed, for as
 // long as the file LITHOSCAN_FAULT_FLAG exists (the disk is full; remove the file and space is back).
 // LITHOSCAN_FAULT_CALLS picks the calls that fail: "write" (write, pwrite, writev, pwritev) and/or "sync"
-// (fsync, fdatasync); both when unset. Everything else passes through untouched.
+// (fsync, fdatasync); both when unset. A slow disk: LITHOSCAN_SLOW_SYNC_MS makes fsync and fdatasync on
+// files whose path contains LITHOSCAN_SLOW_SYNC_PATH take that much longer (group-commit tests).
+// Everything else passes through untouched.
 #define _GNU_SOURCE
 #include <dlfcn.h>
 #include <errno.h>
@@ -39,6 +41,18 @@ static int should_fail(int fd, int is_sync) {
   return 1;
 }
 
+static void slow_sync(int fd) {
+  const char* ms = getenv("LITHOSCAN_SLOW_SYNC_MS");
+  const char* path = getenv("LITHOSCAN_SLOW_SYNC_PATH");
+  if (!ms || !path) return;
+  char link[64], target[4096];
+  snprintf(link, sizeof link, "/proc/self/fd/%d", fd);
+  const ssize_t n = readlink(link, target, sizeof target - 1);
+  if (n <= 0) return;
+  target[n] = '\0';
+  if (strstr(target, path)) usleep((useconds_t)(atol(ms) * 1000));
+}
+
 #define NEXT(type, name, args) \
   static type(*next) args = NULL; \
   if (!next) next = (type(*) args)dlsym(RTLD_NEXT, name)
@@ -70,12 +84,14 @@ ssize_t writev(int fd, const struct iovec* iov, int n) {
 int fsync(int fd) {
   NEXT(int, "fsync", (int));
   if (should_fail(fd, 1)) return -1;
+  slow_sync(fd);
   return next(fd);
 }
 
 int fdatasync(int fd) {
   NEXT(int, "fdatasync", (int));
   if (should_fail(fd, 1)) return -1;
+  slow_sync(fd);
   return next(fd);
 }
 

@@ -244,3 +244,56 @@ TEST(TiffReader, ReadsImageJHyperstackMetadataOfARealConfocalStack) {
   ASSERT_TRUE(stack);
   EXPECT_EQ(stack->depth(), 41u);
 }
+
+// Group commit: slices appended in groups give the same pages as one by one, and a file cut anywhere
+// inside a group keeps every slice of the groups before it and of the group only the slices whose
+// bytes are complete (a real crash before the group's link is written keeps none of them: nothing
+// points at them yet); appending continues from there.
+TEST(OmeTiff, GroupsOfSlicesAreDurableTogetherOrNotAtAll) {
+  test::TempDir dir;
+  const auto m = meta(36, 28, PixelType::u16, 2);
+  const auto file = dir / "g.ome.tif";
+  std::vector<FrameSet> slices;
+  for (std::uint32_t z = 0; z < 9; ++z) slices.push_back(slice(m, z));
+  auto group = [&](std::uint32_t from, std::uint32_t to) {
+    std::vector<OmeTiffWriter::SliceToWrite> g;
+    for (std::uint32_t z = from; z < to; ++z) g.push_back({&slices[z], static_cast<double>(z), 0.1 * z, std::nullopt});
+    return g;
+  };
+  std::uintmax_t size_after_2 = 0, size_after_7 = 0;
+  {
+    auto w = OmeTiffWriter::create(file, m, 12);
+    ASSERT_TRUE(w);
+    ASSERT_TRUE(w->append_slices(group(0, 2)));
+    size_after_2 = std::filesystem::file_size(file);
+    ASSERT_TRUE(w->append_slices(group(2, 7)));  // a group of 5
+    size_after_7 = std::filesystem::file_size(file);
+    EXPECT_EQ(w->slices(), 7u);
+    EXPECT_EQ(w->counters().slices, 7u);
+    ASSERT_TRUE(w->append_slices(group(7, 9)));
+    ASSERT_TRUE(w->close());
+  }
+  expect_pages_match(file, m, 9);
+  auto info = probe_tiff(file);
+  ASSERT_TRUE(info && info->ome);
+  ASSERT_EQ(info->ome->planes.size(), 18u);
+  EXPECT_DOUBLE_EQ(info->ome->planes[2 * 6 + 1].position_z_um, 6.0);
+
+  const std::string pristine = [&] {
+    std::ifstream in(file, std::ios::binary);
+    return std::string(std::istreambuf_iterator<char>(in), {});
+  }();
+  std::mt19937 rng(11);
+  for (int trial = 0; trial < 10; ++trial) {
+    const auto cut = size_after_2 + (rng() % (size_after_7 - size_after_2));
+    test::write_text(file, pristine.substr(0, cut));
+    auto w = OmeTiffWriter::open_existing(file);
+    ASSERT_TRUE(w) << w.error().message;
+    const std::uint32_t kept = w->slices();
+    ASSERT_GE(kept, 2u) << "cut at " << cut << ": an acknowledged group was lost";
+    ASSERT_LT(kept, 7u) << "cut at " << cut << ": a torn slice was kept";
+    ASSERT_TRUE(w->append_slices(group(kept, 9)));
+    ASSERT_TRUE(w->close());
+    expect_pages_match(file, m, 9);
+  }
+}

@@ -51,6 +51,11 @@ struct RunEngineOptions {
   std::string profile_name;                        // for run.json
   std::string run_id;                              // for documents; generated when empty
   RetryPolicy retry;                               // device errors while acquiring a unit
+  // Group commit: the writer stores up to this many queued units with one round of fdatasyncs (1 =
+  // one by one). Each unit is announced only after its group is durable.
+  std::size_t max_group = 16;
+  // A unit durable later than this after it was acquired fails the run (0 = no bound).
+  std::chrono::milliseconds max_durable_latency{0};
 };
 
 struct RunOptions {

@@ -16,6 +16,7 @@
 #include <filesystem>
 #include <memory>
 #include <optional>
+#include <span>
 #include <utility>
 
 #include "lithoscan/core/error.hpp"
@@ -53,6 +54,16 @@ class OmeTiffWriter {
   // stage position `xy_um` (PositionX, PositionY) when given.
   Result<void> append_slice(const FrameSet& frames, double z_um, double delta_t_s,
                             std::optional<std::pair<double, double>> xy_um = std::nullopt);
+
+  // Group commit: appends several slices with two fdatasyncs for all of them (pixels and IFDs, then the
+  // link and the XML) instead of two each. All are durable when it returns, or none is reachable
+  // from the file's IFD chain (a crash in between leaves the stack as it was before the call).
+  struct SliceToWrite {
+    const FrameSet* frames = nullptr;
+    double z_um = 0, delta_t_s = 0;
+    std::optional<std::pair<double, double>> xy_um;
+  };
+  Result<void> append_slices(std::span<const SliceToWrite> slices);
 
   [[nodiscard]] std::uint32_t slices() const noexcept;
   [[nodiscard]] const OmeMetadata& metadata() const noexcept;
