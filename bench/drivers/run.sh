@@ -21,7 +21,8 @@ isolated arv-camera-test-0.8 -n Fake_1 -w 512 -h 512 -f 1000 --duration 5 | grep
 isolated arv-camera-test-0.8 -n Fake_1 -w 2048 -h 2048 -f 1000 --features "PixelFormat=Mono16" --duration 5 | grep -E "frames/s|n_completed|n_underruns" | tail -4
 
 echo "== Aravis fake camera -> fsync'd OME-TIFF slices, highest camera rate with zero lost frames"
-"$BENCH/bench_camera_pipeline" --width 512 --height 512 --format Mono8 --frames 2000 --rate 400 --search --dir "$OUT"
+"$BENCH/bench_camera_pipeline" --width 512 --height 512 --format Mono8 --frames 3000 --rate 1000 --max-group 16 --search --dir "$OUT"
+"$BENCH/bench_camera_pipeline" --width 512 --height 512 --format Mono8 --frames 2000 --rate 400 --max-group 1 --search --dir "$OUT"
 "$BENCH/bench_camera_pipeline" --width 512 --height 512 --format Mono8 --frames 3000 --rate 1000 --no-fsync --dir "$OUT"
 "$BENCH/bench_camera_pipeline" --width 2048 --height 2048 --format Mono16 --frames 200 --rate 100 --search --dir "$OUT"
 "$BENCH/bench_camera_pipeline" --width 2048 --height 2048 --format Mono16 --frames 200 --rate 100 --no-fsync --dir "$OUT"
