@@ -25,6 +25,31 @@ export async function call(method, path, body) {
   return { ok: res.ok, status: res.status, body: parsed };
 }
 
+// The session's role (GET /api/v1/session: read, operator or admin; admin when the daemon needs no
+// token). Controls a role may not use are disabled, with the role they need in their title; the API
+// refuses them anyway (403).
+const rank = { read: 0, operator: 1, admin: 2 };
+let role = 'admin';
+export function setRole(r) {
+  role = rank[r] === undefined ? 'read' : r;
+  document.body.dataset.role = role;
+}
+export const may = (needed) => rank[role] >= rank[needed];
+export function guard(elem, needed) {
+  if (may(needed)) {
+    if (elem.dataset.needsRole) {
+      delete elem.dataset.needsRole;
+      elem.title = elem.dataset.titleBefore || '';
+    }
+    return false;
+  }
+  if (!elem.dataset.needsRole) elem.dataset.titleBefore = elem.title || '';
+  elem.dataset.needsRole = needed;
+  elem.disabled = true;
+  elem.title = `needs role ${needed} (this session: ${role})`;
+  return true;
+}
+
 export const get = (path) => call('GET', path);
 export const post = (path, body) => call('POST', path, body ?? {});
 export const put = (path, body) => call('PUT', path, body);

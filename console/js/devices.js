@@ -4,7 +4,7 @@
 // Every control carries data-property="DEVICE.PROPERTY"; each device shows its health (ready, errors)
 // and its back end's counters (data-health-of="DEVICE", data-state ok | errors | down). A refused write shows the daemon's message
 // beside the control, and the control returns to the device's value.
-import { get, put, errorText, el } from './api.js';
+import { get, put, errorText, el, guard } from './api.js';
 
 const values = new Map();     // "device.property" -> current value (as the daemon last said)
 const specs = new Map();      // "device.property" -> property JSON
@@ -41,6 +41,7 @@ function controlFor(dev, p, key) {
     c = el('input', { ...common, type: 'text' });
   }
   c.disabled = locked;
+  guard(c, 'operator');
   c.addEventListener('change', () => write(key, c));
   return c;
 }
@@ -152,7 +153,10 @@ export async function refreshDevices() {
         values.set(key, p.value);
         const c = control(key);
         if (!c) continue;
-        if (c.tagName !== 'SPAN') c.disabled = dev.locked_for_run;
+        if (c.tagName !== 'SPAN') {
+          c.disabled = dev.locked_for_run;
+          guard(c, 'operator');
+        }
         if (document.activeElement === c || c.dataset.pending) continue;
         setControl(c, p.value);
       }

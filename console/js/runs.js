@@ -2,7 +2,7 @@
 // The run queue (GET /api/v1/runs and /queue, polled: every console sees the same state), each row
 // data-run="ID" data-state="STATE" with progress, time left and pause/resume/abort; the selected run's
 // event log (its SSE stream), files with download links and report.
-import { get, post, errorText, el, fmt } from './api.js';
+import { get, post, errorText, el, fmt, may } from './api.js';
 import { showRunSlice } from './live.js';
 import { showModel, clearModel } from './model.js';
 
@@ -124,7 +124,8 @@ function row(run) {
   const planned = run.slices_planned ?? run.sectors_planned ?? 0;
   const active = run.state === 'running' || run.state === 'paused';
   const button = (action, enabled) =>
-    el('button', { type: 'button', 'data-action': action, disabled: !enabled, onclick: (e) => { e.stopPropagation(); control(run.id, action); } }, action);
+    el('button', { type: 'button', 'data-action': action, disabled: !enabled || !may('operator'),
+      title: may('operator') ? '' : 'needs role operator', onclick: (e) => { e.stopPropagation(); control(run.id, action); } }, action);
   const tr = el('tr', { dataset: { run: run.id, state: run.state }, class: run.id === selected ? 'selected' : '' },
     el('td', {}, run.name || run.id, el('br'), el('span', { class: 'muted' }, run.id)),
     el('td', { class: 'state' }, run.state, run.reason && terminal.has(run.state) && run.state !== 'done' ? el('div', { class: 'muted' }, run.reason.message) : null),

@@ -55,14 +55,19 @@ backends:
 `;
 }
 
-async function startDaemon(name, env = {}) {
+async function startDaemon(name, env = {}, config = '') {
   const dir = path.join(work, name);
   fs.mkdirSync(dir, { recursive: true });
   fs.writeFileSync(path.join(dir, 'profile.yaml'), profile(0.1));
+  const extra = [];
+  if (config) {
+    fs.writeFileSync(path.join(dir, 'lithoscand.yaml'), config);
+    extra.push('--config', path.join(dir, 'lithoscand.yaml'));
+  }
   const portFile = path.join(dir, 'port');
   const log = fs.openSync(path.join(dir, 'lithoscand.log'), 'a');
   const child = spawn(args.lithoscand, ['--listen', '127.0.0.1:0', '--storage', path.join(dir, 'storage'), '--profile',
-    path.join(dir, 'profile.yaml'), '--port-file', portFile], { stdio: ['ignore', log, log], env: { ...process.env, ...env } });
+    path.join(dir, 'profile.yaml'), '--port-file', portFile, ...extra], { stdio: ['ignore', log, log], env: { ...process.env, ...env } });
   daemons.push(child);
   for (let i = 0; i < 300; ++i) {
     if (fs.existsSync(portFile) && fs.readFileSync(portFile, 'utf8').trim()) {
@@ -318,6 +323,58 @@ try {
     const cookie = (await p.cookies()).find((c) => c.name === 'lithoscan_session');
     if (!cookie || !cookie.httpOnly || cookie.sameSite !== 'Strict') throw new Error(`session cookie ${JSON.stringify(cookie)}`);
     await p.close();
+  });
+
+  await check('roles: a read-only token sees the controls disabled with the role they need; an operator can use them', async () => {
+    const t = await startDaemon('roles', {}, `tokens:
+  - {name: viewer, token: viewer-token-0123456789, role: read}
+  - {name: op, token: operator-token-0123456789, role: operator}
+`);
+    const login = async (token) => {
+      const p = await openConsole(t.url);
+      try {
+        await p.waitForSelector('#login:not([hidden])', { timeout: 10000 });
+      } catch (e) {
+        const seen = await p.evaluate(() => ({ login: document.getElementById('login')?.hidden, app: document.getElementById('app')?.hidden,
+          connection: document.getElementById('connection')?.textContent, url: location.href }));
+        throw new Error(`no login prompt: ${JSON.stringify(seen)} ${p.problems.join('; ')}`);
+      }
+      await p.type('#login-token', token);
+      await p.click('[data-action="login"]');
+      await p.waitForSelector('body[data-ready="true"]', { timeout: 10000 });
+      await until('the device controls', () => p.$('[data-property="laser.wavelength_nm"]'));
+      return p;
+    };
+    const state = (p) => p.evaluate(() => {
+      const q = (s) => document.querySelector(s);
+      return {
+        role: document.body.dataset.role,
+        start: q('[data-action="start"]').disabled,
+        stop: q('[data-action="stop-all"]').disabled,
+        live: q('[data-action="live"]').disabled,
+        wavelength: q('[data-property="laser.wavelength_nm"]').disabled,
+        title: q('[data-action="start"]').title,
+        zoom: q('[data-action="zoom-in"]').disabled,
+        badge: q('#connection').textContent,
+      };
+    });
+    const viewer = await login('viewer-token-0123456789');
+    await sleep(1200);  // a poll later: the refreshed controls stay disabled
+    const v = await state(viewer);
+    if (v.role !== 'read' || !v.start || !v.stop || !v.live || !v.wavelength || v.zoom) throw new Error(`viewer: ${JSON.stringify(v)}`);
+    if (!v.title.includes('needs role operator') || !v.badge.includes('read')) throw new Error(`viewer's hints: ${JSON.stringify(v)}`);
+    const refused = await viewer.evaluate(async () => (await fetch('/api/v1/live', { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: '{"on": true}' })).status);
+    if (refused !== 403) throw new Error(`the API answered ${refused} to a read-only session's live on`);
+    await shot(viewer, '10-read-only');
+    await viewer.evaluate(() => fetch('/api/v1/session/end', { method: 'POST' }));  // log out: the cookie is per host
+    await viewer.close();
+    const op = await login('operator-token-0123456789');
+    await sleep(1200);
+    const o = await state(op);
+    if (o.role !== 'operator' || o.start || o.stop || o.live || o.wavelength) throw new Error(`operator: ${JSON.stringify(o)}`);
+    const release = await op.$eval('[data-action="release-queue"]', (e) => e.dataset.needsRole);
+    if (release !== 'admin') throw new Error(`release queue for an operator: needs ${release}`);
+    await op.close();
   });
 } catch (e) {
   ++failures;
