@@ -2,7 +2,9 @@
 // The live view: live mode on/off (POST /api/v1/live), frames announced on /api/v1/live/events (SSE)
 // and fetched as PNG, newest wins (a frame announced while one is loading replaces the waiting one);
 // drawn to the canvas with zoom and pan; histogram, min/max/mean and a saturation warning from the
-// frame's statistics. During a run the view shows the run's newest stored slice instead.
+// frame's statistics. During a run the view shows the run's newest stored slice instead; during a
+// laser scan its live deviation map or its newest sector seen from above (the channel list then
+// offers those two views).
 import { get, post, errorText, fmt } from './api.js';
 
 const canvas = () => document.getElementById('live-canvas');
@@ -25,7 +27,7 @@ function showState(s) {
   btn.dataset.state = s.on ? 'on' : 'off';
   const sel = document.getElementById('live-channel');
   const chans = s.available_channels || [];
-  if (sel.options.length !== chans.length) {
+  if (!laserMode && sel.options.length !== chans.length) {
     const keep = sel.value;
     sel.replaceChildren(...chans.map((c) => new Option(c, c)));
     if (chans.includes(keep)) sel.value = keep;
@@ -85,10 +87,12 @@ function showStats(frame) {
   if (frame.counters) showCounters(frame.counters);
 }
 
-async function paint(url, frame) {
+async function paint(url, frame, fallback = null) {
   loading = true;
   try {
-    const res = await fetch(url, { cache: 'no-store', credentials: 'same-origin' });
+    let res = await fetch(url, { cache: 'no-store', credentials: 'same-origin' });
+    // No deviation map yet (no tunnel step, or no sector processed): the newest sector instead.
+    if (!res.ok && fallback) res = await fetch(`/api/v1/live.png?channel=${fallback}&t=${Date.now()}`, { cache: 'no-store', credentials: 'same-origin' });
     if (!res.ok) return;
     const bitmap = await createImageBitmap(await res.blob());
     view.image = bitmap;
@@ -115,7 +119,7 @@ async function paint(url, frame) {
     if (pending) {
       const next = pending;
       pending = null;
-      paint(next.url, next.frame);
+      paint(next.url, next.frame, next.fallback);
     }
   }
 }
@@ -126,12 +130,40 @@ function onFrame(frame) {
   else paint(url, frame);
 }
 
-// A slice stored by the run in progress (runs.js announces them).
-export function showRunSlice() {
+// The views of a laser scan in progress (GET /api/v1/live.png?channel=plan|deviation): the newest
+// sector seen from above, and the tunnel step's live deviation map.
+const laserViews = ['deviation', 'plan'];
+let laserMode = false;
+let lastLaser = {};
+
+function setLaserMode(on, data) {
+  const sel = document.getElementById('live-channel');
+  if (on !== laserMode) {
+    laserMode = on;
+    if (on) {
+      sel.replaceChildren(...laserViews.map((v) => new Option(v === 'plan' ? 'plan (newest sector)' : 'deviation map', v)));
+      sel.value = 'deviation';
+    } else {
+      sel.replaceChildren();
+      showState(state);  // the detector channels again
+    }
+    canvas().dataset.view = on ? 'laser' : 'frames';
+  }
+  if (on && data) {
+    lastLaser = data;
+    document.getElementById('stat-frame').textContent =
+      `sector ${data.sector} of station ${data.station} · ${data.sectors_stored} stored`;
+  }
+}
+
+// A slice or a sector stored by the run in progress (runs.js announces them with the event's data).
+export function showRunSlice(data = {}) {
   if (state.on) return;
+  const laser = data.sector !== undefined;
+  setLaserMode(laser, data);
   const url = `/api/v1/live.png?channel=${encodeURIComponent(channel())}&t=${Date.now()}`;
-  if (loading) pending = { url, frame: null };
-  else paint(url, null);
+  if (loading) pending = { url, frame: null, fallback: laser ? 'plan' : null };
+  else paint(url, null, laser ? 'plan' : null);
 }
 
 function connect() {
@@ -178,6 +210,10 @@ export async function initLive() {
   const cv = canvas();
   document.querySelector('[data-action="live"]').addEventListener('click', toggle);
   document.getElementById('live-channel').addEventListener('change', async () => {
+    if (laserMode) {
+      showRunSlice(lastLaser);
+      return;
+    }
     if (state.on) {
       const r = await post('/api/v1/live', { on: true, channel: channel() });
       if (r.ok) showState({ ...state, ...r.body });

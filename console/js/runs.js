@@ -54,7 +54,7 @@ function onDocument(kind, e) {
   list.append(el('li', { dataset: { kind, seq: String(doc.seq) } }, `${kind}: ${summary}`));
   while (list.children.length > 300) list.firstChild.remove();
   list.scrollTop = list.scrollHeight;
-  if (kind === 'event') showRunSlice();
+  if (kind === 'event') showRunSlice(data);
   // A run that has ended sends nothing more: close its stream rather than let EventSource reconnect.
   if ((kind === 'state' && terminal.has(body.state)) && events) events.close();
   if (kind === 'state' || kind === 'result' || kind === 'stop') refreshSelected();

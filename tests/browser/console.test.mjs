@@ -55,10 +55,15 @@ backends:
 `;
 }
 
-async function startDaemon(name, env = {}, config = '') {
+const sourceDir = path.resolve(path.dirname(new URL(import.meta.url).pathname), '../..');
+// The shipped simulated tunnel scanner with its design file made absolute.
+const tunnelProfile = () => fs.readFileSync(path.join(sourceDir, 'config/sim-tunnel.yaml'), 'utf8')
+  .replace('design_file: designs/example-circular.yaml', `design_file: ${path.join(sourceDir, 'config/designs/example-circular.yaml')}`);
+
+async function startDaemon(name, env = {}, config = '', profileText = '') {
   const dir = path.join(work, name);
   fs.mkdirSync(dir, { recursive: true });
-  fs.writeFileSync(path.join(dir, 'profile.yaml'), profile(0.1));
+  fs.writeFileSync(path.join(dir, 'profile.yaml'), profileText || profile(0.1));
   const extra = [];
   if (config) {
     fs.writeFileSync(path.join(dir, 'lithoscand.yaml'), config);
@@ -322,6 +327,35 @@ try {
     await p.waitForSelector('body[data-ready="true"]', { timeout: 10000 });
     const cookie = (await p.cookies()).find((c) => c.name === 'lithoscan_session');
     if (!cookie || !cookie.httpOnly || cookie.sameSite !== 'Strict') throw new Error(`session cookie ${JSON.stringify(cookie)}`);
+    await p.close();
+  });
+
+  await check('a laser scan: the live view shows its deviation map (and the newest sector) as the sectors arrive', async () => {
+    const t = await startDaemon('laser', {}, '', tunnelProfile());
+    const p = await openConsole(t.url);
+    await p.waitForSelector('body[data-ready="true"]', { timeout: 15000 });
+    const plan = { kind: 'laser_scan', name: 'console tunnel', settings: { h_step_deg: 1.0, v_step_deg: 1.0 }, time_scale: 0.3,
+      stations: [{ x: 19.2874, y: -4.1597, z: 54.9512, heading_deg: 67.5 }, { x: 28.4621, y: 18.0153, z: 54.6419, heading_deg: 67.5 }],
+      processing: [{ tunnel: { design: path.join(sourceDir, 'config/designs/example-circular.yaml') } }] };
+    const r = await api(t.url, 'POST', '/api/v1/runs', plan);
+    if (r.status !== 201 && r.status !== 202 && r.status !== 200) throw new Error(`submit: ${r.status} ${JSON.stringify(r.body)}`);
+    const id = r.body.id;
+    await until('the run row', () => p.$(`[data-run="${id}"]`));
+    await p.click(`[data-run="${id}"]`);
+    await until('the deviation view', () => p.$eval('#live-canvas', (e) => e.dataset.view === 'laser'), 60000);
+    const first = await p.evaluate(() => window.lithoscanLive.painted);
+    await until('two views painted from sectors', async () => (await p.evaluate(() => window.lithoscanLive.painted)) >= first + 2, 60000);
+    const views = await p.$$eval('#live-channel option', (o) => o.map((x) => x.value));
+    if (views.join() !== 'deviation,plan') throw new Error(`views offered: ${views}`);
+    const frame = await p.$eval('#stat-frame', (e) => e.textContent);
+    if (!/sector \d+ of station \d+/.test(frame)) throw new Error(`the sector line: ${frame}`);
+    await shot(p, '11-laser-deviation', 1000);
+    await p.select('#live-channel', 'plan');
+    const before = await p.evaluate(() => window.lithoscanLive.painted);
+    await until('the plan view painted', async () => (await p.evaluate(() => window.lithoscanLive.painted)) > before, 30000);
+    await shot(p, '12-laser-plan', 1000);
+    await api(t.url, 'POST', `/api/v1/runs/${id}/abort`);
+    if (realProblems(p).length) throw new Error(realProblems(p).join('; '));
     await p.close();
   });
 
