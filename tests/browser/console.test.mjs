@@ -349,6 +349,7 @@ try {
     if (views.join() !== 'deviation,plan') throw new Error(`views offered: ${views}`);
     const frame = await p.$eval('#stat-frame', (e) => e.textContent);
     if (!/sector \d+ of station \d+/.test(frame)) throw new Error(`the sector line: ${frame}`);
+    await p.evaluate(() => window.scrollTo(0, 0));
     await shot(p, '11-laser-deviation', 1000);
     await p.select('#live-channel', 'plan');
     const before = await p.evaluate(() => window.lithoscanLive.painted);
