@@ -10,6 +10,7 @@
 #include "lithoscan/formats/point_cloud_io.hpp"
 #include "lithoscan/models/tunnel_design.hpp"
 #include "lithoscan/processing/runner/step_options.hpp"
+#include "lithoscan/processing/tunnel/tiler.hpp"
 #include "lithoscan/processing/tunnel/tunnel.hpp"
 
 namespace lithoscan::cli {
@@ -17,8 +18,14 @@ namespace {
 
 namespace tun = lithoscan::processing::tunnel;
 
+int print_tunnel_summary(const processing::Outputs& outputs, bool json, double wall);
+
 struct TunnelOptions {
+  std::vector<std::string> clouds;  // several only with --max-memory / --tile-length (tiler.hpp)
   std::string cloud, out, truth;
+  std::string max_memory;  // long tunnels by chainage tiles (tiler.hpp)
+  double tile_length = 0.0;
+  bool keep_tiles = false;
   std::string format = "ply";  // of the per-point output: ply, or las as well (deviation as extra bytes)
   processing::TunnelOptions step;  // the tunnel step's parameters (the same keys as in a plan), --design among them
   bool quiet = false, json = false;
@@ -40,6 +47,30 @@ int run_tunnel(const TunnelOptions& o) {
   }
   auto design = load_tunnel_design(o.step.design);
   if (!design) return report(design.error());
+  if (!o.max_memory.empty() || o.tile_length != 0.0 || o.clouds.size() > 1) {
+    tun::TileOptions to;
+    if (!o.max_memory.empty()) {
+      auto bytes = tun::parse_memory_size(o.max_memory);
+      if (!bytes) return report(bytes.error());
+      to.max_memory_bytes = *bytes;
+    }
+    if (o.tile_length < 0.0 || (o.max_memory.empty() && !(o.tile_length > 0.0))) {
+      return report(Error{Errc::invalid_argument, o.tile_length < 0.0 ? "--tile-length must be positive"
+                                                                       : "several clouds need --max-memory or --tile-length (a tiled run)"});
+    }
+    if (o.format != "ply") return report(Error{Errc::invalid_argument, "--format las is not available in a tiled run (--max-memory, --tile-length)"});
+    to.tile_length_m = o.tile_length;
+    to.keep_scratch = o.keep_tiles;
+    const auto t0 = std::chrono::steady_clock::now();
+    ProgressBar bar("tunnel", 100, !o.quiet && !o.json);
+    const std::vector<std::filesystem::path> files(o.clouds.begin(), o.clouds.end());
+    auto outputs = tun::run_tiled(*design, *params, files, o.out, to, [&](const processing::StageProgress& p) {
+      bar.update(static_cast<std::size_t>(100 * p.fraction), p.stage);
+    });
+    if (!outputs) return report(outputs.error());
+    bar.finish();
+    return print_tunnel_summary(*outputs, o.json, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  }
   auto loaded = formats::read_point_cloud(o.cloud);
   if (!loaded) return report(loaded.error());
   if (loaded->cloud.empty()) {
@@ -98,9 +129,12 @@ int run_tunnel(const TunnelOptions& o) {
     outputs->files.push_back(las_file);
   }
   bar.finish();
-  const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  const auto& r = outputs->report;
-  if (o.json) {
+  return print_tunnel_summary(*outputs, o.json, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+}
+
+int print_tunnel_summary(const processing::Outputs& outputs, bool json, double wall) {
+  const auto& r = outputs.report;
+  if (json) {
     fmt::print("{}\n", r.dump(2));
     return kExitOk;
   }
@@ -121,14 +155,14 @@ int run_tunnel(const TunnelOptions& o) {
     fmt::print("  truth: clutter removed {:.2f} %, wall kept {:.2f} %, deviation error RMS {:.4f} m\n", t["clutter_recall_pct"].get<double>(),
                t["wall_retention_pct"].get<double>(), t["deviation_error"]["rms_m"].get<double>());
   }
-  print_files(outputs->files);
+  print_files(outputs.files);
   return kExitOk;
 }
 
 const RegisterCommand registered_tunnel([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<TunnelOptions>();
   auto* cmd = app.add_subcommand("tunnel", "Over/under-excavation of a tunnel scan against its design: map, sections, coloured mesh");
-  cmd->add_option("cloud", o->cloud, "The scan: PLY, PCD, LAS, LAZ, E57, XYZ, PTS or TXT (metres)")->required();
+  cmd->add_option("cloud", o->clouds, "The scan: PLY, PCD, LAS, LAZ, E57, XYZ, PTS or TXT (metres); several files with --max-memory")->required();
   cmd->add_option("--out", o->out, "Output folder (created if missing)")->required();
   cmd->add_option("--truth", o->truth, "truth.ply of a simulated scan: adds clutter recall, wall retention and deviation error");
   // The step's own parameters: the same as a plan's {tunnel: {...}} (processing/runner/step_options.hpp).
@@ -136,9 +170,15 @@ const RegisterCommand registered_tunnel([](CLI::App& app, int& exit_code) {
   cmd->get_option("--design")->required();
   cmd->add_option("--format", o->format, "Per-point output: ply (deviation.ply), or las (deviation.las too, the deviation as extra bytes)")
       ->capture_default_str();
+  cmd->add_option("--max-memory", o->max_memory, "Process by chainage tiles within this much memory (2G, 512M): any length of tunnel");
+  cmd->add_option("--tile-length", o->tile_length, "Tiles of this owned chainage length (m) instead of a length from --max-memory");
+  cmd->add_flag("--keep-tiles", o->keep_tiles, "Keep the tiles' spill files (DIR/.tiles)");
   cmd->add_flag("--quiet", o->quiet, "No progress output");
   cmd->add_flag("--json", o->json, "Print report.json to stdout");
-  cmd->callback([o, &exit_code] { exit_code = run_tunnel(*o); });
+  cmd->callback([o, &exit_code] {
+    o->cloud = o->clouds.front();
+    exit_code = run_tunnel(*o);
+  });
 });
 
 }  // namespace

@@ -3,5 +3,6 @@
 # to end (no PCL or CGAL in the product: the peers are measured in bench/).
 lithoscan_module(processing_tunnel
   SOURCES src/stages.cpp src/delaunay.cpp src/surface.cpp src/sections.cpp src/consumer.cpp src/live.cpp
+          src/tiler.cpp src/tiler_input.cpp
   PUBLIC_DEPS lithoscan::processing lithoscan::core lithoscan::models
   PRIVATE_DEPS lithoscan::processing_mesh lithoscan::formats)

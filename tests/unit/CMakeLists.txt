@@ -28,7 +28,7 @@ lithoscan_test(laser_scanner_unit_tests LABEL unit
   SOURCES test_laser_scanner_sim.cpp
   DEPS lithoscan::backends lithoscan::sim_laser_scanner lithoscan::formats)
 lithoscan_test(tunnel_unit_tests LABEL unit
-  SOURCES test_tunnel_delaunay.cpp test_tunnel_stages.cpp
+  SOURCES test_tunnel_delaunay.cpp test_tunnel_stages.cpp test_tunnel_tiles.cpp
   DEPS lithoscan::processing_tunnel lithoscan::processing_mesh lithoscan::formats PNG::PNG)
 # Trace extraction's image stages (no CGAL) against references and OpenCV ximgproc; the slope scene.
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc ximgproc)

@@ -17,11 +17,18 @@
 #include "lithoscan/processing/mesh/kdtree.hpp"
 #include "lithoscan/processing/tunnel/tunnel.hpp"
 #include "lithoscan/core/clock.hpp"
+#include "report_parts.hpp"
 
 namespace lithoscan::processing::tunnel {
 namespace {
 
 using Clock = std::chrono::steady_clock;
+
+const char* anchor_name(VoxelAnchor a) { return a == VoxelAnchor::origin ? "origin" : "bounding_box"; }
+
+}  // namespace
+
+namespace report_parts {
 
 // The report's mesh quality, under the names and units it has always had.
 nlohmann::json face_quality_json(const mesh::Quality& q) {
@@ -34,9 +41,145 @@ nlohmann::json face_quality_json(const mesh::Quality& q) {
           {"area_m2", q.area}};
 }
 
-const char* anchor_name(VoxelAnchor a) { return a == VoxelAnchor::origin ? "origin" : "bounding_box"; }
+std::vector<std::string> deviation_ply_comments(const ColourRamp& ramp) {
+  return {"lithoscan tunnel: points kept by the model filter; deviation = signed distance to the design (m), + over-excavation",
+          fmt::format("colour ramp: blue (0,0,255) at {:.4f} m to light blue below 0, yellow at 0 to red (255,0,0) at {:.4f} m", ramp.min,
+                      ramp.max)};
+}
 
-}  // namespace
+std::vector<std::string> mesh_ply_comments(const TunnelParams& prm) {
+  return {fmt::format("lithoscan tunnel mesh: alpha {:g} m on a {:g} m improved voxel sample{}", prm.alpha_m, prm.voxel_m,
+                      prm.optimize ? ", optimised" : ""),
+          "vertex colours: mean of the nearest rendered points; deviation per vertex in metres"};
+}
+
+SurfaceParams surface_params(const TunnelParams& prm) {
+  SurfaceParams sprm;
+  sprm.alpha_m = prm.alpha_m;
+  sprm.optimize = prm.optimize;
+  sprm.hole_max_m = prm.hole_max_m;
+  return sprm;
+}
+
+void colour_mesh_vertices(TriangleMesh& mesh, const PointCloud& rendered, int neighbours, unsigned workers) {
+  const mesh::KdTree tree(rendered.points);
+  mesh.colors.resize(mesh.vertices.size());
+  const auto k = static_cast<std::size_t>(neighbours);
+  parallel_for(
+      0, mesh.vertices.size(),
+      [&](std::size_t v) {
+        std::uint32_t idx[mesh::KdTree::kMaxK];
+        const std::size_t found = tree.knn(mesh.vertices[v], k, idx, nullptr);
+        int r = 0, g = 0, b = 0;
+        for (std::size_t j = 0; j < found; ++j) {
+          r += rendered.colors[idx[j]][0];
+          g += rendered.colors[idx[j]][1];
+          b += rendered.colors[idx[j]][2];
+        }
+        const int f = static_cast<int>(std::max<std::size_t>(1, found));
+        mesh.colors[v] = Rgb{static_cast<std::uint8_t>((r + f / 2) / f), static_cast<std::uint8_t>((g + f / 2) / f),
+                             static_cast<std::uint8_t>((b + f / 2) / f)};
+      },
+      workers == 0 ? default_worker_count() : workers);
+}
+
+nlohmann::json mesh_checks_json(const SurfaceResult& surface) {
+  nlohmann::json mesh_json = surface.to_json();
+  const mesh::Topology topology(surface.mesh);
+  mesh_json["manifold"] = mesh::check_manifold(surface.mesh, &topology).to_json();
+  mesh_json["quality"] = face_quality_json(mesh::measure_quality(surface.mesh, &topology, {.distribution = true}));
+  return mesh_json;
+}
+
+nlohmann::json deviation_stats_json(const std::vector<float>& dev, double allowable) {
+  nlohmann::json stats;
+  const std::size_t n = dev.size();
+  if (n == 0) return stats;
+  double sum = 0, sum2 = 0, lo = 1e300, hi = -1e300;
+  std::uint64_t over = 0, under = 0, over_allowed = 0, under_allowed = 0;
+  for (float f : dev) {
+    const double d = static_cast<double>(f);
+    sum += d;
+    sum2 += d * d;
+    lo = std::min(lo, d);
+    hi = std::max(hi, d);
+    over += d > 0 ? 1 : 0;
+    under += d < 0 ? 1 : 0;
+    over_allowed += d > allowable ? 1 : 0;
+    under_allowed += d < -allowable ? 1 : 0;
+  }
+  return {{"points", n},
+          {"min_m", lo},
+          {"max_m", hi},
+          {"mean_m", sum / static_cast<double>(n)},
+          {"rms_m", std::sqrt(sum2 / static_cast<double>(n))},
+          {"p01_m", percentile(dev, 1.0)},
+          {"p50_m", percentile(dev, 50.0)},
+          {"p99_m", percentile(dev, 99.0)},
+          {"overbreak_fraction", static_cast<double>(over) / static_cast<double>(n)},
+          {"underbreak_fraction", static_cast<double>(under) / static_cast<double>(n)},
+          {"beyond_allowable_over", over_allowed},
+          {"beyond_allowable_under", under_allowed}};
+}
+
+nlohmann::json report_json(const ReportInputs& in) {
+  const auto& design = *in.design;
+  const auto& prm = *in.params;
+  const auto& counts = *in.counts;
+  nlohmann::json report;
+  report["format"] = "lithoscan-tunnel-report";
+  report["version"] = 1;
+  report["unit"] = "m";
+  report["software"] = {{"name", kProjectName}, {"version", kVersion}};
+  report["input"] = prm.input.is_null() ? nlohmann::json::object() : prm.input;
+  report["input"]["points_consumed"] = in.consumed;
+  report["input"]["sectors"] = in.sectors;
+  report["design"] = {{"source", design.source},
+                      {"name", design.name},
+                      {"length_m", design.length()},
+                      {"allowable_error_m", design.allowable_error_m},
+                      {"chainage_at_start_m", design.chainage_offset_m},
+                      {"axis", design.axis.type() == TunnelAxis::Type::straight ? "straight" : "curved"},
+                      {"profile", design.profile.type() == TunnelProfile::Type::circular    ? "circular"
+                                  : design.profile.type() == TunnelProfile::Type::horseshoe ? "horseshoe"
+                                                                                             : "polyline"},
+                      {"surface_length_m", design.profile.surface_length()}};
+  report["parameters"] = {{"allowable_error_m", prm.allowable_error_m.value_or(design.allowable_error_m)},
+                          {"filter_factor", prm.filter_factor},
+                          {"filter_threshold_m", prm.threshold(design)},
+                          {"voxel_m", prm.voxel_m},
+                          {"voxel_anchor", anchor_name(prm.voxel_anchor)},
+                          {"alpha_m", prm.alpha_m},
+                          {"hole_max_m", prm.hole_max_m},
+                          {"section_step_m", prm.section_step_m},
+                          {"colour_limits", prm.ramp == RampLimits::min_max ? "min_max" : "percentile"},
+                          {"colour_percentiles", {prm.ramp_low_pct, prm.ramp_high_pct}},
+                          {"colour_neighbours", prm.colour_neighbours},
+                          {"stages", {{"model_filter", prm.model_filter}, {"voxel_filter", prm.voxel_filter}, {"mesh", prm.mesh},
+                                      {"optimize", prm.optimize}, {"colour_mesh", prm.colour_mesh}}}};
+  report["counts"] = {{"input", in.consumed},
+                      {"model_filter_kept", counts.kept},
+                      {"model_filter_dropped", {{"outside_chainage_span", counts.outside_span},
+                                                {"nearest_the_open_bottom", counts.open_bottom},
+                                                {"too_far_inside", counts.too_far_inside},
+                                                {"too_far_outside", counts.too_far_outside}}},
+                      {"deviation_points", in.deviation_points},
+                      {"voxel_filter_kept", in.voxel_kept}};
+  report["colour_limits_m"] = {{"min", in.ramp.min}, {"max", in.ramp.max}};
+  report["deviation"] = *in.stats;
+  double vol_over = 0, vol_under = 0;
+  for (const auto& r : *in.rows) {
+    vol_over += r.overbreak_volume_m3;
+    vol_under += r.underbreak_volume_m3;
+  }
+  report["volumes_m3"] = {{"overbreak", vol_over}, {"underbreak", vol_under}, {"net", vol_over - vol_under}};
+  report["map"] = {{"width_px", in.map->width()}, {"height_px", in.map->height()}, {"covered_px", in.map->covered()},
+                   {"interpolated_from_mesh_px", in.map_from_mesh}};
+  if (in.mesh_json != nullptr && !in.mesh_json->is_null()) report["mesh"] = *in.mesh_json;
+  return report;
+}
+
+}  // namespace report_parts
 
 Result<void> validate(const TunnelParams& p) {
   auto positive = [](double v, const char* option, double hi) -> Result<void> {
@@ -60,7 +203,7 @@ Result<void> validate(const TunnelParams& p) {
   return {};
 }
 
-namespace {
+namespace report_parts {
 
 Error not_on_design(const ModelFilterCounts& c, double threshold, double length) {
   const double pct = c.input ? 100.0 * static_cast<double>(c.kept) / static_cast<double>(c.input) : 0.0;
@@ -71,7 +214,7 @@ Error not_on_design(const ModelFilterCounts& c, double threshold, double length)
                            c.kept, c.input, pct, threshold, length, c.outside_span, c.too_far_inside + c.too_far_outside, c.open_bottom)};
 }
 
-}  // namespace
+}  // namespace report_parts
 
 Result<void> check_on_design(const TunnelDesign& design, const TunnelParams& params, std::span<const Eigen::Vector3d> points,
                              std::size_t max_samples) {
@@ -83,7 +226,7 @@ Result<void> check_on_design(const TunnelDesign& design, const TunnelParams& par
   std::vector<FilterReason> why;
   const auto c = model_filter(design, sample, params.threshold(design), loc, why, params.workers);
   if (static_cast<double>(c.kept) < params.min_on_design_fraction * static_cast<double>(c.input)) {
-    return fail(not_on_design(c, params.threshold(design), design.length()));
+    return fail(report_parts::not_on_design(c, params.threshold(design), design.length()));
   }
   return {};
 }
@@ -181,7 +324,7 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
   };
   if (st.consumed == 0) return fail(Errc::invalid_argument, "the cloud has no points");
   const double on_design = static_cast<double>(st.counts.kept) / static_cast<double>(st.consumed);
-  if (prm.model_filter && on_design < prm.min_on_design_fraction) return fail(not_on_design(st.counts, st.threshold, st.design.length()));
+  if (prm.model_filter && on_design < prm.min_on_design_fraction) return fail(report_parts::not_on_design(st.counts, st.threshold, st.design.length()));
   std::error_code ec;
   std::filesystem::create_directories(out, ec);
   if (ec) return fail(Errc::io_error, "{}: cannot create the folder: {}", out.string(), ec.message());
@@ -214,9 +357,7 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
     }
     if (st.all_intensity) file.intensity = st.intensity;
     formats::PlyWriteOptions o;
-    o.comments = {"lithoscan tunnel: points kept by the model filter; deviation = signed distance to the design (m), + over-excavation",
-                  fmt::format("colour ramp: blue (0,0,255) at {:.4f} m to light blue below 0, yellow at 0 to red (255,0,0) at {:.4f} m",
-                              ramp.min, ramp.max)};
+    o.comments = report_parts::deviation_ply_comments(ramp);
     LITHOSCAN_TRY(formats::write_ply(out / "deviation.ply", file, o));
     result.files.push_back(out / "deviation.ply");
   }
@@ -250,52 +391,24 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
       sd[k] = st.loc[i].deviation;
     }
     SurfaceInput in{sp, ss, su, sd, &st.design, &st.evidence};
-    SurfaceParams sprm;
-    sprm.alpha_m = prm.alpha_m;
-    sprm.optimize = prm.optimize;
-    sprm.hole_max_m = prm.hole_max_m;
-    SurfaceResult surface = reconstruct_surface(in, sprm);
+    SurfaceResult surface = reconstruct_surface(in, report_parts::surface_params(prm));
     timings["reconstruct_s"] = surface.triangulate_s + surface.alpha_s;
     timings["optimize_s"] = surface.optimize_s;
     timings["mesh_total_s"] = seconds_since(t0);
     tell("mesh", 1.0, fmt::format("{} faces", surface.mesh.faces.size()));
     if (prm.colour_mesh && !surface.mesh.vertices.empty()) {
       t0 = Clock::now();
-      const mesh::KdTree tree(rendered.points);
-      auto& mesh = surface.mesh;
-      mesh.colors.resize(mesh.vertices.size());
-      const auto k = static_cast<std::size_t>(prm.colour_neighbours);
-      parallel_for(
-          0, mesh.vertices.size(),
-          [&](std::size_t v) {
-            std::uint32_t idx[mesh::KdTree::kMaxK];
-            const std::size_t found = tree.knn(mesh.vertices[v], k, idx, nullptr);
-            int r = 0, g = 0, b = 0;
-            for (std::size_t j = 0; j < found; ++j) {
-              r += rendered.colors[idx[j]][0];
-              g += rendered.colors[idx[j]][1];
-              b += rendered.colors[idx[j]][2];
-            }
-            const int f = static_cast<int>(std::max<std::size_t>(1, found));
-            mesh.colors[v] = Rgb{static_cast<std::uint8_t>((r + f / 2) / f), static_cast<std::uint8_t>((g + f / 2) / f),
-                                 static_cast<std::uint8_t>((b + f / 2) / f)};
-          },
-          prm.workers == 0 ? default_worker_count() : prm.workers);
+      report_parts::colour_mesh_vertices(surface.mesh, rendered, prm.colour_neighbours, prm.workers);
       timings["colour_mesh_s"] = seconds_since(t0);
     }
     t0 = Clock::now();
     formats::PlyWriteOptions o;
-    o.comments = {fmt::format("lithoscan tunnel mesh: alpha {:g} m on a {:g} m improved voxel sample{}", prm.alpha_m, prm.voxel_m,
-                              prm.optimize ? ", optimised" : ""),
-                  "vertex colours: mean of the nearest rendered points; deviation per vertex in metres"};
+    o.comments = report_parts::mesh_ply_comments(prm);
     LITHOSCAN_TRY(formats::write_ply(out / "mesh.ply", surface.mesh, o));
     result.files.push_back(out / "mesh.ply");
     timings["write_mesh_s"] = seconds_since(t0);
     report_map_from_mesh = st.map.fill_from_mesh(surface.mesh, surface.mesh.scalars.at("deviation"));
-    mesh_json = surface.to_json();
-    const mesh::Topology topology(surface.mesh);
-    mesh_json["manifold"] = mesh::check_manifold(surface.mesh, &topology).to_json();
-    mesh_json["quality"] = face_quality_json(mesh::measure_quality(surface.mesh, &topology, {.distribution = true}));
+    mesh_json = report_parts::mesh_checks_json(surface);
   }
 
   // Sections and the map.
@@ -311,87 +424,12 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
   result.files.push_back(out / "deviation-map.png");
   timings["map_s"] = seconds_since(t0);
 
-  // Statistics.
-  nlohmann::json stats;
-  if (n > 0) {
-    double sum = 0, sum2 = 0, lo = 1e300, hi = -1e300;
-    std::uint64_t over = 0, under = 0, over_allowed = 0, under_allowed = 0;
-    const double allowable = prm.allowable_error_m.value_or(st.design.allowable_error_m);
-    for (float f : dev) {
-      const double d = static_cast<double>(f);
-      sum += d;
-      sum2 += d * d;
-      lo = std::min(lo, d);
-      hi = std::max(hi, d);
-      over += d > 0 ? 1 : 0;
-      under += d < 0 ? 1 : 0;
-      over_allowed += d > allowable ? 1 : 0;
-      under_allowed += d < -allowable ? 1 : 0;
-    }
-    stats = {{"points", n},
-             {"min_m", lo},
-             {"max_m", hi},
-             {"mean_m", sum / static_cast<double>(n)},
-             {"rms_m", std::sqrt(sum2 / static_cast<double>(n))},
-             {"p01_m", percentile(dev, 1.0)},
-             {"p50_m", percentile(dev, 50.0)},
-             {"p99_m", percentile(dev, 99.0)},
-             {"overbreak_fraction", static_cast<double>(over) / static_cast<double>(n)},
-             {"underbreak_fraction", static_cast<double>(under) / static_cast<double>(n)},
-             {"beyond_allowable_over", over_allowed},
-             {"beyond_allowable_under", under_allowed}};
-  }
-  double vol_over = 0, vol_under = 0;
-  for (const auto& r : rows) {
-    vol_over += r.overbreak_volume_m3;
-    vol_under += r.underbreak_volume_m3;
-  }
-
-  nlohmann::json report;
-  report["format"] = "lithoscan-tunnel-report";
-  report["version"] = 1;
-  report["unit"] = "m";
-  report["software"] = {{"name", kProjectName}, {"version", kVersion}};
-  report["input"] = prm.input.is_null() ? nlohmann::json::object() : prm.input;
-  report["input"]["points_consumed"] = st.consumed;
-  report["input"]["sectors"] = st.sectors;
-  report["design"] = {{"source", st.design.source},
-                      {"name", st.design.name},
-                      {"length_m", st.design.length()},
-                      {"allowable_error_m", st.design.allowable_error_m},
-                      {"chainage_at_start_m", st.design.chainage_offset_m},
-                      {"axis", st.design.axis.type() == TunnelAxis::Type::straight ? "straight" : "curved"},
-                      {"profile", st.design.profile.type() == TunnelProfile::Type::circular    ? "circular"
-                                  : st.design.profile.type() == TunnelProfile::Type::horseshoe ? "horseshoe"
-                                                                                                : "polyline"},
-                      {"surface_length_m", st.design.profile.surface_length()}};
-  report["parameters"] = {{"allowable_error_m", prm.allowable_error_m.value_or(st.design.allowable_error_m)},
-                          {"filter_factor", prm.filter_factor},
-                          {"filter_threshold_m", st.threshold},
-                          {"voxel_m", prm.voxel_m},
-                          {"voxel_anchor", anchor_name(prm.voxel_anchor)},
-                          {"alpha_m", prm.alpha_m},
-                          {"hole_max_m", prm.hole_max_m},
-                          {"section_step_m", prm.section_step_m},
-                          {"colour_limits", prm.ramp == RampLimits::min_max ? "min_max" : "percentile"},
-                          {"colour_percentiles", {prm.ramp_low_pct, prm.ramp_high_pct}},
-                          {"colour_neighbours", prm.colour_neighbours},
-                          {"stages", {{"model_filter", prm.model_filter}, {"voxel_filter", prm.voxel_filter}, {"mesh", prm.mesh},
-                                      {"optimize", prm.optimize}, {"colour_mesh", prm.colour_mesh}}}};
-  report["counts"] = {{"input", st.consumed},
-                      {"model_filter_kept", st.counts.kept},
-                      {"model_filter_dropped", {{"outside_chainage_span", st.counts.outside_span},
-                                                {"nearest_the_open_bottom", st.counts.open_bottom},
-                                                {"too_far_inside", st.counts.too_far_inside},
-                                                {"too_far_outside", st.counts.too_far_outside}}},
-                      {"deviation_points", n},
-                      {"voxel_filter_kept", sample.size()}};
-  report["colour_limits_m"] = {{"min", ramp.min}, {"max", ramp.max}};
-  report["deviation"] = stats;
-  report["volumes_m3"] = {{"overbreak", vol_over}, {"underbreak", vol_under}, {"net", vol_over - vol_under}};
-  report["map"] = {{"width_px", st.map.width()}, {"height_px", st.map.height()}, {"covered_px", st.map.covered()},
-                   {"interpolated_from_mesh_px", report_map_from_mesh}};
-  if (!mesh_json.is_null()) report["mesh"] = mesh_json;
+  // Statistics and the report.
+  const nlohmann::json stats = report_parts::deviation_stats_json(dev, prm.allowable_error_m.value_or(st.design.allowable_error_m));
+  nlohmann::json report = report_parts::report_json({.design = &st.design, .params = &prm, .counts = &st.counts, .consumed = st.consumed,
+                                                     .sectors = st.sectors, .deviation_points = n, .voxel_kept = sample.size(),
+                                                     .ramp = ramp, .stats = &stats, .rows = &rows, .map = &st.map,
+                                                     .map_from_mesh = report_map_from_mesh, .mesh_json = &mesh_json});
   std::error_code truth_ec;
   if (!prm.truth_file.empty() && (!prm.truth_if_present || std::filesystem::exists(prm.truth_file, truth_ec))) {
     t0 = Clock::now();

@@ -100,15 +100,19 @@ void radix_sort(std::vector<std::pair<std::uint64_t, std::uint32_t>>& v, int bit
 }  // namespace
 
 VoxelResult improved_voxel_filter(std::span<const Eigen::Vector3d> points, double leaf, VoxelAnchor anchor) {
+  if (points.empty()) return {};
+  Eigen::Vector3d lo = points[0];
+  for (const auto& p : points) lo = lo.cwiseMin(p);
+  return improved_voxel_filter(points, leaf, anchor, lo);
+}
+
+VoxelResult improved_voxel_filter(std::span<const Eigen::Vector3d> points, double leaf, VoxelAnchor anchor, const Eigen::Vector3d& lo) {
   VoxelResult out;
   const std::size_t n = points.size();
   if (n == 0 || !(leaf > 0.0)) return out;
-  // 1-4: bounding box and grid size.
-  Eigen::Vector3d lo = points[0], hi = points[0];
-  for (const auto& p : points) {
-    lo = lo.cwiseMin(p);
-    hi = hi.cwiseMax(p);
-  }
+  // 1-4: bounding box (its minimum corner given) and grid size.
+  Eigen::Vector3d hi = lo;
+  for (const auto& p : points) hi = hi.cwiseMax(p);
   Eigen::Vector3d origin = lo;
   if (anchor == VoxelAnchor::origin) origin = (lo / leaf).array().floor().matrix() * leaf;
   const Eigen::Vector3d extent = hi - origin;

@@ -54,6 +54,10 @@ struct VoxelResult {
 };
 
 VoxelResult improved_voxel_filter(std::span<const Eigen::Vector3d> points, double leaf_m, VoxelAnchor anchor = VoxelAnchor::bounding_box);
+// The same with the grid's minimum corner given (at most every point's coordinates): a chainage tile
+// (tiler.hpp) passes the whole cloud's corner, so that its voxels, centroids and kept points are the
+// untiled run's.
+VoxelResult improved_voxel_filter(std::span<const Eigen::Vector3d> points, double leaf_m, VoxelAnchor anchor, const Eigen::Vector3d& lo);
 
 // ---- Colour ramp -----------------------------------------------------------------------------------
 // Under-excavation from blue (0,0,255) at the minimum to light blue (0,255,255) just below zero;

@@ -1,0 +1,633 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The chainage tiler and its merge (tiler.hpp): the untiled run's outputs in bounded memory.
+#include "lithoscan/processing/tunnel/tiler.hpp"
+
+#include <unistd.h>
+
+#include <algorithm>
+#include <bit>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <limits>
+#include <unordered_map>
+
+#include <fmt/format.h>
+
+#include "lithoscan/core/clock.hpp"
+#include "lithoscan/core/files.hpp"
+#include "lithoscan/core/log.hpp"
+#include "lithoscan/formats/ply.hpp"
+#include "report_parts.hpp"
+
+namespace lithoscan::processing::tunnel {
+
+namespace tiler_detail {
+
+using Clock = std::chrono::steady_clock;
+
+// A kept point as the spill files hold it.
+struct Record {
+  double x = 0, y = 0, z = 0;
+  LocatedPoint loc;
+  float intensity = 0;
+  std::uint64_t id = 0;  // index among the consumed (finite) points of all inputs
+};
+static_assert(std::is_trivially_copyable_v<Record>);
+
+constexpr double kBinM = 0.5;  // chainage histogram bin
+
+// A buffered binary file of records (or bytes).
+class SpillFile {
+ public:
+  SpillFile() = default;
+  SpillFile(const SpillFile&) = delete;
+  SpillFile& operator=(const SpillFile&) = delete;
+  SpillFile(SpillFile&& o) noexcept : fp_(std::exchange(o.fp_, nullptr)), path_(std::move(o.path_)) {}
+  ~SpillFile() { close(); }
+  Result<void> open(const std::filesystem::path& p, const char* mode) {
+    path_ = p;
+    fp_ = std::fopen(p.c_str(), mode);
+    if (!fp_) return fail(Errc::io_error, "{}: cannot open: {}", p.string(), std::strerror(errno));
+    std::setvbuf(fp_, nullptr, _IOFBF, 1 << 16);
+    return {};
+  }
+  Result<void> write(const void* data, std::size_t bytes) {
+    if (std::fwrite(data, 1, bytes, fp_) != bytes) return fail(Errc::io_error, "{}: write failed: {}", path_.string(), std::strerror(errno));
+    return {};
+  }
+  // Reads up to n records; returns how many.
+  std::size_t read(Record* out, std::size_t n) { return std::fread(out, sizeof(Record), n, fp_); }
+  Result<void> finish(bool sync) {
+    if (!fp_) return {};
+    bool ok = std::fflush(fp_) == 0;
+    if (sync) ok = ok && ::fsync(fileno(fp_)) == 0;
+    ok = std::fclose(fp_) == 0 && ok;
+    fp_ = nullptr;
+    if (!ok) return fail(Errc::io_error, "{}: write failed: {}", path_.string(), std::strerror(errno));
+    return {};
+  }
+  void close() {
+    if (fp_) std::fclose(fp_);
+    fp_ = nullptr;
+  }
+
+ private:
+  std::FILE* fp_ = nullptr;
+  std::filesystem::path path_;
+};
+
+// deviation.ply written row by row, byte for byte what formats::write_ply writes for the untiled
+// run's cloud (binary little endian; x y z; red green blue; intensity; the scalars by name:
+// angle_deg, chainage_m, deviation).
+class DeviationPlyWriter {
+ public:
+  Result<void> open(const std::filesystem::path& file, std::uint64_t n, bool dbl, bool intensity, const std::vector<std::string>& comments) {
+    file_ = file;
+    tmp_ = file;
+    tmp_ += ".tmp";
+    dbl_ = dbl;
+    intensity_ = intensity;
+    LITHOSCAN_TRY(out_.open(tmp_, "wb"));
+    std::string h = "ply\nformat binary_little_endian 1.0\ncomment unit: m\ncomment written by lithoscan\n";
+    for (const auto& c : comments) h += "comment " + c + "\n";
+    const char* t = dbl ? "double" : "float";
+    h += fmt::format("element vertex {}\nproperty {} x\nproperty {} y\nproperty {} z\n", n, t, t, t);
+    h += "property uchar red\nproperty uchar green\nproperty uchar blue\n";
+    if (intensity) h += "property float intensity\n";
+    h += "property float angle_deg\nproperty float chainage_m\nproperty float deviation\nend_header\n";
+    return out_.write(h.data(), h.size());
+  }
+  template <class T>
+  void put(T v) {
+    static_assert(std::endian::native == std::endian::little);
+    const auto* b = reinterpret_cast<const char*>(&v);
+    row_.append(b, sizeof(T));
+  }
+  Result<void> add(const Record& r, Rgb colour, float chainage) {
+    if (dbl_) {
+      put(r.x), put(r.y), put(r.z);
+    } else {
+      put(static_cast<float>(r.x)), put(static_cast<float>(r.y)), put(static_cast<float>(r.z));
+    }
+    put(colour[0]), put(colour[1]), put(colour[2]);
+    if (intensity_) put(r.intensity);
+    put(r.loc.angle_deg), put(chainage), put(r.loc.deviation);
+    if (row_.size() >= (1 << 20)) return flush();
+    return {};
+  }
+  Result<void> finish() {
+    LITHOSCAN_TRY(flush());
+    LITHOSCAN_TRY(out_.finish(true));
+    std::error_code ec;
+    std::filesystem::rename(tmp_, file_, ec);
+    if (ec) return fail(Errc::io_error, "{}: cannot rename into place: {}", file_.string(), ec.message());
+    return {};
+  }
+
+ private:
+  Result<void> flush() {
+    LITHOSCAN_TRY(out_.write(row_.data(), row_.size()));
+    row_.clear();
+    return {};
+  }
+  std::filesystem::path file_, tmp_;
+  SpillFile out_;
+  std::string row_;
+  bool dbl_ = false, intensity_ = false;
+};
+
+struct PosKey {
+  std::uint64_t x, y, z;
+  bool operator==(const PosKey&) const = default;
+};
+struct PosHash {
+  std::size_t operator()(const PosKey& k) const noexcept {
+    std::uint64_t h = k.x * 0x9E3779B97F4A7C15ull;
+    h ^= k.y + 0x7F4A7C159E3779B9ull + (h << 6) + (h >> 2);
+    h ^= k.z + 0x94D049BB133111EBull + (h << 6) + (h >> 2);
+    return static_cast<std::size_t>(h);
+  }
+};
+PosKey pos_key(const Eigen::Vector3d& p) { return {std::bit_cast<std::uint64_t>(p.x()), std::bit_cast<std::uint64_t>(p.y()), std::bit_cast<std::uint64_t>(p.z())}; }
+
+std::string mb(double bytes) { return fmt::format("{:.0f} MB", bytes / 1048576.0); }
+
+}  // namespace tiler_detail
+
+double tile_overlap_m(const TunnelParams& p) {
+  // A voxel's points (its diagonal), a hole the optimisation fills with the alpha triangles around it,
+  // the colour neighbours: 2 m beyond the largest of them.
+  return std::max(p.hole_max_m, 4.0 * p.alpha_m) + 2.0 * std::sqrt(3.0) * p.voxel_m + 2.0;
+}
+
+Result<std::uint64_t> parse_memory_size(const std::string& text, const std::string& option) {
+  const auto bad = [&] {
+    return fail(Errc::invalid_argument, "{} {}: expected a size such as 2G, 512M or 1500000K (bytes without a suffix)", option, text);
+  };
+  if (text.empty()) return bad();
+  std::size_t pos = 0;
+  double v = 0;
+  try {
+    v = std::stod(text, &pos);
+  } catch (...) {
+    return bad();
+  }
+  std::string suffix = text.substr(pos);
+  if (!suffix.empty() && (suffix.back() == 'B' || suffix.back() == 'b') && suffix.size() > 1) suffix.pop_back();
+  if (suffix.size() > 1 && (suffix.back() == 'i')) suffix.pop_back();
+  double scale = 1;
+  if (suffix.empty() || suffix == "B" || suffix == "b") scale = 1;
+  else if (suffix == "K" || suffix == "k") scale = 1024.0;
+  else if (suffix == "M" || suffix == "m") scale = 1024.0 * 1024.0;
+  else if (suffix == "G" || suffix == "g") scale = 1024.0 * 1024.0 * 1024.0;
+  else if (suffix == "T" || suffix == "t") scale = 1024.0 * 1024.0 * 1024.0 * 1024.0;
+  else return bad();
+  if (!(v > 0) || !std::isfinite(v) || v * scale > 1.0e18) return bad();
+  return static_cast<std::uint64_t>(v * scale);
+}
+
+Result<TilePlan> plan_tiles(std::span<const std::uint64_t> hist, double bin_m, double length, double overlap_m, std::uint64_t budget_bytes,
+                            double fixed_length_m, const std::string& budget_text) {
+  TilePlan plan;
+  plan.overlap_m = overlap_m;
+  const auto nb = static_cast<std::ptrdiff_t>(hist.size());
+  // Prefix sums: points in bins [i, j).
+  std::vector<std::uint64_t> pre(hist.size() + 1, 0);
+  for (std::size_t i = 0; i < hist.size(); ++i) pre[i + 1] = pre[i] + hist[i];
+  const auto ob = static_cast<std::ptrdiff_t>(std::ceil(overlap_m / bin_m));
+  auto loaded = [&](std::ptrdiff_t a, std::ptrdiff_t b) {  // owned bins [a, b)
+    const auto lo = static_cast<std::size_t>(std::clamp<std::ptrdiff_t>(a - ob, 0, nb));
+    const auto hi = static_cast<std::size_t>(std::clamp<std::ptrdiff_t>(b + ob, 0, nb));
+    return pre[hi] - pre[lo];
+  };
+  const std::uint64_t cap = budget_bytes > 0 ? static_cast<std::uint64_t>(static_cast<double>(budget_bytes) / kTileBytesPerPoint)
+                                             : std::numeric_limits<std::uint64_t>::max();
+  plan.budget_bytes = budget_bytes;
+  std::ptrdiff_t a = 0;
+  const auto fixed_bins = fixed_length_m > 0 ? std::max<std::ptrdiff_t>(1, static_cast<std::ptrdiff_t>(std::llround(fixed_length_m / bin_m))) : 0;
+  while (a < nb) {
+    std::ptrdiff_t b = a + 1;
+    if (fixed_bins > 0) {
+      b = std::min(nb, a + fixed_bins);
+    } else {
+      while (b < nb && loaded(a, b + 1) <= cap) ++b;
+    }
+    if (loaded(a, b) > cap) {
+      return fail(Errc::invalid_argument,
+                  "--max-memory {}: too small for one tile: chainage {:.1f} to {:.1f} m holds {} points with its {:.1f} m of overlap, which "
+                  "needs about {} for the tile alone (give --max-memory of at least {})",
+                  budget_text, static_cast<double>(a) * bin_m, static_cast<double>(b) * bin_m, loaded(a, b), overlap_m,
+                  tiler_detail::mb(static_cast<double>(loaded(a, b)) * kTileBytesPerPoint),
+                  tiler_detail::mb(static_cast<double>(loaded(a, b)) * kTileBytesPerPoint * 1.3 + 128.0 * 1048576.0));
+    }
+    TilePlan::Tile t;
+    t.own_start = static_cast<double>(a) * bin_m;
+    t.own_end = b >= nb ? std::max(length, static_cast<double>(b) * bin_m) : static_cast<double>(b) * bin_m;
+    t.points = loaded(a, b);
+    plan.tiles.push_back(t);
+    a = b;
+  }
+  if (plan.tiles.empty()) plan.tiles.push_back({0.0, length, 0});
+  return plan;
+}
+
+Result<Outputs> run_tiled(const TunnelDesign& design, const TunnelParams& prm, const std::vector<std::filesystem::path>& clouds,
+                          const std::filesystem::path& out, const TileOptions& options, const ProgressCallback& progress) {
+  using namespace tiler_detail;
+  auto log = log::get("tunnel");
+  auto tell = [&](const char* stage, double fraction, std::string detail = {}) {
+    if (progress) progress(StageProgress{stage, fraction, std::move(detail)});
+    log->debug("{} {:.0f} % {}", stage, 100 * fraction, detail);
+  };
+  if (!prm.truth_file.empty()) {
+    return fail(Errc::invalid_argument, "--truth is not available with --max-memory or --tile-length (it needs every point's label in memory)");
+  }
+  if (options.max_memory_bytes == 0 && !(options.tile_length_m > 0)) {
+    return fail(Errc::invalid_argument, "a tiled run needs --max-memory or --tile-length");
+  }
+  const auto t_start = Clock::now();
+  const double length = design.length();
+  const double threshold = prm.threshold(design);
+  const double thr = prm.model_filter ? threshold : std::numeric_limits<double>::max();
+  const double overlap = tile_overlap_m(prm);
+
+  // What stays in memory whatever the point count: the grids (and, below, the deviations and the mesh).
+  SectionGrid sections(design, prm.section_step_m);
+  DeviationMap map(design, prm.map_pixel_m, prm.map_pixel_deg);
+  EvidenceGrid evidence;
+  evidence.cell = 0.25;
+  evidence.ns = std::max(1, static_cast<int>(std::ceil(length / evidence.cell)));
+  evidence.nu = std::max(1, static_cast<int>(std::ceil(design.profile.design().length() / evidence.cell)));
+  evidence.outside.assign(static_cast<std::size_t>(evidence.ns) * static_cast<std::size_t>(evidence.nu), 0);
+  const double surface_cells = std::ceil(length / 0.1) * std::ceil(design.profile.surface_length() / 0.1);
+  const double grid_bytes = surface_cells * 12.0 + static_cast<double>(map.width()) * static_cast<double>(map.height()) * 12.0 +
+                            static_cast<double>(evidence.outside.size());
+  // The merged mesh: about a vertex per voxel of the developed surface, two faces a vertex, and the
+  // manifold and quality checks over it (measured about 200 bytes a vertex).
+  const double mesh_bytes = prm.mesh ? length * design.profile.surface_length() / (prm.voxel_m * prm.voxel_m) * 200.0 : 0.0;
+  const double base_bytes = 96.0 * 1048576.0 + grid_bytes + mesh_bytes;
+  const std::string budget_text = fmt::format("{}", mb(static_cast<double>(options.max_memory_bytes)));
+  if (options.max_memory_bytes > 0 && base_bytes >= static_cast<double>(options.max_memory_bytes)) {
+    return fail(Errc::invalid_argument,
+                "--max-memory {}: too small for one tile: the design's grids and the mesh of its {:.0f} m need about {} before any point",
+                budget_text, length, mb(base_bytes));
+  }
+
+  std::error_code ec;
+  std::filesystem::create_directories(out, ec);
+  if (ec) return fail(Errc::io_error, "{}: cannot create the folder: {}", out.string(), ec.message());
+  const auto scratch = out / ".tiles";
+  std::filesystem::remove_all(scratch, ec);
+  std::filesystem::create_directories(scratch, ec);
+  if (ec) return fail(Errc::io_error, "{}: cannot create the scratch folder: {}", scratch.string(), ec.message());
+  struct ScratchGuard {
+    std::filesystem::path dir;
+    bool keep;
+    ~ScratchGuard() {
+      std::error_code e;
+      if (!keep) std::filesystem::remove_all(dir, e);
+    }
+  } guard{scratch, options.keep_scratch};
+
+  // ---- Pass 1: stream the inputs ---------------------------------------------------------------------
+  nlohmann::json timings;
+  auto t0 = Clock::now();
+  auto stream = CloudStream::open(clouds);
+  if (!stream) return fail(stream.error());
+  SpillFile kept_file;
+  LITHOSCAN_TRY(kept_file.open(scratch / "kept.bin", "wb"));
+  ModelFilterCounts counts;
+  std::uint64_t consumed = 0, chunks = 0;
+  std::vector<float> dev;  // every kept point's deviation, in input order
+  std::vector<std::uint64_t> hist(static_cast<std::size_t>(std::max(1.0, std::ceil(length / kBinM))), 0);
+  Eigen::Vector3d lo = Eigen::Vector3d::Constant(std::numeric_limits<double>::infinity());
+  bool all_intensity = true, dbl = false;
+  double before_min = 0, beyond_max = length;  // chainage reach of the points outside the span
+  std::uint64_t before = 0, beyond = 0;
+  std::vector<LocatedPoint> located;
+  std::vector<FilterReason> reasons;
+  std::vector<Record> batch;
+  PointCloud chunk;
+  for (;;) {
+    auto more = stream->next(chunk);
+    if (!more) return fail(more.error());
+    if (!*more) break;
+    if (chunks == 0) {
+      if (auto r = check_on_design(design, prm, chunk.points); !r) return fail(r.error());
+    }
+    const std::size_t n = chunk.size();
+    const auto c = model_filter(design, chunk.points, thr, located, reasons, prm.workers);
+    const bool has_i = chunk.has_intensity();
+    if (!has_i) all_intensity = false;
+    batch.clear();
+    for (std::size_t i = 0; i < n; ++i) {
+      const auto r = reasons[i];
+      const auto& lp = located[i];
+      if (r == FilterReason::outside_span) {
+        const double s = static_cast<double>(lp.s);
+        if (s < 0) {
+          ++before;
+          before_min = std::min(before_min, s);
+        } else {
+          ++beyond;
+          beyond_max = std::max(beyond_max, s);
+        }
+      }
+      const bool keep = prm.model_filter ? r == FilterReason::kept : true;
+      if (!keep) {
+        if (r == FilterReason::too_far_outside) evidence.mark(static_cast<double>(lp.s), static_cast<double>(lp.u));
+        continue;
+      }
+      const auto& p = chunk.points[i];
+      batch.push_back(Record{p.x(), p.y(), p.z(), lp, has_i ? chunk.intensity[i] : 0.0f, consumed + i});
+      dev.push_back(lp.deviation);
+      lo = lo.cwiseMin(p);
+      dbl = dbl || p.cwiseAbs().maxCoeff() > 1.0e4;
+      const auto bin = static_cast<std::size_t>(std::clamp(std::floor(static_cast<double>(lp.s) / kBinM), 0.0, static_cast<double>(hist.size() - 1)));
+      ++hist[bin];
+      if (r == FilterReason::kept) {
+        sections.add(lp);
+        map.add(lp);
+      }
+    }
+    LITHOSCAN_TRY(kept_file.write(batch.data(), batch.size() * sizeof(Record)));
+    ModelFilterCounts cc = c;
+    if (!prm.model_filter) {
+      cc.kept = n;
+      cc.outside_span = cc.open_bottom = cc.too_far_inside = cc.too_far_outside = 0;
+    }
+    counts.add(cc);
+    consumed += n;
+    ++chunks;
+    tell("pass 1: model filter", 0.0, fmt::format("{} points", consumed));
+  }
+  LITHOSCAN_TRY(kept_file.finish(false));
+  timings["model_filter_s"] = seconds_since(t0);
+  if (consumed == 0) {
+    if (stream->points_in_files() == 0) return fail(Errc::invalid_argument, "the clouds have no points");
+    return fail(Errc::invalid_argument, "all {} points are NaN or infinite", stream->points_in_files());
+  }
+  const double on_design = static_cast<double>(counts.kept) / static_cast<double>(consumed);
+  if (prm.model_filter && on_design < prm.min_on_design_fraction) {
+    return fail(report_parts::not_on_design(counts, threshold, length));
+  }
+  // A design that does not cover the input: more than 5 % of the points before its start or beyond its end.
+  if (prm.model_filter && static_cast<double>(before + beyond) > 0.05 * static_cast<double>(consumed)) {
+    const double off = design.chainage_offset_m;
+    return fail(Errc::invalid_argument,
+                "{}: the design does not cover the input: it spans chainage {:.2f} to {:.2f} m, but {} of {} points ({:.1f} %) lie outside it "
+                "({} before its start, down to chainage {:.2f} m; {} beyond its end, up to chainage {:.2f} m); give a design that covers the "
+                "scan or cut the cloud to the design",
+                design.source.empty() ? std::string("--design") : design.source, off, off + length, before + beyond, consumed,
+                100.0 * static_cast<double>(before + beyond) / static_cast<double>(consumed), before, off + before_min, beyond,
+                off + beyond_max);
+  }
+
+  // ---- Tiles -----------------------------------------------------------------------------------------
+  const std::uint64_t n_kept = dev.size();
+  const double dev_bytes = 8.0 * static_cast<double>(n_kept);  // dev, and the percentiles' copy of it
+  std::uint64_t tile_budget = 0;
+  if (options.max_memory_bytes > 0) {
+    const double left = static_cast<double>(options.max_memory_bytes) - base_bytes - dev_bytes;
+    if (left <= 0) {
+      return fail(Errc::invalid_argument, "--max-memory {}: too small for one tile: the grids, the mesh and the {} deviations need about {}",
+                  budget_text, n_kept, mb(base_bytes + dev_bytes));
+    }
+    tile_budget = static_cast<std::uint64_t>(left);
+  }
+  auto plan = plan_tiles(hist, kBinM, length, overlap, tile_budget, options.tile_length_m, budget_text);
+  if (!plan) return fail(plan.error());
+  auto& tiles = plan->tiles;
+  tiles.front().own_start = -std::numeric_limits<double>::infinity();
+  tiles.back().own_end = std::numeric_limits<double>::infinity();
+  tell("tiles", 1.0, fmt::format("{} tiles", tiles.size()));
+
+  // ---- Pass 2: deviation.ply and the tile files --------------------------------------------------------
+  t0 = Clock::now();
+  Outputs result;
+  const ColourRamp ramp = ramp_limits(dev, prm.ramp, prm.ramp_low_pct, prm.ramp_high_pct);
+  {
+    SpillFile in;
+    LITHOSCAN_TRY(in.open(scratch / "kept.bin", "rb"));
+    std::vector<SpillFile> tile_files(tiles.size());
+    for (std::size_t k = 0; k < tiles.size(); ++k) LITHOSCAN_TRY(tile_files[k].open(scratch / fmt::format("tile-{:04}.bin", k), "wb"));
+    DeviationPlyWriter ply;
+    LITHOSCAN_TRY(ply.open(out / "deviation.ply", n_kept, dbl, all_intensity, report_parts::deviation_ply_comments(ramp)));
+    std::vector<Record> buf(1 << 15);
+    std::vector<double> starts(tiles.size());
+    for (std::size_t k = 0; k < tiles.size(); ++k) starts[k] = tiles[k].own_start;
+    for (;;) {
+      const std::size_t got = in.read(buf.data(), buf.size());
+      if (got == 0) break;
+      for (std::size_t i = 0; i < got; ++i) {
+        const auto& r = buf[i];
+        LITHOSCAN_TRY(ply.add(r, ramp(static_cast<double>(r.loc.deviation)),
+                              static_cast<float>(static_cast<double>(r.loc.s) + design.chainage_offset_m)));
+        const double s = static_cast<double>(r.loc.s);
+        // Tiles whose loaded range [own_start - overlap, own_end + overlap) holds s.
+        auto k = static_cast<std::size_t>(std::upper_bound(starts.begin(), starts.end(), s - overlap) - starts.begin());
+        k = k > 0 ? k - 1 : 0;
+        for (; k < tiles.size() && tiles[k].own_start - overlap <= s; ++k) {
+          if (s < tiles[k].own_end + overlap) LITHOSCAN_TRY(tile_files[k].write(&r, sizeof r));
+        }
+      }
+    }
+    for (auto& f : tile_files) LITHOSCAN_TRY(f.finish(false));
+    LITHOSCAN_TRY(ply.finish());
+    result.files.push_back(out / "deviation.ply");
+  }
+  std::filesystem::remove(scratch / "kept.bin", ec);
+  timings["write_deviation_s"] = seconds_since(t0);
+  tell("deviation", 1.0, fmt::format("{} points", n_kept));
+
+  // ---- Each tile ---------------------------------------------------------------------------------------
+  TriangleMesh merged;
+  std::vector<float> merged_dev;
+  SurfaceResult sums;
+  std::uint64_t voxel_kept = 0;
+  nlohmann::json tile_json = nlohmann::json::array();
+  std::unordered_map<PosKey, std::uint32_t, PosHash> previous, current;
+  double voxel_s = 0, mesh_s = 0, colour_s = 0;
+  for (std::size_t k = 0; k < tiles.size(); ++k) {
+    const auto tile_t0 = Clock::now();
+    const auto& tile = tiles[k];
+    std::vector<Eigen::Vector3d> pts;
+    std::vector<LocatedPoint> loc;
+    {
+      SpillFile in;
+      const auto file = scratch / fmt::format("tile-{:04}.bin", k);
+      LITHOSCAN_TRY(in.open(file, "rb"));
+      std::vector<Record> buf(1 << 15);
+      for (;;) {
+        const std::size_t got = in.read(buf.data(), buf.size());
+        if (got == 0) break;
+        for (std::size_t i = 0; i < got; ++i) {
+          pts.emplace_back(buf[i].x, buf[i].y, buf[i].z);
+          loc.push_back(buf[i].loc);
+        }
+      }
+      in.close();
+      std::filesystem::remove(file, ec);
+    }
+    auto owns = [&](double s) { return s >= tile.own_start && s < tile.own_end; };
+    t0 = Clock::now();
+    std::vector<std::uint32_t> sample;
+    if (prm.voxel_filter) {
+      sample = improved_voxel_filter(pts, prm.voxel_m, prm.voxel_anchor, lo).kept;
+    } else {
+      sample.resize(pts.size());
+      for (std::size_t i = 0; i < pts.size(); ++i) sample[i] = static_cast<std::uint32_t>(i);
+    }
+    std::uint64_t owned_samples = 0;
+    for (auto i : sample) owned_samples += owns(static_cast<double>(loc[i].s)) ? 1 : 0;
+    voxel_kept += owned_samples;
+    voxel_s += seconds_since(t0);
+    std::uint64_t owned_faces = 0;
+    if (prm.mesh && sample.size() >= 3) {
+      t0 = Clock::now();
+      std::vector<Eigen::Vector3d> sp(sample.size());
+      std::vector<float> ss(sample.size()), su(sample.size()), sd(sample.size());
+      for (std::size_t j = 0; j < sample.size(); ++j) {
+        const auto i = sample[j];
+        sp[j] = pts[i];
+        ss[j] = loc[i].s;
+        su[j] = loc[i].u;
+        sd[j] = loc[i].deviation;
+      }
+      SurfaceResult surface = reconstruct_surface({sp, ss, su, sd, &design, &evidence}, report_parts::surface_params(prm));
+      mesh_s += seconds_since(t0);
+      sums.delaunay_triangles += surface.delaunay_triangles;
+      sums.alpha_faces += surface.alpha_faces;
+      sums.holes += surface.holes;
+      sums.holes_filled += surface.holes_filled;
+      sums.holes_open_openings += surface.holes_open_openings;
+      sums.holes_open_too_large += surface.holes_open_too_large;
+      sums.inserted_points += surface.inserted_points;
+      sums.bowties_split += surface.bowties_split;
+      sums.triangulate_s += surface.triangulate_s;
+      sums.alpha_s += surface.alpha_s;
+      sums.optimize_s += surface.optimize_s;
+      auto& m = surface.mesh;
+      if (prm.colour_mesh && !m.vertices.empty()) {
+        t0 = Clock::now();
+        PointCloud rendered;
+        rendered.points = std::move(pts);
+        rendered.colors.resize(loc.size());
+        for (std::size_t i = 0; i < loc.size(); ++i) rendered.colors[i] = ramp(static_cast<double>(loc[i].deviation));
+        report_parts::colour_mesh_vertices(m, rendered, prm.colour_neighbours, prm.workers);
+        pts = std::move(rendered.points);
+        colour_s += seconds_since(t0);
+      }
+      // The faces whose centroid's chainage this tile owns; their vertices joined to the previous
+      // tile's where the coordinates are the same.
+      const auto& vdev = m.scalars.at("deviation");
+      const bool has_colour = m.colors.size() == m.vertices.size();
+      const bool has_normal = m.normals.size() == m.vertices.size();
+      std::vector<std::uint32_t> to_global(m.vertices.size(), std::numeric_limits<std::uint32_t>::max());
+      current.clear();
+      for (const auto& f : m.faces) {
+        const Eigen::Vector3d c = (m.vertices[f[0]] + m.vertices[f[1]] + m.vertices[f[2]]) / 3.0;
+        if (!owns(design.locate(c).s)) continue;
+        std::array<std::uint32_t, 3> g{};
+        for (int j = 0; j < 3; ++j) {
+          const auto v = f[static_cast<std::size_t>(j)];
+          if (to_global[v] == std::numeric_limits<std::uint32_t>::max()) {
+            const auto key = pos_key(m.vertices[v]);
+            if (auto it = previous.find(key); it != previous.end()) {
+              to_global[v] = it->second;
+            } else {
+              to_global[v] = static_cast<std::uint32_t>(merged.vertices.size());
+              merged.vertices.push_back(m.vertices[v]);
+              if (has_colour) merged.colors.push_back(m.colors[v]);
+              if (has_normal) merged.normals.push_back(m.normals[v]);
+              merged_dev.push_back(vdev[v]);
+            }
+            current.emplace(key, to_global[v]);
+          }
+          g[static_cast<std::size_t>(j)] = to_global[v];
+        }
+        merged.faces.push_back(g);
+        ++owned_faces;
+      }
+      std::swap(previous, current);
+    }
+    const double tile_s = seconds_since(tile_t0);
+    tile_json.push_back({{"chainage_start_m", std::isfinite(tile.own_start) ? nlohmann::json(tile.own_start + design.chainage_offset_m) : nlohmann::json(nullptr)},
+                         {"chainage_end_m", std::isfinite(tile.own_end) ? nlohmann::json(tile.own_end + design.chainage_offset_m) : nlohmann::json(nullptr)},
+                         {"points_loaded", loc.size()},
+                         {"voxel_kept_owned", owned_samples},
+                         {"faces_owned", owned_faces},
+                         {"seconds", tile_s}});
+    tell("tiles", static_cast<double>(k + 1) / static_cast<double>(tiles.size()),
+         fmt::format("tile {} of {}: {} points, {:.1f} s", k + 1, tiles.size(), loc.size(), tile_s));
+  }
+  timings["voxel_filter_s"] = voxel_s;
+  timings["reconstruct_s"] = sums.triangulate_s + sums.alpha_s;
+  timings["optimize_s"] = sums.optimize_s;
+  timings["mesh_total_s"] = mesh_s;
+  if (prm.colour_mesh) timings["colour_mesh_s"] = colour_s;
+
+  // ---- Merge ---------------------------------------------------------------------------------------------
+  nlohmann::json mesh_json;
+  std::uint64_t map_from_mesh = 0;
+  if (prm.mesh && !merged.faces.empty()) {
+    t0 = Clock::now();
+    merged.scalars["deviation"] = std::move(merged_dev);
+    sums.mesh = std::move(merged);
+    formats::PlyWriteOptions o;
+    o.comments = report_parts::mesh_ply_comments(prm);
+    LITHOSCAN_TRY(formats::write_ply(out / "mesh.ply", sums.mesh, o));
+    result.files.push_back(out / "mesh.ply");
+    timings["write_mesh_s"] = seconds_since(t0);
+    map_from_mesh = map.fill_from_mesh(sums.mesh, sums.mesh.scalars.at("deviation"));
+    mesh_json = report_parts::mesh_checks_json(sums);
+    sums.mesh = TriangleMesh{};
+  }
+  t0 = Clock::now();
+  const auto rows = sections.rows();
+  LITHOSCAN_TRY(write_sections_csv(out / "sections.csv", rows));
+  result.files.push_back(out / "sections.csv");
+  timings["sections_s"] = seconds_since(t0);
+  t0 = Clock::now();
+  auto png = map.render_png(ramp, fmt::format("DEVIATION FROM DESIGN{}", design.name.empty() ? "" : ": " + design.name));
+  if (!png) return fail(png.error());
+  LITHOSCAN_TRY(write_file_atomic(out / "deviation-map.png", *png));
+  result.files.push_back(out / "deviation-map.png");
+  timings["map_s"] = seconds_since(t0);
+
+  const nlohmann::json stats = report_parts::deviation_stats_json(dev, prm.allowable_error_m.value_or(design.allowable_error_m));
+  TunnelParams with_input = prm;
+  if (with_input.input.is_null()) {
+    std::vector<std::string> names;
+    for (const auto& f : clouds) names.push_back(f.string());
+    with_input.input = {{"file", clouds.size() == 1 ? nlohmann::json(names.front()) : nlohmann::json(names)},
+                        {"format", stream->formats().size() == 1 ? nlohmann::json(stream->formats().front()) : nlohmann::json(stream->formats())},
+                        {"points_in_file", stream->points_in_files()},
+                        {"dropped_non_finite", stream->dropped_non_finite()},
+                        {"unit", "m"}};
+  }
+  nlohmann::json report = report_parts::report_json({.design = &design, .params = &with_input, .counts = &counts, .consumed = consumed,
+                                                     .sectors = chunks, .deviation_points = n_kept, .voxel_kept = voxel_kept, .ramp = ramp,
+                                                     .stats = &stats, .rows = &rows, .map = &map, .map_from_mesh = map_from_mesh,
+                                                     .mesh_json = &mesh_json});
+  report["tiles"] = {{"count", tiles.size()},
+                     {"overlap_m", overlap},
+                     {"max_memory_bytes", options.max_memory_bytes},
+                     {"tile_budget_bytes", tile_budget},
+                     {"tile_length_m", options.tile_length_m},
+                     {"tiles", tile_json}};
+  timings["total_s"] = seconds_since(t_start);
+  report["timings_s"] = timings;
+  std::vector<std::string> names;
+  for (const auto& f : result.files) names.push_back(f.filename().string());
+  names.push_back("report.json");
+  report["files"] = names;
+  LITHOSCAN_TRY(write_file_atomic(out / "report.json", report.dump(2) + "\n"));
+  result.files.push_back(out / "report.json");
+  result.report = std::move(report);
+  return result;
+}
+
+}  // namespace lithoscan::processing::tunnel
