@@ -58,6 +58,11 @@ TEST(TunnelTilePlan, TilesFollowTheDensityAndCoverTheDesign) {
   plan = tun::plan_tiles(hist, 0.5, 100.0, overlap, 0, 10.0, "x");
   ASSERT_TRUE(plan);
   EXPECT_EQ(plan->tiles.size(), 10u);
+  // 93 m in 10 m tiles: the last 3 m go to the ninth tile rather than a sliver of their own.
+  plan = tun::plan_tiles(std::span(hist).first(186), 0.5, 93.0, overlap, 0, 10.0, "x");
+  ASSERT_TRUE(plan);
+  ASSERT_EQ(plan->tiles.size(), 9u);
+  EXPECT_DOUBLE_EQ(plan->tiles.back().own_end, 93.0);
   // Too small for the densest tile: refused, naming the option and where.
   auto r = tun::plan_tiles(hist, 0.5, 100.0, overlap, 1000 * static_cast<std::uint64_t>(tun::kTileBytesPerPoint), 0.0, "1 MB");
   ASSERT_FALSE(r);

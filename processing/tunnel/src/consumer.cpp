@@ -179,6 +179,18 @@ nlohmann::json report_json(const ReportInputs& in) {
   return report;
 }
 
+Result<void> write_report(const std::filesystem::path& out, nlohmann::json report, nlohmann::json timings, Outputs& result) {
+  report["timings_s"] = std::move(timings);
+  std::vector<std::string> names;
+  for (const auto& f : result.files) names.push_back(f.filename().string());
+  names.push_back("report.json");
+  report["files"] = names;
+  LITHOSCAN_TRY(write_file_atomic(out / "report.json", report.dump(2) + "\n"));
+  result.files.push_back(out / "report.json");
+  result.report = std::move(report);
+  return {};
+}
+
 }  // namespace report_parts
 
 Result<void> validate(const TunnelParams& p) {
@@ -443,14 +455,7 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
     report["truth"]["file"] = prm.truth_file.string();
     timings["truth_s"] = seconds_since(t0);
   }
-  report["timings_s"] = timings;
-  std::vector<std::string> names;
-  for (const auto& f : result.files) names.push_back(f.filename().string());
-  names.push_back("report.json");
-  report["files"] = names;
-  LITHOSCAN_TRY(write_file_atomic(out / "report.json", report.dump(2) + "\n"));
-  result.files.push_back(out / "report.json");
-  result.report = std::move(report);
+  LITHOSCAN_TRY(report_parts::write_report(out, std::move(report), std::move(timings), result));
   return result;
 }
 

@@ -4,6 +4,7 @@
 #pragma once
 
 #include <cstdint>
+#include <filesystem>
 #include <string>
 #include <vector>
 
@@ -42,5 +43,8 @@ struct ReportInputs {
 };
 // report.json without truth, timings and files.
 nlohmann::json report_json(const ReportInputs& in);
+// Adds the timings and the file list to `report`, writes DIR/report.json, appends it to result.files
+// and moves the report into result.report.
+Result<void> write_report(const std::filesystem::path& out, nlohmann::json report, nlohmann::json timings, Outputs& result);
 
 }  // namespace lithoscan::processing::tunnel::report_parts

@@ -211,6 +211,7 @@ Result<TilePlan> plan_tiles(std::span<const std::uint64_t> hist, double bin_m, d
     std::ptrdiff_t b = a + 1;
     if (fixed_bins > 0) {
       b = std::min(nb, a + fixed_bins);
+      if (nb - b < fixed_bins / 2) b = nb;  // no sliver of a last tile: the previous one takes it
     } else {
       while (b < nb && loaded(a, b + 1) <= cap) ++b;
     }
@@ -459,6 +460,9 @@ Result<Outputs> run_tiled(const TunnelDesign& design, const TunnelParams& prm, c
       SpillFile in;
       const auto file = scratch / fmt::format("tile-{:04}.bin", k);
       LITHOSCAN_TRY(in.open(file, "rb"));
+      const auto bytes = std::filesystem::file_size(file, ec);
+      pts.reserve(ec ? 0 : static_cast<std::size_t>(bytes / sizeof(Record)));
+      loc.reserve(pts.capacity());
       std::vector<Record> buf(1 << 15);
       for (;;) {
         const std::size_t got = in.read(buf.data(), buf.size());
@@ -529,7 +533,9 @@ Result<Outputs> run_tiled(const TunnelDesign& design, const TunnelParams& prm, c
       current.clear();
       for (const auto& f : m.faces) {
         const Eigen::Vector3d c = (m.vertices[f[0]] + m.vertices[f[1]] + m.vertices[f[2]]) / 3.0;
-        if (!owns(design.locate(c).s)) continue;
+        const double cs = design.locate(c).s;
+        if (!owns(cs)) continue;
+        const bool near_next = cs >= tile.own_end - overlap;  // only these can share a vertex with the next tile
         std::array<std::uint32_t, 3> g{};
         for (int j = 0; j < 3; ++j) {
           const auto v = f[static_cast<std::size_t>(j)];
@@ -544,7 +550,9 @@ Result<Outputs> run_tiled(const TunnelDesign& design, const TunnelParams& prm, c
               if (has_normal) merged.normals.push_back(m.normals[v]);
               merged_dev.push_back(vdev[v]);
             }
-            current.emplace(key, to_global[v]);
+            if (near_next) current.emplace(key, to_global[v]);
+          } else if (near_next) {
+            current.emplace(pos_key(m.vertices[v]), to_global[v]);
           }
           g[static_cast<std::size_t>(j)] = to_global[v];
         }
@@ -583,6 +591,8 @@ Result<Outputs> run_tiled(const TunnelDesign& design, const TunnelParams& prm, c
     timings["write_mesh_s"] = seconds_since(t0);
     map_from_mesh = map.fill_from_mesh(sums.mesh, sums.mesh.scalars.at("deviation"));
     mesh_json = report_parts::mesh_checks_json(sums);
+    // delaunay_triangles ... inserted_points: summed over the tiles, their overlaps included.
+    mesh_json["stage_counts_summed_over_tiles"] = true;
     sums.mesh = TriangleMesh{};
   }
   t0 = Clock::now();
@@ -619,14 +629,7 @@ Result<Outputs> run_tiled(const TunnelDesign& design, const TunnelParams& prm, c
                      {"tile_length_m", options.tile_length_m},
                      {"tiles", tile_json}};
   timings["total_s"] = seconds_since(t_start);
-  report["timings_s"] = timings;
-  std::vector<std::string> names;
-  for (const auto& f : result.files) names.push_back(f.filename().string());
-  names.push_back("report.json");
-  report["files"] = names;
-  LITHOSCAN_TRY(write_file_atomic(out / "report.json", report.dump(2) + "\n"));
-  result.files.push_back(out / "report.json");
-  result.report = std::move(report);
+  LITHOSCAN_TRY(report_parts::write_report(out, std::move(report), std::move(timings), result));
   return result;
 }
 
