@@ -41,8 +41,9 @@ struct TileOptions {
   bool keep_scratch = false;           // keep DIR/.tiles (the spill files) after the run
 };
 
-// Bytes of memory a point of a tile costs in the per-tile stages (measured: docs/scale-out.md).
-inline constexpr double kTileBytesPerPoint = 230.0;
+// Bytes of memory a point of a tile costs in the per-tile stages: about twice the 77 measured on the
+// 300 m bench (docs/scale-out.md), for a margin.
+inline constexpr double kTileBytesPerPoint = 150.0;
 
 // The overlap (m) each tile is loaded with on both sides of its owned interval.
 double tile_overlap_m(const TunnelParams& params);
