@@ -7,6 +7,8 @@
 #    `lithoscan tunnel --max-memory 2G` on it under /usr/bin/time -v (peak RSS, wall).
 # 2. Time per point, tiled against untiled, on a tunnel that fits in memory (the first SMALL_STATIONS
 #    stations' 60 m, --max-memory 2G and --tile-length 12 beside the untiled run, same machine, same run).
+# 3. The untiled run of the 300 m tunnel (UNTILED_LONG=1, the default; needs about 5.5 GB) and whether
+#    deviation.ply, sections.csv and deviation-map.png are byte for byte the tiled run's.
 set -eu
 out=${1:-bench-out/tiles}
 bin=build/release/bin
@@ -75,4 +77,11 @@ scan_of long "$stations" 12.5
   run "60 m, --max-memory 2G" "$out/small" tiled-2g --max-memory 2G
   run "60 m, --tile-length 12" "$out/small" tiled-12 --tile-length 12
   run "300 m, --max-memory 2G" "$out/long" tiled-2g --max-memory 2G
+  # The untiled run of the 300 m tunnel (about 5.3 GB; UNTILED_LONG=0 skips it) and the comparison.
+  if [ "${UNTILED_LONG:-1}" = 1 ]; then
+    run "300 m, untiled" "$out/long" untiled
+    for f in deviation.ply sections.csv deviation-map.png; do
+      if cmp -s "$out/long/untiled/$f" "$out/long/tiled-2g/$f"; then log "300 m: $f identical"; else log "300 m: $f DIFFERS"; fi
+    done
+  fi
 } | tee "$out/tiles.md"
