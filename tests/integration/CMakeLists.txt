@@ -46,6 +46,10 @@ lithoscan_test(tunnel_cli_integration_tests LABEL integration TIMEOUT 900
   SOURCES test_tunnel_cli.cpp
   DEPS lithoscan::models lithoscan::formats nlohmann_json::nlohmann_json)
 add_dependencies(tunnel_cli_integration_tests lithoscan)
+lithoscan_test(tunnel_tiles_integration_tests LABEL integration TIMEOUT 600
+  SOURCES test_tunnel_tiles.cpp
+  DEPS lithoscan::formats lithoscan::processing_mesh nlohmann_json::nlohmann_json)
+add_dependencies(tunnel_tiles_integration_tests lithoscan)
 lithoscan_test(traces_integration_tests LABEL integration TIMEOUT 900
   SOURCES test_traces.cpp
   DEPS lithoscan::processing_traces lithoscan::sim_slope lithoscan::formats nlohmann_json::nlohmann_json)
@@ -79,7 +83,3 @@ lithoscan_test(tile_scan_daemon_tests LABEL integration TIMEOUT 300
   DEPS lithoscan::daemon lithoscan::formats PkgConfig::HTTPLIB yaml-cpp nlohmann_json::nlohmann_json)
 target_compile_definitions(tile_scan_daemon_tests PRIVATE LITHOSCAND="$<TARGET_FILE:lithoscand>")
 add_dependencies(tile_scan_daemon_tests lithoscand lithoscan)
-lithoscan_test(tunnel_tiles_integration_tests LABEL integration TIMEOUT 600
-  SOURCES test_tunnel_tiles.cpp
-  DEPS lithoscan::formats lithoscan::processing_mesh nlohmann_json::nlohmann_json)
-add_dependencies(tunnel_tiles_integration_tests lithoscan)
