@@ -189,7 +189,7 @@ Result<std::uint64_t> parse_memory_size(const std::string& text, const std::stri
 }
 
 Result<TilePlan> plan_tiles(std::span<const std::uint64_t> hist, double bin_m, double length, double overlap_m, std::uint64_t budget_bytes,
-                            double fixed_length_m, const std::string& budget_text) {
+                            double fixed_length_m, const std::string& budget_text, double fixed_bytes) {
   TilePlan plan;
   plan.overlap_m = overlap_m;
   const auto nb = static_cast<std::ptrdiff_t>(hist.size());
@@ -221,7 +221,7 @@ Result<TilePlan> plan_tiles(std::span<const std::uint64_t> hist, double bin_m, d
                   "needs about {} for the tile alone (give --max-memory of at least {})",
                   budget_text, static_cast<double>(a) * bin_m, static_cast<double>(b) * bin_m, loaded(a, b), overlap_m,
                   tiler_detail::mb(static_cast<double>(loaded(a, b)) * kTileBytesPerPoint),
-                  tiler_detail::mb(static_cast<double>(loaded(a, b)) * kTileBytesPerPoint * 1.3 + 128.0 * 1048576.0));
+                  tiler_detail::mb(fixed_bytes + static_cast<double>(loaded(a, b)) * kTileBytesPerPoint * 1.3));
     }
     TilePlan::Tile t;
     t.own_start = static_cast<double>(a) * bin_m;
@@ -398,7 +398,7 @@ Result<Outputs> run_tiled(const TunnelDesign& design, const TunnelParams& prm, c
     }
     tile_budget = static_cast<std::uint64_t>(left);
   }
-  auto plan = plan_tiles(hist, kBinM, length, overlap, tile_budget, options.tile_length_m, budget_text);
+  auto plan = plan_tiles(hist, kBinM, length, overlap, tile_budget, options.tile_length_m, budget_text, base_bytes + dev_bytes);
   if (!plan) return fail(plan.error());
   auto& tiles = plan->tiles;
   tiles.front().own_start = -std::numeric_limits<double>::infinity();

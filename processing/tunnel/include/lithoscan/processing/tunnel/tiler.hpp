@@ -63,9 +63,10 @@ struct TilePlan {
 
 // Tiles over [0, length) from a histogram of kept points per `bin_m` of chainage (bin k: [k bin_m,
 // (k+1) bin_m), the last one holding everything beyond). Fails (invalid_argument, naming --max-memory)
-// when not even the smallest tile at the densest place fits `budget_bytes`.
+// when not even the smallest tile at the densest place fits `budget_bytes`; the message suggests a
+// --max-memory of `fixed_bytes` (what the run holds besides the tile) plus the tile with a margin.
 Result<TilePlan> plan_tiles(std::span<const std::uint64_t> histogram, double bin_m, double length, double overlap_m,
-                            std::uint64_t budget_bytes, double fixed_length_m, const std::string& budget_text);
+                            std::uint64_t budget_bytes, double fixed_length_m, const std::string& budget_text, double fixed_bytes = 0.0);
 
 // Streams the clouds in order, `chunk` points at a time (LAS/LAZ in chunks, binary PLY in chunks, E57 a
 // scan at a time, PCD and text files a file at a time). Non-finite points are dropped and counted.
