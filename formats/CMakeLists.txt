@@ -9,3 +9,8 @@ lithoscan_module(formats
     src/las.cpp src/laz.cpp src/e57.cpp src/cloud_writer.cpp src/ome_zarr.cpp
   PUBLIC_DEPS lithoscan::core
   PRIVATE_DEPS TIFF::TIFF PNG::PNG pugixml::pugixml PkgConfig::BLOSC PkgConfig::ZSTD nlohmann_json::nlohmann_json)
+# DXF through Debian's libdxflib, whose headers stay in src/dxf.cpp (out of the unity units).
+pkg_check_modules(DXFLIB REQUIRED IMPORTED_TARGET GLOBAL dxflib)
+target_sources(lithoscan_formats PRIVATE src/dxf.cpp)
+set_source_files_properties(src/dxf.cpp PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON)
+target_link_libraries(lithoscan_formats PRIVATE PkgConfig::DXFLIB)

@@ -6,3 +6,7 @@ lithoscan_module(models
   SOURCES src/tunnel_design.cpp src/pore_model.cpp src/discontinuity.cpp
   PUBLIC_DEPS lithoscan::core Eigen3::Eigen
   PRIVATE_DEPS nlohmann_json::nlohmann_json)
+# Tunnel axes from LandXML alignments, parsed with pugixml.
+find_package(pugixml REQUIRED)
+target_sources(lithoscan_models PRIVATE src/landxml.cpp)
+target_link_libraries(lithoscan_models PRIVATE pugixml::pugixml)

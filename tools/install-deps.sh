@@ -7,6 +7,7 @@ set -eu
 PACKAGES="build-essential cmake ninja-build ccache pkg-config git
 libeigen3-dev libspdlog-dev libfmt-dev libtiff-dev libpng-dev libsqlite3-dev sqlite3
 nlohmann-json3-dev libyaml-cpp-dev libcli11-dev libcpp-httplib-dev
+libdxflib-dev python3-ezdxf
 libpcl-dev libcgal-dev libopencv-dev libopencv-contrib-dev
 libaravis-dev aravis-tools libmodbus-dev libv4l-dev libusb-1.0-0-dev
 libgtest-dev libgmock-dev libbenchmark-dev iproute2 procps curl

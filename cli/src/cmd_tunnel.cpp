@@ -10,6 +10,7 @@
 #include "lithoscan/formats/point_cloud_io.hpp"
 #include "lithoscan/models/tunnel_design.hpp"
 #include "lithoscan/processing/runner/step_options.hpp"
+#include "lithoscan/processing/tunnel/sections_dxf.hpp"
 #include "lithoscan/processing/tunnel/tunnel.hpp"
 
 namespace lithoscan::cli {
@@ -19,6 +20,7 @@ namespace tun = lithoscan::processing::tunnel;
 
 struct TunnelOptions {
   std::string cloud, out, truth;
+  std::string sections_dxf;      // cross sections as DXF (processing/tunnel/sections_dxf.hpp)
   std::string format = "ply";  // of the per-point output: ply, or las as well (deviation as extra bytes)
   processing::TunnelOptions step;  // the tunnel step's parameters (the same keys as in a plan), --design among them
   bool quiet = false, json = false;
@@ -37,6 +39,12 @@ int run_tunnel(const TunnelOptions& o) {
   }
   if (o.format != "ply" && o.format != "las") {
     return report(Error{Errc::invalid_argument, fmt::format("--format {}: expected ply or las", o.format)});
+  }
+  if (!o.sections_dxf.empty()) {
+    const auto parent = std::filesystem::absolute(o.sections_dxf, ec).parent_path();
+    if (!std::filesystem::is_directory(parent, ec)) {
+      return report(Error{Errc::invalid_argument, fmt::format("--sections-dxf {}: the folder {} does not exist", o.sections_dxf, parent.string())});
+    }
   }
   auto design = load_tunnel_design(o.step.design);
   if (!design) return report(design.error());
@@ -67,6 +75,8 @@ int run_tunnel(const TunnelOptions& o) {
   }
   if (auto r = tun::check_on_design(*design, *params, loaded->cloud.points); !r) return report(r.error());
   const auto t0 = std::chrono::steady_clock::now();
+  std::optional<TunnelDesign> dxf_design;
+  if (!o.sections_dxf.empty()) dxf_design = *design;
   tun::TunnelConsumer consumer(std::move(*design), *params);
   // Feed the cloud in chunks, as sectors.
   const auto& cloud = loaded->cloud;
@@ -96,6 +106,11 @@ int run_tunnel(const TunnelOptions& o) {
     const auto las_file = std::filesystem::path(o.out) / "deviation.las";
     if (auto w = formats::write_las(las_file, dev->vertices, lo); !w) return report(w.error());
     outputs->files.push_back(las_file);
+  }
+  if (dxf_design) {
+    auto dxf = tun::write_sections_dxf(o.sections_dxf, *dxf_design, params->section_step_m, o.out);
+    if (!dxf) return report(dxf.error());
+    outputs->files.push_back(o.sections_dxf);
   }
   bar.finish();
   const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -136,6 +151,7 @@ const RegisterCommand registered_tunnel([](CLI::App& app, int& exit_code) {
   cmd->get_option("--design")->required();
   cmd->add_option("--format", o->format, "Per-point output: ply (deviation.ply), or las (deviation.las too, the deviation as extra bytes)")
       ->capture_default_str();
+  cmd->add_option("--sections-dxf", o->sections_dxf, "Also write the cross sections per chainage step as DXF (design, as-built, deviations, labels)");
   cmd->add_flag("--quiet", o->quiet, "No progress output");
   cmd->add_flag("--json", o->json, "Print report.json to stdout");
   cmd->callback([o, &exit_code] { exit_code = run_tunnel(*o); });

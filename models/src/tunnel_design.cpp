@@ -12,6 +12,7 @@
 #include <fmt/format.h>
 
 #include "lithoscan/core/files.hpp"
+#include "lithoscan/models/landxml.hpp"
 
 namespace lithoscan {
 namespace {
@@ -551,7 +552,28 @@ Result<TunnelAxis> TunnelAxis::curved(const Eigen::Vector3d& start, double headi
   return a;
 }
 
+Result<TunnelAxis> TunnelAxis::landxml(std::shared_ptr<const LandXmlAxis> alignment) {
+  if (!alignment) return fail(Errc::internal, "no LandXML alignment");
+  TunnelAxis a;
+  a.type_ = Type::landxml;
+  a.length_ = alignment->length();
+  a.landxml_ = std::move(alignment);
+  a.start = a.frame(0.0).origin;
+  a.end = a.frame(a.length_).origin;
+  return a;
+}
+
+const char* TunnelAxis::type_name() const noexcept {
+  switch (type_) {
+    case Type::straight: return "straight";
+    case Type::curved: return "curved";
+    case Type::landxml: return "landxml";
+  }
+  return "straight";
+}
+
 TunnelAxis::Frame TunnelAxis::frame(double s) const noexcept {
+  if (type_ == Type::landxml) return landxml_->frame(s);
   if (type_ == Type::straight) {
     Frame f = frame0_;
     f.origin = start + s * frame0_.t;
@@ -570,6 +592,7 @@ TunnelAxis::Frame TunnelAxis::frame(double s) const noexcept {
 }
 
 TunnelAxis::Local TunnelAxis::local(const Eigen::Vector3d& p) const noexcept {
+  if (type_ == Type::landxml) return landxml_->local(p);
   if (type_ == Type::straight) {
     const Eigen::Vector3d d = p - start;
     return {d.dot(frame0_.t), d.dot(frame0_.l), d.dot(frame0_.v)};
@@ -610,6 +633,7 @@ Eigen::Vector3d TunnelAxis::point(double s, double x, double y) const noexcept {
 }
 
 double TunnelAxis::lipschitz(double reach) const noexcept {
+  if (type_ == Type::landxml) return landxml_->lipschitz(reach);
   if (type_ == Type::straight) return 1.0;
   // Section coordinates move at most as fast as the point on a flat curve; the grade tilts the section
   // planes a little, and points on the inside of the bend see the planes converge.
@@ -653,7 +677,11 @@ std::string TunnelDesign::to_yaml() const {
   y += fmt::format("units: {}\nallowable_error_m: {:.6f}\n", units, allowable_error_m);
   if (chainage_offset_m != 0.0) y += fmt::format("chainage_at_start_m: {:.6f}\n", chainage_offset_m);
   y += "axis:\n";
-  if (axis.type() == TunnelAxis::Type::straight) {
+  if (const auto* lx = axis.landxml_alignment()) {
+    const auto& o = lx->options();
+    y += fmt::format("  type: landxml\n  file: \"{}\"\n  alignment: \"{}\"\n  prof_align: \"{}\"\n  origin: {}\n", lx->file(), o.alignment,
+                     o.prof_align, vec3(o.origin));
+  } else if (axis.type() == TunnelAxis::Type::straight) {
     y += fmt::format("  type: straight\n  start: {}\n  end: {}\n  up: {}\n", vec3(axis.start), vec3(axis.end), vec3(axis.up));
   } else {
     y += fmt::format("  type: curved\n  start: {}\n  heading_deg: {:.6f}\n  radius_m: {:.6f}\n  length_m: {:.6f}\n  grade: {:.6f}\n  up: {}\n",
@@ -747,6 +775,7 @@ Result<TunnelDesign> parse_tunnel_design(const ConfigNode& node) {
   auto offset = node.get_or<double>("chainage_at_start_m", 0.0);
   if (!offset) return fail(offset.error());
   d.chainage_offset_m = *offset;
+  const bool offset_given = node.has("chainage_at_start_m");
 
   auto axis = node.child("axis");
   if (!axis) return fail(axis.error());
@@ -782,8 +811,33 @@ Result<TunnelDesign> parse_tunnel_design(const ConfigNode& node) {
     auto a = TunnelAxis::curved(*start, *heading, *radius, *length, *grade, up);
     if (!a) return fail(axis->error(a.error().code, a.error().message));
     d.axis = *a;
+  } else if (*type == "landxml") {
+    // A LandXML 1.2 alignment (models/landxml.hpp); chainage = its station unless chainage_at_start_m says otherwise.
+    LITHOSCAN_TRY(axis->check_keys({"type", "file", "alignment", "prof_align", "origin"}));
+    auto file = axis->get<std::string>("file");
+    if (!file) return fail(file.error());
+    std::filesystem::path path(*file);
+    if (path.is_relative()) path = std::filesystem::path(d.source).parent_path() / path;
+    LandXmlAxis::Options lo;
+    auto alignment = axis->get_or<std::string>("alignment", "");
+    if (!alignment) return fail(alignment.error());
+    lo.alignment = *alignment;
+    auto prof = axis->get_or<std::string>("prof_align", "");
+    if (!prof) return fail(prof.error());
+    lo.prof_align = *prof;
+    if (axis->has("origin")) {
+      auto o = vector3(*axis, "origin");
+      if (!o) return fail(o.error());
+      lo.origin = *o;
+    }
+    auto loaded = LandXmlAxis::load(path, lo);
+    if (!loaded) return fail(axis->error(loaded.error().code, loaded.error().message));
+    if (!offset_given) d.chainage_offset_m = loaded->station_start();
+    auto a = TunnelAxis::landxml(std::make_shared<const LandXmlAxis>(std::move(*loaded)));
+    if (!a) return fail(axis->error(a.error().code, a.error().message));
+    d.axis = *a;
   } else {
-    return fail(axis->child("type")->error(Errc::invalid_argument, fmt::format("unknown axis type '{}' (types: straight, curved)", *type)));
+    return fail(axis->child("type")->error(Errc::invalid_argument, fmt::format("unknown axis type '{}' (types: straight, curved, landxml)", *type)));
   }
 
   auto profile = node.child("profile");

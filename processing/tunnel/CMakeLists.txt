@@ -5,3 +5,5 @@ lithoscan_module(processing_tunnel
   SOURCES src/stages.cpp src/delaunay.cpp src/surface.cpp src/sections.cpp src/consumer.cpp src/live.cpp
   PUBLIC_DEPS lithoscan::processing lithoscan::core lithoscan::models
   PRIVATE_DEPS lithoscan::processing_mesh lithoscan::formats)
+# Cross sections as DXF (--sections-dxf; the DXF writer, libdxflib, is in formats/src/dxf.cpp).
+target_sources(lithoscan_processing_tunnel PRIVATE src/sections_dxf.cpp)

@@ -54,3 +54,9 @@ lithoscan_test(tile_plan_unit_tests LABEL unit
 lithoscan_test(decimate_unit_tests LABEL unit
   SOURCES test_decimate.cpp
   DEPS lithoscan::processing_mesh)
+lithoscan_test(landxml_unit_tests LABEL unit
+  SOURCES test_landxml.cpp
+  DEPS lithoscan::models)
+lithoscan_test(dxf_unit_tests LABEL unit
+  SOURCES test_dxf.cpp
+  DEPS lithoscan::processing_tunnel lithoscan::formats lithoscan::models PkgConfig::DXFLIB nlohmann_json::nlohmann_json)

@@ -360,7 +360,7 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
                       {"length_m", st.design.length()},
                       {"allowable_error_m", st.design.allowable_error_m},
                       {"chainage_at_start_m", st.design.chainage_offset_m},
-                      {"axis", st.design.axis.type() == TunnelAxis::Type::straight ? "straight" : "curved"},
+                      {"axis", st.design.axis.type_name()},
                       {"profile", st.design.profile.type() == TunnelProfile::Type::circular    ? "circular"
                                   : st.design.profile.type() == TunnelProfile::Type::horseshoe ? "horseshoe"
                                                                                                 : "polyline"},

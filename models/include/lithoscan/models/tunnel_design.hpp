@@ -28,6 +28,8 @@
 
 namespace lithoscan {
 
+class LandXmlAxis;  // models/landxml.hpp
+
 // One piece of a closed profile curve, oriented counter-clockwise in (x, y) (the inside on the left).
 struct ProfileSegment {
   enum class Kind : std::uint8_t { line, arc };
@@ -150,10 +152,11 @@ class TunnelProfile {
   bool periodic_ = false;
 };
 
-// The axis: straight (start, end) or curved (a horizontal circular arc with a constant grade).
+// The axis: straight (start, end), curved (a horizontal circular arc with a constant grade), or a
+// LandXML alignment (models/landxml.hpp: lines, arcs, clothoids, grades and parabolic vertical curves).
 class TunnelAxis {
  public:
-  enum class Type : std::uint8_t { straight, curved };
+  enum class Type : std::uint8_t { straight, curved, landxml };
 
   static Result<TunnelAxis> straight(const Eigen::Vector3d& start, const Eigen::Vector3d& end, const Eigen::Vector3d& up);
   // `heading_deg`: direction at the start in the plane normal to `up`, from the projection of +x towards
@@ -161,6 +164,8 @@ class TunnelAxis {
   // `grade`: rise per horizontal metre. `length_m`: chainage length along the (3D) axis.
   static Result<TunnelAxis> curved(const Eigen::Vector3d& start, double heading_deg, double radius_m, double length_m,
                                    double grade, const Eigen::Vector3d& up);
+  // Chainage = the alignment's horizontal chainage from its start; up = +z.
+  static Result<TunnelAxis> landxml(std::shared_ptr<const LandXmlAxis> alignment);
 
   struct Frame {
     Eigen::Vector3d origin, t, v, l;
@@ -174,7 +179,9 @@ class TunnelAxis {
   [[nodiscard]] Eigen::Vector3d point(double s, double x, double y) const noexcept;
 
   [[nodiscard]] Type type() const noexcept { return type_; }
+  [[nodiscard]] const char* type_name() const noexcept;
   [[nodiscard]] double length() const noexcept { return length_; }
+  [[nodiscard]] const LandXmlAxis* landxml_alignment() const noexcept { return landxml_.get(); }
   // Largest ratio between 3D distances and distances in (s, x, y) within `reach` of the axis (1 for a
   // straight axis): ray marchers divide their steps by it.
   [[nodiscard]] double lipschitz(double reach) const noexcept;
@@ -197,6 +204,8 @@ class TunnelAxis {
   double abs_radius_ = 1.0;
   double horizontal_length_ = 0.0;
   double stretch_ = 1.0;     // sqrt(1 + grade^2): chainage per horizontal metre
+  // landxml
+  std::shared_ptr<const LandXmlAxis> landxml_;
 };
 
 // Where a point is relative to the design.
