@@ -818,6 +818,8 @@ Result<TunnelDesign> parse_tunnel_design(const ConfigNode& node) {
     if (!file) return fail(file.error());
     std::filesystem::path path(*file);
     if (path.is_relative()) path = std::filesystem::path(d.source).parent_path() / path;
+    std::error_code absolute_ec;  // absolute, so that to_yaml() (a run's design.yaml) still finds it
+    if (auto abs = std::filesystem::absolute(path, absolute_ec); !absolute_ec) path = abs.lexically_normal();
     LandXmlAxis::Options lo;
     auto alignment = axis->get_or<std::string>("alignment", "");
     if (!alignment) return fail(alignment.error());

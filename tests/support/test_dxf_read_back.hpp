@@ -9,6 +9,7 @@
 #include <fstream>
 #include <map>
 #include <optional>
+#include <sstream>
 #include <string>
 #include <vector>
 
@@ -20,7 +21,8 @@
 
 namespace lithoscan::test {
 
-struct DxfReadBack : DL_CreationAdapter {
+// What was read (plain data: dxflib's adapter itself must not be copied, it owns a raw pointer).
+struct DxfReadBack {
   struct Vertex {
     double x = 0, y = 0, bulge = 0;
   };
@@ -43,20 +45,6 @@ struct DxfReadBack : DL_CreationAdapter {
   std::vector<Line> lines;
   std::vector<Text> texts;
 
-  void addLayer(const DL_LayerData& d) override { layers[d.name] = getAttributes().getColor(); }
-  void addPolyline(const DL_PolylineData& d) override {
-    polylines.push_back({getAttributes().getLayer(), (d.flags & 1) != 0, d.number, {}});
-  }
-  void addVertex(const DL_VertexData& d) override {
-    if (!polylines.empty()) polylines.back().vertices.push_back({d.x, d.y, d.bulge});
-  }
-  void addLine(const DL_LineData& d) override { lines.push_back({getAttributes().getLayer(), d.x1, d.y1, d.x2, d.y2}); }
-  void addText(const DL_TextData& d) override {
-    // Centred texts carry their position in the alignment point.
-    const bool aligned = d.hJustification != 0 || d.vJustification != 0;
-    texts.push_back({getAttributes().getLayer(), d.text, aligned ? d.apx : d.ipx, aligned ? d.apy : d.ipy, d.height});
-  }
-
   [[nodiscard]] std::vector<const Polyline*> on(const std::string& layer) const {
     std::vector<const Polyline*> r;
     for (const auto& p : polylines) {
@@ -66,12 +54,46 @@ struct DxfReadBack : DL_CreationAdapter {
   }
 };
 
-// Reads `file` with libdxflib; nullopt when dxflib cannot open it.
+struct DxfRecorder : DL_CreationAdapter {
+  DxfReadBack* r = nullptr;
+  void addLayer(const DL_LayerData& d) override { r->layers[d.name] = getAttributes().getColor(); }
+  void addPolyline(const DL_PolylineData& d) override {
+    r->polylines.push_back({getAttributes().getLayer(), (d.flags & 1) != 0, d.number, {}});
+  }
+  void addVertex(const DL_VertexData& d) override {
+    if (!r->polylines.empty()) r->polylines.back().vertices.push_back({d.x, d.y, d.bulge});
+  }
+  void addLine(const DL_LineData& d) override { r->lines.push_back({getAttributes().getLayer(), d.x1, d.y1, d.x2, d.y2}); }
+  void addText(const DL_TextData& d) override {
+    // Centred texts carry their position in the alignment point.
+    const bool aligned = d.hJustification != 0 || d.vJustification != 0;
+    r->texts.push_back({getAttributes().getLayer(), d.text, aligned ? d.apx : d.ipx, aligned ? d.apy : d.ipy, d.height});
+  }
+};
+
+// Reads `file` with libdxflib's reader; nullopt when dxflib cannot open it.
 inline std::optional<DxfReadBack> read_dxf_back(const std::filesystem::path& file) {
   DxfReadBack r;
+  DxfRecorder rec;
+  rec.r = &r;
   DL_Dxf dxf;
-  if (!dxf.in(file.string(), &r)) return std::nullopt;
+  if (!dxf.in(file.string(), &rec)) return std::nullopt;
   return r;
+}
+
+// The data rows of a sections.csv as the strings it prints.
+inline std::vector<std::vector<std::string>> sections_csv_fields(const std::filesystem::path& file) {
+  std::ifstream in(file);
+  std::vector<std::vector<std::string>> rows;
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.empty() || line[0] == '#' || line.starts_with("chainage")) continue;
+    std::vector<std::string> f;
+    std::stringstream ls(line);
+    for (std::string x; std::getline(ls, x, ',');) f.push_back(x);
+    rows.push_back(f);
+  }
+  return rows;
 }
 
 inline bool have_ezdxf() { return std::system("/usr/bin/python3 -c 'import ezdxf' >/dev/null 2>&1") == 0; }

@@ -183,10 +183,11 @@ TEST(SectionsDxf, TheSectionsShowTheDesignTheKnownFieldTheStationsAndTheRowsOfSe
       if (ang < a0 - 1e-9) ang += 2 * std::numbers::pi;
       const double u = R * (ang - a0);
       EXPECT_FALSE(u > 5.0 + 0.05 && u < 7.0 - 0.05) << u;
-      worst = std::max(worst, std::fabs(q.norm() - R - (0.05 * std::sin(u) + 0.002 * (static_cast<double>(k) + 0.5))));
+      const double err = std::fabs(q.norm() - R - (0.05 * std::sin(u) + 0.002 * (static_cast<double>(k) + 0.5)));
+      worst = std::max(worst, err);
     }
   }
-  EXPECT_LT(worst, 2.5e-3);  // a 0.1 m bin and the 1 m step averaged
+  EXPECT_LT(worst, 1e-4);  // the field averaged over a 0.1 m bin, placed at the bin's mean developed length
   for (int n : per_section) EXPECT_EQ(n, 2);
   // Stations every metre of developed length, outside the gap: a line as long as its value.
   std::vector<const test::DxfReadBack::Line*> dev;
@@ -209,17 +210,9 @@ TEST(SectionsDxf, TheSectionsShowTheDesignTheKnownFieldTheStationsAndTheRowsOfSe
     EXPECT_NEAR((Eigen::Vector2d(l.x1, l.y1) - o).norm(), R, 1e-9);
   }
   // Labels: the rows of sections.csv, formatted as in the file.
-  auto csv = read_file(dir.path() / "sections.csv");
-  ASSERT_TRUE(csv);
   ASSERT_EQ(labels.size(), 2 * rows->size());
   std::size_t row = 0;
-  std::istringstream in(*csv);
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.empty() || line[0] == '#' || line.starts_with("chainage")) continue;
-    std::vector<std::string> f;
-    std::stringstream ls(line);
-    for (std::string x; std::getline(ls, x, ',');) f.push_back(x);
+  for (const auto& f : test::sections_csv_fields(dir.path() / "sections.csv")) {
     ASSERT_EQ(f.size(), 11u);
     EXPECT_EQ(labels[2 * row]->text, fmt::format("CH {} - {}", f[0], f[1]));
     const std::string& l2 = labels[2 * row + 1]->text;

@@ -15,6 +15,7 @@
 #include "lithoscan/core/config.hpp"
 #include "lithoscan/models/landxml.hpp"
 #include "lithoscan/models/tunnel_design.hpp"
+#include "test_landxml_support.hpp"
 #include "test_support.hpp"
 
 using namespace lithoscan;
@@ -167,17 +168,7 @@ TEST(LandXml, ASpiralBetweenTwoArcsMatchesDirectIntegrationOfItsCurvature) {
   test::TempDir dir;
   const double k0 = 1.0 / 300.0, k1 = 1.0 / 800.0, L = 120.0, th0 = -1.1;
   const Eigen::Vector2d p0(100.0, 200.0);
-  auto ref = [&](double u) {
-    const int n = std::max(2, static_cast<int>(u / 0.001) / 2 * 2);
-    const double h = u / n;
-    Eigen::Vector2d sum = Eigen::Vector2d::Zero();
-    for (int i = 0; i <= n; ++i) {
-      const double x = i * h, w = (i == 0 || i == n) ? 1.0 : (i % 2 ? 4.0 : 2.0);
-      const double th = th0 + k0 * x + 0.5 * (k1 - k0) / L * x * x;
-      sum += w * Eigen::Vector2d(std::cos(th), std::sin(th));
-    }
-    return Eigen::Vector2d(p0 + sum * h / 3.0);
-  };
+  auto ref = [&](double u) { return test::clothoid_by_simpson(p0, th0, k0, (k1 - k0) / L, u, static_cast<int>(u / 0.001)); };
   const std::string geom = fmt::format(
       "        <Spiral length=\"{}\" radiusStart=\"300\" radiusEnd=\"800\" rot=\"ccw\"><Start>{}</Start><PI>{}</PI><End>{}</End></Spiral>\n", L,
       ne(p0), ne(p0 + 50.0 * Eigen::Vector2d(std::cos(th0), std::sin(th0))), ne(ref(L)));
@@ -230,16 +221,8 @@ TEST(LandXml, LocalInvertsTheFrameOnSpiralsArcsAndVerticalCurves) {
   geom += fmt::format("        <Line><Start>{}</Start><End>{}</End></Line>\n", ne(p), ne(p + 60.0 * dir_of(th)));
   p += 60.0 * dir_of(th);
   // Entry spiral, integrated here by Simpson for its End.
-  auto spiral_end = [](Eigen::Vector2d q, double a0, double ka, double kb, double len) {
-    const int n = 100000;
-    const double h = len / n;
-    Eigen::Vector2d sum = Eigen::Vector2d::Zero();
-    for (int i = 0; i <= n; ++i) {
-      const double x = i * h, w = (i == 0 || i == n) ? 1.0 : (i % 2 ? 4.0 : 2.0);
-      const double a = a0 + ka * x + 0.5 * (kb - ka) / len * x * x;
-      sum += w * Eigen::Vector2d(std::cos(a), std::sin(a));
-    }
-    return Eigen::Vector2d(q + sum * h / 3.0);
+  auto spiral_end = [](const Eigen::Vector2d& q, double a0, double ka, double kb, double len) {
+    return test::clothoid_by_simpson(q, a0, ka, (kb - ka) / len, len, 100000);
   };
   Eigen::Vector2d e1 = spiral_end(p, th, 0.0, 1.0 / R, Ls);
   geom += fmt::format("        <Spiral length=\"{}\" radiusStart=\"INF\" radiusEnd=\"{}\" rot=\"ccw\"><Start>{}</Start><PI>{}</PI><End>{}</End></Spiral>\n",

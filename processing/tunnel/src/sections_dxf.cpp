@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <limits>
 #include <numbers>
 #include <sstream>
@@ -67,14 +68,15 @@ DxfDrawing draw_sections(const TunnelDesign& design, std::span<const SectionRow>
   const auto nb = static_cast<std::size_t>(std::max(1.0, std::ceil(total_u / bin)));
   const auto steps = rows.size();
   const double step = step_m > 0 ? step_m : 1.0;
-  // Mean deviation per (step, bin).
-  std::vector<double> dsum(steps * nb, 0.0);
+  // Mean deviation and developed length per (step, bin).
+  std::vector<double> dsum(steps * nb, 0.0), usum(steps * nb, 0.0);
   std::vector<std::uint32_t> count(steps * nb, 0);
   if (steps > 0) {
     for (const auto& p : points) {
       const auto k = static_cast<std::size_t>(std::clamp(static_cast<long>(std::floor(static_cast<double>(p.s) / step)), 0L, static_cast<long>(steps) - 1));
       const auto j = static_cast<std::size_t>(std::clamp(static_cast<long>(std::floor(static_cast<double>(p.u) / bin)), 0L, static_cast<long>(nb) - 1));
       dsum[k * nb + j] += static_cast<double>(p.deviation);
+      usum[k * nb + j] += static_cast<double>(p.u);
       ++count[k * nb + j];
     }
   }
@@ -111,7 +113,7 @@ DxfDrawing draw_sections(const TunnelDesign& design, std::span<const SectionRow>
       if (c == 0) continue;
       if (last >= 0 && static_cast<long>(j) - last - 1 > gap_bins) flush();
       const double mean = dsum[k * nb + j] / c;
-      const auto [foot, normal] = curve.at(std::min((static_cast<double>(j) + 0.5) * bin, total_u));
+      const auto [foot, normal] = curve.at(std::clamp(usum[k * nb + j] / c, 0.0, total_u));
       pl.vertices.push_back({origin + foot + mean * normal, 0.0});
       last = static_cast<long>(j);
     }
