@@ -297,6 +297,12 @@ Result<LandXmlAxis> LandXmlAxis::load(const std::filesystem::path& file, const O
       e.length = (*b - *a).norm();
       if (!(e.length > 1e-9)) return fail(src.at(Errc::invalid_argument, el, "Start and End are the same point (a line of zero length)"));
       e.theta0 = std::atan2(b->y() - a->y(), b->x() - a->x());
+      auto length = lx_number(src, el, "length", false, e.length);
+      if (!length) return fail(length.error());
+      if (std::fabs(*length - e.length) > tol) {
+        return fail(src.at(Errc::invalid_argument, el, "length {} but Start and End are {:.4f} m apart", *length, e.length));
+      }
+      e.length = *length;  // the stated length sets the stations (the points agree within the tolerance)
     } else if (kind == "Curve") {
       e.kind = PlanElement::Kind::arc;
       auto rot = lx_rotation(src, el);
@@ -326,6 +332,7 @@ Result<LandXmlAxis> LandXmlAxis::load(const std::filesystem::path& file, const O
         return fail(src.at(Errc::invalid_argument, el, "length {} but the arc from Start to End turning {} is {:.4f} m long", *length,
                            *rot > 0 ? "ccw" : "cw", e.length));
       }
+      e.length = *length;
       e.kappa0 = e.kappa1 = *rot / r;
       e.theta0 = a0 + *rot * 0.5 * kLxPi;
     } else if (kind == "Spiral") {

@@ -79,7 +79,7 @@ class LandXmlDxfCli : public ::testing::Test {
     const Eigen::Vector2d w = start - c;
     const double a = len / r;
     const Eigen::Vector2d end = c + Eigen::Vector2d(std::cos(a) * w.x() - std::sin(a) * w.y(), std::sin(a) * w.x() + std::cos(a) * w.y());
-    test::write_text(d / "arc.xml", lx_document(fmt::format("        <Curve rot=\"ccw\" radius=\"150\"><Start>{}</Start><Center>{}</Center><End>{}</End></Curve>\n",
+    test::write_text(d / "arc.xml", lx_document(fmt::format("        <Curve rot=\"ccw\" radius=\"150\" length=\"40\"><Start>{}</Start><Center>{}</Center><End>{}</End></Curve>\n",
                                                             ne(start.x(), start.y()), ne(c.x(), c.y()), ne(end.x(), end.y())),
                                                 "        <PVI>0 50</PVI>\n        <PVI>40 50</PVI>\n"));
     test::write_text(d / "yaml.yaml", std::string("units: m\nallowable_error_m: 0.15\n") +
@@ -121,7 +121,7 @@ TEST_F(LandXmlDxfCli, TheSameAxisAsYamlAndAsLandXmlGivesTheSameSectionsCsv) {
   ASSERT_TRUE(ra && rb);
   const auto ja = nlohmann::json::parse(*ra), jb = nlohmann::json::parse(*rb);
   EXPECT_EQ(ja["counts"], jb["counts"]);
-  EXPECT_EQ(ja["volumes_m3"], jb["volumes_m3"]);
+  for (const char* v : {"overbreak", "underbreak"}) EXPECT_NEAR(ja["volumes_m3"][v].get<double>(), jb["volumes_m3"][v].get<double>(), 1e-6) << v;
   EXPECT_EQ(jb["design"]["axis"], "landxml") << jb["design"].dump();
 }
 
@@ -165,7 +165,9 @@ TEST_F(LandXmlDxfCli, SectionsDxfHoldsEveryRowOfSectionsCsvForDxflibAndEzdxf) {
     vertices[k] += p->vertices.size();
   }
   for (std::size_t k = 0; k < rows.size(); ++k) {
-    if (std::stoull(rows[k][2]) > 1000) EXPECT_GT(vertices[k], 50u) << "row " << k;
+    if (std::stoull(rows[k][2]) > 1000) {
+      EXPECT_GT(vertices[k], 50u) << "row " << k;
+    }
   }
   // Labels: two a row, with the row's numbers as sections.csv prints them.
   std::vector<std::string> labels;
