@@ -119,16 +119,40 @@ Eigen::Vector2d lx_spiral_fresnel(const PlanElement& e, double u) {
   return e.start + a * Eigen::Vector2d(std::cos(phi) * dc - std::sin(phi) * ds, std::sin(phi) * dc + std::cos(phi) * ds);
 }
 
-// int_{u0}^{u1} (cos theta, sin theta) du by 8-point Gauss-Legendre (theta is quadratic in u; over a few
-// metres the heading changes by a fraction of a radian and the rule is exact to rounding).
-Eigen::Vector2d lx_integrate(const PlanElement& e, double u0, double u1) {
-  Eigen::Vector2d sum = Eigen::Vector2d::Zero();
-  const double half = 0.5 * (u1 - u0), mid = 0.5 * (u0 + u1);
-  for (int g = 0; g < 8; ++g) {
-    const double th = lx_heading(e, mid + half * kGlNode[g]);
-    sum += kGlWeight[g] * Eigen::Vector2d(std::cos(th), std::sin(th));
+// int_0^d exp(i phi(x)) dx and exp(i phi(d)) for phi(x) = a x + b x^2 with |phi| <= 0.01 on [0, d] (d may be
+// negative): the exponential's series to phi^4 integrated term by term (error below |d| phi^5 / 120, 1e-12 m).
+std::pair<Eigen::Vector2d, Eigen::Vector2d> lx_small_turn(double a, double b, double d) {
+  const double d2 = d * d, d3 = d2 * d, d4 = d3 * d, d5 = d4 * d, d6 = d5 * d, d7 = d6 * d, d8 = d7 * d, d9 = d8 * d;
+  const double a2 = a * a, b2 = b * b;
+  const double i1 = a * d2 / 2 + b * d3 / 3;
+  const double i2 = a2 * d3 / 3 + a * b * d4 / 2 + b2 * d5 / 5;
+  const double i3 = a2 * a * d4 / 4 + 3 * a2 * b * d5 / 5 + a * b2 * d6 / 2 + b2 * b * d7 / 7;
+  const double i4 = a2 * a2 * d5 / 5 + 2 * a2 * a * b * d6 / 3 + 6 * a2 * b2 * d7 / 7 + a * b2 * b * d8 / 2 + b2 * b2 * d9 / 9;
+  const double phi = a * d + b * d2, p2 = phi * phi;
+  return {Eigen::Vector2d(d - i2 / 2 + i4 / 24, i1 - i3 / 6),
+          Eigen::Vector2d(1 - p2 / 2 + p2 * p2 / 24, phi - phi * p2 / 6 + phi * p2 * p2 / 120)};
+}
+
+Eigen::Vector2d lx_rotate(const Eigen::Vector2d& dir, const Eigen::Vector2d& v) {
+  return {dir.x() * v.x() - dir.y() * v.y(), dir.y() * v.x() + dir.x() * v.y()};
+}
+
+// Directions, centres and knots of an element whose kind, start, theta0, length and curvatures are set.
+void lx_prepare(PlanElement& e) {
+  e.dir0 = Eigen::Vector2d(std::cos(e.theta0), std::sin(e.theta0));
+  if (e.kind == PlanElement::Kind::arc) e.center = e.start + Eigen::Vector2d(-e.dir0.y(), e.dir0.x()) / e.kappa0;
+  if (e.kind != PlanElement::Kind::spiral) return;
+  const double kmax = std::max(std::fabs(e.kappa0), std::fabs(e.kappa1));
+  const double step = std::min(1.0, kmax > 0 ? 0.02 / kmax : 1.0);
+  const int nk = std::max(2, static_cast<int>(std::ceil(e.length / step)) + 1);
+  e.knot_step = e.length / (nk - 1);
+  e.knots.resize(static_cast<std::size_t>(nk));
+  e.knot_dirs.resize(static_cast<std::size_t>(nk));
+  for (int k = 0; k < nk; ++k) {
+    const double u = k * e.knot_step, th = lx_heading(e, u);
+    e.knots[static_cast<std::size_t>(k)] = k == 0 ? e.start : lx_spiral_fresnel(e, u);
+    e.knot_dirs[static_cast<std::size_t>(k)] = Eigen::Vector2d(std::cos(th), std::sin(th));
   }
-  return half * sum;
 }
 
 PlanPoint lx_evaluate(const PlanElement& e, double u) {
@@ -136,23 +160,26 @@ PlanPoint lx_evaluate(const PlanElement& e, double u) {
   r.theta = lx_heading(e, u);
   switch (e.kind) {
     case PlanElement::Kind::line:
-      r.p = e.start + u * Eigen::Vector2d(std::cos(e.theta0), std::sin(e.theta0));
+      r.p = e.start + u * e.dir0;
+      r.dir = e.dir0;
       r.kappa = 0.0;
       break;
-    case PlanElement::Kind::arc: {
-      const double k = e.kappa0;
-      const Eigen::Vector2d center = e.start + Eigen::Vector2d(-std::sin(e.theta0), std::cos(e.theta0)) / k;
-      r.p = center + Eigen::Vector2d(std::sin(r.theta), -std::cos(r.theta)) / k;
-      r.kappa = k;
+    case PlanElement::Kind::arc:
+      r.dir = Eigen::Vector2d(std::cos(r.theta), std::sin(r.theta));
+      r.p = e.center + Eigen::Vector2d(r.dir.y(), -r.dir.x()) / e.kappa0;
+      r.kappa = e.kappa0;
       break;
-    }
     case PlanElement::Kind::spiral: {
       const double uc = std::clamp(u, 0.0, e.length);
       const auto n = static_cast<std::ptrdiff_t>(e.knots.size());
-      const std::ptrdiff_t k = std::clamp<std::ptrdiff_t>(static_cast<std::ptrdiff_t>(std::floor(uc / e.knot_step)), 0, n - 1);
+      const std::ptrdiff_t k = std::clamp<std::ptrdiff_t>(static_cast<std::ptrdiff_t>(std::lround(uc / e.knot_step)), 0, n - 1);
       const double uk = static_cast<double>(k) * e.knot_step;
-      r.p = e.knots[static_cast<std::size_t>(k)] + lx_integrate(e, uk, u);
-      r.kappa = e.kappa0 + (e.kappa1 - e.kappa0) * uc / e.length;
+      const double c = (e.kappa1 - e.kappa0) / e.length;
+      const auto [integral, turn] = lx_small_turn(e.kappa0 + c * uk, 0.5 * c, u - uk);
+      const Eigen::Vector2d& dk = e.knot_dirs[static_cast<std::size_t>(k)];
+      r.p = e.knots[static_cast<std::size_t>(k)] + lx_rotate(dk, integral);
+      r.dir = lx_rotate(dk, turn);
+      r.kappa = e.kappa0 + c * uc;
       break;
     }
   }
@@ -370,12 +397,7 @@ Result<LandXmlAxis> LandXmlAxis::load(const std::filesystem::path& file, const O
       } else {
         return fail(src.at(Errc::parse_error, el, "missing <PI>: the first element's start direction is unknown"));
       }
-      // Knots every <= 5 m from the Fresnel form.
-      const int nk = std::max(2, static_cast<int>(std::ceil(e.length / 5.0)) + 1);
-      e.knot_step = e.length / (nk - 1);
-      e.knots.resize(static_cast<std::size_t>(nk));
-      for (int k = 0; k < nk; ++k) e.knots[static_cast<std::size_t>(k)] = lx_spiral_fresnel(e, k * e.knot_step);
-      e.knots.front() = e.start;
+      lx_prepare(e);
       if (el.child("End")) {
         auto b = lx_point(src, el, "End", options.origin);
         if (!b) return fail(b.error());
@@ -389,6 +411,7 @@ Result<LandXmlAxis> LandXmlAxis::load(const std::filesystem::path& file, const O
     } else {
       return fail(src.at(Errc::invalid_argument, el, "unknown element in CoordGeom (supported: Line, Curve, Spiral)"));
     }
+    if (e.kind != PlanElement::Kind::spiral) lx_prepare(e);
     if (!ax.elements_.empty()) {
       const double gap = (e.start - end_prev).norm();
       if (gap > tol) {
@@ -480,13 +503,14 @@ PlanPoint LandXmlAxis::plan(double h) const noexcept {
     const auto& e = elements_.front();
     PlanPoint r;
     r.theta = e.theta0;
-    r.p = e.start + h * Eigen::Vector2d(std::cos(e.theta0), std::sin(e.theta0));
+    r.dir = e.dir0;
+    r.p = e.start + h * e.dir0;
     return r;
   }
   if (h > length_) {
     const auto& e = elements_.back();
     PlanPoint r = lx_evaluate(e, e.length);
-    r.p += (h - length_) * Eigen::Vector2d(std::cos(r.theta), std::sin(r.theta));
+    r.p += (h - length_) * r.dir;
     r.kappa = 0.0;
     return r;
   }
@@ -517,7 +541,7 @@ TunnelAxis::Frame LandXmlAxis::frame(double h) const noexcept {
   const Height z = height(h);
   TunnelAxis::Frame f;
   f.origin = Eigen::Vector3d(pp.p.x(), pp.p.y(), z.z);
-  f.t = Eigen::Vector3d(std::cos(pp.theta), std::sin(pp.theta), z.dz).normalized();
+  f.t = Eigen::Vector3d(pp.dir.x(), pp.dir.y(), z.dz).normalized();
   const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
   f.v = (up - up.dot(f.t) * f.t).normalized();
   f.l = f.t.cross(f.v);
@@ -525,7 +549,8 @@ TunnelAxis::Frame LandXmlAxis::frame(double h) const noexcept {
 }
 
 void LandXmlAxis::build_lookup() {
-  sample_step_ = std::max(0.5, length_ / 20000.0);
+  constexpr double kBand = 25.0;  // candidate lists for cells within this distance of the axis
+  sample_step_ = std::max(1.0, length_ / 50000.0);
   const int n = std::max(1, static_cast<int>(std::ceil(length_ / sample_step_)));
   sample_step_ = length_ / n;
   samples_.resize(static_cast<std::size_t>(n) + 1);
@@ -535,49 +560,104 @@ void LandXmlAxis::build_lookup() {
     lo = lo.cwiseMin(samples_[static_cast<std::size_t>(k)]);
     hi = hi.cwiseMax(samples_[static_cast<std::size_t>(k)]);
   }
+  // Cells of 1 m, coarser when the band would hold more than about two million of them.
+  cell_ = std::max(1.0, std::sqrt(length_ * 2.0 * kBand / 2e6));
+  lo -= Eigen::Vector2d::Constant(kBand + cell_);
+  hi += Eigen::Vector2d::Constant(kBand + cell_);
   const Eigen::Vector2d ext = hi - lo;
-  cell_ = std::max({4.0, std::sqrt(ext.x() * ext.y() / 1e6), std::max(ext.x(), ext.y()) / 4096.0});
-  grid_origin_ = lo - Eigen::Vector2d::Constant(cell_);
-  grid_w_ = static_cast<int>(std::floor(ext.x() / cell_)) + 3;
-  grid_h_ = static_cast<int>(std::floor(ext.y() / cell_)) + 3;
-  std::vector<std::vector<std::uint32_t>> cells(static_cast<std::size_t>(grid_w_) * static_cast<std::size_t>(grid_h_));
-  for (int k = 0; k < n; ++k) {
-    const Eigen::Vector2d a = samples_[static_cast<std::size_t>(k)], b = samples_[static_cast<std::size_t>(k) + 1];
-    const Eigen::Vector2d clo = (a.cwiseMin(b) - grid_origin_) / cell_, chi = (a.cwiseMax(b) - grid_origin_) / cell_;
-    for (int y = static_cast<int>(std::floor(clo.y())); y <= static_cast<int>(std::floor(chi.y())); ++y) {
-      for (int x = static_cast<int>(std::floor(clo.x())); x <= static_cast<int>(std::floor(chi.x())); ++x) {
-        cells[static_cast<std::size_t>(y) * static_cast<std::size_t>(grid_w_) + static_cast<std::size_t>(x)].push_back(static_cast<std::uint32_t>(k));
+  cell_ = std::max(cell_, std::sqrt(ext.x() * ext.y() / 4e6));  // at most about four million cells
+  grid_origin_ = lo;
+  grid_w_ = static_cast<int>(std::floor(ext.x() / cell_)) + 1;
+  grid_h_ = static_cast<int>(std::floor(ext.y() / cell_)) + 1;
+  const std::size_t ncell = static_cast<std::size_t>(grid_w_) * static_cast<std::size_t>(grid_h_);
+  auto cell_range = [&](const Eigen::Vector2d& a, const Eigen::Vector2d& b, double grow, int& x0, int& y0, int& x1, int& y1) {
+    const Eigen::Vector2d clo = (a.cwiseMin(b) - Eigen::Vector2d::Constant(grow) - grid_origin_) / cell_;
+    const Eigen::Vector2d chi = (a.cwiseMax(b) + Eigen::Vector2d::Constant(grow) - grid_origin_) / cell_;
+    x0 = std::max(0, static_cast<int>(std::floor(clo.x())));
+    y0 = std::max(0, static_cast<int>(std::floor(clo.y())));
+    x1 = std::min(grid_w_ - 1, static_cast<int>(std::floor(chi.x())));
+    y1 = std::min(grid_h_ - 1, static_cast<int>(std::floor(chi.y())));
+  };
+  // Chords touching each cell (two passes: count, fill).
+  cell_first_.assign(ncell + 1, 0);
+  std::vector<std::uint8_t> in_band(ncell, 0);
+  for (int pass = 0; pass < 2; ++pass) {
+    std::vector<std::uint32_t> fill;
+    if (pass == 1) {
+      for (std::size_t c = 0; c < ncell; ++c) cell_first_[c + 1] += cell_first_[c];
+      cell_items_.resize(cell_first_.back());
+      fill.assign(cell_first_.begin(), cell_first_.end() - 1);
+    }
+    for (int k = 0; k < n; ++k) {
+      const Eigen::Vector2d a = samples_[static_cast<std::size_t>(k)], b = samples_[static_cast<std::size_t>(k) + 1];
+      int x0 = 0, y0 = 0, x1 = 0, y1 = 0;
+      cell_range(a, b, 0.0, x0, y0, x1, y1);
+      for (int y = y0; y <= y1; ++y) {
+        for (int x = x0; x <= x1; ++x) {
+          const std::size_t c = static_cast<std::size_t>(y) * static_cast<std::size_t>(grid_w_) + static_cast<std::size_t>(x);
+          if (pass == 0) ++cell_first_[c + 1];
+          else cell_items_[fill[c]++] = static_cast<std::uint32_t>(k);
+        }
+      }
+      if (pass == 0) {
+        cell_range(a, b, kBand, x0, y0, x1, y1);
+        for (int y = y0; y <= y1; ++y) {
+          for (int x = x0; x <= x1; ++x) in_band[static_cast<std::size_t>(y) * static_cast<std::size_t>(grid_w_) + static_cast<std::size_t>(x)] = 1;
+        }
       }
     }
   }
-  cell_first_.assign(cells.size() + 1, 0);
-  for (std::size_t c = 0; c < cells.size(); ++c) cell_first_[c + 1] = cell_first_[c] + static_cast<std::uint32_t>(cells[c].size());
-  cell_items_.reserve(cell_first_.back());
-  for (const auto& c : cells) cell_items_.insert(cell_items_.end(), c.begin(), c.end());
+  // Candidates of the cells in the band.
+  cand_first_.assign(ncell + 1, 0);
+  cand_items_.clear();
+  std::vector<std::uint32_t> stamp(static_cast<std::size_t>(n), std::numeric_limits<std::uint32_t>::max());
+  const double half_diag = 0.5 * std::sqrt(2.0) * cell_;
+  for (std::size_t c = 0; c < ncell; ++c) {
+    if (in_band[c]) {
+      const int cx = static_cast<int>(c % static_cast<std::size_t>(grid_w_)), cy = static_cast<int>(c / static_cast<std::size_t>(grid_w_));
+      const Eigen::Vector2d centre = grid_origin_ + cell_ * Eigen::Vector2d(cx + 0.5, cy + 0.5);
+      const double reach = std::sqrt(ring_nearest(centre).first) + 2.0 * half_diag + 1e-9;
+      int x0 = 0, y0 = 0, x1 = 0, y1 = 0;
+      cell_range(centre, centre, reach, x0, y0, x1, y1);
+      for (int y = y0; y <= y1; ++y) {
+        for (int x = x0; x <= x1; ++x) {
+          const std::size_t cc = static_cast<std::size_t>(y) * static_cast<std::size_t>(grid_w_) + static_cast<std::size_t>(x);
+          for (std::uint32_t i = cell_first_[cc]; i < cell_first_[cc + 1]; ++i) {
+            const std::uint32_t k = cell_items_[i];
+            if (stamp[k] == static_cast<std::uint32_t>(c)) continue;
+            stamp[k] = static_cast<std::uint32_t>(c);
+            double d2 = std::numeric_limits<double>::max(), hh = 0.0;
+            chord_distance(k, centre, d2, hh);
+            if (d2 <= reach * reach) cand_items_.push_back(k);
+          }
+        }
+      }
+    }
+    cand_first_[c + 1] = static_cast<std::uint32_t>(cand_items_.size());
+  }
 }
 
-// The chainage of the nearest point of the sampled plan (chords every sample_step_) to q.
-double LandXmlAxis::coarse_foot(const Eigen::Vector2d& q) const noexcept {
+void LandXmlAxis::chord_distance(std::uint32_t k, const Eigen::Vector2d& q, double& best_d2, double& best_h) const noexcept {
+  const Eigen::Vector2d& a = samples_[k];
+  const Eigen::Vector2d ab = samples_[k + 1] - a;
+  const double l2 = ab.squaredNorm();
+  const double t = l2 > 0 ? std::clamp((q - a).dot(ab) / l2, 0.0, 1.0) : 0.0;
+  const double d2 = (q - (a + t * ab)).squaredNorm();
+  if (d2 < best_d2) {
+    best_d2 = d2;
+    best_h = (k + t) * sample_step_;
+  }
+}
+
+std::pair<double, double> LandXmlAxis::ring_nearest(const Eigen::Vector2d& q) const noexcept {
   double best = std::numeric_limits<double>::max(), best_h = 0.0;
-  auto try_chord = [&](std::uint32_t k) {
-    const Eigen::Vector2d& a = samples_[k];
-    const Eigen::Vector2d ab = samples_[k + 1] - a;
-    const double l2 = ab.squaredNorm();
-    const double t = l2 > 0 ? std::clamp((q - a).dot(ab) / l2, 0.0, 1.0) : 0.0;
-    const double d2 = (q - (a + t * ab)).squaredNorm();
-    if (d2 < best) {
-      best = d2;
-      best_h = (k + t) * sample_step_;
-    }
-  };
   const Eigen::Vector2d g = (q - grid_origin_) / cell_;
   const int cx = static_cast<int>(std::floor(g.x())), cy = static_cast<int>(std::floor(g.y()));
-  const int reach = 8;
-  if (cx < -reach || cy < -reach || cx >= grid_w_ + reach || cy >= grid_h_ + reach) {
-    for (std::uint32_t k = 0; k + 1 < samples_.size(); ++k) try_chord(k);
-    return best_h;
+  if (cx < 0 || cy < 0 || cx >= grid_w_ || cy >= grid_h_) {  // beyond the band around the axis: every chord
+    for (std::uint32_t k = 0; k + 1 < samples_.size(); ++k) chord_distance(k, q, best, best_h);
+    return {best, best_h};
   }
-  const int max_ring = std::max(grid_w_, grid_h_) + reach;
+  const int max_ring = std::max(grid_w_, grid_h_);
   for (int r = 0; r <= max_ring; ++r) {
     for (int y = cy - r; y <= cy + r; ++y) {
       if (y < 0 || y >= grid_h_) continue;
@@ -585,14 +665,29 @@ double LandXmlAxis::coarse_foot(const Eigen::Vector2d& q) const noexcept {
       for (int x = cx - r; x <= cx + r; x += edge_row ? 1 : 2 * std::max(r, 1)) {
         if (x < 0 || x >= grid_w_) continue;
         const std::size_t c = static_cast<std::size_t>(y) * static_cast<std::size_t>(grid_w_) + static_cast<std::size_t>(x);
-        for (std::uint32_t i = cell_first_[c]; i < cell_first_[c + 1]; ++i) try_chord(cell_items_[i]);
+        for (std::uint32_t i = cell_first_[c]; i < cell_first_[c + 1]; ++i) chord_distance(cell_items_[i], q, best, best_h);
         if (r == 0) break;
       }
     }
     // Chords not yet seen lie in rings beyond r: at least r cells away.
     if (best < std::numeric_limits<double>::max() && std::sqrt(best) <= r * cell_) break;
   }
-  return best_h;
+  return {best, best_h};
+}
+
+// The chainage of the nearest point of the sampled plan (chords every sample_step_) to q.
+double LandXmlAxis::coarse_foot(const Eigen::Vector2d& q) const noexcept {
+  const Eigen::Vector2d g = (q - grid_origin_) / cell_;
+  const int cx = static_cast<int>(std::floor(g.x())), cy = static_cast<int>(std::floor(g.y()));
+  if (cx >= 0 && cy >= 0 && cx < grid_w_ && cy < grid_h_) {
+    const std::size_t c = static_cast<std::size_t>(cy) * static_cast<std::size_t>(grid_w_) + static_cast<std::size_t>(cx);
+    if (cand_first_[c] < cand_first_[c + 1]) {
+      double best = std::numeric_limits<double>::max(), best_h = 0.0;
+      for (std::uint32_t i = cand_first_[c]; i < cand_first_[c + 1]; ++i) chord_distance(cand_items_[i], q, best, best_h);
+      return best_h;
+    }
+  }
+  return ring_nearest(q).second;
 }
 
 TunnelAxis::Local LandXmlAxis::local(const Eigen::Vector3d& p) const noexcept {
@@ -603,8 +698,8 @@ TunnelAxis::Local LandXmlAxis::local(const Eigen::Vector3d& p) const noexcept {
     const PlanPoint pp = plan(h);
     const Height z = height(h);
     const Eigen::Vector3d c(pp.p.x(), pp.p.y(), z.z);
-    const Eigen::Vector3d d1(std::cos(pp.theta), std::sin(pp.theta), z.dz);
-    const Eigen::Vector3d d2(-pp.kappa * std::sin(pp.theta), pp.kappa * std::cos(pp.theta), z.ddz);
+    const Eigen::Vector3d d1(pp.dir.x(), pp.dir.y(), z.dz);
+    const Eigen::Vector3d d2(-pp.kappa * pp.dir.y(), pp.kappa * pp.dir.x(), z.ddz);
     const Eigen::Vector3d w = p - c;
     const double f = w.dot(d1);
     const double df = -d1.squaredNorm() + w.dot(d2);

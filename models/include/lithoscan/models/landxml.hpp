@@ -41,14 +41,18 @@ struct PlanElement {
   double theta0 = 0.0;
   double kappa0 = 0.0, kappa1 = 0.0;
   int line = 0;                         // in the file, for messages
-  // Spirals: exact positions and headings every `knot_step` along the element (from the Fresnel
-  // integrals); evaluation integrates from the nearest knot below by Gauss-Legendre.
+  Eigen::Vector2d dir0 = Eigen::Vector2d::UnitX();    // (cos theta0, sin theta0)
+  Eigen::Vector2d center = Eigen::Vector2d::Zero();   // arcs
+  // Spirals: exact positions (from the Fresnel integrals) and unit tangents at knots every `knot_step`
+  // (at most 1 m, and less where the heading would change by more than 0.01 rad in half a step); between
+  // knots the heading's change phi is below 0.01 rad and int exp(i phi) is integrated from its series.
   double knot_step = 0.0;
-  std::vector<Eigen::Vector2d> knots;
+  std::vector<Eigen::Vector2d> knots, knot_dirs;
 };
 
 struct PlanPoint {
   Eigen::Vector2d p = Eigen::Vector2d::Zero();
+  Eigen::Vector2d dir = Eigen::Vector2d::UnitX();  // unit tangent (cos theta, sin theta)
   double theta = 0.0;
   double kappa = 0.0;
 };
@@ -91,6 +95,9 @@ class LandXmlAxis {
   void build_lookup();
   [[nodiscard]] std::size_t element_at(double h) const noexcept;
   [[nodiscard]] double coarse_foot(const Eigen::Vector2d& q) const noexcept;
+  // Nearest chord by a ring search over the cells the chords touch: squared distance and chainage.
+  [[nodiscard]] std::pair<double, double> ring_nearest(const Eigen::Vector2d& q) const noexcept;
+  void chord_distance(std::uint32_t k, const Eigen::Vector2d& q, double& best_d2, double& best_h) const noexcept;
 
   std::string file_;
   Options options_;
@@ -99,10 +106,14 @@ class LandXmlAxis {
   std::vector<PlanElement> elements_;
   std::vector<Pvi> pvis_;
   double max_kappa_ = 0.0, max_grade_ = 0.0;
-  // The plan sampled every sample_step_ (chords), bucketed in a uniform grid for the first guess of a foot.
+  // The plan sampled every sample_step_ (chords), bucketed in a uniform grid for the first guess of a foot:
+  // the chords each cell touches, and for the cells within kBand of the axis the chords that can be
+  // nearest to any point of the cell (from the cell centre's nearest distance d: those within d + 2 x the
+  // half diagonal), so that a point near the tunnel tests a handful of chords.
   double sample_step_ = 1.0;
   std::vector<Eigen::Vector2d> samples_;
   std::vector<std::uint32_t> cell_first_, cell_items_;  // CSR: chords touching each cell
+  std::vector<std::uint32_t> cand_first_, cand_items_;  // CSR: candidate chords of each cell (empty far away)
   Eigen::Vector2d grid_origin_ = Eigen::Vector2d::Zero();
   double cell_ = 4.0;
   int grid_w_ = 0, grid_h_ = 0;
