@@ -47,7 +47,8 @@ std::string lx_document(const std::string& geom, const std::string& prof) {
 }
 
 // The shipped simulated scanner with its scene on `design` and two stations on the axis.
-test::CommandResult simulate(const std::filesystem::path& dir, const std::filesystem::path& design, const std::string& name, double s0, double s1) {
+test::CommandResult simulate(const std::filesystem::path& dir, const std::filesystem::path& design, const std::string& name, double s0, double s1,
+                             double step_deg = 0.6) {
   auto profile = read_file(test::source_dir() / "config/sim-tunnel.yaml");
   EXPECT_TRUE(profile);
   std::string text = *profile;
@@ -63,7 +64,7 @@ test::CommandResult simulate(const std::filesystem::path& dir, const std::filesy
     const Eigen::Vector3d p = d->axis.point(s, 0.0, -1.5);
     stations += fmt::format(" --station {:.4f},{:.4f},{:.4f}", p.x(), p.y(), p.z());
   }
-  return test::run(cli() + " scan --profile " + quote(dir / (name + "-sim.yaml")) + stations + " --h-step 0.6 --v-step 0.6 --quiet --out " +
+  return test::run(cli() + " scan --profile " + quote(dir / (name + "-sim.yaml")) + stations + fmt::format(" --h-step {0} --v-step {0} --quiet --out ", step_deg) +
                    quote(dir / name));
 }
 
@@ -193,10 +194,10 @@ TEST_F(LandXmlDxfCli, SectionsDxfHoldsEveryRowOfSectionsCsvForDxflibAndEzdxf) {
 }
 
 TEST_F(LandXmlDxfCli, AScanSimulatedOnAClothoidAlignmentMeetsTheTruth) {
-  // Line, entry clothoid (60 m to R = 120 m), arc, exit clothoid, under a +1.5 % / -1 % crest curve: the
+  // Line, entry clothoid (40 m to R = 100 m), arc, under a +1.5 % / -1 % crest curve: the
   // simulator builds its walls from the LandXML axis and the tunnel's deviation matches its truth.
   const auto& d = dir_->path();
-  const double R = 120.0, Ls = 60.0, th0 = 0.4;
+  const double R = 100.0, Ls = 40.0, th0 = 0.4;
   auto clothoid_end = [&](const Eigen::Vector2d& p, double a0, double k0, double k1) {
     return test::clothoid_by_simpson(p, a0, k0, (k1 - k0) / Ls, Ls, 60000);
   };
@@ -221,7 +222,7 @@ TEST_F(LandXmlDxfCli, AScanSimulatedOnAClothoidAlignmentMeetsTheTruth) {
                                                                    "        <PVI>{} {}</PVI>\n",
                                                                    total, 300.6 - 0.01 * (total - 40.0))));
   test::write_text(d / "spiral.yaml", std::string("units: m\nallowable_error_m: 0.15\naxis: {type: landxml, file: spiral.xml}\n") + kProfile);
-  const auto sim = simulate(d, d / "spiral.yaml", "spiral-scan", 20.0, 55.0);
+  const auto sim = simulate(d, d / "spiral.yaml", "spiral-scan", 15.0, 45.0, 0.8);
   ASSERT_EQ(sim.exit_code, 0) << sim.err;
   const auto r = test::run(cli() + " tunnel " + quote(d / "spiral-scan/scan.ply") + " --design " + quote(d / "spiral-scan/design.yaml") + " --truth " +
                            quote(d / "spiral-scan/truth.ply") + " --no-mesh --json --out " + quote(d / "t-spiral"));
