@@ -86,8 +86,15 @@ class LandXmlDxfCli : public ::testing::Test {
     test::write_text(d / "yaml.yaml", std::string("units: m\nallowable_error_m: 0.15\n") +
                                           "axis: {type: curved, start: [100, 200, 50], heading_deg: 30, radius_m: 150, length_m: 40}\n" + kProfile);
     test::write_text(d / "landxml.yaml", std::string("units: m\nallowable_error_m: 0.15\naxis: {type: landxml, file: arc.xml, alignment: Tunnel}\n") + kProfile);
-    const auto r0 = simulate(d, d / "yaml.yaml", "scan", 8.0, 32.0);
-    ASSERT_EQ(r0.exit_code, 0) << r0.err;
+  }
+  // The scan of the arc, simulated once per process by the tests that need it (ctest runs each test alone).
+  static std::filesystem::path arc_scan() {
+    const auto cloud = dir_->path() / "scan/scan.ply";
+    if (!std::filesystem::exists(cloud)) {
+      const auto r = simulate(dir_->path(), dir_->path() / "yaml.yaml", "scan", 8.0, 32.0);
+      EXPECT_EQ(r.exit_code, 0) << r.err;
+    }
+    return cloud;
   }
   static void TearDownTestSuite() {
     delete dir_;
@@ -108,9 +115,9 @@ std::vector<std::vector<std::string>> csv_rows(const std::filesystem::path& file
 
 TEST_F(LandXmlDxfCli, TheSameAxisAsYamlAndAsLandXmlGivesTheSameSectionsCsv) {
   const auto& d = dir_->path();
-  const auto a = tunnel(d / "scan/scan.ply", d / "yaml.yaml", d / "t-yaml");
+  const auto a = tunnel(arc_scan(), d / "yaml.yaml", d / "t-yaml");
   ASSERT_EQ(a.exit_code, 0) << a.err;
-  const auto b = tunnel(d / "scan/scan.ply", d / "landxml.yaml", d / "t-landxml");
+  const auto b = tunnel(arc_scan(), d / "landxml.yaml", d / "t-landxml");
   ASSERT_EQ(b.exit_code, 0) << b.err;
   auto ca = read_file(d / "t-yaml/sections.csv");
   auto cb = read_file(d / "t-landxml/sections.csv");
@@ -129,7 +136,7 @@ TEST_F(LandXmlDxfCli, TheSameAxisAsYamlAndAsLandXmlGivesTheSameSectionsCsv) {
 TEST_F(LandXmlDxfCli, SectionsDxfHoldsEveryRowOfSectionsCsvForDxflibAndEzdxf) {
   const auto& d = dir_->path();
   const auto dxf = d / "sections.dxf";
-  const auto r = tunnel(d / "scan/scan.ply", d / "landxml.yaml", d / "t-dxf", "--sections-dxf " + quote(dxf));
+  const auto r = tunnel(arc_scan(), d / "landxml.yaml", d / "t-dxf", "--sections-dxf " + quote(dxf));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   ASSERT_TRUE(std::filesystem::exists(dxf));
   const auto rows = csv_rows(d / "t-dxf/sections.csv");
@@ -240,7 +247,7 @@ TEST_F(LandXmlDxfCli, BadLandXmlAndDxfOptionsExitTwoNamingTheFileAndTheElement) 
   auto refused = [&](const std::string& design_text, const std::string& xml, const std::vector<std::string>& expect, const std::string& extra = "") {
     test::write_text(d / "bad.xml", xml);
     test::write_text(d / "bad.yaml", design_text);
-    const auto r = tunnel(d / "scan/scan.ply", d / "bad.yaml", d / "t-bad", extra);
+    const auto r = tunnel(d / "unread.ply", d / "bad.yaml", d / "t-bad", extra);  // refused before the cloud is read
     EXPECT_EQ(r.exit_code, 2) << r.err;
     for (const auto& e : expect) EXPECT_NE(r.err.find(e), std::string::npos) << r.err;
     EXPECT_FALSE(std::filesystem::exists(d / "t-bad/sections.csv"));
