@@ -177,17 +177,17 @@ TEST_F(LandXmlDxfCli, SectionsDxfHoldsEveryRowOfSectionsCsvForDxflibAndEzdxf) {
       EXPECT_GT(vertices[k], 50u) << "row " << k;
     }
   }
-  // Labels: two a row, with the row's numbers as sections.csv prints them.
+  // Labels: three a row, with the row's numbers as sections.csv prints them.
   std::vector<std::string> labels;
   for (const auto& t : back->texts) {
     if (t.layer == "SECTION_LABELS") labels.push_back(t.text);
   }
-  ASSERT_EQ(labels.size(), 2 * rows.size());
+  ASSERT_EQ(labels.size(), 3 * rows.size());
   for (std::size_t k = 0; k < rows.size(); ++k) {
     const auto& f = rows[k];
-    EXPECT_EQ(labels[2 * k], fmt::format("CH {} - {}", f[0], f[1]));
-    EXPECT_EQ(labels[2 * k + 1], fmt::format("POINTS {}  COVERAGE {} %  MAX OVER {}  MAX UNDER {}  MEAN {}  AREA OVER {}  UNDER {} M2", f[2], f[3], f[4],
-                                             f[5], f[6], f[7], f[8]));
+    EXPECT_EQ(labels[3 * k], fmt::format("CH {} - {}", f[0], f[1]));
+    EXPECT_EQ(labels[3 * k + 1], fmt::format("POINTS {}  COVERAGE {} %  MEAN {}", f[2], f[3], f[6]));
+    EXPECT_EQ(labels[3 * k + 2], fmt::format("MAX OVER {}  UNDER {}  AREA OVER {}  UNDER {} M2", f[4], f[5], f[7], f[8]));
   }
   EXPECT_NE(r.out.find("sections.dxf"), std::string::npos) << r.out;
   if (!test::have_ezdxf()) GTEST_SKIP() << "python3-ezdxf is not installed: dxflib's reader only";

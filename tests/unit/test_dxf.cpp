@@ -210,13 +210,13 @@ TEST(SectionsDxf, TheSectionsShowTheDesignTheKnownFieldTheStationsAndTheRowsOfSe
     EXPECT_NEAR((Eigen::Vector2d(l.x1, l.y1) - o).norm(), R, 1e-9);
   }
   // Labels: the rows of sections.csv, formatted as in the file.
-  ASSERT_EQ(labels.size(), 2 * rows->size());
+  ASSERT_EQ(labels.size(), 3 * rows->size());
   std::size_t row = 0;
   for (const auto& f : test::sections_csv_fields(dir.path() / "sections.csv")) {
     ASSERT_EQ(f.size(), 11u);
-    EXPECT_EQ(labels[2 * row]->text, fmt::format("CH {} - {}", f[0], f[1]));
-    const std::string& l2 = labels[2 * row + 1]->text;
-    EXPECT_EQ(l2, fmt::format("POINTS {}  COVERAGE {} %  MAX OVER {}  MAX UNDER {}  MEAN {}  AREA OVER {}  UNDER {} M2", f[2], f[3], f[4], f[5], f[6], f[7], f[8]));
+    EXPECT_EQ(labels[3 * row]->text, fmt::format("CH {} - {}", f[0], f[1]));
+    EXPECT_EQ(labels[3 * row + 1]->text, fmt::format("POINTS {}  COVERAGE {} %  MEAN {}", f[2], f[3], f[6]));
+    EXPECT_EQ(labels[3 * row + 2]->text, fmt::format("MAX OVER {}  UNDER {}  AREA OVER {}  UNDER {} M2", f[4], f[5], f[7], f[8]));
     ++row;
   }
   EXPECT_EQ(row, rows->size());

@@ -2,6 +2,7 @@
 #include "lithoscan/processing/tunnel/sections_dxf.hpp"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdlib>
 #include <limits>
@@ -51,10 +52,11 @@ DxfPolyline sdxf_design_polyline(const TunnelDesign& design, const Eigen::Vector
 
 }  // namespace
 
-std::pair<std::string, std::string> section_label(const SectionRow& r) {
+std::array<std::string, 3> section_label(const SectionRow& r) {
   return {fmt::format("CH {:.3f} - {:.3f}", r.chainage_start_m, r.chainage_end_m),
-          fmt::format("POINTS {}  COVERAGE {:.1f} %  MAX OVER {:.4f}  MAX UNDER {:.4f}  MEAN {:.4f}  AREA OVER {:.4f}  UNDER {:.4f} M2", r.points,
-                      r.coverage_pct, r.max_overbreak_m, r.max_underbreak_m, r.mean_deviation_m, r.overbreak_area_m2, r.underbreak_area_m2)};
+          fmt::format("POINTS {}  COVERAGE {:.1f} %  MEAN {:.4f}", r.points, r.coverage_pct, r.mean_deviation_m),
+          fmt::format("MAX OVER {:.4f}  UNDER {:.4f}  AREA OVER {:.4f}  UNDER {:.4f} M2", r.max_overbreak_m, r.max_underbreak_m, r.overbreak_area_m2,
+                      r.underbreak_area_m2)};
 }
 
 DxfDrawing draw_sections(const TunnelDesign& design, std::span<const SectionRow> rows, double step_m, std::span<const LocatedPoint> points,
@@ -83,19 +85,20 @@ DxfDrawing draw_sections(const TunnelDesign& design, std::span<const SectionRow>
   const double th = o.text_height_m > 0 ? o.text_height_m : 0.15;
   const double wx = curve.max_x() - curve.min_x(), wy = curve.max_y() - curve.min_y();
   const double pad = std::max(1.0, 0.2 * std::max(wx, wy));
-  const double cell_w = wx + 2 * pad, cell_h = wy + 2 * pad + 4 * th;
+  const double cell_w = wx + 2 * pad, cell_h = wy + 2 * pad + 6 * th;
   const int cols = std::max(1, o.columns);
   const auto gap_bins = static_cast<long>(std::floor(o.max_gap_m / bin + 1e-9));
   for (std::size_t k = 0; k < steps; ++k) {
     const auto col = static_cast<double>(k % static_cast<std::size_t>(cols)), row = static_cast<double>(k / static_cast<std::size_t>(cols));
     const Eigen::Vector2d corner(col * cell_w, -row * cell_h);
-    const Eigen::Vector2d origin = corner + Eigen::Vector2d(pad - curve.min_x(), 4 * th + pad - curve.min_y());
+    const Eigen::Vector2d origin = corner + Eigen::Vector2d(pad - curve.min_x(), 6 * th + pad - curve.min_y());
     dr.polylines.push_back(sdxf_design_polyline(design, origin));
     dr.lines.push_back({kDxfLayerAxis, origin - Eigen::Vector2d(0.3, 0), origin + Eigen::Vector2d(0.3, 0)});
     dr.lines.push_back({kDxfLayerAxis, origin - Eigen::Vector2d(0, 0.3), origin + Eigen::Vector2d(0, 0.3)});
-    const auto [l1, l2] = section_label(rows[k]);
-    dr.texts.push_back({kDxfLayerLabels, corner + Eigen::Vector2d(pad, 2.5 * th), 1.2 * th, l1, DxfText::Align::left});
-    dr.texts.push_back({kDxfLayerLabels, corner + Eigen::Vector2d(pad, 0.8 * th), th, l2, DxfText::Align::left});
+    const auto label = section_label(rows[k]);
+    dr.texts.push_back({kDxfLayerLabels, corner + Eigen::Vector2d(pad, 4.4 * th), 1.2 * th, label[0], DxfText::Align::left});
+    dr.texts.push_back({kDxfLayerLabels, corner + Eigen::Vector2d(pad, 2.6 * th), th, label[1], DxfText::Align::left});
+    dr.texts.push_back({kDxfLayerLabels, corner + Eigen::Vector2d(pad, 1.0 * th), th, label[2], DxfText::Align::left});
     // As-built polylines.
     DxfPolyline pl;
     pl.layer = kDxfLayerAsBuilt;

@@ -12,6 +12,7 @@
 // The writer (libdxflib) is formats/dxf.hpp; this file only draws.
 #pragma once
 
+#include <array>
 #include <filesystem>
 #include <span>
 #include <string>
@@ -50,8 +51,8 @@ inline constexpr const char* kDxfLayerAxis = "AXIS";
 formats::DxfDrawing draw_sections(const TunnelDesign& design, std::span<const SectionRow> rows, double step_m,
                                   std::span<const LocatedPoint> points, const SectionsDxfOptions& options, SectionsDxfSummary* summary = nullptr);
 
-// The two lines of a section's label (also what the tests compare with sections.csv).
-std::pair<std::string, std::string> section_label(const SectionRow& row);
+// The three lines of a section's label (also what the tests compare with sections.csv).
+std::array<std::string, 3> section_label(const SectionRow& row);
 
 // sections.csv as written by write_sections_csv (errors name the file and line).
 Result<std::vector<SectionRow>> read_sections_csv(const std::filesystem::path& file);
