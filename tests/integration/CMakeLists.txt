@@ -42,6 +42,10 @@ add_dependencies(reconstruct_cli_tests lithoscan)
 lithoscan_test(laser_scan_integration_tests LABEL integration TIMEOUT 600
   SOURCES test_laser_scan.cpp
   DEPS lithoscan::acquisition lithoscan::backends nlohmann_json::nlohmann_json)
+lithoscan_test(landxml_dxf_cli_integration_tests LABEL integration TIMEOUT 600
+  SOURCES test_landxml_dxf_cli.cpp
+  DEPS lithoscan::models lithoscan::formats PkgConfig::DXFLIB nlohmann_json::nlohmann_json)
+add_dependencies(landxml_dxf_cli_integration_tests lithoscan)
 lithoscan_test(tunnel_cli_integration_tests LABEL integration TIMEOUT 900
   SOURCES test_tunnel_cli.cpp
   DEPS lithoscan::models lithoscan::formats nlohmann_json::nlohmann_json)
@@ -79,7 +83,3 @@ lithoscan_test(tile_scan_daemon_tests LABEL integration TIMEOUT 300
   DEPS lithoscan::daemon lithoscan::formats PkgConfig::HTTPLIB yaml-cpp nlohmann_json::nlohmann_json)
 target_compile_definitions(tile_scan_daemon_tests PRIVATE LITHOSCAND="$<TARGET_FILE:lithoscand>")
 add_dependencies(tile_scan_daemon_tests lithoscand lithoscan)
-lithoscan_test(landxml_dxf_cli_integration_tests LABEL integration TIMEOUT 600
-  SOURCES test_landxml_dxf_cli.cpp
-  DEPS lithoscan::models lithoscan::formats PkgConfig::DXFLIB nlohmann_json::nlohmann_json)
-add_dependencies(landxml_dxf_cli_integration_tests lithoscan)

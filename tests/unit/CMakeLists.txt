@@ -5,12 +5,18 @@ lithoscan_test(core_unit_tests LABEL unit
 lithoscan_test(models_unit_tests LABEL unit
   SOURCES test_tunnel_design.cpp test_pore_model.cpp
   DEPS lithoscan::models)
+lithoscan_test(landxml_unit_tests LABEL unit
+  SOURCES test_landxml.cpp
+  DEPS lithoscan::models)
 lithoscan_test(hal_unit_tests LABEL unit
   SOURCES test_property.cpp test_device.cpp test_optics.cpp
   DEPS lithoscan::hal)
 lithoscan_test(formats_unit_tests LABEL unit
   SOURCES test_ome_tiff.cpp test_ply.cpp test_point_cloud_io.cpp test_las.cpp test_laz.cpp test_e57.cpp test_cloud_mutations.cpp test_ome_zarr.cpp
   DEPS lithoscan::formats TIFF::TIFF)
+lithoscan_test(dxf_unit_tests LABEL unit
+  SOURCES test_dxf.cpp
+  DEPS lithoscan::processing_tunnel lithoscan::formats lithoscan::models PkgConfig::DXFLIB nlohmann_json::nlohmann_json)
 lithoscan_test(acquisition_unit_tests LABEL unit
   SOURCES test_plan.cpp test_validation.cpp test_phantom.cpp test_plan_output.cpp
   DEPS lithoscan::acquisition lithoscan::backends lithoscan::sim_confocal)
@@ -54,9 +60,3 @@ lithoscan_test(tile_plan_unit_tests LABEL unit
 lithoscan_test(decimate_unit_tests LABEL unit
   SOURCES test_decimate.cpp
   DEPS lithoscan::processing_mesh)
-lithoscan_test(landxml_unit_tests LABEL unit
-  SOURCES test_landxml.cpp
-  DEPS lithoscan::models)
-lithoscan_test(dxf_unit_tests LABEL unit
-  SOURCES test_dxf.cpp
-  DEPS lithoscan::processing_tunnel lithoscan::formats lithoscan::models PkgConfig::DXFLIB nlohmann_json::nlohmann_json)
