@@ -64,7 +64,7 @@ Result<void> write_dxf(const std::filesystem::path& file, const DxfDrawing& draw
     }
     dw->tableEnd();
     dw->tableStyle(1);
-    dxf.writeStyle(*dw, DL_StyleData("standard", 0, 0.0, 1.0, 0.0, 0, 2.5, "txt", ""));
+    dxf.writeStyle(*dw, DL_StyleData("Standard", 0, 0.0, 1.0, 0.0, 0, 2.5, "txt", ""));
     dw->tableEnd();
     dxf.writeView(*dw);
     dxf.writeUcs(*dw);
@@ -97,7 +97,7 @@ Result<void> write_dxf(const std::filesystem::path& file, const DxfDrawing& draw
     }
     for (const auto& t : drawing.texts) {
       const int h = t.align == DxfText::Align::left ? 0 : t.align == DxfText::Align::centre ? 1 : 2;
-      dxf.writeText(*dw, DL_TextData(t.at.x(), t.at.y(), 0.0, t.at.x(), t.at.y(), 0.0, t.height, 1.0, 0, h, 0, t.text, "standard", 0.0),
+      dxf.writeText(*dw, DL_TextData(t.at.x(), t.at.y(), 0.0, t.at.x(), t.at.y(), 0.0, t.height, 1.0, 0, h, 0, t.text, "Standard", 0.0),
                     attributes(t.layer));
     }
     dw->sectionEnd();
