@@ -391,3 +391,20 @@ TEST(LandXml, MissingAndMalformedFilesAreRefusedByName) {
   ASSERT_FALSE(two);
   EXPECT_NE(two.error().message.find("holds 2 alignments ('a', 'b')"), std::string::npos) << two.error().message;
 }
+
+TEST(LandXml, TheShippedExampleDesignLoadsWithItsStationsAndTangentChain) {
+  auto d = load_tunnel_design(test::source_dir() / "config/designs/example-landxml.yaml");
+  ASSERT_TRUE(d) << d.error().message;
+  const auto* ax = d->axis.landxml_alignment();
+  ASSERT_NE(ax, nullptr);
+  EXPECT_DOUBLE_EQ(d->chainage_offset_m, 1000.0);
+  EXPECT_NEAR(d->length(), 80.0, 1e-9);
+  ASSERT_EQ(ax->elements().size(), 3u);
+  EXPECT_LT(d->axis.frame(0.0).origin.norm(), 1e-9);  // the origin is subtracted
+  EXPECT_NEAR(ax->plan(0.0).theta, kPi / 3.0, 1e-6);
+  EXPECT_NEAR(ax->plan(60.0).theta, kPi / 3.0 + 40.0 / 300.0, 1e-6);  // the clothoid turns L / 2R
+  EXPECT_NEAR(ax->plan(70.0).kappa, 1.0 / 150.0, 1e-8);  // the radius of 4-decimal points
+  // The arc's stated End (northing 1071.7357, easting 2034.7817, 4 decimals) is where the chain ends.
+  EXPECT_LT((ax->plan(80.0).p - Eigen::Vector2d(34.7817, 71.7357)).norm(), 2e-4);
+  EXPECT_NEAR(d->axis.frame(40.0).origin.z(), 0.48 - 0.5 * 0.02 * 15.0 * 15.0 / 30.0, 1e-9);  // the PVI less the middle ordinate
+}
