@@ -11,6 +11,7 @@
 #include "lithoscan/models/tunnel_design.hpp"
 #include "lithoscan/processing/runner/step_options.hpp"
 #include "lithoscan/processing/tunnel/tiler.hpp"
+#include "lithoscan/processing/tunnel/sections_dxf.hpp"
 #include "lithoscan/processing/tunnel/tunnel.hpp"
 
 namespace lithoscan::cli {
@@ -26,6 +27,7 @@ struct TunnelOptions {
   std::string max_memory;  // long tunnels by chainage tiles (tiler.hpp)
   double tile_length = 0.0;
   bool keep_tiles = false;
+  std::string sections_dxf;      // cross sections as DXF (processing/tunnel/sections_dxf.hpp)
   std::string format = "ply";  // of the per-point output: ply, or las as well (deviation as extra bytes)
   processing::TunnelOptions step;  // the tunnel step's parameters (the same keys as in a plan), --design among them
   bool quiet = false, json = false;
@@ -44,6 +46,12 @@ int run_tunnel(const TunnelOptions& o) {
   }
   if (o.format != "ply" && o.format != "las") {
     return report(Error{Errc::invalid_argument, fmt::format("--format {}: expected ply or las", o.format)});
+  }
+  if (!o.sections_dxf.empty()) {
+    const auto parent = std::filesystem::absolute(o.sections_dxf, ec).parent_path();
+    if (!std::filesystem::is_directory(parent, ec)) {
+      return report(Error{Errc::invalid_argument, fmt::format("--sections-dxf {}: the folder {} does not exist", o.sections_dxf, parent.string())});
+    }
   }
   auto design = load_tunnel_design(o.step.design);
   if (!design) return report(design.error());
@@ -69,6 +77,12 @@ int run_tunnel(const TunnelOptions& o) {
     });
     if (!outputs) return report(outputs.error());
     bar.finish();
+    if (!o.sections_dxf.empty()) {
+      // (reads DIR/deviation.ply whole: for the longest tunnels, write the DXF on a machine with the memory)
+      auto dxf = tun::write_sections_dxf(o.sections_dxf, *design, params->section_step_m, o.out);
+      if (!dxf) return report(dxf.error());
+      outputs->files.push_back(o.sections_dxf);
+    }
     return print_tunnel_summary(*outputs, o.json, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   }
   auto loaded = formats::read_point_cloud(o.cloud);
@@ -98,6 +112,8 @@ int run_tunnel(const TunnelOptions& o) {
   }
   if (auto r = tun::check_on_design(*design, *params, loaded->cloud.points); !r) return report(r.error());
   const auto t0 = std::chrono::steady_clock::now();
+  std::optional<TunnelDesign> dxf_design;
+  if (!o.sections_dxf.empty()) dxf_design = *design;
   tun::TunnelConsumer consumer(std::move(*design), *params);
   // Feed the cloud in chunks, as sectors.
   const auto& cloud = loaded->cloud;
@@ -127,6 +143,11 @@ int run_tunnel(const TunnelOptions& o) {
     const auto las_file = std::filesystem::path(o.out) / "deviation.las";
     if (auto w = formats::write_las(las_file, dev->vertices, lo); !w) return report(w.error());
     outputs->files.push_back(las_file);
+  }
+  if (dxf_design) {
+    auto dxf = tun::write_sections_dxf(o.sections_dxf, *dxf_design, params->section_step_m, o.out);
+    if (!dxf) return report(dxf.error());
+    outputs->files.push_back(o.sections_dxf);
   }
   bar.finish();
   return print_tunnel_summary(*outputs, o.json, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
@@ -173,6 +194,7 @@ const RegisterCommand registered_tunnel([](CLI::App& app, int& exit_code) {
   cmd->add_option("--max-memory", o->max_memory, "Process by chainage tiles within this much memory (2G, 512M): any length of tunnel");
   cmd->add_option("--tile-length", o->tile_length, "Tiles of this owned chainage length (m) instead of a length from --max-memory");
   cmd->add_flag("--keep-tiles", o->keep_tiles, "Keep the tiles' spill files (DIR/.tiles)");
+  cmd->add_option("--sections-dxf", o->sections_dxf, "Also write the cross sections per chainage step as DXF (design, as-built, deviations, labels)");
   cmd->add_flag("--quiet", o->quiet, "No progress output");
   cmd->add_flag("--json", o->json, "Print report.json to stdout");
   cmd->callback([o, &exit_code] {

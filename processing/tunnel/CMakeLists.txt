@@ -6,3 +6,5 @@ lithoscan_module(processing_tunnel
           src/tiler.cpp src/tiler_input.cpp
   PUBLIC_DEPS lithoscan::processing lithoscan::core lithoscan::models
   PRIVATE_DEPS lithoscan::processing_mesh lithoscan::formats)
+# Cross sections as DXF (--sections-dxf; the DXF writer, libdxflib, is in formats/src/dxf.cpp).
+target_sources(lithoscan_processing_tunnel PRIVATE src/sections_dxf.cpp)

@@ -42,6 +42,10 @@ add_dependencies(reconstruct_cli_tests lithoscan)
 lithoscan_test(laser_scan_integration_tests LABEL integration TIMEOUT 600
   SOURCES test_laser_scan.cpp
   DEPS lithoscan::acquisition lithoscan::backends nlohmann_json::nlohmann_json)
+lithoscan_test(landxml_dxf_cli_integration_tests LABEL integration TIMEOUT 600
+  SOURCES test_landxml_dxf_cli.cpp
+  DEPS lithoscan::models lithoscan::formats PkgConfig::DXFLIB nlohmann_json::nlohmann_json)
+add_dependencies(landxml_dxf_cli_integration_tests lithoscan)
 lithoscan_test(tunnel_cli_integration_tests LABEL integration TIMEOUT 900
   SOURCES test_tunnel_cli.cpp
   DEPS lithoscan::models lithoscan::formats nlohmann_json::nlohmann_json)

@@ -139,7 +139,7 @@ nlohmann::json report_json(const ReportInputs& in) {
                       {"length_m", design.length()},
                       {"allowable_error_m", design.allowable_error_m},
                       {"chainage_at_start_m", design.chainage_offset_m},
-                      {"axis", design.axis.type() == TunnelAxis::Type::straight ? "straight" : "curved"},
+                      {"axis", design.axis.type_name()},
                       {"profile", design.profile.type() == TunnelProfile::Type::circular    ? "circular"
                                   : design.profile.type() == TunnelProfile::Type::horseshoe ? "horseshoe"
                                                                                              : "polyline"},
