@@ -3,6 +3,7 @@ add_executable(lithoscan src/main.cpp src/common.cpp src/cmd_devices.cpp src/cmd
   src/client.cpp src/cmd_submit.cpp src/cmd_runs.cpp src/cmd_watch.cpp src/cmd_control.cpp src/cmd_fetch.cpp
   src/cmd_reconstruct.cpp src/cmd_scan.cpp src/cmd_tunnel.cpp src/cmd_traces.cpp src/cmd_sets.cpp src/surface_input.cpp src/cmd_process.cpp src/run_processing.cpp
   src/cmd_stitch.cpp)
+target_sources(lithoscan PRIVATE src/cmd_thickness.cpp)
 target_link_libraries(lithoscan PRIVATE lithoscan::acquisition lithoscan::backends lithoscan::daemon lithoscan::processing_steps lithoscan::models lithoscan::processing_stitch
   CLI11::CLI11 PkgConfig::HTTPLIB)
 lithoscan_target_warnings(lithoscan)

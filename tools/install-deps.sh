@@ -12,6 +12,7 @@ libaravis-dev aravis-tools libmodbus-dev libv4l-dev libusb-1.0-0-dev
 libgtest-dev libgmock-dev libbenchmark-dev iproute2 procps curl
 python3-tifffile python3-jsonschema python3-numpy python3-yaml python3-setuptools python3-venv
 libsystemd-dev libpugixml-dev libblosc-dev libzstd-dev python3-zarr python3-numcodecs libfftw3-dev
+libproj-dev proj-data
 chromium libjs-three"
 
 # The console's browser tests: node and npm (Debian's, unless a node with npm is already installed).

@@ -87,11 +87,15 @@ int inspect_cloud(const InspectOptions& o) {
       fmt::print("  {} '{}' {} '{}', {} bytes\n", v.extended ? "EVLR" : "VLR", v.user_id, v.record_id, v.description, v.data.size());
     }
     for (const auto& x : r->extra_bytes()) fmt::print("  extra bytes '{}': data type {}, {} bytes, '{}'\n", x.name, x.data_type, x.size(), x.description);
+    if (const auto wkt = formats::las_crs_wkt(r->vlrs()); !wkt.empty()) {
+      fmt::print("  CRS (OGC WKT, header WKT bit {}): {}\n", (h.global_encoding & 16) != 0 ? "set" : "NOT set", wkt);
+    }
   } else if (e == ".e57") {
     auto r = formats::E57Reader::open(o.file);
     if (!r) return report(r.error());
     fmt::print("{}: E57 {}.{} ('{}'), {} scans, {} images\n", o.file, r->version_major(), r->version_minor(), r->library_version(), r->scans().size(),
                r->images());
+    if (!r->coordinate_metadata().empty()) fmt::print("  coordinate metadata (CRS): {}\n", r->coordinate_metadata());
     for (std::size_t i = 0; i < r->scans().size(); ++i) {
       const auto& s = r->scans()[i];
       std::vector<std::string> fields;

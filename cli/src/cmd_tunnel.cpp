@@ -5,11 +5,14 @@
 #include <fmt/format.h>
 
 #include "common.hpp"
+#include "lithoscan/core/files.hpp"
+#include "lithoscan/formats/e57.hpp"
 #include "lithoscan/formats/las.hpp"
 #include "lithoscan/formats/ply.hpp"
 #include "lithoscan/formats/point_cloud_io.hpp"
 #include "lithoscan/models/tunnel_design.hpp"
 #include "lithoscan/processing/runner/step_options.hpp"
+#include "lithoscan/processing/tunnel/georef.hpp"
 #include "lithoscan/processing/tunnel/tunnel.hpp"
 
 namespace lithoscan::cli {
@@ -19,7 +22,8 @@ namespace tun = lithoscan::processing::tunnel;
 
 struct TunnelOptions {
   std::string cloud, out, truth;
-  std::string format = "ply";  // of the per-point output: ply, or las as well (deviation as extra bytes)
+  std::string format = "ply";  // of the per-point output: ply, or las / e57 / all as well (deviation as extra bytes in LAS)
+  std::string control, control_model = "rigid", crs;  // georeferencing (docs/processing-tunnel.md)
   processing::TunnelOptions step;  // the tunnel step's parameters (the same keys as in a plan), --design among them
   bool quiet = false, json = false;
 };
@@ -35,11 +39,25 @@ int run_tunnel(const TunnelOptions& o) {
   if (!o.truth.empty() && !std::filesystem::exists(o.truth, ec)) {
     return report(Error{Errc::not_found, fmt::format("--truth {}: no such file", o.truth)});
   }
-  if (o.format != "ply" && o.format != "las") {
-    return report(Error{Errc::invalid_argument, fmt::format("--format {}: expected ply or las", o.format)});
+  if (o.format != "ply" && o.format != "las" && o.format != "e57" && o.format != "all") {
+    return report(Error{Errc::invalid_argument, fmt::format("--format {}: expected ply, las, e57 or all", o.format)});
   }
   auto design = load_tunnel_design(o.step.design);
   if (!design) return report(design.error());
+  // Georeferencing: the CRS (--crs, else the design's crs:) and the control points' transform.
+  std::string crs_wkt;
+  const std::string crs_spec = o.crs.empty() ? design->crs : o.crs;
+  if (!crs_spec.empty()) {
+    auto wkt = tun::resolve_crs(crs_spec);
+    if (!wkt) return report(Error{wkt.error().code, o.crs.empty() ? fmt::format("{}: crs: {}", o.step.design, wkt.error().message) : wkt.error().message});
+    crs_wkt = *wkt;
+  }
+  std::optional<tun::Georeference> georef;
+  if (!o.control.empty()) {
+    auto g = tun::georeference_from_file(o.control, o.control_model);
+    if (!g) return report(g.error());
+    georef = std::move(*g);
+  }
   auto loaded = formats::read_point_cloud(o.cloud);
   if (!loaded) return report(loaded.error());
   if (loaded->cloud.empty()) {
@@ -50,6 +68,7 @@ int run_tunnel(const TunnelOptions& o) {
   if (loaded->dropped_non_finite > 0 && !o.quiet && !o.json) {
     fmt::print(stderr, "lithoscan: {} of {} points with NaN or infinite coordinates dropped\n", loaded->dropped_non_finite, loaded->points_in_file);
   }
+  if (georef) georef->apply(loaded->cloud.points, params->workers);
   params->input = {{"file", o.cloud},
                    {"format", loaded->format},
                    {"points_in_file", loaded->points_in_file},
@@ -86,16 +105,34 @@ int run_tunnel(const TunnelOptions& o) {
   }
   auto outputs = consumer.finish(o.out, [&](const processing::StageProgress& p) { bar.update(cloud.size(), p.stage); });
   if (!outputs) return report(outputs.error());
-  if (o.format == "las") {
-    // deviation.ply as LAS 1.4: deviation, chainage_m and angle_deg as float extra bytes.
+  if (o.format != "ply") {
+    // deviation.ply as LAS 1.4 (deviation, chainage_m and angle_deg as float extra bytes) and/or E57,
+    // with the CRS.
     const auto ply_file = std::filesystem::path(o.out) / "deviation.ply";
     auto dev = formats::read_ply(ply_file);
     if (!dev) return report(dev.error());
-    formats::LasWriteOptions lo;
-    lo.comments = dev->comments;
-    const auto las_file = std::filesystem::path(o.out) / "deviation.las";
-    if (auto w = formats::write_las(las_file, dev->vertices, lo); !w) return report(w.error());
-    outputs->files.push_back(las_file);
+    if (o.format == "las" || o.format == "all") {
+      formats::LasWriteOptions lo;
+      lo.comments = dev->comments;
+      lo.crs_wkt = crs_wkt;
+      const auto las_file = std::filesystem::path(o.out) / "deviation.las";
+      if (auto w = formats::write_las(las_file, dev->vertices, lo); !w) return report(w.error());
+      outputs->files.push_back(las_file);
+    }
+    if (o.format == "e57" || o.format == "all") {
+      formats::E57WriteOptions eo;
+      eo.name = "deviation";
+      eo.coordinate_metadata = crs_wkt;
+      const auto e57_file = std::filesystem::path(o.out) / "deviation.e57";
+      if (auto w = formats::write_e57(e57_file, dev->vertices, eo); !w) return report(w.error());
+      outputs->files.push_back(e57_file);
+    }
+  }
+  if (georef || !crs_wkt.empty()) {
+    // report.json with the georeference (transform, residuals per control point) and the CRS.
+    if (georef) outputs->report["georeference"] = georef->to_json();
+    outputs->report["crs"] = crs_wkt.empty() ? nlohmann::json(nullptr) : nlohmann::json{{"given", crs_spec}, {"wkt", crs_wkt}};
+    if (auto w = write_file_atomic(std::filesystem::path(o.out) / "report.json", outputs->report.dump(2) + "\n"); !w) return report(w.error());
   }
   bar.finish();
   const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -116,6 +153,10 @@ int run_tunnel(const TunnelOptions& o) {
     fmt::print("  volumes: over-break {:.2f} m3, under-break {:.2f} m3\n", r["volumes_m3"]["overbreak"].get<double>(),
                r["volumes_m3"]["underbreak"].get<double>());
   }
+  if (georef) {
+    fmt::print("  georeference: {} transform from {} control points, residual RMS {:.4f} m, max {:.4f} m\n", o.control_model,
+               georef->points.size(), georef->rms_m, georef->max_m);
+  }
   if (r.contains("truth")) {
     const auto& t = r["truth"];
     fmt::print("  truth: clutter removed {:.2f} %, wall kept {:.2f} %, deviation error RMS {:.4f} m\n", t["clutter_recall_pct"].get<double>(),
@@ -134,8 +175,12 @@ const RegisterCommand registered_tunnel([](CLI::App& app, int& exit_code) {
   // The step's own parameters: the same as a plan's {tunnel: {...}} (processing/runner/step_options.hpp).
   o->step.add_to(*cmd);
   cmd->get_option("--design")->required();
-  cmd->add_option("--format", o->format, "Per-point output: ply (deviation.ply), or las (deviation.las too, the deviation as extra bytes)")
+  cmd->add_option("--format", o->format,
+                  "Per-point output: ply (deviation.ply), or las (deviation.las too, the deviation as extra bytes), e57 (deviation.e57), all")
       ->capture_default_str();
+  cmd->add_option("--control", o->control, "Control points CSV (id,scan_x,scan_y,scan_z,x,y,z): the scan into the design's (survey) frame");
+  cmd->add_option("--control-model", o->control_model, "Transform of the control points: rigid or similarity")->capture_default_str();
+  cmd->add_option("--crs", o->crs, "Coordinate reference system of the outputs: EPSG:n or WKT (default: the design's crs:)");
   cmd->add_flag("--quiet", o->quiet, "No progress output");
   cmd->add_flag("--json", o->json, "Print report.json to stdout");
   cmd->callback([o, &exit_code] { exit_code = run_tunnel(*o); });

@@ -194,6 +194,7 @@ Result<E57Reader> E57Reader::open(const std::filesystem::path& file) {
   const auto root = doc.child("e57Root");
   if (!root) return bad("the XML section has no e57Root element");
   r.library_ = text(root.child("e57LibraryVersion"));
+  r.coordinate_metadata_ = text(root.child("coordinateMetadata"));
   for (auto img : root.child("images2D").children("vectorChild")) {
     (void)img;
     ++r.images_;
@@ -712,6 +713,20 @@ Result<void> write_scan(PageSink& sink, const PointCloud& cloud, const E57WriteO
 
 }  // namespace
 
+// Text for a CDATA section: "]]>" cannot appear inside one, so it is split over two sections.
+static std::string e57_cdata_escape(const std::string& in) {
+  std::string out;
+  for (std::size_t i = 0; i < in.size(); ++i) {
+    if (in.compare(i, 3, "]]>") == 0) {
+      out += "]]]]><![CDATA[>";
+      i += 2;
+    } else {
+      out += in[i];
+    }
+  }
+  return out;
+}
+
 Result<void> write_e57(const std::filesystem::path& file, std::span<const E57ScanToWrite> scans) {
   if (scans.empty()) return fail(Errc::invalid_argument, "{}: an E57 file needs at least one scan", file.string());
   std::size_t total = 0;
@@ -736,9 +751,9 @@ Result<void> write_e57(const std::filesystem::path& file, std::span<const E57Sca
       "  <guid type=\"String\"><![CDATA[lithoscan-{:016x}]]></guid>\n"
       "  <versionMajor type=\"Integer\">1</versionMajor>\n  <versionMinor type=\"Integer\">0</versionMinor>\n"
       "  <e57LibraryVersion type=\"String\"><![CDATA[lithoscan]]></e57LibraryVersion>\n"
-      "  <coordinateMetadata type=\"String\"><![CDATA[]]></coordinateMetadata>\n"
+      "  <coordinateMetadata type=\"String\"><![CDATA[{}]]></coordinateMetadata>\n"
       "  <data3D type=\"Vector\" allowHeterogeneousChildren=\"1\">\n",
-      total);
+      total, e57_cdata_escape(scans.empty() ? std::string() : scans[0].options.coordinate_metadata));
   for (std::size_t i = 0; i < scans.size(); ++i) xml += scan_xml(*scans[i].cloud, scans[i].options, fields[i], i, starts[i]);
   xml += "  </data3D>\n  <images2D type=\"Vector\" allowHeterogeneousChildren=\"1\"/>\n</e57Root>\n";
   const std::uint64_t xml_start = cursor;

@@ -557,6 +557,19 @@ void append_to_cloud(const LasPoints& p, const LasHeader& h, const std::vector<L
   }
 }
 
+std::string las_wkt_of(const LasVlr& vlr) {
+  std::string text(vlr.data.begin(), vlr.data.end());
+  if (const auto nul = text.find('\0'); nul != std::string::npos) text.resize(nul);
+  return text;
+}
+
+std::string las_crs_wkt(const std::vector<LasVlr>& vlrs) {
+  for (const auto& v : vlrs) {
+    if (v.user_id == "LASF_Projection" && v.record_id == 2112) return las_wkt_of(v);
+  }
+  return {};
+}
+
 Result<LoadedCloud> read_las(const std::filesystem::path& file) {
   auto reader = LasReader::open(file);
   if (!reader) return fail(reader.error());
@@ -592,6 +605,7 @@ Result<LoadedCloud> read_las(const std::filesystem::path& file) {
   for (const auto& v : reader->vlrs()) {
     const std::string text(v.data.begin(), v.data.end());
     if (v.user_id == "lithoscan" && v.record_id == 2 && text.starts_with("unit: ")) c.unit = text.substr(6);
+    if (v.user_id == "LASF_Projection" && v.record_id == 2112) out.comments.push_back("crs: " + las_wkt_of(v));
   }
   out.points_in_file = c.size();
   // LAS coordinates are integers: always finite.
@@ -898,6 +912,13 @@ LasFile cloud_to_las(const PointCloud& cloud, const LasWriteOptions& options) {
     for (const auto& c : options.comments) text += c + "\n";
     if (text.size() > 60000) text.resize(60000);
     las.vlrs.push_back(LasVlr{"lithoscan", 1, "comments", std::vector<std::uint8_t>(text.begin(), text.end()), false});
+  }
+  if (!options.crs_wkt.empty()) {
+    // LAS 1.4 R15 2.5: the OGC Coordinate System WKT record (LASF_Projection, 2112), a null-terminated
+    // string; the header's WKT bit (global encoding bit 4) is set for point formats 6-10.
+    std::vector<std::uint8_t> wkt(options.crs_wkt.begin(), options.crs_wkt.end());
+    wkt.push_back(0);
+    las.vlrs.push_back(LasVlr{"LASF_Projection", 2112, "OGC coordinate system WKT", std::move(wkt), false});
   }
   if (cloud.unit != "m") {
     const std::string text = "unit: " + cloud.unit;

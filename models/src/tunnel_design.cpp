@@ -652,6 +652,11 @@ std::string TunnelDesign::to_yaml() const {
   if (!name.empty()) y += fmt::format("name: \"{}\"\n", name);
   y += fmt::format("units: {}\nallowable_error_m: {:.6f}\n", units, allowable_error_m);
   if (chainage_offset_m != 0.0) y += fmt::format("chainage_at_start_m: {:.6f}\n", chainage_offset_m);
+  if (!crs.empty()) {
+    std::string quoted;  // YAML single-quoted: ' doubled
+    for (char c : crs) quoted += c == '\'' ? std::string("''") : std::string(1, c == '\n' ? ' ' : c);
+    y += fmt::format("crs: '{}'\n", quoted);
+  }
   y += "axis:\n";
   if (axis.type() == TunnelAxis::Type::straight) {
     y += fmt::format("  type: straight\n  start: {}\n  end: {}\n  up: {}\n", vec3(axis.start), vec3(axis.end), vec3(axis.up));
@@ -732,7 +737,7 @@ Result<std::vector<Eigen::Vector2d>> read_profile_file(const std::filesystem::pa
 
 Result<TunnelDesign> parse_tunnel_design(const ConfigNode& node) {
   if (!node.is_map()) return fail(node.error(Errc::parse_error, "a tunnel design must be a map (units, allowable_error_m, axis, profile)"));
-  LITHOSCAN_TRY(node.check_keys({"name", "description", "units", "allowable_error_m", "chainage_at_start_m", "axis", "profile"}));
+  LITHOSCAN_TRY(node.check_keys({"name", "description", "units", "allowable_error_m", "chainage_at_start_m", "axis", "profile", "crs"}));
   TunnelDesign d;
   d.source = node.source();
   auto name = node.get_or<std::string>("name", "");
@@ -747,6 +752,10 @@ Result<TunnelDesign> parse_tunnel_design(const ConfigNode& node) {
   auto offset = node.get_or<double>("chainage_at_start_m", 0.0);
   if (!offset) return fail(offset.error());
   d.chainage_offset_m = *offset;
+  auto crs = node.get_or<std::string>("crs", "");
+  if (!crs) return fail(crs.error());
+  d.crs = *crs;
+  if (!d.crs.empty() && std::all_of(d.crs.begin(), d.crs.end(), [](char c) { return c >= '0' && c <= '9'; })) d.crs = "EPSG:" + d.crs;
 
   auto axis = node.child("axis");
   if (!axis) return fail(axis.error());

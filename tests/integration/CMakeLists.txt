@@ -46,6 +46,10 @@ lithoscan_test(tunnel_cli_integration_tests LABEL integration TIMEOUT 900
   SOURCES test_tunnel_cli.cpp
   DEPS lithoscan::models lithoscan::formats nlohmann_json::nlohmann_json)
 add_dependencies(tunnel_cli_integration_tests lithoscan)
+lithoscan_test(thickness_cli_integration_tests LABEL integration TIMEOUT 600
+  SOURCES test_thickness_cli.cpp
+  DEPS lithoscan::models lithoscan::formats nlohmann_json::nlohmann_json)
+add_dependencies(thickness_cli_integration_tests lithoscan)
 lithoscan_test(traces_integration_tests LABEL integration TIMEOUT 900
   SOURCES test_traces.cpp
   DEPS lithoscan::processing_traces lithoscan::sim_slope lithoscan::formats nlohmann_json::nlohmann_json)

@@ -30,6 +30,10 @@ lithoscan_test(laser_scanner_unit_tests LABEL unit
 lithoscan_test(tunnel_unit_tests LABEL unit
   SOURCES test_tunnel_delaunay.cpp test_tunnel_stages.cpp
   DEPS lithoscan::processing_tunnel lithoscan::processing_mesh lithoscan::formats PNG::PNG)
+# Issue 22: lining thickness (simulator and measurement), control-point transforms, CRS in LAS and E57.
+lithoscan_test(thickness_unit_tests LABEL unit
+  SOURCES test_thickness_georef.cpp
+  DEPS lithoscan::processing_tunnel lithoscan::sim_laser_scanner lithoscan::formats lithoscan::models)
 # Trace extraction's image stages (no CGAL) against references and OpenCV ximgproc; the slope scene.
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc ximgproc)
 lithoscan_test(traces_unit_tests LABEL unit

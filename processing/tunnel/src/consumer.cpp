@@ -430,6 +430,7 @@ Result<TruthInput> read_truth(const std::filesystem::path& file) {
   }
   t.label = std::move(label->second);
   t.true_deviation = std::move(dev->second);
+  if (auto th = sc.find("thickness"); th != sc.end()) t.thickness = std::move(th->second);
   for (const auto& c : loaded->comments) {
     if (c.rfind("labels:", 0) == 0) {
       std::istringstream in(c.substr(7));

@@ -196,7 +196,7 @@ std::uint64_t DeviationMap::covered() const noexcept {
   return static_cast<std::uint64_t>(std::count_if(count_.begin(), count_.end(), [](std::uint32_t c) { return c > 0; }));
 }
 
-Result<std::string> DeviationMap::render_png(const ColourRamp& ramp, const std::string& title) const {
+Result<std::string> DeviationMap::render_png(const ColourRamp& ramp, const std::string& title, const MapLegend& legend) const {
   // Mean per pixel; lone empty pixels take the mean of their measured neighbours.
   std::vector<float> mean(sum_.size(), std::numeric_limits<float>::quiet_NaN());
   for (std::size_t c = 0; c < sum_.size(); ++c) {
@@ -280,17 +280,17 @@ Result<std::string> DeviationMap::render_png(const ColourRamp& ramp, const std::
   auto tick = [&](double v) {
     const int y = by + static_cast<int>(std::lround((hi - v) / span * bh));
     cv.rect(bx + bw, y, bx + bw + 5, y + 1, ink);
-    cv.text(bx + bw + 8, y - 3, fmt::format("{:+.3f}", v), 1);
+    cv.text(bx + bw + 8, y - 3, legend.signed_labels ? fmt::format("{:+.3f}", v + legend.offset) : fmt::format("{:.3f}", v + legend.offset), 1);
   };
   tick(hi);
   tick(lo);
   if (lo < 0 && hi > 0) tick(0.0);
   if (hi > 0) tick(hi / 2);
   if (lo < 0) tick(lo / 2);
-  cv.text(bx - 6, by - 30, "DEVIATION", 1);
-  cv.text(bx - 6, by - 18, "(M)", 1);
-  cv.text(bx - 6, by + bh + 10, "+ OVER", 1);
-  cv.text(bx - 6, by + bh + 20, "- UNDER", 1);
+  cv.text(bx - 6, by - 30, legend.quantity, 1);
+  cv.text(bx - 6, by - 18, legend.unit, 1);
+  cv.text(bx - 6, by + bh + 10, legend.above, 1);
+  cv.text(bx - 6, by + bh + 20, legend.below, 1);
   return cv.encode();
 }
 

@@ -124,7 +124,7 @@ struct Sweep {
 struct ColumnOut {
   std::vector<Eigen::Vector3d> points;
   std::vector<Rgb> colors;
-  std::vector<float> intensity, time, label, deviation, dx, dy, dz;
+  std::vector<float> intensity, time, label, deviation, dx, dy, dz, thickness;
   std::uint64_t dropped = 0;
 };
 
@@ -267,6 +267,7 @@ class SimLaserScanner final : public LaserScanner, public ScanTruthSource {
     const std::uint32_t c1 = std::min(s.columns, c0 + s.per_sector);
     std::vector<ColumnOut> cols(c1 - c0);
     const auto& scene = *world_->scene;
+    const bool lined = scene.has_thickness_truth();
     const Dropout& drop = world_->dropout;
     const std::uint64_t station_key = sim::hash64(std::bit_cast<std::uint64_t>(s.station.x()) ^
                                                   sim::hash64(std::bit_cast<std::uint64_t>(s.station.y()) ^
@@ -307,6 +308,7 @@ class SimLaserScanner final : public LaserScanner, public ScanTruthSource {
         out.time.push_back(static_cast<float>((static_cast<double>(c) * s.rows + r) / s.pps));
         out.label.push_back(static_cast<float>(hit->label));
         out.deviation.push_back(hit->truth);
+        if (lined) out.thickness.push_back(hit->thickness);
         out.dx.push_back(static_cast<float>(to_true.x()));
         out.dy.push_back(static_cast<float>(to_true.y()));
         out.dz.push_back(static_cast<float>(to_true.z()));
@@ -343,6 +345,11 @@ class SimLaserScanner final : public LaserScanner, public ScanTruthSource {
       dx.insert(dx.end(), c.dx.begin(), c.dx.end());
       dy.insert(dy.end(), c.dy.begin(), c.dy.end());
       dz.insert(dz.end(), c.dz.begin(), c.dz.end());
+    }
+    if (lined) {
+      auto& th = pc.scalars["truth_thickness"];
+      th.reserve(total);
+      for (const auto& c : cols) th.insert(th.end(), c.thickness.begin(), c.thickness.end());
     }
     return sector;
   }

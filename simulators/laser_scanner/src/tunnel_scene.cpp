@@ -94,7 +94,7 @@ Result<TunnelSceneParams> parse_tunnel_scene(const ConfigNode& node, std::uint64
   TunnelSceneParams p;
   p.seed = seed;
   LITHOSCAN_TRY(node.check_keys({"type", "design", "design_file", "excavation", "clutter", "openings", "floor_roughness_m",
-                                 "face_offset_m", "face_roughness_m", "extend_start_m"}));
+                                 "face_offset_m", "face_roughness_m", "extend_start_m", "lining"}));
   if (auto inline_design = node.optional_child("design")) {
     auto d = parse_tunnel_design(*inline_design);
     if (!d) return fail(d.error());
@@ -148,6 +148,30 @@ Result<TunnelSceneParams> parse_tunnel_scene(const ConfigNode& node, std::uint64
       p.openings.push_back(o);
     }
   }
+  if (auto l = node.optional_child("lining")) {
+    LITHOSCAN_TRY(l->check_keys({"thickness_m", "wavelength_m", "thin_patches"}));
+    LiningParams lining;
+    auto range = range_pair(*l, "thickness_m", lining.thickness_m);
+    if (!range) return fail(range.error());
+    if ((*range)[1] > 1.0) return fail(l->child("thickness_m")->error(Errc::invalid_argument, "a lining thicker than 1 m is not a lining"));
+    lining.thickness_m = *range;
+    LITHOSCAN_TRY(read_number(*l, "wavelength_m", lining.wavelength_m, 0.2, 100.0));
+    if (auto list = l->optional_child("thin_patches")) {
+      auto items = list->elements();
+      if (!items) return fail(items.error());
+      for (const auto& item : *items) {
+        LITHOSCAN_TRY(item.check_keys({"chainage_m", "angle_deg", "length_m", "width_m", "thickness_m"}));
+        LiningPatch patch;
+        LITHOSCAN_TRY(read_number(item, "chainage_m", patch.chainage_m, -1e9, 1e9));
+        LITHOSCAN_TRY(read_number(item, "angle_deg", patch.angle_deg, -90.0, 270.0));
+        LITHOSCAN_TRY(read_number(item, "length_m", patch.length_m, 0.05, 100.0));
+        LITHOSCAN_TRY(read_number(item, "width_m", patch.width_m, 0.05, 100.0));
+        LITHOSCAN_TRY(read_number(item, "thickness_m", patch.thickness_m, 0.0, 1.0));
+        lining.thin_patches.push_back(patch);
+      }
+    }
+    p.lining = std::move(lining);
+  }
   LITHOSCAN_TRY(read_number(node, "floor_roughness_m", p.floor_roughness_m, 0.0, 0.5));
   LITHOSCAN_TRY(read_number(node, "face_offset_m", p.face_offset_m, 0.3, 100.0));
   LITHOSCAN_TRY(read_number(node, "face_roughness_m", p.face_roughness_m, 0.0, 0.25));
@@ -173,21 +197,74 @@ TunnelScene::TunnelScene(TunnelSceneParams params) : params_(std::move(params)) 
       face_amplitude_ += std::fabs(m.amplitude);
     }
   }
-  for (const auto& o : params_.openings) {
-    // The developed length on the shape whose point has the opening's angle.
-    double best = 1e9, best_u = 0.0;
-    for (int i = 0; i < 4000; ++i) {
-      const double u = shape_length_ * i / 4000.0;
-      const double a = profile_angle_deg(shape_->at(u).first);
-      const double diff = std::fabs(a - o.angle_deg);
-      if (diff < best) {
-        best = diff;
-        best_u = u;
+  for (const auto& o : params_.openings) openings_.push_back({o, u_at_angle(o.angle_deg)});
+  place_clutter();
+}
+
+double TunnelScene::u_at_angle(double angle_deg) const noexcept {
+  // The developed length on the shape whose point has this angle.
+  double best = 1e9, best_u = 0.0;
+  for (int i = 0; i < 4000; ++i) {
+    const double u = shape_length_ * i / 4000.0;
+    const double diff = std::fabs(profile_angle_deg(shape_->at(u).first) - angle_deg);
+    if (diff < best) {
+      best = diff;
+      best_u = u;
+    }
+  }
+  return best_u;
+}
+
+// The lining's thickness on the field's grid: a smooth field of cosine modes (whole periods around the
+// profile) scaled into [thickness_m[0], thickness_m[1]], then the thin patches with a 2 cm ramp.
+void TunnelScene::bake_lining(std::vector<double>& acc) const {
+  const auto& ln = *params_.lining;
+  std::mt19937_64 rng(params_.seed ^ 0x5407C4E7EULL);
+  std::uniform_real_distribution<double> uni(0.0, 1.0);
+  struct Mode {
+    double ks, ku, phase, amplitude;
+  };
+  std::vector<Mode> modes;
+  double bound = 0.0;
+  for (int i = 0; i < 8; ++i) {
+    const double lambda = ln.wavelength_m * std::pow(2.0, 2.0 * uni(rng) - 1.0);
+    const double dir = uni(rng) * kPi;
+    const double k = 2 * kPi / lambda;
+    const double m = std::round(k * std::sin(dir) * shape_length_ / (2 * kPi));
+    modes.push_back({k * std::cos(dir), 2 * kPi * m / shape_length_, uni(rng) * 2 * kPi, lambda});
+    bound += lambda;
+  }
+  const double lo = ln.thickness_m[0], hi = ln.thickness_m[1];
+  const auto nu = static_cast<std::size_t>(field_nu_);
+  acc.assign(static_cast<std::size_t>(field_ns_) * nu, 0.0);
+  parallel_for(0, static_cast<std::size_t>(field_ns_), [&](std::size_t i) {
+    const double s = field_s0_ + static_cast<double>(i) * field_ds_;
+    for (std::size_t j = 0; j < nu; ++j) {
+      const double u = static_cast<double>(j) * field_du_;
+      double w = 0.0;
+      for (const auto& mo : modes) w += mo.amplitude * std::cos(mo.ks * s + mo.ku * u + mo.phase);
+      acc[i * nu + j] = lo + (hi - lo) * (0.5 + 0.5 * w / bound);
+    }
+  });
+  constexpr double kEdge = 0.02;
+  for (const auto& patch : ln.thin_patches) {
+    const double uc = u_at_angle(patch.angle_deg);
+    const int i0 = std::max(0, static_cast<int>(std::floor((patch.chainage_m - 0.5 * patch.length_m - field_s0_) / field_ds_)));
+    const int i1 = std::min(field_ns_ - 1, static_cast<int>(std::ceil((patch.chainage_m + 0.5 * patch.length_m - field_s0_) / field_ds_)));
+    const int j0 = static_cast<int>(std::floor((uc - 0.5 * patch.width_m) / field_du_));
+    const int j1 = static_cast<int>(std::ceil((uc + 0.5 * patch.width_m) / field_du_));
+    for (int i = i0; i <= i1; ++i) {
+      const double ds = field_s0_ + i * field_ds_ - patch.chainage_m;
+      for (int j = j0; j <= j1; ++j) {
+        const double du = j * field_du_ - uc;
+        const double inside = std::min(0.5 * patch.length_m - std::fabs(ds), 0.5 * patch.width_m - std::fabs(du));
+        if (inside <= 0.0) continue;
+        const int jw = ((j % field_nu_) + field_nu_) % field_nu_;
+        double& t = acc[static_cast<std::size_t>(i) * nu + static_cast<std::size_t>(jw)];
+        t += (std::min(t, patch.thickness_m) - t) * std::min(1.0, inside / kEdge);
       }
     }
-    openings_.push_back({o, best_u});
   }
-  place_clutter();
 }
 
 void TunnelScene::bake_field() {
@@ -272,9 +349,15 @@ void TunnelScene::bake_field() {
   }
 
   field_.resize(ns * nu);
+  std::vector<double> lining;
+  if (params_.lining) {
+    bake_lining(lining);
+    thickness_.assign(lining.begin(), lining.end());
+  }
   double bound = 0.0;
   for (std::size_t k = 0; k < acc.size(); ++k) {
-    const double v = ex.max_abs_m * std::tanh(acc[k] / ex.max_abs_m);
+    // The lined wall: the excavated wall moved inwards by the lining's thickness.
+    const double v = ex.max_abs_m * std::tanh(acc[k] / ex.max_abs_m) - (lining.empty() ? 0.0 : lining[k]);
     field_[k] = static_cast<float>(v);
     bound = std::max(bound, std::fabs(v));
   }
@@ -353,6 +436,22 @@ double TunnelScene::excavation(double s, double u) const noexcept {
   const std::size_t r0 = static_cast<std::size_t>(i) * nu, r1 = r0 + nu;
   const std::size_t j0 = static_cast<std::size_t>(j), j1 = static_cast<std::size_t>((j + 1) % field_nu_);
   const auto f = [&](std::size_t k) { return static_cast<double>(field_[k]); };
+  return (1 - a) * ((1 - b) * f(r0 + j0) + b * f(r0 + j1)) + a * ((1 - b) * f(r1 + j0) + b * f(r1 + j1));
+}
+
+double TunnelScene::lining_thickness(double s, double u) const noexcept {
+  if (thickness_.empty()) return 0.0;
+  double fi = (s - field_s0_) / field_ds_;
+  fi = std::clamp(fi, 0.0, static_cast<double>(field_ns_ - 1) - 1e-9);
+  double fj = u / field_du_;
+  fj -= field_nu_ * std::floor(fj / field_nu_);
+  const int i = static_cast<int>(fi);
+  const int j = std::min(static_cast<int>(fj), field_nu_ - 1);
+  const double a = fi - i, b = fj - j;
+  const auto nu = static_cast<std::size_t>(field_nu_);
+  const std::size_t r0 = static_cast<std::size_t>(i) * nu, r1 = r0 + nu;
+  const std::size_t j0 = static_cast<std::size_t>(j), j1 = static_cast<std::size_t>((j + 1) % field_nu_);
+  const auto f = [&](std::size_t k) { return static_cast<double>(thickness_[k]); };
   return (1 - a) * ((1 - b) * f(r0 + j0) + b * f(r0 + j1)) + a * ((1 - b) * f(r1 + j0) + b * f(r1 + j1));
 }
 
@@ -515,6 +614,10 @@ std::optional<RayHit> TunnelScene::cast(const Eigen::Vector3d& origin, const Eig
     if (label == kWall && !dp.measurable()) label = kOutside;
     hit.label = label;
     hit.truth = dp.measurable() ? static_cast<float>(dp.deviation) : std::numeric_limits<float>::quiet_NaN();
+    if (!thickness_.empty() && (label == kWall || label == kOutside)) {
+      const auto lloc = params_.design.axis.local(p);
+      hit.thickness = static_cast<float>(lining_thickness(lloc.s, shape_->nearest({lloc.x, lloc.y}).u));
+    }
     const double shade = 0.85 + 0.3 * hash_uniform(static_cast<std::uint64_t>(std::floor(p.x() * 20)) * 73856093ULL ^
                                                    static_cast<std::uint64_t>(std::floor(p.y() * 20)) * 19349663ULL ^
                                                    static_cast<std::uint64_t>(std::floor(p.z() * 20)) * 83492791ULL);
@@ -548,6 +651,7 @@ std::optional<RayHit> TunnelScene::cast(const Eigen::Vector3d& origin, const Eig
       hit.label = kStray;
       hit.color = Rgb{150, 150, 150};
       hit.reflectance = 0.12f;
+      hit.thickness = std::numeric_limits<float>::quiet_NaN();
       const DesignPoint dp = params_.design.locate(origin + hit.range_m * direction);
       hit.truth = dp.measurable() ? static_cast<float>(dp.deviation) : std::numeric_limits<float>::quiet_NaN();
     }
@@ -766,6 +870,18 @@ Result<std::vector<std::filesystem::path>> TunnelScene::export_truth(const std::
                    {"height_m", o.p.height_m}, {"depth_m", o.p.depth_m}});
   }
   j["openings"] = ops;
+  if (const auto& ln = params_.lining) {
+    nlohmann::json patches = nlohmann::json::array();
+    double area = 0.0;
+    for (const auto& pt : ln->thin_patches) {
+      patches.push_back({{"chainage_m", pt.chainage_m}, {"angle_deg", pt.angle_deg}, {"length_m", pt.length_m},
+                         {"width_m", pt.width_m}, {"thickness_m", pt.thickness_m}, {"area_m2", pt.length_m * pt.width_m}});
+      area += pt.length_m * pt.width_m;
+    }
+    j["lining"] = {{"thickness_m", ln->thickness_m}, {"wavelength_m", ln->wavelength_m}, {"thin_patches", patches},
+                   {"thin_patch_area_m2", area},
+                   {"note", "thickness along the design normal: the excavated wall minus the lined wall; truth.ply's thickness per point"}};
+  }
   const auto scene_file = dir / "scene.json";
   LITHOSCAN_TRY(write_file_atomic(scene_file, j.dump(2) + "\n"));
   files.push_back(scene_file);

@@ -58,6 +58,8 @@ class E57Reader {
   [[nodiscard]] std::uint32_t version_minor() const noexcept { return minor_; }
   [[nodiscard]] const std::string& library_version() const noexcept { return library_; }
   [[nodiscard]] std::uint64_t images() const noexcept { return images_; }
+  // The root's coordinateMetadata: the coordinate reference system (WKT, an EPSG code) or empty.
+  [[nodiscard]] const std::string& coordinate_metadata() const noexcept { return coordinate_metadata_; }
 
   // Appends scan `index`'s valid points to `cloud`, the pose applied (coordinates in the file's frame).
   // Colour is scaled to 0-255 by the scan's limits; intensity is kept as stored. Returns the number of
@@ -76,6 +78,7 @@ class E57Reader {
   std::uint32_t major_ = 0, minor_ = 0;
   std::string library_;
   std::uint64_t images_ = 0;
+  std::string coordinate_metadata_;
 };
 
 // All scans (or only scan `scan`) as one cloud; an E57 without points is an error.
@@ -87,6 +90,9 @@ struct E57WriteOptions {
   Eigen::Vector3d translation = Eigen::Vector3d::Zero();
   std::string name = "scan 0";
   bool spherical = false;  // sphericalRange / Azimuth / Elevation instead of cartesianX / Y / Z
+  // The file's coordinateMetadata (the coordinate reference system, e.g. WKT); a file has one: the
+  // first scan's is written.
+  std::string coordinate_metadata;
 };
 // One cloud as one E57 scan: cartesian coordinates as double Floats, intensity (Float) and colour
 // (Integer 0-255) when the cloud has them, and the pose. Pages carry their CRC-32C.

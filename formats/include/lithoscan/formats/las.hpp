@@ -141,6 +141,11 @@ struct LasFile {
 };
 Result<LasFile> read_las_file(const std::filesystem::path& file);
 
+// The WKT of a LASF_Projection 2112 record (up to its terminating null), and the first such record's
+// among `vlrs` (empty when there is none). read_las() puts it into the comments as "crs: WKT".
+std::string las_wkt_of(const LasVlr& vlr);
+std::string las_crs_wkt(const std::vector<LasVlr>& vlrs);
+
 // The cloud of a LAS/LAZ file: coordinates scale * X + offset in double precision; intensity; colour
 // (16-bit values reduced to 8 bits, or taken as they are when the whole file stays within 0-255);
 // scalars classification, return_number, number_of_returns, gps_time (float: microsecond precision is
@@ -165,6 +170,7 @@ struct LasWriteOptions {
   std::string system_identifier = "lithoscan";
   std::string generating_software = "lithoscan";
   std::vector<std::string> comments;  // stored as a "lithoscan" VLR (record 1) of text
+  std::string crs_wkt;  // the coordinate reference system as OGC WKT: the WKT VLR (LASF_Projection 2112)
 };
 // A cloud as LAS 1.4, point format 6 (7 with colour; 8 with a "nir" scalar). The scalars named as
 // read_las() names them fill their fields; every other scalar becomes a float Extra Bytes field.

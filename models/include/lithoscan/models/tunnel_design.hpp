@@ -218,6 +218,7 @@ class TunnelDesign {
   std::string units = "m";
   double allowable_error_m = 0.15;
   double chainage_offset_m = 0.0;  // reported chainage = s + offset (extension: chainage_at_start_m)
+  std::string crs;                 // coordinate reference system of the design's coordinates: "EPSG:n" or WKT (optional)
   TunnelAxis axis;
   TunnelProfile profile;
   std::string source;              // file it was read from, for messages

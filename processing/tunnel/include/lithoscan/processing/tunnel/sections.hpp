@@ -55,6 +55,14 @@ class SectionGrid {
 
 Result<void> write_sections_csv(const std::filesystem::path& file, const std::vector<SectionRow>& rows);
 
+// What the map's scale bar says: the deviation map's by default; the thickness map (thickness.hpp)
+// puts thickness - minimum into the map and shows the labels + offset.
+struct MapLegend {
+  std::string quantity = "DEVIATION", unit = "(M)", above = "+ OVER", below = "- UNDER";
+  double offset = 0.0;        // added to the values on the scale bar
+  bool signed_labels = true;  // "+0.050" rather than "0.050"
+};
+
 // Mean deviation per (chainage, angle) pixel for the map.
 class DeviationMap {
  public:
@@ -65,7 +73,7 @@ class DeviationMap {
   // stations the scan lines are sparser than the pixels; filled holes appear too). Returns the pixels set.
   std::uint64_t fill_from_mesh(const TriangleMesh& mesh, std::span<const float> vertex_deviation);
   // The map as an RGB PNG with axes, labels and a scale bar for `ramp`.
-  [[nodiscard]] Result<std::string> render_png(const ColourRamp& ramp, const std::string& title) const;
+  [[nodiscard]] Result<std::string> render_png(const ColourRamp& ramp, const std::string& title, const MapLegend& legend = {}) const;
   [[nodiscard]] int width() const noexcept { return nx_; }
   [[nodiscard]] int height() const noexcept { return na_; }
 

@@ -108,6 +108,7 @@ class LiveTunnelConsumer final : public SectorConsumer {
 // clutter recall, wall retention and deviation error of the kept wall points.
 struct TruthInput {
   std::vector<float> label, true_deviation;
+  std::vector<float> thickness;  // a lined scan's true lining thickness (empty when the file has none)
   std::vector<std::string> label_names;
   double range_noise_m = 0.0;  // from the truth file, 0 when unknown
 };

@@ -7,6 +7,7 @@
 
 #include <cstdint>
 #include <filesystem>
+#include <limits>
 #include <memory>
 #include <optional>
 #include <string>
@@ -27,6 +28,7 @@ struct RayHit {
   float reflectance = 0.5f;                   // 0..1, drives the intensity
   std::int32_t label = 0;                     // scene-defined class (wall, clutter, facet ...)
   float truth = 0.0f;                         // scene-defined ground-truth value (e.g. true deviation)
+  float thickness = std::numeric_limits<float>::quiet_NaN();  // a lined tunnel's true lining thickness (m)
 };
 
 class ScanScene {
@@ -36,6 +38,8 @@ class ScanScene {
   // First hit along origin + t * direction (direction unit length), t in (0, max_range_m].
   [[nodiscard]] virtual std::optional<RayHit> cast(const Eigen::Vector3d& origin, const Eigen::Vector3d& direction,
                                                    double max_range_m) const = 0;
+  // True when hits carry RayHit::thickness (the scanner then adds truth_thickness to its points).
+  [[nodiscard]] virtual bool has_thickness_truth() const { return false; }
   // Label names for the `label` values (index = label).
   [[nodiscard]] virtual std::vector<std::string> label_names() const = 0;
   // Writes the scene's ground truth (files documented by each scene) into `dir`.

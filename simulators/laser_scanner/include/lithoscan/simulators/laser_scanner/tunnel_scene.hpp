@@ -10,6 +10,7 @@
 #include <array>
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -61,8 +62,27 @@ struct ClutterParams {
   double stray_fraction = 0.002;  // of rays with a surface behind them
 };
 
+// The second stage (issue 22): a shotcrete lining sprayed on the excavated wall. Its thickness along
+// the design normal is a smooth field between thickness_m[0] and [1] (cosine modes, u periodic) with
+// thin patches (rectangles in chainage x developed length, constant thickness below the smooth field).
+// The lined wall is the excavated wall moved inwards by the thickness, so a scan with `lining:` and one
+// without, of the same seed, are the BEFORE and AFTER stages of one tunnel.
+struct LiningPatch {
+  double chainage_m = 0.0;   // centre
+  double angle_deg = 60.0;   // centre on the profile (as OpeningParams)
+  double length_m = 1.5;     // along the axis
+  double width_m = 1.2;      // along the profile
+  double thickness_m = 0.04;
+};
+struct LiningParams {
+  std::array<double, 2> thickness_m{0.10, 0.30};
+  double wavelength_m = 4.0;
+  std::vector<LiningPatch> thin_patches;
+};
+
 struct TunnelSceneParams {
   TunnelDesign design;
+  std::optional<LiningParams> lining;  // the AFTER stage: the wall carries a lining
   ExcavationParams excavation;
   ClutterParams clutter;
   std::vector<OpeningParams> openings;
@@ -123,11 +143,16 @@ class TunnelScene final : public ScanScene {
   // Signed distance of p from the excavated wall in its cross-section plane (positive beyond the wall):
   // the accuracy reference for filters that output points not in the scan (voxel centroids).
   [[nodiscard]] double wall_offset(const Eigen::Vector3d& p) const noexcept;
+  // The lining's true thickness at chainage s, developed length u along the closed profile (0 without lining).
+  [[nodiscard]] double lining_thickness(double s, double u) const noexcept;
+  [[nodiscard]] bool has_thickness_truth() const override { return params_.lining.has_value(); }
   // A point inside the cavity at chainage s, `height_m` above the floor on the axis (stations).
   [[nodiscard]] Eigen::Vector3d station_at(double s, double height_m) const noexcept;
 
  private:
   void bake_field();
+  void bake_lining(std::vector<double>& acc) const;
+  [[nodiscard]] double u_at_angle(double angle_deg) const noexcept;
   void place_clutter();
   [[nodiscard]] double floor_height(double s, double x) const noexcept;
   [[nodiscard]] double opening_function(double s, double u, double sdf, double surface_length) const noexcept;
@@ -146,6 +171,7 @@ class TunnelScene final : public ScanScene {
   int tiles_s_ = 0, tiles_u_ = 0;
   // Baked field on a (s, u) grid, u periodic.
   std::vector<float> field_;
+  std::vector<float> thickness_;  // the lining's thickness on the same grid (empty without lining)
   double field_s0_ = 0.0, field_ds_ = 0.02, field_du_ = 0.02;
   int field_ns_ = 0, field_nu_ = 0;
   double shape_length_ = 1.0;
