@@ -4,6 +4,8 @@
 // (--control) and tagged with a coordinate reference system (--crs or the design's crs:). AFTER is
 // fed to the ThicknessConsumer in chunks, as a live scan's sectors would be. Outputs and options:
 // docs/processing-thickness.md.
+#include <optional>
+
 #include <fmt/format.h>
 
 #include "common.hpp"
@@ -26,7 +28,7 @@ struct ThicknessCliOptions {
   bool quiet = false, json = false;
 };
 
-Result<LoadedCloud> thickness_read(const std::string& role, const std::string& file, bool quiet) {
+Result<formats::LoadedCloud> thickness_read(const std::string& role, const std::string& file, bool quiet) {
   auto loaded = formats::read_point_cloud(file);
   if (!loaded) return fail(loaded.error());
   if (loaded->cloud.empty()) {
@@ -108,7 +110,7 @@ int run_thickness(ThicknessCliOptions& o) {
   const auto t0 = std::chrono::steady_clock::now();
   auto consumer = tun::ThicknessConsumer::create(std::move(*design), prm, before->cloud.points);
   if (!consumer) return report(consumer.error());
-  before.reset();  // indexed: the cloud itself is no longer needed
+  before->cloud = PointCloud{};  // indexed: the cloud itself is no longer needed
   const auto& cloud = after->cloud;
   constexpr std::size_t kChunk = 1 << 18;
   ProgressBar bar("thickness", cloud.size(), !o.quiet && !o.json);

@@ -134,8 +134,14 @@ double number(const pugi::xml_node& n, double fallback = 0.0) {
   return end == t ? fallback : v;
 }
 
+// A String element's value: every character-data child, as a value may span several CDATA sections
+// (a "]]>" inside the text ends one and starts the next).
 std::string text(const pugi::xml_node& n) {
-  std::string s = n ? n.child_value() : "";
+  std::string s;
+  if (!n) return s;
+  for (auto c : n.children()) {
+    if (c.type() == pugi::node_pcdata || c.type() == pugi::node_cdata) s += c.value();
+  }
   return s;
 }
 

@@ -77,6 +77,7 @@ TEST(LiningScene, TheLinedWallLiesTheTrueThicknessInsideTheExcavatedOneAlongTheD
     // A radial ray from the axis is the design normal of a circular profile: the two walls' ranges
     // differ by the thickness itself.
     const double s = s_of(rng), a = a_of(rng) * std::numbers::pi / 180.0;
+    if (std::fabs(s - 10.0) < 1.0) continue;  // the thin patch, below
     const Eigen::Vector3d origin(s, 0.0, 0.0), dir(0.0, std::cos(a), std::sin(a));
     const auto h0 = bare.cast(origin, dir, 50.0);
     const auto h1 = lined.cast(origin, dir, 50.0);

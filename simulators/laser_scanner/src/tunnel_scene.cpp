@@ -424,7 +424,8 @@ void TunnelScene::bake_field() {
               field_nu_, field_ds_, field_bound_, blocks, lipschitz_);
 }
 
-double TunnelScene::excavation(double s, double u) const noexcept {
+// Bilinear interpolation on a baked (s, u) grid of the field's layout, u periodic.
+double TunnelScene::grid_at(const std::vector<float>& grid, double s, double u) const noexcept {
   double fi = (s - field_s0_) / field_ds_;
   fi = std::clamp(fi, 0.0, static_cast<double>(field_ns_ - 1) - 1e-9);
   double fj = u / field_du_;
@@ -435,24 +436,14 @@ double TunnelScene::excavation(double s, double u) const noexcept {
   const auto nu = static_cast<std::size_t>(field_nu_);
   const std::size_t r0 = static_cast<std::size_t>(i) * nu, r1 = r0 + nu;
   const std::size_t j0 = static_cast<std::size_t>(j), j1 = static_cast<std::size_t>((j + 1) % field_nu_);
-  const auto f = [&](std::size_t k) { return static_cast<double>(field_[k]); };
+  const auto f = [&](std::size_t k) { return static_cast<double>(grid[k]); };
   return (1 - a) * ((1 - b) * f(r0 + j0) + b * f(r0 + j1)) + a * ((1 - b) * f(r1 + j0) + b * f(r1 + j1));
 }
 
+double TunnelScene::excavation(double s, double u) const noexcept { return grid_at(field_, s, u); }
+
 double TunnelScene::lining_thickness(double s, double u) const noexcept {
-  if (thickness_.empty()) return 0.0;
-  double fi = (s - field_s0_) / field_ds_;
-  fi = std::clamp(fi, 0.0, static_cast<double>(field_ns_ - 1) - 1e-9);
-  double fj = u / field_du_;
-  fj -= field_nu_ * std::floor(fj / field_nu_);
-  const int i = static_cast<int>(fi);
-  const int j = std::min(static_cast<int>(fj), field_nu_ - 1);
-  const double a = fi - i, b = fj - j;
-  const auto nu = static_cast<std::size_t>(field_nu_);
-  const std::size_t r0 = static_cast<std::size_t>(i) * nu, r1 = r0 + nu;
-  const std::size_t j0 = static_cast<std::size_t>(j), j1 = static_cast<std::size_t>((j + 1) % field_nu_);
-  const auto f = [&](std::size_t k) { return static_cast<double>(thickness_[k]); };
-  return (1 - a) * ((1 - b) * f(r0 + j0) + b * f(r0 + j1)) + a * ((1 - b) * f(r1 + j0) + b * f(r1 + j1));
+  return thickness_.empty() ? 0.0 : grid_at(thickness_, s, u);
 }
 
 double TunnelScene::floor_height(double s, double x) const noexcept {

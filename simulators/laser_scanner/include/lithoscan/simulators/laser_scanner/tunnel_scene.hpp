@@ -153,6 +153,7 @@ class TunnelScene final : public ScanScene {
   void bake_field();
   void bake_lining(std::vector<double>& acc) const;
   [[nodiscard]] double u_at_angle(double angle_deg) const noexcept;
+  [[nodiscard]] double grid_at(const std::vector<float>& grid, double s, double u) const noexcept;
   void place_clutter();
   [[nodiscard]] double floor_height(double s, double x) const noexcept;
   [[nodiscard]] double opening_function(double s, double u, double sdf, double surface_length) const noexcept;
