@@ -167,6 +167,8 @@ const RegisterCommand registered_thickness([](CLI::App& app, int& exit_code) {
   auto& p = o->params;
   cmd->add_option("--min-thickness", p.min_thickness_m, "Required minimum thickness (m): the map's blue, the sections' area below it")->capture_default_str();
   cmd->add_option("--max-thickness", p.max_thickness_m, "AFTER points farther than this from BEFORE are not lining (clutter), m")->capture_default_str();
+  cmd->add_option("--outside-tolerance", p.outside_tolerance_m, "AFTER points farther than this outside BEFORE are not lining (m)")
+      ->capture_default_str();
   cmd->add_option("--fit-radius", p.fit_radius_m, "Radius of BEFORE's local plane fit in chainage x developed length (m; grown up to 3x)")
       ->capture_default_str();
   cmd->add_option("--min-fit-points", p.min_fit_points, "BEFORE points the fit wants before the radius grows")->capture_default_str();

@@ -187,7 +187,18 @@ TEST_F(ThicknessCli, ControlPointsTakeScannerFrameCloudsIntoTheDesignsFrame) {
   EXPECT_GT(g["residual_rms_m"].get<double>(), 0.0002);
   EXPECT_LT(g["residual_rms_m"].get<double>(), 0.003);
   EXPECT_NEAR(g["rotation_angle_deg"].get<double>(), 20.0, 0.01);
-  for (int i = 0; i < 3; ++i) EXPECT_NEAR(g["translation_m"][static_cast<std::size_t>(i)].get<double>(), kTrans[i], 0.01);
+  // The recovered transform puts the tunnel where it is (the translation alone, at the scan's origin
+  // 60 m away, carries the rotation's error times that lever arm).
+  Eigen::Matrix3d rot;
+  Eigen::Vector3d trans;
+  for (int i = 0; i < 3; ++i) {
+    trans[i] = g["translation_m"][static_cast<std::size_t>(i)].get<double>();
+    for (int j = 0; j < 3; ++j) rot(i, j) = g["rotation"][static_cast<std::size_t>(i)][static_cast<std::size_t>(j)].get<double>();
+  }
+  for (const double s : {0.0, 20.0, 40.0}) {
+    const Eigen::Vector3d w = design->surface_point(s, 0.5 * su, 0.0);
+    EXPECT_LT((rot * (kRot.transpose() * (w - kTrans)) + trans - w).norm(), 0.003) << s;
+  }
   // The thickness is the one measured in the design's frame.
   const auto ref = read_json(dir_->path() / "thickness" / "report.json");
   EXPECT_NEAR(rep["thickness"]["p50_m"].get<double>(), ref["thickness"]["p50_m"].get<double>(), 0.001);

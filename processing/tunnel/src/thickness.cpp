@@ -24,7 +24,7 @@ namespace {
 
 using ThicknessClock = std::chrono::steady_clock;
 constexpr float kNoThickness = std::numeric_limits<float>::quiet_NaN();
-constexpr int kFitRings = 3;  // the fit radius grows to at most 3x
+constexpr int kFitRings = 3;  // the fit window grows to at most 3x the fit radius
 
 // Per (s, u) cell of the design surface: the mean thickness, for the areas of the sections.
 class LiningCells {
@@ -104,6 +104,41 @@ struct BeforeSample {
   float s, u, d;
 };
 
+// The sums a least-squares plane d = a + b x + c y needs, x and y about a reference point.
+struct CellMoments {
+  double n = 0, x = 0, y = 0, xx = 0, yy = 0, xy = 0, d = 0, dx = 0, dy = 0;
+  void add(double px, double py, double pd) noexcept {
+    n += 1;
+    x += px;
+    y += py;
+    xx += px * px;
+    yy += py * py;
+    xy += px * py;
+    d += pd;
+    dx += pd * px;
+    dy += pd * py;
+  }
+  // Adds `o` (about its reference) as seen from a reference `ox`, `oy` away: x -> x + ox.
+  void add_shifted(const CellMoments& o, double ox, double oy) noexcept {
+    n += o.n;
+    x += o.x + o.n * ox;
+    y += o.y + o.n * oy;
+    xx += o.xx + 2 * ox * o.x + o.n * ox * ox;
+    yy += o.yy + 2 * oy * o.y + o.n * oy * oy;
+    xy += o.xy + ox * o.y + oy * o.x + o.n * ox * oy;
+    d += o.d;
+    dx += o.dx + ox * o.d;
+    dy += o.dy + oy * o.d;
+  }
+  // The plane's value at the reference (Cramer's rule); the mean when the points lie on a line.
+  [[nodiscard]] double plane_at_reference(double window2) const noexcept {
+    const double det = n * (xx * yy - xy * xy) - x * (x * yy - xy * y) + y * (x * xy - xx * y);
+    const double scale = n * (n * window2 / 4) * (n * window2 / 4);
+    if (std::fabs(det) <= 1e-6 * scale) return d / n;
+    return (d * (xx * yy - xy * xy) - x * (dx * yy - xy * dy) + y * (dx * xy - xx * dy)) / det;
+  }
+};
+
 }  // namespace
 
 Result<void> validate(const ThicknessParams& p) {
@@ -114,6 +149,7 @@ Result<void> validate(const ThicknessParams& p) {
   LITHOSCAN_TRY(in_range(p.min_thickness_m, "--min-thickness", 0.0, 5.0));
   LITHOSCAN_TRY(in_range(p.max_thickness_m, "--max-thickness", 0.001, 10.0));
   if (p.min_thickness_m >= p.max_thickness_m) return fail(Errc::invalid_argument, "--min-thickness must be below --max-thickness");
+  LITHOSCAN_TRY(in_range(p.outside_tolerance_m, "--outside-tolerance", 0.0, 1.0));
   LITHOSCAN_TRY(in_range(p.fit_radius_m, "--fit-radius", 0.005, 5.0));
   if (p.min_fit_points < 3 || p.min_fit_points > 1000) return fail(Errc::invalid_argument, "--min-fit-points must be between 3 and 1000");
   if (p.allowable_error_m) LITHOSCAN_TRY(in_range(*p.allowable_error_m, "--allowable-error", 1e-4, 10.0));
@@ -129,11 +165,12 @@ struct ThicknessConsumer::State {
   TunnelDesign design;
   ThicknessParams params;
   double before_threshold = 0.0, after_threshold = 0.0;
-  // BEFORE on a grid of fit_radius cells in (s, u), samples sorted by cell (CSR).
-  double cell = 0.1, period = 0.0;
+  // BEFORE on a grid of fit_radius / 2 cells in (s, u): per cell the moments of its points (after the
+  // per-cell outlier cut) about the cell's centre.
+  double cell = 0.05, period = 0.0;
   int ns = 0, nu = 0;
-  std::vector<std::uint32_t> first;
-  std::vector<BeforeSample> samples;
+  std::vector<CellMoments> moments;
+  std::uint64_t before_outliers = 0;
   ModelFilterCounts before_counts;
   double before_s_min = 0, before_s_max = 0;
   // AFTER.
@@ -141,7 +178,7 @@ struct ThicknessConsumer::State {
   std::vector<LocatedPoint> loc;  // deviation = AFTER's deviation
   std::vector<float> thickness;
   std::vector<std::uint64_t> index;
-  std::uint64_t consumed = 0, on_design = 0, no_support = 0, beyond_max = 0, sectors = 0;
+  std::uint64_t consumed = 0, on_design = 0, no_support = 0, beyond_max = 0, outside_before = 0, sectors = 0;
   double after_s_min = 1e300, after_s_max = -1e300;
   double locate_s = 0.0, fit_s = 0.0, index_s = 0.0;
   std::vector<LocatedPoint> located;
@@ -173,14 +210,15 @@ Result<std::unique_ptr<ThicknessConsumer>> ThicknessConsumer::create(TunnelDesig
                 "and {:.2f} m; check the design, the cloud's coordinate frame (--control) and the order BEFORE AFTER",
                 st.before_counts.kept, st.before_counts.input, st.before_threshold, st.design.length());
   }
-  st.cell = st.params.fit_radius_m;
+  st.cell = 0.5 * st.params.fit_radius_m;
   const double ulen = st.design.profile.design().length();
   st.period = st.design.profile.periodic() ? st.design.profile.surface_length() : 0.0;
   st.ns = std::max(1, static_cast<int>(std::ceil(st.design.length() / st.cell)) + 1);
   st.nu = std::max(1, static_cast<int>(std::ceil(ulen / st.cell)) + 1);
   const std::size_t cells = static_cast<std::size_t>(st.ns) * static_cast<std::size_t>(st.nu);
-  if (cells > (std::size_t{1} << 31)) {
-    return fail(Errc::invalid_argument, "--fit-radius {:g}: {} grid cells over a {:.0f} m design; use a larger radius", st.cell, cells, st.design.length());
+  if (cells > (std::size_t{1} << 30)) {
+    return fail(Errc::invalid_argument, "--fit-radius {:g}: {} grid cells over a {:.0f} m design; use a larger radius", st.params.fit_radius_m, cells,
+                st.design.length());
   }
   auto cell_of = [&](const LocatedPoint& p) -> std::int64_t {
     const int i = static_cast<int>(std::floor(static_cast<double>(p.s) / st.cell));
@@ -188,26 +226,75 @@ Result<std::unique_ptr<ThicknessConsumer>> ThicknessConsumer::create(TunnelDesig
     if (i < 0 || j < 0 || i >= st.ns || j >= st.nu) return -1;
     return static_cast<std::int64_t>(i) * st.nu + j;
   };
-  st.first.assign(cells + 1, 0);
+  // BEFORE's points by cell (a counting sort).
+  std::vector<std::uint32_t> first(cells + 1, 0);
   st.before_s_min = 1e300;
   st.before_s_max = -1e300;
   for (std::size_t k = 0; k < loc.size(); ++k) {
     if (why[k] != FilterReason::kept) continue;
     const auto c2 = cell_of(loc[k]);
     if (c2 < 0) continue;
-    ++st.first[static_cast<std::size_t>(c2) + 1];
+    ++first[static_cast<std::size_t>(c2) + 1];
     st.before_s_min = std::min(st.before_s_min, static_cast<double>(loc[k].s));
     st.before_s_max = std::max(st.before_s_max, static_cast<double>(loc[k].s));
   }
-  for (std::size_t k = 0; k < cells; ++k) st.first[k + 1] += st.first[k];
-  st.samples.resize(st.first[cells]);
-  std::vector<std::uint32_t> fill(st.first.begin(), st.first.end() - 1);
-  for (std::size_t k = 0; k < loc.size(); ++k) {
-    if (why[k] != FilterReason::kept) continue;
-    const auto c2 = cell_of(loc[k]);
-    if (c2 < 0) continue;
-    st.samples[fill[static_cast<std::size_t>(c2)]++] = BeforeSample{loc[k].s, loc[k].u, loc[k].deviation};
+  for (std::size_t k = 0; k < cells; ++k) first[k + 1] += first[k];
+  std::vector<BeforeSample> samples(first[cells]);
+  {
+    std::vector<std::uint32_t> fill(first.begin(), first.end() - 1);
+    for (std::size_t k = 0; k < loc.size(); ++k) {
+      if (why[k] != FilterReason::kept) continue;
+      const auto c2 = cell_of(loc[k]);
+      if (c2 < 0) continue;
+      samples[fill[static_cast<std::size_t>(c2)]++] = BeforeSample{loc[k].s, loc[k].u, loc[k].deviation};
+    }
   }
+  loc = {};
+  why = {};
+  // Per cell: drop the points farther from the cell's median deviation than 3 x its robust spread
+  // (1.4826 MAD, at least 1 cm): clutter in front of the wall, the rim of an opening. Then the moments
+  // of the rest about the cell's centre.
+  st.moments.assign(cells, CellMoments{});
+  std::vector<std::uint64_t> dropped(cells, 0);
+  constexpr std::size_t kRows = 64;
+  parallel_for(
+      0, (static_cast<std::size_t>(st.ns) + kRows - 1) / kRows,
+      [&](std::size_t block) {
+        std::vector<float> ds, dev;
+        const std::size_t i_end = std::min(static_cast<std::size_t>(st.ns), (block + 1) * kRows);
+        for (std::size_t i = block * kRows; i < i_end; ++i) {
+          for (std::size_t j = 0; j < static_cast<std::size_t>(st.nu); ++j) {
+            const std::size_t c2 = i * static_cast<std::size_t>(st.nu) + j;
+            const std::uint32_t b0 = first[c2], b1 = first[c2 + 1];
+            if (b0 == b1) continue;
+            double limit = 1e300, median = 0.0;
+            if (b1 - b0 >= 3) {
+              ds.clear();
+              for (std::uint32_t k = b0; k < b1; ++k) ds.push_back(samples[k].d);
+              auto mid = ds.begin() + static_cast<std::ptrdiff_t>(ds.size() / 2);
+              std::nth_element(ds.begin(), mid, ds.end());
+              median = static_cast<double>(*mid);
+              dev.clear();
+              for (float v : ds) dev.push_back(static_cast<float>(std::fabs(static_cast<double>(v) - median)));
+              auto mid2 = dev.begin() + static_cast<std::ptrdiff_t>(dev.size() / 2);
+              std::nth_element(dev.begin(), mid2, dev.end());
+              limit = std::max(0.01, 3.0 * 1.4826 * static_cast<double>(*mid2));
+            }
+            const double sc = (static_cast<double>(i) + 0.5) * st.cell, uc = (static_cast<double>(j) + 0.5) * st.cell;
+            auto& m = st.moments[c2];
+            for (std::uint32_t k = b0; k < b1; ++k) {
+              const auto& b = samples[k];
+              if (std::fabs(static_cast<double>(b.d) - median) > limit) {
+                ++dropped[c2];
+                continue;
+              }
+              m.add(static_cast<double>(b.s) - sc, static_cast<double>(b.u) - uc, static_cast<double>(b.d));
+            }
+          }
+        }
+      },
+      st.params.workers == 0 ? default_worker_count() : st.params.workers);
+  for (auto d : dropped) st.before_outliers += d;
   st.index_s = seconds_since(t0);
   return c;
 }
@@ -216,51 +303,36 @@ float ThicknessConsumer::thickness_at(float s_f, float u_f, float deviation) con
   const auto& st = *state_;
   const double s = static_cast<double>(s_f), u = static_cast<double>(u_f);
   const int i = static_cast<int>(std::floor(s / st.cell)), j = static_cast<int>(std::floor(u / st.cell));
-  for (int ring = 1; ring <= kFitRings; ++ring) {
-    const double r = ring * st.cell, r2 = r * r;
-    // Normal equations of d = a + b ds + c du (Umeyama-free: plain least squares).
-    double n = 0, sx = 0, sy = 0, sxx = 0, syy = 0, sxy = 0, sd = 0, sdx = 0, sdy = 0;
+  // The window of (2R + 1) x (2R + 1) cells around the point's cell, R = 1 (the fit radius) growing to
+  // 2 kFitRings - 1 until it holds min_fit_points: the cells' moments summed about the point itself.
+  const int max_ring = 2 * kFitRings - 1;
+  CellMoments m;
+  int done = -1;  // rings summed so far
+  for (int ring = 1; ring <= max_ring; ++ring) {
     for (int ii = i - ring; ii <= i + ring; ++ii) {
       if (ii < 0 || ii >= st.ns) continue;
       for (int jj0 = j - ring; jj0 <= j + ring; ++jj0) {
+        if (std::max(std::abs(ii - i), std::abs(jj0 - j)) <= done) continue;  // inner rings: already in
         int jj = jj0;
         if (st.period > 0.0) {
           jj = ((jj % st.nu) + st.nu) % st.nu;
         } else if (jj < 0 || jj >= st.nu) {
           continue;
         }
-        const std::size_t c = static_cast<std::size_t>(ii) * static_cast<std::size_t>(st.nu) + static_cast<std::size_t>(jj);
-        for (std::uint32_t k = st.first[c]; k < st.first[c + 1]; ++k) {
-          const auto& b = st.samples[k];
-          const double dx = static_cast<double>(b.s) - s;
-          double dy = static_cast<double>(b.u) - u;
-          if (st.period > 0.0) dy -= st.period * std::round(dy / st.period);
-          if (dx * dx + dy * dy > r2) continue;
-          const double d = static_cast<double>(b.d);
-          n += 1;
-          sx += dx;
-          sy += dy;
-          sxx += dx * dx;
-          syy += dy * dy;
-          sxy += dx * dy;
-          sd += d;
-          sdx += d * dx;
-          sdy += d * dy;
-        }
+        const auto& c = st.moments[static_cast<std::size_t>(ii) * static_cast<std::size_t>(st.nu) + static_cast<std::size_t>(jj)];
+        if (c.n == 0) continue;
+        const double ox = (ii + 0.5) * st.cell - s;
+        double oy = (jj + 0.5) * st.cell - u;
+        if (st.period > 0.0) oy -= st.period * std::round(oy / st.period);
+        m.add_shifted(c, ox, oy);
       }
     }
-    if (n < st.params.min_fit_points && ring < kFitRings) continue;
-    if (n < 3) return kNoThickness;
-    // a by Cramer's rule on the 3x3 system; a degenerate spread (points on a line) falls back to the mean.
-    const double det = n * (sxx * syy - sxy * sxy) - sx * (sx * syy - sxy * sy) + sy * (sx * sxy - sxx * sy);
-    const double scale = n * (n * r2 / 4) * (n * r2 / 4);
-    double a = sd / n;
-    if (std::fabs(det) > 1e-6 * scale) {
-      a = (sd * (sxx * syy - sxy * sxy) - sx * (sdx * syy - sxy * sdy) + sy * (sdx * sxy - sxx * sdy)) / det;
-    }
-    return static_cast<float>(a - static_cast<double>(deviation));
+    done = ring;
+    if (m.n >= st.params.min_fit_points) break;
   }
-  return kNoThickness;
+  if (m.n < 3) return kNoThickness;
+  const double w = (2 * done + 1) * st.cell;
+  return static_cast<float>(m.plane_at_reference(w * w) - static_cast<double>(deviation));
 }
 
 Result<void> ThicknessConsumer::consume(const PointSector& sector) {
@@ -296,8 +368,12 @@ Result<void> ThicknessConsumer::consume(const PointSector& sector) {
       ++st.no_support;
       continue;
     }
-    if (std::fabs(static_cast<double>(t)) > st.params.max_thickness_m) {
+    if (static_cast<double>(t) > st.params.max_thickness_m) {
       ++st.beyond_max;
+      continue;
+    }
+    if (static_cast<double>(t) < -st.params.outside_tolerance_m) {
+      ++st.outside_before;
       continue;
     }
     st.pts.push_back(cloud.points[k]);
@@ -330,8 +406,8 @@ Result<Outputs> ThicknessConsumer::finish(const std::filesystem::path& out, cons
   if (n == 0 || static_cast<double>(n) < prm.min_overlap_fraction * static_cast<double>(st.on_design)) {
     return fail(Errc::invalid_argument,
                 "BEFORE and AFTER do not overlap: {} of {} AFTER points on the design have BEFORE points within {:.3f} m (in chainage and "
-                "along the profile) and a thickness within +-{:.3f} m; BEFORE covers chainage {:.2f} to {:.2f} m{}",
-                n, st.on_design, kFitRings * st.cell, prm.max_thickness_m, st.before_s_min + st.design.chainage_offset_m,
+                "along the profile) and a thickness within the limits (up to {:.3f} m); BEFORE covers chainage {:.2f} to {:.2f} m{}",
+                n, st.on_design, (2 * kFitRings - 0.5) * st.cell, prm.max_thickness_m, st.before_s_min + st.design.chainage_offset_m,
                 st.before_s_max + st.design.chainage_offset_m,
                 n > 0 ? fmt::format(", AFTER {:.2f} to {:.2f} m", st.after_s_min + st.design.chainage_offset_m, st.after_s_max + st.design.chainage_offset_m)
                       : std::string());
@@ -474,21 +550,25 @@ Result<Outputs> ThicknessConsumer::finish(const std::filesystem::path& out, cons
                       {"chainage_at_start_m", st.design.chainage_offset_m}, {"surface_length_m", st.design.profile.surface_length()}};
   report["parameters"] = {{"min_thickness_m", m},
                           {"max_thickness_m", prm.max_thickness_m},
+                          {"outside_tolerance_m", prm.outside_tolerance_m},
                           {"fit_radius_m", prm.fit_radius_m},
-                          {"fit_radius_max_m", kFitRings * prm.fit_radius_m},
+                          {"fit_window_max_m", (2 * kFitRings - 1 + 0.5) * prm.fit_radius_m},
                           {"min_fit_points", prm.min_fit_points},
                           {"before_filter_threshold_m", st.before_threshold},
                           {"after_filter_threshold_m", st.after_threshold},
                           {"section_step_m", prm.section_step_m},
                           {"cell_m", prm.cell_m},
-                          {"method", "per AFTER point: deviation of a least-squares plane through the BEFORE points near the same (chainage, "
-                                     "developed length), minus the AFTER point's deviation, both along the design normal"}};
+                          {"method", "per AFTER point: deviation of a least-squares plane through the BEFORE points in a window of cells around "
+                                     "the same (chainage, developed length), outliers of each cell dropped, minus the AFTER point's "
+                                     "deviation, both along the design normal"}};
   report["counts"] = {{"before_input", st.before_counts.input},
                       {"before_on_design", st.before_counts.kept},
+                      {"before_outliers_dropped", st.before_outliers},
                       {"after_input", st.consumed},
                       {"after_on_design", st.on_design},
                       {"after_without_before_support", st.no_support},
                       {"after_beyond_max_thickness", st.beyond_max},
+                      {"after_outside_before", st.outside_before},
                       {"thickness_points", n}};
   report["thickness"] = {{"points", n},
                          {"min_m", tmin},

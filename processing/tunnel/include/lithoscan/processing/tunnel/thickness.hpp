@@ -4,7 +4,8 @@
 // indexed on a grid of chainage s x developed length u; every AFTER point is located the same way and
 // the BEFORE surface is fitted locally on the same normal (a least-squares plane d = a + b ds + c du of
 // the BEFORE points within the fit radius in (s, u), the radius grown up to three times until enough
-// points are found). thickness = d_BEFORE(s, u) - d_AFTER: positive where AFTER lies inside BEFORE.
+// points are found; refitted once without the points farther than 2.5 x its residual RMS, at least
+// 1 cm). thickness = d_BEFORE(s, u) - d_AFTER: positive where AFTER lies inside BEFORE.
 //
 // ThicknessConsumer is a SectorConsumer of the AFTER scan (BEFORE given whole at construction), so a
 // file and a live scan feed it alike. finish() writes
@@ -36,6 +37,7 @@ namespace lithoscan::processing::tunnel {
 struct ThicknessParams {
   double min_thickness_m = 0.0;        // required minimum (0: none); the map and the areas are relative to it
   double max_thickness_m = 1.0;        // AFTER points beyond (clutter in front of the lining) are not lining
+  double outside_tolerance_m = 0.05;   // nor are those farther than this outside BEFORE (the walls of an opening)
   double fit_radius_m = 0.1;           // BEFORE's local plane fit, in (s, u); grown up to 3x for sparse scans
   int min_fit_points = 8;
   std::optional<double> allowable_error_m;  // BEFORE's model filter: filter_factor x this (the design's by default)
