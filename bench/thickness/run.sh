@@ -20,17 +20,17 @@ if [ ! -f "$out/after.ply" ] || [ "$(cat "$out/n.txt" 2>/dev/null)" != "$nb $na"
 fi
 log "lithoscan thickness"
 rm -rf "$out/result"
-/usr/bin/time -f "%e %M" -o "$out/time.txt" $bin/lithoscan thickness "$out/before.ply" "$out/after.ply" \
+/usr/bin/time -f "%e %M %U %S" -o "$out/time.txt" $bin/lithoscan thickness "$out/before.ply" "$out/after.ply" \
   --design config/designs/example-circular.yaml --min-thickness 0.08 --quiet --out "$out/result" > "$out/stdout.txt"
 cat "$out/stdout.txt"
 /usr/bin/python3 - "$out" <<'PY'
 import json, struct, sys
 import numpy as np
 out = sys.argv[1]
-wall, rss = open(out + "/time.txt").read().split()
+wall, rss, usr, sys_ = open(out + "/time.txt").read().split()
 r = json.load(open(out + "/result/report.json"))
 print(f"lithoscan thickness: {r['counts']['before_input'] + r['counts']['after_input']} points "
-      f"({r['counts']['before_input']} BEFORE + {r['counts']['after_input']} AFTER), wall {float(wall):.1f} s, peak RSS {int(rss) // 1024} MB; "
+      f"({r['counts']['before_input']} BEFORE + {r['counts']['after_input']} AFTER), wall {float(wall):.1f} s (CPU {float(usr) + float(sys_):.1f} s), peak RSS {int(rss) // 1024} MB; "
       f"timings {json.dumps(r['timings_s'])}")
 # Error against the truth: thickness.ply keeps AFTER's order for the points it measured; match them by position.
 d = open(out + "/result/thickness.ply", "rb").read()

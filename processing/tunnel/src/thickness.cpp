@@ -26,7 +26,7 @@ using ThicknessClock = std::chrono::steady_clock;
 constexpr float kNoThickness = std::numeric_limits<float>::quiet_NaN();
 constexpr int kFitRings = 3;  // the fit window grows to at most 3x the fit radius
 
-// Per (s, u) cell of the design surface: the mean thickness, for the areas of the sections.
+// Per (s, u) cell of the design surface: points and points below the minimum, for the areas of the sections.
 class LiningCells {
  public:
   LiningCells(const TunnelDesign& design, double cell_m, double step_m)
@@ -34,30 +34,31 @@ class LiningCells {
     ns_ = std::max(1, static_cast<int>(std::ceil(length_ / cell_)));
     nu_ = std::max(1, static_cast<int>(std::ceil(design.profile.surface_length() / cell_)));
     steps_ = std::max(1, static_cast<int>(std::ceil(length_ / step_ - 1e-9)));
-    sum_.assign(static_cast<std::size_t>(ns_) * static_cast<std::size_t>(nu_), 0.0);
-    count_.assign(sum_.size(), 0);
+    count_.assign(static_cast<std::size_t>(ns_) * static_cast<std::size_t>(nu_), 0);
+    below_.assign(count_.size(), 0);
   }
-  void add(double s, double u, double t) noexcept {
+  void add(double s, double u, double t, double minimum) noexcept {
     const int i = static_cast<int>(std::floor(s / cell_)), j = static_cast<int>(std::floor(u / cell_));
     if (i < 0 || j < 0 || i >= ns_ || j >= nu_ || !std::isfinite(t)) return;
     const std::size_t c = static_cast<std::size_t>(i) * static_cast<std::size_t>(nu_) + static_cast<std::size_t>(j);
-    sum_[c] += t;
     ++count_[c];
+    below_[c] += t < minimum ? 1 : 0;
   }
   struct StepArea {
     double covered_m2 = 0.0, below_m2 = 0.0, surface_m2 = 0.0;
   };
   // Per chainage step: the area of the cells with data (a cell without data whose 8 neighbours hold at
   // least 3 measured cells takes their mean: scan lines far from the station are sparser than the
-  // cells) and of those whose mean is below `minimum`.
-  [[nodiscard]] std::vector<StepArea> areas(double minimum) const {
+  // cells) and the part of it below the minimum: each cell's area times the fraction of its points
+  // below (a cell across the edge of a thin patch counts in part, not all or nothing).
+  [[nodiscard]] std::vector<StepArea> areas() const {
     std::vector<StepArea> out(static_cast<std::size_t>(steps_));
     const auto nu = static_cast<std::size_t>(nu_);
     auto mean_at = [&](int i, int j, double& v) {
       if (i < 0 || i >= ns_ || j < 0 || j >= nu_) return false;
       const std::size_t c = static_cast<std::size_t>(i) * nu + static_cast<std::size_t>(j);
       if (count_[c] == 0) return false;
-      v = sum_[c] / count_[c];
+      v = static_cast<double>(below_[c]) / count_[c];
       return true;
     };
     for (int i = 0; i < ns_; ++i) {
@@ -86,7 +87,7 @@ class LiningCells {
         }
         if (!have) continue;
         st.covered_m2 += row_len * cell_;
-        if (v < minimum) st.below_m2 += row_len * cell_;
+        st.below_m2 += row_len * cell_ * v;
       }
     }
     return out;
@@ -96,8 +97,7 @@ class LiningCells {
  private:
   double cell_, step_, length_;
   int ns_ = 0, nu_ = 0, steps_ = 0;
-  std::vector<double> sum_;
-  std::vector<std::uint32_t> count_;
+  std::vector<std::uint32_t> count_, below_;
 };
 
 struct BeforeSample {
@@ -475,14 +475,14 @@ Result<Outputs> ThicknessConsumer::finish(const std::filesystem::path& out, cons
   std::vector<StepStats> steps(static_cast<std::size_t>(cells.steps()));
   for (std::size_t i = 0; i < n; ++i) {
     const double s = static_cast<double>(st.loc[i].s), t = static_cast<double>(st.thickness[i]);
-    cells.add(s, static_cast<double>(st.loc[i].u), t);
+    cells.add(s, static_cast<double>(st.loc[i].u), t, m);
     auto& k = steps[static_cast<std::size_t>(std::clamp(static_cast<int>(std::floor(s / prm.section_step_m)), 0, cells.steps() - 1))];
     ++k.points;
     k.sum += t;
     k.min = std::min(k.min, t);
     k.max = std::max(k.max, t);
   }
-  const auto areas = cells.areas(m);
+  const auto areas = cells.areas();
   std::string csv = "chainage_start_m,chainage_end_m,points,min_thickness_m,mean_thickness_m,max_thickness_m,surface_m2,covered_m2,coverage_pct,"
                     "area_below_min_m2,below_min_pct\n";
   double covered_total = 0, below_total = 0, surface_total = 0;
@@ -603,7 +603,7 @@ Result<Outputs> ThicknessConsumer::finish(const std::filesystem::path& out, cons
       const float tt = truth->thickness[k];
       const auto lab = static_cast<std::size_t>(truth->label[k]);
       if (!std::isfinite(tt) || lab >= truth->label_names.size() || truth->label_names[lab] != "wall") continue;
-      true_cells.add(static_cast<double>(st.loc[i].s), static_cast<double>(st.loc[i].u), static_cast<double>(tt));
+      true_cells.add(static_cast<double>(st.loc[i].s), static_cast<double>(st.loc[i].u), static_cast<double>(tt), m);
       const double e = static_cast<double>(st.thickness[i]) - static_cast<double>(tt);
       e1 += e;
       e2 += e * e;
@@ -611,7 +611,7 @@ Result<Outputs> ThicknessConsumer::finish(const std::filesystem::path& out, cons
       abs_err.push_back(static_cast<float>(std::fabs(e)));
     }
     double true_below = 0;
-    for (const auto& a : true_cells.areas(m)) true_below += a.below_m2;
+    for (const auto& a : true_cells.areas()) true_below += a.below_m2;
     const double ne = static_cast<double>(abs_err.size());
     const double rms = ne > 0 ? std::sqrt(e2 / ne) : 0.0;
     nlohmann::json t = {{"file", prm.truth_file.string()},
