@@ -5,7 +5,7 @@
 # 1. make_clouds.py: BEFORE and AFTER on the example design with a known lining (3 mm noise);
 # 2. `lithoscan thickness` on them, timed (wall time and peak RSS), the error against the true thickness;
 # 3. the peer beside it on the same files: Open3D's compute_point_cloud_distance (AFTER to BEFORE, nearest
-#    neighbour, unsigned) through /usr/bin/python3, its wall time including the reads.
+#    neighbour, unsigned) through /usr/bin/python3, its wall time including the reads (PEER=0 skips it).
 set -eu
 out=${1:-bench-out/thickness}
 nb=${2:-10000000}
@@ -53,7 +53,9 @@ print(f"  thickness error against the truth: RMS {np.sqrt(np.mean(err.astype(np.
       f"(noise 3 mm on each cloud); area below 0.08 m {r['areas_m2']['below_min']:.3f} m2 (patch 1.5 x 1.2 = 1.8 m2)")
 PY
 log "Open3D compute_point_cloud_distance"
-if /usr/bin/python3 -c "import open3d" 2>/dev/null; then
+if [ "${PEER:-1}" != 1 ]; then
+  echo "Open3D: skipped (PEER=0)"
+elif /usr/bin/python3 -c "import open3d" 2>/dev/null; then
   /usr/bin/python3 - "$out" <<'PY'
 import sys, time
 import numpy as np
