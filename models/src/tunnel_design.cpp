@@ -676,6 +676,11 @@ std::string TunnelDesign::to_yaml() const {
   if (!name.empty()) y += fmt::format("name: \"{}\"\n", name);
   y += fmt::format("units: {}\nallowable_error_m: {:.6f}\n", units, allowable_error_m);
   if (chainage_offset_m != 0.0) y += fmt::format("chainage_at_start_m: {:.6f}\n", chainage_offset_m);
+  if (!crs.empty()) {
+    std::string quoted;  // YAML single-quoted: ' doubled
+    for (char c : crs) quoted += c == '\'' ? std::string("''") : std::string(1, c == '\n' ? ' ' : c);
+    y += fmt::format("crs: '{}'\n", quoted);
+  }
   y += "axis:\n";
   if (const auto* lx = axis.landxml_alignment()) {
     const auto& o = lx->options();
@@ -760,7 +765,7 @@ Result<std::vector<Eigen::Vector2d>> read_profile_file(const std::filesystem::pa
 
 Result<TunnelDesign> parse_tunnel_design(const ConfigNode& node) {
   if (!node.is_map()) return fail(node.error(Errc::parse_error, "a tunnel design must be a map (units, allowable_error_m, axis, profile)"));
-  LITHOSCAN_TRY(node.check_keys({"name", "description", "units", "allowable_error_m", "chainage_at_start_m", "axis", "profile"}));
+  LITHOSCAN_TRY(node.check_keys({"name", "description", "units", "allowable_error_m", "chainage_at_start_m", "axis", "profile", "crs"}));
   TunnelDesign d;
   d.source = node.source();
   auto name = node.get_or<std::string>("name", "");
@@ -776,6 +781,10 @@ Result<TunnelDesign> parse_tunnel_design(const ConfigNode& node) {
   if (!offset) return fail(offset.error());
   d.chainage_offset_m = *offset;
   const bool offset_given = node.has("chainage_at_start_m");
+  auto crs = node.get_or<std::string>("crs", "");
+  if (!crs) return fail(crs.error());
+  d.crs = *crs;
+  if (!d.crs.empty() && std::all_of(d.crs.begin(), d.crs.end(), [](char c) { return c >= '0' && c <= '9'; })) d.crs = "EPSG:" + d.crs;
 
   auto axis = node.child("axis");
   if (!axis) return fail(axis.error());
