@@ -31,7 +31,6 @@ struct TunnelOptions {
   double tile_length = 0.0;
   bool keep_tiles = false;
   std::string sections_dxf;      // cross sections as DXF (processing/tunnel/sections_dxf.hpp)
-  std::string format = "ply";  // of the per-point output: ply, or las as well (deviation as extra bytes)
   std::string format = "ply";  // of the per-point output: ply, or las / e57 / all as well (deviation as extra bytes in LAS)
   std::string control, control_model = "rigid", crs;  // georeferencing (docs/processing-tunnel.md)
   processing::TunnelOptions step;  // the tunnel step's parameters (the same keys as in a plan), --design among them
@@ -210,9 +209,10 @@ int print_tunnel_summary(const processing::Outputs& outputs, bool json, double w
     fmt::print("  volumes: over-break {:.2f} m3, under-break {:.2f} m3\n", r["volumes_m3"]["overbreak"].get<double>(),
                r["volumes_m3"]["underbreak"].get<double>());
   }
-  if (georef) {
-    fmt::print("  georeference: {} transform from {} control points, residual RMS {:.4f} m, max {:.4f} m\n", o.control_model,
-               georef->points.size(), georef->rms_m, georef->max_m);
+  if (r.contains("georeference")) {
+    const auto& g = r["georeference"];
+    fmt::print("  georeference: {} transform from {} control points, residual RMS {:.4f} m, max {:.4f} m\n", g.value("model", ""),
+               g.value("points", std::size_t{0}), g.value("residual_rms_m", 0.0), g.value("residual_max_m", 0.0));
   }
   if (r.contains("truth")) {
     const auto& t = r["truth"];
