@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 # The README's two commands: `make demo` and `make test`. Both install the Debian packages first
 # (idempotent and quick when they are present), then build with CMake presets.
-.PHONY: all deps bench-deps fuzz-deps build demo test test-release test-asan bench fuzz clean
+.PHONY: all deps bench-deps fuzz-deps build demo test test-release test-asan bench fuzz soak clean
 
 all: build
 
@@ -42,6 +42,17 @@ bench: bench-deps build
 # 1800) or 10 million executions; FUZZ_HARNESSES="tiff las" for some. docs/reliability.md, "Fuzzing".
 fuzz: fuzz-deps
 	./tools/fuzz.sh
+
+# The soak (tools/soak.py): SOAK_RUNS (default 500) mixed runs on the simulators with random faults and
+# daemon restarts (SIGTERM, kill -9), then the checks; resources must stay within 5 %. Its work folder
+# and summary are in build/soak/. docs/reliability.md, "Soak".
+SOAK_RUNS ?= 500
+soak: deps
+	cmake --preset release -DLITHOSCAN_BUILD_BENCHMARKS=OFF
+	cmake --build --preset release --target lithoscand
+	rm -rf build/soak
+	/usr/bin/python3 tools/soak.py --lithoscand build/release/bin/lithoscand --runs $(SOAK_RUNS) --check-resources \
+	  --work build/soak --summary build/soak/summary.json
 
 clean:
 	rm -rf build demo-out

@@ -17,6 +17,7 @@
 #include <fmt/format.h>
 
 #include "lithoscan/acquisition/instrument.hpp"
+#include "lithoscan/core/crash_point.hpp"
 #include "lithoscan/core/files.hpp"
 #include "lithoscan/core/huge_pages.hpp"
 #include "lithoscan/core/log.hpp"
@@ -50,6 +51,7 @@ int main(int argc, char** argv) {
   using namespace lithoscan;
   use_huge_pages(argv);  // may re-execute the program once (core/huge_pages.hpp)
   log::init_from_environment();
+  if (!crash::arm_from_environment()) return 2;  // (tests only: core/crash_point.hpp)
   CLI::App app{"lithoscand: the Lithoscan acquisition daemon"};
   app.set_version_flag("--version", std::string(kVersion));
   std::string config_file, listen, storage, profile, port_file, level;

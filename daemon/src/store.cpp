@@ -5,6 +5,8 @@
 
 #include <fmt/format.h>
 
+#include "lithoscan/core/crash_point.hpp"
+
 namespace lithoscan::daemon {
 namespace {
 
@@ -247,6 +249,7 @@ Result<void> RunStore::record(const std::string& run_id, std::uint32_t stored_co
     s.bind(4, doc.body);
     if (s.step() != SQLITE_DONE) return rollback("document");
   }
+  crash::point(crash::Point::journal_commit);
   return exec("COMMIT");
 }
 

@@ -15,6 +15,8 @@
 
 #include <fmt/format.h>
 
+#include "lithoscan/core/crash_point.hpp"
+
 namespace lithoscan::formats {
 namespace {
 
@@ -377,7 +379,9 @@ Result<void> OmeTiffWriter::append_slice(const FrameSet& frames, double z_um, do
     }
   }
   LITHOSCAN_TRY(s.pwritev_all(std::move(iov), start));
+  crash::point(crash::Point::slice_write);
   LITHOSCAN_TRY(s.sync_data());  // the new planes are on disk before anything points at them
+  crash::point(crash::Point::slice_fdatasync);
 
   // Link them in and count them in the XML.
   std::vector<std::uint8_t> link;
@@ -399,6 +403,7 @@ Result<void> OmeTiffWriter::append_slice(const FrameSet& frames, double z_um, do
   s.planes += frames.size();
   LITHOSCAN_TRY(s.write_xml());
   LITHOSCAN_TRY(s.sync_data());
+  crash::point(crash::Point::slice_fdatasync);
   s.counters.slices += 1;
   s.counters.bytes += plane_bytes * frames.size();
   return {};

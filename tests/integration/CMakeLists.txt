@@ -79,3 +79,16 @@ lithoscan_test(tile_scan_daemon_tests LABEL integration TIMEOUT 300
   DEPS lithoscan::daemon lithoscan::formats PkgConfig::HTTPLIB yaml-cpp nlohmann_json::nlohmann_json)
 target_compile_definitions(tile_scan_daemon_tests PRIVATE LITHOSCAND="$<TARGET_FILE:lithoscand>")
 add_dependencies(tile_scan_daemon_tests lithoscand lithoscan)
+
+# Named crash points (core/crash_point.hpp): 20 seeded kill -9 moments, restart, resume, the offline model.
+lithoscan_test(crash_points_tests LABEL integration TIMEOUT 300
+  SOURCES test_crash_points.cpp
+  DEPS lithoscan::formats PkgConfig::HTTPLIB nlohmann_json::nlohmann_json)
+target_compile_definitions(crash_points_tests PRIVATE LITHOSCAND="$<TARGET_FILE:lithoscand>")
+add_dependencies(crash_points_tests lithoscand lithoscan)
+
+# The soak (tools/soak.py) at 30 runs: random faults, SIGTERM and kill -9 restarts, every run final with its
+# reason, nothing announced lost. `make soak` runs 500 and compares the resources.
+add_test(NAME Soak.ThirtyMixedRunsWithFaultsAndRestartsEndDefinedAndLoseNothing
+  COMMAND /usr/bin/python3 "${PROJECT_SOURCE_DIR}/tools/soak.py" --lithoscand "$<TARGET_FILE:lithoscand>" --runs 30 --max-life-s 2)
+set_tests_properties(Soak.ThirtyMixedRunsWithFaultsAndRestartsEndDefinedAndLoseNothing PROPERTIES LABELS integration TIMEOUT 300)

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "lithoscan/processing/runner/pipeline.hpp"
 
+#include "lithoscan/core/crash_point.hpp"
 #include "lithoscan/core/log.hpp"
 
 namespace lithoscan::processing {
@@ -93,6 +94,7 @@ void ProcessingPipeline::loop() {
     auto& b = bindings_[i];
     StepResult r{b.step, b.channel, failed_[i], {}, 0.0};
     if (!r.error) {
+      crash::point(crash::Point::processing_finish);
       const auto t0 = std::chrono::steady_clock::now();
       const auto progress = [&](const StageProgress& p) {
         if (callbacks_.on_progress) callbacks_.on_progress(b.step, p);
@@ -108,6 +110,7 @@ void ProcessingPipeline::loop() {
       }
     }
     if (r.error) log->error("{}", r.error->describe());
+    if (!r.error) crash::point(crash::Point::result_write);  // (its files are on disk, the run has not recorded them)
     if (callbacks_.on_result) callbacks_.on_result(r);
     results_.push_back(std::move(r));
   }

@@ -1,0 +1,206 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Named crash points (core/crash_point.hpp) under kill -9: 20 fixed seeds, each arming one moment in the
+// slice write, the fdatasyncs, the journal commit, the processing finish or the result write. A real
+// lithoscand on the simulator runs a small z-stack with `processing: [reconstruct]` and dies there
+// (SIGKILL from the point itself); the next start must resume the run to `done` with every slice once
+// (the OME-TIFF read back against an uncrashed reference run, the journal and the event stream) and a
+// model equal to the one `lithoscan reconstruct` makes offline of the stored stack. A failing seed is
+// replayed with LITHOSCAN_CRASH_SEED=N LITHOSCAN_CRASH_MAX=12 (see the printed line).
+#include <signal.h>
+#include <stdlib.h>
+
+#include <array>
+#include <fstream>
+#include <map>
+#include <set>
+
+#include "daemon_support.hpp"
+#include "lithoscan/core/crash_point.hpp"
+#include "lithoscan/formats/tiff_reader.hpp"
+
+using namespace lithoscan;
+using nlohmann::json;
+
+namespace {
+
+constexpr int kCrashSlices = 12;
+constexpr int kCrashFormat = 64;
+// The seeds: fixed, so every run of the test tries the same 20 moments.
+constexpr std::array<std::uint64_t, 20> kCrashSeeds{1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20};
+
+json crash_plan() { return test::plan_json(kCrashSlices, kCrashFormat, {"fluorescence"}, {"reconstruct"}, 0.0); }
+
+// The process has exited (a zombie not yet reaped, or gone).
+bool crash_process_gone(pid_t pid) {
+  std::ifstream stat("/proc/" + std::to_string(pid) + "/stat");
+  std::string line;
+  if (!std::getline(stat, line)) return true;
+  const auto close = line.rfind(')');
+  return close == std::string::npos || line.size() < close + 3 || line[close + 2] == 'Z' || line[close + 2] == 'X';
+}
+
+struct CrashStack {
+  std::vector<std::vector<std::uint8_t>> slices;
+  std::vector<double> z;
+};
+
+CrashStack crash_read_stack(const std::filesystem::path& file) {
+  CrashStack out;
+  auto info = formats::probe_tiff(file);
+  EXPECT_TRUE(info) << (info ? "" : info.error().describe());
+  if (!info || !info->ome) return out;
+  for (const auto& p : info->ome->planes) {
+    if (p.the_c == 0) out.z.push_back(p.position_z_um);
+  }
+  auto stack = formats::read_tiff_channel(file, 0);
+  EXPECT_TRUE(stack) << (stack ? "" : stack.error().describe());
+  if (!stack) return out;
+  for (std::size_t k = 0; k < stack->slices(); ++k) {
+    const auto px = stack->slice(k).pixels8();
+    out.slices.emplace_back(px.begin(), px.end());
+  }
+  return out;
+}
+
+json crash_report(const std::filesystem::path& dir) {
+  return json::parse(test::slurp_file(dir / "report.json"), nullptr, false);
+}
+
+// What makes two models the same: the mesh counts, the porosity, and the mesh file's bytes.
+void expect_same_model(const std::filesystem::path& live_dir, const std::filesystem::path& offline_dir, const std::string& what) {
+  auto live = crash_report(live_dir), offline = crash_report(offline_dir);
+  ASSERT_TRUE(live.is_object()) << what;
+  ASSERT_TRUE(offline.is_object()) << what;
+  EXPECT_EQ(live["stack"]["slices"], kCrashSlices) << what;
+  EXPECT_GT(live["counts"]["faces"].get<int>(), 0) << what;
+  EXPECT_EQ(live["counts"]["faces"], offline["counts"]["faces"]) << what;
+  EXPECT_EQ(live["counts"]["vertices"], offline["counts"]["vertices"]) << what;
+  EXPECT_EQ(live["segmentation"]["porosity"], offline["segmentation"]["porosity"]) << what;
+  for (const auto& f : live["files"]) {
+    const std::string name = f.get<std::string>();
+    if (name == "report.json") continue;  // (timings differ)
+    EXPECT_EQ(test::slurp_file(live_dir / name), test::slurp_file(offline_dir / name)) << what << ": " << name << " differs";
+  }
+}
+
+}  // namespace
+
+TEST(CrashPoints, TheSeedsCoverEveryPointAndArmTheSameMomentEveryTime) {
+  std::map<crash::Point, int> seen;
+  for (const auto seed : kCrashSeeds) {
+    const auto a = crash::from_seed(seed, kCrashSlices), b = crash::from_seed(seed, kCrashSlices);
+    EXPECT_EQ(a.point, b.point);
+    EXPECT_EQ(a.count, b.count);
+    EXPECT_GE(a.count, 1u);
+    EXPECT_LE(a.count, static_cast<std::uint32_t>(kCrashSlices));
+    ++seen[a.point];
+  }
+  for (std::size_t p = 0; p < crash::kPointCount; ++p) {
+    EXPECT_GE(seen[static_cast<crash::Point>(p)], 2) << crash::name(static_cast<crash::Point>(p));
+  }
+  EXPECT_EQ(crash::parse("journal_commit"), crash::Point::journal_commit);
+  EXPECT_FALSE(crash::parse("journal"));
+}
+
+TEST(CrashPoints, ABadCrashVariableIsRefusedNamingIt) {
+  test::TempDir dir;
+  const auto profile = test::write_profile(dir.path());
+  ::setenv("LITHOSCAN_CRASH", "no_such_point:2", 1);
+  test::Daemon d(dir / "storage", profile);
+  EXPECT_FALSE(d.start());
+  ::unsetenv("LITHOSCAN_CRASH");
+  EXPECT_EQ(d.exit_status(), 2);
+  EXPECT_NE(d.log().find("LITHOSCAN_CRASH='no_such_point:2': unknown crash point (known: slice_write"), std::string::npos) << d.log();
+}
+
+TEST(CrashPoints, TwentySeededKillMinus9MomentsEachResumeToTheSameStackAndTheOfflineModel) {
+  test::TempDir dir;
+  const auto profile = test::write_profile(dir.path());
+  // The reference: the same plan without a crash (the simulator is seeded: the same pixels every run).
+  CrashStack reference;
+  {
+    test::Daemon d(dir / "reference", profile);
+    ASSERT_TRUE(d.start()) << d.log();
+    auto c = d.client();
+    const auto id = test::submit(c, crash_plan());
+    ASSERT_FALSE(id.empty());
+    auto run = test::wait_run(c, id, test::is_final);
+    ASSERT_EQ(run["state"], "done") << run;
+    reference = crash_read_stack(d.storage() / "runs" / id / "stack.ome.tif");
+    ASSERT_EQ(static_cast<int>(reference.slices.size()), kCrashSlices);
+  }
+  std::map<std::string, int> points;
+  for (const auto seed : kCrashSeeds) {
+    const auto armed = crash::from_seed(seed, kCrashSlices);
+    const std::string what = fmt::format("seed {} ({}:{}); replay: LITHOSCAN_CRASH_SEED={} LITHOSCAN_CRASH_MAX={}", seed,
+                                         crash::name(armed.point), armed.count, seed, kCrashSlices);
+    std::printf("[ crash    ] %s\n", what.c_str());
+    std::fflush(stdout);
+    ++points[std::string(crash::name(armed.point))];
+    const auto storage = dir / fmt::format("seed-{}", seed);
+    std::string id;
+    {
+      ::setenv("LITHOSCAN_CRASH_SEED", std::to_string(seed).c_str(), 1);
+      ::setenv("LITHOSCAN_CRASH_MAX", std::to_string(kCrashSlices).c_str(), 1);
+      test::Daemon d(storage, profile);
+      const bool started = d.start();
+      ::unsetenv("LITHOSCAN_CRASH_SEED");
+      ::unsetenv("LITHOSCAN_CRASH_MAX");
+      ASSERT_TRUE(started) << what << "\n" << d.log();
+      auto c = d.client();
+      id = test::submit(c, crash_plan());
+      ASSERT_FALSE(id.empty()) << what;
+      const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+      while (!crash_process_gone(d.pid()) && std::chrono::steady_clock::now() < deadline) {
+        std::this_thread::sleep_for(std::chrono::milliseconds(5));
+      }
+      const bool died = crash_process_gone(d.pid());
+      d.kill9();  // (reaps it)
+      ASSERT_TRUE(died) << what << ": the daemon did not reach its crash point\n" << d.log();
+      const std::string log = d.log();
+      EXPECT_NE(log.find(fmt::format("crash point armed: {}:{} (LITHOSCAN_CRASH_SEED={})", crash::name(armed.point), armed.count, seed)),
+                std::string::npos) << what << "\n" << log;
+      EXPECT_NE(log.find(fmt::format("crash point {} reached: SIGKILL", crash::name(armed.point))), std::string::npos) << what << "\n" << log;
+    }
+    test::Daemon again(storage, profile);
+    ASSERT_TRUE(again.start()) << what << "\n" << again.log();
+    auto c = again.client();
+    auto run = test::wait_run(c, id, test::is_final, std::chrono::seconds(60));
+    // Resumed (never started over, never left without a final state) and done.
+    ASSERT_EQ(run["state"], "done") << what << "\n" << run << "\n" << again.log();
+    EXPECT_TRUE(run["reason"].is_null()) << what << run;
+    EXPECT_EQ(run["slices_stored"], kCrashSlices) << what;
+    EXPECT_EQ(run["resumes"], 1) << what;
+    // The stack: every slice once, in order, the same pixels as the uncrashed reference.
+    const auto folder = again.storage() / "runs" / id;
+    const auto stack = crash_read_stack(folder / "stack.ome.tif");
+    ASSERT_EQ(static_cast<int>(stack.slices.size()), kCrashSlices) << what;
+    ASSERT_EQ(static_cast<int>(stack.z.size()), kCrashSlices) << what;
+    for (int k = 0; k < kCrashSlices; ++k) {
+      const auto i = static_cast<std::size_t>(k);
+      EXPECT_DOUBLE_EQ(stack.z[i], k * 1.0) << what << " slice " << k;
+      EXPECT_TRUE(stack.slices[i] == reference.slices[i]) << what << ": slice " << k << " is not the reference's slice " << k;
+    }
+    // The journal and the event stream: every slice exactly once.
+    auto journal = test::get_json(c, "/api/v1/runs/" + id + "/journal");
+    std::multiset<int> rows, events;
+    for (const auto& r : journal["slices"]) rows.insert(r["slice"].get<int>());
+    for (const auto& e : test::read_stream(c, id)) {
+      if (e.event == "event") events.insert(e.data["doc"]["data"]["slice"].get<int>());
+    }
+    EXPECT_EQ(static_cast<int>(rows.size()), kCrashSlices) << what;
+    EXPECT_EQ(static_cast<int>(events.size()), kCrashSlices) << what;
+    for (int k = 0; k < kCrashSlices; ++k) {
+      EXPECT_EQ(rows.count(k), 1u) << what << " journal slice " << k;
+      EXPECT_EQ(events.count(k), 1u) << what << " event of slice " << k;
+    }
+    // The model: the one the offline command makes of the stored stack.
+    const auto offline = dir / fmt::format("offline-{}", seed);
+    auto r = test::run(test::cli_path().string() + " reconstruct " + (folder / "stack.ome.tif").string() + " --quiet --out " +
+                       offline.string());
+    ASSERT_EQ(r.exit_code, 0) << what << r.out << r.err;
+    expect_same_model(folder / "results/reconstruct", offline, what);
+    EXPECT_EQ(again.terminate(), 0) << what;
+  }
+  for (const auto& [name, n] : points) std::printf("[ crash    ] %s: %d seeds\n", name.c_str(), n);
+}

@@ -1,0 +1,441 @@
+#!/usr/bin/python3
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The soak: an accelerated unattended queue of mixed plans against a real lithoscand on the simulators,
+with the simulators' faults injected at random and the daemon restarted (SIGTERM and kill -9) at random
+moments. Then it checks what docs/reliability.md promises:
+
+  * every run ends in a defined state (done, failed, aborted; interrupted only for a plan that says
+    resume: false) and every run that is not done carries its reason (code and message);
+  * nothing announced as stored is lost: the most slices (sectors) the API ever reported stored for a run
+    are in its files (the OME-TIFF's pages, read back here; the sector files), the journal holds each of
+    them exactly once, and a run that is done holds exactly its plan;
+  * resources stay flat: RSS, open file descriptors and threads of the last daemon life (from
+    /proc/<pid>) at its end are within --tolerance (5 %) of what they were after its first 50 runs.
+
+Two phases: the first --chaos-fraction of the runs go through daemon lives of a few seconds each, each
+life with its own random fault set, ended by SIGTERM or kill -9 at a random moment; the rest run in one
+long life (faults drawn the same way, no restart), where resources are sampled.
+
+  tools/soak.py --lithoscand build/release/bin/lithoscand --runs 500          # make soak
+  tools/soak.py --lithoscand ... --runs 30                                      # make test (CTest)
+
+Exit 0 when every check holds, 1 otherwise (each failure printed), 2 on bad arguments. A summary JSON
+(runs per state and reason, restarts, faults, resources) goes to stdout's last line and to --summary.
+"""
+
+import argparse
+import json
+import os
+import random
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.request
+
+FINAL = {"done", "failed", "aborted", "interrupted"}
+
+PROFILE = """name: Soak confocal
+devices:
+  - {{name: laser, role: laser_source, backend: sim-confocal}}
+  - {{name: objectives, role: objective_turret, backend: sim-confocal}}
+  - {{name: scanner, role: scan_head, backend: sim-confocal, settings: {{timeout_ms: 250}}}}
+  - {{name: focus, role: focus_drive, backend: sim-confocal, settings: {{timeout_ms: 250}}}}
+  - {{name: stage, role: xy_stage, backend: sim-confocal, settings: {{settle_ms: 1}}}}
+  - {{name: fluorescence, role: detector, backend: sim-confocal, channel: fluorescence}}
+  - {{name: reflection, role: detector, backend: sim-confocal, channel: reflection}}
+backends:
+  sim-confocal:
+    seed: {seed}
+    time_scale: 0
+    phantom: {{size_um: [1000, 1000, 300]}}
+    stage: {{range_x_um: [-400, 400], range_y_um: [-400, 400], random_error_um: 5, repeatability_um: 0.3}}
+{faults}runs: {{retry: {{attempts: 3, backoff_ms: 5, backoff_factor: 2}}}}
+"""
+
+
+def log(msg):
+    print(f"[soak {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+# ----------------------------------------------------------------------------------------------------
+# The faults: the confocal simulator's knobs (simulators/confocal/src/backend.cpp). Each knob is drawn
+# with its own probability; slice indices are per run, so a fault hits the runs with enough slices.
+
+def draw_faults(rng):
+    f = {}
+    if rng.random() < 0.35:
+        f["scan_timeout_at_slice"] = rng.randint(0, 9)
+        f["scan_timeout_repeats"] = rng.choice([1, 1, 2, 5])  # 1-2: retried and recovered; 5: the run fails
+    if rng.random() < 0.25:
+        f["disconnect_at_slice"] = rng.randint(2, 12)
+    if rng.random() < 0.25:
+        f["stuck_focus_at_move"] = rng.randint(3, 80)
+    if rng.random() < 0.25:
+        f["corrupt_frame_at_slice"] = rng.randint(1, 12)
+    if rng.random() < 0.2:
+        f["extra_scan_ms"] = rng.choice([1, 3])
+    return f
+
+
+def profile_text(seed, faults):
+    text = ""
+    if faults:
+        text = "    faults: {" + ", ".join(f"{k}: {v}" for k, v in faults.items()) + "}\n"
+    return PROFILE.format(seed=seed, faults=text)
+
+
+# ----------------------------------------------------------------------------------------------------
+# The plans: z-stacks without processing, with summary, with reconstruct; plans that say resume: false;
+# tile scans (2 x 1 tiles on the simulated stage).
+
+def draw_plan(rng, n):
+    kind = rng.choices(["zstack", "zstack_summary", "zstack_reconstruct", "noresume", "tiles"], [30, 25, 20, 10, 15])[0]
+    channels = rng.choice([["fluorescence"], ["fluorescence", "reflection"]])
+    slices = rng.randint(2, 14)
+    plan = {"kind": "zstack", "name": f"soak {n} {kind}",
+            "settings": {"objective": "20x", "laser_nm": 488, "format": 32, "scan_hz": 400, "channels": channels},
+            "zstack": {"start_um": 0.0, "step_um": 1.0, "slices": slices}, "processing": [], "time_scale": 0}
+    if kind == "zstack_summary":
+        plan["processing"] = ["summary"]
+    elif kind == "zstack_reconstruct":
+        plan["settings"]["format"] = 64
+        plan["settings"]["channels"] = ["fluorescence"]
+        plan["zstack"]["slices"] = rng.randint(8, 14)
+        plan["processing"] = ["reconstruct"]
+    elif kind == "noresume":
+        plan["resume"] = False
+    elif kind == "tiles":
+        plan["settings"]["zoom"] = 4
+        plan["zstack"]["slices"] = rng.randint(2, 4)
+        plan["tiles"] = {"grid": [2, 1], "overlap": 0.1, "order": "snake"}
+        del plan["processing"]
+    return kind, plan
+
+
+# ----------------------------------------------------------------------------------------------------
+
+def http(port, method, path, body=None, timeout=30):
+    data = json.dumps(body).encode() if body is not None else None
+    req = urllib.request.Request(f"http://127.0.0.1:{port}{path}", data=data, method=method,
+                                 headers={"Content-Type": "application/json"} if data else {})
+    try:
+        with urllib.request.urlopen(req, timeout=timeout) as r:
+            return r.status, json.loads(r.read() or b"null")
+    except urllib.error.HTTPError as e:
+        try:
+            return e.code, json.loads(e.read() or b"null")
+        except ValueError:
+            return e.code, None
+
+
+class Daemon:
+    def __init__(self, exe, storage, profile):
+        self.exe, self.storage, self.profile = exe, storage, profile
+        self.proc = None
+        self.port = 0
+
+    def start(self):
+        os.makedirs(self.storage, exist_ok=True)
+        port_file = os.path.join(self.storage, "port")
+        if os.path.exists(port_file):
+            os.remove(port_file)
+        logf = open(os.path.join(self.storage, "lithoscand.log"), "ab")
+        env = {k: v for k, v in os.environ.items() if not k.startswith("LITHOSCAN_CRASH")}
+        self.proc = subprocess.Popen([self.exe, "--listen", "127.0.0.1:0", "--storage", self.storage, "--profile", self.profile,
+                                      "--port-file", port_file], stdout=logf, stderr=logf, env=env)
+        logf.close()
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"lithoscand exited {self.proc.returncode} at start (see {self.storage}/lithoscand.log)")
+            try:
+                with open(port_file) as f:
+                    text = f.read().strip()
+                if text:
+                    self.port = int(text)
+                    if http(self.port, "GET", "/healthz", timeout=5)[0] == 200:
+                        return
+            except (OSError, ValueError, urllib.error.URLError):
+                pass
+            time.sleep(0.02)
+        raise RuntimeError("lithoscand did not answer /healthz within 60 s")
+
+    def stop(self, sig):
+        if not self.proc:
+            return None
+        self.proc.send_signal(sig)
+        try:
+            rc = self.proc.wait(timeout=90)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            rc = self.proc.wait()
+        self.proc = None
+        return rc
+
+    def resources(self):
+        pid = self.proc.pid
+        rss = threads = 0
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    rss = int(line.split()[1])
+                elif line.startswith("Threads:"):
+                    threads = int(line.split()[1])
+        fds = len(os.listdir(f"/proc/{pid}/fd"))
+        return {"rss_kb": rss, "fds": fds, "threads": threads}
+
+
+# ----------------------------------------------------------------------------------------------------
+# The OME-TIFF read back: the pages (IFDs) of a classic TIFF or a BigTIFF, following the chain.
+
+def tiff_pages(path):
+    with open(path, "rb") as f:
+        data = f.read()
+    if len(data) < 8:
+        return 0
+    e = "<" if data[:2] == b"II" else ">"
+    magic = struct.unpack(e + "H", data[2:4])[0]
+    big = magic == 43
+    off = struct.unpack(e + "Q", data[8:16])[0] if big else struct.unpack(e + "I", data[4:8])[0]
+    pages, seen = 0, set()
+    while off and off not in seen and off + (8 if big else 2) <= len(data):
+        seen.add(off)
+        n = struct.unpack(e + ("Q" if big else "H"), data[off:off + (8 if big else 2)])[0]
+        entry, head = (20, 8) if big else (12, 2)
+        nxt = off + head + n * entry
+        if nxt + (8 if big else 4) > len(data):
+            break
+        pages += 1
+        off = struct.unpack(e + ("Q" if big else "I"), data[nxt:nxt + (8 if big else 4)])[0]
+    return pages
+
+
+class Soak:
+    def __init__(self, a):
+        self.a = a
+        self.rng = random.Random(a.seed)
+        self.runs = {}        # id -> {"kind", "plan", "announced", "state", ...}
+        self.submitted = 0
+        self.restarts = {"sigterm": 0, "kill9": 0}
+        self.lives = []
+        self.errors = []
+        self.resources = {}
+        self.storage = os.path.join(a.work, "storage")
+        self.daemon = None
+
+    def error(self, msg):
+        self.errors.append(msg)
+        print(f"SOAK FAILURE: {msg}", flush=True)
+
+    def new_life(self):
+        faults = draw_faults(self.rng)
+        profile = os.path.join(self.a.work, f"profile-{len(self.lives)}.yaml")
+        with open(profile, "w") as f:
+            f.write(profile_text(self.a.seed, faults))
+        self.lives.append({"faults": faults})
+        self.daemon = Daemon(self.a.lithoscand, self.storage, profile)
+        self.daemon.start()
+        return faults
+
+    def poll(self):
+        """Reads the run list once: the most stored each run was announced with, and the states."""
+        status, j = http(self.daemon.port, "GET", "/api/v1/runs", timeout=30)
+        if status != 200:
+            return False
+        for r in j["runs"]:
+            rec = self.runs.get(r["id"])
+            if rec is None:
+                continue
+            stored = r.get("slices_stored", r.get("sectors_stored", 0))
+            rec["announced"] = max(rec["announced"], stored)
+            rec["state"] = r["state"]
+            rec["reason"] = r["reason"]
+        return True
+
+    def submit(self, n):
+        for _ in range(n):
+            if self.submitted >= self.a.runs:
+                return
+            kind, plan = draw_plan(self.rng, self.submitted)
+            status, j = http(self.daemon.port, "POST", "/api/v1/runs", plan)
+            if status != 201:
+                self.error(f"submitting plan {self.submitted} ({kind}) answered {status}: {j}")
+                self.submitted += 1
+                continue
+            self.runs[j["id"]] = {"kind": kind, "plan": plan, "announced": 0, "state": "queued", "reason": None, "order": self.submitted}
+            self.submitted += 1
+
+    def pending(self):
+        return [i for i, r in self.runs.items() if r["state"] not in FINAL]
+
+    def final_count(self):
+        return sum(1 for r in self.runs.values() if r["state"] in FINAL)
+
+    def top_up(self):
+        if len(self.pending()) < self.a.queue_depth:
+            self.submit(self.a.queue_depth - len(self.pending()))
+
+    def chaos(self, count):
+        """Daemon lives of random length, each with its own faults, each ended by SIGTERM or kill -9."""
+        while self.submitted < count or self.pending():
+            faults = self.new_life()
+            life_s = self.rng.uniform(0.3, self.a.max_life_s)
+            end = time.monotonic() + life_s
+            while time.monotonic() < end:
+                if self.submitted < count:
+                    self.top_up()
+                self.poll()
+                if self.submitted >= count and not self.pending():
+                    break
+                time.sleep(0.03)
+            sig = self.rng.choice([signal.SIGTERM, signal.SIGKILL])
+            self.poll()
+            rc = self.daemon.stop(sig)
+            self.restarts["sigterm" if sig == signal.SIGTERM else "kill9"] += 1
+            self.lives[-1].update({"seconds": round(life_s, 2), "ended_by": "SIGTERM" if sig == signal.SIGTERM else "kill -9",
+                                   "exit": rc, "final_so_far": self.final_count()})
+            log(f"life {len(self.lives)}: {life_s:.1f} s, faults {faults or 'none'}, ended by {self.lives[-1]['ended_by']} "
+                f"(exit {rc}); {self.final_count()} of {self.submitted} runs final")
+            if sig == signal.SIGTERM and rc != 0:
+                self.error(f"life {len(self.lives)}: SIGTERM exit status {rc}, not 0")
+
+    def steady(self):
+        """One long life: the rest of the runs, resources sampled after 50 of its runs and at its end."""
+        faults = self.new_life()
+        log(f"steady life: faults {faults or 'none'}, {self.a.runs - self.submitted} runs to go")
+        start_final = self.final_count()
+        while self.submitted < self.a.runs or self.pending():
+            self.top_up()
+            self.poll()
+            done_here = self.final_count() - start_final
+            if "after_50" not in self.resources and done_here >= 50:
+                self.resources["after_50"] = dict(self.daemon.resources(), runs=done_here)
+                log(f"resources after 50 runs of the steady life: {self.resources['after_50']}")
+            time.sleep(0.03)
+        time.sleep(1.0)  # idle: the last run's threads and files closed
+        self.poll()
+        self.resources["end"] = dict(self.daemon.resources(), runs=self.final_count() - start_final)
+        log(f"resources at the end: {self.resources['end']}")
+        rc = self.daemon.stop(signal.SIGTERM)
+        self.lives[-1].update({"ended_by": "SIGTERM (end of the soak)", "exit": rc})
+        if rc != 0:
+            self.error(f"the steady life's SIGTERM exit status {rc}, not 0")
+
+    def check(self):
+        # A last life with no faults reads every run back through the API (journal) once more.
+        profile = os.path.join(self.a.work, "profile-check.yaml")
+        with open(profile, "w") as f:
+            f.write(profile_text(self.a.seed, {}))
+        self.daemon = Daemon(self.a.lithoscand, self.storage, profile)
+        self.daemon.start()
+        self.poll()
+        for rid, r in sorted(self.runs.items(), key=lambda x: x[1]["order"]):
+            what = f"run {rid} ({r['kind']}, plan {r['order']})"
+            st = r["state"]
+            if st not in FINAL:
+                self.error(f"{what}: no final state ({st})")
+                continue
+            if st == "interrupted" and r["plan"].get("resume", True):
+                self.error(f"{what}: interrupted although its plan resumes")
+            if st != "done" and (not r["reason"] or not r["reason"].get("code") or not r["reason"].get("message")):
+                self.error(f"{what}: {st} without a reason")
+            status, j = http(self.daemon.port, "GET", f"/api/v1/runs/{rid}")
+            planned = j["progress"]["slices_planned"] if status == 200 else 0
+            status, journal = http(self.daemon.port, "GET", f"/api/v1/runs/{rid}/journal")
+            rows = [x["slice"] for x in (journal or {}).get("slices", [])]
+            if len(rows) != len(set(rows)):
+                self.error(f"{what}: a slice journalled twice: {sorted(rows)}")
+            if sorted(rows) != list(range(len(rows))):
+                self.error(f"{what}: the journal has gaps: {sorted(rows)}")
+            if len(rows) < r["announced"]:
+                self.error(f"{what}: {r['announced']} slices announced stored, {len(rows)} journalled")
+            channels = len(r["plan"]["settings"]["channels"])
+            folder = os.path.join(self.storage, "runs", rid)
+            if r["kind"] == "tiles":
+                tiles_dir = os.path.join(folder, "tiles")
+                files = sorted(os.listdir(tiles_dir)) if os.path.isdir(tiles_dir) else []
+                pages = sum(tiff_pages(os.path.join(tiles_dir, f)) for f in files if f.endswith(".ome.tif"))
+            else:
+                stack = os.path.join(folder, "stack.ome.tif")
+                pages = tiff_pages(stack) if os.path.exists(stack) else 0
+            if pages < r["announced"] * channels:
+                self.error(f"{what}: {r['announced']} slices announced stored, the files hold {pages} pages of {channels} channel(s)")
+            if st == "done":
+                if len(rows) != planned or pages != planned * channels:
+                    self.error(f"{what}: done with {len(rows)} journalled and {pages} pages, planned {planned} x {channels}")
+                if r["kind"] == "zstack_reconstruct" and not os.path.exists(os.path.join(folder, "results/reconstruct/report.json")):
+                    self.error(f"{what}: done without its model")
+                if r["kind"] == "zstack_summary" and not os.path.isdir(os.path.join(folder, "results/summary")):
+                    self.error(f"{what}: done without its summary")
+        self.daemon.stop(signal.SIGTERM)
+        if self.a.check_resources and "after_50" in self.resources:
+            a, b = self.resources["after_50"], self.resources["end"]
+            for k in ("rss_kb", "fds", "threads"):
+                if b[k] > a[k] * (1 + self.a.tolerance):
+                    self.error(f"{k} grew from {a[k]} after 50 runs to {b[k]} at the end (more than {self.a.tolerance:.0%})")
+        elif self.a.check_resources:
+            self.error("the steady life had fewer than 50 runs: resources not compared (use more --runs)")
+
+    def summary(self):
+        states, reasons = {}, {}
+        for r in self.runs.values():
+            states[r["state"]] = states.get(r["state"], 0) + 1
+            if r["reason"]:
+                key = f"{r['state']}: {r['reason'].get('code')}"
+                reasons[key] = reasons.get(key, 0) + 1
+        kinds = {}
+        for r in self.runs.values():
+            kinds[r["kind"]] = kinds.get(r["kind"], 0) + 1
+        return {"runs": len(self.runs), "states": states, "reasons": reasons, "plans": kinds, "restarts": self.restarts,
+                "lives": len(self.lives), "lives_with_faults": sum(1 for x in self.lives if x["faults"]),
+                "resources": self.resources, "failures": len(self.errors), "seed": self.a.seed}
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--lithoscand", required=True, help="the daemon to soak")
+    p.add_argument("--runs", type=int, default=500)
+    p.add_argument("--seed", type=int, default=19)
+    p.add_argument("--chaos-fraction", type=float, default=0.4, help="the share of the runs that go through restarts")
+    p.add_argument("--max-life-s", type=float, default=4.0, help="the longest daemon life of the restart phase")
+    p.add_argument("--queue-depth", type=int, default=4, help="runs kept queued")
+    p.add_argument("--tolerance", type=float, default=0.05)
+    p.add_argument("--check-resources", action="store_true", help="fail when a resource grew by more than --tolerance")
+    p.add_argument("--work", help="folder for the storage and the logs (default: a temporary one, removed on success)")
+    p.add_argument("--summary", help="write the summary JSON here too")
+    a = p.parse_args()
+    if a.runs < 1 or not (0 <= a.chaos_fraction <= 1) or not os.access(a.lithoscand, os.X_OK):
+        print("soak.py: --runs must be >= 1, --chaos-fraction in [0, 1], --lithoscand an executable", file=sys.stderr)
+        return 2
+    keep = a.work is not None
+    a.work = a.work or tempfile.mkdtemp(prefix="lithoscan-soak-")
+    os.makedirs(a.work, exist_ok=True)
+    s = Soak(a)
+    t0 = time.monotonic()
+    try:
+        s.chaos(int(round(a.runs * a.chaos_fraction)))
+        s.steady()
+        s.check()
+    finally:
+        if s.daemon and s.daemon.proc:
+            s.daemon.stop(signal.SIGKILL)
+    out = s.summary()
+    out["seconds"] = round(time.monotonic() - t0, 1)
+    text = json.dumps(out)
+    if a.summary:
+        with open(a.summary, "w") as f:
+            f.write(json.dumps(out, indent=2) + "\n")
+    log(f"{len(s.errors)} failures; work folder {a.work}")
+    print(text, flush=True)
+    if not s.errors and not keep:
+        shutil.rmtree(a.work, ignore_errors=True)
+    return 1 if s.errors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
