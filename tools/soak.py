@@ -48,13 +48,27 @@ devices:
   - {{name: stage, role: xy_stage, backend: sim-confocal, settings: {{settle_ms: 1}}}}
   - {{name: fluorescence, role: detector, backend: sim-confocal, channel: fluorescence}}
   - {{name: reflection, role: detector, backend: sim-confocal, channel: reflection}}
+  - {{name: tls, role: laser_scanner, backend: sim-laser-scanner,
+     settings: {{h_step_deg: 2, v_step_deg: 2, v_min_deg: -60, v_max_deg: 90, range_noise_m: 0.003,
+                points_per_second: 488000, sector_deg: 10, max_range_m: 120, timeout_ms: 250}}}}
 backends:
   sim-confocal:
     seed: {seed}
     time_scale: 0
     phantom: {{size_um: [1000, 1000, 300]}}
     stage: {{range_x_um: [-400, 400], range_y_um: [-400, 400], random_error_um: 5, repeatability_um: 0.3}}
-{faults}runs: {{retry: {{attempts: 3, backoff_ms: 5, backoff_factor: 2}}}}
+{faults}  sim-laser-scanner:
+    seed: {seed}
+    time_scale: 0
+    scene:
+      type: tunnel
+      design_file: {design}
+      excavation: {{smooth_rms_m: 0.04, smooth_wavelength_m: 3.0, blocks_per_100m2: 3, block_size_m: [0.4, 1.6],
+                   block_depth_m: [0.04, 0.14], max_abs_m: 0.2, mean_m: 0.03}}
+      floor_roughness_m: 0.03
+      face_offset_m: 0.6
+      extend_start_m: 3.0
+{laser_faults}runs: {{retry: {{attempts: 3, backoff_ms: 5, backoff_factor: 2}}}}
 """
 
 
@@ -79,14 +93,24 @@ def draw_faults(rng):
         f["corrupt_frame_at_slice"] = rng.randint(1, 12)
     if rng.random() < 0.2:
         f["extra_scan_ms"] = rng.choice([1, 3])
+    # The laser scanner simulator's (simulators/laser_scanner/src/backend.cpp); sectors are per run.
+    if rng.random() < 0.25:
+        f["timeout_at_sector"] = rng.randint(0, 20)
+    if rng.random() < 0.2:
+        f["disconnect_at_sector"] = rng.randint(1, 30)
     return f
 
 
+LASER_KNOBS = ("timeout_at_sector", "disconnect_at_sector", "extra_sector_ms")
+DESIGN = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "config", "designs", "example-circular.yaml")
+
+
 def profile_text(seed, faults):
-    text = ""
-    if faults:
-        text = "    faults: {" + ", ".join(f"{k}: {v}" for k, v in faults.items()) + "}\n"
-    return PROFILE.format(seed=seed, faults=text)
+    def block(items):
+        return "    faults: {" + ", ".join(f"{k}: {v}" for k, v in items) + "}\n" if items else ""
+    confocal = [(k, v) for k, v in faults.items() if k not in LASER_KNOBS]
+    laser = [(k, v) for k, v in faults.items() if k in LASER_KNOBS]
+    return PROFILE.format(seed=seed, faults=block(confocal), laser_faults=block(laser), design=DESIGN)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -94,7 +118,12 @@ def profile_text(seed, faults):
 # tile scans (2 x 1 tiles on the simulated stage).
 
 def draw_plan(rng, n):
-    kind = rng.choices(["zstack", "zstack_summary", "zstack_reconstruct", "noresume", "tiles"], [30, 25, 20, 10, 15])[0]
+    kind = rng.choices(["zstack", "zstack_summary", "zstack_reconstruct", "noresume", "tiles", "laser"], [26, 22, 18, 9, 13, 12])[0]
+    if kind == "laser":
+        # One station of the tunnel at 2 degree steps: 36 sectors.
+        return kind, {"kind": "laser_scan", "name": f"soak {n} laser", "settings": {"h_step_deg": 2.0, "v_step_deg": 2.0},
+                      "stations": [{"x": 19.2874, "y": -4.1597, "z": 54.9512, "heading_deg": 67.5}], "processing": [],
+                      "time_scale": 0}
     channels = rng.choice([["fluorescence"], ["fluorescence", "reflection"]])
     slices = rng.randint(2, 14)
     plan = {"kind": "zstack", "name": f"soak {n} {kind}",
@@ -344,18 +373,28 @@ class Soak:
                 self.error(f"{what}: interrupted although its plan resumes")
             if st != "done" and (not r["reason"] or not r["reason"].get("code") or not r["reason"].get("message")):
                 self.error(f"{what}: {st} without a reason")
+            laser = r["kind"] == "laser"
+            unit = "sector" if laser else "slice"
             status, j = http(self.daemon.port, "GET", f"/api/v1/runs/{rid}")
-            planned = j["progress"]["slices_planned"] if status == 200 else 0
+            planned = j["progress"][f"{unit}s_planned"] if status == 200 else 0
             status, journal = http(self.daemon.port, "GET", f"/api/v1/runs/{rid}/journal")
-            rows = [x["slice"] for x in (journal or {}).get("slices", [])]
+            rows = [x["index" if laser else "slice"] for x in (journal or {}).get(f"{unit}s", [])]
             if len(rows) != len(set(rows)):
                 self.error(f"{what}: a slice journalled twice: {sorted(rows)}")
             if sorted(rows) != list(range(len(rows))):
                 self.error(f"{what}: the journal has gaps: {sorted(rows)}")
             if len(rows) < r["announced"]:
-                self.error(f"{what}: {r['announced']} slices announced stored, {len(rows)} journalled")
-            channels = len(r["plan"]["settings"]["channels"])
+                self.error(f"{what}: {r['announced']} {unit}s announced stored, {len(rows)} journalled")
             folder = os.path.join(self.storage, "runs", rid)
+            if laser:
+                sdir = os.path.join(folder, "sectors")
+                files = [f for f in os.listdir(sdir) if f.endswith(".ply")] if os.path.isdir(sdir) else []
+                if len(files) < r["announced"]:
+                    self.error(f"{what}: {r['announced']} sectors announced stored, {len(files)} sector files")
+                if st == "done" and (len(rows) != planned or len(files) != planned):
+                    self.error(f"{what}: done with {len(rows)} journalled and {len(files)} sector files, planned {planned}")
+                continue
+            channels = len(r["plan"]["settings"]["channels"])
             if r["kind"] == "tiles":
                 tiles_dir = os.path.join(folder, "tiles")
                 files = sorted(os.listdir(tiles_dir)) if os.path.isdir(tiles_dir) else []
