@@ -14,7 +14,7 @@ moments. Then it checks what docs/reliability.md promises:
 
 Two phases: the first --chaos-fraction of the runs go through daemon lives of a few seconds each, each
 life with its own random fault set, ended by SIGTERM or kill -9 at a random moment; the rest run in one
-long life (faults drawn the same way, no restart), where resources are sampled.
+long life (three or more faults drawn the same way, no restart), where resources are sampled.
 
   tools/soak.py --lithoscand build/release/bin/lithoscand --runs 500          # make soak
   tools/soak.py --lithoscand ... --runs 30                                      # make test (CTest)
@@ -80,7 +80,14 @@ def log(msg):
 # The faults: the confocal simulator's knobs (simulators/confocal/src/backend.cpp). Each knob is drawn
 # with its own probability; slice indices are per run, so a fault hits the runs with enough slices.
 
-def draw_faults(rng):
+def draw_faults(rng, at_least=0):
+    while True:
+        f = draw_fault_set(rng)
+        if len(f) >= at_least:
+            return f
+
+
+def draw_fault_set(rng):
     f = {}
     if rng.random() < 0.35:
         f["scan_timeout_at_slice"] = rng.randint(0, 9)
@@ -261,8 +268,8 @@ class Soak:
         self.errors.append(msg)
         print(f"SOAK FAILURE: {msg}", flush=True)
 
-    def new_life(self):
-        faults = draw_faults(self.rng)
+    def new_life(self, at_least=0):
+        faults = draw_faults(self.rng, at_least)
         profile = os.path.join(self.a.work, f"profile-{len(self.lives)}.yaml")
         with open(profile, "w") as f:
             f.write(profile_text(self.a.seed, faults))
@@ -335,7 +342,7 @@ class Soak:
 
     def steady(self):
         """One long life: the rest of the runs, resources sampled after 50 of its runs and at its end."""
-        faults = self.new_life()
+        faults = self.new_life(at_least=3)  # (a long life without faults would soak nothing)
         log(f"steady life: faults {faults or 'none'}, {self.a.runs - self.submitted} runs to go")
         start_final = self.final_count()
         while self.submitted < self.a.runs or self.pending():

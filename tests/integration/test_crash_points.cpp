@@ -202,3 +202,62 @@ TEST(CrashPoints, TwentySeededKillMinus9MomentsEachResumeToTheSameStackAndTheOff
   }
   for (const auto& [name, n] : points) std::printf("[ crash    ] %s: %d seeds\n", name.c_str(), n);
 }
+
+// The same moments for a plan that says resume: false (armed by name this time): the next start marks
+// the run interrupted with the reason, and keeps every slice it had journalled.
+TEST(CrashPoints, APlanThatSaysNoResumeIsMarkedInterruptedWithItsReasonAtEveryPoint) {
+  test::TempDir dir;
+  const auto profile = test::write_profile(dir.path());
+  const std::array<std::pair<const char*, int>, crash::kPointCount> moments{
+      {{"slice_write", 3}, {"slice_fdatasync", 4}, {"journal_commit", 5}, {"processing_finish", 1}, {"result_write", 1}}};
+  for (const auto& [point, count] : moments) {
+    const std::string what = fmt::format("LITHOSCAN_CRASH={}:{}", point, count);
+    std::printf("[ crash    ] %s, resume: false\n", what.c_str());
+    std::fflush(stdout);
+    const auto storage = dir / point;
+    std::string id;
+    {
+      ::setenv("LITHOSCAN_CRASH", fmt::format("{}:{}", point, count).c_str(), 1);
+      test::Daemon d(storage, profile);
+      const bool started = d.start();
+      ::unsetenv("LITHOSCAN_CRASH");
+      ASSERT_TRUE(started) << what << "\n" << d.log();
+      auto c = d.client();
+      json plan = crash_plan();
+      plan["resume"] = false;
+      id = test::submit(c, plan);
+      ASSERT_FALSE(id.empty()) << what;
+      const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+      while (!crash_process_gone(d.pid()) && std::chrono::steady_clock::now() < deadline) {
+        std::this_thread::sleep_for(std::chrono::milliseconds(5));
+      }
+      const bool died = crash_process_gone(d.pid());
+      d.kill9();
+      ASSERT_TRUE(died) << what << ": the daemon did not reach its crash point\n" << d.log();
+      EXPECT_NE(d.log().find(fmt::format("crash point armed: {}:{}\n", point, count)), std::string::npos) << what << d.log();
+    }
+    test::Daemon again(storage, profile);
+    ASSERT_TRUE(again.start()) << what << "\n" << again.log();
+    auto c = again.client();
+    auto run = test::get_json(c, "/api/v1/runs/" + id);
+    ASSERT_EQ(run["state"], "interrupted") << what << "\n" << run;
+    EXPECT_EQ(run["reason"]["code"], "interrupted") << what;
+    EXPECT_NE(run["reason"]["message"].get<std::string>().find("resume: false"), std::string::npos) << what << run;
+    const int stored = run["slices_stored"].get<int>();
+    auto journal = test::get_json(c, "/api/v1/runs/" + id + "/journal");
+    std::set<int> rows;
+    for (const auto& r : journal["slices"]) EXPECT_TRUE(rows.insert(r["slice"].get<int>()).second) << what << " slice journalled twice";
+    EXPECT_EQ(static_cast<int>(rows.size()), stored) << what;
+    if (!rows.empty()) {
+      EXPECT_EQ(*rows.rbegin(), stored - 1) << what;
+    }
+    // Every journalled slice is in the stack, in its place.
+    const auto stack = crash_read_stack(again.storage() / "runs" / id / "stack.ome.tif");
+    ASSERT_GE(static_cast<int>(stack.z.size()), stored) << what;
+    for (int k = 0; k < stored; ++k) EXPECT_DOUBLE_EQ(stack.z[static_cast<std::size_t>(k)], k * 1.0) << what << " slice " << k;
+    if (std::string_view(point) == "processing_finish" || std::string_view(point) == "result_write") {
+      EXPECT_EQ(stored, kCrashSlices) << what;  // (acquisition had ended: every slice is kept)
+    }
+    EXPECT_EQ(again.terminate(), 0) << what;
+  }
+}
