@@ -384,6 +384,7 @@ class Soak:
             unit = "sector" if laser else "slice"
             status, j = http(self.daemon.port, "GET", f"/api/v1/runs/{rid}")
             planned = j["progress"][f"{unit}s_planned"] if status == 200 else 0
+            r["resumes"] = j.get("resumes", 0) if status == 200 else 0
             status, journal = http(self.daemon.port, "GET", f"/api/v1/runs/{rid}/journal")
             rows = [x["index" if laser else "slice"] for x in (journal or {}).get(f"{unit}s", [])]
             if len(rows) != len(set(rows)):
@@ -437,7 +438,9 @@ class Soak:
         kinds = {}
         for r in self.runs.values():
             kinds[r["kind"]] = kinds.get(r["kind"], 0) + 1
+        resumed = sum(1 for r in self.runs.values() if r.get("resumes", 0) > 0)
         return {"runs": len(self.runs), "states": states, "reasons": reasons, "plans": kinds, "restarts": self.restarts,
+                "runs_resumed": resumed, "resumes": sum(r.get("resumes", 0) for r in self.runs.values()),
                 "lives": len(self.lives), "lives_with_faults": sum(1 for x in self.lives if x["faults"]),
                 "resources": self.resources, "failures": len(self.errors), "seed": self.a.seed}
 

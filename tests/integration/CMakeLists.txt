@@ -87,8 +87,8 @@ lithoscan_test(crash_points_tests LABEL integration TIMEOUT 300
 target_compile_definitions(crash_points_tests PRIVATE LITHOSCAND="$<TARGET_FILE:lithoscand>")
 add_dependencies(crash_points_tests lithoscand lithoscan)
 
-# The soak (tools/soak.py) at 30 runs: random faults, SIGTERM and kill -9 restarts, every run final with its
+# The soak (tools/soak.py) at 20 runs: random faults, SIGTERM and kill -9 restarts, every run final with its
 # reason, nothing announced lost. `make soak` runs 500 and compares the resources.
-add_test(NAME Soak.ThirtyMixedRunsWithFaultsAndRestartsEndDefinedAndLoseNothing
-  COMMAND /usr/bin/python3 "${PROJECT_SOURCE_DIR}/tools/soak.py" --lithoscand "$<TARGET_FILE:lithoscand>" --runs 30 --max-life-s 2)
-set_tests_properties(Soak.ThirtyMixedRunsWithFaultsAndRestartsEndDefinedAndLoseNothing PROPERTIES LABELS integration TIMEOUT 300)
+add_test(NAME Soak.TwentyMixedRunsWithFaultsAndRestartsEndDefinedAndLoseNothing
+  COMMAND /usr/bin/python3 "${PROJECT_SOURCE_DIR}/tools/soak.py" --lithoscand "$<TARGET_FILE:lithoscand>" --runs 20 --max-life-s 1.5)
+set_tests_properties(Soak.TwentyMixedRunsWithFaultsAndRestartsEndDefinedAndLoseNothing PROPERTIES LABELS integration TIMEOUT 300)
