@@ -92,3 +92,22 @@ add_dependencies(crash_points_tests lithoscand lithoscan)
 add_test(NAME Soak.TwentyMixedRunsWithFaultsAndRestartsEndDefinedAndLoseNothing
   COMMAND /usr/bin/python3 "${PROJECT_SOURCE_DIR}/tools/soak.py" --lithoscand "$<TARGET_FILE:lithoscand>" --runs 20 --max-life-s 1.5)
 set_tests_properties(Soak.TwentyMixedRunsWithFaultsAndRestartsEndDefinedAndLoseNothing PROPERTIES LABELS integration TIMEOUT 300)
+
+# lithoscan batch (issue 26): local tasks, retries, timeouts and refusals; then the same job through a
+# real one-node Slurm (munged, slurmctld, slurmd) that a fixture starts and stops (skips without it).
+add_test(NAME Batch.LocalTasksRetriesTimeoutsAndRefusals
+  COMMAND /usr/bin/python3 "${CMAKE_CURRENT_SOURCE_DIR}/batch_tests.py" local "$<TARGET_FILE:lithoscan>")
+set_tests_properties(Batch.LocalTasksRetriesTimeoutsAndRefusals PROPERTIES LABELS integration TIMEOUT 300)
+set(LITHOSCAN_SLURM_DIR "${CMAKE_CURRENT_BINARY_DIR}/slurm-cluster")
+add_test(NAME SlurmCluster.Start COMMAND sh "${CMAKE_SOURCE_DIR}/tests/slurm/slurm_cluster.sh" start "${LITHOSCAN_SLURM_DIR}")
+add_test(NAME SlurmCluster.Stop COMMAND sh "${CMAKE_SOURCE_DIR}/tests/slurm/slurm_cluster.sh" stop "${LITHOSCAN_SLURM_DIR}")
+set_tests_properties(SlurmCluster.Start PROPERTIES FIXTURES_SETUP slurm LABELS integration TIMEOUT 60)
+set_tests_properties(SlurmCluster.Stop PROPERTIES FIXTURES_CLEANUP slurm LABELS integration TIMEOUT 60)
+add_test(NAME Batch.SlurmArrayAndMergeGiveTheLocalOutputs
+  COMMAND /usr/bin/python3 "${CMAKE_CURRENT_SOURCE_DIR}/batch_tests.py" slurm "$<TARGET_FILE:lithoscan>" "${LITHOSCAN_SLURM_DIR}")
+set_tests_properties(Batch.SlurmArrayAndMergeGiveTheLocalOutputs PROPERTIES
+  FIXTURES_REQUIRED slurm LABELS integration SKIP_RETURN_CODE 77 TIMEOUT 600)
+add_test(NAME Batch.DaemonOffloadsProcessingToSlurm
+  COMMAND /usr/bin/python3 "${CMAKE_CURRENT_SOURCE_DIR}/batch_tests.py" daemon "$<TARGET_FILE:lithoscan>" "${LITHOSCAN_SLURM_DIR}" "$<TARGET_FILE:lithoscand>")
+set_tests_properties(Batch.DaemonOffloadsProcessingToSlurm PROPERTIES
+  FIXTURES_REQUIRED slurm LABELS integration SKIP_RETURN_CODE 77 TIMEOUT 600)

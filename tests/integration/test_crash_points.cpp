@@ -28,6 +28,15 @@ constexpr int kCrashFormat = 64;
 // The seeds: fixed, so every run of the test tries the same 20 moments (four at each point, chosen so).
 constexpr std::array<std::uint64_t, 20> kCrashSeeds{1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 13, 15, 16, 17, 19, 20, 22, 26, 27, 38};
 
+// One slice a group (engine.max_group: 1): each slice then has its own write, its two fdatasyncs and its
+// journal commit, so a seed's hit count names the same slice every time (with group commit, how many
+// slices share a group depends on timing).
+std::vector<std::string> crash_daemon_args(const std::filesystem::path& dir) {
+  const auto config = dir / "lithoscand-crash.yaml";
+  test::write_text(config, "engine: {max_group: 1}\n");
+  return {"--config", config.string()};
+}
+
 json crash_plan() { return test::plan_json(kCrashSlices, kCrashFormat, {"fluorescence"}, {"reconstruct"}, 0.0); }
 
 // The process has exited (a zombie not yet reaped, or gone).
@@ -140,7 +149,7 @@ TEST(CrashPoints, TwentySeededKillMinus9MomentsEachResumeToTheSameStackAndTheOff
     {
       ::setenv("LITHOSCAN_CRASH_SEED", std::to_string(seed).c_str(), 1);
       ::setenv("LITHOSCAN_CRASH_MAX", std::to_string(kCrashSlices).c_str(), 1);
-      test::Daemon d(storage, profile);
+      test::Daemon d(storage, profile, crash_daemon_args(dir.path()));
       const bool started = d.start();
       ::unsetenv("LITHOSCAN_CRASH_SEED");
       ::unsetenv("LITHOSCAN_CRASH_MAX");
@@ -218,7 +227,7 @@ TEST(CrashPoints, APlanThatSaysNoResumeIsMarkedInterruptedWithItsReasonAtEveryPo
     std::string id;
     {
       ::setenv("LITHOSCAN_CRASH", fmt::format("{}:{}", point, count).c_str(), 1);
-      test::Daemon d(storage, profile);
+      test::Daemon d(storage, profile, crash_daemon_args(dir.path()));
       const bool started = d.start();
       ::unsetenv("LITHOSCAN_CRASH");
       ASSERT_TRUE(started) << what << "\n" << d.log();

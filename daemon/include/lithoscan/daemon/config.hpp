@@ -29,6 +29,7 @@
 #include <string>
 #include <vector>
 
+#include "lithoscan/batch/batch.hpp"
 #include "lithoscan/core/error.hpp"
 
 namespace lithoscan::daemon {
@@ -76,6 +77,15 @@ struct AlertConfig {
   std::size_t queue = 256;                          // alerts waiting; beyond, the oldest is dropped
 };
 
+// Processing handed to a Slurm cluster.
+struct OffloadConfig {
+  bool enabled = false;                    // offload: slurm
+  batch::SlurmOptions slurm;              // partition, account, time, mem, the Slurm commands
+  std::filesystem::path program;           // the lithoscan CLI the task runs (default: beside lithoscand)
+  int retries = 1;
+  std::chrono::milliseconds poll{5000};    // how often the job's state is looked at
+};
+
 struct DaemonConfig {
   std::string profile;                       // file; empty: the built-in simulated confocal
   std::filesystem::path storage = "runs";
@@ -95,11 +105,16 @@ struct DaemonConfig {
   std::size_t engine_queue = 8;
   std::chrono::milliseconds engine_queue_timeout{60000};
   bool fsync = true;
+  std::size_t engine_max_group = 16;                      // group commit: units stored with one round of fdatasyncs
+  std::chrono::milliseconds engine_max_durable_latency{0};  // acquired -> durable bound (0 = none)
   std::size_t processing_queue = 16;
   std::chrono::milliseconds processing_queue_timeout{60000};
   // A pause before each slice or sector reaches the processing steps: rehearses processing that cannot
   // keep up (back-pressure, the loud failure). 0 in production.
   std::chrono::milliseconds processing_delay{0};
+  // `processing: {offload: slurm, slurm: {...}}`: a run's processing steps go to Slurm when it has
+  // completed, instead of running here (docs/batch.md).
+  OffloadConfig offload;
   AlertConfig alerts;
   RetentionConfig retention;
   // HTTPS (`tls: {cert: FILE, key: FILE}`, PEM): the API and the console are then served over TLS only.
