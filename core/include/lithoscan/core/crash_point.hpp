@@ -21,7 +21,7 @@ namespace lithoscan::crash {
 
 enum class Point : std::uint8_t {
   slice_write,        // a slice's planes written to the OME-TIFF, not yet fdatasync'd nor linked in
-  slice_fdatasync,    // after each fdatasync of a slice (odd hits: the planes; even hits: the link and XML)
+  slice_fdatasync,    // after each fdatasync of a group of slices (odd hits: the planes; even: the link and XML)
   journal_commit,     // the slice's journal row and event document inserted, before COMMIT
   processing_finish,  // every slice consumed by a step, before the step's finish() computes its result
   result_write,       // a step's result files written, before the run records the result and its state
