@@ -346,12 +346,18 @@ class Soak:
         log(f"steady life: faults {faults or 'none'}, {self.a.runs - self.submitted} runs to go")
         start_final = self.final_count()
         while self.submitted < self.a.runs or self.pending():
-            self.top_up()
+            due = self.final_count() - start_final >= 50 * (len(self.resources.get("every_50", [])) + 1) - self.a.queue_depth
+            if not due:
+                self.top_up()  # (before a sample the queue runs dry: resources are read with the daemon idle)
             self.poll()
             done_here = self.final_count() - start_final
-            if "after_50" not in self.resources and done_here >= 50:
-                self.resources["after_50"] = dict(self.daemon.resources(), runs=done_here)
-                log(f"resources after 50 runs of the steady life: {self.resources['after_50']}")
+            if due and not self.pending():
+                time.sleep(1.0)
+                sample = dict(self.daemon.resources(), runs=done_here)
+                self.resources.setdefault("every_50", []).append(sample)
+                if "after_50" not in self.resources:
+                    self.resources["after_50"] = sample
+                log(f"resources after {done_here} runs of the steady life: {sample}")
             time.sleep(0.03)
         time.sleep(1.0)  # idle: the last run's threads and files closed
         self.poll()
