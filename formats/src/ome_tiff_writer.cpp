@@ -15,6 +15,8 @@
 
 #include <fmt/format.h>
 
+#include "lithoscan/core/crash_point.hpp"
+
 namespace lithoscan::formats {
 namespace {
 
@@ -392,8 +394,10 @@ Result<void> OmeTiffWriter::append_slices(std::span<const SliceToWrite> slices) 
       }
     }
     LITHOSCAN_TRY(s.pwritev_all(std::move(iov), slice_start));
+    crash::point(crash::Point::slice_write);
   }
   LITHOSCAN_TRY(s.sync_data());  // the new planes are on disk before anything points at them
+  crash::point(crash::Point::slice_fdatasync);
 
   // Link them in and count them in the XML.
   std::vector<std::uint8_t> link;
@@ -417,6 +421,7 @@ Result<void> OmeTiffWriter::append_slices(std::span<const SliceToWrite> slices) 
   s.planes += planes.size();
   LITHOSCAN_TRY(s.write_xml());
   LITHOSCAN_TRY(s.sync_data());
+  crash::point(crash::Point::slice_fdatasync);
   s.counters.slices += slices.size();
   s.counters.bytes += plane_bytes * planes.size();
   return {};
