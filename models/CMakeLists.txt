@@ -3,6 +3,6 @@
 # truth and the measurement against it share one definition: the tunnel design (axis, profile), the
 # analytic pore model and discontinuity orientations and spacing.
 lithoscan_module(models
-  SOURCES src/tunnel_design.cpp src/pore_model.cpp src/discontinuity.cpp
+  SOURCES src/tunnel_design.cpp src/pore_model.cpp src/discontinuity.cpp src/station_poses.cpp
   PUBLIC_DEPS lithoscan::core Eigen3::Eigen
   PRIVATE_DEPS nlohmann_json::nlohmann_json)

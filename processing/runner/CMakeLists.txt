@@ -11,5 +11,5 @@ lithoscan_module(processing_runner
 lithoscan_module(processing_steps
   SOURCES src/all_steps.cpp src/reconstruct_options.cpp src/tunnel_options.cpp src/traces_options.cpp src/sets_options.cpp
   PUBLIC_DEPS lithoscan::processing_runner lithoscan::processing_confocal lithoscan::processing_tunnel lithoscan::processing_traces
-    lithoscan::processing_sets
+    lithoscan::processing_sets lithoscan::processing_register
   PRIVATE_DEPS CLI11::CLI11)

@@ -2,7 +2,7 @@
 # Simulated laser scanning: scenes (scene_factory.cpp maps `scene: {type: ...}` to one), the
 # sim-laser-scanner back end that casts rays into them, and the replay back end for recorded clouds.
 lithoscan_module(sim_laser_scanner
-  SOURCES src/scene_factory.cpp src/tunnel_scene.cpp src/primitives.cpp src/backend.cpp src/replay.cpp
+  SOURCES src/scene_factory.cpp src/tunnel_scene.cpp src/primitives.cpp src/backend.cpp src/replay.cpp src/stations.cpp
   PUBLIC_DEPS lithoscan::hal lithoscan::models
   PRIVATE_DEPS lithoscan::formats lithoscan::sim_slope nlohmann_json::nlohmann_json)
 lithoscan_register_backend(lithoscan_sim_laser_scanner register_sim_laser_scanner)

@@ -9,6 +9,7 @@
 #include "lithoscan/processing/runner/step_options.hpp"
 #include "lithoscan/processing/runner/step_params.hpp"
 #include "lithoscan/processing/runner/steps.hpp"
+#include "lithoscan/processing/register.hpp"
 
 namespace lithoscan::processing {
 namespace {
@@ -104,6 +105,21 @@ void register_processing_steps(StepRegistry& registry) {
         auto parsed = params_of<SetsOptions>(spec);
         if (!parsed) return fail(parsed.error());
         return std::unique_ptr<SectorConsumer>(std::make_unique<sets::SetsExtractor>(std::move(parsed->second)));
+      });
+  registry.add_sector_step(
+      "register",
+      "several stations of a laser scan registered when the scan ends (pairwise point-to-plane ICP, pose-graph fit): poses.csv "
+      "(corrections of the plan's station poses), report.json (per pair residuals, unconstrained directions), registered.ply",
+      [](const StepContext& c, const StepSpec& spec) -> Result<std::unique_ptr<SectorConsumer>> {
+        LITHOSCAN_TRY(require_kind("register", c, "laser_scan"));
+        registration::RegisterOptions o;
+        CLI::App holder("register");
+        holder.add_option("--voxel", o.voxel_m)->check(CLI::Range(0.005, 5.0));
+        holder.add_option("--max-distance", o.max_distance_m)->check(CLI::Range(0.01, 50.0));
+        holder.add_option("--min-overlap", o.min_overlap)->check(CLI::Range(0.0, 1.0));
+        holder.add_option("--degenerate-ratio", o.degenerate_ratio)->check(CLI::Range(0.0, 0.5));
+        LITHOSCAN_TRY(parse_step_params(holder, spec));
+        return registration::make_register_consumer(o);
       });
 }
 
