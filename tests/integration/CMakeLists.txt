@@ -79,3 +79,9 @@ lithoscan_test(tile_scan_daemon_tests LABEL integration TIMEOUT 300
   DEPS lithoscan::daemon lithoscan::formats PkgConfig::HTTPLIB yaml-cpp nlohmann_json::nlohmann_json)
 target_compile_definitions(tile_scan_daemon_tests PRIVATE LITHOSCAND="$<TARGET_FILE:lithoscand>")
 add_dependencies(tile_scan_daemon_tests lithoscand lithoscan)
+# lithoscan simulate-stations | register (issue 22): a simulated survey registered against its truth;
+# bad input; the register step live in lithoscan scan.
+lithoscan_test(register_cli_tests LABEL integration TIMEOUT 300
+  SOURCES test_register_cli.cpp
+  DEPS lithoscan::models nlohmann_json::nlohmann_json)
+add_dependencies(register_cli_tests lithoscan)

@@ -54,3 +54,9 @@ lithoscan_test(tile_plan_unit_tests LABEL unit
 lithoscan_test(decimate_unit_tests LABEL unit
   SOURCES test_decimate.cpp
   DEPS lithoscan::processing_mesh)
+
+# Multi-station registration (issue 22) against the simulator's true poses; the smooth tunnel's
+# unconstrained axis; the station-pose CSV.
+lithoscan_test(register_unit_tests LABEL unit
+  SOURCES test_register.cpp
+  DEPS lithoscan::processing_register lithoscan::sim_laser_scanner lithoscan::models)

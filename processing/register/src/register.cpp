@@ -28,6 +28,7 @@ using Vec6 = Eigen::Matrix<double, 6, 1>;
 using Mat6 = Eigen::Matrix<double, 6, 6>;
 
 constexpr double kRegNormalCos = 0.8660254037844387;  // normals within 30 deg agree
+constexpr double kRegDegenerateWeight = 1e-5;           // of the largest eigenvalue: an unconstrained direction's weight
 
 // A voxel-reduced scan with its normals and kd-tree.
 struct RegCloud {
@@ -104,12 +105,23 @@ struct RegSystem {
   std::size_t within_gate = 0, inliers = 0, used = 0;
 };
 
+// The rotation's parametrisation of a pair: about the principal axes of the overlap's points (columns
+// of `axes`) through their centroid, each angle times the RMS distance of the points from that axis
+// (`lever`), so that the six unknowns are all displacements in metres and a rotation about a tunnel's
+// axis is weighed by the tunnel's radius, not by the overlap's length.
+struct RegFrame {
+  Eigen::Vector3d centre = Eigen::Vector3d::Zero();
+  Eigen::Matrix3d axes = Eigen::Matrix3d::Identity();
+  Eigen::Vector3d lever = Eigen::Vector3d::Ones();
+  [[nodiscard]] Eigen::Vector3d omega(const Eigen::Vector3d& x) const { return axes * x.cwiseQuotient(lever); }
+  [[nodiscard]] Eigen::Vector3d scaled(const Eigen::Vector3d& w) const { return (axes.transpose() * w).cwiseProduct(lever); }
+};
+
 struct RegPairSetup {
   const RegCloud* target = nullptr;
   const RegCloud* source = nullptr;
   std::vector<std::uint32_t> subset;
-  Eigen::Vector3d centre = Eigen::Vector3d::Zero();
-  double scale = 1.0;
+  RegFrame frame;
 };
 
 RegSystem reg_linearise(const RegPairSetup& s, const Eigen::Isometry3d& t, double gate, double noise_floor) {
@@ -130,7 +142,7 @@ RegSystem reg_linearise(const RegPairSetup& s, const Eigen::Isometry3d& t, doubl
     if (std::fabs((rot * s.source->normals[i]).dot(nq)) < kRegNormalCos) return;
     r[j] = nq.dot(p - s.target->points[idx]);
     Vec6 jj;
-    jj.head<3>() = ((p - s.centre) / s.scale).cross(nq);
+    jj.head<3>() = (s.frame.axes.transpose() * (p - s.frame.centre).cross(nq)).cwiseQuotient(s.frame.lever);
     jj.tail<3>() = nq;
     jac[j] = jj;
   });
@@ -184,39 +196,38 @@ RegSpectrum reg_spectrum(const Mat6& h, double threshold) {
   return sp;
 }
 
-// The left update in the centred parametrisation x = (scale * w, v): p -> R(w) (p - c) + c + v.
-Eigen::Isometry3d reg_update(const Vec6& x, const Eigen::Vector3d& centre, double scale) {
+// The left update in the pair's parametrisation x = (scaled w, v): p -> R(w) (p - c) + c + v.
+Eigen::Isometry3d reg_update(const Vec6& x, const RegFrame& f) {
   Eigen::Isometry3d d = Eigen::Isometry3d::Identity();
-  d.linear() = reg_exp(x.head<3>() / scale);
-  d.translation() = centre - d.linear() * centre + x.tail<3>();
+  d.linear() = reg_exp(f.omega(x.head<3>()));
+  d.translation() = f.centre - d.linear() * f.centre + x.tail<3>();
   return d;
 }
 
 // The inverse map: x of a transform D near the identity.
-Vec6 reg_coordinates(const Eigen::Isometry3d& d, const Eigen::Vector3d& centre, double scale) {
+Vec6 reg_coordinates(const Eigen::Isometry3d& d, const RegFrame& f) {
   Vec6 x;
-  x.head<3>() = scale * reg_log(d.linear());
-  x.tail<3>() = d.translation() + d.linear() * centre - centre;
+  x.head<3>() = f.scaled(reg_log(d.linear()));
+  x.tail<3>() = d.translation() + d.linear() * f.centre - f.centre;
   return x;
 }
 
 struct RegPairRun {
   PairResult stats;
   Eigen::Isometry3d transform = Eigen::Isometry3d::Identity();
-  Mat6 information = Mat6::Zero();  // J^T W J / sigma^2, degenerate directions removed
-  Eigen::Vector3d centre = Eigen::Vector3d::Zero();
-  double scale = 1.0;
+  Mat6 information = Mat6::Zero();  // J^T W J / sigma^2, degenerate directions down-weighted
+  RegFrame frame;
   bool usable = false;
 };
 
-std::vector<Direction> reg_directions(const RegSpectrum& sp, const Eigen::Matrix3d& to_project) {
+std::vector<Direction> reg_directions(const RegSpectrum& sp, const RegFrame& f, const Eigen::Matrix3d& to_project) {
   std::vector<Direction> out;
   for (int k = 0; k < 6; ++k) {
     if (sp.constrained[static_cast<std::size_t>(k)]) continue;
     const Vec6 v = sp.es.eigenvectors().col(k);
     Direction d;
     d.translation = v.tail<3>().norm() >= v.head<3>().norm();
-    Eigen::Vector3d axis = d.translation ? v.tail<3>() : v.head<3>();
+    Eigen::Vector3d axis = d.translation ? Eigen::Vector3d(v.tail<3>()) : f.omega(v.head<3>());
     axis = to_project * axis.normalized();
     // A sign convention so that the report reads the same from run to run: the largest component positive.
     int big = 0;
@@ -236,16 +247,23 @@ RegPairRun reg_icp(const RegCloud& target, const RegCloud& source, const Eigen::
   s.target = &target;
   s.source = &source;
   s.subset = reg_subset(source, o.max_source_points);
-  // Centre and radius of the source points in the target frame at the start: the rotation's pivot.
+  // Centroid and principal axes of the source points in the target frame at the start: the rotation's pivot.
   Eigen::Vector3d c = Eigen::Vector3d::Zero();
   for (const auto i : s.subset) c += initial * source.points[i];
   if (!s.subset.empty()) c /= static_cast<double>(s.subset.size());
-  double r2 = 0.0;
-  for (const auto i : s.subset) r2 += (initial * source.points[i] - c).squaredNorm();
-  s.centre = c;
-  s.scale = s.subset.empty() ? 1.0 : std::max(0.1, std::sqrt(r2 / static_cast<double>(s.subset.size())));
-  run.centre = s.centre;
-  run.scale = s.scale;
+  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+  for (const auto i : s.subset) {
+    const Eigen::Vector3d d = initial * source.points[i] - c;
+    cov += d * d.transpose();
+  }
+  if (!s.subset.empty()) cov /= static_cast<double>(s.subset.size());
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> pca(cov);
+  s.frame.centre = c;
+  s.frame.axes = pca.eigenvectors();
+  if (s.frame.axes.determinant() < 0) s.frame.axes.col(0) = -s.frame.axes.col(0);
+  const Eigen::Vector3d var = pca.eigenvalues().cwiseMax(0.0);
+  for (int k = 0; k < 3; ++k) s.frame.lever[k] = std::max(0.1, std::sqrt(var.sum() - var[k]));
+  run.frame = s.frame;
   const double min_gate = o.min_distance_m > 0 ? o.min_distance_m : 2.0 * o.voxel_m;
   double gate = std::max(o.max_distance_m, min_gate);
   Eigen::Isometry3d t = initial;
@@ -262,7 +280,7 @@ RegPairRun reg_icp(const RegCloud& target, const RegCloud& source, const Eigen::
       const Vec6 v = sp.es.eigenvectors().col(k);
       x -= v * (v.dot(sys.g) / (sp.es.eigenvalues()[k] * sys.weight));
     }
-    t = reg_update(x, s.centre, s.scale) * t;
+    t = reg_update(x, s.frame) * t;
     const bool small = x.norm() < 1e-7;
     if (gate <= min_gate && small) {
       converged = true;
@@ -286,12 +304,16 @@ RegPairRun reg_icp(const RegCloud& target, const RegCloud& source, const Eigen::
   if (sys.weight > 0.0) {
     const RegSpectrum sp = reg_spectrum(sys.h / sys.weight, o.degenerate_ratio);
     for (int k = 0; k < 6; ++k) st.eigenvalues[static_cast<std::size_t>(k)] = sp.ratio[static_cast<std::size_t>(k)];
-    st.unconstrained = reg_directions(sp, to_project);
+    st.unconstrained = reg_directions(sp, s.frame, to_project);
+    // A direction the pair does not fix keeps the start's value (ICP did not move along it), with a
+    // weight small enough that a pair which does fix it wins, large enough that the leakage of the
+    // nearly degenerate constrained directions cannot drag the stations along it.
     Mat6 info = Mat6::Zero();
+    const double top = sp.es.eigenvalues()[5];
     for (int k = 0; k < 6; ++k) {
-      if (!sp.constrained[static_cast<std::size_t>(k)]) continue;
       const Vec6 v = sp.es.eigenvectors().col(k);
-      info += sp.es.eigenvalues()[k] * v * v.transpose();
+      const double lambda = sp.constrained[static_cast<std::size_t>(k)] ? sp.es.eigenvalues()[k] : kRegDegenerateWeight * top;
+      info += lambda * v * v.transpose();
     }
     run.information = info / (sys.sigma * sys.sigma);
     run.usable = sys.inliers >= 50;
@@ -317,7 +339,7 @@ double reg_overlap(const RegCloud& target, const RegCloud& source, const Eigen::
 // one, in the pair's centred coordinates.
 Vec6 reg_edge_error(const Eigen::Isometry3d& ta, const Eigen::Isometry3d& tb, const RegPairRun& e) {
   const Eigen::Isometry3d d = (ta.inverse() * tb) * e.transform.inverse();
-  return reg_coordinates(d, e.centre, e.scale);
+  return reg_coordinates(d, e.frame);
 }
 
 Eigen::Isometry3d reg_right(const Eigen::Isometry3d& t, const Vec6& x) {
@@ -534,8 +556,7 @@ Result<RegisterResult> register_scans(std::span<const ScanInput> scans, const Re
     s.target = &clouds[p.a];
     s.source = &clouds[p.b];
     s.subset = reg_subset(clouds[p.b], o.max_source_points);
-    s.centre = r.centre;
-    s.scale = r.scale;
+    s.frame = r.frame;
     const RegSystem sys = reg_linearise(s, res.poses[p.a].inverse() * res.poses[p.b], o.min_distance_m > 0 ? o.min_distance_m : 2.0 * o.voxel_m,
                                         o.noise_floor_m);
     p.rms_m = sys.rms;
