@@ -4,6 +4,7 @@
 #include <cmath>
 #include <fstream>
 #include <numbers>
+#include <sstream>
 
 #include <fmt/format.h>
 
@@ -30,13 +31,8 @@ Result<std::vector<StationPose>> read_station_poses(const std::filesystem::path&
     if (!line.empty() && line.back() == '\r') line.pop_back();
     if (line.empty() || line[0] == '#' || line.rfind("name", 0) == 0) continue;
     std::vector<std::string> f;
-    std::size_t pos = 0;
-    for (;;) {
-      const std::size_t c = line.find(',', pos);
-      f.push_back(line.substr(pos, c == std::string::npos ? std::string::npos : c - pos));
-      if (c == std::string::npos) break;
-      pos = c + 1;
-    }
+    std::istringstream fields(line + ",");
+    for (std::string item; std::getline(fields, item, ',');) f.push_back(item);
     if (f.size() != 8) return fail(Errc::invalid_argument, "{}:{}: expected name,tx,ty,tz,qw,qx,qy,qz ({} fields)", file.string(), no, f.size());
     double v[7];
     for (int k = 0; k < 7; ++k) {
