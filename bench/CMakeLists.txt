@@ -79,6 +79,8 @@ if(PCL_FOUND)
   target_compile_definitions(bench_register PRIVATE ${PCL_DEFINITIONS})
   target_link_libraries(bench_register PRIVATE lithoscan::processing_register lithoscan::sim_laser_scanner lithoscan::models ${PCL_LIBRARIES})
   lithoscan_target_warnings(bench_register)
+  # GCC 12 at -O3 reports Eigen's SSE loads of a Vector3f inside PCL's GICP as out of bounds (a false positive).
+  target_compile_options(bench_register PRIVATE -Wno-array-bounds)
 else()
   message(STATUS "bench_register skipped: PCL not found (tools/install-deps.sh installs it)")
 endif()

@@ -106,6 +106,7 @@ struct Row {
     max_t = std::max(max_t, d.translation_m);
     max_r = std::max(max_r, d.rotation_deg);
   }
+  std::string unconstrained;  // ours: what the report names
   [[nodiscard]] double median() {
     std::sort(seconds.begin(), seconds.end());
     return seconds.empty() ? 0.0 : seconds[seconds.size() / 2];
@@ -150,6 +151,9 @@ int main(int argc, char** argv) {
       auto t0 = Clock::now();
       const auto r = processing::registration::icp_point_to_plane(a.cloud.points, b.cloud.points, init, o);
       ours.add(std::chrono::duration<double>(Clock::now() - t0).count(), r.transform, truth);
+      for (const auto& d : r.stats.unconstrained) {
+        if (ours.unconstrained.find(d.describe()) == std::string::npos) ours.unconstrained += (ours.unconstrained.empty() ? "" : "; ") + d.describe();
+      }
       t0 = Clock::now();
       const auto ti = run_pcl<pcl::IterativeClosestPoint<pcl::PointXYZ, pcl::PointXYZ>>(a.cloud.points, b.cloud.points, init, o.voxel_m);
       icp.add(std::chrono::duration<double>(Clock::now() - t0).count(), ti, truth);
@@ -158,7 +162,8 @@ int main(int argc, char** argv) {
       gicp.add(std::chrono::duration<double>(Clock::now() - t0).count(), tg, truth);
     }
     const double base = ours.median();
-    std::printf("| %s | ours (point-to-plane, Tukey, degeneracy-aware) | %.3f | %.5f | %.5f | 1.00 |\n", sc.name.c_str(), base, ours.max_t, ours.max_r);
+    std::printf("| %s | ours (point-to-plane, Tukey, degeneracy-aware; reports: %s) | %.3f | %.5f | %.5f | 1.00 |\n", sc.name.c_str(),
+                ours.unconstrained.empty() ? "every direction fixed" : ours.unconstrained.c_str(), base, ours.max_t, ours.max_r);
     std::printf("| %s | PCL IterativeClosestPoint | %.3f | %.5f | %.5f | %.2f |\n", sc.name.c_str(), icp.median(), icp.max_t, icp.max_r, icp.median() / base);
     std::printf("| %s | PCL GeneralizedIterativeClosestPoint | %.3f | %.5f | %.5f | %.2f |\n", sc.name.c_str(), gicp.median(), gicp.max_t, gicp.max_r,
                 gicp.median() / base);

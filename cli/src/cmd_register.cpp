@@ -185,7 +185,7 @@ const RegisterCommand registered_register([](CLI::App& app, int& exit_code) {
       ->check(CLI::Range(0.01, 50.0));
   cmd->add_option("--min-overlap", o->reg.min_overlap, "Smallest overlap fraction that makes two scans a pair (default 0.05)")->check(CLI::Range(0.0, 1.0));
   cmd->add_option("--degenerate-ratio", o->reg.degenerate_ratio,
-                  "A direction whose J^T J eigenvalue is below this fraction of the largest is reported unconstrained (default 0.005)")
+                  "A direction whose J^T J eigenvalue is below this fraction of the largest is reported unconstrained (default 0.001)")
       ->check(CLI::Range(0.0, 0.5));
   cmd->add_flag("--no-e57", o->no_e57, "Do not write registered.e57");
   cmd->add_flag("--quiet", o->quiet, "Print nothing on success");

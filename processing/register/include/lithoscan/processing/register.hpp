@@ -40,7 +40,7 @@ struct RegisterOptions {
   std::size_t max_source_points = 40000;  // per pair, a uniform subset of the reduced source cloud
   int max_iterations = 80;
   double min_overlap = 0.05;        // fraction of the smaller cloud within the gate of the other, at the rough poses
-  double degenerate_ratio = 0.005;  // eigenvalue of J^T J / the largest one below which a direction is unconstrained
+  double degenerate_ratio = 0.001;  // eigenvalue of J^T J / the largest one below which a direction is unconstrained
   double noise_floor_m = 0.002;     // lower bound of the robust scale (the range noise)
 };
 
