@@ -32,32 +32,17 @@ namespace {
 using namespace lithoscan;
 using Clock = std::chrono::steady_clock;
 
-constexpr const char* kBenchDesign = R"(design:
-  units: m
-  allowable_error_m: 0.15
-  axis: {type: straight, start: [100.0, 200.0, 50.0], end: [124.0, 218.0, 50.0], up: [0, 0, 1]}
-  profile: {type: circular, radius_m: 4.0, bottom_y_m: -2.5, open_bottom: true}
-)";
-
 struct BenchScene {
-  std::string name, yaml;
+  std::string name;
+  sim::StationScenePreset preset;
   double first, range;
 };
 
 std::vector<BenchScene> bench_scenes() {
   return {
-      {"constrained (over-break, blocks, scaffolding, face)",
-       "excavation: {smooth_rms_m: 0.04, smooth_wavelength_m: 3.0, blocks_per_100m2: 4, mean_m: 0.03}\n"
-       "clutter: {scaffolding: 2, people: 1, vehicles: 0, stray_fraction: 0.001}\nface_offset_m: 0.6\n",
-       16.0, 25.0},
-      {"over-break only (no face, no clutter)",
-       "excavation: {smooth_rms_m: 0.04, smooth_wavelength_m: 3.0, blocks_per_100m2: 0, mean_m: 0.03}\n"
-       "clutter: {scaffolding: 0, people: 0, vehicles: 0, stray_fraction: 0}\nface_offset_m: 100\n",
-       8.0, 14.0},
-      {"smooth straight tunnel (slides along its axis)",
-       "excavation: {smooth_rms_m: 0.0, blocks_per_100m2: 0, mean_m: 0.0}\n"
-       "clutter: {scaffolding: 0, people: 0, vehicles: 0, stray_fraction: 0}\nfloor_roughness_m: 0.0\nface_offset_m: 100\n",
-       8.0, 14.0},
+      {"constrained (over-break, blocks, scaffolding, face)", sim::StationScenePreset::constrained, 16.0, 25.0},
+      {"over-break only (no face, no clutter)", sim::StationScenePreset::overbreak, 8.0, 14.0},
+      {"smooth straight tunnel (slides along its axis)", sim::StationScenePreset::smooth, 8.0, 14.0},
   };
 }
 
@@ -120,7 +105,7 @@ int main(int argc, char** argv) {
   std::printf("| scene | method | median s/pair | max translation error (m) | max rotation error (deg) | time / ours |\n");
   std::printf("|---|---|---|---|---|---|\n");
   for (const auto& sc : bench_scenes()) {
-    auto node = parse_config(std::string("type: tunnel\n") + kBenchDesign + sc.yaml, "bench scene");
+    auto node = parse_config(sim::station_scene_yaml(sc.preset), "bench scene");
     if (!node) return 1;
     auto params = sim::parse_tunnel_scene(*node, 7);
     if (!params) {

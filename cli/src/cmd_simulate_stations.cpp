@@ -4,7 +4,7 @@
 // design axis, each in its own frame, rough poses with an injected error; writes scans.e57 (every scan
 // with its rough pose), stations/<name>.ply and .las, rough_poses.csv and truth/poses.csv
 // (simulators/laser_scanner/include/.../stations.hpp). `--scene FILE` takes a file whose root is the
-// scene map instead of a profile.
+// scene map instead of a profile; `--preset constrained|overbreak|smooth` a built-in one.
 #include <fmt/format.h>
 
 #include "common.hpp"
@@ -16,7 +16,7 @@ namespace lithoscan::cli {
 namespace {
 
 struct SimulateStationsOptions {
-  std::string profile, scene, out;
+  std::string profile, scene, preset, out;
   sim::StationSetParams p;
   std::int64_t seed = -1;
   bool quiet = false;
@@ -24,10 +24,18 @@ struct SimulateStationsOptions {
 
 int run_simulate_stations(SimulateStationsOptions& o) {
   const auto started = std::chrono::steady_clock::now();
-  if (o.profile.empty() == o.scene.empty()) {
-    return report(Error{Errc::invalid_argument, "simulate-stations: give either --profile PROFILE or --scene SCENE.yaml"});
+  const int sources = static_cast<int>(!o.profile.empty()) + static_cast<int>(!o.scene.empty()) + static_cast<int>(!o.preset.empty());
+  if (sources != 1) {
+    return report(Error{Errc::invalid_argument, "simulate-stations: give one of --profile PROFILE, --scene SCENE.yaml, --preset NAME"});
   }
-  auto root = load_config_file(o.profile.empty() ? o.scene : o.profile);
+  Result<ConfigNode> root = ConfigNode{};
+  if (!o.preset.empty()) {
+    auto preset = sim::parse_station_scene_preset(o.preset);
+    if (!preset) return report(preset.error());
+    root = parse_config(sim::station_scene_yaml(*preset), "--preset " + o.preset);
+  } else {
+    root = load_config_file(o.profile.empty() ? o.scene : o.profile);
+  }
   if (!root) return report(Error{Errc::invalid_argument, root.error().message});
   ConfigNode scene_node = *root;
   std::uint64_t seed = 1;
@@ -71,6 +79,7 @@ const RegisterCommand registered_simulate_stations([](CLI::App& app, int& exit_c
   auto* cmd = app.add_subcommand("simulate-stations", "Simulate a multi-station survey of a tunnel with rough poses and the true ones");
   cmd->add_option("--profile", o->profile, "Profile with a sim-laser-scanner tunnel scene (e.g. config/sim-tunnel.yaml)");
   cmd->add_option("--scene", o->scene, "Instead of --profile: a YAML file whose root is the scene map (type: tunnel, ...)");
+  cmd->add_option("--preset", o->preset, "Instead of --profile: a built-in scene, constrained, overbreak or smooth (docs/processing-register.md)");
   cmd->add_option("--out", o->out, "Output folder: scans.e57, stations/, rough_poses.csv, truth/")->required();
   cmd->add_option("--stations", o->p.stations, "Number of stations (default 3)")->check(CLI::Range(1, 200));
   cmd->add_option("--first-chainage", o->p.first_chainage_m, "Chainage of the first station, m (default 8)");

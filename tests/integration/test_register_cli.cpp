@@ -136,6 +136,10 @@ TEST(RegisterCli, PerStationFilesWithPosesCsvAndBadInputExit2NamingIt) {
   EXPECT_EQ(far.exit_code, 2);
   EXPECT_NE(far.err.find("no overlap"), std::string::npos) << far.err;
 
+  auto preset = test::run(lithoscan_cmd(fmt::format("simulate-stations --preset nope --out {}", (s.dir / "x").string())));
+  EXPECT_EQ(preset.exit_code, 2);
+  EXPECT_NE(preset.err.find("constrained, overbreak, smooth"), std::string::npos) << preset.err;
+
   auto no_pose = test::run(lithoscan_cmd(fmt::format("register {} {} --poses {} --out {}", (s.sim / "stations/station_00.ply").string(),
                                                      (s.sim / "stations/station_01.ply").string(), (s.dir / "far.csv").string(), (s.dir / "x").string())));
   EXPECT_EQ(no_pose.exit_code, 2);

@@ -21,30 +21,8 @@ namespace {
 
 namespace reg = processing::registration;
 
-// A straight 30 m tunnel whose axis runs along (0.8, 0.6, 0), radius 4 m, open floor 2.5 m below the axis.
-constexpr const char* kDesign = R"(design:
-  units: m
-  allowable_error_m: 0.15
-  axis: {type: straight, start: [100.0, 200.0, 50.0], end: [124.0, 218.0, 50.0], up: [0, 0, 1]}
-  profile: {type: circular, radius_m: 4.0, bottom_y_m: -2.5, open_bottom: true}
-)";
-
 sim::TunnelScene make_reg_scene(bool smooth) {
-  std::string yaml = std::string("type: tunnel\n") + kDesign;
-  if (smooth) {
-    yaml += R"(
-excavation: {smooth_rms_m: 0.0, blocks_per_100m2: 0, mean_m: 0.0}
-clutter: {scaffolding: 0, people: 0, vehicles: 0, stray_fraction: 0}
-floor_roughness_m: 0.0
-face_offset_m: 100
-)";
-  } else {
-    yaml += R"(
-excavation: {smooth_rms_m: 0.04, smooth_wavelength_m: 3.0, blocks_per_100m2: 4, mean_m: 0.03}
-clutter: {scaffolding: 2, people: 1, vehicles: 0, stray_fraction: 0.001}
-face_offset_m: 0.6
-)";
-  }
+  const auto yaml = sim::station_scene_yaml(smooth ? sim::StationScenePreset::smooth : sim::StationScenePreset::constrained);
   auto node = parse_config(yaml, "test scene");
   EXPECT_TRUE(node.has_value()) << (node ? "" : node.error().message);
   auto p = sim::parse_tunnel_scene(*node, 7);
@@ -106,7 +84,7 @@ TEST(Register, SmoothStraightTunnelReportsTheAxisTranslationAsUnconstrained) {
   ASSERT_TRUE(scans.has_value()) << scans.error().message;
   auto r = reg::register_scans(inputs_of(*scans));
   ASSERT_TRUE(r.has_value()) << r.error().message;
-  const Eigen::Vector3d axis(0.8, 0.6, 0.0);
+  const Eigen::Vector3d axis = sim::kStationPresetAxis;
   ASSERT_FALSE(r->pairs.empty());
   for (const auto& p : r->pairs) {
     ASSERT_FALSE(p.unconstrained.empty()) << p.a << "-" << p.b;

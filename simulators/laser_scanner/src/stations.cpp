@@ -77,6 +77,38 @@ PointCloud sweep_station(const TunnelScene& scene, const Eigen::Isometry3d& pose
 
 }  // namespace
 
+std::string station_scene_yaml(StationScenePreset preset) {
+  std::string yaml = R"(type: tunnel
+design:
+  units: m
+  allowable_error_m: 0.15
+  axis: {type: straight, start: [100.0, 200.0, 50.0], end: [124.0, 218.0, 50.0], up: [0, 0, 1]}
+  profile: {type: circular, radius_m: 4.0, bottom_y_m: -2.5, open_bottom: true}
+)";
+  switch (preset) {
+    case StationScenePreset::constrained:
+      yaml += "excavation: {smooth_rms_m: 0.04, smooth_wavelength_m: 3.0, blocks_per_100m2: 4, mean_m: 0.03}\n"
+              "clutter: {scaffolding: 2, people: 1, vehicles: 0, stray_fraction: 0.001}\nface_offset_m: 0.6\n";
+      break;
+    case StationScenePreset::overbreak:
+      yaml += "excavation: {smooth_rms_m: 0.04, smooth_wavelength_m: 3.0, blocks_per_100m2: 0, mean_m: 0.03}\n"
+              "clutter: {scaffolding: 0, people: 0, vehicles: 0, stray_fraction: 0}\nface_offset_m: 100\n";
+      break;
+    case StationScenePreset::smooth:
+      yaml += "excavation: {smooth_rms_m: 0.0, blocks_per_100m2: 0, mean_m: 0.0}\n"
+              "clutter: {scaffolding: 0, people: 0, vehicles: 0, stray_fraction: 0}\nfloor_roughness_m: 0.0\nface_offset_m: 100\n";
+      break;
+  }
+  return yaml;
+}
+
+Result<StationScenePreset> parse_station_scene_preset(std::string_view name) {
+  if (name == "constrained") return StationScenePreset::constrained;
+  if (name == "overbreak") return StationScenePreset::overbreak;
+  if (name == "smooth") return StationScenePreset::smooth;
+  return fail(Errc::invalid_argument, "unknown scene preset '{}' (presets: constrained, overbreak, smooth)", name);
+}
+
 Result<std::vector<StationScan>> simulate_stations(const TunnelScene& scene, const StationSetParams& p) {
   const auto& sw = p.sweep;
   if (p.stations < 1 || p.stations > 200) return fail(Errc::invalid_argument, "stations: {} (1 to 200)", p.stations);

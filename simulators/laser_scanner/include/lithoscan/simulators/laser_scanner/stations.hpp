@@ -50,6 +50,17 @@ struct StationScan {
   double chainage_m = 0.0;
 };
 
+// Built-in tunnel scenes for registration (a straight 30 m tunnel along (0.8, 0.6, 0) from (100, 200,
+// 50), radius 4 m, open floor 2.5 m below the axis), as the YAML of a scene map:
+//   constrained: over-break (0.04 m RMS, 3 m wavelength), blocks, two scaffolds, a person, the face 0.6 m
+//                beyond the end: every direction fixed;
+//   overbreak:   the over-break alone (no blocks, clutter or face in range);
+//   smooth:      no over-break, a flat floor, nothing else: it slides along its axis.
+enum class StationScenePreset : std::uint8_t { constrained, overbreak, smooth };
+std::string station_scene_yaml(StationScenePreset preset);
+Result<StationScenePreset> parse_station_scene_preset(std::string_view name);
+inline const Eigen::Vector3d kStationPresetAxis{0.8, 0.6, 0.0};
+
 Result<std::vector<StationScan>> simulate_stations(const TunnelScene& scene, const StationSetParams& params);
 
 // DIR/scans.e57 (every scan, rough poses), DIR/stations/<name>.ply and .las (local frames),
