@@ -68,6 +68,12 @@ lithoscan_test(stitch_cli_tests LABEL integration TIMEOUT 300
   SOURCES test_stitch_cli.cpp
   DEPS lithoscan::formats nlohmann_json::nlohmann_json fmt::fmt)
 add_dependencies(stitch_cli_tests lithoscan)
+# lithoscan simulate-stations | register (issue 22): a simulated survey registered against its truth;
+# bad input; the register step live in lithoscan scan.
+lithoscan_test(register_cli_tests LABEL integration TIMEOUT 300
+  SOURCES test_register_cli.cpp
+  DEPS lithoscan::models nlohmann_json::nlohmann_json)
+add_dependencies(register_cli_tests lithoscan)
 
 # Tile scans and time series on the simulated stage: files, positions, truth, refusals, resume.
 lithoscan_test(tile_scan_integration_tests LABEL integration TIMEOUT 300
@@ -79,9 +85,3 @@ lithoscan_test(tile_scan_daemon_tests LABEL integration TIMEOUT 300
   DEPS lithoscan::daemon lithoscan::formats PkgConfig::HTTPLIB yaml-cpp nlohmann_json::nlohmann_json)
 target_compile_definitions(tile_scan_daemon_tests PRIVATE LITHOSCAND="$<TARGET_FILE:lithoscand>")
 add_dependencies(tile_scan_daemon_tests lithoscand lithoscan)
-# lithoscan simulate-stations | register (issue 22): a simulated survey registered against its truth;
-# bad input; the register step live in lithoscan scan.
-lithoscan_test(register_cli_tests LABEL integration TIMEOUT 300
-  SOURCES test_register_cli.cpp
-  DEPS lithoscan::models nlohmann_json::nlohmann_json)
-add_dependencies(register_cli_tests lithoscan)
