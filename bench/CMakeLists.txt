@@ -70,3 +70,17 @@ lithoscan_benchmark(bench_formats SOURCES bench_formats.cpp DEPS lithoscan::form
 target_compile_definitions(bench_formats PRIVATE LITHOSCAN_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 add_subdirectory(sets)
 add_subdirectory(decimate)  # the bounded edge collapse beside CGAL (bench/decimate/run.sh)
+# Multi-station registration (issue 22) beside PCL's ICP and GICP on the same pairs (PCL only here).
+find_package(PCL 1.13 QUIET COMPONENTS common filters registration search kdtree)
+if(PCL_FOUND)
+  add_executable(bench_register bench_register.cpp)
+  set_target_properties(bench_register PROPERTIES RUNTIME_OUTPUT_DIRECTORY "${CMAKE_BINARY_DIR}/bench")
+  target_include_directories(bench_register SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+  target_compile_definitions(bench_register PRIVATE ${PCL_DEFINITIONS})
+  target_link_libraries(bench_register PRIVATE lithoscan::processing_register lithoscan::sim_laser_scanner lithoscan::models ${PCL_LIBRARIES})
+  lithoscan_target_warnings(bench_register)
+  # GCC 12 at -O3 reports Eigen's SSE loads of a Vector3f inside PCL's GICP as out of bounds (a false positive).
+  target_compile_options(bench_register PRIVATE -Wno-array-bounds)
+else()
+  message(STATUS "bench_register skipped: PCL not found (tools/install-deps.sh installs it)")
+endif()

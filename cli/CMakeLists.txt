@@ -7,4 +7,7 @@ target_sources(lithoscan PRIVATE src/cmd_thickness.cpp)
 target_link_libraries(lithoscan PRIVATE lithoscan::acquisition lithoscan::backends lithoscan::daemon lithoscan::processing_steps lithoscan::models lithoscan::processing_stitch lithoscan::batch
   CLI11::CLI11 PkgConfig::HTTPLIB)
 lithoscan_target_warnings(lithoscan)
+# lithoscan register and simulate-stations (issue 22).
+target_sources(lithoscan PRIVATE src/cmd_register.cpp src/cmd_simulate_stations.cpp)
+target_link_libraries(lithoscan PRIVATE lithoscan::processing_register lithoscan::sim_laser_scanner)
 install(TARGETS lithoscan RUNTIME DESTINATION bin)
