@@ -147,8 +147,10 @@ def local_tests(tmp):
     check(r.returncode == 2 and "holds another job" in r.stderr, f"another job's folder is refused: {r.stderr}")
 
 
-def squeue_count(env):
-    r = subprocess.run(["squeue", "-h"], capture_output=True, text=True, env=env)
+def squeue_count(env, names="lithoscan-slurm,lithoscan-missing"):
+    """Jobs of these batches known to Slurm, finished ones included (the fixture keeps them 600 s);
+    other tests' jobs on the same cluster (the daemon's) do not count."""
+    r = subprocess.run(["squeue", "-h", "--states=all", "-n", names], capture_output=True, text=True, env=env)
     return len(r.stdout.splitlines())
 
 
