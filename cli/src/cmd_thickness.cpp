@@ -10,6 +10,7 @@
 
 #include "common.hpp"
 #include "lithoscan/formats/point_cloud_io.hpp"
+#include "lithoscan/processing/runner/step_options.hpp"
 #include "lithoscan/models/tunnel_design.hpp"
 #include "lithoscan/processing/tunnel/georef.hpp"
 #include "lithoscan/processing/tunnel/thickness.hpp"
@@ -23,8 +24,7 @@ namespace tun = lithoscan::processing::tunnel;
 struct ThicknessCliOptions {
   std::string before, after, design, out, truth, control, control_after, control_model = "rigid", crs;
   std::string format = "ply";
-  tun::ThicknessParams params;
-  double allowable = 0.0;
+  processing::ThicknessOptions step;  // the parameters the `thickness` step shares (step_options.hpp)
   bool quiet = false, json = false;
 };
 
@@ -44,9 +44,9 @@ Result<formats::LoadedCloud> thickness_read(const std::string& role, const std::
 }
 
 int run_thickness(ThicknessCliOptions& o) {
-  auto& prm = o.params;
-  if (o.allowable > 0.0) prm.allowable_error_m = o.allowable;
-  if (auto v = tun::validate(prm); !v) return report(v.error());
+  auto params = o.step.params();
+  if (!params) return report(params.error());
+  auto& prm = *params;
   std::error_code ec;
   if (std::filesystem::exists(o.out, ec) && !std::filesystem::is_directory(o.out, ec)) {
     return report(Error{Errc::invalid_argument, fmt::format("--out {}: exists and is not a folder", o.out)});
@@ -164,27 +164,13 @@ const RegisterCommand registered_thickness([](CLI::App& app, int& exit_code) {
   cmd->add_option("after", o->after, "The later stage (the lining), same formats")->required();
   cmd->add_option("--design", o->design, "The tunnel design (YAML, docs/processing-tunnel.md)")->required();
   cmd->add_option("--out", o->out, "Output folder (created if missing)")->required();
-  auto& p = o->params;
-  cmd->add_option("--min-thickness", p.min_thickness_m, "Required minimum thickness (m): the map's blue, the sections' area below it")->capture_default_str();
-  cmd->add_option("--max-thickness", p.max_thickness_m, "AFTER points farther than this from BEFORE are not lining (clutter), m")->capture_default_str();
-  cmd->add_option("--outside-tolerance", p.outside_tolerance_m, "AFTER points farther than this outside BEFORE are not lining (m)")
-      ->capture_default_str();
-  cmd->add_option("--fit-radius", p.fit_radius_m, "Radius of BEFORE's local plane fit in chainage x developed length (m; grown up to 3x)")
-      ->capture_default_str();
-  cmd->add_option("--min-fit-points", p.min_fit_points, "BEFORE points the fit wants before the radius grows")->capture_default_str();
-  cmd->add_option("--allowable-error", o->allowable, "BEFORE's model filter: --filter-factor x this (default: the design's allowable_error_m)");
-  cmd->add_option("--filter-factor", p.filter_factor, "BEFORE's model filter factor")->capture_default_str();
-  cmd->add_option("--section-step", p.section_step_m, "Chainage step of sections.csv (m)")->capture_default_str();
-  cmd->add_option("--cell", p.cell_m, "Cell of the area figures (m)")->capture_default_str();
-  cmd->add_option("--map-pixel", p.map_pixel_m, "Map pixel along the chainage (m; 0: 5 cm, at most 3000 px)")->capture_default_str();
-  cmd->add_option("--map-pixel-deg", p.map_pixel_deg, "Map pixel around the profile (deg)")->capture_default_str();
+  o->step.add_to(*cmd);
   cmd->add_option("--format", o->format, "Per-point output besides thickness.ply: las (thickness as extra bytes), e57, or all")->capture_default_str();
   cmd->add_option("--truth", o->truth, "truth.ply of a simulated AFTER scan: adds the thickness error and the true area below the minimum");
   cmd->add_option("--control", o->control, "Control points CSV (id,scan_x,scan_y,scan_z,x,y,z): both clouds into the survey frame");
   cmd->add_option("--control-after", o->control_after, "AFTER's own control points (when its scan frame differs from BEFORE's)");
   cmd->add_option("--control-model", o->control_model, "Transform of the control points: rigid or similarity")->capture_default_str();
   cmd->add_option("--crs", o->crs, "Coordinate reference system of the outputs: EPSG:n or WKT (default: the design's crs:)");
-  cmd->add_option("--workers", p.workers, "Threads (0: every core)")->capture_default_str();
   cmd->add_flag("--quiet", o->quiet, "No progress output");
   cmd->add_flag("--json", o->json, "Print report.json to stdout");
   cmd->callback([o, &exit_code] { exit_code = run_thickness(*o); });

@@ -30,7 +30,6 @@ struct TunnelOptions {
   std::string max_memory;  // long tunnels by chainage tiles (tiler.hpp)
   double tile_length = 0.0;
   bool keep_tiles = false;
-  std::string sections_dxf;      // cross sections as DXF (processing/tunnel/sections_dxf.hpp)
   std::string format = "ply";  // of the per-point output: ply, or las / e57 / all as well (deviation as extra bytes in LAS)
   std::string control, control_model = "rigid", crs;  // georeferencing (docs/processing-tunnel.md)
   processing::TunnelOptions step;  // the tunnel step's parameters (the same keys as in a plan), --design among them
@@ -51,10 +50,12 @@ int run_tunnel(const TunnelOptions& o) {
   if (o.format != "ply" && o.format != "las" && o.format != "e57" && o.format != "all") {
     return report(Error{Errc::invalid_argument, fmt::format("--format {}: expected ply, las, e57 or all", o.format)});
   }
-  if (!o.sections_dxf.empty()) {
-    const auto parent = std::filesystem::absolute(o.sections_dxf, ec).parent_path();
+  // --sections-dxf FILE: a relative file is taken from here, not from the output folder (as in a plan).
+  if (!params->sections_dxf.empty()) params->sections_dxf = std::filesystem::absolute(params->sections_dxf, ec);
+  if (!params->sections_dxf.empty()) {
+    const auto parent = params->sections_dxf.parent_path();
     if (!std::filesystem::is_directory(parent, ec)) {
-      return report(Error{Errc::invalid_argument, fmt::format("--sections-dxf {}: the folder {} does not exist", o.sections_dxf, parent.string())});
+      return report(Error{Errc::invalid_argument, fmt::format("--sections-dxf {}: the folder {} does not exist", o.step.sections_dxf, parent.string())});
     }
   }
   auto design = load_tunnel_design(o.step.design);
@@ -96,11 +97,11 @@ int run_tunnel(const TunnelOptions& o) {
     });
     if (!outputs) return report(outputs.error());
     bar.finish();
-    if (!o.sections_dxf.empty()) {
+    if (!params->sections_dxf.empty()) {
       // (reads DIR/deviation.ply whole: for the longest tunnels, write the DXF on a machine with the memory)
-      auto dxf = tun::write_sections_dxf(o.sections_dxf, *design, params->section_step_m, o.out);
+      auto dxf = tun::write_sections_dxf(params->sections_dxf, *design, params->section_step_m, o.out);
       if (!dxf) return report(dxf.error());
-      outputs->files.push_back(o.sections_dxf);
+      outputs->files.push_back(params->sections_dxf);
     }
     return print_tunnel_summary(*outputs, o.json, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   }
@@ -132,8 +133,6 @@ int run_tunnel(const TunnelOptions& o) {
   }
   if (auto r = tun::check_on_design(*design, *params, loaded->cloud.points); !r) return report(r.error());
   const auto t0 = std::chrono::steady_clock::now();
-  std::optional<TunnelDesign> dxf_design;
-  if (!o.sections_dxf.empty()) dxf_design = *design;
   tun::TunnelConsumer consumer(std::move(*design), *params);
   // Feed the cloud in chunks, as sectors.
   const auto& cloud = loaded->cloud;
@@ -181,11 +180,6 @@ int run_tunnel(const TunnelOptions& o) {
     if (georef) outputs->report["georeference"] = georef->to_json();
     outputs->report["crs"] = crs_wkt.empty() ? nlohmann::json(nullptr) : nlohmann::json{{"given", crs_spec}, {"wkt", crs_wkt}};
     if (auto w = write_file_atomic(std::filesystem::path(o.out) / "report.json", outputs->report.dump(2) + "\n"); !w) return report(w.error());
-  }
-  if (dxf_design) {
-    auto dxf = tun::write_sections_dxf(o.sections_dxf, *dxf_design, params->section_step_m, o.out);
-    if (!dxf) return report(dxf.error());
-    outputs->files.push_back(o.sections_dxf);
   }
   bar.finish();
   return print_tunnel_summary(*outputs, o.json, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
@@ -238,7 +232,6 @@ const RegisterCommand registered_tunnel([](CLI::App& app, int& exit_code) {
   cmd->add_option("--max-memory", o->max_memory, "Process by chainage tiles within this much memory (2G, 512M): any length of tunnel");
   cmd->add_option("--tile-length", o->tile_length, "Tiles of this owned chainage length (m) instead of a length from --max-memory");
   cmd->add_flag("--keep-tiles", o->keep_tiles, "Keep the tiles' spill files (DIR/.tiles)");
-  cmd->add_option("--sections-dxf", o->sections_dxf, "Also write the cross sections per chainage step as DXF (design, as-built, deviations, labels)");
   cmd->add_option("--control", o->control, "Control points CSV (id,scan_x,scan_y,scan_z,x,y,z): the scan into the design's (survey) frame");
   cmd->add_option("--control-model", o->control_model, "Transform of the control points: rigid or similarity")->capture_default_str();
   cmd->add_option("--crs", o->crs, "Coordinate reference system of the outputs: EPSG:n or WKT (default: the design's crs:)");

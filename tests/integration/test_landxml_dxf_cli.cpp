@@ -200,6 +200,40 @@ TEST_F(LandXmlDxfCli, SectionsDxfHoldsEveryRowOfSectionsCsvForDxflibAndEzdxf) {
   EXPECT_EQ(e["texts"]["SECTION_LABELS"].get<std::vector<std::string>>(), labels);
 }
 
+// The tunnel step of a laser-scan plan writes the same DXF beside its sections.csv
+// ({tunnel: {design, sections_dxf: sections.dxf}}); a path instead of a file name is refused.
+TEST_F(LandXmlDxfCli, TheTunnelStepOfAPlanWritesTheSectionsDxfIntoItsResults) {
+  const auto& d = dir_->path();
+  const auto design = (test::source_dir() / "config/designs/example-circular.yaml").string();
+  auto plan = [&](const std::string& dxf) {
+    const auto file = d / "plan-dxf.yaml";
+    test::write_text(file, fmt::format(R"(kind: laser_scan
+settings: {{h_step_deg: 1.0, v_step_deg: 1.0}}
+stations:
+  - {{x: 19.2874, y: -4.1597, z: 54.9512, heading_deg: 67.5}}
+processing:
+  - tunnel: {{design: {}, sections_dxf: {}, no_mesh: true}}
+)",
+                                       design, dxf));
+    return file;
+  };
+  const auto profile = test::source_dir() / "config/sim-tunnel.yaml";
+  const auto r = test::run(cli() + " scan --profile " + quote(profile) + " --plan " + quote(plan("sections.dxf")) + " --quiet --out " + quote(d / "step-dxf"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto results = d / "step-dxf/results/tunnel";
+  const auto rows = csv_rows(results / "sections.csv");
+  auto back = test::read_dxf_back(results / "sections.dxf");
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->on("DESIGN").size(), rows.size());
+  std::size_t labels = 0;
+  for (const auto& t : back->texts) labels += t.layer == "SECTION_LABELS" ? 1 : 0;
+  EXPECT_EQ(labels, 3 * rows.size());
+  const auto bad = test::run(cli() + " scan --profile " + quote(profile) + " --plan " + quote(plan("../elsewhere.dxf")) + " --quiet --out " +
+                             quote(d / "step-dxf-bad"));
+  EXPECT_EQ(bad.exit_code, 2) << bad.err;
+  EXPECT_NE(bad.err.find("a file name"), std::string::npos) << bad.err;
+}
+
 TEST_F(LandXmlDxfCli, AScanSimulatedOnAClothoidAlignmentMeetsTheTruth) {
   // Line, entry clothoid (40 m to R = 100 m), arc, under a +1.5 % / -1 % crest curve: the
   // simulator builds its walls from the LandXML axis and the tunnel's deviation matches its truth.

@@ -156,6 +156,42 @@ TEST_F(ThicknessCli, ThicknessMatchesTheSimulatorsTrueFieldAndTheAreaBelowTheMin
   EXPECT_EQ(rep["crs"]["given"], "EPSG:25832");
 }
 
+// The same measurement as the `thickness` step of a laser-scan plan: the AFTER stage scanned with
+// processing: [{thickness: {design, before}}] gives the offline command's figures.
+TEST_F(ThicknessCli, TheThicknessStepOfALaserScanPlanMeasuresAsTheCommandDoes) {
+  const auto plan = dir_->path() / "plan-thickness.yaml";
+  test::write_text(plan, fmt::format(R"(kind: laser_scan
+name: lining check
+settings: {{h_step_deg: 0.6, v_step_deg: 0.6}}
+stations:
+  - {{x: 19.2874, y: -4.1597, z: 54.9512, heading_deg: 67.5}}
+  - {{x: 28.4621, y: 18.0153, z: 54.6419, heading_deg: 67.5}}
+processing:
+  - thickness: {{design: {}, before: {}, min_thickness: 0.08}}
+)",
+                                     (before() / "design.yaml").string(), (before() / "scan.ply").string()));
+  const auto run = dir_->path() / "after-with-step";
+  const auto r = test::run(cli() + " scan --profile " + q(dir_->path() / "after.yaml") + " --plan " + q(plan) + " --quiet --out " + q(run));
+  ASSERT_EQ(r.exit_code, 0) << r.err << r.out;
+  const auto step = run / "results" / "thickness";
+  for (const char* f : {"thickness.ply", "thickness-map.png", "sections.csv", "report.json"}) EXPECT_TRUE(std::filesystem::exists(step / f)) << f;
+  const auto live = read_json(step / "report.json");
+  const auto offline = read_json(dir_->path() / "thickness" / "report.json");
+  EXPECT_NEAR(live["thickness"]["p50_m"].get<double>(), offline["thickness"]["p50_m"].get<double>(), 0.002) << live["thickness"].dump();
+  EXPECT_NEAR(live["areas_m2"]["below_min"].get<double>(), offline["areas_m2"]["below_min"].get<double>(),
+              0.05 * offline["areas_m2"]["below_min"].get<double>() + 1e-9);
+  // A plan without the earlier scan is refused before anything is scanned.
+  test::write_text(plan, R"(kind: laser_scan
+stations: [{x: 19.2874, y: -4.1597, z: 54.9512, heading_deg: 67.5}]
+processing: [{thickness: {min_thickness: 0.08}}]
+)");
+  const auto bad = test::run(cli() + " scan --profile " + q(dir_->path() / "after.yaml") + " --plan " + q(plan) + " --quiet --out " +
+                             q(dir_->path() / "refused"));
+  EXPECT_EQ(bad.exit_code, 2) << bad.err;
+  EXPECT_NE(bad.err.find("needs the design and the earlier scan"), std::string::npos) << bad.err;
+  EXPECT_FALSE(std::filesystem::exists(dir_->path() / "refused" / "sectors"));
+}
+
 TEST_F(ThicknessCli, ControlPointsTakeScannerFrameCloudsIntoTheDesignsFrame) {
   // Both clouds in a scanner frame; six surveyed targets on the wall, their scan positions with 1 mm noise.
   to_scanner_frame(before() / "scan.ply", dir_->path() / "before-scanner.ply");

@@ -5,7 +5,9 @@
 
 #include <CLI/CLI.hpp>
 
+#include "lithoscan/formats/point_cloud_io.hpp"
 #include "lithoscan/models/tunnel_design.hpp"
+#include "lithoscan/processing/tunnel/georef.hpp"
 #include "lithoscan/processing/runner/step_options.hpp"
 #include "lithoscan/processing/runner/step_params.hpp"
 #include "lithoscan/processing/runner/steps.hpp"
@@ -75,6 +77,10 @@ void register_processing_steps(StepRegistry& registry) {
           if (e.code == Errc::not_found) e.code = Errc::invalid_argument;  // a file the plan names: bad input
           return fail(Error{e.code, fmt::format("{}{}processing 'tunnel': design: {}", spec.location, spec.location.empty() ? "" : ": ", e.message)});
         }
+        if (p.sections_dxf.has_parent_path()) {
+          return fail(Errc::invalid_argument, "{}{}processing 'tunnel': sections_dxf {}: a file name (written into the step's results folder)",
+                      spec.location, spec.location.empty() ? "" : ": ", p.sections_dxf.string());
+        }
         p.input = {{"source", c.run_dir.empty() ? "live laser scan" : "laser scan " + c.run_dir.filename().string()},
                    {"design", design_file.string()}};
         std::filesystem::path live;
@@ -86,6 +92,38 @@ void register_processing_steps(StepRegistry& registry) {
         return std::unique_ptr<SectorConsumer>(std::make_unique<tunnel::LiveTunnelConsumer>(std::move(*design), std::move(p), live));
       },
       {"design"});
+  registry.add_sector_step(
+      "thickness",
+      "lining thickness of the scan against an earlier scan of the tunnel ({thickness: {design: FILE, before: CLOUD}}) along the "
+      "design normal: thickness.ply, thickness-map.png, sections.csv, report.json",
+      [](const StepContext& c, const StepSpec& spec) -> Result<std::unique_ptr<SectorConsumer>> {
+        auto parsed = params_of<ThicknessStepOptions>(spec);
+        if (!parsed) return fail(parsed.error());
+        auto& [o, p] = *parsed;
+        const std::string where = spec.location.empty() ? std::string() : spec.location + ": ";
+        if (o.design.empty() || o.before.empty()) {
+          return fail(Errc::invalid_argument, "{}processing 'thickness' needs the design and the earlier scan: {{thickness: {{design: FILE, before: CLOUD}}}}",
+                      where);
+        }
+        const auto design_file = resolve_path(c, o.design);
+        auto design = load_tunnel_design(design_file);
+        if (!design) return fail(Error{Errc::invalid_argument, fmt::format("{}processing 'thickness': design: {}", where, design.error().message)});
+        const auto before_file = resolve_path(c, o.before);
+        auto before = formats::read_point_cloud(before_file);
+        if (!before) return fail(Error{Errc::invalid_argument, fmt::format("{}processing 'thickness': before: {}", where, before.error().message)});
+        p.crs_spec = design->crs;
+        if (!p.crs_spec.empty()) {
+          auto wkt = tunnel::resolve_crs(p.crs_spec);
+          if (!wkt) return fail(Error{Errc::invalid_argument, fmt::format("{}processing 'thickness': the design's crs: {}", where, wkt.error().message)});
+          p.crs_wkt = *wkt;
+        }
+        p.input = {{"before", before_file.string()}, {"after", c.run_dir.empty() ? "live laser scan" : "laser scan " + c.run_dir.filename().string()},
+                   {"design", design_file.string()}};
+        auto consumer = tunnel::ThicknessConsumer::create(std::move(*design), std::move(p), before->cloud.points);
+        if (!consumer) return fail(Error{Errc::invalid_argument, fmt::format("{}processing 'thickness': {}", where, consumer.error().message)});
+        return std::unique_ptr<SectorConsumer>(std::move(*consumer));
+      },
+      {"design", "before"});
   registry.add_sector_step(
       "traces",
       "discontinuity traces of a scanned rock face (the whole cloud, when the scan ends): traces.csv, traces.ply, maps, report.json",

@@ -15,6 +15,7 @@
 #include "lithoscan/formats/point_cloud_io.hpp"
 #include "lithoscan/processing/mesh.hpp"
 #include "lithoscan/processing/mesh/kdtree.hpp"
+#include "lithoscan/processing/tunnel/sections_dxf.hpp"
 #include "lithoscan/processing/tunnel/tunnel.hpp"
 #include "lithoscan/core/clock.hpp"
 #include "report_parts.hpp"
@@ -456,6 +457,12 @@ Result<Outputs> TunnelConsumer::finish(const std::filesystem::path& out, const P
     timings["truth_s"] = seconds_since(t0);
   }
   LITHOSCAN_TRY(report_parts::write_report(out, std::move(report), std::move(timings), result));
+  if (!prm.sections_dxf.empty()) {
+    const auto file = prm.sections_dxf.is_absolute() ? prm.sections_dxf : out / prm.sections_dxf;
+    auto dxf = write_sections_dxf(file, st.design, prm.section_step_m, out);
+    if (!dxf) return fail(dxf.error());
+    result.files.push_back(file);
+  }
   return result;
 }
 

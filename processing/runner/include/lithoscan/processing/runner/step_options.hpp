@@ -15,6 +15,7 @@
 #include "lithoscan/processing/confocal.hpp"
 #include "lithoscan/processing/sets/sets.hpp"
 #include "lithoscan/processing/traces/traces.hpp"
+#include "lithoscan/processing/tunnel/thickness.hpp"
 #include "lithoscan/processing/tunnel/tunnel.hpp"
 
 namespace CLI {
@@ -71,6 +72,7 @@ struct ReconstructOptions {
 // `tunnel`: over/under-excavation against a tunnel design (paper 001).
 struct TunnelOptions {
   std::string design;  // the design file (a plan's relative path: relative to the instrument profile's folder)
+  std::string sections_dxf;  // also the cross sections as DXF (a plan: a file name in results/tunnel/)
   double allowable = 0, filter_factor = 1.5, voxel = 0.1, alpha = 0.2, section_step = 1.0, hole_max = 3.0, map_pixel = 0.0;
   std::string limits = "minmax";
   std::vector<double> percentiles{1.0, 99.0};
@@ -88,6 +90,21 @@ struct TunnelOptions {
 
  private:
   CLI::App* app_ = nullptr;
+};
+
+// `thickness`: the lining thickness of a laser scan (AFTER) against an earlier scan of the same tunnel
+// (BEFORE) along the design normal (docs/processing-thickness.md). The parameters `lithoscan
+// thickness` and the step share; the step adds the two files.
+struct ThicknessOptions {
+  tunnel::ThicknessParams values;
+  double allowable = 0.0;
+  void add_to(CLI::App& app);
+  [[nodiscard]] Result<tunnel::ThicknessParams> params() const;
+  void forget_parser() noexcept {}
+};
+struct ThicknessStepOptions : ThicknessOptions {
+  std::string design, before;  // files (a plan's relative path: relative to the instrument profile's folder)
+  void add_to(CLI::App& app);
 };
 
 // `traces`: discontinuity traces of a rock face (paper 002).

@@ -51,6 +51,8 @@ struct TunnelParams {
   std::filesystem::path truth_file;         // truth.ply of a simulated scan: adds accuracy metrics
   bool truth_if_present = false;            // skip the metrics when truth_file does not exist (a real scanner)
   nlohmann::json input;                     // what the caller knows about the input (file, format, NaNs): report.json
+  // Also the cross sections as DXF (sections_dxf.hpp), after the other outputs; relative: in the output folder.
+  std::filesystem::path sections_dxf;
   unsigned workers = 0;                     // 0: every core (at most 8)
   [[nodiscard]] double threshold(const TunnelDesign& d) const {
     return filter_factor * allowable_error_m.value_or(d.allowable_error_m);
