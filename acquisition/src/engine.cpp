@@ -371,6 +371,7 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
   void lock_devices(bool locked) override { microscope_.lock_for_run(locked); }
 
   Result<void> store(SliceItem& item, detail::RunContext& run) override { return store_group(std::span<SliceItem>(&item, 1), run); }
+  [[nodiscard]] bool groups_units() const override { return !multi_; }
 
   // The slices of one group made durable together (OmeTiffWriter::append_slices: one round of
   // fdatasyncs), then announced in order. Tile scans store slice by slice (each tile its own file).

@@ -138,7 +138,9 @@ class RunUnits {
   // The writer thread: make one unit durable, then announce it (run.publish).
   virtual Result<void> store(Item& item, RunContext& run) = 0;
   // Group commit (RunEngineOptions::max_group > 1): make the units durable together, then announce
-  // each; a kind that cannot group stores them one by one.
+  // each. A kind whose units are files of their own (the laser scan's sectors) does not group: the
+  // writer hands it one unit at a time, as before.
+  [[nodiscard]] virtual bool groups_units() const { return false; }
   virtual Result<void> store_group(std::span<Item> items, RunContext& run) {
     for (auto& item : items) {
       if (auto r = store(item, run); !r) return r;
@@ -293,7 +295,7 @@ Result<void> run_units(EngineControls::Core engine, RunUnits<Item>& units, const
         }
         return {};
       },
-      options.max_group);
+      units.groups_units() ? options.max_group : 1);
   UnitSink<Item> sink(storage, options, units.unit_plural());
   set_queue([&storage] { return storage.counters(); });
   AcquireEnd acquired = units.acquire(run, sink);
@@ -341,7 +343,7 @@ Result<void> run_units(EngineControls::Core engine, RunUnits<Item>& units, const
   {
     std::vector<double> groups(storage.group_sizes().begin(), storage.group_sizes().end());
     auto g = timing_stats(std::move(groups));  // (sizes, not seconds: the keys say _s)
-    timings["group_commit"] = {{"max_group", options.max_group}, {"groups", g["count"]}, {"median_units", g.value("median_s", 0.0)},
+    timings["group_commit"] = {{"max_group", units.groups_units() ? options.max_group : std::size_t{1}}, {"groups", g["count"]}, {"median_units", g.value("median_s", 0.0)},
                                {"max_units", g.value("max_s", 0.0)}};
   }
   report["timings"] = std::move(timings);

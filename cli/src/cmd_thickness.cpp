@@ -9,6 +9,7 @@
 #include <fmt/format.h>
 
 #include "common.hpp"
+#include "surface_input.hpp"
 #include "lithoscan/formats/point_cloud_io.hpp"
 #include "lithoscan/processing/runner/step_options.hpp"
 #include "lithoscan/models/tunnel_design.hpp"
@@ -112,17 +113,8 @@ int run_thickness(ThicknessCliOptions& o) {
   if (!consumer) return report(consumer.error());
   before->cloud = PointCloud{};  // indexed: the cloud itself is no longer needed
   const auto& cloud = after->cloud;
-  constexpr std::size_t kChunk = 1 << 18;
   ProgressBar bar("thickness", cloud.size(), !o.quiet && !o.json);
-  for (std::size_t b = 0, k = 0; b < cloud.size(); b += kChunk, ++k) {
-    const std::size_t e = std::min(cloud.size(), b + kChunk);
-    PointSector s;
-    s.index = static_cast<std::uint32_t>(k);
-    s.sectors_total = static_cast<std::uint32_t>((cloud.size() + kChunk - 1) / kChunk);
-    s.points.points.assign(cloud.points.begin() + static_cast<std::ptrdiff_t>(b), cloud.points.begin() + static_cast<std::ptrdiff_t>(e));
-    if (auto r = (*consumer)->consume(s); !r) return report(r.error());
-    bar.update(e, "fit");
-  }
+  if (auto r = feed_cloud(**consumer, cloud, std::size_t{1} << 18, [&](std::size_t fed) { bar.update(fed, "fit"); }); !r) return report(r.error());
   auto outputs = (*consumer)->finish(o.out, [&](const processing::StageProgress& p) { bar.update(cloud.size(), p.stage); });
   if (!outputs) return report(outputs.error());
   bar.finish();

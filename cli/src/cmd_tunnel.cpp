@@ -5,6 +5,7 @@
 #include <fmt/format.h>
 
 #include "common.hpp"
+#include "surface_input.hpp"
 #include "lithoscan/core/files.hpp"
 #include "lithoscan/formats/e57.hpp"
 #include "lithoscan/formats/las.hpp"
@@ -136,20 +137,8 @@ int run_tunnel(const TunnelOptions& o) {
   tun::TunnelConsumer consumer(std::move(*design), *params);
   // Feed the cloud in chunks, as sectors.
   const auto& cloud = loaded->cloud;
-  constexpr std::size_t kChunk = 1 << 17;
   ProgressBar bar("tunnel", cloud.size(), !o.quiet && !o.json);
-  for (std::size_t b = 0, k = 0; b < cloud.size(); b += kChunk, ++k) {
-    const std::size_t e = std::min(cloud.size(), b + kChunk);
-    PointSector s;
-    s.index = static_cast<std::uint32_t>(k);
-    s.sectors_total = static_cast<std::uint32_t>((cloud.size() + kChunk - 1) / kChunk);
-    s.points.points.assign(cloud.points.begin() + static_cast<std::ptrdiff_t>(b), cloud.points.begin() + static_cast<std::ptrdiff_t>(e));
-    if (cloud.has_intensity()) {
-      s.points.intensity.assign(cloud.intensity.begin() + static_cast<std::ptrdiff_t>(b), cloud.intensity.begin() + static_cast<std::ptrdiff_t>(e));
-    }
-    if (auto r = consumer.consume(s); !r) return report(r.error());
-    bar.update(e, "model filter");
-  }
+  if (auto r = feed_cloud(consumer, cloud, std::size_t{1} << 17, [&](std::size_t fed) { bar.update(fed, "model filter"); }); !r) return report(r.error());
   auto outputs = consumer.finish(o.out, [&](const processing::StageProgress& p) { bar.update(cloud.size(), p.stage); });
   if (!outputs) return report(outputs.error());
   if (o.format != "ply") {

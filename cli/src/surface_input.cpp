@@ -68,6 +68,24 @@ Result<void> check_out_folder(const std::string& out) {
   return {};
 }
 
+Result<void> feed_cloud(processing::SectorConsumer& consumer, const PointCloud& cloud, std::size_t chunk,
+                        const std::function<void(std::size_t)>& progress) {
+  const auto total = static_cast<std::uint32_t>((cloud.size() + chunk - 1) / chunk);
+  for (std::size_t b = 0, k = 0; b < cloud.size(); b += chunk, ++k) {
+    const std::size_t e = std::min(cloud.size(), b + chunk);
+    PointSector s;
+    s.index = static_cast<std::uint32_t>(k);
+    s.sectors_total = total;
+    s.points.points.assign(cloud.points.begin() + static_cast<std::ptrdiff_t>(b), cloud.points.begin() + static_cast<std::ptrdiff_t>(e));
+    if (cloud.has_intensity()) {
+      s.points.intensity.assign(cloud.intensity.begin() + static_cast<std::ptrdiff_t>(b), cloud.intensity.begin() + static_cast<std::ptrdiff_t>(e));
+    }
+    LITHOSCAN_TRY(consumer.consume(s));
+    if (progress) progress(e);
+  }
+  return {};
+}
+
 int print_report_json(const std::string& dir) {
   auto text = read_file(std::filesystem::path(dir) / "report.json");
   if (!text) return report(text.error());

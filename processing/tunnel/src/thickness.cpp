@@ -18,6 +18,7 @@
 #include "lithoscan/formats/ply.hpp"
 #include "lithoscan/processing/tunnel/sections.hpp"
 #include "lithoscan/processing/tunnel/tunnel.hpp"
+#include "report_parts.hpp"
 
 namespace lithoscan::processing::tunnel {
 namespace {
@@ -630,14 +631,7 @@ Result<Outputs> ThicknessConsumer::finish(const std::filesystem::path& out, cons
     report["truth"] = t;
     timings["truth_s"] = seconds_since(t0);
   }
-  report["timings_s"] = timings;
-  std::vector<std::string> names;
-  for (const auto& f : result.files) names.push_back(f.filename().string());
-  names.push_back("report.json");
-  report["files"] = names;
-  LITHOSCAN_TRY(write_file_atomic(out / "report.json", report.dump(2) + "\n"));
-  result.files.push_back(out / "report.json");
-  result.report = std::move(report);
+  LITHOSCAN_TRY(report_parts::write_report(out, std::move(report), std::move(timings), result));
   log::get("tunnel")->debug("thickness: {} of {} AFTER points measured", n, st.consumed);
   return result;
 }
