@@ -39,6 +39,19 @@ Result<std::string> slurm_query(const std::vector<std::string>& argv) {
   return r->out;
 }
 
+// The non-empty lines of a command's output.
+std::vector<std::string> lines(const std::string& text) {
+  std::vector<std::string> out;
+  for (std::size_t pos = 0; pos < text.size();) {
+    const std::size_t end = text.find('\n', pos);
+    std::string line = text.substr(pos, end == std::string::npos ? std::string::npos : end - pos);
+    if (!line.empty()) out.push_back(std::move(line));
+    if (end == std::string::npos) break;
+    pos = end + 1;
+  }
+  return out;
+}
+
 std::string shell_quote(const std::string& s) {
   std::string out = "'";
   for (char c : s) out += c == '\'' ? std::string("'\\''") : std::string(1, c);
@@ -91,6 +104,18 @@ bool is_job_id(const std::string& s) { return !s.empty() && std::all_of(s.begin(
 
 }  // namespace
 
+std::string SlurmOptions::beside_sbatch(const std::string& name) const {
+  const fs::path p(sbatch);
+  return p.has_parent_path() ? (p.parent_path() / name).string() : name;
+}
+
+void SlurmOptions::use_sbatch(const std::string& path) {
+  sbatch = path;
+  squeue = beside_sbatch("squeue");
+  scontrol = beside_sbatch("scontrol");
+  sinfo = beside_sbatch("sinfo");
+}
+
 Result<Submission> submit_slurm(const Job& job, const SlurmOptions& o) {
   // Checks first: nothing is submitted unless Slurm answers and takes this job.
   if (!find_program(o.sbatch)) {
@@ -99,13 +124,9 @@ Result<Submission> submit_slurm(const Job& job, const SlurmOptions& o) {
   auto partitions = slurm_query({o.sinfo, "-h", "-o", "%P"});
   if (!partitions) return std::unexpected(partitions.error());
   std::vector<std::string> names;
-  for (std::size_t pos = 0; pos < partitions->size();) {
-    const std::size_t end = partitions->find('\n', pos);
-    std::string p = partitions->substr(pos, end == std::string::npos ? std::string::npos : end - pos);
-    if (!p.empty() && p.back() == '*') p.pop_back();
-    if (!p.empty()) names.push_back(p);
-    if (end == std::string::npos) break;
-    pos = end + 1;
+  for (std::string p : lines(*partitions)) {
+    if (p.back() == '*') p.pop_back();  // the default partition
+    if (!p.empty()) names.push_back(std::move(p));
   }
   if (names.empty()) return std::unexpected(slurm_refused("Slurm has no partition (sinfo lists none)"));
   if (!o.partition.empty() && std::find(names.begin(), names.end(), o.partition) == names.end()) {
@@ -144,8 +165,7 @@ Result<Submission> submit_slurm(const Job& job, const SlurmOptions& o) {
   auto m = slurm_query({o.sbatch, "--parsable", "--dependency=afterok:" + s.array_job, "--kill-on-invalid-dep=yes", s.merge_script.string()});
   if (!m) {
     // Do not leave an array whose results nobody merges.
-    const fs::path scancel = fs::path(o.sbatch).has_parent_path() ? fs::path(o.sbatch).parent_path() / "scancel" : fs::path("scancel");
-    (void)slurm_query({scancel.string(), s.array_job});
+    (void)slurm_query({o.beside_sbatch("scancel"), s.array_job});
     return std::unexpected(Error{m.error().code, fmt::format("sbatch refused the merge job (array job {} cancelled): {}", s.array_job, m.error().message)});
   }
   s.merge_job = job_id_of(*m);
@@ -200,13 +220,9 @@ Result<Status> status(const std::string& folder_or_job_id, const SlurmOptions& o
   // Tasks without a final file: what the queue says of them.
   std::map<std::size_t, std::string> queued;
   if (auto q = slurm_query({o.squeue, "-h", "-r", "-j", sub.array_job, "-o", "%K|%T|%r"})) {
-    for (std::size_t pos = 0; pos < q->size();) {
-      const std::size_t end = q->find('\n', pos);
-      const std::string line = q->substr(pos, end == std::string::npos ? std::string::npos : end - pos);
+    for (const auto& line : lines(*q)) {
       const std::size_t bar = line.find('|');
       if (bar != std::string::npos && is_job_id(line.substr(0, bar))) queued[std::stoul(line.substr(0, bar))] = line.substr(bar + 1);
-      if (end == std::string::npos) break;
-      pos = end + 1;
     }
   }
   const bool array_in_queue = !queued.empty();
@@ -233,6 +249,8 @@ Result<Status> status(const std::string& folder_or_job_id, const SlurmOptions& o
     } else if (auto line = slurm_query({o.scontrol, "show", "job", "-o", sub.merge_job})) {
       std::string state = scontrol_field(*line, "JobState").value_or("UNKNOWN");
       const std::string reason = scontrol_field(*line, "Reason").value_or("None");
+      // The merge may have ended between the summary.json check above and this query.
+      if (state == "COMPLETED") st.merged = fs::exists(job->out / "summary.json", ec);
       st.merge_state = state == "CANCELLED" && reason.find("Dependency") != std::string::npos ? "cancelled: a task failed (its dependency can never be met)"
                        : state == "COMPLETED"                                               ? "done"
                                                                                             : fmt::format("{} ({})", lower(state), reason);

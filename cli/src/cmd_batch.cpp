@@ -171,14 +171,7 @@ int run_batch_merge(const BatchCliOptions& o) {
 
 void add_slurm_programs(CLI::App* cmd, BatchCliOptions& o) {
   cmd->add_option("--sbatch", o.slurm_options.sbatch, "sbatch to run (default: sbatch in PATH); squeue, scontrol and sinfo are taken beside it")
-      ->each([&o](const std::string& s) {
-        const fs::path p(s);
-        if (p.has_parent_path()) {
-          o.slurm_options.squeue = (p.parent_path() / "squeue").string();
-          o.slurm_options.scontrol = (p.parent_path() / "scontrol").string();
-          o.slurm_options.sinfo = (p.parent_path() / "sinfo").string();
-        }
-      });
+      ->each([&o](const std::string& s) { o.slurm_options.use_sbatch(s); });
 }
 
 const RegisterCommand registered_batch([](CLI::App& app, int& exit_code) {

@@ -302,14 +302,7 @@ Result<DaemonConfig> load_daemon_config(const std::filesystem::path& file) {
       if (auto sb = sl->optional_child("sbatch")) {
         auto v = sb->as<std::string>();
         if (!v) return fail(v.error());
-        // squeue, scontrol and sinfo are taken beside a given sbatch.
-        const auto path = std::filesystem::path(*v);
-        c.offload.slurm.sbatch = *v;
-        if (path.has_parent_path()) {
-          c.offload.slurm.squeue = (path.parent_path() / "squeue").string();
-          c.offload.slurm.scontrol = (path.parent_path() / "scontrol").string();
-          c.offload.slurm.sinfo = (path.parent_path() / "sinfo").string();
-        }
+        c.offload.slurm.use_sbatch(*v);  // squeue, scontrol and sinfo beside it
       }
       if (auto pr = sl->optional_child("program")) {
         auto v = pr->as<std::string>();

@@ -89,6 +89,10 @@ struct SlurmOptions {
   std::string squeue = "squeue";
   std::string scontrol = "scontrol";
   std::string sinfo = "sinfo";
+  // A given sbatch (a path): squeue, scontrol and sinfo are taken from its folder.
+  void use_sbatch(const std::string& path);
+  // `name` in sbatch's folder, or the bare name when sbatch is searched in PATH.
+  [[nodiscard]] std::string beside_sbatch(const std::string& name) const;
 };
 struct Submission {
   std::string array_job, merge_job;
