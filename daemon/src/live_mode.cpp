@@ -72,7 +72,10 @@ ApiResult<json> RunManager::set_live(const json& body) {
     live_cv_.notify_all();
     if (!on) return live_state();
   }
-  std::lock_guard lock(mutex_);  // (mutex_ before instrument_mutex_, as health() takes them)
+  std::unique_lock lock(mutex_);  // (mutex_ before instrument_mutex_, as health() takes them)
+  // A run whose state is already final still holds the devices for the moment the executor takes to
+  // release them (its safe state, its files closed): wait for that rather than refuse.
+  cv_.wait_for(lock, std::chrono::seconds(10), [&] { return !active_ || !is_terminal_state(runs_.at(active_->id).state); });
   std::shared_lock ilock(instrument_mutex_);
   if (!instrument_ || !instrument_->microscope) {
     return api_fail(Error{Errc::invalid_argument, "live mode needs a confocal microscope; this instrument has none (a laser scan's "

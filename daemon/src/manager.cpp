@@ -569,6 +569,7 @@ void RunManager::executor_loop() {
       active_.reset();
       offload = offload_pending_.erase(next) > 0 && runs_.at(next).state == kDone && offload_;
     }
+    cv_.notify_all();  // the devices are free: a live-mode request waiting for them goes on
     if (offload) offload_->submit(next, runs_dir_ / next);
   }
 }

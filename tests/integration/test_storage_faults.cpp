@@ -27,7 +27,11 @@ struct Env {
   }
 };
 
-void storage_fault(const char* calls, const char* err, const std::string& expected) {
+// `after`: how many matching calls pass before the fault. Group commit (issue 23) stores the slices that
+// queued during an fdatasync together: two fdatasyncs and about four writes a group, and 40 slices make
+// at least three groups (engine.max_group 16), so the fault must come within the first three groups to be
+// mid-run however the slices group under load.
+void storage_fault(const char* calls, const char* after, const char* err, const std::string& expected) {
   test::TempDir dir;
   const auto flag = dir / "disk-full";
   test::write_text(flag, "");
@@ -37,7 +41,7 @@ void storage_fault(const char* calls, const char* err, const std::string& expect
     env.set("LD_PRELOAD", LITHOSCAN_FAULT_SHIM);
     env.set("LITHOSCAN_FAULT_PATH", "stack.ome.tif");
     env.set("LITHOSCAN_FAULT_FLAG", flag.string());
-    env.set("LITHOSCAN_FAULT_AFTER", "40");
+    env.set("LITHOSCAN_FAULT_AFTER", after);
     env.set("LITHOSCAN_FAULT_ERRNO", err);
     env.set("LITHOSCAN_FAULT_CALLS", calls);
     d = std::make_unique<test::Daemon>(dir / "storage", test::write_profile(dir.path()));
@@ -77,18 +81,18 @@ void storage_fault(const char* calls, const char* err, const std::string& expect
 }  // namespace
 
 TEST(StorageFaults, ADiskThatFillsMidRunFailsTheRunWithItsCauseAndLosesNoAnnouncedSlice) {
-  storage_fault("write", "ENOSPC", "No space left on device");
+  storage_fault("write", "9", "ENOSPC", "No space left on device");
 }
 
 TEST(StorageFaults, AnFdatasyncThatFailsWithEioFailsTheRunAndLosesNoAnnouncedSlice) {
-  storage_fault("sync", "EIO", "Input/output error");
+  storage_fault("sync", "4", "EIO", "Input/output error");
 }
 
 // A file system that the kernel turns read-only under the run (ext4's errors=remount-ro): the writes
 // fail with EROFS. (A real remount cannot be made mid-run: Linux refuses to remount read-only while
 // files are open for writing, EBUSY; test_storage_mounts.cpp fills a real tmpfs instead.)
 TEST(StorageFaults, AFileSystemTurnedReadOnlyUnderTheRunFailsItAndLosesNoAnnouncedSlice) {
-  storage_fault("write", "EROFS", "Read-only file system");
+  storage_fault("write", "9", "EROFS", "Read-only file system");
 }
 
 namespace {
