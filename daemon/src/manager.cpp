@@ -179,6 +179,7 @@ void RunManager::end_document_stream(const RunRecord& r, const Error& reason) {
   const fs::path events = runs_dir_ / r.id / "events.jsonl";
   const auto stored = acquisition::read_stored_stream(events);
   if (stored.run_start.empty() || stored.stopped) return;
+  catch_up_documents(r.id, events);
   json stop{{"uid", acquisition::new_uid()},
             {"run_start", stored.run_start},
             {"time", acquisition::unix_seconds(std::chrono::system_clock::now())},
@@ -298,6 +299,43 @@ std::string event_time(const json& body) {
       std::chrono::duration_cast<std::chrono::system_clock::duration>(std::chrono::duration<double>(t))));
 }
 }  // namespace
+
+// The engine writes a document into events.jsonl, then hands it to the daemon, which stores it and
+// sends it: a kill -9 between the two leaves documents in events.jsonl that the event stream never got.
+// A run that ends here (not resumed) gets them now, with their events.jsonl numbers, before its stop, so
+// that the stream's events are those the stop counts. (A resumed run journals its stored slices again.)
+void RunManager::catch_up_documents(const std::string& id, const fs::path& events) {
+  std::uint64_t sent = 0;  // the highest events.jsonl number in the stream
+  if (auto docs = store_->documents(id, 1, std::numeric_limits<std::size_t>::max() / 2)) {
+    for (const auto& d : *docs) {
+      auto env = json::parse(d.body, nullptr, false);
+      if (env.is_object()) sent = std::max<std::uint64_t>(sent, env.value("acquisition_seq", std::uint64_t{0}));
+    }
+  }
+  std::ifstream in(events);
+  std::size_t caught = 0;
+  for (std::string line; std::getline(in, line);) {
+    auto doc = json::parse(line, nullptr, false);
+    if (!doc.is_object() || !doc.contains("doc")) continue;  // a torn last line
+    const auto seq = doc.value("seq", std::uint64_t{0});
+    if (seq <= sent) continue;
+    const auto kind = doc.value("kind", std::string{});
+    json body = std::move(doc["doc"]);
+    if (kind == "event" && body.contains("data") && body["data"].contains("slice") && body["data"].contains("z_um")) {
+      const std::uint32_t k = event_data(body, "slice", 0u);  // a slice: into the journal with its document
+      record_event(id, kind, body, [&](const StoredDocument& sd) {
+        return store_->record_slice(id, {k, event_data(body, "z_um", 0.0), event_time(body), false}, sd);
+      }, seq);
+      std::lock_guard lock(mutex_);
+      auto& r = runs_.at(id);
+      r.slices_stored = std::max(r.slices_stored, k + 1);
+    } else {
+      emit(id, kind, std::move(body), false, seq);
+    }
+    ++caught;
+  }
+  if (caught > 0) log::get("daemon")->info("run {}: {} documents of events.jsonl that the last session did not send are sent now", id, caught);
+}
 
 void RunManager::emit(const std::string& id, std::string_view kind, json body, bool terminal, std::uint64_t acquisition_seq) {
   std::lock_guard lock(emit_mutex_);

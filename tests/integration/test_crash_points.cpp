@@ -267,6 +267,15 @@ TEST(CrashPoints, APlanThatSaysNoResumeIsMarkedInterruptedWithItsReasonAtEveryPo
     if (std::string_view(point) == "processing_finish" || std::string_view(point) == "result_write") {
       EXPECT_EQ(stored, kCrashSlices) << what;  // (acquisition had ended: every slice is kept)
     }
+    // The event stream holds the events the stop counts, one per slice of events.jsonl: a kill between
+    // the engine's events.jsonl line and the daemon's store (journal_commit) is caught up at the start.
+    int events = 0, counted = -1;
+    for (const auto& e : test::read_stream(c, id)) {
+      if (e.event == "event") ++events;
+      if (e.event == "stop") counted = e.data["doc"]["num_events"].value("primary", -1);
+    }
+    EXPECT_EQ(events, counted) << what;
+    EXPECT_GE(events, stored) << what;
     EXPECT_EQ(again.terminate(), 0) << what;
   }
 }
