@@ -728,12 +728,13 @@ void RunManager::execute(const std::string& id) {
     }
     if (!pipeline.empty()) {
       auto fed = processing::feed_stored_slices(pipeline, folder, vs.settings.channels.size(), first_slice,
-                                                [&](std::uint32_t k) { return plan->z_at(k); });
+                                                [&](std::uint32_t k) { return plan->z_at(k); }, [this] { return run_told_to_stop(); });
       if (!fed) {
         processing_error = fed.error();
         engine.abort();
         return;
       }
+      if (run_told_to_stop()) return;  // (the re-feed gave up: the run ends as its stop says)
       log->info("run {}: processing re-fed with the {} stored slices", id, first_slice);
     }
   };
@@ -791,6 +792,14 @@ void RunManager::record_event(const std::string& id, const std::string& kind, js
   sd.body = envelope(kind, sd.seq, id, acquisition_seq, std::move(body));
   if (auto r = journal(sd); !r) log::get("daemon")->error("{}", r.error().describe());
   hub_.publish(id, std::move(sd));
+}
+
+// The active run was told to end (the daemon stops, or it was aborted): a long re-feed of its stored
+// slices after a resume gives up at once rather than outlast systemd's stop timeout.
+bool RunManager::run_told_to_stop() const {
+  std::lock_guard lock(mutex_);
+  if (stopping_) return true;
+  return active_ && (active_->interrupting || (active_->control && active_->control->aborted()));
 }
 
 void RunManager::fail_before_start(const std::string& id, const Error& e) {
@@ -1081,7 +1090,8 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
       record_event(id, "event", recovered_event(descriptor, k + 1, std::move(data), std::move(filled)),
                    [&](const StoredDocument& sd) { return store_->record_sector(id, row, sd); });
     }
-    if (auto fed = processing::feed_stored_sectors(pipeline, folder, static_cast<std::uint32_t>(stored.size())); !fed) {
+    if (auto fed = processing::feed_stored_sectors(pipeline, folder, static_cast<std::uint32_t>(stored.size()), [this] { return run_told_to_stop(); });
+        !fed) {
       processing_error = fed.error();
       engine.abort();
       return;

@@ -240,3 +240,44 @@ TEST(DaemonFaults, StopOnFailureHoldsTheQueueUntilReleased) {
   EXPECT_EQ(status, 200);
   EXPECT_EQ(test::wait_run(c, b, test::is_final)["state"], "done");
 }
+
+// SIGTERM while a resumed run feeds its stored slices to processing again (issue 19): the re-feed
+// gives up at once and the daemon exits within systemd's stop timeout, the run left resumable.
+// The second session's processing is slowed to 150 ms a slice (the daemon's rehearsal delay) behind a
+// queue of 4, so the re-feed of about 30 stored slices would block for 4 s or more.
+TEST(DaemonRecovery, SigtermDuringTheReFeedOfAResumedRunStopsWithoutFeedingEveryStoredSlice) {
+  test::TempDir dir;
+  const auto profile = test::write_profile(dir.path());
+  const auto config = dir / "lithoscand.yaml";
+  test::write_text(config, "processing: {queue_capacity: 4, delay_ms: 150}\n");
+  const int slices = 60;
+  std::string id;
+  {
+    test::Daemon daemon(dir / "storage", profile);
+    ASSERT_TRUE(daemon.start()) << daemon.log();
+    auto c = daemon.client();
+    id = test::submit(c, test::plan_json(slices, 32, {"fluorescence"}, {"summary"}, 0.3));
+    test::wait_run(c, id, [](const json& x) { return x["slices_stored"].get<int>() >= 30; });
+    daemon.kill9();
+  }
+  test::Daemon again(dir / "storage", profile, {"--config", config.string()});
+  ASSERT_TRUE(again.start()) << again.log();
+  auto c = again.client();
+  test::wait_run(c, id, [](const json& x) { return x["state"] == "running"; });
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));  // into the re-feed
+  const auto t0 = std::chrono::steady_clock::now();
+  EXPECT_EQ(again.terminate(), 0) << again.log();
+  const double stop_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  EXPECT_LT(stop_s, 3.0) << "the stop waited for the re-feed\n" << again.log();
+  EXPECT_EQ(again.log().find("processing re-fed with the"), std::string::npos) << again.log();
+  auto run_json = json::parse(test::slurp_file(dir / "storage" / "runs" / id / "run.json"));
+  EXPECT_EQ(run_json["state"], "interrupted") << run_json;
+  EXPECT_LT(run_json["counters"]["slices_stored"].get<int>(), slices);
+  // Resumable: the next start finishes it.
+  test::Daemon third(dir / "storage", profile);
+  ASSERT_TRUE(third.start()) << third.log();
+  auto c3 = third.client();
+  auto run = test::wait_run(c3, id, test::is_final, std::chrono::seconds(60));
+  EXPECT_EQ(run["state"], "done") << run;
+  EXPECT_EQ(run["slices_stored"], slices);
+}

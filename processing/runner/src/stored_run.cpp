@@ -71,7 +71,7 @@ Result<StoredRun> open_stored_run(const fs::path& folder) {
 }
 
 Result<void> feed_stored_slices(ProcessingPipeline& pipeline, const fs::path& folder, std::size_t channels, std::uint32_t count,
-                                const std::function<double(std::uint32_t)>& z_of) {
+                                const std::function<double(std::uint32_t)>& z_of, const std::function<bool()>& stop) {
   if (pipeline.empty() || count == 0) return {};
   std::vector<ImageStack> stacks;
   for (std::uint32_t c = 0; c < channels; ++c) {
@@ -80,6 +80,7 @@ Result<void> feed_stored_slices(ProcessingPipeline& pipeline, const fs::path& fo
     stacks.push_back(std::move(*s));
   }
   for (std::uint32_t k = 0; k < count; ++k) {
+    if (stop && stop()) return {};
     auto frames = std::make_shared<FrameSet>();
     for (auto& s : stacks) {
       Frame f = k < s.depth() ? s.slice(k) : Frame{};
@@ -95,10 +96,12 @@ Result<void> feed_stored_slices(ProcessingPipeline& pipeline, const fs::path& fo
   return {};
 }
 
-Result<void> feed_stored_sectors(ProcessingPipeline& pipeline, const fs::path& folder, std::uint32_t count) {
+Result<void> feed_stored_sectors(ProcessingPipeline& pipeline, const fs::path& folder, std::uint32_t count,
+                                 const std::function<bool()>& stop) {
   if (pipeline.empty()) return {};
   const auto stored = formats::stored_sectors(folder);
   for (std::uint32_t k = 0; k < count && k < stored.size(); ++k) {
+    if (stop && stop()) return {};
     auto sector = formats::read_stored_sector(stored[k]);
     if (!sector) return fail(sector.error().with_context("reading the stored sectors for processing"));
     if (auto r = pipeline.feed_sector(k, std::make_shared<const PointSector>(std::move(*sector))); !r) {

@@ -179,6 +179,7 @@ class RunManager {
   void execute(const std::string& id);
   void execute_laser_scan(const std::string& id, const ConfigNode& doc);
   void fail_before_start(const std::string& id, const Error& e);
+  [[nodiscard]] bool run_told_to_stop() const;
   void catch_up_documents(const std::string& id, const std::filesystem::path& events);
   void end_document_stream(const RunRecord& r, const Error& reason);  // at start-up: a run not resumed
   void demote_stops(const std::string& id);                           // a resumed run's earlier stop

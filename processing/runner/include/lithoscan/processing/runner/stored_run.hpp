@@ -38,11 +38,14 @@ inline constexpr int kRunJsonVersion = 1;
 Result<StoredRun> open_stored_run(const std::filesystem::path& folder);
 
 // Feeds slices 0 .. count-1 of <folder>/stack.ome.tif (`channels` channels, every one) to the pipeline,
-// z of slice k being z_of(k). Stops early, without an error, when the pipeline was stopped.
+// z of slice k being z_of(k). Stops early, without an error, when the pipeline was stopped or `stop`
+// (asked before each slice: a daemon told to stop, a run aborted) says so.
 Result<void> feed_stored_slices(ProcessingPipeline& pipeline, const std::filesystem::path& folder, std::size_t channels,
-                                std::uint32_t count, const std::function<double(std::uint32_t)>& z_of);
-// Feeds the first `count` stored sectors of the folder (scan order) to the pipeline.
-Result<void> feed_stored_sectors(ProcessingPipeline& pipeline, const std::filesystem::path& folder, std::uint32_t count);
+                                std::uint32_t count, const std::function<double(std::uint32_t)>& z_of,
+                                const std::function<bool()>& stop = {});
+// Feeds the first `count` stored sectors of the folder (scan order) to the pipeline; `stop` as above.
+Result<void> feed_stored_sectors(ProcessingPipeline& pipeline, const std::filesystem::path& folder, std::uint32_t count,
+                                 const std::function<bool()>& stop = {});
 // Every stored slice or sector of the run.
 Result<void> feed_stored_run(ProcessingPipeline& pipeline, const StoredRun& run);
 
