@@ -87,16 +87,35 @@ ApiResult<std::string> RunManager::live_png(const std::string& channel) {
   std::vector<std::string> channels;
   std::uint64_t version = 0;
   {
-    std::lock_guard lock(live_->mutex);
+    std::unique_lock lock(live_->mutex);
     frames = live_->frames;
     channels = live_->channels;
     version = live_->version;
     live_->viewed_version = version;
     if (frames) {
+      // Another request is encoding this slice: wait for its PNG (bounded; a newer slice ends the wait).
+      live_->encoded.wait_for(lock, std::chrono::seconds(5), [&] {
+        auto e = live_->encoding.find(channel);
+        return e == live_->encoding.end() || e->second != version || live_->version != version;
+      });
       auto it = live_->png.find(channel);
       if (it != live_->png.end() && it->second.first == version) return it->second.second;
+      live_->encoding[channel] = version;
     }
   }
+  // Whatever happens below, the wait of the others ends.
+  struct EncodingDone {
+    LiveView& live;
+    const std::string& channel;
+    std::uint64_t version;
+    ~EncodingDone() {
+      {
+        std::lock_guard lock(live.mutex);
+        if (auto e = live.encoding.find(channel); e != live.encoding.end() && e->second == version) live.encoding.erase(e);
+      }
+      live.encoded.notify_all();
+    }
+  } done{*live_, channel, frames ? version : 0};
   if (!frames || frames->empty()) return api_fail(Error{Errc::not_found, "no slice has been stored yet"});
   std::size_t index = 0;
   if (!channel.empty()) {
@@ -109,7 +128,7 @@ ApiResult<std::string> RunManager::live_png(const std::string& channel) {
     index = static_cast<std::size_t>(it - channels.begin());
   }
   if (index >= frames->size()) return api_fail(Error{Errc::not_found, "the slice lacks that channel"});
-  auto png = formats::frame_to_png((*frames)[index]);
+  auto png = formats::frame_to_png((*frames)[index], formats::kPngFast);  // (per request, mostly on loopback)
   if (!png) return api_fail(png.error());
   std::lock_guard lock(live_->mutex);
   if (live_->version == version) live_->png[channel] = {version, *png};

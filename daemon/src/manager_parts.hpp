@@ -46,6 +46,10 @@ struct RunManager::LiveView {
   std::uint64_t viewed_version = 0;
   std::uint64_t replaced_unviewed = 0;  // slices overwritten before anyone looked (previews only)
   std::map<std::string, std::pair<std::uint64_t, std::string>> png;
+  // Single flight: the slice version whose PNG one request is encoding, per channel; the others wait
+  // for it on `encoded` rather than encode the same slice again (ten consoles: one encoding a slice).
+  std::map<std::string, std::uint64_t> encoding;
+  std::condition_variable encoded;
   // Laser scans: the newest sector, and where the tunnel step keeps its live deviation map.
   bool laser = false;
   std::shared_ptr<const PointSector> sector;

@@ -340,7 +340,7 @@ TEST(DaemonApi, LiveViewIsThePngOfTheNewestSliceAndMetricsCountRunsAndLatencies)
   EXPECT_EQ(live->body.substr(1, 3), "PNG");
   auto stack = formats::read_tiff_channel(f.daemon.storage() / "runs" / id / "stack.ome.tif", 1);
   ASSERT_TRUE(stack);
-  EXPECT_EQ(live->body, *formats::frame_to_png(stack->slice(3)));  // the last slice stored
+  EXPECT_EQ(live->body, *formats::frame_to_png(stack->slice(3), formats::kPngFast));  // the last slice stored
   auto wrong = c.Get("/api/v1/live.png?channel=sepia");
   ASSERT_TRUE(wrong);
   EXPECT_EQ(wrong->status, 400);
