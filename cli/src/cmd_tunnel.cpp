@@ -31,6 +31,8 @@ struct TunnelOptions {
   std::string max_memory;  // long tunnels by chainage tiles (tiler.hpp)
   double tile_length = 0.0;
   bool keep_tiles = false;
+  std::string stage = "all";  // a tiled run's stage in this process: all, or prepare | tile | merge (batch tasks)
+  long tile = -1;             // --stage tile: which
   std::string format = "ply";  // of the per-point output: ply, or las / e57 / all as well (deviation as extra bytes in LAS)
   std::string control, control_model = "rigid", crs;  // georeferencing (docs/processing-tunnel.md)
   processing::TunnelOptions step;  // the tunnel step's parameters (the same keys as in a plan), --design among them
@@ -75,6 +77,16 @@ int run_tunnel(const TunnelOptions& o) {
     if (!g) return report(g.error());
     georef = std::move(*g);
   }
+  if (o.stage != "all" && o.stage != "prepare" && o.stage != "tile" && o.stage != "merge") {
+    return report(Error{Errc::invalid_argument, fmt::format("--stage {}: expected all, prepare, tile or merge", o.stage)});
+  }
+  if (o.stage != "all" && o.max_memory.empty() && o.tile_length == 0.0) {
+    return report(Error{Errc::invalid_argument, fmt::format("--stage {} is a stage of a tiled run: give --tile-length or --max-memory", o.stage)});
+  }
+  if (o.tile >= 0 && o.stage != "tile") return report(Error{Errc::invalid_argument, "--tile K goes with --stage tile"});
+  if ((o.stage == "all" || o.stage == "prepare") && o.clouds.empty()) {
+    return report(Error{Errc::invalid_argument, "the cloud is required (only --stage tile and --stage merge do without it)"});
+  }
   if (!o.max_memory.empty() || o.tile_length != 0.0 || o.clouds.size() > 1) {
     tun::TileOptions to;
     if (!o.max_memory.empty()) {
@@ -93,9 +105,27 @@ int run_tunnel(const TunnelOptions& o) {
     const auto t0 = std::chrono::steady_clock::now();
     ProgressBar bar("tunnel", 100, !o.quiet && !o.json);
     const std::vector<std::filesystem::path> files(o.clouds.begin(), o.clouds.end());
-    auto outputs = tun::run_tiled(*design, *params, files, o.out, to, [&](const processing::StageProgress& p) {
-      bar.update(static_cast<std::size_t>(100 * p.fraction), p.stage);
-    });
+    auto on_progress = [&](const processing::StageProgress& p) { bar.update(static_cast<std::size_t>(100 * p.fraction), p.stage); };
+    // One stage of the run in this process (lithoscan batch runs them as separate tasks: docs/scale-out.md).
+    if (o.stage == "prepare") {
+      auto tiles = tun::tiled_prepare(*design, *params, files, o.out, to, on_progress);
+      if (!tiles) return report(tiles.error());
+      bar.finish();
+      if (o.json) fmt::print("{}\n", nlohmann::json{{"stage", "prepare"}, {"tiles", *tiles}}.dump());
+      else if (!o.quiet) fmt::print("prepared {} tiles in {}: run --stage tile --tile K for K = 0 to {}, then --stage merge\n", *tiles, o.out, *tiles - 1);
+      return kExitOk;
+    }
+    if (o.stage == "tile") {
+      if (o.tile < 0) return report(Error{Errc::invalid_argument, "--stage tile needs --tile K"});
+      auto done = tun::tiled_tile(*design, *params, o.out, static_cast<std::size_t>(o.tile), on_progress);
+      if (!done) return report(done.error());
+      bar.finish();
+      if (o.json) fmt::print("{}\n", nlohmann::json{{"stage", "tile"}, {"tile", o.tile}}.dump());
+      else if (!o.quiet) fmt::print("tile {} done\n", o.tile);
+      return kExitOk;
+    }
+    auto outputs = o.stage == "merge" ? tun::tiled_merge(*design, *params, o.out, to, on_progress)
+                                      : tun::run_tiled(*design, *params, files, o.out, to, on_progress);
     if (!outputs) return report(outputs.error());
     bar.finish();
     if (!params->sections_dxf.empty()) {
@@ -209,7 +239,7 @@ int print_tunnel_summary(const processing::Outputs& outputs, bool json, double w
 const RegisterCommand registered_tunnel([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<TunnelOptions>();
   auto* cmd = app.add_subcommand("tunnel", "Over/under-excavation of a tunnel scan against its design: map, sections, coloured mesh");
-  cmd->add_option("cloud", o->clouds, "The scan: PLY, PCD, LAS, LAZ, E57, XYZ, PTS or TXT (metres); several files with --max-memory")->required();
+  cmd->add_option("cloud", o->clouds, "The scan: PLY, PCD, LAS, LAZ, E57, XYZ, PTS or TXT (metres); several files with --max-memory");
   cmd->add_option("--out", o->out, "Output folder (created if missing)")->required();
   cmd->add_option("--truth", o->truth, "truth.ply of a simulated scan: adds clutter recall, wall retention and deviation error");
   // The step's own parameters: the same as a plan's {tunnel: {...}} (processing/runner/step_options.hpp).
@@ -221,13 +251,16 @@ const RegisterCommand registered_tunnel([](CLI::App& app, int& exit_code) {
   cmd->add_option("--max-memory", o->max_memory, "Process by chainage tiles within this much memory (2G, 512M): any length of tunnel");
   cmd->add_option("--tile-length", o->tile_length, "Tiles of this owned chainage length (m) instead of a length from --max-memory");
   cmd->add_flag("--keep-tiles", o->keep_tiles, "Keep the tiles' spill files (DIR/.tiles)");
+  cmd->add_option("--stage", o->stage, "A tiled run's stage in this process: all, or prepare, tile (with --tile K), merge (batch tasks)")
+      ->capture_default_str();
+  cmd->add_option("--tile", o->tile, "--stage tile: the tile (0 to the count that prepare printed, minus 1)");
   cmd->add_option("--control", o->control, "Control points CSV (id,scan_x,scan_y,scan_z,x,y,z): the scan into the design's (survey) frame");
   cmd->add_option("--control-model", o->control_model, "Transform of the control points: rigid or similarity")->capture_default_str();
   cmd->add_option("--crs", o->crs, "Coordinate reference system of the outputs: EPSG:n or WKT (default: the design's crs:)");
   cmd->add_flag("--quiet", o->quiet, "No progress output");
   cmd->add_flag("--json", o->json, "Print report.json to stdout");
   cmd->callback([o, &exit_code] {
-    o->cloud = o->clouds.front();
+    if (!o->clouds.empty()) o->cloud = o->clouds.front();
     exit_code = run_tunnel(*o);
   });
 });

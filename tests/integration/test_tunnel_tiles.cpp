@@ -183,3 +183,37 @@ TEST_F(TunnelTiles, BadInputExitsTwoWithTheReason) {
   EXPECT_EQ(r.exit_code, 2) << r.err;
   EXPECT_NE(r.err.find("several clouds need --max-memory or --tile-length"), std::string::npos) << r.err;
 }
+
+// The stages as separate processes, as a batch's Slurm tasks run them (issue 26): prepare, the tiles in
+// any order, merge give the one-process tiled run's files byte for byte; the merge refuses while a
+// tile is missing, naming it; a tile beyond the plan and a stage without a tiled run are refused.
+TEST_F(TunnelTiles, TheStagesAsSeparateProcessesGiveTheOneProcessRunsFiles) {
+  const auto one = dir_->path() / "one-process";
+  ASSERT_EQ(tiled(quote(scan_ / "scan.ply"), one, "--tile-length 12").exit_code, 0);
+  const auto staged = dir_->path() / "staged";
+  auto r = tiled(quote(scan_ / "scan.ply"), staged, "--tile-length 12 --stage prepare --json");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const int tiles = nlohmann::json::parse(r.out)["tiles"].get<int>();
+  ASSERT_GE(tiles, 2);
+  for (int k = tiles - 1; k >= 1; --k) {
+    r = tiled("", staged, fmt::format("--tile-length 12 --stage tile --tile {}", k));
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+  }
+  r = tiled("", staged, "--tile-length 12 --stage merge");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.err.find("tiles 0"), std::string::npos) << r.err;
+  r = tiled("", staged, fmt::format("--tile-length 12 --stage tile --tile {}", tiles));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.err.find(fmt::format("has {} tiles", tiles)), std::string::npos) << r.err;
+  ASSERT_EQ(tiled("", staged, "--tile-length 12 --stage tile --tile 0").exit_code, 0);
+  r = tiled("", staged, "--tile-length 12 --stage merge");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  for (const char* f : {"deviation.ply", "mesh.ply", "sections.csv", "deviation-map.png"}) {
+    EXPECT_EQ(test::read_text(staged / f), test::read_text(one / f)) << f;
+  }
+  EXPECT_EQ(read_json(staged / "report.json")["tiles"]["count"], tiles);
+  EXPECT_FALSE(std::filesystem::exists(staged / ".tiles"));
+  r = tiled("", dir_->path() / "nothing", "--stage merge");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.err.find("--tile-length"), std::string::npos) << r.err;
+}

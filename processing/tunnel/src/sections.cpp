@@ -192,6 +192,31 @@ std::uint64_t DeviationMap::fill_from_mesh(const TriangleMesh& mesh, std::span<c
   return set;
 }
 
+std::string DeviationMap::state() const {
+  std::string out;
+  const std::int32_t dims[2] = {nx_, na_};
+  out.append(reinterpret_cast<const char*>(dims), sizeof dims);
+  out.append(reinterpret_cast<const char*>(sum_.data()), sum_.size() * sizeof(float));
+  out.append(reinterpret_cast<const char*>(count_.data()), count_.size() * sizeof(std::uint32_t));
+  return out;
+}
+
+Result<void> DeviationMap::restore(std::string_view bytes) {
+  std::int32_t dims[2] = {0, 0};
+  const std::size_t cells = sum_.size();
+  if (bytes.size() != sizeof dims + cells * (sizeof(float) + sizeof(std::uint32_t))) {
+    return fail(Errc::invalid_argument, "the saved deviation map has {} bytes, not those of this design's map", bytes.size());
+  }
+  std::memcpy(dims, bytes.data(), sizeof dims);
+  if (dims[0] != nx_ || dims[1] != na_) {
+    return fail(Errc::invalid_argument, "the saved deviation map is {} x {} pixels, this design's {} x {}", dims[0], dims[1], nx_, na_);
+  }
+  std::memcpy(sum_.data(), bytes.data() + sizeof dims, cells * sizeof(float));
+  std::memcpy(count_.data(), bytes.data() + sizeof dims + cells * sizeof(float), cells * sizeof(std::uint32_t));
+  from_mesh_.clear();
+  return {};
+}
+
 std::uint64_t DeviationMap::covered() const noexcept {
   return static_cast<std::uint64_t>(std::count_if(count_.begin(), count_.end(), [](std::uint32_t c) { return c > 0; }));
 }

@@ -76,6 +76,10 @@ class DeviationMap {
   [[nodiscard]] Result<std::string> render_png(const ColourRamp& ramp, const std::string& title, const MapLegend& legend = {}) const;
   [[nodiscard]] int width() const noexcept { return nx_; }
   [[nodiscard]] int height() const noexcept { return na_; }
+  // The points added so far as bytes, and back into a map of the same design and pixels (a tiled run
+  // whose stages run as separate processes: tiler.hpp). restore() fails on another map's bytes.
+  [[nodiscard]] std::string state() const;
+  Result<void> restore(std::string_view bytes);
 
  private:
   const TunnelDesign* design_;

@@ -89,7 +89,24 @@ class CloudStream {
   std::unique_ptr<Impl> impl_;
 };
 
-// The whole tiled run; writes the untiled run's outputs (plus report.json "tiles") into `out`.
+// The stages of a tiled run, each of which may run as its own process (a Slurm array task per tile:
+// `lithoscan tunnel --stage prepare|tile|merge`, docs/scale-out.md); they share `out` and its .tiles/.
+// prepare: passes 1 and 2 (deviation.ply, one spill file a tile, DIR/.tiles/state.json + state.bin);
+// returns the number of tiles. tile: tile k's voxel filter, mesh and colours into .tiles/piece-K.*.
+// merge: refuses unless every tile is done; the mesh, sections.csv, the map and report.json; removes
+// .tiles unless options.keep_scratch. Every stage takes the same design and parameters.
+Result<std::size_t> tiled_prepare(const TunnelDesign& design, const TunnelParams& params, const std::vector<std::filesystem::path>& clouds,
+                                  const std::filesystem::path& out, const TileOptions& options, const ProgressCallback& progress = {});
+Result<void> tiled_tile(const TunnelDesign& design, const TunnelParams& params, const std::filesystem::path& out, std::size_t tile,
+                        const ProgressCallback& progress = {});
+Result<Outputs> tiled_merge(const TunnelDesign& design, const TunnelParams& params, const std::filesystem::path& out,
+                            const TileOptions& options, const ProgressCallback& progress = {});
+// The tiles a run with a fixed --tile-length makes of the design (known before any point is read: a
+// Slurm array's size).
+std::size_t planned_tile_count(const TunnelDesign& design, const TunnelParams& params, double tile_length_m);
+
+// The whole tiled run in this process (the three stages in turn); writes the untiled run's outputs
+// (plus report.json "tiles") into `out`.
 // params.truth_file is not supported (it needs every point's label): refused.
 Result<Outputs> run_tiled(const TunnelDesign& design, const TunnelParams& params, const std::vector<std::filesystem::path>& clouds,
                           const std::filesystem::path& out, const TileOptions& options, const ProgressCallback& progress = {});
