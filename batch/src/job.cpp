@@ -11,6 +11,7 @@
 #include "lithoscan/batch/batch.hpp"
 #include "lithoscan/core/config.hpp"
 #include "lithoscan/core/files.hpp"
+#include "lithoscan/core/process.hpp"
 
 namespace lithoscan::batch {
 namespace fs = std::filesystem;
@@ -91,11 +92,16 @@ const std::vector<std::string>& known_commands() {
   return commands;
 }
 
-fs::path task_dir(const Job& job, std::size_t index) { return job.out / "tasks" / fmt::format("{:04d}", index); }
+fs::path task_dir(const Job& job, std::size_t index) {
+  if (index == kPrepareTask) return job.out / "tasks" / "prepare";
+  if (index == kMergeTask) return job.out / "tasks" / "merge";
+  return job.out / "tasks" / fmt::format("{:04d}", index);
+}
 
 bool writes_into_input(const Job& job) { return job.command == "process"; }
 
 fs::path task_output(const Job& job, std::size_t index) {
+  if (job.tiled()) return job.out / "output";  // one tunnel: every stage writes the same folder
   return writes_into_input(job) ? job.inputs.at(index) / "results" : task_dir(job, index) / "output";
 }
 
@@ -113,7 +119,7 @@ Result<Job> load_job(const fs::path& job_file, const fs::path& program) {
   auto root = load_config_file(job_file);
   if (!root) return std::unexpected(root.error());
   if (!root->is_map()) return std::unexpected(job_error(*root, "a job file is a map (command:, inputs:, out:)"));
-  if (auto k = root->check_keys({"name", "command", "inputs", "options", "out", "retries", "task_timeout_s"}); !k) return std::unexpected(k.error());
+  if (auto k = root->check_keys({"name", "command", "inputs", "options", "out", "retries", "task_timeout_s", "tiles"}); !k) return std::unexpected(k.error());
   const fs::path dir = fs::absolute(job_file).parent_path();
   Job job;
   job.program = program;
@@ -169,6 +175,31 @@ Result<Job> load_job(const fs::path& job_file, const fs::path& program) {
   if (!timeout) return std::unexpected(timeout.error());
   if (*timeout < 0) return std::unexpected(job_error(*root->child("task_timeout_s"), "task_timeout_s: 0 (none) or more"));
   job.task_timeout_s = *timeout;
+  if (auto t = root->optional_child("tiles")) {
+    if (job.command != "tunnel") return std::unexpected(job_error(*t, "tiles: is for command tunnel (one tunnel by chainage tiles)"));
+    if (auto k = t->check_keys({"length_m"}); !k) return std::unexpected(k.error());
+    auto length = t->get<double>("length_m");
+    if (!length) return std::unexpected(length.error());
+    if (!(*length > 0)) return std::unexpected(job_error(*t->child("length_m"), "length_m: the owned chainage length of a tile, more than 0"));
+    job.tile_length_m = *length;
+    // The array's size, from the design alone (no point is read here): lithoscan tunnel --stage count.
+    std::vector<std::string> argv{job.program.string(), "tunnel", "--stage", "count", "--tile-length", fmt::format("{}", job.tile_length_m), "--json",
+                                  "--out", (job.out / "output").string()};  // (count writes nothing)
+    argv.insert(argv.end(), job.options.begin(), job.options.end());
+    CommandOptions run;
+    run.timeout = std::chrono::milliseconds(60000);
+    auto counted = run_command(argv, run);
+    if (!counted) return std::unexpected(counted.error());
+    if (!counted->ok()) {
+      return std::unexpected(job_error(*t, fmt::format("the tiles of this tunnel cannot be counted: {}", last_lines(counted->err.empty() ? counted->out : counted->err, 3))));
+    }
+    try {
+      job.tile_count = nlohmann::json::parse(counted->out).at("tiles").get<std::size_t>();
+    } catch (const std::exception& e) {
+      return std::unexpected(job_error(*t, fmt::format("lithoscan tunnel --stage count answered '{}': {}", counted->out, e.what())));
+    }
+    if (job.tile_count == 0) return std::unexpected(job_error(*t, "the design makes no tile"));
+  }
   return job;
 }
 
@@ -184,6 +215,7 @@ nlohmann::json job_json(const Job& job) {
   j["retries"] = job.retries;
   j["task_timeout_s"] = job.task_timeout_s;
   j["program"] = job.program.string();
+  if (job.tiled()) j["tiles"] = {{"length_m", job.tile_length_m}, {"count", job.tile_count}};
   return j;
 }
 }  // namespace
@@ -198,7 +230,7 @@ Result<void> prepare(const Job& job) {
     auto old = load_prepared(job.out);
     if (!old) return std::unexpected(old.error());
     // The same job again (a re-run after failures) keeps its folder; another job does not overwrite it.
-    if (old->command != job.command || old->inputs != job.inputs || old->options != job.options) {
+    if (old->command != job.command || old->inputs != job.inputs || old->options != job.options || old->tile_length_m != job.tile_length_m) {
       return std::unexpected(Error{Errc::invalid_argument,
                                    fmt::format("{} holds another job ('{}', {} inputs): give another out folder or remove it", job.out.string(),
                                                old->name, old->inputs.size())});
@@ -222,6 +254,10 @@ Result<Job> load_prepared(const fs::path& out) {
     job.retries = j.at("retries").get<int>();
     job.task_timeout_s = j.value("task_timeout_s", 0.0);
     job.program = j.at("program").get<std::string>();
+    if (j.contains("tiles")) {
+      job.tile_length_m = j["tiles"].at("length_m").get<double>();
+      job.tile_count = j["tiles"].at("count").get<std::size_t>();
+    }
     return job;
   } catch (const std::exception& e) {
     return std::unexpected(Error{Errc::parse_error, fmt::format("{}: {}", file.string(), e.what())});

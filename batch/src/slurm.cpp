@@ -139,8 +139,9 @@ Result<Submission> submit_slurm(const Job& job, const SlurmOptions& o) {
     const std::size_t eq = config->find('=', pos);
     if (eq != std::string::npos) max_array = std::strtoul(config->c_str() + eq + 1, nullptr, 10);
   }
-  if (job.inputs.size() > max_array) {
-    return std::unexpected(slurm_refused(fmt::format("{} tasks: more than this cluster's MaxArraySize ({}): split the job file", job.inputs.size(), max_array)));
+  if (job.task_count() > max_array) {
+    return std::unexpected(slurm_refused(fmt::format("{} tasks: more than this cluster's MaxArraySize ({}): {}", job.task_count(), max_array,
+                                                     job.tiled() ? "give a longer tiles: length_m" : "split the job file")));
   }
   if (auto p = prepare(job); !p) return std::unexpected(p.error());
 
@@ -152,24 +153,42 @@ Result<Submission> submit_slurm(const Job& job, const SlurmOptions& o) {
   s.array_script = dir / "array.sh";
   s.merge_script = dir / "merge.sh";
   const std::string program = shell_quote(job.program.string()), out = shell_quote(job.out.string());
-  std::string array = sbatch_header(job, o, fmt::format("{} tasks, one per input", job.inputs.size()), (dir / "task-%a.out").string());
-  array += fmt::format("#SBATCH --array=0-{}\nexec {} batch task {} --index \"$SLURM_ARRAY_TASK_ID\"\n", job.inputs.size() - 1, program, out);
+  std::string array = sbatch_header(job, o, fmt::format("{} tasks, one per {}", job.task_count(), job.tiled() ? "tile" : "input"), (dir / "task-%a.out").string());
+  array += fmt::format("#SBATCH --array=0-{}\nexec {} batch task {} --index \"$SLURM_ARRAY_TASK_ID\"\n", job.task_count() - 1, program, out);
   std::string merge = sbatch_header(job, o, "the merge, after every task succeeded", (dir / "merge.out").string());
   merge += fmt::format("exec {} batch merge {}\n", program, out);
   if (auto w = write_script(s.array_script, array); !w) return std::unexpected(w.error());
   if (auto w = write_script(s.merge_script, merge); !w) return std::unexpected(w.error());
 
-  auto a = slurm_query({o.sbatch, "--parsable", s.array_script.string()});
-  if (!a) return std::unexpected(Error{a.error().code, "sbatch refused the array job: " + a.error().message});
+  // A tiled tunnel: its prepare job first; the array waits for it.
+  std::vector<std::string> array_argv{o.sbatch, "--parsable"};
+  if (job.tiled()) {
+    s.prepare_script = dir / "prepare.sh";
+    std::string prep = sbatch_header(job, o, "the tunnel's prepare stage (both passes over the clouds), before the tiles", (dir / "prepare.out").string());
+    prep += fmt::format("exec {} batch task {} --index prepare\n", program, out);
+    if (auto w = write_script(s.prepare_script, prep); !w) return std::unexpected(w.error());
+    auto p = slurm_query({o.sbatch, "--parsable", s.prepare_script.string()});
+    if (!p) return std::unexpected(Error{p.error().code, "sbatch refused the prepare job: " + p.error().message});
+    s.prepare_job = job_id_of(*p);
+    array_argv.insert(array_argv.end(), {"--dependency=afterok:" + s.prepare_job, "--kill-on-invalid-dep=yes"});
+  }
+  array_argv.push_back(s.array_script.string());
+  auto a = slurm_query(array_argv);
+  if (!a) {
+    if (!s.prepare_job.empty()) (void)slurm_query({o.beside_sbatch("scancel"), s.prepare_job});
+    return std::unexpected(Error{a.error().code, "sbatch refused the array job: " + a.error().message});
+  }
   s.array_job = job_id_of(*a);
   auto m = slurm_query({o.sbatch, "--parsable", "--dependency=afterok:" + s.array_job, "--kill-on-invalid-dep=yes", s.merge_script.string()});
   if (!m) {
     // Do not leave an array whose results nobody merges.
     (void)slurm_query({o.beside_sbatch("scancel"), s.array_job});
+    if (!s.prepare_job.empty()) (void)slurm_query({o.beside_sbatch("scancel"), s.prepare_job});
     return std::unexpected(Error{m.error().code, fmt::format("sbatch refused the merge job (array job {} cancelled): {}", s.array_job, m.error().message)});
   }
   s.merge_job = job_id_of(*m);
-  nlohmann::json j{{"array_job", s.array_job},
+  nlohmann::json j{{"prepare_job", s.prepare_job.empty() ? nlohmann::json(nullptr) : nlohmann::json(s.prepare_job)},
+                   {"array_job", s.array_job},
                    {"merge_job", s.merge_job},
                    {"submitted", utc_timestamp(std::chrono::system_clock::now())},
                    {"partition", o.partition},
@@ -198,7 +217,8 @@ Result<Status> status(const std::string& folder_or_job_id, const SlurmOptions& o
   if (!job) return std::unexpected(job.error());
   Status st;
   st.job = *job;
-  for (std::size_t k = 0; k < job->inputs.size(); ++k) st.tasks.push_back(read_task(*job, k));
+  if (job->tiled()) st.prepare = read_task(*job, kPrepareTask);
+  for (std::size_t k = 0; k < job->task_count(); ++k) st.tasks.push_back(read_task(*job, k));
   st.merged = fs::exists(job->out / "summary.json", ec);
   st.merge_state = st.merged ? "done" : "not run";
 
@@ -210,6 +230,7 @@ Result<Status> status(const std::string& folder_or_job_id, const SlurmOptions& o
     const auto j = nlohmann::json::parse(*jobs_text);
     sub.array_job = j.at("array_job").get<std::string>();
     sub.merge_job = j.at("merge_job").get<std::string>();
+    if (j.contains("prepare_job") && j["prepare_job"].is_string()) sub.prepare_job = j["prepare_job"].get<std::string>();
   } catch (const std::exception& e) {
     return std::unexpected(Error{Errc::parse_error, fmt::format("{}: {}", jobs_file.string(), e.what())});
   }
@@ -226,6 +247,18 @@ Result<Status> status(const std::string& folder_or_job_id, const SlurmOptions& o
     }
   }
   const bool array_in_queue = !queued.empty();
+  // A tiled job's prepare task: the queue's word while it has no final record.
+  if (st.prepare && st.prepare->state != TaskState::done && st.prepare->state != TaskState::failed && !sub.prepare_job.empty()) {
+    auto q = slurm_query({o.squeue, "-h", "-j", sub.prepare_job, "-o", "%T"});
+    if (q && !q->empty()) {
+      st.prepare->state = q->rfind("RUNNING", 0) == 0 ? TaskState::running : TaskState::pending;
+    } else {
+      st.prepare->state = TaskState::failed;
+      auto log = read_file(job->out / "slurm" / "prepare.out");
+      st.prepare->log_tail = fmt::format("ended without a result{}", log && !log->empty() ? ":\n" + last_lines(*log, 8) : std::string(": no Slurm output"));
+    }
+  }
+  const bool waits_for_prepare = st.prepare && st.prepare->state != TaskState::done && st.prepare->state != TaskState::failed;
   for (auto& t : st.tasks) {
     if (t.state == TaskState::done || t.state == TaskState::failed) continue;
     if (auto it = queued.find(t.index); it != queued.end()) {
@@ -234,7 +267,7 @@ Result<Status> status(const std::string& folder_or_job_id, const SlurmOptions& o
                     : TaskState::pending;
       continue;
     }
-    if (array_in_queue && t.state == TaskState::pending) continue;  // not yet listed (being scheduled)
+    if ((array_in_queue || waits_for_prepare) && t.state == TaskState::pending) continue;  // not yet listed (being scheduled)
     // Gone from the queue without a final record: cancelled, timed out or its node died.
     t.state = TaskState::failed;
     auto log = read_file(job->out / "slurm" / fmt::format("task-{}.out", t.index));

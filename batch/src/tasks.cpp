@@ -52,10 +52,42 @@ std::string attempt_outcome(const Attempt& a) {
 
 }  // namespace
 
+namespace {
+// What a task works on, as its record names it: its input, or a tiled job's stage.
+std::filesystem::path task_label(const Job& job, std::size_t index) {
+  if (index == kPrepareTask) return "prepare";
+  if (index == kMergeTask) return "merge";
+  if (job.tiled()) return fmt::format("tile {}", index);
+  return index < job.inputs.size() ? job.inputs[index] : std::filesystem::path();
+}
+
+// The command line of a task: `lithoscan COMMAND INPUT --out OUT [options]`, or a tiled tunnel's stage.
+std::vector<std::string> task_argv(const Job& job, std::size_t index) {
+  std::vector<std::string> argv{job.program.string(), job.command};
+  if (job.tiled()) {
+    if (index == kPrepareTask) {
+      for (const auto& in : job.inputs) argv.push_back(in.string());
+    }
+    argv.insert(argv.end(), {"--out", task_output(job, index).string(), "--tile-length", fmt::format("{}", job.tile_length_m), "--stage"});
+    if (index == kPrepareTask) argv.emplace_back("prepare");
+    else if (index == kMergeTask) argv.emplace_back("merge");
+    else argv.insert(argv.end(), {"tile", "--tile", std::to_string(index)});
+  } else {
+    argv.push_back(job.inputs[index].string());
+    if (!writes_into_input(job)) {
+      argv.push_back("--out");
+      argv.push_back(task_output(job, index).string());
+    }
+  }
+  argv.insert(argv.end(), job.options.begin(), job.options.end());
+  return argv;
+}
+}  // namespace
+
 TaskRecord read_task(const Job& job, std::size_t index) {
   TaskRecord r;
   r.index = index;
-  if (index < job.inputs.size()) r.input = job.inputs[index];
+  r.input = task_label(job, index);
   auto text = read_file(task_dir(job, index) / "task.json");
   if (!text) return r;
   try {
@@ -74,8 +106,10 @@ TaskRecord read_task(const Job& job, std::size_t index) {
 }
 
 Result<TaskRecord> run_task(const Job& job, std::size_t index) {
-  if (index >= job.inputs.size()) {
-    return std::unexpected(Error{Errc::invalid_argument, fmt::format("task {}: the job has {} tasks (0 to {})", index, job.inputs.size(), job.inputs.size() - 1)});
+  const bool stage = index == kPrepareTask || index == kMergeTask;
+  if (stage && !job.tiled()) return std::unexpected(Error{Errc::invalid_argument, "prepare and merge tasks belong to a tiled job (tiles:)"});
+  if (!stage && index >= job.task_count()) {
+    return std::unexpected(Error{Errc::invalid_argument, fmt::format("task {}: the job has {} tasks (0 to {})", index, job.task_count(), job.task_count() - 1)});
   }
   TaskRecord done = read_task(job, index);
   if (done.state == TaskState::done) return done;
@@ -86,22 +120,20 @@ Result<TaskRecord> run_task(const Job& job, std::size_t index) {
   if (ec) return std::unexpected(Error{Errc::io_error, fmt::format("{}: {}", dir.string(), ec.message())});
   TaskRecord r;
   r.index = index;
-  r.input = job.inputs[index];
+  r.input = task_label(job, index);
   r.state = TaskState::running;
   if (auto w = write_record(job, r); !w) return std::unexpected(w.error());
 
-  std::vector<std::string> argv{job.program.string(), job.command, job.inputs[index].string()};
-  if (!writes_into_input(job)) {
-    argv.push_back("--out");
-    argv.push_back(task_output(job, index).string());
-  }
-  argv.insert(argv.end(), job.options.begin(), job.options.end());
+  const std::vector<std::string> argv = task_argv(job, index);
+  // What a failed attempt left is removed before the next; a tiled job's stages share OUT/output
+  // (the prepare stage starts it afresh, a tile replaces its own piece).
+  const bool own_output = !writes_into_input(job) && !job.tiled();
   const fs::path log = dir / "log.txt";
   CommandOptions run;
   run.log_file = log;
   run.timeout = std::chrono::milliseconds(static_cast<std::int64_t>(job.task_timeout_s * 1000));
   for (int attempt = 0; attempt <= job.retries; ++attempt) {
-    if (!writes_into_input(job)) fs::remove_all(task_output(job, index), ec);  // what a failed attempt left
+    if (own_output) fs::remove_all(task_output(job, index), ec);
     Attempt a;
     a.started = utc_timestamp(std::chrono::system_clock::now());
     {
@@ -135,16 +167,17 @@ Result<TaskRecord> run_task(const Job& job, std::size_t index) {
 
 Result<void> merge(const Job& job) {
   std::vector<std::string> problems;
+  if (job.tiled() && read_task(job, kPrepareTask).state != TaskState::done) problems.push_back("the prepare task is not done");
   nlohmann::json summary;
   summary["name"] = job.name;
   summary["command"] = job.command;
   summary["tasks"] = nlohmann::json::array();
   std::string csv = "index,input,attempts,seconds,output\n";
   double total = 0;
-  for (std::size_t k = 0; k < job.inputs.size(); ++k) {
+  for (std::size_t k = 0; k < job.task_count(); ++k) {
     const TaskRecord r = read_task(job, k);
     if (r.state != TaskState::done) {
-      std::string line = fmt::format("task {} ({}): {}", k, job.inputs[k].filename().string(), task_state_name(r.state));
+      std::string line = fmt::format("task {} ({}): {}", k, r.input.filename().string(), task_state_name(r.state));
       if (!r.attempts.empty()) line += fmt::format(" after {} attempt(s), last {}", r.attempts.size(), attempt_outcome(r.attempts.back()));
       if (!r.log_tail.empty()) line += "\n    " + last_lines(r.log_tail, 3);
       problems.push_back(std::move(line));
@@ -153,7 +186,7 @@ Result<void> merge(const Job& job) {
     const double seconds = r.attempts.empty() ? 0.0 : r.attempts.back().seconds;
     total += seconds;
     const fs::path output = writes_into_input(job) ? task_output(job, k) : fs::relative(task_output(job, k), job.out);
-    nlohmann::json t{{"index", k}, {"input", job.inputs[k].string()}, {"attempts", r.attempts.size()}, {"seconds", seconds}, {"output", output.string()}};
+    nlohmann::json t{{"index", k}, {"input", r.input.string()}, {"attempts", r.attempts.size()}, {"seconds", seconds}, {"output", output.string()}};
     auto parsed_report = [](const fs::path& file) -> nlohmann::json {
       auto rep = read_file(file);
       if (!rep) return nullptr;
@@ -170,15 +203,29 @@ Result<void> merge(const Job& job) {
       for (const auto& step : fs::directory_iterator(task_output(job, k), list_ec)) {
         if (step.is_directory()) t["report"][step.path().filename().string()] = parsed_report(step.path() / "report.json");
       }
-    } else {
+    } else if (!job.tiled()) {
       t["report"] = parsed_report(task_output(job, k) / "report.json");
     }
     summary["tasks"].push_back(std::move(t));
-    csv += fmt::format("{},{},{},{:.3f},{}\n", k, job.inputs[k].string(), r.attempts.size(), seconds, output.string());
+    csv += fmt::format("{},{},{},{:.3f},{}\n", k, r.input.string(), r.attempts.size(), seconds, output.string());
   }
   if (!problems.empty()) {
     return std::unexpected(Error{Errc::aborted, fmt::format("the merge does not run on partial results: {} of {} tasks not done:\n  {}", problems.size(),
-                                                            job.inputs.size(), fmt::join(problems, "\n  "))});
+                                                            job.task_count(), fmt::join(problems, "\n  "))});
+  }
+  if (job.tiled()) {
+    // The tunnel's own merge (mesh, sections, map, report) before the batch's summary.
+    auto m = run_task(job, kMergeTask);
+    if (!m) return std::unexpected(m.error());
+    if (m->state != TaskState::done) {
+      return std::unexpected(Error{Errc::aborted, fmt::format("the tunnel's merge failed:\n    {}", last_lines(m->log_tail, 4))});
+    }
+    auto rep = read_file(task_output(job, kMergeTask) / "report.json");
+    summary["report"] = rep ? nlohmann::json::parse(*rep, nullptr, false) : nlohmann::json(nullptr);
+    summary["tiles"] = {{"length_m", job.tile_length_m}, {"count", job.tile_count}};
+    const TaskRecord p = read_task(job, kPrepareTask), mr = read_task(job, kMergeTask);
+    if (!p.attempts.empty()) total += p.attempts.back().seconds;
+    if (!mr.attempts.empty()) total += mr.attempts.back().seconds;
   }
   summary["task_seconds_total"] = total;
   if (auto w = write_file_atomic(job.out / "summary.csv", csv); !w) return w;
@@ -187,11 +234,19 @@ Result<void> merge(const Job& job) {
 
 Result<void> run_local(const Job& job, int parallel, const std::function<void(const TaskRecord&)>& on_task) {
   if (auto p = prepare(job); !p) return p;
+  if (job.tiled()) {
+    auto r = run_task(job, kPrepareTask);
+    if (!r) return std::unexpected(r.error());
+    if (on_task) on_task(*r);
+    if (r->state != TaskState::done) {
+      return std::unexpected(Error{Errc::aborted, fmt::format("the prepare task failed, no tile was run:\n    {}", last_lines(r->log_tail, 4))});
+    }
+  }
   std::atomic<std::size_t> next{0};
   std::mutex mutex;
   std::optional<Error> failure;
   auto worker = [&] {
-    for (std::size_t k = next++; k < job.inputs.size(); k = next++) {
+    for (std::size_t k = next++; k < job.task_count(); k = next++) {
       auto r = run_task(job, k);
       std::lock_guard lock(mutex);
       if (!r) {

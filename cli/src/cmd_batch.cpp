@@ -5,6 +5,8 @@
 #include <chrono>
 #include <thread>
 
+#include <charconv>
+
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
@@ -22,7 +24,7 @@ struct BatchCliOptions {
   int parallel = 1;
   bool slurm = false, quiet = false, json = false, wait = false;
   double timeout_s = 3600;
-  std::size_t index = 0;
+  std::string index;  // a task's index, or `prepare` / `merge` (a tiled job's stages)
   bt::SlurmOptions slurm_options;
 };
 
@@ -39,10 +41,14 @@ std::string attempts_text(const bt::TaskRecord& t) {
   return fmt::format("{} attempt{}, {:.1f} s, {}", t.attempts.size(), t.attempts.size() == 1 ? "" : "s", a.seconds, last);
 }
 
+std::string task_name(std::size_t index) {
+  return index == bt::kPrepareTask ? std::string("prep") : index == bt::kMergeTask ? std::string("mrg") : std::to_string(index);
+}
+
 void print_task(const bt::TaskRecord& t) {
   // The input by its last two path parts: stacks/s1/stack.ome.tif shows as s1/stack.ome.tif.
   const fs::path shown = t.input.parent_path().filename() / t.input.filename();
-  fmt::print("  task {:<4} {:<8} {}  {}\n", t.index, bt::task_state_name(t.state), shown.string(), attempts_text(t));
+  fmt::print("  task {:<4} {:<8} {}  {}\n", task_name(t.index), bt::task_state_name(t.state), shown.string(), attempts_text(t));
   if (t.state == bt::TaskState::failed && !t.log_tail.empty()) {
     std::string tail = t.log_tail;
     for (std::size_t pos = 0; (pos = tail.find('\n', pos)) != std::string::npos; pos += 7) tail.replace(pos, 1, "\n      ");
@@ -53,7 +59,11 @@ void print_task(const bt::TaskRecord& t) {
 int run_batch_local(const BatchCliOptions& o) {
   auto job = bt::load_job(o.job_file, self_program());
   if (!job) return report(job.error());
-  if (!o.quiet) fmt::print("batch '{}': {} {} tasks, {} at a time, in {}\n", job->name, job->inputs.size(), job->command, o.parallel, job->out.string());
+  if (!o.quiet) {
+    fmt::print("batch '{}': {} {} tasks{}, {} at a time, in {}\n", job->name, job->task_count(), job->command,
+               job->tiled() ? fmt::format(" (one per {} m tile of {} clouds, after a prepare task)", job->tile_length_m, job->inputs.size()) : std::string(),
+               o.parallel, job->out.string());
+  }
   auto r = bt::run_local(*job, o.parallel, [&](const bt::TaskRecord& t) {
     if (!o.quiet) print_task(t);
   });
@@ -103,6 +113,9 @@ int run_batch_status(const BatchCliOptions& o) {
   if (o.json) {
     nlohmann::json j{{"name", st->job.name}, {"command", st->job.command}, {"folder", st->job.out.string()}, {"merge", st->merge_state}, {"merged", st->merged}};
     if (st->slurm) j["slurm"] = {{"array_job", st->slurm->array_job}, {"merge_job", st->slurm->merge_job}};
+    if (st->slurm && !st->slurm->prepare_job.empty()) j["slurm"]["prepare_job"] = st->slurm->prepare_job;
+    if (st->prepare) j["prepare"] = {{"state", std::string(bt::task_state_name(st->prepare->state))}, {"attempts", st->prepare->attempts.size()},
+                                     {"log_tail", st->prepare->log_tail}};
     j["tasks"] = nlohmann::json::array();
     for (const auto& t : st->tasks) {
       nlohmann::json tj{{"index", t.index}, {"input", t.input.string()}, {"state", std::string(bt::task_state_name(t.state))}, {"attempts", t.attempts.size()}};
@@ -113,6 +126,7 @@ int run_batch_status(const BatchCliOptions& o) {
   } else {
     fmt::print("batch '{}' ({}, {} tasks) in {}{}\n", st->job.name, st->job.command, st->tasks.size(), st->job.out.string(),
                st->slurm ? fmt::format(": Slurm array job {}, merge job {}", st->slurm->array_job, st->slurm->merge_job) : std::string(": local"));
+    if (st->prepare) print_task(*st->prepare);
     for (const auto& t : st->tasks) print_task(t);
     fmt::print("merge: {}\n", st->merge_state);
   }
@@ -142,6 +156,12 @@ int run_batch_fetch(const BatchCliOptions& o) {
     fs::copy(st->job.out / f, to / f, copy, ec);
     if (ec) return report(Error{Errc::io_error, fmt::format("{}: {}", (st->job.out / f).string(), ec.message())});
   }
+  if (st->job.tiled()) {  // one tunnel: its output folder
+    fs::copy(bt::task_output(st->job, 0), to / "output", copy, ec);
+    if (ec) return report(Error{Errc::io_error, fmt::format("{}: {}", bt::task_output(st->job, 0).string(), ec.message())});
+    if (!o.quiet) fmt::print("fetched the tunnel's outputs and the summary into {}\n", to.string());
+    return kExitOk;
+  }
   for (const auto& t : st->tasks) {
     std::string stem = t.input.filename().string();
     stem = stem.substr(0, stem.find('.'));
@@ -156,7 +176,16 @@ int run_batch_fetch(const BatchCliOptions& o) {
 int run_batch_task(const BatchCliOptions& o) {
   auto job = bt::load_prepared(o.id);
   if (!job) return report(job.error());
-  auto r = bt::run_task(*job, o.index);
+  std::size_t index = 0;
+  if (o.index == "prepare" || o.index == "merge") {
+    index = o.index == "prepare" ? bt::kPrepareTask : bt::kMergeTask;
+  } else {
+    const char* end = o.index.c_str() + o.index.size();
+    if (o.index.empty() || std::from_chars(o.index.c_str(), end, index).ptr != end) {
+      return report(Error{Errc::invalid_argument, fmt::format("--index {}: a task's index, or prepare or merge (a tiled job's stages)", o.index)});
+    }
+  }
+  auto r = bt::run_task(*job, index);
   if (!r) return report(r.error());
   print_task(*r);
   return r->state == bt::TaskState::done ? kExitOk : kExitFailure;
@@ -216,7 +245,7 @@ const RegisterCommand registered_batch([](CLI::App& app, int& exit_code) {
 
   auto* task = batch->add_subcommand("task", "Run one task of a prepared batch (what a Slurm array task runs)");
   task->add_option("folder", o->id, "The batch's out folder")->required();
-  task->add_option("--index", o->index, "Task index")->required();
+  task->add_option("--index", o->index, "Task index, or prepare / merge (a tiled tunnel's stages)")->required();
   task->callback([o, &exit_code] { exit_code = run_batch_task(*o); });
 
   auto* merge = batch->add_subcommand("merge", "Merge a batch whose tasks are all done (what the Slurm merge job runs)");

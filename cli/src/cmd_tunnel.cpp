@@ -77,8 +77,15 @@ int run_tunnel(const TunnelOptions& o) {
     if (!g) return report(g.error());
     georef = std::move(*g);
   }
-  if (o.stage != "all" && o.stage != "prepare" && o.stage != "tile" && o.stage != "merge") {
-    return report(Error{Errc::invalid_argument, fmt::format("--stage {}: expected all, prepare, tile or merge", o.stage)});
+  if (o.stage != "all" && o.stage != "prepare" && o.stage != "tile" && o.stage != "merge" && o.stage != "count") {
+    return report(Error{Errc::invalid_argument, fmt::format("--stage {}: expected all, prepare, tile, merge or count", o.stage)});
+  }
+  if (o.stage == "count") {  // the tiles of a fixed --tile-length, from the design alone (a Slurm array's size)
+    if (!(o.tile_length > 0)) return report(Error{Errc::invalid_argument, "--stage count needs --tile-length"});
+    const auto tiles = tun::planned_tile_count(*design, *params, o.tile_length);
+    if (o.json) fmt::print("{}\n", nlohmann::json{{"stage", "count"}, {"tiles", tiles}}.dump());
+    else fmt::print("{} tiles\n", tiles);
+    return kExitOk;
   }
   if (o.stage != "all" && o.max_memory.empty() && o.tile_length == 0.0) {
     return report(Error{Errc::invalid_argument, fmt::format("--stage {} is a stage of a tiled run: give --tile-length or --max-memory", o.stage)});
@@ -251,7 +258,7 @@ const RegisterCommand registered_tunnel([](CLI::App& app, int& exit_code) {
   cmd->add_option("--max-memory", o->max_memory, "Process by chainage tiles within this much memory (2G, 512M): any length of tunnel");
   cmd->add_option("--tile-length", o->tile_length, "Tiles of this owned chainage length (m) instead of a length from --max-memory");
   cmd->add_flag("--keep-tiles", o->keep_tiles, "Keep the tiles' spill files (DIR/.tiles)");
-  cmd->add_option("--stage", o->stage, "A tiled run's stage in this process: all, or prepare, tile (with --tile K), merge (batch tasks)")
+  cmd->add_option("--stage", o->stage, "A tiled run's stage in this process: all, or prepare, tile (with --tile K), merge (batch tasks); count prints the tiles of --tile-length")
       ->capture_default_str();
   cmd->add_option("--tile", o->tile, "--stage tile: the tile (0 to the count that prepare printed, minus 1)");
   cmd->add_option("--control", o->control, "Control points CSV (id,scan_x,scan_y,scan_z,x,y,z): the scan into the design's (survey) frame");

@@ -125,6 +125,10 @@ add_test(NAME Batch.SlurmArrayAndMergeGiveTheLocalOutputs
   COMMAND /usr/bin/python3 "${CMAKE_CURRENT_SOURCE_DIR}/batch_tests.py" slurm "$<TARGET_FILE:lithoscan>" "${LITHOSCAN_SLURM_DIR}")
 set_tests_properties(Batch.SlurmArrayAndMergeGiveTheLocalOutputs PROPERTIES
   FIXTURES_REQUIRED slurm LABELS integration SKIP_RETURN_CODE 77 TIMEOUT 600)
+add_test(NAME Batch.ATunnelByChainageTilesGivesTheOneProcessFilesLocallyAndOnSlurm
+  COMMAND /usr/bin/python3 "${CMAKE_CURRENT_SOURCE_DIR}/batch_tests.py" tunnel "$<TARGET_FILE:lithoscan>" "${LITHOSCAN_SLURM_DIR}" "${PROJECT_SOURCE_DIR}")
+set_tests_properties(Batch.ATunnelByChainageTilesGivesTheOneProcessFilesLocallyAndOnSlurm PROPERTIES
+  FIXTURES_REQUIRED slurm LABELS integration TIMEOUT 600)
 add_test(NAME Batch.DaemonOffloadsProcessingToSlurm
   COMMAND /usr/bin/python3 "${CMAKE_CURRENT_SOURCE_DIR}/batch_tests.py" daemon "$<TARGET_FILE:lithoscan>" "${LITHOSCAN_SLURM_DIR}" "$<TARGET_FILE:lithoscand>")
 set_tests_properties(Batch.DaemonOffloadsProcessingToSlurm PROPERTIES

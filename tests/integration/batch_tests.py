@@ -5,6 +5,9 @@
 #                                           bad job files (exit 2), the merge refused on partial results
 #   batch_tests.py daemon LITHOSCAN CLUSTER LITHOSCAND
 #                                           lithoscand with processing.offload: slurm (a kill -9 between)
+#   batch_tests.py tunnel LITHOSCAN CLUSTER SOURCE_DIR
+#                                           one tunnel by chainage tiles (prepare, a task per tile, merge),
+#                                           locally and through Slurm when the cluster runs
 #   batch_tests.py slurm LITHOSCAN CLUSTER  the same job through a real Slurm (the one-node cluster of
 #                                           tests/slurm/slurm_cluster.sh): identical outputs to the local
 #                                           run, a failing task (merge cancelled, status names it), a
@@ -209,6 +212,58 @@ def slurm_tests(tmp, cluster):
     check(squeue_count(env) == n and not os.path.exists(os.path.join(tmp, "out-missing")), "nothing was submitted")
 
 
+def tunnel_tests(tmp, cluster, source_dir):
+    """One tunnel by chainage tiles: a prepare task, a task per tile, the tunnel's merge; locally and,
+    when the test cluster runs, as Slurm jobs (prepare, an array after it, the merge after the array).
+    Both give the files of a one-process `lithoscan tunnel --tile-length` run byte for byte."""
+    scan = os.path.join(tmp, "scan")
+    r = run("scan", "--profile", os.path.join(source_dir, "config", "sim-tunnel.yaml"), "--h-step", "0.6", "--v-step", "0.6", "--quiet", "--out", scan)
+    assert r.returncode == 0, r.stderr
+    ref = os.path.join(tmp, "ref")
+    r = run("tunnel", os.path.join(scan, "scan.ply"), "--design", os.path.join(scan, "design.yaml"), "--tile-length", "12", "--quiet", "--out", ref)
+    assert r.returncode == 0, r.stderr
+    tiles = json.loads(read(os.path.join(ref, "report.json"), "r"))["tiles"]["count"]
+    files = ("deviation.ply", "mesh.ply", "sections.csv", "deviation-map.png")
+
+    def job(name, out):
+        return write_job(tmp, name, f"command: tunnel\ninputs: [scan/scan.ply]\noptions: {{design: scan/design.yaml}}\n"
+                                    f"tiles: {{length_m: 12}}\nout: {out}\nretries: 1\n")
+
+    r = run("batch", "run", job("tiles-local.yaml", "out-tiles"), "-j", "2")
+    check(r.returncode == 0, f"tiled batch run: {r.stdout} {r.stderr}")
+    out = os.path.join(tmp, "out-tiles")
+    for f in files:
+        check(read(os.path.join(out, "output", f)) == read(os.path.join(ref, f)), f"local tiled batch: {f} differs from the one-process run")
+    summary = json.loads(read(os.path.join(out, "summary.json"), "r"))
+    check(len(summary["tasks"]) == tiles and summary["tiles"]["count"] == tiles, f"one task per tile ({tiles}): {summary.get('tiles')}")
+    check(summary["report"]["tiles"]["count"] == tiles, "the tunnel's report in the summary")
+    check(json.loads(read(os.path.join(out, "tasks", "prepare", "task.json"), "r"))["state"] == "done", "the prepare task is recorded")
+    bad = write_job(tmp, "tiles-bad.yaml", "command: reconstruct\ninputs: [scan/scan.ply]\ntiles: {length_m: 12}\nout: out-bad\n")
+    r = run("batch", "run", bad)
+    check(r.returncode == 2 and "tiles: is for command tunnel" in r.stderr, f"tiles: with another command: exit 2 ({r.stderr.strip()})")
+
+    if os.path.exists(os.path.join(cluster, "unavailable")):
+        print("the Slurm part is skipped: no Slurm cluster:", read(os.path.join(cluster, "unavailable"), "r").strip())
+        return
+    env = dict(os.environ, SLURM_CONF=os.path.join(cluster, "slurm.conf"))
+    env["PATH"] = env.get("PATH", "") + ":/usr/sbin"
+    t0 = time.monotonic()
+    r = run("batch", "submit", "--slurm", job("tiles-slurm.yaml", "out-tiles-slurm"), "--json", "--time", "10:00", env=env)
+    check(r.returncode == 0, f"submit of the tiled job: {r.stderr}")
+    if r.returncode != 0:
+        return
+    st = run("batch", "status", os.path.join(tmp, "out-tiles-slurm"), "--wait", "--timeout", "240", "--json", env=env, timeout=300)
+    check(st.returncode == 0, f"the tiled batch through Slurm ends merged: {st.stdout} {st.stderr}")
+    print(f"{tiles} tiles through Slurm (prepare, array, merge): {time.monotonic() - t0:.1f} s")
+    out = os.path.join(tmp, "out-tiles-slurm")
+    for f in files:
+        check(read(os.path.join(out, "output", f)) == read(os.path.join(ref, f)), f"Slurm tiled batch: {f} differs from the one-process run")
+    array = read(os.path.join(out, "slurm", "array.sh"), "r")
+    check(f"#SBATCH --array=0-{tiles - 1}" in array, f"the array has one task per tile: {array}")
+    check("--index prepare" in read(os.path.join(out, "slurm", "prepare.sh"), "r"), "the prepare job's script")
+    check(json.loads(read(os.path.join(out, "slurm", "jobs.json"), "r")).get("prepare_job"), "jobs.json names the prepare job")
+
+
 def daemon_tests(tmp, cluster, lithoscand):
     """lithoscand with processing.offload: slurm: the run is acquired without its steps, then its
     processing runs as a Slurm job; `offload` documents follow it, also across a kill -9 of the daemon."""
@@ -287,6 +342,8 @@ with tempfile.TemporaryDirectory() as tmp:
         local_tests(tmp)
     elif mode == "slurm":
         slurm_tests(tmp, sys.argv[3])
+    elif mode == "tunnel":
+        tunnel_tests(tmp, sys.argv[3], sys.argv[4])
     else:
         daemon_tests(tmp, sys.argv[3], sys.argv[4])
 if failures:

@@ -29,7 +29,21 @@ struct Job {
   int retries = 0;                          // attempts after the first
   double task_timeout_s = 0;                // 0 = none
   std::filesystem::path program;            // the lithoscan binary the tasks run
+  // `tiles: {length_m: X}` (command tunnel): the inputs are one tunnel, processed by chainage tiles of
+  // X m; a prepare task, one task per tile, and the tunnel's merge before the summary, all writing
+  // OUT/output (lithoscan tunnel --stage prepare | tile --tile K | merge).
+  double tile_length_m = 0;
+  std::size_t tile_count = 0;  // from the design, when the job is loaded
+
+  [[nodiscard]] bool tiled() const noexcept { return tile_length_m > 0; }
+  // The array's tasks: one per input, or one per tile.
+  [[nodiscard]] std::size_t task_count() const noexcept { return tiled() ? tile_count : inputs.size(); }
 };
+
+// The tasks of a tiled job besides its tiles: OUT/tasks/prepare (before the tiles) and OUT/tasks/merge
+// (the tunnel's merge, before the summary).
+inline constexpr std::size_t kPrepareTask = static_cast<std::size_t>(-1);
+inline constexpr std::size_t kMergeTask = static_cast<std::size_t>(-2);
 
 // The commands a job may run: each takes INPUT --out DIR, but `process`, which takes a run folder and
 // writes into RUN/results/<step>/.
@@ -97,6 +111,8 @@ struct SlurmOptions {
 struct Submission {
   std::string array_job, merge_job;
   std::filesystem::path array_script, merge_script;
+  std::string prepare_job;  // a tiled job's (empty otherwise); the array depends on it (afterok)
+  std::filesystem::path prepare_script;
 };
 // Checks that Slurm answers (sinfo), that the partition exists and the array fits MaxArraySize, writes
 // OUT/slurm/array.sh and merge.sh, submits both (merge: --dependency=afterok:ARRAY, cancelled when the
@@ -106,6 +122,7 @@ Result<Submission> submit_slurm(const Job& job, const SlurmOptions& options);
 
 struct Status {
   Job job;
+  std::optional<TaskRecord> prepare;  // a tiled job's prepare task
   std::vector<TaskRecord> tasks;
   std::optional<Submission> slurm;
   std::string merge_state;  // pending, running, done, failed, cancelled (with its reason), or "not run"
