@@ -10,4 +10,6 @@ lithoscan_target_warnings(lithoscan)
 # lithoscan register and simulate-stations (issue 22).
 target_sources(lithoscan PRIVATE src/cmd_register.cpp src/cmd_simulate_stations.cpp)
 target_link_libraries(lithoscan PRIVATE lithoscan::processing_register lithoscan::sim_laser_scanner)
+# lithoscan calibrate-stage (issue 21): the stage-to-image calibration, on processing_stitch's phase correlation.
+target_sources(lithoscan PRIVATE src/cmd_calibrate_stage.cpp)
 install(TARGETS lithoscan RUNTIME DESTINATION bin)

@@ -28,6 +28,8 @@ endif()
 if(LITHOSCAN_WITH_USB)
   add_subdirectory(usb)
   lithoscan_enable_driver(usb)
+  add_subdirectory(apt)  # the APT xy stage, on drivers/usb's serial transport
+  lithoscan_enable_driver(apt)
 endif()
 if(LITHOSCAN_WITH_UDP_LIDAR)
   add_subdirectory(udp_lidar)

@@ -88,15 +88,27 @@ Result<void> validate_stacks(const ZStackPlan& plan, const hal::ConfocalMicrosco
     if (stage == nullptr) {
       return fail(Errc::invalid_argument, "tiles: the instrument has no xy_stage device (a tile scan needs one; see docs/hardware.md)");
     }
+    // Tile centres are sample coordinates (the image axes); the stage calibration turns them into stage
+    // moves. A real stage without one would place its tiles rotated, flipped or scaled: refused.
+    const auto calibration = stage->calibration();
+    if (!calibration && stage->needs_calibration()) {
+      return fail(Errc::invalid_argument, "tiles: the xy stage '{}' has no stage-to-image calibration, so its tiles cannot be placed; "
+                  "run `lithoscan calibrate-stage --profile PROFILE` (it writes the file the stage's `calibration:` key names; "
+                  "docs/hardware.md \"Stage calibration\")", stage->name());
+    }
+    out.stage_calibration = calibration.value_or(hal::StageCalibration{});
     out.tile_positions = plan.tiles->layout(field_x, field_y);
     const auto& t = out.tile_positions;
+    for (const auto& p : t) out.stage_positions.push_back(out.stage_calibration.to_stage(p[0], p[1]));
     for (std::size_t i = 0; i < t.size(); ++i) {
-      const bool x_out = t[i][0] < stage->x_min_um() || t[i][0] > stage->x_max_um();
-      const bool y_out = t[i][1] < stage->y_min_um() || t[i][1] > stage->y_max_um();
+      const auto& sp = out.stage_positions[i];
+      const bool x_out = sp[0] < stage->x_min_um() || sp[0] > stage->x_max_um();
+      const bool y_out = sp[1] < stage->y_min_um() || sp[1] > stage->y_max_um();
       if (x_out || y_out) {
         return fail(Errc::invalid_argument, "tiles: tile {} at ({:g}, {:g}) um leaves the stage travel ({} limits: {:g} to {:g} um; "
-                    "a {:.0f} x {:.0f} um field)", i, t[i][0], t[i][1], x_out ? "x_um" : "y_um",
-                    x_out ? stage->x_min_um() : stage->y_min_um(), x_out ? stage->x_max_um() : stage->y_max_um(), field_x, field_y);
+                    "a {:.0f} x {:.0f} um field{})", i, t[i][0], t[i][1], x_out ? "x_um" : "y_um",
+                    x_out ? stage->x_min_um() : stage->y_min_um(), x_out ? stage->x_max_um() : stage->y_max_um(), field_x, field_y,
+                    out.stage_calibration.identity() ? "" : fmt::format("; stage position ({:g}, {:g}) um", sp[0], sp[1]));
       }
     }
     // Every tile overlaps another, and all of them hang together (a grid does by construction).
@@ -127,12 +139,13 @@ Result<void> validate_stacks(const ZStackPlan& plan, const hal::ConfocalMicrosco
     }
     // One pass: the stacks and the stage moves between them (the longer axis at the stage's speed).
     pass_s = 0.0;
-    std::array<double, 2> at = t.front();
-    for (const auto& p : t) {
+    const auto& st = out.stage_positions;
+    std::array<double, 2> at = st.front();
+    for (const auto& p : st) {
       pass_s += stack_s + std::max(std::fabs(p[0] - at[0]), std::fabs(p[1] - at[1])) / stage->speed_um_s() + stage->settle_ms() / 1000.0;
       at = p;
     }
-    pass_s += std::max(std::fabs(t.front()[0] - at[0]), std::fabs(t.front()[1] - at[1])) / stage->speed_um_s();
+    pass_s += std::max(std::fabs(st.front()[0] - at[0]), std::fabs(st.front()[1] - at[1])) / stage->speed_um_s();
   }
   if (plan.focus_map) {
     const auto& fm = *plan.focus_map;
@@ -567,7 +580,8 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     for (const std::size_t k : chosen) {
       if (run.control.aborted()) return fail(Errc::aborted, "aborted during the focus map");
       const auto& p = tiles[k];
-      LITHOSCAN_TRY(stage->move_to(p[0], p[1]));
+      const auto& sp = validated_.stage_positions[k];
+      LITHOSCAN_TRY(stage->move_to(sp[0], sp[1]));
       std::vector<double> signal;
       for (std::uint32_t i = 0; i < steps; ++i) {
         if (run.control.aborted()) return fail(Errc::aborted, "aborted during the focus map");
@@ -731,6 +745,7 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
       nlohmann::json t{{"tile", i}};
       if (!validated_.tile_positions.empty()) {
         t["nominal_um"] = validated_.tile_positions[i];
+        t["stage_um"] = validated_.stage_positions[i];
         if (plan.tiles && plan.tiles->positions.empty()) {
           const std::uint32_t row = i / plan.tiles->columns, j = i % plan.tiles->columns;
           t["row"] = row;
@@ -768,7 +783,8 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     if (!plan.tiles || stage == nullptr) {
       if (stage != nullptr) {
         const auto p = stage->position_um();
-        xy = p;
+        const auto f = stage->calibration().value_or(hal::StageCalibration{}).to_image(p.first, p.second);
+        xy = std::pair<double, double>{f[0], f[1]};
       }
       return {};
     }
@@ -777,7 +793,7 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
       if (auto r = stage->home(); !r) return fail(r.error().with_context("homing the stage before the tiles"));
     }
     if (plan.focus_map && !focus_plane_) LITHOSCAN_TRY(focus_map(run));
-    const auto& target = validated_.tile_positions[tile];
+    const auto& target = validated_.stage_positions[tile];
     const auto t0 = Clock::now();
     std::uint32_t attempts = 1;
     auto moved = detail::acquire_with_retry(
@@ -792,7 +808,9 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     if (!moved) return fail(moved.error().with_context(fmt::format("{}: moving the stage to ({:g}, {:g}) um", stack_name(stack), target[0], target[1])));
     move_times_.push_back(seconds_since(t0));
     const auto reported = stage->position_um();
-    xy = reported;
+    // The planes' PositionX/Y: where the field is in sample coordinates (what stitching lays out).
+    const auto field = validated_.stage_calibration.to_image(reported.first, reported.second);
+    xy = std::pair<double, double>{field[0], field[1]};
     log->info("{} of {} tiles, time point {} of {}: stage at ({:.2f}, {:.2f}) um", tile + 1, tiles_, t + 1, plan.time_points(),
               reported.first, reported.second);
     nlohmann::json entry{{"stack", stack},
@@ -800,12 +818,17 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
                          {"tile", tile},
                          {"first_slice", stack == first_ / plan.slices ? first_ % plan.slices : 0},
                          {"file", stack_file(stack, tiles_)},
-                         {"nominal_um", target},
-                         {"reported_um", {reported.first, reported.second}}};
+                         {"nominal_um", validated_.tile_positions[tile]},
+                         {"stage_um", target},
+                         {"reported_um", {reported.first, reported.second}},
+                         {"field_um", field}};
     if (stage_truth_ != nullptr) {
       const auto truth = stage_truth_->true_position_um();
+      const auto true_field = stage_truth_->true_field_um();
       entry["true_um"] = {truth.first, truth.second};
       entry["error_um"] = {truth.first - reported.first, truth.second - reported.second};
+      entry["true_field_um"] = {true_field.first, true_field.second};
+      entry["field_error_um"] = {true_field.first - field[0], true_field.second - field[1]};
     }
     moves_.push_back(entry);
     if (stage_truth_ != nullptr) {
@@ -816,7 +839,9 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
       nlohmann::json truth{{"format", "lithoscan-stage-truth"},
                            {"version", 1},
                            {"description", "true stage positions of a simulated tile scan: true_um is where the stage really "
-                                           "was while the stack was scanned (reported_um plus the error model's error)"},
+                                           "was while the stack was scanned (reported_um plus the error model's error); true_field_um is where the field "
+                                           "really was over the sample (true_um through the stage's true to_image transform), "
+                                           "field_um where the plan's stage calibration put it"},
                            {"stage", stage->name()},
                            {"error_model", std::move(model)},
                            {"tiles", truth_tiles_}};

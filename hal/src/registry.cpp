@@ -8,6 +8,8 @@
 #include <fmt/ranges.h>
 
 #include "lithoscan/core/log.hpp"
+#include "lithoscan/hal/roles.hpp"
+#include "lithoscan/hal/stage_calibration.hpp"
 
 namespace lithoscan::hal {
 
@@ -163,6 +165,7 @@ Result<DeviceSet> build_devices(const Registry& registry, const ConfigNode& prof
     if (auto s = entry.optional_child("settings")) config.settings = *s;
 
     std::vector<std::string> known{"name", "role", "backend", "settings", "safe_state"};
+    if (config.role == Role::xy_stage) known.emplace_back("calibration");  // stage_calibration.hpp
     if (const auto* info = registry.info(config.backend, config.role)) {
       known.insert(known.end(), info->keys.begin(), info->keys.end());
     }
@@ -208,6 +211,11 @@ Result<DeviceSet> build_devices(const Registry& registry, const ConfigNode& prof
         settings.push_back(SafeSetting{key, *v});
       }
       if (auto r = (*device)->declare_safe_state(settings); !r) return fail(safe->error(r.error().code, r.error().message));
+    }
+    if (auto* stage = dynamic_cast<XyStage*>(device->get())) {
+      auto calibration = profile_stage_calibration(entry);
+      if (!calibration) return fail(calibration.error());
+      stage->set_calibration(*calibration);
     }
     set.devices_.push_back(std::move(*device));
   }

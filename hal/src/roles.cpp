@@ -261,6 +261,16 @@ Result<void> XyStage::home() {
   return {};
 }
 
+std::optional<StageCalibration> XyStage::calibration() const {
+  std::lock_guard lock(calibration_mutex_);
+  return calibration_;
+}
+
+void XyStage::set_calibration(std::optional<StageCalibration> calibration) {
+  std::lock_guard lock(calibration_mutex_);
+  calibration_ = std::move(calibration);
+}
+
 Result<void> XyStage::halt() {
   const auto [x, y] = read_position();
   return begin_move(x, y);

@@ -63,6 +63,10 @@ if(LITHOSCAN_WITH_USB)
   lithoscan_test(apt_hil_tests LABEL hil TIMEOUT 300
     SOURCES test_apt_usb.cpp
     DEPS lithoscan::drv_usb lithoscan::sim_apt_controller)
+  # The apt xy stage against two simulated controllers on pseudo-terminals (seconds).
+  lithoscan_test(apt_stage_tests LABEL hil integration TIMEOUT 120
+    SOURCES test_apt_stage.cpp
+    DEPS lithoscan::drv_apt lithoscan::sim_apt_controller lithoscan::acquisition lithoscan::backends)
 endif()
 
 if(LITHOSCAN_WITH_V4L2)

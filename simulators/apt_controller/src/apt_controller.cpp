@@ -31,7 +31,7 @@ struct AptControllerSim::Impl {
   double target = 0.0;
   double velocity_counts_s = 1000.0 * 34.55496;
   std::int32_t max_velocity = 0;
-  bool moving = false, homing = false, stalled = false;
+  bool moving = false, homing = false, stalled = false, at_limit = false;
   Clock::time_point last_step = Clock::now();
   std::atomic<std::uint64_t> received{0};
   MessageReader reader;
@@ -55,6 +55,7 @@ struct AptControllerSim::Impl {
     if (moving) b |= target >= position ? status::moving_forward : status::moving_reverse;
     if (homing) b |= status::homing;
     if (stalled) b |= status::position_error;
+    if (at_limit) b |= target >= position ? status::forward_limit : status::reverse_limit;
     return b;
   }
 
@@ -71,7 +72,7 @@ struct AptControllerSim::Impl {
       case hw_req_info: {
         HardwareInfo info;
         info.serial = options.serial_number;
-        info.model = "KDC101";
+        info.model = options.model;
         info.type = 16;
         info.channels = 1;
         reply(long_message(hw_get_info, hardware_info_data(info), kHost, kController));
@@ -96,7 +97,7 @@ struct AptControllerSim::Impl {
         }
         target = static_cast<double>(static_cast<std::int32_t>(m.data[2] | (m.data[3] << 8) | (m.data[4] << 16) | (m.data[5] << 24)));
         moving = true;
-        stalled = false;
+        stalled = at_limit = false;
         last_step = Clock::now();
         break;
       }
@@ -129,6 +130,13 @@ struct AptControllerSim::Impl {
     if (!moving) return;
     const double travel = options.time_scale <= 0 ? 1e300 : velocity_counts_s * dt / options.time_scale;
     const double left = target - position;
+    if (f.limit_switch && std::fabs(left) > 1.0) {
+      position += std::copysign(std::fabs(left) / 2.0, left);
+      moving = false;
+      at_limit = true;  // the switch stops the motor: the limit bit stays set, MOVE_STOPPED
+      reply(status_message(mot_move_stopped));
+      return;
+    }
     if (f.stall && std::fabs(left) > 1.0) {
       position += std::copysign(std::min(travel, std::fabs(left) / 2.0), left);
       moving = false;

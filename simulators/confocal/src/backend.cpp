@@ -20,6 +20,7 @@
 #include "lithoscan/hal/ground_truth.hpp"
 #include "lithoscan/hal/optics.hpp"
 #include "lithoscan/hal/roles.hpp"
+#include "lithoscan/hal/stage_calibration.hpp"
 #include "lithoscan/simulators/confocal/imaging.hpp"
 #include "lithoscan/simulators/confocal/phantom.hpp"
 
@@ -59,6 +60,9 @@ struct StageModel {
   double surface_offset_um = 0.0;
   double surface_tilt_x = 0.0, surface_tilt_y = 0.0;
   bool configured = false;        // the profile gave a `stage:` section
+  // The true stage-to-image transform (`stage.to_image: {rotation_deg, flip_x, flip_y, scale}`): the
+  // field moves over the sample by to_image * (stage move). Identity by default.
+  hal::StageCalibration to_image;
   [[nodiscard]] double surface_um(double x_um, double y_um) const {
     return surface_offset_um + surface_tilt_x * x_um / 1000.0 + surface_tilt_y * y_um / 1000.0;
   }
@@ -170,9 +174,20 @@ Result<std::shared_ptr<SimWorld>> world_of(BackendContext& ctx) {
     }
     if (auto st = s.optional_child("stage")) {
       LITHOSCAN_TRY(st->check_keys({"range_x_um", "range_y_um", "repeatability_um", "backlash_um", "drift_um_per_h",
-                                    "random_error_um", "surface_offset_um", "surface_tilt_um_per_mm"}));
+                                    "random_error_um", "surface_offset_um", "surface_tilt_um_per_mm", "to_image"}));
       auto& m = w->stage_model;
       m.configured = true;
+      if (auto ti = st->optional_child("to_image")) {
+        LITHOSCAN_TRY(ti->check_keys({"rotation_deg", "flip_x", "flip_y", "scale"}));
+        double rotation = 0.0, to_scale = 1.0;
+        LITHOSCAN_TRY(read_ranged(*ti, {{"rotation_deg", &rotation, -180.0, 180.0}, {"scale", &to_scale, 0.5, 2.0}}));
+        auto fx = ti->get_or<bool>("flip_x", false);
+        if (!fx) return fail(fx.error());
+        auto fy = ti->get_or<bool>("flip_y", false);
+        if (!fy) return fail(fy.error());
+        m.to_image = hal::compose(rotation, *fx, *fy, to_scale);
+        m.to_image.source = ti->where();
+      }
       for (const auto& [key, lo, hi] : {std::tuple{"range_x_um", &m.x_min_um, &m.x_max_um}, std::tuple{"range_y_um", &m.y_min_um, &m.y_max_um}}) {
         auto r = st->optional_child(key);
         if (!r) continue;
@@ -405,12 +420,25 @@ class SimStage final : public XyStage, public StageTruthSource {
     return {true_x_ + drift * std::cos(drift_angle_), true_y_ + drift * std::sin(drift_angle_)};
   }
 
+  [[nodiscard]] std::pair<double, double> true_field_um() const override {
+    const auto [x, y] = true_position_um();
+    const auto f = world_->stage_model.to_image.to_image(x, y);
+    return {f[0], f[1]};
+  }
+
+  // The simulator knows its axes: a tile plan takes it as calibrated (the identity) when the profile
+  // gives no calibration, so a `to_image` transform then shows what an uncalibrated stage does.
+  [[nodiscard]] bool needs_calibration() const override { return false; }
+
   [[nodiscard]] std::vector<std::pair<std::string, double>> error_model() const override {
     const auto& m = world_->stage_model;
+    const auto t = hal::decompose(m.to_image);
     return {{"repeatability_um", m.repeatability_um}, {"backlash_um", m.backlash_um}, {"drift_um_per_h", m.drift_um_per_h},
             {"drift_direction_rad", drift_angle_},    {"random_error_um", m.random_error_um}, {"seed", static_cast<double>(world_->seed)},
             {"surface_offset_um", m.surface_offset_um}, {"surface_tilt_x_um_per_mm", m.surface_tilt_x},
-            {"surface_tilt_y_um_per_mm", m.surface_tilt_y}};
+            {"surface_tilt_y_um_per_mm", m.surface_tilt_y}, {"to_image_m00", m.to_image.m[0]},
+            {"to_image_m01", m.to_image.m[1]}, {"to_image_m10", m.to_image.m[2]}, {"to_image_m11", m.to_image.m[3]},
+            {"to_image_rotation_deg", t.rotation_deg}, {"to_image_flip", t.flip ? 1.0 : 0.0}, {"to_image_scale", t.scale}};
   }
 
  protected:
@@ -673,7 +701,7 @@ class SimScanHead final : public ScanHead, public GroundTruthSource {
   // The true position of the xy stage (0, 0 without one): the field centre is (stage_x_um, stage_y_um)
   // in the phantom plus it. Called with world_->devices_mutex held.
   std::pair<double, double> stage_offset() const {
-    return world_->stage != nullptr ? static_cast<const StageTruthSource*>(world_->stage)->true_position_um()
+    return world_->stage != nullptr ? static_cast<const StageTruthSource*>(world_->stage)->true_field_um()
                                     : std::pair<double, double>{0.0, 0.0};
   }
 

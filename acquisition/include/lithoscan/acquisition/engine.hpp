@@ -76,7 +76,11 @@ struct ValidatedPlan {
   ZStackPlan plan;
   hal::ValidatedSettings settings;
   std::uint64_t planned_bytes = 0;
-  std::vector<std::array<double, 2>> tile_positions;  // nominal stage positions, acquisition order (tile scans)
+  // Tile scans, acquisition order: the nominal tile centres in sample coordinates (um along the image
+  // axes, the plan's frame) and the stage moves that place them (the stage calibration's inverse).
+  std::vector<std::array<double, 2>> tile_positions;
+  std::vector<std::array<double, 2>> stage_positions;
+  hal::StageCalibration stage_calibration;  // the one applied (identity for an uncalibrated simulator)
   double stack_estimate_s = 0.0;                      // one time point, at the instrument's timing
 };
 

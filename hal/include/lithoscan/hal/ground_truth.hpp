@@ -43,6 +43,10 @@ class StageTruthSource {
   virtual ~StageTruthSource() = default;
   // The true position now, um.
   [[nodiscard]] virtual std::pair<double, double> true_position_um() const = 0;
+  // Where the field of view really is over the sample now, um along the image axes: the true position
+  // through the stage's true stage-to-image transform (a simulator's `stage.to_image`; the identity by
+  // default). A tile scan records it (truth.json true_field_um) to check a calibration against.
+  [[nodiscard]] virtual std::pair<double, double> true_field_um() const { return true_position_um(); }
   // The error model's parameters ({"repeatability_um", 0.5}, ...), for the truth file.
   [[nodiscard]] virtual std::vector<std::pair<std::string, double>> error_model() const = 0;
 };

@@ -7,12 +7,15 @@
 
 #include <chrono>
 #include <cstdint>
+#include <mutex>
+#include <optional>
 #include <string>
 #include <utility>
 #include <vector>
 
 #include "lithoscan/core/frame.hpp"
 #include "lithoscan/hal/device.hpp"
+#include "lithoscan/hal/stage_calibration.hpp"
 
 namespace lithoscan::hal {
 
@@ -170,6 +173,14 @@ class XyStage : public Device {
   [[nodiscard]] double move_seconds(double x_um, double y_um) const;
   [[nodiscard]] std::string safe_action() const override { return "stopped where it is"; }
 
+  // The stage-to-image calibration (stage_calibration.hpp) from the profile's `calibration:` key of
+  // the device (a file, or an inline {matrix: ...}); nullopt when the stage has none. A tile plan on a
+  // stage that needs_calibration() and has none is refused (run lithoscan calibrate-stage); a
+  // simulated stage (false) is taken as the identity. Any thread.
+  [[nodiscard]] std::optional<StageCalibration> calibration() const;
+  void set_calibration(std::optional<StageCalibration> calibration);
+  [[nodiscard]] virtual bool needs_calibration() const { return true; }
+
  protected:
   virtual Result<void> begin_move(double x_um, double y_um) = 0;
   // Starts homing; busy() until done. The default moves to (0, 0) (a stage without reference switches).
@@ -185,6 +196,8 @@ class XyStage : public Device {
  private:
   [[nodiscard]] double limit(std::string_view axis, bool upper) const;
   [[nodiscard]] Milliseconds move_allowance(double seconds) const;
+  mutable std::mutex calibration_mutex_;
+  std::optional<StageCalibration> calibration_;
 };
 
 // A detector channel: transmission, reflection (the paper's "light image") or fluorescence (its

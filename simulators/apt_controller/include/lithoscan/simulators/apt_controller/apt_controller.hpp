@@ -21,6 +21,7 @@ struct AptFaults {
   bool garbage = false;       // answer every request with bytes that are no APT message
   bool stall = false;         // the next move stops half way with the position error bit
   bool reject_moves = false;  // answer moves with HW_RICHRESPONSE code 42 "move out of range"
+  bool limit_switch = false;  // the next move runs into the limit switch half way: stops there with the limit bit, MOVE_STOPPED
 };
 
 struct AptControllerOptions {
@@ -29,6 +30,7 @@ struct AptControllerOptions {
   double time_scale = 1.0;              // 0: moves complete at once
   std::uint32_t serial_number = 27000001;
   std::int32_t start_counts = 0;
+  std::string model = "KDC101";         // HW_GET_INFO model ("KPZ101": a piezo controller, the wrong device for a stage)
 };
 
 class AptControllerSim {
