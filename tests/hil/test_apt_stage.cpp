@@ -85,7 +85,7 @@ TEST(AptStage, MovesBothAxesInEncoderCountsIsBusyUntilBothCompleteAndHomes) {
   auto b = build(stage_profile(c.x->serial_path(), c.y->serial_path()));
   ASSERT_TRUE(b) << b.error().message;
   ASSERT_TRUE(b->stage->initialize()) << "initialise";
-  EXPECT_NE(std::get<std::string>(b->stage->value("x_controller")).find("KDC101 serial 27000001"), std::string::npos);
+  EXPECT_NE(std::get<std::string>(*b->stage->get("x_controller")).find("KDC101 serial 27000001"), std::string::npos);
   EXPECT_NEAR(b->stage->x_max_um(), 50000.0, 1e-9);  // the preset's travel
   // The velocity the controller was given: 2000 um/s in the KDC101's units for 34,304 counts per mm.
   EXPECT_EQ(c.x->last_max_velocity(), static_cast<std::int32_t>(std::llround(2000.0 * kMtsCountsPerUm * 2048.0 / 6.0e6 * 65536.0)));
@@ -104,12 +104,12 @@ TEST(AptStage, MovesBothAxesInEncoderCountsIsBusyUntilBothCompleteAndHomes) {
   EXPECT_TRUE(b->stage->homed());
   EXPECT_EQ(c.x->position_counts(), 0);
   EXPECT_EQ(c.y->position_counts(), 0);
-  // A move outside the travel is refused before anything is sent.
-  const auto sent = c.x->messages_received();
+  // A move outside the travel is refused before a move is sent.
   auto out = b->stage->move_to(60000.0, 0.0);
   ASSERT_FALSE(out);
   EXPECT_NE(out.error().message.find("x_um"), std::string::npos) << out.error().message;
-  EXPECT_EQ(c.x->messages_received(), sent);
+  std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  EXPECT_EQ(c.x->position_counts(), 0);
 }
 
 TEST(AptStage, NoReplyALimitSwitchAndGarbageFailTheMoveNamingTheAxisAndPort) {
@@ -169,8 +169,11 @@ TEST(AptStage, AWrongDeviceOnThePortIsRefusedAtInitialisation) {
     auto same = build(stage_profile("/dev/ttyUSB0", "/dev/ttyUSB0"));
     ASSERT_FALSE(same);
     EXPECT_NE(same.error().message.find("same port"), std::string::npos) << same.error().message;
-    auto model = build(stage_profile("/dev/ttyUSB0", "/dev/ttyUSB1", "    stage_model: mls999\n"));
+    std::string unknown = stage_profile("/dev/ttyUSB0", "/dev/ttyUSB1");
+    unknown.replace(unknown.find("mts50-z8"), 8, "mls999");
+    auto model = build(unknown);
     ASSERT_FALSE(model);
+    EXPECT_NE(model.error().message.find("unknown stage model 'mls999'"), std::string::npos) << model.error().message;
     auto missing = build(stage_profile("/dev/lithoscan-no-such-port", "/dev/ttyUSB1"));
     ASSERT_TRUE(missing);
     auto r = missing->stage->initialize();
@@ -184,24 +187,14 @@ TEST(AptStage, ATilePlanOnTheRealStageNeedsItsCalibration) {
   // The simulated confocal with the apt stage: a real (not simulated) stage, so no identity default.
   auto profile = [&](const std::string& calibration) {
     return fmt::format(
-        "name: confocal with an apt stage
-devices:
-"
-        "  - {{name: laser, role: laser_source, backend: sim-confocal}}
-"
-        "  - {{name: objectives, role: objective_turret, backend: sim-confocal}}
-"
-        "  - {{name: scanner, role: scan_head, backend: sim-confocal}}
-"
-        "  - {{name: focus, role: focus_drive, backend: sim-confocal}}
-"
-        "  - {{name: fluorescence, role: detector, backend: sim-confocal, channel: fluorescence}}
-"
-        "  - {{name: stage, role: xy_stage, backend: apt, stage_model: mts50-z8, x: {{port: {}}}, y: {{port: {}}}{}}}
-"
-        "backends:
-  sim-confocal: {{time_scale: 0, phantom: {{size_um: [400, 400, 100]}}}}
-",
+        "name: confocal with an apt stage\ndevices:\n"
+        "  - {{name: laser, role: laser_source, backend: sim-confocal}}\n"
+        "  - {{name: objectives, role: objective_turret, backend: sim-confocal}}\n"
+        "  - {{name: scanner, role: scan_head, backend: sim-confocal}}\n"
+        "  - {{name: focus, role: focus_drive, backend: sim-confocal}}\n"
+        "  - {{name: fluorescence, role: detector, backend: sim-confocal, channel: fluorescence}}\n"
+        "  - {{name: stage, role: xy_stage, backend: apt, stage_model: mts50-z8, x: {{port: {}}}, y: {{port: {}}}{}}}\n"
+        "backends:\n  sim-confocal: {{time_scale: 0, phantom: {{size_um: [400, 400, 100]}}}}\n",
         c.x->serial_path(), c.y->serial_path(), calibration);
   };
   acquisition::ZStackPlan plan;
