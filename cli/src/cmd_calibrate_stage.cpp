@@ -28,7 +28,7 @@ struct CalibrateStageOptions {
   InstrumentOptions instrument;
   std::string out;
   std::string objective;
-  double zoom = 4.0;
+  double zoom = 1.0;           // the widest field: the longest moves for the same shift in pixels
   std::uint32_t format = 256;
   std::string channel = "fluorescence";
   double z_um = 10.0;
@@ -252,7 +252,7 @@ const RegisterCommand registered_calibrate_stage([](CLI::App& app, int& exit_cod
   o->instrument.add_to(*cmd);
   cmd->add_option("--out", o->out, "Write the calibration here (default: the file the stage's `calibration:` key names)");
   cmd->add_option("--objective", o->objective, "Objective to image with (default: the profile's 20x)");
-  cmd->add_option("--zoom", o->zoom, "Scan zoom (default 4)")->check(CLI::PositiveNumber);
+  cmd->add_option("--zoom", o->zoom, "Scan zoom (default 1)")->check(CLI::PositiveNumber);
   cmd->add_option("--format", o->format, "Image format, pixels square (default 256)")->check(CLI::Range(64u, 2048u));
   cmd->add_option("--channel", o->channel, "Detector channel to register (default fluorescence)");
   cmd->add_option("--z-um", o->z_um, "Focus position of the images (default 10)");

@@ -7,6 +7,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 
 #include <nlohmann/json.hpp>
 
@@ -100,6 +101,8 @@ TEST(CalibrateStage, RecoversARotationAFlipAndTheScaleAndTheTileScanThenLandsOnT
   // After: the profile reads the file at start-up, the plan's tiles go through its inverse.
   const double after = tile_error_px(profile, dir / "after");
   EXPECT_LT(after, 1.0) << "every tile within a pixel of the truth (before: " << before << " px)";
+  std::printf("largest tile error: %.2f px uncalibrated, %.3f px calibrated; fit: %.4f deg, scale %.5f\n", before, after,
+              got.rotation_deg, got.scale);
 }
 
 TEST(CalibrateStage, FlatImagesAndAProfileThatNamesNoFileAreRefused) {
