@@ -9,6 +9,7 @@
 // `calibration:` key names (or --out); every tile plan then applies it. docs/user-guide.md.
 #include <array>
 #include <cmath>
+#include <cstdio>
 #include <optional>
 
 #include <fmt/format.h>
@@ -234,6 +235,7 @@ int run_calibrate_stage(const CalibrateStageOptions& o) {
                                     "registration locked on repeated texture; nothing was written", worst_at + 1, worst,
                                     o.max_residual_px, rms)});
   }
+  std::fflush(stdout);
   if (o.dry_run) return kExitOk;
   std::string extra = fmt::format("stage: {}\nprofile: {}\npixel_size_um: [{:.6g}, {:.6g}]\nstep_um: {:.6g}\nmoves: {}\n"
                                   "rms_residual_px: {:.4f}\nmax_residual_px: {:.4f}\n",

@@ -55,6 +55,11 @@ lithoscan_test(stitch_unit_tests LABEL unit
   SOURCES test_stitch.cpp
   DEPS lithoscan::processing_stitch lithoscan::formats)
 
+# The stage-to-image calibration: decomposition, inverse, the file, refusals.
+lithoscan_test(stage_calibration_unit_tests LABEL unit
+  SOURCES test_stage_calibration_unit.cpp
+  DEPS lithoscan::hal)
+
 # Tile scan and time-series plans (tiles:, timelapse:): parsing, layout, refusals.
 lithoscan_test(tile_plan_unit_tests LABEL unit
   SOURCES test_tile_plan.cpp
