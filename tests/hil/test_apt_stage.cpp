@@ -205,25 +205,23 @@ TEST(AptStage, ATilePlanOnTheRealStageNeedsItsCalibration) {
   plan.tiles = acquisition::TileSpec{};
   plan.tiles->columns = plan.tiles->rows = 2;
   plan.tiles->centre_um = {-10000.0, 10000.0};  // sample coordinates: the stage goes to (10000, 10000) um turned back
-  {
-    auto doc = parse_config(profile(""), "apt-confocal");
-    ASSERT_TRUE(doc);
+  auto validate = [&](const std::string& calibration) -> Result<acquisition::ValidatedPlan> {
+    auto doc = parse_config(profile(calibration), "apt-confocal");
+    if (!doc) return fail(doc.error());
     auto inst = acquisition::open_instrument(*doc, backends::builtin_registry());
-    ASSERT_TRUE(inst) << inst.error().message;
+    if (!inst) return fail(inst.error());
     acquisition::AcquisitionEngine engine(*inst->microscope);
-    auto v = engine.validate(plan);
+    return engine.validate(plan);
+  };
+  {
+    auto v = validate("");
     ASSERT_FALSE(v);
     EXPECT_NE(v.error().message.find("lithoscan calibrate-stage"), std::string::npos) << v.error().message;
     EXPECT_NE(v.error().message.find("'stage'"), std::string::npos) << v.error().message;
   }
   {
     // Calibrated (a 90 degree rotation): the stage moves are the tile centres turned back.
-    auto doc = parse_config(profile(", calibration: {matrix: [[0, -1], [1, 0]]}"), "apt-confocal");
-    ASSERT_TRUE(doc);
-    auto inst = acquisition::open_instrument(*doc, backends::builtin_registry());
-    ASSERT_TRUE(inst) << inst.error().message;
-    acquisition::AcquisitionEngine engine(*inst->microscope);
-    auto v = engine.validate(plan);
+    auto v = validate(", calibration: {matrix: [[0, -1], [1, 0]]}");
     ASSERT_TRUE(v) << v.error().message;
     ASSERT_EQ(v->stage_positions.size(), 4u);
     for (std::size_t i = 0; i < 4; ++i) {

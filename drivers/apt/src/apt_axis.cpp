@@ -106,20 +106,12 @@ void AptAxis::handle_locked(const Message& m) {
 
 Result<std::optional<Message>> AptAxis::pump_locked(std::optional<std::uint16_t> wanted, Deadline deadline) {
   LITHOSCAN_TRY(open_locked());
-  std::uint8_t buffer[256];
-  while (true) {
-    while (auto m = reader_.next()) {
-      if (wanted && m->id == *wanted) return m;
-      handle_locked(*m);
-    }
-    if (AxisClock::now() >= deadline) return std::optional<Message>{};
-    auto n = transport_->read(buffer, deadline);
-    if (!n) {
-      if (n.error().code == Errc::disconnected) transport_.reset();
-      return fail(n.error().code, "{}: {}", where(), n.error().message);
-    }
-    reader_.feed(std::span<const std::uint8_t>(buffer, *n));
+  auto got = read_messages(*transport_, reader_, wanted, deadline, [this](const Message& m) { handle_locked(m); });
+  if (!got) {
+    if (got.error().code == Errc::disconnected) transport_.reset();
+    return fail(got.error().code, "{}: {}", where(), got.error().message);
   }
+  return got;
 }
 
 Result<Message> AptAxis::request_locked(const Message& m, std::uint16_t reply, std::string_view what) {

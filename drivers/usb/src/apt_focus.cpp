@@ -84,20 +84,9 @@ void AptFocus::handle_locked(const Message& m) const {
 
 Result<std::optional<Message>> AptFocus::pump_locked(std::optional<std::uint16_t> wanted, Deadline deadline) const {
   LITHOSCAN_TRY(open_locked());
-  std::uint8_t buffer[256];
-  while (true) {
-    while (auto m = reader_.next()) {
-      if (wanted && m->id == *wanted) return m;
-      handle_locked(*m);
-    }
-    if (Clock::now() >= deadline) return std::optional<Message>{};
-    auto n = transport_->read(buffer, deadline);
-    if (!n) {
-      if (n.error().code == Errc::disconnected) transport_.reset();
-      return fail(n.error());
-    }
-    reader_.feed(std::span<const std::uint8_t>(buffer, *n));
-  }
+  auto got = read_messages(*transport_, reader_, wanted, deadline, [this](const Message& m) { handle_locked(m); });
+  if (!got && got.error().code == Errc::disconnected) transport_.reset();
+  return got;
 }
 
 Result<Message> AptFocus::request_locked(const Message& m, std::uint16_t reply, std::string_view what) const {

@@ -86,6 +86,21 @@ class SerialTransport final : public ByteTransport {
 
 }  // namespace
 
+Result<std::optional<Message>> read_messages(ByteTransport& transport, MessageReader& reader, std::optional<std::uint16_t> wanted,
+                                             Deadline deadline, const std::function<void(const Message&)>& other) {
+  std::uint8_t buffer[256];
+  while (true) {
+    while (auto m = reader.next()) {
+      if (wanted && m->id == *wanted) return m;
+      other(*m);
+    }
+    if (std::chrono::steady_clock::now() >= deadline) return std::optional<Message>{};
+    auto n = transport.read(buffer, deadline);
+    if (!n) return fail(n.error());
+    reader.feed(std::span<const std::uint8_t>(buffer, *n));
+  }
+}
+
 Result<std::unique_ptr<ByteTransport>> open_serial(const std::string& path, int baud, bool rtscts) {
   auto speed = speed_of(baud);
   if (!speed) return fail(speed.error().with_context(path));

@@ -11,11 +11,13 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <span>
 #include <string>
 #include <vector>
 
 #include "lithoscan/core/error.hpp"
+#include "lithoscan/protocols/apt/apt_protocol.hpp"
 
 namespace lithoscan::drivers::apt {
 
@@ -31,6 +33,12 @@ class ByteTransport {
   virtual void discard_input() = 0;
   [[nodiscard]] virtual std::string describe() const = 0;  // "/dev/ttyUSB0" or "USB 0403:faf0 serial 27000001"
 };
+
+// Reads from `transport` into `reader` until a message `wanted` arrives (returned), or, without one
+// wanted, until the deadline; then nullopt. Every other complete message goes to `other` on the way.
+// The transport's errors (disconnected ...) are returned as they are.
+Result<std::optional<Message>> read_messages(ByteTransport& transport, MessageReader& reader, std::optional<std::uint16_t> wanted,
+                                             Deadline deadline, const std::function<void(const Message&)>& other);
 
 // Opens a serial port. `rtscts` is the hardware flow control (ignored by pseudo-terminals).
 Result<std::unique_ptr<ByteTransport>> open_serial(const std::string& path, int baud = 115200, bool rtscts = true);
