@@ -94,7 +94,7 @@ lithoscan_test(tile_scan_integration_tests LABEL integration TIMEOUT 300
 # lithoscan calibrate-stage on a rotated, flipped, scaled simulated stage; the tile scan before and after.
 lithoscan_test(stage_calibration_tests LABEL integration TIMEOUT 300
   SOURCES test_stage_calibration.cpp
-  DEPS lithoscan::acquisition lithoscan::backends nlohmann_json::nlohmann_json)
+  DEPS lithoscan::acquisition lithoscan::backends lithoscan::formats nlohmann_json::nlohmann_json)
 add_dependencies(stage_calibration_tests lithoscan)
 # ... and through lithoscand (kill -9 mid-mosaic, restart) and the CLI.
 lithoscan_test(tile_scan_daemon_tests LABEL integration TIMEOUT 300

@@ -14,6 +14,8 @@
 #include "lithoscan/acquisition/engine.hpp"
 #include "lithoscan/acquisition/instrument.hpp"
 #include "lithoscan/backends/register_all.hpp"
+#include "lithoscan/formats/ome_xml.hpp"
+#include "lithoscan/formats/tiff_reader.hpp"
 #include "lithoscan/hal/stage_calibration.hpp"
 #include "sim_profile.hpp"
 #include "test_support.hpp"
@@ -70,6 +72,17 @@ double tile_error_px(const fs::path& profile, const fs::path& run) {
     const double dx = t["true_field_um"][0].get<double>() - t["nominal_um"][0].get<double>();
     const double dy = t["true_field_um"][1].get<double>() - t["nominal_um"][1].get<double>();
     worst = std::max(worst, std::hypot(dx, dy) / pixel);
+    // The tile file's Plane PositionX/Y (what lithoscan stitch lays out) is where the calibration put
+    // the field: the nominal centre, up to the stage's rounding.
+    auto info = formats::probe_tiff(run / t["file"].get<std::string>());
+    EXPECT_TRUE(info) << t["file"];
+    if (!info) continue;
+    auto ome = formats::parse_ome_xml(info->description);
+    EXPECT_TRUE(ome && !ome->planes.empty() && ome->planes.front().position_x_um && ome->planes.front().position_y_um);
+    if (!ome || ome->planes.empty() || !ome->planes.front().position_x_um || !ome->planes.front().position_y_um) continue;
+    EXPECT_NEAR(*ome->planes.front().position_x_um, t["field_um"][0].get<double>(), 1e-3);
+    EXPECT_NEAR(*ome->planes.front().position_y_um, t["field_um"][1].get<double>(), 1e-3);
+    EXPECT_NEAR(*ome->planes.front().position_x_um, t["nominal_um"][0].get<double>(), 0.01);
   }
   return worst;
 }
