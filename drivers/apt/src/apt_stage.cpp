@@ -108,6 +108,7 @@ Result<void> AptStage::begin_home() {
 }
 
 Result<void> AptStage::halt() {
+  if (!initialized()) return {};  // never connected: nothing moves (and no port to open at shutdown)
   {
     std::lock_guard lock(state_mutex_);
     moving_ = homing_ = settling_ = false;
