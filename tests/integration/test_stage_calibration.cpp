@@ -3,7 +3,8 @@
 // against the image axes (backends.sim-confocal.stage.to_image): the command recovers the transform
 // (angle within 0.1 degree, scale within 0.5 %) and writes the file the profile names; a tile scan
 // with that calibration puts every tile within a pixel of where the truth says the field was, and the
-// same scan without it is off by many pixels. Flat images and a profile that names no file are refused.
+// same scan without it is off by many pixels. Flat images, a stage that does not go where it is told (a
+// bad fit), a step too large and a profile that names no file are refused.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -132,6 +133,15 @@ TEST(CalibrateStage, FlatImagesAndAProfileThatNamesNoFileAreRefused) {
   const auto flat = calibrate("--profile " + named.string() + " --z-um -95 --channel transmission");
   EXPECT_EQ(flat.exit_code, 1) << flat.out << flat.err;
   EXPECT_NE(flat.err.find("texture"), std::string::npos) << flat.err;
+  EXPECT_FALSE(fs::exists(dir / "stage-calibration.yaml"));
+
+  // A stage that does not go where it is told (20 um of random error per move): the fit is refused.
+  std::string sloppy = calibration_profile("stage-calibration.yaml");
+  sloppy.replace(sloppy.find("range_y_um: [-400, 400]"), 23, "range_y_um: [-400, 400], random_error_um: 20");
+  test::write_text(dir / "sloppy.yaml", sloppy);
+  const auto bad_fit = calibrate("--profile " + (dir / "sloppy.yaml").string());
+  EXPECT_EQ(bad_fit.exit_code, 1) << bad_fit.out << bad_fit.err;
+  EXPECT_NE(bad_fit.err.find("the fit is bad"), std::string::npos) << bad_fit.err;
   EXPECT_FALSE(fs::exists(dir / "stage-calibration.yaml"));
 
   const auto step = calibrate("--profile " + named.string() + " --step-um 500");
