@@ -3,8 +3,9 @@
 // apt focus drive opens serial_path() like any serial port and talks APT to it through the kernel's
 // tty layer (real serial I/O). It answers the messages of apt_protocol.hpp, moves the stage at the
 // velocity it was given and reports MOVE_COMPLETED on arrival; faults: no reply, garbage instead of
-// replies, a stall (position error bit, no completion), an error reply (HW_RICHRESPONSE) to moves, and
-// vanishing (the pseudo-terminal closes). Threads: one controller thread; public methods any thread.
+// replies, a stall (position error bit, no completion), a limit switch (the move stops half way with the
+// limit bit and MOVE_STOPPED), an error reply (HW_RICHRESPONSE) to moves, and vanishing (the
+// pseudo-terminal closes); `model` makes it another device (a KPZ101 piezo unit: the wrong device). Threads: one controller thread; public methods any thread.
 #pragma once
 
 #include <atomic>
