@@ -31,13 +31,15 @@ namespace lithoscan::acquisition {
 
 // A tile scan: the stage moves the sample under the objective, one z-stack per tile. Either a grid
 // (columns x rows around `centre_um`, neighbours `overlap` of the field apart, visited row by row:
-// raster, or every other row backwards: snake) or explicit tile centres (`positions`). Stage
-// coordinates in um; the field size comes from the objective, zoom and format (engine validation).
+// raster, or every other row backwards: snake) or explicit tile centres (`positions`). Sample
+// coordinates in um (along the image axes; the stage's calibration, hal/stage_calibration.hpp, turns
+// them into stage moves: the identity without one); the field size comes from the objective, zoom and
+// format (engine validation).
 struct TileSpec {
   std::uint32_t columns = 0, rows = 0;        // grid (0 x 0 when positions are given)
   double overlap = 0.10;                      // share of the field shared by neighbours (0 < overlap <= 0.5)
   bool snake = true;                          // order: snake (true) or raster
-  std::array<double, 2> centre_um{0.0, 0.0};  // the grid's centre on the stage
+  std::array<double, 2> centre_um{0.0, 0.0};  // the grid's centre (sample coordinates)
   std::vector<std::array<double, 2>> positions;
   bool home = false;                          // home the stage first unless it is homed already
   std::string location;                       // "plan.yaml:7", for the engine's refusals
