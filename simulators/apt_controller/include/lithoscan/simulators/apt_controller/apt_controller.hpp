@@ -3,8 +3,9 @@
 // apt focus drive opens serial_path() like any serial port and talks APT to it through the kernel's
 // tty layer (real serial I/O). It answers the messages of apt_protocol.hpp, moves the stage at the
 // velocity it was given and reports MOVE_COMPLETED on arrival; faults: no reply, garbage instead of
-// replies, a stall (position error bit, no completion), an error reply (HW_RICHRESPONSE) to moves, and
-// vanishing (the pseudo-terminal closes). Threads: one controller thread; public methods any thread.
+// replies, a stall (position error bit, no completion), a limit switch (the move stops half way with the
+// limit bit and MOVE_STOPPED), an error reply (HW_RICHRESPONSE) to moves, and vanishing (the
+// pseudo-terminal closes); `model` makes it another device (a KPZ101 piezo unit: the wrong device). Threads: one controller thread; public methods any thread.
 #pragma once
 
 #include <atomic>
@@ -21,6 +22,7 @@ struct AptFaults {
   bool garbage = false;       // answer every request with bytes that are no APT message
   bool stall = false;         // the next move stops half way with the position error bit
   bool reject_moves = false;  // answer moves with HW_RICHRESPONSE code 42 "move out of range"
+  bool limit_switch = false;  // the next move runs into the limit switch half way: stops there with the limit bit, MOVE_STOPPED
 };
 
 struct AptControllerOptions {
@@ -29,6 +31,7 @@ struct AptControllerOptions {
   double time_scale = 1.0;              // 0: moves complete at once
   std::uint32_t serial_number = 27000001;
   std::int32_t start_counts = 0;
+  std::string model = "KDC101";         // HW_GET_INFO model ("KPZ101": a piezo controller, the wrong device for a stage)
 };
 
 class AptControllerSim {
