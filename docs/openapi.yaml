@@ -347,6 +347,17 @@ paths:
         "200": {description: The file, content: {application/octet-stream: {schema: {type: string, format: binary}}}}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+  /api/v1/runs/{id}/preview:
+    parameters:
+      - {$ref: "#/components/parameters/id"}
+    get:
+      summary: "The newest preview of the growing model of a z-stack with reconstruct (results/reconstruct/preview.bin, docs/file-formats.md); ETag \"preview-GENERATION\", 304 on If-None-Match; headers X-Preview-Generation, X-Preview-Final"
+      parameters:
+        - {name: If-None-Match, in: header, required: false, schema: {type: string}}
+      responses:
+        "200": {description: preview.bin, content: {application/octet-stream: {schema: {type: string, format: binary}}}}
+        "304": {description: The generation named by If-None-Match is still the newest}
+        "404": {$ref: "#/components/responses/Error"}
   /api/v1/live.png:
     get:
       summary: "The newest stored slice as PNG (newest-wins); during a laser scan the newest sector seen from above, or (channel=deviation) the tunnel step's live deviation map"

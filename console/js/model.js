@@ -5,15 +5,26 @@
 // served by lithoscand under /console/vendor/three/; nothing comes from another host. When three.js or
 // WebGL is missing, the view says so and the files list still offers the mesh.
 //
+// The growing model (issue 18): a z-stack with `reconstruct` publishes results/reconstruct/preview.bin
+// every few slices (the mesh so far, reduced by vertex clustering; docs/file-formats.md) and announces
+// each generation in the run's events (`preview`); the view loads the newest (GET /api/v1/runs/ID/preview,
+// If-None-Match: its generation), keeps the camera where the operator turned it, and at the end shows
+// the finished mesh's preview (final: mesh.ply reduced, mesh.ply's colours). A run without a preview
+// (a tunnel scan) shows its mesh.ply as before.
+//
 // The view's element carries data-state (empty | loading | shown | error), data-faces and data-vertices
-// once a model is shown, for tests and scripts.
+// once a model is shown, data-source (preview | mesh), data-generation and data-final of a preview, for
+// tests and scripts.
 
+const kPreview = 'results/reconstruct/preview.bin';
 const kMeshes = ['results/reconstruct/mesh.ply', 'results/tunnel/mesh.ply', 'results/traces/mesh.ply'];
 const kMaxBytes = 64 * 1024 * 1024;  // larger models: download them (the decimated preview is issue 23's)
 
 let three = null;     // {THREE, OrbitControls, PLYLoader} once loaded
 let view = null;      // {renderer, scene, camera, controls, mesh}
 let shownKey = '';    // run id + path + size of the model on screen
+// The preview of the selected run: its ETag shown, a load in flight, another generation announced meanwhile.
+let preview = { id: '', etag: '', loading: false, again: false, fitted: false };
 
 function container() {
   return document.querySelector('[data-view="model"]');
@@ -79,9 +90,128 @@ function ensureView(THREE, OrbitControls) {
   return view;
 }
 
+// Replaces the mesh on screen (geometry and material are freed with the old one).
+function replaceMesh(v, mesh) {
+  if (v.mesh) {
+    v.scene.remove(v.mesh);
+    v.mesh.geometry.dispose();
+    v.mesh.material.dispose();
+  }
+  v.mesh = mesh;
+  v.scene.add(mesh);
+}
+
+// Looks at the box from the front-left above, as the first view of a model.
+function fitCamera(v, THREE, lo, hi) {
+  const center = new THREE.Vector3((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2);
+  const radius = Math.max(1e-6, 0.5 * Math.hypot(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]));
+  v.controls.target.copy(center);
+  v.camera.position.set(center.x + radius * 1.6, center.y - radius * 1.6, center.z + radius * 1.2);
+  v.camera.up.set(0, 0, 1);
+  v.camera.near = radius / 100;
+  v.camera.far = radius * 100;
+  v.camera.updateProjectionMatrix();
+  v.controls.update();
+}
+
+// preview.bin (docs/file-formats.md): header of 80 bytes, float32 positions, uint8 colours, padding to
+// 4 bytes, uint32 indices; little-endian.
+export function parsePreview(buf) {
+  const dv = new DataView(buf);
+  const magic = String.fromCharCode(dv.getUint8(0), dv.getUint8(1), dv.getUint8(2), dv.getUint8(3));
+  if (buf.byteLength < 80 || magic !== 'LSPV') throw new Error('not a preview (no LSPV magic)');
+  if (dv.getUint32(4, true) !== 1 || dv.getUint32(8, true) !== 80) throw new Error(`preview version ${dv.getUint32(4, true)} is not 1`);
+  const h = {
+    flags: dv.getUint32(12, true),
+    generation: Number(dv.getBigUint64(16, true)),
+    slices: dv.getUint32(24, true),
+    slicesPlanned: dv.getUint32(28, true),
+    vertices: dv.getUint32(32, true),
+    triangles: dv.getUint32(36, true),
+    cell: dv.getFloat32(40, true),
+    volume: [0, 1, 2].map((i) => dv.getFloat32(44 + 4 * i, true)),
+    lo: [0, 1, 2].map((i) => dv.getFloat32(56 + 4 * i, true)),
+    hi: [0, 1, 2].map((i) => dv.getFloat32(68 + 4 * i, true)),
+  };
+  const coloursAt = 80 + 12 * h.vertices;
+  const indicesAt = (coloursAt + 3 * h.vertices + 3) & ~3;
+  if (buf.byteLength !== indicesAt + 12 * h.triangles) throw new Error(`preview of ${buf.byteLength} bytes for ${h.vertices} vertices and ${h.triangles} triangles`);
+  return {
+    header: h,
+    positions: new Float32Array(buf, 80, 3 * h.vertices),
+    colours: new Uint8Array(buf, coloursAt, 3 * h.vertices),
+    indices: new Uint32Array(buf, indicesAt, 3 * h.triangles),
+  };
+}
+
+// Loads the newest preview of run `id` (a generation announced, or the files list has one). Loads one at
+// a time; an announcement during a load loads again after it.
+export async function showPreview(id) {
+  if (preview.id !== id) preview = { id, etag: '', loading: false, again: false, fitted: false };
+  if (preview.loading) {
+    preview.again = true;
+    return;
+  }
+  preview.loading = true;
+  try {
+    do {
+      preview.again = false;
+      await loadPreview(id);
+    } while (preview.again && preview.id === id);
+  } finally {
+    if (preview.id === id) preview.loading = false;
+  }
+}
+
+async function loadPreview(id) {
+  const c = container();
+  try {
+    if (!preview.etag) say('loading', 'Loading the growing model ...');
+    const { THREE, OrbitControls } = await loadThree();
+    const headers = preview.etag ? { 'If-None-Match': preview.etag } : {};
+    const res = await fetch(`/api/v1/runs/${encodeURIComponent(id)}/preview`, { credentials: 'same-origin', headers });
+    if (res.status === 304 || res.status === 404) return;  // the same generation; none yet
+    if (!res.ok) throw new Error(`preview: HTTP ${res.status}`);
+    const etag = res.headers.get('ETag') || '';
+    const p = parsePreview(await res.arrayBuffer());
+    if (preview.id !== id) return;  // another run was selected meanwhile
+    const h = p.header;
+    const geometry = new THREE.BufferGeometry();
+    geometry.setAttribute('position', new THREE.BufferAttribute(p.positions, 3));
+    geometry.setAttribute('color', new THREE.BufferAttribute(p.colours, 3, true));
+    geometry.setIndex(new THREE.BufferAttribute(p.indices, 1));
+    geometry.computeVertexNormals();
+    const v = ensureView(THREE, OrbitControls);
+    const material = new THREE.MeshStandardMaterial({ color: 0xffffff, vertexColors: THREE.VertexColors, roughness: 0.8, metalness: 0.0, side: THREE.DoubleSide });
+    replaceMesh(v, new THREE.Mesh(geometry, material));
+    if (!preview.fitted) {
+      // The whole planned stack from the first generation on, so the model grows into a fixed view.
+      const hasVolume = h.volume[0] > 0 && h.volume[1] > 0;
+      fitCamera(v, THREE, hasVolume ? [0, 0, 0] : h.lo, hasVolume ? h.volume : h.hi);
+      preview.fitted = true;
+    }
+    v.resize();
+    preview.etag = etag;
+    shownKey = `${id}/${kPreview}`;
+    const final = (h.flags & 1) !== 0;
+    c.dataset.source = 'preview';
+    c.dataset.generation = String(h.generation);
+    c.dataset.final = String(final);
+    c.dataset.faces = String(h.triangles);
+    c.dataset.vertices = String(h.vertices);
+    const of = h.slicesPlanned ? ` of ${h.slicesPlanned}` : '';
+    say('shown', final
+      ? `The model: mesh.ply reduced to ${h.triangles.toLocaleString()} triangles (grid ${h.cell.toFixed(2)} µm). Drag to rotate, wheel or pinch to zoom.`
+      : `Growing model: ${h.slices}${of} slices, ${h.triangles.toLocaleString()} triangles (generation ${h.generation}). Drag to rotate, wheel or pinch to zoom.`);
+  } catch (e) {
+    say('error', `The growing model cannot be shown here: ${e.message || e}.`);
+  }
+}
+
 // Shows the model among `files` (GET /runs/{id}/files) of run `id`, if there is one and it is not
-// shown already.
+// shown already: the preview when the run has one, else the step's mesh.ply.
 export async function showModel(id, files) {
+  if (files.some((x) => x.path === kPreview)) return showPreview(id);
   const f = files.find((x) => kMeshes.includes(x.path));
   if (!f) {
     if (!shownKey) say('empty', 'No model yet: a z-stack with reconstruct, or a laser scan with tunnel, makes one.');
@@ -110,24 +240,14 @@ export async function showModel(id, files) {
       color: colours ? 0xffffff : 0xb8c4d0, vertexColors: colours ? THREE.VertexColors : THREE.NoColors,
       roughness: 0.8, metalness: 0.0, side: THREE.DoubleSide,
     });
-    if (v.mesh) {
-      v.scene.remove(v.mesh);
-      v.mesh.geometry.dispose();
-      v.mesh.material.dispose();
-    }
-    v.mesh = new THREE.Mesh(geometry, material);
-    v.scene.add(v.mesh);
-    const s = geometry.boundingSphere;
-    v.controls.target.copy(s.center);
-    v.camera.position.set(s.center.x + s.radius * 1.6, s.center.y - s.radius * 1.6, s.center.z + s.radius * 1.2);
-    v.camera.up.set(0, 0, 1);
-    v.camera.near = s.radius / 100;
-    v.camera.far = s.radius * 100;
-    v.camera.updateProjectionMatrix();
-    v.controls.update();
+    replaceMesh(v, new THREE.Mesh(geometry, material));
+    geometry.computeBoundingBox();
+    const b = geometry.boundingBox;
+    fitCamera(v, THREE, [b.min.x, b.min.y, b.min.z], [b.max.x, b.max.y, b.max.z]);
     v.resize();
     const faces = geometry.index ? geometry.index.count / 3 : geometry.getAttribute('position').count / 3;
     const c = container();
+    c.dataset.source = 'mesh';
     c.dataset.faces = String(faces);
     c.dataset.vertices = String(geometry.getAttribute('position').count);
     say('shown', `${f.path}: ${faces.toLocaleString()} faces. Drag to rotate, wheel or pinch to zoom.`);
@@ -140,9 +260,9 @@ export async function showModel(id, files) {
 // Another run selected: forget the model shown (the next showModel loads that run's).
 export function clearModel() {
   shownKey = '';
+  preview = { id: '', etag: '', loading: false, again: false, fitted: false };
   const c = container();
-  delete c.dataset.faces;
-  delete c.dataset.vertices;
+  for (const k of ['faces', 'vertices', 'source', 'generation', 'final']) delete c.dataset[k];
   if (view && view.mesh) {
     view.scene.remove(view.mesh);
     view.mesh.geometry.dispose();

@@ -4,7 +4,7 @@
 // event log (its SSE stream), files with download links and report.
 import { get, post, errorText, el, fmt, may } from './api.js';
 import { showRunSlice } from './live.js';
-import { showModel, clearModel } from './model.js';
+import { showModel, showPreview, clearModel } from './model.js';
 
 let selected = null;
 let events = null;
@@ -22,7 +22,7 @@ export function selectRun(id) {
   events = null;
   if (!id) return;
   events = new EventSource(`/api/v1/runs/${encodeURIComponent(id)}/events`);
-  for (const kind of ['state', 'start', 'descriptor', 'event', 'resume', 'suspend', 'progress', 'result', 'stop', 'warning', 'error']) {
+  for (const kind of ['state', 'start', 'descriptor', 'event', 'resume', 'suspend', 'progress', 'result', 'preview', 'stop', 'warning', 'error']) {
     events.addEventListener(kind, (e) => onDocument(kind, e));
   }
   refreshSelected();
@@ -49,12 +49,14 @@ function onDocument(kind, e) {
     : kind === 'suspend' ? `suspended: ${body.reason ?? body.state}`
     : kind === 'progress' ? `${body.step} ${body.stage} ${fmt(100 * (body.fraction || 0), 0)} %`
     : kind === 'result' ? `${body.step}: ${body.state}${body.files ? ' (' + body.files.length + ' files)' : ''}`
+    : kind === 'preview' ? `model: generation ${body.generation}${body.final ? ' (final)' : ''}, ${body.slices} slices, ${body.triangles} triangles`
     : kind === 'stop' ? `stop: ${body.exit_status} ${body.state}${body.reason ? ' (' + body.reason + ')' : ''}`
     : JSON.stringify(body).slice(0, 160);
   list.append(el('li', { dataset: { kind, seq: String(doc.seq) } }, `${kind}: ${summary}`));
   while (list.children.length > 300) list.firstChild.remove();
   list.scrollTop = list.scrollHeight;
   if (kind === 'event') showRunSlice(data);
+  if (kind === 'preview' && selected) showPreview(selected);
   // A run that has ended sends nothing more: close its stream rather than let EventSource reconnect.
   if ((kind === 'state' && terminal.has(body.state)) && events) events.close();
   if (kind === 'state' || kind === 'result' || kind === 'stop') refreshSelected();

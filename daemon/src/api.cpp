@@ -18,7 +18,9 @@
 
 #include <fmt/format.h>
 
+#include "lithoscan/core/files.hpp"
 #include "lithoscan/core/log.hpp"
+#include "lithoscan/formats/mesh_preview.hpp"
 #include "lithoscan/core/text.hpp"
 #include "connection_pool.hpp"
 #include "console.hpp"
@@ -251,6 +253,7 @@ struct ApiServer::Impl {
   void setup();
   void events(const httplib::Request& req, httplib::Response& res);
   void download(const httplib::Request& req, httplib::Response& res);
+  void preview(const httplib::Request& req, httplib::Response& res);
   void live_events(const httplib::Request& req, httplib::Response& res);
   void console_file(const std::string& path, httplib::Response& res);
   bool open_stream(const httplib::Request& req, httplib::Response& res);
@@ -317,6 +320,7 @@ const std::vector<Route>& ApiServer::routes() {
       {"GET", "/api/v1/runs/{id}/journal", "the per-slice journal"},
       {"GET", "/api/v1/runs/{id}/files", "files of the run folder"},
       {"GET", "/api/v1/runs/{id}/files/{path}", "download a file of the run folder"},
+      {"GET", "/api/v1/runs/{id}/preview", "the newest preview of the growing model (preview.bin; ETag: its generation; 404 before the first)"},
       {"GET", "/api/v1/live.png", "the newest slice as PNG"},
       {"GET", "/api/v1/live", "live mode: on or off, channels, frames acquired, shown and dropped"},
       {"POST", "/api/v1/live", "live mode on or off ({on, channel}); refused while a run holds the devices"},
@@ -577,6 +581,8 @@ void ApiServer::Impl::setup() {
   });
   route("GET", ("/api/v1/runs/" + id + "/files/(.+)").c_str(), "file",
         [this](const httplib::Request& req, httplib::Response& res) { download(req, res); });
+  route("GET", ("/api/v1/runs/" + id + "/preview").c_str(), "preview",
+        [this](const httplib::Request& req, httplib::Response& res) { preview(req, res); });
   route("GET", "/api/v1/live.png", "live", [this](const httplib::Request& req, httplib::Response& res) {
     auto png = manager.live_png(req.get_param_value("channel"));
     if (!png) return send_error(res, png.error().error, png.error().detail);
@@ -765,6 +771,32 @@ void ApiServer::Impl::download(const httplib::Request& req, httplib::Response& r
         return sink.write(buf.data(), static_cast<std::size_t>(n));
       },
       [shared_fd](bool) { ::close(*shared_fd); });
+}
+
+// The growing model of reconstruct (docs/file-formats.md "preview.bin"): read whole (a few MB; the step
+// renames each generation into place, so a read sees one generation), its generation as the ETag.
+void ApiServer::Impl::preview(const httplib::Request& req, httplib::Response& res) {
+  const std::string run = req.matches[1];
+  auto folder = manager.folder(run);
+  if (!folder) return send_error(res, folder.error().error);
+  const auto file = *folder / "results" / "reconstruct" / "preview.bin";
+  auto bytes = read_file(file);
+  if (!bytes) {
+    return send_error(res, Error{Errc::not_found, fmt::format("run {} has no preview yet (a z-stack with the reconstruct step publishes one "
+                                                              "every preview_every slices)", run)});
+  }
+  auto header = formats::decode_mesh_preview_header(*bytes, "results/reconstruct/preview.bin");
+  if (!header) return send_error(res, Error{Errc::internal, header.error().message});
+  const std::string etag = fmt::format("\"preview-{}\"", header->generation);
+  res.set_header("ETag", etag);
+  res.set_header("Cache-Control", "no-cache");
+  res.set_header("X-Preview-Generation", std::to_string(header->generation));
+  res.set_header("X-Preview-Final", (header->flags & formats::kMeshPreviewFinal) ? "true" : "false");
+  if (req.get_header_value("If-None-Match") == etag) {
+    res.status = 304;
+    return;
+  }
+  res.set_content(std::move(*bytes), "application/octet-stream");
 }
 
 ApiServer::ApiServer(RunManager& manager, DaemonConfig config) : impl_(std::make_unique<Impl>(manager, std::move(config))) {

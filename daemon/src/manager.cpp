@@ -489,6 +489,7 @@ ApiResult<json> RunManager::process(const std::string& id, const json& body) {
   }
   if (steps.empty()) return api_fail(Error{Errc::invalid_argument, fmt::format("run {}: its plan has no processing steps: name them in `steps`", id)});
   run->context.base_dir = profile_dir();
+  run->context.notify = [this, id](const std::string& kind, const json& b) { emit(id, kind, b); };
   auto bindings = steps_.bind_all(steps, run->context);
   if (!bindings) return api_fail(as_bad_input(bindings.error()));
   auto lock = try_lock_file(folder / "run.lock");
@@ -642,6 +643,7 @@ void RunManager::execute(const std::string& id) {
   if (!valid) return fail_run(valid.error());
   const auto& vs = valid->settings;
   StepContext ctx{vs.settings.channels, {vs.pixel_size_um, vs.pixel_size_y_um, plan->step_um}, plan->slices, folder, "zstack", profile_dir()};
+  ctx.notify = [this, id](const std::string& kind, const json& b) { emit(id, kind, b); };  // reconstruct's `preview`
   auto bindings = steps_.bind_all(plan->processing, ctx);
   if (!bindings) return fail_run(bindings.error());
   offload_steps(id, *bindings);

@@ -138,6 +138,22 @@ async function openConsole(url, viewport = { width: 1280, height: 800 }) {
 // `tall`: the page's top `tall` pixels (live view, z-stack, runs, the selected run) rather than the viewport.
 const shot = (page, name, tall = 0) =>
   page.screenshot({ path: path.join(out, `${name}.png`), ...(tall ? { clip: { x: 0, y: 0, width: 1280, height: tall }, captureBeyondViewport: true } : {}) });
+// The model canvas sampled on a 64 x 40 grid: the RGB of each sample (the canvas keeps its drawing buffer).
+const modelPixels = (page) => page.$eval('[data-view="model"] canvas', (c) => {
+  const g = document.createElement('canvas');
+  g.width = 64; g.height = 40;
+  const x = g.getContext('2d');
+  x.drawImage(c, 0, 0, 64, 40);
+  return Array.from(x.getImageData(0, 0, 64, 40).data).filter((_, i) => i % 4 !== 3);
+});
+// Samples away from the view's background (0x15181d) by more than a little.
+const painted = (px) => {
+  let n = 0;
+  for (let i = 0; i < px.length; i += 3) n += Math.abs(px[i] - 0x15) + Math.abs(px[i + 1] - 0x18) + Math.abs(px[i + 2] - 0x1d) > 24;
+  return n;
+};
+const model = (page) => page.$eval('[data-view="model"]', (v) => ({ ...v.dataset, text: v.textContent }));
+
 // Expected refusals (the out-of-limits focus) log a failed resource load in the console: not a page error.
 const realProblems = (page) => page.problems.filter((p) => !/status of (400|404|409)/.test(p));
 
@@ -227,10 +243,14 @@ try {
       const msg = await page.$eval('[data-view="model"]', (v) => `${v.dataset.state}: ${v.textContent}`);
       throw new Error(`${e.message}; the view says ${msg}`);
     });
+    // The finished model's preview (mesh.ply reduced), as report.json's live_preview says.
+    await page.waitForSelector('[data-view="model"][data-final="true"]', { timeout: 30000 });
     const faces = Number(await page.$eval('[data-view="model"]', (v) => v.dataset.faces));
-    const plyFaces = (await api(d.url, 'GET', `/api/v1/runs/${runId}/files/results/reconstruct/report.json`)).body.counts?.faces;
+    const report = (await api(d.url, 'GET', `/api/v1/runs/${runId}/files/results/reconstruct/report.json`)).body;
     if (!(faces > 100)) throw new Error(`the model view shows ${faces} faces`);
-    if (plyFaces !== undefined && plyFaces !== faces) throw new Error(`the view has ${faces} faces, report.json ${plyFaces}`);
+    if (report.live_preview?.triangles !== faces || faces > report.counts.faces) {
+      throw new Error(`the view has ${faces} faces, report.json's preview ${report.live_preview?.triangles} of ${report.counts.faces}`);
+    }
     // The canvas is drawn: not one flat colour.
     const distinct = await page.$eval('[data-view="model"] canvas', (c) => {
       const g = document.createElement('canvas');
@@ -246,6 +266,57 @@ try {
     await page.$eval('[data-view="model"]', (v) => v.scrollIntoView());
     await shot(page, '05b-model');
     await page.evaluate(() => window.scrollTo(0, 0));   // (the sticky header would cover controls scrolled to the top edge)
+  });
+
+  await check('the model grows during a z-stack: live generations painted, rotatable, then the finished model; no slice lost', async () => {
+    // The first run's plan again with more slices and a preview every 4 slices; the run is paused once
+    // the daemon has its first preview (the daemon's state, not a clock), so the checks do not race the run.
+    const plan = (await api(d.url, 'GET', `/api/v1/runs/${runId}`)).body.plan;
+    plan.name = 'growing model';
+    plan.zstack.slices = 48;
+    plan.processing = [{ reconstruct: { preview_every: 4, preview_every_s: 0.3 } }];
+    const r = await api(d.url, 'POST', '/api/v1/runs', plan);
+    if (r.status !== 201) throw new Error(`submit: ${r.status} ${JSON.stringify(r.body)}`);
+    const id = r.body.id;
+    await until('the first preview', async () => (await fetch(`${d.url}/api/v1/runs/${id}/preview`)).status === 200, 60000);
+    await api(d.url, 'POST', `/api/v1/runs/${id}/pause`);
+    await until('the run row', () => page.$(`#runs tr[data-run="${id}"]`));
+    await page.$eval(`#runs tr[data-run="${id}"]`, (e) => e.click());
+    await page.waitForFunction(() => {
+      const v = document.querySelector('[data-view="model"]');
+      return v.dataset.state === 'shown' && v.dataset.source === 'preview' && v.dataset.final === 'false';
+    }, { timeout: 30000 }).catch(async (e) => { throw new Error(`${e.message}; the view: ${JSON.stringify(await model(page))}`); });
+    const first = await model(page);
+    const run = (await api(d.url, 'GET', `/api/v1/runs/${id}`)).body;
+    if (!['paused', 'running'].includes(run.state)) throw new Error(`a live generation was shown, but the run is ${run.state}`);
+    const before = await modelPixels(page);
+    if (painted(before) < 40) throw new Error(`the growing model painted ${painted(before)} of 2560 samples`);
+    // Rotate: drag across the canvas.
+    const box = await (await page.$('[data-view="model"] canvas')).boundingBox();
+    await page.mouse.move(box.x + box.width * 0.5, box.y + box.height * 0.5);
+    await page.mouse.down();
+    for (let i = 1; i <= 8; ++i) await page.mouse.move(box.x + box.width * (0.5 + 0.03 * i), box.y + box.height * (0.5 - 0.01 * i));
+    await page.mouse.up();
+    const after = await modelPixels(page);
+    let changed = 0;
+    for (let i = 0; i < before.length; i += 3) changed += Math.abs(before[i] - after[i]) + Math.abs(before[i + 1] - after[i + 1]) + Math.abs(before[i + 2] - after[i + 2]) > 24;
+    if (changed < 40) throw new Error(`rotating changed ${changed} of 2560 samples`);
+    await page.$eval('[data-view="model"]', (v) => v.scrollIntoView());
+    await shot(page, '05c-model-growing');
+    await page.evaluate(() => window.scrollTo(0, 0));
+    await api(d.url, 'POST', `/api/v1/runs/${id}/resume`);
+    // Newer generations arrive through the run's events; the finished model's preview last.
+    await page.waitForFunction((g) => Number(document.querySelector('[data-view="model"]').dataset.generation) > g,
+      { timeout: 60000 }, Number(first.generation));
+    await page.waitForSelector(`#runs tr[data-run="${id}"][data-state="done"]`, { timeout: 60000 });
+    await page.waitForSelector('[data-view="model"][data-final="true"]', { timeout: 30000 })
+      .catch(async (e) => { throw new Error(`${e.message}; the view: ${JSON.stringify(await model(page))}`); });
+    const last = await model(page);
+    const done = (await api(d.url, 'GET', `/api/v1/runs/${id}`)).body;
+    if (done.progress.slices_stored !== 48) throw new Error(`${done.progress.slices_stored} of 48 slices stored with the console open`);
+    if (painted(await modelPixels(page)) < 40) throw new Error('the finished model is not painted');
+    console.log(`     model: generation ${first.generation} (${first.faces} triangles) while the run was paused, ` +
+      `generation ${last.generation} final (${last.faces} triangles); rotating changed ${changed} of 2560 samples`);
   });
 
   await check('pause, resume and abort a run from its row', async () => {

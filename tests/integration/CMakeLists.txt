@@ -7,7 +7,7 @@ lithoscan_test(cli_integration_tests LABEL integration TIMEOUT 600
   DEPS lithoscan::formats nlohmann_json::nlohmann_json)
 add_dependencies(cli_integration_tests lithoscan)
 lithoscan_test(daemon_integration_tests LABEL integration TIMEOUT 600
-  SOURCES test_daemon_api.cpp test_daemon_input.cpp test_daemon_recovery.cpp test_daemon_cli.cpp test_daemon_laser.cpp test_daemon_live.cpp test_one_runner.cpp test_safe_state.cpp test_alerts.cpp test_audit.cpp test_retention.cpp test_watchdog.cpp test_tls.cpp test_storage_faults.cpp test_storage_mounts.cpp test_clients.cpp
+  SOURCES test_daemon_api.cpp test_daemon_input.cpp test_daemon_recovery.cpp test_daemon_cli.cpp test_daemon_laser.cpp test_daemon_live.cpp test_one_runner.cpp test_safe_state.cpp test_alerts.cpp test_audit.cpp test_retention.cpp test_watchdog.cpp test_tls.cpp test_storage_faults.cpp test_storage_mounts.cpp test_clients.cpp test_daemon_preview.cpp
   DEPS lithoscan::daemon lithoscan::formats PkgConfig::HTTPLIB yaml-cpp nlohmann_json::nlohmann_json)
 target_compile_definitions(daemon_integration_tests PRIVATE LITHOSCAND="$<TARGET_FILE:lithoscand>")
 add_dependencies(daemon_integration_tests lithoscand lithoscan lithoscan_fault_shim)
@@ -38,6 +38,10 @@ lithoscan_test(reconstruct_cli_tests LABEL integration TIMEOUT 900
   SOURCES test_reconstruct_cli.cpp
   DEPS lithoscan::formats TIFF::TIFF nlohmann_json::nlohmann_json)
 add_dependencies(reconstruct_cli_tests lithoscan)
+# The growing model (issue 18): preview.bin, the incremental vertex clustering, generations slab by slab.
+lithoscan_test(live_preview_tests LABEL integration TIMEOUT 120
+  SOURCES test_live_preview.cpp
+  DEPS lithoscan::processing_confocal lithoscan::formats)
 
 lithoscan_test(laser_scan_integration_tests LABEL integration TIMEOUT 600
   SOURCES test_laser_scan.cpp

@@ -162,7 +162,15 @@ Error StackReconstructor::mesh_failure(const State& s) {
   return Error{Errc::internal, "the surface thread failed"};
 }
 
-StackReconstructor::StackReconstructor(ReconstructParams params) : params_(std::move(params)), state_(std::make_unique<State>()) {}
+StackReconstructor::StackReconstructor(ReconstructParams params) : params_(std::move(params)), state_(std::make_unique<State>()) {
+  if (!params_.live_preview.file.empty() && params_.live_preview.every_slices > 0) {
+    auto lp = params_.live_preview;
+    lp.slices_planned = params_.expected_slices;
+    lp.texture_offset_voxels = params_.texture_offset_voxels;
+    lp.colours = params_.texture;
+    live_preview_ = std::make_unique<LivePreview>(std::move(lp));
+  }
+}
 StackReconstructor::~StackReconstructor() = default;
 
 std::uint32_t StackReconstructor::slices() const noexcept { return state_->slices; }
@@ -257,6 +265,7 @@ void StackReconstructor::start_surface(State& s, float iso) {
   if (params_.optimize && params_.optimizer == Optimizer::energy && params_.method == SurfaceMethod::mc) {
     s.opt = std::make_unique<mesh::StreamingOptimizer>(params_.optimize_params, true);
   }
+  if (live_preview_) live_preview_->begin(s.width, s.height, s.voxel);
   for (auto& w : s.waiting) add_to_surface(s, std::move(w.pixels));
   s.waiting.clear();
 }
@@ -276,6 +285,7 @@ void StackReconstructor::add_to_surface(State& s, std::vector<float> field) {
   s.components.add_faces(m, s.joined_faces, m.faces.size());
   s.joined_faces = m.faces.size();
   optimize_streamed(s, false);
+  if (live_preview_) live_preview_->after_slab(m, s.mc->slices());
 }
 
 // After each slice given to the marching cubes. The slab made by slice k + 1 (marks index k) has the
@@ -315,6 +325,7 @@ Result<void> StackReconstructor::consume(const Frame& slice, std::uint32_t index
   if (index == 0 && state_->slices > 0) {  // resumed from the start
     state_.reset();  // joins the surface thread of the old state first
     state_ = std::make_unique<State>();
+    if (live_preview_) live_preview_->reset();
   }
   State& s = *state_;
   if (s.mesh_failed) return fail(mesh_failure(s));
@@ -393,6 +404,10 @@ Result<void> StackReconstructor::consume(const Frame& slice, std::uint32_t index
     s.vmin = mn;
     s.vmax = mx;
     s.voxels += slice.pixel_count();
+  }
+  if (live_preview_) {
+    const auto [lo, hi] = texture_range(s.hist, s.full_scale);
+    live_preview_->add_slice(slice, lo, hi);
   }
   if (params_.texture) s.raw.push_back(slice);
 
@@ -713,6 +728,9 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
       return std::pair{std::move(pic), seconds_since(t0)};
     });
   }
+  // The growing model's last generation, the finished mesh reduced (live_preview.hpp), beside them too.
+  std::future<Result<void>> final_preview;
+  if (live_preview_) final_preview = std::async(std::launch::async, [this, &mesh, n = s.slices] { return live_preview_->write_final(mesh, n); });
   auto written = formats::write_ply(out_dir / "mesh.ply", mesh, po);
   nlohmann::json writing_parts = {{"mesh_ply_s", seconds_since(t)}};
   std::optional<Picture> pic;
@@ -728,6 +746,13 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     LITHOSCAN_TRY(formats::write_png(out_dir / "preview.png", pic->rgb, pic->width, pic->height, 3));
     writing_parts["preview_png_s"] = seconds_since(t_png);
     out.files.push_back(out_dir / "preview.png");
+  }
+  if (final_preview.valid()) {
+    if (auto fp = final_preview.get(); !fp) {
+      warnings.push_back("the final preview.bin was not written: " + fp.error().message);
+    } else if (params_.live_preview.file.parent_path() == out_dir) {
+      out.files.push_back(params_.live_preview.file);
+    }
   }
   stage("writing", seconds_since(t), writing_parts);
   const double finish_s = seconds_since(t_finish);
@@ -794,6 +819,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   r["counts"] = {{"points", points}, {"vertices", mesh.vertices.size()}, {"faces", mesh.faces.size()},
                  {"full_resolution_faces", full_faces}, {"decimated_faces", decimation_json.is_object() ? nlohmann::json(mesh.faces.size()) : nlohmann::json(nullptr)}};
   r["decimation"] = decimation_json;
+  r["live_preview"] = live_preview_ ? live_preview_->report() : nlohmann::json(nullptr);
   r["holes"] = holes_json;
   r["quality"] = quality.to_json();
   r["segmentation"] = s.segmenter->summary();
@@ -812,6 +838,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   out.files.push_back(out_dir / "report.json");
   logger->info("model: {} vertices, {} faces in {:.2f} s after the last slice", mesh.vertices.size(), mesh.faces.size(), finish_s);
   state_ = std::make_unique<State>();
+  if (live_preview_) live_preview_->reset();
   return out;
 }
 

@@ -53,6 +53,9 @@ void register_processing_steps(StepRegistry& registry) {
         if (!c.run_dir.empty()) {
           p.truth = c.run_dir / "truth.json";
           p.truth_if_present = true;
+          // The growing model (issue 18), beside the step's other outputs, announced through the context.
+          p.live_preview.file = c.run_dir / "results" / "reconstruct" / "preview.bin";
+          if (c.notify) p.live_preview.on_written = [notify = c.notify](const nlohmann::json& body) { notify("preview", body); };
         }
         std::vector<StepBinding> out;
         out.push_back({"reconstruct", c.channels[*channel], *channel, std::make_unique<confocal::StackReconstructor>(std::move(p)), nullptr});

@@ -79,6 +79,9 @@ void ReconstructOptions::add_to(CLI::App& app) {
   app.add_flag("--no-texture", no_texture, "No per-vertex colour")->group(mp);
   app.add_option("--texture-offset", texture_offset, "Colour sampled this many voxels out of the pore")->capture_default_str()->group(mp);
   app.add_flag("--no-preview", no_preview, "No preview.png")->group(mp);
+  app.add_option("--preview-every", preview_every, "In a run folder: the growing model (results/reconstruct/preview.bin) every this many slices (0 = none)")->capture_default_str()->group(mp);
+  app.add_option("--preview-every-s", preview_every_s, "... and at least this many seconds apart")->capture_default_str()->group(mp);
+  app.add_option("--preview-max-triangles", preview_max_triangles, "The growing model's budget of triangles (1000 to 2000000)")->capture_default_str()->group(mp);
 }
 
 Result<confocal::ReconstructParams> ReconstructOptions::params() const {
@@ -192,6 +195,14 @@ Result<confocal::ReconstructParams> ReconstructOptions::params() const {
   p.texture = !no_texture;
   p.texture_offset_voxels = texture_offset;
   p.preview = !no_preview;
+  if (preview_every < 0 || preview_every > 100000) return fail(bad(fmt::format("--preview-every {} is out of range (0 = none, up to 100000 slices)", preview_every)));
+  if (!(preview_every_s >= 0 && preview_every_s <= 3600)) return fail(bad(fmt::format("--preview-every-s {} is out of range (0 to 3600 s)", preview_every_s)));
+  if (preview_max_triangles < 1000 || preview_max_triangles > 2000000) {
+    return fail(bad(fmt::format("--preview-max-triangles {} is out of range (1000 to 2000000)", preview_max_triangles)));
+  }
+  p.live_preview.every_slices = static_cast<std::uint32_t>(preview_every);
+  p.live_preview.every_s = preview_every_s;
+  p.live_preview.max_triangles = static_cast<std::size_t>(preview_max_triangles);
   if (!(tau > 0)) return fail(bad(fmt::format("--tau {} must be positive", tau)));
   p.metrics.tau_um = tau;
   p.error_clouds = error_clouds;

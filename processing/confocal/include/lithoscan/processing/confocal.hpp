@@ -23,6 +23,7 @@
 #include "lithoscan/core/frame.hpp"
 #include "lithoscan/core/geometry.hpp"
 #include "lithoscan/processing/cgal.hpp"
+#include "lithoscan/processing/confocal/live_preview.hpp"
 #include "lithoscan/processing/consumer.hpp"
 #include "lithoscan/processing/image.hpp"
 #include "lithoscan/processing/mesh.hpp"
@@ -93,6 +94,8 @@ struct ReconstructParams {
   bool texture = true;
   double texture_offset_voxels = 1.0;    // colour sampled this far out of the pore, along the normal
   bool preview = true;
+  // The growing model (preview.bin every few slices, issue 18): off while `live_preview.file` is empty.
+  LivePreviewParams live_preview{};
   std::optional<std::filesystem::path> truth;  // simulator ground truth (truth.json) for the metrics
   // With `truth`: a missing file at finish() means "no truth" instead of an error (the daemon names the
   // run folder's truth.json before the run starts; only a simulated source writes one).
@@ -139,6 +142,7 @@ class StackReconstructor final : public processing::SliceConsumer {
   static Error mesh_failure(const State& s);           // what the surface thread's failure was
   ReconstructParams params_;
   std::unique_ptr<State> state_;
+  std::unique_ptr<LivePreview> live_preview_;  // with params_.live_preview.file
   double input_seconds_ = 0.0;
 };
 

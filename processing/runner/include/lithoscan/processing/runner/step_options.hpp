@@ -48,6 +48,10 @@ struct ReconstructOptions {
   int hole_max_edges = 120, subdivide_iterations = 1, opt_iterations = 8, remesh_iterations = 3;
   double hole_max_diameter = 10.0, opt_tolerance = 1e-3, alpha = 0.2, beta = 0.5, gamma = 1.0, delta = 4.0, remesh_edge = 0.0;
   double bad_angle = 25.0, texture_offset = 1.0;
+  // The growing model (live_preview.hpp): a preview.bin every N slices (0: none), at least S seconds apart.
+  int preview_every = 16;
+  double preview_every_s = 2.0;
+  int preview_max_triangles = 150000;
   // decimation (issue 23)
   double tolerance = 0.1;
   bool full_resolution = false;

@@ -31,6 +31,9 @@ struct StepContext {
   std::filesystem::path run_dir;      // the run folder (empty while a plan is only checked)
   std::string kind = "zstack";        // the plan's kind: "zstack" or "laser_scan"
   std::filesystem::path base_dir;     // where a relative file in a step's parameters is (the profile's folder)
+  // What a step announces while it runs (`preview`: the growing model of reconstruct), from any of its
+  // threads; lithoscand publishes it in the run's events. Empty: nobody listens.
+  std::function<void(const std::string& kind, const nlohmann::json& body)> notify{};
 };
 
 // A relative path from a step's parameters, resolved against the context's base_dir.
