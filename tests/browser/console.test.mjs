@@ -104,6 +104,26 @@ async function until(what, fn, timeoutMs = 15000) {
   throw new Error(`timed out waiting for ${what} (last: ${last instanceof Error ? last.message : JSON.stringify(last)})`);
 }
 
+// Waits for `fn` as long as `progress` (the daemon's or the page's state: sectors stored, views painted)
+// keeps changing: fails when it has stood still for `stallMs`, not after a fixed time, so a loaded machine
+// that is slow but working does not fail the check.
+async function whileProgressing(what, fn, progress, stallMs = 60000) {
+  let last = await progress();
+  let since = Date.now();
+  for (;;) {
+    const r = await fn().catch(() => null);
+    if (r) return r;
+    const now = await progress().catch(() => last);
+    if (JSON.stringify(now) !== JSON.stringify(last)) {
+      last = now;
+      since = Date.now();
+    } else if (Date.now() - since > stallMs) {
+      throw new Error(`timed out waiting for ${what}: nothing moved for ${stallMs / 1000} s (last: ${JSON.stringify(last)})`);
+    }
+    await sleep(100);
+  }
+}
+
 async function check(name, fn) {
   const t = Date.now();
   try {
@@ -413,9 +433,15 @@ try {
     const id = r.body.id;
     await until('the run row', () => p.$(`[data-run="${id}"]`));
     await p.click(`[data-run="${id}"]`);
-    await until('the deviation view', () => p.$eval('#live-canvas', (e) => e.dataset.view === 'laser'), 60000);
+    const stored = async () => (await api(t.url, 'GET', `/api/v1/runs/${id}`)).body?.progress?.sectors_stored ?? 0;
+    await whileProgressing('the deviation view', () => p.$eval('#live-canvas', (e) => e.dataset.view === 'laser'), stored);
+    // Two more sectors stored by the daemon, then two more views painted from them; each wait lasts as
+    // long as the scan (stored sectors) or the page (views painted) moves.
     const first = await p.evaluate(() => window.lithoscanLive.painted);
-    await until('two views painted from sectors', async () => (await p.evaluate(() => window.lithoscanLive.painted)) >= first + 2, 60000);
+    const s0 = await stored();
+    await whileProgressing('two more sectors stored', async () => (await stored()) >= s0 + 2, stored);
+    const progress = async () => [await stored(), await p.evaluate(() => window.lithoscanLive.painted)];
+    await whileProgressing('two views painted from sectors', async () => (await p.evaluate(() => window.lithoscanLive.painted)) >= first + 2, progress);
     const views = await p.$$eval('#live-channel option', (o) => o.map((x) => x.value));
     if (views.join() !== 'deviation,plan') throw new Error(`views offered: ${views}`);
     const frame = await p.$eval('#stat-frame', (e) => e.textContent);

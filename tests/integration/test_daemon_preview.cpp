@@ -54,13 +54,17 @@ TEST(DaemonPreview, AZStackWithReconstructPublishesGrowingPreviewsThatTheApiServ
     EXPECT_LE(s.header.triangles, 20000u);
     EXPECT_GT(s.header.triangles, 0u);
     EXPECT_EQ(s.header.slices_planned, static_cast<std::uint32_t>(kSlices));
-    if (i > 0) EXPECT_GT(s.notice["generation"].get<std::uint64_t>(), seen[i - 1].notice["generation"].get<std::uint64_t>());
+    if (i > 0) {
+      EXPECT_GT(s.notice["generation"].get<std::uint64_t>(), seen[i - 1].notice["generation"].get<std::uint64_t>());
+    }
     const bool final = s.notice["final"].get<bool>();
     EXPECT_EQ(final, i + 1 == seen.size());
     if (!final) {
       ++live;
       EXPECT_LE(s.notice["slices"].get<int>(), kSlices);
-      if (i > 0) EXPECT_GT(s.notice["slices"].get<int>(), seen[i - 1].notice["slices"].get<int>());
+      if (i > 0) {
+        EXPECT_GT(s.notice["slices"].get<int>(), seen[i - 1].notice["slices"].get<int>());
+      }
     }
   }
   EXPECT_GE(live, 2u);

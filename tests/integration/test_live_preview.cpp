@@ -9,6 +9,8 @@
 #include <map>
 #include <set>
 
+#include <Eigen/Geometry>
+
 #include "lithoscan/core/files.hpp"
 #include "lithoscan/formats/mesh_preview.hpp"
 #include "lithoscan/processing/confocal/live_preview.hpp"
@@ -46,7 +48,7 @@ std::multiset<std::array<long, 9>> triangle_positions(const VertexClustering::Sn
   for (std::size_t t = 0; t < s.indices.size() / 3; ++t) {
     std::array<std::array<long, 3>, 3> c{};
     for (int k = 0; k < 3; ++k) {
-      for (int a = 0; a < 3; ++a) c[k][a] = std::lround(1e4 * s.positions[3 * s.indices[3 * t + k] + a]);
+      for (int a = 0; a < 3; ++a) c[k][a] = std::lround(1e4 * static_cast<double>(s.positions[3 * s.indices[3 * t + k] + a]));
     }
     std::sort(c.begin(), c.end());
     out.insert({c[0][0], c[0][1], c[0][2], c[1][0], c[1][1], c[1][2], c[2][0], c[2][1], c[2][2]});
@@ -97,7 +99,7 @@ TEST(MeshPreview, TheFileReadsBackAndBadFilesAreRefusedWithTheReason) {
 }
 
 TEST(LivePreview, IncrementalClusteringKeepsItsBudgetAndEqualsClusteringAfreshOnItsGrid) {
-  mesh::StreamingMarchingCubes mc(kSide, kSide, kVoxel, 0.0f);
+  processing::mesh::StreamingMarchingCubes mc(kSide, kSide, kVoxel, 0.0f);
   constexpr std::size_t kBudget = 1500;
   VertexClustering grow(kVoxel.x_um, kBudget);
   std::size_t done = 0;
@@ -156,7 +158,7 @@ TEST(LivePreview, GenerationsGrowAsTheSlabsComeEachFileReadableAndTheLastIsTheFi
     seen.push_back(std::move(*p));
   };
   LivePreview preview(params);
-  mesh::StreamingMarchingCubes mc(kSide, kSide, kVoxel, 0.0f);
+  processing::mesh::StreamingMarchingCubes mc(kSide, kSide, kVoxel, 0.0f);
   std::vector<Frame> slices;
   preview.begin(kSide, kSide, kVoxel);
   for (std::uint32_t z = 0; z < kSlices; ++z) {

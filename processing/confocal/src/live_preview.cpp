@@ -89,9 +89,9 @@ void VertexClustering::add(const TriangleMesh& mesh, std::size_t begin, std::siz
         cl.y += mesh.vertices[v].y();
         cl.z += mesh.vertices[v].z();
         if (colours) {
-          cl.r += mesh.colors[v].r;
-          cl.g += mesh.colors[v].g;
-          cl.b += mesh.colors[v].b;
+          cl.r += mesh.colors[v][0];
+          cl.g += mesh.colors[v][1];
+          cl.b += mesh.colors[v][2];
         }
         ++cl.n;
       }
@@ -289,9 +289,9 @@ void LivePreview::sample_colours(VertexClustering::Snapshot& snap) const {
   const std::size_t w = width_, h = height_, d = raw.size();
   // mesh.ply's texture (reconstructor.cpp): grey, trilinear in the raw slices, `off` out along the normal.
   for (std::size_t i = 0; i < nv; ++i) {
-    const double qx = snap.positions[3 * i] + off * snap.normals[3 * i];
-    const double qy = snap.positions[3 * i + 1] + off * snap.normals[3 * i + 1];
-    const double qz = snap.positions[3 * i + 2] + off * snap.normals[3 * i + 2];
+    const double qx = static_cast<double>(snap.positions[3 * i]) + off * static_cast<double>(snap.normals[3 * i]);
+    const double qy = static_cast<double>(snap.positions[3 * i + 1]) + off * static_cast<double>(snap.normals[3 * i + 1]);
+    const double qz = static_cast<double>(snap.positions[3 * i + 2]) + off * static_cast<double>(snap.normals[3 * i + 2]);
     const double gx = std::clamp(qx / voxel_.x_um, 0.0, static_cast<double>(w - 1));
     const double gy = std::clamp(qy / voxel_.y_um, 0.0, static_cast<double>(h - 1));
     const double gz = std::clamp(qz / voxel_.z_um, 0.0, static_cast<double>(d - 1));
