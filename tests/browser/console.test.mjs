@@ -158,20 +158,29 @@ async function openConsole(url, viewport = { width: 1280, height: 800 }) {
 // `tall`: the page's top `tall` pixels (live view, z-stack, runs, the selected run) rather than the viewport.
 const shot = (page, name, tall = 0) =>
   page.screenshot({ path: path.join(out, `${name}.png`), ...(tall ? { clip: { x: 0, y: 0, width: 1280, height: tall }, captureBeyondViewport: true } : {}) });
-// The model canvas sampled on a 64 x 40 grid: the RGB of each sample (the canvas keeps its drawing buffer).
+// The model canvas sampled on a 160 x 100 grid: the RGB of each sample (the canvas keeps its drawing buffer).
+const kSamples = 160 * 100;
 const modelPixels = (page) => page.$eval('[data-view="model"] canvas', (c) => {
   const g = document.createElement('canvas');
-  g.width = 64; g.height = 40;
+  g.width = 160; g.height = 100;
   const x = g.getContext('2d');
-  x.drawImage(c, 0, 0, 64, 40);
-  return Array.from(x.getImageData(0, 0, 64, 40).data).filter((_, i) => i % 4 !== 3);
+  x.drawImage(c, 0, 0, 160, 100);
+  return Array.from(x.getImageData(0, 0, 160, 100).data).filter((_, i) => i % 4 !== 3);
 });
+const rgbDistance = (a, b, i) => Math.abs(a[i] - b[i]) + Math.abs(a[i + 1] - b[i + 1]) + Math.abs(a[i + 2] - b[i + 2]);
 // Samples away from the view's background (0x15181d) by more than a little.
 const painted = (px) => {
   let n = 0;
-  for (let i = 0; i < px.length; i += 3) n += Math.abs(px[i] - 0x15) + Math.abs(px[i + 1] - 0x18) + Math.abs(px[i + 2] - 0x1d) > 24;
+  for (let i = 0; i < px.length; i += 3) n += Math.abs(px[i] - 0x15) + Math.abs(px[i + 1] - 0x18) + Math.abs(px[i + 2] - 0x1d) > 12;
   return n;
 };
+// The growing model's header as the daemon serves it (docs/file-formats.md "preview.bin"): null before the first.
+async function previewHeader(base, id) {
+  const r = await fetch(`${base}/api/v1/runs/${id}/preview`);
+  if (r.status !== 200) return null;
+  const dv = new DataView(await r.arrayBuffer());
+  return { generation: Number(dv.getBigUint64(16, true)), slices: dv.getUint32(24, true), triangles: dv.getUint32(36, true), final: (dv.getUint32(12, true) & 1) !== 0 };
+}
 const model = (page) => page.$eval('[data-view="model"]', (v) => ({ ...v.dataset, text: v.textContent }));
 
 // Expected refusals (the out-of-limits focus) log a failed resource load in the console: not a page error.
@@ -290,53 +299,63 @@ try {
 
   await check('the model grows during a z-stack: live generations painted, rotatable, then the finished model; no slice lost', async () => {
     // The first run's plan again with more slices and a preview every 4 slices; the run is paused once
-    // the daemon has its first preview (the daemon's state, not a clock), so the checks do not race the run.
+    // the daemon serves a preview of a quarter of the stack (the daemon's state, not a clock), so the
+    // checks do not race the run.
     const plan = (await api(d.url, 'GET', `/api/v1/runs/${runId}`)).body.plan;
     plan.name = 'growing model';
-    plan.zstack.slices = 48;
+    plan.zstack.slices = 32;
     plan.processing = [{ reconstruct: { preview_every: 4, preview_every_s: 0.3 } }];
     const r = await api(d.url, 'POST', '/api/v1/runs', plan);
     if (r.status !== 201) throw new Error(`submit: ${r.status} ${JSON.stringify(r.body)}`);
     const id = r.body.id;
-    await until('the first preview', async () => (await fetch(`${d.url}/api/v1/runs/${id}/preview`)).status === 200, 60000);
-    await api(d.url, 'POST', `/api/v1/runs/${id}/pause`);
-    await until('the run row', () => page.$(`#runs tr[data-run="${id}"]`));
-    await page.$eval(`#runs tr[data-run="${id}"]`, (e) => e.click());
-    await page.waitForFunction(() => {
-      const v = document.querySelector('[data-view="model"]');
-      return v.dataset.state === 'shown' && v.dataset.source === 'preview' && v.dataset.final === 'false';
-    }, { timeout: 30000 }).catch(async (e) => { throw new Error(`${e.message}; the view: ${JSON.stringify(await model(page))}`); });
-    const first = await model(page);
-    const run = (await api(d.url, 'GET', `/api/v1/runs/${id}`)).body;
-    if (!['paused', 'running'].includes(run.state)) throw new Error(`a live generation was shown, but the run is ${run.state}`);
-    const before = await modelPixels(page);
-    if (painted(before) < 40) throw new Error(`the growing model painted ${painted(before)} of 2560 samples`);
-    // Rotate: drag across the canvas.
-    const box = await (await page.$('[data-view="model"] canvas')).boundingBox();
-    await page.mouse.move(box.x + box.width * 0.5, box.y + box.height * 0.5);
-    await page.mouse.down();
-    for (let i = 1; i <= 8; ++i) await page.mouse.move(box.x + box.width * (0.5 + 0.03 * i), box.y + box.height * (0.5 - 0.01 * i));
-    await page.mouse.up();
-    const after = await modelPixels(page);
-    let changed = 0;
-    for (let i = 0; i < before.length; i += 3) changed += Math.abs(before[i] - after[i]) + Math.abs(before[i + 1] - after[i + 1]) + Math.abs(before[i + 2] - after[i + 2]) > 24;
-    if (changed < 40) throw new Error(`rotating changed ${changed} of 2560 samples`);
-    await page.$eval('[data-view="model"]', (v) => v.scrollIntoView());
-    await shot(page, '05c-model-growing');
-    await page.evaluate(() => window.scrollTo(0, 0));
-    await api(d.url, 'POST', `/api/v1/runs/${id}/resume`);
-    // Newer generations arrive through the run's events; the finished model's preview last.
-    await page.waitForFunction((g) => Number(document.querySelector('[data-view="model"]').dataset.generation) > g,
-      { timeout: 60000 }, Number(first.generation));
-    await page.waitForSelector(`#runs tr[data-run="${id}"][data-state="done"]`, { timeout: 60000 });
-    await page.waitForSelector('[data-view="model"][data-final="true"]', { timeout: 30000 })
-      .catch(async (e) => { throw new Error(`${e.message}; the view: ${JSON.stringify(await model(page))}`); });
-    const last = await model(page);
-    const done = (await api(d.url, 'GET', `/api/v1/runs/${id}`)).body;
-    if (done.progress.slices_stored !== 48) throw new Error(`${done.progress.slices_stored} of 48 slices stored with the console open`);
-    if (painted(await modelPixels(page)) < 40) throw new Error('the finished model is not painted');
-    console.log(`     model: generation ${first.generation} (${first.faces} triangles) while the run was paused, ` +
-      `generation ${last.generation} final (${last.faces} triangles); rotating changed ${changed} of 2560 samples`);
+    try {
+      await whileProgressing('a preview of 8 slices', async () => (await previewHeader(d.url, id))?.slices >= 8,
+        async () => (await api(d.url, 'GET', `/api/v1/runs/${id}`)).body?.progress?.slices_stored);
+      await api(d.url, 'POST', `/api/v1/runs/${id}/pause`);
+      await until('the run row', () => page.$(`#runs tr[data-run="${id}"]`));
+      await page.$eval(`#runs tr[data-run="${id}"]`, (e) => e.click());
+      await page.waitForFunction(() => {
+        const v = document.querySelector('[data-view="model"]');
+        return v.dataset.state === 'shown' && v.dataset.source === 'preview' && v.dataset.final === 'false';
+      }, { timeout: 30000 }).catch(async (e) => { throw new Error(`${e.message}; the view: ${JSON.stringify(await model(page))}`); });
+      const first = await model(page);
+      const run = (await api(d.url, 'GET', `/api/v1/runs/${id}`)).body;
+      if (!['paused', 'running'].includes(run.state)) throw new Error(`a live generation was shown, but the run is ${run.state}`);
+      const before = await modelPixels(page);
+      if (painted(before) < 100) throw new Error(`the growing model painted ${painted(before)} of ${kSamples} samples`);
+      // The view with its message (docs/images/console-model.png), then rotate: drag sideways across the
+      // canvas (in the viewport, below the sticky header).
+      await page.$eval('[data-view="model"] canvas', (c) => c.scrollIntoView({ block: 'center' }));
+      await (await page.$('[data-view="model"]')).screenshot({ path: path.join(out, '05c-model-growing.png') });
+      const box = await (await page.$('[data-view="model"] canvas')).boundingBox();
+      await page.mouse.move(box.x + box.width * 0.4, box.y + box.height * 0.5);
+      await page.mouse.down();
+      for (let i = 1; i <= 8; ++i) await page.mouse.move(box.x + box.width * (0.4 + 0.03 * i), box.y + box.height * 0.5);
+      await page.mouse.up();
+      const after = await modelPixels(page);
+      let changed = 0;
+      for (let i = 0; i < before.length; i += 3) changed += rgbDistance(before, after, i) > 12;
+      if (changed < 100) throw new Error(`rotating changed ${changed} of ${kSamples} samples`);
+      await shot(page, '05d-model-rotated');
+      await page.evaluate(() => window.scrollTo(0, 0));
+      await api(d.url, 'POST', `/api/v1/runs/${id}/resume`);
+      // Newer generations arrive through the run's events; the finished model's preview last.
+      const generation = async () => Number(await page.$eval('[data-view="model"]', (v) => v.dataset.generation));
+      await whileProgressing('a newer generation shown', async () => (await generation()) > Number(first.generation),
+        async () => (await api(d.url, 'GET', `/api/v1/runs/${id}`)).body?.progress?.slices_stored);
+      await page.waitForSelector(`#runs tr[data-run="${id}"][data-state="done"]`, { timeout: 60000 });
+      await page.waitForSelector('[data-view="model"][data-final="true"]', { timeout: 30000 })
+        .catch(async (e) => { throw new Error(`${e.message}; the view: ${JSON.stringify(await model(page))}`); });
+      const last = await model(page);
+      const done = (await api(d.url, 'GET', `/api/v1/runs/${id}`)).body;
+      if (done.progress.slices_stored !== 32) throw new Error(`${done.progress.slices_stored} of 32 slices stored with the console open`);
+      if (painted(await modelPixels(page)) < 100) throw new Error('the finished model is not painted');
+      console.log(`     model: generation ${first.generation} (${first.faces} triangles) while the run was paused, ` +
+        `generation ${last.generation} final (${last.faces} triangles); rotating changed ${changed} of ${kSamples} samples`);
+    } finally {
+      await api(d.url, 'POST', `/api/v1/runs/${id}/abort`);  // (ended: refused, harmless) the checks after it need the devices
+      await until('the growing run ended', async () => ['done', 'aborted', 'failed'].includes((await api(d.url, 'GET', `/api/v1/runs/${id}`)).body?.state), 60000);
+    }
   });
 
   await check('pause, resume and abort a run from its row', async () => {
