@@ -326,7 +326,9 @@ try {
       // The view with its message (docs/images/console-model.png), then rotate: drag sideways across the
       // canvas (in the viewport, below the sticky header).
       await page.$eval('[data-view="model"] canvas', (c) => c.scrollIntoView({ block: 'center' }));
+      await page.$eval('header', (h) => { h.style.visibility = 'hidden'; });  // (sticky: it would cover the view's top)
       await (await page.$('[data-view="model"]')).screenshot({ path: path.join(out, '05c-model-growing.png') });
+      await page.$eval('header', (h) => { h.style.visibility = ''; });
       const box = await (await page.$('[data-view="model"] canvas')).boundingBox();
       await page.mouse.move(box.x + box.width * 0.4, box.y + box.height * 0.5);
       await page.mouse.down();

@@ -55,19 +55,22 @@ std::pair<double, double> texture_range(const std::vector<std::uint64_t>& hist, 
 VertexClustering::VertexClustering(double cell_um, std::size_t max_triangles)
     : cell_(cell_um > 0 && std::isfinite(cell_um) ? cell_um : 1.0), max_triangles_(std::max<std::size_t>(max_triangles, 1)) {}
 
-std::uint32_t VertexClustering::cluster_of(const Eigen::Vector3d& p) {
-  const auto ix = static_cast<std::int32_t>(std::floor(p.x() / cell_));
-  const auto iy = static_cast<std::int32_t>(std::floor(p.y() / cell_));
-  const auto iz = static_cast<std::int32_t>(std::floor(p.z() / cell_));
-  const auto [it, added] = cells_.try_emplace(preview_cell_key(ix, iy, iz), static_cast<std::uint32_t>(clusters_.size()));
+std::uint32_t VertexClustering::find_or_add(std::unordered_map<std::uint64_t, std::uint32_t>& cells, std::vector<Cluster>& clusters,
+                                            std::int32_t ix, std::int32_t iy, std::int32_t iz) {
+  const auto [it, added] = cells.try_emplace(preview_cell_key(ix, iy, iz), static_cast<std::uint32_t>(clusters.size()));
   if (added) {
     Cluster c;
     c.ix = ix;
     c.iy = iy;
     c.iz = iz;
-    clusters_.push_back(c);
+    clusters.push_back(c);
   }
   return it->second;
+}
+
+std::uint32_t VertexClustering::cluster_of(const Eigen::Vector3d& p) {
+  return find_or_add(cells_, clusters_, static_cast<std::int32_t>(std::floor(p.x() / cell_)), static_cast<std::int32_t>(std::floor(p.y() / cell_)),
+                     static_cast<std::int32_t>(std::floor(p.z() / cell_)));
 }
 
 void VertexClustering::add(const TriangleMesh& mesh, std::size_t begin, std::size_t end) {
@@ -118,16 +121,8 @@ void VertexClustering::coarsen() {
   std::vector<std::uint32_t> remap(clusters_.size());
   for (std::size_t i = 0; i < clusters_.size(); ++i) {
     const Cluster& c = clusters_[i];
-    const std::int32_t ix = c.ix >> 1, iy = c.iy >> 1, iz = c.iz >> 1;  // floor division by 2
-    const auto [it, added] = cells.try_emplace(preview_cell_key(ix, iy, iz), static_cast<std::uint32_t>(merged.size()));
-    if (added) {
-      Cluster m;
-      m.ix = ix;
-      m.iy = iy;
-      m.iz = iz;
-      merged.push_back(m);
-    }
-    Cluster& m = merged[it->second];
+    const std::uint32_t to = find_or_add(cells, merged, c.ix >> 1, c.iy >> 1, c.iz >> 1);  // (>> 1: floor division by 2)
+    Cluster& m = merged[to];
     m.x += c.x;
     m.y += c.y;
     m.z += c.z;
@@ -138,7 +133,7 @@ void VertexClustering::coarsen() {
     m.ny += c.ny;
     m.nz += c.nz;
     m.n += c.n;
-    remap[i] = it->second;
+    remap[i] = to;
   }
   clusters_ = std::move(merged);
   cells_ = std::move(cells);

@@ -81,6 +81,9 @@ class VertexClustering {
     float nx = 0, ny = 0, nz = 0;
     std::uint32_t n = 0;
   };
+  // The cluster of cell (ix, iy, iz), added empty when new.
+  static std::uint32_t find_or_add(std::unordered_map<std::uint64_t, std::uint32_t>& cells, std::vector<Cluster>& clusters, std::int32_t ix,
+                                   std::int32_t iy, std::int32_t iz);
   std::uint32_t cluster_of(const Eigen::Vector3d& p);
   void coarsen();
   double cell_;
