@@ -70,6 +70,9 @@ function ensureView(THREE, OrbitControls) {
   sun.position.set(1, 2, 3);
   scene.add(sun);
   const camera = new THREE.PerspectiveCamera(40, 1, 0.01, 1e6);
+  // z (the stack's axis) up before the controls are made: OrbitControls orbits about the up its camera
+  // had then (a drag sideways turns the sample about z).
+  camera.up.set(0, 0, 1);
   const controls = new OrbitControls(camera, canvas);
   controls.enableDamping = false;
   const render = () => renderer.render(scene, camera);

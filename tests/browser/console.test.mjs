@@ -456,11 +456,10 @@ try {
     await p.click(`[data-run="${id}"]`);
     const stored = async () => (await api(t.url, 'GET', `/api/v1/runs/${id}`)).body?.progress?.sectors_stored ?? 0;
     await whileProgressing('the deviation view', () => p.$eval('#live-canvas', (e) => e.dataset.view === 'laser'), stored);
-    // Two more sectors stored by the daemon, then two more views painted from them; each wait lasts as
-    // long as the scan (stored sectors) or the page (views painted) moves.
+    // Two more views painted from sectors (stored ones announced by the run's events, replayed from the
+    // start when the run is selected, or new ones); the wait lasts as long as the scan (stored sectors) or
+    // the page (views painted) moves.
     const first = await p.evaluate(() => window.lithoscanLive.painted);
-    const s0 = await stored();
-    await whileProgressing('two more sectors stored', async () => (await stored()) >= s0 + 2, stored);
     const progress = async () => [await stored(), await p.evaluate(() => window.lithoscanLive.painted)];
     await whileProgressing('two views painted from sectors', async () => (await p.evaluate(() => window.lithoscanLive.painted)) >= first + 2, progress);
     const views = await p.$$eval('#live-channel option', (o) => o.map((x) => x.value));

@@ -141,8 +141,9 @@ class StackReconstructor final : public processing::SliceConsumer {
   void add_to_surface(State& s, std::vector<float> field);  // one field: polygonise, join, optimise
   static Error mesh_failure(const State& s);           // what the surface thread's failure was
   ReconstructParams params_;
+  // With params_.live_preview.file; before state_, so that it outlives the surface thread (~State joins it).
+  std::unique_ptr<LivePreview> live_preview_;
   std::unique_ptr<State> state_;
-  std::unique_ptr<LivePreview> live_preview_;  // with params_.live_preview.file
   double input_seconds_ = 0.0;
 };
 
