@@ -747,12 +747,10 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     writing_parts["preview_png_s"] = seconds_since(t_png);
     out.files.push_back(out_dir / "preview.png");
   }
+  // (preview.bin is a side product of a run folder, not among the outputs: a live model and the same
+  // stack reconstructed offline list the same files.)
   if (final_preview.valid()) {
-    if (auto fp = final_preview.get(); !fp) {
-      warnings.push_back("the final preview.bin was not written: " + fp.error().message);
-    } else if (params_.live_preview.file.parent_path() == out_dir) {
-      out.files.push_back(params_.live_preview.file);
-    }
+    if (auto fp = final_preview.get(); !fp) warnings.push_back("the final preview.bin was not written: " + fp.error().message);
   }
   stage("writing", seconds_since(t), writing_parts);
   const double finish_s = seconds_since(t_finish);
