@@ -406,7 +406,8 @@ Result<void> StackReconstructor::consume(const Frame& slice, std::uint32_t index
     s.voxels += slice.pixel_count();
   }
   if (live_preview_) {
-    const auto [lo, hi] = texture_range(s.hist, s.full_scale);
+    const auto range = texture_range(s.hist, s.full_scale);
+    const double lo = range.first, hi = range.second;
     live_preview_->add_slice(slice, lo, hi);
   }
   if (params_.texture) s.raw.push_back(slice);
@@ -642,18 +643,9 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   if (params_.texture && !s.raw.empty()) {
     report_progress("texture", 0.0);
     t = Clock::now();
-    // Contrast range of the raw data: 0.5 and 99.5 percentiles.
-    std::uint64_t total = 0;
-    for (auto c : s.hist) total += c;
-    auto percentile = [&](double q) {
-      std::uint64_t acc = 0;
-      for (std::size_t i = 0; i < kHistBins; ++i) {
-        acc += s.hist[i];
-        if (static_cast<double>(acc) >= q * static_cast<double>(total)) return (static_cast<double>(i) + 0.5) * (s.full_scale + 1.0) / kHistBins;
-      }
-      return s.full_scale;
-    };
-    const double lo = percentile(0.005), hi = std::max(percentile(0.995), lo + 1.0);
+    // Contrast range of the raw data: 0.5 and 99.5 percentiles (the live preview's too).
+    const auto range = texture_range(s.hist, s.full_scale);
+    const double lo = range.first, hi = range.second;
     const double off = params_.texture_offset_voxels * lateral;
     mesh.colors.assign(mesh.vertices.size(), Rgb{0, 0, 0});
     const std::size_t w = s.width, h = s.height, d = s.raw.size();
