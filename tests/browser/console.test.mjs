@@ -104,6 +104,26 @@ async function until(what, fn, timeoutMs = 15000) {
   throw new Error(`timed out waiting for ${what} (last: ${last instanceof Error ? last.message : JSON.stringify(last)})`);
 }
 
+// Waits for `fn` as long as `progress` (the daemon's or the page's state: sectors stored, views painted)
+// keeps changing: fails when it has stood still for `stallMs`, not after a fixed time, so a loaded machine
+// that is slow but working does not fail the check.
+async function whileProgressing(what, fn, progress, stallMs = 60000) {
+  let last = await progress();
+  let since = Date.now();
+  for (;;) {
+    const r = await fn().catch(() => null);
+    if (r) return r;
+    const now = await progress().catch(() => last);
+    if (JSON.stringify(now) !== JSON.stringify(last)) {
+      last = now;
+      since = Date.now();
+    } else if (Date.now() - since > stallMs) {
+      throw new Error(`timed out waiting for ${what}: nothing moved for ${stallMs / 1000} s (last: ${JSON.stringify(last)})`);
+    }
+    await sleep(100);
+  }
+}
+
 async function check(name, fn) {
   const t = Date.now();
   try {
@@ -138,6 +158,31 @@ async function openConsole(url, viewport = { width: 1280, height: 800 }) {
 // `tall`: the page's top `tall` pixels (live view, z-stack, runs, the selected run) rather than the viewport.
 const shot = (page, name, tall = 0) =>
   page.screenshot({ path: path.join(out, `${name}.png`), ...(tall ? { clip: { x: 0, y: 0, width: 1280, height: tall }, captureBeyondViewport: true } : {}) });
+// The model canvas sampled on a 160 x 100 grid: the RGB of each sample (the canvas keeps its drawing buffer).
+const kSamples = 160 * 100;
+const modelPixels = (page) => page.$eval('[data-view="model"] canvas', (c) => {
+  const g = document.createElement('canvas');
+  g.width = 160; g.height = 100;
+  const x = g.getContext('2d');
+  x.drawImage(c, 0, 0, 160, 100);
+  return Array.from(x.getImageData(0, 0, 160, 100).data).filter((_, i) => i % 4 !== 3);
+});
+const rgbDistance = (a, b, i) => Math.abs(a[i] - b[i]) + Math.abs(a[i + 1] - b[i + 1]) + Math.abs(a[i + 2] - b[i + 2]);
+// Samples away from the view's background (0x15181d) by more than a little.
+const painted = (px) => {
+  let n = 0;
+  for (let i = 0; i < px.length; i += 3) n += Math.abs(px[i] - 0x15) + Math.abs(px[i + 1] - 0x18) + Math.abs(px[i + 2] - 0x1d) > 12;
+  return n;
+};
+// The growing model's header as the daemon serves it (docs/file-formats.md "preview.bin"): null before the first.
+async function previewHeader(base, id) {
+  const r = await fetch(`${base}/api/v1/runs/${id}/preview`);
+  if (r.status !== 200) return null;
+  const dv = new DataView(await r.arrayBuffer());
+  return { generation: Number(dv.getBigUint64(16, true)), slices: dv.getUint32(24, true), triangles: dv.getUint32(36, true), final: (dv.getUint32(12, true) & 1) !== 0 };
+}
+const model = (page) => page.$eval('[data-view="model"]', (v) => ({ ...v.dataset, text: v.textContent }));
+
 // Expected refusals (the out-of-limits focus) log a failed resource load in the console: not a page error.
 const realProblems = (page) => page.problems.filter((p) => !/status of (400|404|409)/.test(p));
 
@@ -227,10 +272,14 @@ try {
       const msg = await page.$eval('[data-view="model"]', (v) => `${v.dataset.state}: ${v.textContent}`);
       throw new Error(`${e.message}; the view says ${msg}`);
     });
+    // The finished model's preview (mesh.ply reduced), as report.json's live_preview says.
+    await page.waitForSelector('[data-view="model"][data-final="true"]', { timeout: 30000 });
     const faces = Number(await page.$eval('[data-view="model"]', (v) => v.dataset.faces));
-    const plyFaces = (await api(d.url, 'GET', `/api/v1/runs/${runId}/files/results/reconstruct/report.json`)).body.counts?.faces;
+    const report = (await api(d.url, 'GET', `/api/v1/runs/${runId}/files/results/reconstruct/report.json`)).body;
     if (!(faces > 100)) throw new Error(`the model view shows ${faces} faces`);
-    if (plyFaces !== undefined && plyFaces !== faces) throw new Error(`the view has ${faces} faces, report.json ${plyFaces}`);
+    if (report.live_preview?.triangles !== faces || faces > report.counts.faces) {
+      throw new Error(`the view has ${faces} faces, report.json's preview ${report.live_preview?.triangles} of ${report.counts.faces}`);
+    }
     // The canvas is drawn: not one flat colour.
     const distinct = await page.$eval('[data-view="model"] canvas', (c) => {
       const g = document.createElement('canvas');
@@ -246,6 +295,69 @@ try {
     await page.$eval('[data-view="model"]', (v) => v.scrollIntoView());
     await shot(page, '05b-model');
     await page.evaluate(() => window.scrollTo(0, 0));   // (the sticky header would cover controls scrolled to the top edge)
+  });
+
+  await check('the model grows during a z-stack: live generations painted, rotatable, then the finished model; no slice lost', async () => {
+    // The first run's plan again with more slices and a preview every 4 slices; the run is paused once
+    // the daemon serves a preview of a quarter of the stack (the daemon's state, not a clock), so the
+    // checks do not race the run.
+    const plan = (await api(d.url, 'GET', `/api/v1/runs/${runId}`)).body.plan;
+    plan.name = 'growing model';
+    plan.zstack.slices = 32;
+    plan.processing = [{ reconstruct: { preview_every: 4, preview_every_s: 0.3 } }];
+    const r = await api(d.url, 'POST', '/api/v1/runs', plan);
+    if (r.status !== 201) throw new Error(`submit: ${r.status} ${JSON.stringify(r.body)}`);
+    const id = r.body.id;
+    try {
+      await whileProgressing('a preview of 8 slices', async () => (await previewHeader(d.url, id))?.slices >= 8,
+        async () => (await api(d.url, 'GET', `/api/v1/runs/${id}`)).body?.progress?.slices_stored);
+      await api(d.url, 'POST', `/api/v1/runs/${id}/pause`);
+      await until('the run row', () => page.$(`#runs tr[data-run="${id}"]`));
+      await page.$eval(`#runs tr[data-run="${id}"]`, (e) => e.click());
+      await page.waitForFunction(() => {
+        const v = document.querySelector('[data-view="model"]');
+        return v.dataset.state === 'shown' && v.dataset.source === 'preview' && v.dataset.final === 'false';
+      }, { timeout: 30000 }).catch(async (e) => { throw new Error(`${e.message}; the view: ${JSON.stringify(await model(page))}`); });
+      const first = await model(page);
+      const run = (await api(d.url, 'GET', `/api/v1/runs/${id}`)).body;
+      if (!['paused', 'running'].includes(run.state)) throw new Error(`a live generation was shown, but the run is ${run.state}`);
+      const before = await modelPixels(page);
+      if (painted(before) < 100) throw new Error(`the growing model painted ${painted(before)} of ${kSamples} samples`);
+      // The view with its message (docs/images/console-model.png), then rotate: drag sideways across the
+      // canvas (in the viewport, below the sticky header).
+      await page.$eval('[data-view="model"] canvas', (c) => c.scrollIntoView({ block: 'center' }));
+      await page.$eval('header', (h) => { h.style.visibility = 'hidden'; });  // (sticky: it would cover the view's top)
+      await (await page.$('[data-view="model"]')).screenshot({ path: path.join(out, '05c-model-growing.png') });
+      await page.$eval('header', (h) => { h.style.visibility = ''; });
+      const box = await (await page.$('[data-view="model"] canvas')).boundingBox();
+      await page.mouse.move(box.x + box.width * 0.4, box.y + box.height * 0.5);
+      await page.mouse.down();
+      for (let i = 1; i <= 8; ++i) await page.mouse.move(box.x + box.width * (0.4 + 0.03 * i), box.y + box.height * 0.5);
+      await page.mouse.up();
+      const after = await modelPixels(page);
+      let changed = 0;
+      for (let i = 0; i < before.length; i += 3) changed += rgbDistance(before, after, i) > 12;
+      if (changed < 100) throw new Error(`rotating changed ${changed} of ${kSamples} samples`);
+      await shot(page, '05d-model-rotated');
+      await page.evaluate(() => window.scrollTo(0, 0));
+      await api(d.url, 'POST', `/api/v1/runs/${id}/resume`);
+      // Newer generations arrive through the run's events; the finished model's preview last.
+      const generation = async () => Number(await page.$eval('[data-view="model"]', (v) => v.dataset.generation));
+      await whileProgressing('a newer generation shown', async () => (await generation()) > Number(first.generation),
+        async () => (await api(d.url, 'GET', `/api/v1/runs/${id}`)).body?.progress?.slices_stored);
+      await page.waitForSelector(`#runs tr[data-run="${id}"][data-state="done"]`, { timeout: 60000 });
+      await page.waitForSelector('[data-view="model"][data-final="true"]', { timeout: 30000 })
+        .catch(async (e) => { throw new Error(`${e.message}; the view: ${JSON.stringify(await model(page))}`); });
+      const last = await model(page);
+      const done = (await api(d.url, 'GET', `/api/v1/runs/${id}`)).body;
+      if (done.progress.slices_stored !== 32) throw new Error(`${done.progress.slices_stored} of 32 slices stored with the console open`);
+      if (painted(await modelPixels(page)) < 100) throw new Error('the finished model is not painted');
+      console.log(`     model: generation ${first.generation} (${first.faces} triangles) while the run was paused, ` +
+        `generation ${last.generation} final (${last.faces} triangles); rotating changed ${changed} of ${kSamples} samples`);
+    } finally {
+      await api(d.url, 'POST', `/api/v1/runs/${id}/abort`);  // (ended: refused, harmless) the checks after it need the devices
+      await until('the growing run ended', async () => ['done', 'aborted', 'failed'].includes((await api(d.url, 'GET', `/api/v1/runs/${id}`)).body?.state), 60000);
+    }
   });
 
   await check('pause, resume and abort a run from its row', async () => {
@@ -342,9 +454,14 @@ try {
     const id = r.body.id;
     await until('the run row', () => p.$(`[data-run="${id}"]`));
     await p.click(`[data-run="${id}"]`);
-    await until('the deviation view', () => p.$eval('#live-canvas', (e) => e.dataset.view === 'laser'), 60000);
+    const stored = async () => (await api(t.url, 'GET', `/api/v1/runs/${id}`)).body?.progress?.sectors_stored ?? 0;
+    await whileProgressing('the deviation view', () => p.$eval('#live-canvas', (e) => e.dataset.view === 'laser'), stored);
+    // Two more views painted from sectors (stored ones announced by the run's events, replayed from the
+    // start when the run is selected, or new ones); the wait lasts as long as the scan (stored sectors) or
+    // the page (views painted) moves.
     const first = await p.evaluate(() => window.lithoscanLive.painted);
-    await until('two views painted from sectors', async () => (await p.evaluate(() => window.lithoscanLive.painted)) >= first + 2, 60000);
+    const progress = async () => [await stored(), await p.evaluate(() => window.lithoscanLive.painted)];
+    await whileProgressing('two views painted from sectors', async () => (await p.evaluate(() => window.lithoscanLive.painted)) >= first + 2, progress);
     const views = await p.$$eval('#live-channel option', (o) => o.map((x) => x.value));
     if (views.join() !== 'deviation,plan') throw new Error(`views offered: ${views}`);
     const frame = await p.$eval('#stat-frame', (e) => e.textContent);
