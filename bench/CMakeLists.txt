@@ -60,6 +60,11 @@ endif()
 
 lithoscan_benchmark(bench_confocal SOURCES bench_confocal.cpp
   DEPS lithoscan::processing_confocal lithoscan::sim_confocal)
+# The decimation's blocks and refusal limit on one mesh.ply (issue 23; bench/confocal/run.sh decimate).
+add_executable(bench_decimate_blocks confocal/bench_decimate_blocks.cpp)
+set_target_properties(bench_decimate_blocks PROPERTIES RUNTIME_OUTPUT_DIRECTORY "${CMAKE_BINARY_DIR}/bench")
+target_link_libraries(bench_decimate_blocks PRIVATE lithoscan::processing_mesh lithoscan::formats fmt::fmt nlohmann_json::nlohmann_json)
+lithoscan_target_warnings(bench_decimate_blocks)
 
 add_subdirectory(drivers)  # driver benchmarks and their peers (bench/drivers/run.sh)
 add_subdirectory(tunnel)

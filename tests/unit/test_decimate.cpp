@@ -144,3 +144,35 @@ TEST(Decimate, StopsAtATargetFaceCount) {
   EXPECT_TRUE(pm::check_manifold(dec).manifold());
   EXPECT_LE(rep.bound_max, 1.0);
 }
+
+TEST(Decimate, BlocksSideBySideKeepTheBoundTheTopologyAndTheReduction) {
+  // An ellipsoid standing along z (cut by slabs of z into blocks) with a tunnel through it (genus 1),
+  // decimated serially and in 1, 3 and 5 blocks: every run within the bound, closed, manifold, genus
+  // kept, and the blocks (the seams decimated after them) about as small as the serial run.
+  const Eigen::Vector3d centre(17.2, 16.7, 30.4);
+  const auto full = iso_mesh(36, 36, 62, [&](const Eigen::Vector3d& p) {
+    const Eigen::Vector3d q = p - centre;
+    const double shell = 1.0 - std::sqrt(q.x() * q.x() / 196.0 + q.y() * q.y() / 169.0 + q.z() * q.z() / 729.0);
+    const double tunnel = std::hypot(q.x(), q.z() - 4.0) - 4.5;  // along y
+    return std::min(shell * 12.0, tunnel);
+  });
+  ASSERT_EQ(euler(full), 0);
+  std::size_t serial_faces = 0;
+  for (const int blocks : {1, 3, 5}) {
+    auto dec = full;
+    const auto rep = pm::decimate(dec, {.tolerance = 0.2, .blocks = blocks});
+    EXPECT_EQ(rep.blocks, static_cast<std::uint64_t>(blocks));
+    expect_within_bound(full, dec, 0.2);
+    EXPECT_LE(rep.bound_max, 0.2);
+    EXPECT_EQ(pm::measure_quality(dec).edges.boundary, 0u) << blocks;
+    EXPECT_EQ(euler(dec), 0) << blocks;
+    EXPECT_LT(dec.faces.size() * 4, full.faces.size()) << rep.to_json().dump();
+    if (blocks == 1) {
+      serial_faces = dec.faces.size();
+      EXPECT_EQ(rep.seam_faces, 0u);
+    } else {
+      EXPECT_GT(rep.seam_faces, 0u);
+      EXPECT_LT(static_cast<double>(dec.faces.size()), 1.15 * static_cast<double>(serial_faces)) << rep.to_json().dump();
+    }
+  }
+}

@@ -594,11 +594,13 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     report_progress("decimation", 0.0);
     t = Clock::now();
     topology.reset();
-    full_mesh = std::make_shared<const TriangleMesh>(mesh);
-    // In lateral voxels, like the other voxel-sized options (hole diameter, texture offset).
+    // In lateral voxels, like the other voxel-sized options (hole diameter, texture offset). The full
+    // resolution comes back from decimate() (moved, not copied) for the Hausdorff measurement.
     mesh::DecimateParams dp;
     dp.tolerance = params_.decimate_tolerance_voxels * lateral;
-    const auto dr = mesh::decimate(mesh, dp);
+    auto full = std::make_shared<TriangleMesh>();
+    const auto dr = mesh::decimate(mesh, dp, full.get());
+    full_mesh = std::move(full);
     decimation_json = dr.to_json();
     decimation_json["tolerance_voxels"] = params_.decimate_tolerance_voxels;
     decimation_json["tolerance_um"] = dp.tolerance;

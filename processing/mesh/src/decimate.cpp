@@ -224,11 +224,21 @@ std::pair<double, double> one_side(const TriangleMesh& from, const TriangleGrid&
   return {mx, n ? sum / static_cast<double>(n) : 0.0};
 }
 
-// The decimation's state: flat arrays over the vertices and faces of the input.
+// The decimation's state: flat arrays over the vertices and faces of the input. The passes run either
+// over the whole mesh on one thread, or first over blocks of faces (slabs along z) on the workers and
+// then over the seams between them on one thread. In the block phase, a vertex within two edges of a
+// vertex that lies on faces of two blocks is locked (the "band"); then every collapse a block makes
+// reads and writes only its own faces and vertices (see `band_` below), so the blocks need no
+// synchronisation. The seam phase unlocks the band and runs the passes over the faces near it.
 class Decimator {
  public:
   Decimator(TriangleMesh& m, const DecimateParams& p)
-      : p_(p), orig_v_(m.vertices), orig_f_(m.faces), orig_vf_(m.vertices.size(), orig_f_), pos_(m.vertices), faces_(m.faces) {
+      : p_(p),
+        orig_v_(std::move(m.vertices)),
+        orig_f_(std::move(m.faces)),
+        orig_vf_(orig_v_.size(), orig_f_),
+        pos_(orig_v_),
+        faces_(orig_f_) {
     tol2_ = p.tolerance * p.tolerance;
     cos_turn_ = std::cos(p.max_normal_turn_deg * 3.14159265358979323846 / 180.0);
   }
@@ -240,16 +250,17 @@ class Decimator {
     rep.faces_before = nf;
     rep.tolerance = p_.tolerance;
     dead_.assign(nf, 0);
-    std::size_t live = nf;
-    // Adjacency (per vertex a run of `refs_`, stale entries of dead faces skipped), locks, quadrics.
+    // Adjacency (per vertex a run of one of the `arena_`s, stale entries of dead faces skipped), locks,
+    // quadrics.
     vstart_.resize(nv);
     vcount_.resize(nv);
-    refs_.assign(orig_vf_.faces.begin(), orig_vf_.faces.end());
+    varena_.assign(nv, 0);
+    arena_.assign(1, std::vector<std::uint32_t>(orig_vf_.faces.begin(), orig_vf_.faces.end()));
     for (std::size_t v = 0; v < nv; ++v) {
       vstart_[v] = orig_vf_.offsets[v];
       vcount_[v] = orig_vf_.offsets[v + 1] - orig_vf_.offsets[v];
     }
-    initial_refs_ = refs_.size();
+    initial_refs_ = arena_[0].size();
     lock_vertices(rep);
     std::uint64_t used_vertices = 0;
     quadric_.assign(nv, Quadric{});
@@ -268,7 +279,7 @@ class Decimator {
     for (std::size_t v = 0; v < nv; ++v) {
       if (vcount_[v] == 0) continue;
       ++used_vertices;
-      const std::uint32_t f = refs_[vstart_[v]];
+      const std::uint32_t f = arena_[0][vstart_[v]];
       next_[v] = head_[f];
       head_[f] = static_cast<std::uint32_t>(v);
     }
@@ -276,57 +287,112 @@ class Decimator {
     stamp_.assign(nv, 1);
     touched_.assign(nv, 0);
     rejected_.assign(3 * nf, 0);
+    refusals_.assign(p_.max_refusals > 0 ? 3 * nf : 0, 0);
     cost_.resize(3 * nf);
-    parallel_for(0, nf, [&](std::size_t f) { face_costs(static_cast<std::uint32_t>(f)); });
 
-    // Passes under a rising threshold (in squared mesh units against the bound), then at no threshold
-    // until a pass removes almost nothing.
-    const double base = tol2_;
-    const std::array<double, 9> steps{1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 0.05, 0.2, 1.0, 4.0};
-    std::uint32_t pass = 0;
-    for (int it = 0; it < p_.max_passes; ++it) {
-      const bool open = static_cast<std::size_t>(it) >= steps.size();
-      const double thr = open ? std::numeric_limits<double>::infinity() : base * steps[static_cast<std::size_t>(it)];
-      ++pass;
-      std::size_t done = 0;
-      for (std::uint32_t f = 0; f < nf; ++f) {
+    rep.setup_seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+    const std::size_t blocks = block_count();
+    std::uint32_t pass_base = 0;
+    Lane serial;
+    if (blocks > 1) {
+      // Blocks: slabs along z of equal face counts (by the faces' lowest vertex).
+      std::vector<float> key(nf);
+      for (std::size_t f = 0; f < nf; ++f) {
+        const auto& t = faces_[f];
+        key[f] = static_cast<float>(std::min({pos_[t[0]].z(), pos_[t[1]].z(), pos_[t[2]].z()}));
+      }
+      std::vector<float> sorted = key;
+      std::vector<float> cuts(blocks - 1);
+      for (std::size_t k = 1; k < blocks; ++k) {
+        auto nth = sorted.begin() + static_cast<std::ptrdiff_t>(k * nf / blocks);
+        std::nth_element(sorted.begin(), nth, sorted.end());
+        cuts[k - 1] = *nth;
+      }
+      std::sort(cuts.begin(), cuts.end());
+      std::vector<std::uint8_t> block_of(nf);
+      std::vector<std::vector<std::uint32_t>> block_faces(blocks);
+      for (std::size_t f = 0; f < nf; ++f) {
+        const auto b = static_cast<std::size_t>(std::upper_bound(cuts.begin(), cuts.end(), key[f]) - cuts.begin());
+        block_of[f] = static_cast<std::uint8_t>(b);
+        block_faces[b].push_back(static_cast<std::uint32_t>(f));
+      }
+      mark_band(block_of);
+      const std::vector<std::uint8_t> base_locked = locked_;
+      for (std::size_t v = 0; v < nv; ++v) {
+        if (band_[v] <= 2) locked_[v] = 1;
+      }
+      parallel_for(0, nf, [&](std::size_t f) { face_costs(static_cast<std::uint32_t>(f)); });
+      std::vector<Lane> lanes(blocks);
+      arena_.resize(blocks + 1);
+      parallel_for(0, blocks, [&](std::size_t b) {
+        lanes[b].arena = static_cast<std::uint8_t>(b + 1);
+        arena_[b + 1].reserve(block_faces[b].size());
+        passes(lanes[b], block_faces[b], 1);
+      });
+      // The seams: the band unlocked, its faces' costs and refusals renewed.
+      locked_ = base_locked;
+      std::vector<std::uint32_t> seam;
+      for (std::size_t f = 0; f < nf; ++f) {
         if (dead_[f]) continue;
-        if (p_.target_faces > 0 && live <= p_.target_faces) break;
-        for (int k = 0; k < 3; ++k) {
-          if (dead_[f]) break;
-          if (!(static_cast<double>(cost_[3 * f + k]) <= thr)) continue;
-          const std::uint32_t a = faces_[f][k], b = faces_[f][(k + 1) % 3];
-          if (touched_[a] == pass || touched_[b] == pass) continue;
-          if (rejected_[3 * f + k] == stamp_[a] + stamp_[b]) continue;
-          if (collapse(a, b, pass, rep)) {
-            live -= 2;
-            ++done;
-          } else if (!dead_[f]) {
-            rejected_[3 * f + k] = stamp_[a] + stamp_[b];
-          }
+        const auto& t = faces_[f];
+        if (band_[t[0]] <= 3 || band_[t[1]] <= 3 || band_[t[2]] <= 3) {
+          seam.push_back(static_cast<std::uint32_t>(f));
+          face_costs(static_cast<std::uint32_t>(f));
+          rejected_[3 * f] = rejected_[3 * f + 1] = rejected_[3 * f + 2] = 0;
+          if (!refusals_.empty()) refusals_[3 * f] = refusals_[3 * f + 1] = refusals_[3 * f + 2] = 0;
         }
       }
-      rep.passes = pass;
-      rep.collapses += done;
-      if (p_.target_faces > 0 && live <= p_.target_faces) break;
-      if (open && static_cast<double>(done) < 1e-3 * static_cast<double>(live)) break;
-      if (refs_.size() > 3 * initial_refs_) compact_refs();
+      for (auto& l : lanes) {
+        merge(serial, l);
+        pass_base = std::max(pass_base, l.passes);
+      }
+      rep.block_passes = serial.log;
+      serial.log.clear();
+      compact_refs();
+      rep.seam_faces = seam.size();
+      rep.block_seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+      passes(serial, seam, pass_base + 1);
+    } else {
+      parallel_for(0, nf, [&](std::size_t f) { face_costs(static_cast<std::uint32_t>(f)); });
+      std::vector<std::uint32_t> all(nf);
+      for (std::size_t f = 0; f < nf; ++f) all[f] = static_cast<std::uint32_t>(f);
+      passes(serial, all, 1);
     }
+    rep.blocks = blocks;
+    rep.passes = serial.passes;
+    rep.collapses = serial.collapses;
+    rep.refused_link = serial.refused_link;
+    rep.refused_fold = serial.refused_fold;
+    rep.refused_bound = serial.refused_bound;
+    rep.pass_log = serial.log;
 
     // The result: live faces, used vertices.
     std::vector<Face> out;
-    out.reserve(live);
     for (std::size_t f = 0; f < nf; ++f) {
       if (!dead_[f]) out.push_back(faces_[f]);
     }
     result_faces_ = std::move(out);
     rep.faces_after = result_faces_.size();
-    rep.bound_max = std::sqrt(bound_max2_);
+    rep.bound_max = std::sqrt(serial.bound_max2);
     rep.seconds = std::chrono::duration<double>(Clock::now() - t0).count();
     return rep;
   }
 
-  void write(TriangleMesh& m, DecimateReport& rep) {
+  void write(TriangleMesh& m, DecimateReport& rep, TriangleMesh* original) {
+    // The state of the passes first, so that the result and the original do not add to their peak.
+    for (auto* v : {&vstart_, &vcount_, &head_, &next_, &stamp_, &touched_, &rejected_}) std::vector<std::uint32_t>().swap(*v);
+    std::vector<float>().swap(cost_);
+    std::vector<std::uint8_t>().swap(refusals_);
+    std::vector<Quadric>().swap(quadric_);
+    arena_.clear();
+    if (original) {
+      original->vertices = std::move(orig_v_);
+      original->faces = std::move(orig_f_);
+      original->normals.clear();
+      original->colors.clear();
+      original->scalars.clear();
+      original->unit = m.unit;
+    }
     m.vertices = std::move(pos_);
     m.faces = std::move(result_faces_);
     m.normals.clear();
@@ -337,6 +403,129 @@ class Decimator {
   }
 
  private:
+  struct Assigned {
+    std::uint32_t ov, face;
+    double d2;
+  };
+  // What one thread needs: the scratch of one collapse, its counts, and the arena its new fans go to.
+  struct Lane {
+    std::vector<std::uint32_t> fa, fb, ring_a, ring_b, new_ids;
+    std::vector<PreparedTriangle> new_faces;
+    std::vector<Assigned> best;
+    std::uint64_t collapses = 0, refused_link = 0, refused_fold = 0, refused_bound = 0;
+    std::uint32_t passes = 0;
+    double bound_max2 = 0.0;
+    std::uint8_t arena = 0;
+    std::vector<DecimateReport::Pass> log;  // per pass of this lane
+  };
+  static void merge(Lane& into, const Lane& from) {
+    into.collapses += from.collapses;
+    into.refused_link += from.refused_link;
+    into.refused_fold += from.refused_fold;
+    into.refused_bound += from.refused_bound;
+    into.bound_max2 = std::max(into.bound_max2, from.bound_max2);
+    if (into.log.size() < from.log.size()) into.log.resize(from.log.size());
+    for (std::size_t i = 0; i < from.log.size(); ++i) {
+      auto& a = into.log[i];
+      const auto& b = from.log[i];
+      a.threshold = b.threshold;
+      a.attempts += b.attempts;
+      a.collapses += b.collapses;
+      a.seconds = std::max(a.seconds, b.seconds);  // side by side: the slowest block
+    }
+  }
+
+  // 1 (serial) with a face target or one worker; else params.blocks, or twice the workers (auto), never
+  // blocks of fewer than ~50,000 faces (mostly band then) and at most 64.
+  [[nodiscard]] std::size_t block_count() const {
+    if (p_.target_faces > 0) return 1;
+    if (p_.blocks > 0) return std::min<std::size_t>(static_cast<std::size_t>(p_.blocks), 64);
+    const std::size_t workers = default_worker_count();
+    if (workers < 2) return 1;
+    return std::min<std::size_t>({2 * workers, 64, std::max<std::size_t>(1, faces_.size() / 50000)});
+  }
+
+  // band_[v]: the number of edges from v to the nearest vertex on faces of two blocks (capped at 4).
+  // Why two edges lock enough: a collapse needs an unlocked end u (band >= 3), so its other end k has
+  // band >= 2 and every neighbour of either has band >= 1, i.e. lies on faces of one block only; the
+  // collapse reads and writes the faces around u and k and around their neighbours, all of that block.
+  // A collapse gives k the neighbours of u (band >= 2) and the neighbours of u the vertex k (band >= 2),
+  // so "the neighbours of an unlocked vertex have band >= 2" stays true, collapse after collapse.
+  void mark_band(const std::vector<std::uint8_t>& block_of) {
+    const std::size_t nv = pos_.size();
+    band_.assign(nv, 4);
+    std::vector<std::uint32_t> frontier;
+    for (std::size_t v = 0; v < nv; ++v) {
+      const auto* r = refs_of(static_cast<std::uint32_t>(v));
+      for (std::uint32_t i = 1; i < vcount_[v]; ++i) {
+        if (block_of[r[i]] != block_of[r[0]]) {
+          band_[v] = 0;
+          frontier.push_back(static_cast<std::uint32_t>(v));
+          break;
+        }
+      }
+    }
+    for (std::uint8_t d = 1; d <= 3; ++d) {
+      std::vector<std::uint32_t> nxt;
+      for (auto v : frontier) {
+        const auto* r = refs_of(v);
+        for (std::uint32_t i = 0; i < vcount_[v]; ++i) {
+          for (auto w : faces_[r[i]]) {
+            if (band_[w] > d) {
+              band_[w] = d;
+              nxt.push_back(w);
+            }
+          }
+        }
+      }
+      frontier = std::move(nxt);
+    }
+  }
+
+  [[nodiscard]] const std::uint32_t* refs_of(std::uint32_t v) const { return arena_[varena_[v]].data() + vstart_[v]; }
+
+  // The passes over `faces` under a rising threshold (in squared mesh units against the bound), then at
+  // no threshold until a pass removes almost nothing. Pass numbers start at `first_pass`.
+  void passes(Lane& lane, const std::vector<std::uint32_t>& faces, std::uint32_t first_pass) {
+    const double base = tol2_;
+    const std::array<double, 9> steps{1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 0.05, 0.2, 1.0, 4.0};
+    std::size_t live = 0;
+    for (auto f : faces) live += dead_[f] ? 0 : 1;
+    for (int it = 0; it < p_.max_passes; ++it) {
+      const bool open = static_cast<std::size_t>(it) >= steps.size();
+      const double thr = open ? std::numeric_limits<double>::infinity() : base * steps[static_cast<std::size_t>(it)];
+      const std::uint32_t pass = first_pass + static_cast<std::uint32_t>(it);
+      std::size_t done = 0, attempts = 0;
+      const auto tp = Clock::now();
+      for (const std::uint32_t f : faces) {
+        if (dead_[f]) continue;
+        if (p_.target_faces > 0 && live <= p_.target_faces) break;
+        for (int k = 0; k < 3; ++k) {
+          if (dead_[f]) break;
+          if (!(static_cast<double>(cost_[3 * f + k]) <= thr)) continue;
+          const std::uint32_t a = faces_[f][k], b = faces_[f][(k + 1) % 3];
+          if (touched_[a] == pass || touched_[b] == pass) continue;
+          if (rejected_[3 * f + k] == stamp_[a] + stamp_[b]) continue;
+          if (!refusals_.empty() && refusals_[3 * f + k] >= p_.max_refusals) continue;
+          ++attempts;
+          if (collapse(lane, a, b, pass)) {
+            live -= 2;
+            ++done;
+          } else if (!dead_[f]) {
+            rejected_[3 * f + k] = stamp_[a] + stamp_[b];
+            if (!refusals_.empty() && refusals_[3 * f + k] < 255) ++refusals_[3 * f + k];
+          }
+        }
+      }
+      lane.passes = pass;
+      lane.collapses += done;
+      lane.log.push_back({open ? -1.0 : thr, attempts, done, std::chrono::duration<double>(Clock::now() - tp).count()});
+      if (p_.target_faces > 0 && live <= p_.target_faces) break;
+      if (open && static_cast<double>(done) < 1e-3 * static_cast<double>(live)) break;
+      if (lane.arena == 0 && arena_[0].size() > 2 * initial_refs_) compact_refs();
+    }
+  }
+
   // Vertices on a boundary or non-manifold edge, and those with more than one fan of faces.
   void lock_vertices(DecimateReport& rep) {
     const Topology topo(pos_.size(), faces_);
@@ -388,20 +577,6 @@ class Decimator {
     for (auto l : locked_) rep.locked_vertices += l;
   }
 
-  void compact_refs() {
-    std::vector<std::uint32_t> fresh;
-    fresh.reserve(initial_refs_);
-    for (std::size_t v = 0; v < pos_.size(); ++v) {
-      const std::uint32_t s = static_cast<std::uint32_t>(fresh.size());
-      for (std::uint32_t i = 0; i < vcount_[v]; ++i) {
-        const std::uint32_t f = refs_[vstart_[v] + i];
-        if (!dead_[f]) fresh.push_back(f);
-      }
-      vstart_[v] = s;
-      vcount_[v] = static_cast<std::uint32_t>(fresh.size()) - s;
-    }
-    refs_ = std::move(fresh);
-  }
 
   // Where (a, b) would go and at what cost: the survivor's position when one end is locked.
   float edge_cost(std::uint32_t a, std::uint32_t b, Vec* where = nullptr) const {
@@ -430,69 +605,89 @@ class Decimator {
     for (int k = 0; k < 3; ++k) cost_[3 * f + k] = edge_cost(t[k], t[(k + 1) % 3]);
   }
 
+  void compact_refs() {
+    std::vector<std::uint32_t> fresh;
+    fresh.reserve(initial_refs_);
+    for (std::size_t v = 0; v < pos_.size(); ++v) {
+      const std::uint32_t s = static_cast<std::uint32_t>(fresh.size());
+      const auto* r = refs_of(static_cast<std::uint32_t>(v));
+      for (std::uint32_t i = 0; i < vcount_[v]; ++i) {
+        if (!dead_[r[i]]) fresh.push_back(r[i]);
+      }
+      vstart_[v] = s;
+      vcount_[v] = static_cast<std::uint32_t>(fresh.size()) - s;
+    }
+    arena_.assign(1, std::move(fresh));
+    std::fill(varena_.begin(), varena_.end(), std::uint8_t{0});
+  }
+
   // The live faces of v.
   void fan(std::uint32_t v, std::vector<std::uint32_t>& out) const {
     out.clear();
+    const auto* r = refs_of(v);
     for (std::uint32_t i = 0; i < vcount_[v]; ++i) {
-      const std::uint32_t f = refs_[vstart_[v] + i];
-      if (!dead_[f]) out.push_back(f);
+      if (!dead_[r[i]]) out.push_back(r[i]);
     }
   }
+  [[nodiscard]] std::uint32_t live_valence(std::uint32_t v) const {
+    const auto* r = refs_of(v);
+    std::uint32_t n = 0;
+    for (std::uint32_t i = 0; i < vcount_[v]; ++i) n += dead_[r[i]] ? 0 : 1;
+    return n;
+  }
 
-  bool collapse(std::uint32_t a, std::uint32_t b, std::uint32_t pass, DecimateReport& rep) {
+  bool collapse(Lane& L, std::uint32_t a, std::uint32_t b, std::uint32_t pass) {
     if (locked_[a] && locked_[b]) return false;
-    fan(a, fa_);
-    fan(b, fb_);
+    fan(a, L.fa);
+    fan(b, L.fb);
     // The two faces of the edge, and their opposite vertices.
     std::array<std::uint32_t, 2> shared{kNoIndex, kNoIndex}, opposite{kNoIndex, kNoIndex};
     int ns = 0;
-    for (auto f : fa_) {
+    for (auto f : L.fa) {
       const auto& t = faces_[f];
       if (t[0] == b || t[1] == b || t[2] == b) {
-        if (ns == 2) return ++rep.refused_link, false;
+        if (ns == 2) return ++L.refused_link, false;
         shared[ns] = f;
         opposite[ns] = t[0] != a && t[0] != b ? t[0] : (t[1] != a && t[1] != b ? t[1] : t[2]);
         ++ns;
       }
     }
-    if (ns != 2 || opposite[0] == opposite[1]) return ++rep.refused_link, false;
+    if (ns != 2 || opposite[0] == opposite[1]) return ++L.refused_link, false;
     // Link condition: the common neighbours of a and b are the two opposite vertices only.
-    ring_a_.clear();
-    ring_b_.clear();
-    for (auto f : fa_) {
+    L.ring_a.clear();
+    L.ring_b.clear();
+    for (auto f : L.fa) {
       for (auto w : faces_[f]) {
-        if (w != a && w != b) ring_a_.push_back(w);
+        if (w != a && w != b) L.ring_a.push_back(w);
       }
     }
-    for (auto f : fb_) {
+    for (auto f : L.fb) {
       for (auto w : faces_[f]) {
-        if (w != a && w != b) ring_b_.push_back(w);
+        if (w != a && w != b) L.ring_b.push_back(w);
       }
     }
-    std::sort(ring_a_.begin(), ring_a_.end());
-    ring_a_.erase(std::unique(ring_a_.begin(), ring_a_.end()), ring_a_.end());
-    std::sort(ring_b_.begin(), ring_b_.end());
-    ring_b_.erase(std::unique(ring_b_.begin(), ring_b_.end()), ring_b_.end());
+    std::sort(L.ring_a.begin(), L.ring_a.end());
+    L.ring_a.erase(std::unique(L.ring_a.begin(), L.ring_a.end()), L.ring_a.end());
+    std::sort(L.ring_b.begin(), L.ring_b.end());
+    L.ring_b.erase(std::unique(L.ring_b.begin(), L.ring_b.end()), L.ring_b.end());
     std::size_t common = 0;
-    for (std::size_t i = 0, j = 0; i < ring_a_.size() && j < ring_b_.size();) {
-      if (ring_a_[i] < ring_b_[j]) {
+    for (std::size_t i = 0, j = 0; i < L.ring_a.size() && j < L.ring_b.size();) {
+      if (L.ring_a[i] < L.ring_b[j]) {
         ++i;
-      } else if (ring_b_[j] < ring_a_[i]) {
+      } else if (L.ring_b[j] < L.ring_a[i]) {
         ++j;
       } else {
-        if (ring_a_[i] != opposite[0] && ring_a_[i] != opposite[1]) return ++rep.refused_link, false;
+        if (L.ring_a[i] != opposite[0] && L.ring_a[i] != opposite[1]) return ++L.refused_link, false;
         ++common;
         ++i;
         ++j;
       }
     }
-    if (common != 2) return ++rep.refused_link, false;
+    if (common != 2) return ++L.refused_link, false;
     // Valences: the new vertex keeps at least 3 neighbours, the opposite vertices too after losing one.
-    if (ring_a_.size() + ring_b_.size() - 2 < 3) return ++rep.refused_link, false;
+    if (L.ring_a.size() + L.ring_b.size() - 2 < 3) return ++L.refused_link, false;
     for (auto o : opposite) {
-      std::size_t n = 0;
-      for (std::uint32_t i = 0; i < vcount_[o]; ++i) n += dead_[refs_[vstart_[o] + i]] ? 0 : 1;
-      if (n <= 3) return ++rep.refused_link, false;
+      if (live_valence(o) <= 3) return ++L.refused_link, false;
     }
     // The survivor and its place: a locked end stays; otherwise the quadric's optimum, then the cheaper end.
     std::uint32_t keep = a, gone = b;
@@ -509,27 +704,27 @@ class Decimator {
     }
     int why = 0;
     for (int t = 0; t < ntries; ++t) {
-      why = acceptable(a, b, shared, tries[static_cast<std::size_t>(t)]);
+      why = acceptable(L, a, b, shared, tries[static_cast<std::size_t>(t)]);
       if (why == 0) {
-        apply(keep, gone, shared, tries[static_cast<std::size_t>(t)], pass);
+        apply(L, keep, gone, shared, tries[static_cast<std::size_t>(t)], pass);
         return true;
       }
     }
     if (why == 1) {
-      ++rep.refused_fold;
+      ++L.refused_fold;
     } else {
-      ++rep.refused_bound;
+      ++L.refused_bound;
     }
     return false;
   }
 
   // 0: the collapse of (a, b) to p passes; 1: a face folds or becomes a needle; 2: the bound.
-  int acceptable(std::uint32_t a, std::uint32_t b, const std::array<std::uint32_t, 2>& shared, const Vec& p) {
+  int acceptable(Lane& L, std::uint32_t a, std::uint32_t b, const std::array<std::uint32_t, 2>& shared, const Vec& p) {
     // Folds and needles, on the faces that stay.
-    new_faces_.clear();
-    new_ids_.clear();
+    L.new_faces.clear();
+    L.new_ids.clear();
     for (int side = 0; side < 2; ++side) {
-      const auto& fs = side == 0 ? fa_ : fb_;
+      const auto& fs = side == 0 ? L.fa : L.fb;
       const std::uint32_t moved = side == 0 ? a : b;
       for (auto f : fs) {
         if (f == shared[0] || f == shared[1]) continue;
@@ -545,8 +740,8 @@ class Decimator {
         if (l0 > 0 && n0.dot(n1) < cos_turn_ * l0 * l1) return 1;
         const double c1 = compactness(after[0], after[1], after[2]);
         if (c1 < p_.min_compactness && c1 < compactness(before[0], before[1], before[2])) return 1;
-        new_faces_.emplace_back(after[0], after[1], after[2]);
-        new_ids_.push_back(f);
+        L.new_faces.emplace_back(after[0], after[1], after[2]);
+        L.new_ids.push_back(f);
       }
     }
     // The new vertex against the original surface (not needed where it is an end: vertices never move
@@ -558,7 +753,7 @@ class Decimator {
     const double close2 = 0.01 * tol2_;
     for (auto ov : {a, b}) {
       bool ok = false;
-      for (const auto& nf : new_faces_) {
+      for (const auto& nf : L.new_faces) {
         if (nf.distance2(orig_v_[ov]) <= tol2_) {
           ok = true;
           break;
@@ -568,29 +763,29 @@ class Decimator {
     }
     // The cheap half of near_original() first; its fallback after the assigned vertices pass.
     const bool placed = !moved || near_original_quick(p, a, b);
-    best_.clear();
+    L.best.clear();
     for (int side = 0; side < 2; ++side) {
-      for (auto f : side == 0 ? fa_ : fb_) {
+      for (auto f : side == 0 ? L.fa : L.fb) {
         if (side == 1 && (f == shared[0] || f == shared[1])) continue;  // already in a's fan
-        std::size_t first = new_faces_.size();
-        for (std::size_t i = 0; i < new_ids_.size(); ++i) {
-          if (new_ids_[i] == f) first = i;
+        std::size_t first = L.new_faces.size();
+        for (std::size_t i = 0; i < L.new_ids.size(); ++i) {
+          if (L.new_ids[i] == f) first = i;
         }
         for (std::uint32_t ov = head_[f]; ov != kNoIndex; ov = next_[ov]) {
           const Vec& q = orig_v_[ov];
           double bd = std::numeric_limits<double>::infinity();
           std::uint32_t bf = kNoIndex;
-          if (first < new_faces_.size()) {
-            bd = new_faces_[first].distance2(q);
-            bf = new_ids_[first];
+          if (first < L.new_faces.size()) {
+            bd = L.new_faces[first].distance2(q);
+            bf = L.new_ids[first];
           }
           if (!(bd <= close2)) {
-            for (std::size_t i = 0; i < new_faces_.size(); ++i) {
+            for (std::size_t i = 0; i < L.new_faces.size(); ++i) {
               if (i == first) continue;
-              const double d = new_faces_[i].distance2(q);
+              const double d = L.new_faces[i].distance2(q);
               if (d < bd) {
                 bd = d;
-                bf = new_ids_[i];
+                bf = L.new_ids[i];
                 if (d <= close2) break;
               }
             }
@@ -598,26 +793,25 @@ class Decimator {
           if (!(bd <= tol2_)) {
             // Not near the new fan: the faces just outside it (around its rim vertices), which this
             // collapse leaves as they are, may hold it instead.
-            if (!outside_ring(q, a, b, bd, bf)) return 2;
+            if (!outside_ring(L, q, a, b, bd, bf)) return 2;
           }
-          best_.push_back({ov, bf, bd});
+          L.best.push_back({ov, bf, bd});
         }
       }
     }
-    if (!placed && !near_original(p, a, b)) return 2;
+    if (!placed && !near_original(L, p, a, b)) return 2;
     return 0;
   }
 
-  // Whether p is within the bound of the original faces around the original vertices a, b and those
-  // assigned around them (a conservative test: a subset of the original surface).
   // The nearest face within the bound around the rim of the collapse (the neighbours of a and b) that
   // is not a face of a or b; false if there is none.
-  bool outside_ring(const Vec& q, std::uint32_t a, std::uint32_t b, double& bd, std::uint32_t& bf) const {
+  bool outside_ring(const Lane& L, const Vec& q, std::uint32_t a, std::uint32_t b, double& bd, std::uint32_t& bf) const {
     bool found = false;
     for (int side = 0; side < 2; ++side) {
-      for (auto w : side == 0 ? ring_a_ : ring_b_) {
+      for (auto w : side == 0 ? L.ring_a : L.ring_b) {
+        const auto* r = refs_of(w);
         for (std::uint32_t i = 0; i < vcount_[w]; ++i) {
-          const std::uint32_t f = refs_[vstart_[w] + i];
+          const std::uint32_t f = r[i];
           if (dead_[f]) continue;
           const auto& t = faces_[f];
           if (t[0] == a || t[1] == a || t[2] == a || t[0] == b || t[1] == b || t[2] == b) continue;
@@ -632,6 +826,7 @@ class Decimator {
     }
     return found;
   }
+  // Whether p is within the bound of the original faces around the original vertex ov.
   [[nodiscard]] bool within_faces_of(const Vec& p, std::uint32_t ov) const {
     for (auto f : orig_vf_.of(ov)) {
       const auto& t = orig_f_[f];
@@ -642,76 +837,74 @@ class Decimator {
   [[nodiscard]] bool near_original_quick(const Vec& p, std::uint32_t a, std::uint32_t b) const {
     return within_faces_of(p, a) || within_faces_of(p, b);
   }
-  bool near_original(const Vec& p, std::uint32_t a, std::uint32_t b) const {
-    auto within = [&](std::uint32_t ov) { return within_faces_of(p, ov); };
+  // Whether p is within the bound of the original faces around the original vertices assigned around a
+  // and b (a conservative test: a subset of the original surface).
+  bool near_original(const Lane& L, const Vec& p, std::uint32_t a, std::uint32_t b) const {
     for (int side = 0; side < 2; ++side) {
-      for (auto f : side == 0 ? fa_ : fb_) {
+      for (auto f : side == 0 ? L.fa : L.fb) {
         for (std::uint32_t ov = head_[f]; ov != kNoIndex; ov = next_[ov]) {
-          if (ov != a && ov != b && within(ov)) return true;
+          if (ov != a && ov != b && within_faces_of(p, ov)) return true;
         }
       }
     }
     return false;
   }
 
-  void apply(std::uint32_t keep, std::uint32_t gone, const std::array<std::uint32_t, 2>& shared, const Vec& p, std::uint32_t pass) {
+  void apply(Lane& L, std::uint32_t keep, std::uint32_t gone, const std::array<std::uint32_t, 2>& shared, const Vec& p, std::uint32_t pass) {
     pos_[keep] = p;
     quadric_[keep] += quadric_[gone];
     dead_[shared[0]] = dead_[shared[1]] = 1;
     // The faces around the two, and the original vertices reassigned to the nearest of them.
-    const std::uint32_t start = static_cast<std::uint32_t>(refs_.size());
+    auto& refs = arena_[L.arena];
+    const std::uint32_t start = static_cast<std::uint32_t>(refs.size());
     for (int side = 0; side < 2; ++side) {
-      for (auto f : side == 0 ? fa_ : fb_) {
+      for (auto f : side == 0 ? L.fa : L.fb) {
         head_[f] = kNoIndex;
         if (dead_[f]) continue;
         auto& t = faces_[f];
         for (auto& w : t) {
           if (w == gone) w = keep;
         }
-        refs_.push_back(f);
+        refs.push_back(f);
       }
     }
-    for (const auto& e : best_) {
+    for (const auto& e : L.best) {
       next_[e.ov] = head_[e.face];
       head_[e.face] = e.ov;
-      bound_max2_ = std::max(bound_max2_, e.d2);
+      L.bound_max2 = std::max(L.bound_max2, e.d2);
     }
+    varena_[keep] = L.arena;
     vstart_[keep] = start;
-    vcount_[keep] = static_cast<std::uint32_t>(refs_.size()) - start;
+    vcount_[keep] = static_cast<std::uint32_t>(refs.size()) - start;
     vcount_[gone] = 0;
     touched_[keep] = pass;
     // What changed: the rings of the survivor and its neighbours; the costs of its faces.
-    for (std::uint32_t i = start; i < refs_.size(); ++i) {
-      const std::uint32_t f = refs_[i];
-      for (auto w : faces_[f]) ++stamp_[w];
+    for (std::uint32_t i = start; i < refs.size(); ++i) {
+      for (auto w : faces_[refs[i]]) ++stamp_[w];
     }
-    for (std::uint32_t i = start; i < refs_.size(); ++i) face_costs(refs_[i]);
+    for (std::uint32_t i = start; i < refs.size(); ++i) face_costs(refs[i]);
   }
 
-  struct Assigned {
-    std::uint32_t ov, face;
-    double d2;
-  };
-
   const DecimateParams& p_;
-  const std::vector<Vec> orig_v_;
-  const std::vector<Face> orig_f_;
+  std::vector<Vec> orig_v_;  // the input (moved out by write() when asked for)
+  std::vector<Face> orig_f_;
   const VertexFaces orig_vf_;
   std::vector<Vec> pos_;
   std::vector<Face> faces_;
   std::vector<Face> result_faces_;
-  std::vector<std::uint8_t> dead_, locked_;
-  std::vector<std::uint32_t> vstart_, vcount_, refs_;
+  std::vector<std::uint8_t> dead_, locked_, band_;
+  // Per vertex its run of faces: arena_[varena_[v]][vstart_[v] .. + vcount_[v]] (arena 0: the initial
+  // runs and the serial passes' new fans; arena k + 1: those of block k).
+  std::vector<std::vector<std::uint32_t>> arena_;
+  std::vector<std::uint8_t> varena_;
+  std::vector<std::uint32_t> vstart_, vcount_;
   std::size_t initial_refs_ = 0;
   std::vector<Quadric> quadric_;
   std::vector<std::uint32_t> head_, next_;
   std::vector<std::uint32_t> stamp_, touched_, rejected_;
+  std::vector<std::uint8_t> refusals_;  // per edge slot, with max_refusals: how often it was refused
   std::vector<float> cost_;
-  double tol2_ = 0.0, cos_turn_ = 0.5, bound_max2_ = 0.0;
-  // Scratch of one collapse.
-  std::vector<std::uint32_t> fa_, fb_, ring_a_, ring_b_, new_ids_;
-  std::vector<PreparedTriangle> new_faces_;
-  std::vector<Assigned> best_;
+  double tol2_ = 0.0, cos_turn_ = 0.5;
 };
 
 }  // namespace
@@ -749,11 +942,15 @@ double point_triangle_distance2(const Vec& p, const Vec& a, const Vec& b, const 
   return (ap - ab * v - ac * w).squaredNorm();
 }
 
-DecimateReport decimate(TriangleMesh& m, const DecimateParams& params) {
+DecimateReport decimate(TriangleMesh& m, const DecimateParams& params, TriangleMesh* full) {
+  const auto t0 = Clock::now();
   remove_degenerate_faces(m, -1.0);  // repeated vertices only
   Decimator d(m, params);
+  const double copy_s = std::chrono::duration<double>(Clock::now() - t0).count();
   auto rep = d.run();
-  d.write(m, rep);
+  d.write(m, rep, full);
+  rep.setup_seconds += copy_s;
+  rep.seconds = std::chrono::duration<double>(Clock::now() - t0).count();
   return rep;
 }
 
@@ -767,6 +964,17 @@ HausdorffReport hausdorff(const TriangleMesh& a, const TriangleMesh& b) {
   return r;
 }
 
+namespace {
+nlohmann::json decimate_passes_json(const std::vector<DecimateReport::Pass>& log) {
+  nlohmann::json a = nlohmann::json::array();
+  for (const auto& p : log) {
+    a.push_back({{"threshold", p.threshold < 0 ? nlohmann::json(nullptr) : nlohmann::json(p.threshold)}, {"attempts", p.attempts},
+                 {"collapses", p.collapses}, {"seconds", p.seconds}});
+  }
+  return a;
+}
+}  // namespace
+
 nlohmann::json DecimateReport::to_json() const {
   return {{"method", "quadric edge collapse (Garland and Heckbert 1997) under a hard vertex Hausdorff bound"},
           {"tolerance", tolerance},
@@ -777,9 +985,15 @@ nlohmann::json DecimateReport::to_json() const {
           {"face_ratio", faces_before ? static_cast<double>(faces_after) / static_cast<double>(faces_before) : 0.0},
           {"collapses", collapses},
           {"passes", passes},
+          {"setup_seconds", setup_seconds},
+          {"blocks", blocks},
+          {"seam_faces", seam_faces},
+          {"block_seconds", block_seconds},
           {"locked_vertices", locked_vertices},
           {"refused", {{"link", refused_link}, {"fold", refused_fold}, {"bound", refused_bound}}},
           {"bound_max", bound_max},
+          {"pass_log", decimate_passes_json(pass_log)},
+          {"block_pass_log", decimate_passes_json(block_passes)},
           {"seconds", seconds}};
 }
 

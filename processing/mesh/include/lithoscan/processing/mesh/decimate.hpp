@@ -27,10 +27,15 @@
 // threshold (the passes of a multiple-choice scheme: within a pass, edges in a ring already changed wait
 // for the next), so that the cheapest collapses go first without a global heap. Flat arrays throughout.
 //
-// Threads: decimate() is serial; hausdorff() uses lithoscan::parallel_for.
+// Threads (issue 23): decimate() splits the mesh into slabs along z decimated side by side on the
+// workers (lithoscan::parallel_for), the vertices within two edges of a vertex shared with another slab
+// locked, so that no two threads touch the same face or vertex; then one thread unlocks that band and
+// runs the same passes over the faces near it (the seams). The bound and the topology tests are the same
+// in both phases, so the guarantees above hold for the whole mesh. hausdorff() uses parallel_for.
 #pragma once
 
 #include <cstdint>
+#include <vector>
 
 #include <nlohmann/json.hpp>
 
@@ -45,11 +50,30 @@ struct DecimateParams {
                                    // equilateral) than this and than the faces it replaces is refused
   double max_normal_turn_deg = 60.0;  // a face that turns more than this is refused (a fold)
   int max_passes = 40;
+  // Blocks decimated side by side (slabs along z of equal face counts, the vertices within two edges of
+  // another block locked), then the seams between them on one thread. 0: twice the workers (one block,
+  // i.e. serial, on one worker, with target_faces, or under ~50,000 faces a block); 1: serial.
+  int blocks = 0;
+  // An edge refused this many times (each time its ring had changed since) is not tried again (0: no
+  // limit). Most refusals repeat: the bound refuses an edge for the surface around it.
+  int max_refusals = 0;
 };
 
 struct DecimateReport {
   std::uint64_t faces_before = 0, faces_after = 0, vertices_before = 0, vertices_after = 0;
   std::uint64_t collapses = 0, passes = 0;
+  std::uint64_t blocks = 1, seam_faces = 0;  // seam_faces: the faces the seam passes went over
+  double setup_seconds = 0.0;  // adjacency, locks and quadrics, before the first pass
+  double block_seconds = 0.0;                // until the blocks were done (0 when serial)
+  // Where the time goes: per pass its cost threshold (negative: none), the collapses tried and made, and
+  // the seconds; `pass_log` the serial (or seam) passes, `block_passes` the blocks' (summed per pass,
+  // the slowest block's seconds).
+  struct Pass {
+    double threshold = 0.0;
+    std::uint64_t attempts = 0, collapses = 0;
+    double seconds = 0.0;
+  };
+  std::vector<Pass> pass_log, block_passes;
   std::uint64_t locked_vertices = 0;  // on a boundary or non-manifold: kept in place
   // Collapses refused, by the first test that refused them.
   std::uint64_t refused_link = 0, refused_fold = 0, refused_bound = 0;
@@ -60,8 +84,10 @@ struct DecimateReport {
 };
 
 // Decimates `m` in place (vertices and faces; normals, colours and scalars are dropped, as they no longer
-// match: the caller computes them again). Faces with a repeated vertex are dropped first.
-DecimateReport decimate(TriangleMesh& m, const DecimateParams& params);
+// match: the caller computes them again). Faces with a repeated vertex are dropped first. `full`, when
+// given, receives the mesh it started from (vertices and faces, those faces dropped), moved rather than
+// copied (what the Hausdorff measurement needs, without a third copy of the full resolution in memory).
+DecimateReport decimate(TriangleMesh& m, const DecimateParams& params, TriangleMesh* full = nullptr);
 
 // The symmetric vertex Hausdorff distance: the largest distance of a vertex of either mesh to the other
 // mesh's surface (point-to-triangle, through a uniform grid of the triangles). Vertices no face uses are
