@@ -7,7 +7,7 @@
 #
 # Usage (from the repository root, after `make build`; the peers need `tools/install-deps.sh --bench`):
 #   bench/confocal/run.sh [accuracy] [tauvoxel] [depth] [speed] [gp3speed] [daemon] [scaling] [optimizer]
-#                         [peers] [micro]
+#                         [peers] [micro] [decimate]
 # (no section: all of them; about 60 min on 2 shared cores). Everything goes to $OUT (default
 # bench-out/confocal); every reconstruction folder DIR has its /usr/bin/time -v log in DIR.time, and each
 # section prints a TSV table (bench/confocal/summarize.py) to $OUT/<section>.tsv.
@@ -184,11 +184,43 @@ peers() {
   $PY bench/confocal/peers.py "$OUT/acc-20x-mc" 1 | tee "$OUT/peers.tsv"
 }
 
+decimate() {
+  # Issue 23: the decimated model beside the full resolution on the default phantom and on a
+  # surface-rich one (seed 777, porosity 0.2, pores of 9 um median radius: about twice the surface), both
+  # 397 x 753 x 753, fluorescence only, in one run: faces, time, CPU, peak memory, Hausdorff distance;
+  # then the decimation alone on the default phantom's full-resolution mesh, serial against the blocks
+  # (bench_decimate_blocks: the pass logs say where the time goes).
+  sed -e 's/seed: 20240607/seed: 777/; s/porosity: 0.12/porosity: 0.2/; s/pore_radius_median_um: 14/pore_radius_median_um: 9/' \
+    config/sim-confocal.yaml >"$OUT/sim-seed777.yaml"
+  acquire dec-big753 --objective 20x --format 753x753 --slices 397 --channels fluorescence
+  if ! grep -q "Exit status: 0" "$OUT/dec-s777.acquire.time" 2>/dev/null; then
+    rm -rf "$OUT/dec-s777"
+    /usr/bin/time -v "$LITHOSCAN_BIN" acquire --profile "$OUT/sim-seed777.yaml" --time-scale 0 --quiet --out "$OUT/dec-s777" \
+      --objective 20x --format 753x753 --slices 397 --channels fluorescence >/dev/null 2>"$OUT/dec-s777.acquire.time"
+  fi
+  set --
+  for s in big753 s777; do
+    dec=$(reps "decrec-$s" "dec-$s" --tolerance "${DEC_TOL:-0.1}" --no-preview)
+    full=$(reps "fullrec-$s" "dec-$s" --full-resolution --no-preview)
+    set -- "$@" "$s-decimated=$dec" "$s-full=$full"
+  done
+  $SUM --median "$@" | tee "$OUT/decimate.tsv"
+  bin=${BENCH_DECIMATE_BLOCKS_BIN:-build/release/bench/bench_decimate_blocks}
+  tol_um=$($PY -c "import json,sys; r=json.load(open(sys.argv[1])); print(float(sys.argv[2])*max(r['stack']['voxel_size_um'][:2]))" \
+    "$OUT/fullrec-big753.1/report.json" "${DEC_TOL:-0.1}")
+  for b in 1 0; do
+    /usr/bin/time -v "$bin" --mesh "$OUT/fullrec-big753.1/mesh.ply" --tolerance-um "$tol_um" --blocks "$b" \
+      --max-refusals "${DEC_MAX_REFUSALS:-0}" >"$OUT/decblocks-$b.json" 2>"$OUT/decblocks-$b.time"
+    $PY -c "import json,sys; j=json.load(open(sys.argv[1])); r=j['report']; print('blocks', r['blocks'], 'cpu_s', round(j['cpu_seconds'],1), 'seconds', round(r['seconds'],1), 'faces', j['faces'], 'ratio', round(j['face_ratio'],4), 'hausdorff', j['hausdorff']['symmetric_max'], 'manifold', j['manifold'])" \
+      "$OUT/decblocks-$b.json" | tee -a "$OUT/decimate.tsv"
+  done
+}
+
 micro() {
   "$BENCH_CONFOCAL_BIN" --benchmark_repetitions=5 --benchmark_report_aggregates_only=true | tee "$OUT/micro.txt"
 }
 
-[ $# -gt 0 ] || set -- accuracy tauvoxel depth speed gp3speed daemon scaling optimizer peers micro
+[ $# -gt 0 ] || set -- accuracy tauvoxel depth speed gp3speed daemon scaling optimizer peers micro decimate
 for section in "$@"; do
   echo "== $section" >&2
   "$section"

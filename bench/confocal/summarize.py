@@ -10,6 +10,17 @@ import sys
 from pathlib import Path
 
 
+def cpu_v(path):
+    """User + system CPU seconds from a /usr/bin/time -v log."""
+    try:
+        text = Path(path).read_text()
+    except OSError:
+        return float("nan")
+    u = re.search(r"User time \(seconds\): (\S+)", text)
+    s = re.search(r"System time \(seconds\): (\S+)", text)
+    return float(u.group(1)) + float(s.group(1)) if u and s else float("nan")
+
+
 def time_v(path):
     """Wall seconds and peak RSS (MB) from a /usr/bin/time -v log."""
     wall = rss = float("nan")
@@ -48,6 +59,13 @@ def row(d):
     for k in ("segmentation", "marching_cubes", "point_cloud", "triangulation", "hole_filling", "subdivision", "optimization", "texture", "writing"):
         if k in st:
             out[k + "_s"] = st[k]
+    dec = r.get("decimation")
+    if dec:
+        # Issue 23: the decimated model beside its full resolution.
+        out.update({"cpu_s": cpu_v(d.parent / (d.name + ".time")), "full_faces": r["counts"]["full_resolution_faces"],
+                    "face_ratio": dec["face_ratio"], "decimation_s": st.get("decimation", float("nan")),
+                    "blocks": dec.get("blocks", 1), "hausdorff_um": dec["hausdorff_um"]["symmetric_max"],
+                    "tolerance_um": dec["tolerance_um"]})
     if m:
         out.update({"RA": 100 * m["RA"], "MC": 100 * m["MC"], "GE_um": m["GE_um"], "GE_vox": m["GE_um"] / vox[0],
                     "P": m["precision"], "R": m["recall"], "F": m["f_score"], "metrics_s": r["metrics_s"]})

@@ -254,13 +254,13 @@ class Decimator {
     // quadrics.
     vstart_.resize(nv);
     vcount_.resize(nv);
-    varena_.assign(nv, 0);
-    arena_.assign(1, std::vector<std::uint32_t>(orig_vf_.faces.begin(), orig_vf_.faces.end()));
+    varena_.assign(nv, kInitialArena);  // the runs of orig_vf_ until a vertex gets a new fan
+    arena_.assign(1, {});
     for (std::size_t v = 0; v < nv; ++v) {
       vstart_[v] = orig_vf_.offsets[v];
       vcount_[v] = orig_vf_.offsets[v + 1] - orig_vf_.offsets[v];
     }
-    initial_refs_ = arena_[0].size();
+    initial_refs_ = orig_vf_.faces.size();
     lock_vertices(rep);
     std::uint64_t used_vertices = 0;
     quadric_.assign(nv, Quadric{});
@@ -279,7 +279,7 @@ class Decimator {
     for (std::size_t v = 0; v < nv; ++v) {
       if (vcount_[v] == 0) continue;
       ++used_vertices;
-      const std::uint32_t f = arena_[0][vstart_[v]];
+      const std::uint32_t f = orig_vf_.faces[vstart_[v]];
       next_[v] = head_[f];
       head_[f] = static_cast<std::uint32_t>(v);
     }
@@ -482,7 +482,9 @@ class Decimator {
     }
   }
 
-  [[nodiscard]] const std::uint32_t* refs_of(std::uint32_t v) const { return arena_[varena_[v]].data() + vstart_[v]; }
+  [[nodiscard]] const std::uint32_t* refs_of(std::uint32_t v) const {
+    return (varena_[v] == kInitialArena ? orig_vf_.faces.data() : arena_[varena_[v]].data()) + vstart_[v];
+  }
 
   // The passes over `faces` under a rising threshold (in squared mesh units against the bound), then at
   // no threshold until a pass removes almost nothing. Pass numbers start at `first_pass`.
@@ -504,6 +506,10 @@ class Decimator {
           if (dead_[f]) break;
           if (!(static_cast<double>(cost_[3 * f + k]) <= thr)) continue;
           const std::uint32_t a = faces_[f][k], b = faces_[f][(k + 1) % 3];
+          // An interior edge is in two faces, the other way round: tried from the face where a < b only
+          // (the same test from the other face, in the same state, would be refused again). An edge of
+          // one face only is on a boundary, whose vertices never collapse.
+          if (a > b) continue;
           if (touched_[a] == pass || touched_[b] == pass) continue;
           if (rejected_[3 * f + k] == stamp_[a] + stamp_[b]) continue;
           if (!refusals_.empty() && refusals_[3 * f + k] >= p_.max_refusals) continue;
@@ -521,8 +527,13 @@ class Decimator {
       lane.collapses += done;
       lane.log.push_back({open ? -1.0 : thr, attempts, done, std::chrono::duration<double>(Clock::now() - tp).count()});
       if (p_.target_faces > 0 && live <= p_.target_faces) break;
-      if (open && static_cast<double>(done) < 1e-3 * static_cast<double>(live)) break;
-      if (lane.arena == 0 && arena_[0].size() > 2 * initial_refs_) compact_refs();
+      // Without a threshold, the passes go on while they remove faces, and while more than one try in a
+      // hundred succeeds (the rest would cost as much for a few faces; see the pass log).
+      if (open && (static_cast<double>(done) < 1e-3 * static_cast<double>(live) ||
+                   static_cast<double>(done) < p_.min_success * static_cast<double>(attempts))) {
+        break;
+      }
+      if (lane.arena == 0 && arena_[0].size() > initial_refs_) compact_refs();
     }
   }
 
@@ -893,8 +904,9 @@ class Decimator {
   std::vector<Face> faces_;
   std::vector<Face> result_faces_;
   std::vector<std::uint8_t> dead_, locked_, band_;
-  // Per vertex its run of faces: arena_[varena_[v]][vstart_[v] .. + vcount_[v]] (arena 0: the initial
-  // runs and the serial passes' new fans; arena k + 1: those of block k).
+  // Per vertex its run of faces: arena_[varena_[v]][vstart_[v] .. + vcount_[v]] (arena 0: the serial
+  // passes' new fans, arena k + 1: those of block k), or orig_vf_'s run (kInitialArena) until it changes.
+  static constexpr std::uint8_t kInitialArena = 255;
   std::vector<std::vector<std::uint32_t>> arena_;
   std::vector<std::uint8_t> varena_;
   std::vector<std::uint32_t> vstart_, vcount_;

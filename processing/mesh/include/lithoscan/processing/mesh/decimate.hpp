@@ -57,6 +57,9 @@ struct DecimateParams {
   // An edge refused this many times (each time its ring had changed since) is not tried again (0: no
   // limit). Most refusals repeat: the bound refuses an edge for the surface around it.
   int max_refusals = 0;
+  // The passes without a cost threshold stop after one whose collapses were fewer than this share of
+  // its tries (or than 0.1 % of the faces).
+  double min_success = 0.01;
 };
 
 struct DecimateReport {
