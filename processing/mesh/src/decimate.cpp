@@ -8,6 +8,7 @@
 #include <chrono>
 #include <cmath>
 #include <limits>
+#include <tuple>
 #include <vector>
 
 #include <Eigen/Dense>
@@ -359,11 +360,8 @@ class Decimator {
       passes(serial, all, 1);
     }
     rep.blocks = blocks;
-    rep.passes = serial.passes;
-    rep.collapses = serial.collapses;
-    rep.refused_link = serial.refused_link;
-    rep.refused_fold = serial.refused_fold;
-    rep.refused_bound = serial.refused_bound;
+    std::tie(rep.passes, rep.collapses, rep.refused_link, rep.refused_fold, rep.refused_bound) =
+        std::tuple{std::uint64_t{serial.passes}, serial.collapses, serial.refused_link, serial.refused_fold, serial.refused_bound};
     rep.pass_log = serial.log;
 
     // The result: live faces, used vertices.

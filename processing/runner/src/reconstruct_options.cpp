@@ -185,8 +185,9 @@ Result<confocal::ReconstructParams> ReconstructOptions::params() const {
     return fail(bad(fmt::format("--full-resolution and --tolerance {} exclude each other (--tolerance sets the decimation, which --full-resolution turns off)", tolerance)));
   }
   if (!(tolerance > 0 && tolerance <= 2)) return fail(bad(fmt::format("--tolerance {} is out of range (above 0, at most 2 voxels)", tolerance)));
-  // Decimation is asked for with --tolerance: it is serial and runs after the whole mesh is built (86 s
-  // on the default phantom's 11 M faces), so it is not yet the default (docs/processing-confocal.md).
+  // Decimation is asked for with --tolerance: it runs after the whole mesh is built (blocks side by side,
+  // about 80 s of CPU on the default phantom's 11 M faces, and twice the memory of the full resolution),
+  // so it is not the default: issue 23's 10 s and 2 GB are not met (docs/processing-confocal.md).
   p.decimate = given("--tolerance") && !full_resolution;
   p.decimate_tolerance_voxels = tolerance;
   p.texture = !no_texture;
