@@ -186,7 +186,7 @@ Result<confocal::ReconstructParams> ReconstructOptions::params() const {
   }
   if (!(tolerance > 0 && tolerance <= 2)) return fail(bad(fmt::format("--tolerance {} is out of range (above 0, at most 2 voxels)", tolerance)));
   // Decimation is asked for with --tolerance: it runs after the whole mesh is built (blocks side by side,
-  // about 80 s of CPU on the default phantom's 11 M faces, and twice the memory of the full resolution),
+  // about 70 s of CPU on the default phantom's 11 M faces, and 2.4x the memory of the full resolution),
   // so it is not the default: issue 23's 10 s and 2 GB are not met (docs/processing-confocal.md).
   p.decimate = given("--tolerance") && !full_resolution;
   p.decimate_tolerance_voxels = tolerance;
