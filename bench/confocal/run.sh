@@ -194,7 +194,7 @@ decimate() {
     config/sim-confocal.yaml >"$OUT/sim-seed777.yaml"
   acquire dec-big753 --objective 20x --format 753x753 --slices 397 --channels fluorescence
   if ! grep -q "Exit status: 0" "$OUT/dec-s777.acquire.time" 2>/dev/null; then
-    rm -rf "$OUT/dec-s777"
+    rm -rf "${OUT:?}/dec-s777"
     /usr/bin/time -v "$LITHOSCAN_BIN" acquire --profile "$OUT/sim-seed777.yaml" --time-scale 0 --quiet --out "$OUT/dec-s777" \
       --objective 20x --format 753x753 --slices 397 --channels fluorescence >/dev/null 2>"$OUT/dec-s777.acquire.time"
   fi
