@@ -889,8 +889,8 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     for (std::size_t c = 0; c < channels.size(); ++c) {
       external[channels[c]] = {{"file", name}, {"page", c + channels.size() * item.z_index}, {"channel", channels[c]}, {"slice", item.z_index}};
     }
-    // No frames with the event: the processing steps take one stack's slices (plans refuse steps here).
-    run.publish_event(item.index + 1, std::move(data), now, external);
+    // The frames with the event: the processing steps of a tile scan (stitch) take the tiles' slices.
+    run.publish_event(item.index + 1, std::move(data), now, external, item.frames);
     return {};
   }
 

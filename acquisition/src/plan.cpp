@@ -425,16 +425,24 @@ Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& li
     plan.focus_map = std::move(*fm);
     plan.locations["focus_map"] = plan.focus_map->location;
   }
-  if ((plan.tiles || plan.timelapse) && std::find(plan.output.begin(), plan.output.end(), "ome-zarr") != plan.output.end()) {
-    return fail(doc.child("output")->error(Errc::invalid_argument, "ome-zarr is not written for tile scans and time series yet (each tile is "
-                                                                   "its own OME-TIFF; `lithoscan stitch` fuses them)"));
+  if (plan.timelapse && std::find(plan.output.begin(), plan.output.end(), "ome-zarr") != plan.output.end()) {
+    return fail(doc.child("output")->error(Errc::invalid_argument, "ome-zarr is not written for time series yet (each stack is its own "
+                                                                   "OME-TIFF); a tile scan writes its fused mosaic as fused.ome.zarr with "
+                                                                   "processing: [stitch]"));
   }
-  if (plan.multi_stack() && !plan.processing.empty()) {
-    // The steps consume one stack's slices as they arrive; a tile scan or time series is processed
-    // afterwards (lithoscan process, stitch), per stored stack.
+  if (plan.tiles && std::find(plan.output.begin(), plan.output.end(), "ome-zarr") != plan.output.end() &&
+      std::none_of(plan.processing.begin(), plan.processing.end(), [](const StepSpec& s) { return s.name == "stitch"; })) {
+    // The tiles stay OME-TIFFs (the journal and resume read them); the OME-Zarr of a tile scan is its
+    // fused mosaic, which the stitch step writes.
+    return fail(doc.child("output")->error(Errc::invalid_argument, "ome-zarr of a tile scan is its fused mosaic "
+                                                                   "(results/stitch/fused.ome.zarr): add processing: [stitch]"));
+  }
+  if (plan.timelapse && !plan.processing.empty()) {
+    // A tile scan's steps are checked by the processing runner (stitch, and the one-stack steps after
+    // it on the fused mosaic); one mosaic per time point is not built yet.
     return fail(doc.child("processing")->error(
-        Errc::invalid_argument, "processing during a tile scan or time series is not supported yet (run the steps afterwards "
-                                "with lithoscan process on the stored tiles)"));
+        Errc::invalid_argument, "processing during a time series is not supported yet (run lithoscan stitch or lithoscan process "
+                                "afterwards on the stored stacks of one time point)"));
   }
   if (static_cast<std::uint64_t>(plan.stacks()) * plan.slices > 100000000ULL) {
     return fail(doc.error(Errc::invalid_argument, fmt::format("{} stacks of {} slices is more than the limit of 1e8 slices",

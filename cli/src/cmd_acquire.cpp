@@ -127,7 +127,8 @@ int run_acquire(const AcquireOptions& o) {
   const processing::StepContext context{vs.settings.channels, {vs.pixel_size_um, vs.pixel_size_y_um, plan->step_um}, plan->slices,
                                         std::filesystem::absolute(o.out), "zstack",
                                         o.instrument.profile.empty() ? std::filesystem::current_path()
-                                                                     : std::filesystem::absolute(o.instrument.profile).parent_path()};
+                                                                     : std::filesystem::absolute(o.instrument.profile).parent_path(),
+                                        plan->multi_stack() ? plan->tile_count() : 0u, plan->time_points(), valid->tile_positions};
   auto processing = RunProcessing::bind(plan->processing, context, !o.json);
   if (!processing) return report(processing.error());
 

@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // lithoscan stitch TILE.ome.tif... --out DIR: registers the tiles of a tile scan offline (issue 21) and
-// writes positions.csv (refined), fused.ome.tif (linear blending) and report.json (pairwise shifts,
+// writes positions.csv (refined), fused.ome.tif and fused.ome.zarr (linear blending) and report.json (pairwise shifts,
 // correlations, residuals after the global fit, links dropped). The nominal layout comes from each
 // file's OME-XML (first Plane's PositionX/PositionY/PositionZ, Pixels' PhysicalSizeX/Y/Z), or from
 // --positions FILE.csv (file,x_um,y_um[,z_um]). docs/processing-stitch.md.
@@ -16,9 +16,10 @@
 
 #include "common.hpp"
 #include "lithoscan/core/files.hpp"
-#include "lithoscan/formats/ome_tiff_writer.hpp"
 #include "lithoscan/formats/tiff_reader.hpp"
+#include "lithoscan/processing/runner/step_options.hpp"
 #include "lithoscan/processing/stitch.hpp"
+#include "lithoscan/processing/stitch_outputs.hpp"
 
 namespace lithoscan::cli {
 namespace {
@@ -29,12 +30,8 @@ namespace fs = std::filesystem;
 struct StitchCliOptions {
   std::vector<std::string> tiles;
   std::string out;
-  std::string channel;
   std::string positions;
-  double max_shift_um = 50;
-  double min_correlation = 0.3;
-  double max_residual = 2.0;
-  double blend = 64;
+  processing::StitchStepOptions step;  // --channel, --max-shift, ...: the step's parameters
   bool quiet = false;
 };
 
@@ -139,28 +136,6 @@ Result<std::map<std::string, StagePosition>> read_positions_csv(const std::strin
   return out;
 }
 
-// The one place the fused volume is written (OME-TIFF today; OME-Zarr can be added beside it).
-stitch::FusedSink fused_ome_tiff(const fs::path& file, const VoxelSize& voxel, PixelType type, std::uint8_t bits,
-                                 const std::string& channel, std::optional<formats::OmeTiffWriter>& writer) {
-  stitch::FusedSink sink;
-  sink.begin = [=, &writer](const std::array<std::int64_t, 3>&, const std::array<std::size_t, 3>& size) -> Result<void> {
-    formats::OmeMetadata meta;
-    meta.image_name = "fused";
-    meta.width = static_cast<std::uint32_t>(size[0]);
-    meta.height = static_cast<std::uint32_t>(size[1]);
-    meta.pixel_type = type;
-    meta.significant_bits = bits;
-    meta.voxel = voxel;
-    meta.channels = {formats::OmeChannel{channel, std::nullopt}};
-    auto w = formats::OmeTiffWriter::create(file, meta, static_cast<std::uint32_t>(size[2]), formats::TiffFlavour::automatic, false);
-    if (!w) return std::unexpected(w.error());
-    writer.emplace(std::move(*w));
-    return {};
-  };
-  sink.slice = [&writer](const Frame& f, std::size_t) -> Result<void> { return writer->append_slice(FrameSet{f}, f.z_um, 0.0); };
-  return sink;
-}
-
 int run_stitch(const StitchCliOptions& o) {
   using Clock = std::chrono::steady_clock;
   const auto started = Clock::now();
@@ -184,8 +159,8 @@ int run_stitch(const StitchCliOptions& o) {
     auto info = formats::probe_tiff(file);
     if (!info) return report(info.error());
     in.info = std::move(*info);
-    if (!o.channel.empty()) {
-      auto c = formats::find_channel(in.info, o.channel);
+    if (!o.step.channel.empty()) {
+      auto c = formats::find_channel(in.info, o.step.channel);
       if (!c) return report(Error{c.error().code, fmt::format("{}: {}", file, c.error().message)});
       in.channel = *c;
     }
@@ -218,16 +193,13 @@ int run_stitch(const StitchCliOptions& o) {
     inputs.push_back(std::move(in));
   }
   const VoxelSize voxel = inputs.front().info.voxel;
-  stitch::StitchOptions so;
-  so.correlation.max_shift = {o.max_shift_um / voxel.x_um, o.max_shift_um / voxel.y_um, o.max_shift_um / voxel.z_um};
-  so.min_correlation = o.min_correlation;
-  so.max_residual = o.max_residual;
-  so.blend = o.blend;
+  const stitch::StitchOptions so = o.step.params(voxel);
   std::error_code ec;
   fs::create_directories(o.out, ec);
   if (ec) return report(Error{Errc::io_error, fmt::format("{}: cannot create the output folder: {}", o.out, ec.message())});
   const fs::path out(o.out);
   for (const char* name : {"fused.ome.tif", "positions.csv", "report.json"}) fs::remove(out / name, ec);
+  fs::remove_all(out / "fused.ome.zarr", ec);
 
   stitch::Stitcher stitcher(so);
   // Tiles arrive as in a scan: the next one is read while the current one is registered.
@@ -259,57 +231,21 @@ int run_stitch(const StitchCliOptions& o) {
   }
   const auto& first = inputs.front().info;
   const std::string channel_name = inputs.front().channel < first.channel_names.size() ? first.channel_names[inputs.front().channel] : "channel0";
-  std::optional<formats::OmeTiffWriter> writer;
+  stitch::FusedFiles fused(out, voxel, channel_name);
   const auto t_fuse = Clock::now();
-  auto result = stitcher.finish(fused_ome_tiff(out / "fused.ome.tif", voxel, first.pixel_type,
-                                               stitcher.tile(0).stack.slice(0).significant_bits, channel_name, writer));
+  auto result = stitcher.finish(fused.sink());
   if (!result) return report(result.error());
-  if (writer) {
-    if (auto c = writer->close(); !c) return report(c.error());
-  }
+  if (auto c = fused.close(); !c) return report(c.error());
   const double fuse_seconds = std::chrono::duration<double>(Clock::now() - t_fuse).count();
 
   // positions.csv: refined positions in um (the frame of the nominal ones; tile 0 keeps its place).
-  std::string csv_text = "file,x_um,y_um,z_um\n";
-  for (std::size_t i = 0; i < inputs.size(); ++i) {
-    const auto& p = result->refined[i];
-    csv_text += fmt::format("{},{:.4f},{:.4f},{:.4f}\n", inputs[i].file, p[0] * voxel.x_um, p[1] * voxel.y_um, p[2] * voxel.z_um);
-  }
-  if (auto w = write_file_atomic(out / "positions.csv", csv_text); !w) return report(w.error());
-
-  nlohmann::json j;
-  j["voxel_um"] = {voxel.x_um, voxel.y_um, voxel.z_um};
-  j["tiles"] = nlohmann::json::array();
-  for (std::size_t i = 0; i < inputs.size(); ++i) {
-    const auto& t = stitcher.tile(i);
-    j["tiles"].push_back({{"file", inputs[i].file},
-                          {"size_px", {t.stack.width(), t.stack.height(), t.stack.depth()}},
-                          {"nominal_um", {inputs[i].position.x_um, inputs[i].position.y_um, inputs[i].position.z_um}},
-                          {"refined_um", {result->refined[i][0] * voxel.x_um, result->refined[i][1] * voxel.y_um, result->refined[i][2] * voxel.z_um}},
-                          {"correction_px", {result->refined[i][0] - t.nominal[0], result->refined[i][1] - t.nominal[1], result->refined[i][2] - t.nominal[2]}}});
-  }
-  j["links"] = nlohmann::json::array();
-  for (const auto& l : result->links) {
-    nlohmann::json lj{{"a", l.a},
-                      {"b", l.b},
-                      {"shift_px", {l.estimate.shift[0], l.estimate.shift[1], l.estimate.shift[2]}},
-                      {"correlation", l.estimate.ncc},
-                      {"peak", l.estimate.peak},
-                      {"textured", l.estimate.textured},
-                      {"residual_px", {l.residual[0], l.residual[1], l.residual[2]}},
-                      {"used", l.used}};
-    if (!l.used) lj["dropped"] = l.dropped;
-    j["links"].push_back(std::move(lj));
-  }
-  j["links_dropped"] = result->dropped;
-  j["rms_residual_px"] = result->rms_residual;
-  j["max_residual_px"] = result->max_residual;
-  j["fused"] = {{"file", "fused.ome.tif"},
-                {"origin_um", {static_cast<double>(result->origin[0]) * voxel.x_um, static_cast<double>(result->origin[1]) * voxel.y_um,
-                               static_cast<double>(result->origin[2]) * voxel.z_um}},
-                {"size_px", {result->size[0], result->size[1], result->size[2]}}};
+  std::vector<stitch::TileRecord> records;
+  for (const auto& in : inputs) records.push_back({in.file, {in.position.x_um, in.position.y_um, in.position.z_um}});
+  if (auto w = stitch::write_positions_csv(out / "positions.csv", records, *result, voxel); !w) return report(w.error());
+  nlohmann::json j = stitch::stitch_report(stitcher, records, *result, voxel);
   const double total = std::chrono::duration<double>(Clock::now() - started).count();
-  j["seconds"] = {{"read", read_seconds}, {"register", result->register_seconds}, {"fit", result->fit_seconds}, {"fuse_and_write", fuse_seconds}, {"total", total}};
+  j["seconds"] = {{"read", read_seconds}, {"register", result->register_seconds}, {"fit", result->fit_seconds}, {"fuse_and_write", fuse_seconds},
+                  {"zarr", fused.zarr_seconds()}, {"total", total}};
   if (auto w = write_file_atomic(out / "report.json", j.dump(2) + "\n"); !w) return report(w.error());
   if (!o.quiet) {
     fmt::print("{} tiles, {} links ({} dropped), residual rms {:.3f} px, max {:.3f} px; fused {} x {} x {} in {:.1f} s\n", inputs.size(),
@@ -318,7 +254,7 @@ int run_stitch(const StitchCliOptions& o) {
     for (const auto& l : result->links) {
       if (!l.used) fmt::print("  link {} - {} dropped: {}\n", inputs[l.a].file, inputs[l.b].file, l.dropped);
     }
-    print_files({out / "positions.csv", out / "fused.ome.tif", out / "report.json"});
+    print_files({out / "positions.csv", out / "fused.ome.tif", out / "fused.ome.zarr", out / "report.json"});
   }
   return kExitOk;
 }
@@ -327,15 +263,9 @@ const RegisterCommand registered_stitch([](CLI::App& app, int& exit_code) {
   auto o = std::make_shared<StitchCliOptions>();
   auto* cmd = app.add_subcommand("stitch", "Stitch tile scans: register the overlaps, fit the positions, fuse one volume");
   cmd->add_option("tiles", o->tiles, "Tile stacks (OME-TIFF with Plane PositionX/Y[/Z] and PhysicalSizeX/Y/Z)")->required();
-  cmd->add_option("--out", o->out, "Output folder: positions.csv, fused.ome.tif, report.json")->required();
-  cmd->add_option("--channel", o->channel, "Channel to register and fuse, by name or index (default: 0)");
+  cmd->add_option("--out", o->out, "Output folder: positions.csv, fused.ome.tif, fused.ome.zarr, report.json")->required();
   cmd->add_option("--positions", o->positions, "Nominal positions instead of the OME-XML: CSV file,x_um,y_um[,z_um]");
-  cmd->add_option("--max-shift", o->max_shift_um, "Largest correction searched between two tiles, um (default 50)")->check(CLI::PositiveNumber);
-  cmd->add_option("--min-correlation", o->min_correlation, "Drop links whose normalised cross-correlation is below this (default 0.3)")
-      ->check(CLI::Range(-1.0, 1.0));
-  cmd->add_option("--max-residual", o->max_residual, "Drop links whose residual after the global fit exceeds this, voxels (default 2)")
-      ->check(CLI::PositiveNumber);
-  cmd->add_option("--blend", o->blend, "Width of the linear blending ramp at tile borders, pixels (default 64)")->check(CLI::NonNegativeNumber);
+  o->step.add_to(*cmd);
   cmd->add_flag("--quiet", o->quiet, "Print nothing on success");
   cmd->callback([o, &exit_code] { exit_code = run_stitch(*o); });
 });

@@ -413,7 +413,7 @@ ApiResult<json> RunManager::submit(std::string_view body, bool is_json) {
     auto v = check.validate(*plan);
     if (!v) return api_fail(v.error());
     StepContext ctx{v->settings.settings.channels, {v->settings.pixel_size_um, v->settings.pixel_size_y_um, plan->step_um}, plan->slices, {}, "zstack",
-                    profile_dir()};
+                    profile_dir(), plan->multi_stack() ? plan->tile_count() : 0u, plan->time_points(), v->tile_positions};
     if (auto b = steps_.bind_all(plan->processing, ctx); !b) return api_fail(as_bad_input(b.error()));
   }
   steps_.absolute_files(plan->processing, profile_dir());
@@ -679,7 +679,8 @@ void RunManager::execute(const std::string& id) {
   auto valid = engine.validate(*plan);
   if (!valid) return fail_run(valid.error());
   const auto& vs = valid->settings;
-  StepContext ctx{vs.settings.channels, {vs.pixel_size_um, vs.pixel_size_y_um, plan->step_um}, plan->slices, folder, "zstack", profile_dir()};
+  StepContext ctx{vs.settings.channels, {vs.pixel_size_um, vs.pixel_size_y_um, plan->step_um}, plan->slices, folder, "zstack", profile_dir(),
+                  plan->multi_stack() ? plan->tile_count() : 0u, plan->time_points(), valid->tile_positions};
   auto bindings = steps_.bind_all(plan->processing, ctx);
   if (!bindings) return fail_run(bindings.error());
   offload_steps(id, *bindings);

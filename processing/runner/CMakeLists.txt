@@ -9,7 +9,7 @@ lithoscan_module(processing_runner
   PRIVATE_DEPS lithoscan::processing_summary lithoscan::formats CLI11::CLI11 nlohmann_json::nlohmann_json)
 
 lithoscan_module(processing_steps
-  SOURCES src/all_steps.cpp src/reconstruct_options.cpp src/tunnel_options.cpp src/traces_options.cpp src/sets_options.cpp
+  SOURCES src/all_steps.cpp src/reconstruct_options.cpp src/tunnel_options.cpp src/traces_options.cpp src/sets_options.cpp src/stitch_step.cpp
   PUBLIC_DEPS lithoscan::processing_runner lithoscan::processing_confocal lithoscan::processing_tunnel lithoscan::processing_traces
-    lithoscan::processing_sets lithoscan::processing_register
+    lithoscan::processing_sets lithoscan::processing_register lithoscan::processing_stitch
   PRIVATE_DEPS CLI11::CLI11)

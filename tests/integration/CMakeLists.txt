@@ -129,3 +129,11 @@ add_test(NAME Batch.DaemonOffloadsProcessingToSlurm
   COMMAND /usr/bin/python3 "${CMAKE_CURRENT_SOURCE_DIR}/batch_tests.py" daemon "$<TARGET_FILE:lithoscan>" "${LITHOSCAN_SLURM_DIR}" "$<TARGET_FILE:lithoscand>")
 set_tests_properties(Batch.DaemonOffloadsProcessingToSlurm PROPERTIES
   FIXTURES_REQUIRED slurm LABELS integration SKIP_RETURN_CODE 77 TIMEOUT 600)
+
+# The stitch step during a tile scan (issue 21): CLI and lithoscand, positions against truth.json,
+# fused.ome.zarr read by python3-zarr, reconstruct of the mosaic, lithoscan process, refusals.
+lithoscan_test(stitch_step_tests LABEL integration TIMEOUT 300
+  SOURCES test_stitch_step.cpp
+  DEPS lithoscan::daemon lithoscan::formats PkgConfig::HTTPLIB yaml-cpp nlohmann_json::nlohmann_json)
+target_compile_definitions(stitch_step_tests PRIVATE LITHOSCAND="$<TARGET_FILE:lithoscand>")
+add_dependencies(stitch_step_tests lithoscand lithoscan)

@@ -36,6 +36,7 @@ auto params_of(const StepSpec& spec) -> Result<std::pair<Options, std::decay_t<d
 
 void register_processing_steps(StepRegistry& registry) {
   register_builtin_steps(registry);
+  register_stitch_step(registry);
   registry.add(
       "reconstruct",
       "pore-surface mesh (mesh.ply), report.json with stage timings and quality, preview.png; accuracy against truth.json when the source exports one",

@@ -1,6 +1,9 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "lithoscan/processing/runner/stored_run.hpp"
 
+#include <algorithm>
+#include <cstdio>
+
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
@@ -56,9 +59,28 @@ Result<StoredRun> open_stored_run(const fs::path& folder) {
       c.slices_planned = plan.at("zstack").at("slices").get<std::uint32_t>();
       out.start_um = plan.at("zstack").value("start_um", 0.0);
       out.step_um = plan.at("zstack").value("step_um", 1.0);
-      auto probe = formats::probe_tiff(folder / "stack.ome.tif");
-      if (!probe) return fail(probe.error().with_context(folder.string()));
-      out.stored = probe->slices;
+      if (plan.contains("tiles") || plan.contains("timelapse")) {
+        // A tile scan or time series: run.json's stacks (tiles per time point, the nominal layout);
+        // what is stored counted from tiles/ (every stack complete but the last one may be short).
+        const json stacks = run.value("stacks", json::object());
+        c.tiles = std::max(1u, stacks.value("tiles", 1u));
+        c.time_points = std::max(1u, stacks.value("time_points", 1u));
+        for (const auto& t : stacks.value("tiles_list", json::array())) {
+          if (t.contains("nominal_um")) c.tile_nominal_um.push_back(t["nominal_um"].get<std::array<double, 2>>());
+        }
+        for (std::uint32_t s = 0;; ++s) {
+          const fs::path file = folder / tile_stack_file(s, c.tiles);
+          if (!fs::exists(file, ec)) break;
+          auto probe = formats::probe_tiff(file);
+          if (!probe) return fail(probe.error().with_context(folder.string()));
+          out.stored += probe->slices;
+          if (probe->slices < c.slices_planned) break;
+        }
+      } else {
+        auto probe = formats::probe_tiff(folder / "stack.ome.tif");
+        if (!probe) return fail(probe.error().with_context(folder.string()));
+        out.stored = probe->slices;
+      }
     } else if (out.kind == "laser_scan") {
       out.stored = static_cast<std::uint32_t>(formats::stored_sectors(folder).size());
     } else {
@@ -70,9 +92,70 @@ Result<StoredRun> open_stored_run(const fs::path& folder) {
   return out;
 }
 
+namespace {
+
+// The stored stacks of a tile scan or time series (tiles/tTTT_tileNNN.ome.tif) in acquisition order:
+// time point, then tile.
+std::vector<fs::path> stored_tile_files(const fs::path& folder) {
+  std::vector<std::pair<std::pair<unsigned, unsigned>, fs::path>> found;
+  std::error_code ec;
+  for (const auto& e : fs::directory_iterator(folder / "tiles", ec)) {
+    const std::string name = e.path().filename().string();
+    unsigned t = 0, tile = 0;
+    char rest[16] = {};
+    if (std::sscanf(name.c_str(), "t%u_tile%u%15s", &t, &tile, rest) == 3 && std::string(rest) == ".ome.tif") {
+      found.push_back({{t, tile}, e.path()});
+    }
+  }
+  std::sort(found.begin(), found.end());
+  std::vector<fs::path> out;
+  for (auto& f : found) out.push_back(std::move(f.second));
+  return out;
+}
+
+// The slices of every stored stack, the index counting over the stacks as the engine's does; a slice's
+// z from its Plane's PositionZ (z_of(z) without one).
+Result<void> feed_stored_tiles(ProcessingPipeline& pipeline, const fs::path& folder, std::size_t channels, std::uint32_t count,
+                               const std::function<double(std::uint32_t)>& z_of) {
+  std::uint32_t k = 0;
+  for (const auto& file : stored_tile_files(folder)) {
+    if (k >= count) break;
+    auto info = formats::probe_tiff(file);
+    if (!info) return fail(info.error().with_context("reading the stored tiles for processing"));
+    std::vector<ImageStack> stacks;
+    for (std::uint32_t c = 0; c < channels; ++c) {
+      auto s = formats::read_tiff_channel(file, c);
+      if (!s) return fail(s.error().with_context("reading the stored tiles for processing"));
+      stacks.push_back(std::move(*s));
+    }
+    for (std::uint32_t z = 0; z < info->slices && k < count; ++z, ++k) {
+      const std::size_t plane = channels * z;
+      const double z_um = info->ome && plane < info->ome->planes.size() ? info->ome->planes[plane].position_z_um : z_of(z);
+      auto frames = std::make_shared<FrameSet>();
+      for (auto& s : stacks) {
+        Frame f = z < s.depth() ? s.slice(z) : Frame{};
+        f.z_index = static_cast<std::int32_t>(z);
+        f.z_um = z_um;
+        frames->push_back(std::move(f));
+      }
+      if (auto r = pipeline.feed(k, std::move(frames)); !r) {
+        if (r.error().code == Errc::aborted) return {};
+        return fail(r.error());
+      }
+    }
+  }
+  return {};
+}
+
+}  // namespace
+
 Result<void> feed_stored_slices(ProcessingPipeline& pipeline, const fs::path& folder, std::size_t channels, std::uint32_t count,
                                 const std::function<double(std::uint32_t)>& z_of, const std::function<bool()>& stop) {
   if (pipeline.empty() || count == 0) return {};
+  std::error_code ec;
+  if (!fs::exists(folder / "stack.ome.tif", ec) && fs::is_directory(folder / "tiles", ec)) {
+    return feed_stored_tiles(pipeline, folder, channels, count, z_of);
+  }
   std::vector<ImageStack> stacks;
   for (std::uint32_t c = 0; c < channels; ++c) {
     auto s = formats::read_tiff_channel(folder / "stack.ome.tif", c);

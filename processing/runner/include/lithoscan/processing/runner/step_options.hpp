@@ -14,6 +14,7 @@
 #include "lithoscan/core/error.hpp"
 #include "lithoscan/processing/confocal.hpp"
 #include "lithoscan/processing/sets/sets.hpp"
+#include "lithoscan/processing/stitch.hpp"
 #include "lithoscan/processing/traces/traces.hpp"
 #include "lithoscan/processing/tunnel/thickness.hpp"
 #include "lithoscan/processing/tunnel/tunnel.hpp"
@@ -141,5 +142,18 @@ struct SetsOptions {
   [[nodiscard]] Result<sets::SetsParams> params() const;
   void forget_parser() noexcept {}
 };
+
+// `stitch`: the tiles of a tile scan (issue 21); the parameters `lithoscan stitch` and the step share.
+struct StitchStepOptions {
+  std::string channel;  // a name or an index (default: the first channel)
+  double max_shift_um = 50, min_correlation = 0.3, max_residual = 2.0, blend = 64;
+  void add_to(CLI::App& app);
+  // The stitcher's options for tiles of this voxel size.
+  [[nodiscard]] stitch::StitchOptions params(const VoxelSize& voxel) const;
+};
+
+class StepRegistry;
+// Adds the `stitch` step (processing/runner/src/stitch_step.cpp).
+void register_stitch_step(StepRegistry& registry);
 
 }  // namespace lithoscan::processing
