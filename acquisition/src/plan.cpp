@@ -431,7 +431,7 @@ Result<ZStackPlan> parse_zstack_plan(const ConfigNode& doc, const PlanLimits& li
                                                                    "processing: [stitch]"));
   }
   if (plan.tiles && std::find(plan.output.begin(), plan.output.end(), "ome-zarr") != plan.output.end() &&
-      std::none_of(plan.processing.begin(), plan.processing.end(), [](const StepSpec& s) { return s.name == "stitch"; })) {
+      std::none_of(plan.processing.begin(), plan.processing.end(), [](const StepSpec& spec) { return spec.name == "stitch"; })) {
     // The tiles stay OME-TIFFs (the journal and resume read them); the OME-Zarr of a tile scan is its
     // fused mosaic, which the stitch step writes.
     return fail(doc.child("output")->error(Errc::invalid_argument, "ome-zarr of a tile scan is its fused mosaic "

@@ -29,12 +29,12 @@ fs::path stitch_profile(const fs::path& dir) {
   return file;
 }
 
-// 3 x 2 tiles of 128 x 128 x 16 at zoom 4 (194 um fields, 1.52 um pixels), 20 % overlap.
+// 3 x 2 tiles of 128 x 128 x 16 at zoom 4 (194 um fields, 1.52 um pixels), 30 % overlap.
 const char* kPlanHead =
     "kind: zstack\n"
     "settings: {format: 128, zoom: 4, channels: [fluorescence]}\n"
     "zstack: {start_um: 20, step_um: 1, slices: 16}\n"
-    "tiles: {grid: [3, 2], overlap: 0.2}\n"
+    "tiles: {grid: [3, 2], overlap: 0.3}\n"
     "time_scale: 0\n";
 
 std::string acquire(const fs::path& profile, const fs::path& plan, const fs::path& out, int* rc) {
@@ -163,7 +163,7 @@ TEST(StitchStep, TheDaemonStitchesATileScanAndRefusesAOneStackStep) {
   plan["settings"]["zoom"] = 4.0;
   plan["settings"].erase("objective");  // (the CLI test's: the default objective's field)
   plan["zstack"]["start_um"] = 20;
-  plan["tiles"] = {{"grid", {3, 2}}, {"overlap", 0.2}};
+  plan["tiles"] = {{"grid", {3, 2}}, {"overlap", 0.3}};
   plan["processing"] = json::array({"summary"});
   int status = 0;
   auto refused = test::post_json(c, "/api/v1/runs", plan.dump(), &status);

@@ -95,19 +95,22 @@ class StitchStep final : public TileStep, public FusedSource {
     if (auto r = stack_.append(slice); !r) return fail(r.error().with_context(fmt::format("{}, slice {}", tile.file.generic_string(), z)));
     return {};
   }
-  // The tile goes to a worker; the one before it must be registered first (the tiles' order is kept).
+  // The tile goes to a worker and the next tile's slices keep coming: each worker registers its tile
+  // after the one before it (the tiles' order is kept), so the acquisition never waits for it.
   Result<void> end_tile(const TileInfo& tile) override {
-    LITHOSCAN_TRY(wait_pending());
+    if (pending_.valid() && pending_.wait_for(std::chrono::seconds(0)) == std::future_status::ready) LITHOSCAN_TRY(pending_.get());
     const std::string name = tile.file.generic_string();
     records_.push_back({name, {tile.nominal_um[0], tile.nominal_um[1], tile.nominal_um[2]}});
     const stitch::Vec3 nominal{tile.nominal_um[0] / voxel_.x_um, tile.nominal_um[1] / voxel_.y_um, tile.nominal_um[2] / voxel_.z_um};
-    pending_ = std::async(std::launch::async, [this, name, nominal, stack = std::move(stack_)]() mutable -> Result<void> {
-      const auto t0 = StitchClock::now();
-      auto added = stitcher_.add_tile(name, std::move(stack), nominal);
-      register_s_ += seconds_since(t0);
-      if (!added) return fail(added.error());
-      return {};
-    });
+    std::shared_future<Result<void>> before = pending_;
+    pending_ = std::async(std::launch::async, [this, before, name, nominal, stack = std::move(stack_)]() mutable -> Result<void> {
+                 if (before.valid()) LITHOSCAN_TRY(before.get());
+                 const auto t0 = StitchClock::now();
+                 auto added = stitcher_.add_tile(name, std::move(stack), nominal);
+                 register_s_ += seconds_since(t0);
+                 if (!added) return fail(added.error());
+                 return {};
+               }).share();
     stack_ = ImageStack{};
     return {};
   }
@@ -123,7 +126,7 @@ class StitchStep final : public TileStep, public FusedSource {
   std::string channel_name_;
   stitch::Stitcher stitcher_;
   ImageStack stack_;
-  std::future<Result<void>> pending_;
+  std::shared_future<Result<void>> pending_;  // the last tile's worker (it waits for the one before)
   double register_s_ = 0;  // (written by the worker, read after wait_pending)
   std::vector<stitch::TileRecord> records_;
   std::vector<std::function<Result<void>(const Frame&, std::uint32_t)>> sinks_;
