@@ -1,7 +1,7 @@
 #!/bin/sh
 # SPDX-License-Identifier: GPL-3.0-or-later
 # Benchmark of the `stitch` step during a tile scan (issue 21) for BENCHMARKS.md: a simulated 5 x 5 grid
-# of 512 x 512 x 80 tiles (zoom 1.5: 518 um fields, 1.01 um pixels, 20 % overlap, stage errors up to
+# of 512 x 512 x 80 tiles (zoom 1.5: 518 um fields, 1.01 um pixels, 30 % overlap, stage errors up to
 # 10 um) at time scale 0, acquired by `lithoscan acquire` without processing and with
 # `processing: [stitch]`, alternately. Per run (bench/stitch/live_eval.py): the acquisition rate (slices
 # a second between the first and the last stored slice, events.jsonl), the time from the last tile
@@ -27,7 +27,7 @@ for mode in plain stitch; do
     echo "name: bench-stitch-live"
     echo "settings: {format: $SIZE, zoom: 1.5, channels: [fluorescence]}"
     echo "zstack: {start_um: 10, step_um: 2, slices: $SLICES}"
-    echo "tiles: {grid: [$GRID, $GRID], overlap: 0.2}"
+    echo "tiles: {grid: [$GRID, $GRID], overlap: 0.3}"
     echo "time_scale: 0"
     if [ "$mode" = stitch ]; then echo "processing: [{stitch: {max_shift: 30}}]"; fi
   } > "$OUT/plan-$mode.yaml"

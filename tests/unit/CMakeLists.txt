@@ -70,3 +70,8 @@ lithoscan_test(decimate_unit_tests LABEL unit
 lithoscan_test(register_unit_tests LABEL unit
   SOURCES test_register.cpp
   DEPS lithoscan::processing_register lithoscan::sim_laser_scanner lithoscan::models)
+
+# The processing runner on tile scans (issue 21): TileStep begin/end, one-stack steps after a FusedSource.
+lithoscan_test(tile_steps_unit_tests LABEL unit
+  SOURCES test_tile_steps.cpp
+  DEPS lithoscan::processing_runner fmt::fmt)

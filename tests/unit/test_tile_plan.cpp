@@ -82,7 +82,9 @@ TEST(TilePlan, BadTilesAndTimeSeriesAreRefusedNamingLineAndLimit) {
       {"timelapse: {every_s: 0, count: 3}\n", "plan.yaml:4: timelapse.every_s: 0 s is out of range"},
       {"timelapse: {every_s: 10, count: 0}\n", "timelapse.count: 0 is out of range (limits: 1 to 100000)"},
       {"timelapse: {every_s: 10}\n", "count"},
-      {"tiles: {grid: [2, 2]}\nprocessing: [summary]\n", "processing during a tile scan or time series is not supported"},
+      // (a tile scan's steps are the processing runner's to check: stitch, then one-stack steps)
+      {"timelapse: {every_s: 10, count: 2}\nprocessing: [summary]\n", "processing during a time series is not supported yet"},
+      {"tiles: {grid: [2, 2]}\noutput: [ome-tiff, ome-zarr]\n", "ome-zarr of a tile scan is its fused mosaic (results/stitch/fused.ome.zarr): add processing: [stitch]"},
       {"focus_map: {points: 5}\n", "plan.yaml:4: focus_map: a focus map needs tiles:"},
       {"tiles: {grid: [2, 2]}\nfocus_map: {method: autofocus}\n", "'autofocus' is not a method (allowed: reflection_peak)"},
       {"tiles: {grid: [2, 2]}\nfocus_map: {range_um: [10, -10]}\n", "below < above"},
