@@ -29,4 +29,13 @@ backends:
   return p;
 }
 
+// `profile` (a sim_profile()) with a simulated xy stage device and its settings under sim-confocal
+// (`stage_model`: "range_x_um: [-400, 400], ..., random_error_um: 5").
+inline std::string with_stage(std::string profile, const std::string& stage_model) {
+  const std::string devices = "devices:\n";
+  profile.insert(profile.find(devices) + devices.size(), "  - {name: stage, role: xy_stage, backend: sim-confocal, settings: {settle_ms: 1}}\n");
+  profile += "    stage: {" + stage_model + "}\n";
+  return profile;
+}
+
 }  // namespace lithoscan::test

@@ -15,10 +15,7 @@ namespace {
 
 // The daemon's test profile with an xy stage (travel +-400 um) and a small random stage error.
 std::filesystem::path write_stage_profile(const std::filesystem::path& dir) {
-  std::string text = test::sim_profile();
-  const std::string devices = "devices:\n";
-  text.insert(text.find(devices) + devices.size(), "  - {name: stage, role: xy_stage, backend: sim-confocal, settings: {settle_ms: 1}}\n");
-  text += "    stage: {range_x_um: [-400, 400], range_y_um: [-400, 400], random_error_um: 5, repeatability_um: 0.3}\n";
+  const std::string text = test::with_stage(test::sim_profile(), "range_x_um: [-400, 400], range_y_um: [-400, 400], random_error_um: 5, repeatability_um: 0.3");
   const auto file = dir / "stage-profile.yaml";
   test::write_text(file, text);
   return file;
