@@ -116,7 +116,7 @@ std::vector<fs::path> stored_tile_files(const fs::path& folder) {
 // The slices of every stored stack, the index counting over the stacks as the engine's does; a slice's
 // z from its Plane's PositionZ (z_of(z) without one).
 Result<void> feed_stored_tiles(ProcessingPipeline& pipeline, const fs::path& folder, std::size_t channels, std::uint32_t count,
-                               const std::function<double(std::uint32_t)>& z_of) {
+                               const std::function<double(std::uint32_t)>& z_of, const std::function<bool()>& stop) {
   std::uint32_t k = 0;
   for (const auto& file : stored_tile_files(folder)) {
     if (k >= count) break;
@@ -129,6 +129,7 @@ Result<void> feed_stored_tiles(ProcessingPipeline& pipeline, const fs::path& fol
       stacks.push_back(std::move(*s));
     }
     for (std::uint32_t z = 0; z < info->slices && k < count; ++z, ++k) {
+      if (stop && stop()) return {};
       const std::size_t plane = channels * z;
       const double z_um = info->ome && plane < info->ome->planes.size() ? info->ome->planes[plane].position_z_um : z_of(z);
       auto frames = std::make_shared<FrameSet>();
@@ -154,7 +155,7 @@ Result<void> feed_stored_slices(ProcessingPipeline& pipeline, const fs::path& fo
   if (pipeline.empty() || count == 0) return {};
   std::error_code ec;
   if (!fs::exists(folder / "stack.ome.tif", ec) && fs::is_directory(folder / "tiles", ec)) {
-    return feed_stored_tiles(pipeline, folder, channels, count, z_of);
+    return feed_stored_tiles(pipeline, folder, channels, count, z_of, stop);
   }
   std::vector<ImageStack> stacks;
   for (std::uint32_t c = 0; c < channels; ++c) {

@@ -39,7 +39,9 @@ Result<StoredRun> open_stored_run(const std::filesystem::path& folder);
 
 // Feeds slices 0 .. count-1 of <folder>/stack.ome.tif (`channels` channels, every one) to the pipeline,
 // z of slice k being z_of(k). Stops early, without an error, when the pipeline was stopped or `stop`
-// (asked before each slice: a daemon told to stop, a run aborted) says so.
+// (asked before each slice: a daemon told to stop, a run aborted) says so. A tile scan or time series
+// (no stack.ome.tif, a folder tiles/): the slices of tiles/tTTT_tileNNN.ome.tif in acquisition order,
+// k counting over the stacks as the engine's slice index does, z of a slice its Plane's PositionZ.
 Result<void> feed_stored_slices(ProcessingPipeline& pipeline, const std::filesystem::path& folder, std::size_t channels,
                                 std::uint32_t count, const std::function<double(std::uint32_t)>& z_of,
                                 const std::function<bool()>& stop = {});
