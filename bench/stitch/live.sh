@@ -40,7 +40,15 @@ while [ "$i" -le "$REPS" ]; do
       2> "$OUT/$mode$i.time"
     grep -E "Elapsed|Maximum resident" "$OUT/$mode$i.time"
     $PY bench/stitch/live_eval.py "$OUT/$mode$i" | tee "$OUT/$mode$i.json"
-    rm -rf "$OUT/$mode$i/tiles"  # (the tiles are 1 GB a run; the figures are in the json)
+    if [ "$mode" = plain ] || [ "$i" -lt "$REPS" ]; then rm -rf "$OUT/$mode$i/tiles"; fi  # (1 GB a run; the figures are in the json)
   done
   i=$((i + 1))
 done
+# Offline, the same grid: the last stitch run's stored tiles processed again (lithoscan process, the
+# stored-run path: the tiles read from tiles/ and fed in order, the same step and outputs).
+last="$OUT/stitch$REPS"
+cp "$last/results/stitch/positions.csv" "$OUT/positions-live.csv"
+/usr/bin/time -v "$LITHOSCAN_BIN" process --quiet "$last" 2> "$OUT/process.time"
+grep -E "Elapsed|Maximum resident" "$OUT/process.time"
+cmp "$OUT/positions-live.csv" "$last/results/stitch/positions.csv" && echo "process: the same positions.csv as live"
+$PY -c "import json,sys; print(json.dumps({'process_step_seconds': json.load(open(sys.argv[1]))['seconds']}))" "$last/results/stitch/report.json"

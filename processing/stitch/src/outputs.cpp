@@ -38,6 +38,11 @@ struct FusedFiles::State {
     tiff.emplace(std::move(*t));
     formats::OmeZarrOptions zo;
     zo.sync = false;  // (as the OME-TIFF: the outputs are written again from the tiles when lost)
+    // blosc-lz4 at level 1: the fused mosaic is written after the last tile, when speed counts (blosc-zstd
+    // level 3, the stacks' default, took 9.3 of the 13.9 s after the last tile of a 5 x 5 grid of 512 x 512
+    // x 80 tiles; bench/stitch/live.sh).
+    zo.codec = formats::ZarrCodec::blosc_lz4;
+    zo.level = 1;
     auto z = formats::OmeZarrWriter::create(dir / "fused.ome.zarr", meta, slices, zo);
     if (!z) return fail(z.error().with_context("fused.ome.zarr"));
     zarr.emplace(std::move(*z));
