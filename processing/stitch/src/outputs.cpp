@@ -2,9 +2,11 @@
 #include "lithoscan/processing/stitch_outputs.hpp"
 
 #include <chrono>
+#include <thread>
 
 #include <fmt/format.h>
 
+#include "lithoscan/core/bounded_queue.hpp"
 #include "lithoscan/core/clock.hpp"
 #include "lithoscan/core/files.hpp"
 #include "lithoscan/formats/ome_tiff_writer.hpp"
@@ -22,6 +24,31 @@ struct FusedFiles::State {
   std::optional<formats::OmeTiffWriter> tiff;
   std::optional<formats::OmeZarrWriter> zarr;
   double zarr_s = 0;
+  // The OME-Zarr is compressed and written on its own thread while the next slices are fused and the
+  // OME-TIFF is written (the fused frames are not reused: each slice is its own allocation).
+  std::unique_ptr<BoundedQueue<Frame>> zarr_queue;
+  std::thread zarr_thread;
+  std::optional<Error> zarr_error;  // (the thread's; read after the join)
+
+  ~State() { stop_zarr(); }
+
+  void stop_zarr() {
+    if (zarr_queue) zarr_queue->close();
+    if (zarr_thread.joinable()) zarr_thread.join();
+  }
+
+  void zarr_loop() {
+    Frame f;
+    for (;;) {
+      const auto st = zarr_queue->pop(f, std::chrono::milliseconds(500));
+      if (st == QueueStatus::timeout) continue;
+      if (st == QueueStatus::closed) break;
+      if (zarr_error) continue;
+      const auto t0 = std::chrono::steady_clock::now();
+      if (auto r = zarr->append_slice(FrameSet{f}); !r) zarr_error = r.error().with_context("fused.ome.zarr");
+      zarr_s += seconds_since(t0);
+    }
+  }
 
   Result<void> open(const Frame& first) {
     formats::OmeMetadata meta;
@@ -46,6 +73,8 @@ struct FusedFiles::State {
     auto z = formats::OmeZarrWriter::create(dir / "fused.ome.zarr", meta, slices, zo);
     if (!z) return fail(z.error().with_context("fused.ome.zarr"));
     zarr.emplace(std::move(*z));
+    zarr_queue = std::make_unique<BoundedQueue<Frame>>(32);
+    zarr_thread = std::thread([this] { zarr_loop(); });
     return {};
   }
 };
@@ -72,10 +101,10 @@ FusedSink FusedFiles::sink() {
   };
   sink.slice = [this](const Frame& f, std::size_t z) -> Result<void> {
     if (!s_->tiff) LITHOSCAN_TRY(s_->open(f));
+    if (s_->zarr_queue->push(f, std::chrono::seconds(120)) != QueueStatus::ok) {
+      return fail(Errc::timeout, "fused.ome.zarr: the writer did not take slice {} within 120 s", z);
+    }
     LITHOSCAN_TRY(s_->tiff->append_slice(FrameSet{f}, f.z_um, 0.0));
-    const auto t0 = std::chrono::steady_clock::now();
-    if (auto r = s_->zarr->append_slice(FrameSet{f}); !r) return fail(r.error().with_context("fused.ome.zarr"));
-    s_->zarr_s += seconds_since(t0);
     if (s_->also) LITHOSCAN_TRY(s_->also(f, z));
     return {};
   };
@@ -84,6 +113,8 @@ FusedSink FusedFiles::sink() {
 
 Result<void> FusedFiles::close() {
   if (s_->zarr) {
+    s_->stop_zarr();
+    if (s_->zarr_error) return fail(*s_->zarr_error);
     const auto t0 = std::chrono::steady_clock::now();
     if (auto r = s_->zarr->finish(); !r) return fail(r.error().with_context("fused.ome.zarr"));
     s_->zarr_s += seconds_since(t0);
