@@ -37,7 +37,7 @@ struct StepContext {
   // the stacks: stack = index / slices_planned, stack = time_point x tiles + tile.
   std::uint32_t tiles = 0;
   std::uint32_t time_points = 1;
-  std::vector<std::array<double, 2>> tile_nominal_um;
+  std::vector<std::array<double, 2>> tile_nominal_um{};  // (initialised: a context written without the tile fields stays warning-free)
 
   [[nodiscard]] bool tile_scan() const noexcept { return tiles > 0; }
 };
