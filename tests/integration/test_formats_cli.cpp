@@ -13,20 +13,19 @@ namespace lithoscan {
 namespace {
 
 std::string cli() { return test::cli_path().string(); }
-std::string quote(const std::filesystem::path& p) { return "'" + p.string() + "'"; }
-std::filesystem::path data(const std::string& name) { return test::source_dir() / "tests/data" / name; }
+using test::quote;
 
 TEST(FormatsCli, ConvertGoesThroughEveryFormatAndKeepsThePoints) {
   test::TempDir dir;
   const std::vector<std::string> chain = {"a.ply", "b.e57", "c.pcd", "d.xyz", "e.las"};
-  std::filesystem::path from = data("simple.las");
+  std::filesystem::path from = test::data_file("simple.las");
   for (const auto& name : chain) {
     const auto r = test::run(cli() + " convert " + quote(from) + " " + quote(dir / name));
     ASSERT_EQ(r.exit_code, 0) << name << ": " << r.err;
     EXPECT_NE(r.out.find("1065 points"), std::string::npos) << r.out;
     from = dir / name;
   }
-  auto first = formats::read_point_cloud(data("simple.las"));
+  auto first = formats::read_point_cloud(test::data_file("simple.las"));
   auto last = formats::read_point_cloud(dir / "e.las");
   ASSERT_TRUE(first && last);
   ASSERT_EQ(last->cloud.size(), first->cloud.size());
@@ -39,9 +38,9 @@ TEST(FormatsCli, ConvertGoesThroughEveryFormatAndKeepsThePoints) {
 
 TEST(FormatsCli, LasToLasKeepsTheRecordsExactly) {
   test::TempDir dir;
-  const auto r = test::run(cli() + " convert " + quote(data("extrabytes.las")) + " " + quote(dir / "x.las"));
+  const auto r = test::run(cli() + " convert " + quote(test::data_file("extrabytes.las")) + " " + quote(dir / "x.las"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
-  auto a = formats::read_las_file(data("extrabytes.las"));
+  auto a = formats::read_las_file(test::data_file("extrabytes.las"));
   auto b = formats::read_las_file(dir / "x.las");
   ASSERT_TRUE(a && b);
   EXPECT_EQ(a->points.x, b->points.x);
@@ -50,12 +49,12 @@ TEST(FormatsCli, LasToLasKeepsTheRecordsExactly) {
 }
 
 TEST(FormatsCli, InspectPrintsFormatCountsScansAndAttributes) {
-  auto r = test::run(cli() + " inspect " + quote(data("simple.las")));
+  auto r = test::run(cli() + " inspect " + quote(test::data_file("simple.las")));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_NE(r.out.find("LAS 1.2, point format 3"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("1065 points"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("gps_time"), std::string::npos) << r.out;
-  r = test::run(cli() + " inspect " + quote(data("ColouredCubeFloat.e57")));
+  r = test::run(cli() + " inspect " + quote(test::data_file("ColouredCubeFloat.e57")));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_NE(r.out.find("1 scans"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("7680 records"), std::string::npos) << r.out;
@@ -66,7 +65,7 @@ TEST(FormatsCli, BadE57FilesExitTwoNamingTheFileAndTheFault) {
   for (const auto& [file, says] : std::vector<std::pair<std::string, std::string>>{
            {"bad-crc.e57", "CRC-32C"}, {"empty.e57", "no scans"}, {"ZeroPoints.e57", "no points"}, {"InvalidCVHeader.e57", "invalid compressed vector header"}}) {
     test::TempDir dir;
-    const auto r = test::run(cli() + " convert " + quote(data(file)) + " " + quote(dir / "out.ply"));
+    const auto r = test::run(cli() + " convert " + quote(test::data_file(file)) + " " + quote(dir / "out.ply"));
     EXPECT_EQ(r.exit_code, 2) << file << ": " << r.err;
     EXPECT_NE(r.err.find(file), std::string::npos) << r.err;
     EXPECT_NE(r.err.find(says), std::string::npos) << r.err;

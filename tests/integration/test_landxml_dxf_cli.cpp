@@ -24,7 +24,7 @@ using namespace lithoscan;
 namespace {
 
 std::string cli() { return test::cli_path().string(); }
-std::string quote(const std::filesystem::path& p) { return fmt::format("'{}'", p.string()); }
+using test::quote;
 std::string ne(double x, double y) { return fmt::format("{:.9f} {:.9f}", y, x); }
 
 const char* kProfile = "profile: {type: circular, radius_m: 5.0, bottom_y_m: -3.0, open_bottom: true}\n";

@@ -26,10 +26,7 @@ namespace {
 std::string cli() { return test::cli_path().string(); }
 std::string q(const std::filesystem::path& p) { return fmt::format("'{}'", p.string()); }
 
-nlohmann::json read_json(const std::filesystem::path& file) {
-  std::ifstream in(file);
-  return nlohmann::json::parse(in);
-}
+using test::read_json;
 
 // The shipped simulated tunnel (config/sim-tunnel.yaml), with or without the lining stage.
 std::string profile(bool lining) {

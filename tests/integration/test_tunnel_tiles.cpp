@@ -21,12 +21,8 @@ using namespace lithoscan;
 namespace {
 
 std::string cli() { return test::cli_path().string(); }
-std::string quote(const std::filesystem::path& p) { return fmt::format("'{}'", p.string()); }
-
-nlohmann::json read_json(const std::filesystem::path& file) {
-  std::ifstream in(file);
-  return nlohmann::json::parse(in);
-}
+using test::quote;
+using test::read_json;
 
 TriangleMesh read_mesh(const std::filesystem::path& file) {
   auto ply = formats::read_ply(file);

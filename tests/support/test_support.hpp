@@ -6,6 +6,8 @@
 #include <filesystem>
 #include <string>
 
+#include <nlohmann/json_fwd.hpp>
+
 namespace lithoscan::test {
 
 class TempDir {
@@ -37,5 +39,9 @@ CommandResult run(const std::string& command);
 void write_text(const std::filesystem::path& file, const std::string& text);
 // The whole file as bytes (empty when it cannot be read).
 std::string read_text(const std::filesystem::path& file);
+// A JSON file, parsed (throws, failing the test, when it is not JSON).
+nlohmann::json read_json(const std::filesystem::path& file);
+// A path in single quotes for run()'s /bin/sh (the tests' own paths hold no single quote).
+inline std::string quote(const std::filesystem::path& p) { return "'" + p.string() + "'"; }
 
 }  // namespace lithoscan::test

@@ -705,13 +705,11 @@ Result<std::size_t> tiled_prepare(const TunnelDesign& design, const TunnelParams
   return tiles.size();
 }
 
-Result<void> tiled_tile(const TunnelDesign& design, const TunnelParams& prm, const std::filesystem::path& out, std::size_t k,
-                        const ProgressCallback& progress) {
-  using namespace tiler_detail;
+namespace tiler_detail {
+// Tile k of a prepared run whose state is loaded (once for every tile of a one-process run).
+Result<void> tile_stage(const TunnelDesign& design, const TunnelParams& prm, const std::filesystem::path& out, std::size_t k,
+                        const TiledState& st, const ProgressCallback& progress) {
   const auto scratch = out / ".tiles";
-  auto loaded = TiledState::load(scratch, design);
-  if (!loaded) return fail(loaded.error());
-  const TiledState& st = *loaded;
   if (k >= st.tiles.size()) {
     return fail(Errc::invalid_argument, "--tile {}: the prepared run has {} tiles (0 to {})", k, st.tiles.size(), st.tiles.size() - 1);
   }
@@ -821,11 +819,18 @@ Result<void> tiled_tile(const TunnelDesign& design, const TunnelParams& prm, con
   }
   return {};
 }
+}  // namespace tiler_detail
+
+Result<void> tiled_tile(const TunnelDesign& design, const TunnelParams& prm, const std::filesystem::path& out, std::size_t k,
+                        const ProgressCallback& progress) {
+  auto st = tiler_detail::TiledState::load(out / ".tiles", design);
+  if (!st) return fail(st.error());
+  return tiler_detail::tile_stage(design, prm, out, k, *st, progress);
+}
 
 Result<Outputs> tiled_merge(const TunnelDesign& design, const TunnelParams& prm, const std::filesystem::path& out, const TileOptions& options,
                             const ProgressCallback& progress) {
   using namespace tiler_detail;
-  (void)progress;
   const auto merge_t0 = Clock::now();
   const auto scratch = out / ".tiles";
   auto loaded = TiledState::load(scratch, design);
@@ -969,26 +974,26 @@ Result<Outputs> tiled_merge(const TunnelDesign& design, const TunnelParams& prm,
   timings["total_s"] = timings.value("model_filter_s", 0.0) + timings.value("write_deviation_s", 0.0) + tile_seconds + seconds_since(merge_t0);
   LITHOSCAN_TRY(report_parts::write_report(out, std::move(report), std::move(timings), result));
   if (!options.keep_scratch) std::filesystem::remove_all(scratch, ec);
+  if (progress) progress(StageProgress{"merge", 1.0, fmt::format("{} tiles merged", st.tiles.size())});
   return result;
 }
 
 Result<Outputs> run_tiled(const TunnelDesign& design, const TunnelParams& prm, const std::vector<std::filesystem::path>& clouds,
                           const std::filesystem::path& out, const TileOptions& options, const ProgressCallback& progress) {
-  struct ScratchGuard {  // (also when a stage fails)
+  struct ScratchGuard {  // removed also when a stage fails (the merge removes it when all went well)
     std::filesystem::path dir;
     bool keep;
-    bool armed = false;
     ~ScratchGuard() {
       std::error_code e;
-      if (armed && !keep) std::filesystem::remove_all(dir, e);
+      if (!keep) std::filesystem::remove_all(dir, e);
     }
   } guard{out / ".tiles", options.keep_scratch};
   auto count = tiled_prepare(design, prm, clouds, out, options, progress);
-  guard.armed = true;
   if (!count) return fail(count.error());
-  for (std::size_t k = 0; k < *count; ++k) LITHOSCAN_TRY(tiled_tile(design, prm, out, k, progress));
-  auto merged = tiled_merge(design, prm, out, options, progress);
-  return merged;
+  auto st = tiler_detail::TiledState::load(guard.dir, design);  // once for every tile
+  if (!st) return fail(st.error());
+  for (std::size_t k = 0; k < *count; ++k) LITHOSCAN_TRY(tiler_detail::tile_stage(design, prm, out, k, *st, progress));
+  return tiled_merge(design, prm, out, options, progress);
 }
 
 }  // namespace lithoscan::processing::tunnel
