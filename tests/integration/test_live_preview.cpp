@@ -170,6 +170,7 @@ TEST(LivePreview, GenerationsGrowAsTheSlabsComeEachFileReadableAndTheLastIsTheFi
     preview.add_slice(f, 40.0, 190.0);
     mc.add_slice(field);
     preview.after_slab(mc.mesh(), mc.slices());
+    preview.flush();  // every due generation written, however slow this machine is (a busy writer skips one)
   }
   // The finished model: its colours are what the final generation shows.
   TriangleMesh finished = mc.mesh();

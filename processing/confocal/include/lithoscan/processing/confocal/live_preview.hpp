@@ -117,6 +117,9 @@ class LivePreview {
   void begin(std::uint32_t width, std::uint32_t height, VoxelSize voxel);
   // After each slab: clusters the new faces and, when due, starts a generation.
   void after_slab(const TriangleMesh& mesh, std::uint32_t slices);
+  // Waits for the generation being written, if any. A generation that falls due while the last one is
+  // still being written is skipped (the newest wins); a caller that needs each due one waits here.
+  void flush() { wait_writer(); }
   // The finished model (with mesh.ply's colours) as the last generation; waits for the live one first.
   Result<void> write_final(const TriangleMesh& mesh, std::uint32_t slices);
   // Generations, sizes and costs, for report.json.
