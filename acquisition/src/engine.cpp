@@ -35,6 +35,30 @@ struct SliceItem {
   std::shared_ptr<const FrameSet> frames;
 };
 
+// A stored slice's event data and its external references (one page a channel in `file`): the same for a
+// single stack and a tile scan's stacks, which add their own keys.
+struct SliceEvent {
+  nlohmann::json data;
+  nlohmann::json external;
+};
+SliceEvent slice_event(const SliceItem& item, std::uint32_t planned, double write_s, const std::string& file,
+                       const std::vector<std::string>& channels, std::chrono::system_clock::time_point now) {
+  SliceEvent e{{{"slice", item.index},
+                {"z_um", item.z_um},
+                {"slices_stored", item.index + 1},
+                {"slices_planned", planned},
+                {"stored_unix_us", std::chrono::duration_cast<std::chrono::microseconds>(now.time_since_epoch()).count()},
+                {"delta_t_s", item.delta_t_s},
+                {"write_s", write_s},
+                {"recovered", false},
+                {"file", file}},
+               nlohmann::json::object()};
+  for (std::size_t c = 0; c < channels.size(); ++c) {
+    e.external[channels[c]] = {{"page", c + channels.size() * item.z_index}, {"channel", channels[c]}, {"slice", item.z_index}};
+  }
+  return e;
+}
+
 formats::OmeMetadata stack_metadata(const ValidatedPlan& v, const fs::path& folder, const std::string& profile_name,
                                     std::chrono::system_clock::time_point started) {
   const ZStackPlan& plan = v.plan;
@@ -415,21 +439,8 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
   void announce(SliceItem& item, double write_s, detail::RunContext& run) {
     engine_.stored_ = item.index + 1;
     const auto now = std::chrono::system_clock::now();
-    const auto& channels = validated_.settings.settings.channels;
-    nlohmann::json data{{"slice", item.index},
-                        {"z_um", item.z_um},
-                        {"slices_stored", item.index + 1},
-                        {"slices_planned", validated_.plan.slices},
-                        {"stored_unix_us", std::chrono::duration_cast<std::chrono::microseconds>(now.time_since_epoch()).count()},
-                        {"delta_t_s", item.delta_t_s},
-                        {"write_s", write_s},
-                        {"recovered", false},
-                        {"file", "stack.ome.tif"}};
-    nlohmann::json external = nlohmann::json::object();
-    for (std::size_t c = 0; c < channels.size(); ++c) {
-      external[channels[c]] = {{"page", c + channels.size() * item.index}, {"channel", channels[c]}, {"slice", item.index}};
-    }
-    run.publish_event(item.index + 1, std::move(data), now, external, item.frames);
+    auto e = slice_event(item, validated_.plan.slices, write_s, "stack.ome.tif", validated_.settings.settings.channels, now);
+    run.publish_event(item.index + 1, std::move(e.data), now, e.external, item.frames);
   }
 
   // Slice by slice from the first not stored: each acquired with the retry policy, checked, labelled
@@ -892,30 +903,18 @@ class AcquisitionEngine::Slices final : public detail::RunUnits<SliceItem> {
     const double write_s = seconds_since(t0);
     engine_.stored_ = item.index + 1;
     const auto now = std::chrono::system_clock::now();
-    const auto& channels = validated_.settings.settings.channels;
-    nlohmann::json data{{"slice", item.index},
-                        {"z_um", item.z_um},
-                        {"slices_stored", item.index + 1},
-                        {"slices_planned", planned_units()},
-                        {"stored_unix_us", std::chrono::duration_cast<std::chrono::microseconds>(now.time_since_epoch()).count()},
-                        {"delta_t_s", item.delta_t_s},
-                        {"write_s", write_s},
-                        {"recovered", false},
-                        {"file", name},
-                        {"stack", item.stack},
-                        {"tile", item.stack % tiles_},
-                        {"time_point", item.stack / tiles_},
-                        {"z_index", item.z_index},
-                        {"x_um", item.xy_um ? nlohmann::json(item.xy_um->first) : nlohmann::json()},
-                        {"y_um", item.xy_um ? nlohmann::json(item.xy_um->second) : nlohmann::json()},
-                        {"tiles_planned", tiles_},
-                        {"time_points_planned", validated_.plan.time_points()}};
-    nlohmann::json external = nlohmann::json::object();
-    for (std::size_t c = 0; c < channels.size(); ++c) {
-      external[channels[c]] = {{"file", name}, {"page", c + channels.size() * item.z_index}, {"channel", channels[c]}, {"slice", item.z_index}};
-    }
+    auto e = slice_event(item, planned_units(), write_s, name, validated_.settings.settings.channels, now);
+    e.data.update({{"stack", item.stack},
+                   {"tile", item.stack % tiles_},
+                   {"time_point", item.stack / tiles_},
+                   {"z_index", item.z_index},
+                   {"x_um", item.xy_um ? nlohmann::json(item.xy_um->first) : nlohmann::json()},
+                   {"y_um", item.xy_um ? nlohmann::json(item.xy_um->second) : nlohmann::json()},
+                   {"tiles_planned", tiles_},
+                   {"time_points_planned", validated_.plan.time_points()}});
+    for (auto& [channel, ref] : e.external.items()) ref["file"] = name;
     // The frames with the event: the processing steps of a tile scan (stitch) take the tiles' slices.
-    run.publish_event(item.index + 1, std::move(data), now, external, item.frames);
+    run.publish_event(item.index + 1, std::move(e.data), now, e.external, item.frames);
     return {};
   }
 

@@ -742,28 +742,9 @@ void RunManager::execute(const std::string& id) {
     }
   };
   auto on_document = [&](const acquisition::RunDocument& d) {
+    if (opening_document(id, d, "first_slice", first_slice, descriptor, resource, recover_slices)) return;
     const std::string kind(acquisition::document_kind_name(d.kind));
     const json& body = d.body;
-    if (d.kind == acquisition::DocumentKind::start || d.kind == acquisition::DocumentKind::resume) {
-      first_slice = body.value("first_slice", 0u);
-      descriptor = body.value("descriptor", std::string());
-      resource = body.value("resource", std::string());
-      {
-        std::lock_guard lock(mutex_);
-        active_->first_slice = first_slice;
-      }
-      if (d.kind == acquisition::DocumentKind::resume) demote_stops(id);
-      emit(id, kind, body, false, d.seq);
-      if (d.kind == acquisition::DocumentKind::resume && first_slice > 0) recover_slices();
-      return;
-    }
-    if (d.kind == acquisition::DocumentKind::descriptor) descriptor = body.value("uid", std::string());
-    if (d.kind == acquisition::DocumentKind::resource) {
-      resource = body.value("uid", std::string());
-      emit(id, kind, body, false, d.seq);
-      if (first_slice > 0) recover_slices();  // (a resumed folder whose first session left no start)
-      return;
-    }
     if (d.kind == acquisition::DocumentKind::event) {
       const std::uint32_t k = event_data(body, "slice", 0u);
       record_event(id, kind, body, [&](const StoredDocument& sd) {
@@ -784,6 +765,36 @@ void RunManager::execute(const std::string& id) {
 
   run_engine(id, engine, *plan, folder, on_document, resuming, processing_error, pipeline, results,
              [](RunRecord&, const acquisition::RunSummary&) {});
+}
+
+// The documents that open a run's stream, the same for every kind of run: a start's or resume's first
+// unit (`first_key`), the descriptor's and resource's uids kept, and the stored units re-fed (`recover`)
+// once a resumed run's stream holds them. True when `d` was handled in full.
+bool RunManager::opening_document(const std::string& id, const acquisition::RunDocument& d, const char* first_key, std::uint32_t& first,
+                                  std::string& descriptor, std::string& resource, const std::function<void()>& recover) {
+  const std::string kind(acquisition::document_kind_name(d.kind));
+  const json& body = d.body;
+  if (d.kind == acquisition::DocumentKind::start || d.kind == acquisition::DocumentKind::resume) {
+    first = body.value(first_key, 0u);
+    descriptor = body.value("descriptor", std::string());
+    resource = body.value("resource", std::string());
+    {
+      std::lock_guard lock(mutex_);
+      active_->first_slice = first;
+    }
+    if (d.kind == acquisition::DocumentKind::resume) demote_stops(id);
+    emit(id, kind, body, false, d.seq);
+    if (d.kind == acquisition::DocumentKind::resume && first > 0) recover();
+    return true;
+  }
+  if (d.kind == acquisition::DocumentKind::descriptor) descriptor = body.value("uid", std::string());
+  if (d.kind == acquisition::DocumentKind::resource) {
+    resource = body.value("uid", std::string());
+    emit(id, kind, body, false, d.seq);
+    if (first > 0) recover();  // (a resumed folder whose first session left no start)
+    return true;
+  }
+  return false;
 }
 
 void RunManager::record_event(const std::string& id, const std::string& kind, json body,
@@ -1102,28 +1113,9 @@ void RunManager::execute_laser_scan(const std::string& id, const ConfigNode& doc
     if (!pipeline.empty()) log->info("run {}: processing re-fed with the {} stored sectors", id, stored.size());
   };
   auto on_document = [&](const acquisition::RunDocument& d) {
+    if (opening_document(id, d, "first_sector", first, descriptor, resource, recover_sectors)) return;
     const std::string kind(acquisition::document_kind_name(d.kind));
     const json& body = d.body;
-    if (d.kind == acquisition::DocumentKind::start || d.kind == acquisition::DocumentKind::resume) {
-      first = body.value("first_sector", 0u);
-      descriptor = body.value("descriptor", std::string());
-      resource = body.value("resource", std::string());
-      {
-        std::lock_guard lock(mutex_);
-        active_->first_slice = first;
-      }
-      if (d.kind == acquisition::DocumentKind::resume) demote_stops(id);
-      emit(id, kind, body, false, d.seq);
-      if (d.kind == acquisition::DocumentKind::resume && first > 0) recover_sectors();
-      return;
-    }
-    if (d.kind == acquisition::DocumentKind::descriptor) descriptor = body.value("uid", std::string());
-    if (d.kind == acquisition::DocumentKind::resource) {
-      resource = body.value("uid", std::string());
-      emit(id, kind, body, false, d.seq);
-      if (first > 0) recover_sectors();  // (a resumed folder whose first session left no start)
-      return;
-    }
     if (d.kind == acquisition::DocumentKind::event) {
       const std::uint32_t stored_count = event_data(body, "sectors_stored", 1u);
       const std::uint32_t k = stored_count == 0 ? 0 : stored_count - 1;

@@ -213,14 +213,17 @@ try {
     await page.click('[data-action="live"]');
     await until('live on', async () => (await api(d.url, 'GET', '/api/v1/live')).body.on);
     await page.waitForFunction(() => window.lithoscanLive.painted >= 2, { timeout: 10000 });
-    const a = await page.evaluate(() => ({ n: window.lithoscanLive.painted, id: window.lithoscanLive.lastFrameId }));
-    await sleep(1000);
-    const b = await page.evaluate(() => ({ n: window.lithoscanLive.painted, id: window.lithoscanLive.lastFrameId, p95: window.lithoscanLive.p95 }));
+    // Two more frames painted, each newer: at least one a second unloaded (the simulator at time scale 0);
+    // under load (CI runs two tests side by side) the same frames take longer, so the window follows them.
+    const a = await page.evaluate(() => ({ n: window.lithoscanLive.painted, id: window.lithoscanLive.lastFrameId, t: performance.now() }));
+    await page.waitForFunction((n, id) => window.lithoscanLive.painted >= n + 2 && window.lithoscanLive.lastFrameId > id,
+      { timeout: 15000 }, a.n, a.id).catch(() => {});
+    const b = await page.evaluate(() => ({ n: window.lithoscanLive.painted, id: window.lithoscanLive.lastFrameId, t: performance.now(), p95: window.lithoscanLive.p95 }));
     const state = (await api(d.url, 'GET', '/api/v1/live')).body;
-    const rate = b.n - a.n;
-    console.log(`     live: ${rate} frames painted in 1 s; frames acquired ${state.counters.acquired}, shown ${state.counters.shown}, ` +
+    const seconds = (b.t - a.t) / 1000;
+    console.log(`     live: ${b.n - a.n} frames painted in ${seconds.toFixed(2)} s; frames acquired ${state.counters.acquired}, shown ${state.counters.shown}, ` +
       `dropped ${state.counters.dropped}; ready->painted p95 ${b.p95?.toFixed(0)} ms`);
-    if (!(rate >= 2) || b.id <= a.id) throw new Error(`the view did not change: ${JSON.stringify({ a, b })}`);
+    if (!(b.n - a.n >= 2) || b.id <= a.id) throw new Error(`the view did not change in 15 s: ${JSON.stringify({ a, b })}`);
     await shot(page, '02-live', 1000);
   });
 

@@ -270,17 +270,22 @@ TEST(TileScan, ATimeSeriesStartsItsTimePointsEveryEveryS) {
   plan.tiles.reset();
   plan.timelapse = TimelapseSpec{40.0, 3, ""};
   plan.time_scale = 0.01;
-  std::vector<double> starts;
+  std::vector<double> starts, ends;  // each time point's first and last slice (delta_t_s)
   auto r = engine.run(plan, dir / "run", [&](const RunDocument& d) {
-    if (d.kind == DocumentKind::event && d.body["data"]["z_index"] == 0) starts.push_back(d.body["data"]["delta_t_s"].get<double>());
+    if (d.kind != DocumentKind::event) return;
+    const double t = d.body["data"]["delta_t_s"].get<double>();
+    if (d.body["data"]["z_index"] == 0) starts.push_back(t);
+    if (d.body["data"]["z_index"] == 2) ends.push_back(t);
   });
   ASSERT_TRUE(r) << r.error().message;
   ASSERT_EQ(r->state, RunState::done);
   EXPECT_EQ(r->stored, 9u);
   ASSERT_EQ(starts.size(), 3u);
+  ASSERT_EQ(ends.size(), 3u);
   for (std::size_t t = 1; t < 3; ++t) {
-    EXPECT_GE(starts[t] - starts[t - 1], 0.39) << t;
-    EXPECT_LT(starts[t] - starts[t - 1], 0.8) << t;
+    EXPECT_GE(starts[t] - starts[t - 1], 0.39) << t;  // never before its time
+    // ... and not much after it, or after the stack before when that one took longer (a loaded machine).
+    EXPECT_LT(starts[t] - std::max(starts[t - 1] + 0.4, ends[t - 1]), 0.4) << t;
   }
   for (int t = 0; t < 3; ++t) {
     auto info = formats::probe_tiff(dir / fmt::format("run/tiles/t{:03}_tile000.ome.tif", t));

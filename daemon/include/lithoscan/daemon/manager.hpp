@@ -183,6 +183,8 @@ class RunManager {
   void catch_up_documents(const std::string& id, const std::filesystem::path& events);
   void end_document_stream(const RunRecord& r, const Error& reason);  // at start-up: a run not resumed
   void demote_stops(const std::string& id);                           // a resumed run's earlier stop
+  bool opening_document(const std::string& id, const acquisition::RunDocument& d, const char* first_key, std::uint32_t& first,
+                        std::string& descriptor, std::string& resource, const std::function<void()>& recover);
   // A stored slice's or sector's `event` document: journalled by `journal` with it in one transaction,
   // then published (the journal row and the event are durable before any client sees them).
   // `acquisition_seq`: the document's number in the run folder's events.jsonl (0: none, a document the
