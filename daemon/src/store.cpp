@@ -176,8 +176,8 @@ Result<void> RunStore::insert_run(RunRecord& run) {
 Result<void> RunStore::update_run(const RunRecord& run) {
   std::lock_guard lock(mutex_);
   Statement s(db_,
-              "UPDATE runs SET state=?, started=?, ended=?, slices_stored=MAX(slices_stored, ?), resumes=?, reason_code=?, reason=?, report=? "
-              "WHERE id=?");
+              "UPDATE runs SET state=?, started=?, ended=?, slices_stored=MAX(slices_stored, ?), resumes=?, reason_code=?, reason=?, report=?, "
+              "slices_planned=? WHERE id=?");
   if (!s.ok()) return fail(db_error(db_, "update run"));
   s.bind(1, run.state);
   s.bind(2, run.started);
@@ -187,7 +187,8 @@ Result<void> RunStore::update_run(const RunRecord& run) {
   s.bind(6, run.reason_code);
   s.bind(7, run.reason);
   s.bind(8, run.report.dump());
-  s.bind(9, run.id);
+  s.bind(9, std::int64_t{run.slices_planned});  // a laser scan's count, corrected once the scanner says
+  s.bind(10, run.id);
   if (s.step() != SQLITE_DONE) return fail(db_error(db_, "update run " + run.id));
   return {};
 }

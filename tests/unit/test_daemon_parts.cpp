@@ -99,6 +99,7 @@ TEST(RunStore, KeepsRunsJournalAndDocumentsAcrossReopening) {
     ASSERT_TRUE((*store)->record_slice("a", {1, 1.0, "t", true}, {4, "event", "{}"}));
     a.state = kDone;
     a.report = {{"counters", {{"x", 1}}}};
+    a.slices_planned = 4;  // corrected during the run (a laser scan's sector count, once the scanner says)
     ASSERT_TRUE((*store)->update_run(a));
   }
   auto store = RunStore::open(dir / "s.db");
@@ -109,6 +110,8 @@ TEST(RunStore, KeepsRunsJournalAndDocumentsAcrossReopening) {
   EXPECT_EQ((*runs)[0].id, "a");
   EXPECT_EQ((*runs)[0].state, kDone);
   EXPECT_EQ((*runs)[0].slices_stored, 3u);
+  EXPECT_EQ((*runs)[0].slices_planned, 4u);
+  EXPECT_EQ((*runs)[1].slices_planned, 3u);
   EXPECT_EQ((*runs)[0].report["counters"]["x"], 1);
   auto journal = (*store)->journal("a");
   ASSERT_TRUE(journal);
