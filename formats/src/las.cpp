@@ -486,7 +486,7 @@ double extra_value(const LasExtraBytes& e, int element, const std::uint8_t* p) {
   return v;
 }
 
-const char* const kStandardNames[] = {"classification", "return_number", "number_of_returns", "gps_time", "nir", "user_data",
+const char* const kStandardNames[] = {"classification", "return_number", "number_of_returns", "gps_time", "gps_time_lo", "nir", "user_data",
                                       "point_source_id", "scan_angle_deg", "scanner_channel", "class_flags", "scan_direction",
                                       "edge_of_flight_line", "red", "green", "blue", "intensity"};
 
@@ -508,9 +508,16 @@ void append_to_cloud(const LasPoints& p, const LasHeader& h, const std::vector<L
   for (std::size_t k = 0; k < n; ++k) {
     cloud.points[at + k] = Eigen::Vector3d(h.scale[0] * p.x[k] + h.offset[0], h.scale[1] * p.y[k] + h.offset[1], h.scale[2] * p.z[k] + h.offset[2]);
   }
+  // The attribute columns are reserved as the points are (read_las reserves the header's count), so
+  // that chunk after chunk they never move.
+  auto reserve_as_points = [&](auto& v) {
+    if (v.capacity() < at + n) v.reserve(std::max(cloud.points.capacity(), at + n));
+  };
+  reserve_as_points(cloud.intensity);
   cloud.intensity.resize(at + n);
   for (std::size_t k = 0; k < n; ++k) cloud.intensity[at + k] = p.intensity[k];
   if (!p.red.empty()) {
+    reserve_as_points(cloud.colors);
     cloud.colors.resize(at + n);
     for (std::size_t k = 0; k < n; ++k) {
       cloud.colors[at + k] = Rgb{static_cast<std::uint8_t>(p.red[k] >> 8), static_cast<std::uint8_t>(p.green[k] >> 8), static_cast<std::uint8_t>(p.blue[k] >> 8)};
@@ -518,7 +525,7 @@ void append_to_cloud(const LasPoints& p, const LasHeader& h, const std::vector<L
   }
   auto column = [&](const std::string& name, auto&& value) {
     auto& v = cloud.scalars[name];
-    if (v.capacity() < at + n) v.reserve(std::max(cloud.points.capacity(), at + n));
+    reserve_as_points(v);
     v.resize(at + n);
     for (std::size_t k = 0; k < n; ++k) v[at + k] = static_cast<float>(value(k));
   };
@@ -531,7 +538,13 @@ void append_to_cloud(const LasPoints& p, const LasHeader& h, const std::vector<L
   column("classification", [&](std::size_t k) { return p.format < 6 ? p.classification[k] & 31 : p.classification[k]; });
   column("return_number", [&](std::size_t k) { return p.return_number[k]; });
   column("number_of_returns", [&](std::size_t k) { return p.number_of_returns[k]; });
-  if (!p.gps_time.empty()) column("gps_time", [&](std::size_t k) { return p.gps_time[k]; });
+  if (!p.gps_time.empty()) {
+    // GPS time is a double of ~1e8-1e9 s; a float column alone keeps it to 8-64 s (test1_4.las's 1,000
+    // distinct times became one). gps_time holds float(t), gps_time_lo the rest t - float(t), which a
+    // float holds to ~1e-7 of itself: together t to ~1 us (las_gps_time() adds them up again).
+    column("gps_time", [&](std::size_t k) { return p.gps_time[k]; });
+    column("gps_time_lo", [&](std::size_t k) { return p.gps_time[k] - static_cast<double>(static_cast<float>(p.gps_time[k])); });
+  }
   if (!p.nir.empty()) column("nir", [&](std::size_t k) { return p.nir[k]; });
   optional_column("user_data", p.user_data, [&](std::size_t k) { return p.user_data[k]; });
   optional_column("point_source_id", p.point_source_id, [&](std::size_t k) { return p.point_source_id[k]; });
@@ -555,6 +568,17 @@ void append_to_cloud(const LasPoints& p, const LasHeader& h, const std::vector<L
     }
     off += static_cast<std::size_t>(e.size());
   }
+}
+
+std::vector<double> las_gps_time(const PointCloud& cloud) {
+  const std::size_t n = cloud.size();
+  std::vector<double> t(n, 0.0);
+  auto hi = cloud.scalars.find("gps_time");
+  if (hi == cloud.scalars.end() || hi->second.size() != n) return t;
+  auto lo = cloud.scalars.find("gps_time_lo");
+  const bool with_lo = lo != cloud.scalars.end() && lo->second.size() == n;
+  for (std::size_t k = 0; k < n; ++k) t[k] = static_cast<double>(hi->second[k]) + (with_lo ? static_cast<double>(lo->second[k]) : 0.0);
+  return t;
 }
 
 std::string las_wkt_of(const LasVlr& vlr) {
@@ -582,21 +606,29 @@ Result<LoadedCloud> read_las(const std::filesystem::path& file) {
   // tightly: the reservation stops at a point a compressed byte, beyond which the vectors grow).
   c.points.reserve(static_cast<std::size_t>(h.compressed ? std::min(h.point_count, reader->file_size()) : h.point_count));
   LasPoints chunk;
-  std::vector<Rgb> low;  // the low bytes of the colours, used when the file turns out to be 8-bit
-  std::uint16_t max_rgb = 0;
+  // Colours: 16-bit >> 8, unless the whole file stays within 0-255 (8-bit values stored as they are,
+  // as simple.las does): then the values themselves. While every value so far is <= 255 the chunks
+  // get their values; the first chunk above 255 sets the points before it to what >> 8 gives them: 0.
+  bool eight_bit = true;
   for (;;) {
+    const std::size_t at = c.size();
     auto n = reader->read(chunk, 1 << 16);
     if (!n) return fail(n.error());
     if (*n == 0) break;
     append_to_cloud(chunk, h, reader->extra_bytes(), c);
-    if (!chunk.red.empty()) {
-      for (std::size_t k = 0; k < *n; ++k) {
-        max_rgb = std::max({max_rgb, chunk.red[k], chunk.green[k], chunk.blue[k]});
-        low.push_back(Rgb{static_cast<std::uint8_t>(chunk.red[k]), static_cast<std::uint8_t>(chunk.green[k]), static_cast<std::uint8_t>(chunk.blue[k])});
+    if (eight_bit && !chunk.red.empty()) {
+      std::uint16_t max_rgb = 0;
+      for (std::size_t k = 0; k < *n; ++k) max_rgb = std::max({max_rgb, chunk.red[k], chunk.green[k], chunk.blue[k]});
+      if (max_rgb <= 255) {
+        for (std::size_t k = 0; k < *n; ++k) {
+          c.colors[at + k] = Rgb{static_cast<std::uint8_t>(chunk.red[k]), static_cast<std::uint8_t>(chunk.green[k]), static_cast<std::uint8_t>(chunk.blue[k])};
+        }
+      } else {
+        eight_bit = false;
+        std::fill(c.colors.begin(), c.colors.begin() + static_cast<std::ptrdiff_t>(at), Rgb{0, 0, 0});
       }
     }
   }
-  if (!low.empty() && max_rgb <= 255) c.colors = std::move(low);
   // Fields that are zero everywhere carry nothing: not kept (they read back as zero when written to LAS).
   for (const char* name : {"user_data", "point_source_id", "scan_angle_deg", "scanner_channel", "class_flags", "scan_direction", "edge_of_flight_line"}) {
     auto it = c.scalars.find(name);
@@ -869,10 +901,7 @@ LasFile cloud_to_las(const PointCloud& cloud, const LasWriteOptions& options) {
   if (const auto* s = scalar("point_source_id")) {
     for (std::size_t k = 0; k < n; ++k) p.point_source_id[k] = static_cast<std::uint16_t>(to_u((*s)[k], 65535));
   }
-  p.gps_time.assign(n, 0.0);
-  if (const auto* s = scalar("gps_time")) {
-    for (std::size_t k = 0; k < n; ++k) p.gps_time[k] = (*s)[k];
-  }
+  p.gps_time = las_gps_time(cloud);
   if (format >= 7) {
     p.red.resize(n), p.green.resize(n), p.blue.resize(n);
     for (std::size_t k = 0; k < n; ++k) {

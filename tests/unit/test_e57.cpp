@@ -133,6 +133,11 @@ TEST(E57, LasToE57ToPlyToLasKeepsEveryPointAndAttributeWithinTheScale) {
       EXPECT_NEAR(b.scalars.at(name)[k], values[k], tol) << name << " " << k;
     }
   }
+  // GPS time in double precision (gps_time + gps_time_lo) through all four files
+  auto file = read_las_file(test::data_file("simple.las"));
+  ASSERT_TRUE(file);
+  const auto t = las_gps_time(b);
+  for (std::size_t k = 0; k < t.size(); ++k) EXPECT_NEAR(t[k], file->points.gps_time[k], 1e-6) << k;
 }
 
 TEST(E57, APoseIsApplied) {

@@ -8,6 +8,7 @@
 #include <cstring>
 #include <fstream>
 #include <random>
+#include <set>
 
 #include "lithoscan/formats/las.hpp"
 #include "lithoscan/formats/ply.hpp"
@@ -221,7 +222,33 @@ TEST(Las, LasToPlyToLasKeepsEveryPointAndAttributeWithinTheScale) {
       EXPECT_EQ(back->cloud.scalars.at(s)[k], first->cloud.scalars.at(s)[k]) << s << " " << k;
     }
     EXPECT_NEAR(back->cloud.scalars.at("scan_angle_deg")[k], first->cloud.scalars.at("scan_angle_deg")[k], 0.003);
-    EXPECT_NEAR(back->cloud.scalars.at("gps_time")[k], first->cloud.scalars.at("gps_time")[k], 0.02);
+  }
+  auto file = read_las_file(test::data_file("simple.las"));
+  ASSERT_TRUE(file);
+  const auto t = las_gps_time(back->cloud);
+  for (std::size_t k = 0; k < t.size(); ++k) EXPECT_NEAR(t[k], file->points.gps_time[k], 1e-6) << k;
+}
+
+// test1_4.las's GPS times are ~8.3e7 s, 10 us apart: one float holds them to 8 s (all 1,000 alike);
+// gps_time + gps_time_lo keep them to the microsecond through a PLY and a LAS written from the cloud.
+TEST(Las, GpsTimeKeepsMicrosecondsThroughPlyAndLas) {
+  test::TempDir dir;
+  auto file = read_las_file(test::data_file("test1_4.las"));
+  auto first = read_las(test::data_file("test1_4.las"));
+  ASSERT_TRUE(file && first);
+  ASSERT_TRUE(write_ply(dir / "a.ply", first->cloud));
+  auto ply = read_point_cloud(dir / "a.ply");
+  ASSERT_TRUE(ply) << ply.error().message;
+  ASSERT_TRUE(write_las(dir / "b.las", ply->cloud));
+  auto back = read_las_file(dir / "b.las");
+  ASSERT_TRUE(back) << back.error().message;
+  const auto& want = file->points.gps_time;
+  ASSERT_EQ(back->points.gps_time.size(), want.size());
+  EXPECT_EQ(std::set<double>(want.begin(), want.end()).size(), 1000U);
+  const auto in_cloud = las_gps_time(first->cloud);
+  for (std::size_t k = 0; k < want.size(); ++k) {
+    EXPECT_NEAR(in_cloud[k], want[k], 1e-6) << k;
+    EXPECT_NEAR(back->points.gps_time[k], want[k], 1e-6) << k;
   }
 }
 

@@ -148,10 +148,14 @@ std::string las_crs_wkt(const std::vector<LasVlr>& vlrs);
 
 // The cloud of a LAS/LAZ file: coordinates scale * X + offset in double precision; intensity; colour
 // (16-bit values reduced to 8 bits, or taken as they are when the whole file stays within 0-255);
-// scalars classification, return_number, number_of_returns, gps_time (float: microsecond precision is
-// lost beyond ~16 s), nir, and user_data, point_source_id, scan_angle_deg, scanner_channel, class_flags
-// when any point has a non-zero value; each Extra Bytes field under its name (scale and offset applied).
+// scalars classification, return_number, number_of_returns, gps_time with gps_time_lo (the double
+// split into two floats: float(t) and the rest, together t to ~1 us at 1e9 s; las_gps_time() adds them),
+// nir, and user_data, point_source_id, scan_angle_deg, scanner_channel, class_flags when any point has
+// a non-zero value; each Extra Bytes field under its name (scale and offset applied).
 Result<LoadedCloud> read_las(const std::filesystem::path& file);
+// The GPS times of a cloud in double precision: gps_time + gps_time_lo (a cloud from PLY, PCD or E57
+// carries both columns as they were written); zeros when the cloud has no gps_time column.
+std::vector<double> las_gps_time(const PointCloud& cloud);
 // Appends the points of one chunk to `cloud` as read_las() does (colours as 16-bit >> 8; the mostly-zero
 // fields get a column from the first chunk where one is non-zero, the earlier points zeros).
 void append_to_cloud(const LasPoints& p, const LasHeader& h, const std::vector<LasExtraBytes>& extra, PointCloud& cloud);
