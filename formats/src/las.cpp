@@ -541,9 +541,13 @@ void append_to_cloud(const LasPoints& p, const LasHeader& h, const std::vector<L
   if (!p.gps_time.empty()) {
     // GPS time is a double of ~1e8-1e9 s; a float column alone keeps it to 8-64 s (test1_4.las's 1,000
     // distinct times became one). gps_time holds float(t), gps_time_lo the rest t - float(t), which a
-    // float holds to ~1e-7 of itself: together t to ~1 us (las_gps_time() adds them up again).
+    // float holds to ~1e-7 of itself: together t to ~1 us (las_gps_time() adds them up again). Like the
+    // mostly-zero fields, gps_time_lo only from the first chunk whose times a float does not hold.
     column("gps_time", [&](std::size_t k) { return p.gps_time[k]; });
-    column("gps_time_lo", [&](std::size_t k) { return p.gps_time[k] - static_cast<double>(static_cast<float>(p.gps_time[k])); });
+    const auto rest = [&](std::size_t k) { return p.gps_time[k] - static_cast<double>(static_cast<float>(p.gps_time[k])); };
+    bool needed = cloud.scalars.contains("gps_time_lo");
+    for (std::size_t k = 0; k < n && !needed; ++k) needed = rest(k) != 0.0;
+    if (needed) column("gps_time_lo", rest);
   }
   if (!p.nir.empty()) column("nir", [&](std::size_t k) { return p.nir[k]; });
   optional_column("user_data", p.user_data, [&](std::size_t k) { return p.user_data[k]; });
@@ -630,7 +634,8 @@ Result<LoadedCloud> read_las(const std::filesystem::path& file) {
     }
   }
   // Fields that are zero everywhere carry nothing: not kept (they read back as zero when written to LAS).
-  for (const char* name : {"user_data", "point_source_id", "scan_angle_deg", "scanner_channel", "class_flags", "scan_direction", "edge_of_flight_line"}) {
+  for (const char* name : {"user_data", "point_source_id", "scan_angle_deg", "scanner_channel", "class_flags", "scan_direction", "edge_of_flight_line",
+                           "gps_time_lo"}) {
     auto it = c.scalars.find(name);
     if (it != c.scalars.end() && std::all_of(it->second.begin(), it->second.end(), [](float v) { return v == 0.0f; })) c.scalars.erase(it);
   }

@@ -149,7 +149,8 @@ std::string las_crs_wkt(const std::vector<LasVlr>& vlrs);
 // The cloud of a LAS/LAZ file: coordinates scale * X + offset in double precision; intensity; colour
 // (16-bit values reduced to 8 bits, or taken as they are when the whole file stays within 0-255);
 // scalars classification, return_number, number_of_returns, gps_time with gps_time_lo (the double
-// split into two floats: float(t) and the rest, together t to ~1 us at 1e9 s; las_gps_time() adds them),
+// split into two floats: float(t) and the rest, together t to ~1 us at 1e9 s; las_gps_time() adds them;
+// gps_time_lo only when some time is not a float),
 // nir, and user_data, point_source_id, scan_angle_deg, scanner_channel, class_flags when any point has
 // a non-zero value; each Extra Bytes field under its name (scale and offset applied).
 Result<LoadedCloud> read_las(const std::filesystem::path& file);
