@@ -4,6 +4,9 @@
 // conversions between every format, and libE57Format's bad files refused with exit 2.
 #include <gtest/gtest.h>
 
+#include <cstring>
+
+#include "lithoscan/formats/e57.hpp"
 #include "lithoscan/formats/las.hpp"
 #include "lithoscan/formats/ply.hpp"
 #include "lithoscan/formats/point_cloud_io.hpp"
@@ -94,6 +97,54 @@ TEST(FormatsCli, TunnelReadsLasAndWritesTheDeviationAsLasExtraBytes) {
   r = test::run(cli() + " tunnel " + quote(dir / "scan.las") + " --design " + quote(dir / "scan/design.yaml") + " --format dxf --out " +
                 quote(dir / "out2"));
   EXPECT_EQ(r.exit_code, 2);
+}
+
+// Headers whose counts lie (issue 22, bad input): convert exits 2 naming the file under a 2 GB
+// address-space limit, never allocating what the header claims (a LAS of 4.3e9 points, a LAZ of 4e9
+// points in one chunk, an E57 whose recordCount is a billion times its points).
+TEST(FormatsCli, LyingCountsExitTwoUnderATwoGigabyteAddressSpaceLimit) {
+  test::TempDir dir;
+  auto put32 = [](std::string& bytes, std::size_t off, std::uint32_t v) { std::memcpy(bytes.data() + off, &v, 4); };
+  std::string las = test::read_text(test::data_file("simple.las"));
+  put32(las, 107, 0xFFFFFFFFU);
+  test::write_text(dir / "lying.las", las);
+  std::string laz = test::read_text(test::data_file("simple.laz"));
+  const auto vlr = laz.find("laszip encoded");
+  ASSERT_NE(vlr, std::string::npos);
+  put32(laz, vlr - 2 + 54 + 12, 4000000000U);  // the LASzip VLR's chunk size
+  put32(laz, 107, 4000000000U);
+  test::write_text(dir / "lying.laz", laz);
+  PointCloud c;
+  c.points = {{1, 0, 0}, {0, 2, 0}};
+  ASSERT_TRUE(formats::write_e57(dir / "a.e57", c));
+  std::string e57 = test::read_text(dir / "a.e57");
+  const auto at = e57.find("recordCount=\"2\"");
+  ASSERT_NE(at, std::string::npos);
+  // Grown by 9 bytes inside the XML's last page (its padding before the CRC shrinks by as much): the
+  // header's xmlLogicalLength and both pages' CRCs set again, so only the count is wrong.
+  const std::size_t page = at / 1024;
+  const auto end = e57.find("</e57Root>", at);
+  ASSERT_NE(end, std::string::npos);
+  ASSERT_LE(end + 10 + 9, page * 1024 + 1020) << "the XML's tail is in the count's page, with room";
+  e57.replace(at, 15, "recordCount=\"2000000000\"");
+  e57.erase(page * 1024 + 1020 - 9, 9);
+  std::uint64_t xml_length = 0;
+  std::memcpy(&xml_length, e57.data() + 32, 8);
+  xml_length += 9;
+  std::memcpy(e57.data() + 32, &xml_length, 8);
+  for (const std::size_t p : {std::size_t{0}, page}) {
+    const std::uint32_t crc = formats::crc32c(reinterpret_cast<const std::uint8_t*>(e57.data() + p * 1024), 1020);
+    for (int i = 0; i < 4; ++i) e57[p * 1024 + 1020 + static_cast<std::size_t>(i)] = static_cast<char>(crc >> (24 - 8 * i));
+  }
+  test::write_text(dir / "lying.e57", e57);
+  const std::pair<const char*, const char*> cases[] = {
+      {"lying.las", "declares 4294967295 points"}, {"lying.laz", "claims 4000000000 points"}, {"lying.e57", "a wrong recordCount"}};
+  for (const auto& [name, why] : cases) {
+    const auto r = test::run("ulimit -v 2000000; " + cli() + " convert " + quote(dir / name) + " " + quote(dir / (std::string(name) + ".ply")));
+    EXPECT_EQ(r.exit_code, 2) << name << ": " << r.err;
+    EXPECT_NE(r.err.find(name), std::string::npos) << r.err;
+    EXPECT_NE(r.err.find(why), std::string::npos) << r.err;
+  }
 }
 
 }  // namespace
