@@ -126,7 +126,14 @@ int inspect_cloud(const InspectOptions& o) {
   if (c.has_intensity()) attrs.emplace_back("intensity");
   if (c.has_normals()) attrs.emplace_back("normals");
   for (const auto& [name, v] : c.scalars) {
-    if (v.size() != c.size() || v.empty()) continue;
+    if (v.size() != c.size() || v.empty() || name == "gps_time_lo") continue;
+    if (name == "gps_time") {
+      // GPS time in double precision (gps_time + gps_time_lo): seconds of ~1e8 to the microsecond.
+      const auto t = formats::las_gps_time(c);
+      const auto [mn, mx] = std::minmax_element(t.begin(), t.end());
+      attrs.push_back(fmt::format("gps_time [{:.6f}, {:.6f}]", *mn, *mx));
+      continue;
+    }
     const auto [mn, mx] = std::minmax_element(v.begin(), v.end());
     attrs.push_back(fmt::format("{} [{:.6g}, {:.6g}]", name, *mn, *mx));
   }

@@ -4,7 +4,10 @@
 // conversions between every format, and libE57Format's bad files refused with exit 2.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cstring>
+
+#include <fmt/format.h>
 
 #include "lithoscan/formats/e57.hpp"
 #include "lithoscan/formats/las.hpp"
@@ -57,6 +60,14 @@ TEST(FormatsCli, InspectPrintsFormatCountsScansAndAttributes) {
   EXPECT_NE(r.out.find("LAS 1.2, point format 3"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("1065 points"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("gps_time"), std::string::npos) << r.out;
+  // test1_4.las's GPS times (~8.3e7 s, 10 us apart) with their microseconds, as the records hold them.
+  r = test::run(cli() + " inspect " + quote(test::data_file("test1_4.las")));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  auto las = formats::read_las_file(test::data_file("test1_4.las"));
+  ASSERT_TRUE(las);
+  const auto [t0, t1] = std::minmax_element(las->points.gps_time.begin(), las->points.gps_time.end());
+  EXPECT_NE(r.out.find(fmt::format("gps_time [{:.6f}, {:.6f}]", *t0, *t1)), std::string::npos) << r.out;
+  EXPECT_EQ(r.out.find("gps_time_lo"), std::string::npos) << r.out;
   r = test::run(cli() + " inspect " + quote(test::data_file("ColouredCubeFloat.e57")));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_NE(r.out.find("1 scans"), std::string::npos) << r.out;
