@@ -6,6 +6,9 @@
 
 #include <algorithm>
 #include <cstring>
+#include <map>
+#include <sstream>
+#include <vector>
 
 #include <fmt/format.h>
 
@@ -108,6 +111,38 @@ TEST(FormatsCli, TunnelReadsLasAndWritesTheDeviationAsLasExtraBytes) {
   r = test::run(cli() + " tunnel " + quote(dir / "scan.las") + " --design " + quote(dir / "scan/design.yaml") + " --format dxf --out " +
                 quote(dir / "out2"));
   EXPECT_EQ(r.exit_code, 2);
+}
+
+// lithoscan sets on a real rock face (the JFM test patch) as PLY, E57 and LAS: the E57 (double
+// coordinates) finds the PLY's sets exactly; the LAS (0.1 mm integer coordinates) the same sets within
+// half a degree.
+TEST(FormatsCli, SetsReadsE57AndLasAsItReadsPly) {
+  test::TempDir dir;
+  const auto rock = test::data_file("jfm_test_rockmass_xyzrgb.txt");
+  std::map<std::string, std::vector<std::vector<double>>> sets;
+  for (const char* name : {"rock.ply", "rock.e57", "rock.las"}) {
+    auto r = test::run(cli() + " convert " + quote(rock) + " " + quote(dir / name));
+    ASSERT_EQ(r.exit_code, 0) << name << ": " << r.err;
+    const auto out = dir / (std::string(name) + ".sets");
+    r = test::run(cli() + " sets " + quote(dir / name) + " --out " + quote(out) + " --quiet");
+    ASSERT_EQ(r.exit_code, 0) << name << ": " << r.err;
+    std::istringstream csv(test::read_text(out / "sets.csv"));
+    std::string line;
+    std::getline(csv, line);  // the header
+    while (std::getline(csv, line)) {
+      std::vector<double> row;
+      std::istringstream cells(line);
+      for (std::string cell; std::getline(cells, cell, ',');) row.push_back(std::stod(cell));
+      sets[name].push_back(row);
+    }
+  }
+  ASSERT_GE(sets["rock.ply"].size(), 2u);
+  EXPECT_EQ(sets["rock.e57"], sets["rock.ply"]);
+  ASSERT_EQ(sets["rock.las"].size(), sets["rock.ply"].size());
+  for (std::size_t i = 0; i < sets["rock.ply"].size(); ++i) {
+    EXPECT_NEAR(sets["rock.las"][i][1], sets["rock.ply"][i][1], 0.5) << "dip of set " << i + 1;
+    EXPECT_NEAR(sets["rock.las"][i][2], sets["rock.ply"][i][2], 0.5) << "dip direction of set " << i + 1;
+  }
 }
 
 // Headers whose counts lie (issue 22, bad input): convert exits 2 naming the file under a 2 GB
