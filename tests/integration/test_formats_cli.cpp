@@ -1,7 +1,8 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // lithoscan convert, inspect and the LAS/E57 inputs and outputs of tunnel as a user runs them: a small
 // simulated tunnel scan converted to LAS and E57, tunnel reading the LAS and writing --format las,
-// conversions between every format, and libE57Format's bad files refused with exit 2.
+// conversions between every format, sets on E57 and LAS, libE57Format's bad files refused with exit 2,
+// and headers whose counts lie refused under a memory limit.
 #include <gtest/gtest.h>
 
 #include <algorithm>
