@@ -2,8 +2,11 @@
 // The console's live view, measured in a real browser (Debian's chromium, headless, puppeteer-core from
 // tests/browser/node_modules): for each format and time scale, live mode for --seconds, then the
 // frame's acquisition time stamp -> painted latency (p50, p95: the page's own figures, window.lithoscanLive),
-// frames painted per second, and the daemon's frames acquired / shown / dropped (GET /api/v1/live).
-//   node bench/console/latency.mjs --lithoscand build/release/bin/lithoscand [--seconds 10] [--formats 512,2048] [--time-scales 1,0]
+// frames painted per second, and the daemon's frames acquired / shown / dropped (GET /api/v1/live);
+// where the time goes: the medians of acquired -> announced (SSE), fetched, decoded, painted. Each case
+// with each live encoding of the page: grey (frame.grey reduced to the view, the default) and png
+// (frame.png at full size, the page opened with ?live=png), one after the other on the same daemon.
+//   node bench/console/latency.mjs --lithoscand build/release/bin/lithoscand [--seconds 10] [--formats 512,2048] [--time-scales 1,0] [--encodings grey,png]
 // Prints one TSV row per case. Loopback only.
 import { spawn } from 'node:child_process';
 import fs from 'node:fs';
@@ -16,6 +19,7 @@ const args = Object.fromEntries(
 const seconds = Number(args.seconds || 10);
 const formats = (args.formats || '512,2048').split(',').map(Number);
 const timeScales = (args['time-scales'] || '1,0').split(',').map(Number);
+const encodings = (args.encodings || 'grey,png').split(',');
 const require = createRequire(new URL('../../tests/browser/package.json', import.meta.url));
 const puppeteer = require('puppeteer-core');
 const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
@@ -56,29 +60,38 @@ async function daemon(name, format, timeScale) {
 const put = (url, p, value) => fetch(url + p, { method: 'PUT', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify({ value }) });
 const browser = await puppeteer.launch({ executablePath: '/usr/bin/chromium', headless: true,
   args: ['--no-sandbox', '--disable-dev-shm-usage', '--disable-renderer-backgrounding', '--disable-background-timer-throttling'] });
-console.log('format\ttime_scale\tseconds\tpainted_per_s\tp50_ms\tp95_ms\tacquired\tshown\tdropped');
+console.log('format\ttime_scale\tencoding\tseconds\tpainted_per_s\tp50_ms\tp95_ms\tacquired\tshown\tdropped\tbin\tannounced_p50\tfetched_p50\tdecoded_p50');
 try {
   for (const format of formats) {
     for (const ts of timeScales) {
       const d = await daemon(`f${format}-t${ts}`, format, ts);
       try {
         await put(d.url, '/api/v1/devices/laser/properties/enabled', true);
-        const page = await browser.newPage();
-        await page.setViewport({ width: 1280, height: 800 });
-        await page.goto(d.url + '/', { waitUntil: 'load' });
-        await page.waitForSelector('body[data-ready="true"]', { timeout: 15000 });
-        await page.click('[data-action="live"]');
-        await page.waitForFunction(() => window.lithoscanLive.painted >= 1, { timeout: 30000 });
-        await page.evaluate(() => { window.lithoscanLive.latencies.length = 0; window.lithoscanLive.painted = 0; });
-        const before = (await (await fetch(d.url + '/api/v1/live')).json()).counters;
-        await sleep(seconds * 1000);
-        const r = await page.evaluate(() => ({ painted: window.lithoscanLive.painted, lat: [...window.lithoscanLive.latencies] }));
-        const after = (await (await fetch(d.url + '/api/v1/live')).json()).counters;
-        const lat = r.lat.sort((a, b) => a - b);
-        const q = (p) => (lat.length ? lat[Math.min(lat.length - 1, Math.floor(p * lat.length))].toFixed(0) : 'n/a');
-        console.log([format, ts, seconds, (r.painted / seconds).toFixed(2), q(0.5), q(0.95), after.acquired - before.acquired,
-          after.shown - before.shown, after.dropped - before.dropped].join('\t'));
-        await page.close();
+        for (const enc of encodings) {
+          const page = await browser.newPage();
+          await page.setViewport({ width: 1280, height: 800 });
+          await page.goto(d.url + (enc === 'png' ? '/?live=png' : '/'), { waitUntil: 'load' });
+          await page.waitForSelector('body[data-ready="true"]', { timeout: 15000 });
+          await page.click('[data-action="live"]');
+          await page.waitForFunction(() => window.lithoscanLive.painted >= 1, { timeout: 30000 });
+          await page.evaluate(() => { window.lithoscanLive.latencies.length = 0; window.lithoscanLive.stages.length = 0; window.lithoscanLive.painted = 0; });
+          const before = (await (await fetch(d.url + '/api/v1/live')).json()).counters;
+          await sleep(seconds * 1000);
+          const r = await page.evaluate(() => ({ painted: window.lithoscanLive.painted, lat: [...window.lithoscanLive.latencies],
+            stages: [...window.lithoscanLive.stages], bin: window.lithoscanLive.bin }));
+          const after = (await (await fetch(d.url + '/api/v1/live')).json()).counters;
+          const lat = r.lat.sort((a, b) => a - b);
+          const q = (p) => (lat.length ? lat[Math.min(lat.length - 1, Math.floor(p * lat.length))].toFixed(0) : 'n/a');
+          const med = (k) => {
+            const v = r.stages.map((s) => s[k]).sort((a, b) => a - b);
+            return v.length ? v[Math.floor(v.length / 2)].toFixed(0) : 'n/a';
+          };
+          console.log([format, ts, enc, seconds, (r.painted / seconds).toFixed(2), q(0.5), q(0.95), after.acquired - before.acquired,
+            after.shown - before.shown, after.dropped - before.dropped, r.bin, med('announced'), med('fetched'), med('decoded')].join('\t'));
+          // Live off between the encodings: the next page starts from a fresh scan.
+          await fetch(d.url + '/api/v1/live', { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: '{"on": false}' });
+          await page.close();
+        }
       } finally {
         d.child.kill('SIGTERM');
       }

@@ -1,7 +1,8 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The live view: live mode on/off (POST /api/v1/live), frames announced on /api/v1/live/events (SSE)
-// and fetched as PNG, newest wins (a frame announced while one is loading replaces the waiting one);
-// drawn to the canvas with zoom and pan; histogram, min/max/mean and a saturation warning from the
+// and fetched as 8-bit grey reduced to the view's size (GET /api/v1/live/frame.grey?max=: full
+// resolution once zoomed in far enough), newest wins (a frame announced while one is loading replaces
+// the waiting one); drawn to the canvas with zoom and pan; histogram, min/max/mean and a saturation warning from the
 // frame's statistics. During a run the view shows the run's newest stored slice instead; during a
 // laser scan its live deviation map or its newest sector seen from above (the channel list then
 // offers those two views).
@@ -14,8 +15,14 @@ let loading = false;
 let pending = null;     // the newest frame announced while one was loading
 let source = null;
 const latencies = [];   // ms, frame acquired -> painted, the last 200
+const stages = [];      // per frame painted: ms from acquired to announced, fetched, decoded, painted
+// The live stream's encoding: 'grey' (the default) or 'png' (frame.png, full size), ?live=png in the
+// page's address (the latency bench compares the two).
+const encoding = new URLSearchParams(location.search).get('live') === 'png' ? 'png' : 'grey';
+let lastFrame = null;   // the newest frame's announcement, for a sharper copy after a zoom
+let shownBin = 1;       // the reduction of the frame shown
 // Read by the browser tests and by anyone measuring: frames painted and the latency figures.
-window.lithoscanLive = { painted: 0, lastFrameId: 0, latencies, p95: null };
+window.lithoscanLive = { painted: 0, lastFrameId: 0, latencies, stages, p95: null, encoding, bin: 1 };
 
 function channel() { return document.getElementById('live-channel').value; }
 
@@ -48,12 +55,30 @@ function draw() {
   ctx.fillStyle = '#000';
   ctx.fillRect(0, 0, cv.width, cv.height);
   if (!view.image) return;
+  // view.image: {source (a bitmap or canvas, maybe reduced), width, height (the frame's own size)}.
   const img = view.image;
   const fit = Math.min(cv.width / img.width, cv.height / img.height);
   const s = fit * view.zoom;
   ctx.imageSmoothingEnabled = view.zoom < 2;
   ctx.setTransform(s, 0, 0, s, cv.width / 2 + view.x - (img.width * s) / 2, cv.height / 2 + view.y - (img.height * s) / 2);
-  ctx.drawImage(img, 0, 0);
+  ctx.drawImage(img.source, 0, 0, img.width, img.height);
+}
+
+// The largest side the view needs: the canvas's pixels at the current zoom.
+const wantedSide = () => Math.ceil(Math.max(canvas().width, canvas().height) * view.zoom);
+
+// A grey frame (frame.grey's bytes and X-Frame) into a canvas of its own size.
+const greyCanvas = document.createElement('canvas');
+function greyImage(bytes, meta) {
+  const w = meta.width, h = meta.height;
+  if (bytes.length !== w * h) throw new Error(`grey frame of ${bytes.length} bytes, ${w} x ${h} expected`);
+  if (greyCanvas.width !== w || greyCanvas.height !== h) { greyCanvas.width = w; greyCanvas.height = h; }
+  const ctx = greyCanvas.getContext('2d');
+  const data = ctx.createImageData(w, h);
+  const rgba = new Uint32Array(data.data.buffer);  // little endian: 0xAABBGGRR
+  for (let i = 0; i < bytes.length; ++i) rgba[i] = 0xff000000 | (bytes[i] * 0x010101);
+  ctx.putImageData(data, 0, 0);
+  return { source: greyCanvas, width: meta.frame_width, height: meta.frame_height };
 }
 
 function histogram(stats) {
@@ -94,15 +119,34 @@ async function paint(url, frame, fallback = null) {
     // No deviation map yet (no tunnel step, or no sector processed): the newest sector instead.
     if (!res.ok && fallback) res = await fetch(`/api/v1/live.png?channel=${fallback}&t=${Date.now()}`, { cache: 'no-store', credentials: 'same-origin' });
     if (!res.ok) return;
-    const bitmap = await createImageBitmap(await res.blob());
-    view.image = bitmap;
+    const now = () => performance.timeOrigin + performance.now();
+    let fetched, bin = 1;
+    if (res.headers.get('Content-Type') === 'application/octet-stream') {
+      const meta = JSON.parse(res.headers.get('X-Frame'));
+      const bytes = new Uint8Array(await res.arrayBuffer());
+      fetched = now();
+      view.image = greyImage(bytes, meta);
+      bin = meta.bin;
+    } else {
+      const blob = await res.blob();
+      fetched = now();
+      const bitmap = await createImageBitmap(blob);
+      view.image = { source: bitmap, width: bitmap.width, height: bitmap.height };
+    }
+    const decoded = now();
+    shownBin = bin;
+    window.lithoscanLive.bin = bin;
+    canvas().dataset.bin = String(bin);
     document.getElementById('live-empty').hidden = true;
     draw();
-    if (frame) {
+    if (frame && !frame.again) {
       showStats(frame);
       // Painted: after the next frame of the display.
       await new Promise((r) => requestAnimationFrame(() => setTimeout(r, 0)));
-      const ms = performance.timeOrigin + performance.now() - frame.acquired_unix_us / 1000;
+      const ms = now() - frame.acquired_unix_us / 1000;
+      const t0 = frame.acquired_unix_us / 1000;
+      stages.push({ announced: frame.announced - t0, fetched: fetched - t0, decoded: decoded - t0, painted: ms });
+      if (stages.length > 200) stages.shift();
       latencies.push(ms);
       if (latencies.length > 200) latencies.shift();
       const sorted = [...latencies].sort((a, b) => a - b);
@@ -110,6 +154,7 @@ async function paint(url, frame, fallback = null) {
       document.getElementById('stat-latency').textContent = `${fmt(ms, 0)} ms (p95 ${fmt(window.lithoscanLive.p95, 0)})`;
       window.lithoscanLive.lastFrameId = frame.id;
     }
+    if (frame && frame.again) return;  // the same frame, sharper: not another frame painted
     window.lithoscanLive.painted++;
     canvas().dataset.frame = String(window.lithoscanLive.painted);
   } catch {
@@ -124,10 +169,27 @@ async function paint(url, frame, fallback = null) {
   }
 }
 
+function frameUrl(frame) {
+  const chan = encodeURIComponent(channel());
+  if (encoding === 'png') return `/api/v1/live/frame.png?channel=${chan}&id=${frame.id}`;
+  return `/api/v1/live/frame.grey?channel=${chan}&max=${wantedSide()}&id=${frame.id}`;
+}
+
 function onFrame(frame) {
-  const url = `/api/v1/live/frame.png?channel=${encodeURIComponent(channel())}&id=${frame.id}`;
+  frame.announced = performance.timeOrigin + performance.now();
+  lastFrame = frame;
+  const url = frameUrl(frame);
   if (loading) pending = { url, frame };
   else paint(url, frame);
+}
+
+// Zoomed in further than the frame shown resolves: the same (newest) frame again, sharper, unless the
+// next one is on its way anyway.
+function sharpen() {
+  if (!state.on || encoding !== 'grey' || !lastFrame || loading || shownBin <= 1) return;
+  const frameSide = Math.max(view.image ? view.image.width : 0, view.image ? view.image.height : 0);
+  if (Math.max(1, Math.floor(frameSide / wantedSide())) >= shownBin) return;
+  paint(frameUrl(lastFrame), { ...lastFrame, again: true });
 }
 
 // The views of a laser scan in progress (GET /api/v1/live.png?channel=plan|deviation): the newest
@@ -204,6 +266,7 @@ function zoomBy(f, cx, cy) {
   if (nz === 1) { view.x = 0; view.y = 0; }
   cv.dataset.zoom = String(nz);
   draw();
+  sharpen();
 }
 
 export async function initLive() {

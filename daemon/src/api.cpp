@@ -327,6 +327,7 @@ const std::vector<Route>& ApiServer::routes() {
       {"GET", "/api/v1/live/events", "live frames announced as Server-Sent Events (id, time stamp, statistics)"},
       {"GET", "/api/v1/live/frame.png", "the newest live frame as PNG"},
       {"GET", "/api/v1/live/frame.raw", "the newest live frame's pixels (header X-Frame: its metadata)"},
+      {"GET", "/api/v1/live/frame.grey", "the newest live frame as 8-bit grey, reduced to ?max=PIXELS (the console's live view)"},
       {"POST", "/api/v1/stop", "stop-all: live off, the run aborted, the queue held, the laser disabled"},
       {"GET", "/api/v1/session", "whether this client is logged in (the console asks first)"},
       {"POST", "/api/v1/session", "log in with the token ({token}): a session cookie"},
@@ -477,6 +478,22 @@ void ApiServer::Impl::setup() {
     res.set_header("X-Frame-Id", std::to_string(raw->meta["id"].get<std::uint64_t>()));
     res.set_header("X-Frame", raw->meta.dump());  // the frame's metadata as one JSON line
     res.set_content(std::move(raw->bytes), "application/octet-stream");
+  });
+  route("GET", "/api/v1/live/frame.grey", "live_frame_grey", [this](const httplib::Request& req, httplib::Response& res) {
+    std::uint32_t max_side = 0;
+    if (req.has_param("max")) {
+      const std::string v = req.get_param_value("max");
+      const auto [end, ec] = std::from_chars(v.data(), v.data() + v.size(), max_side);
+      if (ec != std::errc{} || end != v.data() + v.size() || max_side > 65536) {
+        return send_error(res, Error{Errc::invalid_argument, fmt::format("parameter 'max': '{}' is not a size in pixels (0 to 65536)", v)});
+      }
+    }
+    auto grey = manager.live_frame_grey(req.get_param_value("channel"), max_side);
+    if (!grey) return send_error(res, grey.error().error, grey.error().detail);
+    res.set_header("Cache-Control", "no-store");
+    res.set_header("X-Frame-Id", std::to_string(grey->meta["id"].get<std::uint64_t>()));
+    res.set_header("X-Frame", grey->meta.dump());
+    res.set_content(std::move(grey->bytes), "application/octet-stream");
   });
   route("POST", "/api/v1/stop", "stop", [this](const httplib::Request& req, httplib::Response& res) {
     auto body = strict_object(req.body, {});

@@ -248,6 +248,43 @@ ApiResult<RunManager::RawFrame> RunManager::live_frame_raw(const std::string& ch
   return raw;
 }
 
+ApiResult<RunManager::RawFrame> RunManager::live_frame_grey(const std::string& channel, std::uint32_t max_side) {
+  std::shared_ptr<acquisition::LiveScan> live;
+  std::uint64_t generation = 0;
+  {
+    std::lock_guard lock(mutex_);
+    live = live_scan_;
+    generation = live_generation_;
+  }
+  auto pick = pick_live_frame(live, channel);
+  if (!pick) return std::unexpected(pick.error());
+  const auto& frame = pick->frame;
+  const Frame& f = frame->frames[pick->index];
+  const std::uint32_t side = std::max(f.width(), f.height());
+  const std::uint32_t bin = max_side == 0 ? 1 : std::max<std::uint32_t>(1, side / max_side);
+  {
+    std::lock_guard lock(live_grey_mutex_);
+    const auto& c = live_grey_;
+    if (c.generation == generation && c.id == frame->id && c.channel == f.channel && c.bin == bin) return c.grey;
+  }
+  auto grey = formats::frame_to_grey(f, bin);
+  if (!grey) return api_fail(grey.error());
+  RawFrame out;
+  out.meta = {{"id", frame->id},
+              {"channel", f.channel},
+              {"width", grey->width},
+              {"height", grey->height},
+              {"frame_width", f.width()},
+              {"frame_height", f.height()},
+              {"bin", grey->bin},
+              {"z_um", frame->z_um},
+              {"acquired_unix_us", unix_us(frame->acquired)}};
+  out.bytes = std::move(grey->pixels);
+  std::lock_guard lock(live_grey_mutex_);
+  live_grey_ = {generation, frame->id, bin, f.channel, out};
+  return out;
+}
+
 json RunManager::apply_safe_state(std::string_view trigger) {
   json out = json::array();
   std::shared_lock ilock(instrument_mutex_);

@@ -56,16 +56,17 @@ Result<void> write_png(const std::filesystem::path& file, std::span<const std::u
   return write_file_atomic(file, *data);
 }
 
-Result<std::string> frame_to_png(const Frame& frame, int compression_level) {
-  LITHOSCAN_TRY(frame.validate());
-  const std::size_t n = frame.pixel_count();
-  // Pixels are 8- or 16-bit integers: the percentiles from a histogram are the k-th smallest values
-  // (what sorting gives), and the stretch is a table over the values.
-  const std::size_t levels = frame.pixel_type() == PixelType::u8 ? 256 : 65536;
+namespace {
+
+// The display stretch of a frame: a table from each pixel value to 8 bits, linear between the frame's
+// 0.1 and 99.9 percentiles (from the full frame's histogram: for 8- and 16-bit integers the k-th
+// smallest values, what sorting gives).
+template <typename T>
+std::vector<std::uint8_t> png_stretch_table(std::span<const T> px) {
+  const std::size_t levels = std::size_t{1} << (8 * sizeof(T));
+  const std::size_t n = px.size();
   std::vector<std::uint64_t> histogram(levels, 0);
-  for (std::uint32_t y = 0; y < frame.height(); ++y) {
-    for (std::uint32_t x = 0; x < frame.width(); ++x) ++histogram[static_cast<std::size_t>(frame.at(x, y))];
-  }
+  for (const T v : px) ++histogram[v];
   auto kth = [&](std::size_t k) {  // the k-th smallest value, from 0
     std::uint64_t seen = 0;
     for (std::size_t v = 0; v < levels; ++v) {
@@ -80,13 +81,54 @@ Result<std::string> frame_to_png(const Frame& frame, int compression_level) {
   for (std::size_t v = 0; v < levels; ++v) {
     table[v] = static_cast<std::uint8_t>(std::clamp(std::lround(255.0 * (static_cast<double>(v) - lo) / (hi - lo)), 0L, 255L));
   }
-  std::vector<std::uint8_t> grey(n);
-  for (std::uint32_t y = 0; y < frame.height(); ++y) {
-    for (std::uint32_t x = 0; x < frame.width(); ++x) {
-      grey[static_cast<std::size_t>(y) * frame.width() + x] = table[static_cast<std::size_t>(frame.at(x, y))];
+  return table;
+}
+
+// Mean of each bin x bin block (the partial blocks at the right and bottom edges over the pixels they
+// hold), through the stretch table.
+template <typename T>
+GreyImage png_binned_grey(std::span<const T> px, std::uint32_t width, std::uint32_t height, std::uint32_t bin) {
+  const auto table = png_stretch_table(px);
+  GreyImage out;
+  out.bin = bin;
+  out.width = (width + bin - 1) / bin;
+  out.height = (height + bin - 1) / bin;
+  out.pixels.resize(static_cast<std::size_t>(out.width) * out.height);
+  if (bin == 1) {
+    for (std::size_t i = 0; i < px.size(); ++i) out.pixels[i] = static_cast<char>(table[px[i]]);
+    return out;
+  }
+  std::vector<std::uint64_t> sums(out.width);
+  for (std::uint32_t oy = 0; oy < out.height; ++oy) {
+    std::fill(sums.begin(), sums.end(), 0);
+    const std::uint32_t y0 = oy * bin, y1 = std::min(height, y0 + bin);
+    for (std::uint32_t y = y0; y < y1; ++y) {
+      const T* row = px.data() + static_cast<std::size_t>(y) * width;
+      for (std::uint32_t x = 0; x < width; ++x) sums[x / bin] += row[x];
+    }
+    for (std::uint32_t ox = 0; ox < out.width; ++ox) {
+      const std::uint32_t x0 = ox * bin, x1 = std::min(width, x0 + bin);
+      const std::uint64_t count = std::uint64_t{x1 - x0} * (y1 - y0);
+      out.pixels[static_cast<std::size_t>(oy) * out.width + ox] = static_cast<char>(table[(sums[ox] + count / 2) / count]);
     }
   }
-  return encode_png(grey, frame.width(), frame.height(), 1, frame.width(), compression_level);
+  return out;
+}
+
+}  // namespace
+
+Result<GreyImage> frame_to_grey(const Frame& frame, std::uint32_t bin) {
+  LITHOSCAN_TRY(frame.validate());
+  bin = std::max<std::uint32_t>(1, bin);
+  if (frame.pixel_type() == PixelType::u8) return png_binned_grey(frame.pixels8(), frame.width(), frame.height(), bin);
+  return png_binned_grey(frame.pixels16(), frame.width(), frame.height(), bin);
+}
+
+Result<std::string> frame_to_png(const Frame& frame, int compression_level) {
+  auto grey = frame_to_grey(frame, 1);
+  if (!grey) return fail(grey.error());
+  return encode_png(std::span(reinterpret_cast<const std::uint8_t*>(grey->pixels.data()), grey->pixels.size()), grey->width,
+                    grey->height, 1, grey->width, compression_level);
 }
 
 }  // namespace lithoscan::formats

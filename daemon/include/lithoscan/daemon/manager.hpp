@@ -129,6 +129,10 @@ class RunManager {
     nlohmann::json meta;
   };
   ApiResult<RawFrame> live_frame_raw(const std::string& channel);
+  // The newest live frame of `channel` as 8-bit grey (the stretch of frame.png, from the whole frame),
+  // reduced by an integer bin so that its larger side is at least `max_side` (0: full resolution); meta
+  // {id, channel, width, height, frame_width, frame_height, bin, z_um, acquired_unix_us}. Marks it shown.
+  ApiResult<RawFrame> live_frame_grey(const std::string& channel, std::uint32_t max_side);
   // Stop-all: live mode off, the active run aborted, the queue held, and every device in its safe state
   // before the answer (docs/safety.md); the answer lists what each device did.
   nlohmann::json stop_all();
@@ -296,6 +300,14 @@ class RunManager {
   };
   std::mutex live_png_mutex_;
   LivePng live_png_;
+  struct LiveGrey {
+    std::uint64_t generation = 0, id = 0;
+    std::uint32_t bin = 0;
+    std::string channel;
+    RawFrame grey;
+  };
+  std::mutex live_grey_mutex_;
+  LiveGrey live_grey_;  // the newest grey frame served, for the next client asking the same
   std::atomic<std::uint64_t> safe_states_{0};  // times the safe state was applied (/metrics)
   std::thread executor_;
 

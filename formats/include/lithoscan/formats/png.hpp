@@ -24,6 +24,15 @@ Result<std::string> encode_png(std::span<const std::uint8_t> pixels, std::uint32
 Result<void> write_png(const std::filesystem::path& file, std::span<const std::uint8_t> pixels, std::uint32_t width,
                        std::uint32_t height, int channels);
 
+// A frame as 8-bit grey, contrast stretched between its 0.1 and 99.9 percentiles (of the whole frame),
+// reduced by `bin` (each output pixel the mean of a bin x bin block; 1: every pixel): the live view's
+// cheap encoding (docs/console.md). `pixels` row-major, width x height bytes.
+struct GreyImage {
+  std::string pixels;
+  std::uint32_t width = 0, height = 0, bin = 1;
+};
+Result<GreyImage> frame_to_grey(const Frame& frame, std::uint32_t bin = 1);
+
 // A frame as an 8-bit grey PNG, contrast stretched between its 0.1 and 99.9 percentiles.
 Result<std::string> frame_to_png(const Frame& frame, int compression_level = kPngSmall);
 
