@@ -64,12 +64,20 @@ function ensureView(THREE, OrbitControls) {
   const renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
   renderer.setPixelRatio(window.devicePixelRatio || 1);
   const scene = new THREE.Scene();
-  scene.background = new THREE.Color(0x15181d);
-  scene.add(new THREE.HemisphereLight(0xffffff, 0x606070, 1.4));
-  const sun = new THREE.DirectionalLight(0xffffff, 1.0);
-  sun.position.set(1, 2, 3);
+  scene.background = new THREE.Color(0x1f2630);
+  // Light from all around (sky above, a dimmer ground below: pores cut by the top of a slab show their
+  // inner walls), a key light from above the stack, and a head light that follows the camera, so that
+  // whatever faces the operator is lit however the model is turned.
+  scene.add(new THREE.HemisphereLight(0xffffff, 0x8890a0, 0.5));
+  const sun = new THREE.DirectionalLight(0xffffff, 0.35);
+  sun.position.set(0.3, -0.5, 1);
   scene.add(sun);
   const camera = new THREE.PerspectiveCamera(40, 1, 0.01, 1e6);
+  const headLight = new THREE.DirectionalLight(0xffffff, 0.55);
+  headLight.position.set(0, 0, 1);  // in the camera's frame: shines where it looks
+  headLight.target.position.set(0, 0, -1);
+  camera.add(headLight, headLight.target);
+  scene.add(camera);
   // z (the stack's axis) up before the controls are made: OrbitControls orbits about the up its camera
   // had then (a drag sideways turns the sample about z).
   camera.up.set(0, 0, 1);
@@ -104,17 +112,44 @@ function replaceMesh(v, mesh) {
   v.scene.add(mesh);
 }
 
-// Looks at the box from the front-left above, as the first view of a model.
+// Looks at the box from the front-left, steeply from above (a z-stack is a flat slab: from above its
+// pores are rings and cups, not slivers), as the first view of a model.
 function fitCamera(v, THREE, lo, hi) {
   const center = new THREE.Vector3((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2);
   const radius = Math.max(1e-6, 0.5 * Math.hypot(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]));
   v.controls.target.copy(center);
-  v.camera.position.set(center.x + radius * 1.6, center.y - radius * 1.6, center.z + radius * 1.2);
+  v.camera.position.set(center.x + radius * 0.75, center.y - radius * 1.05, center.z + radius * 2.1);
   v.camera.up.set(0, 0, 1);
   v.camera.near = radius / 100;
   v.camera.far = radius * 100;
   v.camera.updateProjectionMatrix();
   v.controls.update();
+}
+
+// mesh.ply's colours are the raw intensity one voxel out of the pore: mostly the dark matrix, in a
+// narrow band of greys. For the screen they are stretched: each channel v -> lo + (1 - lo) * (v - p2) /
+// (p98 - p2) between the 2nd and 98th percentiles of the model's own greys, with lo = 0.4 so that the
+// darkest surface still shows its shading. `values` 0..`scale`; returns floats 0..1 for a colour attribute.
+export function legibleColours(values, scale) {
+  const bins = new Uint32Array(256);
+  for (let i = 0; i < values.length; ++i) bins[Math.min(255, Math.round((values[i] / scale) * 255))]++;
+  const at = (q) => {
+    let seen = 0;
+    for (let b = 0; b < 256; ++b) {
+      seen += bins[b];
+      if (seen > q * values.length) return b / 255;
+    }
+    return 1;
+  };
+  const p2 = at(0.02);
+  const p98 = Math.max(at(0.98), p2 + 1 / 255);
+  const floor = 0.4;
+  const out = new Float32Array(values.length);
+  for (let i = 0; i < values.length; ++i) {
+    const t = Math.min(1, Math.max(0, (values[i] / scale - p2) / (p98 - p2)));
+    out[i] = floor + (1 - floor) * t;
+  }
+  return out;
 }
 
 // preview.bin (docs/file-formats.md): header of 80 bytes, float32 positions, uint8 colours, padding to
@@ -181,11 +216,11 @@ async function loadPreview(id) {
     const h = p.header;
     const geometry = new THREE.BufferGeometry();
     geometry.setAttribute('position', new THREE.BufferAttribute(p.positions, 3));
-    geometry.setAttribute('color', new THREE.BufferAttribute(p.colours, 3, true));
+    geometry.setAttribute('color', new THREE.BufferAttribute(legibleColours(p.colours, 255), 3));
     geometry.setIndex(new THREE.BufferAttribute(p.indices, 1));
     geometry.computeVertexNormals();
     const v = ensureView(THREE, OrbitControls);
-    const material = new THREE.MeshStandardMaterial({ color: 0xffffff, vertexColors: THREE.VertexColors, roughness: 0.8, metalness: 0.0, side: THREE.DoubleSide });
+    const material = new THREE.MeshStandardMaterial({ color: 0xffffff, vertexColors: THREE.VertexColors, roughness: 0.75, metalness: 0.0, side: THREE.DoubleSide });
     replaceMesh(v, new THREE.Mesh(geometry, material));
     if (!preview.fitted) {
       // The whole planned stack from the first generation on, so the model grows into a fixed view.
@@ -239,6 +274,7 @@ export async function showModel(id, files) {
     geometry.computeBoundingSphere();
     const v = ensureView(THREE, OrbitControls);
     const colours = geometry.getAttribute('color') !== undefined;
+    if (colours) geometry.setAttribute('color', new THREE.BufferAttribute(legibleColours(geometry.getAttribute('color').array, 1), 3));
     const material = new THREE.MeshStandardMaterial({
       color: colours ? 0xffffff : 0xb8c4d0, vertexColors: colours ? THREE.VertexColors : THREE.NoColors,
       roughness: 0.8, metalness: 0.0, side: THREE.DoubleSide,
