@@ -7,6 +7,8 @@
 // with each live encoding of the page: grey (frame.grey reduced to the view, the default) and png
 // (frame.png at full size, the page opened with ?live=png), one after the other on the same daemon.
 //   node bench/console/latency.mjs --lithoscand build/release/bin/lithoscand [--seconds 10] [--formats 512,2048] [--time-scales 1,0] [--encodings grey,png]
+// --profile FILE: that instrument profile instead of the simulated confocal (one case, its own format;
+// bench/console/camera.sh runs config/camera-confocal.yaml on Aravis's fake camera this way).
 // Prints one TSV row per case. Loopback only.
 import { spawn } from 'node:child_process';
 import fs from 'node:fs';
@@ -17,8 +19,8 @@ import { createRequire } from 'node:module';
 const args = Object.fromEntries(
   process.argv.slice(2).reduce((acc, a, i, all) => (a.startsWith('--') ? [...acc, [a.slice(2), all[i + 1]]] : acc), []));
 const seconds = Number(args.seconds || 10);
-const formats = (args.formats || '512,2048').split(',').map(Number);
-const timeScales = (args['time-scales'] || '1,0').split(',').map(Number);
+const formats = args.profile ? ['profile'] : (args.formats || '512,2048').split(',').map(Number);
+const timeScales = args.profile ? ['-'] : (args['time-scales'] || '1,0').split(',').map(Number);
 const encodings = (args.encodings || 'grey,png').split(',');
 const require = createRequire(new URL('../../tests/browser/package.json', import.meta.url));
 const puppeteer = require('puppeteer-core');
@@ -26,6 +28,7 @@ const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 const work = fs.mkdtempSync(path.join(os.tmpdir(), 'lithoscan-latency-'));
 
 function profile(format, timeScale) {
+  if (args.profile) return fs.readFileSync(args.profile, 'utf8');
   return `name: Latency bench
 devices:
   - {name: laser, role: laser_source, backend: sim-confocal}

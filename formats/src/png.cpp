@@ -58,15 +58,18 @@ Result<void> write_png(const std::filesystem::path& file, std::span<const std::u
 
 namespace {
 
-// The display stretch of a frame: a table from each pixel value to 8 bits, linear between the frame's
-// 0.1 and 99.9 percentiles (from the full frame's histogram: for 8- and 16-bit integers the k-th
-// smallest values, what sorting gives).
+// The display stretch of a frame: a table from each pixel value to 8 bits, linear between the 0.1 and
+// 99.9 percentiles of its pixels on a grid of `step` (1: every pixel; the histogram's k-th smallest
+// values, what sorting gives for 8- and 16-bit integers).
 template <typename T>
-std::vector<std::uint8_t> png_stretch_table(std::span<const T> px) {
+std::vector<std::uint8_t> png_stretch_table(std::span<const T> px, std::uint32_t width, std::uint32_t height, std::uint32_t step) {
   const std::size_t levels = std::size_t{1} << (8 * sizeof(T));
-  const std::size_t n = px.size();
-  std::vector<std::uint64_t> histogram(levels, 0);
-  for (const T v : px) ++histogram[v];
+  std::vector<std::uint32_t> histogram(levels, 0);
+  std::size_t n = 0;
+  for (std::uint32_t y = 0; y < height; y += step) {
+    const T* row = px.data() + static_cast<std::size_t>(y) * width;
+    for (std::uint32_t x = 0; x < width; x += step, ++n) ++histogram[row[x]];
+  }
   auto kth = [&](std::size_t k) {  // the k-th smallest value, from 0
     std::uint64_t seen = 0;
     for (std::size_t v = 0; v < levels; ++v) {
@@ -85,10 +88,11 @@ std::vector<std::uint8_t> png_stretch_table(std::span<const T> px) {
 }
 
 // Mean of each bin x bin block (the partial blocks at the right and bottom edges over the pixels they
-// hold), through the stretch table.
+// hold), through the stretch table (from one pixel of each block: the live view's reduced frames cost
+// one pass over the pixels, not two).
 template <typename T>
 GreyImage png_binned_grey(std::span<const T> px, std::uint32_t width, std::uint32_t height, std::uint32_t bin) {
-  const auto table = png_stretch_table(px);
+  const auto table = png_stretch_table(px, width, height, bin);
   GreyImage out;
   out.bin = bin;
   out.width = (width + bin - 1) / bin;
@@ -104,7 +108,11 @@ GreyImage png_binned_grey(std::span<const T> px, std::uint32_t width, std::uint3
     const std::uint32_t y0 = oy * bin, y1 = std::min(height, y0 + bin);
     for (std::uint32_t y = y0; y < y1; ++y) {
       const T* row = px.data() + static_cast<std::size_t>(y) * width;
-      for (std::uint32_t x = 0; x < width; ++x) sums[x / bin] += row[x];
+      for (std::uint32_t ox = 0, x = 0; ox < out.width; ++ox) {
+        std::uint64_t sum = 0;
+        for (const std::uint32_t x1 = std::min(width, x + bin); x < x1; ++x) sum += row[x];
+        sums[ox] += sum;
+      }
     }
     for (std::uint32_t ox = 0; ox < out.width; ++ox) {
       const std::uint32_t x0 = ox * bin, x1 = std::min(width, x0 + bin);

@@ -224,6 +224,36 @@ try {
     await shot(page, '02-live', 1000);
   });
 
+  await check('the live stream: frames as 8-bit grey reduced to the view, the same picture at full resolution', async () => {
+    const encoding = await page.evaluate(() => window.lithoscanLive.encoding);
+    if (encoding !== 'grey') throw new Error(`the live view's encoding is ${encoding}`);
+    // Live mode is on (the check before): both sizes of one frame, retried until the two requests
+    // happened to get the same frame id.
+    let full, small;
+    for (let i = 0; i < 50; ++i) {
+      [full, small] = await page.evaluate(async () => Promise.all(['', '&max=64'].map(async (q) => {
+        const res = await fetch(`/api/v1/live/frame.grey?channel=fluorescence${q}`);
+        if (!res.ok) return { status: res.status };
+        const px = new Uint8Array(await res.arrayBuffer());
+        return { status: res.status, meta: JSON.parse(res.headers.get('X-Frame')), n: px.length, mean: px.reduce((a, b) => a + b, 0) / px.length };
+      })));
+      if (full.status === 200 && small.status === 200 && full.meta.id === small.meta.id) break;
+      await sleep(20);
+    }
+    if (full.meta.id !== small.meta.id) throw new Error(`never the same frame twice: ${JSON.stringify({ full: full.meta, small: small.meta })}`);
+    const m = full.meta, s = small.meta;
+    if (m.bin !== 1 || m.width !== m.frame_width || full.n !== m.width * m.height) throw new Error(`full resolution: ${JSON.stringify(m)}, ${full.n} bytes`);
+    const bin = Math.floor(m.frame_width / 64);
+    if (s.bin !== bin || s.width !== Math.ceil(m.frame_width / bin) || small.n !== s.width * s.height || s.frame_width !== m.frame_width) {
+      throw new Error(`max=64 of a ${m.frame_width}-wide frame: ${JSON.stringify(s)}, ${small.n} bytes`);
+    }
+    // Binning averages: the reduced frame's mean grey is the full frame's (within the rounding of the stretch).
+    if (Math.abs(small.mean - full.mean) > 3) throw new Error(`mean grey ${small.mean.toFixed(1)} reduced, ${full.mean.toFixed(1)} at full resolution`);
+    const bad = await api(d.url, 'GET', '/api/v1/live/frame.grey?max=wide');
+    if (bad.status !== 400 || !JSON.stringify(bad.body).includes("'max'")) throw new Error(`max=wide: ${bad.status} ${JSON.stringify(bad.body)}`);
+    console.log(`     frame.grey: ${m.frame_width} x ${m.frame_height}, bin ${s.bin} at max=64: ${s.width} x ${s.height}; mean grey ${full.mean.toFixed(1)} / ${small.mean.toFixed(1)}`);
+  });
+
   await check('set the laser line to 561 from its control and read it back from the API', async () => {
     await page.select('[data-property="laser.wavelength_nm"]', '561');
     await until('laser.wavelength_nm = 561', async () => (await api(d.url, 'GET', '/api/v1/devices/laser/properties/wavelength_nm')).body.value === 561);
