@@ -68,12 +68,12 @@ function ensureView(THREE, OrbitControls) {
   // Light from all around (sky above, a dimmer ground below: pores cut by the top of a slab show their
   // inner walls), a key light from above the stack, and a head light that follows the camera, so that
   // whatever faces the operator is lit however the model is turned.
-  scene.add(new THREE.HemisphereLight(0xffffff, 0x8890a0, 0.5));
-  const sun = new THREE.DirectionalLight(0xffffff, 0.35);
+  scene.add(new THREE.HemisphereLight(0xffffff, 0x8890a0, 0.45));
+  const sun = new THREE.DirectionalLight(0xffffff, 0.3);
   sun.position.set(0.3, -0.5, 1);
   scene.add(sun);
   const camera = new THREE.PerspectiveCamera(40, 1, 0.01, 1e6);
-  const headLight = new THREE.DirectionalLight(0xffffff, 0.55);
+  const headLight = new THREE.DirectionalLight(0xffffff, 0.5);
   headLight.position.set(0, 0, 1);  // in the camera's frame: shines where it looks
   headLight.target.position.set(0, 0, -1);
   camera.add(headLight, headLight.target);
@@ -120,6 +120,14 @@ function fitCamera(v, THREE, lo, hi) {
   v.controls.target.copy(center);
   v.camera.position.set(center.x + radius * 0.75, center.y - radius * 1.05, center.z + radius * 2.1);
   v.camera.up.set(0, 0, 1);
+  // The box framed (a z-stack's whole planned stack), outlined: the model grows inside it.
+  if (v.frame) {
+    v.scene.remove(v.frame);
+    v.frame.geometry.dispose();
+    v.frame.material.dispose();
+  }
+  v.frame = new THREE.Box3Helper(new THREE.Box3(new THREE.Vector3(...lo), new THREE.Vector3(...hi)), new THREE.Color(0x5a6878));
+  v.scene.add(v.frame);
   v.camera.near = radius / 100;
   v.camera.far = radius * 100;
   v.camera.updateProjectionMatrix();
@@ -307,6 +315,11 @@ export function clearModel() {
     view.mesh.geometry.dispose();
     view.mesh.material.dispose();
     view.mesh = null;
+    view.render();
+  }
+  if (view && view.frame) {
+    view.scene.remove(view.frame);
+    view.frame = null;
     view.render();
   }
   say('empty', '');
