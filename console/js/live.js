@@ -2,7 +2,7 @@
 // The live view: live mode on/off (POST /api/v1/live), frames announced on /api/v1/live/events (SSE)
 // and fetched as 8-bit grey reduced to the view's size (GET /api/v1/live/frame.grey?max=: full
 // resolution once zoomed in far enough), newest wins (a frame announced while one is loading replaces
-// the waiting one); drawn to the canvas with zoom and pan; histogram, min/max/mean and a saturation warning from the
+// the waiting one; the statistics shown are those of the frame served, the newest); drawn to the canvas with zoom and pan; histogram, min/max/mean and a saturation warning from the
 // frame's statistics. During a run the view shows the run's newest stored slice instead; during a
 // laser scan its live deviation map or its newest sector seen from above (the channel list then
 // offers those two views).
@@ -11,8 +11,13 @@ import { get, post, errorText, fmt } from './api.js';
 const canvas = () => document.getElementById('live-canvas');
 const view = { zoom: 1, x: 0, y: 0, image: null };
 let state = { on: false, available_channels: [] };
-let loading = false;
-let pending = null;     // the newest frame announced while one was loading
+// Live frames fetched at once. 2 was measured (bench/console/camera.sh, docs/console.md): no more frames
+// painted on a loaded machine, a higher latency; kept at 1.
+const kInFlight = 1;
+let loading = 0;        // fetches in flight
+let drawnId = 0;        // the newest live frame drawn (X-Frame-Id), 0 after a run's slice
+let pending = null;     // the newest frame announced while kInFlight were loading
+const announced = new Map();  // the last announcements by frame id: the stats of the frame served
 let source = null;
 const latencies = [];   // ms, frame acquired -> painted, the last 200
 const stages = [];      // per frame painted: ms from acquired to announced, fetched, decoded, painted
@@ -112,13 +117,19 @@ function showStats(frame) {
   if (frame.counters) showCounters(frame.counters);
 }
 
-async function paint(url, frame, fallback = null) {
-  loading = true;
+async function paint(url, announcement, fallback = null) {
+  let frame = announcement;
+  ++loading;
   try {
     let res = await fetch(url, { cache: 'no-store', credentials: 'same-origin' });
     // No deviation map yet (no tunnel step, or no sector processed): the newest sector instead.
     if (!res.ok && fallback) res = await fetch(`/api/v1/live.png?channel=${fallback}&t=${Date.now()}`, { cache: 'no-store', credentials: 'same-origin' });
     if (!res.ok) return;
+    // The daemon serves the newest frame: two fetches may get the same one, or overtake each other.
+    const servedId = Number(res.headers.get('X-Frame-Id') || 0);
+    const live = frame && !frame.again;
+    if (live && servedId && servedId <= drawnId) return;
+    if (live) frame = announced.get(servedId) || frame;  // newer than announced when the scan is faster than the page
     const now = () => performance.timeOrigin + performance.now();
     let fetched, bin = 1;
     if (res.headers.get('Content-Type') === 'application/octet-stream') {
@@ -134,6 +145,9 @@ async function paint(url, frame, fallback = null) {
       view.image = { source: bitmap, width: bitmap.width, height: bitmap.height };
     }
     const decoded = now();
+    if (live && servedId && servedId <= drawnId) return;  // the other fetch drew a newer frame meanwhile
+    if (live) drawnId = servedId;
+    else if (!frame) drawnId = 0;
     shownBin = bin;
     window.lithoscanLive.bin = bin;
     canvas().dataset.bin = String(bin);
@@ -141,18 +155,20 @@ async function paint(url, frame, fallback = null) {
     draw();
     if (frame && !frame.again) {
       showStats(frame);
-      // Painted: after the next frame of the display.
-      await new Promise((r) => requestAnimationFrame(() => setTimeout(r, 0)));
-      const ms = now() - frame.acquired_unix_us / 1000;
-      const t0 = frame.acquired_unix_us / 1000;
-      stages.push({ announced: frame.announced - t0, fetched: fetched - t0, decoded: decoded - t0, painted: ms });
-      if (stages.length > 200) stages.shift();
-      latencies.push(ms);
-      if (latencies.length > 200) latencies.shift();
-      const sorted = [...latencies].sort((a, b) => a - b);
-      window.lithoscanLive.p95 = sorted[Math.min(sorted.length - 1, Math.floor(0.95 * sorted.length))];
-      document.getElementById('stat-latency').textContent = `${fmt(ms, 0)} ms (p95 ${fmt(window.lithoscanLive.p95, 0)})`;
       window.lithoscanLive.lastFrameId = frame.id;
+      // Painted: after the next frame of the display. Measured on the side: the next frame's fetch
+      // starts now, not after the display's frame.
+      requestAnimationFrame(() => setTimeout(() => {
+        const ms = now() - frame.acquired_unix_us / 1000;
+        const t0 = frame.acquired_unix_us / 1000;
+        stages.push({ announced: frame.announced - t0, fetched: fetched - t0, decoded: decoded - t0, painted: ms });
+        if (stages.length > 200) stages.shift();
+        latencies.push(ms);
+        if (latencies.length > 200) latencies.shift();
+        const sorted = [...latencies].sort((a, b) => a - b);
+        window.lithoscanLive.p95 = sorted[Math.min(sorted.length - 1, Math.floor(0.95 * sorted.length))];
+        document.getElementById('stat-latency').textContent = `${fmt(ms, 0)} ms (p95 ${fmt(window.lithoscanLive.p95, 0)})`;
+      }, 0));
     }
     if (frame && frame.again) return;  // the same frame, sharper: not another frame painted
     window.lithoscanLive.painted++;
@@ -160,8 +176,8 @@ async function paint(url, frame, fallback = null) {
   } catch {
     // A frame that failed to load is skipped: the next one replaces it.
   } finally {
-    loading = false;
-    if (pending) {
+    --loading;
+    if (pending && loading < (pending.frame ? kInFlight : 1)) {
       const next = pending;
       pending = null;
       paint(next.url, next.frame, next.fallback);
@@ -178,15 +194,17 @@ function frameUrl(frame) {
 function onFrame(frame) {
   frame.announced = performance.timeOrigin + performance.now();
   lastFrame = frame;
+  announced.set(frame.id, frame);
+  if (announced.size > 16) announced.delete(announced.keys().next().value);
   const url = frameUrl(frame);
-  if (loading) pending = { url, frame };
+  if (loading >= kInFlight) pending = { url, frame };
   else paint(url, frame);
 }
 
 // Zoomed in further than the frame shown resolves: the same (newest) frame again, sharper, unless the
 // next one is on its way anyway.
 function sharpen() {
-  if (!state.on || encoding !== 'grey' || !lastFrame || loading || shownBin <= 1) return;
+  if (!state.on || encoding !== 'grey' || !lastFrame || loading > 0 || shownBin <= 1) return;
   const frameSide = Math.max(view.image ? view.image.width : 0, view.image ? view.image.height : 0);
   if (Math.max(1, Math.floor(frameSide / wantedSide())) >= shownBin) return;
   paint(frameUrl(lastFrame), { ...lastFrame, again: true });
@@ -224,7 +242,7 @@ export function showRunSlice(data = {}) {
   const laser = data.sector !== undefined;
   setLaserMode(laser, data);
   const url = `/api/v1/live.png?channel=${encodeURIComponent(channel())}&t=${Date.now()}`;
-  if (loading) pending = { url, frame: null, fallback: laser ? 'plan' : null };
+  if (loading > 0) pending = { url, frame: null, fallback: laser ? 'plan' : null };
   else paint(url, null, laser ? 'plan' : null);
 }
 
