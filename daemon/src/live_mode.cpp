@@ -197,14 +197,13 @@ ApiResult<LivePick> pick_live_frame(const std::shared_ptr<acquisition::LiveScan>
 }
 }  // namespace
 
+std::pair<std::shared_ptr<acquisition::LiveScan>, std::uint64_t> RunManager::live_scan_now() const {
+  std::lock_guard lock(mutex_);
+  return {live_scan_, live_generation_};
+}
+
 ApiResult<std::pair<std::uint64_t, std::string>> RunManager::live_frame_png(const std::string& channel) {
-  std::shared_ptr<acquisition::LiveScan> live;
-  std::uint64_t generation = 0;
-  {
-    std::lock_guard lock(mutex_);
-    live = live_scan_;
-    generation = live_generation_;
-  }
+  const auto [live, generation] = live_scan_now();
   auto pick = pick_live_frame(live, channel);
   if (!pick) return std::unexpected(pick.error());
   const auto& frame = pick->frame;
@@ -224,12 +223,7 @@ ApiResult<std::pair<std::uint64_t, std::string>> RunManager::live_frame_png(cons
 }
 
 ApiResult<RunManager::RawFrame> RunManager::live_frame_raw(const std::string& channel) {
-  std::shared_ptr<acquisition::LiveScan> live;
-  {
-    std::lock_guard lock(mutex_);
-    live = live_scan_;
-  }
-  auto pick = pick_live_frame(live, channel);
+  auto pick = pick_live_frame(live_scan_now().first, channel);
   if (!pick) return std::unexpected(pick.error());
   const auto& frame = pick->frame;
   const std::size_t index = pick->index;
@@ -249,13 +243,7 @@ ApiResult<RunManager::RawFrame> RunManager::live_frame_raw(const std::string& ch
 }
 
 ApiResult<RunManager::RawFrame> RunManager::live_frame_grey(const std::string& channel, std::uint32_t max_side) {
-  std::shared_ptr<acquisition::LiveScan> live;
-  std::uint64_t generation = 0;
-  {
-    std::lock_guard lock(mutex_);
-    live = live_scan_;
-    generation = live_generation_;
-  }
+  const auto [live, generation] = live_scan_now();
   auto pick = pick_live_frame(live, channel);
   if (!pick) return std::unexpected(pick.error());
   const auto& frame = pick->frame;

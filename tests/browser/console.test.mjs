@@ -243,7 +243,7 @@ try {
     if (full.meta.id !== small.meta.id) throw new Error(`never the same frame twice: ${JSON.stringify({ full: full.meta, small: small.meta })}`);
     const m = full.meta, s = small.meta;
     if (m.bin !== 1 || m.width !== m.frame_width || full.n !== m.width * m.height) throw new Error(`full resolution: ${JSON.stringify(m)}, ${full.n} bytes`);
-    const bin = Math.floor(m.frame_width / 64);
+    const bin = Math.floor(Math.max(m.frame_width, m.frame_height) / 64);
     if (s.bin !== bin || s.width !== Math.ceil(m.frame_width / bin) || small.n !== s.width * s.height || s.frame_width !== m.frame_width) {
       throw new Error(`max=64 of a ${m.frame_width}-wide frame: ${JSON.stringify(s)}, ${small.n} bytes`);
     }

@@ -308,6 +308,8 @@ class RunManager {
   };
   std::mutex live_grey_mutex_;
   LiveGrey live_grey_;  // the newest grey frame served, for the next client asking the same
+  // The live scan now (null when live mode is off) and its generation, taken under mutex_.
+  std::pair<std::shared_ptr<acquisition::LiveScan>, std::uint64_t> live_scan_now() const;
   std::atomic<std::uint64_t> safe_states_{0};  // times the safe state was applied (/metrics)
   std::thread executor_;
 
