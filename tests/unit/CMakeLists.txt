@@ -21,7 +21,7 @@ lithoscan_test(acquisition_unit_tests LABEL unit
   SOURCES test_plan.cpp test_validation.cpp test_phantom.cpp test_plan_output.cpp
   DEPS lithoscan::acquisition lithoscan::backends lithoscan::sim_confocal)
 lithoscan_test(processing_unit_tests LABEL unit
-  SOURCES test_summary.cpp test_image.cpp test_marching_cubes.cpp test_mesh_toolkit.cpp test_metrics.cpp
+  SOURCES test_summary.cpp test_image.cpp test_marching_cubes.cpp test_mesh_toolkit.cpp test_metrics.cpp test_live_grey.cpp
   DEPS lithoscan::processing_summary lithoscan::formats lithoscan::processing_image lithoscan::processing_mesh lithoscan::processing_metrics
     nlohmann_json::nlohmann_json)
 lithoscan_test(processing_runner_unit_tests LABEL unit
