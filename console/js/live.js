@@ -191,7 +191,14 @@ function frameUrl(frame) {
   return `/api/v1/live/frame.grey?channel=${chan}&max=${wantedSide()}&id=${frame.id}`;
 }
 
+let liveGeneration = -1;  // the scan the frame ids belong to: a new one (live off and on) counts from 1
+
 function onFrame(frame) {
+  if (frame.generation !== liveGeneration) {
+    liveGeneration = frame.generation;
+    drawnId = 0;
+    announced.clear();
+  }
   frame.announced = performance.timeOrigin + performance.now();
   lastFrame = frame;
   announced.set(frame.id, frame);

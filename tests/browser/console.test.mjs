@@ -254,6 +254,16 @@ try {
     console.log(`     frame.grey: ${m.frame_width} x ${m.frame_height}, bin ${s.bin} at max=64: ${s.width} x ${s.height}; mean grey ${full.mean.toFixed(1)} / ${small.mean.toFixed(1)}`);
   });
 
+  await check('live off and on again: the view goes on with the new scan (its frame ids start again at 1)', async () => {
+    await page.click('[data-action="live"]');
+    await page.waitForSelector('[data-action="live"][data-state="off"]', { timeout: 10000 });
+    const before = await page.evaluate(() => window.lithoscanLive.painted);
+    await page.click('[data-action="live"]');
+    await page.waitForSelector('[data-action="live"][data-state="on"]', { timeout: 10000 });
+    await page.waitForFunction((n) => window.lithoscanLive.painted >= n + 2, { timeout: 20000 }, before)
+      .catch(async () => { throw new Error(`painted ${before} before, ${await page.evaluate(() => window.lithoscanLive.painted)} 20 s after live on again`); });
+  });
+
   await check('set the laser line to 561 from its control and read it back from the API', async () => {
     await page.select('[data-property="laser.wavelength_nm"]', '561');
     await until('laser.wavelength_nm = 561', async () => (await api(d.url, 'GET', '/api/v1/devices/laser/properties/wavelength_nm')).body.value === 561);
