@@ -506,6 +506,9 @@ try {
     if (views.join() !== 'deviation,plan') throw new Error(`views offered: ${views}`);
     const frame = await p.$eval('#stat-frame', (e) => e.textContent);
     if (!/sector \d+ of station \d+/.test(frame)) throw new Error(`the sector line: ${frame}`);
+    // Paused, so that the scan (3 s on an idle machine) is still the run in progress, with its views,
+    // when the plan view is chosen.
+    await api(t.url, 'POST', `/api/v1/runs/${id}/pause`);
     await p.evaluate(() => window.scrollTo(0, 0));
     await shot(p, '11-laser-deviation', 1000);
     await p.select('#live-channel', 'plan');
