@@ -197,14 +197,13 @@ ApiResult<LivePick> pick_live_frame(const std::shared_ptr<acquisition::LiveScan>
 }
 }  // namespace
 
+std::pair<std::shared_ptr<acquisition::LiveScan>, std::uint64_t> RunManager::live_scan_now() const {
+  std::lock_guard lock(mutex_);
+  return {live_scan_, live_generation_};
+}
+
 ApiResult<std::pair<std::uint64_t, std::string>> RunManager::live_frame_png(const std::string& channel) {
-  std::shared_ptr<acquisition::LiveScan> live;
-  std::uint64_t generation = 0;
-  {
-    std::lock_guard lock(mutex_);
-    live = live_scan_;
-    generation = live_generation_;
-  }
+  const auto [live, generation] = live_scan_now();
   auto pick = pick_live_frame(live, channel);
   if (!pick) return std::unexpected(pick.error());
   const auto& frame = pick->frame;
@@ -224,12 +223,7 @@ ApiResult<std::pair<std::uint64_t, std::string>> RunManager::live_frame_png(cons
 }
 
 ApiResult<RunManager::RawFrame> RunManager::live_frame_raw(const std::string& channel) {
-  std::shared_ptr<acquisition::LiveScan> live;
-  {
-    std::lock_guard lock(mutex_);
-    live = live_scan_;
-  }
-  auto pick = pick_live_frame(live, channel);
+  auto pick = pick_live_frame(live_scan_now().first, channel);
   if (!pick) return std::unexpected(pick.error());
   const auto& frame = pick->frame;
   const std::size_t index = pick->index;
@@ -246,6 +240,37 @@ ApiResult<RunManager::RawFrame> RunManager::live_frame_raw(const std::string& ch
               {"z_um", frame->z_um},
               {"acquired_unix_us", std::chrono::duration_cast<std::chrono::microseconds>(frame->acquired.time_since_epoch()).count()}};
   return raw;
+}
+
+ApiResult<RunManager::RawFrame> RunManager::live_frame_grey(const std::string& channel, std::uint32_t max_side) {
+  const auto [live, generation] = live_scan_now();
+  auto pick = pick_live_frame(live, channel);
+  if (!pick) return std::unexpected(pick.error());
+  const auto& frame = pick->frame;
+  const Frame& f = frame->frames[pick->index];
+  const std::uint32_t side = std::max(f.width(), f.height());
+  const std::uint32_t bin = max_side == 0 ? 1 : std::max<std::uint32_t>(1, side / max_side);
+  {
+    std::lock_guard lock(live_grey_mutex_);
+    const auto& c = live_grey_;
+    if (c.generation == generation && c.id == frame->id && c.channel == f.channel && c.bin == bin) return c.grey;
+  }
+  auto grey = formats::frame_to_grey(f, bin);
+  if (!grey) return api_fail(grey.error());
+  RawFrame out;
+  out.meta = {{"id", frame->id},
+              {"channel", f.channel},
+              {"width", grey->width},
+              {"height", grey->height},
+              {"frame_width", f.width()},
+              {"frame_height", f.height()},
+              {"bin", grey->bin},
+              {"z_um", frame->z_um},
+              {"acquired_unix_us", unix_us(frame->acquired)}};
+  out.bytes = std::move(grey->pixels);
+  std::lock_guard lock(live_grey_mutex_);
+  live_grey_ = {generation, frame->id, bin, f.channel, out};
+  return out;
 }
 
 json RunManager::apply_safe_state(std::string_view trigger) {
