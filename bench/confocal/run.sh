@@ -7,7 +7,7 @@
 #
 # Usage (from the repository root, after `make build`; the peers need `tools/install-deps.sh --bench`):
 #   bench/confocal/run.sh [accuracy] [tauvoxel] [depth] [speed] [gp3speed] [daemon] [scaling] [optimizer]
-#                         [peers] [micro] [decimate]
+#                         [peers] [micro] [decimate] [surface]
 # (no section: all of them; about 60 min on 2 shared cores). Everything goes to $OUT (default
 # bench-out/confocal); every reconstruction folder DIR has its /usr/bin/time -v log in DIR.time, and each
 # section prints a TSV table (bench/confocal/summarize.py) to $OUT/<section>.tsv.
@@ -216,11 +216,48 @@ decimate() {
   done
 }
 
+surface() {
+  # Issue 23, the full-resolution path on surface-rich stacks: the default phantom beside two low-signal,
+  # 16-bit, surface-rich phantoms of the same size (397 x 753 x 753, fluorescence only; seed 777, pores of
+  # 9 um median radius, photons_pore 10 = a third of the default; porosity 0.2: 25.0 M faces, 0.25: more),
+  # each `lithoscan reconstruct --full-resolution` REPS times, alternated with PEER_BIN (another build, e.g.
+  # main's, copied aside) when it is set, so that both see the same phase of a shared host. Compare CPU
+  # seconds (cpu_s: user + system) and rss_MB; on a loaded host wall times are not comparable.
+  for p in 0.2 0.25; do
+    sed -e "s/seed: 20240607/seed: 777/; s/porosity: 0.12/porosity: $p/; s/pore_radius_median_um: 14/pore_radius_median_um: 9/; s/photons_pore: 30 /photons_pore: 10 /" \
+      config/sim-confocal.yaml >"$OUT/sim-surface-$p.yaml"
+    if ! grep -q "Exit status: 0" "$OUT/surf-$p.acquire.time" 2>/dev/null; then
+      rm -rf "${OUT:?}/surf-$p"
+      /usr/bin/time -v "$LITHOSCAN_BIN" acquire --profile "$OUT/sim-surface-$p.yaml" --time-scale 0 --quiet --out "$OUT/surf-$p" \
+        --objective 20x --format 753x753 --slices 397 --channels fluorescence --bit-depth 16 >/dev/null 2>"$OUT/surf-$p.acquire.time"
+    fi
+  done
+  acquire dec-big753 --objective 20x --format 753x753 --slices 397 --channels fluorescence
+  set --
+  for s in dec-big753 surf-0.2 surf-0.25; do
+    this="" peer=""
+    i=1
+    while [ "$i" -le "$REPS" ]; do
+      rec "surfrec-$s.$i" "$s" --full-resolution
+      this="$this${this:+,}$OUT/surfrec-$s.$i"
+      if [ -n "${PEER_BIN:-}" ]; then
+        LITHOSCAN_BIN=$PEER_BIN rec "surfpeer-$s.$i" "$s" --full-resolution
+        peer="$peer${peer:+,}$OUT/surfpeer-$s.$i"
+        cmp -s "$OUT/surfrec-$s.$i/mesh.ply" "$OUT/surfpeer-$s.$i/mesh.ply" || echo "surface: $s run $i: mesh.ply differs from PEER_BIN's" >&2
+      fi
+      i=$((i + 1))
+    done
+    set -- "$@" "$s=$this"
+    [ -z "$peer" ] || set -- "$@" "$s-peer=$peer"
+  done
+  $SUM --median "$@" | tee "$OUT/surface.tsv"
+}
+
 micro() {
   "$BENCH_CONFOCAL_BIN" --benchmark_repetitions=5 --benchmark_report_aggregates_only=true | tee "$OUT/micro.txt"
 }
 
-[ $# -gt 0 ] || set -- accuracy tauvoxel depth speed gp3speed daemon scaling optimizer peers micro decimate
+[ $# -gt 0 ] || set -- accuracy tauvoxel depth speed gp3speed daemon scaling optimizer peers micro decimate surface
 for section in "$@"; do
   echo "== $section" >&2
   "$section"

@@ -48,7 +48,7 @@ def row(d):
     out = {
         "stack": f'{r["stack"]["width"]}x{r["stack"]["height"]}x{r["stack"]["slices"]}',
         "voxel_um": f"{vox[0]:.3f}",
-        "wall_s": wall, "rss_MB": rss, "PT_s": r["PT_s"], "input_s": r["input_s"],
+        "wall_s": wall, "cpu_s": cpu_v(d.parent / (d.name + ".time")), "rss_MB": rss, "PT_s": r["PT_s"], "input_s": r["input_s"],
         "consume_ms_slice": s["consume_ms_per_slice"], "consume_ms_max": s["consume_ms_max"], "finish_s": s["finish_s"],
         "faces": r["counts"]["faces"], "min_angle": q["min_angle_deg"], "mean_min_angle": q["mean_min_angle_deg"],
         "lt10": 100 * q["share_min_angle_below_10deg"], "lt20": 100 * q["share_min_angle_below_20deg"],

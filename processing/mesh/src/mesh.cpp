@@ -1351,9 +1351,15 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
   for (int it = 0; it < p.max_iterations; ++it) {
     // Preconditioned gradient: per mover the sum over its faces, divided by the number of faces around the
     // vertex; in units of mean edge^2.
+    // A corner (local face * 3 + k) indexes the gradients as one flat array of corners: a face's three
+    // gradients are three packed vectors, so corner c is element c (no division by 3 and remainder per
+    // corner; the same additions in the same order, so the same sums). On the surface-rich phantom this
+    // gather was the second largest share of the CPU time (issue 23, docs/benchmarks-log.md).
+    static_assert(sizeof(Overwritten<std::array<Eigen::Vector3d, 3>>) == 3 * sizeof(Eigen::Vector3d));
+    const Eigen::Vector3d* const grad_corner = grad_x.empty() ? nullptr : grad_x.data()->data();
     region_for(nm, [&](std::size_t i) {
       Eigen::Vector3d g = Eigen::Vector3d::Zero();
-      for (std::uint32_t c = r.offsets[i]; c < r.offsets[i + 1]; ++c) g += grad_x[r.corners[c] / 3][r.corners[c] % 3];
+      for (std::uint32_t c = r.offsets[i]; c < r.offsets[i + 1]; ++c) g += grad_corner[r.corners[c]];
       const Eigen::Vector3d d = x[i] - x0[i];
       g += p.delta * 2.0 * (d.dot(n0[i]) * n0[i] + p.tangential_eps * d) / l2;
       // Moves stay in the original tangent plane: the normal part of the shape term is a hard constraint
@@ -1582,8 +1588,13 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
   auto& offsets = sc.offsets;
   auto& faces = sc.faces;
   offsets.assign(hi - lo + 1, 0);
+  // The window's vertices span [window_min, window_max] of its faces (for link_region's dense map below),
+  // found in the same pass over the faces.
+  std::uint32_t window_min = std::numeric_limits<std::uint32_t>::max(), window_max = 0;
   for (std::size_t f = face_begin; f < face_end; ++f) {
     for (auto v : m.faces[f]) {
+      window_min = std::min(window_min, v);
+      window_max = std::max(window_max, v);
       if (block(v)) ++offsets[v - lo + 1];
     }
   }
@@ -1650,14 +1661,8 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
   done_ = vertex_end;
   ++slabs_;
   if (!r.movers.empty()) {
-    // link_region wants a dense map; the window's vertices span [min, max] of its faces.
-    std::uint32_t vmin = std::numeric_limits<std::uint32_t>::max(), vmax = 0;
-    for (std::size_t f = face_begin; f < face_end; ++f) {
-      for (auto v : m.faces[f]) {
-        vmin = std::min(vmin, v);
-        vmax = std::max(vmax, v);
-      }
-    }
+    // link_region wants a dense map over the window's vertices.
+    const std::uint32_t vmin = window_min, vmax = window_max;
     auto& dense = sc.dense;
     dense.assign(vmax - vmin + 1, kNone);
     for (std::uint32_t i = 0; i < r.movers.size(); ++i) dense[r.movers[i] - vmin] = i;
