@@ -241,7 +241,11 @@ surface() {
       rec "surfrec-$s.$i" "$s" --full-resolution
       this="$this${this:+,}$OUT/surfrec-$s.$i"
       if [ -n "${PEER_BIN:-}" ]; then
-        LITHOSCAN_BIN=$PEER_BIN rec "surfpeer-$s.$i" "$s" --full-resolution
+        # (an assignment before a function call may outlive the call in sh: set and restore it.)
+        own_bin=$LITHOSCAN_BIN
+        LITHOSCAN_BIN=$PEER_BIN
+        rec "surfpeer-$s.$i" "$s" --full-resolution
+        LITHOSCAN_BIN=$own_bin
         peer="$peer${peer:+,}$OUT/surfpeer-$s.$i"
         cmp -s "$OUT/surfrec-$s.$i/mesh.ply" "$OUT/surfpeer-$s.$i/mesh.ply" || echo "surface: $s run $i: mesh.ply differs from PEER_BIN's" >&2
       fi
