@@ -42,7 +42,10 @@ Result<TiffPtr> open(const std::filesystem::path& file) {
   std::error_code ec;
   if (!std::filesystem::exists(file, ec)) return fail(Errc::not_found, "{}: no such file", file.string());
   g_last_tiff_error.clear();
-  TIFF* t = TIFFOpen(file.c_str(), "r");
+  // "m": read, not memory-mapped. A mapped stack counts in the reader's resident memory until it is
+  // closed (0.47 GB of a 397 x 753 x 753 16-bit stack at the end of a reconstruction: peak 2.34 GB
+  // mapped, 2.07 GB read; issue 23), and every page is read once anyway.
+  TIFF* t = TIFFOpen(file.c_str(), "rm");
   if (t == nullptr) {
     return fail(Errc::parse_error, "{}: not a readable TIFF ({})", file.string(),
                 g_last_tiff_error.empty() ? "libtiff refused it" : g_last_tiff_error);
