@@ -23,7 +23,7 @@ FUZZ_JOBS=${FUZZ_JOBS:-1}
 export FUZZ_SECONDS FUZZ_RUNS
 CXX_FUZZ=${CXX_FUZZ:-clang++-16}
 CC_FUZZ=${CC_FUZZ:-clang-16}
-ALL="tiff ome_xml ply pcd lzf xyz obj las e57 vlp16 apt modbus_map config_yaml json_api"
+ALL="tiff ome_xml ply pcd lzf xyz obj las laz e57 vlp16 apt modbus_map config_yaml json_api"
 HARNESSES=${FUZZ_HARNESSES:-$ALL}
 
 # Symbolised reports (function, file, line) when an llvm-symbolizer is installed.

@@ -18,6 +18,7 @@ set(LITHOSCAN_FUZZ_HARNESSES
   "xyz=lithoscan::formats"
   "obj=lithoscan::formats"
   "las=lithoscan::formats"
+  "laz=lithoscan::formats"
   "e57=lithoscan::formats"
   "vlp16=lithoscan::vlp16_format"
   "apt=lithoscan::apt_protocol"

@@ -250,7 +250,15 @@ def las_cut(raw, n):
 def las_e57_seeds():
     for name in ["simple.las", "simple1_1.las", "test1_4.las", "extrabytes.las"]:
         put("las", name.replace(".las", "_20pts.las"), las_cut((DATA / name).read_bytes(), 20))
-    put("las", "simple.laz", (DATA / "simple.laz").read_bytes())
+    # LAZ (fuzz_laz): the real file, its header claiming fewer points (the decoder stops early: a fast
+    # seed), and the file cut inside its first chunk.
+    laz = (DATA / "simple.laz").read_bytes()
+    put("laz", "simple.laz", laz)
+    fewer = bytearray(laz)
+    struct.pack_into("<I", fewer, 107, 50)
+    struct.pack_into("<5I", fewer, 111, 50, 0, 0, 0, 0)
+    put("laz", "simple_claims_50pts.laz", bytes(fewer))
+    put("laz", "simple_cut_4000.laz", laz[:4000])
     for name in ["ColourRepresentation.e57", "InvalidCVHeader.e57", "ZeroPoints.e57", "bad-crc.e57", "empty.e57"]:
         put("e57", name, (DATA / name).read_bytes())
 
