@@ -49,7 +49,7 @@ fuzz: fuzz-deps
 SOAK_RUNS ?= 500
 soak: deps
 	cmake --preset release -DLITHOSCAN_BUILD_BENCHMARKS=OFF
-	cmake --build --preset release --target lithoscand
+	cmake --build --preset release --target lithoscand lithoscan-modbus-sim lithoscan-vlp16-sim
 	rm -rf build/soak
 	/usr/bin/python3 tools/soak.py --lithoscand build/release/bin/lithoscand --runs $(SOAK_RUNS) --check-resources \
 	  --work build/soak --summary build/soak/summary.json

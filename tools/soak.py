@@ -14,7 +14,12 @@ moments. Then it checks what docs/reliability.md promises:
 
 Two phases: the first --chaos-fraction of the runs go through daemon lives of a few seconds each, each
 life with its own random fault set, ended by SIGTERM or kill -9 at a random moment; the rest run in one
-long life (three or more faults drawn the same way, no restart), where resources are sampled.
+long life (three or more faults drawn the same way, no restart), where resources are sampled. The last
+--hw-fraction of the restart phase runs on a second instrument: the xy stage is a Modbus controller
+(lithoscan-modbus-sim on a loopback port, its --faults drawn per life: delay_ms, exception_address and
+exception_code, no_reply_after, garbage, stuck_busy) and the laser scanner a udp-lidar VLP-16 fed by
+lithoscan-vlp16-sim on loopback (--loss, --reorder, --garbage drawn per life). The queue runs dry before
+the instrument changes, so no run is resumed on the other one.
 
   tools/soak.py --lithoscand build/release/bin/lithoscand --runs 500          # make soak
   tools/soak.py --lithoscand ... --runs 30                                      # make test (CTest)
@@ -29,6 +34,7 @@ import os
 import random
 import shutil
 import signal
+import socket
 import struct
 import subprocess
 import sys
@@ -71,6 +77,30 @@ backends:
 {laser_faults}runs: {{retry: {{attempts: 3, backoff_ms: 5, backoff_factor: 2}}}}
 """
 
+# The Modbus and udp-lidar instrument: the same confocal, its xy stage a Modbus controller
+# (config/modbus/example-stage.yaml served by lithoscan-modbus-sim) and its laser scanner a VLP-16.
+PROFILE_HW = """name: Soak confocal with a Modbus stage and a VLP-16
+devices:
+  - {{name: laser, role: laser_source, backend: sim-confocal}}
+  - {{name: objectives, role: objective_turret, backend: sim-confocal}}
+  - {{name: scanner, role: scan_head, backend: sim-confocal, settings: {{timeout_ms: 250}}}}
+  - {{name: focus, role: focus_drive, backend: sim-confocal, settings: {{timeout_ms: 250}}}}
+  - {{name: stage, role: xy_stage, backend: modbus, map: stage, calibration: {{matrix: [[1, 0], [0, 1]]}}}}
+  - {{name: fluorescence, role: detector, backend: sim-confocal, channel: fluorescence}}
+  - {{name: reflection, role: detector, backend: sim-confocal, channel: reflection}}
+  - {{name: lidar, role: laser_scanner, backend: udp-lidar,
+     settings: {{bind_address: 127.0.0.1, port: {lidar_port}, sector_deg: 30, revolutions: 1, timeout_ms: 500}}}}
+backends:
+  sim-confocal:
+    seed: {seed}
+    time_scale: 0
+    phantom: {{size_um: [1000, 1000, 300]}}
+{faults}  modbus: {{description: {stage_map}, transport: tcp, host: 127.0.0.1, port: {modbus_port}, unit_id: 1,
+           timeout_ms: 100, retries: 1}}
+runs: {{retry: {{attempts: 3, backoff_ms: 5, backoff_factor: 2}}}}
+"""
+STAGE_MAP = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "config", "modbus", "example-stage.yaml")
+
 
 def log(msg):
     print(f"[soak {time.strftime('%H:%M:%S')}] {msg}", flush=True)
@@ -109,6 +139,53 @@ def draw_fault_set(rng):
 
 
 LASER_KNOBS = ("timeout_at_sector", "disconnect_at_sector", "extra_sector_ms")
+
+
+MODBUS_INIT_REQUESTS = 4  # lithoscand's start reads the example stage in 4 requests (its modbus_requests counter); a 2-tile scan takes about 70
+
+
+def draw_hw_faults(rng):
+    """The confocal's faults (no stage or laser scanner knobs: those devices are real drivers here), the
+    Modbus controller's (lithoscan-modbus-sim --faults, simulators/modbus_controller/src/controller.cpp) and
+    the VLP-16 sender's (lithoscan-vlp16-sim --loss --reorder --garbage) for one daemon life."""
+    confocal = {k: v for k, v in draw_fault_set(rng).items() if k not in LASER_KNOBS}
+    modbus = {}
+    if rng.random() < 0.3:
+        modbus["delay_ms"] = rng.choice([5, 20, 60, 150])  # 150 > the driver's timeout_ms: 100
+    if rng.random() < 0.25:
+        # example-stage.yaml: holding 0/2 x/y target, 4 speed; input 0/2 positions, 4 status, 5 error; coil 0/1
+        modbus["exception_address"] = rng.choice([0, 2, 4, 5])
+        modbus["exception_code"] = rng.choice([2, 3, 4, 6])  # 6: server busy, retried by the driver
+    if rng.random() < 0.1:
+        modbus["no_reply"] = "true"  # (armed by after_requests below: silent from then on)
+    elif rng.random() < 0.15:
+        modbus["no_reply_after"] = MODBUS_INIT_REQUESTS + rng.randint(0, 200)  # (counted from the simulator's start)
+    if rng.random() < 0.15:
+        modbus["garbage"] = "true"
+    if rng.random() < 0.15:
+        modbus["stuck_busy"] = "true"
+    if not modbus:  # (each life of this instrument soaks at least one controller fault)
+        modbus = rng.choice([{"delay_ms": 150}, {"exception_address": 4, "exception_code": 2}, {"stuck_busy": "true"},
+                             {"garbage": "true"}, {"no_reply": "true"}])
+    # Armed after the daemon's start (its initialisation reads every register; a controller that fails
+    # then keeps the daemon from starting, with the cause: not what this soaks) and a few more requests.
+    modbus["after_requests"] = MODBUS_INIT_REQUESTS + rng.randint(0, 60)
+    lidar = {}
+    if rng.random() < 0.5:
+        lidar["loss"] = rng.choice([0.01, 0.05, 0.3, 0.9])
+    if rng.random() < 0.4:
+        lidar["reorder"] = rng.choice([0.02, 0.1, 0.3])
+    if rng.random() < 0.4:
+        lidar["garbage"] = rng.choice([0.001, 0.02, 0.2])
+    if not lidar:
+        lidar["loss"] = rng.choice([0.01, 0.05, 0.3])
+    return {"confocal": confocal, "modbus": modbus, "lidar": lidar}
+
+
+def free_udp_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sk:
+        sk.bind(("127.0.0.1", 0))
+        return sk.getsockname()[1]
 DESIGN = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "config", "designs", "example-circular.yaml")
 
 
@@ -120,12 +197,25 @@ def profile_text(seed, faults):
     return PROFILE.format(seed=seed, faults=block(confocal), laser_faults=block(laser), design=DESIGN)
 
 
+def profile_hw_text(seed, confocal_faults, modbus_port, lidar_port):
+    block = "    faults: {" + ", ".join(f"{k}: {v}" for k, v in confocal_faults.items()) + "}\n" if confocal_faults else ""
+    return PROFILE_HW.format(seed=seed, faults=block, stage_map=STAGE_MAP, modbus_port=modbus_port, lidar_port=lidar_port)
+
+
 # ----------------------------------------------------------------------------------------------------
 # The plans: z-stacks without processing, with summary, with reconstruct; plans that say resume: false;
 # tile scans (2 x 1 tiles on the simulated stage).
 
-def draw_plan(rng, n):
-    kind = rng.choices(["zstack", "zstack_summary", "zstack_reconstruct", "noresume", "tiles", "laser"], [26, 22, 18, 9, 13, 12])[0]
+def draw_plan(rng, n, hw=False):
+    if hw:
+        # (tile scans move the Modbus stage, the lidar plans read the VLP-16: more of both)
+        kind = rng.choices(["zstack", "zstack_summary", "noresume", "tiles", "lidar"], [16, 12, 7, 35, 30])[0]
+    else:
+        kind = rng.choices(["zstack", "zstack_summary", "zstack_reconstruct", "noresume", "tiles", "laser"], [26, 22, 18, 9, 13, 12])[0]
+    if kind == "lidar":
+        # One turn of the VLP-16 in 30 degree sectors: 12 sectors; its angles are the sensor's.
+        return kind, {"kind": "laser_scan", "name": f"soak {n} lidar", "stations": [{"x": 0.0, "y": 0.0, "z": 1.2, "heading_deg": 0.0}],
+                      "processing": []}
     if kind == "laser":
         # One station of the tunnel at 2 degree steps: 36 sectors.
         return kind, {"kind": "laser_scan", "name": f"soak {n} laser", "settings": {"h_step_deg": 2.0, "v_step_deg": 2.0},
@@ -251,6 +341,49 @@ def tiff_pages(path):
     return pages
 
 
+class Simulators:
+    """lithoscan-modbus-sim and lithoscan-vlp16-sim for one daemon life of the Modbus and udp-lidar
+    instrument, on loopback, with that life's faults; stopped when the life ends."""
+
+    def __init__(self, a, work, n, faults):
+        self.procs = []
+        self.log_path = os.path.join(work, f"simulators-{n}.log")
+        logf = open(self.log_path, "ab")
+        fault_file = os.path.join(work, f"modbus-faults-{n}.yaml")
+        with open(fault_file, "w") as f:
+            f.write("{" + ", ".join(f"{k}: {v}" for k, v in faults["modbus"].items()) + "}\n")
+        modbus = subprocess.Popen([a.modbus_sim, "--description", STAGE_MAP, "--port", "0", "--time-scale", "0",
+                                   "--faults", fault_file], stdout=subprocess.PIPE, stderr=logf)
+        self.procs.append(modbus)
+        line = modbus.stdout.readline().decode().strip()  # "listening on 127.0.0.1:PORT"
+        if not line.startswith("listening on ") or ":" not in line:
+            self.stop()
+            raise RuntimeError(f"lithoscan-modbus-sim did not start ({line!r}; see {self.log_path})")
+        self.modbus_port = int(line.rsplit(":", 1)[1])
+        self.lidar_port = free_udp_port()
+        lidar = faults["lidar"]
+        cmd = [a.vlp16_sim, "--port", str(self.lidar_port), "--seconds", "600", "--seed", str(n)]
+        for k in ("loss", "reorder", "garbage"):
+            if k in lidar:
+                cmd += [f"--{k}", str(lidar[k])]
+        self.procs.append(subprocess.Popen(cmd, stdout=logf, stderr=logf))
+        logf.close()
+
+    def stop(self):
+        for p in self.procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+            if p.stdout:
+                p.stdout.close()
+        self.procs = []
+
+
 class Soak:
     def __init__(self, a):
         self.a = a
@@ -263,20 +396,38 @@ class Soak:
         self.resources = {}
         self.storage = os.path.join(a.work, "storage")
         self.daemon = None
+        self.sims = None
+        self.hw = False       # the Modbus and udp-lidar instrument (the end of the restart phase)
+        self.unavailable = False  # this life's instrument could not be reopened (plans refused)
+        self.refused = 0          # plans refused so (submitted again in a later life)
 
     def error(self, msg):
         self.errors.append(msg)
         print(f"SOAK FAILURE: {msg}", flush=True)
 
     def new_life(self, at_least=0):
-        faults = draw_faults(self.rng, at_least)
         profile = os.path.join(self.a.work, f"profile-{len(self.lives)}.yaml")
+        if self.hw:
+            faults = draw_hw_faults(self.rng)
+            self.sims = Simulators(self.a, self.a.work, len(self.lives), faults)
+            text = profile_hw_text(self.a.seed, faults["confocal"], self.sims.modbus_port, self.sims.lidar_port)
+            faults = {k: v for k, v in faults.items() if v}
+        else:
+            faults = draw_faults(self.rng, at_least)
+            text = profile_text(self.a.seed, faults)
         with open(profile, "w") as f:
-            f.write(profile_text(self.a.seed, faults))
-        self.lives.append({"faults": faults})
+            f.write(text)
+        self.lives.append({"faults": faults, "instrument": "modbus+udp-lidar" if self.hw else "simulators"})
         self.daemon = Daemon(self.a.lithoscand, self.storage, profile)
         self.daemon.start()
         return faults
+
+    def stop_daemon(self, sig):
+        rc = self.daemon.stop(sig)
+        if self.sims:
+            self.sims.stop()
+            self.sims = None
+        return rc
 
     def poll(self):
         """Reads the run list once: the most stored each run was announced with, and the states."""
@@ -297,8 +448,15 @@ class Soak:
         for _ in range(n):
             if self.submitted >= self.a.runs:
                 return
-            kind, plan = draw_plan(self.rng, self.submitted)
+            kind, plan = draw_plan(self.rng, self.submitted, self.hw)
             status, j = http(self.daemon.port, "POST", "/api/v1/runs", plan)
+            if self.hw and status != 201 and ((j or {}).get("error") or {}).get("code") == "not_initialized":
+                # The Modbus stage failed again when the instrument was reopened after a failed run: the
+                # queued runs fail with that cause and new plans are refused (never accepted, so nothing
+                # to lose) until the daemon is restarted with the controller back: this life ends now.
+                self.unavailable = True
+                self.refused += 1
+                return
             if status != 201:
                 self.error(f"submitting plan {self.submitted} ({kind}) answered {status}: {j}")
                 self.submitted += 1
@@ -316,13 +474,16 @@ class Soak:
         if len(self.pending()) < self.a.queue_depth:
             self.submit(self.a.queue_depth - len(self.pending()))
 
-    def chaos(self, count):
-        """Daemon lives of random length, each with its own faults, each ended by SIGTERM or kill -9."""
+    def chaos(self, count, hw=False):
+        """Daemon lives of random length, each with its own faults, each ended by SIGTERM or kill -9. The
+        runs up to the count end before the next phase (no run is resumed on another instrument)."""
+        self.hw = hw
         while self.submitted < count or self.pending():
             faults = self.new_life()
             life_s = self.rng.uniform(0.3, self.a.max_life_s)
             end = time.monotonic() + life_s
-            while time.monotonic() < end:
+            self.unavailable = False
+            while time.monotonic() < end and not self.unavailable:
                 if self.submitted < count:
                     self.top_up()
                 self.poll()
@@ -331,17 +492,19 @@ class Soak:
                 time.sleep(0.03)
             sig = self.rng.choice([signal.SIGTERM, signal.SIGKILL])
             self.poll()
-            rc = self.daemon.stop(sig)
+            rc = self.stop_daemon(sig)
             self.restarts["sigterm" if sig == signal.SIGTERM else "kill9"] += 1
             self.lives[-1].update({"seconds": round(life_s, 2), "ended_by": "SIGTERM" if sig == signal.SIGTERM else "kill -9",
-                                   "exit": rc, "final_so_far": self.final_count()})
-            log(f"life {len(self.lives)}: {life_s:.1f} s, faults {faults or 'none'}, ended by {self.lives[-1]['ended_by']} "
+                                   "exit": rc, "final_so_far": self.final_count(),
+                                   "instrument_unavailable": self.unavailable})
+            log(f"life {len(self.lives)}{' (modbus stage, udp-lidar)' if hw else ''}: {life_s:.1f} s, faults {faults or 'none'}, ended by {self.lives[-1]['ended_by']} "
                 f"(exit {rc}); {self.final_count()} of {self.submitted} runs final")
             if sig == signal.SIGTERM and rc != 0:
                 self.error(f"life {len(self.lives)}: SIGTERM exit status {rc}, not 0")
 
     def steady(self):
         """One long life: the rest of the runs, resources sampled after 50 of its runs and at its end."""
+        self.hw = False
         faults = self.new_life(at_least=3)  # (a long life without faults would soak nothing)
         log(f"steady life: faults {faults or 'none'}, {self.a.runs - self.submitted} runs to go")
         start_final = self.final_count()
@@ -386,7 +549,7 @@ class Soak:
                 self.error(f"{what}: interrupted although its plan resumes")
             if st != "done" and (not r["reason"] or not r["reason"].get("code") or not r["reason"].get("message")):
                 self.error(f"{what}: {st} without a reason")
-            laser = r["kind"] == "laser"
+            laser = r["kind"] in ("laser", "lidar")
             unit = "sector" if laser else "slice"
             status, j = http(self.daemon.port, "GET", f"/api/v1/runs/{rid}")
             planned = j["progress"][f"{unit}s_planned"] if status == 200 else 0
@@ -448,6 +611,9 @@ class Soak:
         return {"runs": len(self.runs), "states": states, "reasons": reasons, "plans": kinds, "restarts": self.restarts,
                 "runs_resumed": resumed, "resumes": sum(r.get("resumes", 0) for r in self.runs.values()),
                 "lives": len(self.lives), "lives_with_faults": sum(1 for x in self.lives if x["faults"]),
+                "lives_modbus_udp_lidar": sum(1 for x in self.lives if x.get("instrument") == "modbus+udp-lidar"),
+                "lives_instrument_unavailable": sum(1 for x in self.lives if x.get("instrument_unavailable")),
+                "plans_refused_instrument_unavailable": self.refused,
                 "resources": self.resources, "failures": len(self.errors), "seed": self.a.seed}
 
 
@@ -457,6 +623,10 @@ def main():
     p.add_argument("--runs", type=int, default=500)
     p.add_argument("--seed", type=int, default=19)
     p.add_argument("--chaos-fraction", type=float, default=0.4, help="the share of the runs that go through restarts")
+    p.add_argument("--hw-fraction", type=float, default=0.4,
+                   help="the share of the restart phase's runs on the Modbus stage and the udp-lidar (at its end)")
+    p.add_argument("--modbus-sim", help="lithoscan-modbus-sim (default: beside --lithoscand)")
+    p.add_argument("--vlp16-sim", help="lithoscan-vlp16-sim (default: beside --lithoscand)")
     p.add_argument("--max-life-s", type=float, default=4.0, help="the longest daemon life of the restart phase")
     p.add_argument("--queue-depth", type=int, default=4, help="runs kept queued")
     p.add_argument("--tolerance", type=float, default=0.05)
@@ -464,21 +634,33 @@ def main():
     p.add_argument("--work", help="folder for the storage and the logs (default: a temporary one, removed on success)")
     p.add_argument("--summary", help="write the summary JSON here too")
     a = p.parse_args()
-    if a.runs < 1 or not (0 <= a.chaos_fraction <= 1) or not os.access(a.lithoscand, os.X_OK):
-        print("soak.py: --runs must be >= 1, --chaos-fraction in [0, 1], --lithoscand an executable", file=sys.stderr)
+    if a.runs < 1 or not (0 <= a.chaos_fraction <= 1) or not (0 <= a.hw_fraction <= 1) or not os.access(a.lithoscand, os.X_OK):
+        print("soak.py: --runs must be >= 1, --chaos-fraction and --hw-fraction in [0, 1], --lithoscand an executable", file=sys.stderr)
         return 2
+    bindir = os.path.dirname(os.path.abspath(a.lithoscand))
+    a.modbus_sim = a.modbus_sim or os.path.join(bindir, "lithoscan-modbus-sim")
+    a.vlp16_sim = a.vlp16_sim or os.path.join(bindir, "lithoscan-vlp16-sim")
+    if a.hw_fraction > 0:
+        for opt, exe in (("--modbus-sim", a.modbus_sim), ("--vlp16-sim", a.vlp16_sim)):
+            if not os.access(exe, os.X_OK):
+                print(f"soak.py: {opt}: {exe} is not an executable (build it, or --hw-fraction 0)", file=sys.stderr)
+                return 2
     keep = a.work is not None
     a.work = a.work or tempfile.mkdtemp(prefix="lithoscan-soak-")
     os.makedirs(a.work, exist_ok=True)
     s = Soak(a)
     t0 = time.monotonic()
     try:
-        s.chaos(int(round(a.runs * a.chaos_fraction)))
+        chaos = int(round(a.runs * a.chaos_fraction))
+        s.chaos(chaos - int(round(chaos * a.hw_fraction)))
+        s.chaos(chaos, hw=True)
         s.steady()
         s.check()
     finally:
         if s.daemon and s.daemon.proc:
             s.daemon.stop(signal.SIGKILL)
+        if s.sims:
+            s.sims.stop()
     out = s.summary()
     out["seconds"] = round(time.monotonic() - t0, 1)
     text = json.dumps(out)

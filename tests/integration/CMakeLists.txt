@@ -116,8 +116,14 @@ add_dependencies(crash_points_tests lithoscand lithoscan)
 
 # The soak (tools/soak.py) at 20 runs: random faults, SIGTERM and kill -9 restarts, every run final with its
 # reason, nothing announced lost. `make soak` runs 500 and compares the resources.
+# Its last restart lives run on a Modbus stage (lithoscan-modbus-sim) and a udp-lidar (lithoscan-vlp16-sim).
+set(soak_hw --hw-fraction 0)
+if(TARGET lithoscan-modbus-sim AND TARGET lithoscan-vlp16-sim)
+  set(soak_hw --modbus-sim "$<TARGET_FILE:lithoscan-modbus-sim>" --vlp16-sim "$<TARGET_FILE:lithoscan-vlp16-sim>")
+endif()
 add_test(NAME Soak.TwentyMixedRunsWithFaultsAndRestartsEndDefinedAndLoseNothing
-  COMMAND /usr/bin/python3 "${PROJECT_SOURCE_DIR}/tools/soak.py" --lithoscand "$<TARGET_FILE:lithoscand>" --runs 20 --max-life-s 1.5)
+  COMMAND /usr/bin/python3 "${PROJECT_SOURCE_DIR}/tools/soak.py" --lithoscand "$<TARGET_FILE:lithoscand>" --runs 20 --max-life-s 1.5
+          ${soak_hw})
 set_tests_properties(Soak.TwentyMixedRunsWithFaultsAndRestartsEndDefinedAndLoseNothing PROPERTIES LABELS integration TIMEOUT 300)
 
 # lithoscan batch (issue 26): local tasks, retries, timeouts and refusals; then the same job through a

@@ -67,7 +67,7 @@ RegisterSpec unlimited(RegisterSpec s) {
 Result<ModbusFaults> parse_faults(const ConfigNode& node) {
   ModbusFaults f;
   if (!node.defined()) return f;
-  LITHOSCAN_TRY(node.check_keys({"no_reply", "no_reply_after", "exception_code", "exception_address", "delay_ms", "stuck_busy", "garbage"}));
+  LITHOSCAN_TRY(node.check_keys({"no_reply", "no_reply_after", "exception_code", "exception_address", "delay_ms", "stuck_busy", "garbage", "after_requests"}));
   auto b = [&](const char* key, bool& target) -> Result<void> {
     auto v = node.get_or<bool>(key, target);
     if (!v) return fail(v.error());
@@ -81,6 +81,11 @@ Result<ModbusFaults> parse_faults(const ConfigNode& node) {
     auto v = c->as<std::int64_t>();
     if (!v) return fail(v.error());
     f.no_reply_after = static_cast<std::uint64_t>(std::max<std::int64_t>(0, *v));
+  }
+  if (auto c = node.optional_child("after_requests")) {
+    auto v = c->as<std::int64_t>();
+    if (!v) return fail(v.error());
+    f.after_requests = static_cast<std::uint64_t>(std::max<std::int64_t>(0, *v));
   }
   auto code = node.get_or<int>("exception_code", 0);
   if (!code) return fail(code.error());
@@ -113,6 +118,8 @@ struct ModbusControllerSim::Impl {
   mutable std::mutex mutex;  // mapping, states, faults, clients
   ModbusFaults faults;
   std::atomic<std::uint64_t> requests{0};
+  // The faults (but no_reply_after) apply once more than after_requests requests came (mutex held).
+  bool faults_armed() const { return !faults.after_requests || requests.load() > *faults.after_requests; }
   std::atomic<bool> running{false};
   std::atomic<bool> drop{false};
   std::thread thread;
@@ -341,7 +348,7 @@ struct ModbusControllerSim::Impl {
           }
           put(*d.find("position"), s.position);
         }
-        if (s.settling && now >= s.settle_until && !faults.stuck_busy) {
+        if (s.settling && now >= s.settle_until && !(faults.stuck_busy && faults_armed())) {
           s.settling = false;
           set_busy(s, false);
         }
@@ -372,12 +379,12 @@ struct ModbusControllerSim::Impl {
             }
           }
         }
-        if (s.settling && now >= s.settle_until && !faults.stuck_busy) {
+        if (s.settling && now >= s.settle_until && !(faults.stuck_busy && faults_armed())) {
           s.settling = false;
           set_busy(s, false);
         }
       }
-      if (d.kind == "objective_turret" && s.moving && now >= s.done_at && !faults.stuck_busy) {
+      if (d.kind == "objective_turret" && s.moving && now >= s.done_at && !(faults.stuck_busy && faults_armed())) {
         s.moving = false;
         set_busy(s, false);
       }
@@ -391,6 +398,11 @@ struct ModbusControllerSim::Impl {
     {
       std::lock_guard lock(mutex);
       f = faults;
+    }
+    if (f.after_requests && n <= *f.after_requests) {  // not armed yet: only no_reply_after counts
+      const auto silent_after = f.no_reply_after;
+      f = ModbusFaults{};
+      f.no_reply_after = silent_after;
     }
     if (f.no_reply || (f.no_reply_after && n > *f.no_reply_after)) return;
     if (f.delay_ms > 0) std::this_thread::sleep_for(std::chrono::milliseconds(f.delay_ms));

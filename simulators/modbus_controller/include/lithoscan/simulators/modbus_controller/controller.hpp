@@ -30,6 +30,7 @@ struct ModbusFaults {
   int delay_ms = 0;                                // wait before every answer
   bool stuck_busy = false;                         // busy bits stay set once a move starts
   bool garbage = false;                            // answer with bytes that are no valid reply
+  std::optional<std::uint64_t> after_requests;     // the faults above but no_reply_after start after this many requests
 };
 
 // Reads a `faults:` map (keys as the fields above); unknown keys are errors.
