@@ -304,6 +304,8 @@ Result<void> for_each_tiff_slice(const std::filesystem::path& file, std::uint32_
     // A page must store enough bytes for its pixels (uncompressed), or at least 1/4096 of them
     // (compressed: deflate's best ratio is about 1:1000), so that a small file whose header claims a huge
     // page is refused before the frame is allocated (such a file spent minutes in memset; tests/fuzz).
+    std::uint64_t page_stored = 0;
+    std::uint16_t page_compression = COMPRESSION_NONE;
     {
       const bool tiled_page = TIFFIsTiled(t) != 0;
       const std::uint32_t pieces = tiled_page ? TIFFNumberOfTiles(t) : TIFFNumberOfStrips(t);
@@ -322,6 +324,8 @@ Result<void> for_each_tiff_slice(const std::filesystem::path& file, std::uint32_
         return fail(Errc::corrupted_data, "{}: page {} stores {} bytes, too few for {}x{} pixels ({} bytes; truncated file?)",
                     file.string(), page, stored, info->width, info->height, raw);
       }
+      page_stored = stored;
+      page_compression = compression;
     }
     if (TIFFIsTiled(t) == 0) {
       const tmsize_t line_bytes = TIFFScanlineSize(t);
@@ -349,6 +353,13 @@ Result<void> for_each_tiff_slice(const std::filesystem::path& file, std::uint32_
       const tmsize_t tile_bytes = TIFFTileSize(t);
       if (tw == 0 || th == 0 || tile_bytes <= 0 || static_cast<std::uint64_t>(tile_bytes) < std::uint64_t{tw} * th * pixel_bytes) {
         return fail(Errc::corrupted_data, "{}: page {} has {}x{} tiles of {} bytes", file.string(), page, tw, th, tile_bytes);
+      }
+      // The same bound for one tile: a small image with huge tiles would allocate the tile buffer (GBs
+      // from a 737-byte file; tests/fuzz, regressions/tiff/).
+      const auto one_tile = static_cast<std::uint64_t>(tile_bytes);
+      if (page_compression == COMPRESSION_NONE ? page_stored < one_tile : page_stored < one_tile / 4096) {
+        return fail(Errc::corrupted_data, "{}: page {} stores {} bytes, too few for its {}x{} tiles ({} bytes each; truncated file?)",
+                    file.string(), page, page_stored, tw, th, one_tile);
       }
       std::vector<std::uint8_t> tile(static_cast<std::size_t>(tile_bytes));
       const std::size_t spp = info->samples_per_pixel;
