@@ -5,6 +5,10 @@
 # FUZZ_RUNS executions (default 10 million), whichever comes first.
 #   FUZZ_HARNESSES="tiff ply"  only these (default: all)
 #   FUZZ_JOBS=2                harnesses run side by side (default 1)
+#   FUZZ_NICE=19               the harnesses' niceness (default 19: on a shared machine builds go first)
+#   FUZZ_TIMEOUT=30            seconds (wall) one input may take before it counts as a hang (default 30:
+#                              niced on a loaded machine, 10 s of wall time was under 1 s of CPU; an OME-XML
+#                              of 51 610 channels, written and parsed again, took 2.5 s under ASan unloaded)
 # The seeds are tests/fuzz/corpus/<name>/ (read only); what a run adds goes to build/fuzz/corpus/<name>/
 # and crashes to build/fuzz/artifacts/<name>/: nothing enters the repository unless copied there
 # deliberately (a crash: fix it, then keep its input in tests/fuzz/regressions/<name>/). A summary line
@@ -20,7 +24,9 @@ cd "$here"
 FUZZ_SECONDS=${FUZZ_SECONDS:-1800}
 FUZZ_RUNS=${FUZZ_RUNS:-10000000}
 FUZZ_JOBS=${FUZZ_JOBS:-1}
-export FUZZ_SECONDS FUZZ_RUNS
+FUZZ_NICE=${FUZZ_NICE:-19}
+FUZZ_TIMEOUT=${FUZZ_TIMEOUT:-30}
+export FUZZ_SECONDS FUZZ_RUNS FUZZ_NICE FUZZ_TIMEOUT
 CXX_FUZZ=${CXX_FUZZ:-clang++-16}
 CC_FUZZ=${CC_FUZZ:-clang-16}
 ALL="tiff ome_xml ply pcd lzf xyz obj las laz e57 vlp16 apt modbus_map config_yaml json_api"
@@ -43,8 +49,8 @@ run_one() {
   [ -x /usr/bin/time ] && timer="/usr/bin/time -f %U+%S -o build/fuzz/$h.cpu"
   # shellcheck disable=SC2086
   ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
-    $timer "build/fuzz/fuzz/fuzz_$h" -max_total_time="$FUZZ_SECONDS" -runs="$FUZZ_RUNS" -rss_limit_mb=2048 \
-    -malloc_limit_mb=2048 -timeout=10 -max_len=65536 -print_final_stats=1 \
+    $timer nice -n "$FUZZ_NICE" "build/fuzz/fuzz/fuzz_$h" -max_total_time="$FUZZ_SECONDS" -runs="$FUZZ_RUNS" -rss_limit_mb=2048 \
+    -malloc_limit_mb=2048 -timeout="$FUZZ_TIMEOUT" -max_len=65536 -print_final_stats=1 \
     -artifact_prefix="build/fuzz/artifacts/$h/" "$@" >"$log" 2>&1 && rc=0 || rc=$?
   execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -1)
   secs=$(sed -n 's/^Done [0-9]* runs in \([0-9]*\) second.*/\1/p' "$log" | tail -1)
