@@ -394,6 +394,16 @@ paths:
       responses:
         "200": {description: "text/event-stream", content: {text/event-stream: {schema: {type: string}}}}
         "503": {$ref: "#/components/responses/Error"}
+  /api/v1/live/frame.grey:
+    get:
+      summary: "The newest live frame as 8-bit grey (row-major, one byte a pixel; frame.png's contrast stretch on the whole frame), reduced by the integer bin that keeps its larger side at least `max` (each pixel the mean of its block); header X-Frame: {id, channel, width, height (as served), frame_width, frame_height, bin, z_um, acquired_unix_us}, X-Frame-Id; counts it as shown"
+      parameters:
+        - {name: channel, in: query, required: false, schema: {type: string}, description: "A live channel (default: the first)"}
+        - {name: max, in: query, required: false, schema: {type: integer, minimum: 0, maximum: 65536}, description: "The served larger side at least this (0 or none: full resolution)"}
+      responses:
+        "200": {description: pixels, content: {application/octet-stream: {schema: {type: string, format: binary}}}}
+        "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
   /api/v1/live/frame.png:
     get:
       summary: "The newest live frame as an 8-bit PNG (header X-Frame-Id: its id); counts it as shown"
