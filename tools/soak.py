@@ -522,8 +522,8 @@ class Soak:
                     self.resources["after_50"] = sample
                 log(f"resources after {done_here} runs of the steady life: {sample}")
             time.sleep(0.03)
-        time.sleep(1.0)  # idle: the last run's threads and files closed
         self.poll()
+        time.sleep(1.0)  # idle: the last run's threads and files closed, and the poll's own connection
         self.resources["end"] = dict(self.daemon.resources(), runs=self.final_count() - start_final)
         log(f"resources at the end: {self.resources['end']}")
         rc = self.daemon.stop(signal.SIGTERM)
