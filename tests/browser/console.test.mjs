@@ -489,7 +489,7 @@ try {
     const t = await startDaemon('laser', {}, '', tunnelProfile());
     const p = await openConsole(t.url);
     await p.waitForSelector('body[data-ready="true"]', { timeout: 15000 });
-    const plan = { kind: 'laser_scan', name: 'console tunnel', settings: { h_step_deg: 1.0, v_step_deg: 1.0 }, time_scale: 0.3,
+    const plan = { kind: 'laser_scan', name: 'console tunnel', settings: { h_step_deg: 1.0, v_step_deg: 1.0 }, time_scale: 1.0,
       stations: [{ x: 19.2874, y: -4.1597, z: 54.9512, heading_deg: 67.5 }, { x: 28.4621, y: 18.0153, z: 54.6419, heading_deg: 67.5 }],
       processing: [{ tunnel: { design: path.join(sourceDir, 'config/designs/example-circular.yaml') } }] };
     const r = await api(t.url, 'POST', '/api/v1/runs', plan);
@@ -509,8 +509,9 @@ try {
     if (views.join() !== 'deviation,plan') throw new Error(`views offered: ${views}`);
     const frame = await p.$eval('#stat-frame', (e) => e.textContent);
     if (!/sector \d+ of station \d+/.test(frame)) throw new Error(`the sector line: ${frame}`);
-    // Paused, so that the scan (3 s on an idle machine) is still the run in progress, with its views,
-    // when the plan view is chosen.
+    // Paused, so that the scan (about 10 s at time scale 1 on an idle machine: at 0.3 its 3 s could end
+    // before the page painted two views from it, as in one CI run) is still the run in progress, with
+    // its views, when the plan view is chosen.
     await api(t.url, 'POST', `/api/v1/runs/${id}/pause`);
     await p.evaluate(() => window.scrollTo(0, 0));
     await shot(p, '11-laser-deviation', 1000);
