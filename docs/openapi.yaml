@@ -396,7 +396,7 @@ paths:
         "503": {$ref: "#/components/responses/Error"}
   /api/v1/live/frame.grey:
     get:
-      summary: "The newest live frame as 8-bit grey (row-major, one byte a pixel; frame.png's contrast stretch on the whole frame), reduced by the integer bin that keeps its larger side at least `max` (each pixel the mean of its block); header X-Frame: {id, channel, width, height (as served), frame_width, frame_height, bin, z_um, acquired_unix_us}, X-Frame-Id; counts it as shown"
+      summary: "The newest live frame as 8-bit grey (row-major, one byte a pixel; frame.png's contrast stretch, its percentiles from one pixel of each block), reduced by the integer bin that keeps its larger side at least `max` (each pixel the mean of its block); header X-Frame: {id, channel, width, height (as served), frame_width, frame_height, bin, z_um, acquired_unix_us}, X-Frame-Id; counts it as shown"
       parameters:
         - {name: channel, in: query, required: false, schema: {type: string}, description: "A live channel (default: the first)"}
         - {name: max, in: query, required: false, schema: {type: integer, minimum: 0, maximum: 65536}, description: "The served larger side at least this (0 or none: full resolution)"}

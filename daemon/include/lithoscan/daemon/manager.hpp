@@ -129,7 +129,8 @@ class RunManager {
     nlohmann::json meta;
   };
   ApiResult<RawFrame> live_frame_raw(const std::string& channel);
-  // The newest live frame of `channel` as 8-bit grey (the stretch of frame.png, from the whole frame),
+  // The newest live frame of `channel` as 8-bit grey (the stretch of frame.png, its percentiles from one
+  // pixel of each block),
   // reduced by an integer bin so that its larger side is at least `max_side` (0: full resolution); meta
   // {id, channel, width, height, frame_width, frame_height, bin, z_um, acquired_unix_us}. Marks it shown.
   ApiResult<RawFrame> live_frame_grey(const std::string& channel, std::uint32_t max_side);
