@@ -6,11 +6,19 @@
 // event stream (GET /api/v1/runs/ID/events) and, for every stored slice announced, fetches the newest
 // slice as PNG (GET /api/v1/live.png), one fetch at a time, the newest announcement winning while one
 // is in flight. The throughput is the run's slices over its acquisition wall time (run.json's
-// wall_s); the figure is the median over the repeats of each, and their ratio.
+// wall_s); the figure is the median over the repeats of each, and their ratio. The clients share the
+// daemon's 2 cores, so their own CPU counts: --reader says how they read the PNGs (see FrameArgs).
 //
 //   build/release/bench/bench_frame_clients [--clients 10] [--slices 200] [--format 512] [--repeat 3]
+//                                           [--reader lean|httplib]
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
 #include <algorithm>
 #include <atomic>
+#include <charconv>
 #include <mutex>
 #include <thread>
 #include <vector>
@@ -26,6 +34,74 @@ namespace {
 
 struct FrameArgs {
   int clients = 10, slices = 200, format = 512, repeat = 3;
+  // --reader lean (the default): the fetches on a plain socket that reads what it has, 256 kB at a time,
+  // as a browser's network stack does; --reader httplib: cpp-httplib's client.
+  bool lean = true;
+};
+
+// One keep-alive connection that GETs a path and reads the whole answer with large reads (httplib's
+// client reads 4 kB at a time with a poll before each: on this VM its syscalls, not the daemon, were
+// most of what ten clients cost). True for a 200 with its body read to the end.
+class LeanGetter {
+ public:
+  explicit LeanGetter(int port) : port_(port), buffer_(256 * 1024) {}
+  ~LeanGetter() { close_socket(); }
+  LeanGetter(const LeanGetter&) = delete;
+  LeanGetter& operator=(const LeanGetter&) = delete;
+  bool get(const std::string& path) {
+    if (fd_ < 0 && !connect_socket()) return false;
+    const std::string request = "GET " + path + " HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: keep-alive\r\n\r\n";
+    if (::send(fd_, request.data(), request.size(), MSG_NOSIGNAL) != static_cast<ssize_t>(request.size())) return fail();
+    std::string head;
+    std::size_t body_have = 0;
+    for (;;) {
+      const ssize_t n = ::recv(fd_, buffer_.data(), buffer_.size(), 0);
+      if (n <= 0) return fail();
+      head.append(buffer_.data(), static_cast<std::size_t>(n));
+      if (const auto end = head.find("\r\n\r\n"); end != std::string::npos) {
+        body_have = head.size() - end - 4;
+        head.resize(end);
+        break;
+      }
+    }
+    const bool ok = head.compare(0, 12, "HTTP/1.1 200") == 0;
+    std::size_t length = 0;
+    for (auto& c : head) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+    const auto at = head.find("content-length:");
+    if (at == std::string::npos) return fail();
+    const char* p = head.c_str() + at + 15;
+    while (*p == ' ') ++p;
+    std::from_chars(p, head.c_str() + head.size(), length);
+    while (body_have < length) {
+      const ssize_t n = ::recv(fd_, buffer_.data(), std::min(buffer_.size(), length - body_have), 0);
+      if (n <= 0) return fail();
+      body_have += static_cast<std::size_t>(n);
+    }
+    return ok;
+  }
+
+ private:
+  bool connect_socket() {
+    fd_ = ::socket(AF_INET, SOCK_STREAM, 0);
+    if (fd_ < 0) return false;
+    sockaddr_in addr{};
+    addr.sin_family = AF_INET;
+    addr.sin_port = htons(static_cast<std::uint16_t>(port_));
+    addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    if (::connect(fd_, reinterpret_cast<const sockaddr*>(&addr), sizeof addr) != 0) return fail();
+    return true;
+  }
+  bool fail() {
+    close_socket();
+    return false;
+  }
+  void close_socket() {
+    if (fd_ >= 0) ::close(fd_);
+    fd_ = -1;
+  }
+  int port_;
+  int fd_ = -1;
+  std::vector<char> buffer_;
 };
 
 double frame_median(std::vector<double> v) {
@@ -61,6 +137,8 @@ RunFigures frame_run(const test::Daemon& d, const FrameArgs& a, int clients) {
       std::thread fetcher([&] {
         auto pc = d.client();
         pc.set_keep_alive(true);
+        LeanGetter lean(d.port());
+        const std::string path = "/api/v1/live.png?channel=fluorescence";
         while (true) {
           {
             std::unique_lock lock(m);
@@ -68,8 +146,14 @@ RunFigures frame_run(const test::Daemon& d, const FrameArgs& a, int clients) {
             if (wanted <= fetched) return;
             fetched = wanted;
           }
-          auto r = pc.Get("/api/v1/live.png?channel=fluorescence");
-          if (r && r->status == 200) pngs.fetch_add(1); else failed.fetch_add(1);
+          bool got = false;
+          if (a.lean) {
+            got = lean.get(path);
+          } else {
+            auto r = pc.Get(path);
+            got = r && r->status == 200;
+          }
+          (got ? pngs : failed).fetch_add(1);
         }
       });
       auto sc = d.client();
@@ -117,6 +201,15 @@ int main(int argc, char** argv) {
   FrameArgs a;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string k = argv[i];
+    if (k == "--reader") {
+      const std::string reader = argv[i + 1];
+      if (reader != "lean" && reader != "httplib") {
+        fmt::print(stderr, "bench_frame_clients: --reader takes lean or httplib, not '{}'\n", reader);
+        return 2;
+      }
+      a.lean = reader == "lean";
+      continue;
+    }
     const int v = std::atoi(argv[i + 1]);
     if (k == "--clients") a.clients = v;
     else if (k == "--slices") a.slices = v;
@@ -148,7 +241,7 @@ int main(int argc, char** argv) {
   }
   const double m0 = frame_median(alone), m1 = frame_median(with);
   fmt::print("bench_frame_clients: {} slices of {} x {} at time scale 0, {} repeats; median {:.1f} slices/s alone, {:.1f} with {} clients: "
-             "{:.1f} % of the throughput lost (target <= 5 %)\n",
-             a.slices, a.format, a.format, a.repeat, m0, m1, a.clients, m0 > 0 ? 100.0 * (1.0 - m1 / m0) : 0.0);
+             "{:.1f} % of the throughput lost (target <= 5 %; {} reader)\n",
+             a.slices, a.format, a.format, a.repeat, m0, m1, a.clients, m0 > 0 ? 100.0 * (1.0 - m1 / m0) : 0.0, a.lean ? "lean" : "httplib");
   return ok ? 0 : 1;
 }

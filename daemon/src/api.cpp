@@ -106,6 +106,15 @@ void send_error(httplib::Response& res, const Error& e, const json& detail = jso
   send_json(res, http_status(e.code), json{{"error", err}});
 }
 
+// Bytes shared with a cache (the live views): served from the shared buffer itself, not a copy of it.
+void send_shared(httplib::Response& res, RunManager::SharedBytes bytes, const char* content_type) {
+  const std::size_t size = bytes->size();
+  if (size == 0) return res.set_content(std::string(), content_type);
+  res.set_content_provider(size, content_type, [bytes = std::move(bytes)](std::size_t offset, std::size_t length, httplib::DataSink& sink) {
+    return sink.write(bytes->data() + offset, length);
+  });
+}
+
 template <class T>
 void send(httplib::Response& res, const ApiResult<T>& r, int ok_status = 200) {
   if (r) send_json(res, ok_status, *r);
@@ -469,7 +478,7 @@ void ApiServer::Impl::setup() {
     if (!png) return send_error(res, png.error().error, png.error().detail);
     res.set_header("Cache-Control", "no-store");
     res.set_header("X-Frame-Id", std::to_string(png->first));
-    res.set_content(std::move(png->second), "image/png");
+    send_shared(res, std::move(png->second), "image/png");
   });
   route("GET", "/api/v1/live/frame.raw", "live_frame_raw", [this](const httplib::Request& req, httplib::Response& res) {
     auto raw = manager.live_frame_raw(req.get_param_value("channel"));
@@ -477,7 +486,7 @@ void ApiServer::Impl::setup() {
     res.set_header("Cache-Control", "no-store");
     res.set_header("X-Frame-Id", std::to_string(raw->meta["id"].get<std::uint64_t>()));
     res.set_header("X-Frame", raw->meta.dump());  // the frame's metadata as one JSON line
-    res.set_content(std::move(raw->bytes), "application/octet-stream");
+    send_shared(res, std::move(raw->bytes), "application/octet-stream");
   });
   route("GET", "/api/v1/live/frame.grey", "live_frame_grey", [this](const httplib::Request& req, httplib::Response& res) {
     std::uint32_t max_side = 0;
@@ -493,7 +502,7 @@ void ApiServer::Impl::setup() {
     res.set_header("Cache-Control", "no-store");
     res.set_header("X-Frame-Id", std::to_string(grey->meta["id"].get<std::uint64_t>()));
     res.set_header("X-Frame", grey->meta.dump());
-    res.set_content(std::move(grey->bytes), "application/octet-stream");
+    send_shared(res, std::move(grey->bytes), "application/octet-stream");
   });
   route("POST", "/api/v1/stop", "stop", [this](const httplib::Request& req, httplib::Response& res) {
     auto body = strict_object(req.body, {});
@@ -604,7 +613,7 @@ void ApiServer::Impl::setup() {
     auto png = manager.live_png(req.get_param_value("channel"));
     if (!png) return send_error(res, png.error().error, png.error().detail);
     res.set_header("Cache-Control", "no-store");
-    res.set_content(*png, "image/png");
+    send_shared(res, std::move(*png), "image/png");
   });
 }
 

@@ -202,7 +202,7 @@ std::pair<std::shared_ptr<acquisition::LiveScan>, std::uint64_t> RunManager::liv
   return {live_scan_, live_generation_};
 }
 
-ApiResult<std::pair<std::uint64_t, std::string>> RunManager::live_frame_png(const std::string& channel) {
+ApiResult<std::pair<std::uint64_t, RunManager::SharedBytes>> RunManager::live_frame_png(const std::string& channel) {
   const auto [live, generation] = live_scan_now();
   auto pick = pick_live_frame(live, channel);
   if (!pick) return std::unexpected(pick.error());
@@ -217,9 +217,10 @@ ApiResult<std::pair<std::uint64_t, std::string>> RunManager::live_frame_png(cons
   }
   auto png = formats::frame_to_png(frame->frames[index], formats::kPngFast);
   if (!png) return api_fail(png.error());
+  auto shared = std::make_shared<const std::string>(std::move(*png));
   std::lock_guard lock(live_png_mutex_);
-  live_png_ = {generation, frame->id, name, *png};
-  return std::pair{frame->id, *png};
+  live_png_ = {generation, frame->id, name, shared};
+  return std::pair{frame->id, shared};
 }
 
 ApiResult<RunManager::RawFrame> RunManager::live_frame_raw(const std::string& channel) {
@@ -230,7 +231,7 @@ ApiResult<RunManager::RawFrame> RunManager::live_frame_raw(const std::string& ch
   const Frame& f = frame->frames[index];
   if (f.bytes() != f.expected_bytes()) return api_fail(Error{Errc::corrupted_data, "the live frame is incomplete"});
   RawFrame raw;
-  raw.bytes.assign(reinterpret_cast<const char*>(f.data().data()), f.bytes());  // (x86 and arm64: little endian)
+  raw.bytes = std::make_shared<const std::string>(reinterpret_cast<const char*>(f.data().data()), f.bytes());  // (x86 and arm64: little endian)
   raw.meta = {{"id", frame->id},
               {"channel", f.channel},
               {"width", f.width()},
@@ -267,7 +268,7 @@ ApiResult<RunManager::RawFrame> RunManager::live_frame_grey(const std::string& c
               {"bin", grey->bin},
               {"z_um", frame->z_um},
               {"acquired_unix_us", unix_us(frame->acquired)}};
-  out.bytes = std::move(grey->pixels);
+  out.bytes = std::make_shared<const std::string>(std::move(grey->pixels));
   std::lock_guard lock(live_grey_mutex_);
   live_grey_ = {generation, frame->id, bin, f.channel, out};
   return out;

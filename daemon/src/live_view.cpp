@@ -51,7 +51,7 @@ Result<std::string> plan_view_png(const PointCloud& pc) {
 
 }  // namespace
 
-ApiResult<std::string> RunManager::live_png(const std::string& channel) {
+ApiResult<RunManager::SharedBytes> RunManager::live_png(const std::string& channel) {
   {
     std::unique_lock lock(live_->mutex);
     if (live_->laser) {
@@ -64,7 +64,7 @@ ApiResult<std::string> RunManager::live_png(const std::string& channel) {
         }
         auto png = read_file(map);
         if (!png) return api_fail(png.error());
-        return *png;
+        return std::make_shared<const std::string>(std::move(*png));
       }
       if (!channel.empty() && channel != "plan") {
         return api_fail(Error{Errc::invalid_argument, fmt::format("view '{}' is not available during a laser scan (views: plan, deviation)", channel)},
@@ -78,9 +78,10 @@ ApiResult<std::string> RunManager::live_png(const std::string& channel) {
       lock.unlock();
       auto png = plan_view_png(sector->points);
       if (!png) return api_fail(png.error());
+      auto shared = std::make_shared<const std::string>(std::move(*png));
       std::lock_guard again(live_->mutex);
-      if (live_->version == version) live_->png["plan"] = {version, *png};
-      return *png;
+      if (live_->version == version) live_->png["plan"] = {version, shared};
+      return shared;
     }
   }
   std::shared_ptr<const FrameSet> frames;
@@ -130,9 +131,10 @@ ApiResult<std::string> RunManager::live_png(const std::string& channel) {
   if (index >= frames->size()) return api_fail(Error{Errc::not_found, "the slice lacks that channel"});
   auto png = formats::frame_to_png((*frames)[index], formats::kPngFast);  // (per request, mostly on loopback)
   if (!png) return api_fail(png.error());
+  auto shared = std::make_shared<const std::string>(std::move(*png));
   std::lock_guard lock(live_->mutex);
-  if (live_->version == version) live_->png[channel] = {version, *png};
-  return *png;
+  if (live_->version == version) live_->png[channel] = {version, shared};
+  return shared;
 }
 
 void RunManager::show_live(std::shared_ptr<const FrameSet> frames, std::shared_ptr<const PointSector> sector) {

@@ -45,7 +45,7 @@ struct RunManager::LiveView {
   std::uint64_t version = 0;
   std::uint64_t viewed_version = 0;
   std::uint64_t replaced_unviewed = 0;  // slices overwritten before anyone looked (previews only)
-  std::map<std::string, std::pair<std::uint64_t, std::string>> png;
+  std::map<std::string, std::pair<std::uint64_t, RunManager::SharedBytes>> png;
   // Single flight: the slice version whose PNG one request is encoding, per channel; the others wait
   // for it on `encoded` rather than encode the same slice again (ten consoles: one encoding a slice).
   std::map<std::string, std::uint64_t> encoding;

@@ -103,7 +103,9 @@ class RunManager {
   // The newest slice of `channel` (empty: the first) as PNG, or not_found before the first slice.
   // During a laser scan: the newest sector seen from above (`channel` empty or "plan"), or the tunnel
   // step's live deviation map ("deviation").
-  ApiResult<std::string> live_png(const std::string& channel);
+  // The bytes are shared with the cache (ten consoles fetching one slice: one encoding, no copies).
+  using SharedBytes = std::shared_ptr<const std::string>;
+  ApiResult<SharedBytes> live_png(const std::string& channel);
 
   // Live mode (live_mode.cpp): body {on, channel | channels}. Refused (busy, 409) while a run holds the
   // devices; a run submitted while live is on stays queued until live mode is turned off.
@@ -121,11 +123,11 @@ class RunManager {
   };
   std::optional<LiveMessage> wait_live(std::uint64_t generation, std::uint64_t frame_id, std::chrono::milliseconds timeout);
   // The newest live frame of `channel` (empty: the first) as PNG, with its id; marks it shown.
-  ApiResult<std::pair<std::uint64_t, std::string>> live_frame_png(const std::string& channel);
+  ApiResult<std::pair<std::uint64_t, SharedBytes>> live_frame_png(const std::string& channel);
   // The newest live frame's pixels as they came from the detector (for the Python client's snap()):
   // the bytes (little-endian, row-major) and {id, channel, width, height, dtype, bits, z_um, acquired_unix_us}.
   struct RawFrame {
-    std::string bytes;
+    SharedBytes bytes;
     nlohmann::json meta;
   };
   ApiResult<RawFrame> live_frame_raw(const std::string& channel);
@@ -299,7 +301,8 @@ class RunManager {
   std::condition_variable live_cv_;
   struct LivePng {
     std::uint64_t generation = 0, id = 0;
-    std::string channel, png;
+    std::string channel;
+    SharedBytes png;
   };
   std::mutex live_png_mutex_;
   LivePng live_png_;
