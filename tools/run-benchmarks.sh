@@ -30,6 +30,9 @@ sel traces && run traces bench/traces/run.sh bench-out/traces
 sel stitch && run stitch bench/stitch/run.sh
 sel batch && run batch bench/batch/run.sh 8 3
 sel console && run console node bench/console/latency.mjs --lithoscand "$bin/lithoscand" --seconds 8
+sel console && run console-camera bench/console/camera.sh 8
+sel console && run console-pages node bench/console/consoles.mjs --lithoscand "$bin/lithoscand" --repeat 2 --slices 24
+sel console && run console-load node bench/console/load.mjs --lithoscand "$bin/lithoscand" --repeat 5
 
 if [ -n "$failed" ]; then
   echo "benchmarks that failed:$failed (logs in bench-out/)" >&2

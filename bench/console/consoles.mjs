@@ -8,50 +8,19 @@
 //   node bench/console/consoles.mjs --lithoscand build/release/bin/lithoscand [--pages 10] [--slices 24]
 //                                   [--format 256] [--time-scale 1] [--repeat 2]
 // Prints one TSV row per run, then the verdict. Loopback only.
-import { spawn } from 'node:child_process';
 import fs from 'node:fs';
 import os from 'node:os';
 import path from 'node:path';
-import { createRequire } from 'node:module';
+import { launchBrowser, median, parseArgs, simProfile, sleep, startDaemon } from './common.mjs';
 
-const args = Object.fromEntries(
-  process.argv.slice(2).reduce((acc, a, i, all) => (a.startsWith('--') ? [...acc, [a.slice(2), all[i + 1]]] : acc), []));
+const args = parseArgs();
 const pages = Number(args.pages || 10);
 const slices = Number(args.slices || 24);
 const format = Number(args.format || 256);
 const timeScale = Number(args['time-scale'] ?? 1);
 const repeat = Number(args.repeat || 2);
-const require = createRequire(new URL('../../tests/browser/package.json', import.meta.url));
-const puppeteer = require('puppeteer-core');
-const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 const work = fs.mkdtempSync(path.join(os.tmpdir(), 'lithoscan-consoles-'));
-
-fs.writeFileSync(path.join(work, 'profile.yaml'), `name: Consoles bench
-devices:
-  - {name: laser, role: laser_source, backend: sim-confocal}
-  - {name: objectives, role: objective_turret, backend: sim-confocal}
-  - {name: scanner, role: scan_head, backend: sim-confocal}
-  - {name: focus, role: focus_drive, backend: sim-confocal}
-  - {name: fluorescence, role: detector, backend: sim-confocal, channel: fluorescence}
-backends:
-  sim-confocal: {seed: 5, time_scale: ${timeScale}}
-`);
-const portFile = path.join(work, 'port');
-const log = fs.openSync(path.join(work, 'log'), 'a');
-const child = spawn(args.lithoscand, ['--listen', '127.0.0.1:0', '--storage', path.join(work, 'storage'), '--profile',
-  path.join(work, 'profile.yaml'), '--port-file', portFile], { stdio: ['ignore', log, log] });
-let url = null;
-for (let i = 0; i < 300 && !url; ++i) {
-  if (fs.existsSync(portFile) && fs.readFileSync(portFile, 'utf8').trim()) {
-    const candidate = `http://127.0.0.1:${fs.readFileSync(portFile, 'utf8').trim()}`;
-    try { if ((await fetch(candidate + '/healthz')).ok) url = candidate; } catch { /* not yet */ }
-  }
-  if (!url) await sleep(50);
-}
-if (!url) {
-  child.kill();
-  throw new Error(`lithoscand did not start: ${fs.readFileSync(path.join(work, 'log'), 'utf8')}`);
-}
+const { url, child } = await startDaemon(args.lithoscand, work, simProfile('Consoles bench', timeScale));
 
 const plan = {
   kind: 'zstack', name: 'consoles-bench', time_scale: timeScale, processing: ['summary'],
@@ -60,8 +29,7 @@ const plan = {
 };
 
 async function oneRun(open) {
-  const browser = open > 0 ? await puppeteer.launch({ executablePath: '/usr/bin/chromium', headless: true,
-    args: ['--no-sandbox', '--disable-dev-shm-usage', '--disable-renderer-backgrounding', '--disable-background-timer-throttling'] }) : null;
+  const browser = open > 0 ? await launchBrowser() : null;
   const tabs = [];
   try {
     for (let i = 0; i < open; ++i) {
@@ -118,8 +86,7 @@ try {
   child.kill('SIGTERM');
   fs.rmSync(work, { recursive: true, force: true });
 }
-const med = (v) => [...v].sort((a, b) => a - b)[Math.floor(v.length / 2)];
 console.log(`${pages} consoles during a ${slices}-slice ${format} x ${format} z-stack at time scale ${timeScale}: ` +
-  `${ok ? 'zero lost slices in every run' : 'SLICES LOST or a run not done'}; median wall ${med(walls[0]).toFixed(2)} s alone, ` +
-  `${med(walls[pages]).toFixed(2)} s with the consoles`);
+  `${ok ? 'zero lost slices in every run' : 'SLICES LOST or a run not done'}; median wall ${median(walls[0]).toFixed(2)} s alone, ` +
+  `${median(walls[pages]).toFixed(2)} s with the consoles`);
 process.exit(ok ? 0 : 1);

@@ -10,59 +10,23 @@
 // --profile FILE: that instrument profile instead of the simulated confocal (one case, its own format;
 // bench/console/camera.sh runs config/camera-confocal.yaml on Aravis's fake camera this way).
 // Prints one TSV row per case. Loopback only.
-import { spawn } from 'node:child_process';
 import fs from 'node:fs';
 import os from 'node:os';
 import path from 'node:path';
-import { createRequire } from 'node:module';
+import { launchBrowser, parseArgs, simProfile, sleep, startDaemon } from './common.mjs';
 
-const args = Object.fromEntries(
-  process.argv.slice(2).reduce((acc, a, i, all) => (a.startsWith('--') ? [...acc, [a.slice(2), all[i + 1]]] : acc), []));
+const args = parseArgs();
 const seconds = Number(args.seconds || 10);
 const formats = args.profile ? ['profile'] : (args.formats || '512,2048').split(',').map(Number);
 const timeScales = args.profile ? ['-'] : (args['time-scales'] || '1,0').split(',').map(Number);
 const encodings = (args.encodings || 'grey,png').split(',');
-const require = createRequire(new URL('../../tests/browser/package.json', import.meta.url));
-const puppeteer = require('puppeteer-core');
-const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 const work = fs.mkdtempSync(path.join(os.tmpdir(), 'lithoscan-latency-'));
 
-function profile(format, timeScale) {
-  if (args.profile) return fs.readFileSync(args.profile, 'utf8');
-  return `name: Latency bench
-devices:
-  - {name: laser, role: laser_source, backend: sim-confocal}
-  - {name: objectives, role: objective_turret, backend: sim-confocal}
-  - {name: scanner, role: scan_head, backend: sim-confocal, settings: {format_x: ${format}, format_y: ${format}}}
-  - {name: focus, role: focus_drive, backend: sim-confocal}
-  - {name: fluorescence, role: detector, backend: sim-confocal, channel: fluorescence}
-backends:
-  sim-confocal: {seed: 5, time_scale: ${timeScale}}
-`;
-}
-
-async function daemon(name, format, timeScale) {
-  const dir = path.join(work, name);
-  fs.mkdirSync(dir, { recursive: true });
-  fs.writeFileSync(path.join(dir, 'profile.yaml'), profile(format, timeScale));
-  const portFile = path.join(dir, 'port');
-  const log = fs.openSync(path.join(dir, 'log'), 'a');
-  const child = spawn(args.lithoscand, ['--listen', '127.0.0.1:0', '--storage', path.join(dir, 'storage'), '--profile',
-    path.join(dir, 'profile.yaml'), '--port-file', portFile], { stdio: ['ignore', log, log] });
-  for (let i = 0; i < 300; ++i) {
-    if (fs.existsSync(portFile) && fs.readFileSync(portFile, 'utf8').trim()) {
-      const url = `http://127.0.0.1:${fs.readFileSync(portFile, 'utf8').trim()}`;
-      try { if ((await fetch(url + '/healthz')).ok) return { url, child }; } catch { /* not yet */ }
-    }
-    await sleep(50);
-  }
-  child.kill();
-  throw new Error(`lithoscand did not start: ${fs.readFileSync(path.join(dir, 'log'), 'utf8')}`);
-}
+const profile = (format, timeScale) => (args.profile ? fs.readFileSync(args.profile, 'utf8') : simProfile('Latency bench', timeScale, format));
+const daemon = (name, format, timeScale) => startDaemon(args.lithoscand, path.join(work, name), profile(format, timeScale));
 
 const put = (url, p, value) => fetch(url + p, { method: 'PUT', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify({ value }) });
-const browser = await puppeteer.launch({ executablePath: '/usr/bin/chromium', headless: true,
-  args: ['--no-sandbox', '--disable-dev-shm-usage', '--disable-renderer-backgrounding', '--disable-background-timer-throttling'] });
+const browser = await launchBrowser();
 console.log('format\ttime_scale\tencoding\tseconds\tpainted_per_s\tp50_ms\tp95_ms\tacquired\tshown\tdropped\tbin\tannounced_p50\tfetched_p50\tdecoded_p50');
 try {
   for (const format of formats) {
