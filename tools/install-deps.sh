@@ -23,7 +23,7 @@ fi
 
 # Peers for side-by-side benchmarks only (make bench-deps).
 if [ "${1:-}" = "--bench" ]; then
-  PACKAGES="$PACKAGES python3-open3d cloudcompare hyperfine xvfb python3-skimage"
+  PACKAGES="$PACKAGES python3-open3d cloudcompare hyperfine xvfb python3-skimage fio"
 fi
 
 # The libFuzzer build of make fuzz only (make test replays the fuzz corpus without clang).

@@ -20,6 +20,19 @@ echo "== Aravis fake camera: arv-camera-test-0.8 (peer), 5 s free-running at the
 isolated arv-camera-test-0.8 -n Fake_1 -w 512 -h 512 -f 1000 --duration 5 | grep -E "frames/s|n_completed|n_underruns" | tail -4
 isolated arv-camera-test-0.8 -n Fake_1 -w 2048 -h 2048 -f 1000 --features "PixelFormat=Mono16" --duration 5 | grep -E "frames/s|n_completed|n_underruns" | tail -4
 
+echo "== the disk (fio, peer): sequential writes of one frame each, fdatasync after each write and after every 16"
+if command -v fio >/dev/null 2>&1; then
+  for spec in "256k 500m 1" "256k 500m 16" "8m 1600m 1" "8m 1600m 16"; do
+    # shellcheck disable=SC2086
+    set -- $spec
+    fio --name=frames --rw=write --bs="$1" --size="$2" --fdatasync="$3" --ioengine=psync --directory="$OUT" --filename=fio.test \
+      --output-format=terse | awk -F';' -v s="bs $1, fdatasync every $3 writes" '{printf "%s: %.0f MB/s, %.1f writes/s\n", s, $48 / 1024, $49}'
+    rm -f "$OUT/fio.test"
+  done
+else
+  echo "skipped (fio is not installed: make bench-deps)"
+fi
+
 echo "== Aravis fake camera -> fsync'd OME-TIFF slices, highest camera rate with zero lost frames"
 "$BENCH/bench_camera_pipeline" --width 512 --height 512 --format Mono8 --frames 3000 --rate 1000 --max-group 16 --search --dir "$OUT"
 "$BENCH/bench_camera_pipeline" --width 512 --height 512 --format Mono8 --frames 2000 --rate 400 --max-group 1 --search --dir "$OUT"

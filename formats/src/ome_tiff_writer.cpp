@@ -137,6 +137,15 @@ struct OmeTiffWriter::State {
     return {};
   }
 
+  // Starts the writeback of what a group wrote so far without waiting for it (the fdatasync that makes
+  // the group durable follows, and reports any error): the disk then writes the group's first slices
+  // while the next ones are still being copied into the page cache, instead of everything after the
+  // last copy, and the dirty pages never pile up to where the kernel throttles the writer. The same
+  // idea as PostgreSQL's *_flush_after settings and RocksDB's bytes_per_sync.
+  void start_writeback(std::uint64_t offset, std::uint64_t length) const {
+    if (sync) (void)::sync_file_range(fd, static_cast<off_t>(offset), static_cast<off_t>(length), SYNC_FILE_RANGE_WRITE);
+  }
+
   Result<void> sync_data() {
     if (!sync) return {};
     const auto t0 = Clock::now();
@@ -395,6 +404,7 @@ Result<void> OmeTiffWriter::append_slices(std::span<const SliceToWrite> slices) 
     }
     LITHOSCAN_TRY(s.pwritev_all(std::move(iov), slice_start));
     crash::point(crash::Point::slice_write);
+    if (&slice != &slices.back()) s.start_writeback(slice_start, cursor - slice_start);  // (the last: the fdatasync's)
   }
   LITHOSCAN_TRY(s.sync_data());  // the new planes are on disk before anything points at them
   crash::point(crash::Point::slice_fdatasync);
