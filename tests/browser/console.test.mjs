@@ -57,8 +57,15 @@ backends:
 
 const sourceDir = path.resolve(path.dirname(new URL(import.meta.url).pathname), '../..');
 // The shipped simulated tunnel scanner with its design file made absolute.
-const tunnelProfile = () => fs.readFileSync(path.join(sourceDir, 'config/sim-tunnel.yaml'), 'utf8')
-  .replace('design_file: designs/example-circular.yaml', `design_file: ${path.join(sourceDir, 'config/designs/example-circular.yaml')}`);
+// config/sim-tunnel.yaml; `sectorMs` > 0 paces every sector that much later (the simulator's
+// extra_sector_ms, in wall time whatever the time scale or the machine's speed).
+function tunnelProfile(sectorMs = 0) {
+  const text = fs.readFileSync(path.join(sourceDir, 'config/sim-tunnel.yaml'), 'utf8')
+    .replace('design_file: designs/example-circular.yaml', `design_file: ${path.join(sourceDir, 'config/designs/example-circular.yaml')}`)
+    .replace(/^ {4}# faults: .*$/m, sectorMs > 0 ? `    faults: {extra_sector_ms: ${sectorMs}}` : '$&');
+  if (sectorMs > 0 && !text.includes(`extra_sector_ms: ${sectorMs}}`)) throw new Error('config/sim-tunnel.yaml lost its faults line');
+  return text;
+}
 
 async function startDaemon(name, env = {}, config = '', profileText = '') {
   const dir = path.join(work, name);
@@ -486,7 +493,10 @@ try {
   });
 
   await check('a laser scan: the live view shows its deviation map (and the newest sector) as the sectors arrive', async () => {
-    const t = await startDaemon('laser', {}, '', tunnelProfile());
+    // 150 ms a sector: the 72 sectors take at least 11 s. (The plan's time scale alone did not make it
+    // last: at 1 degree steps a sector is 1,500 points, 3 ms of the instrument's time, and one run
+    // ended in 0.8 s, before the page had painted two views from it.)
+    const t = await startDaemon('laser', {}, '', tunnelProfile(150));
     const p = await openConsole(t.url);
     await p.waitForSelector('body[data-ready="true"]', { timeout: 15000 });
     const plan = { kind: 'laser_scan', name: 'console tunnel', settings: { h_step_deg: 1.0, v_step_deg: 1.0 }, time_scale: 1.0,
@@ -509,9 +519,7 @@ try {
     if (views.join() !== 'deviation,plan') throw new Error(`views offered: ${views}`);
     const frame = await p.$eval('#stat-frame', (e) => e.textContent);
     if (!/sector \d+ of station \d+/.test(frame)) throw new Error(`the sector line: ${frame}`);
-    // Paused, so that the scan (about 10 s at time scale 1 on an idle machine: at 0.3 its 3 s could end
-    // before the page painted two views from it, as in one CI run) is still the run in progress, with
-    // its views, when the plan view is chosen.
+    // Paused, so that the scan is still the run in progress, with its views, when the plan view is chosen.
     await api(t.url, 'POST', `/api/v1/runs/${id}/pause`);
     await p.evaluate(() => window.scrollTo(0, 0));
     await shot(p, '11-laser-deviation', 1000);
