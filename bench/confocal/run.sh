@@ -120,17 +120,17 @@ gp3speed() {
 }
 
 daemon() {
-  # The live path: lithoscand acquires 397 x 753 x 753 (time scale DAEMON_TIME_SCALE, default 0: the
-  # simulator as fast as it renders, i.e. faster than the instrument; 0.25: a slice every 0.47 s, four
-  # times the instrument's pace) and runs `reconstruct` on every stored slice; finish_s is the time from
-  # the last slice to the finished model.
+  # The live path: lithoscand acquires 397 x 753 x 753 (DAEMON_FORMAT=1024: 397 x 1024 x 1024) at time
+  # scale DAEMON_TIME_SCALE (default 0: the simulator as fast as it renders, i.e. faster than the
+  # instrument; 0.25: a slice every 0.47 s at 753, four times the instrument's pace) and runs
+  # `reconstruct` on every stored slice; finish_s is the time from the last slice to the finished model.
   d="$OUT/daemon"
   rm -rf "$d"
   mkdir -p "$d"
   cat >"$d/plan.yaml" <<PLAN
 kind: zstack
 name: bench-confocal
-settings: {objective: 20x, laser_nm: 488, format: 753x753, scan_hz: 400, channels: [fluorescence]}
+settings: {objective: 20x, laser_nm: 488, format: ${DAEMON_FORMAT:-753}x${DAEMON_FORMAT:-753}, scan_hz: 400, channels: [fluorescence]}
 zstack: {start_um: 0.0, step_um: 1.0, slices: 397}
 processing: [reconstruct]
 time_scale: ${DAEMON_TIME_SCALE:-0}
