@@ -232,7 +232,11 @@ Result<PlyData> read_ply(const std::filesystem::path& file) {
     auto& cloud = out.vertices;
     bool has_normal = false, has_color = false, has_intensity = false;
     for (const auto& p : e.properties) {
-      if (p.name == "nx" || p.name == "normal_x") has_normal = true;
+      // Any one component makes normals (the others stay 0): a file with nz alone wrote into normals never
+      // allocated (found by tests/fuzz, regressions/ply/).
+      if (p.name == "nx" || p.name == "normal_x" || p.name == "ny" || p.name == "normal_y" || p.name == "nz" || p.name == "normal_z") {
+        has_normal = true;
+      }
       if (color_channel[static_cast<std::size_t>(&p - e.properties.data())] >= 0) has_color = true;
       if (p.name == "intensity" || p.name == "scalar_intensity" || p.name == "reflectance" || p.name == "scalar_Intensity") has_intensity = true;
     }

@@ -90,6 +90,21 @@ TEST(Ply, TruncatedAndMalformedFilesAreParseErrors) {
   EXPECT_FALSE(read_ply(dir / "idx.ply"));
 }
 
+// One normal component without the others (found by tests/fuzz: the reader wrote nz into normals it had
+// not allocated): the normals are there, the missing components 0.
+TEST(Ply, ANormalComponentAloneGivesNormalsWithTheOthersZero) {
+  test::TempDir dir;
+  test::write_text(dir / "nz.ply",
+                   "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n"
+                   "property float nz\nend_header\n0 0 0 1\n1 2 3 -0.5\n");
+  auto r = read_ply(dir / "nz.ply");
+  ASSERT_TRUE(r) << r.error().message;
+  ASSERT_EQ(r->vertices.normals.size(), 2u);
+  EXPECT_EQ(r->vertices.normals[0], Eigen::Vector3f(0, 0, 1));
+  EXPECT_EQ(r->vertices.normals[1], Eigen::Vector3f(0, 0, -0.5f));
+  EXPECT_EQ(r->vertices.points[1], Eigen::Vector3d(1, 2, 3));
+}
+
 TEST(AtomicFile, PiecesAppearOnlyOnCommitAndAnAbandonedWriteLeavesTheOldFile) {
   test::TempDir dir;
   const auto file = dir / "model.ply";
