@@ -230,6 +230,33 @@ TEST(PointCloudIo, BadInputNamesTheFileAndWhatIsWrong) {
 
 // A header whose count lies must not size an allocation (issue 19: 999,999,999 points aborted tunnel and
 // traces under an 8 GB address-space limit): every encoding is refused before anything is allocated.
+// A packed colour narrower than four bytes (found by tests/fuzz: its four bytes were read past the data):
+// refused, naming the field; SIZE 4 reads as before.
+TEST(PointCloudIo, APcdColourFieldOfOtherThanFourBytesIsRefusedNamingIt) {
+  test::TempDir dir;
+  for (const int size : {1, 2, 4}) {
+    std::string pcd = "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 " + std::to_string(size) +
+                      "\nTYPE F F F U\nCOUNT 1 1 1 1\nWIDTH 1\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 1\nDATA binary\n";
+    const float xyz[3] = {1, 2, 3};
+    pcd.append(reinterpret_cast<const char*>(xyz), sizeof xyz);
+    const std::uint32_t rgb = 0x00ff8010;
+    pcd.append(reinterpret_cast<const char*>(&rgb), static_cast<std::size_t>(size));
+    const auto file = dir / ("rgb" + std::to_string(size) + ".pcd");
+    test::write_text(file, pcd);
+    auto r = read_point_cloud(file);
+    if (size == 4) {
+      ASSERT_TRUE(r) << r.error().message;
+      ASSERT_EQ(r->cloud.colors.size(), 1u);
+      EXPECT_EQ(r->cloud.colors[0][0], 0xff);
+      EXPECT_EQ(r->cloud.colors[0][1], 0x80);
+      EXPECT_EQ(r->cloud.colors[0][2], 0x10);
+    } else {
+      ASSERT_FALSE(r) << size;
+      EXPECT_NE(r.error().message.find("field 'rgb' has SIZE " + std::to_string(size)), std::string::npos) << r.error().message;
+    }
+  }
+}
+
 TEST(PointCloudIo, APcdHeaderThatClaimsMorePointsThanItsDataCanHoldIsRefusedBeforeAllocating) {
   test::TempDir dir;
   for (const std::string encoding : {"ascii", "binary", "binary_compressed"}) {
