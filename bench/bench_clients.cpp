@@ -55,19 +55,6 @@ long proc_status(pid_t pid, const std::string& field) {
   return -1;
 }
 
-int raw_connect(int port) {
-  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in a{};
-  a.sin_family = AF_INET;
-  a.sin_port = htons(static_cast<std::uint16_t>(port));
-  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  if (::connect(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0) {
-    ::close(fd);
-    return -1;
-  }
-  return fd;
-}
-
 struct Phase {
   std::vector<double> ms;
   int failed = 0;
@@ -129,7 +116,7 @@ int main(int argc, char** argv) {
 
     std::vector<int> idle;
     for (int i = 0; i < a.idle; ++i) {
-      if (int fd = raw_connect(d.port()); fd >= 0) idle.push_back(fd);
+      if (int fd = test::loopback_connect(d.port()); fd >= 0) idle.push_back(fd);
     }
     std::atomic<bool> stop{false};
     std::atomic<int> streams_open{0}, poll_failed{0};

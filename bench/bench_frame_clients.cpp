@@ -11,8 +11,6 @@
 //
 //   build/release/bench/bench_frame_clients [--clients 10] [--slices 200] [--format 512] [--repeat 3]
 //                                           [--reader lean|httplib]
-#include <arpa/inet.h>
-#include <netinet/in.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -82,14 +80,8 @@ class LeanGetter {
 
  private:
   bool connect_socket() {
-    fd_ = ::socket(AF_INET, SOCK_STREAM, 0);
-    if (fd_ < 0) return false;
-    sockaddr_in addr{};
-    addr.sin_family = AF_INET;
-    addr.sin_port = htons(static_cast<std::uint16_t>(port_));
-    addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    if (::connect(fd_, reinterpret_cast<const sockaddr*>(&addr), sizeof addr) != 0) return fail();
-    return true;
+    fd_ = test::loopback_connect(port_);
+    return fd_ >= 0;
   }
   bool fail() {
     close_socket();

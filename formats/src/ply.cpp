@@ -97,6 +97,14 @@ class Source {
   std::istringstream text_;
 };
 
+// The axis (0, 1, 2) of a normal component's property, or -1.
+int normal_axis(std::string_view n) {
+  if (n == "nx" || n == "normal_x") return 0;
+  if (n == "ny" || n == "normal_y") return 1;
+  if (n == "nz" || n == "normal_z") return 2;
+  return -1;
+}
+
 bool is_color(const std::string& n, int& channel) {
   static const char* names[3][3] = {{"red", "r", "diffuse_red"}, {"green", "g", "diffuse_green"}, {"blue", "b", "diffuse_blue"}};
   for (int c = 0; c < 3; ++c)
@@ -234,9 +242,7 @@ Result<PlyData> read_ply(const std::filesystem::path& file) {
     for (const auto& p : e.properties) {
       // Any one component makes normals (the others stay 0): a file with nz alone wrote into normals never
       // allocated (found by tests/fuzz, regressions/ply/).
-      if (p.name == "nx" || p.name == "normal_x" || p.name == "ny" || p.name == "normal_y" || p.name == "nz" || p.name == "normal_z") {
-        has_normal = true;
-      }
+      if (normal_axis(p.name) >= 0) has_normal = true;
       if (color_channel[static_cast<std::size_t>(&p - e.properties.data())] >= 0) has_color = true;
       if (p.name == "intensity" || p.name == "scalar_intensity" || p.name == "reflectance" || p.name == "scalar_Intensity") has_intensity = true;
     }
@@ -274,9 +280,7 @@ Result<PlyData> read_ply(const std::filesystem::path& file) {
           if (static_cast<int>(i) == xi) cloud.points[idx].x() = *v;
           else if (static_cast<int>(i) == yi) cloud.points[idx].y() = *v;
           else if (static_cast<int>(i) == zi) cloud.points[idx].z() = *v;
-          else if (n == "nx" || n == "normal_x") cloud.normals[idx].x() = static_cast<float>(*v);
-          else if (n == "ny" || n == "normal_y") cloud.normals[idx].y() = static_cast<float>(*v);
-          else if (n == "nz" || n == "normal_z") cloud.normals[idx].z() = static_cast<float>(*v);
+          else if (const int axis = normal_axis(n); axis >= 0) cloud.normals[idx][axis] = static_cast<float>(*v);
           else if (color_channel[i] >= 0) {
             const double c = float_colors ? *v * 255.0 : *v;
             cloud.colors[idx][static_cast<std::size_t>(color_channel[i])] = static_cast<std::uint8_t>(std::clamp(std::lround(c), 0L, 255L));

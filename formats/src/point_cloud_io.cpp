@@ -478,18 +478,16 @@ Result<LoadedCloud> read_pcd(const std::filesystem::path& file) {
   int xi = -1, yi = -1, zi = -1;
   for (std::size_t i = 0; i < fields.size(); ++i) {
     const int r = pcd_role(fields[i].name);
+    // A packed colour is four bytes (float or uint32); read as four from a smaller field it ran past the
+    // data (found by tests/fuzz, regressions/pcd/).
+    if (r == 3 && fields[i].size != 4) {
+      return bad(0, fmt::format("field '{}' has SIZE {}: a packed colour takes 4 bytes", fields[i].name, fields[i].size));
+    }
     if (r == 0) xi = static_cast<int>(i);
     if (r == 1) yi = static_cast<int>(i);
     if (r == 2) zi = static_cast<int>(i);
   }
   if (xi < 0 || yi < 0 || zi < 0) return bad(0, "the PCD fields do not include x, y and z");
-  // A packed colour is four bytes (float or uint32); read as four from a smaller field it ran past the
-  // data (found by tests/fuzz, regressions/pcd/).
-  for (const auto& f : fields) {
-    if (pcd_role(f.name) == 3 && f.size != 4) {
-      return bad(0, fmt::format("field '{}' has SIZE {}: a packed colour takes 4 bytes", f.name, f.size));
-    }
-  }
 
   // The declared count must fit in the data before anything is sized by it (a header that lies about
   // its points must not allocate them): ascii needs at least two bytes a value ("0 "), binary `row`

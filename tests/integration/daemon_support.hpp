@@ -3,7 +3,10 @@
 // instrument, driven over HTTP with cpp-httplib's client, stopped with SIGTERM or killed with SIGKILL.
 #pragma once
 
+#include <arpa/inet.h>
+#include <netinet/in.h>
 #include <signal.h>
+#include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -31,6 +34,22 @@
 namespace lithoscan::test {
 
 inline std::filesystem::path lithoscand_path() { return LITHOSCAND; }
+
+// A TCP connection to 127.0.0.1:port for clients that speak raw bytes (idle, half-sent, lean readers):
+// its descriptor, or -1.
+inline int loopback_connect(int port) {
+  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+  if (fd < 0) return -1;
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_port = htons(static_cast<std::uint16_t>(port));
+  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  if (::connect(fd, reinterpret_cast<const sockaddr*>(&a), sizeof a) != 0) {
+    ::close(fd);
+    return -1;
+  }
+  return fd;
+}
 
 inline std::string slurp_file(const std::filesystem::path& p) { return read_text(p); }
 
