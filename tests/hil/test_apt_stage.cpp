@@ -88,7 +88,7 @@ TEST(AptStage, MovesBothAxesInEncoderCountsIsBusyUntilBothCompleteAndHomes) {
   EXPECT_NE(std::get<std::string>(*b->stage->get("x_controller")).find("KDC101 serial 27000001"), std::string::npos);
   EXPECT_NEAR(b->stage->x_max_um(), 50000.0, 1e-9);  // the preset's travel
   // The velocity the controller was given: 2000 um/s in the KDC101's units for 34,304 counts per mm.
-  EXPECT_EQ(c.x->last_max_velocity(), static_cast<std::int32_t>(std::llround(2000.0 * kMtsCountsPerUm * 2048.0 / 6.0e6 * 65536.0)));
+  EXPECT_EQ(c.x->last_max_velocity(std::chrono::milliseconds(2000)), static_cast<std::int32_t>(std::llround(2000.0 * kMtsCountsPerUm * 2048.0 / 6.0e6 * 65536.0)));
 
   ASSERT_TRUE(b->stage->start_move(1500.0, 3000.0));
   EXPECT_TRUE(b->stage->busy()) << "a 3 mm move at 40 mm/s takes 75 ms: busy right after the command";

@@ -92,7 +92,7 @@ TEST_F(AptSerial, IdentifiesTheControllerMovesAndReadsThePositionBack) {
   auto r = f->initialize();
   ASSERT_TRUE(r) << r.error().describe();
   EXPECT_EQ(hal::as_text(*f->get("model")), "KDC101 serial 27000001");
-  EXPECT_EQ(sim_->last_max_velocity(), static_cast<std::int32_t>(std::llround(1500.0 * 772.9813692)));
+  EXPECT_EQ(sim_->last_max_velocity(std::chrono::milliseconds(2000)), static_cast<std::int32_t>(std::llround(1500.0 * 772.9813692)));
   auto m = f->move_to(1234.5);
   ASSERT_TRUE(m) << m.error().describe();
   EXPECT_EQ(sim_->position_counts(), static_cast<std::int32_t>(std::llround(1234.5 * 34.55496)));

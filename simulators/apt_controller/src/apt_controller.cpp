@@ -226,9 +226,15 @@ std::int32_t AptControllerSim::position_counts() const {
 
 std::uint64_t AptControllerSim::messages_received() const { return impl_->received.load(); }
 
-std::int32_t AptControllerSim::last_max_velocity() const {
-  std::lock_guard lock(impl_->mutex);
-  return impl_->max_velocity;
+std::int32_t AptControllerSim::last_max_velocity(std::chrono::milliseconds wait) const {
+  const auto deadline = std::chrono::steady_clock::now() + wait;
+  for (;;) {
+    {
+      std::lock_guard lock(impl_->mutex);
+      if (impl_->max_velocity != 0 || std::chrono::steady_clock::now() >= deadline) return impl_->max_velocity;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
+  }
 }
 
 void AptControllerSim::vanish() { impl_->shutdown(); }

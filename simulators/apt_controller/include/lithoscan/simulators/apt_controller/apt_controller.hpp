@@ -9,6 +9,7 @@
 #pragma once
 
 #include <atomic>
+#include <chrono>
 #include <cstdint>
 #include <memory>
 #include <string>
@@ -45,7 +46,9 @@ class AptControllerSim {
   void set_faults(const AptFaults& faults);
   [[nodiscard]] std::int32_t position_counts() const;
   [[nodiscard]] std::uint64_t messages_received() const;
-  [[nodiscard]] std::int32_t last_max_velocity() const;  // from MOT_SET_VELPARAMS
+  // The maximum velocity of the last MOT_SET_VELPARAMS, 0 before one. That message has no reply, so the
+  // host's write returns before this controller has read it: a test waits up to `wait` for it to arrive.
+  [[nodiscard]] std::int32_t last_max_velocity(std::chrono::milliseconds wait = std::chrono::milliseconds(0)) const;
   // Closes the pseudo-terminal: the controller is unplugged.
   void vanish();
 
