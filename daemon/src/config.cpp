@@ -267,12 +267,10 @@ Result<DaemonConfig> load_daemon_config(const std::filesystem::path& file) {
     auto g = positive(*n, "max_group", c.engine_max_group, 1024);
     if (!g) return fail(g.error());
     c.engine_max_group = *g;
-    auto lat = n->get_or<std::int64_t>("max_durable_latency_ms", 0);
+    // A bound is always set (issue 23): 0 or below is refused rather than read as "none".
+    auto lat = positive(*n, "max_durable_latency_ms", static_cast<std::size_t>(c.engine_max_durable_latency.count()), 3600000);
     if (!lat) return fail(lat.error());
-    if (*lat < 0 || *lat > 3600000) {
-      return fail(n->child("max_durable_latency_ms")->error(Errc::invalid_argument, fmt::format("{} is out of range (limits: 0 = none to 3600000)", *lat)));
-    }
-    c.engine_max_durable_latency = std::chrono::milliseconds(*lat);
+    c.engine_max_durable_latency = std::chrono::milliseconds(static_cast<std::int64_t>(*lat));
     auto t = positive(*n, "queue_timeout_ms", static_cast<std::size_t>(c.engine_queue_timeout.count()), 3600000);
     if (!t) return fail(t.error());
     c.engine_queue_timeout = std::chrono::milliseconds(*t);

@@ -155,3 +155,37 @@ TEST(StorageFaults, OnASlowDiskSlicesAreMadeDurableInGroupsAndAnnouncedAfterThei
   EXPECT_GT(g.value("max_units", 0.0), 1.0) << g;
   EXPECT_LE(g.value("max_units", 99.0), 16.0) << g;
 }
+
+// The durability bound (engine.max_durable_latency_ms, issue 23): on a disk whose every fdatasync of the
+// stack takes 400 ms longer, with a bound of 150 ms, the run fails naming the storage, the figure and the
+// key; the slices announced before stay readable and the daemon stays healthy.
+TEST(StorageFaults, ASliceDurableLaterThanTheBoundFailsTheRunNamingTheFigure) {
+  test::TempDir dir;
+  const auto config = dir / "lithoscand.yaml";
+  test::write_text(config, "engine: {max_durable_latency_ms: 150}\n");
+  std::unique_ptr<test::Daemon> d;
+  {
+    Env env;
+    env.set("LD_PRELOAD", LITHOSCAN_FAULT_SHIM);
+    env.set("LITHOSCAN_SLOW_SYNC_PATH", "stack.ome.tif");
+    env.set("LITHOSCAN_SLOW_SYNC_MS", "400");
+    d = std::make_unique<test::Daemon>(dir / "storage", test::write_profile(dir.path()), std::vector<std::string>{"--config", config.string()});
+    ASSERT_TRUE(d->start()) << d->log();
+  }
+  auto c = d->client();
+  const auto id = test::submit(c, test::plan_json(20, 64));
+  ASSERT_FALSE(id.empty());
+  auto run = test::wait_run(c, id, test::is_final, 60s);
+  EXPECT_EQ(run.value("state", ""), "failed") << run;
+  const std::string reason = run["reason"].dump();
+  EXPECT_NE(reason.find("storage too slow"), std::string::npos) << reason;
+  EXPECT_NE(reason.find("limit 150 ms, engine.max_durable_latency_ms"), std::string::npos) << reason;
+  const int announced = run.value("slices_stored", -1);
+  EXPECT_LT(announced, 20);
+  auto info = formats::probe_tiff(dir / "storage" / "runs" / id / "stack.ome.tif");
+  ASSERT_TRUE(info) << info.error().describe();
+  EXPECT_GE(static_cast<int>(info->slices), announced);
+  int status = 0;
+  test::get_json(c, "/healthz", &status);
+  EXPECT_EQ(status, 200);
+}

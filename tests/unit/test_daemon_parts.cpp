@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The daemon's parts without a server: its configuration, the run store (a real SQLite file) and the
 // event hub. The processing pipeline it wires up is tested in test_processing_runner.cpp.
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
 #include <fstream>
@@ -195,4 +196,25 @@ TEST(DaemonConfig, TheProcessingDelayIsReadAndBoundedForRehearsals) {
   auto bad = load_daemon_config(dir / "bad.yaml");
   ASSERT_FALSE(bad);
   EXPECT_NE(bad.error().message.find("delay_ms"), std::string::npos) << bad.error().message;
+}
+
+// The durability bound (issue 23): 10 s unless set; 0 or below is refused naming the key and its range
+// rather than read as "no bound".
+TEST(DaemonConfig, TheDurabilityLatencyBoundHasADefaultAndRefusesZeroAndBelow) {
+  test::TempDir dir;
+  test::write_text(dir / "none.yaml", "engine: {max_group: 8}\n");
+  auto none = load_daemon_config(dir / "none.yaml");
+  ASSERT_TRUE(none) << none.error().describe();
+  EXPECT_EQ(none->engine_max_durable_latency, std::chrono::milliseconds(10000));
+  test::write_text(dir / "set.yaml", "engine: {max_durable_latency_ms: 250}\n");
+  auto set = load_daemon_config(dir / "set.yaml");
+  ASSERT_TRUE(set) << set.error().describe();
+  EXPECT_EQ(set->engine_max_durable_latency, std::chrono::milliseconds(250));
+  for (const char* bad : {"0", "-5", "3600001"}) {
+    test::write_text(dir / "bad.yaml", fmt::format("engine: {{max_durable_latency_ms: {}}}\n", bad));
+    auto refused = load_daemon_config(dir / "bad.yaml");
+    ASSERT_FALSE(refused) << bad;
+    EXPECT_NE(refused.error().message.find("max_durable_latency_ms"), std::string::npos) << refused.error().message;
+    EXPECT_NE(refused.error().message.find("1 to 3600000"), std::string::npos) << refused.error().message;
+  }
 }

@@ -54,8 +54,9 @@ struct RunEngineOptions {
   // Group commit: the writer stores up to this many queued units with one round of fdatasyncs (1 =
   // one by one). Each unit is announced only after its group is durable.
   std::size_t max_group = 16;
-  // A unit durable later than this after it was acquired fails the run (0 = no bound).
-  std::chrono::milliseconds max_durable_latency{0};
+  // A unit durable later than this after it was acquired fails the run: the storage cannot keep up
+  // (0 = no bound, for callers that bound it themselves; lithoscand always sets one, 10 s by default).
+  std::chrono::milliseconds max_durable_latency{10000};
 };
 
 struct RunOptions {

@@ -106,7 +106,7 @@ struct DaemonConfig {
   std::chrono::milliseconds engine_queue_timeout{60000};
   bool fsync = true;
   std::size_t engine_max_group = 16;                      // group commit: units stored with one round of fdatasyncs
-  std::chrono::milliseconds engine_max_durable_latency{0};  // acquired -> durable bound (0 = none)
+  std::chrono::milliseconds engine_max_durable_latency{10000};  // acquired -> durable bound (1 ms to 1 h)
   std::size_t processing_queue = 16;
   std::chrono::milliseconds processing_queue_timeout{60000};
   // A pause before each slice or sector reaches the processing steps: rehearses processing that cannot
