@@ -38,8 +38,8 @@ test-asan:
 bench: bench-deps build
 	./tools/run-benchmarks.sh
 
-# The coverage-guided fuzzers (clang 16 libFuzzer + ASan/UBSan in build/fuzz), FUZZ_SECONDS each (default
-# 1800) or 10 million executions; FUZZ_HARNESSES="tiff las" for some. docs/reliability.md, "Fuzzing".
+# The coverage-guided fuzzers (clang 16 libFuzzer + ASan/UBSan in build/fuzz), FUZZ_CPU_SECONDS of CPU each
+# (default 1800) or 10 million executions; FUZZ_HARNESSES="tiff las" for some. docs/reliability.md, "Fuzzing".
 fuzz: fuzz-deps
 	./tools/fuzz.sh
 

@@ -21,12 +21,13 @@
 set -eu
 here=$(cd "$(dirname "$0")/.." && pwd)
 cd "$here"
-FUZZ_SECONDS=${FUZZ_SECONDS:-1800}
+FUZZ_CPU_SECONDS=${FUZZ_CPU_SECONDS:-1800}
+FUZZ_SECONDS=${FUZZ_SECONDS:-$((FUZZ_CPU_SECONDS * 4))}
 FUZZ_RUNS=${FUZZ_RUNS:-10000000}
 FUZZ_JOBS=${FUZZ_JOBS:-1}
 FUZZ_NICE=${FUZZ_NICE:-19}
 FUZZ_TIMEOUT=${FUZZ_TIMEOUT:-30}
-export FUZZ_SECONDS FUZZ_RUNS FUZZ_NICE FUZZ_TIMEOUT
+export FUZZ_CPU_SECONDS FUZZ_SECONDS FUZZ_RUNS FUZZ_NICE FUZZ_TIMEOUT
 CXX_FUZZ=${CXX_FUZZ:-clang++-16}
 CC_FUZZ=${CC_FUZZ:-clang-16}
 ALL="tiff ome_xml ply pcd lzf xyz obj las laz e57 vlp16 apt modbus_map config_yaml json_api"
@@ -47,19 +48,37 @@ run_one() {
   [ -d "tests/fuzz/regressions/$h" ] && set -- "$@" "tests/fuzz/regressions/$h"
   timer=""
   [ -x /usr/bin/time ] && timer="/usr/bin/time -f %U+%S -o build/fuzz/$h.cpu"
+  start=$(date +%s)
   # shellcheck disable=SC2086
   ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
     $timer nice -n "$FUZZ_NICE" "build/fuzz/fuzz/fuzz_$h" -max_total_time="$FUZZ_SECONDS" -runs="$FUZZ_RUNS" -rss_limit_mb=2048 \
     -malloc_limit_mb=2048 -timeout="$FUZZ_TIMEOUT" -max_len=65536 -print_final_stats=1 \
-    -artifact_prefix="build/fuzz/artifacts/$h/" "$@" >"$log" 2>&1 && rc=0 || rc=$?
+    -artifact_prefix="build/fuzz/artifacts/$h/" "$@" >"$log" 2>&1 &
+  outer=$!
+  stopped=""
+  # The fuzzer is the process running build/fuzz/fuzz/fuzz_<h> under $outer (time and nice exec into it).
+  while kill -0 "$outer" 2>/dev/null; do
+    sleep 2
+    pid=$(pgrep -n -f "^build/fuzz/fuzz/fuzz_$h " || true)
+    [ -n "$pid" ] && [ -r "/proc/$pid/stat" ] || continue
+    ticks=$(awk '{ sub(/^.*\) /, ""); print $12 + $13 }' "/proc/$pid/stat" 2>/dev/null || echo 0)
+    if [ "$((ticks / $(getconf CLK_TCK)))" -ge "$FUZZ_CPU_SECONDS" ]; then
+      stopped=" stopped=cpu_limit"
+      kill -INT "$pid" 2>/dev/null || true
+      break
+    fi
+  done
+  wait "$outer" && rc=0 || rc=$?
+  # Interrupted at the CPU limit, libFuzzer exits 72 after its final statistics: that is the run's end.
+  [ -n "$stopped" ] && [ "$rc" -eq 72 ] && rc=0
   execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -1)
-  secs=$(sed -n 's/^Done [0-9]* runs in \([0-9]*\) second.*/\1/p' "$log" | tail -1)
+  secs=$(($(date +%s) - start))
   last=$(grep -E '^#[0-9]+' "$log" | tail -1)
   cov=$(printf '%s\n' "$last" | sed -n 's/.* cov: \([0-9]*\) .*/\1/p')
   ft=$(printf '%s\n' "$last" | sed -n 's/.* ft: \([0-9]*\) .*/\1/p')
   cpu=$( [ -f "build/fuzz/$h.cpu" ] && tail -n 1 "build/fuzz/$h.cpu" | awk -F+ '{printf "%.0f", $1 + $2}' )
   crashes=$(find "build/fuzz/artifacts/$h" -type f | wc -l)
-  line="$(date -u +%FT%TZ) $h: rc=$rc executions=${execs:-?} seconds=${secs:-?} cpu_seconds=${cpu:-?} cov=${cov:-?} ft=${ft:-?} artifacts=$crashes"
+  line="$(date -u +%FT%TZ) $h: rc=$rc executions=${execs:-?} seconds=${secs:-?} cpu_seconds=${cpu:-?} cov=${cov:-?} ft=${ft:-?} artifacts=$crashes$stopped"
   echo "$line" | tee -a build/fuzz/summary.txt
   return "$rc"
 }
