@@ -116,6 +116,34 @@ void fill_mid_run() {
 
 TEST(StorageMounts, ATmpfsThatFillsMidRunFailsTheRunAndLosesNoAnnouncedSlice) { fill_mid_run(); }
 
+// The up-front size check (acquisition/src/run_skeleton.hpp): a plan whose bytes exceed the free space is
+// refused before anything moves or is written, naming both figures; a plan that fits then runs.
+TEST(StorageMounts, APlanThatCannotFitIsRefusedBeforeItStartsAndWritesNothing) {
+  test::TempDir dir;
+  Tmpfs fs(dir / "storage", 24u << 20);
+  if (!fs.mounted()) GTEST_SKIP() << "needs root to mount a tmpfs (" << fs.why() << "); nothing else gives a known free space";
+  test::Daemon d(dir / "storage", test::write_profile(dir.path()));
+  ASSERT_TRUE(d.start()) << d.log();
+  auto c = d.client();
+  // 60 slices of 512 x 512 x 2 channels: over 30 MB, more than the 24 MB there are.
+  const auto id = test::submit(c, test::plan_json(60, 512, {"fluorescence", "reflection"}));
+  ASSERT_FALSE(id.empty()) << d.log();
+  auto run = test::wait_run(c, id, test::is_final, 60s);
+  EXPECT_EQ(run.value("state", ""), "failed") << run;
+  const std::string reason = run["reason"].dump();
+  EXPECT_NE(reason.find("the run needs"), std::string::npos) << reason;
+  EXPECT_NE(reason.find("MB are free"), std::string::npos) << reason;
+  EXPECT_EQ(run.value("slices_stored", -1), 0) << run;
+  EXPECT_FALSE(std::filesystem::exists(dir / "storage" / "runs" / id / "stack.ome.tif"));
+  int status = 0;
+  test::get_json(c, "/healthz", &status);
+  EXPECT_EQ(status, 200);
+  const auto next = test::submit(c, test::plan_json(10));
+  auto done = test::wait_run(c, next, test::is_final, 60s);
+  EXPECT_EQ(done.value("state", ""), "done") << done << d.log();
+  EXPECT_EQ(d.terminate(), 0);
+}
+
 // (A read-only remount mid-run cannot be made here: Linux refuses to remount a file system read-only
 // while files are open for writing (EBUSY), and the run store and the stack are. What the kernel does
 // on its own after errors (ext4's errors=remount-ro) is what the EROFS case of the LD_PRELOAD shim
