@@ -407,6 +407,12 @@ struct GpsTime11 final : ItemDecoder {
     zero_diff.init(6);
     ic.reset();
   }
+  // The time is the bit pattern of a double, stepped as a 64-bit integer; a corrupt or hostile stream
+  // can step it past INT64_MAX, which LASzip's own arithmetic wraps (two's complement) and which
+  // signed addition in C++ leaves undefined: the step is made unsigned, the same bits on valid data.
+  static void wrap_add(std::int64_t& t, std::int64_t step) {
+    t = static_cast<std::int64_t>(static_cast<std::uint64_t>(t) + static_cast<std::uint64_t>(step));
+  }
   void full(Decoder& d) {
     next = (next + 1) & 3;
     const auto hi = static_cast<std::uint32_t>(ic.decode(d, static_cast<std::int32_t>(static_cast<std::uint64_t>(last_time[last]) >> 32), 8));
@@ -422,7 +428,7 @@ struct GpsTime11 final : ItemDecoder {
         const std::uint32_t m = d.symbol(zero_diff);
         if (m == 1) {
           last_diff[last] = ic.decode(d, 0, 0);
-          last_time[last] += last_diff[last];
+          wrap_add(last_time[last], last_diff[last]);
           extreme[last] = 0;
         } else if (m == 2) {
           full(d);
@@ -433,7 +439,7 @@ struct GpsTime11 final : ItemDecoder {
       } else {
         std::uint32_t m = d.symbol(multi);
         if (m == 1) {
-          last_time[last] += ic.decode(d, last_diff[last], 1);
+          wrap_add(last_time[last], ic.decode(d, last_diff[last], 1));
           extreme[last] = 0;
         } else if (m < kUnchanged) {
           std::int32_t diff;
@@ -461,7 +467,7 @@ struct GpsTime11 final : ItemDecoder {
               extreme_step(diff);
             }
           }
-          last_time[last] += diff;
+          wrap_add(last_time[last], diff);
         } else if (m == kCodeFull) {
           full(d);
         } else if (m > kCodeFull) {
