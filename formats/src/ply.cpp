@@ -259,7 +259,8 @@ Result<PlyData> read_ply(const std::filesystem::path& file) {
         if (p.list) {
           auto count = src.read(p.count_type);
           if (!count) return bad(fmt::format("{} {}: {}", e.name, k, count.error().message));
-          if (*count < 0 || *count > 1e6) return bad(fmt::format("{} {}: list of {} items", e.name, k, *count));
+          // Written so that NaN fails too (a float count type is legal PLY; NaN reached the cast below: tests/fuzz).
+          if (!(*count >= 0 && *count <= 1e6) || *count != std::trunc(*count)) return bad(fmt::format("{} {}: list of {} items", e.name, k, *count));
           poly.clear();
           for (int j = 0; j < static_cast<int>(*count); ++j) {
             auto v = src.read(p.type);

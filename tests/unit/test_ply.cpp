@@ -90,6 +90,25 @@ TEST(Ply, TruncatedAndMalformedFilesAreParseErrors) {
   EXPECT_FALSE(read_ply(dir / "idx.ply"));
 }
 
+// A list count of a float type (legal PLY) must be a whole number: NaN passed the range check and was
+// cast to int (found by tests/fuzz, regressions/ply/list-count-nan.ply); 2.5 was read as 2.
+TEST(Ply, AListCountThatIsNotAWholeNumberIsRefusedNamingTheElement) {
+  test::TempDir dir;
+  auto with_face_row = [&](const std::string& row) {
+    test::write_text(dir / "f.ply", "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+                                    "element face 1\nproperty list float int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n" + row + "\n");
+    return read_ply(dir / "f.ply");
+  };
+  auto whole = with_face_row("3 0 1 2");
+  ASSERT_TRUE(whole) << whole.error().describe();
+  EXPECT_EQ(whole->faces.size(), 1u);
+  for (const char* row : {"nan 0 1 2", "2.5 0 1"}) {
+    auto r = with_face_row(row);
+    ASSERT_FALSE(r) << row;
+    EXPECT_NE(r.error().message.find("face 0: list of"), std::string::npos) << r.error().message;
+  }
+}
+
 // One normal component without the others (found by tests/fuzz: the reader wrote nz into normals it had
 // not allocated): the normals are there, the missing components 0.
 TEST(Ply, ANormalComponentAloneGivesNormalsWithTheOthersZero) {
