@@ -8,9 +8,11 @@
 
 #include <cerrno>
 #include <chrono>
+#include <cstdlib>
 #include <cstring>
 #include <ctime>
 #include <fstream>
+#include <new>
 #include <sstream>
 
 namespace lithoscan {
@@ -32,6 +34,7 @@ Result<void> sync_directory(const std::filesystem::path& dir) {
 }
 
 AtomicFile::~AtomicFile() {
+  if (direct_fd_ >= 0) ::close(direct_fd_);
   if (fd_ >= 0) {
     ::close(fd_);
     std::error_code ec;
@@ -49,7 +52,9 @@ Result<AtomicFile> AtomicFile::create(const std::filesystem::path& file) {
   return f;
 }
 
-AtomicFile::AtomicFile(AtomicFile&& o) noexcept : file_(std::move(o.file_)), tmp_(std::move(o.tmp_)), fd_(o.fd_) { o.fd_ = -1; }
+AtomicFile::AtomicFile(AtomicFile&& o) noexcept
+    : file_(std::move(o.file_)), tmp_(std::move(o.tmp_)), fd_(std::exchange(o.fd_, -1)), direct_fd_(std::exchange(o.direct_fd_, -2)),
+      direct_bytes_(o.direct_bytes_) {}
 
 Result<void> AtomicFile::write(std::string_view bytes) {
   if (fd_ < 0) return fail(Errc::internal, "{}: write after commit", file_.string());
@@ -65,9 +70,66 @@ Result<void> AtomicFile::write(std::string_view bytes) {
   return {};
 }
 
+Result<void> AtomicFile::pwrite_all(int fd, std::uint64_t offset, std::string_view bytes) {
+  std::size_t done = 0;
+  while (done < bytes.size()) {
+    const ssize_t n = ::pwrite(fd, bytes.data() + done, bytes.size() - done, static_cast<off_t>(offset + done));
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      return fail(errno_error("write", tmp_));
+    }
+    done += static_cast<std::size_t>(n);
+  }
+  return {};
+}
+
+Result<void> AtomicFile::write_at(std::uint64_t offset, std::string_view bytes) {
+  if (fd_ < 0) return fail(Errc::internal, "{}: write after commit", file_.string());
+  constexpr std::uint64_t a = kDirectAlignment;
+  const auto address = reinterpret_cast<std::uintptr_t>(bytes.data());
+  const std::uint64_t first = (offset + a - 1) / a * a, last = (offset + bytes.size()) / a * a;  // whole blocks [first, last)
+  if (address % a == offset % a && last > first && last - first >= 16 * a) {
+    if (direct_fd_ == -2) direct_fd_ = ::open(tmp_.c_str(), O_WRONLY | O_DIRECT | O_CLOEXEC);
+    if (direct_fd_ >= 0) {
+      const auto at = [&](std::uint64_t o) { return bytes.data() + (o - offset); };
+      LITHOSCAN_TRY(pwrite_all(fd_, offset, {bytes.data(), first - offset}));
+      std::uint64_t o = first;
+      while (o < last) {
+        const ssize_t n = ::pwrite(direct_fd_, at(o), last - o, static_cast<off_t>(o));
+        if (n < 0 && errno == EINTR) continue;
+        if (n <= 0 || static_cast<std::uint64_t>(n) % a != 0) break;  // refused (or short): the rest through the cache
+        o += static_cast<std::uint64_t>(n);
+        direct_bytes_ += static_cast<std::uint64_t>(n);
+      }
+      return pwrite_all(fd_, o, {at(o), offset + bytes.size() - o});
+    }
+  }
+  return pwrite_all(fd_, offset, bytes);
+}
+
+DirectBuffer::~DirectBuffer() { std::free(memory_); }
+
+char* DirectBuffer::place(std::uint64_t offset, std::size_t size) {
+  constexpr std::size_t a = AtomicFile::kDirectAlignment;
+  const std::size_t need = size + a;
+  if (need > capacity_) {
+    std::free(memory_);
+    memory_ = static_cast<char*>(std::aligned_alloc(a, (need + a - 1) / a * a));
+    if (!memory_) throw std::bad_alloc();
+    capacity_ = (need + a - 1) / a * a;
+  }
+  return memory_ + offset % a;
+}
+
+void AtomicFile::start_writeback(std::uint64_t offset, std::uint64_t length) {
+  if (fd_ >= 0 && length > 0) (void)::sync_file_range(fd_, static_cast<off_t>(offset), static_cast<off_t>(length), SYNC_FILE_RANGE_WRITE);
+}
+
 Result<void> AtomicFile::commit() {
   if (fd_ < 0) return fail(Errc::internal, "{}: committed twice", file_.string());
   if (::fsync(fd_) != 0) return fail(errno_error("fsync", tmp_));
+  if (direct_fd_ >= 0) ::close(direct_fd_);
+  direct_fd_ = -2;
   ::close(fd_);
   fd_ = -1;
   if (::rename(tmp_.c_str(), file_.c_str()) != 0) {

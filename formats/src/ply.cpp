@@ -350,7 +350,7 @@ bool needs_double(const std::vector<Eigen::Vector3d>& points) {
   return false;
 }
 
-void begin(Writer& w, const PlyWriteOptions& o, const std::string& unit) {
+void start_header(Writer& w, const PlyWriteOptions& o, const std::string& unit) {
   w.ascii = o.ascii;
   w.header = fmt::format("ply\nformat {} 1.0\ncomment unit: {}\ncomment written by lithoscan\n",
                          o.ascii ? "ascii" : "binary_little_endian", unit);
@@ -412,7 +412,7 @@ void round_to_stored_precision(PointCloud& cloud) {
 
 Result<void> write_ply(const std::filesystem::path& file, const PointCloud& cloud, const PlyWriteOptions& options) {
   Writer w;
-  begin(w, options, cloud.unit);
+  start_header(w, options, cloud.unit);
   const bool dbl = needs_double(cloud.points);
   vertex_header(w, cloud.size(), dbl, cloud.has_normals(), cloud.has_colors(), cloud.has_intensity(), cloud.scalars);
   vertex_rows(w, cloud.points, dbl, cloud.has_normals() ? &cloud.normals : nullptr, cloud.has_colors() ? &cloud.colors : nullptr,
@@ -420,79 +420,44 @@ Result<void> write_ply(const std::filesystem::path& file, const PointCloud& clou
   return finish(file, w);
 }
 
+namespace {
+
 // Binary little-endian mesh rows, filled in parallel into one buffer of at most kChunkRows rows that is
 // written and reused (a marching-cubes model of 12 M faces is 318 MB: appending field by field took
 // longer than writing and syncing the file, and one buffer of the whole file cost its size in memory and
-// the time to touch that much fresh memory).
-Result<void> write_binary_mesh(const std::filesystem::path& file, const TriangleMesh& mesh, std::string header, bool dbl,
-                               bool normals, bool colors) {
-  constexpr std::size_t kChunkRows = std::size_t{1} << 20;
-  const std::size_t n = mesh.vertices.size();
-  std::vector<const std::vector<float>*> scalars;
-  for (const auto& [name, values] : mesh.scalars) {
-    if (values.size() == n) scalars.push_back(&values);
+// the time to touch that much fresh memory). Rows [0, count) of `size` bytes each go to `out` from
+// `offset` on, `put_row(i, dest)` filling one.
+constexpr std::size_t kChunkRows = std::size_t{1} << 20;
+constexpr std::size_t kFaceRow = 13;  // uchar 3, three int32
+
+template <class PutRow>
+Result<void> put_rows(AtomicFile& out, std::uint64_t offset, std::size_t count, std::size_t size, PutRow&& put_row) {
+  DirectBuffer buffer;  // placed for O_DIRECT (AtomicFile::write_at): the whole blocks skip the page cache
+  for (std::size_t begin = 0; begin < count; begin += kChunkRows) {
+    const std::size_t end = std::min(count, begin + kChunkRows);
+    const std::uint64_t at = offset + begin * size;
+    char* base = buffer.place(at, (end - begin) * size);
+    parallel_for(begin, end, [&](std::size_t i) { put_row(i, base + (i - begin) * size); });
+    LITHOSCAN_TRY(out.write_at(at, {base, (end - begin) * size}));
   }
-  const std::size_t per_vertex = (dbl ? 24 : 12) + (normals ? 12 : 0) + (colors ? 3 : 0) + 4 * scalars.size();
-  constexpr std::size_t per_face = 13;
-  auto out = AtomicFile::create(file);
-  if (!out) return fail(out.error());
-  LITHOSCAN_TRY(out->write(header));
-  std::string buffer;
-  // Rows [begin, end) of `rows` rows of `size` bytes each, `put_row(i, dest)` filling one.
-  auto rows = [&](std::size_t count, std::size_t size, auto&& put_row) -> Result<void> {
-    for (std::size_t begin = 0; begin < count; begin += kChunkRows) {
-      const std::size_t end = std::min(count, begin + kChunkRows);
-      buffer.resize((end - begin) * size);
-      char* base = buffer.data();
-      parallel_for(begin, end, [&](std::size_t i) { put_row(i, base + (i - begin) * size); });
-      LITHOSCAN_TRY(out->write(buffer));
-    }
-    return {};
-  };
-  LITHOSCAN_TRY(rows(n, per_vertex, [&](std::size_t i, char* d) {
-    auto put = [&d](auto v) {
-      std::memcpy(d, &v, sizeof v);
-      d += sizeof v;
-    };
-    const auto& p = mesh.vertices[i];
-    for (std::size_t k = 0; k < 3; ++k) {
-      if (dbl) {
-        put(p[static_cast<Eigen::Index>(k)]);
-      } else {
-        put(static_cast<float>(p[static_cast<Eigen::Index>(k)]));
-      }
-    }
-    for (std::size_t k = 0; normals && k < 3; ++k) put(mesh.normals[i][static_cast<Eigen::Index>(k)]);
-    for (std::size_t k = 0; colors && k < 3; ++k) put(mesh.colors[i][k]);
-    for (const auto* sc : scalars) put((*sc)[i]);
-  }));
-  LITHOSCAN_TRY(rows(mesh.faces.size(), per_face, [&](std::size_t i, char* d) {
-    d[0] = 3;
-    for (std::size_t k = 0; k < 3; ++k) {
-      const auto v = static_cast<std::int32_t>(mesh.faces[i][k]);
-      std::memcpy(d + 1 + 4 * k, &v, 4);
-    }
-  }));
-  return out->commit();
+  return {};
 }
 
-Result<void> write_ply(const std::filesystem::path& file, const TriangleMesh& mesh, const PlyWriteOptions& options) {
+std::size_t vertex_row_size(bool dbl, bool normals, bool colors, std::size_t scalars) {
+  return (dbl ? 24 : 12) + (normals ? 12 : 0) + (colors ? 3 : 0) + 4 * scalars;
+}
+
+// The mesh written in one pass (ASCII, or binary on a big-endian machine).
+Result<void> write_mesh_rows(const std::filesystem::path& file, const TriangleMesh& mesh, const PlyWriteOptions& options) {
   Writer w;
-  begin(w, options, mesh.unit);
+  start_header(w, options, mesh.unit);
   const bool dbl = needs_double(mesh.vertices);
   const std::size_t n = mesh.vertices.size();
   const bool normals = mesh.normals.size() == n && n > 0;
   const bool colors = mesh.colors.size() == n && n > 0;
   vertex_header(w, n, dbl, normals, colors, false, mesh.scalars);
   w.header += fmt::format("element face {}\nproperty list uchar int vertex_indices\n", mesh.faces.size());
-  if (!options.ascii && std::endian::native == std::endian::little) {
-    w.header += "end_header\n";
-    return write_binary_mesh(file, mesh, std::move(w.header), dbl, normals, colors);
-  }
-  if (!options.ascii) {
-    const std::size_t per_vertex = (dbl ? 24 : 12) + (normals ? 12 : 0) + (colors ? 3 : 0) + 4 * mesh.scalars.size();
-    w.body.reserve(n * per_vertex + mesh.faces.size() * 13);
-  }
+  if (!options.ascii) w.body.reserve(n * vertex_row_size(dbl, normals, colors, mesh.scalars.size()) + mesh.faces.size() * kFaceRow);
   vertex_rows(w, mesh.vertices, dbl, normals ? &mesh.normals : nullptr, colors ? &mesh.colors : nullptr, nullptr, mesh.scalars);
   for (const auto& f : mesh.faces) {
     w.put(std::uint8_t{3});
@@ -504,9 +469,114 @@ Result<void> write_ply(const std::filesystem::path& file, const TriangleMesh& me
   return finish(file, w);
 }
 
+}  // namespace
+
+PlyMeshWriter::Layout PlyMeshWriter::layout_of(const TriangleMesh& mesh, bool normals, bool colors) {
+  Layout l;
+  l.vertices = mesh.vertices.size();
+  l.faces = mesh.faces.size();
+  l.dbl = needs_double(mesh.vertices);
+  l.normals = normals && l.vertices > 0;
+  l.colors = colors && l.vertices > 0;
+  for (const auto& [name, values] : mesh.scalars) {
+    if (values.size() == l.vertices) l.scalars.push_back(name);
+  }
+  return l;
+}
+
+PlyMeshWriter PlyMeshWriter::begin(const std::filesystem::path& file, const TriangleMesh& mesh, bool normals, bool colors,
+                                   const PlyWriteOptions& options) {
+  PlyMeshWriter w;
+  w.file_ = file;
+  w.options_ = options;
+  if (options.ascii || std::endian::native != std::endian::little) return w;
+  w.layout_ = layout_of(mesh, normals, colors);
+  Writer h;
+  start_header(h, options, mesh.unit);
+  std::map<std::string, std::vector<float>> named;  // vertex_header wants the values only for their count
+  for (const auto& name : w.layout_.scalars) named[name].resize(w.layout_.vertices);
+  vertex_header(h, w.layout_.vertices, w.layout_.dbl, w.layout_.normals, w.layout_.colors, false, named);
+  h.header += fmt::format("element face {}\nproperty list uchar int vertex_indices\nend_header\n", w.layout_.faces);
+  w.header_ = std::move(h.header);
+  if (w.write_faces(mesh)) return w;
+  w.out_.reset();  // finish() writes everything again and reports what fails then
+  return w;
+}
+
+Result<void> PlyMeshWriter::write_faces(const TriangleMesh& mesh) {
+  auto out = AtomicFile::create(file_);
+  if (!out) return fail(out.error());
+  out_ = std::make_unique<AtomicFile>(std::move(*out));
+  const std::uint64_t at =
+      header_.size() + static_cast<std::uint64_t>(layout_.vertices) *
+                           vertex_row_size(layout_.dbl, layout_.normals, layout_.colors, layout_.scalars.size());
+  LITHOSCAN_TRY(put_rows(*out_, at, mesh.faces.size(), kFaceRow, [&](std::size_t i, char* d) {
+    d[0] = 3;
+    for (std::size_t k = 0; k < 3; ++k) {
+      const auto v = static_cast<std::int32_t>(mesh.faces[i][k]);
+      std::memcpy(d + 1 + 4 * k, &v, 4);
+    }
+  }));
+  out_->start_writeback(at, static_cast<std::uint64_t>(mesh.faces.size()) * kFaceRow);
+  return {};
+}
+
+Result<void> PlyMeshWriter::write_vertices(const TriangleMesh& mesh) {
+  LITHOSCAN_TRY(out_->write_at(0, header_));
+  std::vector<const std::vector<float>*> scalars;
+  for (const auto& name : layout_.scalars) scalars.push_back(&mesh.scalars.at(name));
+  const bool dbl = layout_.dbl, normals = layout_.normals, colors = layout_.colors;
+  return put_rows(*out_, header_.size(), layout_.vertices, vertex_row_size(dbl, normals, colors, scalars.size()),
+                  [&](std::size_t i, char* d) {
+                    auto put = [&d](auto v) {
+                      std::memcpy(d, &v, sizeof v);
+                      d += sizeof v;
+                    };
+                    const auto& p = mesh.vertices[i];
+                    for (Eigen::Index k = 0; k < 3; ++k) {
+                      if (dbl) {
+                        put(p[k]);
+                      } else {
+                        put(static_cast<float>(p[k]));
+                      }
+                    }
+                    for (Eigen::Index k = 0; normals && k < 3; ++k) put(mesh.normals[i][k]);
+                    for (std::size_t k = 0; colors && k < 3; ++k) put(mesh.colors[i][k]);
+                    for (const auto* sc : scalars) put((*sc)[i]);
+                  });
+}
+
+Result<void> PlyMeshWriter::finish(const TriangleMesh& mesh) {
+  if (options_.ascii || std::endian::native != std::endian::little) return write_mesh_rows(file_, mesh, options_);
+  const std::size_t n = mesh.vertices.size();
+  const Layout now = layout_of(mesh, mesh.normals.size() == n, mesh.colors.size() == n);
+  reused_ = out_ && now == layout_;
+  if (!reused_) {
+    // What begin() wrote does not fit (or was not written): the temporary goes before a new one is made
+    // under the same name.
+    out_.reset();
+    auto again = begin(file_, mesh, now.normals, now.colors, options_);
+    if (!again.out_) {
+      // begin() failed: its error again, from the one-pass writer's attempt.
+      return write_mesh_rows(file_, mesh, options_);
+    }
+    *this = std::move(again);
+    reused_ = false;
+  }
+  LITHOSCAN_TRY(write_vertices(mesh));
+  auto out = std::move(out_);
+  direct_bytes_ = out->direct_bytes();
+  return out->commit();
+}
+
+Result<void> write_ply(const std::filesystem::path& file, const TriangleMesh& mesh, const PlyWriteOptions& options) {
+  const std::size_t n = mesh.vertices.size();
+  return PlyMeshWriter::begin(file, mesh, mesh.normals.size() == n, mesh.colors.size() == n, options).finish(mesh);
+}
+
 Result<void> write_ply(const std::filesystem::path& file, const Polylines& lines, const PlyWriteOptions& options) {
   Writer w;
-  begin(w, options, lines.unit);
+  start_header(w, options, lines.unit);
   std::vector<Eigen::Vector3d> pts;
   std::map<std::string, std::vector<float>> scalars;
   auto& line_id = scalars["line"];

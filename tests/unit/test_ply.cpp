@@ -1,6 +1,12 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include <gtest/gtest.h>
 
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <array>
+#include <cstring>
 #include <fstream>
 
 #include "lithoscan/core/files.hpp"
@@ -174,4 +180,147 @@ TEST(Ply, RoundingToTheStoredPrecisionGivesExactlyWhatTheFileReadsBackForEveryPo
   const auto before = far.points;
   formats::round_to_stored_precision(far);
   EXPECT_EQ(far.points, before);
+}
+
+namespace {
+
+// Whether the file system under `dir` takes O_DIRECT (tmpfs does not): what AtomicFile::write_at should
+// then do with whole blocks.
+bool takes_o_direct(const std::filesystem::path& dir) {
+  const auto probe = dir / "probe";
+  const int fd = ::open(probe.c_str(), O_WRONLY | O_CREAT | O_DIRECT | O_CLOEXEC, 0644);
+  if (fd >= 0) ::close(fd);
+  std::filesystem::remove(probe);
+  return fd >= 0;
+}
+
+// A grid of quads split in two, with a scalar: big enough (about 150 KB of face rows and 400 KB of
+// vertex rows) for whole 4 KiB blocks in every piece written.
+TriangleMesh grid_mesh(std::uint32_t side) {
+  TriangleMesh m;
+  m.unit = "um";
+  for (std::uint32_t y = 0; y < side; ++y) {
+    for (std::uint32_t x = 0; x < side; ++x) m.vertices.emplace_back(0.5 * x, 0.25 * y, 0.01 * ((x * 7 + y * 3) % 11));
+  }
+  for (std::uint32_t y = 0; y + 1 < side; ++y) {
+    for (std::uint32_t x = 0; x + 1 < side; ++x) {
+      const std::uint32_t v = y * side + x;
+      m.faces.push_back({v, v + 1, v + side});
+      m.faces.push_back({v + 1, v + side + 1, v + side});
+    }
+  }
+  auto& s = m.scalars["curvature"];
+  for (std::size_t i = 0; i < m.vertices.size(); ++i) s.push_back(static_cast<float>(i % 97) * 0.125f);
+  return m;
+}
+
+void add_normals_and_colours(TriangleMesh& m) {
+  for (std::size_t i = 0; i < m.vertices.size(); ++i) {
+    m.normals.emplace_back(0.f, static_cast<float>(i % 5) * 0.2f, 1.f);
+    m.colors.push_back({static_cast<std::uint8_t>(i % 251), static_cast<std::uint8_t>(i % 13), 7});
+  }
+}
+
+void expect_reads_back_as(const std::filesystem::path& file, const TriangleMesh& m) {
+  auto back = read_ply(file);
+  ASSERT_TRUE(back) << back.error().message;
+  ASSERT_EQ(back->vertices.size(), m.vertices.size());
+  ASSERT_EQ(back->faces.size(), m.faces.size());
+  EXPECT_EQ(back->vertices.unit, m.unit);
+  for (std::size_t i = 0; i < m.vertices.size(); ++i) {
+    ASSERT_TRUE(back->vertices.points[i].isApprox(m.vertices[i].cast<float>().cast<double>(), 1e-12)) << "vertex " << i;
+    if (!m.normals.empty()) {
+      ASSERT_EQ(back->vertices.normals[i], m.normals[i]) << "vertex " << i;
+    }
+    if (!m.colors.empty()) {
+      ASSERT_EQ(back->vertices.colors[i], m.colors[i]) << "vertex " << i;
+    }
+    ASSERT_EQ(back->vertices.scalars.at("curvature")[i], m.scalars.at("curvature")[i]) << "vertex " << i;
+  }
+  for (std::size_t f = 0; f < m.faces.size(); ++f) ASSERT_EQ(back->faces[f], m.faces[f]) << "face " << f;
+}
+
+}  // namespace
+
+TEST(Ply, AMeshWhoseFacesWereWrittenFirstReadsBackAsTheMeshFinishedLater) {
+  test::TempDir dir;
+  TriangleMesh m = grid_mesh(120);  // 14,400 vertices, 28,322 faces
+  // The faces go first, before the normals and colours exist (as in the reconstruction's finish).
+  auto w = PlyMeshWriter::begin(dir / "faces-first.ply", m, true, true, {{"a comment"}});
+  EXPECT_FALSE(std::filesystem::exists(dir / "faces-first.ply"));  // only the temporary so far
+  add_normals_and_colours(m);
+  ASSERT_TRUE(w.finish(m));
+  EXPECT_TRUE(w.faces_reused());
+  expect_reads_back_as(dir / "faces-first.ply", m);
+  EXPECT_FALSE(std::filesystem::exists(dir / "faces-first.ply.tmp"));
+  // Whole blocks skipped the page cache where the file system allows it, and the bytes are those of
+  // the one-pass writer and of a file system that never takes O_DIRECT (tmpfs).
+  if (takes_o_direct(dir.path())) {
+    EXPECT_GT(w.direct_bytes(), 400'000u);
+  } else {
+    EXPECT_EQ(w.direct_bytes(), 0u);
+  }
+  ASSERT_TRUE(write_ply(dir / "one-pass.ply", m, {{"a comment"}}));
+  EXPECT_EQ(read_file(dir / "faces-first.ply").value(), read_file(dir / "one-pass.ply").value());
+  if (std::filesystem::is_directory("/dev/shm") && !takes_o_direct("/dev/shm")) {
+    const auto shm = std::filesystem::path("/dev/shm") / ("lithoscan-ply-" + std::to_string(::getpid()) + ".ply");
+    auto s = PlyMeshWriter::begin(shm, m, true, true, {{"a comment"}});
+    ASSERT_TRUE(s.finish(m));
+    EXPECT_EQ(s.direct_bytes(), 0u);
+    EXPECT_EQ(read_file(shm).value(), read_file(dir / "one-pass.ply").value());
+    std::filesystem::remove(shm);
+  }
+}
+
+TEST(Ply, AMeshThatChangedAfterItsFacesWereWrittenIsWrittenAgainWhole) {
+  test::TempDir dir;
+  // Colours not announced at begin() but present at finish().
+  TriangleMesh m = grid_mesh(60);
+  auto w = PlyMeshWriter::begin(dir / "colours.ply", m, true, false);
+  add_normals_and_colours(m);
+  ASSERT_TRUE(w.finish(m));
+  EXPECT_FALSE(w.faces_reused());
+  expect_reads_back_as(dir / "colours.ply", m);
+  // Faces removed after begin().
+  TriangleMesh n = grid_mesh(60);
+  add_normals_and_colours(n);
+  auto v = PlyMeshWriter::begin(dir / "fewer.ply", n, true, true);
+  n.faces.resize(n.faces.size() / 2);
+  ASSERT_TRUE(v.finish(n));
+  EXPECT_FALSE(v.faces_reused());
+  expect_reads_back_as(dir / "fewer.ply", n);
+  // A folder that does not exist: finish() says so, naming the file, and leaves nothing.
+  auto bad = PlyMeshWriter::begin(dir / "no-such-folder" / "m.ply", n, true, true);
+  const auto r = bad.finish(n);
+  ASSERT_FALSE(r);
+  EXPECT_NE(r.error().message.find("no-such-folder"), std::string::npos) << r.error().message;
+}
+
+TEST(AtomicFile, PiecesWrittenAtTheirOffsetsInAnyOrderReadBackInPlaceWithOrWithoutODirect) {
+  test::TempDir dir;
+  std::string expected(300'001, '\0');
+  for (std::size_t i = 0; i < expected.size(); ++i) expected[i] = static_cast<char>('a' + (i * 31) % 26);
+  // Three pieces, the last first; the middle one placed for O_DIRECT (DirectBuffer), the others not.
+  const std::array<std::pair<std::size_t, std::size_t>, 3> pieces{{{200'003, 99'998}, {0, 7}, {7, 199'996}}};
+  auto f = AtomicFile::create(dir / "pieces.bin");
+  ASSERT_TRUE(f);
+  DirectBuffer placed;
+  for (const auto& [at, size] : pieces) {
+    // The others one byte off their place in a block: all of them through the page cache.
+    char* b = placed.place(at == 7 ? at : at + 1, size);
+    std::memcpy(b, expected.data() + at, size);
+    ASSERT_TRUE(f->write_at(at, {b, size}));
+  }
+  if (takes_o_direct(dir.path())) {
+    // [4096, 196608): the whole blocks of the middle piece, [7, 200003).
+    EXPECT_EQ(f->direct_bytes(), 196'608u - 4096u);
+  } else {
+    EXPECT_EQ(f->direct_bytes(), 0u);
+  }
+  ASSERT_TRUE(f->commit());
+  const auto back = read_file(dir / "pieces.bin").value();
+  ASSERT_EQ(back.size(), expected.size());
+  const auto differs = std::mismatch(back.begin(), back.end(), expected.begin()).first;
+  EXPECT_EQ(differs, back.end()) << "first difference at byte " << (differs - back.begin());
+  EXPECT_FALSE(f->write_at(0, "x"));  // after commit
 }

@@ -626,6 +626,23 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     hausdorff_task = std::async(std::launch::async, [&mesh, full_mesh] { return mesh::hausdorff(*full_mesh, mesh); });
   }
 
+  // The faces are final from here on: mesh.ply's face rows are written (to its temporary, where they
+  // belong after the header and the vertex rows) on a thread of their own while the quality, the normals
+  // and the texture are computed, and the kernel starts writing them to the device; what is left for the
+  // writing stage is the header, the vertex rows and the fsync (formats::PlyMeshWriter).
+  mesh.unit = "um";
+  std::error_code ec;
+  std::filesystem::create_directories(out_dir, ec);
+  if (ec) return fail(Errc::io_error, "{}: cannot create the output folder: {}", out_dir.string(), ec.message());
+  formats::PlyWriteOptions po;
+  po.comments = {std::string("frame: ") + kFrame, "pore surface from lithoscan reconstruct (" + std::string(surface_method_name(params_.method)) + ")"};
+  const bool textured = params_.texture && !s.raw.empty();
+  auto mesh_faces = std::async(std::launch::async, [&mesh, &out_dir, &po, textured] {
+    const auto t0 = Clock::now();
+    auto w = formats::PlyMeshWriter::begin(out_dir / "mesh.ply", mesh, true, textured, po);
+    return std::pair{std::move(w), seconds_since(t0)};
+  });
+
   // The quality figures only read the faces and vertices: they are measured on a second thread while the
   // normals and the texture (other members of the mesh) are computed.
   report_progress("quality", 0.0);
@@ -637,12 +654,11 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   });
   report_progress("normals", 0.0);
   t = Clock::now();
-  mesh.unit = "um";
   mesh::compute_vertex_normals(mesh, &topo->vf);
   topo.reset();
   stage("normals", seconds_since(t));
 
-  if (params_.texture && !s.raw.empty()) {
+  if (textured) {
     report_progress("texture", 0.0);
     t = Clock::now();
     // Contrast range of the raw data: 0.5 and 99.5 percentiles (the live preview's too).
@@ -707,12 +723,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   // Outputs, each under a temporary name renamed into place; report.json last.
   report_progress("writing", 0.0);
   t = Clock::now();
-  std::error_code ec;
-  std::filesystem::create_directories(out_dir, ec);
-  if (ec) return fail(Errc::io_error, "{}: cannot create the output folder: {}", out_dir.string(), ec.message());
   processing::Outputs out;
-  formats::PlyWriteOptions po;
-  po.comments = {std::string("frame: ") + kFrame, "pore surface from lithoscan reconstruct (" + std::string(surface_method_name(params_.method)) + ")"};
   // The preview renders on a second thread while mesh.ply is written (both only read the mesh).
   std::future<std::pair<Picture, double>> picture;
   if (params_.preview) {
@@ -725,8 +736,13 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   // The growing model's last generation, the finished mesh reduced (live_preview.hpp), beside them too.
   std::future<Result<void>> final_preview;
   if (live_preview_) final_preview = std::async(std::launch::async, [this, &mesh, n = s.slices] { return live_preview_->write_final(mesh, n); });
-  auto written = formats::write_ply(out_dir / "mesh.ply", mesh, po);
-  nlohmann::json writing_parts = {{"mesh_ply_s", seconds_since(t)}};
+  auto [ply, faces_s] = mesh_faces.get();
+  nlohmann::json writing_parts = {{"mesh_ply_faces_wait_s", seconds_since(t)}};
+  auto written = ply.finish(mesh);
+  writing_parts["mesh_ply_s"] = seconds_since(t);
+  writing_parts["mesh_ply_faces_s"] = faces_s;  // on their own thread since the faces were final
+  writing_parts["mesh_ply_faces_reused"] = ply.faces_reused();
+  writing_parts["mesh_ply_direct_mb"] = static_cast<double>(ply.direct_bytes()) / 1e6;  // past the page cache (O_DIRECT)
   std::optional<Picture> pic;
   if (picture.valid()) {
     auto [p, render_s] = picture.get();

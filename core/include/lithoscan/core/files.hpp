@@ -29,12 +29,44 @@ class AtomicFile {
   AtomicFile& operator=(const AtomicFile&) = delete;
   ~AtomicFile();
   Result<void> write(std::string_view bytes);
+  // `bytes` at `offset` of the temporary (pwrite; the end of the file moves only if it grows): a file
+  // whose layout is known from its counts can be written out of order. When `bytes` sits in memory at
+  // the same place in a kDirectAlignment block as `offset` does in the file (direct_buffer() gives such
+  // memory), the whole blocks inside it go straight to the device (O_DIRECT: no copy into the page
+  // cache, and the fsync of commit() has them already) and only the partial blocks at its ends through
+  // the page cache. Where the file system refuses O_DIRECT (tmpfs), everything goes through the cache.
+  Result<void> write_at(std::uint64_t offset, std::string_view bytes);
+  static constexpr std::size_t kDirectAlignment = 4096;
+  // Bytes that went to the device with O_DIRECT so far.
+  [[nodiscard]] std::uint64_t direct_bytes() const noexcept { return direct_bytes_; }
+  // Asks the kernel to start writing [offset, offset + length) to the device now (sync_file_range's
+  // SYNC_FILE_RANGE_WRITE): a hint that lets the device work while the caller computes what comes
+  // next. It guarantees nothing (commit() does); it may block while the device queue is full.
+  void start_writeback(std::uint64_t offset, std::uint64_t length);
   Result<void> commit();
 
  private:
   AtomicFile() = default;
+  Result<void> pwrite_all(int fd, std::uint64_t offset, std::string_view bytes);
   std::filesystem::path file_, tmp_;
   int fd_ = -1;
+  int direct_fd_ = -2;  // -2: not opened yet; -1: O_DIRECT refused
+  std::uint64_t direct_bytes_ = 0;
+};
+
+// Memory for rows meant for AtomicFile::write_at(offset, ...): `size` bytes from data(), placed so that
+// data() is at offset's place in a kDirectAlignment block. Reused across calls to place().
+class DirectBuffer {
+ public:
+  DirectBuffer() = default;
+  DirectBuffer(const DirectBuffer&) = delete;
+  DirectBuffer& operator=(const DirectBuffer&) = delete;
+  ~DirectBuffer();
+  char* place(std::uint64_t offset, std::size_t size);
+
+ private:
+  char* memory_ = nullptr;
+  std::size_t capacity_ = 0;
 };
 
 // Reads a whole file.

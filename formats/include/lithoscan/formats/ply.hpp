@@ -9,10 +9,12 @@
 #include <array>
 #include <cstdint>
 #include <filesystem>
+#include <memory>
 #include <string>
 #include <vector>
 
 #include "lithoscan/core/error.hpp"
+#include "lithoscan/core/files.hpp"
 #include "lithoscan/core/geometry.hpp"
 
 namespace lithoscan::formats {
@@ -39,6 +41,43 @@ Result<void> write_ply(const std::filesystem::path& file, const PointCloud& clou
 // from the file (live processing and a re-run on the stored run see the same numbers).
 void round_to_stored_precision(PointCloud& cloud);
 Result<void> write_ply(const std::filesystem::path& file, const TriangleMesh& mesh, const PlyWriteOptions& options = {});
+
+// A mesh PLY written in two steps, for a mesh whose faces are final before its normals and colours are
+// (the reconstruction's finish): begin() writes the face rows where they belong in the file (after the
+// header and the vertex rows, whose sizes the counts fix) and asks the kernel to start writing them to
+// the device; finish() writes the header and the vertex rows, then commits (fsync, rename, directory
+// fsync). begin() reads only the faces, the vertex positions and the scalars, so it may run beside
+// stages that fill the normals and the colours. If finish() is given a mesh whose counts or vertex
+// properties differ from what begin() was told, or begin() failed, the whole file is written again: the
+// file is always what write_ply(mesh) writes, and an error is finish()'s. write_ply(mesh) is the two.
+class PlyMeshWriter {
+ public:
+  static PlyMeshWriter begin(const std::filesystem::path& file, const TriangleMesh& mesh, bool normals, bool colors,
+                             const PlyWriteOptions& options = {});
+  Result<void> finish(const TriangleMesh& mesh);
+  // Whether finish() found begin()'s faces usable (false after it had to write them again).
+  [[nodiscard]] bool faces_reused() const noexcept { return reused_; }
+  // Bytes of the file that went to the device with O_DIRECT (AtomicFile::write_at), after finish().
+  [[nodiscard]] std::uint64_t direct_bytes() const noexcept { return direct_bytes_; }
+
+ private:
+  struct Layout {
+    std::size_t vertices = 0, faces = 0;
+    bool dbl = false, normals = false, colors = false;
+    std::vector<std::string> scalars;  // names of the per-vertex scalars written, in order
+    bool operator==(const Layout&) const = default;
+  };
+  static Layout layout_of(const TriangleMesh& mesh, bool normals, bool colors);
+  Result<void> write_faces(const TriangleMesh& mesh);
+  Result<void> write_vertices(const TriangleMesh& mesh);
+  std::filesystem::path file_;
+  PlyWriteOptions options_;
+  Layout layout_;
+  std::string header_;
+  std::unique_ptr<AtomicFile> out_;  // null when begin() did nothing (ASCII, big endian) or failed
+  bool reused_ = false;
+  std::uint64_t direct_bytes_ = 0;
+};
 // Polylines as vertices + edges (CloudCompare and MeshLab show them as lines); per-vertex scalar
 // "line" holds the polyline index.
 Result<void> write_ply(const std::filesystem::path& file, const Polylines& lines, const PlyWriteOptions& options = {});
