@@ -155,6 +155,31 @@ TEST(MeshOps, VertexNormalsFromTheVertexFaceListsAreTheScatteredOnesToTheBitAndP
   }
 }
 
+TEST(MeshOps, VertexNormalsSummedInPlaceAreTheGatheredOnesWithinFloatRoundingAndTheQualityNeedsNoIncidence) {
+  const Eigen::Vector3d c(20.3, 19.8, 20.1);
+  const auto vol = sphere_volume(42, 16.0, {1, 1, 1}, c);
+  auto in_place = processing::mesh::marching_cubes(vol.v, vol.w, vol.h, vol.d, {1, 1, 1}, 0.0f);
+  auto gathered = in_place;
+  processing::mesh::Topology topology(gathered);
+  processing::mesh::compute_vertex_normals(gathered, &topology.vf);
+  const auto before = processing::mesh::measure_quality(gathered, &topology);
+  // The finish frees the incident faces before the normals: the quality is the same without them.
+  topology.release_incidence();
+  EXPECT_TRUE(topology.vf.faces.empty());
+  const auto after = processing::mesh::measure_quality(gathered, &topology);
+  EXPECT_EQ(after.to_json(), before.to_json());
+  processing::mesh::compute_vertex_normals_in_place(in_place);
+  ASSERT_EQ(in_place.normals.size(), gathered.normals.size());
+  for (std::size_t v = 0; v < in_place.normals.size(); ++v) {
+    ASSERT_LT((in_place.normals[v] - gathered.normals[v]).norm(), 1e-5f) << "vertex " << v;
+    EXPECT_NEAR(in_place.normals[v].norm(), 1.0f, 1e-6f) << v;
+  }
+  // A vertex of no face gets a zero normal, as compute_vertex_normals gives it.
+  in_place.vertices.emplace_back(0, 0, 0);
+  processing::mesh::compute_vertex_normals_in_place(in_place);
+  EXPECT_EQ(in_place.normals.back(), Eigen::Vector3f::Zero());
+}
+
 TEST(MeshOps, QualityOfAnEquilateralTriangleIsPerfect) {
   TriangleMesh m;
   m.vertices = {{0, 0, 0}, {1, 0, 0}, {0.5, std::sqrt(3.0) / 2.0, 0}};

@@ -645,8 +645,12 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
 
   // The quality figures only read the faces and vertices: they are measured on a second thread while the
   // normals and the texture (other members of the mesh) are computed.
+  // The incident faces are freed first (the finish's peak was the connectivity, the raw slices and the
+  // normals at once): the quality reads only the edge counts and boundary edges, and the normals are
+  // summed in place without them.
   report_progress("quality", 0.0);
-  std::shared_ptr<const mesh::Topology> topo(std::move(topology));  // freed when both are done with it
+  topology->release_incidence();
+  std::shared_ptr<const mesh::Topology> topo(std::move(topology));  // freed when the quality is done
   auto quality_task = std::async(std::launch::async, [&mesh, topo] {
     const auto t0 = Clock::now();
     auto q = mesh::measure_quality(mesh, topo.get());
@@ -654,7 +658,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   });
   report_progress("normals", 0.0);
   t = Clock::now();
-  mesh::compute_vertex_normals(mesh, &topo->vf);
+  mesh::compute_vertex_normals_in_place(mesh);
   topo.reset();
   stage("normals", seconds_since(t));
 

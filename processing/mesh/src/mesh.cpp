@@ -233,6 +233,11 @@ Topology::Topology(std::size_t vertex_count, std::span<const Face> faces) : vf(v
   }
 }
 
+void Topology::release_incidence() {
+  std::vector<std::uint32_t>().swap(vf.offsets);
+  std::vector<std::uint32_t>().swap(vf.faces);
+}
+
 std::vector<std::vector<std::uint32_t>> boundary_loops(const Topology& t) {
   std::unordered_multimap<std::uint32_t, std::uint32_t> out_edges;
   out_edges.reserve(t.boundary_edges.size());
@@ -669,6 +674,20 @@ void compute_vertex_normals(TriangleMesh& m, const VertexFaces* vf) {
   const auto acc = vertex_normal_sums(m.vertices, m.faces, NormalWeights::area);
   m.normals.resize(m.vertices.size());
   parallel_for(0, m.vertices.size(), [&](std::size_t v) { m.normals[v] = unit(acc[v]); });
+}
+
+void compute_vertex_normals_in_place(TriangleMesh& m) {
+  m.normals.assign(m.vertices.size(), Eigen::Vector3f::Zero());
+  for (const auto& f : m.faces) {
+    const Eigen::Vector3f n = (m.vertices[f[1]] - m.vertices[f[0]]).cross(m.vertices[f[2]] - m.vertices[f[0]]).cast<float>();
+    m.normals[f[0]] += n;
+    m.normals[f[1]] += n;
+    m.normals[f[2]] += n;
+  }
+  parallel_for(0, m.normals.size(), [&](std::size_t v) {
+    const float len = m.normals[v].norm();
+    m.normals[v] = len > 0 ? Eigen::Vector3f(m.normals[v] / len) : Eigen::Vector3f::Zero();
+  });
 }
 
 // ---------------------------------------------------------------------------------------------------------

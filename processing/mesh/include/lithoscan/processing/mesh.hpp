@@ -65,6 +65,9 @@ struct Topology {
   std::vector<std::uint8_t> on_boundary;  // per vertex
   explicit Topology(const TriangleMesh& m);
   Topology(std::size_t vertex_count, std::span<const Face> faces);
+  // Frees the incident faces (vf: 4 bytes a corner and a vertex, the bulk of it). Afterwards only
+  // counts, boundary_edges and on_boundary are valid: what measure_quality and boundary_loops read.
+  void release_incidence();
 };
 
 // The manifold check (used for our meshes and the peers' alike). Faces with a repeated vertex are
@@ -163,6 +166,10 @@ std::vector<Eigen::Vector3d> vertex_normal_sums(std::span<const Eigen::Vector3d>
 // each vertex sums its own faces, in parallel and without a scratch array; the sums are in face order
 // either way, so the normals are the same to the bit.
 void compute_vertex_normals(TriangleMesh& m, const VertexFaces* vf = nullptr);
+// The same area-weighted normals summed in place in m.normals (float, one serial pass over the faces in
+// their order): no incidence lists and no scratch memory, for a finish that has freed the connectivity
+// to lower its peak. Equal to compute_vertex_normals within float rounding of the sums.
+void compute_vertex_normals_in_place(TriangleMesh& m);
 
 // Loop subdivision (paper eq. 7: beta(n) = (5/8 - (3/8 + cos(2 pi / n) / 4)^2) / n) of the selected faces,
 // `iterations` times. Selected faces split 1:4; unselected neighbours split 1:2 or 1:3 so the mesh stays
