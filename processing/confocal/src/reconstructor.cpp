@@ -644,10 +644,9 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   });
 
   // The quality figures only read the faces and vertices: they are measured on a second thread while the
-  // normals and the texture (other members of the mesh) are computed.
-  // The incident faces are freed first (the finish's peak was the connectivity, the raw slices and the
-  // normals at once): the quality reads only the edge counts and boundary edges, and the normals are
-  // summed in place without them.
+  // normals and the texture (other members of the mesh) are computed. The incident faces are freed
+  // first (the finish's peak had been the connectivity, the raw slices and the normals at once): the
+  // quality reads only the edge counts and boundary edges, and the normals are summed in place.
   report_progress("quality", 0.0);
   topology->release_incidence();
   std::shared_ptr<const mesh::Topology> topo(std::move(topology));  // freed when the quality is done
