@@ -189,3 +189,44 @@ TEST(StorageFaults, ASliceDurableLaterThanTheBoundFailsTheRunNamingTheFigure) {
   test::get_json(c, "/healthz", &status);
   EXPECT_EQ(status, 200);
 }
+
+// The model's own file (issue 23's faces-first mesh.ply: the face rows are written on a thread of their
+// own before the vertex rows, whole blocks with O_DIRECT): a disk that fills, or an fsync that fails,
+// while `lithoscan process` writes mesh.ply fails the step naming the file and the cause, leaves the
+// model that was there before untouched and no temporary behind; once space is back the same step
+// writes the same model again.
+TEST(StorageFaults, AModelThatCannotBeWrittenFailsTheStepNamingMeshPlyAndKeepsTheModelBefore) {
+  test::TempDir dir;
+  const auto profile = test::write_profile(dir.path());
+  test::write_text(dir / "plan.json", test::plan_json(12, 64, {"fluorescence"}, {"reconstruct"}).dump());
+  const auto run_dir = dir / "run";
+  auto first = test::run(test::quote(test::cli_path()) + " acquire --quiet --profile " + test::quote(profile) + " --plan " +
+                         test::quote(dir / "plan.json") + " --out " + test::quote(run_dir));
+  ASSERT_EQ(first.exit_code, 0) << first.err;
+  const auto model = run_dir / "results/reconstruct/mesh.ply";
+  const std::string before = test::read_text(model);
+  ASSERT_GT(before.size(), 1000u);
+  const auto flag = dir / "disk-full";
+  struct Case {
+    const char* calls;
+    const char* err;
+    const char* expected;
+  };
+  for (const Case& c : {Case{"write", "ENOSPC", "No space left on device"}, Case{"sync", "EIO", "Input/output error"}}) {
+    SCOPED_TRACE(c.calls);
+    test::write_text(flag, "");
+    const std::string env = fmt::format("LD_PRELOAD={} LITHOSCAN_FAULT_PATH=mesh.ply LITHOSCAN_FAULT_FLAG={} LITHOSCAN_FAULT_ERRNO={} "
+                                        "LITHOSCAN_FAULT_CALLS={} ",
+                                        test::quote(LITHOSCAN_FAULT_SHIM), test::quote(flag), c.err, c.calls);
+    auto failed = test::run(env + test::quote(test::cli_path()) + " process --quiet " + test::quote(run_dir) + " --steps reconstruct");
+    EXPECT_NE(failed.exit_code, 0) << failed.err;
+    EXPECT_NE(failed.err.find("mesh.ply"), std::string::npos) << failed.err;
+    EXPECT_NE(failed.err.find(c.expected), std::string::npos) << failed.err;
+    EXPECT_TRUE(test::read_text(model) == before) << "the model before was changed";
+    EXPECT_FALSE(std::filesystem::exists(run_dir / "results/reconstruct/mesh.ply.tmp"));
+  }
+  std::filesystem::remove(flag);
+  auto again = test::run(test::quote(test::cli_path()) + " process --quiet " + test::quote(run_dir) + " --steps reconstruct");
+  ASSERT_EQ(again.exit_code, 0) << again.err;
+  EXPECT_TRUE(test::read_text(model) == before) << "the same stack gave another model";
+}
