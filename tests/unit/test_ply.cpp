@@ -184,14 +184,21 @@ TEST(Ply, RoundingToTheStoredPrecisionGivesExactlyWhatTheFileReadsBackForEveryPo
 
 namespace {
 
-// Whether the file system under `dir` takes O_DIRECT (tmpfs does not): what AtomicFile::write_at should
-// then do with whole blocks.
+// Whether the file system under `dir` takes O_DIRECT writes (tmpfs refuses the open; some file systems
+// take the open and refuse the write): what AtomicFile::write_at should then do with whole blocks.
 bool takes_o_direct(const std::filesystem::path& dir) {
   const auto probe = dir / "probe";
   const int fd = ::open(probe.c_str(), O_WRONLY | O_CREAT | O_DIRECT | O_CLOEXEC, 0644);
-  if (fd >= 0) ::close(fd);
+  bool wrote = false;
+  if (fd >= 0) {
+    DirectBuffer block;
+    char* b = block.place(0, AtomicFile::kDirectAlignment);
+    std::memset(b, 0, AtomicFile::kDirectAlignment);
+    wrote = ::pwrite(fd, b, AtomicFile::kDirectAlignment, 0) == static_cast<ssize_t>(AtomicFile::kDirectAlignment);
+    ::close(fd);
+  }
   std::filesystem::remove(probe);
-  return fd >= 0;
+  return wrote;
 }
 
 // A grid of quads split in two, with a scalar: big enough (about 150 KB of face rows and 400 KB of
