@@ -54,19 +54,12 @@ Result<AtomicFile> AtomicFile::create(const std::filesystem::path& file) {
 
 AtomicFile::AtomicFile(AtomicFile&& o) noexcept
     : file_(std::move(o.file_)), tmp_(std::move(o.tmp_)), fd_(std::exchange(o.fd_, -1)), direct_fd_(std::exchange(o.direct_fd_, -2)),
-      direct_bytes_(o.direct_bytes_) {}
+      direct_bytes_(o.direct_bytes_), appended_(o.appended_) {}
 
 Result<void> AtomicFile::write(std::string_view bytes) {
   if (fd_ < 0) return fail(Errc::internal, "{}: write after commit", file_.string());
-  std::size_t done = 0;
-  while (done < bytes.size()) {
-    const ssize_t n = ::write(fd_, bytes.data() + done, bytes.size() - done);
-    if (n < 0) {
-      if (errno == EINTR) continue;
-      return fail(errno_error("write", tmp_));
-    }
-    done += static_cast<std::size_t>(n);
-  }
+  LITHOSCAN_TRY(pwrite_all(fd_, appended_, bytes));
+  appended_ += bytes.size();
   return {};
 }
 

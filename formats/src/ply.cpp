@@ -498,8 +498,10 @@ PlyMeshWriter PlyMeshWriter::begin(const std::filesystem::path& file, const Tria
   vertex_header(h, w.layout_.vertices, w.layout_.dbl, w.layout_.normals, w.layout_.colors, false, named);
   h.header += fmt::format("element face {}\nproperty list uchar int vertex_indices\nend_header\n", w.layout_.faces);
   w.header_ = std::move(h.header);
-  if (w.write_faces(mesh)) return w;
-  w.out_.reset();  // finish() writes everything again and reports what fails then
+  if (auto r = w.write_faces(mesh); !r) {
+    w.error_ = r.error();
+    w.out_.reset();  // the temporary goes; finish() reports the error
+  }
   return w;
 }
 
@@ -550,16 +552,13 @@ Result<void> PlyMeshWriter::finish(const TriangleMesh& mesh) {
   if (options_.ascii || std::endian::native != std::endian::little) return write_mesh_rows(file_, mesh, options_);
   const std::size_t n = mesh.vertices.size();
   const Layout now = layout_of(mesh, mesh.normals.size() == n, mesh.colors.size() == n);
-  reused_ = out_ && now == layout_;
+  reused_ = now == layout_;
+  if (reused_ && error_) return fail(*error_);
   if (!reused_) {
-    // What begin() wrote does not fit (or was not written): the temporary goes before a new one is made
-    // under the same name.
+    // What begin() wrote does not fit: the temporary goes before a new one is made under the same name.
     out_.reset();
     auto again = begin(file_, mesh, now.normals, now.colors, options_);
-    if (!again.out_) {
-      // begin() failed: its error again, from the one-pass writer's attempt.
-      return write_mesh_rows(file_, mesh, options_);
-    }
+    if (again.error_) return fail(*again.error_);
     *this = std::move(again);
     reused_ = false;
   }

@@ -28,11 +28,12 @@ class AtomicFile {
   AtomicFile(const AtomicFile&) = delete;
   AtomicFile& operator=(const AtomicFile&) = delete;
   ~AtomicFile();
+  // The next piece after those write() wrote before.
   Result<void> write(std::string_view bytes);
   // `bytes` at `offset` of the temporary (pwrite; the end of the file moves only if it grows): a file
   // whose layout is known from its counts can be written out of order. When `bytes` sits in memory at
-  // the same place in a kDirectAlignment block as `offset` does in the file (direct_buffer() gives such
-  // memory), the whole blocks inside it go straight to the device (O_DIRECT: no copy into the page
+  // the same place in a kDirectAlignment block as `offset` does in the file (DirectBuffer::place gives
+  // such memory), the whole blocks inside it go straight to the device (O_DIRECT: no copy into the page
   // cache, and the fsync of commit() has them already) and only the partial blocks at its ends through
   // the page cache. Where the file system refuses O_DIRECT (tmpfs), everything goes through the cache.
   Result<void> write_at(std::uint64_t offset, std::string_view bytes);
@@ -52,6 +53,7 @@ class AtomicFile {
   int fd_ = -1;
   int direct_fd_ = -2;  // -2: not opened yet; -1: O_DIRECT refused
   std::uint64_t direct_bytes_ = 0;
+  std::uint64_t appended_ = 0;  // where write()'s next piece goes
 };
 
 // Memory for rows meant for AtomicFile::write_at(offset, ...): `size` bytes from data(), placed so that

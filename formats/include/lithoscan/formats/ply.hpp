@@ -10,6 +10,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -48,8 +49,9 @@ Result<void> write_ply(const std::filesystem::path& file, const TriangleMesh& me
 // the device; finish() writes the header and the vertex rows, then commits (fsync, rename, directory
 // fsync). begin() reads only the faces, the vertex positions and the scalars, so it may run beside
 // stages that fill the normals and the colours. If finish() is given a mesh whose counts or vertex
-// properties differ from what begin() was told, or begin() failed, the whole file is written again: the
-// file is always what write_ply(mesh) writes, and an error is finish()'s. write_ply(mesh) is the two.
+// properties differ from what begin() was told, the whole file is written again: the file is always
+// what write_ply(mesh) writes. An error of begin() (the temporary is then removed) is finish()'s.
+// write_ply(mesh) is the two.
 class PlyMeshWriter {
  public:
   static PlyMeshWriter begin(const std::filesystem::path& file, const TriangleMesh& mesh, bool normals, bool colors,
@@ -75,6 +77,7 @@ class PlyMeshWriter {
   Layout layout_;
   std::string header_;
   std::unique_ptr<AtomicFile> out_;  // null when begin() did nothing (ASCII, big endian) or failed
+  std::optional<Error> error_;       // why begin() failed
   bool reused_ = false;
   std::uint64_t direct_bytes_ = 0;
 };
