@@ -14,6 +14,7 @@
 #include <nlohmann/json.hpp>
 
 #include "lithoscan/core/log.hpp"
+#include "lithoscan/core/memory.hpp"
 #include "lithoscan/formats/ply.hpp"
 #include "lithoscan/formats/png.hpp"
 #include "lithoscan/processing/traces/traces.hpp"
@@ -213,7 +214,7 @@ int main(int argc, char** argv) {
                    sim::kind_name(t.kind), t.dihedral_deg, t.length(), a.recall(), pa.x(), pa.y(), pb.x(), pb.y());
       }
     }
-    run["peak_rss_mb"] = static_cast<double>(tr::peak_rss_bytes()) / 1048576.0;
+    run["peak_rss_mb"] = static_cast<double>(lithoscan::peak_rss_bytes()) / 1048576.0;
     if (si == 0 && !out_dir.empty()) {
       auto f = tr::write_trace_outputs(*full, cloud, out_dir);
       if (!f) fmt::print(stderr, "{}\n", f.error().describe());

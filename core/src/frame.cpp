@@ -1,10 +1,10 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "lithoscan/core/frame.hpp"
 
-#include <utility>
-
+#include <algorithm>
 #include <cassert>
 #include <cstring>
+#include <utility>
 
 namespace lithoscan {
 
@@ -43,6 +43,38 @@ Frame Frame::allocate(std::uint32_t width, std::uint32_t height, PixelType type)
   f.data_ = storage.get();
   f.owner_ = std::move(storage);
   return f;
+}
+
+const Frame& FrameStore::add(const Frame& f) {
+  const std::size_t bytes = std::max<std::size_t>(f.bytes(), 1);
+  if (!block_ || used_ + bytes > capacity_) {
+    // Whole frames to a block, at least one.
+    capacity_ = std::max<std::size_t>(1, block_bytes_ / bytes) * bytes;
+    block_ = std::shared_ptr<std::byte[]>(new std::byte[capacity_]);  // not zeroed: each frame is copied in whole
+    used_ = 0;
+    ++blocks_;
+  }
+  std::byte* at = block_.get() + used_;
+  std::memcpy(at, f.data().data(), f.bytes());
+  used_ += bytes;
+  Frame copy = Frame::wrap(f.width(), f.height(), f.pixel_type(), at, f.bytes(), block_);
+  copy.channel = f.channel;
+  copy.channel_index = f.channel_index;
+  copy.z_index = f.z_index;
+  copy.z_um = f.z_um;
+  copy.pixel_size_x_um = f.pixel_size_x_um;
+  copy.pixel_size_y_um = f.pixel_size_y_um;
+  copy.significant_bits = f.significant_bits;
+  copy.timestamp = f.timestamp;
+  copy.sequence = f.sequence;
+  frames_.push_back(std::move(copy));
+  return frames_.back();
+}
+
+void FrameStore::clear() {
+  frames_ = {};
+  block_.reset();
+  capacity_ = used_ = 0;
 }
 
 Frame Frame::wrap(std::uint32_t width, std::uint32_t height, PixelType type, std::byte* pixels,

@@ -4,6 +4,7 @@
 // simulator's analytic ground truth.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 
 #include <nlohmann/json.hpp>
@@ -127,6 +128,86 @@ TEST(Reconstruct, ASimulatedStackComesOutWithinTheAccuracyTargets) {
   EXPECT_TRUE(std::filesystem::exists(dir / "model/preview.png"));
   auto rep = nlohmann::json::parse(read_file(dir / "model/report.json").value());
   EXPECT_EQ(rep["unit"], "um");
+}
+
+// The texture is read from the copies of the raw slices the reconstructor keeps (core's FrameStore):
+// each vertex's grey is the trilinear value of the slices given, `offset_um` out along its normal,
+// mapped from the report's range to 0..255. Recomputed here from the test's own frames.
+TEST(Reconstruct, TheTextureIsTheTrilinearGreyOfTheSlicesGivenOutAlongEachNormal) {
+  test::TempDir dir;
+  const auto& s = stack20x();
+  processing::confocal::ReconstructParams p;
+  p.preview = false;
+  auto out = reconstruct(s, p, dir / "model");
+  ASSERT_TRUE(out) << out.error().message;
+  const nlohmann::json* texture = nullptr;
+  for (const auto& st : out->report["stages"]) {
+    if (st["name"] == "texture") texture = &st;
+  }
+  ASSERT_NE(texture, nullptr);
+  const double off = (*texture)["offset_um"].get<double>();
+  const double lo = (*texture)["range"][0].get<double>(), hi = (*texture)["range"][1].get<double>();
+  ASSERT_GT(off, 0.0);
+  ASSERT_GT(hi, lo);
+  auto ply = formats::read_ply(dir / "model/mesh.ply");
+  ASSERT_TRUE(ply) << ply.error().message;
+  const auto& v = ply->vertices;
+  ASSERT_TRUE(v.has_normals() && v.has_colors());
+  const std::size_t w = s.frames[0].width(), h = s.frames[0].height(), d = s.frames.size();
+  std::size_t same = 0, near = 0, bright = 0;
+  for (std::size_t i = 0; i < v.size(); ++i) {
+    const Eigen::Vector3d q = v.points[i] + off * v.normals[i].cast<double>();
+    const double gx = std::clamp(q.x() / s.voxel.x_um, 0.0, w - 1.0), gy = std::clamp(q.y() / s.voxel.y_um, 0.0, h - 1.0),
+                 gz = std::clamp(q.z() / s.voxel.z_um, 0.0, d - 1.0);
+    const auto x0 = std::min<std::size_t>(static_cast<std::size_t>(gx), w - 2), y0 = std::min<std::size_t>(static_cast<std::size_t>(gy), h - 2),
+               z0 = std::min<std::size_t>(static_cast<std::size_t>(gz), d - 2);
+    const double fx = gx - x0, fy = gy - y0, fz = gz - z0;
+    double value = 0;
+    for (std::size_t k = 0; k < 2; ++k) {
+      const Frame& f = s.frames[z0 + k];
+      auto at = [&](std::size_t x, std::size_t y) { return f.at(static_cast<std::uint32_t>(x), static_cast<std::uint32_t>(y)); };
+      const double plane = (1 - fy) * ((1 - fx) * at(x0, y0) + fx * at(x0 + 1, y0)) + fy * ((1 - fx) * at(x0, y0 + 1) + fx * at(x0 + 1, y0 + 1));
+      value += (k ? fz : 1 - fz) * plane;
+    }
+    const int expected = static_cast<int>(std::clamp((value - lo) / (hi - lo) * 255.0, 0.0, 255.0));
+    const int got = v.colors[i][0];
+    EXPECT_EQ(v.colors[i][1], got);
+    EXPECT_EQ(v.colors[i][2], got);
+    same += got == expected;
+    near += std::abs(got - expected) <= 1;
+    bright += got > 0;
+  }
+  // The file's positions and normals are floats, the model's were doubles: a value on a grey level's edge
+  // may fall one level apart.
+  EXPECT_GE(static_cast<double>(same), 0.999 * static_cast<double>(v.size()));
+  EXPECT_EQ(near, v.size());
+  EXPECT_GT(bright, v.size() / 2);  // the texture is not black: the slices were read
+}
+
+TEST(Reconstruct, TheReportSaysWhereThePeakMemoryCameFrom) {
+  test::TempDir dir;
+  processing::confocal::ReconstructParams p;
+  p.preview = false;
+  auto out = reconstruct(stack20x(), p, dir / "model");
+  ASSERT_TRUE(out) << out.error().message;
+  const auto& r = out->report;
+  // The process's high-water mark: at the last slice, after the clean-up, after each stage, at the end.
+  // It does not fall, but the kernel's per-CPU counters make each reading approximate by a few pages
+  // (the same figure as /usr/bin/time's maximum): hence the slack.
+  constexpr std::uint64_t kSlack = std::uint64_t{4} << 20;
+  const auto at_last = r["streaming"]["peak_rss_bytes"]["at_last_slice"].get<std::uint64_t>();
+  const auto after_clean_up = r["streaming"]["peak_rss_bytes"]["after_clean_up"].get<std::uint64_t>();
+  const auto end = r["memory"]["peak_rss_bytes"].get<std::uint64_t>();
+  EXPECT_GT(at_last, std::uint64_t{1} << 20);
+  EXPECT_GE(after_clean_up + kSlack, at_last);
+  std::uint64_t before = 0;
+  for (const auto& st : r["stages"]) {
+    const auto peak = st["peak_rss_bytes"].get<std::uint64_t>();
+    EXPECT_GE(peak + kSlack, before) << st["name"];
+    EXPECT_LE(peak, end + kSlack) << st["name"];
+    before = peak;
+  }
+  EXPECT_GE(r["streaming"]["finish_parts"]["heap_trim_s"].get<double>(), 0.0);
 }
 
 TEST(Reconstruct, OnePlainOtsuThresholdForTheStackIsWorseThanTheAdaptiveDefault) {

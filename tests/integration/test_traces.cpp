@@ -11,6 +11,7 @@
 #include <nlohmann/json.hpp>
 
 #include "lithoscan/core/files.hpp"
+#include "lithoscan/core/memory.hpp"
 #include "lithoscan/formats/ply.hpp"
 #include "lithoscan/formats/point_cloud_io.hpp"
 #include "lithoscan/processing/traces/traces.hpp"
@@ -320,11 +321,11 @@ TEST(Traces, AnImageThatWouldNotFitIsRefusedBeforeAnythingIsAllocated) {
   auto s = slope(10);
   auto p = fast_params();
   p.memory_limit_bytes = 100ULL << 20;
-  const auto before = tr::peak_rss_bytes();
+  const auto before = lithoscan::peak_rss_bytes();
   auto t = tr::extract_traces(s.cloud, p);
   ASSERT_FALSE(t);
   EXPECT_NE(t.error().message.find("choose a smaller --image-size"), std::string::npos) << t.error().message;
-  EXPECT_LT(tr::peak_rss_bytes() - before, 200ULL << 20);
+  EXPECT_LT(lithoscan::peak_rss_bytes() - before, 200ULL << 20);
 }
 
 TEST(Traces, TheExtractorTakesSectorsAndWritesEveryOutput) {

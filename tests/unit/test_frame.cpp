@@ -55,3 +55,58 @@ TEST(ImageStack, RefusesASliceOfAnotherSize) {
   EXPECT_EQ(s.depth(), 1u);
   EXPECT_FALSE(s.append(Frame::allocate(8, 8, PixelType::u16)));
 }
+
+TEST(FrameStore, CopiesKeepTheirPixelsAndMetadataAcrossBlocksAndOutliveTheSourceAndTheStore) {
+  // Blocks of 1000 bytes: three 300-byte frames to a block, so ten frames fill four blocks.
+  FrameStore store(1000);
+  std::vector<const std::byte*> where;
+  for (std::uint32_t i = 0; i < 10; ++i) {
+    auto f = Frame::allocate(10, 15, PixelType::u16);  // 300 bytes
+    auto px = f.mutable_pixels16();
+    for (std::size_t k = 0; k < px.size(); ++k) px[k] = static_cast<std::uint16_t>(1000 * i + k);
+    f.z_index = static_cast<std::int32_t>(i);
+    f.z_um = 0.5 * i;
+    f.channel = "fluorescence";
+    f.significant_bits = 12;
+    const Frame& c = store.add(f);
+    EXPECT_NE(c.data().data(), f.data().data());  // a copy, not the producer's buffer
+    where.push_back(c.data().data());
+  }  // each source frame is gone here
+  EXPECT_EQ(store.blocks(), 4u);
+  ASSERT_EQ(store.size(), 10u);
+  // Frames of one block are packed one after the other.
+  EXPECT_EQ(where[1] - where[0], 300);
+  EXPECT_EQ(where[2] - where[1], 300);
+  std::vector<Frame> kept(store.size());
+  for (std::size_t i = 0; i < store.size(); ++i) kept[i] = store[i];
+  store.clear();
+  EXPECT_TRUE(store.empty());
+  for (std::uint32_t i = 0; i < 10; ++i) {
+    const Frame& c = kept[i];
+    ASSERT_TRUE(c.validate());
+    EXPECT_EQ(c.width(), 10u);
+    EXPECT_EQ(c.height(), 15u);
+    EXPECT_EQ(c.pixel_type(), PixelType::u16);
+    EXPECT_EQ(c.z_index, static_cast<std::int32_t>(i));
+    EXPECT_DOUBLE_EQ(c.z_um, 0.5 * i);
+    EXPECT_EQ(c.channel, "fluorescence");
+    EXPECT_EQ(c.significant_bits, 12);
+    const auto px = c.pixels16();
+    for (std::size_t k = 0; k < px.size(); ++k) ASSERT_EQ(px[k], static_cast<std::uint16_t>(1000 * i + k)) << "frame " << i << " pixel " << k;
+  }
+}
+
+TEST(FrameStore, AFrameLargerThanABlockGetsABlockOfItsOwn) {
+  FrameStore store(100);
+  auto big = Frame::allocate(20, 20, PixelType::u8);  // 400 bytes
+  big.mutable_pixels8()[399] = 7;
+  auto small = Frame::allocate(5, 5, PixelType::u8);
+  small.mutable_pixels8()[0] = 3;
+  store.add(small);
+  store.add(big);
+  store.add(small);
+  EXPECT_EQ(store.blocks(), 3u);
+  EXPECT_EQ(store[1].pixels8()[399], 7);
+  EXPECT_EQ(store[0].pixels8()[0], 3);
+  EXPECT_EQ(store[2].pixels8()[0], 3);
+}

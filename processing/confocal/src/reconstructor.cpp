@@ -9,11 +9,14 @@
 #include <optional>
 #include <thread>
 
+#include <malloc.h>
+
 #include <fmt/format.h>
 
 #include "lithoscan/core/bounded_queue.hpp"
 #include "lithoscan/core/files.hpp"
 #include "lithoscan/core/log.hpp"
+#include "lithoscan/core/memory.hpp"
 #include "lithoscan/core/parallel.hpp"
 #include "lithoscan/formats/ply.hpp"
 #include "lithoscan/formats/png.hpp"
@@ -121,7 +124,7 @@ struct StackReconstructor::State {
   std::size_t block_slabs = 2;                          // slabs per optimised block
   std::vector<image::FloatImage> waiting;   // fields not yet polygonised (global Otsu, or the voxel not yet known)
   float iso = 0.5f;
-  std::vector<Frame> raw;                   // for the texture
+  FrameStore raw;                           // for the texture (in blocks of their own: see FrameStore)
   std::vector<std::uint64_t> hist = std::vector<std::uint64_t>(kHistBins, 0);
   std::uint64_t voxels = 0, zeros = 0, saturated = 0;
   double vmin = std::numeric_limits<double>::infinity(), vmax = -std::numeric_limits<double>::infinity();
@@ -410,7 +413,7 @@ Result<void> StackReconstructor::consume(const Frame& slice, std::uint32_t index
     const double lo = range.first, hi = range.second;
     live_preview_->add_slice(slice, lo, hi);
   }
-  if (params_.texture) s.raw.push_back(slice);
+  if (params_.texture) s.raw.add(slice);
 
   auto pre = image::preprocess(slice, params_.preprocess, &s.pre);
   if (!pre) return fail(pre.error().with_context(fmt::format("slice {}", index)));
@@ -424,6 +427,10 @@ Result<void> StackReconstructor::consume(const Frame& slice, std::uint32_t index
 
 Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::path& out_dir, const processing::ProgressCallback& progress) {
   const auto t_finish = Clock::now();
+  // The process's high-water mark of resident memory (VmHWM) when the last slice is in, after the
+  // clean-up and after each stage below: where a run's peak memory came from.
+  nlohmann::json peak_rss = {{"at_last_slice", peak_rss_bytes()}};
+
   auto logger = log::get("confocal");
   State& s = *state_;
   auto report_progress = [&](const char* stage, double fraction, std::string detail = {}) {
@@ -459,6 +466,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   auto stage = [&](const std::string& name, double seconds, nlohmann::json extra = nlohmann::json::object()) {
     extra["name"] = name;
     extra["seconds"] = seconds;
+    extra["peak_rss_bytes"] = peak_rss_bytes();
     stages.push_back(std::move(extra));
   };
   stage("preprocessing", s.pre.equalize_s + s.pre.clahe_s + s.pre.mean_s,
@@ -499,6 +507,13 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   after_last["components_s"] = seconds_since(t_part);
   if (specks == 0) mesh::remove_unreferenced_vertices(mesh);  // otherwise done by remove_small
   after_last["clean_up_s"] = seconds_since(t_part);
+  peak_rss["after_clean_up"] = peak_rss_bytes();
+  // The stream's working memory (segmentation, marching cubes, optimiser) is freed by now, but much of
+  // it was smaller pieces in the heap between longer-lived ones, which glibc keeps: 0.35 GB on the
+  // surface-rich phantom (issue 23), which the connectivity built next would add to. Give it back.
+  t_part = Clock::now();
+  malloc_trim(0);
+  after_last["heap_trim_s"] = seconds_since(t_part);
   const std::size_t points = mesh.vertices.size();
   stage(params_.method == SurfaceMethod::mc ? "marching_cubes" : "point_cloud", s.mc_s + seconds_since(t) - streamed_opt_s,
         {{"iso_level", s.iso}, {"faces", mc_faces}, {"degenerate_faces_removed", degenerate}, {"speck_faces_removed", specks}, {"points", points}});
@@ -826,7 +841,8 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
                     {"surface_ms_max", 1e3 * s.mesh_max_s},
                     {"surface_queue", {{"capacity", s.mesh_jobs.counters().capacity}, {"high_water", s.mesh_jobs.counters().high_water}}},
                     {"finish_s", finish_s},
-                    {"finish_parts", after_last}};
+                    {"finish_parts", after_last},
+                    {"peak_rss_bytes", peak_rss}};
   r["counts"] = {{"points", points}, {"vertices", mesh.vertices.size()}, {"faces", mesh.faces.size()},
                  {"full_resolution_faces", full_faces}, {"decimated_faces", decimation_json.is_object() ? nlohmann::json(mesh.faces.size()) : nlohmann::json(nullptr)}};
   r["decimation"] = decimation_json;
@@ -841,6 +857,7 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   r["metrics"] = metrics_json;
   r["metrics_s"] = metrics_s;
   r["warnings"] = warnings;
+  r["memory"] = {{"peak_rss_bytes", peak_rss_bytes()}, {"note", "the process's (VmHWM), so a daemon's includes what it held before"}};
   nlohmann::json files = nlohmann::json::array();
   for (const auto& f : out.files) files.push_back(f.filename().string());
   files.push_back("report.json");

@@ -1151,7 +1151,11 @@ struct DescendBuffers {
   std::vector<Eigen::Vector3d> x0, n0, face_n0, x, trial, step;
   std::vector<std::uint32_t> still, slot;
   std::vector<Overwritten<std::array<std::uint32_t, 3>>> node;
-  std::vector<Overwritten<std::array<Eigen::Vector3d, 3>>> grad_x, grad_trial;
+  // Per active face, the gradient for its three corners, stored in float: summed per mover in double,
+  // the rounding of each term (6e-8 of it) is far below what moves a vertex, and the two arrays were the
+  // largest memory of a streamed run (144 bytes a face in double: 0.58 GB for the 4 M faces of one block
+  // of the surface-rich phantom, issue 23, docs/benchmarks-log.md).
+  std::vector<Overwritten<std::array<Eigen::Vector3f, 3>>> grad_x, grad_trial;
   std::vector<double> cap;
 };
 
@@ -1271,7 +1275,7 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
   // face's gradient for its three corners, in the same pass. A face turned against its reference normal
   // adds kFlipPenalty to the angle term, so the descent unfolds such faces and never folds new ones.
   constexpr double kFlipPenalty = 10.0;
-  using FaceGrad = Overwritten<std::array<Eigen::Vector3d, 3>>;
+  using FaceGrad = Overwritten<std::array<Eigen::Vector3f, 3>>;
   auto evaluate = [&](const std::vector<Eigen::Vector3d>& at, std::vector<FaceGrad>* grad, std::array<double, 4>* terms) {
     ++rep.face_passes;
     rep.faces_evaluated += na;
@@ -1292,14 +1296,21 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
             acc[2] += f.out[2][l] + (n.dot(face_n0[j + l]) <= 0.0 ? kFlipPenalty : 0.0);
             if (grad) {
               auto& g = (*grad)[j + l];
-              for (std::size_t k = 0; k < 3; ++k) g[k] = Eigen::Vector3d(f.out[6 + 3 * k][l], f.out[7 + 3 * k][l], f.out[8 + 3 * k][l]);
+              for (std::size_t k = 0; k < 3; ++k) {
+                g[k] = Eigen::Vector3f(static_cast<float>(f.out[6 + 3 * k][l]), static_cast<float>(f.out[7 + 3 * k][l]),
+                                       static_cast<float>(f.out[8 + 3 * k][l]));
+              }
             }
           }
         }
       }
       for (; j < hi; ++j) {
+        std::array<Eigen::Vector3d, 3> g;
         const auto fe = face_energy_inline(corner(at, j, 0), corner(at, j, 1), corner(at, j, 2), s.mean_area, s.mean_edge,
-                                            p.alpha, p.beta, p.gamma, grad ? &(*grad)[j] : nullptr);
+                                            p.alpha, p.beta, p.gamma, grad ? &g : nullptr);
+        if (grad) {
+          for (std::size_t k = 0; k < 3; ++k) (*grad)[j][k] = g[k].cast<float>();
+        }
         acc[0] += fe.area;
         acc[1] += fe.edge;
         acc[2] += fe.angle + (fe.normal.dot(face_n0[j]) <= 0.0 ? kFlipPenalty : 0.0);
@@ -1374,11 +1385,11 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
     // gradients are three packed vectors, so corner c is element c (no division by 3 and remainder per
     // corner; the same additions in the same order, so the same sums). On the surface-rich phantom this
     // gather was the second largest share of the CPU time (issue 23, docs/benchmarks-log.md).
-    static_assert(sizeof(Overwritten<std::array<Eigen::Vector3d, 3>>) == 3 * sizeof(Eigen::Vector3d));
-    const Eigen::Vector3d* const grad_corner = grad_x.empty() ? nullptr : grad_x.data()->data();
+    static_assert(sizeof(FaceGrad) == 3 * sizeof(Eigen::Vector3f));
+    const Eigen::Vector3f* const grad_corner = grad_x.empty() ? nullptr : grad_x.data()->data();
     region_for(nm, [&](std::size_t i) {
       Eigen::Vector3d g = Eigen::Vector3d::Zero();
-      for (std::uint32_t c = r.offsets[i]; c < r.offsets[i + 1]; ++c) g += grad_corner[r.corners[c]];
+      for (std::uint32_t c = r.offsets[i]; c < r.offsets[i + 1]; ++c) g += grad_corner[r.corners[c]].cast<double>();
       const Eigen::Vector3d d = x[i] - x0[i];
       g += p.delta * 2.0 * (d.dot(n0[i]) * n0[i] + p.tangential_eps * d) / l2;
       // Moves stay in the original tangent plane: the normal part of the shape term is a hard constraint
@@ -1560,6 +1571,7 @@ void StreamingOptimizer::last(TriangleMesh& m, std::size_t new_face_begin, const
     advance(m, m.vertices.size(), face_begin, m.faces.size(), bounds, false);
   }
   scratch_.reset();  // the finish needs the memory
+  scratch_faces_ = 0;
 }
 
 nlohmann::json StreamingOptimizer::to_json() const {
@@ -1600,7 +1612,18 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
   prev_done_ = done_;
   prev_face_begin_ = new_face_begin;
   auto block = [&](std::uint32_t v) { return v >= lo && v < hi; };
-  if (!scratch_) scratch_ = std::make_shared<Scratch>();
+  // The arrays are kept from block to block (allocating them anew cost a tenth to a fifth of a block's
+  // time), but not far beyond what the blocks now need: once a window has half the faces of the largest
+  // the scratch has held, it starts afresh. Where the pores thin out with depth, what the densest blocks
+  // touched was otherwise held to the end of the stack, when the rest of the model is largest (0.3 GB on
+  // the surface-rich phantom, issue 23).
+  const std::size_t window_faces = face_end - face_begin;
+  if (scratch_ && 2 * window_faces < scratch_faces_) scratch_.reset();
+  if (!scratch_) {
+    scratch_ = std::make_shared<Scratch>();
+    scratch_faces_ = 0;
+  }
+  scratch_faces_ = std::max(scratch_faces_, window_faces);
   Scratch& sc = *scratch_;
   // The faces of the block's vertices (all within [face_begin, face_end) by the caller's promise) and, per
   // block vertex, its edges: a vertex on an edge without exactly two faces stays.

@@ -1,39 +1,20 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "memory.hpp"
 
-#include <fstream>
-#include <sstream>
 #include <string>
 
 #include <fmt/format.h>
 
+#include "lithoscan/core/memory.hpp"
 #include "lithoscan/processing/traces/stages.hpp"
 #include "lithoscan/processing/traces/traces.hpp"
 
 namespace lithoscan::processing::traces {
 namespace {
 
-std::uint64_t proc_value_kb(const char* file, const std::string& key) {
-  std::ifstream in(file);
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.rfind(key, 0) == 0) {
-      std::istringstream ls(line.substr(key.size()));
-      std::uint64_t kb = 0;
-      ls >> kb;
-      return kb * 1024;
-    }
-  }
-  return 0;
-}
-
 std::string gib(std::uint64_t b) { return fmt::format("{:.1f} GiB", static_cast<double>(b) / (1024.0 * 1024.0 * 1024.0)); }
 
 }  // namespace
-
-std::uint64_t available_memory_bytes() { return proc_value_kb("/proc/meminfo", "MemAvailable:"); }
-
-std::uint64_t peak_rss_bytes() { return proc_value_kb("/proc/self/status", "VmHWM:"); }
 
 Result<void> check_memory(std::uint64_t bytes, std::uint64_t limit, const std::string& what) {
   if (limit == 0) {

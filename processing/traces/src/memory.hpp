@@ -9,8 +9,6 @@
 
 namespace lithoscan::processing::traces {
 
-// Bytes the system can still give us (MemAvailable), 0 when unknown.
-std::uint64_t available_memory_bytes();
 // Fails with invalid_argument when `bytes` exceed `limit` (0: three quarters of the available memory).
 Result<void> check_memory(std::uint64_t bytes, std::uint64_t limit, const std::string& what);
 

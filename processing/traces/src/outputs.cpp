@@ -6,6 +6,7 @@
 #include <fmt/format.h>
 
 #include "lithoscan/core/files.hpp"
+#include "lithoscan/core/memory.hpp"
 #include "lithoscan/formats/ply.hpp"
 #include "lithoscan/formats/png.hpp"
 #include "lithoscan/processing/traces/traces.hpp"

@@ -99,6 +99,29 @@ class Frame {
   std::shared_ptr<void> owner_;
 };
 
+// Copies of frames packed into large blocks of their own, for a consumer that keeps many frames to the end
+// of a run (the confocal texture keeps every raw slice). A block of at least `block_bytes` (64 MiB by
+// default: above glibc's mmap threshold, 32 MiB as core/huge_pages.hpp sets it) is mapped apart from the
+// heap, so the frames kept do not pin pieces of the heap between short-lived buffers, which glibc could
+// then not give back, and the producer's buffer is free again as soon as it has been copied. Each copy
+// keeps its block alive; clear() drops the store's own hold.
+class FrameStore {
+ public:
+  explicit FrameStore(std::size_t block_bytes = std::size_t{64} << 20) : block_bytes_(block_bytes) {}
+  // Copies the pixels and the metadata of `f`; returns the copy.
+  const Frame& add(const Frame& f);
+  [[nodiscard]] const Frame& operator[](std::size_t i) const { return frames_[i]; }
+  [[nodiscard]] std::size_t size() const noexcept { return frames_.size(); }
+  [[nodiscard]] bool empty() const noexcept { return frames_.empty(); }
+  [[nodiscard]] std::size_t blocks() const noexcept { return blocks_; }  // allocated so far
+  void clear();
+
+ private:
+  std::vector<Frame> frames_;
+  std::shared_ptr<std::byte[]> block_;  // the block being filled
+  std::size_t block_bytes_, capacity_ = 0, used_ = 0, blocks_ = 0;
+};
+
 // One slice of a multi-channel acquisition: a frame per channel, all at the same z.
 using FrameSet = std::vector<Frame>;
 

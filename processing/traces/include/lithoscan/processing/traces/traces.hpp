@@ -103,8 +103,6 @@ Result<std::vector<std::filesystem::path>> write_trace_outputs(const TraceResult
 // Refuses an --image-size whose maps could not fit (worst case: a square UV box) before anything is
 // read or allocated: invalid_argument naming the size, the bytes needed and the limit.
 Result<void> check_image_size(int image_size, std::uint64_t memory_limit_bytes);
-// The process's peak resident memory so far (bytes; 0 where /proc is missing).
-std::uint64_t peak_rss_bytes();
 
 // Control points: one per line, "x y z" or "name x y z", separated by spaces, tabs or commas; a header
 // line and lines starting with # are skipped.
