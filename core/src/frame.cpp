@@ -58,17 +58,21 @@ const Frame& FrameStore::add(const Frame& f) {
   std::memcpy(at, f.data().data(), f.bytes());
   used_ += bytes;
   Frame copy = Frame::wrap(f.width(), f.height(), f.pixel_type(), at, f.bytes(), block_);
-  copy.channel = f.channel;
-  copy.channel_index = f.channel_index;
-  copy.z_index = f.z_index;
-  copy.z_um = f.z_um;
-  copy.pixel_size_x_um = f.pixel_size_x_um;
-  copy.pixel_size_y_um = f.pixel_size_y_um;
+  copy.copy_placement_from(f);
   copy.significant_bits = f.significant_bits;
-  copy.timestamp = f.timestamp;
-  copy.sequence = f.sequence;
   frames_.push_back(std::move(copy));
   return frames_.back();
+}
+
+void Frame::copy_placement_from(const Frame& other) {
+  channel = other.channel;
+  channel_index = other.channel_index;
+  z_index = other.z_index;
+  z_um = other.z_um;
+  pixel_size_x_um = other.pixel_size_x_um;
+  pixel_size_y_um = other.pixel_size_y_um;
+  timestamp = other.timestamp;
+  sequence = other.sequence;
 }
 
 void FrameStore::clear() {

@@ -22,19 +22,6 @@ cv::Mat view_of(const Frame& f) {
                  const_cast<std::byte*>(f.data().data()));
 }
 
-// Where and when a derived frame was taken: channel, z, pixel size, timestamp, sequence (not the pixel
-// type or its significant bits, which the derivation decides).
-void copy_placement(const Frame& in, Frame& out) {
-  out.channel = in.channel;
-  out.channel_index = in.channel_index;
-  out.z_index = in.z_index;
-  out.z_um = in.z_um;
-  out.pixel_size_x_um = in.pixel_size_x_um;
-  out.pixel_size_y_um = in.pixel_size_y_um;
-  out.timestamp = in.timestamp;
-  out.sequence = in.sequence;
-}
-
 }  // namespace
 
 void rgb_to_grey(std::span<const std::uint8_t> rgb, std::span<std::uint8_t> grey) {
@@ -47,7 +34,7 @@ void rgb_to_grey(std::span<const std::uint8_t> rgb, std::span<std::uint8_t> grey
 
 Frame equalize_histogram(const Frame& in) {
   Frame out = Frame::allocate(in.width(), in.height(), PixelType::u8);
-  copy_placement(in, out);
+  out.copy_placement_from(in);
   const double hw = static_cast<double>(in.pixel_count());
   auto dst = out.mutable_pixels8();
   auto apply = [&](auto src, std::size_t levels) {
@@ -73,7 +60,7 @@ Frame equalize_histogram(const Frame& in) {
 
 Frame clahe(const Frame& in, const ClaheParams& params) {
   Frame out = Frame::allocate(in.width(), in.height(), in.pixel_type());
-  copy_placement(in, out);
+  out.copy_placement_from(in);
   out.significant_bits = in.significant_bits;
   const int tiles = std::max(1, params.tiles);
   auto op = cv::createCLAHE(std::max(0.0, params.clip_limit), cv::Size(tiles, tiles));

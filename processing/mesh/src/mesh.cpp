@@ -1153,8 +1153,8 @@ struct DescendBuffers {
   std::vector<Overwritten<std::array<std::uint32_t, 3>>> node;
   // Per active face, the gradient for its three corners, stored in float: summed per mover in double,
   // the rounding of each term (6e-8 of it) is far below what moves a vertex, and the two arrays were the
-  // largest memory of a streamed run (144 bytes a face in double: 0.58 GB for the 4 M faces of one block
-  // of the surface-rich phantom, issue 23, docs/benchmarks-log.md).
+  // largest working memory of a streamed run (144 bytes a face in double: 0.30 GB for the 2.1 M active
+  // faces of the densest block of the surface-rich phantom, issue 23, docs/benchmarks-log.md).
   std::vector<Overwritten<std::array<Eigen::Vector3f, 3>>> grad_x, grad_trial;
   std::vector<double> cap;
 };
@@ -1571,7 +1571,6 @@ void StreamingOptimizer::last(TriangleMesh& m, std::size_t new_face_begin, const
     advance(m, m.vertices.size(), face_begin, m.faces.size(), bounds, false);
   }
   scratch_.reset();  // the finish needs the memory
-  scratch_faces_ = 0;
 }
 
 nlohmann::json StreamingOptimizer::to_json() const {
@@ -1612,18 +1611,7 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
   prev_done_ = done_;
   prev_face_begin_ = new_face_begin;
   auto block = [&](std::uint32_t v) { return v >= lo && v < hi; };
-  // The arrays are kept from block to block (allocating them anew cost a tenth to a fifth of a block's
-  // time), but not far beyond what the blocks now need: once a window has half the faces of the largest
-  // the scratch has held, it starts afresh. Where the pores thin out with depth, what the densest blocks
-  // touched was otherwise held to the end of the stack, when the rest of the model is largest (0.3 GB on
-  // the surface-rich phantom, issue 23).
-  const std::size_t window_faces = face_end - face_begin;
-  if (scratch_ && 2 * window_faces < scratch_faces_) scratch_.reset();
-  if (!scratch_) {
-    scratch_ = std::make_shared<Scratch>();
-    scratch_faces_ = 0;
-  }
-  scratch_faces_ = std::max(scratch_faces_, window_faces);
+  if (!scratch_) scratch_ = std::make_shared<Scratch>();
   Scratch& sc = *scratch_;
   // The faces of the block's vertices (all within [face_begin, face_end) by the caller's promise) and, per
   // block vertex, its edges: a vertex on an edge without exactly two faces stays.

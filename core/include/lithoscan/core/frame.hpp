@@ -79,6 +79,10 @@ class Frame {
   // Checks that the buffer holds exactly width x height pixels.
   [[nodiscard]] Result<void> validate() const;
 
+  // Takes where and when `other` was taken: channel, z, pixel size, timestamp, sequence (not the pixel
+  // type or its significant bits, which belong to the pixels).
+  void copy_placement_from(const Frame& other);
+
   // Metadata: which channel, which slice, and where it is in physical space.
   std::string channel;                 // detector channel name ("fluorescence", ...)
   std::int32_t channel_index = 0;      // position of the channel in the acquisition

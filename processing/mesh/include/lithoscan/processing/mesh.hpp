@@ -267,7 +267,6 @@ class StreamingOptimizer {
   double area_sum_ = 0.0, edge_sum_ = 0.0, seconds_ = 0.0, descend_seconds_ = 0.0;
   struct Scratch;                    // a block's working arrays, kept from block to block until last()
   std::shared_ptr<Scratch> scratch_;
-  std::size_t scratch_faces_ = 0;    // the largest window of faces the scratch has held
 };
 
 }  // namespace lithoscan::processing::mesh
