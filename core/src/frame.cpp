@@ -12,15 +12,9 @@ std::string_view pixel_type_name(PixelType t) noexcept { return t == PixelType::
 
 Frame& Frame::operator=(Frame&& other) noexcept {
   if (this == &other) return *this;
-  channel = std::move(other.channel);
-  channel_index = other.channel_index;
-  z_index = other.z_index;
-  z_um = other.z_um;
-  pixel_size_x_um = other.pixel_size_x_um;
-  pixel_size_y_um = other.pixel_size_y_um;
+  copy_placement_from(other);
+  channel = std::move(other.channel);  // moved, as the pixels are
   significant_bits = other.significant_bits;
-  timestamp = other.timestamp;
-  sequence = other.sequence;
   width_ = std::exchange(other.width_, 0);
   height_ = std::exchange(other.height_, 0);
   type_ = other.type_;

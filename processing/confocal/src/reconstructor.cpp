@@ -452,14 +452,6 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
     return fail(Errc::invalid_argument, "{:.1f} % of the voxels are at full scale ({}): the stack is saturated",
                 100.0 * static_cast<double>(s.saturated) / nvox, s.full_scale);
   }
-  // Truth first: a bad file should fail before minutes of work.
-  std::optional<PoreModel> truth;
-  std::error_code exists_ec;
-  if (params_.truth && (!params_.truth_if_present || std::filesystem::exists(*params_.truth, exists_ec))) {
-    auto t = PoreModel::load_json(*params_.truth);
-    if (!t) return fail(t.error());
-    truth = std::move(*t);
-  }
 
   nlohmann::json stages = nlohmann::json::array();
   nlohmann::json warnings = nlohmann::json::array();
@@ -514,6 +506,16 @@ Result<processing::Outputs> StackReconstructor::finish(const std::filesystem::pa
   t_part = Clock::now();
   malloc_trim(0);
   after_last["heap_trim_s"] = seconds_since(t_part);
+  // The truth now, before the stages that take the time: a bad file fails before them. Not earlier: its
+  // JSON, parsed while the stream's working memory was still held, raised the peak by 60 MB on the
+  // surface-rich phantom.
+  std::optional<PoreModel> truth;
+  std::error_code exists_ec;
+  if (params_.truth && (!params_.truth_if_present || std::filesystem::exists(*params_.truth, exists_ec))) {
+    auto loaded = PoreModel::load_json(*params_.truth);
+    if (!loaded) return fail(loaded.error());
+    truth = std::move(*loaded);
+  }
   const std::size_t points = mesh.vertices.size();
   stage(params_.method == SurfaceMethod::mc ? "marching_cubes" : "point_cloud", s.mc_s + seconds_since(t) - streamed_opt_s,
         {{"iso_level", s.iso}, {"faces", mc_faces}, {"degenerate_faces_removed", degenerate}, {"speck_faces_removed", specks}, {"points", points}});
