@@ -67,8 +67,11 @@ void fill_grid(const GridBuilder& g, std::size_t count, BoxOf&& box_of, std::vec
   for (std::size_t i = 0; i < count; ++i) for_cells(i, [&](std::size_t c) { ++offsets[c + 1]; });
   std::partial_sum(offsets.begin(), offsets.end(), offsets.begin());
   items.resize(offsets.back());
-  std::vector<std::uint32_t> fill(offsets.begin(), offsets.end() - 1);
-  for (std::size_t i = 0; i < count; ++i) for_cells(i, [&](std::size_t c) { items[fill[c]++] = static_cast<std::uint32_t>(i); });
+  // Each cell's start is its cursor while filling (no copy of the offsets: up to 128 MB), so afterwards
+  // offsets[c] is where cell c + 1 starts; shifted back by one, the starts again.
+  for (std::size_t i = 0; i < count; ++i) for_cells(i, [&](std::size_t c) { items[offsets[c]++] = static_cast<std::uint32_t>(i); });
+  std::copy_backward(offsets.begin(), offsets.end() - 2, offsets.end() - 1);
+  offsets[0] = 0;
 }
 
 double weighted_quantile(std::vector<std::pair<double, double>>& dw, double q) {
