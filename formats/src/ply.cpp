@@ -2,6 +2,7 @@
 #include "lithoscan/formats/ply.hpp"
 
 #include <algorithm>
+#include <atomic>
 #include <bit>
 #include <charconv>
 #include <cmath>
@@ -471,11 +472,11 @@ Result<void> write_mesh_rows(const std::filesystem::path& file, const TriangleMe
 
 }  // namespace
 
-PlyMeshWriter::Layout PlyMeshWriter::layout_of(const TriangleMesh& mesh, bool normals, bool colors) {
+PlyMeshWriter::Layout PlyMeshWriter::layout_of(const TriangleMesh& mesh, bool normals, bool colors, bool scan_positions) {
   Layout l;
   l.vertices = mesh.vertices.size();
   l.faces = mesh.faces.size();
-  l.dbl = needs_double(mesh.vertices);
+  l.dbl = scan_positions && needs_double(mesh.vertices);
   l.normals = normals && l.vertices > 0;
   l.colors = colors && l.vertices > 0;
   for (const auto& [name, values] : mesh.scalars) {
@@ -523,12 +524,13 @@ Result<void> PlyMeshWriter::write_faces(const TriangleMesh& mesh) {
   return {};
 }
 
-Result<void> PlyMeshWriter::write_vertices(const TriangleMesh& mesh) {
+Result<void> PlyMeshWriter::write_vertices(const TriangleMesh& mesh, bool* too_large) {
   LITHOSCAN_TRY(out_->write_at(0, header_));
   std::vector<const std::vector<float>*> scalars;
   for (const auto& name : layout_.scalars) scalars.push_back(&mesh.scalars.at(name));
   const bool dbl = layout_.dbl, normals = layout_.normals, colors = layout_.colors;
-  return put_rows(*out_, header_.size(), layout_.vertices, vertex_row_size(dbl, normals, colors, scalars.size()),
+  std::atomic<bool> large{false};  // needs_double's test, made on the rows' way out
+  auto r = put_rows(*out_, header_.size(), layout_.vertices, vertex_row_size(dbl, normals, colors, scalars.size()),
                   [&](std::size_t i, char* d) {
                     auto put = [&d](auto v) {
                       std::memcpy(d, &v, sizeof v);
@@ -539,6 +541,7 @@ Result<void> PlyMeshWriter::write_vertices(const TriangleMesh& mesh) {
                       if (dbl) {
                         put(p[k]);
                       } else {
+                        if (std::abs(p[k]) > 1.0e4) large.store(true, std::memory_order_relaxed);
                         put(static_cast<float>(p[k]));
                       }
                     }
@@ -546,23 +549,35 @@ Result<void> PlyMeshWriter::write_vertices(const TriangleMesh& mesh) {
                     for (std::size_t k = 0; colors && k < 3; ++k) put(mesh.colors[i][k]);
                     for (const auto* sc : scalars) put((*sc)[i]);
                   });
+  if (too_large) *too_large = large.load();
+  return r;
 }
 
 Result<void> PlyMeshWriter::finish(const TriangleMesh& mesh) {
   if (options_.ascii || std::endian::native != std::endian::little) return write_mesh_rows(file_, mesh, options_);
   const std::size_t n = mesh.vertices.size();
-  const Layout now = layout_of(mesh, mesh.normals.size() == n, mesh.colors.size() == n);
+  // Whether the positions still fit float rows is checked while the rows are written (a pass over the
+  // vertices less: 25 ms at 12 M vertices, on the model's critical path); only rows begun in double are
+  // checked first, since they might now fit float.
+  const Layout now = layout_of(mesh, mesh.normals.size() == n, mesh.colors.size() == n, layout_.dbl);
   reused_ = now == layout_;
   if (reused_ && error_) return fail(*error_);
-  if (!reused_) {
+  auto write_again = [&]() -> Result<void> {
     // What begin() wrote does not fit: the temporary goes before a new one is made under the same name.
     out_.reset();
     auto again = begin(file_, mesh, now.normals, now.colors, options_);
     if (again.error_) return fail(*again.error_);
     *this = std::move(again);
     reused_ = false;
+    return write_vertices(mesh);
+  };
+  if (!reused_) {
+    LITHOSCAN_TRY(write_again());
+  } else {
+    bool too_large = false;
+    LITHOSCAN_TRY(write_vertices(mesh, &too_large));
+    if (too_large) LITHOSCAN_TRY(write_again());  // a vertex moved beyond 1e4 since begin(): double rows
   }
-  LITHOSCAN_TRY(write_vertices(mesh));
   auto out = std::move(out_);
   direct_bytes_ = out->direct_bytes();
   return out->commit();

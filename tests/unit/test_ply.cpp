@@ -296,6 +296,20 @@ TEST(Ply, AMeshThatChangedAfterItsFacesWereWrittenIsWrittenAgainWhole) {
   ASSERT_TRUE(v.finish(n));
   EXPECT_FALSE(v.faces_reused());
   expect_reads_back_as(dir / "fewer.ply", n);
+  // A vertex moved past float's range (1e4) after begin(): finish() sees it while it writes the float
+  // rows and writes the file again in double, as the one-pass writer would.
+  TriangleMesh far = grid_mesh(60);
+  add_normals_and_colours(far);
+  auto u = PlyMeshWriter::begin(dir / "far.ply", far, true, true);
+  far.vertices[1234] = Eigen::Vector3d(20000.123456789, -3.25, 0.5);
+  ASSERT_TRUE(u.finish(far));
+  EXPECT_FALSE(u.faces_reused());
+  auto back = read_ply(dir / "far.ply");
+  ASSERT_TRUE(back) << back.error().message;
+  EXPECT_EQ(back->vertices.points[1234], far.vertices[1234]);  // exactly: double rows
+  EXPECT_EQ(back->vertices.points[7], far.vertices[7]);
+  ASSERT_TRUE(write_ply(dir / "far-one-pass.ply", far));
+  EXPECT_EQ(read_file(dir / "far.ply").value(), read_file(dir / "far-one-pass.ply").value());
   // A folder that does not exist: finish() says so, naming the file, and leaves nothing.
   auto bad = PlyMeshWriter::begin(dir / "no-such-folder" / "m.ply", n, true, true);
   const auto r = bad.finish(n);

@@ -69,9 +69,12 @@ class PlyMeshWriter {
     std::vector<std::string> scalars;  // names of the per-vertex scalars written, in order
     bool operator==(const Layout&) const = default;
   };
-  static Layout layout_of(const TriangleMesh& mesh, bool normals, bool colors);
+  // `scan_positions` false: `dbl` is left false without looking at the vertices (finish() checks them
+  // while it writes their rows, instead of a pass of its own).
+  static Layout layout_of(const TriangleMesh& mesh, bool normals, bool colors, bool scan_positions = true);
   Result<void> write_faces(const TriangleMesh& mesh);
-  Result<void> write_vertices(const TriangleMesh& mesh);
+  // `too_large`, when given, is set if a position does not fit the float rows written.
+  Result<void> write_vertices(const TriangleMesh& mesh, bool* too_large = nullptr);
   std::filesystem::path file_;
   PlyWriteOptions options_;
   Layout layout_;
