@@ -49,7 +49,7 @@ const Frame& FrameStore::add(const Frame& f) {
     ++blocks_;
   }
   std::byte* at = block_.get() + used_;
-  std::memcpy(at, f.data().data(), f.bytes());
+  if (f.bytes() > 0) std::memcpy(at, f.data().data(), f.bytes());  // an empty frame's pointer may be null
   used_ += bytes;
   Frame copy = Frame::wrap(f.width(), f.height(), f.pixel_type(), at, f.bytes(), block_);
   copy.copy_placement_from(f);
