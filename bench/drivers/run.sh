@@ -37,8 +37,8 @@ echo "== Aravis fake camera -> fsync'd OME-TIFF slices, highest camera rate with
 "$BENCH/bench_camera_pipeline" --width 512 --height 512 --format Mono8 --frames 3000 --rate 1000 --max-group 16 --search --dir "$OUT"
 "$BENCH/bench_camera_pipeline" --width 512 --height 512 --format Mono8 --frames 2000 --rate 400 --max-group 1 --search --dir "$OUT"
 "$BENCH/bench_camera_pipeline" --width 512 --height 512 --format Mono8 --frames 3000 --rate 1000 --no-fsync --dir "$OUT"
-"$BENCH/bench_camera_pipeline" --width 2048 --height 2048 --format Mono16 --frames 200 --rate 100 --search --dir "$OUT"
-"$BENCH/bench_camera_pipeline" --width 2048 --height 2048 --format Mono16 --frames 200 --rate 100 --no-fsync --dir "$OUT"
+"$BENCH/bench_camera_pipeline" --width 2048 --height 2048 --format Mono16 --frames 200 --rate 170 --search --dir "$OUT"
+"$BENCH/bench_camera_pipeline" --width 2048 --height 2048 --format Mono16 --frames 200 --rate 170 --no-fsync --dir "$OUT"
 
 echo "== lithoscan acquire on the camera confocal (software trigger per slice, engine + OME-TIFF)"
 for size in 512 2048; do

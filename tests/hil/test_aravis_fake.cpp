@@ -8,6 +8,9 @@
 
 #include <arv.h>
 
+#include <unistd.h>
+
+#include <cstdio>
 #include <set>
 #include <thread>
 
@@ -138,6 +141,37 @@ TEST_F(AravisFake, Mono16At2048SquareDeliversUint16FramesWithTheirPixels) {
   EXPECT_EQ(f->significant_bits, 16);
   EXPECT_EQ(f->bytes(), 2048u * 2048u * 2u);
   expect_pattern(*f);
+}
+
+// The resident set of this process now (/proc/self/statm), in bytes.
+std::uint64_t resident_bytes() {
+  std::FILE* f = std::fopen("/proc/self/statm", "r");
+  if (f == nullptr) return 0;
+  unsigned long long size = 0, resident = 0;
+  const int n = std::fscanf(f, "%llu %llu", &size, &resident);
+  std::fclose(f);
+  return n == 2 ? resident * static_cast<std::uint64_t>(::sysconf(_SC_PAGESIZE)) : 0;
+}
+
+TEST_F(AravisFake, TheStreamsBuffersAreInMemoryBeforeTheFirstFrame) {
+  // At 1 frame/s the camera has filled at most one or two of the 8 buffers of 8 MiB when start_stream
+  // returns: left to the first fill, the others would not be resident yet (their page faults would
+  // fall on the stream thread, frame after frame, through the first pass of the pool).
+  auto camera = open(8);
+  ASSERT_TRUE(camera->set("pixel_format", std::string("Mono16")));
+  ASSERT_TRUE(camera->set("roi_width", std::int64_t{2048}));
+  ASSERT_TRUE(camera->set("roi_height", std::int64_t{2048}));
+  ASSERT_TRUE(camera->set("trigger", std::string("free_run")));
+  ASSERT_TRUE(camera->set("frame_rate_hz", 1.0));
+  const std::uint64_t before = resident_bytes();
+  ASSERT_GT(before, 0u) << "needs /proc/self/statm";
+  ASSERT_TRUE(camera->start_stream());
+  const std::uint64_t grown = resident_bytes() - before;
+  EXPECT_GE(grown, 8u * 2048u * 2048u * 2u) << "grew by " << grown << " bytes";
+  auto f = camera->next_frame(Clock::now() + 3s);
+  ASSERT_TRUE(f) << f.error().describe();
+  expect_pattern(*f);
+  ASSERT_TRUE(camera->stop_stream());
 }
 
 TEST_F(AravisFake, FramesWrapPoolBuffersAndReturnThemWhenReleased) {

@@ -6,6 +6,8 @@
 #include <arpa/inet.h>
 #include <ifaddrs.h>
 #include <netinet/in.h>
+#include <sys/mman.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <array>
@@ -88,6 +90,36 @@ Result<void> gcheck(GError*& e, std::string_view device, std::string_view what) 
   Error out{map_error(e), fmt::format("{}: {}: {}", device, what, e->message)};
   g_clear_error(&e);
   return fail(std::move(out));
+}
+
+// A stream buffer whose pages are in memory before the camera first fills it. Left to the first fill,
+// the page faults land on the stream thread (Aravis's fake camera: a third of its time at 2048 x 2048
+// Mono16, which made it miss frame periods), and the first pass through the buffers is slower than
+// the rest. Buffers of 2 MiB or more are rounded up to whole 2 MiB and asked for huge pages (512 times
+// fewer faults and TLB entries for the fill and for the writer's copy); smaller ones take whole pages.
+// Falls back to Aravis's own allocation when the mapping fails.
+struct BufferMapping {
+  void* data;
+  std::size_t bytes;
+};
+
+ArvBuffer* new_resident_buffer(std::size_t payload) {
+  constexpr std::size_t huge = std::size_t{2} << 20;
+  const auto page = static_cast<std::size_t>(::sysconf(_SC_PAGESIZE));
+  const std::size_t unit = payload >= huge ? huge : page;
+  const std::size_t bytes = (std::max<std::size_t>(payload, 1) + unit - 1) / unit * unit;
+  void* data = ::mmap(nullptr, bytes, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
+  if (data == MAP_FAILED) return arv_buffer_new_allocate(payload);
+  if (unit == huge) (void)::madvise(data, bytes, MADV_HUGEPAGE);
+#ifdef MADV_POPULATE_WRITE
+  if (::madvise(data, bytes, MADV_POPULATE_WRITE) != 0)
+#endif
+    std::memset(data, 0, bytes);
+  return arv_buffer_new_full(payload, data, new BufferMapping{data, bytes}, [](gpointer p) {
+    auto* m = static_cast<BufferMapping*>(p);
+    ::munmap(m->data, m->bytes);
+    delete m;
+  });
 }
 
 // A GLib array of strings (transfer container) as a vector.
@@ -450,7 +482,7 @@ Result<void> AravisCamera::start_locked() {
   auto pool = std::make_shared<StreamPool>(stream, camera_);
   pool->pixel_format = hal::as_text(value("pixel_format"));
   for (std::uint32_t i = 0; i < std::max<std::uint32_t>(2, options_.buffers); ++i) {
-    arv_stream_push_buffer(stream, arv_buffer_new_allocate(payload));
+    arv_stream_push_buffer(stream, new_resident_buffer(payload));
   }
   arv_camera_start_acquisition(camera_, &e);
   LITHOSCAN_TRY(gcheck(e, name(), "start acquisition"));
