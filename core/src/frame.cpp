@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cassert>
 #include <cstring>
+#include <new>
 #include <utility>
 
 namespace lithoscan {
@@ -32,7 +33,16 @@ Frame Frame::allocate(std::uint32_t width, std::uint32_t height, PixelType type)
   f.bytes_ = f.expected_bytes();
   f.significant_bits = type == PixelType::u8 ? 8 : 16;
   // make_shared_for_overwrite would leave the pixels uninitialised; zeroed pixels make a frame that a
-  // producer fills partially (a fault) deterministic.
+  // producer fills partially (a fault) deterministic. Frames of a page or more start on a page: the
+  // durable OME-TIFF writer then writes their whole blocks with O_DIRECT, past the page cache.
+  constexpr std::size_t page = 4096;
+  if (f.bytes_ >= page) {
+    auto* p = static_cast<std::byte*>(::operator new[](f.bytes_, std::align_val_t{page}));
+    std::memset(p, 0, f.bytes_);
+    f.data_ = p;
+    f.owner_ = std::shared_ptr<std::byte[]>(p, [](std::byte* q) { ::operator delete[](q, std::align_val_t{page}); });
+    return f;
+  }
   auto storage = std::shared_ptr<std::byte[]>(new std::byte[f.bytes_ == 0 ? 1 : f.bytes_]());
   f.data_ = storage.get();
   f.owner_ = std::move(storage);

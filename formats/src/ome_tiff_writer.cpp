@@ -74,9 +74,14 @@ Error errno_error(const std::filesystem::path& file, std::string_view what) {
 
 }  // namespace
 
+// The alignment of O_DIRECT writes (offset, length and memory): 4 KiB covers devices of 512-byte and
+// of 4 KiB logical blocks.
+constexpr std::uint64_t kDirectAlign = 4096;
+
 struct OmeTiffWriter::State {
   std::filesystem::path path;
   int fd = -1;
+  int direct_fd = -1;  // the same file opened with O_DIRECT (-1: the page cache only)
   bool big = false;
   bool sync = true;
   OmeMetadata meta;
@@ -91,6 +96,45 @@ struct OmeTiffWriter::State {
 
   ~State() {
     if (fd >= 0) ::close(fd);
+    close_direct();
+  }
+
+  // A durable writer writes whole blocks of its strips past the page cache where it can.
+  void open_direct() {
+    if (sync) direct_fd = ::open(path.c_str(), O_WRONLY | O_DIRECT | O_CLOEXEC);
+  }
+  void close_direct() {
+    if (direct_fd >= 0) ::close(direct_fd);
+    direct_fd = -1;
+  }
+  // Where the next strip starts: on a block boundary when strips are written directly.
+  [[nodiscard]] std::uint64_t strip_start(std::uint64_t at) const {
+    return direct_fd >= 0 ? (at + kDirectAlign - 1) & ~(kDirectAlign - 1) : at;
+  }
+
+  // Writes the first `size` bytes (a multiple of kDirectAlign, from aligned memory to an aligned
+  // offset) with O_DIRECT. Returns false, having written nothing that matters, when the filesystem
+  // refuses (EINVAL): the caller writes them through the page cache, and so does every later strip.
+  Result<bool> write_direct(const std::byte* data, std::uint64_t size, std::uint64_t offset) {
+    const auto t0 = Clock::now();
+    while (size > 0) {
+      const ssize_t n = ::pwrite(direct_fd, data, static_cast<std::size_t>(size), static_cast<off_t>(offset));
+      if (n < 0) {
+        if (errno == EINTR) continue;
+        if (errno == EINVAL && counters.direct_bytes == 0) {
+          close_direct();
+          return false;
+        }
+        return fail(errno_error(path, "write (O_DIRECT)"));
+      }
+      // A short direct write ends on a block boundary; the next one continues aligned.
+      data += n;
+      size -= static_cast<std::uint64_t>(n);
+      offset += static_cast<std::uint64_t>(n);
+      counters.direct_bytes += static_cast<std::uint64_t>(n);
+    }
+    counters.write_seconds += std::chrono::duration<double>(Clock::now() - t0).count();
+    return true;
   }
 
   [[nodiscard]] std::size_t channels() const { return std::max<std::size_t>(meta.channels.size(), 1); }
@@ -288,7 +332,9 @@ Result<OmeTiffWriter> OmeTiffWriter::create(const std::filesystem::path& file, c
   s->meta.slices = 0;
   s->meta.planes.clear();
   const std::uint64_t plane_bytes = std::uint64_t{meta.width} * meta.height * bytes_per_pixel(meta.pixel_type);
-  const std::uint64_t planned = plane_bytes * std::max<std::uint32_t>(planned_slices, 1) * s->channels() +
+  // (A durable writer may start each strip on a block boundary: up to one block of gap per plane.)
+  const std::uint64_t per_plane = plane_bytes + (sync ? kDirectAlign : 0);
+  const std::uint64_t planned = per_plane * std::max<std::uint32_t>(planned_slices, 1) * s->channels() +
                                 ome_xml_capacity(meta, planned_slices) * 3;
   s->big = flavour == TiffFlavour::big || (flavour == TiffFlavour::automatic && planned > kClassicLimit);
   s->fd = ::open(file.c_str(), O_RDWR | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
@@ -296,6 +342,7 @@ Result<OmeTiffWriter> OmeTiffWriter::create(const std::filesystem::path& file, c
     if (errno == EEXIST) return fail(Errc::invalid_argument, "{}: already exists (refusing to overwrite)", file.string());
     return fail(errno_error(file, "create"));
   }
+  s->open_direct();
   std::vector<std::uint8_t> header{'I', 'I'};
   if (s->big) {
     put16(header, 43);
@@ -358,8 +405,8 @@ Result<void> OmeTiffWriter::append_slices(std::span<const SliceToWrite> slices) 
   const bool first_ifd = s.planes == 0;
   for (std::size_t c = 0; c < planes.size(); ++c) {
     PlaneLayout l;
-    l.strip = at;
-    at += plane_bytes;
+    l.strip = s.strip_start(at);
+    at = l.strip + plane_bytes;
     at = (at + 1) & ~std::uint64_t{1};
     l.ifd = at;
     const auto probe = s.encode_ifd(l.ifd, l.strip, plane_bytes, first_ifd && c == 0, 0);
@@ -381,15 +428,34 @@ Result<void> OmeTiffWriter::append_slices(std::span<const SliceToWrite> slices) 
   }
   static const std::uint8_t zeros[8] = {};
   std::uint64_t cursor = start;
-  // One pwritev per slice (a group can be larger than IOV_MAX entries all at once).
+  // Per slice: the whole blocks of each page-aligned strip written directly, the rest in one pwritev
+  // per run of contiguous pieces (a group can be larger than IOV_MAX entries all at once).
   std::size_t c = 0;
   for (const auto& slice : slices) {
     std::vector<iovec> iov;
+    std::uint64_t iov_start = cursor;
     const std::uint64_t slice_start = cursor;
     for (std::size_t k = 0; k < slice.frames->size(); ++k, ++c) {
       const auto data = planes[c]->data();
-      iov.push_back({const_cast<std::byte*>(data.data()), data.size()});
-      cursor += data.size();
+      if (cursor < layout[c].strip) {  // the gap before a block-aligned strip stays a hole
+        if (!iov.empty()) LITHOSCAN_TRY(s.pwritev_all(std::exchange(iov, {}), iov_start));
+        cursor = layout[c].strip;
+        iov_start = cursor;
+      }
+      std::uint64_t direct = 0;
+      if (s.direct_fd >= 0 && cursor % kDirectAlign == 0 && reinterpret_cast<std::uintptr_t>(data.data()) % kDirectAlign == 0) {
+        direct = data.size() & ~(kDirectAlign - 1);
+      }
+      if (direct > 0) {
+        if (!iov.empty()) LITHOSCAN_TRY(s.pwritev_all(std::exchange(iov, {}), iov_start));
+        auto written = s.write_direct(data.data(), direct, cursor);
+        if (!written) return fail(written.error());
+        if (!*written) direct = 0;  // refused: the page cache takes the whole strip
+        cursor += direct;
+        iov_start = cursor;
+      }
+      if (data.size() > direct) iov.push_back({const_cast<std::byte*>(data.data() + direct), data.size() - direct});
+      cursor += data.size() - direct;
       if (cursor < layout[c].ifd) {
         iov.push_back({const_cast<std::uint8_t*>(zeros), layout[c].ifd - cursor});
         cursor = layout[c].ifd;
@@ -402,7 +468,7 @@ Result<void> OmeTiffWriter::append_slices(std::span<const SliceToWrite> slices) 
         cursor = aligned;
       }
     }
-    LITHOSCAN_TRY(s.pwritev_all(std::move(iov), slice_start));
+    if (!iov.empty()) LITHOSCAN_TRY(s.pwritev_all(std::move(iov), iov_start));
     crash::point(crash::Point::slice_write);
     if (&slice != &slices.back()) s.start_writeback(slice_start, cursor - slice_start);  // (the last: the fdatasync's)
   }
@@ -441,6 +507,7 @@ Result<void> OmeTiffWriter::close() {
   if (!s_ || s_->fd < 0) return {};
   const int fd = s_->fd;
   s_->fd = -1;
+  s_->close_direct();
   if (s_->sync && ::fsync(fd) != 0) {
     auto e = errno_error(s_->path, "fsync");
     ::close(fd);
@@ -456,6 +523,7 @@ Result<OmeTiffWriter> OmeTiffWriter::open_existing(const std::filesystem::path& 
   s->sync = sync;
   s->fd = ::open(file.c_str(), O_RDWR | O_CLOEXEC);
   if (s->fd < 0) return fail(errno == ENOENT ? Errc::not_found : Errc::io_error, "{}: cannot open: {}", file.string(), std::strerror(errno));
+  s->open_direct();
   struct stat st {};
   if (::fstat(s->fd, &st) != 0) return fail(errno_error(file, "stat"));
   const auto size = static_cast<std::uint64_t>(st.st_size);

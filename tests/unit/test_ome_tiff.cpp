@@ -1,8 +1,11 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The OME-TIFF writer, read back with libtiff itself and with Lithoscan's reader.
 #include <gtest/gtest.h>
+#include <fcntl.h>
 #include <tiffio.h>
+#include <unistd.h>
 
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <random>
@@ -249,9 +252,8 @@ TEST(TiffReader, ReadsImageJHyperstackMetadataOfARealConfocalStack) {
 // inside a group keeps every slice of the groups before it and of the group only the slices whose
 // bytes are complete (a real crash before the group's link is written keeps none of them: nothing
 // points at them yet); appending continues from there.
-TEST(OmeTiff, GroupsOfSlicesAreDurableTogetherOrNotAtAll) {
+static void expect_groups_durable_together(const OmeMetadata& m) {
   test::TempDir dir;
-  const auto m = meta(36, 28, PixelType::u16, 2);
   const auto file = dir / "g.ome.tif";
   std::vector<FrameSet> slices;
   for (std::uint32_t z = 0; z < 9; ++z) slices.push_back(slice(m, z));
@@ -296,4 +298,82 @@ TEST(OmeTiff, GroupsOfSlicesAreDurableTogetherOrNotAtAll) {
     ASSERT_TRUE(w->close());
     expect_pages_match(file, m, 9);
   }
+}
+
+TEST(OmeTiff, GroupsOfSlicesAreDurableTogetherOrNotAtAll) { expect_groups_durable_together(meta(36, 28, PixelType::u16, 2)); }
+
+// The same with planes of whole blocks and a tail, written past the page cache with holes before each
+// block-aligned strip: a cut anywhere in a group, holes included, keeps the groups before it.
+TEST(OmeTiff, GroupsOfDirectlyWrittenSlicesAreDurableTogetherOrNotAtAll) {
+  expect_groups_durable_together(meta(300, 41, PixelType::u8, 2));  // 12,300 bytes: 3 blocks + 12
+}
+
+// A durable writer writes the whole 4 KiB blocks of page-aligned frames with O_DIRECT, each strip
+// starting on a block boundary, and the rest of the strip (the tail past the last whole block), the
+// IFDs and the XML through the page cache; a frame that is not page-aligned goes through the page
+// cache whole. The file reads back the same either way, also after reopening.
+TEST(OmeTiff, DurableStripsOfPageAlignedFramesSkipThePageCacheAndReadBackTheSame) {
+  test::TempDir dir;
+  const auto m = meta(1000, 333, PixelType::u16, 2);  // 666,000 bytes a plane: 162 whole blocks + 2,448
+  const std::uint64_t plane = 1000u * 333u * 2u, whole = plane & ~std::uint64_t{4095};
+  const auto file = dir / "d.ome.tif";
+  std::vector<FrameSet> slices;
+  for (std::uint32_t z = 0; z < 4; ++z) slices.push_back(slice(m, z));
+  ASSERT_EQ(reinterpret_cast<std::uintptr_t>(slices[0][0].data().data()) % 4096, 0u) << "Frame::allocate page-aligns a frame of a page or more";
+  {
+    auto w = OmeTiffWriter::create(file, m, 8);
+    ASSERT_TRUE(w) << w.error().message;
+    std::vector<OmeTiffWriter::SliceToWrite> group;
+    for (std::uint32_t z = 0; z < 3; ++z) group.push_back({&slices[z], static_cast<double>(z), 0.0, std::nullopt});
+    ASSERT_TRUE(w->append_slices(group));
+    ASSERT_TRUE(w->append_slice(slices[3], 3.0, 0.0));
+    if (w->counters().direct_bytes == 0) {
+      const int probe = ::open((dir / "probe").c_str(), O_CREAT | O_WRONLY | O_DIRECT | O_CLOEXEC, 0644);
+      if (probe >= 0) ::close(probe);
+      ASSERT_LT(probe, 0) << "the filesystem takes O_DIRECT, yet the writer did not use it";
+      GTEST_SKIP() << "needs a filesystem that takes O_DIRECT for " << dir.path();
+    }
+    EXPECT_EQ(w->counters().direct_bytes, 4 * 2 * whole);
+    EXPECT_EQ(w->counters().bytes, 4 * 2 * plane);
+    ASSERT_TRUE(w->close());
+  }
+  expect_pages_match(file, m, 4);
+  {
+    TIFF* t = TIFFOpen(file.c_str(), "r");
+    ASSERT_NE(t, nullptr);
+    do {
+      std::uint64_t* offsets = nullptr;
+      ASSERT_TRUE(TIFFGetField(t, TIFFTAG_STRIPOFFSETS, &offsets));
+      EXPECT_EQ(offsets[0] % 4096, 0u) << "page " << TIFFCurrentDirectory(t);
+    } while (TIFFReadDirectory(t));
+    TIFFClose(t);
+  }
+  // Reopened: channel 0 page-aligned (direct), channel 1 one byte off a page (the page cache whole).
+  auto w = OmeTiffWriter::open_existing(file);
+  ASSERT_TRUE(w) << w.error().message;
+  ASSERT_EQ(w->slices(), 4u);
+  const auto fifth = slice(m, 4);
+  std::vector<std::byte> off_page(plane + 4096 + 1);
+  auto* base = reinterpret_cast<std::byte*>((reinterpret_cast<std::uintptr_t>(off_page.data()) + 4095) & ~std::uintptr_t{4095}) + 1;
+  std::memcpy(base, fifth[1].data().data(), plane);
+  FrameSet mixed{fifth[0], Frame::wrap(m.width, m.height, m.pixel_type, base, plane, nullptr)};
+  mixed[1].channel = fifth[1].channel;
+  ASSERT_TRUE(w->append_slice(mixed, 4.0, 0.0));
+  EXPECT_EQ(w->counters().direct_bytes, whole);
+  ASSERT_TRUE(w->close());
+  expect_pages_match(file, m, 5);
+  auto stack = read_tiff_channel(file, 1);
+  ASSERT_TRUE(stack);
+  EXPECT_EQ(stack->at(999, 332, 4), fifth[1].at(999, 332));
+}
+
+TEST(OmeTiff, AWriterThatDoesNotSyncLeavesEveryByteToThePageCache) {
+  test::TempDir dir;
+  const auto m = meta(1024, 8, PixelType::u8, 1);  // two whole blocks a plane
+  auto w = OmeTiffWriter::create(dir / "n.ome.tif", m, 2, TiffFlavour::automatic, false);
+  ASSERT_TRUE(w);
+  for (std::uint32_t z = 0; z < 2; ++z) ASSERT_TRUE(w->append_slice(slice(m, z), z, 0));
+  EXPECT_EQ(w->counters().direct_bytes, 0u);
+  ASSERT_TRUE(w->close());
+  expect_pages_match(dir / "n.ome.tif", m, 2);
 }

@@ -39,7 +39,7 @@ class Frame {
   Frame(Frame&& other) noexcept { *this = std::move(other); }
   Frame& operator=(Frame&& other) noexcept;
 
-  // Allocates zeroed pixels.
+  // Allocates zeroed pixels, page-aligned when they fill a page or more (for O_DIRECT writes).
   static Frame allocate(std::uint32_t width, std::uint32_t height, PixelType type);
 
   // Wraps pixels owned elsewhere (a driver's buffer pool): `keep_alive` is released with the last copy.

@@ -8,6 +8,13 @@
 // Layout: header, a reserved OME-XML region (ImageDescription of IFD 0, padded with spaces, moved to
 // the end of the file if it ever outgrows its room), then per plane [pixels][IFD]. Uncompressed, one
 // strip per plane. Classic TIFF unless the planned size exceeds 4 GiB minus a margin, then BigTIFF.
+//
+// Direct I/O: a durable writer (sync = true) also opens the file with O_DIRECT where the filesystem
+// allows it, starts each strip on a 4 KiB boundary (the gap before it is a hole, read as zeros) and
+// writes the whole 4 KiB blocks of a page-aligned frame straight from the frame's memory to the device,
+// past the page cache; the rest of the strip, the IFDs, links and XML go through the page cache as
+// before, in blocks of their own. fdatasync then makes both durable. A frame not aligned to 4 KiB, or a
+// filesystem that refuses O_DIRECT (EINVAL at open or at the first write), takes the page-cache path.
 // Not thread-safe: one writer thread owns an instance.
 #pragma once
 
@@ -32,6 +39,7 @@ struct WriterCounters {
   std::uint64_t bytes = 0;           // pixel bytes written
   double write_seconds = 0.0;        // in pwrite
   double sync_seconds = 0.0;         // in fdatasync
+  std::uint64_t direct_bytes = 0;    // of `bytes`, written with O_DIRECT (past the page cache)
 };
 
 class OmeTiffWriter {
