@@ -8,6 +8,7 @@
 #include <unistd.h>
 
 #include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <random>
 
@@ -76,14 +77,29 @@ FrameSet random_slice(std::uint32_t n, std::uint32_t channels, std::uint64_t see
   return out;
 }
 
+// The same pixels one byte off a page: the durable writer then takes the page-cache path (pwritev, the
+// writeback started per slice, fdatasync) instead of O_DIRECT, as it did before 2026-12-25.
+FrameSet off_page(const FrameSet& in) {
+  FrameSet out;
+  for (const auto& f : in) {
+    auto keep = std::shared_ptr<std::byte[]>(new std::byte[f.bytes() + 4097]);
+    auto* base = reinterpret_cast<std::byte*>((reinterpret_cast<std::uintptr_t>(keep.get()) + 4095) & ~std::uintptr_t{4095}) + 1;
+    std::memcpy(base, f.data().data(), f.bytes());
+    out.push_back(Frame::wrap(f.width(), f.height(), f.pixel_type(), base, f.bytes(), keep));
+    out.back().channel = f.channel;
+  }
+  return out;
+}
+
 constexpr std::uint32_t kSlices = 24;
 constexpr std::uint32_t kChannels = 3;
 
-// Writer: 24 slices of 3 channels of n x n uint16, one fdatasync'd slice at a time.
+// Writer: 24 slices of 3 channels of n x n uint16, one fdatasync'd slice at a time; the third argument
+// 1: page-aligned frames (O_DIRECT where the writer syncs), 0: the same one byte off a page.
 void BM_OmeTiffWriter(benchmark::State& state) {
   const auto n = static_cast<std::uint32_t>(state.range(0));
   const bool sync = state.range(1) != 0;
-  const FrameSet slice = random_slice(n, kChannels, 1);
+  const FrameSet slice = state.range(2) != 0 ? random_slice(n, kChannels, 1) : off_page(random_slice(n, kChannels, 1));
   formats::OmeMetadata meta;
   meta.width = meta.height = n;
   meta.pixel_type = PixelType::u16;
@@ -103,7 +119,7 @@ void BM_OmeTiffWriter(benchmark::State& state) {
   fs::remove(file);
   state.SetBytesProcessed(static_cast<std::int64_t>(bytes));
 }
-BENCHMARK(BM_OmeTiffWriter)->ArgsProduct({{1024, 2048}, {1, 0}})->Unit(benchmark::kMillisecond)->UseRealTime()->MinTime(2.0);
+BENCHMARK(BM_OmeTiffWriter)->ArgsProduct({{1024, 2048}, {1, 0}, {1, 0}})->Unit(benchmark::kMillisecond)->UseRealTime()->MinTime(2.0);
 
 // The peer: write() of the same pixel bytes to a plain file, fdatasync after each slice.
 void BM_PlainSequentialWrite(benchmark::State& state) {

@@ -5,7 +5,7 @@
 // it as a slice (the engine's path: group commit, --max-group slices stored with one round of
 // fdatasyncs; --max-group 1 = append + fdatasync per slice). A frame is lost when its frame id
 // skips one, or the stream counts an underrun or a failure. With --search the rate is lowered from
-// --rate by 10 % steps until a run of --frames frames loses none; that rate is the sustained one.
+// --rate by 5 % steps until a run of --frames frames loses none; that rate is the sustained one.
 //   bench_camera_pipeline --width 512 --height 512 --format Mono8 --frames 2000 --rate 1000 --search
 // Prints one JSON object per run.
 #include <algorithm>
@@ -162,7 +162,7 @@ int main(int argc, char** argv) {
   app.add_option("--frames", frames)->capture_default_str();
   app.add_option("--rate", rate, "Camera frame rate (Hz); the fake camera goes up to 1000")->capture_default_str();
   app.add_option("--dir", dir, "Where the stack is written (then removed)")->capture_default_str();
-  app.add_flag("--search", search, "Lower the rate by 10 % until no frame is lost");
+  app.add_flag("--search", search, "Lower the rate by 5 % until no frame is lost");
   app.add_flag("--no-fsync", no_fsync, "Do not fsync each slice (shows what the disk costs)");
   app.add_option("--max-group", max_group, "Group commit: slices stored with one round of fdatasyncs (1 = one by one; the engine's default is 16)")
       ->check(CLI::Range(1, 1024))
@@ -182,7 +182,7 @@ int main(int argc, char** argv) {
                r.sync_s, !no_fsync, max_group, r.groups, r.durable_p50_ms, r.durable_p99_ms, r.error);
     std::fflush(stdout);
     if (!search || (r.lost == 0 && r.error.empty()) || rate < 1.0) break;
-    rate = std::floor(rate * 0.9);
+    rate = std::floor(rate * 0.95);
   }
   return 0;
 }
