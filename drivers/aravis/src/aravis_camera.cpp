@@ -93,7 +93,7 @@ Result<void> gcheck(GError*& e, std::string_view device, std::string_view what) 
 }
 
 // A stream buffer whose pages are in memory before the camera first fills it. Left to the first fill,
-// the page faults land on the stream thread (Aravis's fake camera: a third of its time at 2048 x 2048
+// the page faults land on the stream thread (Aravis's fake camera: a quarter of its time at 2048 x 2048
 // Mono16, which made it miss frame periods), and the first pass through the buffers is slower than
 // the rest. Buffers of 2 MiB or more are rounded up to whole 2 MiB and asked for huge pages (512 times
 // fewer faults and TLB entries for the fill and for the writer's copy); smaller ones take whole pages.
