@@ -9,46 +9,17 @@ can remove (docs/processing-confocal.md, "Performance").
 
   tools/mesh_roughness.py OUT/mesh.ply LATERAL_VOXEL_UM [TOLERANCE_VOXELS=0.1]
 
-Reads the binary little-endian PLY that lithoscan writes (float x y z nx ny nz, uchar colours optional,
-triangles as uchar-counted int lists). Needs python3-numpy and python3-scipy.
+Reads the PLY with the Python client's reader (clients/python/lithoscan/ply.py); needs vertex normals,
+python3-numpy and python3-scipy.
 """
 import sys
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 
-PLY_TYPES = {"float": "<f4", "double": "<f8", "uchar": "u1", "int": "<i4", "uint": "<u4"}
-
-
-def read_ply(path):
-    with open(path, "rb") as f:
-        header = []
-        while True:
-            line = f.readline()
-            if not line:
-                raise SystemExit(f"{path}: no end_header")
-            header.append(line.decode("ascii").strip())
-            if header[-1] == "end_header":
-                break
-        if "format binary_little_endian 1.0" not in header:
-            raise SystemExit(f"{path}: not a binary little-endian PLY")
-        vertices = faces = 0
-        props, element = [], None
-        for line in header:
-            words = line.split()
-            if words[:1] == ["element"]:
-                element = words[1]
-                if element == "vertex":
-                    vertices = int(words[2])
-                elif element == "face":
-                    faces = int(words[2])
-            elif words[:1] == ["property"] and element == "vertex":
-                props.append((words[2], PLY_TYPES[words[1]]))
-        vertex = np.frombuffer(f.read(vertices * np.dtype(props).itemsize), dtype=np.dtype(props))
-        face = np.frombuffer(f.read(faces * 13), dtype=np.dtype([("n", "u1"), ("i", "<i4", 3)]))
-    if faces and not np.all(face["n"] == 3):
-        raise SystemExit(f"{path}: faces that are not triangles")
-    return vertex, face["i"]
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "clients" / "python"))
+from lithoscan.ply import read_ply  # noqa: E402  (the Python client's reader of Lithoscan's PLY files)
 
 
 def main():
@@ -56,9 +27,12 @@ def main():
         raise SystemExit(__doc__)
     path, voxel = sys.argv[1], float(sys.argv[2])
     tolerance = float(sys.argv[3]) if len(sys.argv) > 3 else 0.1
-    vertex, faces = read_ply(path)
-    if "nx" not in vertex.dtype.names:
+    ply = read_ply(path)
+    vertex, faces = ply["vertex"], ply["face"]
+    if "nx" not in vertex:
         raise SystemExit(f"{path}: no vertex normals")
+    if not isinstance(faces, np.ndarray) or faces.shape[1] != 3:
+        raise SystemExit(f"{path}: faces that are not all triangles")
     p = np.stack([vertex["x"], vertex["y"], vertex["z"]], 1).astype(np.float64)
     n = np.stack([vertex["nx"], vertex["ny"], vertex["nz"]], 1).astype(np.float64)
     a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]

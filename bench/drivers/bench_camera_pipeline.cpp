@@ -163,7 +163,7 @@ int main(int argc, char** argv) {
   app.add_option("--rate", rate, "Camera frame rate (Hz); the fake camera goes up to 1000")->capture_default_str();
   app.add_option("--dir", dir, "Where the stack is written (then removed)")->capture_default_str();
   app.add_flag("--search", search, "Lower the rate by 5 % until no frame is lost");
-  app.add_flag("--no-fsync", no_fsync, "Do not fsync each slice (shows what the disk costs)");
+  app.add_flag("--no-fsync", no_fsync, "Do not fsync (nor write past the page cache): the page-cache path without durability");
   app.add_option("--max-group", max_group, "Group commit: slices stored with one round of fdatasyncs (1 = one by one; the engine's default is 16)")
       ->check(CLI::Range(1, 1024))
       ->capture_default_str();

@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cassert>
+#include <cstddef>
 #include <cstring>
 #include <new>
 #include <utility>
@@ -35,17 +36,12 @@ Frame Frame::allocate(std::uint32_t width, std::uint32_t height, PixelType type)
   // make_shared_for_overwrite would leave the pixels uninitialised; zeroed pixels make a frame that a
   // producer fills partially (a fault) deterministic. Frames of a page or more start on a page: the
   // durable OME-TIFF writer then writes their whole blocks with O_DIRECT, past the page cache.
-  constexpr std::size_t page = 4096;
-  if (f.bytes_ >= page) {
-    auto* p = static_cast<std::byte*>(::operator new[](f.bytes_, std::align_val_t{page}));
-    std::memset(p, 0, f.bytes_);
-    f.data_ = p;
-    f.owner_ = std::shared_ptr<std::byte[]>(p, [](std::byte* q) { ::operator delete[](q, std::align_val_t{page}); });
-    return f;
-  }
-  auto storage = std::shared_ptr<std::byte[]>(new std::byte[f.bytes_ == 0 ? 1 : f.bytes_]());
-  f.data_ = storage.get();
-  f.owner_ = std::move(storage);
+  const std::size_t bytes = std::max<std::size_t>(f.bytes_, 1);
+  const std::align_val_t align{bytes >= 4096 ? 4096 : alignof(std::max_align_t)};
+  auto* p = static_cast<std::byte*>(::operator new[](bytes, align));
+  std::memset(p, 0, bytes);
+  f.data_ = p;
+  f.owner_ = std::shared_ptr<std::byte[]>(p, [align](std::byte* q) { ::operator delete[](q, align); });
   return f;
 }
 

@@ -27,6 +27,8 @@ std::uint64_t proc_value_kb(const char* file, const std::string& key) {
 
 std::uint64_t peak_rss_bytes() { return proc_value_kb("/proc/self/status", "VmHWM:"); }
 
+std::uint64_t resident_bytes() { return proc_value_kb("/proc/self/status", "VmRSS:"); }
+
 std::uint64_t available_memory_bytes() { return proc_value_kb("/proc/meminfo", "MemAvailable:"); }
 
 }  // namespace lithoscan

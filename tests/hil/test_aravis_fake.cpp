@@ -8,12 +8,10 @@
 
 #include <arv.h>
 
-#include <unistd.h>
-
-#include <cstdio>
 #include <set>
 #include <thread>
 
+#include "lithoscan/core/memory.hpp"
 #include "lithoscan/drivers/aravis/aravis_camera.hpp"
 #include "lithoscan/hal/registry.hpp"
 
@@ -143,16 +141,6 @@ TEST_F(AravisFake, Mono16At2048SquareDeliversUint16FramesWithTheirPixels) {
   expect_pattern(*f);
 }
 
-// The resident set of this process now (/proc/self/statm), in bytes.
-std::uint64_t resident_bytes() {
-  std::FILE* f = std::fopen("/proc/self/statm", "r");
-  if (f == nullptr) return 0;
-  unsigned long long size = 0, resident = 0;
-  const int n = std::fscanf(f, "%llu %llu", &size, &resident);
-  std::fclose(f);
-  return n == 2 ? resident * static_cast<std::uint64_t>(::sysconf(_SC_PAGESIZE)) : 0;
-}
-
 TEST_F(AravisFake, TheStreamsBuffersAreInMemoryBeforeTheFirstFrame) {
   // At 1 frame/s the camera has filled at most one or two of the 8 buffers of 8 MiB when start_stream
   // returns: left to the first fill, the others would not be resident yet (their page faults would
@@ -164,7 +152,7 @@ TEST_F(AravisFake, TheStreamsBuffersAreInMemoryBeforeTheFirstFrame) {
   ASSERT_TRUE(camera->set("trigger", std::string("free_run")));
   ASSERT_TRUE(camera->set("frame_rate_hz", 1.0));
   const std::uint64_t before = resident_bytes();
-  ASSERT_GT(before, 0u) << "needs /proc/self/statm";
+  ASSERT_GT(before, 0u) << "needs /proc/self/status";
   ASSERT_TRUE(camera->start_stream());
   const std::uint64_t grown = resident_bytes() - before;
   EXPECT_GE(grown, 8u * 2048u * 2048u * 2u) << "grew by " << grown << " bytes";

@@ -10,6 +10,9 @@ namespace lithoscan {
 // bytes; 0 where /proc cannot be read.
 std::uint64_t peak_rss_bytes();
 
+// The resident set of this process now (VmRSS), in bytes; 0 where /proc cannot be read.
+std::uint64_t resident_bytes();
+
 // The memory the kernel can give without swapping (MemAvailable), in bytes; 0 where unknown.
 std::uint64_t available_memory_bytes();
 
