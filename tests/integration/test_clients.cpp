@@ -61,9 +61,15 @@ TEST_F(Clients, OverTheConnectionLimitANewConnectionGets503AtOnceAndTheDaemonRec
     idle.push_back(std::make_unique<RawConnection>(d->port()));
     ASSERT_TRUE(idle.back()->connected());
   }
-  std::this_thread::sleep_for(std::chrono::milliseconds(300));  // the daemon has accepted them all
+  // Once the daemon has accepted all eight (on a loaded machine that can take longer than any fixed
+  // sleep: a ninth served meanwhile found a free slot), the next connection is over the limit.
   double took = 0;
-  EXPECT_EQ(healthz(*d, &took), 503) << "the ninth connection is over max_connections: 8";
+  int ninth = -1;
+  for (int i = 0; i < 50 && ninth != 503; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    ninth = healthz(*d, &took);
+  }
+  EXPECT_EQ(ninth, 503) << "the ninth connection is over max_connections: 8";
   // At once: not after an idle connection's keep-alive (10 s) let a thread go.
   EXPECT_LT(took, 5.0);
   auto c = d->client();
