@@ -408,3 +408,57 @@ TEST(MeshOps, CleanUpDropsDegenerateFacesSmallPiecesAndUnusedVertices) {
   EXPECT_EQ(processing::mesh::remove_small_components(m, 2), 1u);
   EXPECT_TRUE(m.faces.empty());
 }
+
+TEST(MeshOps, ATinyClosedPieceInTheRegionDoesNotStopTheRestOfItFromBeingOptimised) {
+  // A speck: a closed piece of marching cubes around one voxel barely above the level, its edges a few
+  // thousandths of the mesh's mean edge. The step is in units of the mean edge, so a speck vertex's step is
+  // its cap (a quarter of its own edges) at every step size tried, and that folds its faces. The folds
+  // outweighed what the rest of a region gained: 54 of the surface-rich phantom's 101 streamed blocks had
+  // every step rejected and were not optimised at all (issue 23). The cap now shrinks with the step size.
+  const Eigen::Vector3d c(12.3, 11.6, 12.2);
+  const auto vol = sphere_volume(26, 9.0, {1, 1, 1}, c);
+  auto m = processing::mesh::marching_cubes(vol.v, 26, 26, 26, {1, 1, 1}, 0.0f);
+  processing::mesh::OptimizeParams p;
+  p.scope = processing::mesh::OptimizeScope::all;
+  p.max_iterations = 40;
+  p.tolerance = 1e-6;
+  processing::mesh::optimize_energy(m, p);  // near its optimum first: little is left to gain there
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  // Specks beside it: octahedra of 0.002-0.006 voxel, squashed (poor angles), outward faces.
+  const std::size_t sphere_faces = m.faces.size();
+  for (int k = 0; k < 6; ++k) {
+    const auto b = static_cast<std::uint32_t>(m.vertices.size());
+    const Eigen::Vector3d o(2.0 + k, 2.0, 2.0);
+    const double ax = 0.002 * (1 + k % 3), ay = 0.0004 * (1 + k % 2), az = 0.006;
+    m.vertices.insert(m.vertices.end(), {o + Eigen::Vector3d(ax, 0, 0), o - Eigen::Vector3d(ax, 0, 0), o + Eigen::Vector3d(0, ay, 0),
+                                         o - Eigen::Vector3d(0, ay, 0), o + Eigen::Vector3d(0, 0, az), o - Eigen::Vector3d(0, 0, az)});
+    const std::array<std::array<std::uint32_t, 3>, 8> oct{{{0, 2, 4}, {2, 1, 4}, {1, 3, 4}, {3, 0, 4}, {2, 0, 5}, {1, 2, 5}, {3, 1, 5}, {0, 3, 5}}};
+    for (const auto& t : oct) m.faces.push_back({b + t[0], b + t[1], b + t[2]});
+    // Not symmetric (a symmetric one has no tangential gradient).
+    for (std::uint32_t v = b; v < b + 6; ++v) m.vertices[v] += 0.3 * ax * Eigen::Vector3d(u(rng), u(rng), u(rng));
+  }
+  auto sphere_only = [&](const TriangleMesh& mesh) {
+    TriangleMesh s = mesh;
+    s.faces.resize(sphere_faces);
+    return processing::mesh::measure_quality(s);
+  };
+  const auto before = m;
+  p.max_iterations = 8;
+  p.tolerance = 1e-3;
+  const auto rep = processing::mesh::optimize_energy(m, p);
+  EXPECT_GT(rep.iterations, 0) << rep.to_json().dump();
+  EXPECT_LT(rep.energy_after, rep.energy_before);
+  const auto q0 = sphere_only(before), q1 = sphere_only(m);
+  EXPECT_GE(q1.mean_min_angle_deg, q0.mean_min_angle_deg);
+  EXPECT_EQ(processing::mesh::measure_quality(m).edges.inconsistent, 0u);
+  // Each speck stays where it was, and none is turned inside out.
+  for (std::size_t f = sphere_faces; f < m.faces.size(); ++f) {
+    const auto& t = m.faces[f];
+    auto normal = [&](const TriangleMesh& mesh) {
+      return (mesh.vertices[t[1]] - mesh.vertices[t[0]]).cross(mesh.vertices[t[2]] - mesh.vertices[t[0]]);
+    };
+    EXPECT_GT(normal(m).dot(normal(before)), 0.0) << "speck face " << f;
+    EXPECT_LT((m.vertices[t[0]] - before.vertices[t[0]]).norm(), 0.01);
+  }
+}

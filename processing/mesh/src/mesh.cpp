@@ -1376,8 +1376,13 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
   rep.energy_before = e;
   rep.terms_after = rep.terms_before;
   // The step size: from 0.2 (of the preconditioned gradient), growing by half after each accepted step and
-  // cut to 0.3x when a trial does not lower E.
-  double eta = 0.2;
+  // cut to 0.3x when a trial does not lower E. Below 0.2 the cap shrinks with it: the step is in units of
+  // the mean edge, so a vertex of a speck (a closed piece around one voxel, its edges a few thousandths of
+  // the mean) has a step of a million times its cap; with a fixed cap it moved its whole cap at every step
+  // size tried, folded its faces, and the folds' penalty outweighed the rest of the region's gain (54 of the
+  // surface-rich phantom's 101 streamed blocks had every step rejected: issue 23, docs/benchmarks-log.md).
+  constexpr double kFirstEta = 0.2;
+  double eta = kFirstEta;
   for (int it = 0; it < p.max_iterations; ++it) {
     // Preconditioned gradient: per mover the sum over its faces, divided by the number of faces around the
     // vertex; in units of mean edge^2.
@@ -1403,10 +1408,11 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
     double e_new = e;
     std::array<double, 4> terms_new{};
     for (int tries = 0; tries < 8 && !accepted; ++tries) {
+      const double cap_scale = std::min(1.0, eta / kFirstEta);
       region_for(nm, [&](std::size_t i) {
         Eigen::Vector3d d = eta * step[i];
-        const double dn = d.norm();
-        if (dn > cap[i]) d *= cap[i] / dn;
+        const double dn = d.norm(), c = cap_scale * cap[i];
+        if (dn > c) d *= c / dn;
         trial[i] = x[i] + d;
         if (!p.bounds.isEmpty()) trial[i] = trial[i].cwiseMax(p.bounds.min()).cwiseMin(p.bounds.max());
       });
