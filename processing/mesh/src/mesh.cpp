@@ -1209,18 +1209,27 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
   const std::size_t nm = r.movers.size(), na = r.active.size();
   // Reference normals: area-weighted over a mover's faces (smooth, so a sliver's own unreliable normal does
   // not matter) and, per face, the sum over its moving corners, against which a face counts as flipped.
+  // In the same pass, the cap: a vertex moves at most a quarter of its mean edge length per iteration.
   auto& x0 = buf.x0;
   auto& n0 = buf.n0;
+  auto& cap = buf.cap;
   x0.resize(nm);
   n0.resize(nm);
+  cap.resize(nm);
   region_for(nm, [&](std::size_t i) {
-    x0[i] = m.vertices[r.movers[i]];
+    const Eigen::Vector3d& v = m.vertices[r.movers[i]];
+    x0[i] = v;
     Eigen::Vector3d n = Eigen::Vector3d::Zero();
+    double len = 0;
     for (std::uint32_t c = r.offsets[i]; c < r.offsets[i + 1]; ++c) {
       const auto& u = m.faces[r.active[r.corners[c] / 3]];
+      const std::size_t k = r.corners[c] % 3;
       n += (m.vertices[u[1]] - m.vertices[u[0]]).cross(m.vertices[u[2]] - m.vertices[u[0]]);
+      len += (m.vertices[u[(k + 1) % 3]] - v).norm() + (m.vertices[u[(k + 2) % 3]] - v).norm();
     }
     n0[i] = n.normalized();
+    const std::size_t edges = 2 * std::size_t{r.offsets[i + 1] - r.offsets[i]};
+    cap[i] = 0.25 * (edges ? len / static_cast<double>(edges) : s.mean_edge);
   });
   auto& face_n0 = buf.face_n0;
   face_n0.resize(na);
@@ -1359,19 +1368,6 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
   auto& grad_trial = buf.grad_trial;
   grad_x.resize(na);
   grad_trial.resize(na);
-  // A vertex moves at most a quarter of its mean edge length per iteration.
-  auto& cap = buf.cap;
-  cap.resize(nm);
-  region_for(nm, [&](std::size_t i) {
-    double len = 0;
-    std::size_t n = 0;
-    for (std::uint32_t c = r.offsets[i]; c < r.offsets[i + 1]; ++c) {
-      const std::size_t j = r.corners[c] / 3, k = r.corners[c] % 3;
-      len += (corner(x, j, (k + 1) % 3) - x0[i]).norm() + (corner(x, j, (k + 2) % 3) - x0[i]).norm();
-      n += 2;
-    }
-    cap[i] = 0.25 * (n ? len / static_cast<double>(n) : s.mean_edge);
-  });
   double e = evaluate(x, &grad_x, &rep.terms_before);
   rep.energy_before = e;
   rep.terms_after = rep.terms_before;
