@@ -459,6 +459,6 @@ TEST(MeshOps, ATinyClosedPieceInTheRegionDoesNotStopTheRestOfItFromBeingOptimise
       return (mesh.vertices[t[1]] - mesh.vertices[t[0]]).cross(mesh.vertices[t[2]] - mesh.vertices[t[0]]);
     };
     EXPECT_GT(normal(m).dot(normal(before)), 0.0) << "speck face " << f;
-    EXPECT_LT((m.vertices[t[0]] - before.vertices[t[0]]).norm(), 0.01);
+    for (auto v : t) EXPECT_LT((m.vertices[v] - before.vertices[v]).norm(), 0.01) << "speck vertex " << v;
   }
 }
