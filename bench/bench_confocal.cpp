@@ -111,9 +111,10 @@ void BM_ConsumeSlice(benchmark::State& state) {
 BENCHMARK(BM_ConsumeSlice)->Unit(benchmark::kMillisecond);
 
 // The terms of eq. 8 and their gradient for one face (what the optimiser's line search evaluates for each
-// face of its region per trial step), through the entry points the tests use: face_energy, and
-// face_energy4 (AVX2 lanes where the processor has them; it also packs the corners into lanes and back).
-// Arg 0: one at a time, 1: four at once. Faces near equilateral with a few slivers, as after marching cubes.
+// face of its region per trial step), through the entry points the tests use: face_energy (double), and
+// face_energy8 (eight AVX2 lanes of float where the processor has them; it also packs the corners into
+// lanes and back). Arg 0: one at a time, 1: eight at once. Faces near equilateral with a few slivers, as
+// after marching cubes.
 void BM_FaceEnergy(benchmark::State& state) {
   constexpr std::size_t kFaces = 4096;
   std::mt19937_64 rng(5);
@@ -123,15 +124,17 @@ void BM_FaceEnergy(benchmark::State& state) {
     f = {Eigen::Vector3d(0, 0, 0), Eigen::Vector3d(1, 0, 0), Eigen::Vector3d(0.5, 0.866, 0)};
     for (auto& p : f) p += Eigen::Vector3d(jitter(rng), jitter(rng), jitter(rng));
   }
-  const bool four = state.range(0) != 0;
+  const bool eight = state.range(0) != 0;
   std::array<Eigen::Vector3d, 3> g;
-  std::array<std::array<Eigen::Vector3d, 3>, 4> g4;
+  std::array<std::array<Eigen::Vector3d, 3>, 8> g8;
+  std::array<std::array<Eigen::Vector3d, 3>, 8> batch;
   for (auto _ : state) {
     double sum = 0;
-    if (four) {
-      for (std::size_t i = 0; i < kFaces; i += 4) {
-        const auto fe = processing::mesh::detail::face_energy4({faces[i], faces[i + 1], faces[i + 2], faces[i + 3]}, 0.43, 1.0, 1.0, 1.0, 1.0, &g4);
-        sum += fe[0].angle + fe[3].angle + g4[3][2].x();
+    if (eight) {
+      for (std::size_t i = 0; i < kFaces; i += 8) {
+        std::copy(faces.begin() + static_cast<std::ptrdiff_t>(i), faces.begin() + static_cast<std::ptrdiff_t>(i + 8), batch.begin());
+        const auto fe = processing::mesh::detail::face_energy8(batch, 0.43, 1.0, 1.0, 1.0, 1.0, &g8);
+        sum += fe[0].angle + fe[7].angle + g8[3][2].x();
       }
     } else {
       for (const auto& f : faces) {
@@ -142,9 +145,9 @@ void BM_FaceEnergy(benchmark::State& state) {
     benchmark::DoNotOptimize(sum);
   }
   state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations() * kFaces));
-  state.counters["vectorised"] = four && processing::mesh::detail::faces4_vectorised() ? 1 : 0;
+  state.counters["vectorised"] = eight && processing::mesh::detail::faces8_vectorised() ? 1 : 0;
 }
-BENCHMARK(BM_FaceEnergy)->Arg(0)->Arg(1)->ArgName("four")->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_FaceEnergy)->Arg(0)->Arg(1)->ArgName("eight")->Unit(benchmark::kMicrosecond);
 
 // A mesh with the face size of a marching-cubes model (sub-voxel triangles) and many surfaces behind one
 // another: the gyroid sin x cos y + sin y cos z + sin z cos x = 0 with a period of 24 voxels, 512 x 512 x 96.

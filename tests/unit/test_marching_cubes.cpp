@@ -268,58 +268,70 @@ TEST(MeshOps, TheFaceEnergyGradientMatchesFiniteDifferences) {
   }
 }
 
-TEST(MeshOps, TheFourFaceKernelIsTheAvx2OneWhereverTheProcessorHasAvx2) {
+TEST(MeshOps, TheEightFaceKernelIsTheAvx2OneWhereverTheProcessorHasAvx2) {
   // The dispatch itself: where the library was built with its AVX2 kernel (GCC on x86-64, the same
-  // condition as in mesh.cpp) and the processor has AVX2, face_energy4 must take that kernel; a
+  // condition as in mesh.cpp) and the processor has AVX2, face_energy8 must take that kernel; a
   // dispatch that fell back to the scalar loop would otherwise go unnoticed (the comparison below would
-  // then skip, and the optimiser run four times slower).
+  // then skip, and the optimiser run several times slower).
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
   __builtin_cpu_init();
-  EXPECT_EQ(processing::mesh::detail::faces4_vectorised(), __builtin_cpu_supports("avx2") != 0);
+  EXPECT_EQ(processing::mesh::detail::faces8_vectorised(), __builtin_cpu_supports("avx2") != 0);
 #else
-  EXPECT_FALSE(processing::mesh::detail::faces4_vectorised()) << "this compiler or architecture has no AVX2 kernel in mesh.cpp";
+  EXPECT_FALSE(processing::mesh::detail::faces8_vectorised()) << "this compiler or architecture has no AVX2 kernel in mesh.cpp";
 #endif
 }
 
-TEST(MeshOps, FourFacesAtOnceAgreeWithOneAtATime) {
-  // The optimiser's AVX2 lanes against the scalar kernel: random faces, slivers, a face with two equal
-  // corners (zero area) and one with all three equal. detail::face_energy is the scalar kernel, always;
-  // detail::face_energy4 is the AVX2 kernel only where faces4_vectorised() says so: elsewhere it runs
-  // the scalar kernel four times, and the comparison would be of a function with itself.
-  if (!processing::mesh::detail::faces4_vectorised()) {
-    GTEST_SKIP() << "needs the AVX2 four-face kernel: this processor has no AVX2 or the build has no AVX2 kernel "
-                    "(GCC on x86-64 only), so face_energy4 is the scalar kernel here";
+TEST(MeshOps, EightFacesAtOnceAgreeWithOneAtATimeToFloatPrecision) {
+  // The optimiser's AVX2 lanes (single precision) against the scalar kernel (double): random faces, the
+  // same moved 700 um from the origin (where float coordinates would keep only 6e-5 of them; the kernel
+  // rounds the edges, not the corners), slivers, a face with two equal corners (zero area) and one with
+  // all three equal. detail::face_energy is the scalar kernel, always; detail::face_energy8 is the AVX2
+  // kernel only where faces8_vectorised() says so: elsewhere it runs the scalar kernel eight times, and
+  // the comparison would be of a function with itself.
+  if (!processing::mesh::detail::faces8_vectorised()) {
+    GTEST_SKIP() << "needs the AVX2 eight-face kernel: this processor has no AVX2 or the build has no AVX2 kernel "
+                    "(GCC on x86-64 only), so face_energy8 is the scalar kernel here";
   }
   std::mt19937 rng(7);
   std::uniform_real_distribution<double> u(-1.0, 1.0);
   std::vector<std::array<Eigen::Vector3d, 3>> faces;
   for (int i = 0; i < 400; ++i) faces.push_back({Eigen::Vector3d(u(rng), u(rng), u(rng)), Eigen::Vector3d(u(rng), u(rng), u(rng)), Eigen::Vector3d(u(rng), u(rng), u(rng))});
+  const Eigen::Vector3d far(700.0, 650.0, 390.0);
+  for (int i = 0; i < 200; ++i) faces.push_back({faces[i][0] + far, faces[i][1] + far, faces[i][2] + far});
   const Eigen::Vector3d a(0.1, 0.2, 0.3), b(1.1, 0.2, 0.3);
-  faces.push_back({a, b, Eigen::Vector3d(0.6, 0.2 + 1e-9, 0.3)});
+  faces.push_back({a, b, Eigen::Vector3d(0.6, 0.2 + 1e-4, 0.3)});  // a needle: 0.01 deg at a and b
   faces.push_back({a, a, b});
   faces.push_back({a, a, a});
   faces.push_back({a, b, Eigen::Vector3d(-2.0, 0.2, 0.3)});  // collinear, the far corner outside
+  while (faces.size() % 8 != 0) faces.push_back({a, b, Eigen::Vector3d(0.5, 0.9, 0.3)});
   const double ma = 0.4, me = 0.9, alpha = 0.2, beta = 0.5, gamma = 1.0;
   double worst = 0;
-  for (std::size_t i = 0; i + 4 <= faces.size(); i += 4) {
-    const std::array<std::array<Eigen::Vector3d, 3>, 4> four{faces[i], faces[i + 1], faces[i + 2], faces[i + 3]};
-    std::array<std::array<Eigen::Vector3d, 3>, 4> g4;
-    const auto out = processing::mesh::detail::face_energy4(four, ma, me, alpha, beta, gamma, &g4);
-    for (std::size_t l = 0; l < 4; ++l) {
+  for (std::size_t i = 0; i + 8 <= faces.size(); i += 8) {
+    std::array<std::array<Eigen::Vector3d, 3>, 8> eight;
+    std::copy(faces.begin() + static_cast<std::ptrdiff_t>(i), faces.begin() + static_cast<std::ptrdiff_t>(i + 8), eight.begin());
+    std::array<std::array<Eigen::Vector3d, 3>, 8> g8;
+    const auto out = processing::mesh::detail::face_energy8(eight, ma, me, alpha, beta, gamma, &g8);
+    for (std::size_t l = 0; l < 8; ++l) {
       std::array<Eigen::Vector3d, 3> g;
-      const auto& q = four[l];
+      const auto& q = eight[l];
       const auto one = processing::mesh::detail::face_energy(q[0], q[1], q[2], ma, me, alpha, beta, gamma, &g);
+      // Float's rounding of each term, relative to its size (at least 1): the needle's gradients reach
+      // 1e4 and keep float's 7 digits of them.
       auto close = [&](double x, double y) {
-        worst = std::max(worst, std::fabs(x - y) / std::max(1.0, std::fabs(y)));
-        return std::fabs(x - y) <= 1e-12 * std::max(1.0, std::fabs(y));
+        const double rel = std::fabs(x - y) / std::max(1.0, std::fabs(y));
+        worst = std::max(worst, rel);
+        return rel <= 2e-5;
       };
-      EXPECT_TRUE(close(out[l].area, one.area) && close(out[l].edge, one.edge) && close(out[l].angle, one.angle)) << "face " << i + l;
-      EXPECT_TRUE((out[l].normal - one.normal).norm() <= 1e-12 * std::max(1.0, one.normal.norm())) << "face " << i + l;
+      EXPECT_TRUE(close(out[l].area, one.area) && close(out[l].edge, one.edge) && close(out[l].angle, one.angle))
+          << "face " << i + l << ": " << out[l].area << " " << one.area << ", " << out[l].edge << " " << one.edge << ", " << out[l].angle << " " << one.angle;
+      EXPECT_TRUE((out[l].normal - one.normal).norm() <= 2e-5 * std::max(1.0, one.normal.norm())) << "face " << i + l;
       for (std::size_t k = 0; k < 3; ++k) {
-        for (int d = 0; d < 3; ++d) EXPECT_TRUE(close(g4[l][k][d], g[k][d])) << "face " << i + l << " corner " << k << " axis " << d;
+        for (int d = 0; d < 3; ++d) EXPECT_TRUE(close(g8[l][k][d], g[k][d])) << "face " << i + l << " corner " << k << " axis " << d << ": " << g8[l][k][d] << " " << g[k][d];
       }
     }
   }
+  // And not the same function twice: float leaves a difference somewhere.
+  EXPECT_GT(worst, 0.0);
   RecordProperty("vectorised", "avx2");
   RecordProperty("worst_relative_difference", std::to_string(worst));
 }

@@ -839,14 +839,10 @@ SubdivideReport loop_subdivide(TriangleMesh& m, std::vector<std::uint8_t>& selec
 
 namespace {
 
-// atan(a) for a in [0, 1] to 2e-8 rad, into r: the polynomial of Abramowitz and Stegun 4.4.49. For double
-// and, in the AVX2 kernel below, for four lanes at once (GCC's vector type; the same operations in the
-// same order, so the lanes agree with the scalar code to the bit). By reference and always inlined: the
-// vector form must be compiled inside its AVX2 caller and never passed by value (which GCC warns changes
-// the ABI without AVX).
-template <class T>
-__attribute__((always_inline)) inline void atan_unit(const T& a, T& r) {
-  const T z = a * a;
+// atan(a) for a in [0, 1] to 2e-8 rad, into r: the polynomial of Abramowitz and Stegun 4.4.49 (the
+// AVX2 kernel below has it in float, atan_unit8).
+inline void atan_unit(double a, double& r) {
+  const double z = a * a;
   r = -0.0040540580 * z + 0.0218612288;
   r = r * z - 0.0559098861;
   r = r * z + 0.0964200441;
@@ -931,74 +927,96 @@ inline detail::FaceEnergy face_energy_inline(const Eigen::Vector3d& p0, const Ei
 
 }  // namespace
 
-// The same for four faces at once, with AVX2 where the processor has it (one lane per face; the same
-// operations in the same order as face_energy_inline, so the lanes agree with it to rounding: the tests
-// compare them). at[lane][k]: corner k's x, y, z (the kernel reads them straight into its vectors: a
-// copy into an array of four lanes, read back as vectors, stalled on store forwarding, which took 14-41 %
-// of the kernel's samples). out rows: area, edge, angle terms, the normal (3), then the gradient of
-// corner k, coordinate d, at 6 + 3 * k + d.
-struct Faces4 {
-  const double* at[4][3];
-  alignas(32) double out[15][4];
+// Eight faces at once, in single precision, with AVX2 where the processor has it (one lane per face):
+// the optimiser's kernel. The corners stay in double; each edge is their difference in double, rounded to
+// float once, so a face far from the origin loses nothing (a coordinate of 750 um in float keeps only
+// 6e-5 um, a ten-thousandth of an edge). From there the same operations as face_energy_inline, in
+// float: the terms, the normal and the gradients agree with it to about 1e-6 of their scale (the tests
+// compare them); the gradients were stored in float already. Eight lanes of float in place of four of
+// double halve the divisions and square roots per face, which were most of the kernel's time: on the
+// surface-rich phantom the optimisation took 10-11 s in place of 12 (issue 23, docs/benchmarks-log.md).
+// at[lane][k]: corner k's x, y, z (the kernel reads them straight into its vectors: a copy into an array
+// of lanes, read back as vectors, stalled on store forwarding, which took 14-41 % of an earlier kernel's
+// samples). out rows: area, edge, angle terms, the normal (3), then the gradient of corner k, coordinate
+// d, at 6 + 3 * k + d.
+struct Faces8 {
+  const double* at[8][3];
+  alignas(32) float out[15][8];
 };
 
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
-#define LITHOSCAN_FACES4_AVX2 1
-using v4d = double __attribute__((vector_size(32)));
+#define LITHOSCAN_FACES8_AVX2 1
 // (GCC warns that 32-byte vector arguments pass differently without AVX; these helpers are inlined into
 // the AVX2 kernel only.)
+using v8f = float __attribute__((vector_size(32)));
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wpsabi"
 #define LITHOSCAN_AVX2 __attribute__((target("avx2"), always_inline)) inline
-LITHOSCAN_AVX2 v4d vsqrt(v4d v) { return __builtin_ia32_sqrtpd256(v); }
-LITHOSCAN_AVX2 v4d vmax(v4d a, v4d b) { return a > b ? a : b; }
-LITHOSCAN_AVX2 v4d vmin(v4d a, v4d b) { return a < b ? a : b; }
-LITHOSCAN_AVX2 void vcross(const v4d* u, const v4d* w, v4d* out) {
+LITHOSCAN_AVX2 v8f vsqrt8(v8f v) { return __builtin_ia32_sqrtps256(v); }
+LITHOSCAN_AVX2 v8f vmax8(v8f a, v8f b) { return a > b ? a : b; }
+LITHOSCAN_AVX2 v8f vmin8(v8f a, v8f b) { return a < b ? a : b; }
+LITHOSCAN_AVX2 void vcross8(const v8f* u, const v8f* w, v8f* out) {
   out[0] = u[1] * w[2] - u[2] * w[1];
   out[1] = u[2] * w[0] - u[0] * w[2];
   out[2] = u[0] * w[1] - u[1] * w[0];
 }
+// atan_unit's polynomial, in float (its 2e-8 rad are below float's rounding).
+LITHOSCAN_AVX2 void atan_unit8(const v8f& a, v8f& r) {
+  const v8f z = a * a;
+  r = -0.0040540580f * z + 0.0218612288f;
+  r = r * z - 0.0559098861f;
+  r = r * z + 0.0964200441f;
+  r = r * z - 0.1390853351f;
+  r = r * z + 0.1994653599f;
+  r = r * z - 0.3332985605f;
+  r = r * z + 0.9999993329f;
+  r *= a;
+}
 #undef LITHOSCAN_AVX2
 
-__attribute__((target("avx2"))) void face_energy4_avx2(Faces4& f, double mean_area, double mean_edge, double alpha, double beta,
+__attribute__((target("avx2"))) void face_energy8_avx2(Faces8& f, double mean_area, double mean_edge, double alpha, double beta,
                                                        double gamma, bool want_grad) {
-  const v4d zero = {0, 0, 0, 0}, one = {1, 1, 1, 1};
-#define STORE(r, v) (*reinterpret_cast<v4d*>(f.out[r]) = (v))
-  const v4d inv_area = one * (1.0 / mean_area), inv_edge = one * (1.0 / mean_edge);
-  v4d p[3][3];
-  for (int k = 0; k < 3; ++k)
-    for (int d = 0; d < 3; ++d) p[k][d] = v4d{f.at[0][k][d], f.at[1][k][d], f.at[2][k][d], f.at[3][k][d]};
-  v4d e[3][3];
-  for (int k = 0; k < 3; ++k)
-    for (int d = 0; d < 3; ++d) e[k][d] = p[(k + 1) % 3][d] - p[k][d];
-  v4d len[3];
-  for (int k = 0; k < 3; ++k) len[k] = vsqrt(e[k][0] * e[k][0] + e[k][1] * e[k][1] + e[k][2] * e[k][2]);
-  // n = e0 x (-e2)
-  const v4d nx = -(e[0][1] * e[2][2] - e[0][2] * e[2][1]);
-  const v4d ny = -(e[0][2] * e[2][0] - e[0][0] * e[2][2]);
-  const v4d nz = -(e[0][0] * e[2][1] - e[0][1] * e[2][0]);
-  const v4d nn = vsqrt(nx * nx + ny * ny + nz * nz);
-  const v4d area = 0.5 * nn;
-  const v4d da = area * inv_area - 1.0;
-  v4d de[3], edge = zero;
+  constexpr float kPif = static_cast<float>(kPi);
+  const v8f zero = {0, 0, 0, 0, 0, 0, 0, 0}, one = zero + 1.0f;
+#define STORE(r, v) (*reinterpret_cast<v8f*>(f.out[r]) = (v))
+  const v8f inv_area = one * static_cast<float>(1.0 / mean_area), inv_edge = one * static_cast<float>(1.0 / mean_edge);
+  const float falpha = static_cast<float>(alpha), fbeta = static_cast<float>(beta), fgamma = static_cast<float>(gamma);
+  v8f e[3][3];
   for (int k = 0; k < 3; ++k) {
-    de[k] = len[k] * inv_edge - 1.0;
-    edge += 0.5 * de[k] * de[k];
+    const int k1 = (k + 1) % 3;
+    for (int d = 0; d < 3; ++d) {
+#define EDGE(l) static_cast<float>(f.at[l][k1][d] - f.at[l][k][d])
+      e[k][d] = v8f{EDGE(0), EDGE(1), EDGE(2), EDGE(3), EDGE(4), EDGE(5), EDGE(6), EDGE(7)};
+#undef EDGE
+    }
   }
-  v4d dth[3], angle = zero;
+  v8f len[3];
+  for (int k = 0; k < 3; ++k) len[k] = vsqrt8(e[k][0] * e[k][0] + e[k][1] * e[k][1] + e[k][2] * e[k][2]);
+  // n = e0 x (-e2)
+  const v8f nx = -(e[0][1] * e[2][2] - e[0][2] * e[2][1]);
+  const v8f ny = -(e[0][2] * e[2][0] - e[0][0] * e[2][2]);
+  const v8f nz = -(e[0][0] * e[2][1] - e[0][1] * e[2][0]);
+  const v8f nn = vsqrt8(nx * nx + ny * ny + nz * nz);
+  const v8f area = 0.5f * nn;
+  const v8f da = area * inv_area - 1.0f;
+  v8f de[3], edge = zero;
+  for (int k = 0; k < 3; ++k) {
+    de[k] = len[k] * inv_edge - 1.0f;
+    edge += 0.5f * de[k] * de[k];
+  }
+  v8f dth[3], angle = zero;
   for (int k = 0; k < 3; ++k) {
     const int kb = (k + 2) % 3;
-    const v4d x = -(e[k][0] * e[kb][0] + e[k][1] * e[kb][1] + e[k][2] * e[kb][2]);
-    // corner_atan2(nn, x), lane by lane
-    const v4d ax = x < 0 ? -x : x;
-    const v4d mx = vmax(ax, nn), mn = vmin(ax, nn);
-    const v4d a = mx > 0 ? mn / (mx > 0 ? mx : one) : zero;
-    v4d r;
-    atan_unit(a, r);
-    r = nn > ax ? 0.5 * kPi - r : r;
-    r = x < 0 ? kPi - r : r;
+    const v8f x = -(e[k][0] * e[kb][0] + e[k][1] * e[kb][1] + e[k][2] * e[kb][2]);
+    const v8f ax = x < 0 ? -x : x;
+    const v8f mx = vmax8(ax, nn), mn = vmin8(ax, nn);
+    const v8f a = mx > 0 ? mn / (mx > 0 ? mx : one) : zero;
+    v8f r;
+    atan_unit8(a, r);
+    r = nn > ax ? 0.5f * kPif - r : r;
+    r = x < 0 ? kPif - r : r;
     r = mx > 0 ? r : zero;
-    dth[k] = r - kPi / 3.0;
+    dth[k] = r - kPif / 3.0f;
     angle += dth[k] * dth[k];
   }
   STORE(0, da * da);
@@ -1009,24 +1027,24 @@ __attribute__((target("avx2"))) void face_energy4_avx2(Faces4& f, double mean_ar
   STORE(5, nz);
   if (!want_grad) return;
   const auto valid = nn > 0;
-  const v4d inv_nn = one / (valid ? nn : one);
-  const v4d h[3] = {nx * inv_nn, ny * inv_nn, nz * inv_nn};
-  const v4d ca = alpha * da * inv_area;
-  v4d inv_len[3];
+  const v8f inv_nn = one / (valid ? nn : one);
+  const v8f h[3] = {nx * inv_nn, ny * inv_nn, nz * inv_nn};
+  const v8f ca = falpha * da * inv_area;
+  v8f inv_len[3];
   for (int k = 0; k < 3; ++k) inv_len[k] = len[k] > 0 ? one / (len[k] > 0 ? len[k] : one) : zero;
   for (int k = 0; k < 3; ++k) {
     const int ka = (k + 1) % 3, kb = (k + 2) % 3;
-    v4d g[3], c[3], va[3], vb[3], xa[3], xb[3];
-    vcross(h, e[ka], c);
+    v8f g[3], c[3], va[3], vb[3], xa[3], xb[3];
+    vcross8(h, e[ka], c);
     for (int d = 0; d < 3; ++d) {
       va[d] = -e[k][d];
       vb[d] = e[kb][d];
     }
-    vcross(va, h, xa);
-    vcross(h, vb, xb);
-    const v4d wa = beta * de[k] * inv_edge * inv_len[k], wb = beta * de[kb] * inv_edge * inv_len[kb];
-    const v4d sa = -(inv_len[k] * inv_len[k]), sb = -(inv_len[kb] * inv_len[kb]);
-    const v4d ta = gamma * 2.0 * (dth[ka] - dth[k]), tb = gamma * 2.0 * (dth[kb] - dth[k]);
+    vcross8(va, h, xa);
+    vcross8(h, vb, xb);
+    const v8f wa = fbeta * de[k] * inv_edge * inv_len[k], wb = fbeta * de[kb] * inv_edge * inv_len[kb];
+    const v8f sa = -(inv_len[k] * inv_len[k]), sb = -(inv_len[kb] * inv_len[kb]);
+    const v8f ta = fgamma * 2.0f * (dth[ka] - dth[k]), tb = fgamma * 2.0f * (dth[kb] - dth[k]);
     for (int d = 0; d < 3; ++d) {
       g[d] = ca * c[d];
       g[d] += wa * va[d] + wb * vb[d];
@@ -1039,8 +1057,8 @@ __attribute__((target("avx2"))) void face_energy4_avx2(Faces4& f, double mean_ar
 #pragma GCC diagnostic pop
 #endif
 
-bool faces4_available() {
-#ifdef LITHOSCAN_FACES4_AVX2
+bool faces8_available() {
+#ifdef LITHOSCAN_FACES8_AVX2
   static const bool yes = __builtin_cpu_supports("avx2");
   return yes;
 #else
@@ -1048,26 +1066,27 @@ bool faces4_available() {
 #endif
 }
 
-// Four faces through the AVX2 kernel, or one by one through face_energy_inline without it.
-void face_energy4(Faces4& f, double mean_area, double mean_edge, double alpha, double beta, double gamma, bool want_grad) {
-#ifdef LITHOSCAN_FACES4_AVX2
-  if (faces4_available()) {
-    face_energy4_avx2(f, mean_area, mean_edge, alpha, beta, gamma, want_grad);
+// Eight faces through the AVX2 kernel, or one by one through face_energy_inline without it (rounded to
+// float like the kernel's).
+void face_energy8(Faces8& f, double mean_area, double mean_edge, double alpha, double beta, double gamma, bool want_grad) {
+#ifdef LITHOSCAN_FACES8_AVX2
+  if (faces8_available()) {
+    face_energy8_avx2(f, mean_area, mean_edge, alpha, beta, gamma, want_grad);
     return;
   }
 #endif
-  for (int l = 0; l < 4; ++l) {
+  for (int l = 0; l < 8; ++l) {
     using Corner = Eigen::Map<const Eigen::Vector3d>;
     const Eigen::Vector3d p0 = Corner(f.at[l][0]), p1 = Corner(f.at[l][1]), p2 = Corner(f.at[l][2]);
     std::array<Eigen::Vector3d, 3> g;
     const auto fe = face_energy_inline(p0, p1, p2, mean_area, mean_edge, alpha, beta, gamma, want_grad ? &g : nullptr);
-    f.out[0][l] = fe.area;
-    f.out[1][l] = fe.edge;
-    f.out[2][l] = fe.angle;
-    for (int d = 0; d < 3; ++d) f.out[3 + d][l] = fe.normal[d];
+    f.out[0][l] = static_cast<float>(fe.area);
+    f.out[1][l] = static_cast<float>(fe.edge);
+    f.out[2][l] = static_cast<float>(fe.angle);
+    for (int d = 0; d < 3; ++d) f.out[3 + d][l] = static_cast<float>(fe.normal[d]);
     if (want_grad) {
       for (int k = 0; k < 3; ++k)
-        for (int d = 0; d < 3; ++d) f.out[6 + 3 * k + d][l] = g[static_cast<std::size_t>(k)][d];
+        for (int d = 0; d < 3; ++d) f.out[6 + 3 * k + d][l] = static_cast<float>(g[static_cast<std::size_t>(k)][d]);
     }
   }
 }
@@ -1077,21 +1096,22 @@ FaceEnergy face_energy(const Eigen::Vector3d& p0, const Eigen::Vector3d& p1, con
                        double mean_edge, double alpha, double beta, double gamma, std::array<Eigen::Vector3d, 3>* grad) {
   return face_energy_inline(p0, p1, p2, mean_area, mean_edge, alpha, beta, gamma, grad);
 }
-bool faces4_vectorised() { return faces4_available(); }
-std::array<FaceEnergy, 4> face_energy4(const std::array<std::array<Eigen::Vector3d, 3>, 4>& faces, double mean_area, double mean_edge,
-                                       double alpha, double beta, double gamma, std::array<std::array<Eigen::Vector3d, 3>, 4>* grad) {
-  Faces4 f;
-  for (std::size_t l = 0; l < 4; ++l)
+bool faces8_vectorised() { return faces8_available(); }
+std::array<FaceEnergy, 8> face_energy8(const std::array<std::array<Eigen::Vector3d, 3>, 8>& faces, double mean_area, double mean_edge,
+                                       double alpha, double beta, double gamma, std::array<std::array<Eigen::Vector3d, 3>, 8>* grad) {
+  Faces8 f;
+  for (std::size_t l = 0; l < 8; ++l)
     for (std::size_t k = 0; k < 3; ++k) f.at[l][k] = faces[l][k].data();
-  mesh::face_energy4(f, mean_area, mean_edge, alpha, beta, gamma, grad != nullptr);
-  std::array<FaceEnergy, 4> out;
-  for (std::size_t l = 0; l < 4; ++l) {
-    out[l].area = f.out[0][l];
-    out[l].edge = f.out[1][l];
-    out[l].angle = f.out[2][l];
-    out[l].normal = Eigen::Vector3d(f.out[3][l], f.out[4][l], f.out[5][l]);
+  mesh::face_energy8(f, mean_area, mean_edge, alpha, beta, gamma, grad != nullptr);
+  std::array<FaceEnergy, 8> out;
+  auto at = [&](std::size_t r, std::size_t l) { return static_cast<double>(f.out[r][l]); };
+  for (std::size_t l = 0; l < 8; ++l) {
+    out[l].area = at(0, l);
+    out[l].edge = at(1, l);
+    out[l].angle = at(2, l);
+    out[l].normal = Eigen::Vector3d(at(3, l), at(4, l), at(5, l));
     if (grad) {
-      for (std::size_t k = 0; k < 3; ++k) (*grad)[l][k] = Eigen::Vector3d(f.out[6 + 3 * k][l], f.out[7 + 3 * k][l], f.out[8 + 3 * k][l]);
+      for (std::size_t k = 0; k < 3; ++k) (*grad)[l][k] = Eigen::Vector3d(at(6 + 3 * k, l), at(7 + 3 * k, l), at(8 + 3 * k, l));
     }
   }
   return out;
@@ -1292,23 +1312,20 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
     auto faces_part = [&](std::size_t lo, std::size_t hi) {
       std::array<double, 3> acc{0, 0, 0};
       std::size_t j = lo;
-      if (faces4_available()) {
-        Faces4 f;
-        for (; j + 4 <= hi; j += 4) {
-          for (std::size_t l = 0; l < 4; ++l)
-            for (std::size_t k = 0; k < 3; ++k) f.at[l][k] = corner(at, j + l, k).data();
-          face_energy4(f, s.mean_area, s.mean_edge, p.alpha, p.beta, p.gamma, grad != nullptr);
-          for (std::size_t l = 0; l < 4; ++l) {
-            acc[0] += f.out[0][l];
-            acc[1] += f.out[1][l];
-            const Eigen::Vector3d n(f.out[3][l], f.out[4][l], f.out[5][l]);
-            acc[2] += f.out[2][l] + (n.dot(face_n0[j + l]) <= 0.0 ? kFlipPenalty : 0.0);
+      if (faces8_available()) {
+        Faces8 f8;
+        for (; j + 8 <= hi; j += 8) {
+          for (std::size_t l = 0; l < 8; ++l)
+            for (std::size_t k = 0; k < 3; ++k) f8.at[l][k] = corner(at, j + l, k).data();
+          face_energy8(f8, s.mean_area, s.mean_edge, p.alpha, p.beta, p.gamma, grad != nullptr);
+          for (std::size_t l = 0; l < 8; ++l) {
+            acc[0] += static_cast<double>(f8.out[0][l]);
+            acc[1] += static_cast<double>(f8.out[1][l]);
+            const Eigen::Vector3d n = Eigen::Vector3f(f8.out[3][l], f8.out[4][l], f8.out[5][l]).cast<double>();
+            acc[2] += static_cast<double>(f8.out[2][l]) + (n.dot(face_n0[j + l]) <= 0.0 ? kFlipPenalty : 0.0);
             if (grad) {
               auto& g = (*grad)[j + l];
-              for (std::size_t k = 0; k < 3; ++k) {
-                g[k] = Eigen::Vector3f(static_cast<float>(f.out[6 + 3 * k][l]), static_cast<float>(f.out[7 + 3 * k][l]),
-                                       static_cast<float>(f.out[8 + 3 * k][l]));
-              }
+              for (std::size_t k = 0; k < 3; ++k) g[k] = Eigen::Vector3f(f8.out[6 + 3 * k][l], f8.out[7 + 3 * k][l], f8.out[8 + 3 * k][l]);
             }
           }
         }

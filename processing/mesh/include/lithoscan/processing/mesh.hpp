@@ -228,11 +228,12 @@ struct FaceEnergy {
 };
 FaceEnergy face_energy(const Eigen::Vector3d& p0, const Eigen::Vector3d& p1, const Eigen::Vector3d& p2, double mean_area,
                        double mean_edge, double alpha, double beta, double gamma, std::array<Eigen::Vector3d, 3>* grad);
-// The same for four faces at once: with AVX2 (when the processor has it: faces4_vectorised()) one lane per
-// face, otherwise face_energy four times. The optimiser's loops use it for all but the last few faces.
-bool faces4_vectorised();
-std::array<FaceEnergy, 4> face_energy4(const std::array<std::array<Eigen::Vector3d, 3>, 4>& faces, double mean_area, double mean_edge,
-                                       double alpha, double beta, double gamma, std::array<std::array<Eigen::Vector3d, 3>, 4>* grad);
+// The same for eight faces at once, in single precision (the edges are rounded to float after their
+// difference in double): with AVX2 (when the processor has it: faces8_vectorised()) one lane per face,
+// otherwise face_energy eight times, rounded. The optimiser's loops use it for all but the last few faces.
+bool faces8_vectorised();
+std::array<FaceEnergy, 8> face_energy8(const std::array<std::array<Eigen::Vector3d, 3>, 8>& faces, double mean_area, double mean_edge,
+                                       double alpha, double beta, double gamma, std::array<std::array<Eigen::Vector3d, 3>, 8>* grad);
 }  // namespace detail
 
 // The same minimisation on a mesh that grows slab by slab (StreamingMarchingCubes appends the vertices and
