@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <mutex>
 #include <numeric>
@@ -1471,7 +1472,10 @@ bool is_bad(const TriangleMesh& m, const std::array<std::uint32_t, 3>& t, double
 // Whether every edge from v has exactly two faces, from the faces `fs` of v: each neighbour is then named
 // exactly twice over them (as a face's next or previous corner after v). The same answer as edges_around
 // without building and ordering its list (sorting the names instead of counting them took longer); a
-// vertex with more than 16 faces goes through edges_around.
+// vertex with more than 16 faces goes through edges_around. Each name is counted against four at a time
+// (GCC's vector type; the unused places hold kNone, which names no vertex): one vertex in a closed fan of
+// six faces takes 36 comparisons of four in place of 144 of one (the test took 3.3 % of the surface-rich
+// phantom's run one by one; issue 23, docs/benchmarks-log.md).
 bool inside_closed_fan(const TriangleMesh& m, std::span<const std::uint32_t> fs, std::uint32_t v) {
   constexpr std::size_t kMax = 16;
   if (fs.size() > kMax) {
@@ -1479,7 +1483,10 @@ bool inside_closed_fan(const TriangleMesh& m, std::span<const std::uint32_t> fs,
     edges_around(m, fs, v, around);
     return std::all_of(around.begin(), around.end(), [](const EdgeAround& e) { return e.faces == 2; });
   }
-  std::array<std::uint32_t, 2 * kMax> w{};
+  using v4u = std::uint32_t __attribute__((vector_size(16)));
+  constexpr std::size_t kLanes = 4;
+  alignas(16) std::array<std::uint32_t, 2 * kMax> w;
+  w.fill(kNone);
   std::size_t n = 0;
   for (auto f : fs) {
     const auto& t = m.faces[f];
@@ -1487,10 +1494,16 @@ bool inside_closed_fan(const TriangleMesh& m, std::span<const std::uint32_t> fs,
     w[n++] = t[static_cast<std::size_t>((i + 1) % 3)];
     w[n++] = t[static_cast<std::size_t>((i + 2) % 3)];
   }
+  const std::size_t chunks = (n + kLanes - 1) / kLanes;
   for (std::size_t i = 0; i < n; ++i) {
-    std::size_t count = 0;
-    for (std::size_t j = 0; j < n; ++j) count += w[j] == w[i];
-    if (count != 2) return false;
+    const v4u x = v4u{} + w[i];
+    v4u count{};
+    for (std::size_t c = 0; c < chunks; ++c) {
+      v4u y;
+      std::memcpy(&y, w.data() + c * kLanes, sizeof y);
+      count -= static_cast<v4u>(x == y);  // a match is all ones, -1
+    }
+    if (count[0] + count[1] + count[2] + count[3] != 2) return false;
   }
   return true;
 }
