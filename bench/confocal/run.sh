@@ -217,13 +217,14 @@ decimate() {
 }
 
 surface() {
-  # Issue 23, the full-resolution path on surface-rich stacks: the default phantom beside two low-signal,
+  # Issue 23, the full-resolution path on surface-rich stacks: the default phantom beside three low-signal,
   # 16-bit, surface-rich phantoms of the same size (397 x 753 x 753, fluorescence only; seed 777, pores of
-  # 9 um median radius, photons_pore 10 = a third of the default; porosity 0.2: 25.0 M faces, 0.25: more),
+  # 9 um median radius, photons_pore 10 = a third of the default; porosity 0.2: 25.0 M faces, 0.25: 27.7 M,
+  # 0.3, the issue's upper bound: 29.7 M),
   # each `lithoscan reconstruct --full-resolution` REPS times, alternated with PEER_BIN (another build, e.g.
   # main's, copied aside) when it is set, so that both see the same phase of a shared host. Compare CPU
   # seconds (cpu_s: user + system) and rss_MB; on a loaded host wall times are not comparable.
-  for p in 0.2 0.25; do
+  for p in 0.2 0.25 0.3; do
     sed -e "s/seed: 20240607/seed: 777/; s/porosity: 0.12/porosity: $p/; s/pore_radius_median_um: 14/pore_radius_median_um: 9/; s/photons_pore: 30 /photons_pore: 10 /" \
       config/sim-confocal.yaml >"$OUT/sim-surface-$p.yaml"
     if ! grep -q "Exit status: 0" "$OUT/surf-$p.acquire.time" 2>/dev/null; then
@@ -234,7 +235,7 @@ surface() {
   done
   acquire dec-big753 --objective 20x --format 753x753 --slices 397 --channels fluorescence
   set --
-  for s in dec-big753 surf-0.2 surf-0.25; do
+  for s in dec-big753 surf-0.2 surf-0.25 surf-0.3; do
     this="" peer=""
     i=1
     while [ "$i" -le "$REPS" ]; do

@@ -1586,12 +1586,36 @@ OptimizeReport optimize_energy(TriangleMesh& m, const OptimizeParams& p, std::sp
   return descend(m, r, p, s, buffers);
 }
 
+namespace {
+// Frees each of these arrays whose room is more than four times what it holds and at least 8 MB. The
+// streamed optimiser's blocks follow the surface's density through the stack: on the surface-rich
+// phantoms a block of the dense middle has 2.4 M active faces and one of the dim deep end a few thousand,
+// and the room of the densest block, held to the end of the stream, was 0.4-0.5 GB of the run's peak,
+// which comes at the last slice (issue 23, docs/benchmarks-log.md).
+template <class... V>
+void give_back_room(V&... v) {
+  auto one = [](auto& a) {
+    constexpr std::size_t kMinBytes = std::size_t{8} << 20;
+    using T = typename std::remove_reference_t<decltype(a)>::value_type;
+    if (a.capacity() * sizeof(T) >= kMinBytes && a.capacity() > 4 * a.size()) std::remove_reference_t<decltype(a)>().swap(a);
+  };
+  (one(v), ...);
+}
+}  // namespace
+
 struct StreamingOptimizer::Scratch {
   std::vector<std::uint32_t> offsets, faces, fill, dense, face_local;
   std::vector<std::uint8_t> moving, bad, near_bad;
   std::vector<std::uint8_t> fan;  // per vertex id: 0 not asked yet, 1 inside a closed fan, 2 not
   Region region;
   DescendBuffers descend;
+  // After a block: what a denser block before needed and this one does not (not fan, which is kept).
+  void give_back_unused_room() {
+    give_back_room(offsets, faces, fill, dense, face_local, moving, bad, near_bad);
+    give_back_room(region.movers, region.active, region.offsets, region.corners, region.local);
+    auto& d = descend;
+    give_back_room(d.x0, d.n0, d.face_n0, d.x, d.trial, d.step, d.still, d.slot, d.node, d.grad_x, d.grad_trial, d.cap);
+  }
 };
 
 void StreamingOptimizer::last(TriangleMesh& m, std::size_t new_face_begin, const Eigen::AlignedBox3d& bounds) {
@@ -1742,6 +1766,7 @@ void StreamingOptimizer::advance(TriangleMesh& m, std::size_t vertex_end, std::s
     add_up(report_, descend(m, r, p, s, sc.descend));
     descend_seconds_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - t_descend).count();
   }
+  sc.give_back_unused_room();
   seconds_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
 }
 
