@@ -236,7 +236,7 @@ Topology::Topology(std::size_t vertex_count, std::span<const Face> faces) : vf(v
 
 void Topology::release_incidence() {
   std::vector<std::uint32_t>().swap(vf.offsets);
-  std::vector<std::uint32_t>().swap(vf.faces);
+  decltype(vf.faces)().swap(vf.faces);
 }
 
 std::vector<std::vector<std::uint32_t>> boundary_loops(const Topology& t) {

@@ -12,6 +12,7 @@
 #include <memory>
 #include <span>
 #include <string_view>
+#include <utility>
 #include <vector>
 
 #include <Eigen/Geometry>
@@ -36,9 +37,27 @@ double circumradius(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Ei
 
 // Vertex -> incident faces, compressed (faces of vertex v are faces[offsets[v] .. offsets[v + 1])), each
 // list in face order.
+// An allocator whose construct() without a value leaves the element uninitialised: resize() then only
+// maps the memory, and the first write faults each page in, on whichever thread writes it.
+template <class T>
+struct UninitialisedAllocator : std::allocator<T> {
+  using std::allocator<T>::allocator;
+  template <class U>
+  void construct(U* p) noexcept {
+    ::new (static_cast<void*>(p)) U;
+  }
+  template <class U, class... A>
+  void construct(U* p, A&&... a) {
+    ::new (static_cast<void*>(p)) U(std::forward<A>(a)...);
+  }
+};
+
 struct VertexFaces {
   std::vector<std::uint32_t> offsets;
-  std::vector<std::uint32_t> faces;
+  // Every element written by the constructor's parallel fill, which also faults the pages in on both
+  // threads: zeroing it first, on one thread, was most of the finish's topology stage on a surface-rich
+  // stack (316 MB for 27.7 M faces; issue 23, docs/benchmarks-log.md).
+  std::vector<std::uint32_t, UninitialisedAllocator<std::uint32_t>> faces;
   explicit VertexFaces(const TriangleMesh& m);
   VertexFaces(std::size_t vertex_count, std::span<const Face> mesh_faces);
   [[nodiscard]] std::span<const std::uint32_t> of(std::size_t v) const {
