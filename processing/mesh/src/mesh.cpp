@@ -840,17 +840,21 @@ SubdivideReport loop_subdivide(TriangleMesh& m, std::vector<std::uint8_t>& selec
 
 namespace {
 
-// atan(a) for a in [0, 1] to 2e-8 rad, into r: the polynomial of Abramowitz and Stegun 4.4.49 (the
-// AVX2 kernel below has it in float, atan_unit8).
-inline void atan_unit(double a, double& r) {
-  const double z = a * a;
-  r = -0.0040540580 * z + 0.0218612288;
-  r = r * z - 0.0559098861;
-  r = r * z + 0.0964200441;
-  r = r * z - 0.1390853351;
-  r = r * z + 0.1994653599;
-  r = r * z - 0.3332985605;
-  r = r * z + 0.9999993329;
+// atan(a) for a in [0, 1] to 2e-8 rad, into r: the polynomial of Abramowitz and Stegun 4.4.49. For double
+// and, in the AVX2 kernel below, for eight lanes of float (GCC's vector type; E is the element type, in
+// which the coefficients are taken: its 2e-8 rad are below float's rounding). By reference and always
+// inlined: the vector form must be compiled inside its AVX2 caller and never passed by value (which GCC
+// warns changes the ABI without AVX).
+template <class E, class T>
+__attribute__((always_inline)) inline void atan_unit(const T& a, T& r) {
+  const T z = a * a;
+  r = static_cast<E>(-0.0040540580) * z + static_cast<E>(0.0218612288);
+  r = r * z - static_cast<E>(0.0559098861);
+  r = r * z + static_cast<E>(0.0964200441);
+  r = r * z - static_cast<E>(0.1390853351);
+  r = r * z + static_cast<E>(0.1994653599);
+  r = r * z - static_cast<E>(0.3332985605);
+  r = r * z + static_cast<E>(0.9999993329);
   r *= a;
 }
 
@@ -861,7 +865,7 @@ double corner_atan2(double y, double x) {
   const double mx = std::max(ax, y), mn = std::min(ax, y);
   if (mx <= 0.0) return 0.0;
   double r = 0.0;
-  atan_unit(mn / mx, r);
+  atan_unit<double>(mn / mx, r);
   if (y > ax) r = 0.5 * kPi - r;
   if (x < 0.0) r = kPi - r;
   return r;
@@ -961,18 +965,6 @@ LITHOSCAN_AVX2 void vcross8(const v8f* u, const v8f* w, v8f* out) {
   out[1] = u[2] * w[0] - u[0] * w[2];
   out[2] = u[0] * w[1] - u[1] * w[0];
 }
-// atan_unit's polynomial, in float (its 2e-8 rad are below float's rounding).
-LITHOSCAN_AVX2 void atan_unit8(const v8f& a, v8f& r) {
-  const v8f z = a * a;
-  r = -0.0040540580f * z + 0.0218612288f;
-  r = r * z - 0.0559098861f;
-  r = r * z + 0.0964200441f;
-  r = r * z - 0.1390853351f;
-  r = r * z + 0.1994653599f;
-  r = r * z - 0.3332985605f;
-  r = r * z + 0.9999993329f;
-  r *= a;
-}
 #undef LITHOSCAN_AVX2
 
 __attribute__((target("avx2"))) void face_energy8_avx2(Faces8& f, double mean_area, double mean_edge, double alpha, double beta,
@@ -1013,7 +1005,7 @@ __attribute__((target("avx2"))) void face_energy8_avx2(Faces8& f, double mean_ar
     const v8f mx = vmax8(ax, nn), mn = vmin8(ax, nn);
     const v8f a = mx > 0 ? mn / (mx > 0 ? mx : one) : zero;
     v8f r;
-    atan_unit8(a, r);
+    atan_unit<float>(a, r);
     r = nn > ax ? 0.5f * kPif - r : r;
     r = x < 0 ? kPif - r : r;
     r = mx > 0 ? r : zero;
