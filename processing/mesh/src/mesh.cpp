@@ -1582,8 +1582,9 @@ namespace {
 // Frees each of these arrays whose room is more than four times what it holds and at least 8 MB. The
 // streamed optimiser's blocks follow the surface's density through the stack: on the surface-rich
 // phantoms a block of the dense middle has 2.4 M active faces and one of the dim deep end a few thousand,
-// and the room of the densest block, held to the end of the stream, was 0.4-0.5 GB of the run's peak,
-// which comes at the last slice (issue 23, docs/benchmarks-log.md).
+// and the room of the densest block was held to the end of the stream, where the stream's peak comes:
+// giving it back lowered the run's peak by 0.2 GB at porosity 0.25 and 0.3, which is then the finish's
+// (issue 23, docs/benchmarks-log.md).
 template <class... V>
 void give_back_room(V&... v) {
   auto one = [](auto& a) {
