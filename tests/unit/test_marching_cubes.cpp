@@ -299,7 +299,8 @@ TEST(MeshOps, EightFacesAtOnceAgreeWithOneAtATimeToFloatPrecision) {
   const Eigen::Vector3d far(700.0, 650.0, 390.0);
   for (int i = 0; i < 200; ++i) faces.push_back({faces[i][0] + far, faces[i][1] + far, faces[i][2] + far});
   const Eigen::Vector3d a(0.1, 0.2, 0.3), b(1.1, 0.2, 0.3);
-  faces.push_back({a, b, Eigen::Vector3d(0.6, 0.2 + 1e-4, 0.3)});  // a needle: 0.01 deg at a and b
+  faces.push_back({a, b, Eigen::Vector3d(0.6, 0.2 + 1e-9, 0.3)});  // a needle: 1e-7 deg at a and b
+  faces.push_back({a, b, Eigen::Vector3d(0.6, 0.2 + 1e-4, 0.3)});  // and one of 0.01 deg
   faces.push_back({a, a, b});
   faces.push_back({a, a, a});
   faces.push_back({a, b, Eigen::Vector3d(-2.0, 0.2, 0.3)});  // collinear, the far corner outside
@@ -315,8 +316,7 @@ TEST(MeshOps, EightFacesAtOnceAgreeWithOneAtATimeToFloatPrecision) {
       std::array<Eigen::Vector3d, 3> g;
       const auto& q = eight[l];
       const auto one = processing::mesh::detail::face_energy(q[0], q[1], q[2], ma, me, alpha, beta, gamma, &g);
-      // Float's rounding of each term, relative to its size (at least 1): the needle's gradients reach
-      // 1e4 and keep float's 7 digits of them.
+      // Float's rounding of each term, relative to its size (at least 1).
       auto close = [&](double x, double y) {
         const double rel = std::fabs(x - y) / std::max(1.0, std::fabs(y));
         worst = std::max(worst, rel);

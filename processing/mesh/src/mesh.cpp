@@ -1148,14 +1148,12 @@ struct Region {
   std::vector<std::array<std::uint32_t, 3>> local;  // per active face
 };
 
-// An element that resize() leaves uninitialised (a user-provided default constructor: no zeroing): for
-// arrays that each pass overwrites. Value-initialised std::arrays are zeroed first: for gp3's whole-mesh
-// optimisation on the 20x stack (1.16 M faces, 170 MB of gradients) the stage took 0.79-0.86 s with
-// the zeroing and 0.70-0.74 s without (BENCHMARKS.md).
+// An array that resize() leaves uninitialised (UninitialisedAllocator, mesh.hpp): for arrays that each
+// pass overwrites. Value-initialised std::arrays are zeroed first: for gp3's whole-mesh optimisation on
+// the 20x stack (1.16 M faces, 170 MB of gradients) the stage took 0.79-0.86 s with the zeroing and
+// 0.70-0.74 s without (BENCHMARKS.md).
 template <class T>
-struct Overwritten : T {
-  Overwritten() {}  // NOLINT(modernize-use-equals-default): `= default` would zero the element again
-};
+using Overwritten = std::vector<T, UninitialisedAllocator<T>>;
 
 // The working arrays of one descent. A streamed optimisation keeps them from block to block: allocating
 // them anew for each block cost a tenth to a fifth of its time, mostly in page faults of fresh memory, on
@@ -1163,12 +1161,12 @@ struct Overwritten : T {
 struct DescendBuffers {
   std::vector<Eigen::Vector3d> x0, n0, face_n0, x, trial, step;
   std::vector<std::uint32_t> still, slot;
-  std::vector<Overwritten<std::array<std::uint32_t, 3>>> node;
+  Overwritten<std::array<std::uint32_t, 3>> node;
   // Per active face, the gradient for its three corners, stored in float: summed per mover in double,
   // the rounding of each term (6e-8 of it) is far below what moves a vertex, and the two arrays were the
   // largest working memory of a streamed run (144 bytes a face in double: 0.30 GB for the 2.1 M active
   // faces of the densest block of the surface-rich phantom, issue 23, docs/benchmarks-log.md).
-  std::vector<Overwritten<std::array<Eigen::Vector3f, 3>>> grad_x, grad_trial;
+  Overwritten<std::array<Eigen::Vector3f, 3>> grad_x, grad_trial;
   std::vector<double> cap;
 };
 
@@ -1297,8 +1295,8 @@ OptimizeReport descend(TriangleMesh& m, const Region& r, const OptimizeParams& p
   // face's gradient for its three corners, in the same pass. A face turned against its reference normal
   // adds kFlipPenalty to the angle term, so the descent unfolds such faces and never folds new ones.
   constexpr double kFlipPenalty = 10.0;
-  using FaceGrad = Overwritten<std::array<Eigen::Vector3f, 3>>;
-  auto evaluate = [&](const std::vector<Eigen::Vector3d>& at, std::vector<FaceGrad>* grad, std::array<double, 4>* terms) {
+  using FaceGrad = std::array<Eigen::Vector3f, 3>;
+  auto evaluate = [&](const std::vector<Eigen::Vector3d>& at, Overwritten<FaceGrad>* grad, std::array<double, 4>* terms) {
     ++rep.face_passes;
     rep.faces_evaluated += na;
     std::array<double, 4> sum{0, 0, 0, 0};

@@ -35,8 +35,6 @@ double circumradius(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Ei
 // The topology functions take the faces as a span and the vertex count, so that a back end's own mesh
 // type (traces' WorkMesh) is described without a copy; the TriangleMesh overloads are shorthands.
 
-// Vertex -> incident faces, compressed (faces of vertex v are faces[offsets[v] .. offsets[v + 1])), each
-// list in face order.
 // An allocator whose construct() without a value leaves the element uninitialised: resize() then only
 // maps the memory, and the first write faults each page in, on whichever thread writes it.
 template <class T>
@@ -52,11 +50,13 @@ struct UninitialisedAllocator : std::allocator<T> {
   }
 };
 
+// Vertex -> incident faces, compressed (faces of vertex v are faces[offsets[v] .. offsets[v + 1])), each
+// list in face order.
 struct VertexFaces {
   std::vector<std::uint32_t> offsets;
   // Every element written by the constructor's parallel fill, which also faults the pages in on both
-  // threads: zeroing it first, on one thread, was most of the finish's topology stage on a surface-rich
-  // stack (316 MB for 27.7 M faces; issue 23, docs/benchmarks-log.md).
+  // threads: without zeroing it first on one thread, the finish's topology stage on a surface-rich stack
+  // (316 MB for 27.7 M faces) took 0.86-0.93 s in place of 1.10-1.13 (issue 23, docs/benchmarks-log.md).
   std::vector<std::uint32_t, UninitialisedAllocator<std::uint32_t>> faces;
   explicit VertexFaces(const TriangleMesh& m);
   VertexFaces(std::size_t vertex_count, std::span<const Face> mesh_faces);
